@@ -1,0 +1,27 @@
+"""battery_env: a fast, validated Doyle-Fuller-Newman cell as Gymnasium environments.
+
+>>> from battery_env import DFN
+>>> model = DFN("marquis2019", thermal=False)
+>>> state = model.initial_state(soc=0.8)
+>>> state2, out = model.step(state, current=model.one_c, dt=1.0)
+"""
+
+from . import params
+from .model import (
+    DFN,
+    SCALAR_OUTPUTS,
+    Linearization,
+    Mesh,
+    ModelDomainError,
+    ModelError,
+    Outputs,
+    SolverError,
+    State,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DFN", "Linearization", "Mesh", "ModelDomainError", "ModelError", "Outputs",
+    "SCALAR_OUTPUTS", "SolverError", "State", "params",
+]

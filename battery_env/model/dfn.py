@@ -1,0 +1,901 @@
+"""The Doyle-Fuller-Newman cell model: finite volumes in x, exact Jacobian, implicit stepping.
+
+Unknowns follow the paper's semi-explicit index-1 DAE ``x' = f(x, z, I)``, ``0 = g(x, z, I)``:
+
+* differential ``x = [c_e (N cells), particle states (electrode cells x n_r), T]``;
+* algebraic ``z = [phi_e (N), phi_s (electrode cells), j (electrode cells)]``.
+
+Discretisation (x runs from the negative collector, x = 0, to the positive one, x = L):
+
+* Electrolyte: finite volumes, ``eps dc/dt = -d/dx(-D_eff dc/dx) + (1 - t+) a j``, face
+  fluxes with harmonic (series-resistance) averaging, zero flux at both collectors. The sum
+  of eps c dx changes only by (1 - t+) * sum(a j dx), which the charge balance makes zero, so
+  lithium is conserved to round-off.
+* Charge: ``i_e = -kappa_eff (dphi_e/dx - nu d ln c/dx)`` on faces with ``di_e/dx = a F j``;
+  solid ``i_s = -sigma_eff dphi_s/dx`` with ``di_s/dx = -a F j``, i_s = I at the collectors.
+  One electrolyte balance is redundant (both sum to zero); it is replaced by phi_e = 0 in
+  the first cell, the potential reference.
+* Kinetics: Butler-Volmer written for Newton as
+  ``phi_s - phi_e - U(theta_ss) - F R_f j - (R T / alpha F) asinh(F j / 2 i0) = 0``.
+* Particles: :mod:`battery_env.model.particle` (Pade-3 by default).
+* Lumped temperature: ``C dT/dt = h (T_amb - T) - I V - sum(a F j dx (U(theta_bar) - T dU/dT))``,
+  whose reaction sum is exact because the discrete charge balance gives sum(a F j dx) = +-I.
+
+Time stepping: variable-step BDF2 (backward Euler on the first step), Newton on the exact
+analytic Jacobian, solved as a banded matrix bordered by the temperature row and column.
+BDF does not use the algebraic variables of the previous step, so every step starts from a
+consistent point by construction, also after a current jump; the algebraic unknowns are
+solved at the end of every step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg.lapack import dgbsv
+from threadpoolctl import threadpool_limits
+
+from ..params import ParameterSet
+from ..params import get as get_params
+from .errors import ModelDomainError, SolverError
+from .mesh import Mesh, make_mesh
+from .outputs import Outputs
+from .particle import make_particle
+
+_C_FLOOR = 1e-3  # mol/m^3 floor inside sqrt/log so iterates never produce NaN
+_THETA_EPS = 1e-9
+_BLAS_LIMIT = threadpool_limits  # re-exported for benchmarks
+
+
+@dataclass(frozen=True)
+class State:
+    """A model state. Immutable: :meth:`DFN.step` returns a new one.
+
+    Attributes
+    ----------
+    time : float
+        Simulated time [s].
+    current : float
+        Current [A/m^2] that ``z`` is consistent with (the last applied one).
+    x, z : ndarray
+        Differential and algebraic unknowns (read-only arrays).
+    x_prev : ndarray or None
+        Differential unknowns one step earlier (BDF2 history), or None.
+    dt_prev : float or None
+        Length of the step that led from ``x_prev`` to ``x``.
+    """
+
+    time: float
+    current: float
+    x: np.ndarray
+    z: np.ndarray
+    x_prev: np.ndarray | None = None
+    dt_prev: float | None = None
+
+    def copy(self) -> State:
+        """States are immutable, so a copy is the state itself; provided for clarity."""
+        return self
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """Jacobian blocks of the DAE at an operating point (python-control vocabulary).
+
+    ``A11 = df/dx, A12 = df/dz, A21 = dg/dx, A22 = dg/dz, B1 = df/dI, B2 = dg/dI`` at
+    ``(x0, z0, I0)``; matrices are scipy CSR, B1 and B2 dense vectors.
+    """
+
+    A11: sp.csr_matrix
+    A12: sp.csr_matrix
+    A21: sp.csr_matrix
+    A22: sp.csr_matrix
+    B1: np.ndarray
+    B2: np.ndarray
+    x0: np.ndarray
+    z0: np.ndarray
+    I0: float
+    f0: np.ndarray
+    g0: np.ndarray
+
+
+def _arr(E: float, R: float, T_ref: float, T: float) -> float:
+    return np.exp(E / R * (1.0 / T_ref - 1.0 / T))
+
+
+class DFN:
+    """Doyle-Fuller-Newman model of one cell (per m^2 of plate area).
+
+    Parameters
+    ----------
+    params : str or ParameterSet
+        ``"paper"``, ``"marquis2019"``, ``"fastdfn"`` or a :class:`ParameterSet`.
+    thermal : bool
+        Lumped thermal model (True) or isothermal at the initial temperature (False).
+    mesh : Mesh or tuple
+        Cells per region ``(n_n, n_s, n_p)``; default (10, 5, 10).
+    particle : str or object
+        ``"pade3"`` (default), ``"fv"`` or ``("fv", n_shells)``.
+    newton_tol : float
+        Newton stops when the estimated error of every unknown, relative to its scale, is below
+        this.
+    max_substeps : int
+        On Newton failure the step is retried as 2, 4, ... up to this many sub-steps.
+
+    Examples
+    --------
+    >>> model = DFN("marquis2019", thermal=False)
+    >>> state = model.initial_state(soc=0.8)
+    >>> state2, out = model.step(state, current=24.0, dt=1.0)
+    """
+
+    def __init__(
+        self,
+        params: str | ParameterSet = "paper",
+        thermal: bool = True,
+        mesh: Mesh | tuple | None = None,
+        particle="pade3",
+        newton_tol: float = 1e-9,
+        max_newton: int = 12,
+        max_substeps: int = 32,
+    ):
+        self.params = p = get_params(params)
+        self.thermal = bool(thermal)
+        self.mesh = m = make_mesh(mesh)
+        self.particle = make_particle(particle)
+        self.newton_tol = float(newton_tol)
+        self.max_newton = int(max_newton)
+        self.max_substeps = int(max_substeps)
+        self.one_c = float(p.one_c)
+        self._build_geometry(p, m)
+        self._build_pattern()
+
+    # ------------------------------------------------------------------ construction
+    def _build_geometry(self, p: ParameterSet, m: Mesh) -> None:
+        N, nn, ns, npc = m.n_cells, m.n_n, m.n_s, m.n_p
+        self.N, self.nn, self.ns, self.npc = N, nn, ns, npc
+        self.Ne = Ne = nn + npc
+        dx = m.widths(p.L_n, p.L_s, p.L_p)
+        self.dx = dx
+        self.x_faces = np.concatenate([[0.0], np.cumsum(dx)])
+        self.x_cells = 0.5 * (self.x_faces[:-1] + self.x_faces[1:])
+        eps = np.concatenate(
+            [np.full(nn, p.eps_e_n), np.full(ns, p.eps_e_s), np.full(npc, p.eps_e_p)]
+        )
+        self.eps = eps
+        self.Bru = eps**p.brug
+        self.elec = np.concatenate([np.arange(nn), np.arange(nn + ns, N)])  # electrode cells
+        self.is_n = np.arange(Ne) < nn
+        a_e = np.where(self.is_n, p.a_n, p.a_p)
+        self.dx_e = dx[self.elec]
+        self.a_e = a_e
+        self.aFdx = a_e * p.F * self.dx_e
+        self.cmax_e = np.where(self.is_n, p.c_max_n, p.c_max_p)
+        self.k_e = np.where(self.is_n, p.k_n, p.k_p)
+        self.Ek_e = np.where(self.is_n, p.E_k_n, p.E_k_p)
+        self.Rf_e = np.where(self.is_n, p.R_f_n, p.R_f_p)
+        self.sig_n, self.sig_p = p.sigma_eff_n, p.sigma_eff_p
+        # source (1 - t+) a / eps on electrode cells
+        self.src_e = (1.0 - p.t_plus) * a_e / eps[self.elec]
+        self.dxl, self.dxr = dx[:-1], dx[1:]
+        self.Bl, self.Br = self.Bru[:-1], self.Bru[1:]
+        # particles
+        self.pm_n = self.particle.matrices(p.R_n)
+        self.pm_p = self.particle.matrices(p.R_p)
+        self.nr = nr = self.pm_n.n_states
+        self.nx = N + Ne * nr + 1
+        self.nz = N + 2 * Ne
+        self.n = self.nx + self.nz
+        # index maps into y = [x; z]
+        self.i_c = np.arange(N)
+        self.i_P = (N + np.arange(Ne * nr)).reshape(Ne, nr)
+        self.i_T = N + Ne * nr
+        oz = self.nx
+        self.i_pe = oz + np.arange(N)
+        self.i_ps = oz + N + np.arange(Ne)
+        self.i_j = oz + N + Ne + np.arange(Ne)
+        # per-cell particle matrices stacked (neg cells then pos cells)
+        self.A0_e = np.where(self.is_n[:, None, None], self.pm_n.A0, self.pm_p.A0)
+        self.B0_e = np.where(self.is_n[:, None], self.pm_n.B0, self.pm_p.B0)
+        self.C0_e = np.where(self.is_n[:, None], self.pm_n.C0, self.pm_p.C0)
+        self.w_e = np.where(self.is_n[:, None], self.pm_n.w, self.pm_p.w)
+        self.d0_e = np.where(self.is_n, self.pm_n.d0, self.pm_p.d0)
+        self.Ds_ref = np.array([p.D_s_n, p.D_s_p])
+        self.E_Ds = np.array([p.E_Ds_n, p.E_Ds_p])
+        self.dV_dI = -(dx[0] / (2 * self.sig_n) + dx[-1] / (2 * self.sig_p) + p.R_c)
+        # Newton scales of the unknowns
+        j_ref = p.one_c / (p.a_n * p.F * p.L_n)
+        scale = np.empty(self.n)
+        scale[self.i_c] = p.c_e0
+        scale[self.i_P] = self.cmax_e[:, None]
+        scale[self.i_T] = 1.0
+        scale[self.i_pe] = 1.0
+        scale[self.i_ps] = 1.0
+        scale[self.i_j] = j_ref
+        self._inv_scale = 1.0 / scale
+        self._j_ref = j_ref
+
+    def _build_pattern(self) -> None:
+        """Fixed COO sparsity pattern of the Jacobian of [f; g] with respect to [x; z]."""
+        N, Ne, nr = self.N, self.Ne, self.nr
+        rows, cols = [], []
+
+        def add(r, c):
+            r, c = np.broadcast_arrays(np.asarray(r), np.asarray(c))
+            rows.append(r.ravel())
+            cols.append(c.ravel())
+
+        ic, iP, iT, ipe, ips, ij = self.i_c, self.i_P, self.i_T, self.i_pe, self.i_ps, self.i_j
+        f = np.arange(N - 1)
+        # f_c: flux q_f enters rows f (+) and f+1 (-); depends on c_l, c_r, T
+        for sign_row in (f, f + 1):
+            add(ic[sign_row], ic[f])
+            add(ic[sign_row], ic[f + 1])
+            add(ic[sign_row], iT)
+        add(ic[self.elec], ij)  # source
+        # f_P: particle block, diagonal per cell (dense nr x nr for FV), j and T
+        rr = np.repeat(iP[:, :, None], nr, axis=2)
+        cc = np.repeat(iP[:, None, :], nr, axis=1)
+        add(rr, cc)
+        add(iP, ij[:, None])
+        add(iP, iT)
+        # f_T: depends on phi_s ends, j, P (bulk), T
+        add(iT, ips[0])
+        add(iT, ips[-1])
+        add(iT, ij)
+        add(iT, iP)
+        add(iT, iT)
+        # g_e rows 1..N-1: face currents i_f enter rows f+1 (+) and f (-), cell 0 is the gauge
+        ge = ipe  # rows of g_e coincide with the phi_e unknowns
+        for sign_row in (f, f + 1):
+            for col in (ipe[f], ipe[f + 1], ic[f], ic[f + 1]):
+                add(ge[sign_row], col)
+            add(ge[sign_row], iT)
+        add(ge[self.elec], ij)
+        # g_s: solid balance, tridiagonal in phi_s within each electrode, plus j
+        gs = ips
+        add(gs, ips)
+        e = np.arange(Ne)
+        inner = np.concatenate([np.arange(self.nn - 1), self.nn + np.arange(self.npc - 1)])
+        add(gs[inner], ips[inner + 1])
+        add(gs[inner + 1], ips[inner])
+        add(gs, ij)
+        # g_j: phi_s, phi_e, c_e, P, j, T
+        gj = ij
+        add(gj, ips)
+        add(gj, ipe[self.elec])
+        add(gj, ic[self.elec])
+        add(gj[:, None], iP)
+        add(gj, ij)
+        add(gj, iT)
+        del e
+        self._rows = np.concatenate(rows)
+        self._cols = np.concatenate(cols)
+        self._setup_banded()
+
+    def _setup_banded(self) -> None:
+        """Cell-major ordering of all unknowns but T, so the Newton matrix is banded."""
+        order = []
+        e_of_cell = -np.ones(self.N, dtype=int)
+        e_of_cell[self.elec] = np.arange(self.Ne)
+        for k in range(self.N):
+            order += [self.i_c[k], self.i_pe[k]]
+            e = e_of_cell[k]
+            if e >= 0:
+                order += [self.i_ps[e], self.i_j[e], *self.i_P[e]]
+        order = np.array(order)
+        nb = self.n - 1
+        assert order.size == nb
+        pos = -np.ones(self.n, dtype=int)
+        pos[order] = np.arange(nb)
+        self._border = order  # banded index -> y index
+        self._bpos = pos  # y index -> banded index (-1 for T)
+        r, c = self._rows, self._cols
+        # identity part of the step matrix for x rows (never T row handled separately)
+        diag_x = np.arange(self.nx)
+        self._rows_step = np.concatenate([r, diag_x])
+        self._cols_step = np.concatenate([c, diag_x])
+        rs, cs = self._rows_step, self._cols_step
+        br, bc = pos[rs], pos[cs]
+        inb = (br >= 0) & (bc >= 0)
+        kl = int(np.max(br[inb] - bc[inb]))
+        ku = int(np.max(bc[inb] - br[inb]))
+        self._kl, self._ku, self._nb = kl, ku, nb
+        ldab = 2 * kl + ku + 1
+        self._ab_shape = (ldab, nb)
+        self._flat_b = np.where(inb, (kl + ku + br - bc) * nb + bc, 0)
+        self._m_b = inb
+        self._m_u = (br >= 0) & (cs == self.i_T)  # column T
+        self._m_v = (rs == self.i_T) & (bc >= 0)  # row T
+        self._m_w = (rs == self.i_T) & (cs == self.i_T)
+        self._u_idx = br[self._m_u]
+        self._v_idx = bc[self._m_v]
+
+    # ------------------------------------------------------------------ material helpers
+    def _temps(self, T: float):
+        p = self.params
+        R, Tr = p.R_gas, p.T_ref
+        A_De = _arr(p.E_De, R, Tr, T)
+        A_k = _arr(p.E_kappa, R, Tr, T)
+        Ds = self.Ds_ref * np.exp(self.E_Ds / R * (1.0 / Tr - 1.0 / T))
+        return A_De, A_k, Ds
+
+    # ------------------------------------------------------------------ residual + Jacobian
+    def _eval(self, x: np.ndarray, z: np.ndarray, I: float, jac: bool):
+        """Residual [f; g] and (optionally) the Jacobian values in the fixed pattern order."""
+        p = self.params
+        N, Ne, nr, nn = self.N, self.Ne, self.nr, self.nn
+        F, Rg = p.F, p.R_gas
+        c = x[:N]
+        P = x[N : N + Ne * nr].reshape(Ne, nr)
+        T = x[-1]
+        pe = z[:N]
+        ps = z[N : N + Ne]
+        j = z[N + Ne :]
+        A_De, A_k, Ds = self._temps(T)
+        E_over_RT2 = 1.0 / (Rg * T * T)
+        Ds_e = np.where(self.is_n, Ds[0], Ds[1])
+        dDs_e = Ds_e * np.where(self.is_n, self.E_Ds[0], self.E_Ds[1]) * E_over_RT2
+
+        # ---- electrolyte diffusion
+        cc = np.maximum(c, _C_FLOOR)
+        De = p.D_e.value(cc)
+        dx, dxl, dxr, Bl, Br = self.dx, self.dxl, self.dxr, self.Bl, self.Br
+        rl = dxl / (2.0 * De[:-1] * Bl)
+        rr_ = dxr / (2.0 * De[1:] * Br)
+        rho = rl + rr_
+        dc = c[1:] - c[:-1]
+        q = A_De * dc / rho  # flux to the left (mol/m^2/s) = -N_f
+        inv_vol = 1.0 / (dx * self.eps)
+        fc = np.zeros(N)
+        fc[:-1] += q * inv_vol[:-1]
+        fc[1:] -= q * inv_vol[1:]
+        fc[self.elec] += self.src_e * j
+
+        # ---- particles
+        AP = np.einsum("eij,ej->ei", self.A0_e, P) if not self.pm_n.diagonal else (
+            P * np.diagonal(self.A0_e, axis1=1, axis2=2)
+        )
+        fP = Ds_e[:, None] * AP + self.B0_e * j[:, None]
+
+        # ---- kinetics
+        cs = np.einsum("ei,ei->e", self.C0_e, P) + self.d0_e / Ds_e * j
+        cmax = self.cmax_e
+        th = cs / cmax
+        csc = np.clip(cs, _THETA_EPS * cmax, (1 - _THETA_EPS) * cmax)
+        ce_e = cc[self.elec]
+        kT = self.k_e * np.exp(self.Ek_e / Rg * (1.0 / p.T_ref - 1.0 / T))
+        i0 = kT * np.sqrt(ce_e * csc * (cmax - csc))
+        u = F * j / (2.0 * i0)
+        RT_aF = Rg * T / (p.alpha * F)
+        ash = np.arcsinh(u)
+        U = np.empty(Ne)
+        dU = np.empty(Ne)
+        thn, thp = th[:nn], th[nn:]
+        U[:nn] = p.ocp_n.value(thn)
+        U[nn:] = p.ocp_p.value(thp)
+        gj = ps - pe[self.elec] - U - F * self.Rf_e * j - RT_aF * ash
+
+        # ---- solid charge balance
+        gs = self.aFdx * j
+        isn = -self.sig_n * (ps[1:nn] - ps[: nn - 1]) / dx[0]  # interior faces, negative
+        isp = -self.sig_p * (ps[nn + 1 :] - ps[nn:-1]) / dx[-1]
+        gs[: nn - 1] += isn
+        gs[1:nn] -= isn
+        gs[0] -= I
+        gs[nn:-1] += isp
+        gs[nn + 1 :] -= isp
+        gs[-1] += I
+
+        # ---- electrolyte charge balance
+        kap = p.kappa.value(cc)
+        sl = dxl / (2.0 * kap[:-1] * Bl)
+        sr = dxr / (2.0 * kap[1:] * Br)
+        sig = sl + sr
+        nu = 2.0 * Rg * T * (1.0 - p.t_plus) / F
+        lc = np.log(cc)
+        Delta = pe[1:] - pe[:-1] - nu * (lc[1:] - lc[:-1])
+        ie = -A_k * Delta / sig
+        ge = np.zeros(N)
+        ge[:-1] += ie
+        ge[1:] -= ie
+        ge[self.elec] -= self.aFdx * j
+        ge[0] = pe[0]
+
+        # ---- temperature
+        i_bulk = np.einsum("ei,ei->e", self.w_e, P)
+        thb = i_bulk / cmax
+        Ub = np.empty(Ne)
+        dUdT = np.empty(Ne)
+        Ub[:nn] = p.ocp_n.value(thb[:nn])
+        Ub[nn:] = p.ocp_p.value(thb[nn:])
+        dUdT[:nn] = p.dUdT_n.value(thb[:nn])
+        dUdT[nn:] = p.dUdT_p.value(thb[nn:])
+        V = ps[-1] - ps[0] + I * self.dV_dI
+        heat_w = Ub - T * dUdT
+        C = p.heat_capacity
+        if self.thermal:
+            fT = (p.h * (p.T_amb - T) - I * V - np.dot(self.aFdx * j, heat_w)) / C
+        else:
+            fT = 0.0
+
+        res = np.concatenate([fc, fP.ravel(), [fT], ge, gs, gj])
+        if not jac:
+            return res, None
+
+        # ================= Jacobian values, same order as _build_pattern
+        vals = []
+        # f_c
+        dDe = p.D_e.deriv(cc) * (c > _C_FLOOR)
+        drho_l = -dxl * dDe[:-1] / (2.0 * De[:-1] ** 2 * Bl)
+        drho_r = -dxr * dDe[1:] / (2.0 * De[1:] ** 2 * Br)
+        dq_l = A_De * (-1.0 / rho - dc / rho**2 * drho_l)
+        dq_r = A_De * (1.0 / rho - dc / rho**2 * drho_r)
+        dq_T = q * p.E_De * E_over_RT2
+        for w in (inv_vol[:-1], -inv_vol[1:]):
+            vals += [w * dq_l, w * dq_r, w * dq_T]
+        vals.append(self.src_e.copy())
+        # f_P
+        vals.append(np.broadcast_to(Ds_e[:, None, None] * self.A0_e, (Ne, nr, nr)).ravel())
+        vals.append(self.B0_e.ravel())
+        vals.append((dDs_e[:, None] * AP).ravel())
+        # f_T
+        if self.thermal:
+            dU_b = np.empty(Ne)
+            ddUdT = np.empty(Ne)
+            dU_b[:nn] = p.ocp_n.deriv(thb[:nn])
+            dU_b[nn:] = p.ocp_p.deriv(thb[nn:])
+            ddUdT[:nn] = p.dUdT_n.deriv(thb[:nn])
+            ddUdT[nn:] = p.dUdT_p.deriv(thb[nn:])
+            aFj = self.aFdx * j
+            vals += [np.array([I / C]), np.array([-I / C]), -self.aFdx * heat_w / C]
+            vals.append((-(aFj * (dU_b - T * ddUdT) / cmax)[:, None] * self.w_e / C).ravel())
+            vals.append(np.array([(-p.h + np.dot(aFj, dUdT)) / C]))
+        else:
+            vals += [np.zeros(1), np.zeros(1), np.zeros(Ne), np.zeros(Ne * nr), np.zeros(1)]
+        # g_e
+        dsl = -dxl * p.kappa.deriv(cc[:-1]) / (2.0 * kap[:-1] ** 2 * Bl)
+        dsr = -dxr * p.kappa.deriv(cc[1:]) / (2.0 * kap[1:] ** 2 * Br)
+        live = (c > _C_FLOOR).astype(float)
+        di_pl = A_k / sig
+        di_pr = -A_k / sig
+        di_cl = -A_k * ((nu * live[:-1] / cc[:-1]) / sig - Delta / sig**2 * dsl * live[:-1])
+        di_cr = -A_k * ((-nu * live[1:] / cc[1:]) / sig - Delta / sig**2 * dsr * live[1:])
+        di_T = ie * p.E_kappa * E_over_RT2 + A_k * (nu / T) * (lc[1:] - lc[:-1]) / sig
+        for w, keep in ((1.0, np.arange(N - 1) != 0), (-1.0, np.ones(N - 1, bool))):
+            m = w * keep
+            vals += [m * di_pl, m * di_pr, m * di_cl, m * di_cr, m * di_T]
+        # the gauge row (row 0) keeps only d/dphi_e0 = 1: it is the "plus" row of face 0,
+        # zeroed above; its phi_e0 entry is restored below through the source slot.
+        src = -self.aFdx.copy()
+        src[0] = 0.0 if self.elec[0] == 0 else src[0]
+        vals.append(src)
+        # g_s
+        dgs = np.zeros(Ne)
+        dgs[: nn - 1] += self.sig_n / dx[0]
+        dgs[1:nn] += self.sig_n / dx[0]
+        dgs[nn:-1] += self.sig_p / dx[-1]
+        dgs[nn + 1 :] += self.sig_p / dx[-1]
+        vals.append(dgs)
+        sg_in = np.concatenate(
+            [np.full(nn - 1, -self.sig_n / dx[0]), np.full(self.npc - 1, -self.sig_p / dx[-1])]
+        )
+        vals += [sg_in, sg_in, self.aFdx.copy()]
+        # g_j
+        sq = 1.0 / np.sqrt(1.0 + u * u)
+        live_cs = ((cs > _THETA_EPS * cmax) & (cs < (1 - _THETA_EPS) * cmax)).astype(float)
+        dlni0_dcs = live_cs * (0.5 / csc - 0.5 / (cmax - csc))
+        dU[:nn] = p.ocp_n.deriv(thn)
+        dU[nn:] = p.ocp_p.deriv(thp)
+        dg_dcs = -dU / cmax + RT_aF * sq * u * dlni0_dcs
+        vals.append(np.ones(Ne))
+        vals.append(-np.ones(Ne))
+        vals.append(RT_aF * sq * u * 0.5 / ce_e * live[self.elec])
+        vals.append((dg_dcs[:, None] * self.C0_e).ravel())
+        dg_dj = -F * self.Rf_e - RT_aF * sq * F / (2.0 * i0) + dg_dcs * self.d0_e / Ds_e
+        vals.append(dg_dj)
+        dg_dT = (
+            -Rg / (p.alpha * F) * ash
+            + RT_aF * sq * u * self.Ek_e * E_over_RT2
+            - dg_dcs * self.d0_e * j * dDs_e / Ds_e**2
+        )
+        vals.append(dg_dT)
+        return res, vals
+
+    # ------------------------------------------------------------------ public numerics
+    def residual(self, x, z, current: float):
+        """``(f, g)`` of the DAE at ``(x, z, I)``."""
+        res, _ = self._eval(np.asarray(x, float), np.asarray(z, float), float(current), False)
+        return res[: self.nx], res[self.nx :]
+
+    def jacobian(self, x, z, current: float) -> sp.csr_matrix:
+        """Exact Jacobian of ``[f; g]`` with respect to ``[x; z]`` (scipy CSR)."""
+        x = np.asarray(x, float)
+        z = np.asarray(z, float)
+        _, vals = self._eval(x, z, float(current), True)
+        v = self._fix_gauge(np.concatenate(vals))
+        return sp.coo_matrix((v, (self._rows, self._cols)), shape=(self.n, self.n)).tocsr()
+
+    def _fix_gauge(self, v: np.ndarray) -> np.ndarray:
+        """The gauge row g_e[0] = phi_e[0]: put its 1 on (ge0, pe0) in the pattern."""
+        if not hasattr(self, "_gauge_slot"):
+            hit = np.flatnonzero((self._rows == self.i_pe[0]) & (self._cols == self.i_pe[0]))
+            self._gauge_slot = hit
+            others = np.flatnonzero(self._rows == self.i_pe[0])
+            self._gauge_zero = np.setdiff1d(others, hit)
+        v[self._gauge_zero] = 0.0
+        v[self._gauge_slot] = 0.0
+        v[self._gauge_slot[0]] = 1.0
+        return v
+
+    def d_dcurrent(self, x, z, current: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(df/dI, dg/dI)`` at ``(x, z, I)``: the paper's B1 and B2."""
+        B = np.zeros(self.n)
+        if self.thermal:
+            nn = self.nn
+            ps = np.asarray(z)[self.N : self.N + self.Ne]
+            V = ps[-1] - ps[0] + current * self.dV_dI
+            B[self.i_T] = -(V + current * self.dV_dI) / self.params.heat_capacity
+            del nn
+        B[self.i_ps[0]] = -1.0
+        B[self.i_ps[-1]] = 1.0
+        return B[: self.nx], B[self.nx :]
+
+    def linearize(self, state: State, current: float | None = None) -> Linearization:
+        """Jacobian blocks A11, A12, A21, A22, B1, B2 at ``(state.x, state.z, current)``.
+
+        ``current`` defaults to ``state.current`` (the point the state is consistent with).
+        """
+        I0 = state.current if current is None else _check_current(current)
+        J = self.jacobian(state.x, state.z, I0)
+        nx = self.nx
+        B1, B2 = self.d_dcurrent(state.x, state.z, I0)
+        f0, g0 = self.residual(state.x, state.z, I0)
+        return Linearization(
+            J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:], B1, B2,
+            np.array(state.x), np.array(state.z), float(I0), f0, g0,
+        )
+
+    # ------------------------------------------------------------------ states
+    def initial_state(
+        self,
+        soc: float | None = None,
+        *,
+        theta_n: float | None = None,
+        theta_p: float | None = None,
+        ocv: float | None = None,
+        c_e0: float | None = None,
+        T0: float | None = None,
+    ) -> State:
+        """A uniform state at rest, consistent at I = 0.
+
+        Give exactly one of ``soc`` (the set's SOC definition), ``theta_n`` (bulk negative
+        stoichiometry; ``theta_p`` follows from the set's lithium inventory unless given) or
+        ``ocv`` [V]. ``c_e0`` [mol/m^3] and ``T0`` [K] default to the set's values.
+        """
+        p = self.params
+        given = [v is not None for v in (soc, theta_n, ocv)]
+        if sum(given) != 1:
+            raise ValueError("initial_state: give exactly one of soc, theta_n or ocv")
+        if theta_p is not None and theta_n is None:
+            raise ValueError("initial_state: theta_p needs theta_n")
+        if soc is not None:
+            soc = _finite("soc", soc)
+            if not 0.0 <= soc <= 1.0:
+                raise ValueError(f"soc must be in [0, 1], got {soc}")
+            theta_n = p.soc_theta_n_0 + soc * (p.soc_theta_n_100 - p.soc_theta_n_0)
+        elif ocv is not None:
+            theta_n = self._theta_n_at_ocv(_finite("ocv", ocv))
+        theta_n = _finite("theta_n", theta_n)
+        theta_p = (
+            float(p.theta_p_from_theta_n(theta_n)) if theta_p is None
+            else _finite("theta_p", theta_p)
+        )
+        for name, v in (("theta_n", theta_n), ("theta_p", theta_p)):
+            if not 0.0 < v < 1.0:
+                raise ValueError(f"{name} must be in (0, 1), got {v:.6g}")
+        c_e0 = p.c_e0 if c_e0 is None else _finite("c_e0", c_e0)
+        if c_e0 <= 0:
+            raise ValueError(f"c_e0 must be > 0, got {c_e0}")
+        T0 = p.T_amb if T0 is None else _finite("T0", T0)
+        if T0 <= 0:
+            raise ValueError(f"T0 must be > 0 K, got {T0}")
+        x = np.empty(self.nx)
+        x[: self.N] = c_e0
+        Pn = self.pm_n.uniform(theta_n * p.c_max_n)
+        Pp = self.pm_p.uniform(theta_p * p.c_max_p)
+        x[self.N : self.N + self.Ne * self.nr] = np.where(
+            self.is_n[:, None], Pn[None, :], Pp[None, :]
+        ).ravel()
+        x[-1] = T0
+        z = np.zeros(self.nz)
+        Un = float(p.ocp_n(theta_n))
+        Up = float(p.ocp_p(theta_p))
+        z[self.N : self.N + self.Ne] = np.where(self.is_n, Un, Up)
+        x.setflags(write=False)
+        z.setflags(write=False)
+        return State(0.0, 0.0, x, z)
+
+    def _theta_n_at_ocv(self, v: float) -> float:
+        from scipy.optimize import brentq
+
+        p = self.params
+        th = np.linspace(1e-4, 1 - 1e-4, 4001)
+        tp = p.theta_p_from_theta_n(th)
+        ok = (tp > 1e-4) & (tp < 1 - 1e-4)
+        th = th[ok]
+        resid = p.ocv(th, p.theta_p_from_theta_n(th)) - v
+        s = np.flatnonzero(np.sign(resid[:-1]) != np.sign(resid[1:]))
+        if s.size == 0:
+            lo, hi = np.min(resid) + v, np.max(resid) + v
+            raise ValueError(f"ocv {v} V is outside this set's rest range [{lo:.4f}, {hi:.4f}] V")
+        k = s[0]
+        return brentq(
+            lambda t: float(p.ocv(t, p.theta_p_from_theta_n(t))) - v, th[k], th[k + 1],
+            xtol=1e-14,
+        )
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, state: State, current: float, dt: float = 1.0) -> tuple[State, Outputs]:
+        """Advance ``state`` by ``dt`` seconds at constant ``current`` [A/m^2, + = discharge].
+
+        Returns the new state and its outputs; ``state`` itself is never modified.
+
+        Raises
+        ------
+        ValueError
+            ``current`` not a finite number or ``dt`` not a finite positive number.
+        ModelDomainError
+            The step would leave the model's domain.
+        SolverError
+            Newton failed even with sub-stepping.
+        """
+        current = _check_current(current)
+        dt = _finite("dt", dt)
+        if dt <= 0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        if not isinstance(state, State):
+            raise ValueError(f"state must be a State, got {type(state).__name__}")
+        with threadpool_limits(1):
+            new = self._advance(state, current, dt)
+        return new, self.outputs(new)
+
+    def _advance(self, state: State, current: float, dt: float) -> State:
+        n_sub = 1
+        last_err: Exception | None = None
+        while n_sub <= self.max_substeps:
+            try:
+                s = state
+                h = dt / n_sub
+                for _ in range(n_sub):
+                    s = self._bdf_step(s, current, h)
+                return s
+            except _NewtonFailure as err:
+                last_err = err
+                n_sub *= 2
+        dom = getattr(last_err, "domain", None)
+        if dom is not None:
+            raise dom
+        raise SolverError(
+            f"Newton failed at t = {state.time:.6g} s, I = {current:.6g} A/m^2, dt = {dt:g} s "
+            f"with up to {self.max_substeps} sub-steps: {last_err}"
+        )
+
+    def _bdf_step(self, s: State, I: float, h: float) -> State:
+        xn = s.x
+        omega = None if s.x_prev is None or s.dt_prev is None else h / s.dt_prev
+        if omega is not None and omega <= 2.4:
+            a1 = (1 + omega) ** 2 / (1 + 2 * omega)
+            a2 = omega**2 / (1 + 2 * omega)
+            gam = h * (1 + omega) / (1 + 2 * omega)
+            hist = a1 * xn - a2 * s.x_prev
+            xg = xn + omega * (xn - s.x_prev)  # predictor
+        else:
+            gam = h
+            hist = xn
+            xg = xn
+        y = np.concatenate([xg, s.z])
+        y = self._newton(y, hist, gam, I, s.time + h)
+        x_new = y[: self.nx]
+        z_new = y[self.nx :]
+        x_new.setflags(write=False)
+        z_new.setflags(write=False)
+        return State(s.time + h, I, x_new, z_new, s.x, h)
+
+    def _newton(self, y: np.ndarray, hist: np.ndarray, gam: float, I: float, t: float):
+        nx = self.nx
+        prev_norm = None
+        for it in range(self.max_newton):
+            x, z = y[:nx], y[nx:]
+            res, vals = self._eval(x, z, I, True)
+            R = res.copy()
+            R[:nx] = x - hist - gam * res[:nx]
+            if not np.all(np.isfinite(R)):
+                raise _NewtonFailure("non-finite residual")
+            v = self._fix_gauge(np.concatenate(vals))
+            v[self._rows < nx] *= -gam
+            vstep = np.concatenate([v, np.ones(nx)])
+            delta = self._solve(vstep, R)
+            if not np.all(np.isfinite(delta)):
+                raise _NewtonFailure("singular Newton matrix")
+            y = y - delta
+            norm = np.max(np.abs(delta) * self._inv_scale)
+            if norm < self.newton_tol:
+                return self._checked(y, t)
+            if prev_norm is not None:
+                rate = norm / prev_norm
+                if rate >= 1.0:
+                    raise _NewtonFailure(f"Newton diverging (rate {rate:.2g})")
+                if rate / (1.0 - rate) * norm < self.newton_tol:
+                    return self._checked(y, t)
+            prev_norm = norm
+        raise _NewtonFailure(f"no convergence in {self.max_newton} iterations")
+
+    def _checked(self, y: np.ndarray, t: float) -> np.ndarray:
+        c = y[: self.N]
+        if c.min() <= 0.0:
+            k = int(np.argmin(c))
+            raise _NewtonFailure(
+                "domain", ModelDomainError("c_e", self.x_cells[k], c[k], t)
+            )
+        th = self._theta_surf(y[: self.nx], y[self.nx :])
+        bad = (th <= 0.0) | (th >= 1.0)
+        if bad.any():
+            e = int(np.flatnonzero(bad)[0])
+            name = "theta_surf_n" if self.is_n[e] else "theta_surf_p"
+            raise _NewtonFailure(
+                "domain", ModelDomainError(name, self.x_cells[self.elec[e]], th[e], t)
+            )
+        return y
+
+    def _solve(self, v: np.ndarray, R: np.ndarray) -> np.ndarray:
+        nb = self._nb
+        bo = self._border
+        ab = np.bincount(self._flat_b[self._m_b], weights=v[self._m_b],
+                         minlength=self._ab_shape[0] * nb).reshape(self._ab_shape)
+        rb = R[bo]
+        iT = self.i_T
+        if self.thermal:
+            u = np.bincount(self._u_idx, weights=v[self._m_u], minlength=nb)
+            vv = np.bincount(self._v_idx, weights=v[self._m_v], minlength=nb)
+            w = v[self._m_w].sum()
+            rhs = np.column_stack([rb, u])
+            _, _, sol, info = dgbsv(self._kl, self._ku, ab, rhs, overwrite_ab=1, overwrite_b=1)
+            if info != 0:
+                return np.full(self.n, np.nan)
+            y1, y2 = sol[:, 0], sol[:, 1]
+            dT = (R[iT] - vv @ y1) / (w - vv @ y2)
+            db = y1 - y2 * dT
+        else:
+            _, _, db, info = dgbsv(self._kl, self._ku, ab, rb, overwrite_ab=1, overwrite_b=1)
+            if info != 0:
+                return np.full(self.n, np.nan)
+            dT = R[iT]  # identity row: T - T_n = 0 with f_T = 0
+        out = np.empty(self.n)
+        out[bo] = db
+        out[iT] = dT
+        return out
+
+    # ------------------------------------------------------------------ outputs
+    def _theta_surf(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        P = x[self.N : self.N + self.Ne * self.nr].reshape(self.Ne, self.nr)
+        j = z[self.N + self.Ne :]
+        cs = np.einsum("ei,ei->e", self.C0_e, P)
+        if not self.pm_n.diagonal:
+            _, _, Ds = self._temps(x[-1])
+            cs = cs + self.d0_e / np.where(self.is_n, Ds[0], Ds[1]) * j
+        return cs / self.cmax_e
+
+    def outputs(self, state: State) -> Outputs:
+        """The :class:`~battery_env.model.outputs.Outputs` of ``state``."""
+        p = self.params
+        x, z, I = state.x, state.z, state.current
+        N, Ne, nn, nr = self.N, self.Ne, self.nn, self.nr
+        c = x[:N]
+        P = x[N : N + Ne * nr].reshape(Ne, nr)
+        T = float(x[-1])
+        pe = z[:N]
+        ps = z[N : N + Ne]
+        j = z[N + Ne :]
+        th_s = self._theta_surf(x, z)
+        th_b = np.einsum("ei,ei->e", self.w_e, P) / self.cmax_e
+        V = float(ps[-1] - ps[0] + I * self.dV_dI)
+        thbn, thbp = float(np.mean(th_b[:nn])), float(np.mean(th_b[nn:]))
+        soc = (thbn - p.soc_theta_n_0) / (p.soc_theta_n_100 - p.soc_theta_n_0)
+        # values at the collectors (zero-flux quadratic extrapolation) and at x = L_n
+        ce_x0 = (9.0 * c[0] - c[1]) / 8.0
+        ce_xL = (9.0 * c[-1] - c[-2]) / 8.0
+        ps_Ln = (9.0 * ps[nn - 1] - ps[nn - 2]) / 8.0
+        pe_Ln = self._phi_e_face(c, pe, T, nn - 1)
+        tsn, tsp = th_s[:nn], th_s[nn:]
+        scalars = {
+            "time": float(state.time),
+            "current": float(I),
+            "voltage": V,
+            "temperature": T,
+            "soc": float(soc),
+            "ocv": float(p.ocp_p.value(thbp) - p.ocp_n.value(thbn)),
+            "power": V * float(I),
+            "eta_sr": float(ps_Ln - pe_Ln),
+            "ce_x0": float(ce_x0),
+            "ce_xL": float(ce_xL),
+            "theta_n_x0": float(1.5 * tsn[0] - 0.5 * tsn[1]),
+            "theta_n_xLn": float(1.5 * tsn[-1] - 0.5 * tsn[-2]),
+            "theta_p_xLnLs": float(1.5 * tsp[0] - 0.5 * tsp[1]),
+            "theta_p_xL": float(1.5 * tsp[-1] - 0.5 * tsp[-2]),
+            "ce_min": float(min(c.min(), ce_x0, ce_xL)),
+            "ce_max": float(max(c.max(), ce_x0, ce_xL)),
+        }
+        el = self.elec
+        profiles = {
+            "x": self.x_cells,
+            "c_e": c,
+            "phi_e": pe,
+            "x_n": self.x_cells[el[:nn]],
+            "x_p": self.x_cells[el[nn:]],
+            "phi_s_n": ps[:nn],
+            "phi_s_p": ps[nn:],
+            "j_n": j[:nn],
+            "j_p": j[nn:],
+            "theta_surf_n": tsn,
+            "theta_surf_p": tsp,
+            "theta_bulk_n": th_b[:nn],
+            "theta_bulk_p": th_b[nn:],
+        }
+        return Outputs(scalars, profiles)
+
+    def _phi_e_face(self, c, pe, T, k: int) -> float:
+        """phi_e on the face between cells k and k+1, consistent with the face current."""
+        p = self.params
+        cl, cr = max(c[k], _C_FLOOR), max(c[k + 1], _C_FLOOR)
+        nu = 2.0 * p.R_gas * T * (1.0 - p.t_plus) / p.F
+        rl = self.dx[k] / (2.0 * float(p.kappa.value(cl)) * self.Bru[k])
+        rr = self.dx[k + 1] / (2.0 * float(p.kappa.value(cr)) * self.Bru[k + 1])
+        psi_l, psi_r = pe[k] - nu * np.log(cl), pe[k + 1] - nu * np.log(cr)
+        psi_f = (psi_l / rl + psi_r / rr) / (1.0 / rl + 1.0 / rr)
+        dl = self.dx[k] / (2.0 * float(p.D_e.value(cl)) * self.Bru[k])
+        dr = self.dx[k + 1] / (2.0 * float(p.D_e.value(cr)) * self.Bru[k + 1])
+        c_f = (cl / dl + cr / dr) / (1.0 / dl + 1.0 / dr)
+        return float(psi_f + nu * np.log(c_f))
+
+    # ------------------------------------------------------------------ invariants
+    def lithium_inventory(self, state: State) -> dict[str, float]:
+        """Moles of lithium per m^2: ``solid``, ``electrolyte`` and ``total``."""
+        x = state.x
+        c = x[: self.N]
+        P = x[self.N : self.N + self.Ne * self.nr].reshape(self.Ne, self.nr)
+        cbar = np.einsum("ei,ei->e", self.w_e, P)
+        eps_s = np.where(self.is_n, self.params.eps_s_n, self.params.eps_s_p)
+        solid = float(np.sum(cbar * eps_s * self.dx_e))
+        elec = float(np.sum(c * self.eps * self.dx))
+        return {"solid": solid, "electrolyte": elec, "total": solid + elec}
+
+    def __repr__(self) -> str:
+        m = self.mesh
+        return (
+            f"DFN({self.params.name!r}, thermal={self.thermal}, mesh=({m.n_n}, {m.n_s}, "
+            f"{m.n_p}), particle={self.particle.name!r}, one_c={self.one_c:g} A/m^2)"
+        )
+
+
+class _NewtonFailure(Exception):
+    def __init__(self, msg: str, domain: ModelDomainError | None = None):
+        super().__init__(msg if domain is None else str(domain))
+        self.domain = domain
+
+
+def _finite(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        if isinstance(value, np.ndarray) and value.size == 1:
+            value = value.item()
+        else:
+            raise ValueError(f"{name} must be a real number, got {value!r}")
+    v = float(value)
+    if not np.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _check_current(current) -> float:
+    return _finite("current", current)

@@ -1,0 +1,27 @@
+"""Parameter sets as data: ``get("paper")``, ``get("marquis2019")``, ``get("fastdfn")``."""
+
+from __future__ import annotations
+
+from . import fastdfn, marquis2019, paper
+from .base import MaterialFunction, ParameterSet, constant_function
+
+_REGISTRY = {"paper": paper.make, "marquis2019": marquis2019.make, "fastdfn": fastdfn.make}
+
+
+def available() -> list[str]:
+    """Names accepted by :func:`get`."""
+    return sorted(_REGISTRY)
+
+
+def get(name_or_params: str | ParameterSet) -> ParameterSet:
+    """Return a parameter set by registry name, or pass a :class:`ParameterSet` through."""
+    if isinstance(name_or_params, ParameterSet):
+        return name_or_params
+    if not isinstance(name_or_params, str) or name_or_params not in _REGISTRY:
+        raise ValueError(
+            f"params: unknown parameter set {name_or_params!r}; available: {available()}"
+        )
+    return _REGISTRY[name_or_params]()
+
+
+__all__ = ["MaterialFunction", "ParameterSet", "available", "constant_function", "get"]

@@ -1,0 +1,215 @@
+"""Parameter-set data types: numbers with units plus material functions with derivatives.
+
+A parameter set is plain data: a frozen :class:`ParameterSet` whose fields are SI numbers
+and whose material functions are :class:`MaterialFunction` objects carrying their analytic
+derivative. Adding a chemistry means adding a file that builds one of these.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FloatFn = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class MaterialFunction:
+    """A scalar function of one variable together with its analytic derivative.
+
+    Parameters
+    ----------
+    name : str
+        Human-readable description (with units) for documentation and errors.
+    value : callable
+        ``value(x) -> y``, vectorised over numpy arrays.
+    deriv : callable
+        ``deriv(x) -> dy/dx``, vectorised, analytic.
+    """
+
+    name: str
+    value: FloatFn
+    deriv: FloatFn
+
+    def __call__(self, x):
+        return self.value(x)
+
+
+def constant_function(name: str, c: float) -> MaterialFunction:
+    """A material function that is the constant ``c`` (derivative zero)."""
+    return MaterialFunction(
+        name,
+        lambda x: np.full(np.shape(x), float(c)),
+        lambda x: np.zeros(np.shape(x)),
+    )
+
+
+@dataclass(frozen=True)
+class ParameterSet:
+    """One cell's parameters. SI units throughout; areal quantities per m^2 of plate area.
+
+    Electrode quantities come in ``_n`` (negative, graphite) and ``_p`` (positive, LiCoO2)
+    pairs; electrolyte porosities also have a separator value ``_s``.
+
+    Attributes
+    ----------
+    name : str
+        Registry name of the set.
+    L_n, L_s, L_p : float
+        Thicknesses of negative electrode, separator, positive electrode [m].
+    R_n, R_p : float
+        Particle radii [m].
+    eps_s_n, eps_s_p : float
+        Active-material volume fractions [-] (set the specific area a = 3 eps_s / R).
+    eps_e_n, eps_e_s, eps_e_p : float
+        Electrolyte volume fractions (porosities) [-].
+    solid_frac_n, solid_frac_p : float
+        Conducting solid fraction used in the Bruggeman correction of sigma [-].
+    brug : float
+        Bruggeman exponent [-] for both the electrolyte and the solid.
+    sigma_n, sigma_p : float
+        Solid conductivities [S/m].
+    t_plus : float
+        Cation transference number [-].
+    F, R_gas : float
+        Faraday constant [C/mol] and gas constant [J/(mol K)].
+    alpha : float
+        Symmetric charge-transfer coefficient [-].
+    R_f_n, R_f_p : float
+        Film resistances per unit particle surface [Ohm m^2].
+    R_c : float
+        Contact resistance [Ohm m^2].
+    k_n, k_p : float
+        Exchange-current prefactors at T_ref [A m^2.5 mol^-1.5]:
+        i0 = k sqrt(c_e c_ss (c_max - c_ss)) and the molar flux is (2 i0 / F) sinh(alpha F eta / RT).
+    c_max_n, c_max_p : float
+        Maximum solid concentrations [mol/m^3].
+    D_s_n, D_s_p : float
+        Solid diffusivities at T_ref [m^2/s].
+    E_k_n, E_k_p, E_Ds_n, E_Ds_p, E_De, E_kappa : float
+        Arrhenius activation energies [J/mol] of k, D_s, D_e and kappa.
+    T_ref : float
+        Arrhenius reference temperature [K].
+    c_e0 : float
+        Initial (uniform) electrolyte concentration [mol/m^3].
+    T_amb : float
+        Ambient temperature [K]; also the default initial temperature.
+    heat_capacity : float
+        Lumped areal heat capacity [J/(m^2 K)] (rho * c_p * thickness summed over layers).
+    h : float
+        Heat-transfer coefficient per plate area [W/(m^2 K)].
+    n_li : float
+        Cyclable lithium in the solid [mol/m^2]; couples the two stoichiometries at rest.
+    v_min, v_max : float
+        The set's nominal voltage window [V] (used for SOC scales and by baselines).
+    one_c : float
+        The current density this set calls 1C [A/m^2].
+    soc_theta_n_0, soc_theta_n_100 : float
+        Bulk negative stoichiometry at 0 % and 100 % SOC; SOC is linear in it in between.
+        The paper's definition (SOC = bulk negative stoichiometry) is 0.0 and 1.0.
+    ocp_n, ocp_p : MaterialFunction
+        Open-circuit potentials U(theta) [V] as functions of stoichiometry.
+    dUdT_n, dUdT_p : MaterialFunction
+        Entropic coefficients dU/dT(theta) [V/K].
+    D_e : MaterialFunction
+        Electrolyte diffusivity D_e(c_e) at T_ref [m^2/s].
+    kappa : MaterialFunction
+        Electrolyte conductivity kappa(c_e) at T_ref [S/m].
+    notes : str
+        Provenance and the choices made where the sources are uncertain.
+    """
+
+    name: str
+    L_n: float
+    L_s: float
+    L_p: float
+    R_n: float
+    R_p: float
+    eps_s_n: float
+    eps_s_p: float
+    eps_e_n: float
+    eps_e_s: float
+    eps_e_p: float
+    solid_frac_n: float
+    solid_frac_p: float
+    brug: float
+    sigma_n: float
+    sigma_p: float
+    t_plus: float
+    F: float
+    R_gas: float
+    alpha: float
+    R_f_n: float
+    R_f_p: float
+    R_c: float
+    k_n: float
+    k_p: float
+    c_max_n: float
+    c_max_p: float
+    D_s_n: float
+    D_s_p: float
+    E_k_n: float
+    E_k_p: float
+    E_Ds_n: float
+    E_Ds_p: float
+    E_De: float
+    E_kappa: float
+    T_ref: float
+    c_e0: float
+    T_amb: float
+    heat_capacity: float
+    h: float
+    n_li: float
+    v_min: float
+    v_max: float
+    one_c: float
+    soc_theta_n_0: float
+    soc_theta_n_100: float
+    ocp_n: MaterialFunction
+    ocp_p: MaterialFunction
+    dUdT_n: MaterialFunction
+    dUdT_p: MaterialFunction
+    D_e: MaterialFunction
+    kappa: MaterialFunction
+    notes: str = field(default="", repr=False)
+
+    # derived quantities -------------------------------------------------------------
+    @property
+    def a_n(self) -> float:
+        """Specific interfacial area of the negative electrode [1/m]."""
+        return 3.0 * self.eps_s_n / self.R_n
+
+    @property
+    def a_p(self) -> float:
+        """Specific interfacial area of the positive electrode [1/m]."""
+        return 3.0 * self.eps_s_p / self.R_p
+
+    @property
+    def L(self) -> float:
+        """Cell thickness L_n + L_s + L_p [m]."""
+        return self.L_n + self.L_s + self.L_p
+
+    @property
+    def sigma_eff_n(self) -> float:
+        return self.sigma_n * self.solid_frac_n**self.brug
+
+    @property
+    def sigma_eff_p(self) -> float:
+        return self.sigma_p * self.solid_frac_p**self.brug
+
+    def theta_p_from_theta_n(self, theta_n):
+        """Positive bulk stoichiometry that holds ``n_li`` given the negative one (at rest)."""
+        q_n = self.eps_s_n * self.L_n * self.c_max_n
+        q_p = self.eps_s_p * self.L_p * self.c_max_p
+        return (self.n_li - q_n * np.asarray(theta_n, dtype=float)) / q_p
+
+    def ocv(self, theta_n, theta_p):
+        """Open-circuit voltage U_p(theta_p) - U_n(theta_n) [V]."""
+        return self.ocp_p(np.asarray(theta_p, float)) - self.ocp_n(np.asarray(theta_n, float))
+
+    def replace(self, **changes) -> ParameterSet:
+        """A copy with some fields changed (e.g. ``params.replace(c_e0=2000.0)``)."""
+        return dataclasses.replace(self, **changes)

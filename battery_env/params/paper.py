@@ -1,0 +1,89 @@
+"""The paper-era LiCoO2/graphite set (Perez, Shahmohammadhamedani & Moura 2015).
+
+Source: fastDFN's root ``params_dualfoil.m`` with the overrides in ``dfn_rg.m``
+(fastdfn_model_spec.md sections 2, 8, 10 and 11.4). Choices where the sources are uncertain,
+each one field to change with ``params.replace(...)``:
+
+* ``c_max_p`` uses the paper-era 247 mAh/g (46170.9 mol/m^3), ``n_li`` the ``dfn_rg.m``
+  override 2.5975 mol/m^2, and film resistances 1e-5 / 5e-5 Ohm m^2 (``dfn_rg.m``).
+* ``c_e0 = 2000`` mol/m^3 as in ``dfn_rg.m``, ``dfn_rg_multiple_run.m`` and the 2013 run
+  [UNCERTAIN: ``dfn_rg_fnew.m`` uses 1000].
+* Arrhenius terms use the HEAD activation energies, evaluated implicitly (not lagged)
+  [UNCERTAIN: the paper-era code may have had none].
+* ``heat_capacity`` uses the corrected lumped areal mass 0.816565 kg/m^2 (the MATLAB
+  separator term used eps_e,n; [BUG] not reproduced) times C_p = 2000 J/(kg K).
+* ``one_c = 67`` A/m^2 is the paper's own definition (L_n c_max,n F / 3600, which omits
+  eps_s,n); it is about 2.3x the usable capacity. SOC is the bulk negative stoichiometry,
+  as in the paper's scripts (V0 = 3.88 V is "80 %", 3.765 V is "60 %").
+* Thermodynamic factor 1; no entropic heat (dU/dT = 0), as in fastDFN.
+"""
+
+from __future__ import annotations
+
+from .base import ParameterSet, constant_function
+from .materials import (
+    electrolyte_conductivity_capiglia,
+    electrolyte_diffusivity_capiglia,
+    graphite_ocp,
+    lco_ocp,
+)
+
+F_FASTDFN = 96487.0
+
+
+def make() -> ParameterSet:
+    return ParameterSet(
+        name="paper",
+        L_n=100e-6,
+        L_s=25e-6,
+        L_p=100e-6,
+        R_n=10e-6,
+        R_p=10e-6,
+        eps_s_n=0.6,
+        eps_s_p=0.5,
+        eps_e_n=0.3,
+        eps_e_s=1.0,
+        eps_e_p=0.3,
+        solid_frac_n=0.7,  # eps_s + eps_filler
+        solid_frac_p=0.7,
+        brug=1.5,
+        sigma_n=100.0,
+        sigma_p=10.0,
+        t_plus=0.4,
+        F=F_FASTDFN,
+        R_gas=8.314472,
+        alpha=0.5,
+        R_f_n=1e-5,
+        R_f_p=5e-5,
+        R_c=0.0,
+        k_n=1e-5,
+        k_p=3e-7,
+        c_max_n=3.6e3 * 372 * 1800 / F_FASTDFN,
+        c_max_p=3.6e3 * 247 * 5010 / F_FASTDFN,
+        D_s_n=3.9e-14,
+        D_s_p=1e-13,
+        E_k_n=37.48e3,
+        E_k_p=39.57e3,
+        E_Ds_n=42.77e3,
+        E_Ds_p=18.55e3,
+        E_De=37.04e3,
+        E_kappa=34.70e3,
+        T_ref=298.15,
+        c_e0=2000.0,
+        T_amb=298.15,
+        heat_capacity=0.816565 * 2000.0,
+        h=0.36,
+        n_li=2.5975,
+        v_min=2.8,
+        v_max=4.2,
+        one_c=67.0,
+        soc_theta_n_0=0.0,
+        soc_theta_n_100=1.0,
+        ocp_n=graphite_ocp(),
+        ocp_p=lco_ocp(1.0),
+        dUdT_n=constant_function("dU_n/dT = 0 [V/K]", 0.0),
+        dUdT_p=constant_function("dU_p/dT = 0 [V/K]", 0.0),
+        D_e=electrolyte_diffusivity_capiglia(),
+        kappa=electrolyte_conductivity_capiglia(),
+        notes=__doc__,
+    )
