@@ -1,0 +1,711 @@
+"""Operating constraints on scalar model outputs, shared by environments and governors.
+
+A :class:`Constraint` names one scalar output of the model (see
+:data:`battery_env.model.outputs.SCALAR_OUTPUTS`), a bound (``"lower"`` or ``"upper"``) and a
+limit. Its *margin* is the signed distance to the limit in the output's own unit, ``>= 0`` when
+the constraint holds::
+
+    lower bound:  margin = value - limit
+    upper bound:  margin = limit - value
+
+A :class:`ConstraintSet` is an immutable, ordered collection of constraints with unique names.
+Environments report its :meth:`~ConstraintSet.margins` and :meth:`~ConstraintSet.costs` in
+``info``; governors use it to decide feasibility, either through the same dictionary methods or
+through the vectorised fast paths :meth:`~ConstraintSet.margins_array` and
+:meth:`~ConstraintSet.margins_from_vector` with the index arrays :attr:`~ConstraintSet.index`,
+:attr:`~ConstraintSet.signs` and :attr:`~ConstraintSet.limits`.
+
+Hard and soft constraints
+-------------------------
+Every constraint is *hard* (must hold) or *soft*. Soft constraints may be violated slightly:
+the linearised governor (LMRG) predicts outputs with a linear model and can overshoot a limit
+by the linearisation error, and a task may choose to penalise rather than forbid a violation.
+``satisfied(outputs, hard_only=True)`` ignores the soft ones; ``margins`` and ``costs`` always
+report all of them. All constraints of the provided sets (:func:`paper`, :func:`plating`,
+:func:`voltage_only`, :func:`cccv`) are hard.
+
+Provided sets
+-------------
+:func:`paper`
+    The electrochemical constraints of Perez et al. (2015), with the limits of the authors'
+    scripts: theta_n in [0.01, 0.9] at x = 0 and x = L_n, theta_p in [0.5, 0.99] at
+    x = L_n + L_s and x = L, c_e in [150, 3000] mol/m^3 at both current collectors,
+    T in [273.15, 318.15] K and eta_sr >= 0 V (no lithium plating, U_s = 0).
+:func:`plating`
+    eta_sr >= 0 V alone.
+:func:`voltage_only`
+    V in [v_min, v_max], by default [2.8, 3.9] V: the paper's industry-standard "VO" controller.
+:func:`cccv`
+    V <= v_max (4.2 V by default), the voltage limit of CC-CV charging.
+
+Names are ``f"{output}_min"`` for lower and ``f"{output}_max"`` for upper bounds, e.g.
+``"eta_sr_min"``, ``"ce_xL_min"``, ``"temperature_max"``.
+
+Examples
+--------
+>>> from battery_env import constraints
+>>> cs = constraints.voltage_only() + constraints.plating()
+>>> cs.margins({"voltage": 3.95, "eta_sr": 0.02})  # doctest: +ELLIPSIS
+{'voltage_min': 1.15..., 'voltage_max': -0.05..., 'eta_sr_min': 0.02}
+>>> cs.violated({"voltage": 3.95, "eta_sr": 0.02})
+['voltage_max']
+>>> cs.with_limits(voltage_max=4.0).satisfied({"voltage": 3.95, "eta_sr": 0.02})
+True
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from typing import Any, Literal, overload
+
+import numpy as np
+
+from battery_env.model.outputs import SCALAR_OUTPUTS
+
+__all__ = [
+    "Constraint",
+    "ConstraintSet",
+    "paper",
+    "plating",
+    "voltage_only",
+    "cccv",
+]
+
+_BOUNDS = ("lower", "upper")
+
+
+def _unit_of(output: str) -> str:
+    """The unit of a scalar output: the part of its SCALAR_OUTPUTS entry before any comment."""
+    return SCALAR_OUTPUTS[output].split(" (", 1)[0].strip()
+
+
+def _value(outputs: Any, name: str) -> float:
+    """Read scalar output ``name`` from a mapping or from an object with attributes."""
+    try:
+        if isinstance(outputs, Mapping):
+            return float(outputs[name])
+        return float(getattr(outputs, name))
+    except (KeyError, AttributeError):
+        raise KeyError(f"outputs: no scalar output {name!r}") from None
+
+
+def _values(outputs: Any, names: Sequence[str]) -> list[float]:
+    """Read several scalar outputs at once (one ``as_dict()`` call for the model's Outputs)."""
+    if not isinstance(outputs, Mapping):
+        as_dict = getattr(type(outputs), "as_dict", None)
+        if as_dict is None:
+            return [_value(outputs, n) for n in names]
+        mapping = as_dict(outputs)
+    else:
+        mapping = outputs
+    try:
+        return [float(mapping[n]) for n in names]
+    except KeyError:
+        return [_value(mapping, n) if n in mapping else _value(outputs, n) for n in names]
+
+
+@dataclasses.dataclass(frozen=True)
+class Constraint:
+    """One bound on one scalar model output.
+
+    Parameters
+    ----------
+    name : str
+        Unique name within a set, by convention ``f"{output}_min"`` or ``f"{output}_max"``.
+    output : str
+        Name of a scalar model output, one of
+        :data:`battery_env.model.outputs.SCALAR_OUTPUTS`.
+    bound : {"lower", "upper"}
+        ``"lower"``: the output must stay ``>= limit``; ``"upper"``: ``<= limit``.
+    limit : float
+        The limit, in the output's unit (finite).
+    hard : bool, default True
+        Hard constraints must hold; soft ones may be violated slightly (see the module notes).
+    unit : str, optional
+        Unit of the output and of the margin. Defaults to the unit listed in
+        ``SCALAR_OUTPUTS`` (``"-"`` for dimensionless outputs).
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is empty, ``output`` is not a scalar output, ``bound`` is not ``"lower"`` or
+        ``"upper"`` or ``limit`` is not finite; the message names the argument.
+    TypeError
+        If ``limit`` is not a real number or ``hard`` is not a bool.
+    """
+
+    name: str
+    output: str
+    bound: Literal["lower", "upper"]
+    limit: float
+    hard: bool = True
+    unit: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"name: must be a non-empty string, got {self.name!r}")
+        if self.output not in SCALAR_OUTPUTS:
+            raise ValueError(
+                f"output: {self.output!r} is not a scalar model output; "
+                f"choose one of {sorted(SCALAR_OUTPUTS)}"
+            )
+        if self.bound not in _BOUNDS:
+            raise ValueError(f"bound: must be 'lower' or 'upper', got {self.bound!r}")
+        if isinstance(self.limit, bool) or not isinstance(self.limit, numbers.Real):
+            raise TypeError(f"limit: must be a real number, got {self.limit!r}")
+        limit = float(self.limit)
+        if not math.isfinite(limit):
+            raise ValueError(f"limit: must be finite, got {self.limit!r}")
+        if not isinstance(self.hard, (bool, np.bool_)):
+            raise TypeError(f"hard: must be a bool, got {self.hard!r}")
+        if not isinstance(self.unit, str):
+            raise TypeError(f"unit: must be a string, got {self.unit!r}")
+        object.__setattr__(self, "limit", limit)
+        object.__setattr__(self, "hard", bool(self.hard))
+        if not self.unit:
+            object.__setattr__(self, "unit", _unit_of(self.output))
+
+    @classmethod
+    def at_least(
+        cls, output: str, limit: float, *, hard: bool = True, name: str | None = None
+    ) -> Constraint:
+        """A lower bound ``output >= limit``, named ``f"{output}_min"`` unless ``name`` given."""
+        return cls(name or f"{output}_min", output, "lower", limit, hard)
+
+    @classmethod
+    def at_most(
+        cls, output: str, limit: float, *, hard: bool = True, name: str | None = None
+    ) -> Constraint:
+        """An upper bound ``output <= limit``, named ``f"{output}_max"`` unless ``name`` given."""
+        return cls(name or f"{output}_max", output, "upper", limit, hard)
+
+    @property
+    def sign(self) -> float:
+        """+1.0 for a lower bound, -1.0 for an upper bound: ``margin = sign * (value - limit)``."""
+        return 1.0 if self.bound == "lower" else -1.0
+
+    def value(self, outputs: Any) -> float:
+        """The constrained output's value, read from ``outputs``.
+
+        Parameters
+        ----------
+        outputs : Outputs or Mapping[str, float]
+            The model's :class:`~battery_env.model.outputs.Outputs` (attributes) or a mapping
+            from output name to value (e.g. ``Outputs.as_dict()``).
+
+        Returns
+        -------
+        float
+        """
+        return _value(outputs, self.output)
+
+    def margin(self, outputs: Any) -> float:
+        """Signed distance to the limit in the output's unit, ``>= 0`` when satisfied.
+
+        Parameters
+        ----------
+        outputs : Outputs or Mapping[str, float]
+            Object with the output as an attribute, or a mapping name -> value.
+
+        Returns
+        -------
+        float
+            ``value - limit`` for a lower bound, ``limit - value`` for an upper bound; NaN if the
+            value is NaN (which counts as violated everywhere in this module).
+
+        Raises
+        ------
+        KeyError
+            If ``outputs`` does not hold the constrained output.
+        """
+        return self.sign * (_value(outputs, self.output) - self.limit)
+
+    def satisfied(self, outputs: Any) -> bool:
+        """Whether the margin is ``>= 0`` (False for a NaN value)."""
+        return self.margin(outputs) >= 0.0
+
+    def __str__(self) -> str:
+        op = ">=" if self.bound == "lower" else "<="
+        kind = "hard" if self.hard else "soft"
+        return f"{self.name}: {self.output} {op} {self.limit:g} {self.unit} ({kind})"
+
+
+def _cost(margin: float) -> float:
+    """max(0, -margin), with NaN (unknown) counted as an infinite violation."""
+    if margin >= 0.0:
+        return 0.0
+    if margin != margin:  # NaN
+        return math.inf
+    return -margin
+
+
+class ConstraintSet(Sequence):
+    """An immutable, ordered sequence of :class:`Constraint` with unique names.
+
+    Parameters
+    ----------
+    constraints : Iterable[Constraint], optional
+        The constraints, in the order margins are reported.
+
+    Raises
+    ------
+    ValueError
+        If two constraints share a name (the message names ``constraints``).
+    TypeError
+        If an item is not a :class:`Constraint`.
+
+    Notes
+    -----
+    Indexing: ``cs[0]`` and ``cs["eta_sr_min"]`` give a :class:`Constraint`; ``cs[1:3]`` and
+    ``cs[["eta_sr_min", "ce_xL_min"]]`` give a new set (as does :meth:`select`). ``a + b``
+    concatenates two sets (or a set and a constraint); names must stay unique.
+
+    Fast path for governors: :attr:`outputs` lists the distinct outputs the set needs, in a
+    fixed order. A vector ``y`` of those outputs (shape ``(n_outputs,)`` or
+    ``(n_outputs, n_times)``) gives all margins at once as
+    ``signs[:, None] * (y[index] - limits[:, None])``, which :meth:`margins_from_vector` does.
+    The same arrays express the set as linear inequalities ``signs * y[index] >= signs * limits``
+    (the form the LMRG's linear program needs).
+    """
+
+    __slots__ = (
+        "_constraints",
+        "_by_name",
+        "_outputs",
+        "_index",
+        "_signs",
+        "_limits",
+        "_hard",
+        "_plan",
+    )
+
+    def __init__(self, constraints: Iterable[Constraint] = ()) -> None:
+        items = tuple(constraints)
+        for c in items:
+            if not isinstance(c, Constraint):
+                raise TypeError(f"constraints: items must be Constraint, got {type(c).__name__}")
+        by_name: dict[str, int] = {}
+        for i, c in enumerate(items):
+            if c.name in by_name:
+                raise ValueError(f"constraints: duplicate constraint name {c.name!r}")
+            by_name[c.name] = i
+        outputs = tuple(dict.fromkeys(c.output for c in items))
+        out_pos = {o: i for i, o in enumerate(outputs)}
+        index = np.array([out_pos[c.output] for c in items], dtype=np.intp)
+        signs = np.array([c.sign for c in items], dtype=float)
+        limits = np.array([c.limit for c in items], dtype=float)
+        hard = np.array([c.hard for c in items], dtype=bool)
+        for arr in (index, signs, limits, hard):
+            arr.setflags(write=False)
+        object.__setattr__(self, "_constraints", items)
+        object.__setattr__(self, "_by_name", by_name)
+        object.__setattr__(self, "_outputs", outputs)
+        object.__setattr__(self, "_index", index)
+        object.__setattr__(self, "_signs", signs)
+        object.__setattr__(self, "_limits", limits)
+        object.__setattr__(self, "_hard", hard)
+        plan = tuple((c.name, out_pos[c.output], c.sign, c.limit) for c in items)
+        object.__setattr__(self, "_plan", plan)
+
+    # -- immutability, pickling, equality ------------------------------------------------------
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("ConstraintSet is immutable; use with_limits() or replace()")
+
+    def __delattr__(self, name: str) -> None:
+        raise AttributeError("ConstraintSet is immutable")
+
+    def __reduce__(self):
+        return (type(self), (self._constraints,))
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, ConstraintSet):
+            return self._constraints == other._constraints
+        return NotImplemented
+
+    def __hash__(self) -> int:
+        return hash(self._constraints)
+
+    # -- sequence protocol ---------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._constraints)
+
+    def __iter__(self) -> Iterator[Constraint]:
+        return iter(self._constraints)
+
+    @overload
+    def __getitem__(self, key: int | str) -> Constraint: ...
+
+    @overload
+    def __getitem__(self, key: slice | Sequence[str]) -> ConstraintSet: ...
+
+    def __getitem__(self, key):
+        if isinstance(key, str):
+            try:
+                return self._constraints[self._by_name[key]]
+            except KeyError:
+                raise KeyError(f"no constraint named {key!r}; names: {list(self.names)}") from None
+        if isinstance(key, slice):
+            return ConstraintSet(self._constraints[key])
+        if isinstance(key, numbers.Integral):
+            return self._constraints[key]
+        if isinstance(key, Iterable):
+            return self.select(*key)
+        raise TypeError(f"ConstraintSet indices must be int, str, slice or names, not {key!r}")
+
+    def __contains__(self, item: object) -> bool:
+        if isinstance(item, str):
+            return item in self._by_name
+        return item in self._constraints
+
+    def __add__(self, other: ConstraintSet | Constraint) -> ConstraintSet:
+        if isinstance(other, Constraint):
+            return ConstraintSet((*self._constraints, other))
+        if isinstance(other, ConstraintSet):
+            return ConstraintSet(self._constraints + other._constraints)
+        return NotImplemented
+
+    def __radd__(self, other: Constraint) -> ConstraintSet:
+        if isinstance(other, Constraint):
+            return ConstraintSet((other, *self._constraints))
+        return NotImplemented
+
+    # -- descriptive properties ----------------------------------------------------------------
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The constraint names, in order."""
+        return tuple(c.name for c in self._constraints)
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The distinct output names the set needs, in order of first use."""
+        return self._outputs
+
+    @property
+    def index(self) -> np.ndarray:
+        """For each constraint, the position of its output in :attr:`outputs` (read-only)."""
+        return self._index
+
+    @property
+    def signs(self) -> np.ndarray:
+        """+1 for lower and -1 for upper bounds, one per constraint (read-only)."""
+        return self._signs
+
+    @property
+    def limits(self) -> np.ndarray:
+        """The limits, one per constraint, in each output's unit (read-only)."""
+        return self._limits
+
+    @property
+    def hard_mask(self) -> np.ndarray:
+        """True for each hard constraint (read-only)."""
+        return self._hard
+
+    @property
+    def hard(self) -> ConstraintSet:
+        """The subset of hard constraints."""
+        return ConstraintSet(c for c in self._constraints if c.hard)
+
+    @property
+    def soft(self) -> ConstraintSet:
+        """The subset of soft constraints."""
+        return ConstraintSet(c for c in self._constraints if not c.hard)
+
+    # -- derived sets --------------------------------------------------------------------------
+    def _check_names(self, names: Iterable[str], argname: str) -> list[str]:
+        names = list(names)
+        unknown = [n for n in names if n not in self._by_name]
+        if unknown:
+            raise ValueError(
+                f"{argname}: unknown constraint name(s) {unknown}; names: {self.names}"
+            )
+        return names
+
+    def select(self, *names: str) -> ConstraintSet:
+        """The constraints with the given names, in the order given.
+
+        Raises
+        ------
+        ValueError
+            If a name is not in the set.
+        """
+        names_ = self._check_names(names, "names")
+        return ConstraintSet(self._constraints[self._by_name[n]] for n in names_)
+
+    def drop(self, *names: str) -> ConstraintSet:
+        """The set without the named constraints.
+
+        Raises
+        ------
+        ValueError
+            If a name is not in the set.
+        """
+        gone = set(self._check_names(names, "names"))
+        return ConstraintSet(c for c in self._constraints if c.name not in gone)
+
+    def with_limits(
+        self, limits: Mapping[str, float] | None = None, /, **kw: float
+    ) -> ConstraintSet:
+        """A copy with some limits changed.
+
+        Parameters
+        ----------
+        limits : Mapping[str, float], optional
+            New limits by constraint name.
+        **kw : float
+            More new limits by name (e.g. ``with_limits(voltage_max=4.1)``).
+
+        Returns
+        -------
+        ConstraintSet
+
+        Raises
+        ------
+        ValueError
+            If a name is not in the set (message names ``limits``) or a limit is not finite.
+        """
+        new = dict(limits or {})
+        new.update(kw)
+        self._check_names(new, "limits")
+        return ConstraintSet(
+            dataclasses.replace(c, limit=new[c.name]) if c.name in new else c
+            for c in self._constraints
+        )
+
+    def replace(self, name: str, **changes: Any) -> ConstraintSet:
+        """A copy in which constraint ``name`` has some fields changed.
+
+        Parameters
+        ----------
+        name : str
+            The constraint to change.
+        **changes
+            Field values for :func:`dataclasses.replace`, e.g. ``limit=0.02, hard=False``.
+            Changing ``output`` resets ``unit`` to the new output's unit unless given.
+
+        Returns
+        -------
+        ConstraintSet
+        """
+        self._check_names([name], "name")
+        if "output" in changes and "unit" not in changes:
+            changes["unit"] = ""
+        return ConstraintSet(
+            dataclasses.replace(c, **changes) if c.name == name else c for c in self._constraints
+        )
+
+    # -- evaluation on one output record -------------------------------------------------------
+    def values(self, outputs: Any) -> np.ndarray:
+        """The needed outputs as a vector in :attr:`outputs` order (for the fast path)."""
+        return np.array(_values(outputs, self._outputs), dtype=float)
+
+    def margins(self, outputs: Any) -> dict[str, float]:
+        """Margin of every constraint, ``>= 0`` when satisfied.
+
+        Parameters
+        ----------
+        outputs : Outputs or Mapping[str, float]
+            The model's ``Outputs`` (read through one ``as_dict()`` call), any object with the
+            outputs as attributes, or a mapping output name -> value.
+
+        Returns
+        -------
+        dict[str, float]
+            ``{constraint name: margin}`` in the set's order, in each output's unit.
+        """
+        vals = _values(outputs, self._outputs)
+        return {name: sign * (vals[i] - limit) for name, i, sign, limit in self._plan}
+
+    def costs(self, outputs: Any) -> dict[str, float]:
+        """Violation of every constraint, ``max(0, -margin)`` (0 when satisfied).
+
+        A NaN margin (NaN output) costs ``inf``.
+        """
+        return {n: _cost(m) for n, m in self.margins(outputs).items()}
+
+    def cost(self, outputs: Any) -> float:
+        """Sum of :meth:`costs` (the Safety-Gymnasium ``info["cost"]``)."""
+        return float(sum(self.costs(outputs).values()))
+
+    def satisfied(self, outputs: Any, hard_only: bool = False) -> bool:
+        """Whether every constraint (only the hard ones if ``hard_only``) has margin ``>= 0``.
+
+        A NaN output counts as a violation.
+        """
+        m = self.margins(outputs)
+        return all(m[c.name] >= 0.0 for c in self._constraints if c.hard or not hard_only)
+
+    def violated(self, outputs: Any, hard_only: bool = False) -> list[str]:
+        """Names of the constraints with negative (or NaN) margin, in the set's order."""
+        m = self.margins(outputs)
+        return [
+            c.name for c in self._constraints if not m[c.name] >= 0.0 and (c.hard or not hard_only)
+        ]
+
+    def worst(self, outputs: Any) -> tuple[str, float]:
+        """The constraint with the smallest margin and that margin (NaN counts as smallest).
+
+        Raises
+        ------
+        ValueError
+            If the set is empty.
+        """
+        if not self._constraints:
+            raise ValueError("worst: the constraint set is empty")
+        m = self.margins(outputs)
+        name = min(m, key=lambda n: -math.inf if m[n] != m[n] else m[n])
+        return name, m[name]
+
+    # -- vectorised fast paths -----------------------------------------------------------------
+    def margins_from_vector(self, y: np.ndarray) -> np.ndarray:
+        """All margins from a vector (or matrix) of outputs in :attr:`outputs` order.
+
+        Parameters
+        ----------
+        y : array_like, shape (n_outputs,) or (n_outputs, n_times)
+            ``y[i]`` is output ``self.outputs[i]``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_constraints,) or (n_constraints, n_times)
+        """
+        y = np.asarray(y, dtype=float)
+        if y.shape[:1] != (len(self._outputs),):
+            raise ValueError(
+                f"y: first dimension must be n_outputs = {len(self._outputs)} "
+                f"({self._outputs}), got shape {y.shape}"
+            )
+        sel = y[self._index]
+        if y.ndim == 1:
+            return self._signs * (sel - self._limits)
+        shape = (-1,) + (1,) * (y.ndim - 1)
+        return self._signs.reshape(shape) * (sel - self._limits.reshape(shape))
+
+    def margins_array(self, values: Mapping[str, np.ndarray] | Sequence[Any]) -> np.ndarray:
+        """Margins of every constraint at many times.
+
+        Parameters
+        ----------
+        values : Mapping[str, array_like] or Sequence of output records
+            Either ``{output name: values over time}`` (1-D arrays of one length, or scalars,
+            which broadcast), or a sequence of ``Outputs`` objects / mappings, one per time.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_constraints, n_times)
+            Row ``i`` is the margin of constraint ``self[i]``.
+        """
+        if isinstance(values, Mapping):
+            try:
+                cols = [np.asarray(values[o], dtype=float) for o in self._outputs]
+            except KeyError as err:
+                raise KeyError(f"values: no output {err.args[0]!r}") from None
+            n = max((c.size for c in cols if c.ndim > 0), default=1)
+            cols = [np.broadcast_to(c, (n,)) if c.ndim == 0 else c for c in cols]
+            for o, c in zip(self._outputs, cols, strict=True):
+                if c.shape != (n,):
+                    raise ValueError(f"values: {o!r} has shape {c.shape}, expected ({n},)")
+            y = np.stack(cols) if cols else np.empty((0, n))
+        else:
+            records = list(values)
+            y = np.array([_values(r, self._outputs) for r in records], dtype=float)
+            y = y.reshape(len(records), len(self._outputs)).T
+        return self.margins_from_vector(y)
+
+    # -- display -------------------------------------------------------------------------------
+    def __repr__(self) -> str:
+        n = len(self._constraints)
+        head = f"ConstraintSet({n} constraint{'s' if n != 1 else ''})"
+        if not n:
+            return head
+        rows = [
+            (
+                c.name,
+                c.output,
+                ">=" if c.bound == "lower" else "<=",
+                f"{c.limit:g}",
+                c.unit,
+                "hard" if c.hard else "soft",
+            )
+            for c in self._constraints
+        ]
+        header = ("name", "output", "bound", "limit", "unit", "kind")
+        widths = [max(len(r[i]) for r in (header, *rows)) for i in range(len(header))]
+        lines = [head]
+        for r in (header, *rows):
+            lines.append(
+                "  " + "  ".join(s.ljust(w) for s, w in zip(r, widths, strict=True)).rstrip()
+            )
+        return "\n".join(lines)
+
+
+# -- provided sets -----------------------------------------------------------------------------
+def _range(output: str, lo: float, hi: float, hard: bool = True) -> list[Constraint]:
+    return [Constraint.at_least(output, lo, hard=hard), Constraint.at_most(output, hi, hard=hard)]
+
+
+def paper() -> ConstraintSet:
+    """The paper's electrochemical constraints (Perez et al. 2015, eqs. 13-16), all hard.
+
+    Limits from the authors' scripts (fastDFN ``cons_dfn.m`` / ``bisection_dfn_pwrlim.m``):
+
+    - negative surface stoichiometry ``theta_n_x0``, ``theta_n_xLn`` (the paper's 0-, L-)
+      in [0.01, 0.9];
+    - positive surface stoichiometry ``theta_p_xLnLs``, ``theta_p_xL`` (L+, 0+) in [0.5, 0.99];
+    - electrolyte concentration ``ce_x0``, ``ce_xL`` (0-, 0+) in [150, 3000] mol/m^3;
+    - cell ``temperature`` in [273.15, 318.15] K;
+    - side-reaction overpotential ``eta_sr`` at L- (x = L_n) >= 0 V: no lithium plating.
+
+    Returns
+    -------
+    ConstraintSet
+        15 constraints named ``"theta_n_x0_min"``, ``"theta_n_x0_max"``, ..., ``"eta_sr_min"``.
+    """
+    cons: list[Constraint] = []
+    for out in ("theta_n_x0", "theta_n_xLn"):
+        cons += _range(out, 0.01, 0.9)
+    for out in ("theta_p_xLnLs", "theta_p_xL"):
+        cons += _range(out, 0.5, 0.99)
+    for out in ("ce_x0", "ce_xL"):
+        cons += _range(out, 150.0, 3000.0)
+    cons += _range("temperature", 273.15, 318.15)
+    cons.append(Constraint.at_least("eta_sr", 0.0))
+    return ConstraintSet(cons)
+
+
+def plating() -> ConstraintSet:
+    """The lithium-plating constraint alone: ``eta_sr >= 0`` V (hard), named ``"eta_sr_min"``."""
+    return ConstraintSet([Constraint.at_least("eta_sr", 0.0)])
+
+
+def voltage_only(v_min: float = 2.8, v_max: float = 3.9) -> ConstraintSet:
+    """Terminal voltage in ``[v_min, v_max]`` V (hard): the paper's voltage-only (VO) controller.
+
+    Parameters
+    ----------
+    v_min, v_max : float
+        Voltage window [V]; the paper's defaults 2.8 and 3.9 V.
+
+    Returns
+    -------
+    ConstraintSet
+        ``"voltage_min"`` and ``"voltage_max"``.
+
+    Raises
+    ------
+    ValueError
+        If ``v_min >= v_max`` or either is not finite (the message names the argument).
+    """
+    for argname, v in (("v_min", v_min), ("v_max", v_max)):
+        if not math.isfinite(v):
+            raise ValueError(f"{argname}: must be finite, got {v!r}")
+    if not v_min < v_max:
+        raise ValueError(f"v_min: must be below v_max, got v_min={v_min}, v_max={v_max}")
+    return ConstraintSet(_range("voltage", v_min, v_max))
+
+
+def cccv(v_max: float = 4.2) -> ConstraintSet:
+    """Terminal voltage ``<= v_max`` V (hard), the CC-CV charging limit, named ``"voltage_max"``."""
+    return ConstraintSet([Constraint.at_most("voltage", v_max)])
