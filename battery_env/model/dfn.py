@@ -35,10 +35,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from scipy.linalg.lapack import dgbsv
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from ..params import ParameterSet
 from ..params import get as get_params
+from . import kernel as _k
 from .errors import ModelDomainError, SolverError
 from .mesh import Mesh, make_mesh
 from .outputs import Outputs
@@ -46,7 +47,15 @@ from .particle import make_particle
 
 _C_FLOOR = 1e-3  # mol/m^3 floor inside sqrt/log so iterates never produce NaN
 _THETA_EPS = 1e-9
-_BLAS_LIMIT = threadpool_limits  # re-exported for benchmarks
+_THREADPOOLS: ThreadpoolController | None = None
+
+
+def _single_threaded_blas():
+    """Context pinning BLAS to one thread (small banded solves are fastest that way)."""
+    global _THREADPOOLS
+    if _THREADPOOLS is None:
+        _THREADPOOLS = ThreadpoolController()
+    return _THREADPOOLS.limit(limits=1, user_api="blas")
 
 
 @dataclass(frozen=True)
@@ -122,6 +131,9 @@ class DFN:
         this.
     max_substeps : int
         On Newton failure the step is retried as 2, 4, ... up to this many sub-steps.
+    backend : {"compiled", "numpy"}
+        ``"compiled"`` (default) assembles the Newton system in a numba kernel; ``"numpy"``
+        uses the readable reference implementation (the same equations, slower).
 
     Examples
     --------
@@ -139,6 +151,7 @@ class DFN:
         newton_tol: float = 1e-9,
         max_newton: int = 12,
         max_substeps: int = 32,
+        backend: str = "compiled",
     ):
         self.params = p = get_params(params)
         self.thermal = bool(thermal)
@@ -148,8 +161,12 @@ class DFN:
         self.max_newton = int(max_newton)
         self.max_substeps = int(max_substeps)
         self.one_c = float(p.one_c)
+        if backend not in ("compiled", "numpy"):
+            raise ValueError(f"backend must be 'compiled' or 'numpy', got {backend!r}")
+        self.backend = backend
         self._build_geometry(p, m)
         self._build_pattern()
+        self._build_kernel_data()
 
     # ------------------------------------------------------------------ construction
     def _build_geometry(self, p: ParameterSet, m: Mesh) -> None:
@@ -215,6 +232,7 @@ class DFN:
         scale[self.i_j] = j_ref
         self._inv_scale = 1.0 / scale
         self._j_ref = j_ref
+        self._zeros_e = np.zeros(Ne)
 
     def _build_pattern(self) -> None:
         """Fixed COO sparsity pattern of the Jacobian of [f; g] with respect to [x; z]."""
@@ -311,6 +329,67 @@ class DFN:
         self._m_w = (rs == self.i_T) & (cs == self.i_T)
         self._u_idx = br[self._m_u]
         self._v_idx = bc[self._m_v]
+
+    def _build_kernel_data(self) -> None:
+        p = self.params
+        sc = np.zeros(_k.N_SC)
+        sc[_k.S_F], sc[_k.S_RG], sc[_k.S_TREF] = p.F, p.R_gas, p.T_ref
+        sc[_k.S_ALPHA], sc[_k.S_TPLUS] = p.alpha, p.t_plus
+        sc[_k.S_EDE], sc[_k.S_EKAP] = p.E_De, p.E_kappa
+        sc[_k.S_H], sc[_k.S_TAMB], sc[_k.S_CTH] = p.h, p.T_amb, p.heat_capacity
+        sc[_k.S_SIGN], sc[_k.S_SIGP], sc[_k.S_DVDI] = self.sig_n, self.sig_p, self.dV_dI
+        sc[_k.S_CFLOOR], sc[_k.S_THEPS] = _C_FLOOR, _THETA_EPS
+        self._sc = sc
+        self._dims = np.array([self.N, self.Ne, self.nn, self.nr], dtype=np.int64)
+        self._kargs = (
+            self._dims, self.dx, self.eps, self.Bru, self.elec.astype(np.int64),
+            self.is_n.astype(np.int64), self.aFdx, self.cmax_e, self.k_e, self.Ek_e, self.Rf_e,
+            self.src_e, np.ascontiguousarray(self.A0_e), np.ascontiguousarray(self.B0_e),
+            np.ascontiguousarray(self.C0_e), np.ascontiguousarray(self.w_e), self.d0_e,
+            self.Ds_ref, self.E_Ds, bool(self.pm_n.diagonal),
+        )
+        self._bpos64 = self._bpos.astype(np.int64)
+
+    def _buffers(self):
+        """Work arrays for the kernel (fresh per step, so models stay re-entrant)."""
+        return (
+            np.empty(self.n), np.zeros(self._ab_shape, order="F"), np.zeros(self._nb),
+            np.zeros(self._nb), np.zeros(1),
+        )
+
+    def _materials(self, x: np.ndarray, z: np.ndarray):
+        """Material-function values and derivatives at an iterate (for the kernel)."""
+        p = self.params
+        N, Ne, nn, nr = self.N, self.Ne, self.nn, self.nr
+        cc = np.maximum(x[:N], _C_FLOOR)
+        De, dDe = p.D_e.value_and_deriv(cc)
+        kap, dkap = p.kappa.value_and_deriv(cc)
+        P = x[N : N + Ne * nr].reshape(Ne, nr)
+        if self.pm_n.diagonal:
+            cs = P.sum(axis=1)
+        else:
+            _, _, Ds = self._temps(x[-1])
+            cs = P[:, -1] + self.d0_e / np.where(self.is_n, Ds[0], Ds[1]) * z[N + Ne :]
+        th = cs / self.cmax_e
+        Un, dUn = p.ocp_n.value_and_deriv(th[:nn])
+        Up, dUp = p.ocp_p.value_and_deriv(th[nn:])
+        U = np.concatenate([Un, Up])
+        dU = np.concatenate([dUn, dUp])
+        if self.thermal:
+            thb = (P[:, -1] if self.pm_n.diagonal else P @ self.pm_n.w) / self.cmax_e
+            a, b = p.ocp_n.value_and_deriv(thb[:nn])
+            c, d = p.ocp_p.value_and_deriv(thb[nn:])
+            e, f = p.dUdT_n.value_and_deriv(thb[:nn])
+            g, h = p.dUdT_p.value_and_deriv(thb[nn:])
+            Ub, dUb = np.concatenate([a, c]), np.concatenate([b, d])
+            dUdT, ddUdT = np.concatenate([e, g]), np.concatenate([f, h])
+        else:
+            Ub = dUb = dUdT = ddUdT = self._zeros_e
+        return (
+            np.ascontiguousarray(De, dtype=float), np.ascontiguousarray(dDe, dtype=float),
+            np.ascontiguousarray(kap, dtype=float), np.ascontiguousarray(dkap, dtype=float),
+            U, dU, Ub, dUb, dUdT, ddUdT,
+        )
 
     # ------------------------------------------------------------------ material helpers
     def _temps(self, T: float):
@@ -657,7 +736,7 @@ class DFN:
             raise ValueError(f"dt must be > 0, got {dt}")
         if not isinstance(state, State):
             raise ValueError(f"state must be a State, got {type(state).__name__}")
-        with threadpool_limits(1):
+        with _single_threaded_blas():
             new = self._advance(state, current, dt)
         return new, self.outputs(new)
 
@@ -693,7 +772,7 @@ class DFN:
             xg = xn + omega * (xn - s.x_prev)  # predictor
         else:
             gam = h
-            hist = xn
+            hist = np.array(xn)  # writable: the kernel is compiled for writable arrays
             xg = xn
         y = np.concatenate([xg, s.z])
         y = self._newton(y, hist, gam, I, s.time + h)
@@ -705,20 +784,28 @@ class DFN:
 
     def _newton(self, y: np.ndarray, hist: np.ndarray, gam: float, I: float, t: float):
         nx = self.nx
+        compiled = self.backend == "compiled"
+        if compiled:
+            R, ab, u, v, wv = self._buffers()
         prev_norm = None
-        for it in range(self.max_newton):
+        for _ in range(self.max_newton):
             x, z = y[:nx], y[nx:]
-            res, vals = self._eval(x, z, I, True)
-            R = res.copy()
-            R[:nx] = x - hist - gam * res[:nx]
-            if not np.all(np.isfinite(R)):
-                raise _NewtonFailure("non-finite residual")
-            v = self._fix_gauge(np.concatenate(vals))
-            v[self._rows < nx] *= -gam
-            vstep = np.concatenate([v, np.ones(nx)])
-            delta = self._solve(vstep, R)
+            if compiled:
+                mats = self._materials(x, z)
+                _k.step_system(
+                    x, z, I, hist, gam, self.thermal, self._sc, *self._kargs, *mats,
+                    self._bpos64, self._kl, self._ku, R, ab, u, v, wv,
+                )
+                delta = self._solve_banded(R, ab, u, v, wv[0])
+            else:
+                res, vals = self._eval(x, z, I, True)
+                R = res.copy()
+                R[:nx] = x - hist - gam * res[:nx]
+                vj = self._fix_gauge(np.concatenate(vals))
+                vj[self._rows < nx] *= -gam
+                delta = self._solve(np.concatenate([vj, np.ones(nx)]), R)
             if not np.all(np.isfinite(delta)):
-                raise _NewtonFailure("singular Newton matrix")
+                raise _NewtonFailure("non-finite Newton update")
             y = y - delta
             norm = np.max(np.abs(delta) * self._inv_scale)
             if norm < self.newton_tol:
@@ -731,6 +818,29 @@ class DFN:
                     return self._checked(y, t)
             prev_norm = norm
         raise _NewtonFailure(f"no convergence in {self.max_newton} iterations")
+
+    def _solve_banded(self, R, ab, u, v, w) -> np.ndarray:
+        """Solve the bordered banded Newton system [[Jb, u], [v^T, w]] d = R."""
+        bo = self._border
+        rb = R[bo]
+        out = np.empty(self.n)
+        if self.thermal:
+            rhs = np.column_stack([rb, u])
+            _, _, sol, info = dgbsv(self._kl, self._ku, ab, rhs, overwrite_ab=1, overwrite_b=1)
+            if info != 0:
+                out.fill(np.nan)
+                return out
+            dT = (R[self.i_T] - v @ sol[:, 0]) / (w - v @ sol[:, 1])
+            out[bo] = sol[:, 0] - sol[:, 1] * dT
+        else:
+            _, _, sol, info = dgbsv(self._kl, self._ku, ab, rb, overwrite_ab=1, overwrite_b=1)
+            if info != 0:
+                out.fill(np.nan)
+                return out
+            dT = R[self.i_T] / w
+            out[bo] = sol
+        out[self.i_T] = dT
+        return out
 
     def _checked(self, y: np.ndarray, t: float) -> np.ndarray:
         c = y[: self.N]

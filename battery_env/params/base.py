@@ -28,14 +28,23 @@ class MaterialFunction:
         ``value(x) -> y``, vectorised over numpy arrays.
     deriv : callable
         ``deriv(x) -> dy/dx``, vectorised, analytic.
+    vd : callable, optional
+        ``vd(x) -> (y, dy/dx)`` in one pass (a speed-up; defaults to calling both).
     """
 
     name: str
     value: FloatFn
     deriv: FloatFn
+    vd: Callable | None = field(default=None, repr=False, compare=False)
 
     def __call__(self, x):
         return self.value(x)
+
+    def value_and_deriv(self, x):
+        """``(value(x), deriv(x))``, in one pass where the function provides it."""
+        if self.vd is not None:
+            return self.vd(x)
+        return self.value(x), self.deriv(x)
 
 
 def constant_function(name: str, c: float) -> MaterialFunction:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._fits_jit import tanh_sum3
 from .base import MaterialFunction
 
 # U_n(theta) = 0.194 + 1.5 exp(-120 theta) + sum_i a_i tanh((theta - b_i) / w_i)   [V]
@@ -23,52 +24,65 @@ _UP_B = np.array([30.834, 52.294, 11.0923, 1.4684, 0.56478 / 0.1316, -0.525 / 0.
 _UP_M = np.array([-54.4806, -50.294, -19.8543, -5.4888, -1.0 / 0.1316, 1.0 / 0.006])
 
 
-def _tanh_sum(theta, a, b, m, order):
-    t = np.asarray(theta, dtype=float)[..., None]
-    th = np.tanh(b + m * t)
-    if order == 0:
-        return np.sum(a * th, axis=-1)
-    sech2 = 1.0 - th * th
-    if order == 1:
-        return np.sum(a * m * sech2, axis=-1)
-    return np.sum(-2.0 * a * m * m * th * sech2, axis=-1)
+def _tanh_sums(theta, a, b, m):
+    t = np.ascontiguousarray(theta, dtype=float).ravel()
+    v = np.empty_like(t)
+    d1 = np.empty_like(t)
+    d2 = np.empty_like(t)
+    tanh_sum3(t, a, b, m, v, d1, d2)
+    shape = np.shape(theta)
+    return v.reshape(shape), d1.reshape(shape), d2.reshape(shape)
 
 
 _UN_M = 1.0 / _UN_W
 _UN_BB = -_UN_B / _UN_W
 
 
+def graphite_all(theta):
+    """U_n and its first two derivatives (value, d/dtheta, d2/dtheta2)."""
+    t = np.asarray(theta, dtype=float)
+    v, d1, d2 = _tanh_sums(t, _UN_A, _UN_BB, _UN_M)
+    ex = 1.5 * np.exp(-120.0 * t)
+    return 0.194 + ex + v, -120.0 * ex + d1, 14400.0 * ex + d2
+
+
+def lco_all(s):
+    """The LiCoO2 fit U_p(s) and its first two derivatives."""
+    v, d1, d2 = _tanh_sums(np.asarray(s, dtype=float), _UP_A, _UP_B, _UP_M)
+    return 2.16216 + v, d1, d2
+
+
 def ocp_graphite(theta):
     """U_n(theta) of MCMB 2528 graphite [V] (valid 0.01 < theta < 0.9)."""
-    t = np.asarray(theta, dtype=float)
-    return 0.194 + 1.5 * np.exp(-120.0 * t) + _tanh_sum(t, _UN_A, _UN_BB, _UN_M, 0)
+    return graphite_all(theta)[0]
 
 
 def docp_graphite(theta):
-    t = np.asarray(theta, dtype=float)
-    return -180.0 * np.exp(-120.0 * t) + _tanh_sum(t, _UN_A, _UN_BB, _UN_M, 1)
+    return graphite_all(theta)[1]
 
 
 def d2ocp_graphite(theta):
-    t = np.asarray(theta, dtype=float)
-    return 21600.0 * np.exp(-120.0 * t) + _tanh_sum(t, _UN_A, _UN_BB, _UN_M, 2)
+    return graphite_all(theta)[2]
 
 
 def ocp_lco_fit(s):
     """The DUALFOIL LiCoO2 fit U_p(s) [V] (valid 0.5 < s < 0.99)."""
-    return 2.16216 + _tanh_sum(s, _UP_A, _UP_B, _UP_M, 0)
+    return lco_all(s)[0]
 
 
 def docp_lco_fit(s):
-    return _tanh_sum(s, _UP_A, _UP_B, _UP_M, 1)
+    return lco_all(s)[1]
 
 
 def d2ocp_lco_fit(s):
-    return _tanh_sum(s, _UP_A, _UP_B, _UP_M, 2)
+    return lco_all(s)[2]
 
 
 def graphite_ocp() -> MaterialFunction:
-    return MaterialFunction("U_n(theta) graphite MCMB 2528 [V]", ocp_graphite, docp_graphite)
+    return MaterialFunction(
+        "U_n(theta) graphite MCMB 2528 [V]", ocp_graphite, docp_graphite,
+        vd=lambda t: graphite_all(t)[:2],
+    )
 
 
 def lco_ocp(stretch: float = 1.0) -> MaterialFunction:
@@ -78,7 +92,13 @@ def lco_ocp(stretch: float = 1.0) -> MaterialFunction:
         f"U_p({s:g} theta) LiCoO2 [V]",
         lambda t: ocp_lco_fit(s * np.asarray(t, float)),
         lambda t: s * docp_lco_fit(s * np.asarray(t, float)),
+        vd=lambda t: _scaled_vd(lco_all(s * np.asarray(t, float)), 1.0, s),
     )
+
+
+def _scaled_vd(vals, k0, k1, shift=0):
+    """(k0 * f, k0 * k1 * f') from (f, f', f'') starting at index ``shift``."""
+    return k0 * vals[shift], k0 * k1 * vals[shift + 1]
 
 
 def graphite_entropic_moura2016(c_max: float) -> MaterialFunction:
@@ -87,6 +107,7 @@ def graphite_entropic_moura2016(c_max: float) -> MaterialFunction:
         "dU_n/dT = U_n'(theta)/c_max [V/K]",
         lambda t: docp_graphite(t) / c_max,
         lambda t: d2ocp_graphite(t) / c_max,
+        vd=lambda t: _scaled_vd(graphite_all(t), 1.0 / c_max, 1.0, shift=1),
     )
 
 
@@ -97,6 +118,7 @@ def lco_entropic_moura2016(c_max: float, stretch: float) -> MaterialFunction:
         "dU_p/dT = U_p'(s theta)/c_max [V/K]",
         lambda t: docp_lco_fit(s * np.asarray(t, float)) / c_max,
         lambda t: s * d2ocp_lco_fit(s * np.asarray(t, float)) / c_max,
+        vd=lambda t: _scaled_vd(lco_all(s * np.asarray(t, float)), 1.0 / c_max, s, shift=1),
     )
 
 
