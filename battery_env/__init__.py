@@ -6,7 +6,8 @@
 >>> state2, out = model.step(state, current=model.one_c, dt=1.0)
 """
 
-from . import params
+from . import envs, params  # envs registers the Gymnasium environments
+from .envs import CellEnv, DriveCycleEnv, FastChargeEnv
 from .model import (
     DFN,
     SCALAR_OUTPUTS,
@@ -24,4 +25,5 @@ __version__ = "0.1.0"
 __all__ = [
     "DFN", "Linearization", "Mesh", "ModelDomainError", "ModelError", "Outputs",
     "SCALAR_OUTPUTS", "SolverError", "State", "params",
+    "CellEnv", "DriveCycleEnv", "FastChargeEnv", "envs",
 ]

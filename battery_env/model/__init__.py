@@ -1,6 +1,6 @@
 """The DFN cell model: parameters -> mesh -> residual + exact Jacobian -> implicit stepper."""
 
-from .dfn import DFN, Linearization, State
+from .dfn import DFN, Linearization, OutputLinearization, State
 from .errors import ModelDomainError, ModelError, SolverError
 from .mesh import Mesh
 from .outputs import SCALAR_OUTPUTS, Outputs
@@ -8,5 +8,5 @@ from .particle import FiniteVolumeParticle, PadeParticle
 
 __all__ = [
     "DFN", "FiniteVolumeParticle", "Linearization", "Mesh", "ModelDomainError", "ModelError",
-    "Outputs", "PadeParticle", "SCALAR_OUTPUTS", "SolverError", "State",
+    "OutputLinearization", "Outputs", "PadeParticle", "SCALAR_OUTPUTS", "SolverError", "State",
 ]

@@ -42,9 +42,10 @@ from ..params import get as get_params
 from . import kernel as _k
 from .errors import ModelDomainError, SolverError
 from .mesh import Mesh, make_mesh
-from .outputs import Outputs
+from .outputs import SCALAR_OUTPUTS, Outputs
 from .particle import make_particle
 
+_SCALAR_NAMES = tuple(SCALAR_OUTPUTS)
 _C_FLOOR = 1e-3  # mol/m^3 floor inside sqrt/log so iterates never produce NaN
 _THETA_EPS = 1e-9
 _THREADPOOLS: ThreadpoolController | None = None
@@ -74,6 +75,10 @@ class State:
         Differential unknowns one step earlier (BDF2 history), or None.
     dt_prev : float or None
         Length of the step that led from ``x_prev`` to ``x``.
+    z_prev : ndarray or None
+        Algebraic unknowns one step earlier (used only for the Newton predictor).
+    current_prev : float or None
+        Current of that earlier step.
     """
 
     time: float
@@ -82,6 +87,8 @@ class State:
     z: np.ndarray
     x_prev: np.ndarray | None = None
     dt_prev: float | None = None
+    z_prev: np.ndarray | None = None
+    current_prev: float | None = None
 
     def copy(self) -> State:
         """States are immutable, so a copy is the state itself; provided for clarity."""
@@ -107,6 +114,29 @@ class Linearization:
     I0: float
     f0: np.ndarray
     g0: np.ndarray
+
+
+@dataclass(frozen=True)
+class OutputLinearization:
+    """Scalar outputs near an operating point: ``y ~ y0 + Cx dx + Cz dz + D dI``.
+
+    In the paper's notation (eq. 23, 31) ``C1 = Cx``, ``C2 = Cz`` and
+    ``E = y0 - Cx x0 - Cz z0 - D I0``. Rows follow ``names``.
+    """
+
+    names: tuple[str, ...]
+    y0: np.ndarray
+    Cx: np.ndarray
+    Cz: np.ndarray
+    D: np.ndarray
+    x0: np.ndarray
+    z0: np.ndarray
+    I0: float
+
+    def rows(self, names) -> np.ndarray:
+        """Row indices of ``names``."""
+        pos = {n: i for i, n in enumerate(self.names)}
+        return np.array([pos[n] for n in names], dtype=int)
 
 
 def _arr(E: float, R: float, T_ref: float, T: float) -> float:
@@ -232,6 +262,13 @@ class DFN:
         scale[self.i_j] = j_ref
         self._inv_scale = 1.0 / scale
         self._j_ref = j_ref
+        # residual scales: x rows like their unknowns, charge balances by 1C, kinetics by RT/F
+        rs = np.empty(self.n)
+        rs[: self.nx] = self._inv_scale[: self.nx]
+        rs[self.i_pe] = 1.0 / p.one_c
+        rs[self.i_ps] = 1.0 / p.one_c
+        rs[self.i_j] = p.F / (p.R_gas * p.T_ref)
+        self._res_scale = rs
         self._zeros_e = np.zeros(Ne)
 
     def _build_pattern(self) -> None:
@@ -349,13 +386,24 @@ class DFN:
             self.Ds_ref, self.E_Ds, bool(self.pm_n.diagonal),
         )
         self._bpos64 = self._bpos.astype(np.int64)
+        self._border64 = self._border.astype(np.int64)
+        mats = (p.ocp_n, p.ocp_p, p.dUdT_n, p.dUdT_p, p.D_e, p.kappa)
+        self._fully_compiled = self.backend == "compiled" and all(
+            f.compiled is not None for f in mats
+        )
+        if self._fully_compiled:
+            mk = np.zeros(len(mats), dtype=np.int64)
+            mp = np.zeros((len(mats), _k.MAX_MAT_PARAMS))
+            for i, f in enumerate(mats):
+                kind, coef = f.compiled
+                mk[i] = kind
+                mp[i, : len(coef)] = coef
+            self._mk, self._mp = mk, mp
 
     def _buffers(self):
-        """Work arrays for the kernel (fresh per step, so models stay re-entrant)."""
-        return (
-            np.empty(self.n), np.zeros(self._ab_shape, order="F"), np.zeros(self._nb),
-            np.zeros(self._nb), np.zeros(1),
-        )
+        """Residual and flat work array for the kernel (fresh per step: re-entrant models)."""
+        L, nb = self._ab_shape
+        return np.empty(self.n), np.zeros(L * nb + 2 * nb + 1)
 
     def _materials(self, x: np.ndarray, z: np.ndarray):
         """Material-function values and derivatives at an iterate (for the kernel)."""
@@ -736,8 +784,11 @@ class DFN:
             raise ValueError(f"dt must be > 0, got {dt}")
         if not isinstance(state, State):
             raise ValueError(f"state must be a State, got {type(state).__name__}")
-        with _single_threaded_blas():
+        if self._fully_compiled:  # no BLAS/LAPACK on this path
             new = self._advance(state, current, dt)
+        else:
+            with _single_threaded_blas():
+                new = self._advance(state, current, dt)
         return new, self.outputs(new)
 
     def _advance(self, state: State, current: float, dt: float) -> State:
@@ -770,23 +821,41 @@ class DFN:
             gam = h * (1 + omega) / (1 + 2 * omega)
             hist = a1 * xn - a2 * s.x_prev
             xg = xn + omega * (xn - s.x_prev)  # predictor
+            same_current = I == s.current == s.current_prev
+            zg = s.z + omega * (s.z - s.z_prev) if same_current else s.z
         else:
             gam = h
             hist = np.array(xn)  # writable: the kernel is compiled for writable arrays
             xg = xn
-        y = np.concatenate([xg, s.z])
+            zg = s.z
+        y = np.concatenate([xg, zg])
         y = self._newton(y, hist, gam, I, s.time + h)
         x_new = y[: self.nx]
         z_new = y[self.nx :]
         x_new.setflags(write=False)
         z_new.setflags(write=False)
-        return State(s.time + h, I, x_new, z_new, s.x, h)
+        return State(s.time + h, I, x_new, z_new, s.x, h, s.z, s.current)
 
     def _newton(self, y: np.ndarray, hist: np.ndarray, gam: float, I: float, t: float):
+        if self._fully_compiled:
+            status, _, idx, val = _k.newton_step(
+                y, hist, gam, I, self.thermal, self._sc, *self._kargs, self._mk, self._mp,
+                self._bpos64, self._border64, self._kl, self._ku, self._inv_scale,
+                self._res_scale, self.newton_tol, self.max_newton,
+            )
+            if status == 5:
+                raise _NewtonFailure("domain", ModelDomainError("c_e", self.x_cells[idx], val, t))
+            if status == 6:
+                name = "theta_surf_n" if self.is_n[idx] else "theta_surf_p"
+                err = ModelDomainError(name, self.x_cells[self.elec[idx]], val, t)
+                raise _NewtonFailure("domain", err)
+            if status != 0:
+                raise _NewtonFailure(_NEWTON_STATUS[status])
+            return y
         nx = self.nx
         compiled = self.backend == "compiled"
         if compiled:
-            R, ab, u, v, wv = self._buffers()
+            R, W = self._buffers()
         prev_norm = None
         for _ in range(self.max_newton):
             x, z = y[:nx], y[nx:]
@@ -794,9 +863,9 @@ class DFN:
                 mats = self._materials(x, z)
                 _k.step_system(
                     x, z, I, hist, gam, self.thermal, self._sc, *self._kargs, *mats,
-                    self._bpos64, self._kl, self._ku, R, ab, u, v, wv,
+                    self._bpos64, self._kl, self._ku, R, W,
                 )
-                delta = self._solve_banded(R, ab, u, v, wv[0])
+                delta = self._solve_banded(R, W)
             else:
                 res, vals = self._eval(x, z, I, True)
                 R = res.copy()
@@ -819,8 +888,13 @@ class DFN:
             prev_norm = norm
         raise _NewtonFailure(f"no convergence in {self.max_newton} iterations")
 
-    def _solve_banded(self, R, ab, u, v, w) -> np.ndarray:
-        """Solve the bordered banded Newton system [[Jb, u], [v^T, w]] d = R."""
+    def _solve_banded(self, R, W) -> np.ndarray:
+        """Solve the bordered banded Newton system [[Jb, u], [v^T, w]] d = R (LAPACK)."""
+        L, nb = self._ab_shape
+        ab = W[: L * nb].reshape(nb, L).T  # F-ordered (L, nb) view: no copy for dgbsv
+        u = W[L * nb : L * nb + nb].copy()
+        v = W[L * nb + nb : L * nb + 2 * nb]
+        w = W[-1]
         bo = self._border
         rb = R[bo]
         out = np.empty(self.n)
@@ -898,7 +972,47 @@ class DFN:
         return cs / self.cmax_e
 
     def outputs(self, state: State) -> Outputs:
-        """The :class:`~battery_env.model.outputs.Outputs` of ``state``."""
+        """The :class:`~battery_env.model.outputs.Outputs` of ``state`` (profiles computed lazily)."""
+        if self._fully_compiled:
+            vec = np.empty(len(_SCALAR_NAMES))
+            _k.scalar_outputs(
+                state.x, state.z, float(state.current), float(state.time), self._sc,
+                self._dims, self.dx, self.Bru, self._kargs[5], self.cmax_e, self._kargs[14],
+                self._kargs[15], self.d0_e, self.Ds_ref, self.E_Ds, self._mk, self._mp,
+                self.params.soc_theta_n_0, self.params.soc_theta_n_100, vec,
+            )
+            scalars = dict(zip(_SCALAR_NAMES, vec.tolist()))
+        else:
+            scalars = self._scalars_reference(state)
+        return Outputs(scalars, profile_fn=lambda: self._profiles(state))
+
+    def _profiles(self, state: State) -> dict[str, np.ndarray]:
+        x, z = state.x, state.z
+        N, Ne, nn, nr = self.N, self.Ne, self.nn, self.nr
+        P = x[N : N + Ne * nr].reshape(Ne, nr)
+        ps = z[N : N + Ne]
+        j = z[N + Ne :]
+        th_s = self._theta_surf(x, z)
+        th_b = np.einsum("ei,ei->e", self.w_e, P) / self.cmax_e
+        el = self.elec
+        return {
+            "x": self.x_cells,
+            "c_e": x[:N],
+            "phi_e": z[:N],
+            "x_n": self.x_cells[el[:nn]],
+            "x_p": self.x_cells[el[nn:]],
+            "phi_s_n": ps[:nn],
+            "phi_s_p": ps[nn:],
+            "j_n": j[:nn],
+            "j_p": j[nn:],
+            "theta_surf_n": th_s[:nn],
+            "theta_surf_p": th_s[nn:],
+            "theta_bulk_n": th_b[:nn],
+            "theta_bulk_p": th_b[nn:],
+        }
+
+    def _scalars_reference(self, state: State) -> dict[str, float]:
+        """The scalar outputs in NumPy (reference for the compiled ``scalar_outputs``)."""
         p = self.params
         x, z, I = state.x, state.z, state.current
         N, Ne, nn, nr = self.N, self.Ne, self.nn, self.nr
@@ -907,7 +1021,6 @@ class DFN:
         T = float(x[-1])
         pe = z[:N]
         ps = z[N : N + Ne]
-        j = z[N + Ne :]
         th_s = self._theta_surf(x, z)
         th_b = np.einsum("ei,ei->e", self.w_e, P) / self.cmax_e
         V = float(ps[-1] - ps[0] + I * self.dV_dI)
@@ -919,7 +1032,7 @@ class DFN:
         ps_Ln = (9.0 * ps[nn - 1] - ps[nn - 2]) / 8.0
         pe_Ln = self._phi_e_face(c, pe, T, nn - 1)
         tsn, tsp = th_s[:nn], th_s[nn:]
-        scalars = {
+        return {
             "time": float(state.time),
             "current": float(I),
             "voltage": V,
@@ -937,23 +1050,6 @@ class DFN:
             "ce_min": float(min(c.min(), ce_x0, ce_xL)),
             "ce_max": float(max(c.max(), ce_x0, ce_xL)),
         }
-        el = self.elec
-        profiles = {
-            "x": self.x_cells,
-            "c_e": c,
-            "phi_e": pe,
-            "x_n": self.x_cells[el[:nn]],
-            "x_p": self.x_cells[el[nn:]],
-            "phi_s_n": ps[:nn],
-            "phi_s_p": ps[nn:],
-            "j_n": j[:nn],
-            "j_p": j[nn:],
-            "theta_surf_n": tsn,
-            "theta_surf_p": tsp,
-            "theta_bulk_n": th_b[:nn],
-            "theta_bulk_p": th_b[nn:],
-        }
-        return Outputs(scalars, profiles)
 
     def _phi_e_face(self, c, pe, T, k: int) -> float:
         """phi_e on the face between cells k and k+1, consistent with the face current."""
@@ -968,6 +1064,101 @@ class DFN:
         dr = self.dx[k + 1] / (2.0 * float(p.D_e.value(cr)) * self.Bru[k + 1])
         c_f = (cl / dl + cr / dr) / (1.0 / dl + 1.0 / dr)
         return float(psi_f + nu * np.log(c_f))
+
+    def output_linearization(self, state: State, current: float | None = None):
+        """Affine map of the scalar outputs around ``(state.x, state.z, current)``.
+
+        Returns an :class:`OutputLinearization` with ``y ~ y0 + Cx (x - x0) + Cz (z - z0)
+        + D (I - I0)`` for every name of :data:`SCALAR_OUTPUTS` (rows in that order). Exact
+        derivatives except ``ce_min``/``ce_max``, which take the gradient of their arg-extremum.
+        """
+        p = self.params
+        I0 = state.current if current is None else _check_current(current)
+        st = state if I0 == state.current else State(state.time, I0, state.x, state.z)
+        out = self.outputs(st)
+        names = list(SCALAR_OUTPUTS)
+        row = {n: i for i, n in enumerate(names)}
+        nout = len(names)
+        x, z = state.x, state.z
+        N, Ne, nn, nr = self.N, self.Ne, self.nn, self.nr
+        Cx = np.zeros((nout, self.nx))
+        Cz = np.zeros((nout, self.nz))
+        D = np.zeros(nout)
+        T = float(x[-1])
+        ips0, ipsL = N, N + Ne - 1  # within z
+        # current, voltage, power
+        D[row["current"]] = 1.0
+        rv = row["voltage"]
+        Cz[rv, ipsL], Cz[rv, ips0], D[rv] = 1.0, -1.0, self.dV_dI
+        rp = row["power"]
+        Cz[rp] = I0 * Cz[rv]
+        D[rp] = out.voltage + I0 * self.dV_dI
+        Cx[row["temperature"], -1] = 1.0
+        # bulk stoichiometries: soc and ocv
+        iP = self.i_P  # (Ne, nr) indices into x
+        w = self.w_e
+        dsoc = 1.0 / (p.soc_theta_n_100 - p.soc_theta_n_0)
+        Cx[row["soc"], iP[:nn]] = dsoc * w[:nn] / (self.cmax_e[:nn, None] * nn)
+        thbn, thbp = float(np.mean(out.theta_bulk_n)), float(np.mean(out.theta_bulk_p))
+        ro = row["ocv"]
+        Cx[ro, iP[:nn]] = -float(p.ocp_n.deriv(thbn)) * w[:nn] / (self.cmax_e[:nn, None] * nn)
+        Cx[ro, iP[nn:]] = (
+            float(p.ocp_p.deriv(thbp)) * w[nn:] / (self.cmax_e[nn:, None] * self.npc)
+        )
+        # electrolyte at the collectors
+        for name, a, b in (("ce_x0", 0, 1), ("ce_xL", N - 1, N - 2)):
+            Cx[row[name], a], Cx[row[name], b] = 9.0 / 8.0, -1.0 / 8.0
+        # surface stoichiometries at the electrode ends (linear extrapolation of two cells)
+        _, _, Ds = self._temps(T)
+        Ds_e = np.where(self.is_n, Ds[0], Ds[1])
+        dDs_e = Ds_e * np.where(self.is_n, self.E_Ds[0], self.E_Ds[1]) / (p.R_gas * T * T)
+        jv = z[N + Ne :]
+        for name, a, b in (
+            ("theta_n_x0", 0, 1), ("theta_n_xLn", nn - 1, nn - 2),
+            ("theta_p_xLnLs", nn, nn + 1), ("theta_p_xL", Ne - 1, Ne - 2),
+        ):
+            r = row[name]
+            for e, wt in ((a, 1.5), (b, -0.5)):
+                cm = self.cmax_e[e]
+                Cx[r, iP[e]] += wt * self.C0_e[e] / cm
+                Cz[r, N + Ne + e] += wt * self.d0_e[e] / (Ds_e[e] * cm)
+                Cx[r, -1] += -wt * self.d0_e[e] * jv[e] * dDs_e[e] / (Ds_e[e] ** 2 * cm)
+        # plating overpotential at x = L_n
+        re = row["eta_sr"]
+        Cz[re, N + nn - 1] += 9.0 / 8.0
+        Cz[re, N + nn - 2] -= 1.0 / 8.0
+        c = np.array(x[:N])
+        pe = np.array(z[:N])
+        k = nn - 1
+        for idx, arr_, h in ((k, "c", 1e-6), (k + 1, "c", 1e-6), (k, "pe", 1e-7),
+                             (k + 1, "pe", 1e-7), (None, "T", 1e-6)):
+            if arr_ == "T":
+                hp = h * T
+                d = (self._phi_e_face(c, pe, T + hp, k) - self._phi_e_face(c, pe, T - hp, k))
+                Cx[re, -1] -= d / (2 * hp)
+                continue
+            v = c if arr_ == "c" else pe
+            hp = h * max(abs(v[idx]), 1.0)
+            old = v[idx]
+            v[idx] = old + hp
+            fp = self._phi_e_face(c, pe, T, k)
+            v[idx] = old - hp
+            fm = self._phi_e_face(c, pe, T, k)
+            v[idx] = old
+            if arr_ == "c":
+                Cx[re, idx] -= (fp - fm) / (2 * hp)
+            else:
+                Cz[re, idx] -= (fp - fm) / (2 * hp)
+        # extremes of c_e: gradient of the arg-extremum
+        cand = np.concatenate([c, [out.ce_x0, out.ce_xL]])
+        grads = np.zeros((N + 2, self.nx))
+        grads[np.arange(N), np.arange(N)] = 1.0
+        grads[N] = Cx[row["ce_x0"]]
+        grads[N + 1] = Cx[row["ce_xL"]]
+        Cx[row["ce_min"]] = grads[int(np.argmin(cand))]
+        Cx[row["ce_max"]] = grads[int(np.argmax(cand))]
+        y0 = np.array([out.as_dict()[n] for n in names])
+        return OutputLinearization(tuple(names), y0, Cx, Cz, D, np.array(x), np.array(z), I0)
 
     # ------------------------------------------------------------------ invariants
     def lithium_inventory(self, state: State) -> dict[str, float]:
@@ -987,6 +1178,14 @@ class DFN:
             f"DFN({self.params.name!r}, thermal={self.thermal}, mesh=({m.n_n}, {m.n_s}, "
             f"{m.n_p}), particle={self.particle.name!r}, one_c={self.one_c:g} A/m^2)"
         )
+
+
+_NEWTON_STATUS = {
+    1: "singular Newton matrix",
+    2: "non-finite Newton update",
+    3: "Newton diverging",
+    4: "no Newton convergence",
+}
 
 
 class _NewtonFailure(Exception):

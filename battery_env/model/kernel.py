@@ -16,19 +16,21 @@ S_SIGN, S_SIGP, S_DVDI, S_CFLOOR, S_THEPS = range(10, 15)
 N_SC = 15
 
 
-@njit(cache=True, inline="always")
-def _put(ab, u, v, wv, bpos, kl, ku, nb, iT, r, c, val):
-    if r == iT:
-        if c == iT:
-            wv[0] += val
-        else:
-            v[bpos[c]] += val
-    elif c == iT:
-        u[bpos[r]] += val
-    else:
-        br = bpos[r]
-        bc = bpos[c]
-        ab[kl + ku + br - bc, bc] += val
+@njit(cache=True)
+def _slot(br, bc, L, kl, ku, nb):
+    """Index into the flat work array of entry (row, col) given their banded positions.
+
+    Layout: the band in transposed LAPACK storage (``nb`` blocks of ``L`` = 2 kl + ku + 1),
+    then the temperature column ``u`` (nb), the temperature row ``v`` (nb) and the corner.
+    A position of -1 means the temperature unknown, which borders the band.
+    """
+    if br < 0:
+        if bc < 0:
+            return L * nb + 2 * nb
+        return L * nb + nb + bc
+    if bc < 0:
+        return L * nb + br
+    return bc * L + kl + ku + br - bc
 
 
 @njit(cache=True)
@@ -38,9 +40,9 @@ def step_system(
     A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade,
     De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT,
     bpos, kl, ku,
-    R, ab, u, v, wv,
+    R, W,
 ):  # pragma: no cover - compiled
-    """Fill ``R`` (step residual) and the bordered banded Newton matrix ``(ab, u, v, wv)``.
+    """Fill ``R`` (step residual) and the bordered banded Newton matrix in ``W`` (see _slot).
 
     Step residual: rows of x are ``x - hist - gam * f(x, z, I)``, rows of z are ``g(x, z, I)``.
     Returns the surface stoichiometries' minimum margin to (0, 1) for domain checks.
@@ -48,14 +50,14 @@ def step_system(
     N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
     nx = N + Ne * nr + 1
     iT = N + Ne * nr
-    nb = ab.shape[1]
+    nb = 2 * N + Ne * (nr + 2)  # all unknowns but T
+    L = 2 * kl + ku + 1
     F, Rg, Tref, alpha, tp = sc[S_F], sc[S_RG], sc[S_TREF], sc[S_ALPHA], sc[S_TPLUS]
     cfl, theps = sc[S_CFLOOR], sc[S_THEPS]
-    R[:] = 0.0
-    ab[:, :] = 0.0
-    u[:] = 0.0
-    v[:] = 0.0
-    wv[0] = 0.0
+    for i in range(R.size):
+        R[i] = 0.0
+    for i in range(W.size):
+        W[i] = 0.0
     T = x[iT]
     ERT2 = 1.0 / (Rg * T * T)
     A_De = np.exp(sc[S_EDE] / Rg * (1.0 / Tref - 1.0 / T))
@@ -68,7 +70,7 @@ def step_system(
     # identity part of x rows and the residual skeleton x - hist
     for i in range(nx):
         R[i] = x[i] - hist[i]
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, i, i, 1.0)
+        W[_slot(bpos[i], bpos[i], L, kl, ku, nb)] += 1.0
     fT = 0.0
 
     # ---------------- electrolyte diffusion and charge, face by face
@@ -94,13 +96,13 @@ def step_system(
         wr = -1.0 / (dx[f + 1] * eps[f + 1])
         R[f] += mg * wl * q
         R[f + 1] += mg * wr * q
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, f, f, mg * wl * dq_l)
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, f, f + 1, mg * wl * dq_r)
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, f + 1, f, mg * wr * dq_l)
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, f + 1, f + 1, mg * wr * dq_r)
+        W[_slot(bpos[f], bpos[f], L, kl, ku, nb)] += mg * wl * dq_l
+        W[_slot(bpos[f], bpos[f + 1], L, kl, ku, nb)] += mg * wl * dq_r
+        W[_slot(bpos[f + 1], bpos[f], L, kl, ku, nb)] += mg * wr * dq_l
+        W[_slot(bpos[f + 1], bpos[f + 1], L, kl, ku, nb)] += mg * wr * dq_r
         if thermal:
-            _put(ab, u, v, wv, bpos, kl, ku, nb, iT, f, iT, mg * wl * dq_T)
-            _put(ab, u, v, wv, bpos, kl, ku, nb, iT, f + 1, iT, mg * wr * dq_T)
+            W[_slot(bpos[f], bpos[iT], L, kl, ku, nb)] += mg * wl * dq_T
+            W[_slot(bpos[f + 1], bpos[iT], L, kl, ku, nb)] += mg * wr * dq_T
         # electrolyte current ie on the face
         sl = dx[f] / (2.0 * kap[f] * Bru[f])
         sr = dx[f + 1] / (2.0 * kap[f + 1] * Bru[f + 1])
@@ -125,15 +127,15 @@ def step_system(
             s = 1.0 if side == 0 else -1.0
             rz = nx + row
             R[rz] += s * ie
-            _put(ab, u, v, wv, bpos, kl, ku, nb, iT, rz, nx + f, s * di_pl)
-            _put(ab, u, v, wv, bpos, kl, ku, nb, iT, rz, nx + f + 1, s * di_pr)
-            _put(ab, u, v, wv, bpos, kl, ku, nb, iT, rz, f, s * di_cl)
-            _put(ab, u, v, wv, bpos, kl, ku, nb, iT, rz, f + 1, s * di_cr)
+            W[_slot(bpos[rz], bpos[nx + f], L, kl, ku, nb)] += s * di_pl
+            W[_slot(bpos[rz], bpos[nx + f + 1], L, kl, ku, nb)] += s * di_pr
+            W[_slot(bpos[rz], bpos[f], L, kl, ku, nb)] += s * di_cl
+            W[_slot(bpos[rz], bpos[f + 1], L, kl, ku, nb)] += s * di_cr
             if thermal:
-                _put(ab, u, v, wv, bpos, kl, ku, nb, iT, rz, iT, s * di_T)
+                W[_slot(bpos[rz], bpos[iT], L, kl, ku, nb)] += s * di_T
     # gauge: phi_e[0] = 0
     R[nx] = z[0]
-    _put(ab, u, v, wv, bpos, kl, ku, nb, iT, nx, nx, 1.0)
+    W[_slot(bpos[nx], bpos[nx], L, kl, ku, nb)] += 1.0
 
     # ---------------- solid charge balance (rows nx + N + e)
     o_ps = nx + N
@@ -147,10 +149,10 @@ def step_system(
         isf = -sg * (z[N + e + 1] - z[N + e])
         R[o_ps + e] += isf
         R[o_ps + e + 1] -= isf
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, o_ps + e, o_ps + e, sg)
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, o_ps + e, o_ps + e + 1, -sg)
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, o_ps + e + 1, o_ps + e + 1, sg)
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, o_ps + e + 1, o_ps + e, -sg)
+        W[_slot(bpos[o_ps + e], bpos[o_ps + e], L, kl, ku, nb)] += sg
+        W[_slot(bpos[o_ps + e], bpos[o_ps + e + 1], L, kl, ku, nb)] += -sg
+        W[_slot(bpos[o_ps + e + 1], bpos[o_ps + e + 1], L, kl, ku, nb)] += sg
+        W[_slot(bpos[o_ps + e + 1], bpos[o_ps + e], L, kl, ku, nb)] += -sg
 
     # ---------------- per electrode cell: particle, kinetics, sources, heat
     min_margin = 1.0
@@ -173,28 +175,26 @@ def step_system(
             acc = 0.0
             if pade:
                 acc = A0_e[e, a, a] * x[base + a]
-                _put(ab, u, v, wv, bpos, kl, ku, nb, iT, base + a, base + a,
-                     mg * Ds * A0_e[e, a, a])
+                W[_slot(bpos[base + a], bpos[base + a], L, kl, ku, nb)] += mg * Ds * A0_e[e, a, a]
             else:
                 for b in range(nr):
                     acc += A0_e[e, a, b] * x[base + b]
                     if A0_e[e, a, b] != 0.0:
-                        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, base + a, base + b,
-                             mg * Ds * A0_e[e, a, b])
+                        W[_slot(bpos[base + a], bpos[base + b], L, kl, ku, nb)] += mg * Ds * A0_e[e, a, b]
             R[base + a] += mg * (Ds * acc + B0_e[e, a] * j)
-            _put(ab, u, v, wv, bpos, kl, ku, nb, iT, base + a, o_j + e, mg * B0_e[e, a])
+            W[_slot(bpos[base + a], bpos[o_j + e], L, kl, ku, nb)] += mg * B0_e[e, a]
             if thermal:
-                _put(ab, u, v, wv, bpos, kl, ku, nb, iT, base + a, iT, mg * dDs * acc)
+                W[_slot(bpos[base + a], bpos[iT], L, kl, ku, nb)] += mg * dDs * acc
         # electrolyte source
         R[k] += mg * src_e[e] * j
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, k, o_j + e, mg * src_e[e])
+        W[_slot(bpos[k], bpos[o_j + e], L, kl, ku, nb)] += mg * src_e[e]
         # electrolyte charge source (not in the gauge row)
         if k != 0:
             R[nx + k] -= aFdx[e] * j
-            _put(ab, u, v, wv, bpos, kl, ku, nb, iT, nx + k, o_j + e, -aFdx[e])
+            W[_slot(bpos[nx + k], bpos[o_j + e], L, kl, ku, nb)] += -aFdx[e]
         # solid charge source
         R[o_ps + e] += aFdx[e] * j
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, o_ps + e, o_j + e, aFdx[e])
+        W[_slot(bpos[o_ps + e], bpos[o_j + e], L, kl, ku, nb)] += aFdx[e]
         # kinetics
         th = cs / cmax
         mm = min(th, 1.0 - th)
@@ -216,35 +216,467 @@ def step_system(
         R[rj] = ps - pe - U[e] - F * Rf_e[e] * j - RTaF * ash
         dlni0 = livecs * (0.5 / csc - 0.5 / (cmax - csc))
         dg_dcs = -dU[e] / cmax + RTaF * sq * uu * dlni0
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, rj, o_ps + e, 1.0)
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, rj, nx + k, -1.0)
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, rj, k, RTaF * sq * uu * 0.5 / ce * livece)
+        W[_slot(bpos[rj], bpos[o_ps + e], L, kl, ku, nb)] += 1.0
+        W[_slot(bpos[rj], bpos[nx + k], L, kl, ku, nb)] += -1.0
+        W[_slot(bpos[rj], bpos[k], L, kl, ku, nb)] += RTaF * sq * uu * 0.5 / ce * livece
         for a in range(nr):
             if C0_e[e, a] != 0.0:
-                _put(ab, u, v, wv, bpos, kl, ku, nb, iT, rj, base + a, dg_dcs * C0_e[e, a])
+                W[_slot(bpos[rj], bpos[base + a], L, kl, ku, nb)] += dg_dcs * C0_e[e, a]
         dg_dj = -F * Rf_e[e] - RTaF * sq * F / (2.0 * i0) + dg_dcs * d0_e[e] / Ds
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, rj, rj, dg_dj)
+        W[_slot(bpos[rj], bpos[rj], L, kl, ku, nb)] += dg_dj
         if thermal:
             dg_dT = (-Rg / (alpha * F) * ash + RTaF * sq * uu * Ek_e[e] * ERT2
                      - dg_dcs * d0_e[e] * j * dDs / (Ds * Ds))
-            _put(ab, u, v, wv, bpos, kl, ku, nb, iT, rj, iT, dg_dT)
+            W[_slot(bpos[rj], bpos[iT], L, kl, ku, nb)] += dg_dT
             # heat: reaction term and its derivatives
             hw = Ub[e] - T * dUdT[e]
             fT -= aFdx[e] * j * hw
             dTsum += aFdx[e] * j * dUdT[e]
             Cth = sc[S_CTH]
-            _put(ab, u, v, wv, bpos, kl, ku, nb, iT, iT, rj, mg * (-aFdx[e] * hw / Cth))
+            W[_slot(bpos[iT], bpos[rj], L, kl, ku, nb)] += mg * (-aFdx[e] * hw / Cth)
             dPb = -aFdx[e] * j * (dUb[e] - T * ddUdT[e]) / cmax / Cth
             for a in range(nr):
                 if w_e[e, a] != 0.0:
-                    _put(ab, u, v, wv, bpos, kl, ku, nb, iT, iT, base + a, mg * dPb * w_e[e, a])
+                    W[_slot(bpos[iT], bpos[base + a], L, kl, ku, nb)] += mg * dPb * w_e[e, a]
 
     if thermal:
         Cth = sc[S_CTH]
         V = z[N + Ne - 1] - z[N] + I * sc[S_DVDI]
         fT += sc[S_H] * (sc[S_TAMB] - T) - I * V
         R[iT] += mg * fT / Cth
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, iT, o_ps, mg * I / Cth)
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, iT, o_ps + Ne - 1, mg * (-I / Cth))
-        _put(ab, u, v, wv, bpos, kl, ku, nb, iT, iT, iT, mg * (-sc[S_H] + dTsum) / Cth)
+        W[_slot(bpos[iT], bpos[o_ps], L, kl, ku, nb)] += mg * I / Cth
+        W[_slot(bpos[iT], bpos[o_ps + Ne - 1], L, kl, ku, nb)] += mg * (-I / Cth)
+        W[_slot(bpos[iT], bpos[iT], L, kl, ku, nb)] += mg * (-sc[S_H] + dTsum) / Cth
     return min_margin
+
+
+# ---------------------------------------------------------------- compiled material functions
+MAT_CONST, MAT_FIT, MAT_EXP, MAT_POLY = 0, 1, 2, 3
+MAX_MAT_PARAMS = 64
+
+
+@njit(cache=True)
+def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
+    """Value and derivative of a compiled material function (see ``MaterialFunction.compiled``).
+
+    MAT_FIT: ``y(x) = k0 * g^(order)(s x)`` with ``g(t) = c0 + c1 exp(c2 t)
+    + sum_i a_i tanh(b_i + m_i t)``; MAT_EXP: ``p0 exp(p1 x)``; MAT_POLY: ``sum_i p_i x^i``.
+    """
+    n = xs.size
+    if kind == MAT_CONST:
+        for i in range(n):
+            out_v[i] = prm[0]
+            out_d[i] = 0.0
+    elif kind == MAT_EXP:
+        for i in range(n):
+            ev = prm[0] * np.exp(prm[1] * xs[i])
+            out_v[i] = ev
+            out_d[i] = prm[1] * ev
+    elif kind == MAT_POLY:
+        npoly = int(prm[0])
+        for i in range(n):
+            vv = 0.0
+            dd = 0.0
+            for q in range(npoly - 1, -1, -1):
+                dd = dd * xs[i] + vv
+                vv = vv * xs[i] + prm[1 + q]
+            out_v[i] = vv
+            out_d[i] = dd
+    else:
+        k0, s, order = prm[0], prm[1], int(prm[2])
+        c0, c1, c2 = prm[3], prm[4], prm[5]
+        nt = int(prm[6])
+        for i in range(n):
+            t = s * xs[i]
+            ex = c1 * np.exp(c2 * t)
+            g0 = c0 + ex
+            g1 = c2 * ex
+            g2 = c2 * c2 * ex
+            g3 = c2 * c2 * c2 * ex
+            for q in range(nt):
+                a = prm[7 + q]
+                b = prm[7 + nt + q]
+                m = prm[7 + 2 * nt + q]
+                th = np.tanh(b + m * t)
+                se = 1.0 - th * th
+                g0 += a * th
+                g1 += a * m * se
+                g2 += -2.0 * a * m * m * th * se
+                g3 += a * m * m * m * (-2.0 * se * se + 4.0 * th * th * se)
+            if order == 0:
+                out_v[i] = k0 * g0
+                out_d[i] = k0 * s * g1
+            elif order == 1:
+                out_v[i] = k0 * g1
+                out_d[i] = k0 * s * g2
+            else:
+                out_v[i] = k0 * g2
+                out_d[i] = k0 * s * g3
+
+
+# ---------------------------------------------------------------- banded LU (partial pivoting)
+@njit(cache=True)
+def band_lu(abT, kl, ku, ipiv):  # pragma: no cover - compiled
+    """LU of a band matrix in transposed LAPACK ``gbtrf`` storage (abT[col, row]), in place.
+
+    Returns 0 on success, else the 1-based index of a zero pivot.
+    """
+    n = abT.shape[0]
+    kv = kl + ku
+    ju = 0
+    for j in range(n):
+        km = min(kl, n - 1 - j)
+        jp = 0
+        big = abs(abT[j, kv])
+        for q in range(1, km + 1):
+            a = abs(abT[j, kv + q])
+            if a > big:
+                big = a
+                jp = q
+        ipiv[j] = j + jp
+        if big == 0.0:
+            return j + 1
+        ju = max(ju, min(j + ku + jp, n - 1))
+        if jp != 0:
+            for c in range(j, ju + 1):
+                r1 = kv + j - c
+                r2 = kv + j + jp - c
+                tmp = abT[c, r1]
+                abT[c, r1] = abT[c, r2]
+                abT[c, r2] = tmp
+        piv = abT[j, kv]
+        for q in range(1, km + 1):
+            abT[j, kv + q] /= piv
+        for c in range(j + 1, ju + 1):
+            ajc = abT[c, kv + j - c]
+            if ajc != 0.0:
+                for q in range(1, km + 1):
+                    abT[c, kv + j + q - c] -= abT[j, kv + q] * ajc
+    return 0
+
+
+@njit(cache=True)
+def band_solve(abT, kl, ku, ipiv, b):  # pragma: no cover - compiled
+    """Solve with the factors of :func:`band_lu`, overwriting ``b``."""
+    n = abT.shape[0]
+    kv = kl + ku
+    for j in range(n):
+        km = min(kl, n - 1 - j)
+        p = ipiv[j]
+        if p != j:
+            tmp = b[j]
+            b[j] = b[p]
+            b[p] = tmp
+        bj = b[j]
+        if bj != 0.0:
+            for q in range(1, km + 1):
+                b[j + q] -= abT[j, kv + q] * bj
+    for j in range(n - 1, -1, -1):
+        b[j] /= abT[j, kv]
+        bj = b[j]
+        for i in range(max(0, j - kv), j):
+            b[i] -= abT[j, kv + i - j] * bj
+
+
+# ---------------------------------------------------------------- one whole implicit step
+@njit(cache=True)
+def _materials(x, z, thermal, dims, is_n, cmax_e, C0_e, w_e, d0_e, Ds_n, Ds_p, pade,
+               mk, mp, cc, cs, th, thb, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT,
+               ddUdT, cfl):  # pragma: no cover - compiled
+    N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
+    for k in range(N):
+        cc[k] = max(x[k], cfl)
+    eval_material(mk[4], mp[4], cc, De, dDe)
+    eval_material(mk[5], mp[5], cc, kap, dkap)
+    for e in range(Ne):
+        base = N + e * nr
+        Ds = Ds_n if is_n[e] == 1 else Ds_p
+        acc = d0_e[e] / Ds * z[N + Ne + e]
+        accb = 0.0
+        for a in range(nr):
+            acc += C0_e[e, a] * x[base + a]
+            accb += w_e[e, a] * x[base + a]
+        cs[e] = acc
+        th[e] = acc / cmax_e[e]
+        thb[e] = accb / cmax_e[e]
+    eval_material(mk[0], mp[0], th[:nn], U[:nn], dU[:nn])
+    eval_material(mk[1], mp[1], th[nn:], U[nn:], dU[nn:])
+    if thermal:
+        eval_material(mk[0], mp[0], thb[:nn], Ub[:nn], dUb[:nn])
+        eval_material(mk[1], mp[1], thb[nn:], Ub[nn:], dUb[nn:])
+        eval_material(mk[2], mp[2], thb[:nn], dUdT[:nn], ddUdT[:nn])
+        eval_material(mk[3], mp[3], thb[nn:], dUdT[nn:], ddUdT[nn:])
+
+
+@njit(cache=True)
+def _residual_norm(R, res_scale):
+    m = 0.0
+    for i in range(R.size):
+        a = abs(R[i]) * res_scale[i]
+        if not a <= 1e300:  # NaN or inf
+            return np.inf
+        if a > m:
+            m = a
+    return m
+
+
+@njit(cache=True)
+def newton_step(
+    y, hist, gam, I, thermal, sc,
+    dims, dx, eps, Bru, elec, is_n, aFdx, cmax_e, k_e, Ek_e, Rf_e, src_e,
+    A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade,
+    mk, mp, bpos, border, kl, ku, inv_scale, res_scale, tol, max_iter,
+):  # pragma: no cover - compiled
+    """Damped Newton iterations for one implicit step, in place on ``y = [x; z]``.
+
+    The Jacobian is factorised on the first iteration, after any damped step, while the
+    scaled update exceeds 1e-3 and whenever the contraction rate exceeds 0.1 (otherwise it
+    is reused: simplified Newton). A step is
+    accepted when the scaled residual max-norm decreases; a fresh-Jacobian step that does
+    not is halved (backtracking), a stale one triggers a refactorisation. Stopping uses the
+    estimated error ``rate / (1 - rate) * |delta|`` of the scaled update. Returns
+    ``(status, iterations, index, value)``: 0 converged, 1 singular matrix, 2 non-finite
+    update, 3 no descent, 4 iteration limit, 5 converged but c_e <= 0 in cell ``index``,
+    6 converged but a surface stoichiometry outside (0, 1) in electrode cell ``index``.
+    """
+    N, Ne = dims[0], dims[1]
+    nr = dims[3]
+    nx = N + Ne * nr + 1
+    n = y.size
+    iT = nx - 1
+    nb = n - 1
+    Rg, Tref = sc[S_RG], sc[S_TREF]
+    L = 2 * kl + ku + 1
+    size = L * nb + 2 * nb + 1
+    R = np.empty(n)
+    W = np.zeros(size)  # assembly at the current iterate
+    Rt = np.empty(n)
+    Wt = np.zeros(size)  # assembly at a trial point
+    Wf = np.zeros(size)  # factorised copy
+    abT = Wf[: L * nb].reshape((nb, L))
+    uf = Wf[L * nb : L * nb + nb]
+    vf = Wf[L * nb + nb : L * nb + 2 * nb]
+    ipiv = np.zeros(nb, dtype=np.int64)
+    rb = np.empty(nb)
+    d = np.empty(n)
+    yt = np.empty(n)
+    cc = np.empty(N)
+    De = np.empty(N)
+    dDe = np.empty(N)
+    kap = np.empty(N)
+    dkap = np.empty(N)
+    cs = np.empty(Ne)
+    th = np.empty(Ne)
+    thb = np.empty(Ne)
+    U = np.empty(Ne)
+    dU = np.empty(Ne)
+    Ub = np.zeros(Ne)
+    dUb = np.zeros(Ne)
+    dUdT = np.zeros(Ne)
+    ddUdT = np.zeros(Ne)
+
+    def assemble(yy, RR, WW):
+        x = yy[:nx]
+        z = yy[nx:]
+        T = x[iT]
+        Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
+        Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
+        _materials(x, z, thermal, dims, is_n, cmax_e, C0_e, w_e, d0_e, Ds_n, Ds_p, pade,
+                   mk, mp, cc, cs, th, thb, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT,
+                   sc[S_CFLOOR])
+        step_system(
+            x, z, I, hist, gam, thermal, sc,
+            dims, dx, eps, Bru, elec, is_n, aFdx, cmax_e, k_e, Ek_e, Rf_e, src_e,
+            A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade,
+            De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT,
+            bpos, kl, ku, RR, WW,
+        )
+        return _residual_norm(RR, res_scale)
+
+    rnorm = assemble(y, R, W)
+    if not np.isfinite(rnorm):
+        return 2, 0, -1, 0.0
+    prev = -1.0
+    refactor = True
+    den = 1.0
+    status = 4
+    its = max_iter
+    for it in range(max_iter):
+        fresh = refactor
+        if refactor:
+            for k in range(size):
+                Wf[k] = W[k]
+            if band_lu(abT, kl, ku, ipiv) != 0:
+                return 1, it, -1, 0.0
+            den = Wf[size - 1]
+            if thermal:
+                band_solve(abT, kl, ku, ipiv, uf)
+                for k in range(nb):
+                    den -= vf[k] * uf[k]
+            refactor = False
+            prev = -1.0
+        for k in range(nb):
+            rb[k] = R[border[k]]
+        band_solve(abT, kl, ku, ipiv, rb)
+        num = R[iT]
+        if thermal:
+            for k in range(nb):
+                num -= vf[k] * rb[k]
+        dT = num / den
+        d[iT] = dT
+        for k in range(nb):
+            d[border[k]] = rb[k] - uf[k] * dT if thermal else rb[k]
+        unorm = 0.0
+        for k in range(n):
+            if not np.isfinite(d[k]):
+                return 2, it, -1, 0.0
+            a = abs(d[k]) * inv_scale[k]
+            if a > unorm:
+                unorm = a
+        # line search on the scaled residual
+        lam = 1.0
+        accepted = False
+        for _ls in range(12):
+            for k in range(n):
+                yt[k] = y[k] - lam * d[k]
+            rt = assemble(yt, Rt, Wt)
+            if rt <= rnorm or rt < 1e-9:
+                accepted = True
+                break
+            if not fresh:
+                break
+            lam *= 0.5
+        if not accepted:
+            if fresh:
+                return 3, it + 1, -1, 0.0
+            refactor = True  # stale Jacobian: refactorise at the same point
+            continue
+        for k in range(n):
+            y[k] = yt[k]
+        R, Rt = Rt, R
+        W, Wt = Wt, W
+        rnorm = rt
+        if lam < 1.0:
+            refactor = True
+            continue
+        if unorm < tol:
+            status = 0
+            its = it + 1
+            break
+        if prev > 0.0:
+            rate = unorm / prev
+            if rate < 1.0 and rate / (1.0 - rate) * unorm < tol:
+                status = 0
+                its = it + 1
+                break
+            if rate > 0.1:
+                refactor = True
+        if unorm > 1e-3:
+            refactor = True  # far from the solution: keep full Newton
+        prev = unorm
+    if status != 0:
+        return status, its, -1, 0.0
+    # domain of the converged point
+    for k in range(N):
+        if y[k] <= 0.0:
+            return 5, its, k, y[k]
+    T = y[iT]
+    Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
+    Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
+    for e in range(Ne):
+        Ds = Ds_n if is_n[e] == 1 else Ds_p
+        acc = d0_e[e] / Ds * y[nx + N + Ne + e]
+        for a in range(nr):
+            acc += C0_e[e, a] * y[N + e * nr + a]
+        t = acc / cmax_e[e]
+        if t <= 0.0 or t >= 1.0:
+            return 6, its, e, t
+    return 0, its, -1, 0.0
+
+
+@njit(cache=True)
+def scalar_outputs(
+    x, z, I, t, sc, dims, dx, Bru, is_n, cmax_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, mk, mp,
+    soc0, soc100, out,
+):  # pragma: no cover - compiled
+    """The SCALAR_OUTPUTS of a state, in their order, written into ``out`` (compiled twin of
+    ``DFN._scalars_reference``)."""
+    N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
+    npc = Ne - nn
+    Rg, Tref, F = sc[S_RG], sc[S_TREF], sc[S_F]
+    cfl = sc[S_CFLOOR]
+    T = x[N + Ne * nr]
+    Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
+    Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
+    ts = np.empty(Ne)
+    mb_n = 0.0
+    mb_p = 0.0
+    for e in range(Ne):
+        Ds = Ds_n if is_n[e] == 1 else Ds_p
+        acc = d0_e[e] / Ds * z[N + Ne + e]
+        accb = 0.0
+        for a in range(nr):
+            acc += C0_e[e, a] * x[N + e * nr + a]
+            accb += w_e[e, a] * x[N + e * nr + a]
+        ts[e] = acc / cmax_e[e]
+        if e < nn:
+            mb_n += accb / cmax_e[e]
+        else:
+            mb_p += accb / cmax_e[e]
+    mb_n /= nn
+    mb_p /= npc
+    V = z[N + Ne - 1] - z[N] + I * sc[S_DVDI]
+    tmp = np.empty(2)
+    dtmp = np.empty(2)
+    tmp[0] = mb_n
+    eval_material(mk[0], mp[0], tmp[:1], tmp[1:], dtmp[:1])
+    Un = tmp[1]
+    tmp[0] = mb_p
+    eval_material(mk[1], mp[1], tmp[:1], tmp[1:], dtmp[:1])
+    Up = tmp[1]
+    # electrolyte potential on the face x = L_n, consistent with the face current
+    k = nn - 1
+    cl = max(x[k], cfl)
+    cr = max(x[k + 1], cfl)
+    cv = np.empty(2)
+    cv[0] = cl
+    cv[1] = cr
+    kv = np.empty(2)
+    dv = np.empty(2)
+    scratch = np.empty(2)
+    eval_material(mk[5], mp[5], cv, kv, scratch)
+    eval_material(mk[4], mp[4], cv, dv, scratch)
+    nu = 2.0 * Rg * T * (1.0 - sc[S_TPLUS]) / F
+    rl = dx[k] / (2.0 * kv[0] * Bru[k])
+    rr = dx[k + 1] / (2.0 * kv[1] * Bru[k + 1])
+    psi_l = z[k] - nu * np.log(cl)
+    psi_r = z[k + 1] - nu * np.log(cr)
+    psi_f = (psi_l / rl + psi_r / rr) / (1.0 / rl + 1.0 / rr)
+    sl = dx[k] / (2.0 * dv[0] * Bru[k])
+    sr = dx[k + 1] / (2.0 * dv[1] * Bru[k + 1])
+    c_f = (cl / sl + cr / sr) / (1.0 / sl + 1.0 / sr)
+    pe_f = psi_f + nu * np.log(c_f)
+    ps_f = (9.0 * z[N + nn - 1] - z[N + nn - 2]) / 8.0
+    ce0 = (9.0 * x[0] - x[1]) / 8.0
+    ceL = (9.0 * x[N - 1] - x[N - 2]) / 8.0
+    cmin = min(ce0, ceL)
+    cmax = max(ce0, ceL)
+    for q in range(N):
+        cmin = min(cmin, x[q])
+        cmax = max(cmax, x[q])
+    out[0] = t
+    out[1] = I
+    out[2] = V
+    out[3] = T
+    out[4] = (mb_n - soc0) / (soc100 - soc0)
+    out[5] = Up - Un
+    out[6] = V * I
+    out[7] = ps_f - pe_f
+    out[8] = ce0
+    out[9] = ceL
+    out[10] = 1.5 * ts[0] - 0.5 * ts[1]
+    out[11] = 1.5 * ts[nn - 1] - 0.5 * ts[nn - 2]
+    out[12] = 1.5 * ts[nn] - 0.5 * ts[nn + 1]
+    out[13] = 1.5 * ts[Ne - 1] - 0.5 * ts[Ne - 2]
+    out[14] = cmin
+    out[15] = cmax

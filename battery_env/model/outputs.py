@@ -36,19 +36,30 @@ class Outputs:
     ``theta_surf_n``/``theta_surf_p`` and ``theta_bulk_n``/``theta_bulk_p`` [-].
     """
 
-    __slots__ = ("_scalars", "_profiles")
+    __slots__ = ("_scalars", "_profiles", "_profile_fn")
 
-    def __init__(self, scalars: dict[str, float], profiles: dict[str, np.ndarray]):
+    def __init__(self, scalars: dict[str, float], profiles=None, profile_fn=None):
         object.__setattr__(self, "_scalars", scalars)
-        for arr in profiles.values():
-            arr.setflags(write=False)
         object.__setattr__(self, "_profiles", profiles)
+        object.__setattr__(self, "_profile_fn", profile_fn)
+
+    def _get_profiles(self) -> dict[str, np.ndarray]:
+        profiles = object.__getattribute__(self, "_profiles")
+        if profiles is None:
+            profiles = object.__getattribute__(self, "_profile_fn")()
+            for arr in profiles.values():
+                arr.setflags(write=False)
+            object.__setattr__(self, "_profiles", profiles)
+            object.__setattr__(self, "_profile_fn", None)
+        return profiles
 
     def __getattr__(self, name: str):
         scalars = object.__getattribute__(self, "_scalars")
         if name in scalars:
             return scalars[name]
-        profiles = object.__getattribute__(self, "_profiles")
+        if name.startswith("_"):
+            raise AttributeError(name)
+        profiles = self._get_profiles()
         if name in profiles:
             return profiles[name]
         raise AttributeError(f"Outputs has no field {name!r}")
@@ -57,12 +68,13 @@ class Outputs:
         raise AttributeError("Outputs is read-only")
 
     def __getstate__(self):
-        return (self._scalars, self._profiles)
+        return (self._scalars, self._get_profiles())
 
     def __setstate__(self, state):
         scalars, profiles = state
         object.__setattr__(self, "_scalars", scalars)
         object.__setattr__(self, "_profiles", profiles)
+        object.__setattr__(self, "_profile_fn", None)
 
     def as_dict(self) -> dict[str, float]:
         """The scalar outputs as a new ``{name: float}`` dict."""
@@ -71,7 +83,7 @@ class Outputs:
     @property
     def profiles(self):
         """The profile arrays as a read-only mapping."""
-        return MappingProxyType(self._profiles)
+        return MappingProxyType(self._get_profiles())
 
     def __repr__(self) -> str:
         s = self._scalars

@@ -30,12 +30,17 @@ class MaterialFunction:
         ``deriv(x) -> dy/dx``, vectorised, analytic.
     vd : callable, optional
         ``vd(x) -> (y, dy/dx)`` in one pass (a speed-up; defaults to calling both).
+    compiled : tuple, optional
+        ``(kind, coefficients)`` understood by the compiled stepper
+        (:func:`battery_env.model.kernel.eval_material`); functions without it still work,
+        through a slower path.
     """
 
     name: str
     value: FloatFn
     deriv: FloatFn
     vd: Callable | None = field(default=None, repr=False, compare=False)
+    compiled: tuple | None = field(default=None, repr=False, compare=False)
 
     def __call__(self, x):
         return self.value(x)
@@ -53,6 +58,7 @@ def constant_function(name: str, c: float) -> MaterialFunction:
         name,
         lambda x: np.full(np.shape(x), float(c)),
         lambda x: np.zeros(np.shape(x)),
+        compiled=(0, (float(c),)),
     )
 
 

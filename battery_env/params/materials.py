@@ -78,10 +78,23 @@ def d2ocp_lco_fit(s):
     return lco_all(s)[2]
 
 
+def _fit_spec(k0, s, order, c0, c1, c2, a, b, m):
+    return (1, (k0, s, order, c0, c1, c2, len(a), *a, *b, *m))
+
+
+def _graphite_spec(k0=1.0, order=0):
+    return _fit_spec(k0, 1.0, order, 0.194, 1.5, -120.0, _UN_A, _UN_BB, _UN_M)
+
+
+def _lco_spec(stretch, k0=1.0, order=0):
+    return _fit_spec(k0, stretch, order, 2.16216, 0.0, 0.0, _UP_A, _UP_B, _UP_M)
+
+
 def graphite_ocp() -> MaterialFunction:
     return MaterialFunction(
         "U_n(theta) graphite MCMB 2528 [V]", ocp_graphite, docp_graphite,
         vd=lambda t: graphite_all(t)[:2],
+        compiled=_graphite_spec(),
     )
 
 
@@ -93,6 +106,7 @@ def lco_ocp(stretch: float = 1.0) -> MaterialFunction:
         lambda t: ocp_lco_fit(s * np.asarray(t, float)),
         lambda t: s * docp_lco_fit(s * np.asarray(t, float)),
         vd=lambda t: _scaled_vd(lco_all(s * np.asarray(t, float)), 1.0, s),
+        compiled=_lco_spec(s),
     )
 
 
@@ -108,6 +122,7 @@ def graphite_entropic_moura2016(c_max: float) -> MaterialFunction:
         lambda t: docp_graphite(t) / c_max,
         lambda t: d2ocp_graphite(t) / c_max,
         vd=lambda t: _scaled_vd(graphite_all(t), 1.0 / c_max, 1.0, shift=1),
+        compiled=_graphite_spec(1.0 / c_max, order=1),
     )
 
 
@@ -119,6 +134,7 @@ def lco_entropic_moura2016(c_max: float, stretch: float) -> MaterialFunction:
         lambda t: docp_lco_fit(s * np.asarray(t, float)) / c_max,
         lambda t: s * d2ocp_lco_fit(s * np.asarray(t, float)) / c_max,
         vd=lambda t: _scaled_vd(lco_all(s * np.asarray(t, float)), 1.0 / c_max, s, shift=1),
+        compiled=_lco_spec(s, 1.0 / c_max, order=1),
     )
 
 
@@ -128,6 +144,7 @@ def electrolyte_diffusivity_capiglia() -> MaterialFunction:
         "D_e(c_e) [m^2/s]",
         lambda c: 5.34e-10 * np.exp(-0.65e-3 * np.asarray(c, float)),
         lambda c: -0.65e-3 * 5.34e-10 * np.exp(-0.65e-3 * np.asarray(c, float)),
+        compiled=(2, (5.34e-10, -0.65e-3)),
     )
 
 
@@ -142,4 +159,7 @@ def electrolyte_conductivity_capiglia() -> MaterialFunction:
         x = 1e-3 * np.asarray(c, float)
         return 1e-3 * (1.9101 + x * (-2.104 + 0.4662 * x))
 
-    return MaterialFunction("kappa(c_e) [S/m]", value, deriv)
+    return MaterialFunction(
+        "kappa(c_e) [S/m]", value, deriv,
+        compiled=(3, (4, 0.0911, 1.9101e-3, -1.052e-6, 0.1554e-9)),
+    )

@@ -1,0 +1,67 @@
+"""Draw an episode's trajectory into an RGB array (matplotlib, Agg backend, no pyplot)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+WIDTH, HEIGHT, DPI = 640, 480, 80
+
+
+def render_trajectory(
+    traj: Mapping[str, Sequence[float]], title: str = ""
+) -> np.ndarray:
+    """An RGB frame of a recorded trajectory.
+
+    Parameters
+    ----------
+    traj : Mapping[str, Sequence[float]]
+        ``time`` [s], ``current`` [C-rate], ``reference`` [C-rate, NaN where none],
+        ``voltage`` [V], ``temperature`` [deg C], ``soc`` [-] and ``margin`` (smallest
+        normalised constraint margin), one value per recorded time.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``uint8`` array of shape ``(480, 640, 3)``.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(WIDTH / DPI, HEIGHT / DPI), dpi=DPI)
+    canvas = FigureCanvasAgg(fig)
+    axes = fig.subplots(5, 1, sharex=True)
+    t = np.asarray(traj.get("time", ()), dtype=float) / 60.0
+    panels = (
+        ("current", "I [C]", "tab:blue"),
+        ("voltage", "V [V]", "tab:orange"),
+        ("temperature", "T [\N{DEGREE SIGN}C]", "tab:red"),
+        ("soc", "SOC [-]", "tab:green"),
+        ("margin", "min margin", "tab:purple"),
+    )
+    for ax, (key, label, color) in zip(axes, panels, strict=True):
+        y = np.asarray(traj.get(key, ()), dtype=float)
+        if key == "current":
+            ref = np.asarray(traj.get("reference", ()), dtype=float)
+            if ref.size == t.size and ref.size and not np.all(np.isnan(ref)):
+                ax.plot(t, ref, color="0.6", lw=1.0, label="reference")
+        if y.size == t.size and y.size:
+            ax.plot(t, y, color=color, lw=1.2)
+        if key == "margin":
+            ax.axhline(0.0, color="k", lw=0.6, ls="--")
+        ax.set_ylabel(label, fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(True, lw=0.3)
+    axes[-1].set_xlabel("time [min]", fontsize=8)
+    if t.size and math.isfinite(t[-1]) and t[-1] > 0:
+        axes[-1].set_xlim(0.0, t[-1])
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.96) if title else None, pad=0.4, h_pad=0.2)
+    canvas.draw()
+    frame = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+    return frame

@@ -1,0 +1,956 @@
+"""The generic current-controlled cell environment, base class of every battery_env task.
+
+Model-access protocol for wrappers
+----------------------------------
+Governors and baselines wrap any environment of this package through ``env.unwrapped``, a
+:class:`CellEnv`. These names are the stable interface:
+
+==============================  ==============================================================
+``model``                       The :class:`~battery_env.DFN` (built once; ``reset`` reuses it).
+``state``                       The current :class:`~battery_env.State` (immutable; a wrapper
+                                may simulate forward from it freely with ``model.step``).
+``time``                        Seconds simulated since the last ``reset``.
+``last_outputs``                :class:`~battery_env.Outputs` of ``state``.
+``constraints``                 The :class:`~battery_env.constraints.ConstraintSet` the task
+                                reports in ``info``.
+``current_range``               ``(i_min, i_max)`` [A/m^2] the action maps onto.
+``dt``, ``substeps``            Control period [s] and model steps per period.
+``action_to_current(a)``        The current [A/m^2] action ``a`` asks for (clipped, checked).
+``current_to_action(i)``        The inverse map, as a ``float32`` action array.
+``step_current(i)``             Step with a physical current [A/m^2] (clipped to
+                                ``current_range``); returns the usual
+                                ``(obs, reward, terminated, truncated, info)``.
+==============================  ==============================================================
+
+``step(action)`` is exactly ``step_current(action_to_current(action))``, so a governor wrapper
+computes ``i_ref = env.unwrapped.action_to_current(action)``, picks ``beta`` from
+``(model, state, i_ref)`` and calls ``env.unwrapped.step_current(beta * i_ref)``; rewards, costs
+and termination then follow the current actually applied.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .. import constraints as _constraints
+from ..constraints import Constraint, ConstraintSet
+from ..model import DFN, ModelDomainError, ModelError, Outputs, SolverError, State
+
+__all__ = ["CellEnv", "default_cost_scale"]
+
+RewardFn = Callable[[Outputs, Outputs, dict], float]
+
+#: Bounds of the measured observation entries (physical, generous; values are clipped).
+_V_BOUNDS = (0.0, 6.0)  # V
+_DT_BOUNDS = (-100.0, 200.0)  # K, T - T_amb
+# Bounds of the normalised internal state ("full" observations); values are clipped.
+_FULL_BOUNDS = {
+    "c_e": (0.0, 20.0),  # c_e / c_e0
+    "particle": (-10.0, 10.0),  # particle states / c_max
+    "T": _DT_BOUNDS,  # T - T_amb [K]
+    "phi_e": (-5.0, 5.0),  # V
+    "phi_s": (-5.0, 10.0),  # V
+    "j": (-100.0, 100.0),  # j / j_1C
+}
+
+# Per-output unit of "one unit of cost" in the reward (see default_cost_scale).
+_COST_SCALE_BY_OUTPUT = {
+    "eta_sr": 0.01,
+    "voltage": 0.01,
+    "ocv": 0.01,
+    "temperature": 1.0,
+    "ce_x0": 100.0,
+    "ce_xL": 100.0,
+    "ce_min": 100.0,
+    "ce_max": 100.0,
+    "soc": 0.01,
+    "time": 1.0,
+}
+
+
+def default_cost_scale(constraint: Constraint, one_c: float) -> float:
+    """The violation of ``constraint`` that costs 1 per second in the default rewards.
+
+    Parameters
+    ----------
+    constraint : Constraint
+        The constraint.
+    one_c : float
+        The cell's 1C [A/m^2] (scale of ``current`` and ``power`` constraints).
+
+    Returns
+    -------
+    float
+        0.01 for stoichiometries (``theta_*``), SOC and voltages (V), 100 mol/m^3 for
+        electrolyte concentrations, 1 K for temperature, ``one_c`` for current [A/m^2] and
+        power [W/m^2]; 1.0 otherwise.
+    """
+    out = constraint.output
+    if out.startswith("theta_"):
+        return 0.01
+    if out in ("current", "power"):
+        return float(one_c)
+    return _COST_SCALE_BY_OUTPUT.get(out, 1.0)
+
+
+def _real(value: Any, argname: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{argname}: must be a real number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{argname}: must be finite, got {value!r}")
+    return v
+
+
+def _range_arg(value: Any, argname: str) -> tuple[float, float]:
+    """A (lo, hi) pair of finite reals with lo < hi."""
+    try:
+        lo, hi = value
+    except (TypeError, ValueError):
+        raise ValueError(f"{argname}: must be a pair (low, high), got {value!r}") from None
+    lo, hi = _real(lo, argname), _real(hi, argname)
+    if not lo < hi:
+        raise ValueError(f"{argname}: low must be below high, got {value!r}")
+    return lo, hi
+
+
+def _soc_arg(value: Any, argname: str) -> tuple[float, float]:
+    """A fixed SOC (lo == hi) or a uniform range, inside [0, 1]."""
+    if isinstance(value, numbers.Real) and not isinstance(value, bool):
+        lo = hi = _real(value, argname)
+    else:
+        try:
+            lo, hi = value
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"{argname}: must be a SOC or a pair (low, high), got {value!r}"
+            ) from None
+        lo, hi = _real(lo, argname), _real(hi, argname)
+    if not 0.0 <= lo <= hi <= 1.0:
+        raise ValueError(f"{argname}: need 0 <= low <= high <= 1, got {value!r}")
+    return lo, hi
+
+
+class CellEnv(gym.Env[np.ndarray, np.ndarray]):
+    """A lithium-ion cell (DFN model) driven by its current, reporting constraint margins.
+
+    ## Description
+
+    One action sets the current density applied to the cell for one control period ``dt``
+    (1 s by default: one model step, the paper's step). The model is the Doyle-Fuller-Newman
+    simulator :class:`battery_env.DFN`; ``info`` reports the margin of every constraint of a
+    :class:`~battery_env.constraints.ConstraintSet` (by default
+    :func:`battery_env.constraints.paper`: lithium plating, electrolyte and solid
+    depletion/saturation, temperature) together with Safety-Gymnasium style costs. This is
+    the generic cell of ``battery_env/Cell-v0``; :class:`~battery_env.envs.FastChargeEnv`
+    and :class:`~battery_env.envs.DriveCycleEnv` are tasks built on it.
+
+    Sign convention: positive current = discharge, negative = charge (A/m^2 of plate area).
+
+    ## Action Space
+
+    ``Box(-1.0, 1.0, (1,), float32)``, mapped linearly onto ``current_range``:
+
+    | Num | Action               | Min                          | Max                          |
+    |-----|----------------------|------------------------------|------------------------------|
+    | 0   | normalised current a | -1 (``i_min``, e.g. -3C)     | 1 (``i_max``, e.g. +3C)      |
+
+    ``I = i_min + (a + 1) / 2 * (i_max - i_min)`` [A/m^2]; with the default symmetric range,
+    ``a = 0`` is rest. Actions outside [-1, 1] are clipped to it (not an error); a NaN or
+    non-finite action raises ``ValueError``.
+
+    ## Observation Space
+
+    ``observation="measured"`` (default): a ``Box`` of shape ``(4,)``, ``float32``
+
+    | Num | Observation                    | Unit | Min               | Max               |
+    |-----|--------------------------------|------|-------------------|-------------------|
+    | 0   | terminal voltage V             | V    | 0                 | 6                 |
+    | 1   | applied current / one_c        | 1/h  | ``i_min / one_c`` | ``i_max / one_c`` |
+    | 2   | temperature rise T - T_amb     | K    | -100              | 200               |
+    | 3   | state of charge (set's defn.)  | -    | SOC at theta_n=0  | SOC at theta_n=1  |
+
+    Tasks append entries (e.g. the reference current of ``DriveCycle``). The SOC bounds are
+    the SOC of bulk negative stoichiometry 0 and 1 (``[0, 1]`` for the paper set). Values are
+    clipped into the box, so observations always lie inside it.
+
+    ``observation="full"`` appends the model's internal state ``[x; z]``
+    (``model.nx + model.nz`` entries, the paper assumes full-state feedback), normalised:
+    electrolyte concentrations / ``c_e0`` in [0, 20], particle states / ``c_max`` of their
+    electrode in [-10, 10], T - T_amb [K] in [-100, 200], phi_e [V] in [-5, 5], phi_s [V] in
+    [-5, 10] and pore-wall fluxes j / j_1C in [-100, 100] (j_1C = one_c / (a_n F L_n)).
+    ``env.unwrapped.observation_names`` names every entry.
+
+    ## Rewards
+
+    Per control period of length ``dt`` (sub-steps ``k`` of length ``h``)::
+
+        r = -cost_weight * sum_k h * sum_i cost_i(k) / s_i
+
+    with ``cost_i = max(0, -margin_i)`` and ``s_i`` the violation that costs 1 per second
+    (``cost_scales``, default :func:`default_cost_scale`: 0.01 for stoichiometry, 0.01 V,
+    100 mol/m^3, 1 K). The default cell task is "stay safe"; pass ``reward_fn`` for another
+    objective. A step on which the model fails earns ``-failure_penalty`` instead.
+
+    ## Starting State
+
+    A uniform cell at rest at ambient temperature, SOC drawn uniformly from ``initial_soc``
+    (default [0.2, 0.8]) with ``self.np_random``, or ``initial_state_fn(model, np_random)``.
+    ``reset(options={"soc": 0.5})`` fixes the SOC, ``reset(options={"state": state})`` starts
+    from a given :class:`~battery_env.State`.
+
+    ## Episode End
+
+    - Termination: the model leaves its domain (``ModelDomainError``, reason
+      ``"model_domain"``) or its solver fails (``SolverError``, ``"solver_failure"``); the
+      state stays at the last valid one. With ``terminate_on_violation=True`` also when a hard
+      constraint is violated (``"constraint_violation"``).
+    - Truncation: after ``time_limit_s`` simulated seconds (default 3600, reason
+      ``"time_limit"``). The limit is internal, so the final ``info`` carries the episode
+      summary; ``gym.make(..., max_episode_steps=n)`` adds an outer limit as usual.
+
+    ## Info
+
+    Every ``reset`` and ``step`` returns a new dict with: the model's scalar outputs
+    (``time`` [s], ``current`` [A/m^2], ``voltage`` [V], ``temperature`` [K], ``soc``,
+    ``power`` [W/m^2], ``ocv``, ``eta_sr``, ``ce_x0``, ...: ``Outputs.as_dict()``);
+    ``margins`` (``{constraint name: margin}``, output units, >= 0 when satisfied, at the end of
+    the period); ``cost`` (sum of the ``cost_<name>``) and ``cost_<name>`` for every
+    constraint (``max(0, -margin)``, the largest over the sub-steps of the period);
+    ``violation`` (a hard constraint is violated); ``termination_reason`` (None while
+    running). On a model failure also ``model_error``: ``{"type", "message"}`` plus
+    ``"variable"``, ``"location_m"``, ``"value"`` for a domain error. The final step adds
+    ``summary``: ``elapsed_s``, ``start_soc``, ``final_soc``, ``worst_margins`` (per
+    constraint), ``time_in_violation_s`` (per constraint), ``total_time_in_violation_s`` (any
+    hard constraint), ``net_discharge_Ah_m2``, ``net_energy_Wh_m2`` and
+    ``termination_reason``; tasks add their own entries. No timings.
+
+    ## Arguments
+
+    params : str or ParameterSet, default "paper"
+        Parameter set: ``"paper"``, ``"marquis2019"``, ``"fastdfn"`` or a ``ParameterSet``.
+    thermal : bool, default True
+        Lumped thermal model (else isothermal).
+    mesh : tuple, optional
+        Cells per region ``(n_n, n_s, n_p)``; the model's default (10, 5, 10).
+    particle : str, default "pade3"
+        Particle model (``"pade3"``, ``"fv"``, ``("fv", n)``).
+    model_options : dict, optional
+        Further :class:`~battery_env.DFN` keyword arguments (``newton_tol``, ...).
+    constraints : ConstraintSet, optional
+        Constraints reported in ``info`` and priced in the reward; default ``paper()``.
+    c_rate_range : (float, float), default (-3.0, 3.0)
+        Current range as C-rates (times ``model.one_c``).
+    current_range : (float, float), optional
+        Current range [A/m^2]; overrides ``c_rate_range``.
+    dt : float, default 1.0
+        Control period [s] (one action per period).
+    substeps : int, optional
+        Model steps per period (length ``dt / substeps``); default ``ceil(dt / 1 s)``.
+    initial_soc : float or (float, float), default (0.2, 0.8)
+        Start SOC, or a range sampled uniformly.
+    initial_state_fn : callable, optional
+        ``f(model, np_random) -> State``, overrides ``initial_soc``.
+    time_limit_s : float, default 3600.0
+        Truncate after this many simulated seconds (``None``: never).
+    reward_fn : callable, optional
+        ``f(prev_outputs, outputs, info) -> float`` replaces the default reward (``info`` is the
+        step's info dict). It must be picklable for the env to be.
+    cost_weight : float, default 1.0
+        Weight of the normalised cost in the reward.
+    cost_scales : dict, optional
+        ``{constraint name: scale}`` overriding :func:`default_cost_scale`.
+    failure_penalty : float, default 10.0
+        Reward on a step where the model fails is ``-failure_penalty``.
+    terminate_on_violation : bool, default False
+        End the episode when a hard constraint is violated.
+    observation : {"measured", "full"}, default "measured"
+        Observation mode (see above).
+    render_mode : {None, "rgb_array"}
+        ``"rgb_array"``: ``render()`` draws the episode's trajectory (matplotlib, Agg).
+
+    ## Model access for wrappers
+
+    See :mod:`battery_env.envs.cell`: ``model``, ``state``, ``time``, ``last_outputs``,
+    ``constraints``, ``current_range``, ``action_to_current``, ``current_to_action`` and
+    ``step_current(current)``.
+
+    ## Example
+
+    >>> import gymnasium as gym
+    >>> import battery_env  # registers the environments
+    >>> env = gym.make("battery_env/Cell-v0", params="paper", c_rate_range=(-2.0, 2.0))
+    >>> obs, info = env.reset(seed=0)
+    >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    >>> sorted(info["margins"])[:2]
+    ['ce_x0_max', 'ce_x0_min']
+
+    ## Version History
+
+    - v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    #: Name of the task (used in titles of rendered frames).
+    task_name = "Cell"
+
+    def __init__(
+        self,
+        params: Any = "paper",
+        *,
+        thermal: bool = True,
+        mesh: tuple | None = None,
+        particle: Any = "pade3",
+        model_options: Mapping[str, Any] | None = None,
+        constraints: ConstraintSet | None = None,
+        c_rate_range: tuple[float, float] = (-3.0, 3.0),
+        current_range: tuple[float, float] | None = None,
+        dt: float = 1.0,
+        substeps: int | None = None,
+        initial_soc: float | tuple[float, float] = (0.2, 0.8),
+        initial_state_fn: Callable[[DFN, np.random.Generator], State] | None = None,
+        time_limit_s: float | None = 3600.0,
+        reward_fn: RewardFn | None = None,
+        cost_weight: float = 1.0,
+        cost_scales: Mapping[str, float] | None = None,
+        failure_penalty: float = 10.0,
+        terminate_on_violation: bool = False,
+        observation: str = "measured",
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode: must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        if observation not in ("measured", "full"):
+            raise ValueError(f"observation: must be 'measured' or 'full', got {observation!r}")
+        self.observation_mode = observation
+        # The model; rebuilt only when unpickled (DFN objects hold unpicklable functions).
+        self._model_spec = {
+            "params": params,
+            "thermal": bool(thermal),
+            "mesh": mesh,
+            "particle": particle,
+            **dict(model_options or {}),
+        }
+        self.model = DFN(**self._model_spec)
+        p = self.model.params
+        self.one_c = float(self.model.one_c)
+
+        if constraints is None:
+            constraints = _constraints.paper()
+        if not isinstance(constraints, ConstraintSet):
+            raise ValueError(
+                f"constraints: must be a ConstraintSet, got {type(constraints).__name__}"
+            )
+        self.constraints = constraints
+
+        if current_range is None:
+            lo, hi = _range_arg(c_rate_range, "c_rate_range")
+            current_range = (lo * self.one_c, hi * self.one_c)
+        i_lo, i_hi = _range_arg(current_range, "current_range")
+        self._set_action_map(i_lo, i_hi)
+
+        self.dt = _real(dt, "dt")
+        if self.dt <= 0:
+            raise ValueError(f"dt: must be > 0, got {dt!r}")
+        if substeps is None:
+            substeps = max(1, math.ceil(self.dt / 1.0 - 1e-9))
+        if isinstance(substeps, bool) or not isinstance(substeps, numbers.Integral):
+            raise ValueError(f"substeps: must be an integer >= 1, got {substeps!r}")
+        if substeps < 1:
+            raise ValueError(f"substeps: must be an integer >= 1, got {substeps!r}")
+        self.substeps = int(substeps)
+        self._h = self.dt / self.substeps
+
+        self._initial_soc = _soc_arg(initial_soc, "initial_soc")
+        if initial_state_fn is not None and not callable(initial_state_fn):
+            raise ValueError("initial_state_fn: must be callable")
+        self._initial_state_fn = initial_state_fn
+        if time_limit_s is not None:
+            time_limit_s = _real(time_limit_s, "time_limit_s")
+            if time_limit_s <= 0:
+                raise ValueError(f"time_limit_s: must be > 0, got {time_limit_s!r}")
+        self.time_limit_s = time_limit_s
+        if reward_fn is not None and not callable(reward_fn):
+            raise ValueError("reward_fn: must be callable")
+        self._reward_fn = reward_fn
+        self.cost_weight = _real(cost_weight, "cost_weight")
+        self.failure_penalty = _real(failure_penalty, "failure_penalty")
+        self.terminate_on_violation = bool(terminate_on_violation)
+
+        scales = dict(cost_scales or {})
+        unknown = [n for n in scales if n not in constraints]
+        if unknown:
+            raise ValueError(f"cost_scales: unknown constraint name(s) {unknown}")
+        self.cost_scales = {
+            c.name: _real(scales.get(c.name, default_cost_scale(c, self.one_c)), "cost_scales")
+            for c in constraints
+        }
+        if any(s <= 0 for s in self.cost_scales.values()):
+            raise ValueError("cost_scales: scales must be > 0")
+        # The constraint loop of every step: (name, cost key, output, sign, limit, 1/scale, hard)
+        self._plan = tuple(
+            (c.name, f"cost_{c.name}", c.output, c.sign, c.limit, 1.0 / self.cost_scales[c.name],
+             c.hard)
+            for c in constraints
+        )
+
+        self._T_amb = float(p.T_amb)
+        span = p.soc_theta_n_100 - p.soc_theta_n_0
+        soc_ends = sorted(((0.0 - p.soc_theta_n_0) / span, (1.0 - p.soc_theta_n_0) / span))
+        self._soc_bounds = (soc_ends[0], soc_ends[1])
+
+        self._setup_task()
+        self._build_spaces()
+
+        self._state: State | None = None
+        self._out: Outputs | None = None
+        self._t0 = 0.0
+        self._traj: dict[str, list] | None = None
+
+    # ------------------------------------------------------------------ task hooks
+    def _setup_task(self) -> None:
+        """Subclass hook, called once the model exists and before the spaces are built."""
+
+    def _extra_obs_spec(self) -> list[tuple[str, float, float]]:
+        """Task entries appended to the measured observation: ``(name, low, high)``."""
+        return []
+
+    def _extra_obs(self) -> list[float]:
+        """Values of the task entries for the current step (same order as the spec)."""
+        return []
+
+    def _begin_period(self) -> None:
+        """Subclass hook: a control period starts (the current is already checked)."""
+
+    def _reset_task(self, options: Mapping[str, Any]) -> None:
+        """Subclass hook: per-episode set-up, after the initial state is chosen."""
+
+    def _task_reward(self, prev: dict, out: dict, elapsed: float, cost_int: float) -> float:
+        """Reward of one control period (model step succeeded)."""
+        return 0.0 - self.cost_weight * cost_int
+
+    def _task_end(self, out: dict) -> tuple[bool, bool, str | None]:
+        """``(terminated, truncated, reason)`` from the task's own rules."""
+        return False, False, None
+
+    def _task_info(self, info: dict, out: dict) -> None:
+        """Add task keys to a step's (or reset's) info."""
+
+    def _task_summary(self, summary: dict) -> None:
+        """Add task entries to the episode summary."""
+
+    # ------------------------------------------------------------------ spaces
+    def _set_action_map(self, i_at_minus_one: float, i_at_plus_one: float) -> None:
+        """Map action -1 to ``i_at_minus_one`` and +1 to ``i_at_plus_one`` [A/m^2]."""
+        self._i_mid = 0.5 * (i_at_minus_one + i_at_plus_one)
+        self._i_half = 0.5 * (i_at_plus_one - i_at_minus_one)
+        lo, hi = min(i_at_minus_one, i_at_plus_one), max(i_at_minus_one, i_at_plus_one)
+        self.current_range = (lo, hi)
+
+    def _build_spaces(self) -> None:
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        lo_i, hi_i = self.current_range
+        spec = [
+            ("voltage", *_V_BOUNDS),
+            ("current_c_rate", lo_i / self.one_c, hi_i / self.one_c),
+            ("temperature_rise", *_DT_BOUNDS),
+            ("soc", *self._soc_bounds),
+        ]
+        spec += self._extra_obs_spec()
+        self._n_measured = len(spec)
+        names = [s[0] for s in spec]
+        low = np.array([s[1] for s in spec], dtype=np.float32)
+        high = np.array([s[2] for s in spec], dtype=np.float32)
+        if self.observation_mode == "full":
+            fnames, flow, fhigh, off, inv = self._full_layout()
+            names += fnames
+            low = np.concatenate([low, flow.astype(np.float32)])
+            high = np.concatenate([high, fhigh.astype(np.float32)])
+            self._full_off, self._full_inv = off, inv
+            n = self._n_measured
+            self._full_lo = low[n:].astype(np.float64)
+            self._full_hi = high[n:].astype(np.float64)
+        self.observation_names = tuple(names)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        # clip bounds of the measured part, as float64 copies of the float32 box
+        self._obs_lo = [float(v) for v in low[: self._n_measured]]
+        self._obs_hi = [float(v) for v in high[: self._n_measured]]
+
+    def _full_layout(self):
+        """Names, bounds, offsets and inverse scales of the normalised [x; z] entries."""
+        m, p = self.model, self.model.params
+        n = m.nx + m.nz
+        names = [""] * n
+        off = np.zeros(n)
+        inv = np.ones(n)
+        low = np.empty(n)
+        high = np.empty(n)
+
+        def put(idx, kind, label, scale=1.0, offset=0.0):
+            idx = np.asarray(idx)
+            off[idx] = offset
+            inv[idx] = 1.0 / scale
+            low[idx], high[idx] = _FULL_BOUNDS[kind]
+            for k, i in enumerate(idx.ravel()):
+                names[int(i)] = f"{label}[{k}]"
+
+        put(m.i_c, "c_e", "c_e_norm", p.c_e0)
+        cmax = np.broadcast_to(np.asarray(m.cmax_e, float)[:, None], m.i_P.shape)
+        put(m.i_P, "particle", "particle_norm")
+        inv[m.i_P] = 1.0 / cmax
+        put([m.i_T], "T", "temperature_rise", 1.0, self._T_amb)
+        names[int(m.i_T)] = "temperature_rise_state"
+        put(m.i_pe, "phi_e", "phi_e")
+        put(m.i_ps, "phi_s", "phi_s")
+        j_1c = self.one_c / (p.a_n * p.F * p.L_n)
+        put(m.i_j, "j", "j_norm", j_1c)
+        return names, low, high, off, inv
+
+    # ------------------------------------------------------------------ protocol
+    @property
+    def state(self) -> State:
+        """The current model state (immutable)."""
+        if self._state is None:
+            raise gym.error.ResetNeeded("call reset() before using the environment")
+        return self._state
+
+    @property
+    def last_outputs(self) -> Outputs:
+        """Outputs of :attr:`state`."""
+        if self._out is None:
+            raise gym.error.ResetNeeded("call reset() before using the environment")
+        return self._out
+
+    @property
+    def time(self) -> float:
+        """Seconds simulated since the last reset."""
+        if self._state is None:
+            return 0.0
+        return self._state.time - self._t0
+
+    def action_to_current(self, action: Any) -> float:
+        """The current [A/m^2] an action asks for.
+
+        Parameters
+        ----------
+        action : array_like
+            One number (shape ``(1,)`` or scalar); clipped to [-1, 1].
+
+        Returns
+        -------
+        float
+            ``i_min + (a + 1) / 2 * (i_max - i_min)`` (task-specific direction, see the class
+            docstring).
+
+        Raises
+        ------
+        ValueError
+            If the action is not one finite number.
+        """
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"action: must be one real number, got {action!r}") from None
+        if a.size != 1:
+            raise ValueError(f"action: must hold exactly one number, got shape {a.shape}")
+        v = float(a.reshape(-1)[0])
+        if not math.isfinite(v):
+            raise ValueError(f"action: must be finite, got {v!r}")
+        if v > 1.0:
+            v = 1.0
+        elif v < -1.0:
+            v = -1.0
+        return self._i_mid + self._i_half * v
+
+    def current_to_action(self, current: float) -> np.ndarray:
+        """The action (``float32`` array of shape ``(1,)``) whose current is ``current``.
+
+        Currents outside :attr:`current_range` map to actions outside [-1, 1].
+        """
+        i = _real(current, "current")
+        return np.array([(i - self._i_mid) / self._i_half], dtype=np.float32)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """Apply the current of ``action`` for one control period (see the class docstring)."""
+        return self.step_current(self.action_to_current(action))
+
+    def step_current(self, current: float) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """Step with a physical current [A/m^2, + = discharge] held for one control period.
+
+        Parameters
+        ----------
+        current : float
+            Current density; clipped to :attr:`current_range` (the task's hardware limits).
+
+        Returns
+        -------
+        tuple
+            ``(observation, reward, terminated, truncated, info)`` as from :meth:`step`.
+
+        Raises
+        ------
+        ValueError
+            If ``current`` is not a finite real number.
+        gymnasium.error.ResetNeeded
+            If called before :meth:`reset`.
+        """
+        if self._state is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        if isinstance(current, bool) or not isinstance(current, numbers.Real):
+            try:
+                current = float(np.asarray(current, dtype=np.float64).reshape(-1)[0])
+            except (TypeError, ValueError, IndexError):
+                raise ValueError(f"current: must be a real number, got {current!r}") from None
+        current = float(current)
+        if not math.isfinite(current):
+            raise ValueError(f"current: must be finite, got {current!r}")
+        lo, hi = self.current_range
+        if current < lo:
+            current = lo
+        elif current > hi:
+            current = hi
+
+        self._begin_period()
+        prev_out = self._out
+        prev = self._prev_dict
+        state = self._state
+        error: ModelError | None = None
+        elapsed = 0.0
+        cost_int = 0.0
+        cmax = None
+        out = prev_out
+        d = prev
+        margins = None
+        h = self._h
+        for _ in range(self.substeps):
+            try:
+                state, out = self._model_step(state, current, h)
+            except ModelError as err:
+                error = err
+                break
+            except (ArithmeticError, np.linalg.LinAlgError) as err:  # a numerical bug: no crash
+                error = SolverError(f"{type(err).__name__} in the model step: {err}")
+                break
+            d = out.as_dict()
+            if not math.isfinite(sum(d.values())):  # never a silent NaN
+                error = SolverError(f"non-finite model output at t = {d['time']:.6g} s")
+                break
+            margins, costs, ncost, _ = self._evaluate(d, h)
+            elapsed += h
+            cost_int += ncost * h
+            self._charge += current * h
+            self._energy += d["power"] * h
+            if cmax is None:
+                cmax = costs
+            else:
+                cmax = [a if a >= b else b for a, b in zip(cmax, costs, strict=True)]
+            self._state, self._out, self._prev_dict = state, out, d
+            self._record(d)
+
+        if margins is None:
+            # nothing advanced: report the last valid state
+            d = self._out.as_dict()
+            margins, cmax = self._margins_only(d)
+        elif error is not None:
+            d = self._out.as_dict()  # the last good sub-step; a fresh dict for info
+        else:
+            d = d.copy()
+
+        info = self._make_info(d, margins, cmax)
+        terminated = truncated = False
+        reason = None
+        if error is not None:
+            terminated = True
+            reason = "model_domain" if isinstance(error, ModelDomainError) else "solver_failure"
+            info["model_error"] = _error_info(error)
+            reward = -self.failure_penalty
+        else:
+            if self._reward_fn is not None:
+                reward = float(self._reward_fn(prev_out, self._out, info))
+            else:
+                reward = self._task_reward(prev, d, elapsed, cost_int)
+            terminated, truncated, reason = self._task_end(d)
+            if not terminated and self.terminate_on_violation and info["violation"]:
+                terminated, reason = True, "constraint_violation"
+            if not (terminated or truncated) and self.time_limit_s is not None:
+                if self.time >= self.time_limit_s - 1e-9 * self.time_limit_s:
+                    truncated, reason = True, "time_limit"
+        info["termination_reason"] = reason
+        self._task_info(info, d)
+        if terminated or truncated:
+            self._reason = reason
+            info["summary"] = self.episode_summary()
+        return self._observation(d), float(reward), terminated, truncated, info
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
+        """Start an episode (the model is reused, never rebuilt).
+
+        Parameters
+        ----------
+        seed : int, optional
+            Seeds ``self.np_random`` (the only source of randomness).
+        options : dict, optional
+            ``"soc"``: start SOC; ``"state"``: start from this :class:`~battery_env.State`;
+            tasks accept more (see their docstrings).
+
+        Returns
+        -------
+        tuple
+            ``(observation, info)``.
+        """
+        super().reset(seed=seed)
+        options = dict(options or {})
+        state = self._initial_state(options)
+        self._state = state
+        self._t0 = state.time
+        self._out = self.model.outputs(state)
+        d = self._out.as_dict()
+        self._prev_dict = d
+        self._start_soc = d["soc"]
+        n = len(self._plan)
+        self._worst = [math.inf] * n
+        self._viol_time = [0.0] * n
+        self._viol_total = 0.0
+        self._charge = 0.0  # A s/m^2, + = discharge
+        self._energy = 0.0  # J/m^2, + = delivered
+        self._reason = None
+        self._traj = {k: [] for k in _TRAJ_KEYS} if self.render_mode is not None else None
+        self._reset_task(options)
+        self._record(d)
+        margins, costs, _, _ = self._evaluate(d, 0.0)
+        info = self._make_info(d.copy(), margins, costs)
+        info["termination_reason"] = None
+        self._task_info(info, d)
+        return self._observation(d), info
+
+    def _initial_state(self, options: Mapping[str, Any]) -> State:
+        if options.get("state") is not None:
+            state = options["state"]
+            if not isinstance(state, State):
+                raise ValueError(f"options['state']: must be a State, got {type(state).__name__}")
+            if state.x.shape != (self.model.nx,) or state.z.shape != (self.model.nz,):
+                raise ValueError("options['state']: the state does not belong to this model")
+            return state
+        if options.get("soc") is not None:
+            soc = _soc_arg(options["soc"], "options['soc']")[0]
+            return self.model.initial_state(soc=soc)
+        if self._initial_state_fn is not None:
+            state = self._initial_state_fn(self.model, self.np_random)
+            if not isinstance(state, State):
+                raise ValueError("initial_state_fn: must return a State")
+            return state
+        return self._default_initial_state()
+
+    def _default_initial_state(self) -> State:
+        lo, hi = self._initial_soc
+        soc = lo if lo == hi else float(self.np_random.uniform(lo, hi))
+        return self.model.initial_state(soc=soc)
+
+    # ------------------------------------------------------------------ internals
+    def _model_step(self, state: State, current: float, h: float) -> tuple[State, Outputs]:
+        """``model.step`` with one retry through an intermediate current on a Newton failure.
+
+        Work-around: the model's Newton iteration can fail on a large current jump towards
+        zero current (e.g. +130 -> -5 A/m^2 on the paper set), which sub-stepping does not
+        cure; a 1 microsecond step at the mid-point current first gets it there.
+        """
+        try:
+            return self.model.step(state, current, h)
+        except SolverError as err:
+            if current == state.current:
+                raise
+            eps = min(1e-6, 1e-3 * h)
+            mid = 0.5 * (state.current + current)
+            try:
+                s1, _ = self.model.step(state, mid, eps)
+                return self.model.step(s1, current, h - eps)
+            except ModelError:
+                raise err from None
+
+    def _evaluate(self, d: dict, h: float):
+        """Margins, costs and normalised cost of one output record; updates episode stats."""
+        margins = {}
+        costs = []
+        ncost = 0.0
+        violated = False
+        worst, vtime = self._worst, self._viol_time
+        for k, (name, _, output, sign, limit, inv_scale, hard) in enumerate(self._plan):
+            m = sign * (d[output] - limit)
+            margins[name] = m
+            if m < worst[k]:
+                worst[k] = m
+            if m >= 0.0:
+                costs.append(0.0)
+                continue
+            c = -m if m == m else math.inf
+            costs.append(c)
+            ncost += c * inv_scale
+            vtime[k] += h
+            if hard:
+                violated = True
+        if violated:
+            self._viol_total += h
+        return margins, costs, ncost, violated
+
+    def _margins_only(self, d: dict):
+        """Margins and costs without touching the episode statistics."""
+        margins = {}
+        costs = []
+        for name, _, output, sign, limit, _, _ in self._plan:
+            m = sign * (d[output] - limit)
+            margins[name] = m
+            costs.append(0.0 if m >= 0.0 else (-m if m == m else math.inf))
+        return margins, costs
+
+    def _make_info(self, d: dict, margins: dict, costs: list) -> dict:
+        """The info dict: ``d`` (a fresh scalar-output dict) plus constraint entries."""
+        info = d
+        info["margins"] = margins
+        info["cost"] = float(sum(costs))
+        violation = False
+        for (_, key, _, _, _, _, hard), c in zip(self._plan, costs, strict=True):
+            info[key] = c
+            if c > 0.0 and hard:
+                violation = True
+        info["violation"] = violation
+        return info
+
+    def _observation(self, d: dict) -> np.ndarray:
+        vals = [
+            d["voltage"],
+            d["current"] / self.one_c,
+            d["temperature"] - self._T_amb,
+            d["soc"],
+        ]
+        vals += self._extra_obs()
+        lo, hi = self._obs_lo, self._obs_hi
+        for k, v in enumerate(vals):
+            if v < lo[k]:
+                vals[k] = lo[k]
+            elif v > hi[k]:
+                vals[k] = hi[k]
+        obs = np.array(vals, dtype=np.float32)
+        if self.observation_mode == "full":
+            s = self._state
+            y = np.concatenate([s.x, s.z])
+            y -= self._full_off
+            y *= self._full_inv
+            np.clip(y, self._full_lo, self._full_hi, out=y)
+            obs = np.concatenate([obs, y.astype(np.float32)])
+        return obs
+
+    def _record(self, d: dict) -> None:
+        traj = self._traj
+        if traj is None:
+            return
+        traj["time"].append(d["time"] - self._t0)
+        traj["current"].append(d["current"] / self.one_c)
+        traj["voltage"].append(d["voltage"])
+        traj["temperature"].append(d["temperature"] - 273.15)
+        traj["soc"].append(d["soc"])
+        if self._plan:
+            worst = min(
+                sign * (d[output] - limit) * inv_scale
+                for _, _, output, sign, limit, inv_scale, _ in self._plan
+            )
+        else:
+            worst = math.nan
+        traj["margin"].append(worst)
+        traj["reference"].append(self._reference_for_render())
+
+    def _reference_for_render(self) -> float:
+        return math.nan
+
+    # ------------------------------------------------------------------ summary, render
+    def episode_summary(self) -> dict[str, Any]:
+        """Statistics of the episode so far (the final ``info["summary"]``).
+
+        Returns
+        -------
+        dict
+            ``elapsed_s``, ``start_soc``, ``final_soc``, ``worst_margins`` and
+            ``time_in_violation_s`` (per constraint), ``total_time_in_violation_s`` (any hard
+            constraint), ``net_discharge_Ah_m2`` and ``net_energy_Wh_m2`` (integrals of I and
+            V I, + = discharge), ``termination_reason`` and task entries.
+        """
+        if self._state is None:
+            raise gym.error.ResetNeeded("call reset() first")
+        names = self.constraints.names
+        summary = {
+            "elapsed_s": self.time,
+            "start_soc": self._start_soc,
+            "final_soc": self._prev_dict["soc"],
+            "worst_margins": dict(zip(names, self._worst, strict=True)),
+            "time_in_violation_s": dict(zip(names, self._viol_time, strict=True)),
+            "total_time_in_violation_s": self._viol_total,
+            "net_discharge_Ah_m2": self._charge / 3600.0,
+            "net_energy_Wh_m2": self._energy / 3600.0,
+            "termination_reason": self._reason,
+        }
+        self._task_summary(summary)
+        return summary
+
+    def render(self) -> np.ndarray | None:
+        """An RGB frame (``uint8``, shape (480, 640, 3)) of the episode's trajectory.
+
+        Panels: current (C-rate, with the reference where the task has one), voltage,
+        temperature, SOC and the smallest normalised margin ``min_i margin_i / s_i``.
+        Returns None when ``render_mode`` is None.
+        """
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; set render_mode='rgb_array'")
+            return None
+        from ._render import render_trajectory
+
+        traj = self._traj or {k: [] for k in _TRAJ_KEYS}
+        return render_trajectory(traj, title=self._render_title())
+
+    def _render_title(self) -> str:
+        return f"battery_env {self.task_name} ({self.model.params.name}), t = {self.time:.0f} s"
+
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["model"] = None  # rebuilt from _model_spec
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.model = DFN(**self._model_spec)
+
+    def __repr__(self) -> str:
+        if getattr(self, "model", None) is None or not hasattr(self, "observation_space"):
+            return f"<{type(self).__name__} (not initialised)>"
+        return (
+            f"{type(self).__name__}(params={self.model.params.name!r}, "
+            f"current_range=({self.current_range[0]:g}, {self.current_range[1]:g}) A/m^2, "
+            f"dt={self.dt:g} s, observation={self.observation_mode!r})"
+        )
+
+
+_TRAJ_KEYS = ("time", "current", "voltage", "temperature", "soc", "margin", "reference")
+
+
+def _error_info(err: ModelError) -> dict[str, Any]:
+    info: dict[str, Any] = {"type": type(err).__name__, "message": str(err)}
+    if isinstance(err, ModelDomainError):
+        info["variable"] = err.variable
+        info["location_m"] = err.location
+        info["value"] = err.value
+    return info
+
