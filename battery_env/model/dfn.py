@@ -46,6 +46,7 @@ from .outputs import SCALAR_OUTPUTS, Outputs
 from .particle import make_particle
 
 _SCALAR_NAMES = tuple(SCALAR_OUTPUTS)
+_DEPLETED = 1e-2  # fraction of c_e0 below which a Newton failure counts as depletion
 _C_FLOOR = 1e-3  # mol/m^3 floor inside sqrt/log so iterates never produce NaN
 _THETA_EPS = 1e-9
 _THREADPOOLS: ThreadpoolController | None = None
@@ -269,6 +270,7 @@ class DFN:
         rs[self.i_ps] = 1.0 / p.one_c
         rs[self.i_j] = p.F / (p.R_gas * p.T_ref)
         self._res_scale = rs
+        self._project = True
         self._zeros_e = np.zeros(Ne)
 
     def _build_pattern(self) -> None:
@@ -841,16 +843,17 @@ class DFN:
             status, _, idx, val = _k.newton_step(
                 y, hist, gam, I, self.thermal, self._sc, *self._kargs, self._mk, self._mp,
                 self._bpos64, self._border64, self._kl, self._ku, self._inv_scale,
-                self._res_scale, self.newton_tol, self.max_newton,
+                self._res_scale, self.newton_tol, self.max_newton, self._project,
             )
             if status == 5:
-                raise _NewtonFailure("domain", ModelDomainError("c_e", self.x_cells[idx], val, t))
+                err = ModelDomainError("c_e", self.x_cells[idx], val, t)
+                raise _NewtonFailure("domain", err)
             if status == 6:
                 name = "theta_surf_n" if self.is_n[idx] else "theta_surf_p"
                 err = ModelDomainError(name, self.x_cells[self.elec[idx]], val, t)
                 raise _NewtonFailure("domain", err)
             if status != 0:
-                raise _NewtonFailure(_NEWTON_STATUS[status])
+                raise _NewtonFailure(_NEWTON_STATUS[status], self._near_domain_edge(y, t))
             return y
         nx = self.nx
         compiled = self.backend == "compiled"
@@ -915,6 +918,19 @@ class DFN:
             out[bo] = sol
         out[self.i_T] = dT
         return out
+
+    def _near_domain_edge(self, y: np.ndarray, t: float) -> ModelDomainError | None:
+        """A failed Newton whose last iterate has c_e nearly zero is a domain exit."""
+        c = y[: self.N]
+        k = int(np.argmin(c))
+        if c[k] < _DEPLETED * self.params.c_e0:
+            return ModelDomainError("c_e", self.x_cells[k], c[k], t)
+        th = self._theta_surf(y[: self.nx], y[self.nx :])
+        e = int(np.argmin(np.minimum(th, 1.0 - th)))
+        if min(th[e], 1.0 - th[e]) < 1e-4:
+            name = "theta_surf_n" if self.is_n[e] else "theta_surf_p"
+            return ModelDomainError(name, self.x_cells[self.elec[e]], th[e], t)
+        return None
 
     def _checked(self, y: np.ndarray, t: float) -> np.ndarray:
         c = y[: self.N]
@@ -1190,7 +1206,7 @@ _NEWTON_STATUS = {
 
 class _NewtonFailure(Exception):
     def __init__(self, msg: str, domain: ModelDomainError | None = None):
-        super().__init__(msg if domain is None else str(domain))
+        super().__init__(msg if domain is None else f"{msg}: {domain}")
         self.domain = domain
 
 

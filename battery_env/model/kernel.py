@@ -409,6 +409,54 @@ def _materials(x, z, thermal, dims, is_n, cmax_e, C0_e, w_e, d0_e, Ds_n, Ds_p, p
 
 
 @njit(cache=True)
+def _project_fluxes(y, thermal, sc, dims, elec, is_n, cmax_e, k_e, Ek_e, Rf_e, C0_e, d0_e,
+                    Ds_ref, E_Ds, mk, mp, tmp):  # pragma: no cover - compiled
+    """Put every pore-wall flux j on its Butler-Volmer curve, other unknowns fixed.
+
+    Per electrode cell, ``phi_s - phi_e - U - F R_f j = (RT / alpha F) w`` with
+    ``j = (2 i0 / F) sinh(w)`` is one increasing scalar equation in ``w``, solved by Newton
+    from the film-free root (monotone from there). This globalises the outer Newton: the
+    asinh kinetics otherwise make it overshoot after large current changes.
+    """
+    N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
+    nx = N + Ne * nr + 1
+    F, Rg, Tref, alpha = sc[S_F], sc[S_RG], sc[S_TREF], sc[S_ALPHA]
+    cfl, theps = sc[S_CFLOOR], sc[S_THEPS]
+    T = y[nx - 1]
+    Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
+    Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
+    RTaF = Rg * T / (alpha * F)
+    for e in range(Ne):
+        k = elec[e]
+        Ds = Ds_n if is_n[e] == 1 else Ds_p
+        cmax = cmax_e[e]
+        ij = nx + N + Ne + e
+        for _rep in range(2 if d0_e[e] != 0.0 else 1):
+            cs = d0_e[e] / Ds * y[ij]
+            for a in range(nr):
+                cs += C0_e[e, a] * y[N + e * nr + a]
+            tmp[0] = cs / cmax
+            eval_material(mk[0] if e < nn else mk[1], mp[0] if e < nn else mp[1],
+                          tmp[:1], tmp[1:2], tmp[2:3])
+            csc = min(max(cs, theps * cmax), (1.0 - theps) * cmax)
+            ce = max(y[k], cfl)
+            i0 = k_e[e] * np.exp(Ek_e[e] / Rg * (1.0 / Tref - 1.0 / T)) * np.sqrt(
+                ce * csc * (cmax - csc))
+            A = y[nx + N + e] - y[nx + k] - tmp[1]
+            K = F * Rf_e[e] * 2.0 * i0 / F  # film drop per unit sinh(w)
+            w = A / RTaF
+            for _it in range(30):
+                sh = np.sinh(w)
+                h = RTaF * w + K * sh - A
+                dh = RTaF + K * np.cosh(w)
+                step = h / dh
+                w -= step
+                if abs(step) < 1e-12 * (1.0 + abs(w)):
+                    break
+            y[ij] = 2.0 * i0 / F * np.sinh(w)
+
+
+@njit(cache=True)
 def _residual_norm(R, res_scale):
     m = 0.0
     for i in range(R.size):
@@ -425,7 +473,7 @@ def newton_step(
     y, hist, gam, I, thermal, sc,
     dims, dx, eps, Bru, elec, is_n, aFdx, cmax_e, k_e, Ek_e, Rf_e, src_e,
     A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade,
-    mk, mp, bpos, border, kl, ku, inv_scale, res_scale, tol, max_iter,
+    mk, mp, bpos, border, kl, ku, inv_scale, res_scale, tol, max_iter, project,
 ):  # pragma: no cover - compiled
     """Damped Newton iterations for one implicit step, in place on ``y = [x; z]``.
 
@@ -474,6 +522,7 @@ def newton_step(
     dUb = np.zeros(Ne)
     dUdT = np.zeros(Ne)
     ddUdT = np.zeros(Ne)
+    tmp3 = np.empty(3)
 
     def assemble(yy, RR, WW):
         x = yy[:nx]
@@ -533,12 +582,15 @@ def newton_step(
             a = abs(d[k]) * inv_scale[k]
             if a > unorm:
                 unorm = a
-        # line search on the scaled residual
+        # line search on the scaled residual, fluxes projected on their kinetics
         lam = 1.0
         accepted = False
         for _ls in range(12):
             for k in range(n):
                 yt[k] = y[k] - lam * d[k]
+            if project:
+                _project_fluxes(yt, thermal, sc, dims, elec, is_n, cmax_e, k_e, Ek_e, Rf_e,
+                                C0_e, d0_e, Ds_ref, E_Ds, mk, mp, tmp3)
             rt = assemble(yt, Rt, Wt)
             if rt <= rnorm or rt < 1e-9:
                 accepted = True
@@ -551,6 +603,12 @@ def newton_step(
                 return 3, it + 1, -1, 0.0
             refactor = True  # stale Jacobian: refactorise at the same point
             continue
+        if project:
+            unorm = 0.0
+            for k in range(n):
+                a = abs(yt[k] - y[k]) * inv_scale[k]
+                if a > unorm:
+                    unorm = a
         for k in range(n):
             y[k] = yt[k]
         R, Rt = Rt, R

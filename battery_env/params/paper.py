@@ -6,8 +6,11 @@ each one field to change with ``params.replace(...)``:
 
 * ``c_max_p`` uses the paper-era 247 mAh/g (46170.9 mol/m^3), ``n_li`` the ``dfn_rg.m``
   override 2.5975 mol/m^2, and film resistances 1e-5 / 5e-5 Ohm m^2 (``dfn_rg.m``).
-* ``c_e0 = 2000`` mol/m^3 as in ``dfn_rg.m``, ``dfn_rg_multiple_run.m`` and the 2013 run
-  [UNCERTAIN: ``dfn_rg_fnew.m`` uses 1000].
+* ``c_e0 = 1000`` mol/m^3 as in ``dfn_rg_fnew.m`` / ``dfn_linrg.m``, the paper-era governor
+  scripts with the plating and depletion constraints [UNCERTAIN: ``dfn_rg.m`` and the drive
+  cycle scripts use 2000]. With 2000 the paper's 7C pulses never deplete the electrolyte;
+  with 1000 they do (c_e(L) < 150 mol/m^3 in the first pulse, c_e(L) = 0 after ~110 s, the
+  paper says 66 s with its non-conservative electrolyte model).
 * Arrhenius terms use the HEAD activation energies, evaluated implicitly (not lagged)
   [UNCERTAIN: the paper-era code may have had none].
 * ``heat_capacity`` uses the corrected lumped areal mass 0.816565 kg/m^2 (the MATLAB
@@ -69,7 +72,7 @@ def make() -> ParameterSet:
         E_De=37.04e3,
         E_kappa=34.70e3,
         T_ref=298.15,
-        c_e0=2000.0,
+        c_e0=1000.0,
         T_amb=298.15,
         heat_capacity=0.816565 * 2000.0,
         h=0.36,
