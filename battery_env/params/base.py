@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -52,13 +53,15 @@ class MaterialFunction:
         return self.value(x), self.deriv(x)
 
 
+def _const(c: float, x):
+    return np.full(np.shape(x), c)
+
+
 def constant_function(name: str, c: float) -> MaterialFunction:
     """A material function that is the constant ``c`` (derivative zero)."""
+    c = float(c)
     return MaterialFunction(
-        name,
-        lambda x: np.full(np.shape(x), float(c)),
-        lambda x: np.zeros(np.shape(x)),
-        compiled=(0, (float(c),)),
+        name, partial(_const, c), partial(_const, 0.0), compiled=(0, (c,))
     )
 
 

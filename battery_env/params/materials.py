@@ -8,6 +8,8 @@ and its first and second derivatives come from one place.
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from ._fits_jit import tanh_sum3
@@ -90,76 +92,90 @@ def _lco_spec(stretch, k0=1.0, order=0):
     return _fit_spec(k0, stretch, order, 2.16216, 0.0, 0.0, _UP_A, _UP_B, _UP_M)
 
 
-def graphite_ocp() -> MaterialFunction:
+def _fit_eval(fit, k0: float, s: float, order: int, t):
+    """``k0 * fit^(order)(s t)`` and its t-derivative, from one pass over the fit."""
+    vals = fit(s * np.asarray(t, dtype=float))
+    return k0 * vals[order], k0 * s * vals[order + 1]
+
+
+def _fit_value(fit, k0, s, order, t):
+    return _fit_eval(fit, k0, s, order, t)[0]
+
+
+def _fit_deriv(fit, k0, s, order, t):
+    return _fit_eval(fit, k0, s, order, t)[1]
+
+
+def _fit_function(name, fit, k0, s, order, spec) -> MaterialFunction:
+    # partials of module-level functions keep parameter sets picklable
     return MaterialFunction(
-        "U_n(theta) graphite MCMB 2528 [V]", ocp_graphite, docp_graphite,
-        vd=lambda t: graphite_all(t)[:2],
-        compiled=_graphite_spec(),
+        name,
+        partial(_fit_value, fit, k0, s, order),
+        partial(_fit_deriv, fit, k0, s, order),
+        vd=partial(_fit_eval, fit, k0, s, order),
+        compiled=spec,
+    )
+
+
+def graphite_ocp() -> MaterialFunction:
+    """U_n(theta) of MCMB 2528 graphite [V]."""
+    return _fit_function(
+        "U_n(theta) graphite MCMB 2528 [V]", graphite_all, 1.0, 1.0, 0, _graphite_spec()
     )
 
 
 def lco_ocp(stretch: float = 1.0) -> MaterialFunction:
     """LiCoO2 OCP evaluated at ``stretch * theta`` (PyBaMM's Marquis2019 uses 1.062)."""
     s = float(stretch)
-    return MaterialFunction(
-        f"U_p({s:g} theta) LiCoO2 [V]",
-        lambda t: ocp_lco_fit(s * np.asarray(t, float)),
-        lambda t: s * docp_lco_fit(s * np.asarray(t, float)),
-        vd=lambda t: _scaled_vd(lco_all(s * np.asarray(t, float)), 1.0, s),
-        compiled=_lco_spec(s),
-    )
-
-
-def _scaled_vd(vals, k0, k1, shift=0):
-    """(k0 * f, k0 * k1 * f') from (f, f', f'') starting at index ``shift``."""
-    return k0 * vals[shift], k0 * k1 * vals[shift + 1]
+    return _fit_function(f"U_p({s:g} theta) LiCoO2 [V]", lco_all, 1.0, s, 0, _lco_spec(s))
 
 
 def graphite_entropic_moura2016(c_max: float) -> MaterialFunction:
     """PyBaMM's "entropic change Moura2016": (dU_n/dtheta) / c_max, used as dU/dT [V/K]."""
-    return MaterialFunction(
-        "dU_n/dT = U_n'(theta)/c_max [V/K]",
-        lambda t: docp_graphite(t) / c_max,
-        lambda t: d2ocp_graphite(t) / c_max,
-        vd=lambda t: _scaled_vd(graphite_all(t), 1.0 / c_max, 1.0, shift=1),
-        compiled=_graphite_spec(1.0 / c_max, order=1),
+    k0 = 1.0 / float(c_max)
+    return _fit_function(
+        "dU_n/dT = U_n'(theta)/c_max [V/K]", graphite_all, k0, 1.0, 1,
+        _graphite_spec(k0, order=1),
     )
 
 
 def lco_entropic_moura2016(c_max: float, stretch: float) -> MaterialFunction:
     """PyBaMM's positive "entropic change Moura2016": U_p'(stretch theta) / c_max [V/K]."""
     s = float(stretch)
-    return MaterialFunction(
-        "dU_p/dT = U_p'(s theta)/c_max [V/K]",
-        lambda t: docp_lco_fit(s * np.asarray(t, float)) / c_max,
-        lambda t: s * d2ocp_lco_fit(s * np.asarray(t, float)) / c_max,
-        vd=lambda t: _scaled_vd(lco_all(s * np.asarray(t, float)), 1.0 / c_max, s, shift=1),
-        compiled=_lco_spec(s, 1.0 / c_max, order=1),
+    k0 = 1.0 / float(c_max)
+    return _fit_function(
+        "dU_p/dT = U_p'(s theta)/c_max [V/K]", lco_all, k0, s, 1, _lco_spec(s, k0, order=1)
     )
+
+
+def _de_capiglia(c):
+    return 5.34e-10 * np.exp(-0.65e-3 * np.asarray(c, float))
+
+
+def _dde_capiglia(c):
+    return -0.65e-3 * _de_capiglia(c)
 
 
 def electrolyte_diffusivity_capiglia() -> MaterialFunction:
     """D_e(c) = 5.34e-10 exp(-0.65 c/1000) m^2/s at T_ref."""
     return MaterialFunction(
-        "D_e(c_e) [m^2/s]",
-        lambda c: 5.34e-10 * np.exp(-0.65e-3 * np.asarray(c, float)),
-        lambda c: -0.65e-3 * 5.34e-10 * np.exp(-0.65e-3 * np.asarray(c, float)),
-        compiled=(2, (5.34e-10, -0.65e-3)),
+        "D_e(c_e) [m^2/s]", _de_capiglia, _dde_capiglia, compiled=(2, (5.34e-10, -0.65e-3))
     )
+
+
+def _kappa_capiglia(c):
+    x = 1e-3 * np.asarray(c, float)
+    return 0.0911 + x * (1.9101 + x * (-1.052 + 0.1554 * x))
+
+
+def _dkappa_capiglia(c):
+    x = 1e-3 * np.asarray(c, float)
+    return 1e-3 * (1.9101 + x * (-2.104 + 0.4662 * x))
 
 
 def electrolyte_conductivity_capiglia() -> MaterialFunction:
     """kappa(c) = 0.0911 + 1.9101 x - 1.052 x^2 + 0.1554 x^3 S/m, x = c/1000, at T_ref."""
-
-    def value(c):
-        x = 1e-3 * np.asarray(c, float)
-        return 0.0911 + x * (1.9101 + x * (-1.052 + 0.1554 * x))
-
-    def deriv(c):
-        x = 1e-3 * np.asarray(c, float)
-        return 1e-3 * (1.9101 + x * (-2.104 + 0.4662 * x))
-
     return MaterialFunction(
-        "kappa(c_e) [S/m]", value, deriv,
+        "kappa(c_e) [S/m]", _kappa_capiglia, _dkappa_capiglia,
         compiled=(3, (4, 0.0911, 1.9101e-3, -1.052e-6, 0.1554e-9)),
     )
