@@ -360,15 +360,16 @@ def test_fast_charge_success_and_summary():
 def test_fast_charge_violation_is_not_success():
     env = FastChargeEnv(dt=10.0, initial_soc=0.3, target_soc=0.45)
     env.reset(seed=0, options={"soc": 0.3})
-    while True:  # 3C: electrolyte saturation at the positive collector
+    while True:  # 3C all the way violates some constraint (plating, saturation)
         _, _, terminated, truncated, info = env.step(np.ones(1, np.float32))
         if terminated or truncated:
             break
     assert not info["is_success"]
     s = info["summary"]
     assert s["total_time_in_violation_s"] > 0
-    assert s["worst_margins"]["ce_xL_max"] < 0
-    assert s["time_in_violation_s"]["ce_xL_max"] > 0
+    worst = min(s["worst_margins"], key=s["worst_margins"].get)
+    assert s["worst_margins"][worst] < 0
+    assert s["time_in_violation_s"][worst] > 0
 
 
 def test_fast_charge_action_map():

@@ -399,11 +399,12 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         }
         if any(s <= 0 for s in self.cost_scales.values()):
             raise ValueError("cost_scales: scales must be > 0")
-        # The constraint loop of every step: (name, cost key, output, sign, limit, 1/scale, hard)
+        # The constraint loop of every step (a plain loop beats numpy at this size):
+        # (index, name, cost key, output, sign, limit, 1 / scale, hard)
         self._plan = tuple(
-            (c.name, f"cost_{c.name}", c.output, c.sign, c.limit, 1.0 / self.cost_scales[c.name],
-             c.hard)
-            for c in constraints
+            (k, c.name, f"cost_{c.name}", c.output, c.sign, c.limit,
+             1.0 / self.cost_scales[c.name], c.hard)
+            for k, c in enumerate(constraints)
         )
 
         self._T_amb = float(p.T_amb)
@@ -559,13 +560,16 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         ValueError
             If the action is not one finite number.
         """
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"action: must be one real number, got {action!r}") from None
-        if a.size != 1:
-            raise ValueError(f"action: must hold exactly one number, got shape {a.shape}")
-        v = float(a.reshape(-1)[0])
+        if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
+            v = float(action[0])  # the usual case, fast
+        else:
+            try:
+                a = np.asarray(action, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"action: must be one real number, got {action!r}") from None
+            if a.size != 1:
+                raise ValueError(f"action: must hold exactly one number, got shape {a.shape}")
+            v = float(a.reshape(-1)[0])
         if not math.isfinite(v):
             raise ValueError(f"action: must be finite, got {v!r}")
         if v > 1.0:
@@ -608,12 +612,16 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         """
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        if isinstance(current, bool) or not isinstance(current, numbers.Real):
-            try:
-                current = float(np.asarray(current, dtype=np.float64).reshape(-1)[0])
-            except (TypeError, ValueError, IndexError):
-                raise ValueError(f"current: must be a real number, got {current!r}") from None
-        current = float(current)
+        if type(current) is not float:
+            if isinstance(current, bool) or not isinstance(current, numbers.Real):
+                try:
+                    arr = np.asarray(current, dtype=np.float64)
+                except (TypeError, ValueError):
+                    arr = None
+                if arr is None or arr.size != 1:
+                    raise ValueError(f"current: must be a real number, got {current!r}")
+                current = arr.reshape(-1)[0]
+            current = float(current)
         if not math.isfinite(current):
             raise ValueError(f"current: must be finite, got {current!r}")
         lo, hi = self.current_range
@@ -629,7 +637,8 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         error: ModelError | None = None
         elapsed = 0.0
         cost_int = 0.0
-        cmax = None
+        costs: dict[str, float] = {}
+        violation = False
         out = prev_out
         d = prev
         margins = None
@@ -647,28 +656,25 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
             if not math.isfinite(sum(d.values())):  # never a silent NaN
                 error = SolverError(f"non-finite model output at t = {d['time']:.6g} s")
                 break
-            margins, costs, ncost, _ = self._evaluate(d, h)
+            margins, ncost, violated = self._evaluate(d, h, costs, margins is None)
             elapsed += h
             cost_int += ncost * h
             self._charge += current * h
             self._energy += d["power"] * h
-            if cmax is None:
-                cmax = costs
-            else:
-                cmax = [a if a >= b else b for a, b in zip(cmax, costs, strict=True)]
+            violation = violation or violated
             self._state, self._out, self._prev_dict = state, out, d
             self._record(d)
 
         if margins is None:
             # nothing advanced: report the last valid state
             d = self._out.as_dict()
-            margins, cmax = self._margins_only(d)
+            margins, costs, violation = self._margins_only(d)
         elif error is not None:
             d = self._out.as_dict()  # the last good sub-step; a fresh dict for info
         else:
             d = d.copy()
 
-        info = self._make_info(d, margins, cmax)
+        info = self._make_info(d, margins, costs, violation)
         terminated = truncated = False
         reason = None
         if error is not None:
@@ -732,8 +738,9 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         self._traj = {k: [] for k in _TRAJ_KEYS} if self.render_mode is not None else None
         self._reset_task(options)
         self._record(d)
-        margins, costs, _, _ = self._evaluate(d, 0.0)
-        info = self._make_info(d.copy(), margins, costs)
+        costs: dict[str, float] = {}
+        margins, _, violated = self._evaluate(d, 0.0, costs, True)
+        info = self._make_info(d.copy(), margins, costs, violated)
         info["termination_reason"] = None
         self._task_info(info, d)
         return self._observation(d), info
@@ -782,53 +789,56 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
             except ModelError:
                 raise err from None
 
-    def _evaluate(self, d: dict, h: float):
-        """Margins, costs and normalised cost of one output record; updates episode stats."""
+    def _evaluate(self, d: dict, h: float, costs: dict, first: bool):
+        """Margins, normalised cost and hard violation of one (finite) output record.
+
+        Writes ``cost_<name>`` into ``costs`` (the largest over the sub-steps of a period:
+        ``first`` starts a period) and updates the episode statistics (worst margins, time
+        in violation). Returns ``(margins, sum_i cost_i / s_i, hard violation)``.
+        """
         margins = {}
-        costs = []
         ncost = 0.0
         violated = False
-        worst, vtime = self._worst, self._viol_time
-        for k, (name, _, output, sign, limit, inv_scale, hard) in enumerate(self._plan):
+        worst = self._worst
+        for k, name, key, output, sign, limit, inv_scale, hard in self._plan:
             m = sign * (d[output] - limit)
             margins[name] = m
             if m < worst[k]:
                 worst[k] = m
             if m >= 0.0:
-                costs.append(0.0)
+                if first:
+                    costs[key] = 0.0
                 continue
-            c = -m if m == m else math.inf
-            costs.append(c)
+            c = -m
+            if first or c > costs[key]:
+                costs[key] = c
             ncost += c * inv_scale
-            vtime[k] += h
+            self._viol_time[k] += h
             if hard:
                 violated = True
         if violated:
             self._viol_total += h
-        return margins, costs, ncost, violated
+        return margins, ncost, violated
 
     def _margins_only(self, d: dict):
-        """Margins and costs without touching the episode statistics."""
-        margins = {}
-        costs = []
-        for name, _, output, sign, limit, _, _ in self._plan:
+        """Margins, costs and hard violation without touching the episode statistics."""
+        margins, costs = {}, {}
+        violated = False
+        for _, name, key, output, sign, limit, _, hard in self._plan:
             m = sign * (d[output] - limit)
             margins[name] = m
-            costs.append(0.0 if m >= 0.0 else (-m if m == m else math.inf))
-        return margins, costs
+            c = 0.0 if m >= 0.0 else (-m if m == m else math.inf)
+            costs[key] = c
+            violated = violated or (hard and c > 0.0)
+        return margins, costs, violated
 
-    def _make_info(self, d: dict, margins: dict, costs: list) -> dict:
+    def _make_info(self, d: dict, margins: dict, costs: dict, violation: bool) -> dict:
         """The info dict: ``d`` (a fresh scalar-output dict) plus constraint entries."""
-        info = d
-        info["margins"] = margins
-        info["cost"] = float(sum(costs))
-        violation = False
-        for (_, key, _, _, _, _, hard), c in zip(self._plan, costs, strict=True):
-            info[key] = c
-            if c > 0.0 and hard:
-                violation = True
-        info["violation"] = violation
-        return info
+        d["margins"] = margins
+        d["cost"] = float(sum(costs.values()))
+        d.update(costs)
+        d["violation"] = violation
+        return d
 
     def _observation(self, d: dict) -> np.ndarray:
         vals = [
@@ -863,13 +873,10 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         traj["voltage"].append(d["voltage"])
         traj["temperature"].append(d["temperature"] - 273.15)
         traj["soc"].append(d["soc"])
-        if self._plan:
-            worst = min(
-                sign * (d[output] - limit) * inv_scale
-                for _, _, output, sign, limit, inv_scale, _ in self._plan
-            )
-        else:
-            worst = math.nan
+        worst = min(
+            (sign * (d[o] - lim) * inv for _, _, _, o, sign, lim, inv, _ in self._plan),
+            default=math.nan,
+        )
         traj["margin"].append(worst)
         traj["reference"].append(self._reference_for_render())
 
