@@ -1,0 +1,48 @@
+"""Reference governors for the battery_env DFN cell (Perez, Shahmohammadhamedani & Moura 2015).
+
+Every governor has one call signature::
+
+    res = governor(state, i_ref)     # GovernorResult: beta in [0, 1], current == beta * i_ref,
+                                     # limiting, n_forward_sims, feasible (+ LMRG limits)
+
+>>> from battery_env import DFN, constraints
+>>> from governors import MRG, LMRG, CCCV, GovernorWrapper
+>>> model = DFN("paper")
+>>> mrg = MRG(model, constraints.paper(), horizon=5.0)     # tol=0.005, max_iter=25
+>>> lmrg = LMRG(model, constraints.paper(), horizon=5.0)   # + current_limit, power_capacity
+>>> cccv = CCCV(model, v_max=4.2)                          # CC until v_max, then V = v_max
+
+- :class:`MRG`: nonlinear, simulated feasibility (eq. 19-24), guaranteed constraints.
+- :class:`LMRG`: linearised, explicit 1-D linear program (eq. 26-39), fast, approximate.
+- :class:`VoltageOnly`: the MRG on ``V in [2.8, 3.9] V`` (the paper's VO controller).
+- :class:`CCCV`: constant current until ``v_max``, then the current that holds ``v_max``.
+- :class:`GovernorWrapper`: a Gymnasium wrapper; the action becomes the reference.
+- :func:`simulate`: a closed loop of any policy (a function, an SB3 model), governed or not,
+  on the bare model, outside any environment.
+
+Nothing here imports Gymnasium except :mod:`governors.wrapper` (loaded on first use of
+``GovernorWrapper``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .base import Governor, GovernorResult
+from .cccv import CCCV
+from .lmrg import LMRG, solve_beta_lp
+from .mrg import MRG, VoltageOnly
+from .simulate import Trajectory, reference_from_policy, simulate
+
+__all__ = [
+    "CCCV", "Governor", "GovernorResult", "GovernorWrapper", "LMRG", "MRG", "Trajectory",
+    "VoltageOnly", "reference_from_policy", "simulate", "solve_beta_lp",
+]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "GovernorWrapper":  # lazy: the only Gymnasium-dependent piece
+        from .wrapper import GovernorWrapper
+
+        return GovernorWrapper
+    raise AttributeError(f"module 'governors' has no attribute {name!r}")

@@ -1,0 +1,258 @@
+"""What every governor returns, and the shared forward-simulation machinery.
+
+A governor maps ``(state, i_ref)`` to a :class:`GovernorResult`: the scaling ``beta`` in
+[0, 1] and the current ``beta * i_ref`` to apply for the next control step (the paper's
+modified reference governor, eq. 19: ``I[k+1] = beta[k] I_r[k]``). Governors receive the model
+and a state and may simulate forward from the state freely; states are immutable, so nothing a
+governor does can change the caller's state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from threadpoolctl import ThreadpoolController
+
+from battery_env import DFN, ModelError, State
+from battery_env.constraints import ConstraintSet
+
+__all__ = [
+    "GovernorResult", "Governor", "ForwardSim", "forward_sim", "margin_scales", "check_reference",
+    "check_dt", "single_threaded_blas",
+]
+
+_THREADPOOLS: ThreadpoolController | None = None
+
+
+def single_threaded_blas():
+    """Context pinning BLAS to one thread: small dense algebra is fastest (and least noisy)
+    that way, above all on a busy machine where a threaded BLAS can be 30x slower."""
+    global _THREADPOOLS
+    if _THREADPOOLS is None:
+        _THREADPOOLS = ThreadpoolController()
+    return _THREADPOOLS.limit(limits=1, user_api="blas")
+
+
+#: ``limiting`` value when the only reason a trial was rejected is a model failure
+#: (ModelDomainError / SolverError) in the forward simulation.
+MODEL_ERROR = "model_error"
+
+
+@dataclass(frozen=True)
+class GovernorResult:
+    """The decision of a governor for one control step.
+
+    Attributes
+    ----------
+    beta : float
+        Scaling of the reference in [0, 1].
+    current : float
+        Current to apply [A/m^2, + = discharge]; exactly ``beta * i_ref``.
+    i_ref : float
+        The reference current [A/m^2] that was governed.
+    limiting : str or None
+        Name of the constraint that limits ``beta`` (``None`` when ``beta == 1``, i.e. the
+        governor is inactive). ``"model_error"`` when only a model failure was observed.
+    n_forward_sims : int
+        Forward simulations (trial horizons) used; 0 for the explicit LMRG. For CC-CV it
+        counts single model steps.
+    feasible : bool
+        True when the returned current was verified admissible: simulated feasible (MRG,
+        CC-CV) or feasible for the linear program (LMRG). False when the safe fallback
+        ``beta = 0`` was taken without such a certificate.
+    current_limit : float or None
+        LMRG only (paper eq. 38): the largest current magnitude, in the direction of the
+        reference, that the linear prediction admits (may exceed ``|i_ref|``; ``inf`` when
+        no constraint bounds it).
+    power_capacity : float or None
+        LMRG only (paper eq. 39): ``current_limit * V(t)`` [W/m^2].
+    next_state : State or None
+        When the governor simulated the returned current over one step of its own ``dt``
+        from the given state, the resulting state (what the plant will reach, since the model
+        is deterministic); lets closed loops on the bare model skip one step. Not compared.
+    next_outputs : Outputs or None
+        The outputs of ``next_state``.
+    """
+
+    beta: float
+    current: float
+    i_ref: float
+    limiting: str | None = None
+    n_forward_sims: int = 0
+    feasible: bool = True
+    current_limit: float | None = None
+    power_capacity: float | None = None
+    next_state: State | None = field(default=None, repr=False, compare=False)
+    next_outputs: Any = field(default=None, repr=False, compare=False)
+
+    def info(self) -> dict[str, float | int | str]:
+        """The fields an environment's ``info`` reports (no states, no timings)."""
+        d: dict[str, float | int | str] = {
+            "beta": float(self.beta),
+            "i_ref": float(self.i_ref),
+            "i_applied": float(self.current),
+            "n_forward_sims": int(self.n_forward_sims),
+            "limiting": self.limiting or "",
+            "governor_feasible": bool(self.feasible),
+        }
+        if self.current_limit is not None:
+            d["current_limit"] = float(self.current_limit)
+        if self.power_capacity is not None:
+            d["power_capacity"] = float(self.power_capacity)
+        return d
+
+
+def check_reference(i_ref: Any) -> float:
+    """``i_ref`` as a finite float, else ``ValueError`` naming it."""
+    if isinstance(i_ref, np.ndarray) and i_ref.size == 1:
+        i_ref = i_ref.item()
+    if isinstance(i_ref, bool) or not isinstance(i_ref, int | float | np.integer | np.floating):
+        raise ValueError(f"i_ref must be a real number, got {i_ref!r}")
+    v = float(i_ref)
+    if not math.isfinite(v):
+        raise ValueError(f"i_ref must be finite, got {i_ref!r}")
+    return v
+
+
+def check_dt(dt: Any, horizon: Any | None = None) -> tuple[float, int]:
+    """Validate the control step ``dt`` and the ``horizon``; return ``(dt, n_steps)``.
+
+    The horizon must be a whole number (>= 1) of control steps.
+    """
+    dt = float(dt)
+    if not math.isfinite(dt) or dt <= 0:
+        raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
+    if horizon is None:
+        return dt, 1
+    horizon = float(horizon)
+    if not math.isfinite(horizon) or horizon <= 0:
+        raise ValueError(f"horizon must be a finite number > 0, got {horizon!r}")
+    n = round(horizon / dt)
+    if n < 1 or abs(n * dt - horizon) > 1e-9 * max(horizon, 1.0):
+        raise ValueError(
+            f"horizon must be a whole number of control steps dt = {dt:g} s, got {horizon:g} s"
+        )
+    return dt, int(n)
+
+
+class Governor:
+    """Base class: ``governor(state, i_ref) -> GovernorResult``.
+
+    Parameters
+    ----------
+    model : DFN
+        The cell model the governor predicts with.
+    constraints : ConstraintSet or None
+        The constraints it enforces.
+    dt : float
+        Control step [s]: the applied current is held for ``dt`` (the environment's step).
+
+    Notes
+    -----
+    Governors that keep memory between calls (warm starts, the LMRG's previous linearisation
+    point) forget it in :meth:`reset`; call it at the start of every episode. Memory only
+    speeds a governor up or (LMRG) sets its linearisation point; the MRG's guarantees never
+    depend on it.
+    """
+
+    def __init__(self, model: DFN, constraints: ConstraintSet | None, dt: float = 1.0):
+        if not isinstance(model, DFN):
+            raise TypeError(f"model must be a battery_env DFN, got {type(model).__name__}")
+        if constraints is not None and not isinstance(constraints, ConstraintSet):
+            raise TypeError(
+                f"constraints must be a ConstraintSet, got {type(constraints).__name__}"
+            )
+        self.model = model
+        self.constraints = constraints
+        self.dt, _ = check_dt(dt)
+
+    def __call__(self, state: State, i_ref: float) -> GovernorResult:  # pragma: no cover
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Forget any memory kept between calls (no-op for memoryless governors)."""
+
+    def __repr__(self) -> str:
+        n = len(self.constraints) if self.constraints is not None else 0
+        return f"{type(self).__name__}({n} constraints, dt={self.dt:g} s)"
+
+
+def margin_scales(cs: ConstraintSet) -> np.ndarray:
+    """A unit per constraint to compare margins of different outputs: ``|limit|``, or 1."""
+    lim = np.abs(np.asarray(cs.limits, dtype=float))
+    return np.where(lim > 0.0, lim, 1.0)
+
+
+@dataclass
+class ForwardSim:
+    """One trial horizon at constant current.
+
+    Attributes
+    ----------
+    current : float
+        The trial current [A/m^2].
+    feasible : bool
+        Every constraint held at every sub-step and the model did not fail.
+    worst : ndarray, shape (n_constraints,)
+        Per constraint, the smallest margin seen over the simulated sub-steps (the whole
+        horizon when feasible; up to and including the first violating sub-step otherwise).
+    limiting : int or None
+        Index of the constraint with the most negative margin at the first violating
+        sub-step (None when feasible or when the model failed before any violation).
+    model_error : bool
+        The model raised ``ModelError`` during the horizon.
+    n_steps : int
+        Model steps taken.
+    first : tuple or None
+        ``(state, outputs)`` after the first sub-step, if it was reached.
+    """
+
+    current: float
+    feasible: bool
+    worst: np.ndarray
+    limiting: int | None
+    model_error: bool
+    n_steps: int
+    first: tuple | None
+
+
+def forward_sim(
+    model: DFN,
+    cs: ConstraintSet,
+    state: State,
+    current: float,
+    dt: float,
+    n_steps: int,
+    scales: np.ndarray | None = None,
+    stop_early: bool = True,
+) -> ForwardSim:
+    """Simulate ``n_steps`` steps of ``dt`` at constant ``current`` and check ``cs`` after each.
+
+    Stops at the first violating sub-step when ``stop_early``. A model failure makes the trial
+    infeasible. NaN margins count as violations. When several constraints are violated at
+    that sub-step, the limiting one has the most negative margin divided by ``scales``
+    (see :func:`margin_scales`).
+    """
+    worst = np.full(len(cs), np.inf)
+    s = state
+    first = None
+    limiting = None
+    k = -1
+    for k in range(n_steps):
+        try:
+            s, out = model.step(s, current, dt)
+        except ModelError:
+            return ForwardSim(current, False, worst, limiting, True, k + 1, first)
+        if k == 0:
+            first = (s, out)
+        m = cs.margins_from_vector(cs.values(out))
+        m[np.isnan(m)] = -np.inf  # an undefined output counts as violated
+        np.minimum(worst, m, out=worst)
+        if limiting is None and m.min() < 0.0:
+            limiting = int(np.argmin(m if scales is None else m / scales))
+            if stop_early:
+                break
+    return ForwardSim(current, limiting is None, worst, limiting, False, k + 1, first)

@@ -1,0 +1,324 @@
+"""The linearised modified reference governor (paper Section III-B, eq. 26-39).
+
+At every call the DAE is linearised at an operating point ``(x0, z0, I0)`` (by default the
+state of the previous call, as in the paper; ``linearize_at="current"`` uses the present
+state), the algebraic unknowns are eliminated, the state is predicted over the horizon at a
+constant current and the largest admissible ``beta`` follows from an explicit 1-D linear
+program.
+
+Linear model, *with* the affine drift
+-------------------------------------
+Away from equilibrium ``f0 = f(x0, z0, I0) != 0``. With ``dx = x - x0``, ``dz = z - z0``,
+``dI = I - I0``::
+
+    dx' = A11 dx + A12 dz + B1 dI + f0
+    0   = A21 dx + A22 dz + B2 dI + g0
+    dz  = -A22^-1 (A21 dx + B2 dI + g0)                   (A22 is small: dense LU)
+    dx' = A dx + B dI + c,   A = A11 - A12 A22^-1 A21,  B = B1 - A12 A22^-1 B2,
+                             c = f0 - A12 A22^-1 g0
+
+The paper's eq. 29 drops ``c`` (exact only at an equilibrium); ``drift=False`` reproduces
+that. One matrix exponential of the augmented matrix ``[[A, B, c], [0, 0, 0], [0, 0, 0]] dt``
+gives ``Phi = e^{A dt}`` and the input and drift responses ``Gamma = int e^{As} ds B`` and
+``Gamma_c = int e^{As} ds c`` (eq. 35 with ``L = Gamma``) in one go; stepping it ``T_s / dt``
+times predicts the state at every control step of the horizon (``check="all"``, the same
+sampling the MRG checks) or only at its end (``check="end"``, the paper's eq. 31).
+
+Outputs come from :meth:`battery_env.DFN.output_linearization` at the same point,
+``y = y0 + Cx dx + Cz dz + D dI`` (``C1 = Cx``, ``C2 = Cz``, ``E = y0 - Cx x0 - Cz z0 - D I0``
+in the paper), so ``y_k = P_k + Q_k I`` is affine in the applied current ``I = beta I_r``.
+
+The linear program
+------------------
+Each constraint ``sign * (y - limit) >= 0`` at each checked time is a row ``F_i beta <= G_i``
+with ``F = -sign Q I_r``, ``G = sign (P - limit)`` (eq. 32-34). Rows with ``F_i > 0`` bound
+``beta`` above by ``G_i / F_i``, rows with ``F_i < 0`` bound it *below* by ``G_i / F_i``, rows
+with ``F_i = 0`` hold for every ``beta`` or for none; ``beta`` is the largest point of that
+interval intersected with [0, 1] (:func:`solve_beta_lp`). The authors' code took
+``-G_i / F_i`` as a further upper bound for ``F_i < 0`` and never clamped at 0 (fastDFN spec
+11.3); neither is reproduced. When the interval misses [0, 1] the linear model sees no
+admissible ``beta``: the governor falls back to ``beta = 0`` with ``feasible=False``.
+
+Current limit and power capacity (eq. 38-39): ``current_limit = I_r * beta_upper``, the
+unclamped upper bound (the largest current in the reference's direction that the linear
+prediction admits; ``inf`` if nothing bounds it, 0 if the program is infeasible), and
+``power_capacity = current_limit * V(t)`` with ``V(t)`` the (linearised) voltage of the
+present state. For ``i_ref = 0`` they are given for the discharge direction (1C reference).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import scipy.linalg as sla
+
+from battery_env import DFN, State
+from battery_env import constraints as _constraints
+from battery_env.constraints import ConstraintSet
+
+from .base import Governor, GovernorResult, check_dt, check_reference, single_threaded_blas
+
+__all__ = ["LMRG", "BetaLP", "solve_beta_lp"]
+
+
+@dataclass(frozen=True)
+class BetaLP:
+    """Solution of ``max beta in [0, 1] s.t. F beta <= G`` (:func:`solve_beta_lp`).
+
+    Attributes
+    ----------
+    beta : float
+        The solution, or 0 (fallback) when the program is infeasible.
+    feasible : bool
+        Whether some ``beta in [0, 1]`` satisfies every row.
+    upper, lower : float
+        ``min G_i / F_i`` over ``F_i > 0`` (``inf`` if none) and ``max G_i / F_i`` over
+        ``F_i < 0`` (``-inf`` if none), unclamped.
+    limiting : int or None
+        The row that sets ``beta`` (``None`` when ``beta = 1``); when infeasible, a row that
+        causes the conflict.
+    """
+
+    beta: float
+    feasible: bool
+    upper: float
+    lower: float
+    limiting: int | None
+
+
+def solve_beta_lp(F: np.ndarray, G: np.ndarray) -> BetaLP:
+    """The explicit solution of the LMRG's 1-D linear program ``max beta``, ``F beta <= G``.
+
+    Parameters
+    ----------
+    F, G : array_like, shape (n,)
+        One row per constraint (and checked time). Rows with a NaN are treated as violated.
+
+    Returns
+    -------
+    BetaLP
+        ``beta = min(1, upper)`` if ``max(0, lower) <= min(1, upper)`` and every ``F_i = 0``
+        row has ``G_i >= 0``; otherwise ``beta = 0`` and ``feasible = False``.
+
+    Examples
+    --------
+    >>> solve_beta_lp([2.0, -1.0], [1.0, 0.2]).beta   # beta <= 0.5 and beta >= -0.2
+    0.5
+    >>> solve_beta_lp([-1.0], [-0.3]).beta             # beta >= 0.3: no upper bound
+    1.0
+    """
+    F = np.asarray(F, dtype=float).ravel()
+    G = np.asarray(G, dtype=float).ravel()
+    if F.shape != G.shape:
+        raise ValueError(f"F and G must have the same length, got {F.shape} and {G.shape}")
+    nan = np.isnan(F) | np.isnan(G)
+    pos = (F > 0.0) & ~nan
+    neg = (F < 0.0) & ~nan
+    zero_bad = ((F == 0.0) & (G < 0.0)) | nan
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = G / F
+    upper, i_up = math.inf, None
+    if pos.any():
+        idx = np.flatnonzero(pos)
+        k = int(np.argmin(ratio[idx]))
+        upper, i_up = float(ratio[idx[k]]), int(idx[k])
+    lower, i_low = -math.inf, None
+    if neg.any():
+        idx = np.flatnonzero(neg)
+        k = int(np.argmax(ratio[idx]))
+        lower, i_low = float(ratio[idx[k]]), int(idx[k])
+    if zero_bad.any():
+        return BetaLP(0.0, False, upper, lower, int(np.flatnonzero(zero_bad)[0]))
+    lo, hi = max(lower, 0.0), min(upper, 1.0)
+    if lo > hi:
+        row = i_low if lower > min(upper, 1.0) else i_up
+        return BetaLP(0.0, False, upper, lower, row)
+    return BetaLP(hi, True, upper, lower, i_up if upper < 1.0 else None)
+
+
+class LMRG(Governor):
+    """Linearised modified reference governor: explicit ``beta`` from a 1-D linear program.
+
+    Parameters
+    ----------
+    model : DFN
+        The cell model (its ``linearize`` and ``output_linearization``).
+    constraints : ConstraintSet, optional
+        Default :func:`battery_env.constraints.paper`.
+    horizon : float
+        Prediction horizon ``T_s`` [s] (paper: 5 s), a whole number of control steps.
+    dt : float
+        Control step [s].
+    linearize_at : {"previous", "current"}
+        ``"previous"`` (paper): the state passed at the previous call, if it is one control
+        step earlier, else the present state. ``"current"``: always the present state.
+    check : {"all", "end"}
+        Constraints checked at every control step of the horizon (default, as the MRG) or at
+        its end only (paper eq. 31).
+    drift : bool
+        Keep the affine drift ``c`` of a non-equilibrium linearisation point (default True);
+        False is the paper's eq. 29.
+
+    Notes
+    -----
+    The governor keeps the previous state as its next linearisation point; :meth:`reset`
+    forgets it (call it at the start of each episode; the wrapper does).
+    """
+
+    def __init__(
+        self,
+        model: DFN,
+        constraints: ConstraintSet | None = None,
+        horizon: float = 5.0,
+        dt: float = 1.0,
+        linearize_at: Literal["previous", "current"] = "previous",
+        check: Literal["all", "end"] = "all",
+        drift: bool = True,
+    ):
+        if constraints is None:
+            constraints = _constraints.paper()
+        super().__init__(model, constraints, dt)
+        if len(constraints) == 0:
+            raise ValueError("constraints: the set is empty")
+        self.dt, self.n_steps = check_dt(dt, horizon)
+        self.horizon = self.dt * self.n_steps
+        if linearize_at not in ("previous", "current"):
+            raise ValueError(f"linearize_at must be 'previous' or 'current', got {linearize_at!r}")
+        if check not in ("all", "end"):
+            raise ValueError(f"check must be 'all' or 'end', got {check!r}")
+        self.linearize_at = linearize_at
+        self.check = check
+        self.drift = bool(drift)
+        cs = constraints
+        names = list(cs.outputs)
+        if "voltage" not in names:
+            names.append("voltage")
+        self._out_names = tuple(names)
+        self._iv = names.index("voltage")
+        self._sel = np.asarray(cs.index)  # constraint -> row of the selected outputs
+        self._signs = np.asarray(cs.signs, dtype=float)
+        self._limits = np.asarray(cs.limits, dtype=float)
+        self._prev: State | None = None
+
+    def reset(self) -> None:
+        """Forget the previous linearisation point."""
+        self._prev = None
+
+    def _lin_point(self, state: State) -> State:
+        prev = self._prev
+        if self.linearize_at == "current" or prev is None:
+            return state
+        gap = state.time - prev.time
+        if not 0.0 < gap <= 1.5 * self.dt:  # not the previous control step: start afresh
+            return state
+        return prev
+
+    def predict(self, state: State, lin_state: State | None = None):
+        """Affine prediction of the constrained outputs over the horizon.
+
+        Parameters
+        ----------
+        state : State
+            The present state.
+        lin_state : State, optional
+            Linearisation point (default: ``state``).
+
+        Returns
+        -------
+        P, Q : ndarray, shape (n_checks, n_outputs)
+            ``y_k ~ P[k] + Q[k] * I`` for a constant applied current ``I`` over the horizon, at
+            the checked times (every control step, or the end only), for the outputs
+            ``self.output_names``.
+        v_now : float
+            Linearised voltage of the present state at its own current.
+        """
+        m = self.model
+        ls = state if lin_state is None else lin_state
+        lin = m.linearize(ls)
+        ol = m.output_linearization(ls)
+        rows = ol.rows(self._out_names)
+        Cx, Cz, D, y0 = ol.Cx[rows], ol.Cz[rows], ol.D[rows], ol.y0[rows]
+        nx = lin.A11.shape[0]
+        # eliminate z: X = A22^-1 [A21, B2, g0]
+        rhs = np.empty((lin.A22.shape[0], nx + 2))
+        rhs[:, :nx] = lin.A21.toarray()
+        rhs[:, nx] = lin.B2
+        rhs[:, nx + 1] = lin.g0 if self.drift else 0.0
+        X = sla.solve(lin.A22.toarray(), rhs, overwrite_a=True, overwrite_b=True,
+                      check_finite=False)
+        A12X = lin.A12 @ X  # (nx, nx + 2)
+        Mat = np.zeros((nx + 2, nx + 2))
+        Mat[:nx, :nx] = lin.A11.toarray() - A12X[:, :nx]
+        Mat[:nx, nx] = lin.B1 - A12X[:, nx]
+        if self.drift:
+            Mat[:nx, nx + 1] = lin.f0 - A12X[:, nx + 1]
+        Mat *= self.dt
+        E = sla.expm(Mat)
+        Phi, Gam, Gc = E[:nx, :nx], E[:nx, nx], E[:nx, nx + 1]
+        Ceff = Cx - Cz @ X[:, :nx]
+        Deff = D - Cz @ X[:, nx]
+        e = y0 - Cz @ X[:, nx + 1]
+        I0 = float(lin.I0)
+        a = np.asarray(state.x, dtype=float) - lin.x0  # dx(0): the affine part in I
+        v_now = float(e[self._iv] + Ceff[self._iv] @ a + Deff[self._iv] * (state.current - I0))
+        b = np.zeros(nx)  # the part proportional to I
+        a_drive = Gc - Gam * I0
+        ks = range(self.n_steps) if self.check == "all" else [self.n_steps - 1]
+        P = np.empty((len(ks), len(rows)))
+        Q = np.empty_like(P)
+        j = 0
+        for k in range(self.n_steps):
+            a = Phi @ a + a_drive
+            b = Phi @ b + Gam
+            if self.check == "all" or k == self.n_steps - 1:
+                P[j] = e + Ceff @ a - Deff * I0
+                Q[j] = Ceff @ b + Deff
+                j += 1
+        return P, Q, v_now
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """The outputs :meth:`predict` returns, in order (the constrained ones, then voltage)."""
+        return self._out_names
+
+    def lp_rows(self, P: np.ndarray, Q: np.ndarray, i_ref: float) -> tuple[np.ndarray, np.ndarray]:
+        """Rows ``F beta <= G`` (eq. 33-34), one per constraint and checked time (time-major)."""
+        s, lim, sel = self._signs, self._limits, self._sel
+        F = (-s * Q[:, sel] * i_ref).ravel()
+        G = (s * (P[:, sel] - lim)).ravel()
+        return F, G
+
+    def __call__(self, state: State, i_ref: float) -> GovernorResult:
+        """Govern ``i_ref`` [A/m^2] from ``state`` (explicitly: ``n_forward_sims = 0``)."""
+        i_ref = check_reference(i_ref)
+        lin_state = self._lin_point(state)
+        self._prev = state
+        with single_threaded_blas():
+            P, Q, v_now = self.predict(state, lin_state)
+        i_dir = i_ref if i_ref != 0.0 else self.model.one_c
+        F, G = self.lp_rows(P, Q, i_dir)
+        sol = solve_beta_lp(F, G)
+        lim_cur = i_dir * max(sol.upper, 0.0) if sol.feasible else 0.0  # eq. 38 (+-inf if free)
+        p_cap = lim_cur * v_now  # eq. 39
+        if i_ref == 0.0:
+            beta, limiting, feasible = 1.0, None, True
+        else:
+            beta, feasible = sol.beta, sol.feasible
+            limiting = None if sol.limiting is None or (feasible and beta >= 1.0) else (
+                self.constraints.names[sol.limiting % len(self.constraints)]
+            )
+        return GovernorResult(
+            beta=float(beta), current=float(beta) * i_ref, i_ref=i_ref, limiting=limiting,
+            n_forward_sims=0, feasible=feasible, current_limit=float(lim_cur),
+            power_capacity=float(p_cap),
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"LMRG({len(self.constraints)} constraints, horizon={self.horizon:g} s, "
+            f"dt={self.dt:g} s, linearize_at={self.linearize_at!r}, check={self.check!r}, "
+            f"drift={self.drift})"
+        )

@@ -1,0 +1,325 @@
+"""The nonlinear modified reference governor (paper Section III-A, eq. 19-24) and voltage-only.
+
+Feasibility of a scaling ``beta``: simulate the model from (a copy of) the state for the
+horizon ``T_s`` at the constant current ``beta * i_ref``, in control steps of ``dt``; ``beta``
+is feasible when every constraint holds after every step and the model did not fail. The
+governor returns the largest feasible ``beta`` in [0, 1] to a tolerance:
+
+- ``beta = 1`` whenever 1 is feasible (it is always tried first);
+- otherwise a ``beta`` that was simulated feasible and such that some ``beta_hi`` with
+  ``beta_hi - beta <= tol`` was simulated infeasible (the paper's bisection stops with the
+  same resolution, but may return an untested or infeasible trial; this never does);
+- ``beta = 0``, the safe fallback, when no positive ``beta`` was found feasible (zero current
+  is simulated as well; ``feasible`` says whether even rest keeps the constraints).
+
+The search beats the paper's >= 9 horizons per active step without weakening that guarantee:
+
+1. trial horizons stop at the first violating step (an infeasible trial is usually cheap);
+2. the bracket is warm-started from the previous call's bracket (as currents, so a changing
+   reference is handled), which usually closes it in two trials;
+3. new trials come from regula falsi on the margin of the limiting constraint, aimed just
+   below the predicted root so that the next trial, one tolerance higher, closes the bracket;
+   bisection takes over whenever interpolation is unavailable or stops shrinking the bracket.
+
+Feasibility is assumed monotone in ``beta`` (as the paper's bisection does); every returned
+``beta`` is nonetheless verified by simulation.
+"""
+
+from __future__ import annotations
+
+import math
+
+from battery_env import DFN, State
+from battery_env import constraints as _constraints
+from battery_env.constraints import ConstraintSet
+
+from .base import (
+    MODEL_ERROR,
+    ForwardSim,
+    Governor,
+    GovernorResult,
+    check_dt,
+    check_reference,
+    forward_sim,
+    margin_scales,
+)
+
+__all__ = ["MRG", "VoltageOnly"]
+
+
+class MRG(Governor):
+    """Nonlinear modified reference governor: largest simulated-feasible ``beta``.
+
+    Parameters
+    ----------
+    model : DFN
+        The cell model used for the forward simulations.
+    constraints : ConstraintSet, optional
+        Constraints to enforce; default :func:`battery_env.constraints.paper`. All of them
+        (hard and soft) are enforced.
+    horizon : float
+        Prediction horizon ``T_s`` [s] (paper: 5 s); a whole number of control steps.
+    dt : float
+        Control step [s]: the plant holds the applied current for ``dt`` (must equal the
+        environment's step for the guarantee to carry over to the plant).
+    tol : float
+        Resolution of ``beta`` (paper: 0.005).
+    max_iter : int
+        Maximum number of trial horizons per call (paper: 25), including ``beta = 1``.
+    warm_start : bool
+        Start the search from the previous call's bracket (see the module notes).
+
+    Examples
+    --------
+    >>> from battery_env import DFN, constraints
+    >>> model = DFN("paper")
+    >>> mrg = MRG(model, constraints.paper(), horizon=5.0)
+    >>> res = mrg(model.initial_state(ocv=3.88), -201.0)
+    >>> 0.0 <= res.beta <= 1.0 and res.current == res.beta * -201.0
+    True
+    """
+
+    def __init__(
+        self,
+        model: DFN,
+        constraints: ConstraintSet | None = None,
+        horizon: float = 5.0,
+        dt: float = 1.0,
+        tol: float = 0.005,
+        max_iter: int = 25,
+        warm_start: bool = True,
+    ):
+        if constraints is None:
+            constraints = _constraints.paper()
+        super().__init__(model, constraints, dt)
+        if len(constraints) == 0:
+            raise ValueError("constraints: the set is empty")
+        self.dt, self.n_steps = check_dt(dt, horizon)
+        self.horizon = self.dt * self.n_steps
+        tol = float(tol)
+        if not 0.0 < tol < 1.0:
+            raise ValueError(f"tol must be in (0, 1), got {tol!r}")
+        self.tol = tol
+        if int(max_iter) < 1:
+            raise ValueError(f"max_iter must be >= 1, got {max_iter!r}")
+        self.max_iter = int(max_iter)
+        self.warm_start = bool(warm_start)
+        self._scales = margin_scales(constraints)
+        self._roots: list[tuple[float, float]] = []  # (time, root current) of active calls
+        self._slope: tuple[int, float] | None = None  # (constraint, d margin / d current)
+
+    def reset(self) -> None:
+        """Forget the warm-start history."""
+        self._roots = []
+        self._slope = None
+
+    # ------------------------------------------------------------------ search
+    def _trial(self, state: State, i_ref: float, beta: float) -> ForwardSim:
+        return forward_sim(
+            self.model, self.constraints, state, beta * i_ref, self.dt, self.n_steps,
+            self._scales,
+        )
+
+    def __call__(self, state: State, i_ref: float) -> GovernorResult:
+        """Govern ``i_ref`` [A/m^2] from ``state``.
+
+        Returns
+        -------
+        GovernorResult
+            ``current == beta * i_ref``; ``n_forward_sims`` trial horizons were simulated
+            (0 when ``i_ref == 0``: there is nothing to scale and ``beta = 1``, as in the
+            authors' code).
+        """
+        i_ref = check_reference(i_ref)
+        if i_ref == 0.0:
+            return GovernorResult(1.0, 0.0, 0.0, None, 0, True)
+        tol = self.tol
+        n = 1
+        top = self._trial(state, i_ref, 1.0)
+        if top.feasible:
+            self._roots = []  # inactive: the root lies beyond the reference
+            return self._result(1.0, i_ref, top, None, n)
+
+        lo, lo_sim = 0.0, None  # lo: largest beta simulated feasible (0: not yet)
+        hi, hi_sim = 1.0, top  # hi: smallest beta simulated infeasible
+        sims: list[tuple[float, ForwardSim]] = [(1.0, top)]
+        pending = self._warm_guesses(state.time, i_ref)
+        checkpoint_width, since_checkpoint = hi - lo, 0
+        while hi - lo > tol and n < self.max_iter:
+            t = None
+            while pending and t is None:
+                g = pending.pop(0)
+                if lo < g < hi:
+                    t = g
+            if t is None:
+                force_bisect = since_checkpoint >= 3 and hi - lo > 0.5 * checkpoint_width
+                r = None if force_bisect else self._interpolate(
+                    i_ref, lo, lo_sim, hi, hi_sim, sims
+                )
+                if force_bisect:
+                    checkpoint_width, since_checkpoint = hi - lo, 0
+                if r is None:
+                    t = 0.5 * (lo + hi)
+                elif r - lo <= 0.5 * tol:
+                    t = lo + 0.99 * tol  # expect infeasible: closes the bracket
+                elif hi - r <= 0.5 * tol:
+                    t = hi - 0.99 * tol  # expect feasible: closes the bracket
+                else:
+                    t = r - 0.45 * tol  # just below the root; the next trial closes
+            eps = 1e-3 * tol
+            t = min(max(t, lo + eps), hi - eps)
+            sim = self._trial(state, i_ref, t)
+            n += 1
+            since_checkpoint += 1
+            sims.append((t, sim))
+            if sim.feasible:
+                lo, lo_sim = t, sim
+            else:
+                hi, hi_sim = t, sim
+            if hi - lo <= 0.5 * checkpoint_width:
+                checkpoint_width, since_checkpoint = hi - lo, 0
+
+        limiting = self._name(hi_sim)
+        if lo_sim is not None:
+            self._remember(state.time, 0.5 * (lo + hi) * i_ref)
+            self._learn_slope(i_ref, lo, lo_sim, hi, hi_sim)
+            return self._result(lo, i_ref, lo_sim, limiting, n)
+        # safe fallback: nothing positive was feasible; rest is what remains
+        self._roots = []
+        zero = self._trial(state, i_ref, 0.0)
+        n += 1
+        return self._result(0.0, i_ref, zero, limiting, n, feasible=zero.feasible)
+
+    def _remember(self, t: float, root_current: float) -> None:
+        self._roots = [*self._roots[-2:], (t, root_current)]
+
+    def _warm_guesses(self, t: float, i_ref: float) -> list[float]:
+        """Two trials straddling the predicted root, one tolerance apart (lower one first).
+
+        The root (as a current) is extrapolated from the last active control steps: quadratic
+        through the last three if they are consecutive, linear through two, else the last.
+        """
+        if not self.warm_start or not self._roots:
+            return []
+        dt = self.dt
+        chain = [self._roots[-1]]  # consecutive roots, newest first, ending one step ago
+        if abs((t - chain[0][0]) - dt) < 1e-9 * max(dt, 1.0):
+            for tr, r in reversed(self._roots[:-1]):
+                if abs((chain[-1][0] - tr) - dt) < 1e-9 * max(dt, 1.0):
+                    chain.append((tr, r))
+                else:
+                    break
+        else:
+            chain = chain[:1]
+        r = [c[1] for c in chain]
+        if len(r) >= 3:
+            pred = 3.0 * r[0] - 3.0 * r[1] + r[2]
+        elif len(r) == 2:
+            pred = 2.0 * r[0] - r[1]
+        else:
+            pred = r[0]
+        if not pred * i_ref > 0.0:
+            return []
+        b = pred / i_ref - 0.45 * self.tol
+        return [b, b + 0.99 * self.tol]
+
+    def _learn_slope(self, i_ref, lo, lo_sim, hi, hi_sim) -> None:
+        """Keep d(margin)/d(current) of the limiting constraint at the root, for one-point
+        Newton steps at the next call."""
+        c = hi_sim.limiting
+        if c is None or hi_sim.n_steps != self.n_steps or hi <= lo:
+            return
+        dm = float(hi_sim.worst[c] - lo_sim.worst[c])
+        if math.isfinite(dm) and dm < 0.0:
+            self._slope = (c, dm / ((hi - lo) * i_ref))
+
+    def _interpolate(self, i_ref, lo, lo_sim, hi, hi_sim, sims) -> float | None:
+        """Root in beta of the limiting constraint's horizon-minimum margin, or None.
+
+        Uses the two trials nearest to the root whose margins are reliable (the whole horizon
+        was simulated: a trial stopped early only bounds the minimum from above): regula falsi
+        if they straddle the root, else the secant through the two nearest on one side. Falls
+        back to regula falsi on the bracket ends.
+        """
+        c = hi_sim.limiting
+        if c is None:  # model failure without a violation: no margin to interpolate
+            return None
+        full = [
+            (b, float(sm.worst[c])) for b, sm in sims
+            if sm.n_steps == self.n_steps and not sm.model_error and math.isfinite(sm.worst[c])
+        ]
+        below = sorted(p for p in full if p[1] > 0.0)  # ascending beta
+        above = sorted(p for p in full if p[1] < 0.0)
+        if below and above:
+            (b1, m1), (b2, m2) = below[-1], above[0]
+        elif len(below) >= 2:
+            (b1, m1), (b2, m2) = below[-2], below[-1]
+        elif len(above) >= 2:
+            (b1, m1), (b2, m2) = above[0], above[1]
+        elif full and self._slope is not None and self._slope[0] == c:
+            b1, m1 = (below or above)[-1 if below else 0]
+            r = b1 - m1 / (self._slope[1] * i_ref)  # Newton with the last call's slope
+            return min(max(r, lo), hi)
+        elif lo_sim is not None:
+            (b1, m1), (b2, m2) = (lo, float(lo_sim.worst[c])), (hi, float(hi_sim.worst[c]))
+            if not (m1 > 0.0 > m2 and math.isfinite(m1) and math.isfinite(m2)):
+                return None
+        else:
+            return None
+        if m1 == m2 or b1 == b2:
+            return None
+        r = b1 - m1 * (b2 - b1) / (m2 - m1)
+        return min(max(r, lo), hi)
+
+    def _name(self, sim: ForwardSim) -> str:
+        if sim.limiting is None:
+            return MODEL_ERROR
+        return self.constraints.names[sim.limiting]
+
+    def _result(self, beta, i_ref, sim, limiting, n, feasible=True) -> GovernorResult:
+        nxt = sim.first if sim.feasible else None
+        return GovernorResult(
+            beta=float(beta), current=sim.current, i_ref=i_ref, limiting=limiting,
+            n_forward_sims=n, feasible=bool(feasible),
+            next_state=None if nxt is None else nxt[0],
+            next_outputs=None if nxt is None else nxt[1],
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}({len(self.constraints)} constraints, horizon="
+            f"{self.horizon:g} s, dt={self.dt:g} s, tol={self.tol:g})"
+        )
+
+
+class VoltageOnly(MRG):
+    """The paper's voltage-only (VO) controller: the MRG machinery on ``V in [v_min, v_max]``.
+
+    Parameters
+    ----------
+    model : DFN
+        The cell model.
+    v_min, v_max : float
+        Voltage window [V] (paper: 2.8 and 3.9 V), see
+        :func:`battery_env.constraints.voltage_only`.
+    horizon, dt, tol, max_iter, warm_start
+        As for :class:`MRG`.
+    """
+
+    def __init__(
+        self,
+        model: DFN,
+        v_min: float = 2.8,
+        v_max: float = 3.9,
+        horizon: float = 5.0,
+        dt: float = 1.0,
+        tol: float = 0.005,
+        max_iter: int = 25,
+        warm_start: bool = True,
+    ):
+        super().__init__(
+            model, _constraints.voltage_only(v_min, v_max), horizon=horizon, dt=dt, tol=tol,
+            max_iter=max_iter, warm_start=warm_start,
+        )
+        self.v_min, self.v_max = float(v_min), float(v_max)
+

@@ -1,0 +1,253 @@
+"""Closed loops on the bare model: govern any policy outside an environment.
+
+:func:`simulate` runs ``n_steps`` control steps of ``dt`` from a state: at each step the policy
+gives a reference current, the governor (if any) scales it, and the model advances. A policy
+is any of:
+
+- a number: a constant reference current [A/m^2];
+- a function ``policy(t, outputs) -> i_ref`` of the time [s] and the present
+  :class:`~battery_env.Outputs` (e.g. a pulse train or a drive-cycle profile);
+- an object with SB3's ``predict(obs, state=None, episode_start=None, deterministic=True)``
+  (a stable-baselines3 model or a baseline of :mod:`agents.baselines`), with ``observe(state,
+  outputs) -> obs`` and ``action_to_current(action) -> i_ref`` to translate (for an
+  environment ``env``: its observation function and ``env.unwrapped.action_to_current``).
+
+>>> from battery_env import DFN
+>>> from governors import MRG, simulate
+>>> model = DFN("paper")
+>>> pulse = lambda t, out: -201.0 if t % 20 < 10 else 0.0      # the paper's 3C pulses
+>>> traj = simulate(model, model.initial_state(ocv=3.88), pulse, 20, governor=MRG(model))
+>>> bool(traj.outputs["eta_sr"][1:].min() >= 0.0)
+True
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from battery_env import DFN, ModelError, State
+from battery_env.constraints import ConstraintSet
+from battery_env.model.outputs import SCALAR_OUTPUTS
+
+from .base import Governor, check_dt
+
+__all__ = ["Trajectory", "reference_from_policy", "simulate"]
+
+Reference = Callable[[State, Any], float]
+
+
+def reference_from_policy(
+    policy: Any,
+    observe: Callable[[State, Any], Any] | None = None,
+    action_to_current: Callable[[Any], float] | None = None,
+    deterministic: bool = True,
+) -> Reference:
+    """A function ``(state, outputs) -> i_ref`` from any kind of policy (see the module notes).
+
+    Raises
+    ------
+    ValueError
+        A ``predict`` policy without ``observe`` or ``action_to_current`` (named), or a
+        policy of no supported kind.
+    """
+    if hasattr(policy, "predict"):
+        if observe is None:
+            raise ValueError("observe: a predict() policy needs observe(state, outputs) -> obs")
+        if action_to_current is None:
+            raise ValueError(
+                "action_to_current: a predict() policy needs action_to_current(action) -> A/m^2"
+            )
+        memory = {"state": None, "start": np.array([True])}
+
+        def ref(state: State, out: Any) -> float:
+            action, memory["state"] = policy.predict(
+                observe(state, out), state=memory["state"], episode_start=memory["start"],
+                deterministic=deterministic,
+            )
+            memory["start"] = np.array([False])
+            return float(np.asarray(action_to_current(action), dtype=float).reshape(-1)[0])
+
+        return ref
+    if isinstance(policy, int | float | np.integer | np.floating) and not isinstance(policy, bool):
+        value = float(policy)
+        return lambda state, out: value
+    if callable(policy):
+        return lambda state, out: float(policy(float(state.time), out))
+    raise ValueError(
+        f"policy: expected a number, a function (t, outputs) -> A/m^2 or an object with "
+        f"predict(), got {type(policy).__name__}"
+    )
+
+
+@dataclass
+class Trajectory:
+    """The record of a closed loop.
+
+    Per-step arrays (length ``n``, one per control step taken) describe the decision at the
+    start of the step; ``outputs`` has ``n + 1`` entries per name, the first for the initial
+    state.
+
+    Attributes
+    ----------
+    time : ndarray (n + 1,)
+    outputs : dict[str, ndarray (n + 1,)]
+        Every scalar output of :data:`battery_env.SCALAR_OUTPUTS`.
+    i_ref, current, beta : ndarray (n,)
+        Reference and applied current [A/m^2], and ``beta`` (1 without a governor).
+    n_forward_sims : ndarray (n,) of int
+    limiting : list of (str or None), length n
+    feasible : ndarray (n,) of bool
+    current_limit, power_capacity : ndarray (n,) or None
+        When the governor gives them (LMRG).
+    final_state : State
+    error : str or None
+        The model error that ended the run early, if any (the step it happened in is not
+        recorded).
+    cpu_governor, cpu_model : float
+        Process time [s] spent in the governor and in the plant's own model steps.
+    """
+
+    time: np.ndarray
+    outputs: dict[str, np.ndarray]
+    i_ref: np.ndarray
+    current: np.ndarray
+    beta: np.ndarray
+    n_forward_sims: np.ndarray
+    limiting: list
+    feasible: np.ndarray
+    current_limit: np.ndarray | None
+    power_capacity: np.ndarray | None
+    final_state: State
+    error: str | None = None
+    cpu_governor: float = 0.0
+    cpu_model: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_steps(self) -> int:
+        """Control steps taken."""
+        return int(self.i_ref.size)
+
+    def margins(self, constraints: ConstraintSet) -> np.ndarray:
+        """Margins ``(n_constraints, n + 1)`` of every recorded state."""
+        return constraints.margins_array(self.outputs)
+
+    def violations(self, constraints: ConstraintSet, skip_initial: bool = True) -> list[str]:
+        """Names of the constraints violated at some recorded state (after the first one)."""
+        m = self.margins(constraints)
+        if skip_initial:
+            m = m[:, 1:]
+        bad = ~(m >= 0.0).all(axis=1)
+        return [n for n, b in zip(constraints.names, bad, strict=True) if b]
+
+
+def simulate(
+    model: DFN,
+    state: State,
+    policy: Any,
+    n_steps: int,
+    governor: Governor | None = None,
+    dt: float | None = None,
+    observe: Callable[[State, Any], Any] | None = None,
+    action_to_current: Callable[[Any], float] | None = None,
+    stop_on_error: bool = True,
+) -> Trajectory:
+    """Run a (governed) closed loop of ``policy`` on ``model`` from ``state``.
+
+    Parameters
+    ----------
+    model : DFN
+        The plant.
+    state : State
+        Initial state (not modified).
+    policy
+        Number, function ``(t, outputs) -> i_ref`` or ``predict()`` object (module notes).
+    n_steps : int
+        Control steps.
+    governor : Governor, optional
+        Scales each reference; ``None`` applies it unchanged. Its memory is reset first. It may
+        predict with a different model than the plant (model-mismatch studies).
+    dt : float, optional
+        Control step [s]; defaults to the governor's (1 s without one) and must equal it.
+    observe, action_to_current : callable, optional
+        Needed for ``predict()`` policies.
+    stop_on_error : bool
+        End the run (recording ``error``) when the plant's model fails; else re-raise.
+
+    Returns
+    -------
+    Trajectory
+    """
+    ref = reference_from_policy(policy, observe, action_to_current)
+    if dt is None:
+        dt = governor.dt if governor is not None else 1.0
+    dt, _ = check_dt(dt)
+    if governor is not None:
+        if abs(governor.dt - dt) > 1e-12 * dt:
+            raise ValueError(f"dt: {dt:g} s differs from the governor's control step "
+                             f"{governor.dt:g} s")
+        governor.reset()
+    # the governor's own first trial step is the plant's step only if it is the same model
+    reuse = governor is not None and governor.model is model
+    n_steps = int(n_steps)
+    if n_steps < 0:
+        raise ValueError(f"n_steps must be >= 0, got {n_steps}")
+    out = model.outputs(state)
+    rec = [out.as_dict()]
+    i_refs, cur, betas, nfs, lims, feas, clim, pcap = [], [], [], [], [], [], [], []
+    cpu_gov = cpu_model = 0.0
+    error = None
+    s = state
+    for _ in range(n_steps):
+        i_ref = ref(s, out)
+        nxt = None
+        if governor is None:
+            res_cur, beta, nf, lim, ok = i_ref, 1.0, 0, None, True
+        else:
+            t0 = _time.process_time()
+            res = governor(s, i_ref)
+            cpu_gov += _time.process_time() - t0
+            res_cur, beta, nf, lim, ok = res.current, res.beta, res.n_forward_sims, \
+                res.limiting, res.feasible
+            if res.current_limit is not None:
+                clim.append(res.current_limit)
+                pcap.append(res.power_capacity)
+            if reuse and res.next_state is not None:
+                nxt = (res.next_state, res.next_outputs)
+        if nxt is None:  # the governor did not simulate this step already
+            t0 = _time.process_time()
+            try:
+                nxt = model.step(s, res_cur, dt)
+            except ModelError as err:
+                cpu_model += _time.process_time() - t0
+                if not stop_on_error:
+                    raise
+                error = f"{type(err).__name__}: {err}"
+                if clim and len(clim) > len(i_refs):
+                    clim.pop()
+                    pcap.pop()
+                break
+            cpu_model += _time.process_time() - t0
+        s, out = nxt
+        rec.append(out.as_dict())
+        i_refs.append(i_ref)
+        cur.append(res_cur)
+        betas.append(beta)
+        nfs.append(nf)
+        lims.append(lim)
+        feas.append(ok)
+    outputs = {k: np.array([r[k] for r in rec]) for k in SCALAR_OUTPUTS}
+    return Trajectory(
+        time=outputs["time"].copy(), outputs=outputs, i_ref=np.array(i_refs, dtype=float),
+        current=np.array(cur, dtype=float), beta=np.array(betas, dtype=float),
+        n_forward_sims=np.array(nfs, dtype=int), limiting=lims,
+        feasible=np.array(feas, dtype=bool),
+        current_limit=np.array(clim, dtype=float) if clim else None,
+        power_capacity=np.array(pcap, dtype=float) if pcap else None,
+        final_state=s, error=error, cpu_governor=cpu_gov, cpu_model=cpu_model,
+    )
