@@ -249,6 +249,11 @@ class DFN:
         self.C0_e = np.where(self.is_n[:, None], self.pm_n.C0, self.pm_p.C0)
         self.w_e = np.where(self.is_n[:, None], self.pm_n.w, self.pm_p.w)
         self.d0_e = np.where(self.is_n, self.pm_n.d0, self.pm_p.d0)
+        if p.heat_source not in ("bulk", "surface"):
+            raise ValueError(f"heat_source must be 'bulk' or 'surface', got {p.heat_source!r}")
+        surface = p.heat_source == "surface"
+        self.Hw_e = self.C0_e if surface else self.w_e  # heat OCP: surface or bulk row
+        self.Hd0_e = self.d0_e if surface else np.zeros(Ne)
         self.Ds_ref = np.array([p.D_s_n, p.D_s_p])
         self.E_Ds = np.array([p.E_Ds_n, p.E_Ds_p])
         self.dV_dI = -(dx[0] / (2 * self.sig_n) + dx[-1] / (2 * self.sig_p) + p.R_c)
@@ -384,8 +389,8 @@ class DFN:
             self._dims, self.dx, self.eps, self.Bru, self.elec.astype(np.int64),
             self.is_n.astype(np.int64), self.aFdx, self.cmax_e, self.k_e, self.Ek_e, self.Rf_e,
             self.src_e, np.ascontiguousarray(self.A0_e), np.ascontiguousarray(self.B0_e),
-            np.ascontiguousarray(self.C0_e), np.ascontiguousarray(self.w_e), self.d0_e,
-            self.Ds_ref, self.E_Ds, bool(self.pm_n.diagonal),
+            np.ascontiguousarray(self.C0_e), np.ascontiguousarray(self.Hw_e), self.d0_e,
+            self.Ds_ref, self.E_Ds, bool(self.pm_n.diagonal), np.ascontiguousarray(self.Hd0_e),
         )
         self._bpos64 = self._bpos.astype(np.int64)
         self._border64 = self._border.astype(np.int64)
@@ -426,7 +431,11 @@ class DFN:
         U = np.concatenate([Un, Up])
         dU = np.concatenate([dUn, dUp])
         if self.thermal:
-            thb = (P[:, -1] if self.pm_n.diagonal else P @ self.pm_n.w) / self.cmax_e
+            _, _, Ds = self._temps(x[-1])
+            thb = (
+                np.einsum("ei,ei->e", self.Hw_e, P)
+                + self.Hd0_e / np.where(self.is_n, Ds[0], Ds[1]) * z[N + Ne :]
+            ) / self.cmax_e
             a, b = p.ocp_n.value_and_deriv(thb[:nn])
             c, d = p.ocp_p.value_and_deriv(thb[nn:])
             e, f = p.dUdT_n.value_and_deriv(thb[:nn])
@@ -532,9 +541,8 @@ class DFN:
         ge[self.elec] -= self.aFdx * j
         ge[0] = pe[0]
 
-        # ---- temperature
-        i_bulk = np.einsum("ei,ei->e", self.w_e, P)
-        thb = i_bulk / cmax
+        # ---- temperature (reaction heat at the bulk or the surface OCP, see heat_source)
+        thb = (np.einsum("ei,ei->e", self.Hw_e, P) + self.Hd0_e / Ds_e * j) / cmax
         Ub = np.empty(Ne)
         dUdT = np.empty(Ne)
         Ub[:nn] = p.ocp_n.value(thb[:nn])
@@ -578,9 +586,14 @@ class DFN:
             ddUdT[:nn] = p.dUdT_n.deriv(thb[:nn])
             ddUdT[nn:] = p.dUdT_p.deriv(thb[nn:])
             aFj = self.aFdx * j
-            vals += [np.array([I / C]), np.array([-I / C]), -self.aFdx * heat_w / C]
-            vals.append((-(aFj * (dU_b - T * ddUdT) / cmax)[:, None] * self.w_e / C).ravel())
-            vals.append(np.array([(-p.h + np.dot(aFj, dUdT)) / C]))
+            dq_dth = -aFj * (dU_b - T * ddUdT) / cmax / C  # d(-aFj heat_w / C)/d theta_h
+            vals += [np.array([I / C]), np.array([-I / C]),
+                     -self.aFdx * heat_w / C + dq_dth * self.Hd0_e / Ds_e]
+            vals.append((dq_dth[:, None] * self.Hw_e).ravel())
+            vals.append(np.array([
+                (-p.h + np.dot(aFj, dUdT)) / C
+                + np.dot(dq_dth, -self.Hd0_e * j * dDs_e / Ds_e**2)
+            ]))
         else:
             vals += [np.zeros(1), np.zeros(1), np.zeros(Ne), np.zeros(Ne * nr), np.zeros(1)]
         # g_e
@@ -994,7 +1007,8 @@ class DFN:
             _k.scalar_outputs(
                 state.x, state.z, float(state.current), float(state.time), self._sc,
                 self._dims, self.dx, self.Bru, self._kargs[5], self.cmax_e, self._kargs[14],
-                self._kargs[15], self.d0_e, self.Ds_ref, self.E_Ds, self._mk, self._mp,
+                np.ascontiguousarray(self.w_e), self.d0_e, self.Ds_ref, self.E_Ds, self._mk,
+                self._mp,
                 self.params.soc_theta_n_0, self.params.soc_theta_n_100, vec,
             )
             scalars = dict(zip(_SCALAR_NAMES, vec.tolist()))

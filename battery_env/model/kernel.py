@@ -37,7 +37,7 @@ def _slot(br, bc, L, kl, ku, nb):
 def step_system(
     x, z, I, hist, gam, thermal, sc,
     dims, dx, eps, Bru, elec, is_n, aFdx, cmax_e, k_e, Ek_e, Rf_e, src_e,
-    A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade,
+    A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade, Hd0_e,
     De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT,
     bpos, kl, ku,
     R, W,
@@ -157,6 +157,7 @@ def step_system(
     # ---------------- per electrode cell: particle, kinetics, sources, heat
     min_margin = 1.0
     dTsum = 0.0
+    dTsum_h = 0.0
     for e in range(Ne):
         k = elec[e]
         neg = is_n[e] == 1
@@ -233,8 +234,10 @@ def step_system(
             fT -= aFdx[e] * j * hw
             dTsum += aFdx[e] * j * dUdT[e]
             Cth = sc[S_CTH]
-            W[_slot(bpos[iT], bpos[rj], L, kl, ku, nb)] += mg * (-aFdx[e] * hw / Cth)
             dPb = -aFdx[e] * j * (dUb[e] - T * ddUdT[e]) / cmax / Cth
+            W[_slot(bpos[iT], bpos[rj], L, kl, ku, nb)] += mg * (
+                -aFdx[e] * hw / Cth + dPb * Hd0_e[e] / Ds)
+            dTsum_h += dPb * (-Hd0_e[e] * j * dDs / (Ds * Ds))
             for a in range(nr):
                 if w_e[e, a] != 0.0:
                     W[_slot(bpos[iT], bpos[base + a], L, kl, ku, nb)] += mg * dPb * w_e[e, a]
@@ -246,7 +249,7 @@ def step_system(
         R[iT] += mg * fT / Cth
         W[_slot(bpos[iT], bpos[o_ps], L, kl, ku, nb)] += mg * I / Cth
         W[_slot(bpos[iT], bpos[o_ps + Ne - 1], L, kl, ku, nb)] += mg * (-I / Cth)
-        W[_slot(bpos[iT], bpos[iT], L, kl, ku, nb)] += mg * (-sc[S_H] + dTsum) / Cth
+        W[_slot(bpos[iT], bpos[iT], L, kl, ku, nb)] += mg * ((-sc[S_H] + dTsum) / Cth + dTsum_h)
     return min_margin
 
 
@@ -382,7 +385,8 @@ def band_solve(abT, kl, ku, ipiv, b):  # pragma: no cover - compiled
 @njit(cache=True)
 def _materials(x, z, thermal, dims, is_n, cmax_e, C0_e, w_e, d0_e, Ds_n, Ds_p, pade,
                mk, mp, cc, cs, th, thb, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT,
-               ddUdT, cfl):  # pragma: no cover - compiled
+               ddUdT, cfl, Hd0_e):  # pragma: no cover - compiled
+    """Material values at an iterate; ``w_e``/``Hd0_e`` give the heat-OCP stoichiometry."""
     N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
     for k in range(N):
         cc[k] = max(x[k], cfl)
@@ -392,7 +396,7 @@ def _materials(x, z, thermal, dims, is_n, cmax_e, C0_e, w_e, d0_e, Ds_n, Ds_p, p
         base = N + e * nr
         Ds = Ds_n if is_n[e] == 1 else Ds_p
         acc = d0_e[e] / Ds * z[N + Ne + e]
-        accb = 0.0
+        accb = Hd0_e[e] / Ds * z[N + Ne + e]
         for a in range(nr):
             acc += C0_e[e, a] * x[base + a]
             accb += w_e[e, a] * x[base + a]
@@ -472,7 +476,7 @@ def _residual_norm(R, res_scale):
 def newton_step(
     y, hist, gam, I, thermal, sc,
     dims, dx, eps, Bru, elec, is_n, aFdx, cmax_e, k_e, Ek_e, Rf_e, src_e,
-    A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade,
+    A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade, Hd0_e,
     mk, mp, bpos, border, kl, ku, inv_scale, res_scale, tol, max_iter, project,
 ):  # pragma: no cover - compiled
     """Damped Newton iterations for one implicit step, in place on ``y = [x; z]``.
@@ -532,11 +536,11 @@ def newton_step(
         Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
         _materials(x, z, thermal, dims, is_n, cmax_e, C0_e, w_e, d0_e, Ds_n, Ds_p, pade,
                    mk, mp, cc, cs, th, thb, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT,
-                   sc[S_CFLOOR])
+                   sc[S_CFLOOR], Hd0_e)
         step_system(
             x, z, I, hist, gam, thermal, sc,
             dims, dx, eps, Bru, elec, is_n, aFdx, cmax_e, k_e, Ek_e, Rf_e, src_e,
-            A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade,
+            A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade, Hd0_e,
             De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT,
             bpos, kl, ku, RR, WW,
         )

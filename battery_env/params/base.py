@@ -136,6 +136,10 @@ class ParameterSet:
         Electrolyte diffusivity D_e(c_e) at T_ref [m^2/s].
     kappa : MaterialFunction
         Electrolyte conductivity kappa(c_e) at T_ref [S/m].
+    heat_source : {"bulk", "surface"}
+        Where the reaction heat takes its OCP: ``"bulk"`` (the paper's eq. 7 and 11, U at the
+        particle-averaged concentration) or ``"surface"`` (U at the particle surface, which
+        is irreversible kinetic + reversible heat as in PyBaMM's lumped model).
     notes : str
         Provenance and the choices made where the sources are uncertain.
     """
@@ -192,6 +196,7 @@ class ParameterSet:
     dUdT_p: MaterialFunction
     D_e: MaterialFunction
     kappa: MaterialFunction
+    heat_source: str = "bulk"
     notes: str = field(default="", repr=False)
 
     # derived quantities -------------------------------------------------------------

@@ -4,7 +4,8 @@ Numbers from ``reference/marquis2019.md`` (read from PyBaMM 26.10). Relative to 
 U_p is evaluated at 1.062 theta, kinetics twice as fast (m = 2e-5 / 6e-7), no film resistance,
 entropic coefficients are PyBaMM's "Moura2016" functions (U'(theta)/c_max). Lumped thermal
 model: areal heat capacity sum(rho c_p L) over the five layers = 498.2 J/(m^2 K) and
-h = 10 W/(m^2 K) x 0.0569 m^2 cooling area / 0.028359 m^2 plate = 20.06 W/(m^2 K).
+h = 10 W/(m^2 K) x 0.0569 m^2 cooling area / 0.028359 m^2 plate = 20.06 W/(m^2 K); the
+reaction heat takes the OCP at the particle surface, as PyBaMM's lumped model does.
 1C = 24.0 A/m^2 (0.680616 A h over the plate). SOC is PyBaMM's: linear in cyclable lithium
 between the stoichiometries at OCV 3.105 V (0 %) and 4.1 V (100 %).
 """
@@ -84,5 +85,6 @@ def make() -> ParameterSet:
         dUdT_p=lco_entropic_moura2016(C_MAX_P, STRETCH),
         D_e=electrolyte_diffusivity_capiglia(),
         kappa=electrolyte_conductivity_capiglia(),
+        heat_source="surface",
         notes=__doc__,
     )
