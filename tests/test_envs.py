@@ -111,6 +111,22 @@ def test_pickle_round_trip(env_id):
     assert clone.render().shape == (480, 640, 3)
 
 
+def test_subproc_vec_env():
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    venv = make_vec_env("battery_env/FastCharge-v0", n_envs=2, vec_env_cls=SubprocVecEnv,
+                        vec_env_kwargs={"start_method": "fork"}, env_kwargs={"dt": 10.0})
+    try:
+        venv.seed(0)
+        obs = venv.reset()
+        obs, rewards, dones, infos = venv.step(np.zeros((2, 1), np.float32))
+        assert obs.shape == (2, 4) and rewards.shape == (2,)
+        assert all("margins" in info for info in infos)
+    finally:
+        venv.close()
+
+
 @pytest.mark.parametrize("env_id", IDS)
 def test_reset_reuses_the_model(env_id):
     env = make(env_id)

@@ -335,7 +335,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         if observation not in ("measured", "full"):
             raise ValueError(f"observation: must be 'measured' or 'full', got {observation!r}")
         self.observation_mode = observation
-        # The model; rebuilt only when unpickled (DFN objects hold unpicklable functions).
+        # The model is built once; an unpickled env rebuilds it from this spec (cheap).
         self._model_spec = {
             "params": params,
             "thermal": bool(thermal),
