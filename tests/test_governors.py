@@ -1,0 +1,457 @@
+"""Tests for the reference governors (MRG, LMRG, voltage-only, CC-CV) and their wrapper.
+
+The paper's two pulse scenarios (Perez et al. 2015, Figs. 2, 3, 6, 7): 3C charge pulses
+(-201 A/m^2, 10 s on / 10 s off) from OCV 3.88 V, which plate lithium (eta_sr < 0) without a
+governor, and 7C discharge pulses (+469 A/m^2) from OCV 3.765 V, which deplete the electrolyte
+at the positive collector (ce_xL -> 0, the model fails). "ACTIVE" is the constraint set the
+paper's pulse runs enforced (fastDFN bisection_dfn_fnew.m, spec 9.3); the guarantee is also
+checked on the full paper set.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+import battery_env  # noqa: F401  (registers the environments)
+from battery_env import DFN, State, constraints
+from battery_env.constraints import Constraint, ConstraintSet
+from governors import (
+    CCCV,
+    LMRG,
+    MRG,
+    GovernorResult,
+    GovernorWrapper,
+    VoltageOnly,
+    simulate,
+    solve_beta_lp,
+)
+from governors.base import forward_sim
+
+PULSE_S = 120
+ACTIVE = constraints.paper().select("ce_x0_min", "ce_xL_min", "eta_sr_min")
+SCENARIOS = {"plating": (3.88, -201.0), "depletion": (3.765, 469.0)}
+
+
+def pulses(amplitude: float):
+    """The paper's 10 s on / 10 s off pulse train as a reference function of time."""
+    return lambda t, out: amplitude if (t % 20.0) < 10.0 else 0.0
+
+
+@pytest.fixture(scope="module")
+def model() -> DFN:
+    return DFN("paper", thermal=True)
+
+
+@pytest.fixture(scope="module")
+def runs(model):
+    """Every pulse run the tests compare, simulated once."""
+    out = {}
+    for name, (ocv, amp) in SCENARIOS.items():
+        s0 = model.initial_state(ocv=ocv)
+        ref = pulses(amp)
+        out[name, "none"] = simulate(model, s0, ref, PULSE_S)
+        out[name, "mrg"] = simulate(model, s0, ref, PULSE_S, governor=MRG(model, ACTIVE))
+        out[name, "mrg_paper"] = simulate(
+            model, s0, ref, PULSE_S, governor=MRG(model, constraints.paper())
+        )
+        out[name, "lmrg"] = simulate(model, s0, ref, PULSE_S, governor=LMRG(model, ACTIVE))
+        out[name, "lmrg_eq29"] = simulate(
+            model, s0, ref, PULSE_S, governor=LMRG(model, ACTIVE, check="end", drift=False)
+        )
+    return out
+
+
+def charged_state(model, ocv=3.88, amp=-201.0, seconds=9) -> State:
+    s = model.initial_state(ocv=ocv)
+    for _ in range(seconds):
+        s, _ = model.step(s, amp)
+    return s
+
+
+# ----------------------------------------------------------------------------- MRG semantics
+def test_mrg_beta_one_when_feasible(model):
+    s = model.initial_state(ocv=3.88)
+    res = MRG(model, ACTIVE)(s, -0.5 * model.one_c)
+    assert res.beta == 1.0 and res.current == -0.5 * model.one_c
+    assert res.limiting is None and res.n_forward_sims == 1 and res.feasible
+
+
+def test_mrg_zero_reference_needs_no_simulation(model):
+    res = MRG(model)(model.initial_state(ocv=3.8), 0.0)
+    assert (res.beta, res.current, res.n_forward_sims) == (1.0, 0.0, 0)
+
+
+def test_mrg_result_is_feasible_and_within_tolerance(model):
+    s = charged_state(model)
+    mrg = MRG(model, ACTIVE, tol=0.005)
+    res = mrg(s, -201.0)
+    assert 0.0 < res.beta < 1.0 and res.limiting == "eta_sr_min" and res.feasible
+    assert res.current == res.beta * -201.0
+    assert res.n_forward_sims < 9  # the paper's bisection needs >= 9 when active
+    # independent check: beta feasible, beta + tol infeasible
+    ok = forward_sim(model, ACTIVE, s, res.current, 1.0, 5)
+    assert ok.feasible and ok.n_steps == 5
+    above = forward_sim(model, ACTIVE, s, (res.beta + 0.005) * -201.0, 1.0, 5)
+    assert not above.feasible
+    # the plant ends where the governor's first trial step ended
+    s1, _ = model.step(s, res.current)
+    np.testing.assert_array_equal(s1.x, res.next_state.x)
+
+
+def test_mrg_tolerance_controls_resolution(model):
+    s = charged_state(model)
+    fine = MRG(model, ACTIVE, tol=0.0005)(s, -201.0)
+    coarse = MRG(model, ACTIVE, tol=0.05)(s, -201.0)
+    assert abs(fine.beta - coarse.beta) <= 0.05
+    assert coarse.beta <= fine.beta + 0.0005
+    assert not forward_sim(model, ACTIVE, s, (fine.beta + 0.0005) * -201.0, 1.0, 5).feasible
+
+
+def test_mrg_warm_start_changes_cost_not_answer(model):
+    s = charged_state(model)
+    cold = MRG(model, ACTIVE, warm_start=False)(s, -201.0)
+    warm_gov = MRG(model, ACTIVE)
+    warm_gov(charged_state(model, seconds=8), -201.0)  # memory from the previous step
+    warm = warm_gov(s, -201.0)
+    assert abs(warm.beta - cold.beta) <= 0.005
+    warm_gov.reset()
+    assert warm_gov._roots == []
+
+
+def test_mrg_monotone_in_reference(model):
+    s = charged_state(model)
+    refs = -np.array([50.0, 100.0, 150.0, 201.0, 300.0, 400.0])
+    mrg = MRG(model, ACTIVE)
+    res = [mrg(s, r) for r in refs]
+    betas = np.array([r.beta for r in res])
+    applied = -np.array([r.current for r in res])
+    tol = 0.005
+    assert np.all(np.diff(betas) <= tol)  # beta non-increasing in |i_ref|
+    assert np.all(np.diff(applied) >= -tol * -refs[1:])  # applied current non-decreasing
+    sat = betas < 1.0
+    assert sat.sum() >= 2  # saturated at the admissible current, to the tolerance
+    assert np.ptp(applied[sat]) <= tol * -refs[sat].min() + 1e-9 + tol * 400
+
+
+def test_mrg_fallback_when_nothing_positive_is_feasible(model):
+    s = model.initial_state(ocv=3.8)
+    no_discharge = ConstraintSet([Constraint.at_most("current", 0.0)])
+    res = MRG(model, no_discharge)(s, 100.0)
+    assert res.beta == 0.0 and res.current == 0.0 and res.feasible
+    assert res.limiting == "current_max"
+    impossible = constraints.plating().with_limits(eta_sr_min=5.0)
+    res = MRG(model, impossible)(s, 100.0)
+    assert res.beta == 0.0 and not res.feasible and res.limiting == "eta_sr_min"
+    assert res.n_forward_sims <= 25 + 1
+
+
+def test_mrg_model_failure_counts_as_infeasible(model):
+    # 7C from a low state of charge leaves the model's domain within the horizon
+    s = model.initial_state(ocv=3.65)
+    res = MRG(model, constraints.voltage_only())(s, 469.0)
+    assert res.beta < 1.0 and res.feasible
+    assert forward_sim(model, constraints.voltage_only(), s, res.current, 1.0, 5).feasible
+
+
+def test_governor_argument_errors(model):
+    with pytest.raises(ValueError, match="i_ref"):
+        MRG(model)(model.initial_state(ocv=3.8), float("nan"))
+    with pytest.raises(ValueError, match="horizon"):
+        MRG(model, horizon=2.5, dt=1.0)
+    with pytest.raises(ValueError, match="tol"):
+        MRG(model, tol=0.0)
+    with pytest.raises(TypeError, match="model"):
+        MRG("paper")
+    with pytest.raises(ValueError, match="check"):
+        LMRG(model, check="middle")
+
+
+# ----------------------------------------------------------------------------- the guarantee
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_ungoverned_pulses_violate(runs, scenario):
+    run = runs[scenario, "none"]
+    assert run.violations(ACTIVE)
+    if scenario == "plating":
+        assert run.outputs["eta_sr"].min() < -0.05
+    else:
+        assert run.outputs["ce_xL"].min() < 150.0
+        assert run.error is not None and "ModelDomainError" in run.error
+
+
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+@pytest.mark.parametrize("cset", ["mrg", "mrg_paper"])
+def test_mrg_guarantee_on_pulses(runs, scenario, cset):
+    run = runs[scenario, cset]
+    cs = ACTIVE if cset == "mrg" else constraints.paper()
+    assert run.error is None and run.n_steps == PULSE_S
+    assert run.violations(cs) == []
+    assert run.feasible.all()
+    assert (run.beta < 1.0).any()  # the governor did act
+    active = run.beta < 1.0
+    assert run.n_forward_sims[active].mean() < 6.0  # paper: >= 9 per active step
+
+
+# ----------------------------------------------------------------------------- LMRG
+def brute_force_lp(F, G):
+    """max beta in [0, 1] s.t. F beta <= G, by scipy's LP solver (None if infeasible)."""
+    r = linprog(c=[-1.0], A_ub=F[:, None], b_ub=G, bounds=[(0.0, 1.0)], method="highs")
+    return r.x[0] if r.status == 0 else None
+
+
+def test_lmrg_lp_against_brute_force():
+    rng = np.random.default_rng(4)
+    n_feasible = n_infeasible = 0
+    for trial in range(400):
+        n = int(rng.integers(1, 12))
+        F = rng.normal(size=n) * rng.choice([0.1, 1.0, 10.0])
+        G = rng.normal(size=n) + rng.choice([0.0, 0.5, 2.0])
+        if trial % 7 == 0:
+            F[rng.integers(n)] = 0.0  # a row independent of beta
+        sol = solve_beta_lp(F, G)
+        ref = brute_force_lp(F, G)
+        if ref is None:
+            n_infeasible += 1
+            assert not sol.feasible and sol.beta == 0.0 and sol.limiting is not None
+        else:
+            n_feasible += 1
+            assert sol.feasible
+            assert sol.beta == pytest.approx(ref, abs=1e-9)
+            assert np.all(F * sol.beta <= G + 1e-12)
+            grid = np.linspace(0.0, 1.0, 2001)
+            ok = np.all(F[:, None] * grid[None, :] <= G[:, None], axis=0)
+            assert grid[ok].max() <= sol.beta + 1e-12
+            if sol.beta < 1.0:
+                assert sol.limiting is not None and F[sol.limiting] > 0
+    assert n_feasible > 100 and n_infeasible > 20
+
+
+def test_lmrg_lp_signs_and_clamping():
+    # a lower bound from F < 0 must not act as an upper bound (the authors' bug)
+    assert solve_beta_lp([-2.0], [-0.4]).beta == 1.0
+    assert solve_beta_lp([1.0, -1.0], [0.7, -0.2]).beta == pytest.approx(0.7)
+    sol = solve_beta_lp([1.0], [-0.3])  # needs beta <= -0.3: clamped at 0 -> infeasible
+    assert not sol.feasible and sol.beta == 0.0 and sol.upper == pytest.approx(-0.3)
+    sol = solve_beta_lp([1.0, -1.0], [0.3, -0.5])  # lower 0.5 > upper 0.3
+    assert not sol.feasible and sol.limiting == 1
+    assert solve_beta_lp([0.0], [-1.0]).feasible is False
+    assert solve_beta_lp([0.0, 3.0], [1.0, 6.0]).beta == 1.0
+    assert not solve_beta_lp([np.nan], [1.0]).feasible
+
+
+def test_lmrg_result_fields_and_memory(model):
+    s_prev = charged_state(model, ocv=3.95, seconds=4)
+    s = charged_state(model, ocv=3.95, seconds=5)
+    lmrg = LMRG(model, ACTIVE)
+    lmrg(s_prev, -201.0)
+    res = lmrg(s, -201.0)
+    assert 0.0 < res.beta < 1.0 and res.limiting == "eta_sr_min" and res.n_forward_sims == 0
+    assert res.current == res.beta * -201.0
+    assert res.current_limit == pytest.approx(-201.0 * res.beta, rel=1e-9)
+    out = model.outputs(s)
+    assert res.power_capacity == pytest.approx(res.current_limit * out.voltage, rel=1e-3)
+    # rest reference: beta = 1, limits still reported (discharge direction)
+    rest = lmrg(s, 0.0)
+    assert rest.beta == 1.0 and rest.current == 0.0 and rest.current_limit > 0.0
+    lmrg.reset()
+    assert lmrg._prev is None
+
+
+def test_lmrg_prediction_is_a_consistent_linearisation(model):
+    """Prediction errors vs the finely stepped model are second order: in the horizon (drift
+    at the linearisation current) and in the current step (instantaneous algebraic part)."""
+    s = charged_state(model, seconds=3)
+    assert LMRG(model, ACTIVE).predict(s)[2] == pytest.approx(model.outputs(s).voltage, abs=1e-9)
+    names = list(LMRG(model, ACTIVE).output_names)
+    rows = [names.index("eta_sr"), names.index("voltage")]
+
+    def error(dt, cur):
+        lmrg = LMRG(model, ACTIVE, linearize_at="current", dt=dt, horizon=dt)
+        P, Q, _ = lmrg.predict(s)
+        st = s
+        for _ in range(20):
+            st, out = model.step(st, cur, dt / 20)
+        true = np.array([out.as_dict()[n] for n in lmrg.output_names])
+        return np.abs(P[0] + Q[0] * cur - true)[rows]
+
+    e1, e01 = error(1.0, s.current), error(0.1, s.current)
+    assert np.all(e1 < 3e-3) and np.all(e01 < e1 / 30.0)
+    d50, d25 = error(0.05, s.current + 50.0), error(0.05, s.current + 25.0)
+    assert np.all(d50 < 5e-3) and np.all(d25 < d50 / 2.5)
+
+
+def test_lmrg_vs_mrg_on_plating(runs):
+    """Paper Fig. 6: the LMRG stays clear of eta_sr = 0 (conservative)."""
+    mrg, lmrg = runs["plating", "mrg"], runs["plating", "lmrg"]
+    assert lmrg.violations(ACTIVE) == []
+    eta_m, eta_l = mrg.outputs["eta_sr"][1:].min(), lmrg.outputs["eta_sr"][1:].min()
+    assert 0.0 <= eta_m < 0.02 and eta_l >= eta_m - 1e-4
+    charge_m, charge_l = -mrg.current.sum(), -lmrg.current.sum()
+    assert charge_l <= 1.02 * charge_m and charge_l >= 0.85 * charge_m
+
+
+def test_lmrg_vs_mrg_on_depletion(runs):
+    """Paper Fig. 7 reports a small overshoot of c_e(0+) by its LMRG (eq. 29, no drift, end of
+    horizon only): reproduced by that variant. With the affine drift and every step checked
+    (the default) the LMRG keeps the limit here."""
+    mrg, lmrg, eq29 = (runs["depletion", k] for k in ("mrg", "lmrg", "lmrg_eq29"))
+    ce_m = mrg.outputs["ce_xL"][1:].min()
+    assert 150.0 <= ce_m < 200.0
+    assert lmrg.error is None and lmrg.outputs["ce_xL"][1:].min() >= 150.0 - 1.0
+    ce_29 = eq29.outputs["ce_xL"][1:].min()
+    assert eq29.error is None and 0.0 < ce_29 < 150.0  # overshoot, but the model survives
+    assert eq29.current.sum() > mrg.current.sum()  # too optimistic
+
+
+# ----------------------------------------------------------------------------- VO and CC-CV
+def test_voltage_only_keeps_window(model):
+    lo, hi = 2.8, 3.9
+    cs = constraints.voltage_only(lo, hi)
+    for ocv, amp in ((3.88, -201.0), (3.7, 469.0)):
+        ref = pulses(amp)
+        free = simulate(model, model.initial_state(ocv=ocv), ref, 40)
+        v = free.outputs["voltage"]
+        assert v.max() > hi or v.min() < lo
+        run = simulate(model, model.initial_state(ocv=ocv), ref, 40,
+                       governor=VoltageOnly(model, lo, hi))
+        assert run.error is None and run.violations(cs) == []
+        v = run.outputs["voltage"][1:]
+        assert v.min() >= lo and v.max() <= hi
+
+
+def test_cccv_holds_voltage(model):
+    cccv = CCCV(model, v_max=4.2)
+    run = simulate(model, model.initial_state(soc=0.75), -model.one_c, 700, governor=cccv)
+    assert run.error is None
+    cv = np.array([lim == "voltage_max" for lim in run.limiting])
+    assert cv.sum() > 100 and not cv[0]
+    first = int(np.argmax(cv))
+    assert np.all(cv[first:])  # once in CV, it stays there
+    v = run.outputs["voltage"][1:]
+    assert np.abs(v[cv] - 4.2).max() < 1e-3
+    assert v[~cv].max() <= 4.2 + 1e-5
+    assert np.all(run.current[~cv] == -model.one_c)
+    i_cv = run.current[cv]
+    assert np.all(i_cv < 0) and abs(i_cv[-1]) < 0.5 * abs(i_cv[0])  # the current tapers
+    assert run.n_forward_sims[cv].mean() <= 6
+
+
+def test_cccv_passes_discharge_and_rest(model):
+    s = model.initial_state(ocv=3.8)
+    cccv = CCCV(model)
+    assert cccv(s, 100.0).beta == 1.0 and cccv(s, 100.0).n_forward_sims == 0
+    assert cccv(s, 0.0).current == 0.0
+    low = CCCV(model, v_max=4.2, v_min=3.7)
+    res = low(s, 469.0)
+    assert res.limiting == "voltage_min"
+    _, out = model.step(s, res.current)
+    assert out.voltage == pytest.approx(3.7, abs=1e-4)
+
+
+# ----------------------------------------------------------------------------- wrapper
+def test_wrapper_info_keys_and_applied_current():
+    env = GovernorWrapper(gym.make("battery_env/FastCharge-v0"), MRG)
+    obs, _ = env.reset(seed=0, options={"soc": 0.78})
+    base = env.unwrapped
+    betas = []
+    for _ in range(12):
+        action = np.array([1.0], dtype=np.float32)
+        obs, reward, terminated, truncated, info = env.step(action)
+        for key in ("beta", "i_ref", "i_applied", "n_forward_sims", "limiting"):
+            assert key in info
+        assert info["i_ref"] == pytest.approx(base.action_to_current(action))
+        assert info["i_applied"] == info["beta"] * info["i_ref"]
+        assert info["current"] == pytest.approx(info["i_applied"])
+        assert "current_limit" not in info
+        betas.append(info["beta"])
+        if terminated or truncated:
+            break
+    assert min(betas) < 1.0  # 3C charge at high SOC: the governor acts
+    env.close()
+
+
+def test_wrapper_with_lmrg_reports_limits_and_resets():
+    env = GovernorWrapper(gym.make("battery_env/Cell-v0"), LMRG)
+    env.reset(seed=1)
+    _, _, _, _, info = env.step(np.array([0.5], dtype=np.float32))
+    assert math.isfinite(info["current_limit"]) and math.isfinite(info["power_capacity"])
+    assert info["n_forward_sims"] == 0
+    assert env.governor._prev is not None
+    env.reset(seed=2)
+    assert env.governor._prev is None
+
+
+def test_wrapper_emulates_time_limit_and_warns():
+    env = GovernorWrapper(gym.make("battery_env/Cell-v0", max_episode_steps=3), MRG)
+    env.reset(seed=0)
+    flags = [env.step(np.array([0.0], dtype=np.float32))[3] for _ in range(3)]
+    assert flags == [False, False, True]
+    base_env = gym.make("battery_env/Cell-v0")
+    with pytest.warns(UserWarning, match="bypassed"):
+        GovernorWrapper(gym.wrappers.ClipAction(base_env), MRG)
+    with pytest.warns(UserWarning, match="dt"):
+        GovernorWrapper(base_env, MRG(base_env.unwrapped.model, dt=2.0, horizon=4.0))
+    with pytest.raises(TypeError, match="battery_env"):
+        GovernorWrapper(gym.make("CartPole-v1"), MRG)
+
+
+def test_wrapper_guarantee_in_env():
+    """The MRG's guarantee carries over to the environment's own transitions."""
+    cs = ACTIVE
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = GovernorWrapper(
+            gym.make("battery_env/Cell-v0", constraints=cs, c_rate_range=(-3.0, 3.0)),
+            lambda m: MRG(m, cs),
+        )
+    env.reset(seed=0, options={"soc": 0.8})
+    for _ in range(25):
+        _, _, terminated, truncated, info = env.step(np.array([-1.0], dtype=np.float32))
+        assert min(info["margins"].values()) >= 0.0 and not terminated
+    env.close()
+
+
+# ----------------------------------------------------------------------------- SB3
+def test_govern_an_sb3_model(model):
+    sb3 = pytest.importorskip("stable_baselines3")
+    env = GovernorWrapper(gym.make("battery_env/FastCharge-v0"), lambda m: MRG(m, ACTIVE))
+    agent = sb3.PPO("MlpPolicy", env, n_steps=16, batch_size=16, seed=0, device="cpu")
+    obs, _ = env.reset(seed=0, options={"soc": 0.75})
+    for _ in range(5):
+        action, _ = agent.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        assert 0.0 <= info["beta"] <= 1.0
+        assert min(info["margins"][n] for n in ACTIVE.names) >= 0.0
+    # outside an environment: the same agent through simulate()
+    base = env.unwrapped
+    run = simulate(
+        model, model.initial_state(soc=0.8), agent, 5, governor=MRG(model, ACTIVE),
+        observe=lambda state, out: np.array(
+            [out.voltage, out.current / model.one_c, out.temperature - 298.15, out.soc],
+            dtype=np.float32),
+        action_to_current=base.action_to_current,
+    )
+    assert run.n_steps == 5 and run.violations(ACTIVE) == []
+    env.close()
+
+
+def test_simulate_policy_kinds_and_errors(model):
+    s = model.initial_state(ocv=3.8)
+    const = simulate(model, s, 10.0, 3)
+    np.testing.assert_array_equal(const.current, [10.0, 10.0, 10.0])
+    func = simulate(model, s, lambda t, out: 5.0 * (t + 1.0), 3)
+    np.testing.assert_allclose(func.i_ref, [5.0, 10.0, 15.0])
+    assert func.outputs["voltage"].shape == (4,) and func.time[-1] == pytest.approx(3.0)
+    with pytest.raises(ValueError, match="observe"):
+        simulate(model, s, type("P", (), {"predict": lambda self, o: (0, None)})(), 1)
+    with pytest.raises(ValueError, match="policy"):
+        simulate(model, s, "fast", 1)
+    with pytest.raises(ValueError, match="dt"):
+        simulate(model, s, 1.0, 1, governor=MRG(model), dt=2.0)
+    res = GovernorResult(0.5, 1.0, 2.0)
+    assert res.info()["i_applied"] == 1.0 and "current_limit" not in res.info()
