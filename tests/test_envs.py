@@ -45,6 +45,7 @@ def random_actions(env: gym.Env, n: int, seed: int = 0) -> list[np.ndarray]:
 
 # ---------------------------------------------------------------- registry and checkers
 def test_registered_on_import():
+    assert gym.spec("battery_env:battery_env/Cell-v0").id == "battery_env/Cell-v0"
     for env_id in ("battery_env/Cell-v0", "battery_env/FastCharge-v0",
                    "battery_env/DriveCycle-v0"):
         assert env_id in gym.registry
@@ -73,6 +74,7 @@ def test_gymnasium_check_env_full_observation(env_id):
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_sb3_check_env_no_warning(env_id):
+    pytest.importorskip("stable_baselines3")  # the [rl] extra
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
     env = make(env_id)
@@ -112,6 +114,7 @@ def test_pickle_round_trip(env_id):
 
 
 def test_subproc_vec_env():
+    pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
@@ -396,6 +399,7 @@ def test_fast_charge_action_map():
 
 
 def test_ppo_runs_on_fast_charge():
+    pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
 
     env = gym.make("battery_env/FastCharge-v0", dt=5.0)

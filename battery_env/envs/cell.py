@@ -25,7 +25,9 @@ Governors and baselines wrap any environment of this package through ``env.unwra
 ``step(action)`` is exactly ``step_current(action_to_current(action))``, so a governor wrapper
 computes ``i_ref = env.unwrapped.action_to_current(action)``, picks ``beta`` from
 ``(model, state, i_ref)`` and calls ``env.unwrapped.step_current(beta * i_ref)``; rewards, costs
-and termination then follow the current actually applied.
+and termination then follow the current actually applied. Calling ``env.unwrapped`` bypasses
+the wrappers in between (e.g. the ``TimeLimit`` of ``gym.make(..., max_episode_steps=n)``);
+the env's own ``time_limit_s`` always applies, so prefer it for episode lengths.
 """
 
 from __future__ import annotations
@@ -219,7 +221,8 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Info
 
     Every ``reset`` and ``step`` returns a new dict with: the model's scalar outputs
-    (``time`` [s], ``current`` [A/m^2], ``voltage`` [V], ``temperature`` [K], ``soc``,
+    (``time`` [s, the model's clock ``state.time``; ``env.unwrapped.time`` counts from the
+    reset], ``current`` [A/m^2], ``voltage`` [V], ``temperature`` [K], ``soc``,
     ``power`` [W/m^2], ``ocv``, ``eta_sr``, ``ce_x0``, ...: ``Outputs.as_dict()``);
     ``margins`` (``{constraint name: margin}``, output units, >= 0 when satisfied, at the end of
     the period); ``cost`` (sum of the ``cost_<name>``) and ``cost_<name>`` for every
