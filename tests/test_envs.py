@@ -45,7 +45,7 @@ def random_actions(env: gym.Env, n: int, seed: int = 0) -> list[np.ndarray]:
 
 # ---------------------------------------------------------------- registry and checkers
 def test_registered_on_import():
-    assert gym.spec("battery_env:battery_env/Cell-v0").id == "battery_env/Cell-v0"
+    assert gym.make("battery_env:battery_env/Cell-v0").spec.id == "battery_env/Cell-v0"
     for env_id in ("battery_env/Cell-v0", "battery_env/FastCharge-v0",
                    "battery_env/DriveCycle-v0"):
         assert env_id in gym.registry
