@@ -45,22 +45,30 @@ def demo(out_dir: Path) -> None:
         "7C discharge pulses from 3.765 V": _pulses(model, 3.765, 7 * one_c),
     }
     print(f"Paper cell ({model}), no governor, 10 s on / 10 s off\n")
-    print("| scenario | simulated [s] | min eta_sr [V] | first eta_sr < 0 [s] "
-          "| min c_e(L) [mol/m^3] | end |")
+    print(
+        "| scenario | simulated [s] | min eta_sr [V] | first eta_sr < 0 [s] "
+        "| min c_e(L) [mol/m^3] | end |"
+    )
     print("|---|---:|---:|---:|---:|---|")
     for name, (rows, reason) in cases.items():
         eta = [r["eta_sr"] for r in rows]
         ce = [r["ce_xL"] for r in rows]
         first = next((r["time"] for r in rows if r["eta_sr"] < 0), None)
-        print(f"| {name} | {rows[-1]['time']:.0f} | {min(eta):.4f} | "
-              f"{'-' if first is None else f'{first:.0f}'} | {min(ce):.1f} | {reason[:60]} |")
+        print(
+            f"| {name} | {rows[-1]['time']:.0f} | {min(eta):.4f} | "
+            f"{'-' if first is None else f'{first:.0f}'} | {min(ce):.1f} | {reason[:60]} |"
+        )
     fig, axes = plt.subplots(5, 2, figsize=(11, 11), sharex="col")
     for col, (name, (rows, _)) in enumerate(cases.items()):
         t = [r["time"] for r in rows]
-        series = [("current", "I [A/m$^2$]"), ("voltage", "V [V]"),
-                  ("temperature", "T [K]"), ("eta_sr", r"$\eta_{sr}(L_n)$ [V]"),
-                  ("ce_xL", "$c_e(L)$ [mol/m$^3$]")]
-        for ax, (key, label) in zip(axes[:, col], series):
+        series = [
+            ("current", "I [A/m$^2$]"),
+            ("voltage", "V [V]"),
+            ("temperature", "T [K]"),
+            ("eta_sr", r"$\eta_{sr}(L_n)$ [V]"),
+            ("ce_xL", "$c_e(L)$ [mol/m$^3$]"),
+        ]
+        for ax, (key, label) in zip(axes[:, col], series, strict=False):
             ax.plot(t, [r[key] for r in rows])
             ax.set_ylabel(label)
             if key == "eta_sr":

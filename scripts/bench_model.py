@@ -53,19 +53,28 @@ def time_ours(profile: np.ndarray, thermal: bool, mesh=None, passes: int = 3) ->
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--passes", type=int, default=3)
-    ap.add_argument("--pybamm-mesh", type=int, nargs="*", default=[20, 40],
-                    help="PyBaMM points per region and per particle")
+    ap.add_argument(
+        "--pybamm-mesh",
+        type=int,
+        nargs="*",
+        default=[20, 40],
+        help="PyBaMM points per region and per particle",
+    )
     args = ap.parse_args(argv)
     profile = load_profile()
     rows = []
     for thermal in (False, True):
         r = time_ours(profile, thermal, passes=args.passes)
-        rows.append((f"battery_env DFN 10/5/10, Pade-3, {'lumped thermal' if thermal else 'isothermal'}",
-                     r["wall_ms"], r["cpu_ms"]))
+        rows.append(
+            (
+                f"battery_env DFN 10/5/10, Pade-3, {'lumped thermal' if thermal else 'isothermal'}",
+                r["wall_ms"],
+                r["cpu_ms"],
+            )
+        )
     ours_iso = rows[0][1]
     try:
         import pybamm  # noqa: F401
-
         from pybamm_common import time_steps
     except ImportError:
         print("(PyBaMM not importable: ours only)\n")
@@ -76,8 +85,13 @@ def main(argv=None) -> None:
             best = min(
                 time_steps(profile, pts, thermal=False)["ms_per_step"] for _ in range(args.passes)
             )
-            pybamm_rows.append((f"PyBaMM {pybamm.__version__} DFN IDAKLU solver.step, {pts} pts",
-                                best, float("nan")))
+            pybamm_rows.append(
+                (
+                    f"PyBaMM {pybamm.__version__} DFN IDAKLU solver.step, {pts} pts",
+                    best,
+                    float("nan"),
+                )
+            )
     print(f"Profile: {len(profile)} steps of 1 s (tests/data/pybamm/dynamic.csv), Marquis2019\n")
     print("| model | ms per step (wall) | ms per step (CPU) | PyBaMM / ours (isothermal) |")
     print("|---|---:|---:|---:|")

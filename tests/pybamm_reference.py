@@ -67,7 +67,7 @@ def replay(case: str, model: DFN | None = None) -> Comparison:
     row_of = np.searchsorted(t_rows, seconds - 1e-9)  # the row whose interval holds second k
     results = {}
     try:
-        for k, r in zip(seconds, row_of):
+        for k, r in zip(seconds, row_of, strict=False):
             state, out = model.step(state, float(ref["current"][r]), 1.0)
             results[int(k)] = out.as_dict()
     except ModelError:

@@ -46,9 +46,16 @@ def test_initial_state_arguments(model):
     out = model.outputs(s)
     assert out.ce_x0 == pytest.approx(1200.0)
     assert out.temperature == 300.0
-    for bad in (dict(), dict(soc=0.5, ocv=3.8), dict(soc=1.5), dict(soc=float("nan")),
-                dict(ocv=5.0), dict(theta_n=1.2), dict(soc=0.5, c_e0=-1.0),
-                dict(theta_p=0.5)):
+    for bad in (
+        dict(),
+        dict(soc=0.5, ocv=3.8),
+        dict(soc=1.5),
+        dict(soc=float("nan")),
+        dict(ocv=5.0),
+        dict(theta_n=1.2),
+        dict(soc=0.5, c_e0=-1.0),
+        dict(theta_p=0.5),
+    ):
         with pytest.raises(ValueError):
             model.initial_state(**bad)
 

@@ -67,8 +67,9 @@ def test_rest_voltage_is_ocv(name):
 
 
 @pytest.mark.parametrize("particle", ["pade3", ("fv", 6)])
-@pytest.mark.parametrize("name,thermal", [("marquis2019", True), ("paper", True),
-                                          ("fastdfn", False)])
+@pytest.mark.parametrize(
+    "name,thermal", [("marquis2019", True), ("paper", True), ("fastdfn", False)]
+)
 def test_jacobian_matches_finite_differences(name, thermal, particle):
     m = DFN(name, thermal=thermal, particle=particle)
     s = perturbed_state(m, seed=1)
@@ -127,8 +128,7 @@ def test_output_linearization_matches_finite_differences(particle):
     rng = np.random.default_rng(0)
     for _ in range(3):  # directional derivatives along random directions
         dx = rng.normal(size=m.nx) * np.abs(x) * 1e-7
-        dz = rng.normal(size=m.nz) * 1e-7 * np.where(np.arange(m.nz) >= m.N + m.Ne,
-                                                       m._j_ref, 1.0)
+        dz = rng.normal(size=m.nz) * 1e-7 * np.where(np.arange(m.nz) >= m.N + m.Ne, m._j_ref, 1.0)
         fd = (y(x + dx, z + dz, s.current) - y(x - dx, z - dz, s.current)) / 2
         lin = ol.Cx @ dx + ol.Cz @ dz
         keep = [i for i, n in enumerate(ol.names) if n not in ("ce_min", "ce_max")]

@@ -17,6 +17,7 @@ Governors and baselines wrap any environment of this package through ``env.unwra
 ``dt``, ``substeps``            Control period [s] and model steps per period.
 ``action_to_current(a)``        The current [A/m^2] action ``a`` asks for (clipped, checked).
 ``current_to_action(i)``        The inverse map, as a ``float32`` action array.
+``observe(state, outputs)``     The observation the env gives for a model state.
 ``step_current(i)``             Step with a physical current [A/m^2] (clipped to
                                 ``current_range``); returns the usual
                                 ``(obs, reward, terminated, truncated, info)``.
@@ -282,8 +283,8 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Model access for wrappers
 
     See :mod:`battery_env.envs.cell`: ``model``, ``state``, ``time``, ``last_outputs``,
-    ``constraints``, ``current_range``, ``action_to_current``, ``current_to_action`` and
-    ``step_current(current)``.
+    ``constraints``, ``current_range``, ``action_to_current``, ``current_to_action``,
+    ``observe(state, outputs)`` and ``step_current(current)``.
 
     ## Example
 
@@ -701,7 +702,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         if terminated or truncated:
             self._reason = reason
             info["summary"] = self.episode_summary()
-        return self._observation(d), float(reward), terminated, truncated, info
+        return self._observation(d, self._state), float(reward), terminated, truncated, info
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -746,7 +747,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         info = self._make_info(d.copy(), margins, costs, violated)
         info["termination_reason"] = None
         self._task_info(info, d)
-        return self._observation(d), info
+        return self._observation(d, state), info
 
     def _initial_state(self, options: Mapping[str, Any]) -> State:
         if options.get("state") is not None:
@@ -843,7 +844,27 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         d["violation"] = violation
         return d
 
-    def _observation(self, d: dict) -> np.ndarray:
+    def observe(self, state: State, outputs: Outputs | None = None) -> np.ndarray:
+        """The observation this env gives for a model state.
+
+        Parameters
+        ----------
+        state : State
+            A state of :attr:`model`.
+        outputs : Outputs, optional
+            Its outputs (computed when not given).
+
+        Returns
+        -------
+        numpy.ndarray
+            As from :meth:`step`; task entries (e.g. the drive-cycle reference) are those of
+            the env's present position in its episode.
+        """
+        if outputs is None:
+            outputs = self.model.outputs(state)
+        return self._observation(outputs.as_dict(), state)
+
+    def _observation(self, d: dict, state: State) -> np.ndarray:
         vals = [
             d["voltage"],
             d["current"] / self.one_c,
@@ -859,8 +880,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
                 vals[k] = hi[k]
         obs = np.array(vals, dtype=np.float32)
         if self.observation_mode == "full":
-            s = self._state
-            y = np.concatenate([s.x, s.z])
+            y = np.concatenate([state.x, state.z])
             y -= self._full_off
             y *= self._full_inv
             np.clip(y, self._full_lo, self._full_hi, out=y)

@@ -7,6 +7,16 @@ from .outputs import SCALAR_OUTPUTS, Outputs
 from .particle import FiniteVolumeParticle, PadeParticle
 
 __all__ = [
-    "DFN", "FiniteVolumeParticle", "Linearization", "Mesh", "ModelDomainError", "ModelError",
-    "OutputLinearization", "Outputs", "PadeParticle", "SCALAR_OUTPUTS", "SolverError", "State",
+    "DFN",
+    "FiniteVolumeParticle",
+    "Linearization",
+    "Mesh",
+    "ModelDomainError",
+    "ModelError",
+    "OutputLinearization",
+    "Outputs",
+    "PadeParticle",
+    "SCALAR_OUTPUTS",
+    "SolverError",
+    "State",
 ]

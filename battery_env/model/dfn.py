@@ -386,11 +386,27 @@ class DFN:
         self._sc = sc
         self._dims = np.array([self.N, self.Ne, self.nn, self.nr], dtype=np.int64)
         self._kargs = (
-            self._dims, self.dx, self.eps, self.Bru, self.elec.astype(np.int64),
-            self.is_n.astype(np.int64), self.aFdx, self.cmax_e, self.k_e, self.Ek_e, self.Rf_e,
-            self.src_e, np.ascontiguousarray(self.A0_e), np.ascontiguousarray(self.B0_e),
-            np.ascontiguousarray(self.C0_e), np.ascontiguousarray(self.Hw_e), self.d0_e,
-            self.Ds_ref, self.E_Ds, bool(self.pm_n.diagonal), np.ascontiguousarray(self.Hd0_e),
+            self._dims,
+            self.dx,
+            self.eps,
+            self.Bru,
+            self.elec.astype(np.int64),
+            self.is_n.astype(np.int64),
+            self.aFdx,
+            self.cmax_e,
+            self.k_e,
+            self.Ek_e,
+            self.Rf_e,
+            self.src_e,
+            np.ascontiguousarray(self.A0_e),
+            np.ascontiguousarray(self.B0_e),
+            np.ascontiguousarray(self.C0_e),
+            np.ascontiguousarray(self.Hw_e),
+            self.d0_e,
+            self.Ds_ref,
+            self.E_Ds,
+            bool(self.pm_n.diagonal),
+            np.ascontiguousarray(self.Hd0_e),
         )
         self._bpos64 = self._bpos.astype(np.int64)
         self._border64 = self._border.astype(np.int64)
@@ -445,9 +461,16 @@ class DFN:
         else:
             Ub = dUb = dUdT = ddUdT = self._zeros_e
         return (
-            np.ascontiguousarray(De, dtype=float), np.ascontiguousarray(dDe, dtype=float),
-            np.ascontiguousarray(kap, dtype=float), np.ascontiguousarray(dkap, dtype=float),
-            U, dU, Ub, dUb, dUdT, ddUdT,
+            np.ascontiguousarray(De, dtype=float),
+            np.ascontiguousarray(dDe, dtype=float),
+            np.ascontiguousarray(kap, dtype=float),
+            np.ascontiguousarray(dkap, dtype=float),
+            U,
+            dU,
+            Ub,
+            dUb,
+            dUdT,
+            ddUdT,
         )
 
     # ------------------------------------------------------------------ material helpers
@@ -492,8 +515,10 @@ class DFN:
         fc[self.elec] += self.src_e * j
 
         # ---- particles
-        AP = np.einsum("eij,ej->ei", self.A0_e, P) if not self.pm_n.diagonal else (
-            P * np.diagonal(self.A0_e, axis1=1, axis2=2)
+        AP = (
+            np.einsum("eij,ej->ei", self.A0_e, P)
+            if not self.pm_n.diagonal
+            else (P * np.diagonal(self.A0_e, axis1=1, axis2=2))
         )
         fP = Ds_e[:, None] * AP + self.B0_e * j[:, None]
 
@@ -587,13 +612,20 @@ class DFN:
             ddUdT[nn:] = p.dUdT_p.deriv(thb[nn:])
             aFj = self.aFdx * j
             dq_dth = -aFj * (dU_b - T * ddUdT) / cmax / C  # d(-aFj heat_w / C)/d theta_h
-            vals += [np.array([I / C]), np.array([-I / C]),
-                     -self.aFdx * heat_w / C + dq_dth * self.Hd0_e / Ds_e]
+            vals += [
+                np.array([I / C]),
+                np.array([-I / C]),
+                -self.aFdx * heat_w / C + dq_dth * self.Hd0_e / Ds_e,
+            ]
             vals.append((dq_dth[:, None] * self.Hw_e).ravel())
-            vals.append(np.array([
-                (-p.h + np.dot(aFj, dUdT)) / C
-                + np.dot(dq_dth, -self.Hd0_e * j * dDs_e / Ds_e**2)
-            ]))
+            vals.append(
+                np.array(
+                    [
+                        (-p.h + np.dot(aFj, dUdT)) / C
+                        + np.dot(dq_dth, -self.Hd0_e * j * dDs_e / Ds_e**2)
+                    ]
+                )
+            )
         else:
             vals += [np.zeros(1), np.zeros(1), np.zeros(Ne), np.zeros(Ne * nr), np.zeros(1)]
         # g_e
@@ -695,8 +727,17 @@ class DFN:
         B1, B2 = self.d_dcurrent(state.x, state.z, I0)
         f0, g0 = self.residual(state.x, state.z, I0)
         return Linearization(
-            J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:], B1, B2,
-            np.array(state.x), np.array(state.z), float(I0), f0, g0,
+            J[:nx, :nx],
+            J[:nx, nx:],
+            J[nx:, :nx],
+            J[nx:, nx:],
+            B1,
+            B2,
+            np.array(state.x),
+            np.array(state.z),
+            float(I0),
+            f0,
+            g0,
         )
 
     # ------------------------------------------------------------------ states
@@ -731,7 +772,8 @@ class DFN:
             theta_n = self._theta_n_at_ocv(_finite("ocv", ocv))
         theta_n = _finite("theta_n", theta_n)
         theta_p = (
-            float(p.theta_p_from_theta_n(theta_n)) if theta_p is None
+            float(p.theta_p_from_theta_n(theta_n))
+            if theta_p is None
             else _finite("theta_p", theta_p)
         )
         for name, v in (("theta_n", theta_n), ("theta_p", theta_p)):
@@ -774,7 +816,9 @@ class DFN:
             raise ValueError(f"ocv {v} V is outside this set's rest range [{lo:.4f}, {hi:.4f}] V")
         k = s[0]
         return brentq(
-            lambda t: float(p.ocv(t, p.theta_p_from_theta_n(t))) - v, th[k], th[k + 1],
+            lambda t: float(p.ocv(t, p.theta_p_from_theta_n(t))) - v,
+            th[k],
+            th[k + 1],
             xtol=1e-14,
         )
 
@@ -854,9 +898,24 @@ class DFN:
     def _newton(self, y: np.ndarray, hist: np.ndarray, gam: float, I: float, t: float):
         if self._fully_compiled:
             status, _, idx, val = _k.newton_step(
-                y, hist, gam, I, self.thermal, self._sc, *self._kargs, self._mk, self._mp,
-                self._bpos64, self._border64, self._kl, self._ku, self._inv_scale,
-                self._res_scale, self.newton_tol, self.max_newton, self._project,
+                y,
+                hist,
+                gam,
+                I,
+                self.thermal,
+                self._sc,
+                *self._kargs,
+                self._mk,
+                self._mp,
+                self._bpos64,
+                self._border64,
+                self._kl,
+                self._ku,
+                self._inv_scale,
+                self._res_scale,
+                self.newton_tol,
+                self.max_newton,
+                self._project,
             )
             if status == 5:
                 err = ModelDomainError("c_e", self.x_cells[idx], val, t)
@@ -878,8 +937,20 @@ class DFN:
             if compiled:
                 mats = self._materials(x, z)
                 _k.step_system(
-                    x, z, I, hist, gam, self.thermal, self._sc, *self._kargs, *mats,
-                    self._bpos64, self._kl, self._ku, R, W,
+                    x,
+                    z,
+                    I,
+                    hist,
+                    gam,
+                    self.thermal,
+                    self._sc,
+                    *self._kargs,
+                    *mats,
+                    self._bpos64,
+                    self._kl,
+                    self._ku,
+                    R,
+                    W,
                 )
                 delta = self._solve_banded(R, W)
             else:
@@ -949,9 +1020,7 @@ class DFN:
         c = y[: self.N]
         if c.min() <= 0.0:
             k = int(np.argmin(c))
-            raise _NewtonFailure(
-                "domain", ModelDomainError("c_e", self.x_cells[k], c[k], t)
-            )
+            raise _NewtonFailure("domain", ModelDomainError("c_e", self.x_cells[k], c[k], t))
         th = self._theta_surf(y[: self.nx], y[self.nx :])
         bad = (th <= 0.0) | (th >= 1.0)
         if bad.any():
@@ -965,8 +1034,9 @@ class DFN:
     def _solve(self, v: np.ndarray, R: np.ndarray) -> np.ndarray:
         nb = self._nb
         bo = self._border
-        ab = np.bincount(self._flat_b[self._m_b], weights=v[self._m_b],
-                         minlength=self._ab_shape[0] * nb).reshape(self._ab_shape)
+        ab = np.bincount(
+            self._flat_b[self._m_b], weights=v[self._m_b], minlength=self._ab_shape[0] * nb
+        ).reshape(self._ab_shape)
         rb = R[bo]
         iT = self.i_T
         if self.thermal:
@@ -1001,17 +1071,32 @@ class DFN:
         return cs / self.cmax_e
 
     def outputs(self, state: State) -> Outputs:
-        """The :class:`~battery_env.model.outputs.Outputs` of ``state`` (profiles computed lazily)."""
+        """The :class:`~battery_env.model.outputs.Outputs` of ``state`` (profiles lazily)."""
         if self._fully_compiled:
             vec = np.empty(len(_SCALAR_NAMES))
             _k.scalar_outputs(
-                state.x, state.z, float(state.current), float(state.time), self._sc,
-                self._dims, self.dx, self.Bru, self._kargs[5], self.cmax_e, self._kargs[14],
-                np.ascontiguousarray(self.w_e), self.d0_e, self.Ds_ref, self.E_Ds, self._mk,
+                state.x,
+                state.z,
+                float(state.current),
+                float(state.time),
+                self._sc,
+                self._dims,
+                self.dx,
+                self.Bru,
+                self._kargs[5],
+                self.cmax_e,
+                self._kargs[14],
+                np.ascontiguousarray(self.w_e),
+                self.d0_e,
+                self.Ds_ref,
+                self.E_Ds,
+                self._mk,
                 self._mp,
-                self.params.soc_theta_n_0, self.params.soc_theta_n_100, vec,
+                self.params.soc_theta_n_0,
+                self.params.soc_theta_n_100,
+                vec,
             )
-            scalars = dict(zip(_SCALAR_NAMES, vec.tolist()))
+            scalars = dict(zip(_SCALAR_NAMES, vec.tolist(), strict=False))
         else:
             scalars = self._scalars_reference(state)
         return Outputs(scalars, profile_fn=lambda: self._profiles(state))
@@ -1110,7 +1195,7 @@ class DFN:
         row = {n: i for i, n in enumerate(names)}
         nout = len(names)
         x, z = state.x, state.z
-        N, Ne, nn, nr = self.N, self.Ne, self.nn, self.nr
+        N, Ne, nn, _nr = self.N, self.Ne, self.nn, self.nr
         Cx = np.zeros((nout, self.nx))
         Cz = np.zeros((nout, self.nz))
         D = np.zeros(nout)
@@ -1132,9 +1217,7 @@ class DFN:
         thbn, thbp = float(np.mean(out.theta_bulk_n)), float(np.mean(out.theta_bulk_p))
         ro = row["ocv"]
         Cx[ro, iP[:nn]] = -float(p.ocp_n.deriv(thbn)) * w[:nn] / (self.cmax_e[:nn, None] * nn)
-        Cx[ro, iP[nn:]] = (
-            float(p.ocp_p.deriv(thbp)) * w[nn:] / (self.cmax_e[nn:, None] * self.npc)
-        )
+        Cx[ro, iP[nn:]] = float(p.ocp_p.deriv(thbp)) * w[nn:] / (self.cmax_e[nn:, None] * self.npc)
         # electrolyte at the collectors
         for name, a, b in (("ce_x0", 0, 1), ("ce_xL", N - 1, N - 2)):
             Cx[row[name], a], Cx[row[name], b] = 9.0 / 8.0, -1.0 / 8.0
@@ -1144,8 +1227,10 @@ class DFN:
         dDs_e = Ds_e * np.where(self.is_n, self.E_Ds[0], self.E_Ds[1]) / (p.R_gas * T * T)
         jv = z[N + Ne :]
         for name, a, b in (
-            ("theta_n_x0", 0, 1), ("theta_n_xLn", nn - 1, nn - 2),
-            ("theta_p_xLnLs", nn, nn + 1), ("theta_p_xL", Ne - 1, Ne - 2),
+            ("theta_n_x0", 0, 1),
+            ("theta_n_xLn", nn - 1, nn - 2),
+            ("theta_p_xLnLs", nn, nn + 1),
+            ("theta_p_xL", Ne - 1, Ne - 2),
         ):
             r = row[name]
             for e, wt in ((a, 1.5), (b, -0.5)):
@@ -1160,11 +1245,16 @@ class DFN:
         c = np.array(x[:N])
         pe = np.array(z[:N])
         k = nn - 1
-        for idx, arr_, h in ((k, "c", 1e-6), (k + 1, "c", 1e-6), (k, "pe", 1e-7),
-                             (k + 1, "pe", 1e-7), (None, "T", 1e-6)):
+        for idx, arr_, h in (
+            (k, "c", 1e-6),
+            (k + 1, "c", 1e-6),
+            (k, "pe", 1e-7),
+            (k + 1, "pe", 1e-7),
+            (None, "T", 1e-6),
+        ):
             if arr_ == "T":
                 hp = h * T
-                d = (self._phi_e_face(c, pe, T + hp, k) - self._phi_e_face(c, pe, T - hp, k))
+                d = self._phi_e_face(c, pe, T + hp, k) - self._phi_e_face(c, pe, T - hp, k)
                 Cx[re, -1] -= d / (2 * hp)
                 continue
             v = c if arr_ == "c" else pe

@@ -35,12 +35,49 @@ def _slot(br, bc, L, kl, ku, nb):
 
 @njit(cache=True)
 def step_system(
-    x, z, I, hist, gam, thermal, sc,
-    dims, dx, eps, Bru, elec, is_n, aFdx, cmax_e, k_e, Ek_e, Rf_e, src_e,
-    A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade, Hd0_e,
-    De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT,
-    bpos, kl, ku,
-    R, W,
+    x,
+    z,
+    I,
+    hist,
+    gam,
+    thermal,
+    sc,
+    dims,
+    dx,
+    eps,
+    Bru,
+    elec,
+    is_n,
+    aFdx,
+    cmax_e,
+    k_e,
+    Ek_e,
+    Rf_e,
+    src_e,
+    A0_e,
+    B0_e,
+    C0_e,
+    w_e,
+    d0_e,
+    Ds_ref,
+    E_Ds,
+    pade,
+    Hd0_e,
+    De,
+    dDe,
+    kap,
+    dkap,
+    U,
+    dU,
+    Ub,
+    dUb,
+    dUdT,
+    ddUdT,
+    bpos,
+    kl,
+    ku,
+    R,
+    W,
 ):  # pragma: no cover - compiled
     """Fill ``R`` (step residual) and the bordered banded Newton matrix in ``W`` (see _slot).
 
@@ -181,7 +218,9 @@ def step_system(
                 for b in range(nr):
                     acc += A0_e[e, a, b] * x[base + b]
                     if A0_e[e, a, b] != 0.0:
-                        W[_slot(bpos[base + a], bpos[base + b], L, kl, ku, nb)] += mg * Ds * A0_e[e, a, b]
+                        W[_slot(bpos[base + a], bpos[base + b], L, kl, ku, nb)] += (
+                            mg * Ds * A0_e[e, a, b]
+                        )
             R[base + a] += mg * (Ds * acc + B0_e[e, a] * j)
             W[_slot(bpos[base + a], bpos[o_j + e], L, kl, ku, nb)] += mg * B0_e[e, a]
             if thermal:
@@ -226,8 +265,11 @@ def step_system(
         dg_dj = -F * Rf_e[e] - RTaF * sq * F / (2.0 * i0) + dg_dcs * d0_e[e] / Ds
         W[_slot(bpos[rj], bpos[rj], L, kl, ku, nb)] += dg_dj
         if thermal:
-            dg_dT = (-Rg / (alpha * F) * ash + RTaF * sq * uu * Ek_e[e] * ERT2
-                     - dg_dcs * d0_e[e] * j * dDs / (Ds * Ds))
+            dg_dT = (
+                -Rg / (alpha * F) * ash
+                + RTaF * sq * uu * Ek_e[e] * ERT2
+                - dg_dcs * d0_e[e] * j * dDs / (Ds * Ds)
+            )
             W[_slot(bpos[rj], bpos[iT], L, kl, ku, nb)] += dg_dT
             # heat: reaction term and its derivatives
             hw = Ub[e] - T * dUdT[e]
@@ -236,7 +278,8 @@ def step_system(
             Cth = sc[S_CTH]
             dPb = -aFdx[e] * j * (dUb[e] - T * ddUdT[e]) / cmax / Cth
             W[_slot(bpos[iT], bpos[rj], L, kl, ku, nb)] += mg * (
-                -aFdx[e] * hw / Cth + dPb * Hd0_e[e] / Ds)
+                -aFdx[e] * hw / Cth + dPb * Hd0_e[e] / Ds
+            )
             dTsum_h += dPb * (-Hd0_e[e] * j * dDs / (Ds * Ds))
             for a in range(nr):
                 if w_e[e, a] != 0.0:
@@ -383,9 +426,38 @@ def band_solve(abT, kl, ku, ipiv, b):  # pragma: no cover - compiled
 
 # ---------------------------------------------------------------- one whole implicit step
 @njit(cache=True)
-def _materials(x, z, thermal, dims, is_n, cmax_e, C0_e, w_e, d0_e, Ds_n, Ds_p, pade,
-               mk, mp, cc, cs, th, thb, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT,
-               ddUdT, cfl, Hd0_e):  # pragma: no cover - compiled
+def _materials(
+    x,
+    z,
+    thermal,
+    dims,
+    is_n,
+    cmax_e,
+    C0_e,
+    w_e,
+    d0_e,
+    Ds_n,
+    Ds_p,
+    pade,
+    mk,
+    mp,
+    cc,
+    cs,
+    th,
+    thb,
+    De,
+    dDe,
+    kap,
+    dkap,
+    U,
+    dU,
+    Ub,
+    dUb,
+    dUdT,
+    ddUdT,
+    cfl,
+    Hd0_e,
+):  # pragma: no cover - compiled
     """Material values at an iterate; ``w_e``/``Hd0_e`` give the heat-OCP stoichiometry."""
     N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
     for k in range(N):
@@ -413,8 +485,9 @@ def _materials(x, z, thermal, dims, is_n, cmax_e, C0_e, w_e, d0_e, Ds_n, Ds_p, p
 
 
 @njit(cache=True)
-def _project_fluxes(y, thermal, sc, dims, elec, is_n, cmax_e, k_e, Ek_e, Rf_e, C0_e, d0_e,
-                    Ds_ref, E_Ds, mk, mp, tmp):  # pragma: no cover - compiled
+def _project_fluxes(
+    y, thermal, sc, dims, elec, is_n, cmax_e, k_e, Ek_e, Rf_e, C0_e, d0_e, Ds_ref, E_Ds, mk, mp, tmp
+):  # pragma: no cover - compiled
     """Put every pore-wall flux j on its Butler-Volmer curve, other unknowns fixed.
 
     Per electrode cell, ``phi_s - phi_e - U - F R_f j = (RT / alpha F) w`` with
@@ -440,12 +513,16 @@ def _project_fluxes(y, thermal, sc, dims, elec, is_n, cmax_e, k_e, Ek_e, Rf_e, C
             for a in range(nr):
                 cs += C0_e[e, a] * y[N + e * nr + a]
             tmp[0] = cs / cmax
-            eval_material(mk[0] if e < nn else mk[1], mp[0] if e < nn else mp[1],
-                          tmp[:1], tmp[1:2], tmp[2:3])
+            eval_material(
+                mk[0] if e < nn else mk[1], mp[0] if e < nn else mp[1], tmp[:1], tmp[1:2], tmp[2:3]
+            )
             csc = min(max(cs, theps * cmax), (1.0 - theps) * cmax)
             ce = max(y[k], cfl)
-            i0 = k_e[e] * np.exp(Ek_e[e] / Rg * (1.0 / Tref - 1.0 / T)) * np.sqrt(
-                ce * csc * (cmax - csc))
+            i0 = (
+                k_e[e]
+                * np.exp(Ek_e[e] / Rg * (1.0 / Tref - 1.0 / T))
+                * np.sqrt(ce * csc * (cmax - csc))
+            )
             A = y[nx + N + e] - y[nx + k] - tmp[1]
             K = F * Rf_e[e] * 2.0 * i0 / F  # film drop per unit sinh(w)
             w = A / RTaF
@@ -474,10 +551,44 @@ def _residual_norm(R, res_scale):
 
 @njit(cache=True)
 def newton_step(
-    y, hist, gam, I, thermal, sc,
-    dims, dx, eps, Bru, elec, is_n, aFdx, cmax_e, k_e, Ek_e, Rf_e, src_e,
-    A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade, Hd0_e,
-    mk, mp, bpos, border, kl, ku, inv_scale, res_scale, tol, max_iter, project,
+    y,
+    hist,
+    gam,
+    I,
+    thermal,
+    sc,
+    dims,
+    dx,
+    eps,
+    Bru,
+    elec,
+    is_n,
+    aFdx,
+    cmax_e,
+    k_e,
+    Ek_e,
+    Rf_e,
+    src_e,
+    A0_e,
+    B0_e,
+    C0_e,
+    w_e,
+    d0_e,
+    Ds_ref,
+    E_Ds,
+    pade,
+    Hd0_e,
+    mk,
+    mp,
+    bpos,
+    border,
+    kl,
+    ku,
+    inv_scale,
+    res_scale,
+    tol,
+    max_iter,
+    project,
 ):  # pragma: no cover - compiled
     """Damped Newton iterations for one implicit step, in place on ``y = [x; z]``.
 
@@ -534,15 +645,82 @@ def newton_step(
         T = x[iT]
         Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
         Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
-        _materials(x, z, thermal, dims, is_n, cmax_e, C0_e, w_e, d0_e, Ds_n, Ds_p, pade,
-                   mk, mp, cc, cs, th, thb, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT,
-                   sc[S_CFLOOR], Hd0_e)
+        _materials(
+            x,
+            z,
+            thermal,
+            dims,
+            is_n,
+            cmax_e,
+            C0_e,
+            w_e,
+            d0_e,
+            Ds_n,
+            Ds_p,
+            pade,
+            mk,
+            mp,
+            cc,
+            cs,
+            th,
+            thb,
+            De,
+            dDe,
+            kap,
+            dkap,
+            U,
+            dU,
+            Ub,
+            dUb,
+            dUdT,
+            ddUdT,
+            sc[S_CFLOOR],
+            Hd0_e,
+        )
         step_system(
-            x, z, I, hist, gam, thermal, sc,
-            dims, dx, eps, Bru, elec, is_n, aFdx, cmax_e, k_e, Ek_e, Rf_e, src_e,
-            A0_e, B0_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, pade, Hd0_e,
-            De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT,
-            bpos, kl, ku, RR, WW,
+            x,
+            z,
+            I,
+            hist,
+            gam,
+            thermal,
+            sc,
+            dims,
+            dx,
+            eps,
+            Bru,
+            elec,
+            is_n,
+            aFdx,
+            cmax_e,
+            k_e,
+            Ek_e,
+            Rf_e,
+            src_e,
+            A0_e,
+            B0_e,
+            C0_e,
+            w_e,
+            d0_e,
+            Ds_ref,
+            E_Ds,
+            pade,
+            Hd0_e,
+            De,
+            dDe,
+            kap,
+            dkap,
+            U,
+            dU,
+            Ub,
+            dUb,
+            dUdT,
+            ddUdT,
+            bpos,
+            kl,
+            ku,
+            RR,
+            WW,
         )
         return _residual_norm(RR, res_scale)
 
@@ -593,8 +771,25 @@ def newton_step(
             for k in range(n):
                 yt[k] = y[k] - lam * d[k]
             if project:
-                _project_fluxes(yt, thermal, sc, dims, elec, is_n, cmax_e, k_e, Ek_e, Rf_e,
-                                C0_e, d0_e, Ds_ref, E_Ds, mk, mp, tmp3)
+                _project_fluxes(
+                    yt,
+                    thermal,
+                    sc,
+                    dims,
+                    elec,
+                    is_n,
+                    cmax_e,
+                    k_e,
+                    Ek_e,
+                    Rf_e,
+                    C0_e,
+                    d0_e,
+                    Ds_ref,
+                    E_Ds,
+                    mk,
+                    mp,
+                    tmp3,
+                )
             rt = assemble(yt, Rt, Wt)
             if rt <= rnorm or rt < 1e-9:
                 accepted = True
@@ -658,8 +853,26 @@ def newton_step(
 
 @njit(cache=True)
 def scalar_outputs(
-    x, z, I, t, sc, dims, dx, Bru, is_n, cmax_e, C0_e, w_e, d0_e, Ds_ref, E_Ds, mk, mp,
-    soc0, soc100, out,
+    x,
+    z,
+    I,
+    t,
+    sc,
+    dims,
+    dx,
+    Bru,
+    is_n,
+    cmax_e,
+    C0_e,
+    w_e,
+    d0_e,
+    Ds_ref,
+    E_Ds,
+    mk,
+    mp,
+    soc0,
+    soc100,
+    out,
 ):  # pragma: no cover - compiled
     """The SCALAR_OUTPUTS of a state, in their order, written into ``out`` (compiled twin of
     ``DFN._scalars_reference``)."""

@@ -30,8 +30,11 @@ class Mesh:
 
     def widths(self, L_n: float, L_s: float, L_p: float) -> np.ndarray:
         return np.concatenate(
-            [np.full(self.n_n, L_n / self.n_n), np.full(self.n_s, L_s / self.n_s),
-             np.full(self.n_p, L_p / self.n_p)]
+            [
+                np.full(self.n_n, L_n / self.n_n),
+                np.full(self.n_s, L_s / self.n_s),
+                np.full(self.n_p, L_p / self.n_p),
+            ]
         )
 
 

@@ -60,9 +60,7 @@ def _const(c: float, x):
 def constant_function(name: str, c: float) -> MaterialFunction:
     """A material function that is the constant ``c`` (derivative zero)."""
     c = float(c)
-    return MaterialFunction(
-        name, partial(_const, c), partial(_const, 0.0), compiled=(0, (c,))
-    )
+    return MaterialFunction(name, partial(_const, c), partial(_const, 0.0), compiled=(0, (c,)))
 
 
 @dataclass(frozen=True)
@@ -102,7 +100,7 @@ class ParameterSet:
         Contact resistance [Ohm m^2].
     k_n, k_p : float
         Exchange-current prefactors at T_ref [A m^2.5 mol^-1.5]:
-        i0 = k sqrt(c_e c_ss (c_max - c_ss)) and the molar flux is (2 i0 / F) sinh(alpha F eta / RT).
+        i0 = k sqrt(c_e c_ss (c_max - c_ss)); molar flux (2 i0 / F) sinh(alpha F eta / RT).
     c_max_n, c_max_p : float
         Maximum solid concentrations [mol/m^3].
     D_s_n, D_s_p : float

@@ -134,7 +134,11 @@ def graphite_entropic_moura2016(c_max: float) -> MaterialFunction:
     """PyBaMM's "entropic change Moura2016": (dU_n/dtheta) / c_max, used as dU/dT [V/K]."""
     k0 = 1.0 / float(c_max)
     return _fit_function(
-        "dU_n/dT = U_n'(theta)/c_max [V/K]", graphite_all, k0, 1.0, 1,
+        "dU_n/dT = U_n'(theta)/c_max [V/K]",
+        graphite_all,
+        k0,
+        1.0,
+        1,
         _graphite_spec(k0, order=1),
     )
 
@@ -176,6 +180,8 @@ def _dkappa_capiglia(c):
 def electrolyte_conductivity_capiglia() -> MaterialFunction:
     """kappa(c) = 0.0911 + 1.9101 x - 1.052 x^2 + 0.1554 x^3 S/m, x = c/1000, at T_ref."""
     return MaterialFunction(
-        "kappa(c_e) [S/m]", _kappa_capiglia, _dkappa_capiglia,
+        "kappa(c_e) [S/m]",
+        _kappa_capiglia,
+        _dkappa_capiglia,
         compiled=(3, (4, 0.0911, 1.9101e-3, -1.052e-6, 0.1554e-9)),
     )
