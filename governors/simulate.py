@@ -109,7 +109,11 @@ class Trajectory:
         The model error that ended the run early, if any (the step it happened in is not
         recorded).
     cpu_governor, cpu_model : float
-        Process time [s] spent in the governor and in the plant's own model steps.
+        Process time [s] spent in the governor and in the plant's own model steps (when the
+        governor already simulated the step the plant takes, that step is reused and costs
+        the plant nothing).
+    cpu_step : ndarray (n,)
+        Process time [s] of each control step (policy, governor and plant).
     """
 
     time: np.ndarray
@@ -126,7 +130,7 @@ class Trajectory:
     error: str | None = None
     cpu_governor: float = 0.0
     cpu_model: float = 0.0
-    extra: dict = field(default_factory=dict)
+    cpu_step: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def n_steps(self) -> int:
@@ -199,11 +203,12 @@ def simulate(
         raise ValueError(f"n_steps must be >= 0, got {n_steps}")
     out = model.outputs(state)
     rec = [out.as_dict()]
-    i_refs, cur, betas, nfs, lims, feas, clim, pcap = [], [], [], [], [], [], [], []
+    i_refs, cur, betas, nfs, lims, feas, clim, pcap, cpu = [], [], [], [], [], [], [], [], []
     cpu_gov = cpu_model = 0.0
     error = None
     s = state
     for _ in range(n_steps):
+        t_start = _time.process_time()
         i_ref = ref(s, out)
         nxt = None
         if governor is None:
@@ -234,6 +239,7 @@ def simulate(
                 break
             cpu_model += _time.process_time() - t0
         s, out = nxt
+        cpu.append(_time.process_time() - t_start)
         rec.append(out.as_dict())
         i_refs.append(i_ref)
         cur.append(res_cur)
@@ -250,4 +256,5 @@ def simulate(
         current_limit=np.array(clim, dtype=float) if clim else None,
         power_capacity=np.array(pcap, dtype=float) if pcap else None,
         final_state=s, error=error, cpu_governor=cpu_gov, cpu_model=cpu_model,
+        cpu_step=np.array(cpu, dtype=float),
     )

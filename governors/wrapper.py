@@ -33,7 +33,7 @@ __all__ = ["GovernorWrapper"]
 _TRANSPARENT = (gym.wrappers.OrderEnforcing, gym.wrappers.PassiveEnvChecker)
 
 
-class GovernorWrapper(gym.Wrapper):
+class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Govern every action of a battery_env environment.
 
     Parameters
@@ -54,6 +54,9 @@ class GovernorWrapper(gym.Wrapper):
     governor is inactive), ``governor_feasible`` and, when the governor gives them (LMRG),
     ``current_limit`` [A/m^2] and ``power_capacity`` [W/m^2]. ``reset`` resets the governor.
 
+    ``env.spec`` records the wrapper, so ``env.spec.make()`` recreates it; pass a factory
+    (not an instance) if the copies must not share one governor's memory.
+
     The MRG's guarantee (every constraint holds at the next control step) carries over to the
     environment when the governor predicts with the environment's model, step and sub-steps
     (``governor.dt == env.dt`` and one sub-step per period, the defaults); the wrapper warns
@@ -61,7 +64,8 @@ class GovernorWrapper(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, governor: Governor | Callable[[Any], Governor]):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, governor=governor)
+        gym.Wrapper.__init__(self, env)
         base = env.unwrapped
         missing = [
             a for a in ("model", "action_to_current", "step_current")

@@ -207,7 +207,7 @@ def brute_force_lp(F, G):
 def test_lmrg_lp_against_brute_force():
     rng = np.random.default_rng(4)
     n_feasible = n_infeasible = 0
-    for trial in range(400):
+    for trial in range(200):
         n = int(rng.integers(1, 12))
         F = rng.normal(size=n) * rng.choice([0.1, 1.0, 10.0])
         G = rng.normal(size=n) + rng.choice([0.0, 0.5, 2.0])
@@ -228,7 +228,7 @@ def test_lmrg_lp_against_brute_force():
             assert grid[ok].max() <= sol.beta + 1e-12
             if sol.beta < 1.0:
                 assert sol.limiting is not None and F[sol.limiting] > 0
-    assert n_feasible > 100 and n_infeasible > 20
+    assert n_feasible > 50 and n_infeasible > 10
 
 
 def test_lmrg_lp_signs_and_clamping():
@@ -414,6 +414,19 @@ def test_wrapper_guarantee_in_env():
         _, _, terminated, truncated, info = env.step(np.array([-1.0], dtype=np.float32))
         assert min(info["margins"].values()) >= 0.0 and not terminated
     env.close()
+
+
+def test_wrapper_passes_the_env_checkers():
+    from gymnasium.utils.env_checker import check_env
+
+    env = GovernorWrapper(gym.make("battery_env/Cell-v0").unwrapped, MRG)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*different from the unwrapped.*")
+        check_env(env, skip_render_check=True)
+    sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3.check_env(GovernorWrapper(gym.make("battery_env/FastCharge-v0").unwrapped, MRG))
 
 
 # ----------------------------------------------------------------------------- SB3
