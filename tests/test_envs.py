@@ -181,6 +181,8 @@ def test_margins_agree_with_model_outputs(env_id):
         assert info["soc"] == pytest.approx(u.last_outputs.soc, rel=1e-12)
         assert obs[0] == np.float32(out.voltage)
         assert obs[3] == np.float32(out.soc)
+        assert np.array_equal(u.observe(u.state, u.last_outputs), obs)
+        assert np.array_equal(u.observe(u.state), obs)
         if term or trunc:
             break
 
