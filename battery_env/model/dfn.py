@@ -46,6 +46,7 @@ from .outputs import SCALAR_OUTPUTS, Outputs
 from .particle import make_particle
 
 _SCALAR_NAMES = tuple(SCALAR_OUTPUTS)
+_THETA_EDGE = 5e-3  # surface stoichiometry this close to 0 or 1 at a failure: domain exit
 _DEPLETED = 1e-2  # fraction of c_e0 below which a Newton failure counts as depletion
 _C_FLOOR = 1e-3  # mol/m^3 floor inside sqrt/log so iterates never produce NaN
 _THETA_EPS = 1e-9
@@ -851,18 +852,23 @@ class DFN:
         return new, self.outputs(new)
 
     def _advance(self, state: State, current: float, dt: float) -> State:
+        """One step, rescued if needed by a current ramp and then by sub-steps.
+
+        A failed step after a current change is retried with the current ramped through
+        1/4, 1/2, 3/4 of the change over the first 3e-6 dt (four tiny steps that only move
+        the algebraic unknowns), then with 2, 4, ... ``max_substeps`` sub-steps (each with
+        and without the ramp).
+        """
+        ramps = (False, True) if current != state.current else (False,)
         n_sub = 1
         last_err: Exception | None = None
         while n_sub <= self.max_substeps:
-            try:
-                s = state
-                h = dt / n_sub
-                for _ in range(n_sub):
-                    s = self._bdf_step(s, current, h)
-                return s
-            except _NewtonFailure as err:
-                last_err = err
-                n_sub *= 2
+            for ramp in ramps:
+                try:
+                    return self._substeps(state, current, dt, n_sub, ramp)
+                except _NewtonFailure as err:
+                    last_err = err
+            n_sub *= 2
         dom = getattr(last_err, "domain", None)
         if dom is not None:
             raise dom
@@ -870,6 +876,19 @@ class DFN:
             f"Newton failed at t = {state.time:.6g} s, I = {current:.6g} A/m^2, dt = {dt:g} s "
             f"with up to {self.max_substeps} sub-steps: {last_err}"
         )
+
+    def _substeps(self, s: State, current: float, dt: float, n_sub: int, ramp: bool) -> State:
+        t_end = s.time + dt
+        if ramp:
+            h_ramp = 1e-6 * dt
+            i0 = s.current
+            for frac in (0.25, 0.5, 0.75):
+                s = self._bdf_step(s, i0 + frac * (current - i0), h_ramp)
+            dt = t_end - s.time
+        h = dt / n_sub
+        for _ in range(n_sub):
+            s = self._bdf_step(s, current, h)
+        return s
 
     def _bdf_step(self, s: State, I: float, h: float) -> State:
         xn = s.x
@@ -1011,7 +1030,7 @@ class DFN:
             return ModelDomainError("c_e", self.x_cells[k], c[k], t)
         th = self._theta_surf(y[: self.nx], y[self.nx :])
         e = int(np.argmin(np.minimum(th, 1.0 - th)))
-        if min(th[e], 1.0 - th[e]) < 1e-4:
+        if min(th[e], 1.0 - th[e]) < _THETA_EDGE:
             name = "theta_surf_n" if self.is_n[e] else "theta_surf_p"
             return ModelDomainError(name, self.x_cells[self.elec[e]], th[e], t)
         return None

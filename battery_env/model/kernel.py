@@ -16,7 +16,7 @@ S_SIGN, S_SIGP, S_DVDI, S_CFLOOR, S_THEPS = range(10, 15)
 N_SC = 15
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _slot(br, bc, L, kl, ku, nb):
     """Index into the flat work array of entry (row, col) given their banded positions.
 
@@ -33,7 +33,7 @@ def _slot(br, bc, L, kl, ku, nb):
     return bc * L + kl + ku + br - bc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step_system(
     x,
     z,
@@ -301,7 +301,7 @@ MAT_CONST, MAT_FIT, MAT_EXP, MAT_POLY = 0, 1, 2, 3
 MAX_MAT_PARAMS = 64
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
     """Value and derivative of a compiled material function (see ``MaterialFunction.compiled``).
 
@@ -361,7 +361,7 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
 
 
 # ---------------------------------------------------------------- banded LU (partial pivoting)
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def band_lu(abT, kl, ku, ipiv):  # pragma: no cover - compiled
     """LU of a band matrix in transposed LAPACK ``gbtrf`` storage (abT[col, row]), in place.
 
@@ -401,7 +401,7 @@ def band_lu(abT, kl, ku, ipiv):  # pragma: no cover - compiled
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def band_solve(abT, kl, ku, ipiv, b):  # pragma: no cover - compiled
     """Solve with the factors of :func:`band_lu`, overwriting ``b``."""
     n = abT.shape[0]
@@ -425,7 +425,7 @@ def band_solve(abT, kl, ku, ipiv, b):  # pragma: no cover - compiled
 
 
 # ---------------------------------------------------------------- one whole implicit step
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _materials(
     x,
     z,
@@ -484,7 +484,7 @@ def _materials(
         eval_material(mk[3], mp[3], thb[nn:], dUdT[nn:], ddUdT[nn:])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _project_fluxes(
     y, thermal, sc, dims, elec, is_n, cmax_e, k_e, Ek_e, Rf_e, C0_e, d0_e, Ds_ref, E_Ds, mk, mp, tmp
 ):  # pragma: no cover - compiled
@@ -537,7 +537,7 @@ def _project_fluxes(
             y[ij] = 2.0 * i0 / F * np.sinh(w)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _residual_norm(R, res_scale):
     m = 0.0
     for i in range(R.size):
@@ -549,7 +549,7 @@ def _residual_norm(R, res_scale):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def newton_step(
     y,
     hist,
@@ -851,7 +851,7 @@ def newton_step(
     return 0, its, -1, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def scalar_outputs(
     x,
     z,

@@ -6,7 +6,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tanh_sum3(t, a, b, m, out_v, out_d1, out_d2):  # pragma: no cover - compiled
     """sum_i a_i tanh(b_i + m_i t) and its first two derivatives, written into the outputs."""
     for k in range(t.size):
