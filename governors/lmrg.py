@@ -44,6 +44,9 @@ unclamped upper bound (the largest current in the reference's direction that the
 prediction admits; ``inf`` if nothing bounds it, 0 if the program is infeasible), and
 ``power_capacity = current_limit * V(t)`` with ``V(t)`` the (linearised) voltage of the
 present state. For ``i_ref = 0`` they are given for the discharge direction (1C reference).
+
+If no linear model can be formed at the point (singular ``A22``, non-finite Jacobian) the
+result is the fallback ``beta = 0``, ``feasible=False``, ``limiting="model_error"``.
 """
 
 from __future__ import annotations
@@ -59,7 +62,14 @@ from battery_env import DFN, State
 from battery_env import constraints as _constraints
 from battery_env.constraints import ConstraintSet
 
-from .base import Governor, GovernorResult, check_dt, check_reference, single_threaded_blas
+from .base import (
+    MODEL_ERROR,
+    Governor,
+    GovernorResult,
+    check_dt,
+    check_reference,
+    single_threaded_blas,
+)
 
 __all__ = ["LMRG", "BetaLP", "solve_beta_lp"]
 
@@ -296,8 +306,12 @@ class LMRG(Governor):
         i_ref = check_reference(i_ref)
         lin_state = self._lin_point(state)
         self._prev = state
-        with single_threaded_blas():
-            P, Q, v_now = self.predict(state, lin_state)
+        try:
+            with single_threaded_blas():
+                P, Q, v_now = self.predict(state, lin_state)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            # no usable linear model here (singular A22, non-finite Jacobian): safe fallback
+            return GovernorResult(0.0, 0.0 * i_ref, i_ref, MODEL_ERROR, 0, False, 0.0, 0.0)
         i_dir = i_ref if i_ref != 0.0 else self.model.one_c
         F, G = self.lp_rows(P, Q, i_dir)
         sol = solve_beta_lp(F, G)
