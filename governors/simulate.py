@@ -9,8 +9,9 @@ is any of:
   :class:`~battery_env.Outputs` (e.g. a pulse train or a drive-cycle profile);
 - an object with SB3's ``predict(obs, state=None, episode_start=None, deterministic=True)``
   (a stable-baselines3 model or a baseline of :mod:`agents.baselines`), with ``observe(state,
-  outputs) -> obs`` and ``action_to_current(action) -> i_ref`` to translate (for an
-  environment ``env``: its observation function and ``env.unwrapped.action_to_current``).
+  outputs) -> obs`` and ``action_to_current(action) -> i_ref`` to translate (for a policy
+  trained on an environment ``env``: ``env.unwrapped.observe`` and
+  ``env.unwrapped.action_to_current``).
 
 >>> from battery_env import DFN
 >>> from governors import MRG, simulate

@@ -444,10 +444,7 @@ def test_govern_an_sb3_model(model):
     base = env.unwrapped
     run = simulate(
         model, model.initial_state(soc=0.8), agent, 5, governor=MRG(model, ACTIVE),
-        observe=lambda state, out: np.array(
-            [out.voltage, out.current / model.one_c, out.temperature - 298.15, out.soc],
-            dtype=np.float32),
-        action_to_current=base.action_to_current,
+        observe=base.observe, action_to_current=base.action_to_current,
     )
     assert run.n_steps == 5 and run.violations(ACTIVE) == []
     env.close()
