@@ -247,21 +247,21 @@ class LMRG(Governor):
         """
         m = self.model
         ls = state if lin_state is None else lin_state
-        lin = m.linearize(ls)
+        lin = m.linearize(ls, sparse=False)  # dense blocks from the compiled kernel
         ol = m.output_linearization(ls)
         rows = ol.rows(self._out_names)
         Cx, Cz, D, y0 = ol.Cx[rows], ol.Cz[rows], ol.D[rows], ol.y0[rows]
         nx = lin.A11.shape[0]
         # eliminate z: X = A22^-1 [A21, B2, g0]
         rhs = np.empty((lin.A22.shape[0], nx + 2))
-        rhs[:, :nx] = lin.A21.toarray()
+        rhs[:, :nx] = lin.A21
         rhs[:, nx] = lin.B2
         rhs[:, nx + 1] = lin.g0 if self.drift else 0.0
-        X = sla.solve(lin.A22.toarray(), rhs, overwrite_a=True, overwrite_b=True,
+        X = sla.solve(np.array(lin.A22), rhs, overwrite_a=True, overwrite_b=True,
                       check_finite=False)
         A12X = lin.A12 @ X  # (nx, nx + 2)
         Mat = np.zeros((nx + 2, nx + 2))
-        Mat[:nx, :nx] = lin.A11.toarray() - A12X[:, :nx]
+        Mat[:nx, :nx] = lin.A11 - A12X[:, :nx]
         Mat[:nx, nx] = lin.B1 - A12X[:, nx]
         if self.drift:
             Mat[:nx, nx + 1] = lin.f0 - A12X[:, nx + 1]

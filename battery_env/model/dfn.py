@@ -431,6 +431,9 @@ class DFN:
 
     def _materials(self, x: np.ndarray, z: np.ndarray):
         """Material-function values and derivatives at an iterate (for the kernel)."""
+        return self._materials_for(x, z, self.thermal)
+
+    def _materials_for(self, x: np.ndarray, z: np.ndarray, thermal: bool):
         p = self.params
         N, Ne, nn, nr = self.N, self.Ne, self.nn, self.nr
         cc = np.maximum(x[:N], _C_FLOOR)
@@ -447,7 +450,7 @@ class DFN:
         Up, dUp = p.ocp_p.value_and_deriv(th[nn:])
         U = np.concatenate([Un, Up])
         dU = np.concatenate([dUn, dUp])
-        if self.thermal:
+        if thermal:
             _, _, Ds = self._temps(x[-1])
             thb = (
                 np.einsum("ei,ei->e", self.Hw_e, P)
@@ -717,29 +720,82 @@ class DFN:
         B[self.i_ps[-1]] = 1.0
         return B[: self.nx], B[self.nx :]
 
-    def linearize(self, state: State, current: float | None = None) -> Linearization:
+    def linearize(
+        self, state: State, current: float | None = None, sparse: bool = True
+    ) -> Linearization:
         """Jacobian blocks A11, A12, A21, A22, B1, B2 at ``(state.x, state.z, current)``.
 
         ``current`` defaults to ``state.current`` (the point the state is consistent with).
+        With ``sparse=False`` the four matrices are dense arrays, assembled by the compiled
+        kernel (the fast path for governors); both paths are tested equal.
         """
         I0 = state.current if current is None else _check_current(current)
-        J = self.jacobian(state.x, state.z, I0)
         nx = self.nx
+        if not sparse and self.backend == "compiled":
+            J, res = self._dense_jacobian(state.x, state.z, I0)
+            blocks = (J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:])
+            f0, g0 = res[:nx], res[nx:]
+        else:
+            J = self.jacobian(state.x, state.z, I0)
+            blocks = (J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:])
+            if not sparse:
+                blocks = tuple(b.toarray() for b in blocks)
+            f0, g0 = self.residual(state.x, state.z, I0)
         B1, B2 = self.d_dcurrent(state.x, state.z, I0)
-        f0, g0 = self.residual(state.x, state.z, I0)
         return Linearization(
-            J[:nx, :nx],
-            J[:nx, nx:],
-            J[nx:, :nx],
-            J[nx:, nx:],
-            B1,
-            B2,
-            np.array(state.x),
-            np.array(state.z),
-            float(I0),
-            f0,
-            g0,
+            *blocks, B1, B2, np.array(state.x), np.array(state.z), float(I0), f0, g0
         )
+
+    def _dense_jacobian(self, x, z, current: float):
+        """Dense ``d[f; g]/d[x; z]`` and ``[f; g]`` from the compiled step assembly.
+
+        With ``gam = -1`` and ``hist = x`` the kernel's step system is
+        ``[x - x + f; g]`` with matrix ``[[I + f_x, f_z], [g_x, g_z]]``.
+        """
+        x = np.ascontiguousarray(x, dtype=float)
+        z = np.ascontiguousarray(z, dtype=float)
+        thermal = True  # always assemble the temperature couplings
+        R, W = self._buffers()
+        mats = self._materials_for(x, z, thermal)
+        _k.step_system(
+            x,
+            z,
+            float(current),
+            x.copy(),
+            -1.0,
+            thermal,
+            self._sc,
+            *self._kargs,
+            *mats,
+            self._bpos64,
+            self._kl,
+            self._ku,
+            R,
+            W,
+        )
+        if not hasattr(self, "_dense_map"):
+            L, nb = self._ab_shape
+            c, r = np.meshgrid(np.arange(nb), np.arange(L), indexing="ij")
+            b = c + r - (self._kl + self._ku)
+            ok = (b >= 0) & (b < nb)
+            self._dense_map = (
+                self._border[b[ok]],
+                self._border[c[ok]],
+                (c * L + r)[ok],
+                L * nb,
+            )
+        rows, cols, flat, off = self._dense_map
+        n, nb, iT = self.n, self._nb, self.i_T
+        J = np.zeros((n, n))
+        J[rows, cols] = W[flat]
+        J[self._border, iT] = W[off : off + nb]
+        J[iT, self._border] = W[off + nb : off + 2 * nb]
+        J[iT, iT] = W[-1]
+        J[np.arange(self.nx), np.arange(self.nx)] -= 1.0
+        if not self.thermal:
+            J[iT, :] = 0.0
+            R[iT] = 0.0
+        return J, R
 
     # ------------------------------------------------------------------ states
     def initial_state(
@@ -1204,100 +1260,121 @@ class DFN:
 
         Returns an :class:`OutputLinearization` with ``y ~ y0 + Cx (x - x0) + Cz (z - z0)
         + D (I - I0)`` for every name of :data:`SCALAR_OUTPUTS` (rows in that order). Exact
-        derivatives except ``ce_min``/``ce_max``, which take the gradient of their arg-extremum.
+        analytic derivatives except ``ce_min``/``ce_max``, which take the gradient of their
+        arg-extremum. The state-independent rows are built once per model.
         """
         p = self.params
         I0 = state.current if current is None else _check_current(current)
         st = state if I0 == state.current else State(state.time, I0, state.x, state.z)
         out = self.outputs(st)
-        names = list(SCALAR_OUTPUTS)
-        row = {n: i for i, n in enumerate(names)}
-        nout = len(names)
+        names = _SCALAR_NAMES
+        Cx0, Cz0, D0 = self._static_output_rows()
+        row = self._out_row
         x, z = state.x, state.z
-        N, Ne, nn, _nr = self.N, self.Ne, self.nn, self.nr
-        Cx = np.zeros((nout, self.nx))
-        Cz = np.zeros((nout, self.nz))
-        D = np.zeros(nout)
+        N, Ne, nn = self.N, self.Ne, self.nn
+        Cx, Cz, D = Cx0.copy(), Cz0.copy(), D0.copy()
         T = float(x[-1])
-        ips0, ipsL = N, N + Ne - 1  # within z
-        # current, voltage, power
-        D[row["current"]] = 1.0
-        rv = row["voltage"]
-        Cz[rv, ipsL], Cz[rv, ips0], D[rv] = 1.0, -1.0, self.dV_dI
-        rp = row["power"]
+        rv, rp = row["voltage"], row["power"]
         Cz[rp] = I0 * Cz[rv]
         D[rp] = out.voltage + I0 * self.dV_dI
-        Cx[row["temperature"], -1] = 1.0
-        # bulk stoichiometries: soc and ocv
-        iP = self.i_P  # (Ne, nr) indices into x
-        w = self.w_e
-        dsoc = 1.0 / (p.soc_theta_n_100 - p.soc_theta_n_0)
-        Cx[row["soc"], iP[:nn]] = dsoc * w[:nn] / (self.cmax_e[:nn, None] * nn)
+        # ocv: slopes of the OCPs at the mean bulk stoichiometries
+        iP, w = self.i_P, self.w_e
         thbn, thbp = float(np.mean(out.theta_bulk_n)), float(np.mean(out.theta_bulk_p))
         ro = row["ocv"]
         Cx[ro, iP[:nn]] = -float(p.ocp_n.deriv(thbn)) * w[:nn] / (self.cmax_e[:nn, None] * nn)
         Cx[ro, iP[nn:]] = float(p.ocp_p.deriv(thbp)) * w[nn:] / (self.cmax_e[nn:, None] * self.npc)
-        # electrolyte at the collectors
+        # surface stoichiometries: the flux term of a finite-volume particle
+        if not self.pm_n.diagonal:
+            _, _, Ds = self._temps(T)
+            Ds_e = np.where(self.is_n, Ds[0], Ds[1])
+            dDs_e = Ds_e * np.where(self.is_n, self.E_Ds[0], self.E_Ds[1]) / (p.R_gas * T * T)
+            jv = z[N + Ne :]
+            for name, e_pair in self._theta_rows.items():
+                r = row[name]
+                for e, wt in e_pair:
+                    cm = self.cmax_e[e]
+                    Cz[r, N + Ne + e] += wt * self.d0_e[e] / (Ds_e[e] * cm)
+                    Cx[r, -1] += -wt * self.d0_e[e] * jv[e] * dDs_e[e] / (Ds_e[e] ** 2 * cm)
+        # plating overpotential: phi_e on the face x = L_n (analytic derivative)
+        re = row["eta_sr"]
+        k = nn - 1
+        d_c, d_pe, d_T = self._phi_e_face_grad(x[:N], z[:N], T, k)
+        Cx[re, k : k + 2] -= d_c
+        Cz[re, k : k + 2] -= d_pe
+        Cx[re, -1] -= d_T
+        # extremes of c_e: gradient of the arg-extremum
+        c = x[:N]
+        cand = np.concatenate([c, [out.ce_x0, out.ce_xL]])
+        for name, pick in (("ce_min", np.argmin), ("ce_max", np.argmax)):
+            i = int(pick(cand))
+            Cx[row[name]] = 0.0
+            if i < N:
+                Cx[row[name], i] = 1.0
+            else:
+                Cx[row[name]] = Cx[row["ce_x0" if i == N else "ce_xL"]]
+        y0 = np.array([out.as_dict()[n] for n in names])
+        return OutputLinearization(tuple(names), y0, Cx, Cz, D, np.array(x), np.array(z), I0)
+
+    def _static_output_rows(self):
+        """The state-independent part of :meth:`output_linearization` (cached)."""
+        if getattr(self, "_ol_static", None) is not None:
+            return self._ol_static
+        p = self.params
+        names = _SCALAR_NAMES
+        row = {n: i for i, n in enumerate(names)}
+        self._out_row = row
+        N, Ne, nn = self.N, self.Ne, self.nn
+        Cx = np.zeros((len(names), self.nx))
+        Cz = np.zeros((len(names), self.nz))
+        D = np.zeros(len(names))
+        D[row["current"]] = 1.0
+        rv = row["voltage"]
+        Cz[rv, N + Ne - 1], Cz[rv, N], D[rv] = 1.0, -1.0, self.dV_dI
+        Cx[row["temperature"], -1] = 1.0
+        iP, w = self.i_P, self.w_e
+        dsoc = 1.0 / (p.soc_theta_n_100 - p.soc_theta_n_0)
+        Cx[row["soc"], iP[:nn]] = dsoc * w[:nn] / (self.cmax_e[:nn, None] * nn)
         for name, a, b in (("ce_x0", 0, 1), ("ce_xL", N - 1, N - 2)):
             Cx[row[name], a], Cx[row[name], b] = 9.0 / 8.0, -1.0 / 8.0
-        # surface stoichiometries at the electrode ends (linear extrapolation of two cells)
-        _, _, Ds = self._temps(T)
-        Ds_e = np.where(self.is_n, Ds[0], Ds[1])
-        dDs_e = Ds_e * np.where(self.is_n, self.E_Ds[0], self.E_Ds[1]) / (p.R_gas * T * T)
-        jv = z[N + Ne :]
-        for name, a, b in (
-            ("theta_n_x0", 0, 1),
-            ("theta_n_xLn", nn - 1, nn - 2),
-            ("theta_p_xLnLs", nn, nn + 1),
-            ("theta_p_xL", Ne - 1, Ne - 2),
-        ):
-            r = row[name]
-            for e, wt in ((a, 1.5), (b, -0.5)):
-                cm = self.cmax_e[e]
-                Cx[r, iP[e]] += wt * self.C0_e[e] / cm
-                Cz[r, N + Ne + e] += wt * self.d0_e[e] / (Ds_e[e] * cm)
-                Cx[r, -1] += -wt * self.d0_e[e] * jv[e] * dDs_e[e] / (Ds_e[e] ** 2 * cm)
-        # plating overpotential at x = L_n
+        self._theta_rows = {
+            "theta_n_x0": ((0, 1.5), (1, -0.5)),
+            "theta_n_xLn": ((nn - 1, 1.5), (nn - 2, -0.5)),
+            "theta_p_xLnLs": ((nn, 1.5), (nn + 1, -0.5)),
+            "theta_p_xL": ((Ne - 1, 1.5), (Ne - 2, -0.5)),
+        }
+        for name, pairs in self._theta_rows.items():
+            for e, wt in pairs:
+                Cx[row[name], iP[e]] += wt * self.C0_e[e] / self.cmax_e[e]
         re = row["eta_sr"]
         Cz[re, N + nn - 1] += 9.0 / 8.0
         Cz[re, N + nn - 2] -= 1.0 / 8.0
-        c = np.array(x[:N])
-        pe = np.array(z[:N])
-        k = nn - 1
-        for idx, arr_, h in (
-            (k, "c", 1e-6),
-            (k + 1, "c", 1e-6),
-            (k, "pe", 1e-7),
-            (k + 1, "pe", 1e-7),
-            (None, "T", 1e-6),
-        ):
-            if arr_ == "T":
-                hp = h * T
-                d = self._phi_e_face(c, pe, T + hp, k) - self._phi_e_face(c, pe, T - hp, k)
-                Cx[re, -1] -= d / (2 * hp)
-                continue
-            v = c if arr_ == "c" else pe
-            hp = h * max(abs(v[idx]), 1.0)
-            old = v[idx]
-            v[idx] = old + hp
-            fp = self._phi_e_face(c, pe, T, k)
-            v[idx] = old - hp
-            fm = self._phi_e_face(c, pe, T, k)
-            v[idx] = old
-            if arr_ == "c":
-                Cx[re, idx] -= (fp - fm) / (2 * hp)
-            else:
-                Cz[re, idx] -= (fp - fm) / (2 * hp)
-        # extremes of c_e: gradient of the arg-extremum
-        cand = np.concatenate([c, [out.ce_x0, out.ce_xL]])
-        grads = np.zeros((N + 2, self.nx))
-        grads[np.arange(N), np.arange(N)] = 1.0
-        grads[N] = Cx[row["ce_x0"]]
-        grads[N + 1] = Cx[row["ce_xL"]]
-        Cx[row["ce_min"]] = grads[int(np.argmin(cand))]
-        Cx[row["ce_max"]] = grads[int(np.argmax(cand))]
-        y0 = np.array([out.as_dict()[n] for n in names])
-        return OutputLinearization(tuple(names), y0, Cx, Cz, D, np.array(x), np.array(z), I0)
+        self._ol_static = (Cx, Cz, D)
+        return self._ol_static
+
+    def _phi_e_face_grad(self, c, pe, T: float, k: int):
+        """Gradient of :meth:`_phi_e_face` with respect to (c_k, c_k+1), (phi_e_k, phi_e_k+1), T."""
+        p = self.params
+        cl, cr = max(c[k], _C_FLOOR), max(c[k + 1], _C_FLOOR)
+        live = np.array([c[k] > _C_FLOOR, c[k + 1] > _C_FLOOR], dtype=float)
+        cv = np.array([cl, cr])
+        kap, dkap = p.kappa.value_and_deriv(cv)
+        De, dDe = p.D_e.value_and_deriv(cv)
+        B = self.Bru[k : k + 2]
+        dxs = self.dx[k : k + 2]
+        nu = 2.0 * p.R_gas * T * (1.0 - p.t_plus) / p.F
+        g = 2.0 * kap * B / dxs  # face conductances of the two half cells
+        dg = 2.0 * dkap * B / dxs
+        hh = 2.0 * De * B / dxs
+        dh = 2.0 * dDe * B / dxs
+        psi = pe[k : k + 2] - nu * np.log(cv)
+        wts = g / g.sum()
+        psi_f = float(wts @ psi)
+        c_f = float(hh @ cv / hh.sum())
+        dcf = hh / hh.sum() + (cv - c_f) / hh.sum() * dh
+        d_c = live * (wts * (-nu / cv) + (psi - psi_f) / g.sum() * dg + nu / c_f * dcf)
+        d_pe = wts
+        d_T = float(wts @ (-(nu / T) * np.log(cv)) + (nu / T) * np.log(c_f))
+        return d_c, d_pe, d_T
 
     # ------------------------------------------------------------------ invariants
     def lithium_inventory(self, state: State) -> dict[str, float]:
