@@ -1,0 +1,151 @@
+"""Hyperparameters of the RL charging agents: the one place where they are set.
+
+Every run of :mod:`agents.train` starts from :data:`HYPERPARAMS[algo]`, applies the caller's
+overrides (``--hyperparams '{"learning_rate": 1e-3}'``) and writes the result to the run's
+``config.json``, so a run is repeated exactly from its config.
+
+Why these values
+----------------
+The task (``battery_env/FastCharge-v0`` with a 10 s control period, see
+:data:`ENV_DEFAULTS`) has a 4-dimensional observation (V, I, T - T_amb, SOC), one action
+and episodes of 40-120 control periods. Its return is essentially minus the charge time in
+minutes minus the (normalised) constraint violations. The budget is small: about an hour of
+wall time in total on 2 shared CPU cores for four agents, i.e. 10-60 thousand environment
+steps per agent (a shielded step costs several forward simulations of the MRG). Hence:
+
+- small networks (2 x 64 tanh/relu units): the policy is a smooth function of 4 numbers;
+- ``gamma = 0.99`` (horizon about 100 periods = one episode), GAE ``lambda = 0.95``;
+- PPO: 4 environments x 128 steps per rollout (512 transitions, about 8 episodes), 10 epochs
+  of minibatches of 64, learning rate 5e-4 (a little above SB3's 3e-4 for the short budget);
+  ``log_std_init = -0.5`` (initial exploration std 0.6 in action units: the current range is
+  only [-1, 1]);
+- SAC / TD3: one environment, replay buffer of 100 000, 1000 random warm-up steps, batch 256,
+  one gradient step per environment step (cheap next to a DFN step), learning rate 1e-3,
+  ``tau = 0.005``; TD3 adds Gaussian action noise of std 0.1 and SB3's default policy delay;
+- ``VecNormalize`` on observations and rewards (clip 10) for all three.
+
+:data:`SMOKE_OVERRIDES` shrinks everything for the test-suite's few-thousand-step runs.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+__all__ = [
+    "ALGOS", "ENV_DEFAULTS", "GOVERNOR_DEFAULTS", "HYPERPARAMS", "N_ENVS", "SMOKE_OVERRIDES",
+    "VECNORMALIZE", "get_hyperparams",
+]
+
+#: Algorithms :mod:`agents.train` knows.
+ALGOS = ("ppo", "sac", "td3")
+
+#: Keyword arguments of ``gym.make`` for the FastCharge task used by every agent.
+#: ``dt = 10`` s: one action per 10 s, sub-stepped by the environment in ten 1 s model steps
+#: (the paper's step), so an episode from SOC 0.2-0.5 to 0.8 takes 40-120 actions instead of
+#: 400-1200 and the shield's forward simulations stay affordable (see GOVERNOR_DEFAULTS).
+ENV_DEFAULTS: dict[str, dict[str, Any]] = {
+    "battery_env/FastCharge-v0": {"dt": 10.0},
+}
+
+#: Shield settings. The MRG / LMRG predicts in 1 s steps (the environment's sub-step) over a
+#: horizon of one control period (10 s), i.e. exactly the environment's transition for the
+#: held current: the MRG's "every constraint holds at every sub-step" is then the
+#: environment's own check, and the shielded agent cannot violate a hard constraint unless
+#: even rest does (beta = 0 fallback). ``horizon`` / ``dt`` of ``None`` mean "the env's
+#: control period" / "the env's sub-step".
+GOVERNOR_DEFAULTS: dict[str, dict[str, Any]] = {
+    "none": {},
+    "mrg": {"horizon": None, "dt": None, "tol": 0.005},
+    "lmrg": {"horizon": None, "dt": None},
+}
+
+#: Number of environments in the (Dummy)VecEnv per algorithm.
+N_ENVS: dict[str, int] = {"ppo": 4, "sac": 1, "td3": 1}
+
+#: VecNormalize arguments (``gamma`` is set to the algorithm's).
+VECNORMALIZE: dict[str, Any] = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0,
+                                "clip_reward": 10.0}
+
+#: Constructor arguments of the SB3 algorithm, per algorithm (JSON-serialisable: action
+#: noise and activation functions are given by name and built in :mod:`agents.train`).
+HYPERPARAMS: dict[str, dict[str, Any]] = {
+    "ppo": {
+        "n_steps": 128,
+        "batch_size": 64,
+        "n_epochs": 10,
+        "learning_rate": 5e-4,
+        "gamma": 0.99,
+        "gae_lambda": 0.95,
+        "clip_range": 0.2,
+        "ent_coef": 0.0,
+        "vf_coef": 0.5,
+        "max_grad_norm": 0.5,
+        "policy_kwargs": {"net_arch": [64, 64], "activation_fn": "tanh", "log_std_init": -0.5},
+    },
+    "sac": {
+        "learning_rate": 1e-3,
+        "buffer_size": 100_000,
+        "learning_starts": 1000,
+        "batch_size": 256,
+        "tau": 0.005,
+        "gamma": 0.99,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "ent_coef": "auto",
+        "policy_kwargs": {"net_arch": [64, 64]},
+    },
+    "td3": {
+        "learning_rate": 1e-3,
+        "buffer_size": 100_000,
+        "learning_starts": 1000,
+        "batch_size": 256,
+        "tau": 0.005,
+        "gamma": 0.99,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "action_noise_std": 0.1,
+        "policy_kwargs": {"net_arch": [64, 64]},
+    },
+}
+
+#: Overrides for smoke runs (tests): tiny networks and batches, short warm-up.
+SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
+    "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 2,
+            "policy_kwargs": {"net_arch": [16, 16]}},
+    "sac": {"learning_starts": 200, "batch_size": 32, "buffer_size": 5000,
+            "policy_kwargs": {"net_arch": [16, 16]}},
+    "td3": {"learning_starts": 200, "batch_size": 32, "buffer_size": 5000,
+            "policy_kwargs": {"net_arch": [16, 16]}},
+}
+
+
+def get_hyperparams(algo: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The hyperparameters of ``algo`` with ``overrides`` applied (a fresh deep copy).
+
+    Parameters
+    ----------
+    algo : {"ppo", "sac", "td3"}
+        The algorithm.
+    overrides : dict, optional
+        Keys replacing the defaults; ``policy_kwargs`` is merged key by key.
+
+    Returns
+    -------
+    dict
+        JSON-serialisable constructor arguments (see :data:`HYPERPARAMS`).
+
+    Raises
+    ------
+    ValueError
+        For an unknown algorithm.
+    """
+    if algo not in HYPERPARAMS:
+        raise ValueError(f"algo: expected one of {ALGOS}, got {algo!r}")
+    hp = copy.deepcopy(HYPERPARAMS[algo])
+    for key, value in (overrides or {}).items():
+        if key == "policy_kwargs" and isinstance(value, dict):
+            hp.setdefault("policy_kwargs", {}).update(copy.deepcopy(value))
+        else:
+            hp[key] = copy.deepcopy(value)
+    return hp
