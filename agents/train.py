@@ -1,0 +1,368 @@
+"""Train a stable-baselines3 charging agent, with or without a reference-governor shield.
+
+::
+
+    python -m agents.train --algo {ppo,sac,td3} --env battery_env/FastCharge-v0 \\
+        --governor {none,mrg,lmrg} --timesteps N --seed S --out DIR
+    python -m agents.train --config DIR/config.json --out DIR2    # repeat a run exactly
+
+What a run does:
+
+- ``N_ENVS[algo]`` environments (:func:`agents.envs.make_env`: the task, the shield if any,
+  summary info, SB3 ``Monitor`` logging :data:`agents.envs.MONITOR_KEYS` to
+  ``DIR/monitor/<rank>.monitor.csv``) in a ``DummyVecEnv`` (``--vec subproc`` for a
+  ``SubprocVecEnv``), under ``VecNormalize`` (observations and rewards);
+- an ``EvalCallback`` on a separately seeded, identically wrapped environment (its
+  ``VecNormalize`` statistics synced from training, rewards unnormalised), logging the
+  success rate from ``info["is_success"]`` to ``DIR/eval/evaluations.npz`` and the best
+  model to ``DIR/eval/best_model.zip``;
+- checkpoints (model + VecNormalize) every ``--checkpoint-freq`` steps under
+  ``DIR/checkpoints/``; TensorBoard logs under ``DIR/tb/``; SB3's progress bar;
+- at the end ``DIR/model.zip``, ``DIR/vecnormalize.pkl`` and ``DIR/config.json`` (every
+  argument, the resolved hyperparameters, library versions, steps done, wall time).
+
+Hyperparameters live in :mod:`agents.hyperparams`. ``--time-budget-s`` stops training
+cleanly after that much wall time (the config then records ``timesteps_done``; repeat such a
+run with ``--timesteps <timesteps_done>`` and no budget). Torch runs single-threaded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from . import hyperparams as H
+from .envs import env_factory
+
+__all__ = ["TimeBudgetCallback", "build_model", "main", "train"]
+
+_ACTIVATIONS = {"tanh": "Tanh", "relu": "ReLU", "elu": "ELU", "leaky_relu": "LeakyReLU"}
+
+
+def _algo_class(algo: str):
+    from stable_baselines3 import PPO, SAC, TD3
+
+    try:
+        return {"ppo": PPO, "sac": SAC, "td3": TD3}[algo]
+    except KeyError:
+        raise ValueError(f"algo: expected one of {H.ALGOS}, got {algo!r}") from None
+
+
+def _sb3_kwargs(hp: dict[str, Any], action_dim: int) -> dict[str, Any]:
+    """JSON hyperparameters -> SB3 constructor arguments (activation, action noise)."""
+    import torch.nn as nn
+
+    kw = dict(hp)
+    pk = dict(kw.pop("policy_kwargs", {}) or {})
+    if isinstance(pk.get("activation_fn"), str):
+        name = pk["activation_fn"]
+        if name not in _ACTIVATIONS:
+            raise ValueError(f"activation_fn: expected one of {sorted(_ACTIVATIONS)}, got {name!r}")
+        pk["activation_fn"] = getattr(nn, _ACTIVATIONS[name])
+    kw["policy_kwargs"] = pk
+    std = kw.pop("action_noise_std", None)
+    if std is not None:
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        sigma = float(std) * np.ones(action_dim)
+        kw["action_noise"] = NormalActionNoise(np.zeros(action_dim), sigma)
+    return kw
+
+
+class TimeBudgetCallback(BaseCallback):
+    """Stop training once ``budget_s`` seconds of wall time have passed since ``learn`` began.
+
+    Parameters
+    ----------
+    budget_s : float
+        Wall-time budget [s].
+
+    Attributes
+    ----------
+    stopped : bool
+        True when the budget ended the run.
+    """
+
+    def __init__(self, budget_s: float) -> None:
+        super().__init__()
+        self.budget_s = float(budget_s)
+        self.stopped = False
+        self._t0 = 0.0
+
+    def _on_training_start(self) -> None:
+        self._t0 = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        if time.perf_counter() - self._t0 > self.budget_s:
+            self.stopped = True
+            return False
+        return True
+
+
+def _vec_env(cfg: dict[str, Any], n_envs: int, seed: int, monitor: str | bool, vec: str):
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    fns = [
+        env_factory(rank=i, seed=seed, env_id=cfg["env_id"], env_kwargs=cfg["env_kwargs"],
+                    governor=cfg["governor"], governor_kwargs=cfg["governor_kwargs"],
+                    monitor=monitor)
+        for i in range(n_envs)
+    ]
+    if vec == "subproc" and n_envs > 1:
+        return SubprocVecEnv(fns, start_method="fork" if os.name == "posix" else None)
+    return DummyVecEnv(fns)
+
+
+def build_model(cfg: dict[str, Any], venv, tensorboard_log: str | None = None, verbose: int = 0):
+    """The SB3 model of a config (``algo``, ``hyperparams``, ``seed``) on ``venv``."""
+    cls = _algo_class(cfg["algo"])
+    kw = _sb3_kwargs(cfg["hyperparams"], int(np.prod(venv.action_space.shape)))
+    return cls("MlpPolicy", venv, seed=cfg["seed"], tensorboard_log=tensorboard_log,
+               verbose=verbose, device="cpu", **kw)
+
+
+def _versions() -> dict[str, str]:
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    return {"python": platform.python_version(), "numpy": np.__version__,
+            "gymnasium": gymnasium.__version__, "stable_baselines3": stable_baselines3.__version__,
+            "torch": torch.__version__}
+
+
+def train(
+    algo: str,
+    env_id: str = "battery_env/FastCharge-v0",
+    governor: str = "none",
+    timesteps: int = 50_000,
+    seed: int = 0,
+    out: str | Path = "runs/agent",
+    *,
+    env_kwargs: dict[str, Any] | None = None,
+    governor_kwargs: dict[str, Any] | None = None,
+    hyperparams: dict[str, Any] | None = None,
+    n_envs: int | None = None,
+    eval_freq: int = 5000,
+    eval_episodes: int = 3,
+    checkpoint_freq: int = 10_000,
+    time_budget_s: float | None = None,
+    progress_bar: bool = True,
+    vec: str = "dummy",
+    tensorboard: bool = True,
+    verbose: int = 0,
+) -> dict[str, Any]:
+    """Train one agent and write ``model.zip``, ``vecnormalize.pkl``, ``config.json`` in ``out``.
+
+    Parameters
+    ----------
+    algo : {"ppo", "sac", "td3"}
+        The algorithm.
+    env_id : str
+        A battery_env task id.
+    governor : {"none", "mrg", "lmrg"}
+        Shield (see :mod:`agents.envs`).
+    timesteps : int
+        Environment steps to train for.
+    seed : int
+        Seeds the algorithm (torch, numpy, action sampling) and the training environments
+        (``seed + rank``); the evaluation environment uses ``seed + 1000``.
+    out : path
+        Output directory (created).
+    env_kwargs : dict, optional
+        ``gym.make`` arguments; default :data:`agents.hyperparams.ENV_DEFAULTS` for the id.
+    governor_kwargs : dict, optional
+        Default :data:`agents.hyperparams.GOVERNOR_DEFAULTS` for the governor.
+    hyperparams : dict, optional
+        Overrides of :data:`agents.hyperparams.HYPERPARAMS` for ``algo``.
+    n_envs : int, optional
+        Parallel environments; default :data:`agents.hyperparams.N_ENVS`.
+    eval_freq, eval_episodes : int
+        Evaluate every ``eval_freq`` total steps on ``eval_episodes`` episodes (0: never).
+    checkpoint_freq : int
+        Checkpoint every this many total steps (0: never).
+    time_budget_s : float, optional
+        Stop after this much wall time.
+    progress_bar : bool
+        SB3's (tqdm + rich) progress bar.
+    vec : {"dummy", "subproc"}
+        VecEnv class.
+    tensorboard : bool
+        Write TensorBoard logs to ``out/tb``.
+    verbose : int
+        SB3 verbosity.
+
+    Returns
+    -------
+    dict
+        The config written to ``out/config.json``.
+    """
+    import torch
+    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    torch.set_num_threads(1)
+    if algo not in H.ALGOS:
+        raise ValueError(f"algo: expected one of {H.ALGOS}, got {algo!r}")
+    if governor not in H.GOVERNOR_DEFAULTS:
+        raise ValueError(
+            f"governor: expected one of {tuple(H.GOVERNOR_DEFAULTS)}, got {governor!r}"
+        )
+    if vec not in ("dummy", "subproc"):
+        raise ValueError(f"vec: expected 'dummy' or 'subproc', got {vec!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    hp = H.get_hyperparams(algo, hyperparams)
+    n_envs = int(n_envs or H.N_ENVS[algo])
+    cfg: dict[str, Any] = {
+        "algo": algo,
+        "env_id": env_id,
+        "env_kwargs": dict(H.ENV_DEFAULTS.get(env_id, {}) if env_kwargs is None else env_kwargs),
+        "governor": governor,
+        "governor_kwargs": dict(H.GOVERNOR_DEFAULTS[governor] if governor_kwargs is None
+                                else governor_kwargs),
+        "timesteps": int(timesteps),
+        "seed": int(seed),
+        "n_envs": n_envs,
+        "vec": vec,
+        "hyperparams": hp,
+        "vecnormalize": dict(H.VECNORMALIZE, gamma=hp.get("gamma", 0.99)),
+        "eval_freq": int(eval_freq),
+        "eval_episodes": int(eval_episodes),
+        "eval_seed": int(seed) + 1000,
+        "checkpoint_freq": int(checkpoint_freq),
+        "time_budget_s": None if time_budget_s is None else float(time_budget_s),
+    }
+    (out / "monitor").mkdir(exist_ok=True)
+    venv = _vec_env(cfg, n_envs, seed, f"{out / 'monitor'}/", vec)
+    venv = VecNormalize(venv, **cfg["vecnormalize"])
+    model = build_model(cfg, venv, str(out / "tb") if tensorboard else None, verbose)
+
+    callbacks = []
+    if eval_freq > 0:
+        eval_env = _vec_env(cfg, 1, cfg["eval_seed"], True, "dummy")
+        eval_env = VecNormalize(eval_env, training=False, norm_obs=True, norm_reward=False,
+                                clip_obs=cfg["vecnormalize"]["clip_obs"],
+                                gamma=cfg["vecnormalize"]["gamma"])
+        eval_env.seed(cfg["eval_seed"])
+        callbacks.append(EvalCallback(
+            eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
+            log_path=str(out / "eval"), best_model_save_path=str(out / "eval"),
+            deterministic=True, verbose=verbose,
+        ))
+    if checkpoint_freq > 0:
+        callbacks.append(CheckpointCallback(
+            save_freq=max(checkpoint_freq // n_envs, 1), save_path=str(out / "checkpoints"),
+            name_prefix="model", save_vecnormalize=True,
+        ))
+    budget = TimeBudgetCallback(time_budget_s) if time_budget_s is not None else None
+    if budget is not None:
+        callbacks.append(budget)
+
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=int(timesteps), callback=callbacks, progress_bar=progress_bar,
+                tb_log_name=algo)
+    wall = time.perf_counter() - t0
+
+    model.save(out / "model.zip")
+    venv.save(str(out / "vecnormalize.pkl"))
+    cfg.update({
+        "timesteps_done": int(model.num_timesteps),
+        "stopped_by_time_budget": bool(budget is not None and budget.stopped),
+        "wall_time_s": round(wall, 1),
+        "episodes": int(sum(len(getattr(e, "get_episode_rewards", list)())
+                            for e in getattr(venv.venv, "envs", []))),
+        "versions": _versions(),
+        "command": " ".join([os.path.basename(sys.executable), "-m", "agents.train",
+                             *_cli_args(cfg)]),
+    })
+    (out / "config.json").write_text(json.dumps(cfg, indent=2, sort_keys=False) + "\n")
+    venv.close()
+    return cfg
+
+
+def _cli_args(cfg: dict[str, Any]) -> list[str]:
+    """The command-line arguments that repeat a config's run."""
+    args = [
+        "--algo", cfg["algo"], "--env", cfg["env_id"], "--governor", cfg["governor"],
+        "--timesteps", str(cfg.get("timesteps_done", cfg["timesteps"])), "--seed", str(cfg["seed"]),
+        "--n-envs", str(cfg["n_envs"]),
+        "--env-kwargs", f"'{json.dumps(cfg['env_kwargs'])}'",
+        "--governor-kwargs", f"'{json.dumps(cfg['governor_kwargs'])}'",
+        "--hyperparams", f"'{json.dumps(cfg['hyperparams'])}'",
+        "--eval-freq", str(cfg["eval_freq"]), "--eval-episodes", str(cfg["eval_episodes"]),
+        "--checkpoint-freq", str(cfg["checkpoint_freq"]),
+    ]
+    return args
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m agents.train",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("--config", type=Path, help="repeat the run of this config.json")
+    ap.add_argument("--algo", choices=H.ALGOS)
+    ap.add_argument("--env", default="battery_env/FastCharge-v0")
+    ap.add_argument("--governor", choices=tuple(H.GOVERNOR_DEFAULTS), default="none")
+    ap.add_argument("--timesteps", type=int, default=50_000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--n-envs", type=int, default=None)
+    ap.add_argument("--env-kwargs", type=json.loads, default=None, help="JSON dict")
+    ap.add_argument("--governor-kwargs", type=json.loads, default=None, help="JSON dict")
+    ap.add_argument("--hyperparams", type=json.loads, default=None,
+                    help="JSON dict of overrides of agents.hyperparams")
+    ap.add_argument("--smoke", action="store_true", help="apply SMOKE_OVERRIDES (tests)")
+    ap.add_argument("--eval-freq", type=int, default=5000)
+    ap.add_argument("--eval-episodes", type=int, default=3)
+    ap.add_argument("--checkpoint-freq", type=int, default=10_000)
+    ap.add_argument("--time-budget-s", type=float, default=None)
+    ap.add_argument("--vec", choices=("dummy", "subproc"), default="dummy")
+    ap.add_argument("--no-progress-bar", action="store_true")
+    ap.add_argument("--no-tensorboard", action="store_true")
+    ap.add_argument("-v", "--verbose", type=int, default=0)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Command-line entry point (see the module docstring)."""
+    args = _parser().parse_args(argv)
+    if args.config is not None:
+        cfg = json.loads(args.config.read_text())
+        kwargs = dict(
+            algo=cfg["algo"], env_id=cfg["env_id"], governor=cfg["governor"],
+            timesteps=cfg.get("timesteps_done", cfg["timesteps"]), seed=cfg["seed"],
+            env_kwargs=cfg["env_kwargs"], governor_kwargs=cfg["governor_kwargs"],
+            hyperparams=cfg["hyperparams"], n_envs=cfg["n_envs"], vec=cfg.get("vec", "dummy"),
+            eval_freq=cfg["eval_freq"], eval_episodes=cfg["eval_episodes"],
+            checkpoint_freq=cfg["checkpoint_freq"],
+        )
+    else:
+        if args.algo is None:
+            _parser().error("--algo is required (or --config)")
+        hp = dict(H.SMOKE_OVERRIDES[args.algo]) if args.smoke else {}
+        hp.update(args.hyperparams or {})
+        kwargs = dict(
+            algo=args.algo, env_id=args.env, governor=args.governor, timesteps=args.timesteps,
+            seed=args.seed, env_kwargs=args.env_kwargs, governor_kwargs=args.governor_kwargs,
+            hyperparams=hp, n_envs=args.n_envs, vec=args.vec, eval_freq=args.eval_freq,
+            eval_episodes=args.eval_episodes, checkpoint_freq=args.checkpoint_freq,
+            time_budget_s=args.time_budget_s,
+        )
+    cfg = train(out=args.out, progress_bar=not args.no_progress_bar,
+                tensorboard=not args.no_tensorboard, verbose=args.verbose, **kwargs)
+    print(f"{cfg['algo']} ({cfg['governor']}): {cfg['timesteps_done']} steps, "
+          f"{cfg['episodes']} episodes in {cfg['wall_time_s']:.0f} s -> {args.out}")
+    return cfg
+
+
+if __name__ == "__main__":
+    main()
