@@ -1,4 +1,6 @@
-"""The ``battery-env`` command line: ``battery-env demo`` (and more subcommands as they land).
+"""The ``battery-env`` command line: ``battery-env demo``, ``battery-env train ...`` (the
+arguments of ``python -m agents.train``) and ``battery-env evaluate ...`` (``python -m
+agents.evaluate``).
 
 ``demo`` runs the paper's two motivating scenarios on the paper cell without a governor
 (10 s / 10 s 3C charge pulses from OCV 3.88 V and 7C discharge pulses from OCV 3.765 V),
@@ -89,9 +91,22 @@ def main(argv=None) -> None:
     sub = ap.add_subparsers(dest="cmd")
     d = sub.add_parser("demo", help="the paper's two hazards without a governor")
     d.add_argument("--out", type=Path, default=Path("results"))
-    args = ap.parse_args(argv)
+    for name, text in (("train", "train an RL agent (python -m agents.train --help)"),
+                       ("evaluate", "compare policies (python -m agents.evaluate --help)")):
+        sub.add_parser(name, help=text, add_help=False)
+    args, rest = ap.parse_known_args(argv)
+    if rest and args.cmd not in ("train", "evaluate"):
+        ap.error(f"unrecognized arguments: {' '.join(rest)}")
     t0 = time.perf_counter()
-    if args.cmd in (None, "demo"):
+    if args.cmd == "train":
+        from .train import main as train_main
+
+        train_main(rest)
+    elif args.cmd == "evaluate":
+        from .evaluate import main as evaluate_main
+
+        evaluate_main(rest)
+    elif args.cmd in (None, "demo"):
         demo(getattr(args, "out", Path("results")))
     print(f"done in {time.perf_counter() - t0:.1f} s")
 
