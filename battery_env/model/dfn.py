@@ -81,6 +81,8 @@ class State:
         Algebraic unknowns one step earlier (used only for the Newton predictor).
     current_prev : float or None
         Current of that earlier step.
+    sens : ndarray or None
+        ``d[x; z]/dI`` of the step that led here (Newton predictor after a current change).
     """
 
     time: float
@@ -91,6 +93,7 @@ class State:
     dt_prev: float | None = None
     z_prev: np.ndarray | None = None
     current_prev: float | None = None
+    sens: np.ndarray | None = None
 
     def copy(self) -> State:
         """States are immutable, so a copy is the state itself; provided for clarity."""
@@ -963,15 +966,23 @@ class DFN:
             xg = xn
             zg = s.z
         y = np.concatenate([xg, zg])
-        y = self._newton(y, hist, gam, I, s.time + h)
+        if s.sens is not None and I != s.current and s.dt_prev == h:
+            y += s.sens * (I - s.current)  # first-order response to the current change
+        sens = np.empty(self.n) if self._fully_compiled else None
+        y = self._newton(y, hist, gam, I, s.time + h, sens)
         x_new = y[: self.nx]
         z_new = y[self.nx :]
         x_new.setflags(write=False)
         z_new.setflags(write=False)
-        return State(s.time + h, I, x_new, z_new, s.x, h, s.z, s.current)
+        if sens is not None:
+            sens.setflags(write=False)
+        return State(s.time + h, I, x_new, z_new, s.x, h, s.z, s.current, sens)
 
-    def _newton(self, y: np.ndarray, hist: np.ndarray, gam: float, I: float, t: float):
+    def _newton(self, y, hist, gam, I, t, sens=None):
+        """Solve the step in place on ``y``; fills ``sens`` (dy/dI) when given (compiled)."""
         if self._fully_compiled:
+            if sens is None:
+                sens = np.empty(self.n)
             status, _, idx, val = _k.newton_step(
                 y,
                 hist,
@@ -991,6 +1002,7 @@ class DFN:
                 self.newton_tol,
                 self.max_newton,
                 self._project,
+                sens,
             )
             if status == 5:
                 err = ModelDomainError("c_e", self.x_cells[idx], val, t)

@@ -589,6 +589,7 @@ def newton_step(
     tol,
     max_iter,
     project,
+    sens,
 ):  # pragma: no cover - compiled
     """Damped Newton iterations for one implicit step, in place on ``y = [x; z]``.
 
@@ -601,6 +602,8 @@ def newton_step(
     ``(status, iterations, index, value)``: 0 converged, 1 singular matrix, 2 non-finite
     update, 3 no descent, 4 iteration limit, 5 converged but c_e <= 0 in cell ``index``,
     6 converged but a surface stoichiometry outside (0, 1) in electrode cell ``index``.
+    On success ``sens`` holds ``dy/dI`` of the step (from the last factorisation), the
+    caller's predictor for the next step after a current change.
     """
     N, Ne = dims[0], dims[1]
     nr = dims[3]
@@ -848,6 +851,26 @@ def newton_step(
         t = acc / cmax_e[e]
         if t <= 0.0 or t >= 1.0:
             return 6, its, e, t
+    # sensitivity dy/dI = -J^-1 dR/dI (R depends on I through the collector currents and heat)
+    o_ps = nx + N
+    for k in range(n):
+        d[k] = 0.0
+    d[o_ps] = 1.0
+    d[o_ps + Ne - 1] = -1.0
+    if thermal:
+        V = y[nx + N + Ne - 1] - y[nx + N] + I * sc[S_DVDI]
+        d[iT] = gam * (-(V + I * sc[S_DVDI])) / sc[S_CTH]
+    for k in range(nb):
+        rb[k] = d[border[k]]
+    band_solve(abT, kl, ku, ipiv, rb)
+    num = d[iT]
+    if thermal:
+        for k in range(nb):
+            num -= vf[k] * rb[k]
+    dT = num / den
+    sens[iT] = dT
+    for k in range(nb):
+        sens[border[k]] = rb[k] - uf[k] * dT if thermal else rb[k]
     return 0, its, -1, 0.0
 
 
