@@ -33,8 +33,8 @@ import copy
 from typing import Any
 
 __all__ = [
-    "ALGOS", "ENV_DEFAULTS", "GOVERNOR_DEFAULTS", "HYPERPARAMS", "N_ENVS", "SMOKE_OVERRIDES",
-    "VECNORMALIZE", "get_hyperparams",
+    "ALGOS", "ALGO_ENV_KWARGS", "ENV_DEFAULTS", "GOVERNOR_DEFAULTS", "HYPERPARAMS", "N_ENVS",
+    "SMOKE_OVERRIDES", "VECNORMALIZE", "default_env_kwargs", "get_hyperparams",
 ]
 
 #: Algorithms :mod:`agents.train` knows.
@@ -46,6 +46,21 @@ ALGOS = ("ppo", "sac", "td3")
 #: 400-1200 and the shield's forward simulations stay affordable (see GOVERNOR_DEFAULTS).
 ENV_DEFAULTS: dict[str, dict[str, Any]] = {
     "battery_env/FastCharge-v0": {"dt": 10.0},
+}
+
+#: Per-algorithm changes to :data:`ENV_DEFAULTS` (merged on top). SAC and TD3 train on the
+#: pure time-and-violation reward (``soc_weight = 0``: every step costs ``dt / 60`` plus the
+#: violation cost, so the return is minus the charge time in minutes minus the violations,
+#: without the SOC-progress shaping). With the shaping, the per-step reward is positive while
+#: charging fast, and the first SAC runs (same hyperparameters, 12 000 and 9 000 steps)
+#: learnt to charge ever more slowly (episodes of 2000-2600 s against 500-900 s for PPO): a
+#: bootstrapped critic that over-values non-terminal states makes postponing the end of the
+#: episode look attractive. With only negative rewards, ending sooner is always better. The
+#: evaluation does not use rewards, so every policy is still compared on the same task.
+ALGO_ENV_KWARGS: dict[str, dict[str, Any]] = {
+    "ppo": {},
+    "sac": {"soc_weight": 0.0},
+    "td3": {"soc_weight": 0.0},
 }
 
 #: Shield settings. The MRG / LMRG predicts in 1 s steps (the environment's sub-step) over a
@@ -149,3 +164,9 @@ def get_hyperparams(algo: str, overrides: dict[str, Any] | None = None) -> dict[
         else:
             hp[key] = copy.deepcopy(value)
     return hp
+
+
+def default_env_kwargs(algo: str, env_id: str) -> dict[str, Any]:
+    """``gym.make`` arguments an ``algo`` agent trains with by default on ``env_id``:
+    :data:`ENV_DEFAULTS` with :data:`ALGO_ENV_KWARGS` merged on top."""
+    return {**ENV_DEFAULTS.get(env_id, {}), **ALGO_ENV_KWARGS.get(algo, {})}

@@ -179,7 +179,7 @@ def train(
     out : path
         Output directory (created).
     env_kwargs : dict, optional
-        ``gym.make`` arguments; default :data:`agents.hyperparams.ENV_DEFAULTS` for the id.
+        ``gym.make`` arguments; default :func:`agents.hyperparams.default_env_kwargs`.
     governor_kwargs : dict, optional
         Default :data:`agents.hyperparams.GOVERNOR_DEFAULTS` for the governor.
     hyperparams : dict, optional
@@ -226,7 +226,8 @@ def train(
     cfg: dict[str, Any] = {
         "algo": algo,
         "env_id": env_id,
-        "env_kwargs": dict(H.ENV_DEFAULTS.get(env_id, {}) if env_kwargs is None else env_kwargs),
+        "env_kwargs": dict(H.default_env_kwargs(algo, env_id) if env_kwargs is None
+                           else env_kwargs),
         "governor": governor,
         "governor_kwargs": dict(H.GOVERNOR_DEFAULTS[governor] if governor_kwargs is None
                                 else governor_kwargs),
