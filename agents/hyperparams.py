@@ -22,6 +22,13 @@ steps per agent (a shielded step costs several forward simulations of the MRG). 
 - SAC / TD3: one environment, replay buffer of 100 000, 1000 random warm-up steps, batch 256,
   one gradient step per environment step (cheap next to a DFN step), learning rate 1e-3,
   ``tau = 0.005``; TD3 adds Gaussian action noise of std 0.1 and SB3's default policy delay;
+- SAC's entropy: initial coefficient 0.01 (SB3's default 1.0) and target entropy 0 (default
+  -1 = -dim(action)). The entropy bonus is paid every step, so while it is large next to the
+  (normalised) rewards it rewards *long* episodes, i.e. slow charging: with SB3's defaults
+  both SAC agents collapsed to (almost) zero current within 5000-9000 steps, before the
+  coefficient had decayed, and never explored high currents again (first two attempts, with
+  and without the SOC-progress reward, see ALGO_ENV_KWARGS). A target entropy of 0 keeps a
+  moderately wide policy (exploration) while the average bonus per step stays near zero;
 - ``VecNormalize`` on observations and rewards (clip 10) for all three.
 
 :data:`SMOKE_OVERRIDES` shrinks everything for the test-suite's few-thousand-step runs.
@@ -52,11 +59,11 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
 #: pure time-and-violation reward (``soc_weight = 0``: every step costs ``dt / 60`` plus the
 #: violation cost, so the return is minus the charge time in minutes minus the violations,
 #: without the SOC-progress shaping). With the shaping, the per-step reward is positive while
-#: charging fast, and the first SAC runs (same hyperparameters, 12 000 and 9 000 steps)
-#: learnt to charge ever more slowly (episodes of 2000-2600 s against 500-900 s for PPO): a
-#: bootstrapped critic that over-values non-terminal states makes postponing the end of the
-#: episode look attractive. With only negative rewards, ending sooner is always better. The
-#: evaluation does not use rewards, so every policy is still compared on the same task.
+#: charging, so a bootstrapped critic can find "the episode goes on" worth more than "the
+#: target is reached"; with only negative rewards ending sooner is always better. (The first
+#: SAC run, with the shaping and SB3's entropy defaults, learnt to charge ever more slowly;
+#: the main cause was the entropy bonus, see the SAC notes above.) The evaluation does not use
+#: rewards, so every policy is still compared on the same task.
 ALGO_ENV_KWARGS: dict[str, dict[str, Any]] = {
     "ppo": {},
     "sac": {"soc_weight": 0.0},
@@ -107,7 +114,8 @@ HYPERPARAMS: dict[str, dict[str, Any]] = {
         "gamma": 0.99,
         "train_freq": 1,
         "gradient_steps": 1,
-        "ent_coef": "auto",
+        "ent_coef": "auto_0.01",
+        "target_entropy": 0.0,
         "policy_kwargs": {"net_arch": [64, 64]},
     },
     "td3": {
