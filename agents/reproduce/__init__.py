@@ -1,0 +1,268 @@
+"""Reproduce Perez, Shahmohammadhamedani & Moura (IEEE/ASME T-Mech 2015), side by side.
+
+One call runs every simulation the paper's Figs. 2, 3, 5-12, Tables I-III and Remark 2 need
+(in worker processes, cached by their inputs), then writes PNG figures, ``REPORT.md`` (one table
+per paper result: the paper's number, ours, and a sentence on the difference) and
+``summary.json`` into the output directory, and returns the numbers::
+
+    python scripts/reproduce_paper.py [--quick] [--out DIR] [--jobs N]
+    battery-env reproduce [--quick] [--out DIR] [--jobs N]
+
+>>> from agents.reproduce import reproduce
+>>> rep = reproduce("results/paper", quick=True, jobs=2)      # doctest: +SKIP
+>>> print(rep.headline)                                        # doctest: +SKIP
+
+``--quick`` runs the same code on less work (drive cycle US06x3 at 1.0I and 1.4I only; see
+:mod:`agents.reproduce.plan`). Results are cached in ``DIR/cache`` keyed by a hash of each
+run's specification and of the sources that define it (:func:`agents.reproduce.runs.
+code_version`), so a rerun is instant and a code change reruns only what it may affect.
+
+Nothing in :mod:`battery_env` imports this package.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .plan import Plan, make_plan
+from .runs import RunSpec, RunStats, code_version, run_all
+
+__all__ = ["Reproduction", "main", "make_plan", "reproduce"]
+
+DEFAULT_OUT = Path("results/paper")
+
+
+@dataclass
+class Reproduction:
+    """What :func:`reproduce` made.
+
+    Attributes
+    ----------
+    out_dir : Path
+    plan : Plan
+    results : dict
+        RunSpec -> result dictionary (arrays; see :mod:`agents.reproduce.runs`).
+    summary : dict
+        Every number of the report (also written to ``summary.json``).
+    headline : str
+        The headline table (Markdown), paper vs ours.
+    figures : list of Path
+    report : Path
+    stats : RunStats
+        Cached / executed runs and the wall time of the simulations.
+    wall_s : float
+        Wall time of the whole call [s].
+    """
+
+    out_dir: Path
+    plan: Plan
+    results: dict[RunSpec, dict[str, Any]]
+    summary: dict[str, Any]
+    headline: str
+    figures: list[Path]
+    report: Path
+    stats: RunStats
+    wall_s: float
+
+
+def _figures(results, plan: Plan, summary: dict[str, Any], out: Path) -> list[Path]:
+    from . import figures as F
+    from . import paper_numbers as PN
+
+    R = results
+    paths = []
+    for sc, num, title in (
+        ("plating", 2, "Fig. 2: 3C charge pulses (-201 A/m$^2$, 10 s on/off) from OCV 3.88 V"),
+        (
+            "depletion",
+            3,
+            "Fig. 3: 7C discharge pulses (+469 A/m$^2$, 10 s on/off) from OCV 3.765 V",
+        ),
+    ):
+        runs = {g: R[plan.pulse(sc, g)] for g in ("none", "mrg", "lmrg", "lmrg_paper")}
+        name = "plating_pulses" if sc == "plating" else "depletion_pulses"
+        paths.append(F.fig_pulses(runs, sc, title, out / f"fig0{num}_{name}.png"))
+        num2 = 6 if sc == "plating" else 7
+        title2 = f"Fig. {num2}: MRG vs LMRG, " + title.split(": ", 1)[1]
+        paths.append(F.fig_lmrg(runs, sc, title2, out / f"fig0{num2}_mrg_vs_lmrg_{sc}.png"))
+    ch = summary["charge"]
+    paths.append(
+        F.fig_charge(
+            R[plan.charge("cccv")],
+            R[plan.charge("mrg")],
+            {"cccv": ch["cccv"]["t95_min"], "mrg": ch["mrg"]["t95_min"]},
+            out / "fig05_cccv_vs_mrg.png",
+        )
+    )
+    if "US06x3" in plan.cycles:
+        k = max(plan.scales)
+        paths.append(
+            F.fig_drive_traces(
+                R[plan.drive("US06x3", k, "vo")],
+                f"Fig. 8: US06x3 {k:.1f}I, voltage-only 2.8-3.9 V",
+                out / "fig08_us06x3_vo.png",
+            )
+        )
+        paths.append(
+            F.fig_drive_traces(
+                R[plan.drive("US06x3", k, "mrg")],
+                f"Fig. 9: US06x3 {k:.1f}I, MRG on the paper's constraints",
+                out / "fig09_us06x3_mrg.png",
+                with_beta=True,
+            )
+        )
+        per_k = {k: {g: R[plan.drive("US06x3", k, g)] for g in ("mrg", "vo")} for k in plan.scales}
+        paths.append(F.fig_temperature_voltage(per_k, out / "fig10_temperature_voltage.png"))
+        paths.append(F.fig_power(per_k, out / "fig11_power.png"))
+        paths.append(F.fig_histograms(per_k, out / "fig12_power_histogram.png"))
+    paths.append(
+        F.fig_limits(
+            R[plan.limits()],
+            "Remark 2: LMRG current limits (eq. 38) and "
+            "power capacity (eq. 39), US06x3 1.0I under the MRG",
+            out / "remark2_limits.png",
+        )
+    )
+    ours = {(d["cycle"], d["k"]): d["benefits"] for d in summary["drive"].values()}
+    paper = {}
+    for j, k in enumerate(PN.SCALES):
+        for c in PN.CYCLES:
+            paper[(c, k)] = {
+                "discharge": PN.pct(PN.TABLE_II[(c, "Discharge")][j]),
+                "charge": PN.pct(PN.TABLE_II[(c, "Charge")][j]),
+                "energy": PN.pct(PN.TABLE_III[c][j]),
+            }
+    paths.append(
+        F.fig_benefits(
+            ours, paper, max(plan.scales), list(PN.CYCLES), out / "tables_2_3_benefits.png"
+        )
+    )
+    return paths
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if hasattr(x, "item"):
+        return _jsonable(x.item())
+    return x
+
+
+def reproduce(
+    out_dir: str | os.PathLike = DEFAULT_OUT,
+    quick: bool = False,
+    jobs: int = 1,
+    progress: bool = True,
+    cache: bool = True,
+    command: str | None = None,
+) -> Reproduction:
+    """Run (or load from the cache) every simulation, write the figures and the report.
+
+    Parameters
+    ----------
+    out_dir : path
+        Output directory (figures, ``REPORT.md``, ``summary.json``; cache in ``cache/``).
+    quick : bool
+        The quick plan (same code paths, less work; :func:`make_plan`).
+    jobs : int
+        Worker processes for independent runs (1: in this process).
+    progress : bool
+        Show a progress bar.
+    cache : bool
+        Read and write ``out_dir/cache``.
+    command : str, optional
+        The command line to quote in the report.
+
+    Returns
+    -------
+    Reproduction
+    """
+    from .report import headline_table, render_report, summarize
+
+    w0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    plan = make_plan(quick)
+    specs = plan.specs()
+    results, stats = run_all(specs, out / "cache" if cache else None, jobs=jobs, progress=progress)
+    summary = summarize(results, plan)
+    figs = _figures(results, plan, summary, out)
+    wall = time.perf_counter() - w0
+    meta = {
+        "command": command
+        or (
+            "python scripts/reproduce_paper.py" + (" --quick" if quick else "") + f" --jobs {jobs}"
+        ),
+        "n_runs": len(specs),
+        "cached": stats.cached,
+        "jobs": jobs,
+        "wall_s": wall,
+        "version": code_version(),
+    }
+    report = out / "REPORT.md"
+    report.write_text(render_report(summary, meta))
+    summary["meta"] = meta
+    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=1))
+    return Reproduction(
+        out, plan, results, summary, headline_table(summary), figs, report, stats, wall
+    )
+
+
+def build_parser(prog: str = "reproduce_paper.py") -> argparse.ArgumentParser:
+    """The command-line arguments of the reproduction."""
+    ap = argparse.ArgumentParser(
+        prog=prog,
+        description="Reproduce the paper's Figs. 2-3, 5-12, Tables I-III and Remark 2 side by "
+        "side with its numbers (figures, REPORT.md, summary.json).",
+    )
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="less work, same code paths (US06x3 at 1.0I and 1.4I only; ~1-2 min)",
+    )
+    ap.add_argument(
+        "--out", type=Path, default=DEFAULT_OUT, help=f"output directory (default {DEFAULT_OUT}/)"
+    )
+    ap.add_argument(
+        "--jobs",
+        type=int,
+        default=min(2, os.cpu_count() or 1),
+        help="worker processes (default: min(2, CPUs))",
+    )
+    ap.add_argument("--no-cache", action="store_true", help="ignore and do not fill DIR/cache")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return ap
+
+
+def main(argv: list[str] | None = None, prog: str = "reproduce_paper.py") -> Reproduction:
+    """Command-line entry point: run, print the headline table and where things went."""
+    args = build_parser(prog).parse_args(argv)
+    cmd = prog + (" --quick" if args.quick else "") + f" --out {args.out} --jobs {args.jobs}"
+    rep = reproduce(
+        args.out,
+        quick=args.quick,
+        jobs=args.jobs,
+        progress=not args.no_progress,
+        cache=not args.no_cache,
+        command=cmd,
+    )
+    print(rep.headline)
+    print(
+        f"\n{rep.stats.executed} runs simulated, {rep.stats.cached} from the cache; "
+        f"report: {rep.report}; {len(rep.figures)} figures in {rep.out_dir}/; "
+        f"wall time {rep.wall_s:.1f} s"
+    )
+    sys.stdout.flush()
+    return rep

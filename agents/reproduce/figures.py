@@ -1,0 +1,413 @@
+"""The reproduction's figures (matplotlib, Agg backend, small PNGs at 100 dpi).
+
+Every function takes the results it needs (dictionaries of :mod:`agents.reproduce.runs`) and
+writes one PNG into ``out_dir``, returning its path. Time axes are in seconds for the 120 s
+pulse scenarios and in minutes otherwise. The paper's locations are labelled in its notation:
+``L-`` (our x = L_n, the negative electrode/separator interface), ``0+`` (our x = L, the
+positive current collector), ``0-`` (x = 0), ``L+`` (x = L_n + L_s).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "COLORS",
+    "fig_benefits",
+    "fig_charge",
+    "fig_drive_traces",
+    "fig_histograms",
+    "fig_limits",
+    "fig_lmrg",
+    "fig_power",
+    "fig_pulses",
+    "fig_temperature_voltage",
+]
+
+DPI = 100
+COLORS = {
+    "none": "0.55",
+    "mrg": "C0",
+    "lmrg": "C1",
+    "lmrg_paper": "C3",
+    "vo": "C2",
+    "cccv": "k",
+    "ref": "k",
+}
+LABELS = {
+    "none": "no governor",
+    "mrg": "MRG",
+    "lmrg": "LMRG",
+    "lmrg_paper": "LMRG, paper form (end of horizon, no drift)",
+    "vo": "VO 2.8-3.9 V",
+    "cccv": "CC-CV 4.2 V",
+}
+PULSE_SIGNAL = {
+    "plating": ("eta_sr", r"$\eta_s(L^-)$ [V]", 0.0),
+    "depletion": ("ce_xL", r"$c_e(0^+)$ [mol/m$^3$]", 150.0),
+}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI)
+    _plt().close(fig)
+    return path
+
+
+def _steps(ax, res: Mapping[str, Any], key: str, scale: float = 1.0, **kw) -> None:
+    """A per-step array (held over each 1 s step) as a staircase."""
+    y = np.asarray(res[key], dtype=float) * scale
+    if not y.size:
+        return
+    t = np.asarray(res["time"], dtype=float)[: y.size + 1]
+    ax.stairs(y, t, baseline=None, **kw)
+
+
+def fig_pulses(
+    runs: Mapping[str, Mapping[str, Any]], scenario: str, title: str, path: Path
+) -> Path:
+    """Figs. 2-3: current, reference and the hazard signal, with and without the MRG."""
+    plt = _plt()
+    key, ylabel, limit = PULSE_SIGNAL[scenario]
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.5, 5.2), sharex=True)
+    mrg, none = runs["mrg"], runs["none"]
+    _steps(a1, mrg, "i_ref", color=COLORS["ref"], ls="--", lw=1.0, label=r"$I^r$ reference")
+    _steps(a1, mrg, "current", color=COLORS["mrg"], lw=1.4, label="$I$ with MRG")
+    a1.set_ylabel("current [A/m$^2$]")
+    a1.legend(loc="best", fontsize=8)
+    a2.plot(
+        none["time"], none["outputs"][key], color=COLORS["none"], lw=1.2, label="without governor"
+    )
+    if none.get("error"):
+        from .metrics import failure_time
+
+        a2.plot(
+            none["time"][-1],
+            none["outputs"][key][-1],
+            "x",
+            color="C3",
+            ms=8,
+            label=f"model fails at t = {failure_time(none):.1f} s",
+        )
+    a2.plot(mrg["time"], mrg["outputs"][key], color=COLORS["mrg"], lw=1.4, label="with MRG")
+    a2.axhline(limit, color="r", ls=":", lw=1.0, label="constraint")
+    a2.set_ylabel(ylabel)
+    a2.set_xlabel("time [s]")
+    a2.legend(loc="best", fontsize=8)
+    a1.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def fig_lmrg(runs: Mapping[str, Mapping[str, Any]], scenario: str, title: str, path: Path) -> Path:
+    """Figs. 6-7: MRG vs LMRG (and the LMRG in the paper's form) on a pulse scenario."""
+    plt = _plt()
+    key, ylabel, limit = PULSE_SIGNAL[scenario]
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.5, 5.2), sharex=True)
+    _steps(a1, runs["mrg"], "i_ref", color=COLORS["ref"], ls="--", lw=1.0, label=r"$I^r$")
+    for g in ("mrg", "lmrg", "lmrg_paper"):
+        if g in runs:
+            _steps(a1, runs[g], "current", color=COLORS[g], lw=1.2, label=LABELS[g])
+            a2.plot(
+                runs[g]["time"], runs[g]["outputs"][key], color=COLORS[g], lw=1.2, label=LABELS[g]
+            )
+    a2.axhline(limit, color="r", ls=":", lw=1.0, label="constraint")
+    a1.set_ylabel("current [A/m$^2$]")
+    a1.legend(loc="best", fontsize=7)
+    a2.set_ylabel(ylabel)
+    a2.set_xlabel("time [s]")
+    a2.legend(loc="best", fontsize=7)
+    a1.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def fig_charge(
+    cccv: Mapping[str, Any], mrg: Mapping[str, Any], t95: Mapping[str, float | None], path: Path
+) -> Path:
+    """Fig. 5: CC-CV at 4.2 V vs the MRG on plating, 1C charge from 60 % SOC."""
+    plt = _plt()
+    fig, axes = plt.subplots(4, 1, figsize=(7.5, 8.0), sharex=True)
+    for name, res in (("cccv", cccv), ("mrg", mrg)):
+        t = res["time"] / 60.0
+        c = COLORS[name]
+        lab = LABELS[name] if name == "cccv" else "MRG on plating"
+        axes[0].stairs(
+            -res["current"], t[: res["current"].size + 1], baseline=None, color=c, lw=1.3, label=lab
+        )
+        axes[1].plot(t, res["outputs"]["voltage"], color=c, lw=1.3, label=lab)
+        axes[2].plot(t, res["outputs"]["eta_sr"], color=c, lw=1.3, label=lab)
+        axes[3].plot(t, 100.0 * res["outputs"]["soc"], color=c, lw=1.3, label=lab)
+        if t95.get(name) is not None:
+            axes[3].axvline(t95[name], color=c, ls=":", lw=1.0)
+            axes[3].annotate(
+                f"95 % at {t95[name]:.1f} min",
+                (t95[name], 95.0),
+                xytext=(4, -14),
+                textcoords="offset points",
+                fontsize=8,
+                color=c,
+            )
+    axes[1].axhline(4.2, color="r", ls=":", lw=1.0)
+    axes[2].axhline(0.0, color="r", ls=":", lw=1.0)
+    axes[3].axhline(95.0, color="0.5", ls=":", lw=1.0)
+    axes[0].set_ylabel("charge current [A/m$^2$]")
+    axes[1].set_ylabel("voltage [V]")
+    axes[2].set_ylabel(r"$\eta_s(L^-)$ [V]")
+    axes[3].set_ylabel("SOC [%]")
+    axes[3].set_xlabel("time [min]")
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(
+        "Fig. 5: 1C (67 A/m$^2$) charge from 60 % SOC: CC-CV at 4.2 V vs MRG "
+        r"on $\eta_s \geq 0$",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+_THETA = (
+    ("theta_n_x0", r"$\theta(0^-)$"),
+    ("theta_n_xLn", r"$\theta(L^-)$"),
+    ("theta_p_xLnLs", r"$\theta(L^+)$"),
+    ("theta_p_xL", r"$\theta(0^+)$"),
+)
+
+
+def fig_drive_traces(
+    res: Mapping[str, Any], title: str, path: Path, with_beta: bool = False
+) -> Path:
+    """Figs. 8-9: a drive-cycle run: left I^r, I, V, SOC, T; right (beta,) eta_s, c_e, theta."""
+    plt = _plt()
+    n_right = 4 if with_beta else 3
+    fig, axes = plt.subplots(4, 2, figsize=(11, 8.0), sharex=True)
+    t = res["time"] / 60.0
+    o = res["outputs"]
+    left, right = axes[:, 0], axes[:, 1]
+    left[0].stairs(
+        res["i_ref"], t[: res["i_ref"].size + 1], baseline=None, color="k", lw=0.7, label=r"$I^r$"
+    )
+    left[0].stairs(
+        res["current"], t[: res["current"].size + 1], baseline=None, color="C0", lw=0.7, label="$I$"
+    )
+    left[0].set_ylabel("current [A/m$^2$]")
+    left[0].legend(fontsize=7, loc="upper right")
+    left[1].plot(t, o["voltage"], lw=0.7)
+    for v in (2.8, 3.9):
+        left[1].axhline(v, color="r", ls=":", lw=0.8)
+    left[1].set_ylabel("voltage [V]")
+    left[2].plot(t, 100 * o["soc"], lw=0.9)
+    left[2].set_ylabel("SOC [%]")
+    left[3].plot(t, o["temperature"] - 273.15, lw=0.9)
+    left[3].set_ylabel("T [°C]")
+    left[3].set_xlabel("time [min]")
+    r = 0
+    if with_beta:
+        right[0].stairs(res["beta"], t[: res["beta"].size + 1], baseline=None, lw=0.7)
+        right[0].set_ylabel(r"$\beta$")
+        r = 1
+    right[r].plot(t, o["eta_sr"], lw=0.7)
+    right[r].axhline(0.0, color="r", ls=":", lw=0.8)
+    right[r].set_ylabel(r"$\eta_s(L^-)$ [V]")
+    right[r + 1].plot(t, o["ce_xL"], lw=0.7, label=r"$c_e(0^+)$")
+    right[r + 1].plot(t, o["ce_x0"], lw=0.7, label=r"$c_e(0^-)$")
+    right[r + 1].axhline(150.0, color="r", ls=":", lw=0.8)
+    right[r + 1].set_ylabel("$c_e$ [mol/m$^3$]")
+    right[r + 1].legend(fontsize=7, loc="upper right")
+    ax = right[r + 2]
+    for key, lab in _THETA:
+        ax.plot(t, o[key], lw=0.7, label=lab)
+    for v in (0.01, 0.9, 0.5, 0.99):
+        ax.axhline(v, color="r", ls=":", lw=0.6)
+    ax.set_ylabel(r"surface $\theta$")
+    ax.legend(fontsize=7, ncol=4, loc="lower left")
+    for a in right[n_right:]:
+        a.set_visible(False)
+    right[n_right - 1].set_xlabel("time [min]")
+    right[n_right - 1].xaxis.set_tick_params(labelbottom=True)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _per_scale(runs: Mapping[float, Mapping[str, Mapping[str, Any]]], ncols_min: int = 1):
+    plt = _plt()
+    ks = sorted(runs)
+    fig, axes = plt.subplots(
+        1, max(len(ks), ncols_min), figsize=(4.0 * len(ks), 3.6), squeeze=False
+    )
+    return plt, fig, ks, axes[0]
+
+
+def fig_temperature_voltage(
+    runs: Mapping[float, Mapping[str, Mapping[str, Any]]], path: Path
+) -> Path:
+    """Fig. 10: temperature vs voltage operating points, MRG vs VO, per current scale."""
+    _, fig, ks, axes = _per_scale(runs)
+    for ax, k in zip(axes, ks, strict=False):
+        for g in ("vo", "mrg"):
+            o = runs[k][g]["outputs"]
+            ax.scatter(
+                o["voltage"],
+                o["temperature"] - 273.15,
+                s=2,
+                alpha=0.4,
+                color=COLORS[g],
+                label=LABELS[g],
+                rasterized=True,
+            )
+        ax.axvline(3.9, color="r", ls=":", lw=0.8)
+        ax.set_title(f"US06x3 {k:.1f}I", fontsize=10)
+        ax.set_xlabel("voltage [V]")
+    axes[0].set_ylabel("temperature [°C]")
+    axes[0].legend(fontsize=8, markerscale=4)
+    fig.suptitle("Fig. 10: temperature vs voltage operating points", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def fig_power(runs: Mapping[float, Mapping[str, Mapping[str, Any]]], path: Path) -> Path:
+    """Fig. 11: power responses, MRG vs VO, per current scale."""
+    plt = _plt()
+    ks = sorted(runs)
+    fig, axes = plt.subplots(
+        len(ks), 1, figsize=(9, 2.3 * len(ks) + 0.6), sharex=True, squeeze=False
+    )
+    for ax, k in zip(axes[:, 0], ks, strict=True):
+        for g in ("vo", "mrg"):
+            res = runs[k][g]
+            ax.plot(
+                res["time"] / 60.0,
+                res["outputs"]["power"],
+                lw=0.6,
+                color=COLORS[g],
+                label=LABELS[g],
+            )
+        ax.set_ylabel(f"{k:.1f}I: P [W/m$^2$]")
+    axes[0, 0].legend(fontsize=8, loc="upper right")
+    axes[-1, 0].set_xlabel("time [min]")
+    axes[0, 0].set_title("Fig. 11: US06x3 power (+ discharge, - charge)", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def fig_histograms(runs: Mapping[float, Mapping[str, Mapping[str, Any]]], path: Path) -> Path:
+    """Fig. 12: power histograms, MRG vs VO, per current scale."""
+    _, fig, ks, axes = _per_scale(runs)
+    allp = np.concatenate([runs[k][g]["outputs"]["power"] for k in ks for g in ("vo", "mrg")])
+    bins = np.linspace(np.floor(allp.min() / 50) * 50, np.ceil(allp.max() / 50) * 50, 61)
+    for ax, k in zip(axes, ks, strict=False):
+        for g in ("vo", "mrg"):
+            ax.hist(
+                runs[k][g]["outputs"]["power"][1:],
+                bins=bins,
+                histtype="step",
+                lw=1.2,
+                color=COLORS[g],
+                label=LABELS[g],
+            )
+        ax.set_yscale("log")
+        ax.set_title(f"US06x3 {k:.1f}I", fontsize=10)
+        ax.set_xlabel("power [W/m$^2$]")
+    axes[0].set_ylabel("seconds")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Fig. 12: distribution of cell power (1 s samples)", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def fig_limits(res: Mapping[str, Any], title: str, path: Path) -> Path:
+    """Remark 2: LMRG current limits (eq. 38) and power capacity (eq. 39) along a cycle."""
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5.6), sharex=True)
+    t = res["lmrg_time"] / 60.0
+    tc = res["time"] / 60.0
+    probe = abs(res["probe"])
+
+    def clip(y, bound: float = 1.2 * probe):
+        """Infinite limits (nothing binds in the linear model) drawn at the frame edge."""
+        return np.clip(np.asarray(y, dtype=float), -bound, bound)
+
+    a1.plot(
+        t, clip(res["lmrg_discharge_limit"]), color="C0", lw=0.8, label="LMRG max discharge current"
+    )
+    a1.plot(t, clip(res["lmrg_charge_limit"]), color="C3", lw=0.8, label="LMRG max charge current")
+    tn = res["mrg_time"] / 60.0
+    a1.plot(
+        tn,
+        res["mrg_discharge_limit"],
+        "o",
+        ms=2.5,
+        color="C0",
+        mfc="none",
+        label=f"MRG-simulated limit (probe {probe / 67.0:.0f}C)",
+    )
+    a1.plot(tn, res["mrg_charge_limit"], "o", ms=2.5, color="C3", mfc="none")
+    a1.plot(tc, res["current"], color="0.4", lw=0.5, label="applied current (MRG)")
+    a1.set_ylabel("current [A/m$^2$]")
+    a1.legend(fontsize=7, ncol=2, loc="upper right")
+    a2.plot(
+        t,
+        clip(res["lmrg_discharge_power"], 5.0 * probe),
+        color="C0",
+        lw=0.8,
+        label="discharge power capacity",
+    )
+    a2.plot(
+        t,
+        clip(res["lmrg_charge_power"], 5.0 * probe),
+        color="C3",
+        lw=0.8,
+        label="charge power capacity",
+    )
+    a2.plot(tc, res["power"], color="0.4", lw=0.5, label="power (MRG)")
+    a2.set_ylabel("power [W/m$^2$]")
+    a2.set_xlabel("time [min]")
+    a2.legend(fontsize=7, loc="upper right")
+    a1.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def fig_benefits(
+    ours: Mapping[tuple[str, float], Mapping[str, float]],
+    paper: Mapping[tuple[str, float], Mapping[str, float]],
+    k: float,
+    cycles: list[str],
+    path: Path,
+) -> Path:
+    """Tables II-III at one scale as bars: the paper's benefits beside ours, per cycle."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    x = np.arange(len(cycles))
+    for ax, metric, name in zip(
+        axes,
+        ("discharge", "charge", "energy"),
+        ("mean discharge power", "mean charge power", "net energy"),
+        strict=True,
+    ):
+        p = [paper.get((c, k), {}).get(metric, np.nan) for c in cycles]
+        o = [ours.get((c, k), {}).get(metric, np.nan) for c in cycles]
+        ax.bar(x - 0.2, p, 0.4, color="0.6", label="paper")
+        ax.bar(x + 0.2, o, 0.4, color="C0", label="ours")
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_xticks(x, cycles, rotation=30, fontsize=8)
+        ax.set_title(f"{name} benefit, {k:.1f}I", fontsize=10)
+        ax.set_ylabel("MRG vs VO [%]")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
