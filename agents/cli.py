@@ -1,6 +1,7 @@
 """The ``battery-env`` command line: ``battery-env demo``, ``battery-env train ...`` (the
-arguments of ``python -m agents.train``) and ``battery-env evaluate ...`` (``python -m
-agents.evaluate``).
+arguments of ``python -m agents.train``), ``battery-env evaluate ...`` (``python -m
+agents.evaluate``) and ``battery-env reproduce [--quick] [--out DIR] [--jobs N]`` (the paper
+reproduction, :mod:`agents.reproduce`, as ``scripts/reproduce_paper.py``).
 
 ``demo`` runs the paper's two motivating scenarios on the paper cell without a governor
 (10 s / 10 s 3C charge pulses from OCV 3.88 V and 7C discharge pulses from OCV 3.765 V),
@@ -92,13 +93,19 @@ def main(argv=None) -> None:
     d = sub.add_parser("demo", help="the paper's two hazards without a governor")
     d.add_argument("--out", type=Path, default=Path("results"))
     for name, text in (("train", "train an RL agent (python -m agents.train --help)"),
-                       ("evaluate", "compare policies (python -m agents.evaluate --help)")):
+                       ("evaluate", "compare policies (python -m agents.evaluate --help)"),
+                       ("reproduce", "reproduce the paper's figures and tables "
+                                     "(battery-env reproduce --help)")):
         sub.add_parser(name, help=text, add_help=False)
     args, rest = ap.parse_known_args(argv)
-    if rest and args.cmd not in ("train", "evaluate"):
+    if rest and args.cmd not in ("train", "evaluate", "reproduce"):
         ap.error(f"unrecognized arguments: {' '.join(rest)}")
     t0 = time.perf_counter()
-    if args.cmd == "train":
+    if args.cmd == "reproduce":
+        from .reproduce import main as reproduce_main
+
+        reproduce_main(rest, prog="battery-env reproduce")
+    elif args.cmd == "train":
         from .train import main as train_main
 
         train_main(rest)
