@@ -9,13 +9,16 @@ per paper result: the paper's number, ours, and a sentence on the difference) an
     battery-env reproduce [--quick] [--out DIR] [--jobs N]
 
 >>> from agents.reproduce import reproduce
->>> rep = reproduce("results/paper", quick=True, jobs=2)      # doctest: +SKIP
->>> print(rep.headline)                                        # doctest: +SKIP
+>>> rep = reproduce(quick=True, jobs=2)  # into results/paper/quick/  # doctest: +SKIP
+>>> print(rep.headline)  # doctest: +SKIP
 
 ``--quick`` runs the same code on less work (drive cycle US06x3 at 1.0I and 1.4I only; see
-:mod:`agents.reproduce.plan`). Results are cached in ``DIR/cache`` keyed by a hash of each
-run's specification and of the sources that define it (:func:`agents.reproduce.runs.
-code_version`), so a rerun is instant and a code change reruns only what it may affect.
+:mod:`agents.reproduce.plan`), by default into ``results/paper/quick/`` so that it never
+overwrites the committed full report. Results are cached (``results/paper/cache/``, or
+``DIR/cache/`` with ``--out DIR``) keyed by a hash of each run's specification and of the
+sources that define it (:func:`agents.reproduce.runs.code_version`), so a rerun simulates
+nothing (it only redraws the figures and the report) and a code change reruns what it may
+affect.
 
 Nothing in :mod:`battery_env` imports this package.
 """
@@ -37,7 +40,11 @@ from .runs import RunSpec, RunStats, code_version, run_all
 
 __all__ = ["Reproduction", "main", "make_plan", "reproduce"]
 
+#: Default output directory of the full run (its PNGs and REPORT.md are committed) ...
 DEFAULT_OUT = Path("results/paper")
+#: ... and of the quick run (so that it never overwrites the full run's report); both share
+#: the cache ``results/paper/cache`` (ignored by git) unless ``--out`` is given.
+DEFAULT_QUICK_OUT = DEFAULT_OUT / "quick"
 
 
 @dataclass
@@ -161,27 +168,29 @@ def _jsonable(x: Any) -> Any:
 
 
 def reproduce(
-    out_dir: str | os.PathLike = DEFAULT_OUT,
+    out_dir: str | os.PathLike | None = None,
     quick: bool = False,
     jobs: int = 1,
     progress: bool = True,
-    cache: bool = True,
+    cache: bool | str | os.PathLike = True,
     command: str | None = None,
 ) -> Reproduction:
     """Run (or load from the cache) every simulation, write the figures and the report.
 
     Parameters
     ----------
-    out_dir : path
-        Output directory (figures, ``REPORT.md``, ``summary.json``; cache in ``cache/``).
+    out_dir : path, optional
+        Output directory (figures, ``REPORT.md``, ``summary.json``); default
+        :data:`DEFAULT_OUT` (full) or :data:`DEFAULT_QUICK_OUT` (quick).
     quick : bool
         The quick plan (same code paths, less work; :func:`make_plan`).
     jobs : int
         Worker processes for independent runs (1: in this process).
     progress : bool
         Show a progress bar.
-    cache : bool
-        Read and write ``out_dir/cache``.
+    cache : bool or path
+        Where to read and write cached runs: a directory, True (``out_dir/cache``, or
+        ``results/paper/cache`` when ``out_dir`` is the default) or False (no cache).
     command : str, optional
         The command line to quote in the report.
 
@@ -192,11 +201,35 @@ def reproduce(
     from .report import headline_table, render_report, summarize
 
     w0 = time.perf_counter()
-    out = Path(out_dir)
+    if out_dir is None:
+        out = DEFAULT_QUICK_OUT if quick else DEFAULT_OUT
+        cache_dir = DEFAULT_OUT / "cache"
+    else:
+        out = Path(out_dir)
+        cache_dir = out / "cache"
+    if cache is False:
+        cache_dir = None
+    elif cache is not True:
+        cache_dir = Path(cache)
     out.mkdir(parents=True, exist_ok=True)
     plan = make_plan(quick)
     specs = plan.specs()
-    results, stats = run_all(specs, out / "cache" if cache else None, jobs=jobs, progress=progress)
+    results, stats = run_all(specs, cache_dir, jobs=jobs, progress=progress)
+    history = (
+        None if cache_dir is None else cache_dir / f"last_run_{'quick' if quick else 'full'}.json"
+    )
+    if history is not None and stats.executed:
+        history.write_text(
+            json.dumps(
+                {
+                    "executed": stats.executed,
+                    "wall_s": stats.wall_s,
+                    "jobs": jobs,
+                    "version": code_version(),
+                }
+            )
+        )
+    last = json.loads(history.read_text()) if history is not None and history.is_file() else None
     summary = summarize(results, plan)
     figs = _figures(results, plan, summary, out)
     wall = time.perf_counter() - w0
@@ -210,6 +243,7 @@ def reproduce(
         "jobs": jobs,
         "wall_s": wall,
         "version": code_version(),
+        "last_run": last if last and last.get("version") == code_version() else None,
     }
     report = out / "REPORT.md"
     report.write_text(render_report(summary, meta))
@@ -233,7 +267,11 @@ def build_parser(prog: str = "reproduce_paper.py") -> argparse.ArgumentParser:
         help="less work, same code paths (US06x3 at 1.0I and 1.4I only; ~1-2 min)",
     )
     ap.add_argument(
-        "--out", type=Path, default=DEFAULT_OUT, help=f"output directory (default {DEFAULT_OUT}/)"
+        "--out",
+        type=Path,
+        default=None,
+        help=f"output directory (default {DEFAULT_OUT}/, with --quick {DEFAULT_QUICK_OUT}/; "
+        f"cache in {DEFAULT_OUT}/cache/ for both, else DIR/cache/)",
     )
     ap.add_argument(
         "--jobs",
@@ -241,7 +279,7 @@ def build_parser(prog: str = "reproduce_paper.py") -> argparse.ArgumentParser:
         default=min(2, os.cpu_count() or 1),
         help="worker processes (default: min(2, CPUs))",
     )
-    ap.add_argument("--no-cache", action="store_true", help="ignore and do not fill DIR/cache")
+    ap.add_argument("--no-cache", action="store_true", help="ignore and do not fill the cache")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 
@@ -249,7 +287,8 @@ def build_parser(prog: str = "reproduce_paper.py") -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None, prog: str = "reproduce_paper.py") -> Reproduction:
     """Command-line entry point: run, print the headline table and where things went."""
     args = build_parser(prog).parse_args(argv)
-    cmd = prog + (" --quick" if args.quick else "") + f" --out {args.out} --jobs {args.jobs}"
+    cmd = prog + (" --quick" if args.quick else "")
+    cmd += (f" --out {args.out}" if args.out is not None else "") + f" --jobs {args.jobs}"
     rep = reproduce(
         args.out,
         quick=args.quick,

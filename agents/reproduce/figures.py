@@ -62,9 +62,21 @@ def _plt():
 
 
 def _save(fig, path: Path) -> Path:
+    """Save as a small PNG: rendered at :data:`DPI`, reduced to a 256-colour palette (line
+    plots need no more; about 3x smaller files, so the committed figures stay small)."""
+    import io
+
+    from PIL import Image
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=DPI, format="png")
     _plt().close(fig)
+    buf.seek(0)
+    with Image.open(buf) as im:
+        im.convert("RGB").quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(
+            path, format="PNG", optimize=True
+        )
     return path
 
 

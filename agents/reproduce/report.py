@@ -377,6 +377,13 @@ def render_report(s: Mapping[str, Any], meta: Mapping[str, Any]) -> str:
         f"{meta['jobs']} worker(s); {s['cpu_total_s']:.0f} CPU s of simulation; code version "
         f"`{meta['version']}`)."
     )
+    last = meta.get("last_run")
+    if last and meta["cached"]:
+        a(
+            f"\nThe simulations from the cache were last executed by this code version in "
+            f"{last['wall_s']:.0f} s wall time ({last['executed']} runs, {last['jobs']} "
+            "worker(s))."
+        )
     if s["quick"]:
         a(
             "\n**Quick run**: drive cycles US06x3 at 1.0I and 1.4I only, the Fig. 5 MRG charger "
@@ -439,7 +446,15 @@ def _section_pulses(s) -> list[str]:
             f"after {PN.FIG2_FIG3['depletion_model_stops_s']} s",
             f"after {_fmt(de['none']['failure_s'], 1, ' s')} (c_e(0+) < 150 from t = "
             f"{_fmt(de['none']['first_depletion_s'], 0, ' s')})",
-            "Later than the paper because " + WHY_ELECTROLYTE + ".",
+            (
+                "Later than the paper"
+                if (de["none"]["failure_s"] or 0) > 66
+                else "Not later than the paper"
+            )
+            + ": the depletion time is sensitive to the electrolyte model and its parameters; "
+            + WHY_ELECTROLYTE
+            + ", and the paper-era c_e0 is uncertain (1000 or 2000 mol/m^3; with 2000 these "
+            "pulses never deplete the electrolyte).",
         ],
         [
             "7C, MRG: c_e(0+) >= 150 mol/m^3",
@@ -451,8 +466,8 @@ def _section_pulses(s) -> list[str]:
                 if de["mrg"]["min_ce_xL"] >= 150
                 else "Unlike the paper, c_e(0+) falls below 150"
             )
-            + f"; the {de['mrg']['min_ce_xL'] - 150:.0f} mol/m^3 margin is the 5 s constant-current"
-            " horizon's conservatism at the end of each pulse.",
+            + f"; the {de['mrg']['min_ce_xL'] - 150:.0f} mol/m^3 margin is mostly the 5 s "
+            "constant-current horizon's conservatism at the end of each pulse.",
         ],
         [
             "MRG on the full paper set instead (3C / 7C)",
@@ -492,8 +507,11 @@ def _section_charge(s) -> list[str]:
             "time 60 -> 95 % SOC, CC-CV",
             f"{PN.FIG5['t95_cccv_min']} min",
             _fmt(c["t95_min"], 1, " min"),
-            "Our CV phase tapers faster: " + WHY_PARAMS + "; the paper's non-conservative "
-            "electrolyte also raised the polarisation.",
+            ("Shorter" if (c["t95_min"] or 0) < 35.5 else "Longer")
+            + ": CC-CV converges to the SOC at which the OCV is 4.2 V, "
+            f"{100 * ch['soc_eq_4p2']:.0f} % in our cell against the paper's 96 %, so its CV "
+            "taper passes 95 % much earlier (the paper's had to come within 1 % of its "
+            "asymptote); that level is set by the electrode balance, where " + WHY_PARAMS + ".",
         ],
         [
             "time 60 -> 95 % SOC, MRG on eta_s >= 0",
@@ -515,8 +533,9 @@ def _section_charge(s) -> list[str]:
             f"{PN.FIG5['soc_cccv_pct']} % (equilibrium)",
             f"{100 * c['soc_end']:.1f} % at {c['t_end_min']:.0f} min; equilibrium (OCV = 4.2 V) "
             f"{100 * ch['soc_eq_4p2']:.1f} %",
-            "Our set's OCV reaches 4.2 V at a higher negative stoichiometry than the paper-era "
-            "cell's did; CC-CV is still creeping towards it after 45 min.",
+            "With our parameter set the OCV is 4.2 V at the equilibrium SOC given, above the "
+            "paper's 96 %: the electrode balance (n_Li, cathode c_max) is among the uncertain "
+            "parameters; after 45 min our CC-CV is still creeping towards it.",
         ],
         [
             "SOC reached, MRG",
@@ -584,8 +603,8 @@ def _section_lmrg(s) -> list[str]:
             f"({'plates' if pl['lmrg_paper']['min_eta_sr'] < 0 else 'holds'})",
             (
                 "Unlike the paper, the paper-form LMRG on our model lets eta_s go below 0: "
-                "checking only the end of the horizon misses the minimum inside it, and "
-                "without the drift term the prediction lags the relaxing state"
+                "it differs from the library LMRG, which holds, only by checking the end of the "
+                "horizon alone and by dropping the affine drift term."
                 if pl["lmrg_paper"]["min_eta_sr"] < 0
                 else "As in the paper: conservative, with the end-of-horizon check and no drift."
             ),
@@ -717,8 +736,13 @@ def _section_drive(s) -> list[str]:
             [
                 "MRG: first active constraint",
                 f"theta(L+) max around {PN.FIG8_FIG9['mrg_thetap_first_min']} min",
-                f"{n_first} at {_fmt(t_first, 1, ' min')}; theta_p_xLnLs_max first at "
-                f"{_fmt(f['mrg_thetap_first_min'], 1, ' min')}",
+                f"{n_first} at {_fmt(t_first, 1, ' min')}"
+                + (
+                    ""
+                    if n_first == "theta_p_xLnLs_max"
+                    else "; theta_p_xLnLs_max first at "
+                    + _fmt(f["mrg_thetap_first_min"], 1, " min")
+                ),
                 "Same constraint family (cathode surface saturation at the separator) binds; its "
                 "timing follows the profile, whose peaks differ: " + WHY_CYCLES + ".",
             ],
@@ -866,27 +890,44 @@ def _drive_differences(s: Mapping[str, Any]) -> str:
     d = list(s["drive"].values())
     regen = [x["regen_share"] for x in d]
     vmin = min(x["vo_vmin"] for x in d)
-    hi = [x["benefits"]["discharge"] for x in d if x["k"] > 1.0]
+    sm = s["drive_summary"]
+    chg = ", ".join(
+        f"{_pct(sm[f'charge@{k:g}']['mean'], 1)} at {k:.1f}I (paper "
+        f"{PN.TABLE_II_SUMMARY[('Average', 'Charge')][PN.SCALES.index(k)]})"
+        for k in s["scales"]
+        if k in PN.SCALES
+    )
+    hi = [x for x in d if x["k"] > 1.0]
+    neg = [x for x in hi if x["benefits"]["discharge"] < 0.0]
+    neg_viol = [x for x in neg if x["vo_violations_paper"]]
     txt = (
         "Differences, for every row: " + WHY_CYCLES + "; " + WHY_SCALING + ". Two effects "
-        "dominate. (1) Charge power: our VO cuts regenerative braking only while V > 3.9 V, and "
-        f"our road-load profiles regenerate {100 * min(regen):.0f}-{100 * max(regen):.0f} % "
-        "of the charge they discharge, so the VO leaves most braking energy uncut and our "
-        "charge benefits are smaller than the paper's. (2) Discharge power: late in the "
-        "high-scale cycles the cathode surface saturates; the MRG enforces theta_p <= 0.99 "
-        f"there, and the VO, whose 2.8 V floor is never reached (lowest VO voltage {vmin:.2f} "
-        "V: the LiCoO2 OCP stays above 3.8 V up to theta_p = 0.999), does not"
+        "dominate. (1) Charge power: our VO cuts regenerative braking only while V > 3.9 V, "
+        "which in our cell happens mainly early in a cycle (high SOC), and our road-load "
+        f"profiles regenerate {100 * min(regen):.0f}-{100 * max(regen):.0f} % of the charge "
+        f"they discharge. Our average charge benefits are {chg}: comparable at 1.0I, but they "
+        "grow little with the scale, whereas the paper's VO cut ever more regeneration as the "
+        "currents grew (a cell whose voltage rose further above 3.9 V under braking). "
+        "(2) Discharge power: late in the high-scale cycles the cathode surface saturates; the "
+        "MRG enforces theta_p <= 0.99 there, and the VO, whose 2.8 V floor is never reached "
+        f"(lowest VO voltage {vmin:.2f} V: the LiCoO2 OCP stays above 3.8 V up to theta_p = "
+        "0.999), does not"
     )
     if hi:
-        txt += (
-            f", so our discharge benefit at 1.2I-1.4I is {min(hi):.1f}% to {max(hi):.1f}%"
-            " (the VO's extra discharge energy is energy the paper's constraints forbid)"
-        )
+        lo_b = min(x["benefits"]["discharge"] for x in hi)
+        hi_b = max(x["benefits"]["discharge"] for x in hi)
+        txt += f", so our discharge benefit at 1.2I-1.4I is {lo_b:.1f}% to {hi_b:.1f}%"
+        if neg:
+            txt += (
+                f"; in {len(neg_viol)} of the {len(neg)} runs where it is negative the VO draws "
+                "its extra discharge energy while violating theta_p <= 0.99 (table above)"
+            )
     txt += (
-        ". In the paper's model the electrolyte at 0+ depleted (its non-conservative "
-        "electrolyte, fastdfn_model_spec.md 13.1), which collapses the voltage, so its VO was "
-        "cut by the voltage floor and its MRG discharged more. Table III combines both effects "
-        "with the discharge energy dominating. The paper's text gives "
+        ". The paper's VO instead depleted the electrolyte at 0+ (Fig. 8); a likely reason "
+        "why its MRG still discharged more is that depletion collapses the voltage onto the "
+        "VO's 2.8 V floor, and the paper-era electrolyte model depleted easily "
+        "(fastdfn_model_spec.md 13.1). Table III combines both effects, the discharge energy "
+        "weighing most. The paper's text gives "
         f"{PN.TEXT_US06X3_14I['discharge']} for US06x3 1.4I discharge, its Table II "
         f"{PN.TABLE_II[('US06x3', 'Discharge')][2]} (both quoted as written)."
     )
@@ -966,8 +1007,10 @@ def _section_differences() -> list[str]:
         "code checked 4 steps); the LMRG solves the 1-D LP exactly with both signs of F_i and "
         "clamps beta to [0, 1] (the authors' code did neither; fastdfn_model_spec.md 11.3).",
         "Constraints: the pulse scenarios use the set the authors' pulse scripts enforced; the "
-        "drive cycles use all 15 constraints of `constraints.paper()` (the paper lists the same "
-        "locations); the paper-era drive-cycle scripts are not public.",
+        "drive cycles use all 15 constraints of `constraints.paper()` at the locations the "
+        "paper lists; which limits the published drive-cycle runs enforced is not known (the "
+        "authors' scripts differ, fastdfn_model_spec.md 9.3), and their initial electrolyte "
+        "concentration was 2000 mol/m^3 where the paper set (and we) use 1000.",
         "Fig. 5: the MRG charger terminates at the SOC stated (the cell then rests), because the "
         "last fraction of a percent costs more than the rest of the reproduction.",
     ]
