@@ -15,7 +15,10 @@ Writes one CSV per case (header line of column names, 6-7 significant digits; ev
 for cases up to 1500 s, every 5 s plus the final step beyond), ``summary.json`` (plating-onset
 and electrolyte-depletion times, mesh, tolerances, PyBaMM version, mesh-convergence check) and
 ``README.md`` describing the cases and columns. ``--check-mesh`` repeats the 1C discharge, 3C
-charge and 7C discharge on a mesh twice as fine and records the differences.
+charge and 7C discharge on a mesh twice as fine and records the differences; ``--cases NAME ...``
+reruns only those cases (updating their entries in summary.json); ``--readme-only`` rewrites
+README.md from summary.json. A full run with ``--check-mesh`` takes about 45 min on 2 cores
+(the lumped-thermal cases step about 10x slower than the isothermal ones).
 """
 
 from __future__ import annotations
@@ -111,11 +114,11 @@ def cases() -> list[Case]:
         ),
         Case(
             "cc_charge_3C",
-            "-72 A/m^2 (3C charge) from 0 % SOC until V > 4.4 V (beyond the 4.1 V cut-off, so "
-            "that eta_sr stays below 0 for about a minute); isothermal",
+            "-72 A/m^2 (3C charge) from 0 % SOC until V > 4.3 V (beyond the 4.1 V cut-off, so "
+            "that eta_sr stays below 0 for about 30 s); isothermal",
             np.full(2500, -3 * ONE_C_A_M2),
             *SOC_0,
-            stop={"V > 4.4 V": voltage_above(4.4)},
+            stop={"V > 4.3 V": voltage_above(4.3)},
         ),
         Case(
             "cc_discharge_7C",
@@ -293,8 +296,29 @@ every 1 s. Values have 7 (voltage, temperature) or 6 significant digits.
 - Electrolyte depletion, cc_discharge_7C: first time c_e(x = L) < {dep_ce:g} mol/m^3, linearly
   interpolated: **{depletion} s**.
 
+## PyBaMM details that matter when comparing
+- Only the thermal cases depend on temperature: there, PyBaMM's OCPs are U_ref(sto) +
+  (T - 298.15 K) dU/dT(sto) (besides the reversible heat), and the lumped heat balance uses the
+  parameter "Cell volume [m3]" = 7.8e-6 (0.016 % more than plate area x 275 um).
+- PyBaMM adds an OCP barrier term (`U_asymptotes`, 1 mV at sto = 0.001 or 0.999; at most
+  0.33 mV in these runs, at the end of cc_charge_3C) and regularises near depletion (kappa and
+  D_e at max(c_e, 10 mol/m^3)): the end of cc_discharge_7C, below about 10 mol/m^3 at x = L,
+  reflects that.
+- cc_charge_3C: plating starts when the graphite surface next to the separator is nearly
+  full (max surface stoichiometry 0.9970 at 1395 s, 0.9988 at 1420 s: j0 ~ (c_max - c_s)^0.5
+  becomes small). The run stops at 4.3 V because beyond it PyBaMM's `U_asymptotes` term grows
+  (0.3 mV at 1420 s, 2.5 mV at 1430 s, 53 mV at 1465 s / 4.4 V) and would dominate eta_sr.
+
 ## Mesh convergence
 {mesh_text}
+
+The largest differences are in the first seconds after a current step from rest, when the
+particle-surface diffusion layer (sqrt(D_s t), about 0.2 um after 1 s) is thinner than a
+radial cell (0.2 um at 50 points); they come from the particle mesh. A separate check (not
+repeated by the script) with 200 radial points and the same 50-point x mesh: cc_charge_3C
+(from 0 % SOC, where both OCPs are steep) differs by 9.2 / 2.6 / 1.2 / 0.2 mV at t = 1 / 5 /
+10 / 30 s, and dynamic.csv by at most 0.45 mV (RMS 0.06 mV; doubling the x mesh instead
+changes it by at most 0.30 mV).
 """
 
 
@@ -321,14 +345,47 @@ def mesh_text(check: dict[str, Any] | None) -> str:
     return "\n".join(lines)
 
 
+def write_readme(out: Path, summary: Mapping[str, Any]) -> None:
+    """Write ``out/README.md`` from a summary (the content of summary.json)."""
+    case_rows = "\n".join(
+        f"| {name}.csv | {e['rows']} | {e['t_end_s']:g} s ({e['status']}) | {e['description']} |"
+        for name, e in summary["cases"].items()
+    )
+    onset, depletion = summary["plating_onset_s"], summary["depletion_time_s"]
+    readme = README_TEMPLATE.format(
+        version=summary["pybamm_version"],
+        rtol=summary["rtol"],
+        atol=summary["atol"],
+        mesh=summary["var_pts"]["x_n"],
+        full=FULL_RESOLUTION_MAX_S,
+        every=COARSE_EVERY_S,
+        case_rows=case_rows,
+        onset=f"{onset:.2f}" if onset is not None else "n/a",
+        depletion=f"{depletion:.2f}" if depletion is not None else "n/a",
+        dep_ce=DEPLETION_CE,
+        mesh_text=mesh_text(summary.get("mesh_check")),
+    )
+    (out / "README.md").write_text(readme)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Run the cases and write CSV files, summary.json and README.md."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mesh", type=int, default=REFERENCE_MESH, help="points per region")
     parser.add_argument("--out", type=Path, default=OUT_DIR)
     parser.add_argument("--check-mesh", action="store_true", help="also run at 2x the mesh")
-    parser.add_argument("--cases", nargs="*", help="subset of case names (default: all)")
+    parser.add_argument(
+        "--cases",
+        nargs="*",
+        help="rerun only these cases (default: all) and update their entries in summary.json",
+    )
+    parser.add_argument(
+        "--readme-only", action="store_true", help="rewrite README.md from summary.json"
+    )
     args = parser.parse_args(argv)
+    if args.readme_only:
+        write_readme(args.out, json.loads((args.out / "summary.json").read_text()))
+        return
 
     args.out.mkdir(parents=True, exist_ok=True)
     selected = [c for c in cases() if not args.cases or c.name in args.cases]
@@ -359,6 +416,19 @@ def main(argv: list[str] | None = None) -> None:
         print(f"  {result.status}; {rows} rows; {seconds:.0f} s", flush=True)
 
     check = mesh_check(results, args.mesh) if args.check_mesh else None
+    summary_path = args.out / "summary.json"
+    if args.cases and summary_path.exists():  # partial rerun: keep the other cases' entries
+        old = json.loads(summary_path.read_text())
+        summary["cases"] = {**old.get("cases", {}), **summary["cases"]}
+        if check is not None and old.get("mesh_check"):
+            check = {**old["mesh_check"], **check}
+        elif check is None:
+            check = old.get("mesh_check")
+        if check:
+            check = {k: v for k, v in check.items() if k in summary["cases"] or "mesh" in k}
+    summary["cases"] = {
+        c.name: summary["cases"][c.name] for c in cases() if c.name in summary["cases"]
+    }
     onset = summary["cases"].get("cc_charge_3C", {}).get("plating_onset_s")
     depletion = summary["cases"].get("cc_discharge_7C", {}).get("depletion_time_s")
     summary = {
@@ -382,24 +452,7 @@ def main(argv: list[str] | None = None) -> None:
     }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
 
-    case_rows = "\n".join(
-        f"| {name}.csv | {e['rows']} | {e['t_end_s']:g} s ({e['status']}) | {e['description']} |"
-        for name, e in summary["cases"].items()
-    )
-    readme = README_TEMPLATE.format(
-        version=summary["pybamm_version"],
-        rtol=RTOL,
-        atol=ATOL,
-        mesh=args.mesh,
-        full=FULL_RESOLUTION_MAX_S,
-        every=COARSE_EVERY_S,
-        case_rows=case_rows,
-        onset=f"{onset:.2f}" if onset is not None else "n/a",
-        depletion=f"{depletion:.2f}" if depletion is not None else "n/a",
-        dep_ce=DEPLETION_CE,
-        mesh_text=mesh_text(check),
-    )
-    (args.out / "README.md").write_text(readme)
+    write_readme(args.out, summary)
     print(json.dumps({"plating_onset_s": onset, "depletion_time_s": depletion}), flush=True)
 
 
