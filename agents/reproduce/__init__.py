@@ -149,7 +149,7 @@ def _figures(results, plan: Plan, summary: dict[str, Any], out: Path) -> list[Pa
             }
     paths.append(
         F.fig_benefits(
-            ours, paper, max(plan.scales), list(PN.CYCLES), out / "tables_2_3_benefits.png"
+            ours, paper, list(plan.scales), list(PN.CYCLES), out / "tables_2_3_benefits.png"
         )
     )
     return paths

@@ -398,28 +398,29 @@ def fig_limits(res: Mapping[str, Any], title: str, path: Path) -> Path:
 def fig_benefits(
     ours: Mapping[tuple[str, float], Mapping[str, float]],
     paper: Mapping[tuple[str, float], Mapping[str, float]],
-    k: float,
+    scales: list[float],
     cycles: list[str],
     path: Path,
 ) -> Path:
-    """Tables II-III at one scale as bars: the paper's benefits beside ours, per cycle."""
+    """Tables II-III as bars: the paper's benefits beside ours, per cycle, one row per scale."""
     plt = _plt()
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    fig, axes = plt.subplots(len(scales), 3, figsize=(12, 2.9 * len(scales) + 0.3), squeeze=False)
     x = np.arange(len(cycles))
-    for ax, metric, name in zip(
-        axes,
-        ("discharge", "charge", "energy"),
-        ("mean discharge power", "mean charge power", "net energy"),
-        strict=True,
-    ):
-        p = [paper.get((c, k), {}).get(metric, np.nan) for c in cycles]
-        o = [ours.get((c, k), {}).get(metric, np.nan) for c in cycles]
-        ax.bar(x - 0.2, p, 0.4, color="0.6", label="paper")
-        ax.bar(x + 0.2, o, 0.4, color="C0", label="ours")
-        ax.axhline(0.0, color="k", lw=0.6)
-        ax.set_xticks(x, cycles, rotation=30, fontsize=8)
-        ax.set_title(f"{name} benefit, {k:.1f}I", fontsize=10)
-        ax.set_ylabel("MRG vs VO [%]")
-    axes[0].legend(fontsize=8)
+    for row, k in zip(axes, scales, strict=True):
+        for ax, metric, name in zip(
+            row,
+            ("discharge", "charge", "energy"),
+            ("mean discharge power", "mean charge power", "net energy"),
+            strict=True,
+        ):
+            p = [paper.get((c, k), {}).get(metric, np.nan) for c in cycles]
+            o = [ours.get((c, k), {}).get(metric, np.nan) for c in cycles]
+            ax.bar(x - 0.2, p, 0.4, color="0.6", label="paper")
+            ax.bar(x + 0.2, o, 0.4, color="C0", label="ours")
+            ax.axhline(0.0, color="k", lw=0.6)
+            ax.set_xticks(x, cycles, rotation=30, fontsize=8)
+            ax.set_title(f"{name} benefit, {k:.1f}I", fontsize=10)
+            ax.set_ylabel("MRG vs VO [%]")
+    axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, path)

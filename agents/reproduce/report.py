@@ -157,6 +157,7 @@ def summarize(results: Mapping[RunSpec, Mapping[str, Any]], plan: Plan) -> dict[
     lim = R[plan.limits()]
     s["limits"] = M.limits_metrics(lim)
     s["limits"]["error"] = lim.get("error")
+    s["limits"]["every_s"] = plan.limits_every_s
     # safety of every governed (MRG) run on its own set
     s["mrg_hard_violations"] = _mrg_violations(R, plan)
     s["cpu_total_s"] = float(sum(r.get("cpu_s", 0.0) for r in R.values()))
@@ -820,6 +821,7 @@ def _tables_2_3(s) -> list[str]:
             rows.append(r)
     L = [
         "\n### Table II: mean power benefits of the MRG vs VO\n",
+        "Both tables as bars, paper beside ours: `tables_2_3_benefits.png`.\n",
         "Mean discharge power benefit = (mean over the cycle of max(P, 0) under the MRG) / "
         "(the same under VO) - 1; charge likewise with max(-P, 0). Averages and standard "
         "deviations over the cycles run (population std, as the paper's)."
@@ -971,8 +973,8 @@ def _section_limits(s) -> list[str]:
         "The paper gives eq. 38-39 and no numbers. Along US06x3 at 1.0I (governed by the "
         "MRG), the LMRG's explicit program gives at every step the largest safe discharge "
         "and charge current over the 5 s horizon (linearised at the present state) and the "
-        "power capacity I_lim V(t); every few seconds the MRG itself, asked for +-30C, gives "
-        "the simulated limit (`remark2_limits.png`). The LMRG's cost: "
+        f"power capacity I_lim V(t); every {m['every_s']} s the MRG itself, asked for +-30C, "
+        "gives the simulated limit (`remark2_limits.png`). The LMRG's cost: "
         f"{1e3 * m['cpu_lmrg_per_step']:.1f} ms per evaluation (both directions).\n",
         _table(
             [
