@@ -33,11 +33,19 @@ def test_outputs_written(quick):
     out = quick.out_dir
     assert (out / "REPORT.md").is_file() and (out / "summary.json").is_file()
     names = {p.name for p in quick.figures}
-    for expected in ("fig02_plating_pulses.png", "fig03_depletion_pulses.png",
-                     "fig05_cccv_vs_mrg.png", "fig06_mrg_vs_lmrg_plating.png",
-                     "fig07_mrg_vs_lmrg_depletion.png", "fig08_us06x3_vo.png",
-                     "fig09_us06x3_mrg.png", "fig10_temperature_voltage.png",
-                     "fig11_power.png", "fig12_power_histogram.png", "remark2_limits.png"):
+    for expected in (
+        "fig02_plating_pulses.png",
+        "fig03_depletion_pulses.png",
+        "fig05_cccv_vs_mrg.png",
+        "fig06_mrg_vs_lmrg_plating.png",
+        "fig07_mrg_vs_lmrg_depletion.png",
+        "fig08_us06x3_vo.png",
+        "fig09_us06x3_mrg.png",
+        "fig10_temperature_voltage.png",
+        "fig11_power.png",
+        "fig12_power_histogram.png",
+        "remark2_limits.png",
+    ):
         assert expected in names
     for p in quick.figures:
         assert p.is_file() and 0 < p.stat().st_size < 400_000, p
@@ -45,8 +53,21 @@ def test_outputs_written(quick):
 
 def test_report_quotes_the_paper_as_written(quick):
     text = quick.report.read_text()
-    for number in ("14.9", "35.5", "58 %", "1.48", "2.16", "0.34", "0.39", "4.92%", "57.15%",
-                   "10.04%", "150.61%", "22.99%", "11.03%"):
+    for number in (
+        "14.9",
+        "35.5",
+        "58 %",
+        "1.48",
+        "2.16",
+        "0.34",
+        "0.39",
+        "4.92%",
+        "57.15%",
+        "10.04%",
+        "150.61%",
+        "22.99%",
+        "11.03%",
+    ):
         assert number in text, number
     for cell in PN.TABLE_II.values():  # every row of Tables II and III
         assert all(v in text for v in cell)
