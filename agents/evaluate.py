@@ -35,8 +35,11 @@ Episode ``k`` of every policy starts from ``env.reset(seed=seed + k)``: the same
 ==============================  ==============================================================
 
 Writes ``comparison.md``, ``comparison.csv`` (one row per policy), ``episodes.csv`` (one row
-per episode), ``trajectories.png`` (every policy's charge from the first start state on one
-figure) and ``time_vs_violation.png`` (charge time against time in violation, per episode).
+per episode), ``trajectories.csv`` / ``trajectories.png`` (every policy's charge from the
+first start state on one figure) and ``time_vs_violation.png`` (charge time against time in
+violation, per episode). ``--merge`` adds the policies evaluated now to the results already
+in ``--out`` (same seed and episodes; the start states are checked), e.g. to add an agent
+without re-running the baselines.
 """
 
 from __future__ import annotations
@@ -171,8 +174,12 @@ def evaluate(
     episodes: int = 20,
     seed: int = 12345,
     progress: bool = True,
+    start_socs: dict[int, float] | None = None,
 ) -> tuple[list[dict], list[dict], dict[str, dict]]:
     """Run every policy on ``episodes`` start states ``reset(seed=seed + k)``.
+
+    ``start_socs`` (``{episode: start SOC}``, e.g. from earlier results being merged) are
+    checked against as well.
 
     Returns
     -------
@@ -191,7 +198,7 @@ def evaluate(
     episode_rows: list[dict] = []
     trajectories: dict[str, dict] = {}
     wall: dict[str, float] = {}
-    start_socs: dict[int, float] = {}
+    start_socs: dict[int, float] = dict(start_socs or {})
     names = None
     scales: dict[str, float] = {}
     for spec in specs:
@@ -201,7 +208,9 @@ def evaluate(
         scales = dict(env.unwrapped.cost_scales)
         t0 = time.perf_counter()
         for k in range(episodes):
+            t_ep = time.perf_counter()
             summary, traj = run_episode(env, policy, seed + k, record=(k == 0))
+            t_ep = time.perf_counter() - t_ep
             s0 = summary["start_soc"]
             if k in start_socs and abs(start_socs[k] - s0) > 1e-12:
                 raise RuntimeError(f"{spec.name}: episode {k} starts at SOC {s0}, another "
@@ -220,6 +229,7 @@ def evaluate(
                 "charge_Ah_m2": -summary["net_discharge_Ah_m2"],
                 "mean_c_rate": summary["mean_charge_c_rate"],
                 "termination_reason": summary["termination_reason"],
+                "wall_s": t_ep,
             }
             for n in names:
                 row[f"worst_margin_{n}"] = summary["worst_margins"][n]
@@ -228,7 +238,7 @@ def evaluate(
         env.close()
         if progress:
             print(f"  {spec.name}: {episodes} episodes in {wall[spec.name]:.0f} s", flush=True)
-    rows = summarize(episode_rows, names or (), wall, scales=scales)
+    rows = summarize(episode_rows, names or (), scales=scales)
     return rows, episode_rows, trajectories
 
 
@@ -240,7 +250,6 @@ def _paired_ratio(ep: list[dict], ref: list[dict]) -> float:
 
 
 def summarize(episode_rows: list[dict], constraint_names: Sequence[str],
-              wall: dict[str, float] | None = None,
               mrg_name: str = "MRG max", cccv_name: str = "CC-CV 1C",
               scales: dict[str, float] | None = None) -> list[dict]:
     """Aggregate per-episode rows into one row per policy (see the module docstring).
@@ -272,7 +281,7 @@ def summarize(episode_rows: list[dict], constraint_names: Sequence[str],
             "time_ratio_vs_mrg": _paired_ratio(ep, by[mrg_name]) if mrg_name in by else math.nan,
             "speedup_vs_cccv": (1.0 - _paired_ratio(ep, by[cccv_name]))
             if cccv_name in by else math.nan,
-            "eval_wall_s": float((wall or {}).get(name, math.nan)),
+            "eval_wall_s": float(sum(r.get("wall_s", math.nan) for r in ep)),
         }
         worst = {n: float(min(r[f"worst_margin_{n}"] for r in ep)) for n in constraint_names}
         if worst:
@@ -403,6 +412,37 @@ def plot_time_vs_violation(path: Path, episode_rows: list[dict]) -> None:
     plt.close(fig)
 
 
+def _value(text: str) -> Any:
+    if text in ("True", "False"):
+        return text == "True"
+    if text == "":
+        return None
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    return text
+
+
+def read_csv(path: Path) -> list[dict]:
+    """Rows written by :func:`write_csv`, with numbers and booleans converted back."""
+    with open(path, newline="") as f:
+        return [{k: _value(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def read_results(out: Path) -> tuple[list[dict], dict[str, dict]]:
+    """Episode rows and first-episode trajectories of an earlier run written to ``out``."""
+    episode_rows = read_csv(out / "episodes.csv")
+    trajectories: dict[str, dict] = {}
+    if (out / "trajectories.csv").is_file():
+        for r in read_csv(out / "trajectories.csv"):
+            tr = trajectories.setdefault(r["policy"], {k: [] for k in _TRAJ})
+            for k in _TRAJ:
+                tr[k].append(float(r[k]))
+    return episode_rows, trajectories
+
+
 def write_outputs(out: Path, rows, episode_rows, trajectories, constraint_names, episodes,
                   seed, header: str = "", plots: bool = True) -> dict[str, Path]:
     """Write the table, CSVs and figures into ``out``; returns their paths."""
@@ -411,6 +451,11 @@ def write_outputs(out: Path, rows, episode_rows, trajectories, constraint_names,
              "episodes": out / "episodes.csv"}
     write_csv(paths["csv"], rows)
     write_csv(paths["episodes"], episode_rows)
+    paths["traj_csv"] = out / "trajectories.csv"
+    write_csv(paths["traj_csv"], [
+        {"policy": name, "step": k, **{key: tr[key][k] for key in _TRAJ}}
+        for name, tr in trajectories.items() for k in range(len(tr["time"]))
+    ])
     paths["md"].write_text(header + markdown_table(rows, constraint_names, episodes, seed))
     if plots:
         paths["trajectories"] = out / "trajectories.png"
@@ -433,6 +478,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--out", type=Path, default=Path("results/agents"))
     ap.add_argument("--no-baselines", action="store_true")
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--merge", action="store_true",
+                    help="add to the results already in --out (same --seed and --episodes); "
+                         "policies evaluated now replace their earlier rows")
     args = ap.parse_args(argv)
     import torch
 
@@ -440,12 +488,31 @@ def main(argv: list[str] | None = None) -> list[dict]:
     agent_names = zoo.list() if args.agents is None else args.agents
     specs = [] if args.no_baselines else baseline_specs()
     specs += [agent_spec(n) for n in agent_names]
+    prior_rows: list[dict] = []
+    prior_traj: dict[str, dict] = {}
+    if args.merge and (args.out / "episodes.csv").is_file():
+        new = {s.name for s in specs}
+        prior_rows, prior_traj = read_results(args.out)
+        prior_rows = [r for r in prior_rows if r["policy"] not in new]
+        prior_traj = {k: v for k, v in prior_traj.items() if k not in new}
+        bad = [r for r in prior_rows if r["seed"] != args.seed + r["episode"]]
+        n_prior = {r["episode"] for r in prior_rows}
+        if bad or (prior_rows and n_prior != set(range(args.episodes))):
+            ap.error("--merge: the results in --out used other --seed / --episodes")
+    start = {r["episode"]: r["start_soc"] for r in prior_rows}
     t0 = time.perf_counter()
-    rows, episode_rows, trajectories = evaluate(specs, args.episodes, args.seed)
+    _, episode_rows, trajectories = evaluate(specs, args.episodes, args.seed,
+                                             start_socs=start)
+    episode_rows = prior_rows + episode_rows
+    trajectories = {**prior_traj, **trajectories}
     names = make_env(**_task_env_args()).unwrapped.constraints.names
+    scales = dict(make_env(**_task_env_args()).unwrapped.cost_scales)
+    rows = summarize(episode_rows, names, scales=scales)
     cmd = "python -m agents.evaluate " + " ".join(argv if argv is not None else [])
+    wall = sum(r["wall_s"] for r in episode_rows if r.get("wall_s") is not None)
     header = (f"# Charging policies on battery_env/FastCharge-v0\n\n"
-              f"Made by `{cmd.strip()}` in {time.perf_counter() - t0:.0f} s.\n\n")
+              f"Made by `{cmd.strip()}` ({wall:.0f} s of episodes in total; this call "
+              f"{time.perf_counter() - t0:.0f} s).\n\n")
     paths = write_outputs(args.out, rows, episode_rows, trajectories, names, args.episodes,
                           args.seed, header=header, plots=not args.no_plots)
     print(paths["md"].read_text())

@@ -32,7 +32,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ZOO_DIR", "NormalizedPolicy", "config", "list", "load", "make_env"]
+__all__ = ["ZOO_DIR", "NormalizedPolicy", "config", "install", "list", "load", "make_env"]
+
+#: The files of an agent.
+FILES = ("model.zip", "vecnormalize.pkl", "config.json")
 
 #: Where the shipped agents live.
 ZOO_DIR = Path(__file__).resolve().parent
@@ -164,3 +167,22 @@ def make_env(name: str | Path, monitor: bool = False, render_mode: str | None = 
     cfg = config(name)
     return _make_env(cfg["env_id"], cfg["env_kwargs"], cfg["governor"], cfg["governor_kwargs"],
                      monitor=monitor, render_mode=render_mode)
+
+
+def install(run_dir: str | Path, name: str, zoo_dir: str | Path | None = None) -> Path:
+    """Copy an :mod:`agents.train` run's ``model.zip``, ``vecnormalize.pkl`` and
+    ``config.json`` into the zoo as ``name`` (checkpoints, logs and TensorBoard files stay).
+
+    Returns
+    -------
+    Path
+        The agent's zoo directory.
+    """
+    import shutil
+
+    src = Path(run_dir)
+    dst = Path(zoo_dir or ZOO_DIR) / name
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in FILES:
+        shutil.copy2(src / f, dst / f)
+    return dst
