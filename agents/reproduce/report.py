@@ -39,7 +39,7 @@ WHY_SCALING = (
     "saturation at the end of every cycle)"
 )
 WHY_HARDWARE = (
-    "Table I is hardware- and implementation-dependent: the paper ran MATLAB on a 2.9 GHz "
+    "CPU times depend on hardware and implementation: the paper ran MATLAB on a 2.9 GHz "
     "dual-core laptop; we run a compiled (numba) Python model on a shared 2-core machine, and "
     "our MRG warm-starts its bracket, uses secant steps and stops an infeasible trial at its "
     "first violating step, where the paper's bisection needs >= 9 full horizons per active step"
