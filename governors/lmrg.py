@@ -245,6 +245,10 @@ class LMRG(Governor):
         v_now : float
             Linearised voltage of the present state at its own current.
         """
+        with single_threaded_blas():  # small dense algebra: threads only cost here
+            return self._predict(state, lin_state)
+
+    def _predict(self, state: State, lin_state: State | None):
         m = self.model
         ls = state if lin_state is None else lin_state
         lin = m.linearize(ls, sparse=False)  # dense blocks from the compiled kernel
