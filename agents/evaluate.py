@@ -212,7 +212,7 @@ def evaluate(
             summary, traj = run_episode(env, policy, seed + k, record=(k == 0))
             t_ep = time.perf_counter() - t_ep
             s0 = summary["start_soc"]
-            if k in start_socs and abs(start_socs[k] - s0) > 1e-12:
+            if k in start_socs and abs(start_socs[k] - s0) > 1e-6:  # CSV: 6+ digits
                 raise RuntimeError(f"{spec.name}: episode {k} starts at SOC {s0}, another "
                                    f"policy at {start_socs[k]}: start states differ")
             start_socs.setdefault(k, s0)
@@ -303,7 +303,7 @@ def write_csv(path: Path, rows: list[dict]) -> None:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+            w.writerow({k: (f"{v:.10g}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
 def markdown_table(rows: list[dict], constraint_names: Sequence[str], episodes: int,
