@@ -1,0 +1,152 @@
+"""RL agents: training smoke runs, save/load, the zoo, the evaluation's output.
+
+Smoke runs use a cheap FastCharge (10 s period in two 5 s model steps) and tiny networks
+(:data:`agents.hyperparams.SMOKE_OVERRIDES`); they check the plumbing, not learning.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents import evaluate as ev  # noqa: E402
+from agents import hyperparams as H  # noqa: E402
+from agents import zoo  # noqa: E402
+from agents.envs import MONITOR_KEYS, make_env  # noqa: E402
+from agents.train import main as train_main  # noqa: E402
+
+CHEAP_ENV = {"dt": 10.0, "substeps": 2}
+
+
+def _smoke(algo: str, out, governor: str = "none", steps: int = 1000, env=None):
+    return train_main([
+        "--algo", algo, "--governor", governor, "--timesteps", str(steps), "--seed", "3",
+        "--out", str(out), "--smoke", "--env-kwargs", json.dumps(env or CHEAP_ENV),
+        "--eval-freq", "500", "--eval-episodes", "1", "--checkpoint-freq", "500",
+        "--no-progress-bar",
+    ])
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ppo")
+    return out, _smoke("ppo", out)
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_training_smoke_off_policy(algo, tmp_path):
+    cfg = _smoke(algo, tmp_path)
+    assert cfg["timesteps_done"] >= 1000
+    for f in ("model.zip", "vecnormalize.pkl", "config.json", "eval/evaluations.npz"):
+        assert (tmp_path / f).is_file(), f
+    assert list((tmp_path / "checkpoints").glob("model_*_steps.zip"))
+
+
+def test_training_smoke_ppo_writes_everything(ppo_run):
+    out, cfg = ppo_run
+    assert cfg["timesteps_done"] >= 1000 and cfg["algo"] == "ppo"
+    on_disk = json.loads((out / "config.json").read_text())
+    assert on_disk["hyperparams"] == cfg["hyperparams"]
+    assert on_disk["hyperparams"]["policy_kwargs"]["net_arch"] == [16, 16]
+    assert on_disk["env_kwargs"] == CHEAP_ENV and on_disk["governor"] == "none"
+    assert "--timesteps" in on_disk["command"]
+    evals = np.load(out / "eval" / "evaluations.npz")
+    assert "successes" in evals.files  # EvalCallback logged is_success
+    assert list((out / "checkpoints").glob("model_vecnormalize_*_steps.pkl"))
+    assert list((out / "tb").glob("ppo_*/events.out.tfevents.*"))
+    with open(next((out / "monitor").glob("*.monitor.csv"))) as f:
+        f.readline()
+        header = next(csv.reader(f))
+    assert set(MONITOR_KEYS) <= set(header)
+
+
+def test_training_smoke_shielded(tmp_path):
+    cfg = _smoke("ppo", tmp_path, governor="mrg", steps=256)
+    assert cfg["governor_kwargs"] == H.GOVERNOR_DEFAULTS["mrg"]
+    env = zoo.make_env(tmp_path)
+    assert type(env.env).__name__ == "GovernorWrapper"
+    gov = env.env.governor
+    assert gov.horizon == 10.0 and gov.dt == 5.0  # one period, the env's sub-steps
+
+
+def test_save_load_round_trip(ppo_run):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    out, cfg = ppo_run
+    agent = zoo.load(out)
+    env = zoo.make_env(out)
+    venv = VecNormalize.load(str(out / "vecnormalize.pkl"), DummyVecEnv([lambda: env]))
+    venv.training = False
+    model = PPO.load(out / "model.zip", device="cpu")
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):
+        a_loaded, _ = agent.predict(obs, deterministic=True)
+        a_ref, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
+        np.testing.assert_array_equal(a_loaded, a_ref)
+        batch, _ = agent.predict(np.stack([obs, obs]), deterministic=True)
+        assert batch.shape == (2, 1)
+        obs, *_ = env.step(a_loaded)
+    assert zoo.config(out)["seed"] == 3
+
+
+def test_zoo_lists_the_shipped_agents():
+    names = zoo.list()
+    for algo in ("ppo", "sac"):
+        for shield in ("none", "mrg"):
+            assert f"{algo}-fastcharge-{shield}" in names
+
+
+@pytest.mark.parametrize("name", zoo.list())
+def test_zoo_agents_act_in_their_env(name):
+    agent = zoo.load(name)
+    env = zoo.make_env(name)
+    cfg = zoo.config(name)
+    assert env.observation_space == agent.observation_space
+    obs, info = env.reset(seed=1)
+    shielded = cfg["governor"] != "none"
+    steps = 0
+    while True:
+        action, _ = agent.predict(obs)
+        assert env.action_space.contains(action)
+        obs, _, terminated, truncated, info = env.step(action)
+        steps += 1
+        if shielded:
+            assert "beta" in info
+        if terminated or truncated or (not shielded and steps >= 20):
+            break
+    if shielded:  # a full episode: the shield keeps every hard constraint
+        s = info["summary"]
+        assert s["total_time_in_violation_s"] == 0.0
+        assert s["charge_time_s"] is not None
+
+
+def test_evaluation_output_columns(ppo_run, tmp_path):
+    out, _ = ppo_run
+    base = {s.name: s for s in ev.baseline_specs(cccv_c_rates=(1.0,), cc_c_rates=(3.0,))}
+    specs = [base["CC-CV 1C"], base["CC 3C"], base["MRG max"], ev.agent_spec(out)]
+    rows, episodes, trajs = ev.evaluate(specs, episodes=1, seed=7, progress=False)
+    names = make_env().unwrapped.constraints.names
+    paths = ev.write_outputs(tmp_path, rows, episodes, trajs, names, 1, 7)
+    with open(paths["csv"]) as f:
+        header = next(csv.reader(f))
+    assert header[: len(ev.COLUMNS)] == list(ev.COLUMNS)
+    assert {f"worst_margin_{n}" for n in names} <= set(header)
+    by = {r["policy"]: r for r in rows}
+    assert by["MRG max"]["time_in_violation_mean_s"] == 0.0
+    assert by["MRG max"]["success_rate"] == 1.0
+    assert by["MRG max"]["time_ratio_vs_mrg"] == pytest.approx(1.0)
+    assert by["CC-CV 1C"]["speedup_vs_cccv"] == pytest.approx(0.0)
+    # the same start state for every policy
+    assert len({round(e["start_soc"], 12) for e in episodes}) == 1
+    assert math.isfinite(by["CC 3C"]["charge_time_mean_s"])
+    md = paths["md"].read_text()
+    assert "| policy |" in md and "MRG max" in md
+    for key in ("trajectories", "scatter"):
+        assert paths[key].stat().st_size > 10_000
