@@ -22,8 +22,9 @@ What a run does:
   argument, the resolved hyperparameters, library versions, steps done, wall time).
 
 Hyperparameters live in :mod:`agents.hyperparams`. ``--time-budget-s`` stops training
-cleanly after that much wall time (the config then records ``timesteps_done``; repeat such a
-run with ``--timesteps <timesteps_done>`` and no budget). Torch runs single-threaded.
+cleanly after that much wall time; the config then records ``timesteps_done``, and
+``--config`` (or the config's ``command``: ``--stop-at-steps <timesteps_done>``) repeats the
+run with the same stopping point, hence the same updates. Torch runs single-threaded.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from . import hyperparams as H
 from .envs import env_factory
 
-__all__ = ["TimeBudgetCallback", "build_model", "main", "train"]
+__all__ = ["StopAtStepsCallback", "TimeBudgetCallback", "build_model", "main", "train"]
 
 _ACTIVATIONS = {"tanh": "Tanh", "relu": "ReLU", "elu": "ELU", "leaky_relu": "LeakyReLU"}
 
@@ -76,6 +77,21 @@ def _sb3_kwargs(hp: dict[str, Any], action_dim: int) -> dict[str, Any]:
         sigma = float(std) * np.ones(action_dim)
         kw["action_noise"] = NormalActionNoise(np.zeros(action_dim), sigma)
     return kw
+
+
+class StopAtStepsCallback(BaseCallback):
+    """Stop training at the first step where ``num_timesteps >= n`` (as a time budget did).
+
+    Repeats a run that :class:`TimeBudgetCallback` ended: same stopping point inside the
+    rollout, so the same number of updates.
+    """
+
+    def __init__(self, n: int) -> None:
+        super().__init__()
+        self.n = int(n)
+
+    def _on_step(self) -> bool:
+        return self.num_timesteps < self.n
 
 
 class TimeBudgetCallback(BaseCallback):
@@ -156,6 +172,7 @@ def train(
     eval_episodes: int = 3,
     checkpoint_freq: int = 10_000,
     time_budget_s: float | None = None,
+    stop_at_steps: int | None = None,
     progress_bar: bool = True,
     vec: str = "dummy",
     tensorboard: bool = True,
@@ -192,6 +209,8 @@ def train(
         Checkpoint every this many total steps (0: never).
     time_budget_s : float, optional
         Stop after this much wall time.
+    stop_at_steps : int, optional
+        Stop at this step count the way a time budget does (repeats a budget-ended run).
     progress_bar : bool
         SB3's (tqdm + rich) progress bar.
     vec : {"dummy", "subproc"}
@@ -242,6 +261,7 @@ def train(
         "eval_seed": int(seed) + 1000,
         "checkpoint_freq": int(checkpoint_freq),
         "time_budget_s": None if time_budget_s is None else float(time_budget_s),
+        "stop_at_steps": None if stop_at_steps is None else int(stop_at_steps),
     }
     (out / "monitor").mkdir(exist_ok=True)
     venv = _vec_env(cfg, n_envs, seed, f"{out / 'monitor'}/", vec)
@@ -268,6 +288,8 @@ def train(
     budget = TimeBudgetCallback(time_budget_s) if time_budget_s is not None else None
     if budget is not None:
         callbacks.append(budget)
+    if stop_at_steps is not None:
+        callbacks.append(StopAtStepsCallback(stop_at_steps))
 
     t0 = time.perf_counter()
     model.learn(total_timesteps=int(timesteps), callback=callbacks, progress_bar=progress_bar,
@@ -283,19 +305,28 @@ def train(
         "episodes": int(sum(len(getattr(e, "get_episode_rewards", list)())
                             for e in getattr(venv.venv, "envs", []))),
         "versions": _versions(),
-        "command": " ".join([os.path.basename(sys.executable), "-m", "agents.train",
-                             *_cli_args(cfg)]),
     })
+    cfg["command"] = " ".join([os.path.basename(sys.executable), "-m", "agents.train",
+                               *_cli_args(cfg)])
     (out / "config.json").write_text(json.dumps(cfg, indent=2, sort_keys=False) + "\n")
     venv.close()
     return cfg
 
 
+def _repeat_steps(cfg: dict[str, Any]) -> tuple[int, int | None]:
+    """``(timesteps, stop_at_steps)`` that repeat a config's run exactly."""
+    if cfg.get("stopped_by_time_budget") or cfg.get("stop_at_steps") is not None:
+        return int(cfg["timesteps"]), int(cfg.get("timesteps_done") or cfg["stop_at_steps"])
+    return int(cfg["timesteps"]), None
+
+
 def _cli_args(cfg: dict[str, Any]) -> list[str]:
     """The command-line arguments that repeat a config's run."""
+    steps, stop = _repeat_steps(cfg)
     args = [
         "--algo", cfg["algo"], "--env", cfg["env_id"], "--governor", cfg["governor"],
-        "--timesteps", str(cfg.get("timesteps_done", cfg["timesteps"])), "--seed", str(cfg["seed"]),
+        "--timesteps", str(steps), *([] if stop is None else ["--stop-at-steps", str(stop)]),
+        "--seed", str(cfg["seed"]),
         "--n-envs", str(cfg["n_envs"]),
         "--env-kwargs", f"'{json.dumps(cfg['env_kwargs'])}'",
         "--governor-kwargs", f"'{json.dumps(cfg['governor_kwargs'])}'",
@@ -326,6 +357,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--eval-episodes", type=int, default=3)
     ap.add_argument("--checkpoint-freq", type=int, default=10_000)
     ap.add_argument("--time-budget-s", type=float, default=None)
+    ap.add_argument("--stop-at-steps", type=int, default=None,
+                    help="stop at this step count as a time budget would (exact repeats)")
     ap.add_argument("--vec", choices=("dummy", "subproc"), default="dummy")
     ap.add_argument("--no-progress-bar", action="store_true")
     ap.add_argument("--no-tensorboard", action="store_true")
@@ -338,9 +371,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = _parser().parse_args(argv)
     if args.config is not None:
         cfg = json.loads(args.config.read_text())
+        steps, stop = _repeat_steps(cfg)
         kwargs = dict(
             algo=cfg["algo"], env_id=cfg["env_id"], governor=cfg["governor"],
-            timesteps=cfg.get("timesteps_done", cfg["timesteps"]), seed=cfg["seed"],
+            timesteps=steps, stop_at_steps=stop, seed=cfg["seed"],
             env_kwargs=cfg["env_kwargs"], governor_kwargs=cfg["governor_kwargs"],
             hyperparams=cfg["hyperparams"], n_envs=cfg["n_envs"], vec=cfg.get("vec", "dummy"),
             eval_freq=cfg["eval_freq"], eval_episodes=cfg["eval_episodes"],
@@ -356,7 +390,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             seed=args.seed, env_kwargs=args.env_kwargs, governor_kwargs=args.governor_kwargs,
             hyperparams=hp, n_envs=args.n_envs, vec=args.vec, eval_freq=args.eval_freq,
             eval_episodes=args.eval_episodes, checkpoint_freq=args.checkpoint_freq,
-            time_budget_s=args.time_budget_s,
+            time_budget_s=args.time_budget_s, stop_at_steps=args.stop_at_steps,
         )
     cfg = train(out=args.out, progress_bar=not args.no_progress_bar,
                 tensorboard=not args.no_tensorboard, verbose=args.verbose, **kwargs)

@@ -150,3 +150,23 @@ def test_evaluation_output_columns(ppo_run, tmp_path):
     assert "| policy |" in md and "MRG max" in md
     for key in ("trajectories", "scatter"):
         assert paths[key].stat().st_size > 10_000
+
+
+def test_config_repeats_a_run_exactly(tmp_path):
+    """A run stopped inside a rollout (as by the time budget) is repeated from its config."""
+    import torch
+    from stable_baselines3 import PPO
+
+    first = tmp_path / "first"
+    cfg = train_main([
+        "--algo", "ppo", "--timesteps", "2000", "--stop-at-steps", "700", "--seed", "4",
+        "--out", str(first), "--smoke", "--env-kwargs", json.dumps(CHEAP_ENV),
+        "--eval-freq", "0", "--checkpoint-freq", "0", "--no-progress-bar", "--no-tensorboard",
+    ])
+    assert cfg["timesteps_done"] == 700 and "--stop-at-steps 700" in cfg["command"]
+    again = train_main(["--config", str(first / "config.json"), "--out", str(tmp_path / "again"),
+                        "--no-progress-bar", "--no-tensorboard"])
+    assert again["timesteps_done"] == 700
+    a = PPO.load(first / "model.zip").policy.state_dict()
+    b = PPO.load(tmp_path / "again" / "model.zip").policy.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
