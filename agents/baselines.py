@@ -382,8 +382,11 @@ class GovernedMaxCurrent(_StateFeedback):
 
         def make(base):
             if governor is None:
-                return MRG(base.model, getattr(base, "constraints", None),
-                           dt=float(getattr(base, "dt", 1.0)))
+                dt = float(getattr(base, "dt", 1.0))
+                # the paper's 5 s horizon, or one control period when that is longer
+                horizon = dt * max(1, round(5.0 / dt))
+                return MRG(base.model, getattr(base, "constraints", None), horizon=horizon,
+                           dt=dt)
             if isinstance(governor, Governor):
                 return governor
             return governor(base.model)

@@ -130,3 +130,17 @@ def test_baselines_work_with_sb3_evaluate_policy():
         mean, std = evaluate_policy(pol, venv, n_eval_episodes=2, warn=False)
         assert np.isfinite(mean) and np.isfinite(std)
     assert sb3.__version__
+
+
+def test_governed_max_current_with_a_long_control_period():
+    # a 10 s control period is longer than the paper's 5 s horizon: one period is used
+    import gymnasium as gym
+
+    from agents.baselines import GovernedMaxCurrent
+
+    env = gym.make("battery_env/FastCharge-v0", dt=10.0)
+    policy = GovernedMaxCurrent(env)
+    obs, _ = env.reset(seed=0)
+    action, _ = policy.predict(obs)
+    _, _, _, _, info = env.step(action)
+    assert info["current"] < 0.0  # it charges
