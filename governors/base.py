@@ -228,13 +228,16 @@ def forward_sim(
     n_steps: int,
     scales: np.ndarray | None = None,
     stop_early: bool = True,
+    floor: np.ndarray | None = None,
 ) -> ForwardSim:
     """Simulate ``n_steps`` steps of ``dt`` at constant ``current`` and check ``cs`` after each.
 
     Stops at the first violating sub-step when ``stop_early``. A model failure makes the trial
     infeasible. NaN margins count as violations. When several constraints are violated at
     that sub-step, the limiting one has the most negative margin divided by ``scales``
-    (see :func:`margin_scales`).
+    (see :func:`margin_scales`). ``floor`` (per constraint, <= 0) lowers the bar: a margin
+    counts as satisfied while it stays >= its floor (the MRG's recovery from a state that
+    already violates a constraint); margins are reported relative to it.
     """
     worst = np.full(len(cs), np.inf)
     s = state
@@ -249,6 +252,8 @@ def forward_sim(
         if k == 0:
             first = (s, out)
         m = cs.margins_from_vector(cs.values(out))
+        if floor is not None:
+            m = m - floor
         m[np.isnan(m)] = -np.inf  # an undefined output counts as violated
         np.minimum(worst, m, out=worst)
         if limiting is None and m.min() < 0.0:

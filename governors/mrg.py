@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from battery_env import DFN, State
 from battery_env import constraints as _constraints
 from battery_env.constraints import ConstraintSet
@@ -68,6 +70,12 @@ class MRG(Governor):
         Maximum number of trial horizons per call (paper: 25), including ``beta = 1``.
     warm_start : bool
         Start the search from the previous call's bracket (see the module notes).
+    recover : bool
+        From a state that already violates a constraint, accept currents under which that
+        constraint's margin never falls below its present value (it must not get worse; the
+        others must hold) instead of falling back to zero current, which may not help
+        (e.g. a positive electrode above theta_max at rest, which only charging relieves).
+        Results from such states have ``feasible = False``.
 
     Examples
     --------
@@ -88,6 +96,7 @@ class MRG(Governor):
         tol: float = 0.005,
         max_iter: int = 25,
         warm_start: bool = True,
+        recover: bool = True,
     ):
         if constraints is None:
             constraints = _constraints.paper()
@@ -104,6 +113,8 @@ class MRG(Governor):
             raise ValueError(f"max_iter must be >= 1, got {max_iter!r}")
         self.max_iter = int(max_iter)
         self.warm_start = bool(warm_start)
+        self.recover = bool(recover)
+        self._floor: np.ndarray | None = None
         self._scales = margin_scales(constraints)
         self._roots: list[tuple[float, float]] = []  # (time, root current) of active calls
         self._slope: tuple[int, float] | None = None  # (constraint, d margin / d current)
@@ -117,7 +128,7 @@ class MRG(Governor):
     def _trial(self, state: State, i_ref: float, beta: float) -> ForwardSim:
         return forward_sim(
             self.model, self.constraints, state, beta * i_ref, self.dt, self.n_steps,
-            self._scales,
+            self._scales, floor=self._floor,
         )
 
     def __call__(self, state: State, i_ref: float) -> GovernorResult:
@@ -133,6 +144,12 @@ class MRG(Governor):
         i_ref = check_reference(i_ref)
         if i_ref == 0.0:
             return GovernorResult(1.0, 0.0, 0.0, None, 0, True)
+        self._floor = None
+        if self.recover:  # a constraint violated already must only not get worse
+            cs = self.constraints
+            m0 = cs.margins_from_vector(cs.values(self.model.outputs(state)))
+            if np.any(m0 < 0.0):
+                self._floor = np.minimum(np.nan_to_num(m0, nan=0.0), 0.0)
         tol = self.tol
         n = 1
         top = self._trial(state, i_ref, 1.0)
@@ -280,7 +297,7 @@ class MRG(Governor):
         nxt = sim.first if sim.feasible else None
         return GovernorResult(
             beta=float(beta), current=sim.current, i_ref=i_ref, limiting=limiting,
-            n_forward_sims=n, feasible=bool(feasible),
+            n_forward_sims=n, feasible=bool(feasible) and self._floor is None,
             next_state=None if nxt is None else nxt[0],
             next_outputs=None if nxt is None else nxt[1],
         )

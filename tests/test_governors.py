@@ -146,7 +146,8 @@ def test_mrg_fallback_when_nothing_positive_is_feasible(model):
     assert res.beta == 0.0 and res.current == 0.0 and res.feasible
     assert res.limiting == "current_max"
     impossible = constraints.plating().with_limits(eta_sr_min=5.0)
-    res = MRG(model, impossible)(s, 100.0)
+    # violated from the start: without recovery nothing positive is feasible
+    res = MRG(model, impossible, recover=False)(s, 100.0)
     assert res.beta == 0.0 and not res.feasible and res.limiting == "eta_sr_min"
     assert res.n_forward_sims <= 25 + 1
 
@@ -465,3 +466,23 @@ def test_simulate_policy_kinds_and_errors(model):
         simulate(model, s, 1.0, 1, governor=MRG(model), dt=2.0)
     res = GovernorResult(0.5, 1.0, 2.0)
     assert res.info()["i_applied"] == 1.0 and "current_limit" not in res.info()
+
+
+def test_mrg_recovers_from_a_state_that_already_violates():
+    # paper cell at SOC 0.2: theta_p > 0.99 at rest; only charging relieves it
+    from battery_env import DFN, constraints
+    from governors import MRG
+
+    model = DFN("paper")
+    cs = constraints.paper()
+    state = model.initial_state(soc=0.2)
+    assert min(cs.margins(model.outputs(state)).values()) < 0.0
+    stuck = MRG(model, cs, recover=False)(state, -201.0)
+    assert stuck.beta == 0.0 and not stuck.feasible
+    mrg = MRG(model, cs)
+    res = mrg(state, -201.0)
+    assert res.beta > 0.5 and not res.feasible  # charges, and says the state was in violation
+    for _ in range(20):
+        res = mrg(state, -201.0)
+        state, out = model.step(state, res.current, 1.0)
+    assert min(cs.margins(out).values()) >= 0.0  # the violation is cleared
