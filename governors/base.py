@@ -17,11 +17,19 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from battery_env import DFN, ModelError, State
+from battery_env import constraints as _constraints
 from battery_env.constraints import ConstraintSet
 
 __all__ = [
-    "GovernorResult", "Governor", "ForwardSim", "forward_sim", "margin_scales", "check_reference",
-    "check_dt", "single_threaded_blas",
+    "GovernorResult",
+    "Governor",
+    "HorizonGovernor",
+    "ForwardSim",
+    "forward_sim",
+    "margin_scales",
+    "check_reference",
+    "check_dt",
+    "single_threaded_blas",
 ]
 
 _THREADPOOLS: ThreadpoolController | None = None
@@ -178,6 +186,25 @@ class Governor:
     def __repr__(self) -> str:
         n = len(self.constraints) if self.constraints is not None else 0
         return f"{type(self).__name__}({n} constraints, dt={self.dt:g} s)"
+
+
+class HorizonGovernor(Governor):
+    """A governor that predicts over a horizon of whole control steps (MRG, LMRG).
+
+    ``constraints`` defaults to :func:`battery_env.constraints.paper` and must not be empty;
+    ``horizon`` [s] must be a whole number of steps ``dt`` (sets ``horizon``, ``n_steps``).
+    """
+
+    def __init__(
+        self, model: DFN, constraints: ConstraintSet | None, horizon: float, dt: float
+    ):
+        if constraints is None:
+            constraints = _constraints.paper()
+        super().__init__(model, constraints, dt)
+        if len(constraints) == 0:
+            raise ValueError("constraints: the set is empty")
+        self.dt, self.n_steps = check_dt(dt, horizon)
+        self.horizon = self.dt * self.n_steps
 
 
 def margin_scales(cs: ConstraintSet) -> np.ndarray:

@@ -59,14 +59,12 @@ import numpy as np
 import scipy.linalg as sla
 
 from battery_env import DFN, State
-from battery_env import constraints as _constraints
 from battery_env.constraints import ConstraintSet
 
 from .base import (
     MODEL_ERROR,
-    Governor,
     GovernorResult,
-    check_dt,
+    HorizonGovernor,
     check_reference,
     single_threaded_blas,
 )
@@ -149,7 +147,7 @@ def solve_beta_lp(F: np.ndarray, G: np.ndarray) -> BetaLP:
     return BetaLP(hi, True, upper, lower, i_up if upper < 1.0 else None)
 
 
-class LMRG(Governor):
+class LMRG(HorizonGovernor):
     """Linearised modified reference governor: explicit ``beta`` from a 1-D linear program.
 
     Parameters
@@ -188,13 +186,7 @@ class LMRG(Governor):
         check: Literal["all", "end"] = "all",
         drift: bool = True,
     ):
-        if constraints is None:
-            constraints = _constraints.paper()
-        super().__init__(model, constraints, dt)
-        if len(constraints) == 0:
-            raise ValueError("constraints: the set is empty")
-        self.dt, self.n_steps = check_dt(dt, horizon)
-        self.horizon = self.dt * self.n_steps
+        super().__init__(model, constraints, horizon, dt)
         if linearize_at not in ("previous", "current"):
             raise ValueError(f"linearize_at must be 'previous' or 'current', got {linearize_at!r}")
         if check not in ("all", "end"):
@@ -202,7 +194,7 @@ class LMRG(Governor):
         self.linearize_at = linearize_at
         self.check = check
         self.drift = bool(drift)
-        cs = constraints
+        cs = self.constraints
         names = list(cs.outputs)
         if "voltage" not in names:
             names.append("voltage")

@@ -38,9 +38,8 @@ from battery_env.constraints import ConstraintSet
 from .base import (
     MODEL_ERROR,
     ForwardSim,
-    Governor,
     GovernorResult,
-    check_dt,
+    HorizonGovernor,
     check_reference,
     forward_sim,
     margin_scales,
@@ -49,7 +48,7 @@ from .base import (
 __all__ = ["MRG", "VoltageOnly"]
 
 
-class MRG(Governor):
+class MRG(HorizonGovernor):
     """Nonlinear modified reference governor: largest simulated-feasible ``beta``.
 
     Parameters
@@ -98,13 +97,7 @@ class MRG(Governor):
         warm_start: bool = True,
         recover: bool = True,
     ):
-        if constraints is None:
-            constraints = _constraints.paper()
-        super().__init__(model, constraints, dt)
-        if len(constraints) == 0:
-            raise ValueError("constraints: the set is empty")
-        self.dt, self.n_steps = check_dt(dt, horizon)
-        self.horizon = self.dt * self.n_steps
+        super().__init__(model, constraints, horizon, dt)
         tol = float(tol)
         if not 0.0 < tol < 1.0:
             raise ValueError(f"tol must be in (0, 1), got {tol!r}")
@@ -115,7 +108,7 @@ class MRG(Governor):
         self.warm_start = bool(warm_start)
         self.recover = bool(recover)
         self._floor: np.ndarray | None = None
-        self._scales = margin_scales(constraints)
+        self._scales = margin_scales(self.constraints)
         self._roots: list[tuple[float, float]] = []  # (time, root current) of active calls
         self._slope: tuple[int, float] | None = None  # (constraint, d margin / d current)
 
