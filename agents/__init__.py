@@ -12,6 +12,10 @@ from .baselines import (
 )
 
 __all__ = [
-    "BaselinePolicy", "CCCVPolicy", "ConstantCurrent", "GovernedMaxCurrent", "ProfileReplay",
+    "BaselinePolicy",
+    "CCCVPolicy",
+    "ConstantCurrent",
+    "GovernedMaxCurrent",
+    "ProfileReplay",
     "current_to_action_fn",
 ]

@@ -77,8 +77,7 @@ def current_to_action_fn(env: Any) -> Callable[[float], float]:
     if not hasattr(base, "action_to_current"):
         raise ValueError("env: has neither current_to_action nor action_to_current")
     a2c = base.action_to_current
-    i_m, i_0, i_p = (float(a2c(np.array([a], dtype=np.float32)))
-                     for a in (-1.0, 0.0, 1.0))
+    i_m, i_0, i_p = (float(a2c(np.array([a], dtype=np.float32))) for a in (-1.0, 0.0, 1.0))
     if abs(i_0 - 0.5 * (i_m + i_p)) > 1e-9 * max(abs(i_m), abs(i_p), 1.0) or i_p == i_m:
         raise ValueError("env: action_to_current is not affine; cannot invert it")
     mid, half = 0.5 * (i_m + i_p), 0.5 * (i_p - i_m)
@@ -336,8 +335,7 @@ class CCCVPolicy(_StateFeedback):
         from governors import CCCV
 
         def make(base):
-            return CCCV(base.model, v_max=v_max, dt=float(getattr(base, "dt", 1.0)),
-                        v_tol=v_tol)
+            return CCCV(base.model, v_max=v_max, dt=float(getattr(base, "dt", 1.0)), v_tol=v_tol)
 
         super().__init__(env, make)
         one_c = float(self._bases[0].model.one_c)
@@ -385,8 +383,7 @@ class GovernedMaxCurrent(_StateFeedback):
                 dt = float(getattr(base, "dt", 1.0))
                 # the paper's 5 s horizon, or one control period when that is longer
                 horizon = dt * max(1, round(5.0 / dt))
-                return MRG(base.model, getattr(base, "constraints", None), horizon=horizon,
-                           dt=dt)
+                return MRG(base.model, getattr(base, "constraints", None), horizon=horizon, dt=dt)
             if isinstance(governor, Governor):
                 return governor
             return governor(base.model)

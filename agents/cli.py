@@ -92,10 +92,11 @@ def main(argv=None) -> None:
     sub = ap.add_subparsers(dest="cmd")
     d = sub.add_parser("demo", help="the paper's two hazards without a governor")
     d.add_argument("--out", type=Path, default=Path("results"))
-    for name, text in (("train", "train an RL agent (python -m agents.train --help)"),
-                       ("evaluate", "compare policies (python -m agents.evaluate --help)"),
-                       ("reproduce", "reproduce the paper's figures and tables "
-                                     "(battery-env reproduce --help)")):
+    for name, text in (
+        ("train", "train an RL agent (python -m agents.train --help)"),
+        ("evaluate", "compare policies (python -m agents.evaluate --help)"),
+        ("reproduce", "reproduce the paper's figures and tables (battery-env reproduce --help)"),
+    ):
         sub.add_parser(name, help=text, add_help=False)
     args, rest = ap.parse_known_args(argv)
     if rest and args.cmd not in ("train", "evaluate", "reproduce"):

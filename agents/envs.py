@@ -30,20 +30,33 @@ import gymnasium as gym
 import battery_env  # noqa: F401  (registers the environments)
 
 __all__ = [
-    "EpisodeSummaryInfo", "MONITOR_KEYS", "SUMMARY_KEYS", "build_governor", "env_factory",
+    "EpisodeSummaryInfo",
+    "MONITOR_KEYS",
+    "SUMMARY_KEYS",
+    "build_governor",
+    "env_factory",
     "make_env",
 ]
 
 #: Summary entries copied to the top level of the final ``info``.
 SUMMARY_KEYS = (
-    "elapsed_s", "start_soc", "final_soc", "total_time_in_violation_s",
-    "net_discharge_Ah_m2", "mean_charge_c_rate", "termination_reason",
+    "elapsed_s",
+    "start_soc",
+    "final_soc",
+    "total_time_in_violation_s",
+    "net_discharge_Ah_m2",
+    "mean_charge_c_rate",
+    "termination_reason",
 )
 
 #: Keys Monitor writes per episode (besides reward, length, time).
 MONITOR_KEYS = (
-    "is_success", "charge_time_s", "total_time_in_violation_s", "final_soc",
-    "worst_margin_norm", "termination_reason",
+    "is_success",
+    "charge_time_s",
+    "total_time_in_violation_s",
+    "final_soc",
+    "worst_margin_norm",
+    "termination_reason",
 )
 
 
@@ -70,8 +83,13 @@ class EpisodeSummaryInfo(gym.Wrapper):
             base = self.env.unwrapped
             worst = summary.get("worst_margins", {})
             info["worst_margin_norm"] = min(
-                (worst[c.name] / base.cost_scales[c.name] for c in base.constraints
-                 if c.hard and c.name in worst), default=float("nan"))
+                (
+                    worst[c.name] / base.cost_scales[c.name]
+                    for c in base.constraints
+                    if c.hard and c.name in worst
+                ),
+                default=float("nan"),
+            )
         return obs, reward, terminated, truncated, info
 
 
@@ -155,8 +173,9 @@ def make_env(
     if monitor is not False and monitor is not None:
         from stable_baselines3.common.monitor import Monitor
 
-        env = Monitor(env, filename=None if monitor is True else str(monitor),
-                      info_keywords=MONITOR_KEYS)
+        env = Monitor(
+            env, filename=None if monitor is True else str(monitor), info_keywords=MONITOR_KEYS
+        )
     return env
 
 

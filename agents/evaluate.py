@@ -59,19 +59,37 @@ from . import hyperparams as H
 from .envs import make_env
 
 __all__ = [
-    "COLUMNS", "PolicySpec", "baseline_specs", "agent_spec", "evaluate", "run_episode",
-    "summarize", "main",
+    "COLUMNS",
+    "PolicySpec",
+    "baseline_specs",
+    "agent_spec",
+    "evaluate",
+    "run_episode",
+    "summarize",
+    "main",
 ]
 
 ENV_ID = "battery_env/FastCharge-v0"
 
 #: Columns of ``comparison.csv`` before the per-constraint worst margins.
 COLUMNS = (
-    "policy", "kind", "shield", "episodes", "success_rate", "reached_rate",
-    "charge_time_mean_s", "charge_time_std_s", "time_in_violation_mean_s",
-    "time_in_violation_max_s", "charge_Ah_m2", "mean_c_rate", "worst_constraint",
+    "policy",
+    "kind",
+    "shield",
+    "episodes",
+    "success_rate",
+    "reached_rate",
+    "charge_time_mean_s",
+    "charge_time_std_s",
+    "time_in_violation_mean_s",
+    "time_in_violation_max_s",
+    "charge_Ah_m2",
+    "mean_c_rate",
+    "worst_constraint",
     "worst_margin_norm",
-    "time_ratio_vs_mrg", "speedup_vs_cccv", "eval_wall_s",
+    "time_ratio_vs_mrg",
+    "speedup_vs_cccv",
+    "eval_wall_s",
 )
 
 #: Trajectory signals recorded for the first episode of each policy.
@@ -102,28 +120,49 @@ class PolicySpec:
 
 
 def _task_env_args(governor: str = "none") -> dict[str, Any]:
-    return {"env_id": ENV_ID, "env_kwargs": dict(H.ENV_DEFAULTS[ENV_ID]), "governor": governor,
-            "governor_kwargs": dict(H.GOVERNOR_DEFAULTS[governor])}
+    return {
+        "env_id": ENV_ID,
+        "env_kwargs": dict(H.ENV_DEFAULTS[ENV_ID]),
+        "governor": governor,
+        "governor_kwargs": dict(H.GOVERNOR_DEFAULTS[governor]),
+    }
 
 
-def baseline_specs(cccv_c_rates: Sequence[float] = (1.0, 2.0),
-                   cc_c_rates: Sequence[float] = (1.0, 2.0, 3.0)) -> list[PolicySpec]:
+def baseline_specs(
+    cccv_c_rates: Sequence[float] = (1.0, 2.0), cc_c_rates: Sequence[float] = (1.0, 2.0, 3.0)
+) -> list[PolicySpec]:
     """CC-CV, constant-current and governed-maximum-current baselines (module docstring)."""
     from .baselines import CCCVPolicy, ConstantCurrent
 
     specs = []
     for c in cccv_c_rates:
-        specs.append(PolicySpec(
-            f"CC-CV {c:g}C", "baseline", _task_env_args(),
-            lambda env, c=c: CCCVPolicy(env, c_rate=c, v_max=4.2)))
+        specs.append(
+            PolicySpec(
+                f"CC-CV {c:g}C",
+                "baseline",
+                _task_env_args(),
+                lambda env, c=c: CCCVPolicy(env, c_rate=c, v_max=4.2),
+            )
+        )
     for c in cc_c_rates:
-        specs.append(PolicySpec(
-            f"CC {c:g}C", "baseline", _task_env_args(),
-            lambda env, c=c: ConstantCurrent(c_rate=-c, env=env)))
+        specs.append(
+            PolicySpec(
+                f"CC {c:g}C",
+                "baseline",
+                _task_env_args(),
+                lambda env, c=c: ConstantCurrent(c_rate=-c, env=env),
+            )
+        )
     for gov in ("mrg", "lmrg"):
-        specs.append(PolicySpec(
-            f"{gov.upper()} max", "baseline", _task_env_args(gov),
-            lambda env: ConstantCurrent(action=1.0, env=env), shield=gov))
+        specs.append(
+            PolicySpec(
+                f"{gov.upper()} max",
+                "baseline",
+                _task_env_args(gov),
+                lambda env: ConstantCurrent(action=1.0, env=env),
+                shield=gov,
+            )
+        )
     return specs
 
 
@@ -134,8 +173,7 @@ def agent_spec(name: str | Path) -> PolicySpec:
     cfg = zoo.config(name)
     args = {k: cfg[k] for k in ("env_id", "env_kwargs", "governor", "governor_kwargs")}
     label = Path(name).name if Path(name).exists() else str(name)
-    return PolicySpec(label, "agent", args, lambda env, n=name: zoo.load(n),
-                      shield=cfg["governor"])
+    return PolicySpec(label, "agent", args, lambda env, n=name: zoo.load(n), shield=cfg["governor"])
 
 
 def run_episode(env, policy, seed: int, record: bool = False) -> tuple[dict, dict | None]:
@@ -213,16 +251,24 @@ def evaluate(
             t_ep = time.perf_counter() - t_ep
             s0 = summary["start_soc"]
             if k in start_socs and abs(start_socs[k] - s0) > 1e-6:  # CSV: 6+ digits
-                raise RuntimeError(f"{spec.name}: episode {k} starts at SOC {s0}, another "
-                                   f"policy at {start_socs[k]}: start states differ")
+                raise RuntimeError(
+                    f"{spec.name}: episode {k} starts at SOC {s0}, another "
+                    f"policy at {start_socs[k]}: start states differ"
+                )
             start_socs.setdefault(k, s0)
             if traj is not None:
                 trajectories[spec.name] = traj
             ct = summary["charge_time_s"]
             row = {
-                "policy": spec.name, "kind": spec.kind, "shield": spec.shield, "episode": k,
-                "seed": seed + k, "start_soc": s0, "final_soc": summary["final_soc"],
-                "reached": ct is not None, "success": bool(summary["success"]),
+                "policy": spec.name,
+                "kind": spec.kind,
+                "shield": spec.shield,
+                "episode": k,
+                "seed": seed + k,
+                "start_soc": s0,
+                "final_soc": summary["final_soc"],
+                "reached": ct is not None,
+                "success": bool(summary["success"]),
                 "charge_time_s": math.nan if ct is None else float(ct),
                 "elapsed_s": summary["elapsed_s"],
                 "time_in_violation_s": summary["total_time_in_violation_s"],
@@ -244,14 +290,21 @@ def evaluate(
 
 def _paired_ratio(ep: list[dict], ref: list[dict]) -> float:
     ref_t = {r["episode"]: r["charge_time_s"] for r in ref}
-    ratios = [r["charge_time_s"] / ref_t[r["episode"]] for r in ep
-              if r["reached"] and math.isfinite(ref_t.get(r["episode"], math.nan))]
+    ratios = [
+        r["charge_time_s"] / ref_t[r["episode"]]
+        for r in ep
+        if r["reached"] and math.isfinite(ref_t.get(r["episode"], math.nan))
+    ]
     return float(np.mean(ratios)) if ratios else math.nan
 
 
-def summarize(episode_rows: list[dict], constraint_names: Sequence[str],
-              mrg_name: str = "MRG max", cccv_name: str = "CC-CV 1C",
-              scales: dict[str, float] | None = None) -> list[dict]:
+def summarize(
+    episode_rows: list[dict],
+    constraint_names: Sequence[str],
+    mrg_name: str = "MRG max",
+    cccv_name: str = "CC-CV 1C",
+    scales: dict[str, float] | None = None,
+) -> list[dict]:
     """Aggregate per-episode rows into one row per policy (see the module docstring).
 
     ``worst_constraint`` / ``worst_margin_norm`` name the constraint whose worst margin
@@ -266,7 +319,9 @@ def summarize(episode_rows: list[dict], constraint_names: Sequence[str],
         times = np.array([r["charge_time_s"] for r in ep if r["reached"]], float)
         viol = np.array([r["time_in_violation_s"] for r in ep], float)
         row: dict[str, Any] = {
-            "policy": name, "kind": ep[0]["kind"], "shield": ep[0]["shield"],
+            "policy": name,
+            "kind": ep[0]["kind"],
+            "shield": ep[0]["shield"],
             "episodes": len(ep),
             "success_rate": float(np.mean([r["success"] for r in ep])),
             "reached_rate": float(np.mean([r["reached"] for r in ep])),
@@ -280,7 +335,8 @@ def summarize(episode_rows: list[dict], constraint_names: Sequence[str],
             "worst_margin_norm": math.nan,
             "time_ratio_vs_mrg": _paired_ratio(ep, by[mrg_name]) if mrg_name in by else math.nan,
             "speedup_vs_cccv": (1.0 - _paired_ratio(ep, by[cccv_name]))
-            if cccv_name in by else math.nan,
+            if cccv_name in by
+            else math.nan,
             "eval_wall_s": float(sum(r.get("wall_s", math.nan) for r in ep)),
         }
         worst = {n: float(min(r[f"worst_margin_{n}"] for r in ep)) for n in constraint_names}
@@ -306,8 +362,9 @@ def write_csv(path: Path, rows: list[dict]) -> None:
             w.writerow({k: (f"{v:.10g}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
-def markdown_table(rows: list[dict], constraint_names: Sequence[str], episodes: int,
-                   seed: int) -> str:
+def markdown_table(
+    rows: list[dict], constraint_names: Sequence[str], episodes: int, seed: int
+) -> str:
     """The comparison as markdown: the main table and the worst margins per constraint."""
     lines = [
         f"Start states: `env.reset(seed={seed} + k)`, k = 0..{episodes - 1} (the same for "
@@ -332,14 +389,21 @@ def markdown_table(rows: list[dict], constraint_names: Sequence[str], episodes: 
             f" | {r['worst_margin_norm']:.3g} ({r['worst_constraint']})"
             f" | {r['charge_Ah_m2']:.2f} | {r['mean_c_rate']:.2f} |"
         )
-    lines += ["", "Worst margin per constraint over all episodes (the constraint's output unit: "
-              "stoichiometry, mol/m^3, K, V; negative = violated):", ""]
+    lines += [
+        "",
+        "Worst margin per constraint over all episodes (the constraint's output unit: "
+        "stoichiometry, mol/m^3, K, V; negative = violated):",
+        "",
+    ]
     short = [n.replace("theta_", "th_").replace("temperature", "T") for n in constraint_names]
     lines.append("| policy | " + " | ".join(short) + " |")
     lines.append("|---|" + "---:|" * len(short))
     for r in rows:
-        lines.append(f"| {r['policy']} | " + " | ".join(
-            f"{r[f'worst_margin_{n}']:.4g}" for n in constraint_names) + " |")
+        lines.append(
+            f"| {r['policy']} | "
+            + " | ".join(f"{r[f'worst_margin_{n}']:.4g}" for n in constraint_names)
+            + " |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -358,8 +422,12 @@ def plot_trajectories(path: Path, trajectories: dict[str, dict]) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 7.5), sharex=True)
-    panels = [("current_c", "charging current [C]"), ("soc", "SOC [-]"),
-              ("voltage", "voltage [V]"), ("eta_sr", r"$\eta_{sr}(L_n)$ [V] (plating < 0)")]
+    panels = [
+        ("current_c", "charging current [C]"),
+        ("soc", "SOC [-]"),
+        ("voltage", "voltage [V]"),
+        ("eta_sr", r"$\eta_{sr}(L_n)$ [V] (plating < 0)"),
+    ]
     for i, (name, tr) in enumerate(trajectories.items()):
         t = np.asarray(tr["time"]) / 60.0
         for ax, (key, _) in zip(axes.flat, panels, strict=True):
@@ -397,8 +465,9 @@ def plot_time_vs_violation(path: Path, episode_rows: list[dict]) -> None:
         v = np.array([r["time_in_violation_s"] for r in ep])
         reached = np.array([r["reached"] for r in ep])
         marker = "o" if name.startswith(("ppo", "sac", "td3")) else "s"
-        ax.scatter(t[reached], v[reached], s=22, marker=marker, color=f"C{i % 10}", alpha=0.7,
-                   label=name)
+        ax.scatter(
+            t[reached], v[reached], s=22, marker=marker, color=f"C{i % 10}", alpha=0.7, label=name
+        )
         if (~reached).any():
             ax.scatter(t[~reached], v[~reached], s=30, marker="x", color=f"C{i % 10}")
     ax.set_yscale("symlog", linthresh=1.0)
@@ -443,19 +512,35 @@ def read_results(out: Path) -> tuple[list[dict], dict[str, dict]]:
     return episode_rows, trajectories
 
 
-def write_outputs(out: Path, rows, episode_rows, trajectories, constraint_names, episodes,
-                  seed, header: str = "", plots: bool = True) -> dict[str, Path]:
+def write_outputs(
+    out: Path,
+    rows,
+    episode_rows,
+    trajectories,
+    constraint_names,
+    episodes,
+    seed,
+    header: str = "",
+    plots: bool = True,
+) -> dict[str, Path]:
     """Write the table, CSVs and figures into ``out``; returns their paths."""
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"md": out / "comparison.md", "csv": out / "comparison.csv",
-             "episodes": out / "episodes.csv"}
+    paths = {
+        "md": out / "comparison.md",
+        "csv": out / "comparison.csv",
+        "episodes": out / "episodes.csv",
+    }
     write_csv(paths["csv"], rows)
     write_csv(paths["episodes"], episode_rows)
     paths["traj_csv"] = out / "trajectories.csv"
-    write_csv(paths["traj_csv"], [
-        {"policy": name, "step": k, **{key: tr[key][k] for key in _TRAJ}}
-        for name, tr in trajectories.items() for k in range(len(tr["time"]))
-    ])
+    write_csv(
+        paths["traj_csv"],
+        [
+            {"policy": name, "step": k, **{key: tr[key][k] for key in _TRAJ}}
+            for name, tr in trajectories.items()
+            for k in range(len(tr["time"]))
+        ],
+    )
     paths["md"].write_text(header + markdown_table(rows, constraint_names, episodes, seed))
     if plots:
         paths["trajectories"] = out / "trajectories.png"
@@ -469,18 +554,26 @@ def main(argv: list[str] | None = None) -> list[dict]:
     """Command-line entry point (see the module docstring)."""
     from . import zoo
 
-    ap = argparse.ArgumentParser(prog="python -m agents.evaluate",
-                                 description=__doc__.splitlines()[0])
-    ap.add_argument("--agents", nargs="*", default=None,
-                    help="zoo names or run directories (default: every zoo agent)")
+    ap = argparse.ArgumentParser(
+        prog="python -m agents.evaluate", description=__doc__.splitlines()[0]
+    )
+    ap.add_argument(
+        "--agents",
+        nargs="*",
+        default=None,
+        help="zoo names or run directories (default: every zoo agent)",
+    )
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--seed", type=int, default=12345)
     ap.add_argument("--out", type=Path, default=Path("results/agents"))
     ap.add_argument("--no-baselines", action="store_true")
     ap.add_argument("--no-plots", action="store_true")
-    ap.add_argument("--merge", action="store_true",
-                    help="add to the results already in --out (same --seed and --episodes); "
-                         "policies evaluated now replace their earlier rows")
+    ap.add_argument(
+        "--merge",
+        action="store_true",
+        help="add to the results already in --out (same --seed and --episodes); "
+        "policies evaluated now replace their earlier rows",
+    )
     args = ap.parse_args(argv)
     import torch
 
@@ -501,8 +594,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             ap.error("--merge: the results in --out used other --seed / --episodes")
     start = {r["episode"]: r["start_soc"] for r in prior_rows}
     t0 = time.perf_counter()
-    _, episode_rows, trajectories = evaluate(specs, args.episodes, args.seed,
-                                             start_socs=start)
+    _, episode_rows, trajectories = evaluate(specs, args.episodes, args.seed, start_socs=start)
     episode_rows = prior_rows + episode_rows
     trajectories = {**prior_traj, **trajectories}
     names = make_env(**_task_env_args()).unwrapped.constraints.names
@@ -510,11 +602,22 @@ def main(argv: list[str] | None = None) -> list[dict]:
     rows = summarize(episode_rows, names, scales=scales)
     cmd = "python -m agents.evaluate " + " ".join(argv if argv is not None else [])
     wall = sum(r["wall_s"] for r in episode_rows if r.get("wall_s") is not None)
-    header = (f"# Charging policies on battery_env/FastCharge-v0\n\n"
-              f"Made by `{cmd.strip()}` ({wall:.0f} s of episodes in total; this call "
-              f"{time.perf_counter() - t0:.0f} s).\n\n")
-    paths = write_outputs(args.out, rows, episode_rows, trajectories, names, args.episodes,
-                          args.seed, header=header, plots=not args.no_plots)
+    header = (
+        f"# Charging policies on battery_env/FastCharge-v0\n\n"
+        f"Made by `{cmd.strip()}` ({wall:.0f} s of episodes in total; this call "
+        f"{time.perf_counter() - t0:.0f} s).\n\n"
+    )
+    paths = write_outputs(
+        args.out,
+        rows,
+        episode_rows,
+        trajectories,
+        names,
+        args.episodes,
+        args.seed,
+        header=header,
+        plots=not args.no_plots,
+    )
     print(paths["md"].read_text())
     return rows
 

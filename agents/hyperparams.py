@@ -40,8 +40,16 @@ import copy
 from typing import Any
 
 __all__ = [
-    "ALGOS", "ALGO_ENV_KWARGS", "ENV_DEFAULTS", "GOVERNOR_DEFAULTS", "HYPERPARAMS", "N_ENVS",
-    "SMOKE_OVERRIDES", "VECNORMALIZE", "default_env_kwargs", "get_hyperparams",
+    "ALGOS",
+    "ALGO_ENV_KWARGS",
+    "ENV_DEFAULTS",
+    "GOVERNOR_DEFAULTS",
+    "HYPERPARAMS",
+    "N_ENVS",
+    "SMOKE_OVERRIDES",
+    "VECNORMALIZE",
+    "default_env_kwargs",
+    "get_hyperparams",
 ]
 
 #: Algorithms :mod:`agents.train` knows.
@@ -86,8 +94,12 @@ GOVERNOR_DEFAULTS: dict[str, dict[str, Any]] = {
 N_ENVS: dict[str, int] = {"ppo": 4, "sac": 1, "td3": 1}
 
 #: VecNormalize arguments (``gamma`` is set to the algorithm's).
-VECNORMALIZE: dict[str, Any] = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0,
-                                "clip_reward": 10.0}
+VECNORMALIZE: dict[str, Any] = {
+    "norm_obs": True,
+    "norm_reward": True,
+    "clip_obs": 10.0,
+    "clip_reward": 10.0,
+}
 
 #: Constructor arguments of the SB3 algorithm, per algorithm (JSON-serialisable: action
 #: noise and activation functions are given by name and built in :mod:`agents.train`).
@@ -134,12 +146,24 @@ HYPERPARAMS: dict[str, dict[str, Any]] = {
 
 #: Overrides for smoke runs (tests): tiny networks and batches, short warm-up.
 SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
-    "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 2,
-            "policy_kwargs": {"net_arch": [16, 16]}},
-    "sac": {"learning_starts": 200, "batch_size": 32, "buffer_size": 5000,
-            "policy_kwargs": {"net_arch": [16, 16]}},
-    "td3": {"learning_starts": 200, "batch_size": 32, "buffer_size": 5000,
-            "policy_kwargs": {"net_arch": [16, 16]}},
+    "ppo": {
+        "n_steps": 64,
+        "batch_size": 64,
+        "n_epochs": 2,
+        "policy_kwargs": {"net_arch": [16, 16]},
+    },
+    "sac": {
+        "learning_starts": 200,
+        "batch_size": 32,
+        "buffer_size": 5000,
+        "policy_kwargs": {"net_arch": [16, 16]},
+    },
+    "td3": {
+        "learning_starts": 200,
+        "batch_size": 32,
+        "buffer_size": 5000,
+        "policy_kwargs": {"net_arch": [16, 16]},
+    },
 }
 
 

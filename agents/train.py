@@ -128,9 +128,15 @@ def _vec_env(cfg: dict[str, Any], n_envs: int, seed: int, monitor: str | bool, v
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     fns = [
-        env_factory(rank=i, seed=seed, env_id=cfg["env_id"], env_kwargs=cfg["env_kwargs"],
-                    governor=cfg["governor"], governor_kwargs=cfg["governor_kwargs"],
-                    monitor=monitor)
+        env_factory(
+            rank=i,
+            seed=seed,
+            env_id=cfg["env_id"],
+            env_kwargs=cfg["env_kwargs"],
+            governor=cfg["governor"],
+            governor_kwargs=cfg["governor_kwargs"],
+            monitor=monitor,
+        )
         for i in range(n_envs)
     ]
     if vec == "subproc" and n_envs > 1:
@@ -142,8 +148,15 @@ def build_model(cfg: dict[str, Any], venv, tensorboard_log: str | None = None, v
     """The SB3 model of a config (``algo``, ``hyperparams``, ``seed``) on ``venv``."""
     cls = _algo_class(cfg["algo"])
     kw = _sb3_kwargs(cfg["hyperparams"], int(np.prod(venv.action_space.shape)))
-    return cls("MlpPolicy", venv, seed=cfg["seed"], tensorboard_log=tensorboard_log,
-               verbose=verbose, device="cpu", **kw)
+    return cls(
+        "MlpPolicy",
+        venv,
+        seed=cfg["seed"],
+        tensorboard_log=tensorboard_log,
+        verbose=verbose,
+        device="cpu",
+        **kw,
+    )
 
 
 def _versions() -> dict[str, str]:
@@ -151,9 +164,13 @@ def _versions() -> dict[str, str]:
     import stable_baselines3
     import torch
 
-    return {"python": platform.python_version(), "numpy": np.__version__,
-            "gymnasium": gymnasium.__version__, "stable_baselines3": stable_baselines3.__version__,
-            "torch": torch.__version__}
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "gymnasium": gymnasium.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": torch.__version__,
+    }
 
 
 def train(
@@ -245,11 +262,13 @@ def train(
     cfg: dict[str, Any] = {
         "algo": algo,
         "env_id": env_id,
-        "env_kwargs": dict(H.default_env_kwargs(algo, env_id) if env_kwargs is None
-                           else env_kwargs),
+        "env_kwargs": dict(
+            H.default_env_kwargs(algo, env_id) if env_kwargs is None else env_kwargs
+        ),
         "governor": governor,
-        "governor_kwargs": dict(H.GOVERNOR_DEFAULTS[governor] if governor_kwargs is None
-                                else governor_kwargs),
+        "governor_kwargs": dict(
+            H.GOVERNOR_DEFAULTS[governor] if governor_kwargs is None else governor_kwargs
+        ),
         "timesteps": int(timesteps),
         "seed": int(seed),
         "n_envs": n_envs,
@@ -271,20 +290,35 @@ def train(
     callbacks = []
     if eval_freq > 0:
         eval_env = _vec_env(cfg, 1, cfg["eval_seed"], True, "dummy")
-        eval_env = VecNormalize(eval_env, training=False, norm_obs=True, norm_reward=False,
-                                clip_obs=cfg["vecnormalize"]["clip_obs"],
-                                gamma=cfg["vecnormalize"]["gamma"])
+        eval_env = VecNormalize(
+            eval_env,
+            training=False,
+            norm_obs=True,
+            norm_reward=False,
+            clip_obs=cfg["vecnormalize"]["clip_obs"],
+            gamma=cfg["vecnormalize"]["gamma"],
+        )
         eval_env.seed(cfg["eval_seed"])
-        callbacks.append(EvalCallback(
-            eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
-            log_path=str(out / "eval"), best_model_save_path=str(out / "eval"),
-            deterministic=True, verbose=verbose,
-        ))
+        callbacks.append(
+            EvalCallback(
+                eval_env,
+                n_eval_episodes=eval_episodes,
+                eval_freq=max(eval_freq // n_envs, 1),
+                log_path=str(out / "eval"),
+                best_model_save_path=str(out / "eval"),
+                deterministic=True,
+                verbose=verbose,
+            )
+        )
     if checkpoint_freq > 0:
-        callbacks.append(CheckpointCallback(
-            save_freq=max(checkpoint_freq // n_envs, 1), save_path=str(out / "checkpoints"),
-            name_prefix="model", save_vecnormalize=True,
-        ))
+        callbacks.append(
+            CheckpointCallback(
+                save_freq=max(checkpoint_freq // n_envs, 1),
+                save_path=str(out / "checkpoints"),
+                name_prefix="model",
+                save_vecnormalize=True,
+            )
+        )
     budget = TimeBudgetCallback(time_budget_s) if time_budget_s is not None else None
     if budget is not None:
         callbacks.append(budget)
@@ -292,22 +326,33 @@ def train(
         callbacks.append(StopAtStepsCallback(stop_at_steps))
 
     t0 = time.perf_counter()
-    model.learn(total_timesteps=int(timesteps), callback=callbacks, progress_bar=progress_bar,
-                tb_log_name=algo)
+    model.learn(
+        total_timesteps=int(timesteps),
+        callback=callbacks,
+        progress_bar=progress_bar,
+        tb_log_name=algo,
+    )
     wall = time.perf_counter() - t0
 
     model.save(out / "model.zip")
     venv.save(str(out / "vecnormalize.pkl"))
-    cfg.update({
-        "timesteps_done": int(model.num_timesteps),
-        "stopped_by_time_budget": bool(budget is not None and budget.stopped),
-        "wall_time_s": round(wall, 1),
-        "episodes": int(sum(len(getattr(e, "get_episode_rewards", list)())
-                            for e in getattr(venv.venv, "envs", []))),
-        "versions": _versions(),
-    })
-    cfg["command"] = " ".join([os.path.basename(sys.executable), "-m", "agents.train",
-                               *_cli_args(cfg)])
+    cfg.update(
+        {
+            "timesteps_done": int(model.num_timesteps),
+            "stopped_by_time_budget": bool(budget is not None and budget.stopped),
+            "wall_time_s": round(wall, 1),
+            "episodes": int(
+                sum(
+                    len(getattr(e, "get_episode_rewards", list)())
+                    for e in getattr(venv.venv, "envs", [])
+                )
+            ),
+            "versions": _versions(),
+        }
+    )
+    cfg["command"] = " ".join(
+        [os.path.basename(sys.executable), "-m", "agents.train", *_cli_args(cfg)]
+    )
     (out / "config.json").write_text(json.dumps(cfg, indent=2, sort_keys=False) + "\n")
     venv.close()
     return cfg
@@ -324,22 +369,37 @@ def _cli_args(cfg: dict[str, Any]) -> list[str]:
     """The command-line arguments that repeat a config's run."""
     steps, stop = _repeat_steps(cfg)
     args = [
-        "--algo", cfg["algo"], "--env", cfg["env_id"], "--governor", cfg["governor"],
-        "--timesteps", str(steps), *([] if stop is None else ["--stop-at-steps", str(stop)]),
-        "--seed", str(cfg["seed"]),
-        "--n-envs", str(cfg["n_envs"]),
-        "--env-kwargs", f"'{json.dumps(cfg['env_kwargs'])}'",
-        "--governor-kwargs", f"'{json.dumps(cfg['governor_kwargs'])}'",
-        "--hyperparams", f"'{json.dumps(cfg['hyperparams'])}'",
-        "--eval-freq", str(cfg["eval_freq"]), "--eval-episodes", str(cfg["eval_episodes"]),
-        "--checkpoint-freq", str(cfg["checkpoint_freq"]),
+        "--algo",
+        cfg["algo"],
+        "--env",
+        cfg["env_id"],
+        "--governor",
+        cfg["governor"],
+        "--timesteps",
+        str(steps),
+        *([] if stop is None else ["--stop-at-steps", str(stop)]),
+        "--seed",
+        str(cfg["seed"]),
+        "--n-envs",
+        str(cfg["n_envs"]),
+        "--env-kwargs",
+        f"'{json.dumps(cfg['env_kwargs'])}'",
+        "--governor-kwargs",
+        f"'{json.dumps(cfg['governor_kwargs'])}'",
+        "--hyperparams",
+        f"'{json.dumps(cfg['hyperparams'])}'",
+        "--eval-freq",
+        str(cfg["eval_freq"]),
+        "--eval-episodes",
+        str(cfg["eval_episodes"]),
+        "--checkpoint-freq",
+        str(cfg["checkpoint_freq"]),
     ]
     return args
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m agents.train",
-                                 description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m agents.train", description=__doc__.splitlines()[0])
     ap.add_argument("--config", type=Path, help="repeat the run of this config.json")
     ap.add_argument("--algo", choices=H.ALGOS)
     ap.add_argument("--env", default="battery_env/FastCharge-v0")
@@ -350,15 +410,23 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--n-envs", type=int, default=None)
     ap.add_argument("--env-kwargs", type=json.loads, default=None, help="JSON dict")
     ap.add_argument("--governor-kwargs", type=json.loads, default=None, help="JSON dict")
-    ap.add_argument("--hyperparams", type=json.loads, default=None,
-                    help="JSON dict of overrides of agents.hyperparams")
+    ap.add_argument(
+        "--hyperparams",
+        type=json.loads,
+        default=None,
+        help="JSON dict of overrides of agents.hyperparams",
+    )
     ap.add_argument("--smoke", action="store_true", help="apply SMOKE_OVERRIDES (tests)")
     ap.add_argument("--eval-freq", type=int, default=5000)
     ap.add_argument("--eval-episodes", type=int, default=3)
     ap.add_argument("--checkpoint-freq", type=int, default=10_000)
     ap.add_argument("--time-budget-s", type=float, default=None)
-    ap.add_argument("--stop-at-steps", type=int, default=None,
-                    help="stop at this step count as a time budget would (exact repeats)")
+    ap.add_argument(
+        "--stop-at-steps",
+        type=int,
+        default=None,
+        help="stop at this step count as a time budget would (exact repeats)",
+    )
     ap.add_argument("--vec", choices=("dummy", "subproc"), default="dummy")
     ap.add_argument("--no-progress-bar", action="store_true")
     ap.add_argument("--no-tensorboard", action="store_true")
@@ -373,11 +441,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         cfg = json.loads(args.config.read_text())
         steps, stop = _repeat_steps(cfg)
         kwargs = dict(
-            algo=cfg["algo"], env_id=cfg["env_id"], governor=cfg["governor"],
-            timesteps=steps, stop_at_steps=stop, seed=cfg["seed"],
-            env_kwargs=cfg["env_kwargs"], governor_kwargs=cfg["governor_kwargs"],
-            hyperparams=cfg["hyperparams"], n_envs=cfg["n_envs"], vec=cfg.get("vec", "dummy"),
-            eval_freq=cfg["eval_freq"], eval_episodes=cfg["eval_episodes"],
+            algo=cfg["algo"],
+            env_id=cfg["env_id"],
+            governor=cfg["governor"],
+            timesteps=steps,
+            stop_at_steps=stop,
+            seed=cfg["seed"],
+            env_kwargs=cfg["env_kwargs"],
+            governor_kwargs=cfg["governor_kwargs"],
+            hyperparams=cfg["hyperparams"],
+            n_envs=cfg["n_envs"],
+            vec=cfg.get("vec", "dummy"),
+            eval_freq=cfg["eval_freq"],
+            eval_episodes=cfg["eval_episodes"],
             checkpoint_freq=cfg["checkpoint_freq"],
         )
     else:
@@ -386,16 +462,33 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         hp = dict(H.SMOKE_OVERRIDES[args.algo]) if args.smoke else {}
         hp.update(args.hyperparams or {})
         kwargs = dict(
-            algo=args.algo, env_id=args.env, governor=args.governor, timesteps=args.timesteps,
-            seed=args.seed, env_kwargs=args.env_kwargs, governor_kwargs=args.governor_kwargs,
-            hyperparams=hp, n_envs=args.n_envs, vec=args.vec, eval_freq=args.eval_freq,
-            eval_episodes=args.eval_episodes, checkpoint_freq=args.checkpoint_freq,
-            time_budget_s=args.time_budget_s, stop_at_steps=args.stop_at_steps,
+            algo=args.algo,
+            env_id=args.env,
+            governor=args.governor,
+            timesteps=args.timesteps,
+            seed=args.seed,
+            env_kwargs=args.env_kwargs,
+            governor_kwargs=args.governor_kwargs,
+            hyperparams=hp,
+            n_envs=args.n_envs,
+            vec=args.vec,
+            eval_freq=args.eval_freq,
+            eval_episodes=args.eval_episodes,
+            checkpoint_freq=args.checkpoint_freq,
+            time_budget_s=args.time_budget_s,
+            stop_at_steps=args.stop_at_steps,
         )
-    cfg = train(out=args.out, progress_bar=not args.no_progress_bar,
-                tensorboard=not args.no_tensorboard, verbose=args.verbose, **kwargs)
-    print(f"{cfg['algo']} ({cfg['governor']}): {cfg['timesteps_done']} steps, "
-          f"{cfg['episodes']} episodes in {cfg['wall_time_s']:.0f} s -> {args.out}")
+    cfg = train(
+        out=args.out,
+        progress_bar=not args.no_progress_bar,
+        tensorboard=not args.no_tensorboard,
+        verbose=args.verbose,
+        **kwargs,
+    )
+    print(
+        f"{cfg['algo']} ({cfg['governor']}): {cfg['timesteps_done']} steps, "
+        f"{cfg['episodes']} episodes in {cfg['wall_time_s']:.0f} s -> {args.out}"
+    )
     return cfg
 
 

@@ -23,7 +23,18 @@ from .model import (
 __version__ = "0.1.0"
 
 __all__ = [
-    "DFN", "Linearization", "Mesh", "ModelDomainError", "ModelError", "Outputs",
-    "SCALAR_OUTPUTS", "SolverError", "State", "params",
-    "CellEnv", "DriveCycleEnv", "FastChargeEnv", "envs",
+    "DFN",
+    "Linearization",
+    "Mesh",
+    "ModelDomainError",
+    "ModelError",
+    "Outputs",
+    "SCALAR_OUTPUTS",
+    "SolverError",
+    "State",
+    "params",
+    "CellEnv",
+    "DriveCycleEnv",
+    "FastChargeEnv",
+    "envs",
 ]

@@ -35,8 +35,17 @@ from .mrg import MRG, VoltageOnly
 from .simulate import Trajectory, reference_from_policy, simulate
 
 __all__ = [
-    "CCCV", "Governor", "GovernorResult", "GovernorWrapper", "LMRG", "MRG", "Trajectory",
-    "VoltageOnly", "reference_from_policy", "simulate", "solve_beta_lp",
+    "CCCV",
+    "Governor",
+    "GovernorResult",
+    "GovernorWrapper",
+    "LMRG",
+    "MRG",
+    "Trajectory",
+    "VoltageOnly",
+    "reference_from_policy",
+    "simulate",
+    "solve_beta_lp",
 ]
 
 

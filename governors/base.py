@@ -195,9 +195,7 @@ class HorizonGovernor(Governor):
     ``horizon`` [s] must be a whole number of steps ``dt`` (sets ``horizon``, ``n_steps``).
     """
 
-    def __init__(
-        self, model: DFN, constraints: ConstraintSet | None, horizon: float, dt: float
-    ):
+    def __init__(self, model: DFN, constraints: ConstraintSet | None, horizon: float, dt: float):
         if constraints is None:
             constraints = _constraints.paper()
         super().__init__(model, constraints, dt)

@@ -105,8 +105,9 @@ class CCCV(Governor):
 
         def result(beta: float, limiting, feasible=True) -> GovernorResult:
             cur, s, out = tried[beta]
-            return GovernorResult(float(beta), cur, i_ref, limiting, n, feasible,
-                                  next_state=s, next_outputs=out)
+            return GovernorResult(
+                float(beta), cur, i_ref, limiting, n, feasible, next_state=s, next_outputs=out
+            )
 
         f_hi = excess(1.0)
         if f_hi <= self.v_tol:  # CC phase (at most v_tol over the limit, like the CV phase)
@@ -123,8 +124,12 @@ class CCCV(Governor):
             if guess is not None and a < guess < hi:
                 b = guess
                 guess = None
-            elif len(pts) >= 2 and math.isfinite(pts[-1][1]) and math.isfinite(pts[-2][1]) \
-                    and pts[-1][1] != pts[-2][1]:
+            elif (
+                len(pts) >= 2
+                and math.isfinite(pts[-1][1])
+                and math.isfinite(pts[-2][1])
+                and pts[-1][1] != pts[-2][1]
+            ):
                 (b1, f1), (b2, f2) = pts[-1], pts[-2]
                 b = b1 - f1 * (b1 - b2) / (f1 - f2)
                 if not a < b < hi:

@@ -253,8 +253,9 @@ class LMRG(HorizonGovernor):
         rhs[:, :nx] = lin.A21
         rhs[:, nx] = lin.B2
         rhs[:, nx + 1] = lin.g0 if self.drift else 0.0
-        X = sla.solve(np.array(lin.A22), rhs, overwrite_a=True, overwrite_b=True,
-                      check_finite=False)
+        X = sla.solve(
+            np.array(lin.A22), rhs, overwrite_a=True, overwrite_b=True, check_finite=False
+        )
         A12X = lin.A12 @ X  # (nx, nx + 2)
         Mat = np.zeros((nx + 2, nx + 2))
         Mat[:nx, :nx] = lin.A11 - A12X[:, :nx]
@@ -317,12 +318,19 @@ class LMRG(HorizonGovernor):
             beta, limiting, feasible = 1.0, None, True
         else:
             beta, feasible = sol.beta, sol.feasible
-            limiting = None if sol.limiting is None or (feasible and beta >= 1.0) else (
-                self.constraints.names[sol.limiting % len(self.constraints)]
+            limiting = (
+                None
+                if sol.limiting is None or (feasible and beta >= 1.0)
+                else (self.constraints.names[sol.limiting % len(self.constraints)])
             )
         return GovernorResult(
-            beta=float(beta), current=float(beta) * i_ref, i_ref=i_ref, limiting=limiting,
-            n_forward_sims=0, feasible=feasible, current_limit=float(lim_cur),
+            beta=float(beta),
+            current=float(beta) * i_ref,
+            i_ref=i_ref,
+            limiting=limiting,
+            n_forward_sims=0,
+            feasible=feasible,
+            current_limit=float(lim_cur),
             power_capacity=float(p_cap),
         )
 

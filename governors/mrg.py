@@ -120,8 +120,14 @@ class MRG(HorizonGovernor):
     # ------------------------------------------------------------------ search
     def _trial(self, state: State, i_ref: float, beta: float) -> ForwardSim:
         return forward_sim(
-            self.model, self.constraints, state, beta * i_ref, self.dt, self.n_steps,
-            self._scales, floor=self._floor,
+            self.model,
+            self.constraints,
+            state,
+            beta * i_ref,
+            self.dt,
+            self.n_steps,
+            self._scales,
+            floor=self._floor,
         )
 
     def __call__(self, state: State, i_ref: float) -> GovernorResult:
@@ -163,9 +169,7 @@ class MRG(HorizonGovernor):
                     t = g
             if t is None:
                 force_bisect = since_checkpoint >= 3 and hi - lo > 0.5 * checkpoint_width
-                r = None if force_bisect else self._interpolate(
-                    i_ref, lo, lo_sim, hi, hi_sim, sims
-                )
+                r = None if force_bisect else self._interpolate(i_ref, lo, lo_sim, hi, hi_sim, sims)
                 if force_bisect:
                     checkpoint_width, since_checkpoint = hi - lo, 0
                 if r is None:
@@ -255,7 +259,8 @@ class MRG(HorizonGovernor):
         if c is None:  # model failure without a violation: no margin to interpolate
             return None
         full = [
-            (b, float(sm.worst[c])) for b, sm in sims
+            (b, float(sm.worst[c]))
+            for b, sm in sims
             if sm.n_steps == self.n_steps and not sm.model_error and math.isfinite(sm.worst[c])
         ]
         below = sorted(p for p in full if p[1] > 0.0)  # ascending beta
@@ -289,8 +294,12 @@ class MRG(HorizonGovernor):
     def _result(self, beta, i_ref, sim, limiting, n, feasible=True) -> GovernorResult:
         nxt = sim.first if sim.feasible else None
         return GovernorResult(
-            beta=float(beta), current=sim.current, i_ref=i_ref, limiting=limiting,
-            n_forward_sims=n, feasible=bool(feasible) and self._floor is None,
+            beta=float(beta),
+            current=sim.current,
+            i_ref=i_ref,
+            limiting=limiting,
+            n_forward_sims=n,
+            feasible=bool(feasible) and self._floor is None,
             next_state=None if nxt is None else nxt[0],
             next_outputs=None if nxt is None else nxt[1],
         )
@@ -328,8 +337,12 @@ class VoltageOnly(MRG):
         warm_start: bool = True,
     ):
         super().__init__(
-            model, _constraints.voltage_only(v_min, v_max), horizon=horizon, dt=dt, tol=tol,
-            max_iter=max_iter, warm_start=warm_start,
+            model,
+            _constraints.voltage_only(v_min, v_max),
+            horizon=horizon,
+            dt=dt,
+            tol=tol,
+            max_iter=max_iter,
+            warm_start=warm_start,
         )
         self.v_min, self.v_max = float(v_min), float(v_max)
-

@@ -67,7 +67,9 @@ def reference_from_policy(
 
         def ref(state: State, out: Any) -> float:
             action, memory["state"] = policy.predict(
-                observe(state, out), state=memory["state"], episode_start=memory["start"],
+                observe(state, out),
+                state=memory["state"],
+                episode_start=memory["start"],
                 deterministic=deterministic,
             )
             memory["start"] = np.array([False])
@@ -194,8 +196,9 @@ def simulate(
     dt, _ = check_dt(dt)
     if governor is not None:
         if abs(governor.dt - dt) > 1e-12 * dt:
-            raise ValueError(f"dt: {dt:g} s differs from the governor's control step "
-                             f"{governor.dt:g} s")
+            raise ValueError(
+                f"dt: {dt:g} s differs from the governor's control step {governor.dt:g} s"
+            )
         governor.reset()
     # the governor's own first trial step is the plant's step only if it is the same model
     reuse = governor is not None and governor.model is model
@@ -218,8 +221,13 @@ def simulate(
             t0 = _time.process_time()
             res = governor(s, i_ref)
             cpu_gov += _time.process_time() - t0
-            res_cur, beta, nf, lim, ok = res.current, res.beta, res.n_forward_sims, \
-                res.limiting, res.feasible
+            res_cur, beta, nf, lim, ok = (
+                res.current,
+                res.beta,
+                res.n_forward_sims,
+                res.limiting,
+                res.feasible,
+            )
             if res.current_limit is not None:
                 clim.append(res.current_limit)
                 pcap.append(res.power_capacity)
@@ -250,12 +258,19 @@ def simulate(
         feas.append(ok)
     outputs = {k: np.array([r[k] for r in rec]) for k in SCALAR_OUTPUTS}
     return Trajectory(
-        time=outputs["time"].copy(), outputs=outputs, i_ref=np.array(i_refs, dtype=float),
-        current=np.array(cur, dtype=float), beta=np.array(betas, dtype=float),
-        n_forward_sims=np.array(nfs, dtype=int), limiting=lims,
+        time=outputs["time"].copy(),
+        outputs=outputs,
+        i_ref=np.array(i_refs, dtype=float),
+        current=np.array(cur, dtype=float),
+        beta=np.array(betas, dtype=float),
+        n_forward_sims=np.array(nfs, dtype=int),
+        limiting=lims,
         feasible=np.array(feas, dtype=bool),
         current_limit=np.array(clim, dtype=float) if clim else None,
         power_capacity=np.array(pcap, dtype=float) if pcap else None,
-        final_state=s, error=error, cpu_governor=cpu_gov, cpu_model=cpu_model,
+        final_state=s,
+        error=error,
+        cpu_governor=cpu_gov,
+        cpu_model=cpu_model,
         cpu_step=np.array(cpu, dtype=float),
     )

@@ -68,13 +68,11 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
         missing = [
-            a for a in ("model", "action_to_current", "step_current")
-            if not hasattr(base, a)
+            a for a in ("model", "action_to_current", "step_current") if not hasattr(base, a)
         ]
         if missing or not hasattr(type(base), "state"):
             raise TypeError(
-                f"env: not a battery_env environment (env.unwrapped lacks "
-                f"{missing or ['state']})"
+                f"env: not a battery_env environment (env.unwrapped lacks {missing or ['state']})"
             )
         if not isinstance(governor, Governor):
             if not callable(governor):
@@ -86,7 +84,8 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if governor.model is not base.model and repr(governor.model) != repr(base.model):
             warnings.warn(
                 f"governor predicts with {governor.model!r}, the environment runs "
-                f"{base.model!r}: model mismatch", stacklevel=2,
+                f"{base.model!r}: model mismatch",
+                stacklevel=2,
             )
         env_dt = float(getattr(base, "dt", governor.dt))
         substeps = int(getattr(base, "substeps", 1))

@@ -150,12 +150,16 @@ def main(argv: list[str] | None = None) -> None:
         f"battery_env {battery_env.__version__}, gymnasium {gym.__version__}, "
         f"numpy {np.__version__}, Python {platform.python_version()}, {platform.machine()}"
     )
-    print(f"`python scripts/bench_env.py --duration {args.duration:g} --steps {args.steps} "
-          f"--repeats {args.repeats} --seed {args.seed}`\n")
-    print("| environment | benchmark_step [steps/s, wall] | env [steps/s, CPU] "
-          "| bare model.step [calls/s, CPU] | model calls per step "
-          "| overhead, difference [us/step] | overhead [% of model] "
-          "| env alone, model stubbed [us/step] |")
+    print(
+        f"`python scripts/bench_env.py --duration {args.duration:g} --steps {args.steps} "
+        f"--repeats {args.repeats} --seed {args.seed}`\n"
+    )
+    print(
+        "| environment | benchmark_step [steps/s, wall] | env [steps/s, CPU] "
+        "| bare model.step [calls/s, CPU] | model calls per step "
+        "| overhead, difference [us/step] | overhead [% of model] "
+        "| env alone, model stubbed [us/step] |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(

@@ -87,11 +87,15 @@ def main(argv=None) -> None:
     model.step(model.initial_state(ocv=3.8), 1.0)  # load the compiled kernel
     governors = {"none": None, "MRG": MRG, "LMRG": LMRG}
 
-    print(f"Paper cell (thermal), {args.duration} s per scenario, dt = 1 s, horizon 5 s, "
-          f"constraints: {args.constraints} ({', '.join(cs.names)}); best of {args.passes}.\n")
-    print("| scenario | governor | CPU s / sim s (all) | CPU s / sim s (active) | "
-          "paper Table I | trials / active step | min eta_sr [V] | min c_e(L) [mol/m^3] | "
-          "violations | note |")
+    print(
+        f"Paper cell (thermal), {args.duration} s per scenario, dt = 1 s, horizon 5 s, "
+        f"constraints: {args.constraints} ({', '.join(cs.names)}); best of {args.passes}.\n"
+    )
+    print(
+        "| scenario | governor | CPU s / sim s (all) | CPU s / sim s (active) | "
+        "paper Table I | trials / active step | min eta_sr [V] | min c_e(L) [mol/m^3] | "
+        "violations | note |"
+    )
     print("|---|---|---:|---:|---:|---:|---:|---:|---|---|")
     ratios = {}
     for scen, (ocv, amp, p_mrg, p_lmrg) in SCENARIOS.items():
@@ -100,18 +104,29 @@ def main(argv=None) -> None:
             ratios[scen, gname] = c_act
             paper = {"MRG": f"{p_mrg:.2f}", "LMRG": f"{p_lmrg:.2f}"}.get(gname, "")
             act = traj.beta < 1.0
-            trials = f"{traj.n_forward_sims[act].mean():.2f}" if gname == "MRG" and act.any() \
+            trials = (
+                f"{traj.n_forward_sims[act].mean():.2f}"
+                if gname == "MRG" and act.any()
                 else ("0 (explicit)" if gname == "LMRG" else "")
+            )
             viol = ", ".join(traj.violations(cs)) or "none"
             note = "" if traj.error is None else f"model failed at t = {traj.n_steps} s"
             eta = traj.outputs["eta_sr"][1:].min() if traj.n_steps else np.nan
             ce = traj.outputs["ce_xL"][1:].min() if traj.n_steps else np.nan
-            print(f"| {scen} | {gname} | {c_all:.4f} | {c_act:.4f} | {paper} | {trials} | "
-                  f"{eta:.4f} | {ce:.1f} | {viol} | {note} |")
-    print("\nLMRG / MRG CPU per active second (paper: 23 % and 18 %): " + ", ".join(
-        f"{scen}: {ratios[scen, 'LMRG'] / ratios[scen, 'MRG']:.0%}" for scen in SCENARIOS))
-    print("Targets (DESIGN.md, 2 cores): MRG <= 0.01, LMRG <= 0.002 CPU s per simulated second "
-          "while active.")
+            print(
+                f"| {scen} | {gname} | {c_all:.4f} | {c_act:.4f} | {paper} | {trials} | "
+                f"{eta:.4f} | {ce:.1f} | {viol} | {note} |"
+            )
+    print(
+        "\nLMRG / MRG CPU per active second (paper: 23 % and 18 %): "
+        + ", ".join(
+            f"{scen}: {ratios[scen, 'LMRG'] / ratios[scen, 'MRG']:.0%}" for scen in SCENARIOS
+        )
+    )
+    print(
+        "Targets (DESIGN.md, 2 cores): MRG <= 0.01, LMRG <= 0.002 CPU s per simulated second "
+        "while active."
+    )
 
 
 if __name__ == "__main__":

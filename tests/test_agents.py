@@ -25,12 +25,30 @@ CHEAP_ENV = {"dt": 10.0, "substeps": 2}
 
 
 def _smoke(algo: str, out, governor: str = "none", steps: int = 1000, env=None):
-    return train_main([
-        "--algo", algo, "--governor", governor, "--timesteps", str(steps), "--seed", "3",
-        "--out", str(out), "--smoke", "--env-kwargs", json.dumps(env or CHEAP_ENV),
-        "--eval-freq", "500", "--eval-episodes", "1", "--checkpoint-freq", "500",
-        "--no-progress-bar",
-    ])
+    return train_main(
+        [
+            "--algo",
+            algo,
+            "--governor",
+            governor,
+            "--timesteps",
+            str(steps),
+            "--seed",
+            "3",
+            "--out",
+            str(out),
+            "--smoke",
+            "--env-kwargs",
+            json.dumps(env or CHEAP_ENV),
+            "--eval-freq",
+            "500",
+            "--eval-episodes",
+            "1",
+            "--checkpoint-freq",
+            "500",
+            "--no-progress-bar",
+        ]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -158,14 +176,40 @@ def test_config_repeats_a_run_exactly(tmp_path):
     from stable_baselines3 import PPO
 
     first = tmp_path / "first"
-    cfg = train_main([
-        "--algo", "ppo", "--timesteps", "2000", "--stop-at-steps", "700", "--seed", "4",
-        "--out", str(first), "--smoke", "--env-kwargs", json.dumps(CHEAP_ENV),
-        "--eval-freq", "0", "--checkpoint-freq", "0", "--no-progress-bar", "--no-tensorboard",
-    ])
+    cfg = train_main(
+        [
+            "--algo",
+            "ppo",
+            "--timesteps",
+            "2000",
+            "--stop-at-steps",
+            "700",
+            "--seed",
+            "4",
+            "--out",
+            str(first),
+            "--smoke",
+            "--env-kwargs",
+            json.dumps(CHEAP_ENV),
+            "--eval-freq",
+            "0",
+            "--checkpoint-freq",
+            "0",
+            "--no-progress-bar",
+            "--no-tensorboard",
+        ]
+    )
     assert cfg["timesteps_done"] == 700 and "--stop-at-steps 700" in cfg["command"]
-    again = train_main(["--config", str(first / "config.json"), "--out", str(tmp_path / "again"),
-                        "--no-progress-bar", "--no-tensorboard"])
+    again = train_main(
+        [
+            "--config",
+            str(first / "config.json"),
+            "--out",
+            str(tmp_path / "again"),
+            "--no-progress-bar",
+            "--no-tensorboard",
+        ]
+    )
     assert again["timesteps_done"] == 700
     a = PPO.load(first / "model.zip").policy.state_dict()
     b = PPO.load(tmp_path / "again" / "model.zip").policy.state_dict()

@@ -125,8 +125,11 @@ def test_baselines_work_with_sb3_evaluate_policy():
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     venv = DummyVecEnv([lambda: gym.make("battery_env/Cell-v0", time_limit_s=5.0)] * 2)
-    for pol in (ConstantCurrent(action=0.0), ProfileReplay(actions=[0.1, -0.1], after_end="loop"),
-                GovernedMaxCurrent(venv, direction="discharge")):
+    for pol in (
+        ConstantCurrent(action=0.0),
+        ProfileReplay(actions=[0.1, -0.1], after_end="loop"),
+        GovernedMaxCurrent(venv, direction="discharge"),
+    ):
         mean, std = evaluate_policy(pol, venv, n_eval_episodes=2, warn=False)
         assert np.isfinite(mean) and np.isfinite(std)
     assert sb3.__version__

@@ -18,8 +18,16 @@ from battery_env.envs import ENV_IDS, CellEnv, DriveCycleEnv, FastChargeEnv
 
 IDS = sorted(ENV_IDS)
 BASE_KEYS = {
-    "margins", "cost", "violation", "termination_reason",
-    "time", "current", "voltage", "temperature", "soc", "power",
+    "margins",
+    "cost",
+    "violation",
+    "termination_reason",
+    "time",
+    "current",
+    "voltage",
+    "temperature",
+    "soc",
+    "power",
 }
 
 
@@ -46,8 +54,7 @@ def random_actions(env: gym.Env, n: int, seed: int = 0) -> list[np.ndarray]:
 # ---------------------------------------------------------------- registry and checkers
 def test_registered_on_import():
     assert gym.make("battery_env:battery_env/Cell-v0").spec.id == "battery_env/Cell-v0"
-    for env_id in ("battery_env/Cell-v0", "battery_env/FastCharge-v0",
-                   "battery_env/DriveCycle-v0"):
+    for env_id in ("battery_env/Cell-v0", "battery_env/FastCharge-v0", "battery_env/DriveCycle-v0"):
         assert env_id in gym.registry
     assert battery_env.CellEnv is CellEnv
 
@@ -118,8 +125,13 @@ def test_subproc_vec_env():
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    venv = make_vec_env("battery_env/FastCharge-v0", n_envs=2, vec_env_cls=SubprocVecEnv,
-                        vec_env_kwargs={"start_method": "fork"}, env_kwargs={"dt": 10.0})
+    venv = make_vec_env(
+        "battery_env/FastCharge-v0",
+        n_envs=2,
+        vec_env_cls=SubprocVecEnv,
+        vec_env_kwargs={"start_method": "fork"},
+        env_kwargs={"dt": 10.0},
+    )
     try:
         venv.seed(0)
         obs = venv.reset()
@@ -262,8 +274,11 @@ def test_huge_discharge_terminates_with_reason():
 
 @pytest.mark.parametrize(
     "error",
-    [ModelDomainError("c_e", 2.2e-4, -1.0, 3.0), SolverError("no convergence"),
-     ZeroDivisionError("division by zero")],
+    [
+        ModelDomainError("c_e", 2.2e-4, -1.0, 3.0),
+        SolverError("no convergence"),
+        ZeroDivisionError("division by zero"),
+    ],
 )
 def test_model_errors_become_termination(error, monkeypatch):
     env = CellEnv(initial_soc=0.5)
@@ -297,8 +312,9 @@ def test_time_limit_truncates_with_summary():
 
 
 def test_terminate_on_violation():
-    env = CellEnv(constraints=constraints.voltage_only(3.0, 3.1), initial_soc=0.5,
-                  terminate_on_violation=True)
+    env = CellEnv(
+        constraints=constraints.voltage_only(3.0, 3.1), initial_soc=0.5, terminate_on_violation=True
+    )
     env.reset(seed=0)
     _, _, terminated, _, info = env.step(np.zeros(1, np.float32))
     assert terminated and info["termination_reason"] == "constraint_violation"
@@ -344,8 +360,7 @@ def test_invalid_arguments():
 
 # ---------------------------------------------------------------- rendering
 def test_render_rgb_array():
-    env = gym.make("battery_env/DriveCycle-v0", render_mode="rgb_array", cycle="udds",
-                   repeats=1)
+    env = gym.make("battery_env/DriveCycle-v0", render_mode="rgb_array", cycle="udds", repeats=1)
     env.reset(seed=0)
     for _ in range(30):
         env.unwrapped.step_current(env.unwrapped.reference_current)

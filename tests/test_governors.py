@@ -318,8 +318,9 @@ def test_voltage_only_keeps_window(model):
         free = simulate(model, model.initial_state(ocv=ocv), ref, 40)
         v = free.outputs["voltage"]
         assert v.max() > hi or v.min() < lo
-        run = simulate(model, model.initial_state(ocv=ocv), ref, 40,
-                       governor=VoltageOnly(model, lo, hi))
+        run = simulate(
+            model, model.initial_state(ocv=ocv), ref, 40, governor=VoltageOnly(model, lo, hi)
+        )
         assert run.error is None and run.violations(cs) == []
         v = run.outputs["voltage"][1:]
         assert v.min() >= lo and v.max() <= hi
@@ -444,8 +445,13 @@ def test_govern_an_sb3_model(model):
     # outside an environment: the same agent through simulate()
     base = env.unwrapped
     run = simulate(
-        model, model.initial_state(soc=0.8), agent, 5, governor=MRG(model, ACTIVE),
-        observe=base.observe, action_to_current=base.action_to_current,
+        model,
+        model.initial_state(soc=0.8),
+        agent,
+        5,
+        governor=MRG(model, ACTIVE),
+        observe=base.observe,
+        action_to_current=base.action_to_current,
     )
     assert run.n_steps == 5 and run.violations(ACTIVE) == []
     env.close()

@@ -54,8 +54,9 @@ def _resolve(name: str | Path) -> Path:
 
 def list() -> builtins.list[str]:  # noqa: A001 - the brief's name
     """Names of the shipped agents (sorted)."""
-    return sorted(p.parent.name for p in ZOO_DIR.glob("*/config.json")
-                  if (p.parent / "model.zip").is_file())
+    return sorted(
+        p.parent.name for p in ZOO_DIR.glob("*/config.json") if (p.parent / "model.zip").is_file()
+    )
 
 
 def config(name: str | Path) -> dict[str, Any]:
@@ -107,8 +108,12 @@ class NormalizedPolicy:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         """SB3's ``predict`` on the normalised observation (deterministic by default)."""
-        return self.model.predict(self.normalize(observation), state=state,
-                                  episode_start=episode_start, deterministic=deterministic)
+        return self.model.predict(
+            self.normalize(observation),
+            state=state,
+            episode_start=episode_start,
+            deterministic=deterministic,
+        )
 
     def reset(self) -> None:
         """No memory: nothing to reset (baselines have the same method)."""
@@ -165,8 +170,14 @@ def make_env(name: str | Path, monitor: bool = False, render_mode: str | None = 
     from ..envs import make_env as _make_env
 
     cfg = config(name)
-    return _make_env(cfg["env_id"], cfg["env_kwargs"], cfg["governor"], cfg["governor_kwargs"],
-                     monitor=monitor, render_mode=render_mode)
+    return _make_env(
+        cfg["env_id"],
+        cfg["env_kwargs"],
+        cfg["governor"],
+        cfg["governor_kwargs"],
+        monitor=monitor,
+        render_mode=render_mode,
+    )
 
 
 def install(run_dir: str | Path, name: str, zoo_dir: str | Path | None = None) -> Path:

@@ -10,9 +10,7 @@ import numpy as np
 WIDTH, HEIGHT, DPI = 640, 480, 80
 
 
-def render_trajectory(
-    traj: Mapping[str, Sequence[float]], title: str = ""
-) -> np.ndarray:
+def render_trajectory(traj: Mapping[str, Sequence[float]], title: str = "") -> np.ndarray:
     """An RGB frame of a recorded trajectory.
 
     Parameters

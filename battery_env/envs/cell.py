@@ -406,8 +406,16 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         # The constraint loop of every step (a plain loop beats numpy at this size):
         # (index, name, cost key, output, sign, limit, 1 / scale, hard)
         self._plan = tuple(
-            (k, c.name, f"cost_{c.name}", c.output, c.sign, c.limit,
-             1.0 / self.cost_scales[c.name], c.hard)
+            (
+                k,
+                c.name,
+                f"cost_{c.name}",
+                c.output,
+                c.sign,
+                c.limit,
+                1.0 / self.cost_scales[c.name],
+                c.hard,
+            )
             for k, c in enumerate(constraints)
         )
 
@@ -983,4 +991,3 @@ def _error_info(err: ModelError) -> dict[str, Any]:
         info["location_m"] = err.location
         info["value"] = err.value
     return info
-

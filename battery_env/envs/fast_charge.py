@@ -168,8 +168,8 @@ class FastChargeEnv(CellEnv):
         )
 
     def _setup_task(self) -> None:
-        i_max = self._max_current if self._max_current is not None else (
-            self._max_c_rate * self.one_c
+        i_max = (
+            self._max_current if self._max_current is not None else (self._max_c_rate * self.one_c)
         )
         self.max_current = float(i_max)
         self._set_action_map(0.0, -self.max_current)
