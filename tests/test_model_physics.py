@@ -114,6 +114,42 @@ def test_linearize_blocks_are_the_jacobian():
     assert np.linalg.cond(lin.A22.toarray()) < 1e14
 
 
+@pytest.mark.parametrize(
+    "params, thermal, particle",
+    [
+        ("paper", True, "pade3"),
+        ("paper", False, "pade3"),
+        ("marquis2019", True, ("fv", 6)),
+    ],
+)
+def test_dense_linearize_is_the_sparse_one(params, thermal, particle):
+    """``linearize(sparse=False)`` (one compiled call, the governors' path) = the sparse blocks."""
+    m = DFN(params, thermal=thermal, particle=particle)
+    s = perturbed_state(m)
+    sp, de = m.linearize(s), m.linearize(s, sparse=False)
+    for name in ("A11", "A12", "A21", "A22"):
+        a, b = getattr(sp, name).toarray(), getattr(de, name)
+        assert isinstance(b, np.ndarray)
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * np.abs(a).max())
+    for name in ("B1", "B2", "f0", "g0"):
+        a, b = getattr(sp, name), getattr(de, name)
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * max(np.abs(a).max(), 1.0))
+
+
+def test_output_linearization_of_selected_names():
+    m = DFN("marquis2019", particle=("fv", 6))
+    s = perturbed_state(m, seed=4)
+    full = m.output_linearization(s)
+    names = ("eta_sr", "ocv", "theta_p_xL", "power", "ce_min", "voltage")
+    part = m.output_linearization(s, names=names)
+    rows = full.rows(names)
+    assert part.names == names
+    for a, b in ((part.y0, full.y0), (part.Cx, full.Cx), (part.Cz, full.Cz), (part.D, full.D)):
+        np.testing.assert_array_equal(a, b[rows])
+    with pytest.raises(ValueError, match="names"):
+        m.output_linearization(s, names=("voltage", "bogus"))
+
+
 @pytest.mark.parametrize("particle", ["pade3", ("fv", 6)])
 def test_output_linearization_matches_finite_differences(particle):
     m = DFN("marquis2019", particle=particle)

@@ -757,6 +757,33 @@ class DFN:
         """
         x = np.ascontiguousarray(x, dtype=float)
         z = np.ascontiguousarray(z, dtype=float)
+        if self._fully_compiled:  # materials, assembly and scatter in one compiled call
+            rows, cols, flat, _ = self._dense_scatter_map()
+            n = self.n
+            J = np.empty((n, n))
+            R = np.empty(n)
+            _k.dense_system(
+                x,
+                z,
+                float(current),
+                self._sc,
+                *self._kargs,
+                self._mk,
+                self._mp,
+                self._bpos64,
+                self._kl,
+                self._ku,
+                rows,
+                cols,
+                flat,
+                self._border64,
+                J,
+                R,
+            )
+            if not self.thermal:
+                J[self.i_T, :] = 0.0
+                R[self.i_T] = 0.0
+            return J, R
         thermal = True  # always assemble the temperature couplings
         R, W = self._buffers()
         mats = self._materials_for(x, z, thermal)
@@ -776,18 +803,7 @@ class DFN:
             R,
             W,
         )
-        if not hasattr(self, "_dense_map"):
-            L, nb = self._ab_shape
-            c, r = np.meshgrid(np.arange(nb), np.arange(L), indexing="ij")
-            b = c + r - (self._kl + self._ku)
-            ok = (b >= 0) & (b < nb)
-            self._dense_map = (
-                self._border[b[ok]],
-                self._border[c[ok]],
-                (c * L + r)[ok],
-                L * nb,
-            )
-        rows, cols, flat, off = self._dense_map
+        rows, cols, flat, off = self._dense_scatter_map()
         n, nb, iT = self.n, self._nb, self.i_T
         J = np.zeros((n, n))
         J[rows, cols] = W[flat]
@@ -799,6 +815,21 @@ class DFN:
             J[iT, :] = 0.0
             R[iT] = 0.0
         return J, R
+
+    def _dense_scatter_map(self):
+        """(rows, cols, flat index, border offset) from banded storage to the dense matrix."""
+        if not hasattr(self, "_dense_map"):
+            L, nb = self._ab_shape
+            c, r = np.meshgrid(np.arange(nb), np.arange(L), indexing="ij")
+            b = c + r - (self._kl + self._ku)
+            ok = (b >= 0) & (b < nb)
+            self._dense_map = (
+                self._border[b[ok]].astype(np.int64),
+                self._border[c[ok]].astype(np.int64),
+                (c * L + r)[ok].astype(np.int64),
+                L * nb,
+            )
+        return self._dense_map
 
     # ------------------------------------------------------------------ states
     def initial_state(
@@ -1267,65 +1298,112 @@ class DFN:
         c_f = (cl / dl + cr / dr) / (1.0 / dl + 1.0 / dr)
         return float(psi_f + nu * np.log(c_f))
 
-    def output_linearization(self, state: State, current: float | None = None):
+    def output_linearization(
+        self, state: State, current: float | None = None, names=None
+    ) -> OutputLinearization:
         """Affine map of the scalar outputs around ``(state.x, state.z, current)``.
 
         Returns an :class:`OutputLinearization` with ``y ~ y0 + Cx (x - x0) + Cz (z - z0)
-        + D (I - I0)`` for every name of :data:`SCALAR_OUTPUTS` (rows in that order). Exact
-        analytic derivatives except ``ce_min``/``ce_max``, which take the gradient of their
+        + D (I - I0)`` for ``names`` (default: every name of :data:`SCALAR_OUTPUTS`, rows in
+        that order; a governor asks only for the outputs it constrains). Exact analytic
+        derivatives except ``ce_min``/``ce_max``, which take the gradient of their
         arg-extremum. The state-independent rows are built once per model.
         """
         p = self.params
         I0 = state.current if current is None else _check_current(current)
         st = state if I0 == state.current else State(state.time, I0, state.x, state.z)
         out = self.outputs(st)
-        names = _SCALAR_NAMES
         Cx0, Cz0, D0 = self._static_output_rows()
-        row = self._out_row
+        if names is None:
+            names = _SCALAR_NAMES
+        else:
+            names = tuple(names)
+            bad = [n for n in names if n not in self._out_row]
+            if bad:
+                raise ValueError(f"names: unknown outputs {bad}; known: {list(_SCALAR_NAMES)}")
+        sel = [self._out_row[n] for n in names]
+        row = {n: i for i, n in enumerate(names)}
         x, z = state.x, state.z
         N, Ne, nn = self.N, self.Ne, self.nn
-        Cx, Cz, D = Cx0.copy(), Cz0.copy(), D0.copy()
+        Cx, Cz, D = Cx0[sel], Cz0[sel], D0[sel]  # fancy indexing: copies
         T = float(x[-1])
-        rv, rp = row["voltage"], row["power"]
-        Cz[rp] = I0 * Cz[rv]
-        D[rp] = out.voltage + I0 * self.dV_dI
-        # ocv: slopes of the OCPs at the mean bulk stoichiometries
-        iP, w = self.i_P, self.w_e
-        thbn, thbp = float(np.mean(out.theta_bulk_n)), float(np.mean(out.theta_bulk_p))
-        ro = row["ocv"]
-        Cx[ro, iP[:nn]] = -float(p.ocp_n.deriv(thbn)) * w[:nn] / (self.cmax_e[:nn, None] * nn)
-        Cx[ro, iP[nn:]] = float(p.ocp_p.deriv(thbp)) * w[nn:] / (self.cmax_e[nn:, None] * self.npc)
-        # surface stoichiometries: the flux term of a finite-volume particle
-        if not self.pm_n.diagonal:
+        if "power" in row:
+            rp = row["power"]
+            Cz[rp] = I0 * Cz0[self._out_row["voltage"]]
+            D[rp] = out.voltage + I0 * self.dV_dI
+        if "ocv" in row:  # slopes of the OCPs at the mean bulk stoichiometries
+            iP, w = self.i_P, self.w_e
+            P = x[N : N + Ne * self.nr].reshape(Ne, self.nr)
+            thb = np.einsum("ei,ei->e", w, P) / self.cmax_e
+            dUn, dUp = self._ocp_slopes(float(thb[:nn].mean()), float(thb[nn:].mean()))
+            ro = row["ocv"]
+            Cx[ro, iP[:nn]] = -dUn * w[:nn] / (self.cmax_e[:nn, None] * nn)
+            Cx[ro, iP[nn:]] = dUp * w[nn:] / (self.cmax_e[nn:, None] * self.npc)
+        theta_rows = [n for n in self._theta_rows if n in row]
+        if theta_rows and not self.pm_n.diagonal:  # the flux term of a finite-volume particle
             _, _, Ds = self._temps(T)
             Ds_e = np.where(self.is_n, Ds[0], Ds[1])
             dDs_e = Ds_e * np.where(self.is_n, self.E_Ds[0], self.E_Ds[1]) / (p.R_gas * T * T)
             jv = z[N + Ne :]
-            for name, e_pair in self._theta_rows.items():
+            for name in theta_rows:
                 r = row[name]
-                for e, wt in e_pair:
+                for e, wt in self._theta_rows[name]:
                     cm = self.cmax_e[e]
                     Cz[r, N + Ne + e] += wt * self.d0_e[e] / (Ds_e[e] * cm)
                     Cx[r, -1] += -wt * self.d0_e[e] * jv[e] * dDs_e[e] / (Ds_e[e] ** 2 * cm)
-        # plating overpotential: phi_e on the face x = L_n (analytic derivative)
-        re = row["eta_sr"]
-        k = nn - 1
-        d_c, d_pe, d_T = self._phi_e_face_grad(x[:N], z[:N], T, k)
-        Cx[re, k : k + 2] -= d_c
-        Cz[re, k : k + 2] -= d_pe
-        Cx[re, -1] -= d_T
-        # extremes of c_e: gradient of the arg-extremum
-        c = x[:N]
-        cand = np.concatenate([c, [out.ce_x0, out.ce_xL]])
+        if "eta_sr" in row:  # phi_e on the face x = L_n (analytic derivative)
+            re = row["eta_sr"]
+            k = nn - 1
+            d_c, d_pe, d_T = self._phi_e_face_gradient(x, z, T, k)
+            Cx[re, k : k + 2] -= d_c
+            Cz[re, k : k + 2] -= d_pe
+            Cx[re, -1] -= d_T
+        vals = out.as_dict()
         for name, pick in (("ce_min", np.argmin), ("ce_max", np.argmax)):
+            if name not in row:
+                continue
+            c = x[:N]
+            cand = np.concatenate([c, [out.ce_x0, out.ce_xL]])
             i = int(pick(cand))
-            Cx[row[name]] = 0.0
+            r = row[name]
+            Cx[r] = 0.0
             if i < N:
-                Cx[row[name], i] = 1.0
+                Cx[r, i] = 1.0
             else:
-                Cx[row[name]] = Cx[row["ce_x0" if i == N else "ce_xL"]]
-        y0 = np.array([out.as_dict()[n] for n in names])
-        return OutputLinearization(tuple(names), y0, Cx, Cz, D, np.array(x), np.array(z), I0)
+                Cx[r] = Cx0[self._out_row["ce_x0" if i == N else "ce_xL"]]
+        y0 = np.array([vals[n] for n in names])
+        return OutputLinearization(names, y0, Cx, Cz, D, np.array(x), np.array(z), I0)
+
+    def _ocp_slopes(self, th_n: float, th_p: float) -> tuple[float, float]:
+        """``dU_n/dtheta`` at ``th_n`` and ``dU_p/dtheta`` at ``th_p``."""
+        p = self.params
+        if self._fully_compiled:
+            v, d = np.empty(1), np.empty(1)
+            _k.eval_material(self._mk[0], self._mp[0], np.array([th_n]), v, d)
+            dn = float(d[0])
+            _k.eval_material(self._mk[1], self._mp[1], np.array([th_p]), v, d)
+            return dn, float(d[0])
+        return float(p.ocp_n.deriv(th_n)), float(p.ocp_p.deriv(th_p))
+
+    def _phi_e_face_gradient(self, x, z, T: float, k: int):
+        """:meth:`_phi_e_face_grad`, by the compiled kernel when the materials allow."""
+        if self._fully_compiled:
+            g = np.empty(5)
+            _k.phi_e_face_grad(
+                np.ascontiguousarray(x),
+                np.ascontiguousarray(z),
+                T,
+                k,
+                self._sc,
+                self.dx,
+                self.Bru,
+                self._mk,
+                self._mp,
+                g,
+            )
+            return g[:2], g[2:4], float(g[4])
+        N = self.N
+        return self._phi_e_face_grad(x[:N], z[:N], T, k)
 
     def _static_output_rows(self):
         """The state-independent part of :meth:`output_linearization` (cached)."""

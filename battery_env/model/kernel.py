@@ -978,3 +978,209 @@ def scalar_outputs(
     out[13] = 1.5 * ts[Ne - 1] - 0.5 * ts[Ne - 2]
     out[14] = cmin
     out[15] = cmax
+
+
+@njit(cache=True, error_model="numpy")
+def dense_system(
+    x,
+    z,
+    I,
+    sc,
+    dims,
+    dx,
+    eps,
+    Bru,
+    elec,
+    is_n,
+    aFdx,
+    cmax_e,
+    k_e,
+    Ek_e,
+    Rf_e,
+    src_e,
+    A0_e,
+    B0_e,
+    C0_e,
+    w_e,
+    d0_e,
+    Ds_ref,
+    E_Ds,
+    pade,
+    Hd0_e,
+    mk,
+    mp,
+    bpos,
+    kl,
+    ku,
+    map_rows,
+    map_cols,
+    map_flat,
+    border,
+    J,
+    R,
+):  # pragma: no cover - compiled
+    """Dense ``J = d[f; g]/d[x; z]`` and ``R = [f; g]`` at ``(x, z, I)`` (temperature
+    couplings always assembled): the step system with ``gam = -1``, ``hist = x`` is
+    ``[f; g]`` with matrix ``[[I + f_x, f_z], [g_x, g_z]]``, scattered from banded storage."""
+    N, Ne, nr = dims[0], dims[1], dims[3]
+    nx = N + Ne * nr + 1
+    iT = nx - 1
+    n = x.size + z.size
+    nb = n - 1
+    L = 2 * kl + ku + 1
+    W = np.zeros(L * nb + 2 * nb + 1)
+    Rg, Tref = sc[S_RG], sc[S_TREF]
+    T = x[iT]
+    Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
+    Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
+    cc = np.empty(N)
+    De = np.empty(N)
+    dDe = np.empty(N)
+    kap = np.empty(N)
+    dkap = np.empty(N)
+    cs = np.empty(Ne)
+    th = np.empty(Ne)
+    thb = np.empty(Ne)
+    U = np.empty(Ne)
+    dU = np.empty(Ne)
+    Ub = np.empty(Ne)
+    dUb = np.empty(Ne)
+    dUdT = np.empty(Ne)
+    ddUdT = np.empty(Ne)
+    _materials(
+        x,
+        z,
+        True,
+        dims,
+        is_n,
+        cmax_e,
+        C0_e,
+        w_e,
+        d0_e,
+        Ds_n,
+        Ds_p,
+        pade,
+        mk,
+        mp,
+        cc,
+        cs,
+        th,
+        thb,
+        De,
+        dDe,
+        kap,
+        dkap,
+        U,
+        dU,
+        Ub,
+        dUb,
+        dUdT,
+        ddUdT,
+        sc[S_CFLOOR],
+        Hd0_e,
+    )
+    step_system(
+        x,
+        z,
+        I,
+        x.copy(),
+        -1.0,
+        True,
+        sc,
+        dims,
+        dx,
+        eps,
+        Bru,
+        elec,
+        is_n,
+        aFdx,
+        cmax_e,
+        k_e,
+        Ek_e,
+        Rf_e,
+        src_e,
+        A0_e,
+        B0_e,
+        C0_e,
+        w_e,
+        d0_e,
+        Ds_ref,
+        E_Ds,
+        pade,
+        Hd0_e,
+        De,
+        dDe,
+        kap,
+        dkap,
+        U,
+        dU,
+        Ub,
+        dUb,
+        dUdT,
+        ddUdT,
+        bpos,
+        kl,
+        ku,
+        R,
+        W,
+    )
+    for i in range(n):
+        for j in range(n):
+            J[i, j] = 0.0
+    for q in range(map_rows.size):
+        J[map_rows[q], map_cols[q]] = W[map_flat[q]]
+    off = L * nb
+    for k in range(nb):
+        J[border[k], iT] = W[off + k]
+        J[iT, border[k]] = W[off + nb + k]
+    J[iT, iT] = W[off + 2 * nb]
+    for i in range(nx):
+        J[i, i] -= 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def phi_e_face_grad(x, z, T, k, sc, dx, Bru, mk, mp, out):  # pragma: no cover - compiled
+    """Gradient of the electrolyte potential on the face between cells ``k`` and ``k + 1``.
+
+    ``out = [d/dc_k, d/dc_k+1, d/dphi_e_k, d/dphi_e_k+1, d/dT]`` (the compiled twin of
+    ``DFN._phi_e_face_grad``).
+    """
+    cfl = sc[S_CFLOOR]
+    Rg, F = sc[S_RG], sc[S_F]
+    cv = np.empty(2)
+    live = np.empty(2)
+    for q in range(2):
+        c = x[k + q]
+        cv[q] = max(c, cfl)
+        live[q] = 1.0 if c > cfl else 0.0
+    kap = np.empty(2)
+    dkap = np.empty(2)
+    De = np.empty(2)
+    dDe = np.empty(2)
+    eval_material(mk[5], mp[5], cv, kap, dkap)
+    eval_material(mk[4], mp[4], cv, De, dDe)
+    nu = 2.0 * Rg * T * (1.0 - sc[S_TPLUS]) / F
+    g = np.empty(2)
+    dg = np.empty(2)
+    hh = np.empty(2)
+    dh = np.empty(2)
+    psi = np.empty(2)
+    for q in range(2):
+        f = 2.0 * Bru[k + q] / dx[k + q]
+        g[q] = f * kap[q]
+        dg[q] = f * dkap[q]
+        hh[q] = f * De[q]
+        dh[q] = f * dDe[q]
+        psi[q] = z[k + q] - nu * np.log(cv[q])
+    gs = g[0] + g[1]
+    hs = hh[0] + hh[1]
+    psi_f = (g[0] * psi[0] + g[1] * psi[1]) / gs
+    c_f = (hh[0] * cv[0] + hh[1] * cv[1]) / hs
+    dT = (nu / T) * np.log(c_f)
+    for q in range(2):
+        w = g[q] / gs
+        dcf = hh[q] / hs + (cv[q] - c_f) / hs * dh[q]
+        out[q] = live[q] * (w * (-nu / cv[q]) + (psi[q] - psi_f) / gs * dg[q] + nu / c_f * dcf)
+        out[2 + q] = w
+        dT += w * (-(nu / T) * np.log(cv[q]))
+    out[4] = dT
