@@ -61,6 +61,7 @@ import scipy.linalg as sla
 from battery_env import DFN, State
 from battery_env.constraints import ConstraintSet
 
+from . import _lmrg_kernel as _kern
 from .base import (
     MODEL_ERROR,
     GovernorResult,
@@ -169,6 +170,14 @@ class LMRG(HorizonGovernor):
     drift : bool
         Keep the affine drift ``c`` of a non-equilibrium linearisation point (default True);
         False is the paper's eq. 29.
+    expm : {"action", "dense"}
+        How the augmented exponential enters. ``"action"`` (default): only its action on the
+        two vectors the prediction needs, by an error-controlled Chebyshev expansion
+        (:mod:`governors._lmrg_kernel`; falls back to ``"dense"`` if it does not converge).
+        ``"dense"``: ``Phi``, ``Gamma`` from ``scipy.linalg.expm`` of the augmented matrix,
+        stepped over the horizon (the readable reference; the two agree to ~1e-12).
+    tol : float
+        Relative tolerance of the ``"action"`` series.
 
     Notes
     -----
@@ -185,8 +194,19 @@ class LMRG(HorizonGovernor):
         linearize_at: Literal["previous", "current"] = "previous",
         check: Literal["all", "end"] = "all",
         drift: bool = True,
+        expm: Literal["action", "dense"] = "action",
+        tol: float = 1e-12,
     ):
         super().__init__(model, constraints, horizon, dt)
+        if expm not in ("action", "dense"):
+            raise ValueError(f"expm must be 'action' or 'dense', got {expm!r}")
+        if not (isinstance(tol, (int, float)) and 0.0 < tol < 1e-3):
+            raise ValueError(f"tol must be in (0, 1e-3), got {tol!r}")
+        self.expm = expm
+        self.tol = float(tol)
+        self.n_dense_fallbacks = 0
+        self._balance: np.ndarray | None = None
+        self._balanced_rho = math.inf
         if linearize_at not in ("previous", "current"):
             raise ValueError(f"linearize_at must be 'previous' or 'current', got {linearize_at!r}")
         if check not in ("all", "end"):
@@ -241,12 +261,71 @@ class LMRG(HorizonGovernor):
             return self._predict(state, lin_state)
 
     def _predict(self, state: State, lin_state: State | None):
+        if self.expm == "dense":
+            return self._predict_dense(state, lin_state)
+        m = self.model
+        ls = state if lin_state is None else lin_state
+        lin = m.linearize(ls, sparse=False)
+        ol = m.output_linearization(ls, names=self._out_names)
+        c = np.ascontiguousarray
+        M, Ceff, Deff, e = _kern.eliminate(
+            c(lin.A11),
+            c(lin.A12),
+            c(lin.A21),
+            c(lin.A22),
+            lin.B1,
+            lin.B2,
+            c(lin.f0),
+            c(lin.g0),
+            ol.Cx,
+            ol.Cz,
+            ol.D,
+            ol.y0,
+            self.drift,
+            float(self.dt),
+        )
+        nx = lin.A11.shape[0]
+        I0 = float(lin.I0)
+        a0 = np.asarray(state.x, dtype=float) - lin.x0
+        v_now = float(e[self._iv] + Ceff[self._iv] @ a0 + Deff[self._iv] * (state.current - I0))
+        V = np.zeros((nx + 2, 2))
+        V[:nx, 0] = a0
+        V[nx, 0] = -I0  # with the drift column: the part of the response not scaled by I
+        V[nx + 1, 0] = 1.0
+        V[nx, 1] = 1.0  # the response per unit current
+        ks = np.arange(1, self.n_steps + 1, dtype=float)
+        times = ks if self.check == "all" else ks[-1:]
+        rho = self._spectral_bound(M, nx)
+        x_max = 0.5 * rho * times[-1]
+        kmax = int(1.5 * math.sqrt(2.0 * x_max * math.log(1.0 / self.tol))) + 40
+        Y, n_terms = _kern.chebyshev_action(M, V, Ceff, times, -rho, 0.0, self.tol, kmax)
+        if n_terms < 0:  # no convergence (spectrum outside [-rho, 0]?): the dense path
+            self.n_dense_fallbacks += 1
+            return self._predict_dense(state, lin_state)
+        P = e + Y[:, :, 0] - Deff * I0
+        Q = Y[:, :, 1] + Deff
+        return P, Q, v_now
+
+    def _spectral_bound(self, M: np.ndarray, nx: int) -> float:
+        """A bound on the spectral radius of ``A dt``: ``||D^-1 A D||_1`` with a balancing
+        ``D`` kept between calls (valid for any ``D``) and redone when the bound drifts up."""
+        d = self._balance
+        if d is not None and d.size == nx:
+            rho = _kern.scaled_norm(M, nx, d)
+            if rho <= 1.25 * self._balanced_rho:
+                return rho
+        d = _kern.balance(M, nx)
+        rho = _kern.scaled_norm(M, nx, d)
+        self._balance, self._balanced_rho = d, rho
+        return rho
+
+    def _predict_dense(self, state: State, lin_state: State | None):
         m = self.model
         ls = state if lin_state is None else lin_state
         lin = m.linearize(ls, sparse=False)  # dense blocks from the compiled kernel
-        ol = m.output_linearization(ls)
-        rows = ol.rows(self._out_names)
-        Cx, Cz, D, y0 = ol.Cx[rows], ol.Cz[rows], ol.D[rows], ol.y0[rows]
+        ol = m.output_linearization(ls, names=self._out_names)
+        Cx, Cz, D, y0 = ol.Cx, ol.Cz, ol.D, ol.y0
+        rows = range(len(self._out_names))
         nx = lin.A11.shape[0]
         # eliminate z: X = A22^-1 [A21, B2, g0]
         rhs = np.empty((lin.A22.shape[0], nx + 2))
@@ -304,8 +383,7 @@ class LMRG(HorizonGovernor):
         lin_state = self._lin_point(state)
         self._prev = state
         try:
-            with single_threaded_blas():
-                P, Q, v_now = self.predict(state, lin_state)
+            P, Q, v_now = self.predict(state, lin_state)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             # no usable linear model here (singular A22, non-finite Jacobian): safe fallback
             return GovernorResult(0.0, 0.0 * i_ref, i_ref, MODEL_ERROR, 0, False, 0.0, 0.0)

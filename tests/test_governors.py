@@ -286,6 +286,72 @@ def test_lmrg_prediction_is_a_consistent_linearisation(model):
     assert np.all(d50 < 5e-3) and np.all(d25 < d50 / 2.5)
 
 
+@pytest.mark.parametrize("check, drift", [("all", True), ("end", False)])
+def test_lmrg_exponential_action_equals_dense_expm(model, check, drift):
+    """The default LMRG applies the augmented exponential by a Chebyshev series; it must give
+    the dense ``scipy.linalg.expm`` prediction (the readable reference) to ~1e-12."""
+    for ocv, amp in SCENARIOS.values():
+        prev = charged_state(model, ocv=ocv, amp=amp, seconds=4)
+        s = model.step(prev, amp)[0]
+        fast = LMRG(model, ACTIVE, check=check, drift=drift)
+        ref = LMRG(model, ACTIVE, check=check, drift=drift, expm="dense")
+        (Pa, Qa, va), (Pd, Qd, vd) = fast.predict(s, prev), ref.predict(s, prev)
+        assert fast.n_dense_fallbacks == 0
+        scale = np.abs(Pd).max(axis=0)
+        np.testing.assert_allclose(Pa, Pd, rtol=0, atol=1e-11 * scale.max())
+        np.testing.assert_allclose(Qa, Qd, rtol=1e-10, atol=1e-13 * np.abs(Qd).max())
+        assert va == pytest.approx(vd, abs=1e-12)
+
+
+def test_lmrg_falls_back_to_the_dense_exponential(model, monkeypatch):
+    import governors._lmrg_kernel as kern
+
+    s = charged_state(model, seconds=5)
+    ref = LMRG(model, ACTIVE, expm="dense")(s, -201.0)
+    monkeypatch.setattr(kern, "chebyshev_action", lambda *a: (None, -1))
+    lmrg = LMRG(model, ACTIVE)
+    res = lmrg(s, -201.0)
+    assert lmrg.n_dense_fallbacks == 1 and res.beta == ref.beta
+
+
+def test_chebyshev_action_kernel_against_expm():
+    import scipy.linalg as sla
+    from scipy.special import ive
+
+    from governors import _lmrg_kernel as kern
+
+    rng = np.random.default_rng(3)
+    x = np.array([0.0, 0.3, 5.0, 40.0, 120.0])
+    out = np.empty(201)
+    for xi in x:
+        kern.bessel_ive_series(xi, 200, out)
+        np.testing.assert_allclose(out, ive(np.arange(201), xi), rtol=1e-12, atol=1e-300)
+    n = 30  # a non-normal matrix with real spectrum in [-40, 0] and badly scaled states
+    S = np.diag(10.0 ** rng.uniform(-3, 3, n))
+    Q = rng.normal(size=(n, n))
+    A = S @ Q @ np.diag(-rng.uniform(0.0, 40.0, n)) @ np.linalg.inv(Q) @ np.linalg.inv(S)
+    d = kern.balance(A, n)
+    rho = kern.scaled_norm(A, n, d)
+    assert rho >= np.abs(np.linalg.eigvals(A)).max() and rho < np.abs(A).sum(0).max()
+    V = rng.normal(size=(n, 2))
+    C = rng.normal(size=(3, n))
+    times = np.array([0.1, 0.5, 1.0])
+    Y, k = kern.chebyshev_action(A, V, C, times, -rho, 0.0, 1e-12, 400)
+    assert 0 < k < 400
+    for j, t in enumerate(times):
+        ref = C @ sla.expm(A * t) @ V
+        np.testing.assert_allclose(Y[j], ref, rtol=0, atol=1e-9 * np.abs(ref).max())
+    # a spectrum far outside the interval is detected, not silently wrong
+    assert kern.chebyshev_action(A + 30.0 * np.eye(n), V, C, times, -rho, 0.0, 1e-12, 60)[1] == -1
+
+
+def test_lmrg_argument_errors(model):
+    with pytest.raises(ValueError, match="expm"):
+        LMRG(model, ACTIVE, expm="pade")
+    with pytest.raises(ValueError, match="tol"):
+        LMRG(model, ACTIVE, tol=0.1)
+
+
 def test_lmrg_vs_mrg_on_plating(runs):
     """Paper Fig. 6: the LMRG stays clear of eta_sr = 0 (conservative)."""
     mrg, lmrg = runs["plating", "mrg"], runs["plating", "lmrg"]
