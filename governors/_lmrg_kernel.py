@@ -51,8 +51,35 @@ def eliminate(A11, A12, A21, A22, B1, B2, f0, g0, Cx, Cz, D, y0, drift, dt):  # 
         rhs[:, nx + 1] = g0
     else:
         rhs[:, nx + 1] = 0.0
-    X = np.linalg.solve(A22, rhs)
-    A12X = A12 @ X
+    # only the rows of X = A22^-1 rhs that A12 and Cz touch (~28 of 65): X[sel] = W^T rhs
+    # with A22^T W = E_sel, a third of the flops of the full solve and products
+    used = np.zeros(nz, dtype=np.bool_)
+    for j in range(nz):
+        for i in range(nx):
+            if A12[i, j] != 0.0:
+                used[j] = True
+                break
+        if not used[j]:
+            for r in range(Cz.shape[0]):
+                if Cz[r, j] != 0.0:
+                    used[j] = True
+                    break
+    sel = np.flatnonzero(used)
+    ns = sel.size
+    E = np.zeros((nz, ns))
+    for q in range(ns):
+        E[sel[q], q] = 1.0
+    W = np.linalg.solve(np.ascontiguousarray(A22.T), E)
+    Xs = np.ascontiguousarray(W.T) @ rhs  # (ns, nx + 2)
+    A12s = np.empty((nx, ns))
+    for i in range(nx):
+        for q in range(ns):
+            A12s[i, q] = A12[i, sel[q]]
+    A12X = A12s @ Xs
+    Czs = np.empty((Cz.shape[0], ns))
+    for r in range(Cz.shape[0]):
+        for q in range(ns):
+            Czs[r, q] = Cz[r, sel[q]]
     M = np.zeros((nx + 2, nx + 2))
     for i in range(nx):
         for j in range(nx):
@@ -60,7 +87,7 @@ def eliminate(A11, A12, A21, A22, B1, B2, f0, g0, Cx, Cz, D, y0, drift, dt):  # 
         M[i, nx] = (B1[i] - A12X[i, nx]) * dt
         if drift:
             M[i, nx + 1] = (f0[i] - A12X[i, nx + 1]) * dt
-    CzX = Cz @ X
+    CzX = Czs @ Xs
     nr = Cx.shape[0]
     Ceff = np.empty((nr, nx))
     Deff = np.empty(nr)

@@ -18,11 +18,19 @@ Away from equilibrium ``f0 = f(x0, z0, I0) != 0``. With ``dx = x - x0``, ``dz = 
                              c = f0 - A12 A22^-1 g0
 
 The paper's eq. 29 drops ``c`` (exact only at an equilibrium); ``drift=False`` reproduces
-that. One matrix exponential of the augmented matrix ``[[A, B, c], [0, 0, 0], [0, 0, 0]] dt``
-gives ``Phi = e^{A dt}`` and the input and drift responses ``Gamma = int e^{As} ds B`` and
-``Gamma_c = int e^{As} ds c`` (eq. 35 with ``L = Gamma``) in one go; stepping it ``T_s / dt``
-times predicts the state at every control step of the horizon (``check="all"``, the same
-sampling the MRG checks) or only at its end (``check="end"``, the paper's eq. 31).
+that. The exponential of the augmented matrix ``M = [[A, B, c], [0, 0, 0], [0, 0, 0]]``
+holds ``Phi = e^{A dt}`` and the input and drift responses ``Gamma = int e^{As} ds B`` and
+``Gamma_c = int e^{As} ds c`` (eq. 35 with ``L = Gamma``): the state at every control step
+of the horizon (``check="all"``, the same sampling the MRG checks) or only at its end
+(``check="end"``, the paper's eq. 31) is ``[I 0 0] e^{M k dt} [dx(0); dI; 1]``.
+
+Two ways to evaluate it, equal to ~1e-13 (tested): ``expm="dense"`` forms
+``e^{M dt}`` with ``scipy.linalg.expm`` and steps it ``T_s / dt`` times (the readable
+reference, ~1.4 ms for the paper cell's 88 x 88 matrix); ``expm="action"`` (default) never
+forms it: only its action on the two vectors ``[dx(0); -I0; 1]`` and ``[0; 1; 0]`` is
+needed, and on the real dissipative spectrum of the DFN an error-controlled Chebyshev
+series gives that with ~90 matrix-vector products for a 5 s horizon (~0.4 ms; falls back to
+the dense path when it does not converge; see :mod:`governors._lmrg_kernel`).
 
 Outputs come from :meth:`battery_env.DFN.output_linearization` at the same point,
 ``y = y0 + Cx dx + Cz dz + D dI`` (``C1 = Cx``, ``C2 = Cz``, ``E = y0 - Cx x0 - Cz z0 - D I0``
