@@ -11,14 +11,16 @@ control step 1 s, horizon 5 s, on the paper cell (thermal):
 - "3C charging": -201 A/m^2 pulses, 10 s on / 10 s off, from OCV 3.88 V (plating);
 - "7C discharging": +469 A/m^2 pulses, 10 s on / 10 s off, from OCV 3.765 V (depletion).
 
-For no governor, the MRG and the LMRG, in one run side by side: CPU time (``time.process_time``)
-per simulated second over the whole scenario (the whole closed loop: policy, governor and the
-plant's step; the MRG's plant step is its own first trial step, reused), the same over the
-control steps on which the governor was active (beta < 1 or, for the LMRG, computed), the
-governor's trials per active step, and the minima of the plating overpotential eta_sr(L_n)
-and the electrolyte concentration c_e(L). Each CPU figure is the best of ``--passes`` runs
-(shared machines are noisy); ratios between rows are the robust result. The ungoverned 7C run
-ends when the model leaves its domain (electrolyte depleted), so its figure covers less time.
+For no governor, the MRG, the LMRG and the LMRG with the dense ``scipy.linalg.expm``
+(``expm="dense"``, the reference its default Chebyshev action replaces), in one run side by
+side: CPU time (``time.process_time``) per simulated second over the whole scenario (the whole
+closed loop: policy, governor and the plant's step; the MRG's plant step is its own first trial
+step, reused), the same over the control steps on which the governor was active (beta < 1 or,
+for the LMRG, computed), the governor's trials per active step, and the minima of the plating
+overpotential eta_sr(L_n) and the electrolyte concentration c_e(L). Each CPU figure is the best
+of ``--passes`` runs (shared machines are noisy); ratios between rows are the robust result.
+The ungoverned 7C run ends when the model leaves its domain (electrolyte depleted), so its
+figure covers less time.
 
 ``--constraints active`` (default) enforces the set the paper's pulse runs used (fastDFN
 ``bisection_dfn_fnew.m``: c_e >= 150 mol/m^3 at both collectors, eta_sr >= 0);
@@ -45,6 +47,10 @@ SCENARIOS = {  # name: (initial OCV [V], pulse current [A/m^2], paper MRG, paper
 }
 
 
+def lmrg_dense(model, cs):
+    return LMRG(model, cs, expm="dense")
+
+
 def constraint_set(name: str):
     if name == "active":
         return constraints.paper().select("ce_x0_min", "ce_xL_min", "eta_sr_min")
@@ -67,7 +73,7 @@ def run(model, cs, ocv, amp, governor, duration, passes):
         best_all = min(best_all, traj.cpu_step.sum() / max(sim_s, 1.0))
         if governor is None:
             active = traj.i_ref != 0.0
-        elif governor is LMRG:
+        elif governor in (LMRG, lmrg_dense):
             active = np.ones(traj.n_steps, dtype=bool)
         else:
             active = traj.beta < 1.0
@@ -85,7 +91,7 @@ def main(argv=None) -> None:
     model = DFN("paper", thermal=True)
     cs = constraint_set(args.constraints)
     model.step(model.initial_state(ocv=3.8), 1.0)  # load the compiled kernel
-    governors = {"none": None, "MRG": MRG, "LMRG": LMRG}
+    governors = {"none": None, "MRG": MRG, "LMRG": LMRG, "LMRG (dense expm)": lmrg_dense}
 
     print(
         f"Paper cell (thermal), {args.duration} s per scenario, dt = 1 s, horizon 5 s, "
@@ -107,7 +113,7 @@ def main(argv=None) -> None:
             trials = (
                 f"{traj.n_forward_sims[act].mean():.2f}"
                 if gname == "MRG" and act.any()
-                else ("0 (explicit)" if gname == "LMRG" else "")
+                else ("0 (explicit)" if gname.startswith("LMRG") else "")
             )
             viol = ", ".join(traj.violations(cs)) or "none"
             note = "" if traj.error is None else f"model failed at t = {traj.n_steps} s"
@@ -121,6 +127,13 @@ def main(argv=None) -> None:
         "\nLMRG / MRG CPU per active second (paper: 23 % and 18 %): "
         + ", ".join(
             f"{scen}: {ratios[scen, 'LMRG'] / ratios[scen, 'MRG']:.0%}" for scen in SCENARIOS
+        )
+    )
+    print(
+        "LMRG dense expm / Chebyshev action, CPU per active second: "
+        + ", ".join(
+            f"{scen}: {ratios[scen, 'LMRG (dense expm)'] / ratios[scen, 'LMRG']:.2f}x"
+            for scen in SCENARIOS
         )
     )
     print(
