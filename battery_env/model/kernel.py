@@ -557,27 +557,7 @@ def newton_step(
     I,
     thermal,
     sc,
-    dims,
-    dx,
-    eps,
-    Bru,
-    elec,
-    is_n,
-    aFdx,
-    cmax_e,
-    k_e,
-    Ek_e,
-    Rf_e,
-    src_e,
-    A0_e,
-    B0_e,
-    C0_e,
-    w_e,
-    d0_e,
-    Ds_ref,
-    E_Ds,
-    pade,
-    Hd0_e,
+    ka,
     mk,
     mp,
     bpos,
@@ -605,6 +585,29 @@ def newton_step(
     On success ``sens`` holds ``dy/dI`` of the step (from the last factorisation), the
     caller's predictor for the next step after a current change.
     """
+    (
+        dims,
+        dx,
+        eps,
+        Bru,
+        elec,
+        is_n,
+        aFdx,
+        cmax_e,
+        k_e,
+        Ek_e,
+        Rf_e,
+        src_e,
+        A0_e,
+        B0_e,
+        C0_e,
+        w_e,
+        d0_e,
+        Ds_ref,
+        E_Ds,
+        pade,
+        Hd0_e,
+    ) = ka
     N, Ne = dims[0], dims[1]
     nr = dims[3]
     nx = N + Ne * nr + 1
@@ -626,108 +629,14 @@ def newton_step(
     rb = np.empty(nb)
     d = np.empty(n)
     yt = np.empty(n)
-    cc = np.empty(N)
-    De = np.empty(N)
-    dDe = np.empty(N)
-    kap = np.empty(N)
-    dkap = np.empty(N)
-    cs = np.empty(Ne)
-    th = np.empty(Ne)
-    thb = np.empty(Ne)
-    U = np.empty(Ne)
-    dU = np.empty(Ne)
-    Ub = np.zeros(Ne)
-    dUb = np.zeros(Ne)
-    dUdT = np.zeros(Ne)
-    ddUdT = np.zeros(Ne)
+    mw = np.zeros((14, max(N, Ne)))  # material values at an iterate (see assemble)
     tmp3 = np.empty(3)
 
-    def assemble(yy, RR, WW):
-        x = yy[:nx]
-        z = yy[nx:]
-        T = x[iT]
-        Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
-        Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
-        _materials(
-            x,
-            z,
-            thermal,
-            dims,
-            is_n,
-            cmax_e,
-            C0_e,
-            w_e,
-            d0_e,
-            Ds_n,
-            Ds_p,
-            pade,
-            mk,
-            mp,
-            cc,
-            cs,
-            th,
-            thb,
-            De,
-            dDe,
-            kap,
-            dkap,
-            U,
-            dU,
-            Ub,
-            dUb,
-            dUdT,
-            ddUdT,
-            sc[S_CFLOOR],
-            Hd0_e,
-        )
-        step_system(
-            x,
-            z,
-            I,
-            hist,
-            gam,
-            thermal,
-            sc,
-            dims,
-            dx,
-            eps,
-            Bru,
-            elec,
-            is_n,
-            aFdx,
-            cmax_e,
-            k_e,
-            Ek_e,
-            Rf_e,
-            src_e,
-            A0_e,
-            B0_e,
-            C0_e,
-            w_e,
-            d0_e,
-            Ds_ref,
-            E_Ds,
-            pade,
-            Hd0_e,
-            De,
-            dDe,
-            kap,
-            dkap,
-            U,
-            dU,
-            Ub,
-            dUb,
-            dUdT,
-            ddUdT,
-            bpos,
-            kl,
-            ku,
-            RR,
-            WW,
-        )
+    def assemble_at(yy, RR, WW):
+        assemble(yy[:nx], yy[nx:], I, hist, gam, thermal, sc, ka, mk, mp, bpos, kl, ku, mw, RR, WW)
         return _residual_norm(RR, res_scale)
 
-    rnorm = assemble(y, R, W)
+    rnorm = assemble_at(y, R, W)
     if not np.isfinite(rnorm):
         return 2, 0, -1, 0.0
     prev = -1.0
@@ -793,7 +702,7 @@ def newton_step(
                     mp,
                     tmp3,
                 )
-            rt = assemble(yt, Rt, Wt)
+            rt = assemble_at(yt, Rt, Wt)
             if rt <= rnorm or rt < 1e-9:
                 accepted = True
                 break
@@ -981,76 +890,50 @@ def scalar_outputs(
 
 
 @njit(cache=True, error_model="numpy")
-def dense_system(
-    x,
-    z,
-    I,
-    sc,
-    dims,
-    dx,
-    eps,
-    Bru,
-    elec,
-    is_n,
-    aFdx,
-    cmax_e,
-    k_e,
-    Ek_e,
-    Rf_e,
-    src_e,
-    A0_e,
-    B0_e,
-    C0_e,
-    w_e,
-    d0_e,
-    Ds_ref,
-    E_Ds,
-    pade,
-    Hd0_e,
-    mk,
-    mp,
-    bpos,
-    kl,
-    ku,
-    map_rows,
-    map_cols,
-    map_flat,
-    border,
-    J,
-    R,
+def assemble(
+    x, z, I, hist, gam, thermal, sc, ka, mk, mp, bpos, kl, ku, mw, R, W
 ):  # pragma: no cover - compiled
-    """Dense ``J = d[f; g]/d[x; z]`` and ``R = [f; g]`` at ``(x, z, I)`` (temperature
-    couplings always assembled): the step system with ``gam = -1``, ``hist = x`` is
-    ``[f; g]`` with matrix ``[[I + f_x, f_z], [g_x, g_z]]``, scattered from banded storage."""
-    N, Ne, nr = dims[0], dims[1], dims[3]
-    nx = N + Ne * nr + 1
-    iT = nx - 1
-    n = x.size + z.size
-    nb = n - 1
-    L = 2 * kl + ku + 1
-    W = np.zeros(L * nb + 2 * nb + 1)
+    """Materials at ``(x, z)`` and then :func:`step_system` into ``R`` and ``W``.
+
+    ``ka`` is the model's tuple of static kernel arrays (``DFN._kargs``, in
+    :func:`step_system`'s order); ``mw`` is a zeroed (14, max(N, Ne)) scratch for the material
+    values.
+    """
+    (
+        dims,
+        dx,
+        eps,
+        Bru,
+        elec,
+        is_n,
+        aFdx,
+        cmax_e,
+        k_e,
+        Ek_e,
+        Rf_e,
+        src_e,
+        A0_e,
+        B0_e,
+        C0_e,
+        w_e,
+        d0_e,
+        Ds_ref,
+        E_Ds,
+        pade,
+        Hd0_e,
+    ) = ka
+    N, Ne = dims[0], dims[1]
     Rg, Tref = sc[S_RG], sc[S_TREF]
-    T = x[iT]
+    T = x[N + Ne * dims[3]]
     Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
     Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
-    cc = np.empty(N)
-    De = np.empty(N)
-    dDe = np.empty(N)
-    kap = np.empty(N)
-    dkap = np.empty(N)
-    cs = np.empty(Ne)
-    th = np.empty(Ne)
-    thb = np.empty(Ne)
-    U = np.empty(Ne)
-    dU = np.empty(Ne)
-    Ub = np.empty(Ne)
-    dUb = np.empty(Ne)
-    dUdT = np.empty(Ne)
-    ddUdT = np.empty(Ne)
+    cc, De, dDe, kap, dkap = mw[0, :N], mw[1, :N], mw[2, :N], mw[3, :N], mw[4, :N]
+    cs, th, thb, U, dU = mw[5, :Ne], mw[6, :Ne], mw[7, :Ne], mw[8, :Ne], mw[9, :Ne]
+    Ub, dUb, dUdT, ddUdT = mw[10, :Ne], mw[11, :Ne], mw[12, :Ne], mw[13, :Ne]
     _materials(
         x,
         z,
-        True,
+        thermal,
         dims,
         is_n,
         cmax_e,
@@ -1083,9 +966,9 @@ def dense_system(
         x,
         z,
         I,
-        x.copy(),
-        -1.0,
-        True,
+        hist,
+        gam,
+        thermal,
         sc,
         dims,
         dx,
@@ -1124,6 +1007,25 @@ def dense_system(
         R,
         W,
     )
+
+
+@njit(cache=True, error_model="numpy")
+def dense_system(
+    x, z, I, sc, ka, mk, mp, bpos, kl, ku, map_rows, map_cols, map_flat, border, J, R
+):  # pragma: no cover - compiled
+    """Dense ``J = d[f; g]/d[x; z]`` and ``R = [f; g]`` at ``(x, z, I)`` (temperature
+    couplings always assembled): the step system with ``gam = -1``, ``hist = x`` is
+    ``[f; g]`` with matrix ``[[I + f_x, f_z], [g_x, g_z]]``, scattered from banded storage."""
+    dims = ka[0]
+    N, Ne, nr = dims[0], dims[1], dims[3]
+    nx = N + Ne * nr + 1
+    iT = nx - 1
+    n = x.size + z.size
+    nb = n - 1
+    L = 2 * kl + ku + 1
+    W = np.zeros(L * nb + 2 * nb + 1)
+    mw = np.zeros((14, max(N, Ne)))
+    assemble(x, z, I, x.copy(), -1.0, True, sc, ka, mk, mp, bpos, kl, ku, mw, R, W)
     for i in range(n):
         for j in range(n):
             J[i, j] = 0.0
