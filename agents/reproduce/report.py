@@ -692,8 +692,10 @@ def _section_table1(s) -> list[str]:
         )
         + ": "
         + WHY_HARDWARE
-        + ". The LMRG's cost is one dense matrix exponential per step "
-        "(~150 states), which is about what our MRG's few short horizons cost.",
+        + ". The LMRG's cost per step is one linearisation, the elimination of z and the "
+        "action of the augmented matrix exponential (88 states) on two vectors by a Chebyshev "
+        "series (about 1 ms; the dense `expm` alone takes 1.4 ms); the MRG's is about four "
+        "5 s horizons of the nonlinear model, each stopped at its first violation.",
     ]
 
 
