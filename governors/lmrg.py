@@ -304,6 +304,8 @@ class LMRG(HorizonGovernor):
         ks = np.arange(1, self.n_steps + 1, dtype=float)
         times = ks if self.check == "all" else ks[-1:]
         rho = self._spectral_bound(M, nx)
+        if not math.isfinite(rho):
+            raise np.linalg.LinAlgError("the linear model is not finite")
         x_max = 0.5 * rho * times[-1]
         kmax = int(1.5 * math.sqrt(2.0 * x_max * math.log(1.0 / self.tol))) + 40
         Y, n_terms = _kern.chebyshev_action(M, V, Ceff, times, -rho, 0.0, self.tol, kmax)
@@ -392,6 +394,8 @@ class LMRG(HorizonGovernor):
         self._prev = state
         try:
             P, Q, v_now = self.predict(state, lin_state)
+            if not (np.isfinite(P).all() and np.isfinite(Q).all() and math.isfinite(v_now)):
+                raise FloatingPointError("non-finite prediction")
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             # no usable linear model here (singular A22, non-finite Jacobian): safe fallback
             return GovernorResult(0.0, 0.0 * i_ref, i_ref, MODEL_ERROR, 0, False, 0.0, 0.0)

@@ -314,6 +314,23 @@ def test_lmrg_falls_back_to_the_dense_exponential(model, monkeypatch):
     assert lmrg.n_dense_fallbacks == 1 and res.beta == ref.beta
 
 
+@pytest.mark.parametrize("expm", ["action", "dense"])
+def test_lmrg_without_a_finite_linear_model_falls_back_to_zero(model, monkeypatch, expm):
+    s = charged_state(model, seconds=5)
+    lmrg = LMRG(model, ACTIVE, expm=expm)
+    real = model.linearize
+
+    def broken(state, current=None, sparse=True):
+        lin = real(state, current, sparse)
+        lin.A11[0, 0] = np.inf if expm == "action" else np.nan
+        return lin
+
+    monkeypatch.setattr(model, "linearize", broken)
+    res = lmrg(s, -201.0)
+    assert res.beta == 0.0 and res.current == 0.0 and not res.feasible
+    assert res.limiting == "model_error"
+
+
 def test_chebyshev_action_kernel_against_expm():
     import scipy.linalg as sla
     from scipy.special import ive
