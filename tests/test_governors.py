@@ -303,6 +303,21 @@ def test_lmrg_exponential_action_equals_dense_expm(model, check, drift):
         assert va == pytest.approx(vd, abs=1e-12)
 
 
+def test_lmrg_exponential_action_on_other_models():
+    """Finite-volume particles, another cell, a finer mesh, all 15 constraints."""
+    for m in (DFN("marquis2019", particle=("fv", 6)), DFN("paper", mesh=(20, 10, 20))):
+        prev = charged_state(m, ocv=3.9, amp=-2.5 * m.one_c, seconds=4)
+        s = m.step(prev, -2.5 * m.one_c)[0]
+        fast = LMRG(m, constraints.paper())
+        (Pa, Qa, _), (Pd, Qd, _) = (
+            fast.predict(s, prev),
+            LMRG(m, constraints.paper(), expm="dense").predict(s, prev),
+        )
+        assert fast.n_dense_fallbacks == 0
+        np.testing.assert_allclose(Pa, Pd, rtol=0, atol=1e-11 * np.abs(Pd).max())
+        np.testing.assert_allclose(Qa, Qd, rtol=1e-9, atol=1e-12 * np.abs(Qd).max())
+
+
 def test_lmrg_falls_back_to_the_dense_exponential(model, monkeypatch):
     import governors._lmrg_kernel as kern
 
