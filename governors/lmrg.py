@@ -428,5 +428,5 @@ class LMRG(HorizonGovernor):
         return (
             f"LMRG({len(self.constraints)} constraints, horizon={self.horizon:g} s, "
             f"dt={self.dt:g} s, linearize_at={self.linearize_at!r}, check={self.check!r}, "
-            f"drift={self.drift})"
+            f"drift={self.drift}, expm={self.expm!r})"
         )
