@@ -411,7 +411,10 @@ def _style(name: str, i: int) -> dict[str, Any]:
     ls = "-" if name.startswith(("ppo", "sac", "td3")) else "--"
     if name.startswith(("MRG", "LMRG")):
         ls = ":"
-    return {"ls": ls, "lw": 1.6 if ls == "-" else 1.2, "color": f"C{i % 10}"}
+    import matplotlib
+
+    color = matplotlib.colormaps["tab20"](i % 20)  # more policies than tab10's colours
+    return {"ls": ls, "lw": 1.6 if ls == "-" else 1.2, "color": color}
 
 
 def plot_trajectories(path: Path, trajectories: dict[str, dict]) -> None:
