@@ -116,7 +116,7 @@ def test_save_load_round_trip(ppo_run):
 
 def test_zoo_lists_the_shipped_agents():
     names = zoo.list()
-    for algo in ("ppo", "sac"):
+    for algo in ("ppo", "sac", "td3"):
         for shield in ("none", "mrg"):
             assert f"{algo}-fastcharge-{shield}" in names
 

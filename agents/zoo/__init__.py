@@ -8,7 +8,8 @@ run inside the MRG shield) and ``ppo-fastcharge-none`` (no shield).
 
 >>> import agents.zoo as zoo
 >>> zoo.list()                                       # doctest: +SKIP
-['ppo-fastcharge-mrg', 'ppo-fastcharge-none', 'sac-fastcharge-mrg', 'sac-fastcharge-none']
+['ppo-fastcharge-mrg', 'ppo-fastcharge-none', 'sac-fastcharge-mrg', 'sac-fastcharge-none',
+ 'td3-fastcharge-mrg', 'td3-fastcharge-none']
 >>> agent = zoo.load("sac-fastcharge-mrg")           # doctest: +SKIP
 >>> env = zoo.make_env("sac-fastcharge-mrg")         # the env it was trained for, shield included
 >>> obs, info = env.reset(seed=0)                    # doctest: +SKIP
