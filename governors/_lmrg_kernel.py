@@ -30,73 +30,77 @@ import math
 
 import numpy as np
 from numba import njit
+from scipy.linalg import lapack as _lapack
 
 __all__ = ["eliminate", "balance", "scaled_norm", "bessel_ive_series", "chebyshev_action"]
 
 
-@njit(cache=True, error_model="numpy")
-def eliminate(A11, A12, A21, A22, B1, B2, f0, g0, Cx, Cz, D, y0, drift, dt):  # pragma: no cover
+def eliminate(A11, A12, A21, A22, B1, B2, f0, g0, Cx, Cz, D, y0, drift: bool, dt: float):
     """The eliminated model ``x' = A x + B I + c``, augmented and scaled by ``dt``.
 
     Returns ``M`` (``(nx + 2)^2``: ``[[A, B, c], 0, 0] * dt``) and the output map
     ``y = e + Ceff dx + Deff dI`` with ``Ceff = Cx - Cz A22^-1 A21``, ``Deff = D -
     Cz A22^-1 B2``, ``e = y0 - Cz A22^-1 g0`` (``g0``, ``c`` only with ``drift``).
+
+    Only the rows of ``X = A22^-1 [A21, B2, g0]`` that ``A12`` and ``Cz`` touch are formed
+    (28 of 65 for the paper cell: the fluxes, the heat row's potentials, the output
+    potentials), as ``X[sel] = W^T [A21, B2, g0]`` with ``A22^T W = E_sel``: a third of the
+    flops of the full solve. LAPACK does the solve (numba's ``np.linalg.solve`` would cost
+    ~10 s of compilation on a fresh machine), a compiled loop the sparse products. Raises
+    ``LinAlgError`` for a singular ``A22``; non-finite input gives non-finite output.
     """
     nx = A11.shape[0]
     nz = A22.shape[0]
+    sel = np.flatnonzero((A12 != 0.0).any(axis=0) | (Cz != 0.0).any(axis=0))
+    lu, piv, info = _lapack.dgetrf(A22)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"A22 is singular (dgetrf info {info})")
+    E = np.zeros((nz, sel.size))
+    E[sel, np.arange(sel.size)] = 1.0
+    W, info = _lapack.dgetrs(lu, piv, E, trans=1)
     rhs = np.empty((nz, nx + 2))
     rhs[:, :nx] = A21
     rhs[:, nx] = B2
-    if drift:
-        rhs[:, nx + 1] = g0
-    else:
-        rhs[:, nx + 1] = 0.0
-    # only the rows of X = A22^-1 rhs that A12 and Cz touch (~28 of 65): X[sel] = W^T rhs
-    # with A22^T W = E_sel, a third of the flops of the full solve and products
-    used = np.zeros(nz, dtype=np.bool_)
-    for j in range(nz):
-        for i in range(nx):
-            if A12[i, j] != 0.0:
-                used[j] = True
-                break
-        if not used[j]:
-            for r in range(Cz.shape[0]):
-                if Cz[r, j] != 0.0:
-                    used[j] = True
-                    break
-    sel = np.flatnonzero(used)
+    rhs[:, nx + 1] = g0 if drift else 0.0
+    Xs = np.ascontiguousarray(W.T @ rhs)  # (n_sel, nx + 2)
+    return _assemble_eliminated(A11, A12, Xs, sel, B1, f0, Cx, Cz, D, y0, bool(drift), dt)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
+def _assemble_eliminated(A11, A12, Xs, sel, B1, f0, Cx, Cz, D, y0, drift, dt):  # pragma: no cover
+    """``M``, ``Ceff``, ``Deff``, ``e`` of :func:`eliminate` from ``Xs = X[sel]``."""
+    nx = A11.shape[0]
     ns = sel.size
-    E = np.zeros((nz, ns))
-    for q in range(ns):
-        E[sel[q], q] = 1.0
-    W = np.linalg.solve(np.ascontiguousarray(A22.T), E)
-    Xs = np.ascontiguousarray(W.T) @ rhs  # (ns, nx + 2)
-    A12s = np.empty((nx, ns))
-    for i in range(nx):
-        for q in range(ns):
-            A12s[i, q] = A12[i, sel[q]]
-    A12X = A12s @ Xs
-    Czs = np.empty((Cz.shape[0], ns))
-    for r in range(Cz.shape[0]):
-        for q in range(ns):
-            Czs[r, q] = Cz[r, sel[q]]
-    M = np.zeros((nx + 2, nx + 2))
-    for i in range(nx):
-        for j in range(nx):
-            M[i, j] = (A11[i, j] - A12X[i, j]) * dt
-        M[i, nx] = (B1[i] - A12X[i, nx]) * dt
-        if drift:
-            M[i, nx + 1] = (f0[i] - A12X[i, nx + 1]) * dt
-    CzX = Czs @ Xs
     nr = Cx.shape[0]
+    w = nx + 2
+    M = np.zeros((w, w))
+    acc = np.empty(w)
+    for i in range(nx):  # row i of A12 X, skipping the structural zeros of A12
+        acc[:] = 0.0
+        for q in range(ns):
+            a = A12[i, sel[q]]
+            if a != 0.0:
+                for j in range(w):
+                    acc[j] += a * Xs[q, j]
+        for j in range(nx):
+            M[i, j] = (A11[i, j] - acc[j]) * dt
+        M[i, nx] = (B1[i] - acc[nx]) * dt
+        if drift:
+            M[i, nx + 1] = (f0[i] - acc[nx + 1]) * dt
     Ceff = np.empty((nr, nx))
     Deff = np.empty(nr)
     e = np.empty(nr)
     for r in range(nr):
+        acc[:] = 0.0
+        for q in range(ns):
+            a = Cz[r, sel[q]]
+            if a != 0.0:
+                for j in range(w):
+                    acc[j] += a * Xs[q, j]
         for j in range(nx):
-            Ceff[r, j] = Cx[r, j] - CzX[r, j]
-        Deff[r] = D[r] - CzX[r, nx]
-        e[r] = y0[r] - CzX[r, nx + 1]
+            Ceff[r, j] = Cx[r, j] - acc[j]
+        Deff[r] = D[r] - acc[nx]
+        e[r] = y0[r] - acc[nx + 1]
     return M, Ceff, Deff, e
 
 
