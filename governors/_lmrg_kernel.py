@@ -67,21 +67,26 @@ def eliminate(A11, A12, A21, A22, B1, B2, f0, g0, Cx, Cz, D, y0, drift: bool, dt
 
 
 @njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
+def _row_times(A, i, sel, Xs, acc):  # pragma: no cover - compiled
+    """``acc = A[i, sel] @ Xs``, skipping the structural zeros of ``A``."""
+    acc[:] = 0.0
+    for q in range(sel.size):
+        a = A[i, sel[q]]
+        if a != 0.0:
+            for j in range(acc.size):
+                acc[j] += a * Xs[q, j]
+
+
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
 def _assemble_eliminated(A11, A12, Xs, sel, B1, f0, Cx, Cz, D, y0, drift, dt):  # pragma: no cover
     """``M``, ``Ceff``, ``Deff``, ``e`` of :func:`eliminate` from ``Xs = X[sel]``."""
     nx = A11.shape[0]
-    ns = sel.size
     nr = Cx.shape[0]
     w = nx + 2
     M = np.zeros((w, w))
     acc = np.empty(w)
-    for i in range(nx):  # row i of A12 X, skipping the structural zeros of A12
-        acc[:] = 0.0
-        for q in range(ns):
-            a = A12[i, sel[q]]
-            if a != 0.0:
-                for j in range(w):
-                    acc[j] += a * Xs[q, j]
+    for i in range(nx):
+        _row_times(A12, i, sel, Xs, acc)  # row i of A12 X
         for j in range(nx):
             M[i, j] = (A11[i, j] - acc[j]) * dt
         M[i, nx] = (B1[i] - acc[nx]) * dt
@@ -91,12 +96,7 @@ def _assemble_eliminated(A11, A12, Xs, sel, B1, f0, Cx, Cz, D, y0, drift, dt):  
     Deff = np.empty(nr)
     e = np.empty(nr)
     for r in range(nr):
-        acc[:] = 0.0
-        for q in range(ns):
-            a = Cz[r, sel[q]]
-            if a != 0.0:
-                for j in range(w):
-                    acc[j] += a * Xs[q, j]
+        _row_times(Cz, r, sel, Xs, acc)  # row r of Cz X
         for j in range(nx):
             Ceff[r, j] = Cx[r, j] - acc[j]
         Deff[r] = D[r] - acc[nx]
