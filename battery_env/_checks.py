@@ -3,7 +3,9 @@
 Every public entry point validates its arguments with these, so a bad value always raises
 the same kind of error with the argument's name in the message: ``TypeError`` for a value of
 the wrong kind (a string where a number belongs), ``ValueError`` for a number out of range.
-``bool`` is never accepted as a number.
+``bool`` is never accepted as a number. The wrong-kind error is :class:`ArgumentTypeError`,
+both a ``TypeError`` and a ``ValueError`` (DESIGN.md promises ``ValueError`` for a
+non-numeric current; ``TypeError`` is what Python users expect).
 """
 
 from __future__ import annotations
@@ -15,7 +17,11 @@ from typing import Any
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-__all__ = ["real", "integer", "boolean", "choice", "single_threaded_blas"]
+__all__ = ["ArgumentTypeError", "real", "integer", "boolean", "choice", "single_threaded_blas"]
+
+
+class ArgumentTypeError(TypeError, ValueError):
+    """An argument of the wrong kind (catchable as ``TypeError`` or ``ValueError``)."""
 
 
 def real(
@@ -31,7 +37,7 @@ def real(
 
     Raises
     ------
-    TypeError
+    ArgumentTypeError
         ``value`` is not a real number (a one-element array counts as one).
     ValueError
         ``value`` is not finite or outside the interval.
@@ -40,7 +46,7 @@ def real(
         if isinstance(value, np.ndarray) and value.size == 1 and value.dtype.kind in "iuf":
             value = value.reshape(-1)[0]
         if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
-            raise TypeError(f"{name} must be a real number, got {value!r}")
+            raise ArgumentTypeError(f"{name} must be a real number, got {value!r}")
         value = float(value)
     if not math.isfinite(value):
         raise ValueError(f"{name} must be finite, got {value!r}")
@@ -54,7 +60,7 @@ def real(
 def integer(name: str, value: Any, *, lo: int | None = None, hi: int | None = None) -> int:
     """``value`` as an int (not a bool, not a float), optionally inside ``[lo, hi]``."""
     if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
+        raise ArgumentTypeError(f"{name} must be an integer, got {value!r}")
     v = int(value)
     if lo is not None and v < lo:
         raise ValueError(f"{name} must be >= {lo}, got {v}")
@@ -66,7 +72,7 @@ def integer(name: str, value: Any, *, lo: int | None = None, hi: int | None = No
 def boolean(name: str, value: Any) -> bool:
     """``value`` if it is a ``bool`` (or ``numpy.bool_``); a string like ``"no"`` is refused."""
     if not isinstance(value, bool | np.bool_):
-        raise TypeError(f"{name} must be True or False, got {value!r}")
+        raise ArgumentTypeError(f"{name} must be True or False, got {value!r}")
     return bool(value)
 
 
