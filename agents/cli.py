@@ -1,7 +1,7 @@
 """The ``battery-env`` command line: ``battery-env demo``, ``battery-env train ...`` (the
 arguments of ``python -m agents.train``), ``battery-env evaluate ...`` (``python -m
 agents.evaluate``) and ``battery-env reproduce [--quick] [--out DIR] [--jobs N]`` (the paper
-reproduction, :mod:`agents.reproduce`, as ``scripts/reproduce_paper.py``).
+reproduction, :mod:`governors.paper`, as ``scripts/reproduce_paper.py``).
 
 ``demo`` runs the paper's two motivating scenarios on the paper cell without a governor
 (10 s / 10 s 3C charge pulses from OCV 3.88 V and 7C discharge pulses from OCV 3.765 V),
@@ -103,7 +103,7 @@ def main(argv=None) -> None:
         ap.error(f"unrecognized arguments: {' '.join(rest)}")
     t0 = time.perf_counter()
     if args.cmd == "reproduce":
-        from .reproduce import main as reproduce_main
+        from governors.paper import main as reproduce_main
 
         reproduce_main(rest, prog="battery-env reproduce")
     elif args.cmd == "train":

@@ -4,7 +4,7 @@ Usage::
 
     python scripts/reproduce_paper.py [--quick] [--out DIR] [--jobs N]
 
-A thin wrapper around :func:`agents.reproduce.main` (also ``battery-env reproduce``): writes
+A thin wrapper around :func:`governors.paper.main` (also ``battery-env reproduce``): writes
 PNG figures, ``REPORT.md`` and ``summary.json`` into DIR (default ``results/paper/``), caches
 every run in ``DIR/cache`` and prints the headline table (paper vs ours).
 """
@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.reproduce import main  # noqa: E402
+from governors.paper import main  # noqa: E402
 
 if __name__ == "__main__":
     main(prog="scripts/reproduce_paper.py")

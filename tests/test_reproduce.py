@@ -1,4 +1,4 @@
-"""The paper reproduction (agents.reproduce): one quick run, its headline claims, the cache.
+"""The paper reproduction (governors.paper): one quick run, its headline claims, the cache.
 
 The quick run (drive cycle US06x3 at 1.0I and 1.4I, every other result in full; about a minute
 on 2 cores) is made once per module into a temporary directory and reused by every test.
@@ -12,10 +12,10 @@ import re
 import numpy as np
 import pytest
 
-from agents.reproduce import paper_numbers as PN
-from agents.reproduce import reproduce
-from agents.reproduce.metrics import HARD_TOL, benefits, mean_std, violations
-from agents.reproduce.runs import RunSpec, constraint_set, drive_spec
+from governors.paper import paper_numbers as PN
+from governors.paper import reproduce
+from governors.paper.metrics import HARD_TOL, benefits, mean_std, violations
+from governors.paper.runs import RunSpec, constraint_set, drive_spec
 
 #: eta_sr tolerance for "eta_sr >= 0 throughout" [V]: the MRG accepts only trials with every
 #: margin >= 0 and the plant takes that trial's own first step, so the run meets it exactly;

@@ -86,7 +86,7 @@ _HASHED = (
     "battery_env/cycles",
     "battery_env/constraints.py",
     "governors",
-    "agents/reproduce/runs.py",
+    "governors/paper/runs.py",
 )
 
 

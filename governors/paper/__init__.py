@@ -8,15 +8,15 @@ per paper result: the paper's number, ours, and a sentence on the difference) an
     python scripts/reproduce_paper.py [--quick] [--out DIR] [--jobs N]
     battery-env reproduce [--quick] [--out DIR] [--jobs N]
 
->>> from agents.reproduce import reproduce
+>>> from governors.paper import reproduce
 >>> rep = reproduce(quick=True, jobs=2)  # into results/paper/quick/  # doctest: +SKIP
 >>> print(rep.headline)  # doctest: +SKIP
 
 ``--quick`` runs the same code on less work (drive cycle US06x3 at 1.0I and 1.4I only; see
-:mod:`agents.reproduce.plan`), by default into ``results/paper/quick/`` so that it never
+:mod:`governors.paper.plan`), by default into ``results/paper/quick/`` so that it never
 overwrites the committed full report. Results are cached (``results/paper/cache/``, or
 ``DIR/cache/`` with ``--out DIR``) keyed by a hash of each run's specification and of the
-sources that define it (:func:`agents.reproduce.runs.code_version`), so a rerun simulates
+sources that define it (:func:`governors.paper.runs.code_version`), so a rerun simulates
 nothing (it only redraws the figures and the report) and a code change reruns what it may
 affect.
 
@@ -56,7 +56,7 @@ class Reproduction:
     out_dir : Path
     plan : Plan
     results : dict
-        RunSpec -> result dictionary (arrays; see :mod:`agents.reproduce.runs`).
+        RunSpec -> result dictionary (arrays; see :mod:`governors.paper.runs`).
     summary : dict
         Every number of the report (also written to ``summary.json``).
     headline : str

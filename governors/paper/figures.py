@@ -1,6 +1,6 @@
 """The reproduction's figures (matplotlib, Agg backend, small PNGs at 100 dpi).
 
-Every function takes the results it needs (dictionaries of :mod:`agents.reproduce.runs`) and
+Every function takes the results it needs (dictionaries of :mod:`governors.paper.runs`) and
 writes one PNG into ``out_dir``, returning its path. Time axes are in seconds for the 120 s
 pulse scenarios and in minutes otherwise. The paper's locations are labelled in its notation:
 ``L-`` (our x = L_n, the negative electrode/separator interface), ``0+`` (our x = L, the
