@@ -20,7 +20,9 @@ sources that define it (:func:`governors.paper.runs.code_version`), so a rerun s
 nothing (it only redraws the figures and the report) and a code change reruns what it may
 affect.
 
-Nothing in :mod:`battery_env` imports this package.
+This is a subpackage of :mod:`governors` because the paper it reproduces is the governors' paper
+and it imports only :mod:`battery_env` and :mod:`governors`; nothing in :mod:`battery_env` or in
+the governors' core imports it, and matplotlib is loaded only when figures are drawn.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from typing import Any
 from .plan import Plan, make_plan
 from .runs import RunSpec, RunStats, code_version, run_all
 
-__all__ = ["Reproduction", "main", "make_plan", "reproduce"]
+__all__ = ["Reproduction", "build_parser", "main", "make_plan", "reproduce", "run_from_args"]
 
 #: Default output directory of the full run (its PNGs and REPORT.md are committed) ...
 DEFAULT_OUT = Path("results/paper")
@@ -143,13 +145,13 @@ def _figures(results, plan: Plan, summary: dict[str, Any], out: Path) -> list[Pa
     for j, k in enumerate(PN.SCALES):
         for c in PN.CYCLES:
             paper[(c, k)] = {
-                "discharge": PN.pct(PN.TABLE_II[(c, "Discharge")][j]),
-                "charge": PN.pct(PN.TABLE_II[(c, "Charge")][j]),
-                "energy": PN.pct(PN.TABLE_III[c][j]),
+                "discharge": PN.TABLE_II[(c, "Discharge")][j],
+                "charge": PN.TABLE_II[(c, "Charge")][j],
+                "energy": PN.TABLE_III[c][j],
             }
     paths.append(
         F.fig_benefits(
-            ours, paper, list(plan.scales), list(PN.CYCLES), out / "tables_2_3_benefits.png"
+            ours, paper, list(plan.scales), list(plan.cycles), out / "tables_2_3_benefits.png"
         )
     )
     return paths
@@ -254,30 +256,36 @@ def reproduce(
     )
 
 
-def build_parser(prog: str = "reproduce_paper.py") -> argparse.ArgumentParser:
-    """The command-line arguments of the reproduction."""
+def build_parser(
+    prog: str = "reproduce_paper.py", add_help: bool = True
+) -> argparse.ArgumentParser:
+    """The command-line arguments of the reproduction (``add_help=False``: as a parent parser,
+    e.g. of ``battery-env reproduce``)."""
     ap = argparse.ArgumentParser(
         prog=prog,
+        add_help=add_help,
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         description="Reproduce the paper's Figs. 2-3, 5-12, Tables I-III and Remark 2 side by "
         "side with its numbers (figures, REPORT.md, summary.json).",
     )
     ap.add_argument(
         "--quick",
         action="store_true",
-        help="less work, same code paths (US06x3 at 1.0I and 1.4I only; ~1-2 min)",
+        help="less work, same code paths (drive cycle US06x3 at 1.0I and 1.4I only; about a "
+        "minute on 2 cores)",
     )
     ap.add_argument(
         "--out",
         type=Path,
         default=None,
-        help=f"output directory (default {DEFAULT_OUT}/, with --quick {DEFAULT_QUICK_OUT}/; "
-        f"cache in {DEFAULT_OUT}/cache/ for both, else DIR/cache/)",
+        help=f"output directory (if not given: {DEFAULT_OUT}/, with --quick "
+        f"{DEFAULT_QUICK_OUT}/; the cache is then {DEFAULT_OUT}/cache/, else DIR/cache/)",
     )
     ap.add_argument(
         "--jobs",
         type=int,
         default=min(2, os.cpu_count() or 1),
-        help="worker processes (default: min(2, CPUs))",
+        help="worker processes for independent runs (default here: min(2, CPUs))",
     )
     ap.add_argument("--no-cache", action="store_true", help="ignore and do not fill the cache")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -286,7 +294,12 @@ def build_parser(prog: str = "reproduce_paper.py") -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None, prog: str = "reproduce_paper.py") -> Reproduction:
     """Command-line entry point: run, print the headline table and where things went."""
-    args = build_parser(prog).parse_args(argv)
+    return run_from_args(build_parser(prog).parse_args(argv), prog)
+
+
+def run_from_args(args: argparse.Namespace, prog: str = "reproduce_paper.py") -> Reproduction:
+    """Run the reproduction for parsed arguments of :func:`build_parser` (``prog`` is the command
+    quoted in the report)."""
     cmd = prog + (" --quick" if args.quick else "")
     cmd += (f" --out {args.out}" if args.out is not None else "") + f" --jobs {args.jobs}"
     rep = reproduce(

@@ -28,10 +28,15 @@ Charging (Fig. 5): SOC is the paper set's (bulk negative stoichiometry); ``t95``
 time the SOC reaches 95 %, linearly interpolated between 1 s samples; the "60-95 % charging
 time reduction" is ``1 - t95_MRG / t95_CCCV`` (both start at 60 % at t = 0).
 
-CPU time per simulated time (Table I): process time of the whole closed loop (reference,
-governor and plant step; the MRG's plant step is its own first trial step, reused) divided by
-the simulated time, as ``scripts/bench_governors.py`` measures it; over all steps and over the
-steps on which the governor was active (MRG: ``beta < 1``; LMRG: every step).
+CPU time per simulated time (Table I), named **CPU s per simulated s while the governor is
+active** everywhere (report, README, ``scripts/bench_governors.py``): the process time of the
+closed loop (reference, governor and plant step; the MRG's plant step is its own first trial
+step, reused) summed over the control steps on which the governor is active, divided by the
+simulated time of those steps, over the whole 120 s scenario. Active steps: the MRG's are those
+with ``beta < 1`` (on the others it only confirms, with one horizon, that ``beta = 1`` is
+feasible); the LMRG is active on every step (it predicts and solves its program each step).
+A second figure, the **whole-run average**, divides the closed loop's CPU time over all steps
+by the whole simulated time; it is lower for the MRG, which is idle on most steps.
 """
 
 from __future__ import annotations
@@ -45,6 +50,8 @@ import numpy as np
 
 __all__ = [
     "HARD_TOL",
+    "TABLE_I_COST",
+    "TABLE_I_DEFINITION",
     "benefits",
     "charge_metrics",
     "cpu_per_sim_s",
@@ -56,6 +63,15 @@ __all__ = [
     "pulse_metrics",
     "violations",
 ]
+
+#: The name of the Table I cost (see the module notes), used verbatim wherever it is shown.
+TABLE_I_COST = "CPU s per simulated s while the governor is active"
+#: Its definition in one sentence (the report quotes it).
+TABLE_I_DEFINITION = (
+    "the process time of the closed loop (reference, governor and plant step) summed over the "
+    "control steps on which the governor is active (MRG: beta < 1; LMRG: every step), divided "
+    "by the simulated time of those steps, over the whole 120 s scenario."
+)
 
 #: Tolerance on a hard constraint's margin, in the output's unit (V, mol/m^3, K, -). The MRG
 #: accepts a trial only with every margin >= 0 and the plant takes that trial's first step, so
@@ -103,13 +119,29 @@ def violations(res: Mapping[str, Any], cs, tol: float = HARD_TOL) -> dict[str, f
 
 
 def cpu_per_sim_s(res: Mapping[str, Any], governor: str) -> tuple[float, float]:
-    """CPU s per simulated s over all steps and over the governor's active steps."""
+    """The whole-run average and the Table I cost (module notes) of one governed run.
+
+    Parameters
+    ----------
+    res : mapping
+        A run with per-step ``cpu_step`` [s] and ``beta``, 1 s steps.
+    governor : str
+        ``"mrg"``, ``"vo"``, ``"cccv"`` (active where ``beta < 1``), ``"lmrg..."`` (active on
+        every step) or ``"none"`` (active where ``i_ref != 0``, for comparison).
+
+    Returns
+    -------
+    (whole_run, while_active) : (float, float)
+        CPU s per simulated s over all steps, and over the active steps (NaN if none).
+    """
     cpu = np.asarray(res["cpu_step"], dtype=float)
     n = cpu.size
     if n == 0:
         return math.nan, math.nan
     if governor.startswith("lmrg"):
         active = np.ones(n, dtype=bool)
+    elif governor == "none":
+        active = np.asarray(res["i_ref"]) != 0.0
     else:
         active = np.asarray(res["beta"]) < 1.0
     act = cpu[active].sum() / active.sum() if active.any() else math.nan

@@ -14,7 +14,13 @@ from . import paper_numbers as PN
 from .plan import Plan
 from .runs import RunSpec, constraint_set
 
-__all__ = ["headline_table", "render_report", "summarize"]
+__all__ = ["TABLE_I_SCENARIOS", "headline_table", "render_report", "summarize"]
+
+#: Our pulse scenario behind each row of the paper's Table I.
+TABLE_I_SCENARIOS: tuple[tuple[str, str], ...] = (
+    ("plating", "10sec 3C charging"),
+    ("depletion", "10sec 7C discharging"),
+)
 
 # --------------------------------------------------------------------- shared explanations
 WHY_PARAMS = (
@@ -24,8 +30,8 @@ WHY_PARAMS = (
 )
 WHY_ELECTROLYTE = (
     "our finite-volume electrolyte conserves lithium exactly, whereas the paper-era electrolyte "
-    "model lost up to 58 % of its lithium in a 2 h run (fastdfn_model_spec.md 13.1), so every "
-    "c_e-limited number differs"
+    "model of the authors' MATLAB code (2013, rewritten after the paper) does not: a saved 2 h "
+    "charge run of it loses 58 % of its electrolyte lithium, so every c_e-limited number differs"
 )
 WHY_CYCLES = (
     "the paper's profiles are measured currents of a LiFePO4 cell that are not public; ours come "
@@ -230,21 +236,42 @@ def _near(ours: float | None, paper: float, rel: float) -> str:
     return "Later than the paper" if ours > paper else "Earlier than the paper"
 
 
+def _span(values: list[float], fmt: str = "{:.0f}", unit: str = "") -> str:
+    """``"15-22 %"`` for a range, ``"15 %"`` when every value formats alike, ``"-"`` if none."""
+    texts = [fmt.format(v) for v in sorted(v for v in values if math.isfinite(v))]
+    if not texts:
+        return "-"
+    body = texts[0] if texts[0] == texts[-1] else f"{texts[0]} to {texts[-1]}"
+    if texts[0] != texts[-1] and not texts[0].startswith("-") and not texts[-1].startswith("-"):
+        body = f"{texts[0]}-{texts[-1]}"
+    return body + unit
+
+
+def _count_text(k: int, n: int, noun: str = "run") -> str:
+    """``k`` of ``n`` in words: ``"the one run"``, ``"both runs"``, ``"all 5 runs"``,
+    ``"2 of the 5 runs"``, ``"none of the 2 runs"``, ``"no run"``."""
+    if k == 0:
+        return f"none of the {n} {noun}s" if n != 1 else f"no {noun}"
+    if n == 1:
+        return f"the one {noun}"
+    if k == n:
+        return f"both {noun}s" if n == 2 else f"all {n} {noun}s"
+    return f"{k} of the {n} {noun}s"
+
+
 def _ratio_text(p: Mapping[str, Any]) -> str:
     r = []
-    for sc, key in (("plating", "10sec 3C charging"), ("depletion", "10sec 7C discharging")):
+    for sc, key in TABLE_I_SCENARIOS:
         for g, col in (("mrg", "MRG"), ("lmrg", "LMRG")):
-            ours = p[sc][g]["cpu_all"]
+            ours = p[sc][g]["cpu_active"]
             if ours and math.isfinite(ours):
-                r.append(float(PN.TABLE_I[key][col]) / ours)
-    if not r:
-        return "-"
-    return f"{min(r):.0f}-{max(r):.0f}x"
+                r.append(PN.TABLE_I[key][col] / ours)
+    return _span(r, unit="x")
 
 
 def _lmrg_not_cheaper(p: Mapping[str, Any]) -> bool:
     return any(
-        p[sc]["lmrg"]["cpu_all"] >= p[sc]["mrg"]["cpu_all"] for sc in ("plating", "depletion")
+        p[sc]["lmrg"]["cpu_active"] >= p[sc]["mrg"]["cpu_active"] for sc in ("plating", "depletion")
     )
 
 
@@ -279,76 +306,79 @@ def _table(header: list[str], rows: list[list[Any]], align: str | None = None) -
 
 
 def headline_table(s: Mapping[str, Any]) -> str:
-    """The headline results, paper vs ours, as a Markdown table."""
+    """The headline results, paper vs ours, as a Markdown table (also the README's)."""
     ch = s["charge"]
     p = s["pulses"]
+    scen = constraint_set("scenario")
+    eta_lim, ce_lim = scen["eta_sr_min"].limit, scen["ce_xL_min"].limit
+    t1 = {sc: PN.TABLE_I[key] for sc, key in TABLE_I_SCENARIOS}
     rows = [
         [
             "Fig. 5: CC-CV, 60 -> 95 % SOC",
-            f"{PN.FIG5['t95_cccv_min']} min",
+            PN.fmt(PN.FIG5["t95_cccv_min"], "min"),
             _fmt(ch["cccv"]["t95_min"], 1, " min"),
         ],
         [
-            "Fig. 5: MRG (plating), 60 -> 95 % SOC",
-            f"{PN.FIG5['t95_mrg_min']} min",
+            "Fig. 5: MRG (plating only), 60 -> 95 % SOC",
+            PN.fmt(PN.FIG5["t95_mrg_min"], "min"),
             _fmt(ch["mrg"]["t95_min"], 1, " min"),
         ],
         [
             "Fig. 5: 60-95 % charging time reduction",
-            f"{PN.FIG5['reduction_pct']} %",
+            PN.fmt(PN.FIG5["reduction_pct"], "%"),
             _fmt(ch["reduction_pct"], 0, " %"),
         ],
         [
             "Fig. 5: SOC reached, CC-CV / MRG",
-            f"{PN.FIG5['soc_cccv_pct']} % / {PN.FIG5['soc_mrg_pct']} %",
+            f"{PN.fmt(PN.FIG5['soc_cccv_pct'], '%')} / {PN.fmt(PN.FIG5['soc_mrg_pct'], '%')}",
             f"{100 * ch['cccv']['soc_end']:.1f} % / {100 * ch['mrg']['soc_end']:.1f} %",
         ],
         [
             "Fig. 3: ungoverned 7C pulses, model stops at",
-            f"{PN.FIG2_FIG3['depletion_model_stops_s']} s",
+            PN.fmt(PN.FIG2_FIG3["depletion_model_stops_s"], "s"),
             _fmt(p["depletion"]["none"]["failure_s"], 0, " s"),
         ],
         [
             "Figs. 2-3: MRG min eta_s(L-) / min c_e(0+)",
-            ">= 0 V / >= 150",
-            f"{p['plating']['mrg']['min_eta_sr']:.4f} V / {p['depletion']['mrg']['min_ce_xL']:.0f}",
-        ],
-        [
-            "Table I: MRG CPU s per sim. s, 3C / 7C",
-            f"{PN.TABLE_I['10sec 3C charging']['MRG']} / "
-            f"{PN.TABLE_I['10sec 7C discharging']['MRG']}",
-            f"{p['plating']['mrg']['cpu_all']:.4f} / {p['depletion']['mrg']['cpu_all']:.4f}",
-        ],
-        [
-            "Table I: LMRG CPU s per sim. s, 3C / 7C",
-            f"{PN.TABLE_I['10sec 3C charging']['LMRG']} / "
-            f"{PN.TABLE_I['10sec 7C discharging']['LMRG']}",
-            f"{p['plating']['lmrg']['cpu_all']:.4f} / {p['depletion']['lmrg']['cpu_all']:.4f}",
+            f">= {eta_lim:g} V / >= {ce_lim:g} mol/m^3",
+            f"{p['plating']['mrg']['min_eta_sr']:.4f} V / "
+            f"{p['depletion']['mrg']['min_ce_xL']:.0f} mol/m^3",
         ],
     ]
-    d = s["drive"].get("US06x3@1.4")
-    if d is not None:
-        b = d["benefits"]
+    for g, col in (("mrg", "MRG"), ("lmrg", "LMRG")):
         rows.append(
             [
-                "US06x3 1.4I: discharge / charge power, energy benefit",
-                " / ".join(PN.TABLE_II[("US06x3", m)][2] for m in ("Discharge", "Charge"))
-                + f", {PN.TABLE_III['US06x3'][2]}",
-                f"{_pct(b['discharge'])} / {_pct(b['charge'])}, {_pct(b['energy'])}",
+                f"Table I: {col}, {M.TABLE_I_COST}, 3C / 7C",
+                " / ".join(f"{t1[sc][col]:.2f}" for sc in ("plating", "depletion")),
+                " / ".join(f"{p[sc][g]['cpu_active']:.4f}" for sc in ("plating", "depletion")),
             ]
         )
-    if 1.4 in s["scales"]:
+    for k in s["scales"]:
+        if k not in (1.0, 1.4) or k not in PN.SCALES:
+            continue
+        j = PN.SCALES.index(k)
         sm = s["drive_summary"]
-        n = sm["discharge@1.4"]["n"]
-        what = "six cycles" if n == 6 else f"{n} cycle(s) of the quick run"
+        n = sm[f"discharge@{k:g}"]["n"]
+        if n == len(PN.CYCLES):
+            what = f"Tables II-III, average at {k:.1f}I"
+            paper = [
+                PN.TABLE_II_SUMMARY[("Average", "Discharge")][j],
+                PN.TABLE_II_SUMMARY[("Average", "Charge")][j],
+                PN.TABLE_III_SUMMARY["Average"][j],
+            ]
+        else:  # the quick run: one cycle, no average
+            what = f"Tables II-III, {', '.join(s['cycles'])} at {k:.1f}I (quick run: no average)"
+            paper = [
+                float(np.mean([PN.TABLE_II[(c, "Discharge")][j] for c in s["cycles"]])),
+                float(np.mean([PN.TABLE_II[(c, "Charge")][j] for c in s["cycles"]])),
+                float(np.mean([PN.TABLE_III[c][j] for c in s["cycles"]])),
+            ]
         rows.append(
             [
-                f"Average 1.4I ({what}): discharge / charge power, energy",
-                f"{PN.TABLE_II_SUMMARY[('Average', 'Discharge')][2]} / "
-                f"{PN.TABLE_II_SUMMARY[('Average', 'Charge')][2]}, "
-                f"{PN.TABLE_III_SUMMARY['Average'][2]}",
-                f"{_pct(sm['discharge@1.4']['mean'])} / {_pct(sm['charge@1.4']['mean'])}, "
-                f"{_pct(sm['energy@1.4']['mean'])}",
+                f"{what}: discharge / charge power, energy benefit",
+                f"{PN.pct(paper[0])} / {PN.pct(paper[1])}, {PN.pct(paper[2])}",
+                f"{_pct(sm[f'discharge@{k:g}']['mean'])} / {_pct(sm[f'charge@{k:g}']['mean'])}, "
+                f"{_pct(sm[f'energy@{k:g}']['mean'])}",
             ]
         )
     nviol = len(s["mrg_hard_violations"])
@@ -417,7 +447,8 @@ def _section_pulses(s) -> list[str]:
     rows = [
         [
             "start SOC (3C / 7C)",
-            f"{PN.FIG2_FIG3['plating_soc_pct']} % / {PN.FIG2_FIG3['depletion_soc_pct']} %",
+            f"{PN.fmt(PN.FIG2_FIG3['plating_soc_pct'], '%')} / "
+            f"{PN.fmt(PN.FIG2_FIG3['depletion_soc_pct'], '%')}",
             f"{100 * pl['soc0']:.1f} % / {100 * de['soc0']:.1f} %",
             "Same OCVs (3.88 V, 3.765 V) as the authors' scripts; the SOC follows from our OCPs.",
         ],
@@ -444,12 +475,12 @@ def _section_pulses(s) -> list[str]:
         ],
         [
             "7C, no governor: model stops (c_e(0+) -> 0)",
-            f"after {PN.FIG2_FIG3['depletion_model_stops_s']} s",
+            f"after {PN.fmt(PN.FIG2_FIG3['depletion_model_stops_s'], 's')}",
             f"after {_fmt(de['none']['failure_s'], 1, ' s')} (c_e(0+) < 150 from t = "
             f"{_fmt(de['none']['first_depletion_s'], 0, ' s')})",
             (
                 "Later than the paper"
-                if (de["none"]["failure_s"] or 0) > 66
+                if (de["none"]["failure_s"] or 0) > PN.FIG2_FIG3["depletion_model_stops_s"]
                 else "Not later than the paper"
             )
             + ": the depletion time is sensitive to the electrolyte model and its parameters; "
@@ -477,9 +508,9 @@ def _section_pulses(s) -> list[str]:
             f"{', '.join(pl['mrg_paper_set']['limiting'][:2]) or '-'} / min c_e(0+) "
             f"{de['mrg_paper_set']['min_ce_xL']:.0f}, limited by "
             f"{', '.join(de['mrg_paper_set']['limiting'][:2]) or '-'}",
-            "The paper's pulse runs enforced only c_e >= 150 at both collectors and eta_s >= 0 "
-            "(fastDFN bisection_dfn_fnew.m), which is what Figs. 2-3 and 6-7 use here; with all 15 "
-            "constraints the surface stoichiometry limits bind first.",
+            "The authors' pulse scripts enforced only c_e >= 150 mol/m^3 at both collectors and "
+            "eta_s(L-) >= 0, which is what Figs. 2-3 and 6-7 use here; with all 15 constraints "
+            "the surface stoichiometry limits bind first.",
         ],
     ]
     return [
@@ -499,48 +530,52 @@ def _section_charge(s) -> list[str]:
     rows = [
         [
             "CC-CV reaches 4.2 V",
-            f"near {PN.FIG5['cccv_hits_4p2_min']} min",
+            f"near {PN.fmt(PN.FIG5['cccv_hits_4p2_min'], 'min')}",
             _fmt(c["v_4p2_min"], 1, " min"),
-            _near(c["v_4p2_min"], 7.5, 0.2) + "; the time depends on the OCPs, the kinetics and "
+            _near(c["v_4p2_min"], PN.FIG5["cccv_hits_4p2_min"], 0.2)
+            + "; the time depends on the OCPs, the kinetics and "
             "the film resistance of the uncertain parameter set.",
         ],
         [
             "time 60 -> 95 % SOC, CC-CV",
-            f"{PN.FIG5['t95_cccv_min']} min",
+            PN.fmt(PN.FIG5["t95_cccv_min"], "min"),
             _fmt(c["t95_min"], 1, " min"),
-            ("Shorter" if (c["t95_min"] or 0) < 35.5 else "Longer")
+            ("Shorter" if (c["t95_min"] or 0) < PN.FIG5["t95_cccv_min"] else "Longer")
             + ": CC-CV converges to the SOC at which the OCV is 4.2 V, "
-            f"{100 * ch['soc_eq_4p2']:.0f} % in our cell against the paper's 96 %, so its CV "
+            f"{100 * ch['soc_eq_4p2']:.0f} % in our cell against the paper's "
+            f"{PN.fmt(PN.FIG5['soc_cccv_pct'], '%')}, so its CV "
             "taper passes 95 % much earlier (the paper's had to come within 1 % of its "
             "asymptote); that level is set by the electrode balance, where " + WHY_PARAMS + ".",
         ],
         [
             "time 60 -> 95 % SOC, MRG on eta_s >= 0",
-            f"{PN.FIG5['t95_mrg_min']} min",
+            PN.fmt(PN.FIG5["t95_mrg_min"], "min"),
             _fmt(m["t95_min"], 1, " min"),
-            _near(m["t95_min"], 14.9, 0.2) + ": the MRG charges at 1C until eta_s reaches 0, then "
+            _near(m["t95_min"], PN.FIG5["t95_mrg_min"], 0.2)
+            + ": the MRG charges at 1C until eta_s reaches 0, then "
             "holds it there; when it gets there depends on the same uncertain kinetics.",
         ],
         [
             "60-95 % charging time reduction",
-            f"{PN.FIG5['reduction_pct']} %",
+            PN.fmt(PN.FIG5["reduction_pct"], "%"),
             _fmt(ch["reduction_pct"], 0, " %"),
-            ("Smaller" if (ch["reduction_pct"] or 0) < 58 else "Larger")
+            ("Smaller" if (ch["reduction_pct"] or 0) < PN.FIG5["reduction_pct"] else "Larger")
             + " than the paper's, mostly because our CC-CV baseline differs more from the paper's "
             "than our MRG does (rows above).",
         ],
         [
             "SOC reached, CC-CV",
-            f"{PN.FIG5['soc_cccv_pct']} % (equilibrium)",
+            f"{PN.fmt(PN.FIG5['soc_cccv_pct'], '%')} (equilibrium)",
             f"{100 * c['soc_end']:.1f} % at {c['t_end_min']:.0f} min; equilibrium (OCV = 4.2 V) "
             f"{100 * ch['soc_eq_4p2']:.1f} %",
             "With our parameter set the OCV is 4.2 V at the equilibrium SOC given, above the "
-            "paper's 96 %: the electrode balance (n_Li, cathode c_max) is among the uncertain "
-            "parameters; after 45 min our CC-CV is still creeping towards it.",
+            f"paper's {PN.fmt(PN.FIG5['soc_cccv_pct'], '%')}: the electrode balance (n_Li, "
+            "cathode c_max) is among the uncertain parameters; after 45 min our CC-CV is still "
+            "creeping towards it.",
         ],
         [
             "SOC reached, MRG",
-            f"{PN.FIG5['soc_mrg_pct']} %",
+            PN.fmt(PN.FIG5["soc_mrg_pct"], "%"),
             f"{100 * m['soc_end']:.2f} % (charger stops at {stop}, "
             f"{_fmt(m['stopped_min'], 1, ' min')})",
             "The MRG keeps charging (ever smaller currents) until the negative electrode is full; "
@@ -549,9 +584,13 @@ def _section_charge(s) -> list[str]:
         ],
         [
             "charge capacity gain",
-            f"{PN.FIG5['capacity_gain_pct']} %",
+            PN.fmt(PN.FIG5["capacity_gain_pct"], "%"),
             f"{100 * (m['soc_end'] - c['soc_end']):.1f} points of SOC",
-            ("Smaller" if 100 * (m["soc_end"] - c["soc_end"]) < 4 else "Not smaller")
+            (
+                "Smaller"
+                if 100 * (m["soc_end"] - c["soc_end"]) < PN.FIG5["capacity_gain_pct"]
+                else "Not smaller"
+            )
             + " because our CC-CV gets closer to full within 45 min and our MRG charger stops "
             "at the SOC above.",
         ],
@@ -653,34 +692,37 @@ def _section_lmrg(s) -> list[str]:
 def _section_table1(s) -> list[str]:
     p = s["pulses"]
     rows = []
-    for sc, key in (("plating", "10sec 3C charging"), ("depletion", "10sec 7C discharging")):
+    for sc, key in TABLE_I_SCENARIOS:
         d = p[sc]
-        share = d["lmrg"]["cpu_all"] / d["mrg"]["cpu_all"] if d["mrg"]["cpu_all"] else math.nan
+        mrg, lmrg = d["mrg"]["cpu_active"], d["lmrg"]["cpu_active"]
+        share = lmrg / mrg if mrg else math.nan
         rows.append(
             [
                 key,
-                f"{PN.TABLE_I[key]['MRG']} sec/sec (100%)",
-                f"{d['mrg']['cpu_all']:.4f} (active steps {d['mrg']['cpu_active']:.4f})",
-                f"{PN.TABLE_I[key]['LMRG']} sec/sec ({PN.TABLE_I[key]['LMRG_share']})",
-                f"{d['lmrg']['cpu_all']:.4f} ({100 * share:.0f}%)",
+                f"{PN.TABLE_I[key]['MRG']:.2f} (100%)",
+                f"{mrg:.4f} (100%)",
+                f"{PN.TABLE_I[key]['LMRG']:.2f} ({PN.TABLE_I[key]['LMRG_share_pct']:g}%)",
+                f"{lmrg:.4f} ({100 * share:.0f}%)",
+                f"{d['mrg']['cpu_all']:.4f} / {d['lmrg']['cpu_all']:.4f} / "
                 f"{d['none']['cpu_all']:.4f}",
             ]
         )
     return [
         "\n## Table I: CPU time per simulated time\n",
-        "Process time of the whole closed loop (reference, governor, plant step) per "
-        "simulated second over the 120 s scenario (in parentheses for the MRG: over its "
-        "active steps only), measured in one worker process, as "
-        "`scripts/bench_governors.py` measures it (that script takes the best of several "
-        "passes and is the better benchmark).\n",
+        f"**{M.TABLE_I_COST}** (the paper's sec/sec; the same definition as the README and "
+        "`scripts/bench_governors.py`): " + M.TABLE_I_DEFINITION + " Here: one pass of each "
+        "120 s scenario in a worker process beside the other runs (the benchmark script takes "
+        "the best of several passes on an otherwise idle machine, so its figures are the less "
+        "noisy ones). The last column is a different measurement, the **whole-run average**: "
+        "the same closed-loop CPU time over all 120 steps, governor active or not.\n",
         _table(
             [
                 "scenario",
                 "paper MRG",
                 "ours MRG",
-                "paper LMRG",
+                "paper LMRG (share of MRG)",
                 "ours LMRG (share of MRG)",
-                "ours, no governor",
+                "ours whole-run average: MRG / LMRG / no governor",
             ],
             rows,
         ),
@@ -694,8 +736,8 @@ def _section_table1(s) -> list[str]:
         + WHY_HARDWARE
         + ". The LMRG's cost per step is one linearisation, the elimination of z and the "
         "action of the augmented matrix exponential (88 states) on two vectors by a Chebyshev "
-        "series (about 1 ms; the dense `expm` alone takes 1.4 ms); the MRG's is about four "
-        "5 s horizons of the nonlinear model, each stopped at its first violation.",
+        "series; the MRG's is about four 5 s horizons of the nonlinear model, each stopped at "
+        "its first violation.",
     ]
 
 
@@ -705,9 +747,7 @@ def _section_drive(s) -> list[str]:
         "Profiles from `battery_env.cycles.paper_profiles(k, 67)` from OCV 3.8 V: "
         + WHY_SCALING
         + ". MRG on all 15 constraints of `constraints.paper()`; VO = the same governor on "
-        "V in [2.8, 3.9] V. Cycle labels: "
-        + ", ".join(sorted({f"{d['cycle']} = {d['label']}" for d in s["drive"].values()}))
-        + ".",
+        "V in [2.8, 3.9] V." + _cycle_labels(s),
     ]
     f = s.get("fig8_9")
     if f:
@@ -717,18 +757,19 @@ def _section_drive(s) -> list[str]:
         rows = [
             [
                 "VO: upper voltage limit first regulated",
-                f"before {PN.FIG8_FIG9['vo_vmax_first_min']} min",
+                f"before {PN.fmt(PN.FIG8_FIG9['vo_vmax_first_min'], 'min')}",
                 _fmt(f["vo_vmax_first_min"], 2, " min"),
                 (
                     "As in the paper"
-                    if (f["vo_vmax_first_min"] or 99) < 1.0
+                    if (f["vo_vmax_first_min"] or math.inf) < PN.FIG8_FIG9["vo_vmax_first_min"]
                     else "Later than in the paper"
                 )
                 + ": regenerative braking from 3.8 V OCV soon reaches 3.9 V.",
             ],
             [
                 "VO: first electrochemical violation",
-                f"c_e(0+) below its limit near {PN.FIG8_FIG9['vo_ce_violation_min']} min",
+                "c_e(0+) below its limit near "
+                + PN.fmt(PN.FIG8_FIG9["vo_ce_violation_min"], "min"),
                 "none"
                 if fv is None
                 else f"{', '.join(fv[1])} at {fv[0]:.1f} min "
@@ -738,7 +779,7 @@ def _section_drive(s) -> list[str]:
             ],
             [
                 "MRG: first active constraint",
-                f"theta(L+) max around {PN.FIG8_FIG9['mrg_thetap_first_min']} min",
+                f"theta(L+) max around {PN.fmt(PN.FIG8_FIG9['mrg_thetap_first_min'], 'min')}",
                 f"{n_first} at {_fmt(t_first, 1, ' min')}"
                 + (
                     ""
@@ -751,9 +792,14 @@ def _section_drive(s) -> list[str]:
             ],
             [
                 "MRG: voltage above the VO limit 3.9 V",
-                "before 9 min",
+                f"before {PN.fmt(PN.FIG8_FIG9['mrg_v_over_3p9_before_min'], 'min')}",
                 f"from {_fmt(f['mrg_v_over_3p9_min'], 2, ' min')}",
-                ("As in the paper" if (f["mrg_v_over_3p9_min"] or 99) < 9.0 else "Unlike the paper")
+                (
+                    "As in the paper"
+                    if (f["mrg_v_over_3p9_min"] or math.inf)
+                    < PN.FIG8_FIG9["mrg_v_over_3p9_before_min"]
+                    else "Unlike the paper"
+                )
                 + ": the MRG lets V exceed 3.9 V while the electrochemistry is safe.",
             ],
         ]
@@ -796,6 +842,22 @@ def _section_drive(s) -> list[str]:
     return L
 
 
+def _cycle_labels(s: Mapping[str, Any]) -> str:
+    """The paper's cycle names that stand for another profile of ours, as a sentence."""
+    pairs = sorted({(d["cycle"], d["label"]) for d in s["drive"].values()})
+    other = [f"{c} is our {label}" for c, label in pairs if c != label]
+    return "" if not other else " Profiles standing in for the paper's: " + "; ".join(other) + "."
+
+
+def _summary_value(sm: Mapping[str, Any] | None, stat: str) -> float | None:
+    """The Average / Std. Dev. of a summary row (no standard deviation of a single cycle)."""
+    if sm is None:
+        return None
+    if stat == "Average":
+        return sm["mean"]
+    return sm["std"] if sm["n"] > 1 else None
+
+
 def _tables_2_3(s) -> list[str]:
     scales = s["scales"]
     cycles = s["cycles"]
@@ -809,7 +871,7 @@ def _tables_2_3(s) -> list[str]:
             for j, k in enumerate(PN.SCALES):
                 d = s["drive"].get(f"{c}@{k:g}")
                 r += [
-                    PN.TABLE_II[(c, mode)][j],
+                    PN.pct(PN.TABLE_II[(c, mode)][j]),
                     _pct(d["benefits"][mode.lower()]) if d else "not run",
                 ]
             rows.append(r)
@@ -817,9 +879,8 @@ def _tables_2_3(s) -> list[str]:
         for mode in ("Discharge", "Charge"):
             r = [stat if mode == "Discharge" else "", mode]
             for j, k in enumerate(PN.SCALES):
-                sm = s["drive_summary"].get(f"{mode.lower()}@{k:g}")
-                val = None if sm is None else sm["mean" if stat == "Average" else "std"]
-                r += [PN.TABLE_II_SUMMARY[(stat, mode)][j], _pct(val)]
+                val = _summary_value(s["drive_summary"].get(f"{mode.lower()}@{k:g}"), stat)
+                r += [PN.pct(PN.TABLE_II_SUMMARY[(stat, mode)][j]), _pct(val)]
             rows.append(r)
     L = [
         "\n### Table II: mean power benefits of the MRG vs VO\n",
@@ -827,7 +888,13 @@ def _tables_2_3(s) -> list[str]:
         "Mean discharge power benefit = (mean over the cycle of max(P, 0) under the MRG) / "
         "(the same under VO) - 1; charge likewise with max(-P, 0). Averages and standard "
         "deviations over the cycles run (population std, as the paper's)."
-        + (" Quick run: only US06x3." if s["quick"] else "")
+        + (
+            f" Quick run: only {', '.join(cycles)} at "
+            + ", ".join(f"{k:.1f}I" for k in scales)
+            + " (the other entries are not run; no standard deviation of one cycle)."
+            if s["quick"]
+            else ""
+        )
         + "\n",
         _table(hdr, rows),
     ]
@@ -839,14 +906,13 @@ def _tables_2_3(s) -> list[str]:
         r = [c]
         for j, k in enumerate(PN.SCALES):
             d = s["drive"].get(f"{c}@{k:g}")
-            r += [PN.TABLE_III[c][j], _pct(d["benefits"]["energy"]) if d else "not run"]
+            r += [PN.pct(PN.TABLE_III[c][j]), _pct(d["benefits"]["energy"]) if d else "not run"]
         rows3.append(r)
     for stat in ("Average", "Std. Dev."):
         r = [stat]
         for j, k in enumerate(PN.SCALES):
-            sm = s["drive_summary"].get(f"energy@{k:g}")
-            val = None if sm is None else sm["mean" if stat == "Average" else "std"]
-            r += [PN.TABLE_III_SUMMARY[stat][j], _pct(val)]
+            val = _summary_value(s["drive_summary"].get(f"energy@{k:g}"), stat)
+            r += [PN.pct(PN.TABLE_III_SUMMARY[stat][j]), _pct(val)]
         rows3.append(r)
     L += [
         "\n### Table III: net energy benefits of the MRG vs VO\n",
@@ -889,51 +955,78 @@ def _tables_2_3(s) -> list[str]:
     return L
 
 
+def _paper_mean(cycles: list[str], mode: str, k: float) -> float:
+    """The paper's average benefit over ``cycles`` at scale ``k`` (its printed Average row when
+    they are all six); ``mode`` "Discharge", "Charge" or "Energy"."""
+    j = PN.SCALES.index(k)
+    if sorted(cycles) == sorted(PN.CYCLES):
+        if mode == "Energy":
+            return PN.TABLE_III_SUMMARY["Average"][j]
+        return PN.TABLE_II_SUMMARY[("Average", mode)][j]
+    if mode == "Energy":
+        return float(np.mean([PN.TABLE_III[c][j] for c in cycles]))
+    return float(np.mean([PN.TABLE_II[(c, mode)][j] for c in cycles]))
+
+
 def _drive_differences(s: Mapping[str, Any]) -> str:
     """The paragraph explaining the Table II-III differences, from the numbers."""
     d = list(s["drive"].values())
-    regen = [x["regen_share"] for x in d]
+    regen = [100 * x["regen_share"] for x in d]
     vmin = min(x["vo_vmin"] for x in d)
     sm = s["drive_summary"]
+    cycles = list(s["cycles"])
+    scales = [k for k in s["scales"] if k in PN.SCALES]
+    which = "average " if len(cycles) > 1 else f"{', '.join(cycles)} "
+    ours_chg = {k: sm[f"charge@{k:g}"]["mean"] for k in scales}
+    paper_chg = {k: _paper_mean(cycles, "Charge", k) for k in scales}
     chg = ", ".join(
-        f"{_pct(sm[f'charge@{k:g}']['mean'], 1)} at {k:.1f}I (paper "
-        f"{PN.TABLE_II_SUMMARY[('Average', 'Charge')][PN.SCALES.index(k)]})"
-        for k in s["scales"]
-        if k in PN.SCALES
+        f"{_pct(ours_chg[k], 1)} at {k:.1f}I (paper {PN.pct(paper_chg[k])})" for k in scales
     )
-    hi = [x for x in d if x["k"] > 1.0]
-    neg = [x for x in hi if x["benefits"]["discharge"] < 0.0]
-    neg_viol = [x for x in neg if x["vo_violations_paper"]]
+    lo, hi_k = min(scales), max(scales)
+    if ours_chg[lo] >= 0.5 * paper_chg[lo]:
+        trend = f"comparable at {lo:.1f}I"
+    else:
+        trend = f"less than half the paper's at {lo:.1f}I"
+    if hi_k > lo:
+        grow_ours, grow_paper = ours_chg[hi_k] - ours_chg[lo], paper_chg[hi_k] - paper_chg[lo]
+        trend += (
+            ", and they grow much less with the scale than the paper's"
+            if grow_ours < 0.5 * grow_paper
+            else ", and they grow with the scale as the paper's do"
+        )
     txt = (
         "Differences, for every row: " + WHY_CYCLES + "; " + WHY_SCALING + ". Two effects "
         "dominate. (1) Charge power: our VO cuts regenerative braking only while V > 3.9 V, "
         "which in our cell happens mainly early in a cycle (high SOC), and our road-load "
-        f"profiles regenerate {100 * min(regen):.0f}-{100 * max(regen):.0f} % of the charge "
-        f"they discharge. Our average charge benefits are {chg}: comparable at 1.0I, but they "
-        "grow little with the scale, whereas the paper's VO cut ever more regeneration as the "
-        "currents grew (a cell whose voltage rose further above 3.9 V under braking). "
-        "(2) Discharge power: late in the high-scale cycles the cathode surface saturates; the "
-        "MRG enforces theta_p <= 0.99 there, and the VO, whose 2.8 V floor is never reached "
-        f"(lowest VO voltage {vmin:.2f} V: the LiCoO2 OCP stays above 3.8 V up to theta_p = "
-        "0.999), does not"
+        f"profiles regenerate {_span(regen, unit=' %')} of the charge they discharge. Our "
+        f"{which}charge benefits are {chg}: {trend}; the paper's VO cut ever more "
+        "regeneration as the currents grew (a cell whose voltage rose further above 3.9 V "
+        "under braking). (2) Discharge power: late in the high-scale cycles the cathode surface "
+        "saturates; the MRG enforces theta_p <= 0.99 there, and the VO, whose 2.8 V floor is "
+        f"never reached (lowest VO voltage {vmin:.2f} V: the LiCoO2 OCP stays above 3.8 V up "
+        "to theta_p = 0.999), does not"
     )
+    hi = [x for x in d if x["k"] > 1.0]
     if hi:
-        lo_b = min(x["benefits"]["discharge"] for x in hi)
-        hi_b = max(x["benefits"]["discharge"] for x in hi)
-        txt += f", so our discharge benefit at 1.2I-1.4I is {lo_b:.1f}% to {hi_b:.1f}%"
+        ks = sorted({x["k"] for x in hi})
+        at = " and ".join(f"{k:.1f}I" for k in ks)
+        span = _span([x["benefits"]["discharge"] for x in hi], "{:.1f}", "%")
+        txt += f", so our discharge benefit at {at} is {span}"
+        neg = [x for x in hi if x["benefits"]["discharge"] < 0.0]
         if neg:
+            n_viol = sum(1 for x in neg if x["vo_violations_paper"])
             txt += (
-                f"; in {len(neg_viol)} of the {len(neg)} runs where it is negative the VO draws "
-                "its extra discharge energy while violating theta_p <= 0.99 (table above)"
+                f"; the VO violates theta_p <= 0.99 in {_count_text(n_viol, len(neg))} where it "
+                "is negative, drawing its extra discharge energy from that violation (table above)"
             )
     txt += (
         ". The paper's VO instead depleted the electrolyte at 0+ (Fig. 8); a likely reason "
         "why its MRG still discharged more is that depletion collapses the voltage onto the "
-        "VO's 2.8 V floor, and the paper-era electrolyte model depleted easily "
-        "(fastdfn_model_spec.md 13.1). Table III combines both effects, the discharge energy "
-        "weighing most. The paper's text gives "
-        f"{PN.TEXT_US06X3_14I['discharge']} for US06x3 1.4I discharge, its Table II "
-        f"{PN.TABLE_II[('US06x3', 'Discharge')][2]} (both quoted as written)."
+        "VO's 2.8 V floor, and the paper-era electrolyte model, which loses lithium, depleted "
+        "easily. Table III combines both effects, the discharge energy weighing most. The "
+        f"paper's text gives {PN.pct(PN.TEXT_US06X3_14I['discharge'])} for US06x3 1.4I "
+        f"discharge, its Table II {PN.pct(PN.TABLE_II[('US06x3', 'Discharge')][2])} (both "
+        "quoted as written)."
     )
     return txt
 
@@ -1009,11 +1102,12 @@ def _section_differences() -> list[str]:
         "Governors: the MRG returns only betas it simulated feasible (the paper's bisection may "
         "return an untested trial) and checks every 1 s step of its 5 s horizon (the authors' "
         "code checked 4 steps); the LMRG solves the 1-D LP exactly with both signs of F_i and "
-        "clamps beta to [0, 1] (the authors' code did neither; fastdfn_model_spec.md 11.3).",
+        "clamps beta to [0, 1] (the authors' code turned rows with F_i < 0 into further upper "
+        "bounds and never clamped beta at 0).",
         "Constraints: the pulse scenarios use the set the authors' pulse scripts enforced; the "
         "drive cycles use all 15 constraints of `constraints.paper()` at the locations the "
         "paper lists; which limits the published drive-cycle runs enforced is not known (the "
-        "authors' scripts differ, fastdfn_model_spec.md 9.3), and their initial electrolyte "
+        "authors' scripts enforce different subsets), and their initial electrolyte "
         "concentration was 2000 mol/m^3 where the paper set (and we) use 1000.",
         "Fig. 5: the MRG charger terminates at the SOC stated (the cell then rests), because the "
         "last fraction of a percent costs more than the rest of the reproduction.",

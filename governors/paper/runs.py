@@ -79,15 +79,17 @@ CHARGE_DURATION_S = 2700
 DRIVE_OCV_V = 3.8
 
 _ROOT = Path(__file__).resolve().parents[2]
-#: Sources whose bytes define the results (relative to the repository root).
+#: Sources whose bytes define the results (relative to the repository root) ...
 _HASHED = (
     "battery_env/model",
     "battery_env/params",
     "battery_env/cycles",
     "battery_env/constraints.py",
     "governors",
-    "governors/paper/runs.py",
 )
+#: ... except this package, of which only this module defines results (the report, figures
+#: and plan only read them, so editing them reuses the cached simulations).
+_PAPER = Path(__file__).resolve().parent
 
 
 @dataclass(frozen=True)
@@ -187,7 +189,13 @@ def code_version() -> str:
             files = (
                 [p]
                 if p.is_file()
-                else sorted(f for f in p.rglob("*") if f.suffix in (".py", ".csv") and f.is_file())
+                else sorted(
+                    f
+                    for f in p.rglob("*")
+                    if f.suffix in (".py", ".csv")
+                    and f.is_file()
+                    and (_PAPER not in f.resolve().parents or f.name == "runs.py")
+                )
             )
             for f in files:
                 h.update(str(f.relative_to(_ROOT)).encode())
