@@ -578,7 +578,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "policies evaluated now replace their earlier rows",
     )
     args = ap.parse_args(argv)
-    import torch
+    try:
+        import torch
+    except ModuleNotFoundError as err:  # the base install: say what to install
+        from .cli import RL_EXTRA_HINT
+
+        raise SystemExit(RL_EXTRA_HINT.format(cmd="agents.evaluate", missing=err.name)) from None
 
     torch.set_num_threads(1)
     agent_names = zoo.list() if args.agents is None else args.agents

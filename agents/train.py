@@ -39,7 +39,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+
+try:
+    from stable_baselines3.common.callbacks import BaseCallback
+except ModuleNotFoundError as _err:  # the base install: say what to install, not a traceback
+    from .cli import RL_EXTRA_HINT
+
+    _missing = (_err.name or "stable_baselines3").split(".")[0]
+    raise ModuleNotFoundError(RL_EXTRA_HINT.format(cmd="agents.train", missing=_missing)) from None
 
 from . import hyperparams as H
 from .envs import env_factory
