@@ -13,18 +13,19 @@ control step 1 s, horizon 5 s, on the paper cell (thermal):
 
 For no governor, the MRG, the LMRG and the LMRG with the dense ``scipy.linalg.expm``
 (``expm="dense"``, the reference its default Chebyshev action replaces), in one run side by
-side: CPU time (``time.process_time``) per simulated second over the whole scenario (the whole
-closed loop: policy, governor and the plant's step; the MRG's plant step is its own first trial
-step, reused), the same over the control steps on which the governor was active (beta < 1 or,
-for the LMRG, computed), the governor's trials per active step, and the minima of the plating
-overpotential eta_sr(L_n) and the electrolyte concentration c_e(L). Each CPU figure is the best
-of ``--passes`` runs (shared machines are noisy); ratios between rows are the robust result.
-The ungoverned 7C run ends when the model leaves its domain (electrolyte depleted), so its
-figure covers less time.
+side: the Table I cost, **CPU s per simulated s while the governor is active** (the definition of
+:mod:`governors.paper.metrics`, shared with the paper reproduction and the README: closed-loop
+process time over the control steps on which the governor is active, MRG beta < 1, LMRG every
+step, divided by their simulated time; for no governor, the pulse steps), the **whole-run
+average** (the same CPU time over every step), the governor's trials per active step, and the
+minima of the plating overpotential eta_s(L-) and the electrolyte concentration c_e(0+). Each
+CPU figure is the best of ``--passes`` runs (shared machines are noisy); ratios between rows
+are the robust result. The ungoverned 7C run ends when the model leaves its domain
+(electrolyte depleted), so its figure covers less time.
 
-``--constraints active`` (default) enforces the set the paper's pulse runs used (fastDFN
-``bisection_dfn_fnew.m``: c_e >= 150 mol/m^3 at both collectors, eta_sr >= 0);
-``--constraints paper`` all of :func:`battery_env.constraints.paper`.
+``--constraints active`` (default) enforces the set the authors' pulse scripts enforced
+(c_e >= 150 mol/m^3 at both collectors, eta_s(L-) >= 0); ``--constraints paper`` all of
+:func:`battery_env.constraints.paper`.
 """
 
 from __future__ import annotations
@@ -38,13 +39,22 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from battery_env import DFN, constraints  # noqa: E402
+from battery_env import DFN  # noqa: E402
 from governors import LMRG, MRG, simulate  # noqa: E402
+from governors.paper import paper_numbers as PN  # noqa: E402
+from governors.paper.metrics import TABLE_I_COST, cpu_per_sim_s  # noqa: E402
+from governors.paper.report import TABLE_I_SCENARIOS  # noqa: E402
+from governors.paper.runs import PULSE_SCENARIOS  # noqa: E402
+from governors.paper.runs import constraint_set as paper_constraint_set  # noqa: E402
 
-SCENARIOS = {  # name: (initial OCV [V], pulse current [A/m^2], paper MRG, paper LMRG)
-    "10 s 3C charging": (3.88, -201.0, 1.48, 0.34),
-    "10 s 7C discharging": (3.765, 469.0, 2.16, 0.39),
-}
+
+def _scenarios(one_c: float) -> dict[str, tuple[float, float, dict[str, float]]]:
+    """Table I row -> (initial OCV [V], pulse current [A/m^2], the paper's Table I entries)."""
+    out = {}
+    for sc, key in TABLE_I_SCENARIOS:
+        ocv, c_rate = PULSE_SCENARIOS[sc]
+        out[key] = (ocv, c_rate * one_c, PN.TABLE_I[key])
+    return out
 
 
 def lmrg_dense(model, cs):
@@ -52,9 +62,7 @@ def lmrg_dense(model, cs):
 
 
 def constraint_set(name: str):
-    if name == "active":
-        return constraints.paper().select("ce_x0_min", "ce_xL_min", "eta_sr_min")
-    return constraints.paper()
+    return paper_constraint_set("scenario" if name == "active" else "paper")
 
 
 def run(model, cs, ocv, amp, governor, duration, passes):
@@ -64,21 +72,18 @@ def run(model, cs, ocv, amp, governor, duration, passes):
     def ref(t, out):
         return amp if (t % 20.0) < 10.0 else 0.0
 
+    kind = "none" if governor is None else ("lmrg" if governor in (LMRG, lmrg_dense) else "mrg")
     best_all = best_active = np.inf
     traj = None
     for _ in range(passes):
         g = None if governor is None else governor(model, cs)
         traj = simulate(model, s0, ref, duration, governor=g)
-        sim_s = traj.n_steps * 1.0
-        best_all = min(best_all, traj.cpu_step.sum() / max(sim_s, 1.0))
-        if governor is None:
-            active = traj.i_ref != 0.0
-        elif governor in (LMRG, lmrg_dense):
-            active = np.ones(traj.n_steps, dtype=bool)
-        else:
-            active = traj.beta < 1.0
-        if active.any():
-            best_active = min(best_active, traj.cpu_step[active].sum() / active.sum())
+        c_all, c_act = cpu_per_sim_s(
+            {"cpu_step": traj.cpu_step, "beta": traj.beta, "i_ref": traj.i_ref}, kind
+        )
+        best_all = min(best_all, c_all)
+        if np.isfinite(c_act):
+            best_active = min(best_active, c_act)
     return traj, best_all, best_active
 
 
@@ -98,17 +103,18 @@ def main(argv=None) -> None:
         f"constraints: {args.constraints} ({', '.join(cs.names)}); best of {args.passes}.\n"
     )
     print(
-        "| scenario | governor | CPU s / sim s (all) | CPU s / sim s (active) | "
-        "paper Table I | trials / active step | min eta_sr [V] | min c_e(L) [mol/m^3] | "
+        f"| scenario | governor | {TABLE_I_COST} | whole-run average | "
+        "paper Table I | trials / active step | min eta_s(L-) [V] | min c_e(0+) [mol/m^3] | "
         "violations | note |"
     )
     print("|---|---|---:|---:|---:|---:|---:|---:|---|---|")
     ratios = {}
-    for scen, (ocv, amp, p_mrg, p_lmrg) in SCENARIOS.items():
+    scenarios = _scenarios(model.one_c)
+    for scen, (ocv, amp, paper_t1) in scenarios.items():
         for gname, gov in governors.items():
             traj, c_all, c_act = run(model, cs, ocv, amp, gov, args.duration, args.passes)
             ratios[scen, gname] = c_act
-            paper = {"MRG": f"{p_mrg:.2f}", "LMRG": f"{p_lmrg:.2f}"}.get(gname, "")
+            paper = f"{paper_t1[gname]:.2f}" if gname in ("MRG", "LMRG") else ""
             act = traj.beta < 1.0
             trials = (
                 f"{traj.n_forward_sims[act].mean():.2f}"
@@ -120,20 +126,26 @@ def main(argv=None) -> None:
             eta = traj.outputs["eta_sr"][1:].min() if traj.n_steps else np.nan
             ce = traj.outputs["ce_xL"][1:].min() if traj.n_steps else np.nan
             print(
-                f"| {scen} | {gname} | {c_all:.4f} | {c_act:.4f} | {paper} | {trials} | "
+                f"| {scen} | {gname} | {c_act:.4f} | {c_all:.4f} | {paper} | {trials} | "
                 f"{eta:.4f} | {ce:.1f} | {viol} | {note} |"
             )
     print(
-        "\nLMRG / MRG CPU per active second (paper: 23 % and 18 %): "
+        "\nLMRG / MRG, "
+        + TABLE_I_COST
+        + " (paper: "
+        + " and ".join(f"{p[2]['LMRG_share_pct']:g} %" for p in scenarios.values())
+        + "): "
         + ", ".join(
-            f"{scen}: {ratios[scen, 'LMRG'] / ratios[scen, 'MRG']:.0%}" for scen in SCENARIOS
+            f"{scen}: {ratios[scen, 'LMRG'] / ratios[scen, 'MRG']:.0%}" for scen in scenarios
         )
     )
     print(
-        "LMRG dense expm / Chebyshev action, CPU per active second: "
+        "LMRG dense expm / Chebyshev action, "
+        + TABLE_I_COST
+        + ": "
         + ", ".join(
             f"{scen}: {ratios[scen, 'LMRG (dense expm)'] / ratios[scen, 'LMRG']:.2f}x"
-            for scen in SCENARIOS
+            for scen in scenarios
         )
     )
     print(

@@ -13,9 +13,9 @@ Kinds (paper cell ``DFN("paper")``, thermal, 1 s control steps, 5 s horizon):
     The paper's motivating scenarios (Section II-D): ``"plating"``, -3C = -201 A/m^2 pulses
     10 s on / 10 s off from OCV 3.88 V, and ``"depletion"``, +7C = +469 A/m^2 pulses from OCV
     3.765 V, for 120 s, ungoverned or governed by the MRG or the LMRG (Figs. 2, 3, 6, 7,
-    Table I). Constraint sets: ``"scenario"`` is the set the paper's pulse runs enforced
-    (fastDFN ``bisection_dfn_fnew.m``: c_e >= 150 mol/m^3 at both collectors, eta_sr >= 0),
-    ``"paper"`` the full :func:`battery_env.constraints.paper`.
+    Table I). Constraint sets: ``"scenario"`` is the set the authors' pulse scripts enforced
+    (c_e >= 150 mol/m^3 at both collectors, eta_s(L-) >= 0), ``"paper"`` the full
+    :func:`battery_env.constraints.paper`.
 ``charge``
     Fig. 5: 1C (-67 A/m^2) charge from 60 % SOC for 45 min (the authors' 2700 s), by CC-CV at
     4.2 V or by the MRG on the plating constraint alone. The charger terminates (the reference
