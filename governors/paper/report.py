@@ -845,7 +845,7 @@ def _section_drive(s) -> list[str]:
 def _cycle_labels(s: Mapping[str, Any]) -> str:
     """The paper's cycle names that stand for another profile of ours, as a sentence."""
     pairs = sorted({(d["cycle"], d["label"]) for d in s["drive"].values()})
-    other = [f"{c} is our {label}" for c, label in pairs if c != label]
+    other = [f"{c} is our {label.split(' (')[0]}" for c, label in pairs if c != label]
     return "" if not other else " Profiles standing in for the paper's: " + "; ".join(other) + "."
 
 
