@@ -173,6 +173,6 @@ def test_demo_prints_the_whole_end_reason_and_labels_the_limits(tmp_path, capsys
     rows = [line for line in out.splitlines() if line.startswith("| 7C discharge")]
     assert len(rows) == 1
     end = rows[0].rsplit("|", 2)[-2].strip()
-    # the model leaves its domain (electrolyte depleted): the message is printed whole
-    assert end.startswith("ModelDomainError: c_e") and end.endswith(" s"), end
+    # the model leaves its domain: its message (variable, place, value, time) is printed whole
+    assert end.startswith("ModelDomainError: ") and " at t = " in end and end.endswith(" s"), end
     assert "eta_s(L-)" in out and "c_e(0+)" in out  # the paper's notation, as in the figures

@@ -57,6 +57,7 @@ __all__ = [
     "cpu_per_sim_s",
     "drive_energy",
     "failure_time",
+    "failure_variable",
     "first_time",
     "limits_metrics",
     "mean_std",
@@ -104,6 +105,15 @@ def failure_time(res: Mapping[str, Any]) -> float | None:
         return None
     m = re.search(r"at t = ([0-9.eE+-]+) s", err)
     return float(m.group(1)) if m else float(res["time"][-1])
+
+
+def failure_variable(res: Mapping[str, Any]) -> str | None:
+    """The variable a model-domain error names (``"c_e"``, ``"theta_surf_p"``, ...), or ``None``."""
+    err = res.get("error")
+    if not err:
+        return None
+    m = re.search(r"Error: (\w+) = ", err)
+    return m.group(1) if m else None
 
 
 def violations(res: Mapping[str, Any], cs, tol: float = HARD_TOL) -> dict[str, float]:
@@ -159,6 +169,7 @@ def pulse_metrics(res: Mapping[str, Any]) -> dict[str, Any]:
         "min_ce_xL": float(ce.min()) if ce.size else math.nan,
         "first_depletion_s": first_time(t[1:], ce < 150.0),
         "failure_s": failure_time(res),
+        "failure_variable": failure_variable(res),
         "simulated_s": float(t[-1] - t[0]),
         "mean_beta_on": float(np.mean(res["beta"][res["i_ref"] != 0.0]))
         if np.any(res["i_ref"] != 0.0)

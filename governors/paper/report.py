@@ -392,6 +392,27 @@ def headline_table(s: Mapping[str, Any]) -> str:
     return _table(["result", "paper", "ours"], rows, "|---|---:|---:|")
 
 
+_FAILURE_TEXT = {
+    "c_e": "the electrolyte is depleted",
+    "theta_surf_p": "the cathode surface stoichiometry leaves its OCP fit's window",
+    "theta_surf_n": "the anode surface stoichiometry leaves its OCP fit's window",
+}
+
+
+def _is_electrolyte(variable: str | None) -> bool:
+    return variable is not None and variable.startswith("c_e")
+
+
+def _failure_text(variable: str | None) -> str:
+    """Why the model stopped, in words, from the variable its error names."""
+    if variable is None:
+        return "the model failed"
+    for key, text in _FAILURE_TEXT.items():
+        if variable.startswith(key):
+            return text
+    return f"{variable} left the model domain"
+
+
 def _viol_text(v: Mapping[str, float]) -> str:
     return "none" if not v else ", ".join(f"{n} ({w:.3g})" for n, w in v.items())
 
@@ -474,19 +495,22 @@ def _section_pulses(s) -> list[str]:
             "assumes the reference continues at constant current past the end of each pulse.",
         ],
         [
-            "7C, no governor: model stops (c_e(0+) -> 0)",
-            f"after {PN.fmt(PN.FIG2_FIG3['depletion_model_stops_s'], 's')}",
-            f"after {_fmt(de['none']['failure_s'], 1, ' s')} (c_e(0+) < 150 from t = "
-            f"{_fmt(de['none']['first_depletion_s'], 0, ' s')})",
-            (
-                "Later than the paper"
-                if (de["none"]["failure_s"] or 0) > PN.FIG2_FIG3["depletion_model_stops_s"]
-                else "Not later than the paper"
-            )
-            + ": the depletion time is sensitive to the electrolyte model and its parameters; "
-            + WHY_ELECTROLYTE
-            + ", and the paper-era c_e0 is uncertain (1000 or 2000 mol/m^3; with 2000 these "
-            "pulses never deplete the electrolyte).",
+            "7C, no governor: the model stops",
+            f"after {PN.fmt(PN.FIG2_FIG3['depletion_model_stops_s'], 's')} (c_e(0+) -> 0)",
+            f"after {_fmt(de['none']['failure_s'], 1, ' s')} ("
+            + _failure_text(de["none"].get("failure_variable"))
+            + f"; c_e(0+) < 150 from t = {_fmt(de['none']['first_depletion_s'], 0, ' s')})",
+            _near(de["none"]["failure_s"], PN.FIG2_FIG3["depletion_model_stops_s"], 0.1)
+            + (
+                ": the depletion time is sensitive to the electrolyte model and its parameters; "
+                + WHY_ELECTROLYTE
+                + ", and the paper-era c_e0 is uncertain (1000 or 2000 mol/m^3; with 2000 these "
+                "pulses never deplete the electrolyte)."
+                if _is_electrolyte(de["none"].get("failure_variable"))
+                else ": our model stops when a state leaves the range its parameter set is valid "
+                "on, here before the electrolyte is depleted, where the paper's stopped on "
+                "depletion; " + WHY_ELECTROLYTE + "."
+            ),
         ],
         [
             "7C, MRG: c_e(0+) >= 150 mol/m^3",
