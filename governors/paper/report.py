@@ -487,9 +487,9 @@ def _section_pulses(s) -> list[str]:
             f"min {pl['mrg']['min_eta_sr']:.4f} V (violations: "
             f"{_viol_text(pl['mrg']['violations_scenario'])})",
             (
-                "As in the paper the MRG cuts each pulse and eta_s never crosses 0"
+                "As in the paper the MRG cuts each pulse and eta_s(L-) never crosses 0"
                 if pl["mrg"]["min_eta_sr"] >= 0
-                else "Unlike the paper, eta_s crosses 0"
+                else "Unlike the paper, eta_s(L-) crosses 0"
             )
             + f"; it stays {1e3 * pl['mrg']['min_eta_sr']:.0f} mV above it because the 5 s horizon "
             "assumes the reference continues at constant current past the end of each pulse.",
@@ -528,7 +528,7 @@ def _section_pulses(s) -> list[str]:
         [
             "MRG on the full paper set instead (3C / 7C)",
             "-",
-            f"min eta_s {pl['mrg_paper_set']['min_eta_sr']:.3f} V, limited by "
+            f"min eta_s(L-) {pl['mrg_paper_set']['min_eta_sr']:.3f} V, limited by "
             f"{', '.join(pl['mrg_paper_set']['limiting'][:2]) or '-'} / min c_e(0+) "
             f"{de['mrg_paper_set']['min_ce_xL']:.0f}, limited by "
             f"{', '.join(de['mrg_paper_set']['limiting'][:2]) or '-'}",
@@ -572,11 +572,11 @@ def _section_charge(s) -> list[str]:
             "asymptote); that level is set by the electrode balance, where " + WHY_PARAMS + ".",
         ],
         [
-            "time 60 -> 95 % SOC, MRG on eta_s >= 0",
+            "time 60 -> 95 % SOC, MRG on eta_s(L-) >= 0",
             PN.fmt(PN.FIG5["t95_mrg_min"], "min"),
             _fmt(m["t95_min"], 1, " min"),
             _near(m["t95_min"], PN.FIG5["t95_mrg_min"], 0.2)
-            + ": the MRG charges at 1C until eta_s reaches 0, then "
+            + ": the MRG charges at 1C until eta_s(L-) reaches 0, then "
             "holds it there; when it gets there depends on the same uncertain kinetics.",
         ],
         [
@@ -622,7 +622,7 @@ def _section_charge(s) -> list[str]:
             "max voltage under the MRG",
             "> 4.2 V",
             f"{m['v_max']:.3f} V",
-            "As in the paper: the MRG lets V exceed 4.2 V safely (eta_s stays >= 0).",
+            "As in the paper: the MRG lets V exceed 4.2 V safely (eta_s(L-) stays >= 0).",
         ],
         [
             "min eta_s(L-): CC-CV / MRG",
@@ -666,7 +666,7 @@ def _section_lmrg(s) -> list[str]:
             f"min {pl['lmrg_paper']['min_eta_sr']:.4f} V "
             f"({'plates' if pl['lmrg_paper']['min_eta_sr'] < 0 else 'holds'})",
             (
-                "Unlike the paper, the paper-form LMRG on our model lets eta_s go below 0: "
+                "Unlike the paper, the paper-form LMRG on our model lets eta_s(L-) go below 0: "
                 "it differs from the library LMRG, which holds, only by checking the end of the "
                 "horizon alone and by dropping the affine drift term."
                 if pl["lmrg_paper"]["min_eta_sr"] < 0
