@@ -128,3 +128,21 @@ def test_headline_table_is_the_full_reproductions():
     assert summary["quick"] is False
     table = headline_table(summary)
     assert table in _section("The paper, reproduced"), "\n" + table
+
+
+def test_governors_table_quotes_the_papers_table_i_as_typed_once():
+    """The paper's Table I entries in the README's Governors section are governors.paper's."""
+    from governors.paper import paper_numbers as PN
+    from governors.paper.metrics import TABLE_I_COST
+    from governors.paper.report import TABLE_I_SCENARIOS
+
+    text = _section("Governors")
+    assert TABLE_I_COST in " ".join(text.split())
+    rows = re.findall(r"^\| 10 s (3C charging|7C discharging) \|(.*)\|$", text, re.M)
+    assert [r[0] for r in rows] == ["3C charging", "7C discharging"]
+    for (_, key), (_, cells) in zip(TABLE_I_SCENARIOS, rows, strict=True):
+        *_, paper_mrg, paper_lmrg = (c.strip() for c in cells.split("|"))
+        assert paper_mrg == f"{PN.TABLE_I[key]['MRG']:.2f}"
+        assert paper_lmrg == f"{PN.TABLE_I[key]['LMRG']:.2f}"
+    shares = " / ".join(f"{PN.TABLE_I[k]['LMRG_share_pct']:g} %" for _, k in TABLE_I_SCENARIOS)
+    assert f"(paper: {shares})" in " ".join(text.split())
