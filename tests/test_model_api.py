@@ -115,10 +115,12 @@ def test_domain_error_names_variable_location_value():
         for k in range(300):  # the paper's 7C pulses deplete the electrolyte at x = L
             s, _ = m.step(s, 469.0 if k % 20 < 10 else 0.0, 1.0)
     err = info.value
-    assert err.variable == "c_e"
-    assert err.location > m.params.L_n + m.params.L_s  # in the positive electrode
-    assert err.value < 0.01 * m.params.c_e0
-    assert "c_e" in str(err)
+    # measured: the positive surface next to the separator saturates first, at t = 69.5 s
+    assert err.variable == "theta_surf_p"
+    assert m.params.L_n + m.params.L_s < err.location < m.params.L  # in the positive electrode
+    assert err.window == m.params.theta_p_window and err.value > err.window[1]
+    assert "theta_surf_p" in str(err) and "0.9999" in str(err)
+    assert 60.0 < err.time < 70.0
 
 
 def test_solid_saturation_is_a_domain_error():

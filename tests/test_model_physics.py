@@ -157,7 +157,7 @@ def test_output_linearization_matches_finite_differences(particle):
     ol = m.output_linearization(s)
 
     def y(x, z, current):
-        d = m.outputs(State(s.time, current, x, z)).as_dict()
+        d = m.outputs(State(s.time, current, x, z, signature=s.signature)).as_dict()
         return np.array([d[n] for n in ol.names])
 
     x, z = np.array(s.x), np.array(s.z)
@@ -241,5 +241,7 @@ def test_paper_depletion_hazard_without_governor():
             if t_150 is None and out.ce_xL < 150.0:
                 t_150 = out.time
     assert t_150 is not None and 25.0 < t_150 <= 35.0  # below the 150 limit in pulse 2 (30 s)
-    assert 60.0 < info.value.time < 130.0  # the paper: model invalid after 66 s
-    assert info.value.variable == "c_e"
+    # the paper: model invalid after 66 s; here the positive surface at the separator leaves
+    # its window (theta > 1 - 1e-4, where the exchange current has fallen to 2 %) at 69.5 s
+    assert 60.0 < info.value.time < 70.0
+    assert info.value.variable == "theta_surf_p"

@@ -30,74 +30,28 @@ solved at the end of every step.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.linalg.lapack import dgbsv
-from threadpoolctl import ThreadpoolController
 
-from ..params import ParameterSet
+from .._checks import boolean, choice, integer, real, single_threaded_blas
+from ..params import MaterialFunction, ParameterSet
 from ..params import get as get_params
 from . import kernel as _k
-from .errors import ModelDomainError, SolverError
+from .errors import ModelDomainError, ModelError, SolverError
 from .mesh import Mesh, make_mesh
 from .outputs import SCALAR_OUTPUTS, Outputs
 from .particle import make_particle
+from .state import ModelSignature, State, intern_signature
 
 _SCALAR_NAMES = tuple(SCALAR_OUTPUTS)
-_THETA_EDGE = 5e-3  # surface stoichiometry this close to 0 or 1 at a failure: domain exit
+_THETA_EDGE = 5e-3  # surface stoichiometry this close to its window edge at a failure: exit
 _DEPLETED = 1e-2  # fraction of c_e0 below which a Newton failure counts as depletion
 _C_FLOOR = 1e-3  # mol/m^3 floor inside sqrt/log so iterates never produce NaN
 _THETA_EPS = 1e-9
-_THREADPOOLS: ThreadpoolController | None = None
-
-
-def _single_threaded_blas():
-    """Context pinning BLAS to one thread (small banded solves are fastest that way)."""
-    global _THREADPOOLS
-    if _THREADPOOLS is None:
-        _THREADPOOLS = ThreadpoolController()
-    return _THREADPOOLS.limit(limits=1, user_api="blas")
-
-
-@dataclass(frozen=True)
-class State:
-    """A model state. Immutable: :meth:`DFN.step` returns a new one.
-
-    Attributes
-    ----------
-    time : float
-        Simulated time [s].
-    current : float
-        Current [A/m^2] that ``z`` is consistent with (the last applied one).
-    x, z : ndarray
-        Differential and algebraic unknowns (read-only arrays).
-    x_prev : ndarray or None
-        Differential unknowns one step earlier (BDF2 history), or None.
-    dt_prev : float or None
-        Length of the step that led from ``x_prev`` to ``x``.
-    z_prev : ndarray or None
-        Algebraic unknowns one step earlier (used only for the Newton predictor).
-    current_prev : float or None
-        Current of that earlier step.
-    sens : ndarray or None
-        ``d[x; z]/dI`` of the step that led here (Newton predictor after a current change).
-    """
-
-    time: float
-    current: float
-    x: np.ndarray
-    z: np.ndarray
-    x_prev: np.ndarray | None = None
-    dt_prev: float | None = None
-    z_prev: np.ndarray | None = None
-    current_prev: float | None = None
-    sens: np.ndarray | None = None
-
-    def copy(self) -> State:
-        """States are immutable, so a copy is the state itself; provided for clarity."""
-        return self
 
 
 @dataclass(frozen=True)
@@ -189,19 +143,163 @@ class DFN:
         backend: str = "compiled",
     ):
         self.params = p = get_params(params)
-        self.thermal = bool(thermal)
+        self.thermal = boolean("thermal", thermal)
         self.mesh = m = make_mesh(mesh)
         self.particle = make_particle(particle)
-        self.newton_tol = float(newton_tol)
-        self.max_newton = int(max_newton)
-        self.max_substeps = int(max_substeps)
+        self.newton_tol = real("newton_tol", newton_tol, lo=0.0, lo_open=True, hi=1e-2)
+        self.max_newton = integer("max_newton", max_newton, lo=1, hi=1000)
+        self.max_substeps = integer("max_substeps", max_substeps, lo=1, hi=1 << 20)
         self.one_c = float(p.one_c)
-        if backend not in ("compiled", "numpy"):
-            raise ValueError(f"backend must be 'compiled' or 'numpy', got {backend!r}")
-        self.backend = backend
+        self.backend = choice("backend", backend, ("compiled", "numpy"))
         self._build_geometry(p, m)
         self._build_pattern()
         self._build_kernel_data()
+        self._signature = _signature_of(self)
+        self._rest_windows()
+        p, L = self.params, self.params.L
+        wn, wp = p.theta_n_window, p.theta_p_window
+        self._face_bounds = (
+            ("voltage", L, 0.0, np.inf),
+            ("ce_x0", 0.0, 0.0, np.inf),
+            ("ce_xL", L, 0.0, np.inf),
+            ("theta_n_x0", 0.0, *wn),
+            ("theta_n_xLn", p.L_n, *wn),
+            ("theta_p_xLnLs", p.L_n + p.L_s, *wp),
+            ("theta_p_xL", L, *wp),
+        )
+        nn, Ne = self.nn, self.Ne
+        # face outputs: the electrode cells (e0 next to the face, e1 behind it) they extrapolate
+        self._theta_faces = {
+            "theta_n_x0": (0, 1),
+            "theta_n_xLn": (nn - 1, nn - 2),
+            "theta_p_xLnLs": (nn, nn + 1),
+            "theta_p_xL": (Ne - 1, Ne - 2),
+        }
+        self._face_window = {n: (wn if n.startswith("theta_n") else wp) for n in self._theta_faces}
+
+    # ------------------------------------------------------------------ state checks
+    @property
+    def signature(self) -> ModelSignature:
+        """What a state must carry to be accepted by this model (see :meth:`check_state`)."""
+        return self._signature
+
+    @property
+    def soc_window(self) -> tuple[float, float]:
+        """``(soc_lo, soc_hi)``: the SOC range :meth:`initial_state` accepts (closed).
+
+        The part of [0, 1] where the rest stoichiometries, theta_n from the set's SOC scale
+        and theta_p from its lithium inventory, both lie in the OCP-fit windows the parameter
+        set declares (``params.theta_n_window``, ``params.theta_p_window``).
+        """
+        return self._soc_window
+
+    def _rest_windows(self) -> None:
+        """The theta_n and SOC intervals of rest states inside both OCP-fit windows."""
+        p = self.params
+        wn, wp = p.theta_n_window, p.theta_p_window
+        # theta_p(theta_n) is affine and decreasing: theta_p in wp <=> theta_n in [a, b]
+        tp0 = float(p.theta_p_from_theta_n(0.0))
+        slope = float(p.theta_p_from_theta_n(1.0)) - tp0
+        a, b = sorted(((wp[1] - tp0) / slope, (wp[0] - tp0) / slope))
+        lo_n, hi_n = max(wn[0], a), min(wn[1], b)
+        if not lo_n < hi_n:
+            raise ValueError(
+                f"params: parameter set {p.name!r} has no rest state inside its OCP-fit "
+                f"windows theta_n {_fmt(wn)}, theta_p {_fmt(wp)}"
+            )
+        self._theta_n_rest_window = (lo_n, hi_n)
+        d = p.soc_theta_n_100 - p.soc_theta_n_0
+        s1, s2 = sorted(((lo_n - p.soc_theta_n_0) / d, (hi_n - p.soc_theta_n_0) / d))
+        lo, hi = max(0.0, s1), min(1.0, s2)
+        if not lo < hi:
+            raise ValueError(f"params: parameter set {p.name!r} has no SOC inside its windows")
+        self._soc_window = (lo, hi)
+
+    def check_state(self, state, name: str = "state") -> State:
+        """``state`` if this model can advance it, else a ``ValueError`` naming ``name``.
+
+        Refused: anything but a :class:`State`; a state made by another model (other mesh,
+        particle model, parameter values or thermal flag, read from the signature every state
+        carries); arrays of the wrong shape, dtype or layout; a non-finite entry; a state
+        outside the model's domain (c_e <= 0, a surface stoichiometry outside (0, 1),
+        T <= 0). States this model made pass by two identity compares (no array scan).
+        """
+        if not isinstance(state, State):
+            raise ValueError(f"{name} must be a State, got {type(state).__name__}")
+        sig = state.signature
+        if sig is not self._signature:
+            if sig is None:
+                raise ValueError(
+                    f"{name} carries no model signature: it was not made by a DFN "
+                    "(use model.initial_state or model.step)"
+                )
+            if sig != self._signature:
+                diff = "; ".join(self._signature.differences(sig)) or "another signature"
+                raise ValueError(f"{name} was made by another model: {diff}")
+        if state.__dict__.get("_verified") is not sig:
+            self._verify_state(state, name)
+            object.__setattr__(state, "_verified", sig)
+        return state
+
+    def _verify_state(self, state: State, name: str) -> None:
+        """The array and domain checks behind :meth:`check_state` (states not made here)."""
+        for fld, value, optional in (
+            ("time", state.time, False),
+            ("current", state.current, False),
+            ("current_prev", state.current_prev, True),
+            ("dt_prev", state.dt_prev, True),
+        ):
+            if optional and value is None:
+                continue
+            if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.number):
+                raise ValueError(f"{name}.{fld} must be a real number, got {value!r}")
+            if not np.isfinite(value) or (fld == "dt_prev" and value <= 0):
+                raise ValueError(f"{name}.{fld} must be finite (and dt_prev > 0), got {value!r}")
+        for fld, size, optional in (
+            ("x", self.nx, False),
+            ("z", self.nz, False),
+            ("x_prev", self.nx, True),
+            ("z_prev", self.nz, True),
+            ("sens", self.n, True),
+        ):
+            a = getattr(state, fld)
+            if optional and a is None:
+                continue
+            if not isinstance(a, np.ndarray) or a.dtype != np.float64:
+                what = type(a).__name__ if not isinstance(a, np.ndarray) else f"dtype {a.dtype}"
+                raise ValueError(f"{name}.{fld} must be a float64 array, got {what}")
+            if a.shape != (size,):
+                raise ValueError(f"{name}.{fld} must have shape ({size},), got {a.shape}")
+            if not a.flags.c_contiguous:
+                raise ValueError(f"{name}.{fld} must be a contiguous array")
+            if not np.isfinite(a).all():
+                k = int(np.flatnonzero(~np.isfinite(a))[0])
+                raise ValueError(
+                    f"{name}.{fld} has a non-finite entry ({float(a[k])} at index {k})"
+                )
+        if (state.x_prev is None) != (state.dt_prev is None):
+            raise ValueError(f"{name}: x_prev and dt_prev must be given together")
+        x = state.x
+        c = x[: self.N]
+        if c.min() <= 0.0:
+            k = int(np.argmin(c))
+            raise ValueError(f"{name}: c_e = {c[k]:.6g} <= 0 in cell {k} (outside the domain)")
+        if x[self.i_T] <= 0.0:
+            raise ValueError(f"{name}: T = {x[self.i_T]:.6g} K <= 0")
+        th = self._theta_surf(x, state.z)
+        bad = np.flatnonzero((th < self._th_lo_e) | (th > self._th_hi_e))
+        if bad.size:
+            e = int(bad[0])
+            which = "theta_surf_n" if self.is_n[e] else "theta_surf_p"
+            raise ValueError(
+                f"{name}: {which} = {th[e]:.6g} outside its OCP-fit window "
+                f"{_fmt((self._th_lo_e[e], self._th_hi_e[e]))} (outside the domain)"
+            )
+
+    def _trusted(self, state: State) -> State:
+        """Mark a state made here (its arrays and domain are correct by construction)."""
+        object.__setattr__(state, "_verified", self._signature)
+        return state
 
     # ------------------------------------------------------------------ construction
     def _build_geometry(self, p: ParameterSet, m: Mesh) -> None:
@@ -387,6 +485,10 @@ class DFN:
         sc[_k.S_H], sc[_k.S_TAMB], sc[_k.S_CTH] = p.h, p.T_amb, p.heat_capacity
         sc[_k.S_SIGN], sc[_k.S_SIGP], sc[_k.S_DVDI] = self.sig_n, self.sig_p, self.dV_dI
         sc[_k.S_CFLOOR], sc[_k.S_THEPS] = _C_FLOOR, _THETA_EPS
+        sc[_k.S_WN_LO], sc[_k.S_WN_HI] = p.theta_n_window
+        sc[_k.S_WP_LO], sc[_k.S_WP_HI] = p.theta_p_window
+        self._th_lo_e = np.where(self.is_n, p.theta_n_window[0], p.theta_p_window[0])
+        self._th_hi_e = np.where(self.is_n, p.theta_n_window[1], p.theta_p_window[1])
         self._sc = sc
         self._dims = np.array([self.N, self.Ne, self.nn, self.nr], dtype=np.int64)
         self._kargs = (
@@ -732,6 +834,7 @@ class DFN:
         With ``sparse=False`` the four matrices are dense arrays, assembled by the compiled
         kernel (the fast path for governors); both paths are tested equal.
         """
+        state = self.check_state(state)
         I0 = state.current if current is None else _check_current(current)
         nx = self.nx
         if not sparse and self.backend == "compiled":
@@ -844,32 +947,63 @@ class DFN:
     ) -> State:
         """A uniform state at rest, consistent at I = 0.
 
-        Give exactly one of ``soc`` (the set's SOC definition), ``theta_n`` (bulk negative
-        stoichiometry; ``theta_p`` follows from the set's lithium inventory unless given) or
-        ``ocv`` [V]. ``c_e0`` [mol/m^3] and ``T0`` [K] default to the set's values.
+        Give exactly one of ``soc`` (the set's SOC definition, inside :attr:`soc_window`),
+        ``theta_n`` (bulk negative stoichiometry; ``theta_p`` follows from the set's lithium
+        inventory unless given too) or ``ocv`` [V]. Stoichiometries must lie in the set's
+        OCP-fit windows (``params.theta_n_window``, ``params.theta_p_window``). ``c_e0``
+        [mol/m^3] and ``T0`` [K] default to the set's values.
+
+        Raises
+        ------
+        ValueError
+            Naming the argument passed and the window it must lie in.
         """
         p = self.params
+        wn, wp = p.theta_n_window, p.theta_p_window
+        if theta_p is not None and theta_n is None:
+            raise ValueError(
+                "initial_state: theta_p needs theta_n (give both stoichiometries, or soc, "
+                "theta_n or ocv alone)"
+            )
         given = [v is not None for v in (soc, theta_n, ocv)]
         if sum(given) != 1:
             raise ValueError("initial_state: give exactly one of soc, theta_n or ocv")
-        if theta_p is not None and theta_n is None:
-            raise ValueError("initial_state: theta_p needs theta_n")
         if soc is not None:
             soc = _finite("soc", soc)
-            if not 0.0 <= soc <= 1.0:
-                raise ValueError(f"soc must be in [0, 1], got {soc}")
+            lo, hi = self._soc_window
+            if not lo <= soc <= hi:
+                raise ValueError(
+                    f"soc must be in [{lo:.6g}, {hi:.6g}] for parameter set {p.name!r} "
+                    f"(DFN.soc_window: where theta_n and theta_p at rest lie in the OCP-fit "
+                    f"windows theta_n {_fmt(wn)}, theta_p {_fmt(wp)}), got {soc!r}"
+                )
             theta_n = p.soc_theta_n_0 + soc * (p.soc_theta_n_100 - p.soc_theta_n_0)
+            theta_n = min(max(theta_n, wn[0]), wn[1])  # the window edges exactly (round-off)
+            theta_p = min(max(float(p.theta_p_from_theta_n(theta_n)), wp[0]), wp[1])
         elif ocv is not None:
             theta_n = self._theta_n_at_ocv(_finite("ocv", ocv))
         theta_n = _finite("theta_n", theta_n)
-        theta_p = (
-            float(p.theta_p_from_theta_n(theta_n))
-            if theta_p is None
-            else _finite("theta_p", theta_p)
-        )
-        for name, v in (("theta_n", theta_n), ("theta_p", theta_p)):
-            if not 0.0 < v < 1.0:
-                raise ValueError(f"{name} must be in (0, 1), got {v:.6g}")
+        if not wn[0] <= theta_n <= wn[1]:
+            raise ValueError(
+                f"theta_n must be in {_fmt(wn)} (the OCP-fit window of parameter set "
+                f"{p.name!r}), got {theta_n!r}"
+            )
+        if theta_p is None:
+            theta_p = float(p.theta_p_from_theta_n(theta_n))
+            if not wp[0] <= theta_p <= wp[1]:
+                lo, hi = self._theta_n_rest_window
+                raise ValueError(
+                    f"theta_n = {theta_n:.6g} gives theta_p = {theta_p:.6g} at rest (the set's "
+                    f"lithium inventory), outside the theta_p window {_fmt(wp)}: theta_n must "
+                    f"be in [{lo:.6g}, {hi:.6g}] alone, or give theta_p too"
+                )
+        else:
+            theta_p = _finite("theta_p", theta_p)
+            if not wp[0] <= theta_p <= wp[1]:
+                raise ValueError(
+                    f"theta_p must be in {_fmt(wp)} (the OCP-fit window of parameter set "
+                    f"{p.name!r}), got {theta_p!r}"
+                )
         c_e0 = p.c_e0 if c_e0 is None else _finite("c_e0", c_e0)
         if c_e0 <= 0:
             raise ValueError(f"c_e0 must be > 0, got {c_e0}")
@@ -890,21 +1024,22 @@ class DFN:
         z[self.N : self.N + self.Ne] = np.where(self.is_n, Un, Up)
         x.setflags(write=False)
         z.setflags(write=False)
-        return State(0.0, 0.0, x, z)
+        return self._trusted(State(0.0, 0.0, x, z, signature=self._signature))
 
     def _theta_n_at_ocv(self, v: float) -> float:
         from scipy.optimize import brentq
 
         p = self.params
-        th = np.linspace(1e-4, 1 - 1e-4, 4001)
-        tp = p.theta_p_from_theta_n(th)
-        ok = (tp > 1e-4) & (tp < 1 - 1e-4)
-        th = th[ok]
+        lo_n, hi_n = self._theta_n_rest_window  # rest states inside both OCP-fit windows
+        th = np.linspace(lo_n, hi_n, 4001)
         resid = p.ocv(th, p.theta_p_from_theta_n(th)) - v
         s = np.flatnonzero(np.sign(resid[:-1]) != np.sign(resid[1:]))
         if s.size == 0:
             lo, hi = np.min(resid) + v, np.max(resid) + v
-            raise ValueError(f"ocv {v} V is outside this set's rest range [{lo:.4f}, {hi:.4f}] V")
+            raise ValueError(
+                f"ocv must be in this set's rest range [{lo:.4f}, {hi:.4f}] V (rest states "
+                f"inside the OCP-fit windows), got {v}"
+            )
         k = s[0]
         return brentq(
             lambda t: float(p.ocv(t, p.theta_p_from_theta_n(t))) - v,
@@ -932,16 +1067,37 @@ class DFN:
         dt = _finite("dt", dt)
         if dt <= 0:
             raise ValueError(f"dt must be > 0, got {dt}")
-        if not isinstance(state, State):
-            raise ValueError(f"state must be a State, got {type(state).__name__}")
+        state = self.check_state(state)
         if self._fully_compiled:  # no BLAS/LAPACK on this path
             new = self._advance(state, current, dt)
         else:
-            with _single_threaded_blas():
+            with single_threaded_blas():
                 new = self._advance(state, current, dt)
-        return new, self.outputs(new)
+        return new, self._outputs(self._trusted(new))
 
     def _advance(self, state: State, current: float, dt: float) -> State:
+        """One step with every rescue the model has; ``step`` is exactly this transition.
+
+        First :meth:`_advance_substepped` (current ramp, then sub-steps). If Newton still fails
+        after a current change, the step is retried through the mid-point current: a step of
+        ``min(1e-6 s, 1e-3 dt)`` at ``(I_old + I) / 2``, then the rest at ``I``. That cures
+        large jumps towards zero current (e.g. +130 -> -5 A/m^2 on the paper set) that
+        sub-stepping does not. If the retry fails too, the first error is raised.
+        """
+        try:
+            return self._advance_substepped(state, current, dt)
+        except SolverError as err:
+            if current == state.current:
+                raise
+            eps = min(1e-6, 1e-3 * dt)
+            mid = 0.5 * (state.current + current)
+            try:
+                s1 = self._advance_substepped(state, mid, eps)
+                return self._advance_substepped(s1, current, dt - eps)
+            except ModelError:
+                raise err from None
+
+    def _advance_substepped(self, state: State, current: float, dt: float) -> State:
         """One step, rescued if needed by a current ramp and then by sub-steps.
 
         A failed step after a current change is retried with the current ramped through
@@ -1007,7 +1163,7 @@ class DFN:
         z_new.setflags(write=False)
         if sens is not None:
             sens.setflags(write=False)
-        return State(s.time + h, I, x_new, z_new, s.x, h, s.z, s.current, sens)
+        return State(s.time + h, I, x_new, z_new, s.x, h, s.z, s.current, sens, self._signature)
 
     def _newton(self, y, hist, gam, I, t, sens=None):
         """Solve the step in place on ``y``; fills ``sens`` (dy/dI) when given (compiled)."""
@@ -1035,12 +1191,13 @@ class DFN:
                 self._project,
                 sens,
             )
+            if status == 7:  # the kernel refused mismatched array sizes (never trusts them)
+                raise SolverError("internal error: kernel arrays do not match the model layout")
             if status == 5:
                 err = ModelDomainError("c_e", self.x_cells[idx], val, t)
                 raise _NewtonFailure("domain", err)
             if status == 6:
-                name = "theta_surf_n" if self.is_n[idx] else "theta_surf_p"
-                err = ModelDomainError(name, self.x_cells[self.elec[idx]], val, t)
+                err = self._theta_error(idx, val, t)
                 raise _NewtonFailure("domain", err)
             if status != 0:
                 raise _NewtonFailure(_NEWTON_STATUS[status], self._near_domain_edge(y, t))
@@ -1128,11 +1285,17 @@ class DFN:
         if c[k] < _DEPLETED * self.params.c_e0:
             return ModelDomainError("c_e", self.x_cells[k], c[k], t)
         th = self._theta_surf(y[: self.nx], y[self.nx :])
-        e = int(np.argmin(np.minimum(th, 1.0 - th)))
-        if min(th[e], 1.0 - th[e]) < _THETA_EDGE:
-            name = "theta_surf_n" if self.is_n[e] else "theta_surf_p"
-            return ModelDomainError(name, self.x_cells[self.elec[e]], th[e], t)
+        margin = np.minimum(th - self._th_lo_e, self._th_hi_e - th)
+        e = int(np.argmin(margin))
+        if margin[e] < _THETA_EDGE:
+            return self._theta_error(e, th[e], t)
         return None
+
+    def _theta_error(self, e: int, value: float, t: float | None) -> ModelDomainError:
+        """The domain error of surface stoichiometry ``value`` in electrode cell ``e``."""
+        name = "theta_surf_n" if self.is_n[e] else "theta_surf_p"
+        window = (float(self._th_lo_e[e]), float(self._th_hi_e[e]))
+        return ModelDomainError(name, self.x_cells[self.elec[e]], value, t, window=window)
 
     def _checked(self, y: np.ndarray, t: float) -> np.ndarray:
         c = y[: self.N]
@@ -1140,13 +1303,10 @@ class DFN:
             k = int(np.argmin(c))
             raise _NewtonFailure("domain", ModelDomainError("c_e", self.x_cells[k], c[k], t))
         th = self._theta_surf(y[: self.nx], y[self.nx :])
-        bad = (th <= 0.0) | (th >= 1.0)
+        bad = (th < self._th_lo_e) | (th > self._th_hi_e)
         if bad.any():
             e = int(np.flatnonzero(bad)[0])
-            name = "theta_surf_n" if self.is_n[e] else "theta_surf_p"
-            raise _NewtonFailure(
-                "domain", ModelDomainError(name, self.x_cells[self.elec[e]], th[e], t)
-            )
+            raise _NewtonFailure("domain", self._theta_error(e, th[e], t))
         return y
 
     def _solve(self, v: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -1190,6 +1350,9 @@ class DFN:
 
     def outputs(self, state: State) -> Outputs:
         """The :class:`~battery_env.model.outputs.Outputs` of ``state`` (profiles lazily)."""
+        return self._outputs(self.check_state(state))
+
+    def _outputs(self, state: State) -> Outputs:
         if self._fully_compiled:
             vec = np.empty(len(_SCALAR_NAMES))
             _k.scalar_outputs(
@@ -1217,7 +1380,23 @@ class DFN:
             scalars = dict(zip(_SCALAR_NAMES, vec.tolist(), strict=False))
         else:
             scalars = self._scalars_reference(state)
+        self._check_faces(scalars)
         return Outputs(scalars, profile_fn=lambda: self._profiles(state))
+
+    def _check_faces(self, scalars: dict[str, float]) -> None:
+        """Face values and the voltage inside their physical bounds, or ModelDomainError.
+
+        The face outputs extrapolate the two cells next to a face (second order), so they
+        can leave the bounds the cell values keep: a surface stoichiometry must stay in its
+        OCP-fit window, a collector concentration above 0, and the terminal voltage above 0.
+        Such a state is at the edge of what the discretisation resolves, and an output a
+        constraint is evaluated on must be physically meaningful, so it is a domain exit.
+        """
+        for name, location, lo, hi in self._face_bounds:
+            v = scalars[name]
+            if not lo <= v <= hi:  # also catches NaN
+                window = (lo, hi) if np.isfinite(hi) else None
+                raise ModelDomainError(name, location, v, scalars["time"], window=window)
 
     def _profiles(self, state: State) -> dict[str, np.ndarray]:
         x, z = state.x, state.z
@@ -1260,11 +1439,10 @@ class DFN:
         thbn, thbp = float(np.mean(th_b[:nn])), float(np.mean(th_b[nn:]))
         soc = (thbn - p.soc_theta_n_0) / (p.soc_theta_n_100 - p.soc_theta_n_0)
         # values at the collectors (zero-flux quadratic extrapolation) and at x = L_n
-        ce_x0 = (9.0 * c[0] - c[1]) / 8.0
-        ce_xL = (9.0 * c[-1] - c[-2]) / 8.0
+        ce_x0 = _bounded_face(c[0], c[1], 0.125, 0.0, np.inf)[0]
+        ce_xL = _bounded_face(c[-1], c[-2], 0.125, 0.0, np.inf)[0]
         ps_Ln = (9.0 * ps[nn - 1] - ps[nn - 2]) / 8.0
         pe_Ln = self._phi_e_face(c, pe, T, nn - 1)
-        tsn, tsp = th_s[:nn], th_s[nn:]
         return {
             "time": float(state.time),
             "current": float(I),
@@ -1276,10 +1454,10 @@ class DFN:
             "eta_sr": float(ps_Ln - pe_Ln),
             "ce_x0": float(ce_x0),
             "ce_xL": float(ce_xL),
-            "theta_n_x0": float(1.5 * tsn[0] - 0.5 * tsn[1]),
-            "theta_n_xLn": float(1.5 * tsn[-1] - 0.5 * tsn[-2]),
-            "theta_p_xLnLs": float(1.5 * tsp[0] - 0.5 * tsp[1]),
-            "theta_p_xL": float(1.5 * tsp[-1] - 0.5 * tsp[-2]),
+            **{
+                name: _bounded_face(th_s[e0], th_s[e1], 0.5, *self._face_window[name])[0]
+                for name, (e0, e1) in self._theta_faces.items()
+            },
             "ce_min": float(min(c.min(), ce_x0, ce_xL)),
             "ce_max": float(max(c.max(), ce_x0, ce_xL)),
         }
@@ -1310,9 +1488,10 @@ class DFN:
         arg-extremum. The state-independent rows are built once per model.
         """
         p = self.params
+        state = self.check_state(state)
         I0 = state.current if current is None else _check_current(current)
-        st = state if I0 == state.current else State(state.time, I0, state.x, state.z)
-        out = self.outputs(st)
+        st = state if I0 == state.current else dataclasses.replace(state, current=I0)
+        out = self._outputs(st)
         Cx0, Cz0, D0 = self._static_output_rows()
         if names is None:
             names = _SCALAR_NAMES
@@ -1339,18 +1518,32 @@ class DFN:
             ro = row["ocv"]
             Cx[ro, iP[:nn]] = -dUn * w[:nn] / (self.cmax_e[:nn, None] * nn)
             Cx[ro, iP[nn:]] = dUp * w[nn:] / (self.cmax_e[nn:, None] * self.npc)
-        theta_rows = [n for n in self._theta_rows if n in row]
-        if theta_rows and not self.pm_n.diagonal:  # the flux term of a finite-volume particle
-            _, _, Ds = self._temps(T)
-            Ds_e = np.where(self.is_n, Ds[0], Ds[1])
-            dDs_e = Ds_e * np.where(self.is_n, self.E_Ds[0], self.E_Ds[1]) / (p.R_gas * T * T)
-            jv = z[N + Ne :]
+        # face values: bounded reconstruction, so their weights depend on the state
+        theta_rows = [n for n in self._theta_faces if n in row]
+        if theta_rows:
+            th_s = self._theta_surf(x, z)
+            if not self.pm_n.diagonal:  # the flux term of a finite-volume particle
+                _, _, Ds = self._temps(T)
+                Ds_e = np.where(self.is_n, Ds[0], Ds[1])
+                dDs_e = Ds_e * np.where(self.is_n, self.E_Ds[0], self.E_Ds[1]) / (p.R_gas * T * T)
+                jv = z[N + Ne :]
             for name in theta_rows:
                 r = row[name]
-                for e, wt in self._theta_rows[name]:
+                e0, e1 = self._theta_faces[name]
+                _, g0, g1 = _bounded_face(th_s[e0], th_s[e1], 0.5, *self._face_window[name])
+                for e, wt in ((e0, g0), (e1, g1)):
                     cm = self.cmax_e[e]
-                    Cz[r, N + Ne + e] += wt * self.d0_e[e] / (Ds_e[e] * cm)
-                    Cx[r, -1] += -wt * self.d0_e[e] * jv[e] * dDs_e[e] / (Ds_e[e] ** 2 * cm)
+                    Cx[r, self.i_P[e]] += wt * self.C0_e[e] / cm
+                    if not self.pm_n.diagonal:
+                        Cz[r, N + Ne + e] += wt * self.d0_e[e] / (Ds_e[e] * cm)
+                        Cx[r, -1] += -wt * self.d0_e[e] * jv[e] * dDs_e[e] / (Ds_e[e] ** 2 * cm)
+        ce_rows = {}
+        for name, a, b in (("ce_x0", 0, 1), ("ce_xL", N - 1, N - 2)):
+            _, g0, g1 = _bounded_face(x[a], x[b], 0.125, 0.0, np.inf)
+            ce_rows[name] = np.zeros(self.nx)
+            ce_rows[name][a], ce_rows[name][b] = g0, g1
+            if name in row:
+                Cx[row[name]] = ce_rows[name]
         if "eta_sr" in row:  # phi_e on the face x = L_n (analytic derivative)
             re = row["eta_sr"]
             k = nn - 1
@@ -1370,7 +1563,7 @@ class DFN:
             if i < N:
                 Cx[r, i] = 1.0
             else:
-                Cx[r] = Cx0[self._out_row["ce_x0" if i == N else "ce_xL"]]
+                Cx[r] = ce_rows["ce_x0" if i == N else "ce_xL"]
         y0 = np.array([vals[n] for n in names])
         return OutputLinearization(names, y0, Cx, Cz, D, np.array(x), np.array(z), I0)
 
@@ -1424,17 +1617,6 @@ class DFN:
         iP, w = self.i_P, self.w_e
         dsoc = 1.0 / (p.soc_theta_n_100 - p.soc_theta_n_0)
         Cx[row["soc"], iP[:nn]] = dsoc * w[:nn] / (self.cmax_e[:nn, None] * nn)
-        for name, a, b in (("ce_x0", 0, 1), ("ce_xL", N - 1, N - 2)):
-            Cx[row[name], a], Cx[row[name], b] = 9.0 / 8.0, -1.0 / 8.0
-        self._theta_rows = {
-            "theta_n_x0": ((0, 1.5), (1, -0.5)),
-            "theta_n_xLn": ((nn - 1, 1.5), (nn - 2, -0.5)),
-            "theta_p_xLnLs": ((nn, 1.5), (nn + 1, -0.5)),
-            "theta_p_xL": ((Ne - 1, 1.5), (Ne - 2, -0.5)),
-        }
-        for name, pairs in self._theta_rows.items():
-            for e, wt in pairs:
-                Cx[row[name], iP[e]] += wt * self.C0_e[e] / self.cmax_e[e]
         re = row["eta_sr"]
         Cz[re, N + nn - 1] += 9.0 / 8.0
         Cz[re, N + nn - 2] -= 1.0 / 8.0
@@ -1469,7 +1651,7 @@ class DFN:
     # ------------------------------------------------------------------ invariants
     def lithium_inventory(self, state: State) -> dict[str, float]:
         """Moles of lithium per m^2: ``solid``, ``electrolyte`` and ``total``."""
-        x = state.x
+        x = self.check_state(state).x
         c = x[: self.N]
         P = x[self.N : self.N + self.Ne * self.nr].reshape(self.Ne, self.nr)
         cbar = np.einsum("ei,ei->e", self.w_e, P)
@@ -1512,5 +1694,56 @@ def _finite(name: str, value) -> float:
     return v
 
 
+def _bounded_face(v0: float, v1: float, w: float, lo: float, hi: float):
+    """``(face, d face/d v0, d face/d v1)`` of the kernel's ``bounded_face`` (NumPy twin).
+
+    ``face = v0 + m tanh(d / m)``, ``d = w (v0 - v1)``, ``m`` the distance from ``v0`` to the
+    bound that ``d`` points at; linear extrapolation (``v0 + d``) when that bound is infinite.
+    """
+    v0, v1 = float(v0), float(v1)
+    d = w * (v0 - v1)
+    m, dm = (hi - v0, -1.0) if d >= 0.0 else (v0 - lo, 1.0)
+    if m == np.inf:
+        return v0 + d, 1.0 + w, -w
+    if m <= 0.0:
+        return v0, 1.0, 0.0
+    r = d / m
+    th = np.tanh(r)
+    sech2 = 1.0 - th * th
+    dF_dm = th - r * sech2
+    return v0 + m * th, 1.0 + w * sech2 + dF_dm * dm, -w * sech2
+
+
+def _fmt(window) -> str:
+    return f"[{window[0]:.6g}, {window[1]:.6g}]"
+
+
 def _check_current(current) -> float:
     return _finite("current", current)
+
+
+def _signature_of(model: DFN) -> ModelSignature:
+    """The interned signature of a model's state layout, parameter values and thermal flag."""
+    p = model.params
+    values = []
+    for f in dataclasses.fields(p):
+        if f.name == "notes":
+            continue
+        v = getattr(p, f.name)
+        if isinstance(v, MaterialFunction):
+            text = repr((v.name, v.compiled)) if v.compiled is not None else repr(v)
+        else:
+            text = repr(v)
+        values.append((f.name, text))
+    part = model.particle
+    particle = part.name if part.name != "fv" else f"fv({part.n_shells})"
+    m = model.mesh
+    return intern_signature(
+        (int(m.n_n), int(m.n_s), int(m.n_p)),
+        particle,
+        int(model.nx),
+        int(model.nz),
+        str(p.name),
+        tuple(values),
+        bool(model.thermal),
+    )

@@ -13,7 +13,8 @@ from numba import njit
 # layout of the packed scalar parameters `sc`
 S_F, S_RG, S_TREF, S_ALPHA, S_TPLUS, S_EDE, S_EKAP, S_H, S_TAMB, S_CTH = range(10)
 S_SIGN, S_SIGP, S_DVDI, S_CFLOOR, S_THEPS = range(10, 15)
-N_SC = 15
+S_WN_LO, S_WN_HI, S_WP_LO, S_WP_HI = range(15, 19)  # OCP-fit stoichiometry windows
+N_SC = 19
 
 
 @njit(cache=True, error_model="numpy")
@@ -581,7 +582,8 @@ def newton_step(
     estimated error ``rate / (1 - rate) * |delta|`` of the scaled update. Returns
     ``(status, iterations, index, value)``: 0 converged, 1 singular matrix, 2 non-finite
     update, 3 no descent, 4 iteration limit, 5 converged but c_e <= 0 in cell ``index``,
-    6 converged but a surface stoichiometry outside (0, 1) in electrode cell ``index``.
+    6 converged but a surface stoichiometry outside its OCP-fit window in electrode cell
+    ``index``.
     On success ``sens`` holds ``dy/dI`` of the step (from the last factorisation), the
     caller's predictor for the next step after a current change.
     """
@@ -612,6 +614,18 @@ def newton_step(
     nr = dims[3]
     nx = N + Ne * nr + 1
     n = y.size
+    if (
+        n != nx + N + 2 * Ne
+        or hist.size != nx
+        or sens.size != n
+        or bpos.size != n
+        or border.size != n - 1
+        or inv_scale.size != n
+        or res_scale.size != n
+        or dx.size != N
+        or elec.size != Ne
+    ):
+        return 7, 0, -1, 0.0  # never index out of bounds on mismatched arrays
     iT = nx - 1
     nb = n - 1
     Rg, Tref = sc[S_RG], sc[S_TREF]
@@ -758,7 +772,8 @@ def newton_step(
         for a in range(nr):
             acc += C0_e[e, a] * y[N + e * nr + a]
         t = acc / cmax_e[e]
-        if t <= 0.0 or t >= 1.0:
+        neg = is_n[e] == 1
+        if t < (sc[S_WN_LO] if neg else sc[S_WP_LO]) or t > (sc[S_WN_HI] if neg else sc[S_WP_HI]):
             return 6, its, e, t
     # sensitivity dy/dI = -J^-1 dR/dI (R depends on I through the collector currents and heat)
     o_ps = nx + N
@@ -781,6 +796,23 @@ def newton_step(
     for k in range(nb):
         sens[border[k]] = rb[k] - uf[k] * dT if thermal else rb[k]
     return 0, its, -1, 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def bounded_face(v0, v1, w, lo, hi):  # pragma: no cover - compiled
+    """Face value ``v0 + d`` with ``d = w (v0 - v1)``, bounded reconstruction in (lo, hi).
+
+    The increment passes a soft limiter, ``v0 + m tanh(d / m)`` with ``m`` the distance
+    from ``v0`` to the bound ``d`` points at: the linear extrapolation to third order in
+    ``d / m`` (C2 at d = 0), and never past a bound when ``v0`` is inside.
+    """
+    d = w * (v0 - v1)
+    m = hi - v0 if d >= 0.0 else v0 - lo
+    if m == np.inf:
+        return v0 + d
+    if m <= 0.0:
+        return v0
+    return v0 + m * np.tanh(d / m)
 
 
 @njit(cache=True, error_model="numpy")
@@ -810,6 +842,10 @@ def scalar_outputs(
     ``DFN._scalars_reference``)."""
     N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
     npc = Ne - nn
+    if x.size != N + Ne * nr + 1 or z.size != N + 2 * Ne or out.size != 16 or dx.size != N:
+        for q in range(out.size):
+            out[q] = np.nan  # never index out of bounds on mismatched arrays
+        return
     Rg, Tref, F = sc[S_RG], sc[S_TREF], sc[S_F]
     cfl = sc[S_CFLOOR]
     T = x[N + Ne * nr]
@@ -864,8 +900,8 @@ def scalar_outputs(
     c_f = (cl / sl + cr / sr) / (1.0 / sl + 1.0 / sr)
     pe_f = psi_f + nu * np.log(c_f)
     ps_f = (9.0 * z[N + nn - 1] - z[N + nn - 2]) / 8.0
-    ce0 = (9.0 * x[0] - x[1]) / 8.0
-    ceL = (9.0 * x[N - 1] - x[N - 2]) / 8.0
+    ce0 = bounded_face(x[0], x[1], 0.125, 0.0, np.inf)
+    ceL = bounded_face(x[N - 1], x[N - 2], 0.125, 0.0, np.inf)
     cmin = min(ce0, ceL)
     cmax = max(ce0, ceL)
     for q in range(N):
@@ -881,10 +917,11 @@ def scalar_outputs(
     out[7] = ps_f - pe_f
     out[8] = ce0
     out[9] = ceL
-    out[10] = 1.5 * ts[0] - 0.5 * ts[1]
-    out[11] = 1.5 * ts[nn - 1] - 0.5 * ts[nn - 2]
-    out[12] = 1.5 * ts[nn] - 0.5 * ts[nn + 1]
-    out[13] = 1.5 * ts[Ne - 1] - 0.5 * ts[Ne - 2]
+    wnl, wnh, wpl, wph = sc[S_WN_LO], sc[S_WN_HI], sc[S_WP_LO], sc[S_WP_HI]
+    out[10] = bounded_face(ts[0], ts[1], 0.5, wnl, wnh)
+    out[11] = bounded_face(ts[nn - 1], ts[nn - 2], 0.5, wnl, wnh)
+    out[12] = bounded_face(ts[nn], ts[nn + 1], 0.5, wpl, wph)
+    out[13] = bounded_face(ts[Ne - 1], ts[Ne - 2], 0.5, wpl, wph)
     out[14] = cmin
     out[15] = cmax
 
@@ -1021,6 +1058,9 @@ def dense_system(
     nx = N + Ne * nr + 1
     iT = nx - 1
     n = x.size + z.size
+    if x.size != nx or z.size != N + 2 * Ne or J.shape[0] != n or J.shape[1] != n or R.size != n:
+        J[:, :] = np.nan  # never index out of bounds on mismatched arrays
+        return
     nb = n - 1
     L = 2 * kl + ku + 1
     W = np.zeros(L * nb + 2 * nb + 1)
@@ -1047,6 +1087,9 @@ def phi_e_face_grad(x, z, T, k, sc, dx, Bru, mk, mp, out):  # pragma: no cover -
     ``out = [d/dc_k, d/dc_k+1, d/dphi_e_k, d/dphi_e_k+1, d/dT]`` (the compiled twin of
     ``DFN._phi_e_face_grad``).
     """
+    if k < 0 or k + 1 >= dx.size or k + 1 >= x.size or k + 1 >= z.size:
+        out[:] = np.nan  # never index out of bounds
+        return
     cfl = sc[S_CFLOOR]
     Rg, F = sc[S_RG], sc[S_F]
     cv = np.empty(2)

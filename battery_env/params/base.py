@@ -134,6 +134,12 @@ class ParameterSet:
         Electrolyte diffusivity D_e(c_e) at T_ref [m^2/s].
     kappa : MaterialFunction
         Electrolyte conductivity kappa(c_e) at T_ref [S/m].
+    theta_n_window, theta_p_window : tuple of float
+        Closed stoichiometry intervals ``(lo, hi)`` inside (0, 1) on which the set's OCP fits
+        are valid (its SOC window follows from them). A surface or face stoichiometry outside
+        its window is a :class:`~battery_env.ModelDomainError`.
+    window_source : str
+        Where the windows come from (the fit's source and the reasoning for the numbers).
     heat_source : {"bulk", "surface"}
         Where the reaction heat takes its OCP: ``"bulk"`` (the paper's eq. 7 and 11, U at the
         particle-averaged concentration) or ``"surface"`` (U at the particle surface, which
@@ -194,8 +200,23 @@ class ParameterSet:
     dUdT_p: MaterialFunction
     D_e: MaterialFunction
     kappa: MaterialFunction
+    theta_n_window: tuple[float, float] = (1e-4, 1.0 - 1e-4)
+    theta_p_window: tuple[float, float] = (1e-4, 1.0 - 1e-4)
+    window_source: str = field(default="", repr=False)
     heat_source: str = "bulk"
     notes: str = field(default="", repr=False)
+
+    def __post_init__(self):
+        for name in ("theta_n_window", "theta_p_window"):
+            w = getattr(self, name)
+            ok = (
+                isinstance(w, tuple)
+                and len(w) == 2
+                and all(isinstance(v, float | int) and not isinstance(v, bool) for v in w)
+                and 0.0 < w[0] < w[1] < 1.0
+            )
+            if not ok:
+                raise ValueError(f"{name} must be a tuple (lo, hi) with 0 < lo < hi < 1, got {w!r}")
 
     # derived quantities -------------------------------------------------------------
     @property

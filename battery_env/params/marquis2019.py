@@ -14,12 +14,16 @@ from __future__ import annotations
 
 from .base import ParameterSet
 from .materials import (
+    GRAPHITE_WINDOW,
+    GRAPHITE_WINDOW_SOURCE,
+    LCO_WINDOW_SOURCE,
     electrolyte_conductivity_capiglia,
     electrolyte_diffusivity_capiglia,
     graphite_entropic_moura2016,
     graphite_ocp,
     lco_entropic_moura2016,
     lco_ocp,
+    lco_window,
 )
 
 C_MAX_N = 24983.2619938437
@@ -89,5 +93,8 @@ def make() -> ParameterSet:
         D_e=electrolyte_diffusivity_capiglia(),
         kappa=electrolyte_conductivity_capiglia(),
         heat_source="surface",
+        theta_n_window=GRAPHITE_WINDOW,
+        theta_p_window=lco_window(STRETCH),
+        window_source=GRAPHITE_WINDOW_SOURCE + " " + LCO_WINDOW_SOURCE,
         notes=__doc__,
     )

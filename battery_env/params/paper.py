@@ -25,10 +25,14 @@ from __future__ import annotations
 
 from .base import ParameterSet, constant_function
 from .materials import (
+    GRAPHITE_WINDOW,
+    GRAPHITE_WINDOW_SOURCE,
+    LCO_WINDOW_SOURCE,
     electrolyte_conductivity_capiglia,
     electrolyte_diffusivity_capiglia,
     graphite_ocp,
     lco_ocp,
+    lco_window,
 )
 
 F_FASTDFN = 96487.0
@@ -88,5 +92,8 @@ def make() -> ParameterSet:
         dUdT_p=constant_function("dU_p/dT = 0 [V/K]", 0.0),
         D_e=electrolyte_diffusivity_capiglia(),
         kappa=electrolyte_conductivity_capiglia(),
+        theta_n_window=GRAPHITE_WINDOW,
+        theta_p_window=lco_window(1.0),
+        window_source=GRAPHITE_WINDOW_SOURCE + " " + LCO_WINDOW_SOURCE,
         notes=__doc__,
     )
