@@ -31,6 +31,7 @@ solved at the end of every step.
 from __future__ import annotations
 
 import dataclasses
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,6 +152,8 @@ class DFN:
         self.max_substeps = integer("max_substeps", max_substeps, lo=1, hi=1 << 20)
         self.one_c = float(p.one_c)
         self.backend = choice("backend", backend, ("compiled", "numpy"))
+        if self.backend == "compiled":
+            _announce_compile()
         self._build_geometry(p, m)
         self._build_pattern()
         self._build_kernel_data()
@@ -253,8 +256,10 @@ class DFN:
                 continue
             if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.number):
                 raise ValueError(f"{name}.{fld} must be a real number, got {value!r}")
-            if not np.isfinite(value) or (fld == "dt_prev" and value <= 0):
-                raise ValueError(f"{name}.{fld} must be finite (and dt_prev > 0), got {value!r}")
+            if not np.isfinite(value):
+                raise ValueError(f"{name}.{fld} is non-finite: {value!r}")
+            if fld == "dt_prev" and value <= 0:
+                raise ValueError(f"{name}.dt_prev must be > 0, got {value!r}")
         for fld, size, optional in (
             ("x", self.nx, False),
             ("z", self.nz, False),
@@ -1692,6 +1697,31 @@ def _finite(name: str, value) -> float:
     if not np.isfinite(v):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return v
+
+
+_COMPILE_ANNOUNCED = False
+
+
+def _announce_compile() -> None:
+    """One line on stderr, once per process, when the compiled kernel is not cached yet.
+
+    numba compiles the kernel on its first call (10-20 s, silently) unless its on-disk cache
+    holds it; an empty or stale cache index means a compile is about to happen.
+    """
+    global _COMPILE_ANNOUNCED
+    if _COMPILE_ANNOUNCED:
+        return
+    _COMPILE_ANNOUNCED = True
+    try:
+        cached = bool(_k.newton_step._cache._cache_file._load_index())
+    except Exception:  # numba internals moved: say nothing rather than fail
+        return
+    if not cached:
+        print(
+            "battery_env: compiling the DFN kernel on first use (10-20 s, once; cached afterwards)",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _bounded_face(v0: float, v1: float, w: float, lo: float, hi: float):

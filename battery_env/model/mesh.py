@@ -45,5 +45,7 @@ def make_mesh(spec) -> Mesh:
     if isinstance(spec, Mesh):
         return spec
     if isinstance(spec, tuple | list) and len(spec) == 3:
-        return Mesh(*[int(v) if float(v).is_integer() else v for v in spec])
+        if not all(isinstance(v, int | np.integer) and not isinstance(v, bool) for v in spec):
+            raise ValueError(f"mesh must be (n_n, n_s, n_p) of integers, got {spec!r}")
+        return Mesh(*[int(v) for v in spec])
     raise ValueError(f"mesh must be a Mesh or (n_n, n_s, n_p), got {spec!r}")

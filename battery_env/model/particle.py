@@ -66,8 +66,8 @@ class FiniteVolumeParticle:
     name = "fv"
 
     def __init__(self, n_shells: int = 20):
-        if int(n_shells) != n_shells or n_shells < 2:
-            raise ValueError(f"n_shells must be an integer >= 2, got {n_shells!r}")
+        if isinstance(n_shells, bool) or not isinstance(n_shells, int | np.integer) or n_shells < 2:
+            raise ValueError(f"particle: n_shells must be an integer >= 2, got {n_shells!r}")
         self.n_shells = int(n_shells)
 
     def matrices(self, R: float) -> ParticleMatrices:
@@ -93,6 +93,8 @@ def make_particle(spec) -> PadeParticle | FiniteVolumeParticle:
     """``"pade3"`` (default), ``"fv"`` or ``("fv", n_shells)``, or a particle object."""
     if isinstance(spec, PadeParticle | FiniteVolumeParticle):
         return spec
+    if not isinstance(spec, str | tuple | None):
+        raise ValueError(f"particle must be 'pade3', 'fv' or ('fv', n_shells), got {spec!r}")
     if spec in ("pade3", "pade", None):
         return PadeParticle()
     if spec == "fv":
