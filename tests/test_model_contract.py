@@ -148,13 +148,14 @@ def test_bad_constructor_arguments_name_the_argument(kwargs, match):
 def test_soc_windows_follow_the_ocp_fit_windows():
     paper = DFN("paper")
     lo, hi = paper.soc_window
-    # theta_p <= 1 - 1e-4 needs theta_n >= 0.1929 (the 0.193); theta_n <= 1 - 1e-4
-    assert lo == pytest.approx(0.19292, abs=1e-5) and hi == pytest.approx(1.0 - 1e-4)
+    # theta_p <= 1 - 1e-8 needs theta_n >= 0.19277 (the 0.193); SOC 1 is theta_n = 1,
+    # clamped onto the window end 1 - 1e-8
+    assert lo == pytest.approx(0.192766, abs=1e-6) and hi == 1.0
     for soc in (lo, hi):
         out = paper.outputs(paper.initial_state(soc=soc))
-        assert out.soc == pytest.approx(soc, abs=1e-9)
-    for soc in (0.0, 0.1, 1.0):
-        with pytest.raises(ValueError, match=r"^soc must be in \[0\.19292, 0\.9999\]"):
+        assert out.soc == pytest.approx(soc, abs=1e-7)
+    for soc in (0.0, 0.1, 1.0 + 1e-9):
+        with pytest.raises(ValueError, match=r"^soc must be in \[0\.1927656141, 1\]"):
             paper.initial_state(soc=soc)
     # marquis2019 and fastdfn: their whole SOC scale, both ends included
     for name in ("marquis2019", "fastdfn"):
@@ -170,7 +171,7 @@ def test_initial_state_messages_name_the_argument_passed():
         m.initial_state(theta_p=0.5)
     with pytest.raises(ValueError, match=r"^theta_n = 0\.1 gives theta_p = 1\.06"):
         m.initial_state(theta_n=0.1)
-    with pytest.raises(ValueError, match=r"^theta_p must be in \[0\.35, 0\.9999\]"):
+    with pytest.raises(ValueError, match=r"^theta_p must be in \[0\.35, 0\.99999999\]"):
         m.initial_state(theta_n=0.5, theta_p=0.2)
     with pytest.raises(ValueError, match=r"^ocv must be in this set's rest range"):
         m.initial_state(ocv=4.5)

@@ -214,6 +214,10 @@ class DFN:
         d = p.soc_theta_n_100 - p.soc_theta_n_0
         s1, s2 = sorted(((lo_n - p.soc_theta_n_0) / d, (hi_n - p.soc_theta_n_0) / d))
         lo, hi = max(0.0, s1), min(1.0, s2)
+        # an end within 1e-6 of SOC 0 or 1 is that end (the stoichiometry is clamped onto its
+        # window, at most 1e-6 of the SOC scale away): soc = 1 stays a valid request
+        lo = 0.0 if lo < 1e-6 else lo
+        hi = 1.0 if hi > 1.0 - 1e-6 else hi
         if not lo < hi:
             raise ValueError(f"params: parameter set {p.name!r} has no SOC inside its windows")
         self._soc_window = (lo, hi)
@@ -978,7 +982,7 @@ class DFN:
             lo, hi = self._soc_window
             if not lo <= soc <= hi:
                 raise ValueError(
-                    f"soc must be in [{lo:.6g}, {hi:.6g}] for parameter set {p.name!r} "
+                    f"soc must be in {_fmt((lo, hi))} for parameter set {p.name!r} "
                     f"(DFN.soc_window: where theta_n and theta_p at rest lie in the OCP-fit "
                     f"windows theta_n {_fmt(wn)}, theta_p {_fmt(wp)}), got {soc!r}"
                 )
@@ -1000,7 +1004,7 @@ class DFN:
                 raise ValueError(
                     f"theta_n = {theta_n:.6g} gives theta_p = {theta_p:.6g} at rest (the set's "
                     f"lithium inventory), outside the theta_p window {_fmt(wp)}: theta_n must "
-                    f"be in [{lo:.6g}, {hi:.6g}] alone, or give theta_p too"
+                    f"be in {_fmt((lo, hi))} alone, or give theta_p too"
                 )
         else:
             theta_p = _finite("theta_p", theta_p)
@@ -1745,7 +1749,7 @@ def _bounded_face(v0: float, v1: float, w: float, lo: float, hi: float):
 
 
 def _fmt(window) -> str:
-    return f"[{window[0]:.6g}, {window[1]:.6g}]"
+    return f"[{window[0]:.10g}, {window[1]:.10g}]"
 
 
 def _check_current(current) -> float:

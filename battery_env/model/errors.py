@@ -42,9 +42,9 @@ class ModelDomainError(ModelError):
         self.time = time
         self.window = window
         when = "" if time is None else f" at t = {time:.6g} s"
-        where = "" if window is None else f" [{window[0]:.6g}, {window[1]:.6g}]"
+        where = "" if window is None else f" [{window[0]:.10g}, {window[1]:.10g}]"
         super().__init__(
-            f"{variable} = {value:.6g} at x = {location * 1e6:.2f} um left the model "
+            f"{variable} = {value:.10g} at x = {location * 1e6:.2f} um left the model "
             f"domain{where}{when}"
         )
 

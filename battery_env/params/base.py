@@ -200,8 +200,8 @@ class ParameterSet:
     dUdT_p: MaterialFunction
     D_e: MaterialFunction
     kappa: MaterialFunction
-    theta_n_window: tuple[float, float] = (1e-4, 1.0 - 1e-4)
-    theta_p_window: tuple[float, float] = (1e-4, 1.0 - 1e-4)
+    theta_n_window: tuple[float, float] = (1e-8, 1.0 - 1e-8)
+    theta_p_window: tuple[float, float] = (1e-8, 1.0 - 1e-8)
     window_source: str = field(default="", repr=False)
     heat_source: str = "bulk"
     notes: str = field(default="", repr=False)

@@ -81,13 +81,13 @@ def d2ocp_lco_fit(s):
 
 
 #: Window of the graphite fit (see GRAPHITE_WINDOW_SOURCE).
-GRAPHITE_WINDOW = (1e-4, 1.0 - 1e-4)
+GRAPHITE_WINDOW = (1e-8, 1.0 - 1e-8)
 GRAPHITE_WINDOW_SOURCE = (
     "U_n (DUALFOIL MCMB 2528 fit): DUALFOIL quotes 0.01 < theta < 0.9, but the fit is smooth "
     "on all of [0, 1] (U_n from 1.82 V at 0 to 0.059 V at 1) and the sets' own SOC scales use "
     "it outside that range (fastdfn down to 0.0095, marquis2019 up to 0.949, as PyBaMM does), "
-    "so the window is [1e-4, 1 - 1e-4]: the ends stop where the exchange current, "
-    "proportional to sqrt(theta (1 - theta)), has fallen to 2 % of its mid-range value."
+    "so its window is the model's domain (0, 1), closed 1e-8 short of the ends (where the "
+    "exchange current, proportional to sqrt(theta (1 - theta)), vanishes)."
 )
 #: Window of the LiCoO2 fit in its argument s = stretch * theta (see LCO_WINDOW_SOURCE).
 LCO_FIT_WINDOW = (0.35, 1.03)
@@ -97,7 +97,7 @@ LCO_WINDOW_SOURCE = (
     "SOC scale uses it up to s = 1.0206 (its 0 % at 3.105 V). Past s = 1.03 (U_p = 2.73 V) the "
     "fit extrapolates its discharge knee towards U_p = 0 (1.04: 1.72 V, 1.06: 0.09 V), which "
     "is what gave negative cell voltages on over-discharge, so the window is 0.35 <= s <= 1.03 "
-    "(and theta <= 1 - 1e-4)."
+    "(and theta <= 1 - 1e-8)."
 )
 
 

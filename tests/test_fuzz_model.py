@@ -1,0 +1,272 @@
+"""Seeded fuzzing of the model API: random operation and every kind of bad input.
+
+Random episodes on every parameter set (thermal and isothermal, both particle models): start
+SOC anywhere in the model's SOC window, currents up to +-20C, steps of 0.1-30 s. Every step
+either succeeds with finite, plausible outputs inside their physical bounds, or raises a
+documented model error (:class:`ModelDomainError`, :class:`SolverError`). Bad inputs (states
+of other models, NaN states, malformed arrays, bad arguments) must raise ``ValueError`` or
+``TypeError``. The campaign runs in a subprocess so that a crash of compiled code is counted
+instead of killing the test run.
+
+The CI test is short (a few seconds); the long campaign of issue 10 (>= 40k steps) is::
+
+    PYTHONPATH=. python -m pytest -m slow tests/test_fuzz_model.py
+
+or directly ``python tests/test_fuzz_model.py --seed 1 --steps 40000 --wall 900``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SETS = ("paper", "marquis2019", "fastdfn")
+CONFIGS = [
+    dict(thermal=True),
+    dict(thermal=False),
+    dict(thermal=True, particle=("fv", 6)),
+    dict(thermal=True, mesh=(5, 3, 5)),
+]
+#: plausibility window of outputs that have no hard physical bound
+V_RANGE = (0.0, 6.0)
+T_RANGE = (150.0, 700.0)
+
+
+def _plausibility_problems(model, out) -> list[str]:
+    """Why ``out`` is not a physically meaningful output record (empty if it is)."""
+    d = out.as_dict()
+    bad = [k for k, v in d.items() if not math.isfinite(v)]
+    if bad:
+        return [f"non-finite {bad}"]
+    p = model.params
+    problems = []
+    if not V_RANGE[0] < d["voltage"] < V_RANGE[1]:
+        problems.append(f"voltage {d['voltage']}")
+    if not T_RANGE[0] < d["temperature"] < T_RANGE[1]:
+        problems.append(f"temperature {d['temperature']}")
+    for name in ("theta_n_x0", "theta_n_xLn"):
+        if not p.theta_n_window[0] <= d[name] <= p.theta_n_window[1]:
+            problems.append(f"{name} {d[name]}")
+    for name in ("theta_p_xLnLs", "theta_p_xL"):
+        if not p.theta_p_window[0] <= d[name] <= p.theta_p_window[1]:
+            problems.append(f"{name} {d[name]}")
+    for name in ("ce_x0", "ce_xL", "ce_min"):
+        if not d[name] > 0.0:
+            problems.append(f"{name} {d[name]}")
+    if not -1.0 < d["soc"] < 2.0:
+        problems.append(f"soc {d['soc']}")
+    return problems
+
+
+def _bad_inputs(models, rng):
+    """``(label, callable)`` pairs that must raise ValueError or TypeError."""
+    from battery_env import DFN
+    from battery_env.model.state import State
+
+    m = models[("marquis2019", 0)]
+    s, _ = m.step(m.initial_state(soc=float(rng.uniform(0.2, 0.8))), 24.0, 1.0)
+    cases = []
+    for key, other in models.items():
+        if key != ("marquis2019", 0) and other.signature is not m.signature:
+            st = other.initial_state(soc=0.5)
+            cases += [
+                (f"foreign {key} step", lambda st=st: m.step(st, 24.0)),
+                (f"foreign {key} outputs", lambda st=st: m.outputs(st)),
+                (f"foreign {key} linearize", lambda st=st: m.linearize(st, sparse=False)),
+                (f"foreign {key} output_lin", lambda st=st: m.output_linearization(st)),
+            ]
+    for field, size in (("x", m.nx), ("z", m.nz)):
+        arr = np.array(getattr(s, field))
+        k = int(rng.integers(size))
+        for bad_value in (np.nan, np.inf, -np.inf):
+            a = arr.copy()
+            a[k] = bad_value
+            st = dataclasses.replace(s, **{field: a})
+            cases.append((f"{field}[{k}]={bad_value}", lambda st=st: m.step(st, 24.0)))
+            cases.append((f"{field}[{k}]={bad_value} out", lambda st=st: m.outputs(st)))
+        for label, a in (
+            ("short", arr[:-1].copy()),
+            ("long", np.concatenate([arr, [1.0]])),
+            ("2-d", arr[None, :].copy()),
+            ("float32", arr.astype(np.float32)),
+            ("int", arr.astype(np.int64)),
+            ("list", list(arr)),
+            ("strided", np.repeat(arr, 2)[::2]),
+            ("empty", np.zeros(0)),
+        ):
+            st = dataclasses.replace(s, **{field: a})
+            cases.append((f"{field} {label}", lambda st=st: m.step(st, 24.0)))
+    for label, st in (
+        ("no signature", State(s.time, s.current, s.x, s.z)),
+        ("time nan", dataclasses.replace(s, time=float("nan"))),
+        ("current inf", dataclasses.replace(s, current=float("inf"))),
+        ("dt_prev 0", dataclasses.replace(s, dt_prev=0.0)),
+        ("sens short", dataclasses.replace(s, sens=s.sens[:-1].copy())),
+        ("x_prev nan", dataclasses.replace(s, x_prev=np.full(m.nx, np.nan))),
+        ("not a state", "state"),
+        ("tuple", (s.x, s.z)),
+    ):
+        cases.append((f"state {label}", lambda st=st: m.step(st, 24.0)))
+    for label, kwargs in (
+        ("current nan", dict(current=float("nan"))),
+        ("current str", dict(current="1")),
+        ("current bool", dict(current=True)),
+        ("dt 0", dict(current=1.0, dt=0.0)),
+        ("dt -1", dict(current=1.0, dt=-1.0)),
+        ("dt inf", dict(current=1.0, dt=float("inf"))),
+    ):
+        cases.append((f"step {label}", lambda kw=kwargs: m.step(s, **kw)))
+    for kwargs in (
+        dict(newton_tol=-1.0),
+        dict(newton_tol=float("nan")),
+        dict(max_newton=0),
+        dict(max_substeps=0),
+        dict(thermal="no"),
+        dict(mesh=(5, 0, 5)),
+        dict(particle="x"),
+        dict(backend="gpu"),
+    ):
+        cases.append((f"DFN {kwargs}", lambda kw=kwargs: DFN("paper", **kw)))
+    for kwargs in (
+        dict(soc=1.5),
+        dict(soc=float("nan")),
+        dict(theta_p=0.5),
+        dict(theta_n=1.2),
+        dict(ocv=9.0),
+        dict(soc=0.5, T0=-1.0),
+    ):
+        cases.append((f"initial_state {kwargs}", lambda kw=kwargs: m.initial_state(**kw)))
+    return cases
+
+
+def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
+    """The campaign: counts of what happened (see the module docstring)."""
+    from battery_env import DFN, ModelDomainError, SolverError
+
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    models = {(name, k): DFN(name, **cfg) for name in SETS for k, cfg in enumerate(CONFIGS)}
+    counts = dict(
+        steps=0,
+        ok=0,
+        domain_errors=0,
+        solver_errors=0,
+        other_errors=0,
+        absurd=0,
+        bad_inputs=0,
+        bad_inputs_refused=0,
+        bad_inputs_wrong=0,
+        episodes=0,
+        linearized=0,
+    )
+    per_set = {name: 0 for name in SETS}
+    examples: list[str] = []
+    keys = list(models)
+    while counts["steps"] < n_steps and time.perf_counter() - t0 < wall_s:
+        key = keys[int(rng.integers(len(keys)))]
+        m = models[key]
+        lo, hi = m.soc_window
+        u = rng.random()
+        soc = lo if u < 0.05 else hi if u < 0.1 else float(rng.uniform(lo, hi))
+        s = m.initial_state(soc=soc)
+        counts["episodes"] += 1
+        current = 0.0
+        for _ in range(int(rng.integers(5, 120))):
+            r = rng.random()
+            if r < 0.6:
+                current = float(rng.uniform(-20.0, 20.0)) * m.one_c
+            elif r < 0.7:
+                current = 0.0
+            dt = float(np.exp(rng.uniform(math.log(0.1), math.log(30.0))))
+            counts["steps"] += 1
+            per_set[key[0]] += 1
+            try:
+                s, out = m.step(s, current, dt)
+            except ModelDomainError:
+                counts["domain_errors"] += 1
+                break
+            except SolverError:
+                counts["solver_errors"] += 1
+                break
+            except Exception as err:  # noqa: BLE001 - counted, the point of the fuzz
+                counts["other_errors"] += 1
+                examples.append(f"{key} soc={soc} I={current} dt={dt}: {err!r}"[:300])
+                break
+            problems = _plausibility_problems(m, out)
+            if problems:
+                counts["absurd"] += 1
+                examples.append(f"{key} I={current} dt={dt}: {problems}"[:300])
+            else:
+                counts["ok"] += 1
+            if rng.random() < 0.01:
+                lin = m.linearize(s, sparse=False)
+                ol = m.output_linearization(s)
+                if not (np.isfinite(lin.A22).all() and np.isfinite(ol.Cx).all()):
+                    counts["absurd"] += 1
+                    examples.append(f"{key}: non-finite linearisation")
+                counts["linearized"] += 1
+        if counts["episodes"] % 25 == 1:
+            for label, call in _bad_inputs(models, rng):
+                counts["bad_inputs"] += 1
+                try:
+                    call()
+                except (ValueError, TypeError):
+                    counts["bad_inputs_refused"] += 1
+                except Exception as err:  # noqa: BLE001
+                    counts["bad_inputs_wrong"] += 1
+                    examples.append(f"bad input {label}: {err!r}"[:300])
+                else:
+                    counts["bad_inputs_wrong"] += 1
+                    examples.append(f"bad input {label}: accepted")
+    counts["per_set"] = per_set
+    counts["wall_s"] = round(time.perf_counter() - t0, 1)
+    counts["examples"] = examples[:20]
+    return counts
+
+
+def _run_in_subprocess(seed: int, steps: int, wall: float) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--seed", str(seed)]
+    cmd += ["--steps", str(steps), "--wall", str(wall)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=wall + 600)
+    assert run.returncode == 0, f"fuzz worker crashed (rc {run.returncode}): {run.stderr[-2000:]}"
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+def _assert_clean(c: dict) -> None:
+    assert c["other_errors"] == 0, c["examples"]
+    assert c["absurd"] == 0, c["examples"]
+    assert c["bad_inputs_wrong"] == 0, c["examples"]
+    assert c["bad_inputs_refused"] == c["bad_inputs"] > 0
+    assert c["ok"] + c["domain_errors"] + c["solver_errors"] == c["steps"]
+
+
+def test_fuzz_model_short():
+    c = _run_in_subprocess(seed=0, steps=600, wall=30.0)
+    _assert_clean(c)
+    assert c["steps"] >= 300 and all(n > 0 for n in c["per_set"].values())
+
+
+@pytest.mark.slow
+def test_fuzz_model_long():
+    c = _run_in_subprocess(seed=1, steps=40_000, wall=1500.0)
+    print(json.dumps(c, indent=1))
+    _assert_clean(c)
+    assert c["steps"] >= 40_000 and all(n >= 5_000 for n in c["per_set"].values())
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description="model fuzz worker: prints its counts as JSON")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--wall", type=float, default=60.0)
+    args = ap.parse_args()
+    print(json.dumps(run_fuzz(args.seed, args.steps, args.wall)))
