@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from . import fastdfn, marquis2019, paper
-from .base import MaterialFunction, ParameterSet, constant_function
+from .base import MaterialFunction, MaterialKind, ParameterSet, constant_function
 
 _REGISTRY = {"paper": paper.make, "marquis2019": marquis2019.make, "fastdfn": fastdfn.make}
 
@@ -24,4 +24,11 @@ def get(name_or_params: str | ParameterSet) -> ParameterSet:
     return _REGISTRY[name_or_params]()
 
 
-__all__ = ["MaterialFunction", "ParameterSet", "available", "constant_function", "get"]
+__all__ = [
+    "MaterialFunction",
+    "MaterialKind",
+    "ParameterSet",
+    "available",
+    "constant_function",
+    "get",
+]

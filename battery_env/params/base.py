@@ -10,11 +10,38 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from enum import IntEnum
 from functools import partial
 
 import numpy as np
 
 FloatFn = Callable[[np.ndarray], np.ndarray]
+
+
+class MaterialKind(IntEnum):
+    """Forms of material function the compiled engine evaluates (``MaterialFunction.compiled``).
+
+    Each kind fixes the meaning of the coefficient vector that goes with it:
+
+    * ``CONSTANT``: ``(c,)``, the value c.
+    * ``FIT``: ``(k0, s, order, c0, c1, c2, n, a_1..a_n, b_1..b_n, m_1..m_n)``, the
+      ``order``-th derivative (0, 1 or 2) of ``g(t) = c0 + c1 exp(c2 t) + sum_i a_i
+      tanh(b_i + m_i t)`` at ``t = s x``, times ``k0`` (the DUALFOIL OCP fits).
+    * ``EXP``: ``(p0, p1)``, ``p0 exp(p1 x)``.
+    * ``POLY``: ``(n, p_0..p_{n-1})``, ``sum_i p_i x^i``.
+
+    Tabulated functions (splines imported from PyBaMM) will be a new kind with its knots
+    and coefficients as the vector; the kernel dispatches on the kind.
+    """
+
+    CONSTANT = 0
+    FIT = 1
+    EXP = 2
+    POLY = 3
+
+
+#: Longest coefficient vector of a compiled material function.
+MAX_MATERIAL_COEFFS = 64
 
 
 @dataclass(frozen=True)
@@ -32,9 +59,8 @@ class MaterialFunction:
     vd : callable, optional
         ``vd(x) -> (y, dy/dx)`` in one pass (a speed-up; defaults to calling both).
     compiled : tuple, optional
-        ``(kind, coefficients)`` understood by the compiled stepper
-        (:func:`battery_env.model.kernel.eval_material`); functions without it still work,
-        through a slower path.
+        ``(kind, coefficients)``: a :class:`MaterialKind` and its coefficient vector, what
+        the compiled engine evaluates. Functions without it need ``DFN(backend="numpy")``.
     """
 
     name: str
@@ -42,6 +68,15 @@ class MaterialFunction:
     deriv: FloatFn
     vd: Callable | None = field(default=None, repr=False, compare=False)
     compiled: tuple | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self):
+        if self.compiled is not None:
+            kind, coef = self.compiled
+            if not isinstance(kind, MaterialKind) or len(coef) > MAX_MATERIAL_COEFFS:
+                raise ValueError(
+                    f"compiled must be (MaterialKind, <= {MAX_MATERIAL_COEFFS} coefficients), "
+                    f"got {self.compiled!r}"
+                )
 
     def __call__(self, x):
         return self.value(x)
@@ -60,7 +95,9 @@ def _const(c: float, x):
 def constant_function(name: str, c: float) -> MaterialFunction:
     """A material function that is the constant ``c`` (derivative zero)."""
     c = float(c)
-    return MaterialFunction(name, partial(_const, c), partial(_const, 0.0), compiled=(0, (c,)))
+    return MaterialFunction(
+        name, partial(_const, c), partial(_const, 0.0), compiled=(MaterialKind.CONSTANT, (c,))
+    )
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from functools import partial
 import numpy as np
 
 from ._fits_jit import tanh_sum3
-from .base import MaterialFunction
+from .base import MaterialFunction, MaterialKind
 
 # U_n(theta) = 0.194 + 1.5 exp(-120 theta) + sum_i a_i tanh((theta - b_i) / w_i)   [V]
 _UN_A = np.array([0.0351, -0.0045, -0.035, -0.0147, -0.102, -0.022, -0.011, 0.0155])
@@ -108,7 +108,7 @@ def lco_window(stretch: float = 1.0) -> tuple[float, float]:
 
 
 def _fit_spec(k0, s, order, c0, c1, c2, a, b, m):
-    return (1, (k0, s, order, c0, c1, c2, len(a), *a, *b, *m))
+    return (MaterialKind.FIT, (k0, s, order, c0, c1, c2, len(a), *a, *b, *m))
 
 
 def _graphite_spec(k0=1.0, order=0):
@@ -190,7 +190,10 @@ def _dde_capiglia(c):
 def electrolyte_diffusivity_capiglia() -> MaterialFunction:
     """D_e(c) = 5.34e-10 exp(-0.65 c/1000) m^2/s at T_ref."""
     return MaterialFunction(
-        "D_e(c_e) [m^2/s]", _de_capiglia, _dde_capiglia, compiled=(2, (5.34e-10, -0.65e-3))
+        "D_e(c_e) [m^2/s]",
+        _de_capiglia,
+        _dde_capiglia,
+        compiled=(MaterialKind.EXP, (5.34e-10, -0.65e-3)),
     )
 
 
@@ -210,5 +213,5 @@ def electrolyte_conductivity_capiglia() -> MaterialFunction:
         "kappa(c_e) [S/m]",
         _kappa_capiglia,
         _dkappa_capiglia,
-        compiled=(3, (4, 0.0911, 1.9101e-3, -1.052e-6, 0.1554e-9)),
+        compiled=(MaterialKind.POLY, (4, 0.0911, 1.9101e-3, -1.052e-6, 0.1554e-9)),
     )
