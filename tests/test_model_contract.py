@@ -11,6 +11,7 @@ import pytest
 
 import battery_env.model.dfn as dfn_module
 from battery_env import DFN, ModelDomainError, SolverError
+from battery_env.model.layout import bounded_face
 from battery_env.model.state import State
 
 
@@ -212,7 +213,7 @@ def test_face_values_stay_inside_their_bounds():
     try:
         for _ in range(9):
             s, out = m.step(s, 12.5 * m.one_c, 0.1)
-            cells = m._theta_surf(s.x, s.z)[m.nn :]
+            cells = m.layout.theta_surf(s.x, s.z)[m.nn :]
             assert lo <= out.theta_p_xLnLs <= hi and lo <= out.theta_p_xL <= hi
             # the face extrapolates the profile beyond the cell next to it, within the bound
             assert out.theta_p_xLnLs >= cells[0]
@@ -221,17 +222,17 @@ def test_face_values_stay_inside_their_bounds():
         assert err.variable == "theta_surf_p" and err.value > hi
     assert n_ok >= 6
     # far from a bound the bounded reconstruction is the linear extrapolation
-    f, d0, d1 = dfn_module._bounded_face(0.5, 0.49, 0.5, 0.01, 0.99)
+    f, d0, d1 = bounded_face(0.5, 0.49, 0.5, 0.01, 0.99)
     assert f == pytest.approx(0.505, abs=1e-6) and d0 == pytest.approx(1.5, abs=1e-3)
     assert d1 == pytest.approx(-0.5, abs=1e-3)
-    f, _, _ = dfn_module._bounded_face(0.98, 0.90, 0.5, 0.01, 0.99)
+    f, _, _ = bounded_face(0.98, 0.90, 0.5, 0.01, 0.99)
     assert 0.98 < f < 0.99  # linear would give 1.02
 
 
 def test_electrolyte_faces_stay_positive():
-    f, d0, d1 = dfn_module._bounded_face(10.0, 200.0, 0.125, 0.0, np.inf)
+    f, d0, d1 = bounded_face(10.0, 200.0, 0.125, 0.0, np.inf)
     assert 0.0 < f < 10.0  # linear would give -13.75
-    g, _, _ = dfn_module._bounded_face(10.0 + 1e-6, 200.0, 0.125, 0.0, np.inf)
+    g, _, _ = bounded_face(10.0 + 1e-6, 200.0, 0.125, 0.0, np.inf)
     assert (g - f) / 1e-6 == pytest.approx(d0, rel=1e-4)
 
 

@@ -85,7 +85,7 @@ def test_jacobian_matches_finite_differences(name, thermal, particle):
     for k in range(m.n):
         h = 1e-6 * (abs(y[k]) + (1e-3 if k >= m.nx else 1.0))
         if k in set(m.i_j):
-            h = 1e-6 * m._j_ref
+            h = 1e-6 * m.layout.j_ref
         yp, ym = y.copy(), y.copy()
         yp[k] += h
         ym[k] -= h
@@ -164,7 +164,11 @@ def test_output_linearization_matches_finite_differences(particle):
     rng = np.random.default_rng(0)
     for _ in range(3):  # directional derivatives along random directions
         dx = rng.normal(size=m.nx) * np.abs(x) * 1e-7
-        dz = rng.normal(size=m.nz) * 1e-7 * np.where(np.arange(m.nz) >= m.N + m.Ne, m._j_ref, 1.0)
+        dz = (
+            rng.normal(size=m.nz)
+            * 1e-7
+            * np.where(np.arange(m.nz) >= m.N + m.Ne, m.layout.j_ref, 1.0)
+        )
         fd = (y(x + dx, z + dz, s.current) - y(x - dx, z - dz, s.current)) / 2
         lin = ol.Cx @ dx + ol.Cz @ dz
         keep = [i for i, n in enumerate(ol.names) if n not in ("ce_min", "ce_max")]

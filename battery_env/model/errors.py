@@ -54,3 +54,23 @@ class ModelDomainError(ModelError):
 
 class SolverError(ModelError):
     """Newton's method failed even with sub-stepping."""
+
+
+class NewtonFailure(Exception):
+    """Internal: one Newton solve failed (the model rescues it, or raises SolverError).
+
+    ``domain`` holds the :class:`ModelDomainError` when the failure is a domain exit.
+    """
+
+    def __init__(self, msg: str, domain: ModelDomainError | None = None):
+        super().__init__(msg if domain is None else f"{msg}: {domain}")
+        self.domain = domain
+
+
+#: Meaning of the compiled Newton's failure codes.
+NEWTON_STATUS = {
+    1: "singular Newton matrix",
+    2: "non-finite Newton update",
+    3: "Newton diverging",
+    4: "no Newton convergence",
+}

@@ -1,20 +1,112 @@
 """Compiled Newton kernel: the step residual and its Jacobian written straight into banded storage.
 
-This is the fast twin of :meth:`DFN._eval` (the readable NumPy reference); the test suite holds
-the two to agreement to round-off. Material-function values are evaluated by the caller and
-passed in, so any parameter set works here. Unknown layout as in :mod:`battery_env.model.dfn`.
+This is the fast twin of :mod:`battery_env.model.reference` (the readable NumPy engine); the
+test suite holds the two to agreement to round-off. The model's static data travel as one
+:class:`KernelData` named tuple; unknown layout as in :mod:`battery_env.model.layout`.
+Material functions are evaluated here from their :class:`~battery_env.params.MaterialKind`
+and coefficients.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
+
+from ..params.base import MAX_MATERIAL_COEFFS, MaterialKind
 
 # layout of the packed scalar parameters `sc`
 S_F, S_RG, S_TREF, S_ALPHA, S_TPLUS, S_EDE, S_EKAP, S_H, S_TAMB, S_CTH = range(10)
 S_SIGN, S_SIGP, S_DVDI, S_CFLOOR, S_THEPS = range(10, 15)
 S_WN_LO, S_WN_HI, S_WP_LO, S_WP_HI = range(15, 19)  # OCP-fit stoichiometry windows
 N_SC = 19
+
+# material functions in KernelData.mk / .mp, in this order
+M_OCP_N, M_OCP_P, M_DUDT_N, M_DUDT_P, M_DE, M_KAPPA = range(6)
+MATERIALS = ("ocp_n", "ocp_p", "dUdT_n", "dUdT_p", "D_e", "kappa")
+
+#: The scalar outputs the kernel computes; ``KernelData.out_pos[K_*]`` is each one's position
+#: in :data:`~battery_env.model.outputs.SCALAR_OUTPUTS` (so that order lives in one place).
+KERNEL_OUTPUTS = (
+    "time",
+    "current",
+    "voltage",
+    "temperature",
+    "soc",
+    "ocv",
+    "power",
+    "eta_sr",
+    "ce_x0",
+    "ce_xL",
+    "theta_n_x0",
+    "theta_n_xLn",
+    "theta_p_xLnLs",
+    "theta_p_xL",
+    "ce_min",
+    "ce_max",
+)
+(
+    K_TIME,
+    K_CURRENT,
+    K_VOLTAGE,
+    K_TEMPERATURE,
+    K_SOC,
+    K_OCV,
+    K_POWER,
+    K_ETA_SR,
+    K_CE_X0,
+    K_CE_XL,
+    K_THETA_N_X0,
+    K_THETA_N_XLN,
+    K_THETA_P_XLNLS,
+    K_THETA_P_XL,
+    K_CE_MIN,
+    K_CE_MAX,
+) = range(len(KERNEL_OUTPUTS))
+
+
+class KernelData(NamedTuple):
+    """Everything static the kernel needs about one model, by name.
+
+    Arrays over electrode cells (suffix ``_e``) list the negative electrode's cells, then the
+    positive one's. Built by :class:`battery_env.model.compiled.CompiledEngine`.
+    """
+
+    dims: np.ndarray  # int64 [N, Ne, nn, nr]
+    dx: np.ndarray  # (N,) cell widths [m]
+    eps: np.ndarray  # (N,) porosities
+    Bru: np.ndarray  # (N,) eps^brug
+    elec: np.ndarray  # int64 (Ne,) cell index of each electrode cell
+    is_n: np.ndarray  # int64 (Ne,) 1 in the negative electrode
+    aFdx: np.ndarray  # (Ne,) a F dx
+    cmax_e: np.ndarray  # (Ne,)
+    k_e: np.ndarray  # (Ne,) kinetic prefactors at T_ref
+    Ek_e: np.ndarray  # (Ne,) their activation energies
+    Rf_e: np.ndarray  # (Ne,) film resistances
+    src_e: np.ndarray  # (Ne,) (1 - t+) a / eps
+    A0_e: np.ndarray  # (Ne, nr, nr) particle matrices (times D_s)
+    B0_e: np.ndarray  # (Ne, nr)
+    C0_e: np.ndarray  # (Ne, nr) surface rows
+    Hw_e: np.ndarray  # (Ne, nr) heat-OCP rows (bulk or surface, see heat_source)
+    d0_e: np.ndarray  # (Ne,) surface flux term (finite-volume particles)
+    Ds_ref: np.ndarray  # (2,) solid diffusivities at T_ref
+    E_Ds: np.ndarray  # (2,) their activation energies
+    pade: bool  # particle matrices diagonal (Pade) or dense (finite volumes)
+    Hd0_e: np.ndarray  # (Ne,) flux term of the heat OCP
+    w_e: np.ndarray  # (Ne, nr) volume-average rows (bulk stoichiometry)
+    sc: np.ndarray  # (N_SC,) scalars at the S_* positions
+    mk: np.ndarray  # int64 (6,) MaterialKind of each of MATERIALS
+    mp: np.ndarray  # (6, MAX_MATERIAL_COEFFS) their coefficients
+    bpos: np.ndarray  # int64 (n,) banded position of each unknown (-1: T)
+    border: np.ndarray  # int64 (n - 1,) unknown at each banded position
+    kl: int  # lower bandwidth
+    ku: int  # upper bandwidth
+    inv_scale: np.ndarray  # (n,) 1 / Newton scale of each unknown
+    res_scale: np.ndarray  # (n,) residual scales
+    soc0: float  # bulk theta_n at 0 % SOC
+    soc100: float  # and at 100 %
+    out_pos: np.ndarray  # int64 (len(KERNEL_OUTPUTS),) positions in SCALAR_OUTPUTS
 
 
 @njit(cache=True, error_model="numpy")
@@ -36,55 +128,18 @@ def _slot(br, bc, L, kl, ku, nb):
 
 @njit(cache=True, error_model="numpy")
 def step_system(
-    x,
-    z,
-    I,
-    hist,
-    gam,
-    thermal,
-    sc,
-    dims,
-    dx,
-    eps,
-    Bru,
-    elec,
-    is_n,
-    aFdx,
-    cmax_e,
-    k_e,
-    Ek_e,
-    Rf_e,
-    src_e,
-    A0_e,
-    B0_e,
-    C0_e,
-    w_e,
-    d0_e,
-    Ds_ref,
-    E_Ds,
-    pade,
-    Hd0_e,
-    De,
-    dDe,
-    kap,
-    dkap,
-    U,
-    dU,
-    Ub,
-    dUb,
-    dUdT,
-    ddUdT,
-    bpos,
-    kl,
-    ku,
-    R,
-    W,
+    x, z, I, hist, gam, thermal, kd, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT, R, W
 ):  # pragma: no cover - compiled
     """Fill ``R`` (step residual) and the bordered banded Newton matrix in ``W`` (see _slot).
 
     Step residual: rows of x are ``x - hist - gam * f(x, z, I)``, rows of z are ``g(x, z, I)``.
-    Returns the surface stoichiometries' minimum margin to (0, 1) for domain checks.
+    Material values (``De`` ... ``ddUdT``) come from :func:`_materials`.
     """
+    dims, dx, eps, Bru, elec, is_n = kd.dims, kd.dx, kd.eps, kd.Bru, kd.elec, kd.is_n
+    aFdx, cmax_e, k_e, Ek_e, Rf_e, src_e = kd.aFdx, kd.cmax_e, kd.k_e, kd.Ek_e, kd.Rf_e, kd.src_e
+    A0_e, B0_e, C0_e, w_e, d0_e = kd.A0_e, kd.B0_e, kd.C0_e, kd.Hw_e, kd.d0_e
+    Ds_ref, E_Ds, pade, Hd0_e, sc = kd.Ds_ref, kd.E_Ds, kd.pade, kd.Hd0_e, kd.sc
+    bpos, kl, ku = kd.bpos, kd.kl, kd.ku
     N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
     nx = N + Ne * nr + 1
     iT = N + Ne * nr
@@ -193,7 +248,6 @@ def step_system(
         W[_slot(bpos[o_ps + e + 1], bpos[o_ps + e], L, kl, ku, nb)] += -sg
 
     # ---------------- per electrode cell: particle, kinetics, sources, heat
-    min_margin = 1.0
     dTsum = 0.0
     dTsum_h = 0.0
     for e in range(Ne):
@@ -237,10 +291,6 @@ def step_system(
         R[o_ps + e] += aFdx[e] * j
         W[_slot(bpos[o_ps + e], bpos[o_j + e], L, kl, ku, nb)] += aFdx[e]
         # kinetics
-        th = cs / cmax
-        mm = min(th, 1.0 - th)
-        if mm < min_margin:
-            min_margin = mm
         lo = theps * cmax
         hi = (1.0 - theps) * cmax
         csc = min(max(cs, lo), hi)
@@ -294,20 +344,23 @@ def step_system(
         W[_slot(bpos[iT], bpos[o_ps], L, kl, ku, nb)] += mg * I / Cth
         W[_slot(bpos[iT], bpos[o_ps + Ne - 1], L, kl, ku, nb)] += mg * (-I / Cth)
         W[_slot(bpos[iT], bpos[iT], L, kl, ku, nb)] += mg * ((-sc[S_H] + dTsum) / Cth + dTsum_h)
-    return min_margin
 
 
 # ---------------------------------------------------------------- compiled material functions
-MAT_CONST, MAT_FIT, MAT_EXP, MAT_POLY = 0, 1, 2, 3
-MAX_MAT_PARAMS = 64
+# numba freezes these globals at compile time: MaterialKind values are never renumbered
+MAT_CONST = int(MaterialKind.CONSTANT)
+MAT_FIT = int(MaterialKind.FIT)
+MAT_EXP = int(MaterialKind.EXP)
+MAT_POLY = int(MaterialKind.POLY)
+MAX_MAT_PARAMS = MAX_MATERIAL_COEFFS
 
 
 @njit(cache=True, error_model="numpy")
 def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
-    """Value and derivative of a compiled material function (see ``MaterialFunction.compiled``).
+    """Value and derivative of a compiled material function at ``xs``.
 
-    MAT_FIT: ``y(x) = k0 * g^(order)(s x)`` with ``g(t) = c0 + c1 exp(c2 t)
-    + sum_i a_i tanh(b_i + m_i t)``; MAT_EXP: ``p0 exp(p1 x)``; MAT_POLY: ``sum_i p_i x^i``.
+    ``kind`` is a :class:`~battery_env.params.MaterialKind`, whose docstring gives the meaning
+    of the coefficients ``prm``.
     """
     n = xs.size
     if kind == MAT_CONST:
@@ -428,43 +481,16 @@ def band_solve(abT, kl, ku, ipiv, b):  # pragma: no cover - compiled
 # ---------------------------------------------------------------- one whole implicit step
 @njit(cache=True, error_model="numpy")
 def _materials(
-    x,
-    z,
-    thermal,
-    dims,
-    is_n,
-    cmax_e,
-    C0_e,
-    w_e,
-    d0_e,
-    Ds_n,
-    Ds_p,
-    pade,
-    mk,
-    mp,
-    cc,
-    cs,
-    th,
-    thb,
-    De,
-    dDe,
-    kap,
-    dkap,
-    U,
-    dU,
-    Ub,
-    dUb,
-    dUdT,
-    ddUdT,
-    cfl,
-    Hd0_e,
+    x, z, thermal, kd, Ds_n, Ds_p, cc, cs, th, thb, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT
 ):  # pragma: no cover - compiled
-    """Material values at an iterate; ``w_e``/``Hd0_e`` give the heat-OCP stoichiometry."""
+    """Material values at an iterate; ``Hw_e``/``Hd0_e`` give the heat-OCP stoichiometry."""
+    dims, is_n, cmax_e, C0_e, w_e = kd.dims, kd.is_n, kd.cmax_e, kd.C0_e, kd.Hw_e
+    d0_e, Hd0_e, mk, mp, cfl = kd.d0_e, kd.Hd0_e, kd.mk, kd.mp, kd.sc[S_CFLOOR]
     N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
     for k in range(N):
         cc[k] = max(x[k], cfl)
-    eval_material(mk[4], mp[4], cc, De, dDe)
-    eval_material(mk[5], mp[5], cc, kap, dkap)
+    eval_material(mk[M_DE], mp[M_DE], cc, De, dDe)
+    eval_material(mk[M_KAPPA], mp[M_KAPPA], cc, kap, dkap)
     for e in range(Ne):
         base = N + e * nr
         Ds = Ds_n if is_n[e] == 1 else Ds_p
@@ -476,19 +502,17 @@ def _materials(
         cs[e] = acc
         th[e] = acc / cmax_e[e]
         thb[e] = accb / cmax_e[e]
-    eval_material(mk[0], mp[0], th[:nn], U[:nn], dU[:nn])
-    eval_material(mk[1], mp[1], th[nn:], U[nn:], dU[nn:])
+    eval_material(mk[M_OCP_N], mp[M_OCP_N], th[:nn], U[:nn], dU[:nn])
+    eval_material(mk[M_OCP_P], mp[M_OCP_P], th[nn:], U[nn:], dU[nn:])
     if thermal:
-        eval_material(mk[0], mp[0], thb[:nn], Ub[:nn], dUb[:nn])
-        eval_material(mk[1], mp[1], thb[nn:], Ub[nn:], dUb[nn:])
-        eval_material(mk[2], mp[2], thb[:nn], dUdT[:nn], ddUdT[:nn])
-        eval_material(mk[3], mp[3], thb[nn:], dUdT[nn:], ddUdT[nn:])
+        eval_material(mk[M_OCP_N], mp[M_OCP_N], thb[:nn], Ub[:nn], dUb[:nn])
+        eval_material(mk[M_OCP_P], mp[M_OCP_P], thb[nn:], Ub[nn:], dUb[nn:])
+        eval_material(mk[M_DUDT_N], mp[M_DUDT_N], thb[:nn], dUdT[:nn], ddUdT[:nn])
+        eval_material(mk[M_DUDT_P], mp[M_DUDT_P], thb[nn:], dUdT[nn:], ddUdT[nn:])
 
 
 @njit(cache=True, error_model="numpy")
-def _project_fluxes(
-    y, thermal, sc, dims, elec, is_n, cmax_e, k_e, Ek_e, Rf_e, C0_e, d0_e, Ds_ref, E_Ds, mk, mp, tmp
-):  # pragma: no cover - compiled
+def _project_fluxes(y, kd, tmp):  # pragma: no cover - compiled
     """Put every pore-wall flux j on its Butler-Volmer curve, other unknowns fixed.
 
     Per electrode cell, ``phi_s - phi_e - U - F R_f j = (RT / alpha F) w`` with
@@ -496,6 +520,9 @@ def _project_fluxes(
     from the film-free root (monotone from there). This globalises the outer Newton: the
     asinh kinetics otherwise make it overshoot after large current changes.
     """
+    sc, dims, elec, is_n, cmax_e = kd.sc, kd.dims, kd.elec, kd.is_n, kd.cmax_e
+    k_e, Ek_e, Rf_e, C0_e, d0_e = kd.k_e, kd.Ek_e, kd.Rf_e, kd.C0_e, kd.d0_e
+    Ds_ref, E_Ds, mk, mp = kd.Ds_ref, kd.E_Ds, kd.mk, kd.mp
     N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
     nx = N + Ne * nr + 1
     F, Rg, Tref, alpha = sc[S_F], sc[S_RG], sc[S_TREF], sc[S_ALPHA]
@@ -514,9 +541,8 @@ def _project_fluxes(
             for a in range(nr):
                 cs += C0_e[e, a] * y[N + e * nr + a]
             tmp[0] = cs / cmax
-            eval_material(
-                mk[0] if e < nn else mk[1], mp[0] if e < nn else mp[1], tmp[:1], tmp[1:2], tmp[2:3]
-            )
+            mat = M_OCP_N if e < nn else M_OCP_P
+            eval_material(mk[mat], mp[mat], tmp[:1], tmp[1:2], tmp[2:3])
             csc = min(max(cs, theps * cmax), (1.0 - theps) * cmax)
             ce = max(y[k], cfl)
             i0 = (
@@ -552,25 +578,7 @@ def _residual_norm(R, res_scale):
 
 @njit(cache=True, error_model="numpy")
 def newton_step(
-    y,
-    hist,
-    gam,
-    I,
-    thermal,
-    sc,
-    ka,
-    mk,
-    mp,
-    bpos,
-    border,
-    kl,
-    ku,
-    inv_scale,
-    res_scale,
-    tol,
-    max_iter,
-    project,
-    sens,
+    y, hist, gam, I, thermal, kd, tol, max_iter, project, sens
 ):  # pragma: no cover - compiled
     """Damped Newton iterations for one implicit step, in place on ``y = [x; z]``.
 
@@ -587,29 +595,10 @@ def newton_step(
     On success ``sens`` holds ``dy/dI`` of the step (from the last factorisation), the
     caller's predictor for the next step after a current change.
     """
-    (
-        dims,
-        dx,
-        eps,
-        Bru,
-        elec,
-        is_n,
-        aFdx,
-        cmax_e,
-        k_e,
-        Ek_e,
-        Rf_e,
-        src_e,
-        A0_e,
-        B0_e,
-        C0_e,
-        w_e,
-        d0_e,
-        Ds_ref,
-        E_Ds,
-        pade,
-        Hd0_e,
-    ) = ka
+    dims, dx, elec, is_n, cmax_e = kd.dims, kd.dx, kd.elec, kd.is_n, kd.cmax_e
+    C0_e, d0_e, Ds_ref, E_Ds, sc = kd.C0_e, kd.d0_e, kd.Ds_ref, kd.E_Ds, kd.sc
+    bpos, border, kl, ku = kd.bpos, kd.border, kd.kl, kd.ku
+    inv_scale, res_scale = kd.inv_scale, kd.res_scale
     N, Ne = dims[0], dims[1]
     nr = dims[3]
     nx = N + Ne * nr + 1
@@ -647,7 +636,7 @@ def newton_step(
     tmp3 = np.empty(3)
 
     def assemble_at(yy, RR, WW):
-        assemble(yy[:nx], yy[nx:], I, hist, gam, thermal, sc, ka, mk, mp, bpos, kl, ku, mw, RR, WW)
+        assemble(yy[:nx], yy[nx:], I, hist, gam, thermal, kd, mw, RR, WW)
         return _residual_norm(RR, res_scale)
 
     rnorm = assemble_at(y, R, W)
@@ -697,25 +686,7 @@ def newton_step(
             for k in range(n):
                 yt[k] = y[k] - lam * d[k]
             if project:
-                _project_fluxes(
-                    yt,
-                    thermal,
-                    sc,
-                    dims,
-                    elec,
-                    is_n,
-                    cmax_e,
-                    k_e,
-                    Ek_e,
-                    Rf_e,
-                    C0_e,
-                    d0_e,
-                    Ds_ref,
-                    E_Ds,
-                    mk,
-                    mp,
-                    tmp3,
-                )
+                _project_fluxes(yt, kd, tmp3)
             rt = assemble_at(yt, Rt, Wt)
             if rt <= rnorm or rt < 1e-9:
                 accepted = True
@@ -816,33 +787,16 @@ def bounded_face(v0, v1, w, lo, hi):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def scalar_outputs(
-    x,
-    z,
-    I,
-    t,
-    sc,
-    dims,
-    dx,
-    Bru,
-    is_n,
-    cmax_e,
-    C0_e,
-    w_e,
-    d0_e,
-    Ds_ref,
-    E_Ds,
-    mk,
-    mp,
-    soc0,
-    soc100,
-    out,
-):  # pragma: no cover - compiled
-    """The SCALAR_OUTPUTS of a state, in their order, written into ``out`` (compiled twin of
-    ``DFN._scalars_reference``)."""
+def scalar_outputs(x, z, I, t, kd, out):  # pragma: no cover - compiled
+    """The scalar outputs of a state into ``out``, each at its ``kd.out_pos`` position (the
+    compiled twin of ``ReferenceEngine.scalars``)."""
+    sc, dims, dx, Bru, is_n, cmax_e = kd.sc, kd.dims, kd.dx, kd.Bru, kd.is_n, kd.cmax_e
+    C0_e, w_e, d0_e, Ds_ref, E_Ds = kd.C0_e, kd.w_e, kd.d0_e, kd.Ds_ref, kd.E_Ds
+    mk, mp, pos = kd.mk, kd.mp, kd.out_pos
     N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
     npc = Ne - nn
-    if x.size != N + Ne * nr + 1 or z.size != N + 2 * Ne or out.size != 16 or dx.size != N:
+    ok = x.size == N + Ne * nr + 1 and z.size == N + 2 * Ne and dx.size == N
+    if not ok or pos.size != len(KERNEL_OUTPUTS) or out.size < pos.size:
         for q in range(out.size):
             out[q] = np.nan  # never index out of bounds on mismatched arrays
         return
@@ -872,10 +826,10 @@ def scalar_outputs(
     tmp = np.empty(2)
     dtmp = np.empty(2)
     tmp[0] = mb_n
-    eval_material(mk[0], mp[0], tmp[:1], tmp[1:], dtmp[:1])
+    eval_material(mk[M_OCP_N], mp[M_OCP_N], tmp[:1], tmp[1:], dtmp[:1])
     Un = tmp[1]
     tmp[0] = mb_p
-    eval_material(mk[1], mp[1], tmp[:1], tmp[1:], dtmp[:1])
+    eval_material(mk[M_OCP_P], mp[M_OCP_P], tmp[:1], tmp[1:], dtmp[:1])
     Up = tmp[1]
     # electrolyte potential on the face x = L_n, consistent with the face current
     k = nn - 1
@@ -887,8 +841,8 @@ def scalar_outputs(
     kv = np.empty(2)
     dv = np.empty(2)
     scratch = np.empty(2)
-    eval_material(mk[5], mp[5], cv, kv, scratch)
-    eval_material(mk[4], mp[4], cv, dv, scratch)
+    eval_material(mk[M_KAPPA], mp[M_KAPPA], cv, kv, scratch)
+    eval_material(mk[M_DE], mp[M_DE], cv, dv, scratch)
     nu = 2.0 * Rg * T * (1.0 - sc[S_TPLUS]) / F
     rl = dx[k] / (2.0 * kv[0] * Bru[k])
     rr = dx[k + 1] / (2.0 * kv[1] * Bru[k + 1])
@@ -907,58 +861,32 @@ def scalar_outputs(
     for q in range(N):
         cmin = min(cmin, x[q])
         cmax = max(cmax, x[q])
-    out[0] = t
-    out[1] = I
-    out[2] = V
-    out[3] = T
-    out[4] = (mb_n - soc0) / (soc100 - soc0)
-    out[5] = Up - Un
-    out[6] = V * I
-    out[7] = ps_f - pe_f
-    out[8] = ce0
-    out[9] = ceL
+    out[pos[K_TIME]] = t
+    out[pos[K_CURRENT]] = I
+    out[pos[K_VOLTAGE]] = V
+    out[pos[K_TEMPERATURE]] = T
+    out[pos[K_SOC]] = (mb_n - kd.soc0) / (kd.soc100 - kd.soc0)
+    out[pos[K_OCV]] = Up - Un
+    out[pos[K_POWER]] = V * I
+    out[pos[K_ETA_SR]] = ps_f - pe_f
+    out[pos[K_CE_X0]] = ce0
+    out[pos[K_CE_XL]] = ceL
     wnl, wnh, wpl, wph = sc[S_WN_LO], sc[S_WN_HI], sc[S_WP_LO], sc[S_WP_HI]
-    out[10] = bounded_face(ts[0], ts[1], 0.5, wnl, wnh)
-    out[11] = bounded_face(ts[nn - 1], ts[nn - 2], 0.5, wnl, wnh)
-    out[12] = bounded_face(ts[nn], ts[nn + 1], 0.5, wpl, wph)
-    out[13] = bounded_face(ts[Ne - 1], ts[Ne - 2], 0.5, wpl, wph)
-    out[14] = cmin
-    out[15] = cmax
+    out[pos[K_THETA_N_X0]] = bounded_face(ts[0], ts[1], 0.5, wnl, wnh)
+    out[pos[K_THETA_N_XLN]] = bounded_face(ts[nn - 1], ts[nn - 2], 0.5, wnl, wnh)
+    out[pos[K_THETA_P_XLNLS]] = bounded_face(ts[nn], ts[nn + 1], 0.5, wpl, wph)
+    out[pos[K_THETA_P_XL]] = bounded_face(ts[Ne - 1], ts[Ne - 2], 0.5, wpl, wph)
+    out[pos[K_CE_MIN]] = cmin
+    out[pos[K_CE_MAX]] = cmax
 
 
 @njit(cache=True, error_model="numpy")
-def assemble(
-    x, z, I, hist, gam, thermal, sc, ka, mk, mp, bpos, kl, ku, mw, R, W
-):  # pragma: no cover - compiled
+def assemble(x, z, I, hist, gam, thermal, kd, mw, R, W):  # pragma: no cover - compiled
     """Materials at ``(x, z)`` and then :func:`step_system` into ``R`` and ``W``.
 
-    ``ka`` is the model's tuple of static kernel arrays (``DFN._kargs``, in
-    :func:`step_system`'s order); ``mw`` is a zeroed (14, max(N, Ne)) scratch for the material
-    values.
+    ``mw`` is a zeroed (14, max(N, Ne)) scratch for the material values.
     """
-    (
-        dims,
-        dx,
-        eps,
-        Bru,
-        elec,
-        is_n,
-        aFdx,
-        cmax_e,
-        k_e,
-        Ek_e,
-        Rf_e,
-        src_e,
-        A0_e,
-        B0_e,
-        C0_e,
-        w_e,
-        d0_e,
-        Ds_ref,
-        E_Ds,
-        pade,
-        Hd0_e,
-    ) = ka
+    dims, Ds_ref, E_Ds, sc = kd.dims, kd.Ds_ref, kd.E_Ds, kd.sc
     N, Ne = dims[0], dims[1]
     Rg, Tref = sc[S_RG], sc[S_TREF]
     T = x[N + Ne * dims[3]]
@@ -971,17 +899,9 @@ def assemble(
         x,
         z,
         thermal,
-        dims,
-        is_n,
-        cmax_e,
-        C0_e,
-        w_e,
-        d0_e,
+        kd,
         Ds_n,
         Ds_p,
-        pade,
-        mk,
-        mp,
         cc,
         cs,
         th,
@@ -996,64 +916,18 @@ def assemble(
         dUb,
         dUdT,
         ddUdT,
-        sc[S_CFLOOR],
-        Hd0_e,
     )
     step_system(
-        x,
-        z,
-        I,
-        hist,
-        gam,
-        thermal,
-        sc,
-        dims,
-        dx,
-        eps,
-        Bru,
-        elec,
-        is_n,
-        aFdx,
-        cmax_e,
-        k_e,
-        Ek_e,
-        Rf_e,
-        src_e,
-        A0_e,
-        B0_e,
-        C0_e,
-        w_e,
-        d0_e,
-        Ds_ref,
-        E_Ds,
-        pade,
-        Hd0_e,
-        De,
-        dDe,
-        kap,
-        dkap,
-        U,
-        dU,
-        Ub,
-        dUb,
-        dUdT,
-        ddUdT,
-        bpos,
-        kl,
-        ku,
-        R,
-        W,
+        x, z, I, hist, gam, thermal, kd, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT, R, W
     )
 
 
 @njit(cache=True, error_model="numpy")
-def dense_system(
-    x, z, I, sc, ka, mk, mp, bpos, kl, ku, map_rows, map_cols, map_flat, border, J, R
-):  # pragma: no cover - compiled
+def dense_system(x, z, I, kd, map_rows, map_cols, map_flat, J, R):  # pragma: no cover - compiled
     """Dense ``J = d[f; g]/d[x; z]`` and ``R = [f; g]`` at ``(x, z, I)`` (temperature
     couplings always assembled): the step system with ``gam = -1``, ``hist = x`` is
     ``[f; g]`` with matrix ``[[I + f_x, f_z], [g_x, g_z]]``, scattered from banded storage."""
-    dims = ka[0]
+    dims, border, kl, ku = kd.dims, kd.border, kd.kl, kd.ku
     N, Ne, nr = dims[0], dims[1], dims[3]
     nx = N + Ne * nr + 1
     iT = nx - 1
@@ -1065,7 +939,7 @@ def dense_system(
     L = 2 * kl + ku + 1
     W = np.zeros(L * nb + 2 * nb + 1)
     mw = np.zeros((14, max(N, Ne)))
-    assemble(x, z, I, x.copy(), -1.0, True, sc, ka, mk, mp, bpos, kl, ku, mw, R, W)
+    assemble(x, z, I, x.copy(), -1.0, True, kd, mw, R, W)
     for i in range(n):
         for j in range(n):
             J[i, j] = 0.0
@@ -1081,12 +955,13 @@ def dense_system(
 
 
 @njit(cache=True, error_model="numpy")
-def phi_e_face_grad(x, z, T, k, sc, dx, Bru, mk, mp, out):  # pragma: no cover - compiled
+def phi_e_face_grad(x, z, T, k, kd, out):  # pragma: no cover - compiled
     """Gradient of the electrolyte potential on the face between cells ``k`` and ``k + 1``.
 
     ``out = [d/dc_k, d/dc_k+1, d/dphi_e_k, d/dphi_e_k+1, d/dT]`` (the compiled twin of
-    ``DFN._phi_e_face_grad``).
+    ``ReferenceEngine.phi_e_face_grad``).
     """
+    sc, dx, Bru, mk, mp = kd.sc, kd.dx, kd.Bru, kd.mk, kd.mp
     if k < 0 or k + 1 >= dx.size or k + 1 >= x.size or k + 1 >= z.size:
         out[:] = np.nan  # never index out of bounds
         return
@@ -1102,8 +977,8 @@ def phi_e_face_grad(x, z, T, k, sc, dx, Bru, mk, mp, out):  # pragma: no cover -
     dkap = np.empty(2)
     De = np.empty(2)
     dDe = np.empty(2)
-    eval_material(mk[5], mp[5], cv, kap, dkap)
-    eval_material(mk[4], mp[4], cv, De, dDe)
+    eval_material(mk[M_KAPPA], mp[M_KAPPA], cv, kap, dkap)
+    eval_material(mk[M_DE], mp[M_DE], cv, De, dDe)
     nu = 2.0 * Rg * T * (1.0 - sc[S_TPLUS]) / F
     g = np.empty(2)
     dg = np.empty(2)

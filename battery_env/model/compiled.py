@@ -1,0 +1,166 @@
+"""The compiled engine: the same equations as the reference, in one numba kernel per task.
+
+Material functions, assembly, the banded LU and the damped Newton iteration all run compiled
+(:mod:`battery_env.model.kernel`), with no BLAS or LAPACK call and no Python in the loop. The
+model's static data travel as one :class:`~battery_env.model.kernel.KernelData`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import kernel as _k
+from .errors import NEWTON_STATUS, ModelDomainError, NewtonFailure, SolverError
+from .layout import C_FLOOR, THETA_EPS, Layout
+from .outputs import SCALAR_OUTPUTS
+
+_MATERIAL_FIELDS = _k.MATERIALS  # ParameterSet fields in KernelData.mk/.mp order
+
+
+class CompiledEngine:
+    """Compiled engine of one model (``DFN(backend="compiled")``, the default).
+
+    Parameters
+    ----------
+    layout : Layout
+    thermal : bool
+
+    Raises
+    ------
+    ValueError
+        A material function of the parameter set has no compiled form
+        (``MaterialFunction.compiled``): use ``backend="numpy"``.
+    """
+
+    #: no BLAS or LAPACK on this engine's paths
+    needs_blas = False
+
+    def __init__(self, layout: Layout, thermal: bool, project: bool = True):
+        self.lay = lay = layout
+        self.thermal = thermal
+        self.project = project  # flux projection in the Newton line search
+        p = lay.params
+        missing = [f for f in _MATERIAL_FIELDS if getattr(p, f).compiled is None]
+        if missing:
+            raise ValueError(
+                f"backend: 'compiled' needs compiled material functions, and {missing} of "
+                f"parameter set {p.name!r} have none; use backend='numpy'"
+            )
+        sc = np.zeros(_k.N_SC)
+        sc[_k.S_F], sc[_k.S_RG], sc[_k.S_TREF] = p.F, p.R_gas, p.T_ref
+        sc[_k.S_ALPHA], sc[_k.S_TPLUS] = p.alpha, p.t_plus
+        sc[_k.S_EDE], sc[_k.S_EKAP] = p.E_De, p.E_kappa
+        sc[_k.S_H], sc[_k.S_TAMB], sc[_k.S_CTH] = p.h, p.T_amb, p.heat_capacity
+        sc[_k.S_SIGN], sc[_k.S_SIGP], sc[_k.S_DVDI] = lay.sig_n, lay.sig_p, lay.dV_dI
+        sc[_k.S_CFLOOR], sc[_k.S_THEPS] = C_FLOOR, THETA_EPS
+        sc[_k.S_WN_LO], sc[_k.S_WN_HI] = p.theta_n_window
+        sc[_k.S_WP_LO], sc[_k.S_WP_HI] = p.theta_p_window
+        mk = np.zeros(len(_MATERIAL_FIELDS), dtype=np.int64)
+        mp = np.zeros((len(_MATERIAL_FIELDS), _k.MAX_MAT_PARAMS))
+        for i, name in enumerate(_MATERIAL_FIELDS):
+            kind, coef = getattr(p, name).compiled
+            mk[i] = int(kind)
+            mp[i, : len(coef)] = coef
+        c = np.ascontiguousarray
+        self.kd = _k.KernelData(
+            dims=np.array([lay.N, lay.Ne, lay.nn, lay.nr], dtype=np.int64),
+            dx=c(lay.dx),
+            eps=c(lay.eps),
+            Bru=c(lay.Bru),
+            elec=lay.elec.astype(np.int64),
+            is_n=lay.is_n.astype(np.int64),
+            aFdx=c(lay.aFdx),
+            cmax_e=c(lay.cmax_e),
+            k_e=c(lay.k_e),
+            Ek_e=c(lay.Ek_e),
+            Rf_e=c(lay.Rf_e),
+            src_e=c(lay.src_e),
+            A0_e=c(lay.A0_e),
+            B0_e=c(lay.B0_e),
+            C0_e=c(lay.C0_e),
+            Hw_e=c(lay.Hw_e, dtype=float),
+            d0_e=c(lay.d0_e, dtype=float),
+            Ds_ref=c(lay.Ds_ref),
+            E_Ds=c(lay.E_Ds),
+            pade=bool(lay.pm_n.diagonal),
+            Hd0_e=c(lay.Hd0_e, dtype=float),
+            w_e=c(lay.w_e),
+            sc=sc,
+            mk=mk,
+            mp=mp,
+            bpos=lay.bpos.astype(np.int64),
+            border=lay.border.astype(np.int64),
+            kl=int(lay.kl),
+            ku=int(lay.ku),
+            inv_scale=c(lay.inv_scale),
+            res_scale=c(lay.res_scale),
+            soc0=float(p.soc_theta_n_0),
+            soc100=float(p.soc_theta_n_100),
+            out_pos=np.array(
+                [list(SCALAR_OUTPUTS).index(name) for name in _k.KERNEL_OUTPUTS], dtype=np.int64
+            ),
+        )
+        self._names = tuple(SCALAR_OUTPUTS)
+        if set(_k.KERNEL_OUTPUTS) != set(self._names):
+            raise RuntimeError("kernel outputs and SCALAR_OUTPUTS differ")  # pragma: no cover
+
+    def newton(self, y, hist, gam, I, t, tol: float, max_iter: int):
+        """Solve one implicit step in place on ``y``; returns ``(y, dy/dI)``.
+
+        Raises :class:`NewtonFailure` (with the domain error when the converged point, or the
+        last iterate, is outside the domain).
+        """
+        lay = self.lay
+        sens = np.empty(lay.n)
+        status, _, idx, val = _k.newton_step(
+            y, hist, gam, I, self.thermal, self.kd, tol, max_iter, self.project, sens
+        )
+        if status == 0:
+            return y, sens
+        if status == 7:  # the kernel refused mismatched array sizes (never trusts them)
+            raise SolverError("internal error: kernel arrays do not match the model layout")
+        if status == 5:
+            raise NewtonFailure("domain", ModelDomainError("c_e", lay.x_cells[idx], val, t))
+        if status == 6:
+            raise NewtonFailure("domain", lay.theta_error(idx, val, t))
+        raise NewtonFailure(NEWTON_STATUS[status], lay.near_domain_edge(y, t))
+
+    def scalars(self, x: np.ndarray, z: np.ndarray, I: float, time: float) -> dict[str, float]:
+        """The scalar outputs, in :data:`SCALAR_OUTPUTS` order."""
+        vec = np.empty(len(self._names))
+        _k.scalar_outputs(x, z, float(I), float(time), self.kd, vec)
+        return dict(zip(self._names, vec.tolist(), strict=True))
+
+    def dense_jacobian(self, x, z, current: float):
+        """Dense ``d[f; g]/d[x; z]`` and ``[f; g]`` from the compiled step assembly.
+
+        With ``gam = -1`` and ``hist = x`` the kernel's step system is ``[x - x + f; g]``
+        with matrix ``[[I + f_x, f_z], [g_x, g_z]]``.
+        """
+        lay = self.lay
+        x = np.ascontiguousarray(x, dtype=float)
+        z = np.ascontiguousarray(z, dtype=float)
+        rows, cols, flat, _ = lay.dense_map
+        J = np.empty((lay.n, lay.n))
+        R = np.empty(lay.n)
+        _k.dense_system(x, z, float(current), self.kd, rows, cols, flat, J, R)
+        if not self.thermal:
+            J[lay.i_T, :] = 0.0
+            R[lay.i_T] = 0.0
+        return J, R
+
+    def ocp_slopes(self, th_n: float, th_p: float) -> tuple[float, float]:
+        """``dU_n/dtheta`` at ``th_n`` and ``dU_p/dtheta`` at ``th_p``."""
+        kd = self.kd
+        v, d = np.empty(1), np.empty(1)
+        _k.eval_material(kd.mk[_k.M_OCP_N], kd.mp[_k.M_OCP_N], np.array([th_n]), v, d)
+        dn = float(d[0])
+        _k.eval_material(kd.mk[_k.M_OCP_P], kd.mp[_k.M_OCP_P], np.array([th_p]), v, d)
+        return dn, float(d[0])
+
+    def phi_e_face_grad(self, x, z, T: float, k: int):
+        """Gradient of phi_e on the face between cells ``k`` and ``k + 1``:
+        ``(d/d c_e[k:k+2], d/d phi_e[k:k+2], d/dT)``."""
+        g = np.empty(5)
+        _k.phi_e_face_grad(np.ascontiguousarray(x), np.ascontiguousarray(z), T, k, self.kd, g)
+        return g[:2], g[2:4], float(g[4])
