@@ -6,9 +6,9 @@ Usage::
     /path/to/pybamm-venv/bin/python scripts/bench_model.py   # side by side, with ratios
     python scripts/bench_model.py --compare /path/to/old/checkout   # old code vs this one
 
-``--compare`` times two checkouts of the project in alternating subprocesses (old, new, old,
-new, ...) on the same profile and reports each one's best and the new/old ratio: the way to
-show a change did not make the step slower on a shared, noisy machine.
+``--compare`` times two checkouts of the project in one process, interleaved (old, new, old,
+new, ...), on the same profile and reports each one's best CPU time per step and the ratio:
+the way to show a change did not make the step slower on a shared, noisy machine.
 
 The profile is the stored dynamic PyBaMM reference profile (tests/data/pybamm/dynamic.csv:
 pulses between -3C and +3C on the Marquis2019 cell). Each figure is the best of a few passes
@@ -19,9 +19,6 @@ PyBaMM's per ``solver.step`` call (its outputs not read), both after warm-up.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -29,8 +26,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-if not os.environ.get("BENCH_MODEL_WORKER"):  # a --compare worker imports its PYTHONPATH's
-    sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from battery_env import DFN  # noqa: E402
@@ -59,34 +55,54 @@ def time_ours(profile: np.ndarray, thermal: bool, mesh=None, passes: int = 3) ->
     return {"wall_ms": min(wall), "cpu_ms": min(cpu)}
 
 
-def compare(old_root: Path, rounds: int, passes: int) -> None:
-    """Old checkout against this one, alternating subprocesses; best ms per step of each."""
-    roots = {"old": Path(old_root).resolve(), "new": ROOT}
-    best: dict[tuple[str, bool], float] = {}
-    for _ in range(rounds):
-        for label, root in roots.items():
-            env = dict(os.environ, PYTHONPATH=str(root), BENCH_MODEL_WORKER="1")
-            cmd = [sys.executable, str(Path(__file__).resolve()), "--worker"]
-            cmd += ["--passes", str(passes)]
-            out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
-            for thermal, ms in json.loads(out.stdout.strip().splitlines()[-1]):
-                key = (label, thermal)
-                best[key] = min(best.get(key, np.inf), ms)
-    print(f"Old: {roots['old']}\nNew: {roots['new']}\n")
-    print("| model (Marquis2019, 10/5/10, Pade-3) | old ms/step | new ms/step | new / old |")
+def compare(old_root: Path, rounds: int) -> None:
+    """Old checkout against this one in one process, interleaved; best CPU ms per step.
+
+    The old checkout's package is imported as ``battery_env_old`` (through a symlink in a
+    temporary directory), so both run on the same profile alternately, ``rounds`` times each:
+    load from other processes hits both alike, and the ratio is what to read.
+    """
+    import importlib
+    import tempfile
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_model_"))
+    (tmp / "battery_env_old").symlink_to(Path(old_root).resolve() / "battery_env")
+    sys.path.insert(0, str(tmp))
+    old = importlib.import_module("battery_env_old")
+    profile = load_profile()
+
+    def timer(module, thermal: bool):
+        model = module.DFN("marquis2019", thermal=thermal)
+        s0 = model.initial_state(theta_n=0.8, theta_p=0.6)
+        model.step(s0, 1.0, 1.0)  # compile / load the kernel cache
+
+        def once() -> float:
+            s = s0
+            c0 = time.process_time()
+            for current in profile:
+                s, _ = model.step(s, float(current), 1.0)
+            return (time.process_time() - c0) / len(profile) * 1e3
+
+        return once
+
+    print(f"Old: {Path(old_root).resolve()}\nNew: {ROOT}\n")
+    print("| Marquis2019, 10/5/10, Pade-3 | old CPU ms/step | new CPU ms/step | new / old |")
     print("|---|---:|---:|---:|")
     for thermal in (False, True):
-        o, n = best[("old", thermal)], best[("new", thermal)]
+        t_old, t_new = timer(old, thermal), timer(sys.modules["battery_env"], thermal)
+        a, b = [], []
+        for _ in range(rounds):
+            a.append(t_old())
+            b.append(t_new())
         name = "lumped thermal" if thermal else "isothermal"
-        print(f"| {name} | {o:.4f} | {n:.4f} | {n / o:.3f} |")
+        print(f"| {name} | {min(a):.4f} | {min(b):.4f} | {min(b) / min(a):.3f} |")
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--passes", type=int, default=3)
     ap.add_argument("--compare", type=Path, help="an old checkout to time against this one")
-    ap.add_argument("--rounds", type=int, default=5, help="alternations with --compare")
-    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--rounds", type=int, default=12, help="alternations with --compare")
     ap.add_argument(
         "--pybamm-mesh",
         type=int,
@@ -96,13 +112,9 @@ def main(argv=None) -> None:
     )
     args = ap.parse_args(argv)
     if args.compare is not None:
-        compare(args.compare, args.rounds, args.passes)
+        compare(args.compare, args.rounds)
         return
     profile = load_profile()
-    if args.worker:  # one timing per thermal flag, as JSON, for compare()
-        res = [(t, time_ours(profile, t, passes=args.passes)["wall_ms"]) for t in (False, True)]
-        print(json.dumps(res))
-        return
     rows = []
     for thermal in (False, True):
         r = time_ours(profile, thermal, passes=args.passes)

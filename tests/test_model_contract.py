@@ -275,7 +275,7 @@ def test_the_mid_point_current_rescue_lives_in_step(monkeypatch):
 def test_compile_notice_once_when_the_cache_is_empty(monkeypatch, capsys):
     monkeypatch.setattr(dfn_module, "_COMPILE_ANNOUNCED", False)
     monkeypatch.setattr(
-        dfn_module._k.newton_step._cache._cache_file, "_load_index", lambda: {}, raising=False
+        dfn_module._k.newton_call._cache._cache_file, "_load_index", lambda: {}, raising=False
     )
     DFN("marquis2019")
     DFN("paper")

@@ -84,7 +84,6 @@ class CompiledEngine:
             E_Ds=c(lay.E_Ds),
             pade=bool(lay.pm_n.diagonal),
             Hd0_e=c(lay.Hd0_e, dtype=float),
-            w_e=c(lay.w_e),
             sc=sc,
             mk=mk,
             mp=mp,
@@ -94,6 +93,22 @@ class CompiledEngine:
             ku=int(lay.ku),
             inv_scale=c(lay.inv_scale),
             res_scale=c(lay.res_scale),
+        )
+        kd = self.kd
+        self.od = _k.OutputData(
+            dims=kd.dims,
+            dx=kd.dx,
+            Bru=kd.Bru,
+            is_n=kd.is_n,
+            cmax_e=kd.cmax_e,
+            C0_e=kd.C0_e,
+            w_e=c(lay.w_e),
+            d0_e=kd.d0_e,
+            Ds_ref=kd.Ds_ref,
+            E_Ds=kd.E_Ds,
+            sc=sc,
+            mk=mk,
+            mp=mp,
             soc0=float(p.soc_theta_n_0),
             soc100=float(p.soc_theta_n_100),
             out_pos=np.array(
@@ -112,8 +127,8 @@ class CompiledEngine:
         """
         lay = self.lay
         sens = np.empty(lay.n)
-        status, _, idx, val = _k.newton_step(
-            y, hist, gam, I, self.thermal, self.kd, tol, max_iter, self.project, sens
+        status, _, idx, val = _k.newton_call(
+            y, hist, gam, I, self.thermal, tol, max_iter, self.project, sens, *self.kd
         )
         if status == 0:
             return y, sens
@@ -128,7 +143,7 @@ class CompiledEngine:
     def scalars(self, x: np.ndarray, z: np.ndarray, I: float, time: float) -> dict[str, float]:
         """The scalar outputs, in :data:`SCALAR_OUTPUTS` order."""
         vec = np.empty(len(self._names))
-        _k.scalar_outputs(x, z, float(I), float(time), self.kd, vec)
+        _k.scalar_outputs_call(x, z, float(I), float(time), vec, *self.od)
         return dict(zip(self._names, vec.tolist(), strict=True))
 
     def dense_jacobian(self, x, z, current: float):
@@ -143,7 +158,7 @@ class CompiledEngine:
         rows, cols, flat, _ = lay.dense_map
         J = np.empty((lay.n, lay.n))
         R = np.empty(lay.n)
-        _k.dense_system(x, z, float(current), self.kd, rows, cols, flat, J, R)
+        _k.dense_system_call(x, z, float(current), rows, cols, flat, J, R, *self.kd)
         if not self.thermal:
             J[lay.i_T, :] = 0.0
             R[lay.i_T] = 0.0
@@ -151,7 +166,7 @@ class CompiledEngine:
 
     def ocp_slopes(self, th_n: float, th_p: float) -> tuple[float, float]:
         """``dU_n/dtheta`` at ``th_n`` and ``dU_p/dtheta`` at ``th_p``."""
-        kd = self.kd
+        kd = self.od
         v, d = np.empty(1), np.empty(1)
         _k.eval_material(kd.mk[_k.M_OCP_N], kd.mp[_k.M_OCP_N], np.array([th_n]), v, d)
         dn = float(d[0])
@@ -162,5 +177,6 @@ class CompiledEngine:
         """Gradient of phi_e on the face between cells ``k`` and ``k + 1``:
         ``(d/d c_e[k:k+2], d/d phi_e[k:k+2], d/dT)``."""
         g = np.empty(5)
-        _k.phi_e_face_grad(np.ascontiguousarray(x), np.ascontiguousarray(z), T, k, self.kd, g)
+        x, z = np.ascontiguousarray(x), np.ascontiguousarray(z)
+        _k.phi_e_face_grad_call(x, z, float(T), int(k), g, *self.od)
         return g[:2], g[2:4], float(g[4])

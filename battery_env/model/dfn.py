@@ -169,19 +169,9 @@ class DFN:
         )
         self._signature = _signature_of(self)
         self._out_row = {n: i for i, n in enumerate(_SCALAR_NAMES)}
+        self._no_sens = np.zeros(0)
         self._ol_static = self._static_output_rows()
         self._rest_windows()
-        p, L = self.params, self.params.L
-        wn, wp = p.theta_n_window, p.theta_p_window
-        self._face_bounds = (
-            ("voltage", L, 0.0, np.inf),
-            ("ce_x0", 0.0, 0.0, np.inf),
-            ("ce_xL", L, 0.0, np.inf),
-            ("theta_n_x0", 0.0, *wn),
-            ("theta_n_xLn", p.L_n, *wn),
-            ("theta_p_xLnLs", p.L_n + p.L_s, *wp),
-            ("theta_p_xL", L, *wp),
-        )
 
     @property
     def signature(self) -> ModelSignature:
@@ -247,7 +237,7 @@ class DFN:
                 raise ValueError(f"{name} was made by another model: {diff}")
         if state.__dict__.get("_verified") is not sig:
             self._verify_state(state, name)
-            object.__setattr__(state, "_verified", sig)
+            state.__dict__["_verified"] = sig
         return state
 
     def _verify_state(self, state: State, name: str) -> None:
@@ -288,8 +278,8 @@ class DFN:
                 raise ValueError(
                     f"{name}.{fld} has a non-finite entry ({float(a[k])} at index {k})"
                 )
-        if (state.x_prev is None) != (state.dt_prev is None):
-            raise ValueError(f"{name}: x_prev and dt_prev must be given together")
+        if not (state.x_prev is None) == (state.dt_prev is None) == (state.z_prev is None):
+            raise ValueError(f"{name}: x_prev, z_prev and dt_prev must be given together")
         x = state.x
         c = x[: self.N]
         if c.min() <= 0.0:
@@ -309,7 +299,7 @@ class DFN:
 
     def _trusted(self, state: State) -> State:
         """Mark a state made here (its arrays and domain are correct by construction)."""
-        object.__setattr__(state, "_verified", self._signature)
+        state.__dict__["_verified"] = self._signature  # frozen dataclass: not via setattr
         return state
 
     # ------------------------------------------------------------------ public numerics
@@ -560,24 +550,25 @@ class DFN:
         return s
 
     def _bdf_step(self, s: State, I: float, h: float) -> State:
+        """One variable-step BDF2 step of length ``h`` at current ``I`` (backward Euler when
+        there is no history or the step grows by more than 2.4x)."""
         xn = s.x
-        omega = None if s.x_prev is None or s.dt_prev is None else h / s.dt_prev
+        omega = None if s.x_prev is None else h / s.dt_prev
         if omega is not None and omega <= 2.4:
             a1 = (1 + omega) ** 2 / (1 + 2 * omega)
             a2 = omega**2 / (1 + 2 * omega)
             gam = h * (1 + omega) / (1 + 2 * omega)
-            hist = a1 * xn - a2 * s.x_prev
-            xg = xn + omega * (xn - s.x_prev)  # predictor
-            same_current = I == s.current == s.current_prev
-            zg = s.z + omega * (s.z - s.z_prev) if same_current else s.z
+            xp, zp = s.x_prev, s.z_prev
+            same_current = I == s.current == s.current_prev  # then z is extrapolated too
         else:
-            gam = h
-            hist = np.array(xn)  # writable: the kernel is compiled for writable arrays
-            xg = xn
-            zg = s.z
-        y = np.concatenate([xg, zg])
-        if s.sens is not None and I != s.current and s.dt_prev == h:
-            y += s.sens * (I - s.current)  # first-order response to the current change
+            a1, a2, omega, gam = 1.0, 0.0, 0.0, h
+            xp, zp, same_current = xn, s.z, False
+        use_sens = s.sens is not None and I != s.current and s.dt_prev == h
+        dI = I - s.current if use_sens else 0.0  # first-order response to the current change
+        y = np.empty(self.n)
+        hist = np.empty(self.nx)
+        sens_in = s.sens if use_sens else self._no_sens
+        _k.bdf_guess(xn, xp, s.z, zp, sens_in, a1, a2, omega, same_current, dI, y, hist)
         y, sens = self._engine.newton(y, hist, gam, I, s.time + h, self.newton_tol, self.max_newton)
         x_new = y[: self.nx]
         z_new = y[self.nx :]
@@ -597,19 +588,16 @@ class DFN:
         return Outputs(scalars, profile_fn=lambda: self._profiles(state))
 
     def _check_faces(self, scalars: dict[str, float]) -> None:
-        """Face values and the voltage inside their physical bounds, or ModelDomainError.
+        """The terminal voltage above 0, or ModelDomainError.
 
-        The face outputs extrapolate the two cells next to a face (second order), so they
-        can leave the bounds the cell values keep: a surface stoichiometry must stay in its
-        OCP-fit window, a collector concentration above 0, and the terminal voltage above 0.
-        Such a state is at the edge of what the discretisation resolves, and an output a
-        constraint is evaluated on must be physically meaningful, so it is a domain exit.
+        Face values (``theta_*_x*``, ``ce_x0``, ``ce_xL``) need no check: their bounded
+        reconstruction (:func:`~battery_env.model.layout.bounded_face`) keeps them inside the
+        window whenever the cells are, and the cells are (Newton's domain check, or
+        :meth:`check_state`). The voltage has no such guarantee at extreme currents.
         """
-        for name, location, lo, hi in self._face_bounds:
-            v = scalars[name]
-            if not lo <= v <= hi:  # also catches NaN
-                window = (lo, hi) if np.isfinite(hi) else None
-                raise ModelDomainError(name, location, v, scalars["time"], window=window)
+        v = scalars["voltage"]
+        if not v > 0.0:  # also catches NaN
+            raise ModelDomainError("voltage", self.params.L, v, scalars["time"])
 
     def _profiles(self, state: State) -> dict[str, np.ndarray]:
         x, z = state.x, state.z
@@ -793,7 +781,7 @@ def _announce_compile() -> None:
         return
     _COMPILE_ANNOUNCED = True
     try:
-        cached = bool(_k.newton_step._cache._cache_file._load_index())
+        cached = bool(_k.newton_call._cache._cache_file._load_index())
     except Exception:  # numba internals moved: say nothing rather than fail
         return
     if not cached:

@@ -94,7 +94,6 @@ class KernelData(NamedTuple):
     E_Ds: np.ndarray  # (2,) their activation energies
     pade: bool  # particle matrices diagonal (Pade) or dense (finite volumes)
     Hd0_e: np.ndarray  # (Ne,) flux term of the heat OCP
-    w_e: np.ndarray  # (Ne, nr) volume-average rows (bulk stoichiometry)
     sc: np.ndarray  # (N_SC,) scalars at the S_* positions
     mk: np.ndarray  # int64 (6,) MaterialKind of each of MATERIALS
     mp: np.ndarray  # (6, MAX_MATERIAL_COEFFS) their coefficients
@@ -104,8 +103,27 @@ class KernelData(NamedTuple):
     ku: int  # upper bandwidth
     inv_scale: np.ndarray  # (n,) 1 / Newton scale of each unknown
     res_scale: np.ndarray  # (n,) residual scales
-    soc0: float  # bulk theta_n at 0 % SOC
-    soc100: float  # and at 100 %
+
+
+class OutputData(NamedTuple):
+    """What :func:`scalar_outputs` and :func:`phi_e_face_grad` need (fields as in
+    :class:`KernelData`): a small tuple, because every call unboxes each field."""
+
+    dims: np.ndarray
+    dx: np.ndarray
+    Bru: np.ndarray
+    is_n: np.ndarray
+    cmax_e: np.ndarray
+    C0_e: np.ndarray
+    w_e: np.ndarray
+    d0_e: np.ndarray
+    Ds_ref: np.ndarray
+    E_Ds: np.ndarray
+    sc: np.ndarray
+    mk: np.ndarray
+    mp: np.ndarray
+    soc0: float
+    soc100: float
     out_pos: np.ndarray  # int64 (len(KERNEL_OUTPUTS),) positions in SCALAR_OUTPUTS
 
 
@@ -787,12 +805,12 @@ def bounded_face(v0, v1, w, lo, hi):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def scalar_outputs(x, z, I, t, kd, out):  # pragma: no cover - compiled
+def scalar_outputs(x, z, I, t, od, out):  # pragma: no cover - compiled
     """The scalar outputs of a state into ``out``, each at its ``kd.out_pos`` position (the
     compiled twin of ``ReferenceEngine.scalars``)."""
-    sc, dims, dx, Bru, is_n, cmax_e = kd.sc, kd.dims, kd.dx, kd.Bru, kd.is_n, kd.cmax_e
-    C0_e, w_e, d0_e, Ds_ref, E_Ds = kd.C0_e, kd.w_e, kd.d0_e, kd.Ds_ref, kd.E_Ds
-    mk, mp, pos = kd.mk, kd.mp, kd.out_pos
+    sc, dims, dx, Bru, is_n, cmax_e = od.sc, od.dims, od.dx, od.Bru, od.is_n, od.cmax_e
+    C0_e, w_e, d0_e, Ds_ref, E_Ds = od.C0_e, od.w_e, od.d0_e, od.Ds_ref, od.E_Ds
+    mk, mp, pos = od.mk, od.mp, od.out_pos
     N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
     npc = Ne - nn
     ok = x.size == N + Ne * nr + 1 and z.size == N + 2 * Ne and dx.size == N
@@ -865,7 +883,7 @@ def scalar_outputs(x, z, I, t, kd, out):  # pragma: no cover - compiled
     out[pos[K_CURRENT]] = I
     out[pos[K_VOLTAGE]] = V
     out[pos[K_TEMPERATURE]] = T
-    out[pos[K_SOC]] = (mb_n - kd.soc0) / (kd.soc100 - kd.soc0)
+    out[pos[K_SOC]] = (mb_n - od.soc0) / (od.soc100 - od.soc0)
     out[pos[K_OCV]] = Up - Un
     out[pos[K_POWER]] = V * I
     out[pos[K_ETA_SR]] = ps_f - pe_f
@@ -955,13 +973,13 @@ def dense_system(x, z, I, kd, map_rows, map_cols, map_flat, J, R):  # pragma: no
 
 
 @njit(cache=True, error_model="numpy")
-def phi_e_face_grad(x, z, T, k, kd, out):  # pragma: no cover - compiled
+def phi_e_face_grad(x, z, T, k, od, out):  # pragma: no cover - compiled
     """Gradient of the electrolyte potential on the face between cells ``k`` and ``k + 1``.
 
     ``out = [d/dc_k, d/dc_k+1, d/dphi_e_k, d/dphi_e_k+1, d/dT]`` (the compiled twin of
     ``ReferenceEngine.phi_e_face_grad``).
     """
-    sc, dx, Bru, mk, mp = kd.sc, kd.dx, kd.Bru, kd.mk, kd.mp
+    sc, dx, Bru, mk, mp = od.sc, od.dx, od.Bru, od.mk, od.mp
     if k < 0 or k + 1 >= dx.size or k + 1 >= x.size or k + 1 >= z.size:
         out[:] = np.nan  # never index out of bounds
         return
@@ -1004,3 +1022,58 @@ def phi_e_face_grad(x, z, T, k, kd, out):  # pragma: no cover - compiled
         out[2 + q] = w
         dT += w * (-(nu / T) * np.log(cv[q]))
     out[4] = dT
+
+
+# ---------------------------------------------------------------- entry points from Python
+# The Python side calls these with ``*kd`` (the named tuple's fields as separate arguments):
+# numba's dispatcher types separate arrays far faster than one tuple of them, and the kernel
+# rebuilds the named tuple at no cost.
+
+
+@njit(cache=True, error_model="numpy")
+def newton_call(y, hist, gam, I, thermal, tol, max_iter, project, sens, *kd):
+    """:func:`newton_step` with the :class:`KernelData` fields as the trailing arguments."""
+    return newton_step(y, hist, gam, I, thermal, KernelData(*kd), tol, max_iter, project, sens)
+
+
+@njit(cache=True, error_model="numpy")
+def scalar_outputs_call(x, z, I, t, out, *od):
+    """:func:`scalar_outputs` with the :class:`OutputData` fields as the trailing arguments."""
+    scalar_outputs(x, z, I, t, OutputData(*od), out)
+
+
+@njit(cache=True, error_model="numpy")
+def dense_system_call(x, z, I, map_rows, map_cols, map_flat, J, R, *kd):
+    """:func:`dense_system` with the :class:`KernelData` fields as the trailing arguments."""
+    dense_system(x, z, I, KernelData(*kd), map_rows, map_cols, map_flat, J, R)
+
+
+@njit(cache=True, error_model="numpy")
+def phi_e_face_grad_call(x, z, T, k, out, *od):
+    """:func:`phi_e_face_grad` with the :class:`OutputData` fields as the trailing arguments."""
+    phi_e_face_grad(x, z, T, k, OutputData(*od), out)
+
+
+@njit(cache=True, error_model="numpy")
+def bdf_guess(xn, xp, z, zp, sens, a1, a2, omega, extrapolate_z, dI, y, hist):
+    """History and Newton guess of a BDF step, in one pass (the stepper's small-array algebra).
+
+    ``hist = a1 xn - a2 xp``; ``y = [xn + omega (xn - xp); z + omega (z - zp)]`` (the z part
+    extrapolated only when ``extrapolate_z``), plus ``sens * dI`` (the response to a current
+    change, when ``dI != 0``). Backward Euler is ``a1 = 1, a2 = omega = 0``.
+    """
+    nx = xn.size
+    nz = z.size
+    if xp.size != nx or zp.size != nz or hist.size != nx or y.size != nx + nz:
+        return False  # never index out of bounds on mismatched arrays
+    if dI != 0.0 and sens.size != nx + nz:
+        return False
+    for i in range(nx):
+        hist[i] = a1 * xn[i] - a2 * xp[i]
+        y[i] = xn[i] + omega * (xn[i] - xp[i])
+    for i in range(nz):
+        y[nx + i] = z[i] + omega * (z[i] - zp[i]) if extrapolate_z else z[i]
+    if dI != 0.0:
+        for i in range(nx + nz):
+            y[i] += sens[i] * dI
+    return True
