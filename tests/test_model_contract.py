@@ -281,3 +281,32 @@ def test_compile_notice_once_when_the_cache_is_empty(monkeypatch, capsys):
     DFN("paper")
     err = capsys.readouterr().err
     assert err.count("compiling the DFN kernel") == 1
+
+
+def test_residual_and_jacobian_check_their_arrays(marquis):
+    s = marquis.initial_state(soc=0.5)
+    for bad_x, bad_z, match in (
+        (s.x[:-1], s.z, "x must have shape"),
+        (s.x, np.zeros(3), "z must have shape"),
+        (np.where(np.arange(marquis.nx) == 0, np.nan, s.x), s.z, "x has a non-finite"),
+        ("x", s.z, "x must be a float vector"),
+    ):
+        for call in (marquis.residual, marquis.jacobian, marquis.d_dcurrent):
+            with pytest.raises(ValueError, match=match):
+                call(bad_x, bad_z, 1.0)
+    with pytest.raises(ValueError, match="current"):
+        marquis.residual(s.x, s.z, float("nan"))
+
+
+def test_a_set_without_compiled_materials_runs_on_the_numpy_engine():
+    from battery_env.params import MaterialFunction
+
+    p = DFN("marquis2019").params
+    kappa = MaterialFunction("kappa, python only", p.kappa.value, p.kappa.deriv)
+    q = p.replace(kappa=kappa)
+    with pytest.raises(ValueError, match=r"backend: 'compiled' needs .*\['kappa'\]"):
+        DFN(q)
+    m, ref = DFN(q, backend="numpy"), DFN("marquis2019")
+    s, out = m.step(m.initial_state(soc=0.5), 24.0, 1.0)
+    _, ref_out = ref.step(ref.initial_state(soc=0.5), 24.0, 1.0)
+    assert out.voltage == pytest.approx(ref_out.voltage, abs=1e-9)

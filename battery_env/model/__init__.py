@@ -5,6 +5,7 @@ from .errors import ModelDomainError, ModelError, SolverError
 from .mesh import Mesh
 from .outputs import SCALAR_OUTPUTS, Outputs
 from .particle import FiniteVolumeParticle, PadeParticle
+from .state import ModelSignature
 
 __all__ = [
     "DFN",
@@ -13,6 +14,7 @@ __all__ = [
     "Mesh",
     "ModelDomainError",
     "ModelError",
+    "ModelSignature",
     "OutputLinearization",
     "Outputs",
     "PadeParticle",

@@ -128,8 +128,17 @@ class DFN:
     max_substeps : int
         On Newton failure the step is retried as 2, 4, ... up to this many sub-steps.
     backend : {"compiled", "numpy"}
-        ``"compiled"`` (default) assembles the Newton system in a numba kernel; ``"numpy"``
-        uses the readable reference implementation (the same equations, slower).
+        The engine, chosen once: ``"compiled"`` (default, :mod:`~battery_env.model.compiled`)
+        runs materials, assembly and Newton in numba kernels and needs every material
+        function in compiled form; ``"numpy"`` (:mod:`~battery_env.model.reference`) is the
+        readable reference implementation (the same equations, slower, any material
+        function).
+
+    Raises
+    ------
+    TypeError, ValueError
+        A bad argument, named in the message (e.g. ``DFN(thermal="no")``,
+        ``DFN(max_newton=0)``, ``DFN(newton_tol=-1)``).
 
     Examples
     --------
@@ -303,23 +312,40 @@ class DFN:
         return state
 
     # ------------------------------------------------------------------ public numerics
+    def _point(self, x, z, current) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(x, z, current)`` checked: finite float vectors of this model's sizes."""
+        out = []
+        for name, a, size in (("x", x, self.nx), ("z", z, self.nz)):
+            try:
+                a = np.asarray(a, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be a float vector of length {size}") from None
+            if a.shape != (size,):
+                raise ValueError(f"{name} must have shape ({size},), got {a.shape}")
+            if not np.isfinite(a).all():
+                raise ValueError(f"{name} has a non-finite entry")
+            out.append(a)
+        return out[0], out[1], _check_current(current)
+
     def residual(self, x, z, current: float):
         """``(f, g)`` of the DAE at ``(x, z, I)``."""
-        return self._reference.residual(x, z, current)
+        return self._reference.residual(*self._point(x, z, current))
 
     def jacobian(self, x, z, current: float) -> sp.csr_matrix:
         """Exact Jacobian of ``[f; g]`` with respect to ``[x; z]`` (scipy CSR)."""
-        return self._reference.jacobian(x, z, current)
+        return self._reference.jacobian(*self._point(x, z, current))
 
     def d_dcurrent(self, x, z, current: float) -> tuple[np.ndarray, np.ndarray]:
         """``(df/dI, dg/dI)`` at ``(x, z, I)``: the paper's B1 and B2."""
+        _, z, current = self._point(x, z, current)
+        return self._d_dcurrent(z, current)
+
+    def _d_dcurrent(self, z: np.ndarray, current: float) -> tuple[np.ndarray, np.ndarray]:
         B = np.zeros(self.n)
         if self.thermal:
-            nn = self.nn
-            ps = np.asarray(z)[self.N : self.N + self.Ne]
+            ps = z[self.N : self.N + self.Ne]
             V = ps[-1] - ps[0] + current * self.dV_dI
             B[self.i_T] = -(V + current * self.dV_dI) / self.params.heat_capacity
-            del nn
         B[self.i_ps[0]] = -1.0
         B[self.i_ps[-1]] = 1.0
         return B[: self.nx], B[self.nx :]
@@ -341,10 +367,10 @@ class DFN:
             blocks = (J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:])
             f0, g0 = res[:nx], res[nx:]
         else:
-            J = self.jacobian(state.x, state.z, I0)
+            J = self._reference.jacobian(state.x, state.z, I0)
             blocks = (J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:])
-            f0, g0 = self.residual(state.x, state.z, I0)
-        B1, B2 = self.d_dcurrent(state.x, state.z, I0)
+            f0, g0 = self._reference.residual(state.x, state.z, I0)
+        B1, B2 = self._d_dcurrent(state.z, I0)
         return Linearization(
             *blocks, B1, B2, np.array(state.x), np.array(state.z), float(I0), f0, g0
         )
