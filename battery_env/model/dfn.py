@@ -409,7 +409,7 @@ class DFN:
         if sum(given) != 1:
             raise ValueError("initial_state: give exactly one of soc, theta_n or ocv")
         if soc is not None:
-            soc = _finite("soc", soc)
+            soc = real("soc", soc)
             lo, hi = self._soc_window
             if not lo <= soc <= hi:
                 raise ValueError(
@@ -421,8 +421,8 @@ class DFN:
             theta_n = min(max(theta_n, wn[0]), wn[1])  # the window edges exactly (round-off)
             theta_p = min(max(float(p.theta_p_from_theta_n(theta_n)), wp[0]), wp[1])
         elif ocv is not None:
-            theta_n = self._theta_n_at_ocv(_finite("ocv", ocv))
-        theta_n = _finite("theta_n", theta_n)
+            theta_n = self._theta_n_at_ocv(real("ocv", ocv))
+        theta_n = real("theta_n", theta_n)
         if not wn[0] <= theta_n <= wn[1]:
             raise ValueError(
                 f"theta_n must be in {_fmt(wn)} (the OCP-fit window of parameter set "
@@ -438,16 +438,16 @@ class DFN:
                     f"be in {_fmt((lo, hi))} alone, or give theta_p too"
                 )
         else:
-            theta_p = _finite("theta_p", theta_p)
+            theta_p = real("theta_p", theta_p)
             if not wp[0] <= theta_p <= wp[1]:
                 raise ValueError(
                     f"theta_p must be in {_fmt(wp)} (the OCP-fit window of parameter set "
                     f"{p.name!r}), got {theta_p!r}"
                 )
-        c_e0 = p.c_e0 if c_e0 is None else _finite("c_e0", c_e0)
+        c_e0 = p.c_e0 if c_e0 is None else real("c_e0", c_e0)
         if c_e0 <= 0:
             raise ValueError(f"c_e0 must be > 0, got {c_e0}")
-        T0 = p.T_amb if T0 is None else _finite("T0", T0)
+        T0 = p.T_amb if T0 is None else real("T0", T0)
         if T0 <= 0:
             raise ValueError(f"T0 must be > 0 K, got {T0}")
         x = np.empty(self.nx)
@@ -503,9 +503,7 @@ class DFN:
             Newton failed even with sub-stepping.
         """
         current = _check_current(current)
-        dt = _finite("dt", dt)
-        if dt <= 0:
-            raise ValueError(f"dt must be > 0, got {dt}")
+        dt = real("dt", dt, lo=0.0, lo_open=True)
         state = self.check_state(state)
         if not self._engine.needs_blas:
             new = self._advance(state, current, dt)
@@ -781,18 +779,6 @@ class DFN:
         )
 
 
-def _finite(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        if isinstance(value, np.ndarray) and value.size == 1:
-            value = value.item()
-        else:
-            raise ValueError(f"{name} must be a real number, got {value!r}")
-    v = float(value)
-    if not np.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
-
-
 _COMPILE_ANNOUNCED = False
 
 
@@ -823,7 +809,7 @@ def _fmt(window) -> str:
 
 
 def _check_current(current) -> float:
-    return _finite("current", current)
+    return real("current", current)
 
 
 def _signature_of(model: DFN) -> ModelSignature:
