@@ -59,9 +59,11 @@ def _plausibility_problems(model, out) -> list[str]:
     for name in ("theta_p_xLnLs", "theta_p_xL"):
         if not p.theta_p_window[0] <= d[name] <= p.theta_p_window[1]:
             problems.append(f"{name} {d[name]}")
-    for name in ("ce_x0", "ce_xL", "ce_min"):
-        if not d[name] > 0.0:
+    for name in ("ce_x0", "ce_xL", "ce_min"):  # 0 where the electrolyte is exhausted
+        if not d[name] >= 0.0:
             problems.append(f"{name} {d[name]}")
+    if not d["ce_max"] > 0.0:
+        problems.append(f"ce_max {d['ce_max']}")
     if not -1.0 < d["soc"] < 2.0:
         problems.append(f"soc {d['soc']}")
     return problems
