@@ -170,11 +170,11 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
         episodes=0,
         linearized=0,
     )
-    per_set = {name: 0 for name in SETS}
+    per_set = dict.fromkeys(SETS, 0)
     examples: list[str] = []
-    keys = list(models)
     while counts["steps"] < n_steps and time.perf_counter() - t0 < wall_s:
-        key = keys[int(rng.integers(len(keys)))]
+        name = min(SETS, key=per_set.get)  # the set with the fewest steps so far
+        key = (name, int(rng.integers(len(CONFIGS))))
         m = models[key]
         lo, hi = m.soc_window
         u = rng.random()

@@ -167,8 +167,6 @@ class DFN:
         self.max_substeps = integer("max_substeps", max_substeps, lo=1, hi=1 << 20)
         self.one_c = float(p.one_c)
         self.backend = choice("backend", backend, ("compiled", "numpy"))
-        if self.backend == "compiled":
-            _announce_compile()
         self.layout = lay = Layout(p, m, self.particle)
         for name in _LAYOUT_NAMES:  # the layout's sizes and maps, read often
             setattr(self, name, getattr(lay, name))
@@ -176,6 +174,8 @@ class DFN:
         self._engine = (
             CompiledEngine(lay, self.thermal) if self.backend == "compiled" else self._reference
         )
+        if self.backend == "compiled":
+            _announce_compile()
         self._signature = _signature_of(self)
         self._out_row = {n: i for i, n in enumerate(_SCALAR_NAMES)}
         self._no_sens = np.zeros(0)
