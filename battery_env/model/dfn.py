@@ -179,6 +179,7 @@ class DFN:
         self._signature = _signature_of(self)
         self._out_row = {n: i for i, n in enumerate(_SCALAR_NAMES)}
         self._no_sens = np.zeros(0)
+        self._no_sens.setflags(write=False)  # one compiled variant of bdf_guess
         self._ol_static = self._static_output_rows()
         self._rest_windows()
 
