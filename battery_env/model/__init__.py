@@ -1,4 +1,11 @@
-"""The DFN cell model: parameters -> mesh -> residual + exact Jacobian -> implicit stepper."""
+"""The DFN cell model: parameters -> mesh -> residual + exact Jacobian -> implicit stepper.
+
+Modules: ``dfn`` (the :class:`DFN` API, state checks, BDF stepping and the numerical rescue),
+``state`` (:class:`State` and the model signature it carries), ``layout`` (geometry, index
+maps, banded order, sparsity pattern), the two engines behind one interface, ``reference``
+(readable NumPy) and ``compiled`` (numba, with the kernels in ``kernel``), ``outputs``,
+``mesh``, ``particle`` and ``errors``.
+"""
 
 from .dfn import DFN, Linearization, OutputLinearization, State
 from .errors import ModelDomainError, ModelError, SolverError
