@@ -310,3 +310,25 @@ def test_a_set_without_compiled_materials_runs_on_the_numpy_engine():
     s, out = m.step(m.initial_state(soc=0.5), 24.0, 1.0)
     _, ref_out = ref.step(ref.initial_state(soc=0.5), 24.0, 1.0)
     assert out.voltage == pytest.approx(ref_out.voltage, abs=1e-9)
+
+
+def test_finite_volume_particles_converge_under_hard_steps():
+    # Newton's flux projection diverged with finite-volume shells: ~9 % of random steps at
+    # +-20C, 0.1-30 s failed with SolverError (fuzzing); without it, none of these do
+    rng = np.random.default_rng(4)
+    m = DFN("marquis2019", particle=("fv", 6))
+    lo, hi = m.soc_window
+    n_steps = 0
+    for _ in range(25):
+        s = m.initial_state(soc=float(rng.uniform(lo, hi)))
+        current = 0.0
+        for _ in range(int(rng.integers(5, 40))):
+            if rng.random() < 0.6:
+                current = float(rng.uniform(-20.0, 20.0)) * m.one_c
+            dt = float(np.exp(rng.uniform(np.log(0.1), np.log(30.0))))
+            try:
+                s, _ = m.step(s, current, dt)
+            except ModelDomainError:
+                break
+            n_steps += 1
+    assert n_steps > 200

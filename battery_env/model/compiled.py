@@ -35,10 +35,15 @@ class CompiledEngine:
     #: no BLAS or LAPACK on this engine's paths
     needs_blas = False
 
-    def __init__(self, layout: Layout, thermal: bool, project: bool = True):
+    def __init__(self, layout: Layout, thermal: bool):
         self.lay = lay = layout
         self.thermal = thermal
-        self.project = project  # flux projection in the Newton line search
+        # Flux projection in the Newton line search (see kernel._project_fluxes): it globalises
+        # Newton for the Pade particle, whose surface concentration does not depend on j; with
+        # finite-volume shells (c_ss = c_last - j dr / 2 D) its fixed point can diverge, and
+        # plain damped Newton converges (fuzzing at +-20C: 99 of 1141 steps failed with it,
+        # 0 of 2415 without).
+        self.project = bool(lay.pm_n.diagonal)
         p = lay.params
         missing = [f for f in _MATERIAL_FIELDS if getattr(p, f).compiled is None]
         if missing:
