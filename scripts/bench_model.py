@@ -4,6 +4,11 @@ Usage::
 
     python scripts/bench_model.py            # ours only (PyBaMM not importable)
     /path/to/pybamm-venv/bin/python scripts/bench_model.py   # side by side, with ratios
+    python scripts/bench_model.py --compare /path/to/old/checkout   # old code vs this one
+
+``--compare`` times two checkouts of the project in one process, interleaved (old, new, old,
+new, ...), on the same profile and reports each one's best CPU time per step and the ratio:
+the way to show a change did not make the step slower on a shared, noisy machine.
 
 The profile is the stored dynamic PyBaMM reference profile (tests/data/pybamm/dynamic.csv:
 pulses between -3C and +3C on the Marquis2019 cell). Each figure is the best of a few passes
@@ -50,9 +55,54 @@ def time_ours(profile: np.ndarray, thermal: bool, mesh=None, passes: int = 3) ->
     return {"wall_ms": min(wall), "cpu_ms": min(cpu)}
 
 
+def compare(old_root: Path, rounds: int) -> None:
+    """Old checkout against this one in one process, interleaved; best CPU ms per step.
+
+    The old checkout's package is imported as ``battery_env_old`` (through a symlink in a
+    temporary directory), so both run on the same profile alternately, ``rounds`` times each:
+    load from other processes hits both alike, and the ratio is what to read.
+    """
+    import importlib
+    import tempfile
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_model_"))
+    (tmp / "battery_env_old").symlink_to(Path(old_root).resolve() / "battery_env")
+    sys.path.insert(0, str(tmp))
+    old = importlib.import_module("battery_env_old")
+    profile = load_profile()
+
+    def timer(module, thermal: bool):
+        model = module.DFN("marquis2019", thermal=thermal)
+        s0 = model.initial_state(theta_n=0.8, theta_p=0.6)
+        model.step(s0, 1.0, 1.0)  # compile / load the kernel cache
+
+        def once() -> float:
+            s = s0
+            c0 = time.process_time()
+            for current in profile:
+                s, _ = model.step(s, float(current), 1.0)
+            return (time.process_time() - c0) / len(profile) * 1e3
+
+        return once
+
+    print(f"Old: {Path(old_root).resolve()}\nNew: {ROOT}\n")
+    print("| Marquis2019, 10/5/10, Pade-3 | old CPU ms/step | new CPU ms/step | new / old |")
+    print("|---|---:|---:|---:|")
+    for thermal in (False, True):
+        t_old, t_new = timer(old, thermal), timer(sys.modules["battery_env"], thermal)
+        a, b = [], []
+        for _ in range(rounds):
+            a.append(t_old())
+            b.append(t_new())
+        name = "lumped thermal" if thermal else "isothermal"
+        print(f"| {name} | {min(a):.4f} | {min(b):.4f} | {min(b) / min(a):.3f} |")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--passes", type=int, default=3)
+    ap.add_argument("--compare", type=Path, help="an old checkout to time against this one")
+    ap.add_argument("--rounds", type=int, default=12, help="alternations with --compare")
     ap.add_argument(
         "--pybamm-mesh",
         type=int,
@@ -61,6 +111,9 @@ def main(argv=None) -> None:
         help="PyBaMM points per region and per particle",
     )
     args = ap.parse_args(argv)
+    if args.compare is not None:
+        compare(args.compare, args.rounds)
+        return
     profile = load_profile()
     rows = []
     for thermal in (False, True):

@@ -85,7 +85,7 @@ def test_jacobian_matches_finite_differences(name, thermal, particle):
     for k in range(m.n):
         h = 1e-6 * (abs(y[k]) + (1e-3 if k >= m.nx else 1.0))
         if k in set(m.i_j):
-            h = 1e-6 * m._j_ref
+            h = 1e-6 * m.layout.j_ref
         yp, ym = y.copy(), y.copy()
         yp[k] += h
         ym[k] -= h
@@ -157,14 +157,18 @@ def test_output_linearization_matches_finite_differences(particle):
     ol = m.output_linearization(s)
 
     def y(x, z, current):
-        d = m.outputs(State(s.time, current, x, z)).as_dict()
+        d = m.outputs(State(s.time, current, x, z, signature=s.signature)).as_dict()
         return np.array([d[n] for n in ol.names])
 
     x, z = np.array(s.x), np.array(s.z)
     rng = np.random.default_rng(0)
     for _ in range(3):  # directional derivatives along random directions
         dx = rng.normal(size=m.nx) * np.abs(x) * 1e-7
-        dz = rng.normal(size=m.nz) * 1e-7 * np.where(np.arange(m.nz) >= m.N + m.Ne, m._j_ref, 1.0)
+        dz = (
+            rng.normal(size=m.nz)
+            * 1e-7
+            * np.where(np.arange(m.nz) >= m.N + m.Ne, m.layout.j_ref, 1.0)
+        )
         fd = (y(x + dx, z + dz, s.current) - y(x - dx, z - dz, s.current)) / 2
         lin = ol.Cx @ dx + ol.Cz @ dz
         keep = [i for i, n in enumerate(ol.names) if n not in ("ce_min", "ce_max")]
@@ -241,5 +245,7 @@ def test_paper_depletion_hazard_without_governor():
             if t_150 is None and out.ce_xL < 150.0:
                 t_150 = out.time
     assert t_150 is not None and 25.0 < t_150 <= 35.0  # below the 150 limit in pulse 2 (30 s)
-    assert 60.0 < info.value.time < 130.0  # the paper: model invalid after 66 s
-    assert info.value.variable == "c_e"
+    # the paper: model invalid after 66 s; here c_e(L) falls to 16 mol/m^3 and the positive
+    # surface at the separator saturates (theta > 1 - 1e-8) at 109.7 s
+    assert 60.0 < info.value.time < 130.0
+    assert info.value.variable == "theta_surf_p"
