@@ -115,13 +115,18 @@ class DFN:
     Parameters
     ----------
     params : str or ParameterSet
-        ``"paper"``, ``"marquis2019"``, ``"fastdfn"`` or a :class:`ParameterSet`.
-    thermal : bool
-        Lumped thermal model (True) or isothermal at the initial temperature (False).
-    mesh : Mesh or tuple
-        Cells per region ``(n_n, n_s, n_p)``; default (10, 5, 10).
-    particle : str or object
-        ``"pade3"`` (default), ``"fv"`` or ``("fv", n_shells)``.
+        ``"paper"``, ``"marquis2019"``, ``"fastdfn"``, ``"chen2020"``, ``"prada2013"`` or a
+        :class:`ParameterSet`.
+    thermal : bool, optional
+        Lumped thermal model (True) or isothermal at the initial temperature (False). Default
+        (None): True for sets with thermal parameters (``params.has_thermal``), False for the
+        others (``"prada2013"``), where True is refused.
+    mesh : Mesh or tuple, optional
+        Cells per region ``(n_n, n_s, n_p)``; default the set's ``default_mesh``, else
+        (10, 5, 10).
+    particle : str or object, optional
+        ``"pade3"``, ``"fv"`` or ``("fv", n_shells)``; default the set's
+        ``default_particle``, else ``"pade3"``.
     newton_tol : float
         Newton stops when the estimated error of every unknown, relative to its scale, is below
         this.
@@ -150,18 +155,25 @@ class DFN:
     def __init__(
         self,
         params: str | ParameterSet = "paper",
-        thermal: bool = True,
+        thermal: bool | None = None,
         mesh: Mesh | tuple | None = None,
-        particle="pade3",
+        particle=None,
         newton_tol: float = 1e-9,
         max_newton: int = 12,
         max_substeps: int = 32,
         backend: str = "compiled",
     ):
         self.params = p = get_params(params)
+        if thermal is None:
+            thermal = p.has_thermal
         self.thermal = boolean("thermal", thermal)
-        self.mesh = m = make_mesh(mesh)
-        self.particle = make_particle(particle)
+        if self.thermal and not p.has_thermal:
+            raise ValueError(
+                f"thermal: parameter set {p.name!r} has no thermal parameters (heat capacity, "
+                "heat-transfer coefficient); use thermal=False"
+            )
+        self.mesh = m = make_mesh(p.default_mesh if mesh is None else mesh)
+        self.particle = make_particle(p.default_particle if particle is None else particle)
         self.newton_tol = real("newton_tol", newton_tol, lo=0.0, lo_open=True, hi=1e-2)
         self.max_newton = integer("max_newton", max_newton, lo=1, hi=1000)
         self.max_substeps = integer("max_substeps", max_substeps, lo=1, hi=1 << 20)

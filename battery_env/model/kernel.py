@@ -370,6 +370,8 @@ MAT_CONST = int(MaterialKind.CONSTANT)
 MAT_FIT = int(MaterialKind.FIT)
 MAT_EXP = int(MaterialKind.EXP)
 MAT_POLY = int(MaterialKind.POLY)
+MAT_EXP_TANH = int(MaterialKind.EXP_TANH)
+MAT_POWER_SUM = int(MaterialKind.POWER_SUM)
 MAX_MAT_PARAMS = MAX_MATERIAL_COEFFS
 
 
@@ -398,6 +400,41 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
             for q in range(npoly - 1, -1, -1):
                 dd = dd * xs[i] + vv
                 vv = vv * xs[i] + prm[1 + q]
+            out_v[i] = vv
+            out_d[i] = dd
+    elif kind == MAT_EXP_TANH:
+        ne = int(prm[2])
+        nt = int(prm[3 + 3 * ne])
+        o = 4 + 3 * ne
+        for i in range(n):
+            x = xs[i]
+            vv = prm[0] + prm[1] * x
+            dd = prm[1]
+            for q in range(ne):
+                ex = prm[3 + q] * np.exp(prm[3 + ne + q] * (x - prm[3 + 2 * ne + q]))
+                vv += ex
+                dd += prm[3 + ne + q] * ex
+            for q in range(nt):
+                a = prm[o + q]
+                m = prm[o + nt + q]
+                th = np.tanh(m * (x - prm[o + 2 * nt + q]))
+                vv += a * th
+                dd += a * m * (1.0 - th * th)
+            out_v[i] = vv
+            out_d[i] = dd
+    elif kind == MAT_POWER_SUM:
+        sx = prm[0]
+        npw = int(prm[1])
+        for i in range(n):
+            y = sx * xs[i]
+            vv = 0.0
+            dd = 0.0
+            for q in range(npw):
+                a = prm[2 + q]
+                pw = prm[2 + npw + q]
+                vv += a * y**pw
+                if pw != 0.0:
+                    dd += a * pw * sx * y ** (pw - 1.0)
             out_v[i] = vv
             out_d[i] = dd
     else:

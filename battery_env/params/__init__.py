@@ -1,11 +1,18 @@
-"""Parameter sets as data: ``get("paper")``, ``get("marquis2019")``, ``get("fastdfn")``."""
+"""Parameter sets as data: ``get("paper")``, ``get("marquis2019")``, ``get("fastdfn")``,
+``get("chen2020")`` (LG M50, NMC811/graphite), ``get("prada2013")`` (A123 LFP/graphite)."""
 
 from __future__ import annotations
 
-from . import fastdfn, marquis2019, paper
+from . import chen2020, fastdfn, marquis2019, paper, prada2013
 from .base import MaterialFunction, MaterialKind, ParameterSet, constant_function
 
-_REGISTRY = {"paper": paper.make, "marquis2019": marquis2019.make, "fastdfn": fastdfn.make}
+_REGISTRY = {
+    "paper": paper.make,
+    "marquis2019": marquis2019.make,
+    "fastdfn": fastdfn.make,
+    "chen2020": chen2020.make,
+    "prada2013": prada2013.make,
+}
 
 
 def available() -> list[str]:

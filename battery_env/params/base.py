@@ -29,6 +29,11 @@ class MaterialKind(IntEnum):
       tanh(b_i + m_i t)`` at ``t = s x``, times ``k0`` (the DUALFOIL OCP fits).
     * ``EXP``: ``(p0, p1)``, ``p0 exp(p1 x)``.
     * ``POLY``: ``(n, p_0..p_{n-1})``, ``sum_i p_i x^i``.
+    * ``EXP_TANH`` (20): ``(c0, c1, ne, e_1..e_ne, f_1..f_ne, g_1..g_ne, nt, a_1..a_nt,
+      m_1..m_nt, b_1..b_nt)``, ``c0 + c1 x + sum_j e_j exp(f_j (x - g_j)) + sum_i a_i
+      tanh(m_i (x - b_i))`` (PyBaMM's Chen2020 and Afshar2017 OCPs).
+    * ``POWER_SUM`` (21): ``(s, n, a_1..a_n, p_1..p_n)``, ``sum_i a_i (s x)^p_i`` for x >= 0,
+      each p_i 0 or >= 1 (the Nyman2008 and Prada2013 electrolyte functions).
 
     Tabulated functions (splines imported from PyBaMM) will be a new kind with its knots
     and coefficients as the vector; the kernel dispatches on the kind.
@@ -38,6 +43,8 @@ class MaterialKind(IntEnum):
     FIT = 1
     EXP = 2
     POLY = 3
+    EXP_TANH = 20
+    POWER_SUM = 21
 
 
 #: Longest coefficient vector of a compiled material function.
@@ -152,8 +159,9 @@ class ParameterSet:
         Ambient temperature [K]; also the default initial temperature.
     heat_capacity : float
         Lumped areal heat capacity [J/(m^2 K)] (rho * c_p * thickness summed over layers).
+        NaN for a set without thermal parameters (isothermal only, see ``has_thermal``).
     h : float
-        Heat-transfer coefficient per plate area [W/(m^2 K)].
+        Heat-transfer coefficient per plate area [W/(m^2 K)] (NaN without thermal data).
     n_li : float
         Cyclable lithium in the solid [mol/m^2]; couples the two stoichiometries at rest.
     v_min, v_max : float
@@ -183,6 +191,11 @@ class ParameterSet:
         is irreversible kinetic + reversible heat as in PyBaMM's lumped model).
     notes : str
         Provenance and the choices made where the sources are uncertain.
+    default_mesh : tuple of int, optional
+        ``(n_n, n_s, n_p)`` that ``DFN(params)`` uses when no mesh is given (None: the
+        model's 10/5/10). Sets validated against PyBaMM state why their value suffices.
+    default_particle : str or tuple, optional
+        The particle model ``DFN(params)`` uses when none is given (None: ``"pade3"``).
     """
 
     name: str
@@ -242,6 +255,8 @@ class ParameterSet:
     window_source: str = field(default="", repr=False)
     heat_source: str = "bulk"
     notes: str = field(default="", repr=False)
+    default_mesh: tuple[int, int, int] | None = None
+    default_particle: str | tuple | None = None
 
     def __post_init__(self):
         for name in ("theta_n_window", "theta_p_window"):
@@ -256,6 +271,11 @@ class ParameterSet:
                 raise ValueError(f"{name} must be a tuple (lo, hi) with 0 < lo < hi < 1, got {w!r}")
 
     # derived quantities -------------------------------------------------------------
+    @property
+    def has_thermal(self) -> bool:
+        """Whether the set has lumped thermal parameters (finite heat capacity and h)."""
+        return bool(np.isfinite(self.heat_capacity) and np.isfinite(self.h))
+
     @property
     def a_n(self) -> float:
         """Specific interfacial area of the negative electrode [1/m]."""
