@@ -29,7 +29,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-SETS = ("paper", "marquis2019", "fastdfn")
+SETS = ("paper", "marquis2019", "fastdfn", "chen2020", "prada2013")
+#: model options per episode (a set without thermal parameters, prada2013, runs the thermal
+#: configurations isothermally: see :func:`_options`)
 CONFIGS = [
     dict(thermal=True),
     dict(thermal=False),
@@ -39,6 +41,13 @@ CONFIGS = [
 #: plausibility window of outputs that have no hard physical bound
 V_RANGE = (0.0, 6.0)
 T_RANGE = (150.0, 700.0)
+
+
+def _options(name: str, cfg: dict) -> dict:
+    """``cfg`` for set ``name``: ``thermal=False`` where the set has no thermal parameters."""
+    from battery_env.params import get
+
+    return cfg if get(name).has_thermal else {**cfg, "thermal": False}
 
 
 def _plausibility_problems(model, out) -> list[str]:
@@ -156,7 +165,11 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
 
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
-    models = {(name, k): DFN(name, **cfg) for name in SETS for k, cfg in enumerate(CONFIGS)}
+    models = {
+        (name, k): DFN(name, **_options(name, cfg))
+        for name in SETS
+        for k, cfg in enumerate(CONFIGS)
+    }
     counts = dict(
         steps=0,
         ok=0,
