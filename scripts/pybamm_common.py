@@ -1,4 +1,4 @@
-"""PyBaMM helpers: reference DFN runs and ``solver.step`` timing for the marquis2019 cell.
+"""PyBaMM helpers: reference DFN runs and ``solver.step`` timing (marquis2019, chen2020, prada2013).
 
 PyBaMM is a validation tool only and never a dependency of ``battery_env``. Install it in a
 separate virtual environment and run this module (or scripts that import it) there::
@@ -12,16 +12,21 @@ profile helpers (:func:`dynamic_profile`, :func:`load_profile_csv`) also import 
 
 Conventions (those of ``battery_env``): current is a density in A/m^2 of plate area, positive
 = discharge (PyBaMM's "Current function [A]" is in A with the same sign, so it is the density
-times :data:`PLATE_AREA_M2`); x runs from the negative current collector (x = 0) to the
-positive one (x = L = 225 um), with the negative-electrode/separator interface at x = L_n =
-100 um.
+times the set's plate area, :data:`PLATE_AREA_M2` for marquis2019); x runs from the negative
+current collector (x = 0) to the positive one (x = L; 225 um for marquis2019), with the
+negative-electrode/separator interface at x = L_n (100 um for marquis2019). The parameter
+sets are described by :data:`SETS` (:class:`ParameterSetSpec`); SOC is PyBaMM's: linear in
+the stoichiometries between the 0 % and 100 % points of its electrode state-of-health (ESOH)
+solve, ``pybamm.lithium_ion.get_min_max_stoichiometries`` (the set's lower and upper
+open-circuit voltage limits at the cyclable lithium of its default initial concentrations).
 
 Output quantities of :func:`run_profile` (one value per 1 s step, at the end of the step):
 
 ``voltage``
     "Voltage [V]" (terminal voltage; no contact resistance in this set).
 ``temperature``
-    "Volume-averaged cell temperature [K]" (298.15 K throughout in the isothermal model).
+    "Volume-averaged cell temperature [K]" (the set's ambient temperature throughout in the
+    isothermal model: 298.15 K, or 298 K for prada2013).
 ``ce_x0``, ``ce_xL``
     Electrolyte concentration [mol/m^3] at x = 0 and x = L: ``pybamm.boundary_value`` of the
     negative (left end) and positive (right end) electrolyte concentration. PyBaMM's finite
@@ -85,6 +90,178 @@ COLUMNS: tuple[str, ...] = (
     "x_n_bulk",
 )
 
+
+@dataclass(frozen=True)
+class ParameterSetSpec:
+    """What the reference runs need to know about one PyBaMM parameter set.
+
+    Stoichiometries follow PyBaMM's SOC definition: SOC s is the point
+    ``theta_n = x_0 + s (x_100 - x_0)``, ``theta_p = y_0 - s (y_0 - y_100)`` between the 0 % and
+    100 % points of ``pybamm.lithium_ion.get_min_max_stoichiometries(ParameterValues(name))``
+    (ESOH at the set's "Open-circuit voltage at 0%/100% SOC [V]", with the cyclable lithium of
+    its default initial particle concentrations). :func:`check_spec` re-derives them.
+
+    Attributes
+    ----------
+    name
+        battery_env's name of the set.
+    pybamm_name
+        ``pybamm.ParameterValues`` name.
+    plate_area_m2
+        Electrode height x width [m^2].
+    one_c_a_m2
+        "Nominal cell capacity [A.h]" / plate area [A/m^2].
+    soc_0, soc_100
+        (theta_n, theta_p) at 0 % and 100 % SOC.
+    v_min, v_max
+        "Lower/Upper voltage cut-off [V]" (the OCVs at 0 % and 100 % SOC).
+    default_state
+        (theta_n, theta_p) of the set's own initial concentrations.
+    has_thermal
+        Whether the set has the parameters of PyBaMM's lumped thermal model.
+    diagnostics
+        Record surface-stoichiometry and electrolyte extremes of every run (not done for
+        marquis2019, whose stored summary predates them).
+    """
+
+    name: str
+    pybamm_name: str
+    plate_area_m2: float
+    one_c_a_m2: float
+    soc_0: tuple[float, float]
+    soc_100: tuple[float, float]
+    v_min: float
+    v_max: float
+    default_state: tuple[float, float]
+    has_thermal: bool
+    diagnostics: bool = True
+
+    @property
+    def soc_capacity_c_m2(self) -> float:
+        """Charge between 0 % and 100 % SOC per plate area [C/m^2] (negative electrode).
+
+        Uses the constants of :data:`SOC_CAPACITY_C_M2` for marquis2019 (its historical value)
+        and (x_100 - x_0) c_max eps L F for the others (see :data:`_CAPACITY_C_M2`).
+        """
+        return _CAPACITY_C_M2[self.name]
+
+    def soc_stoichiometries(self, soc: float) -> tuple[float, float]:
+        """(theta_n, theta_p) at ``soc`` (a fraction) on the set's ESOH line."""
+        (x0, y0), (x1, y1) = self.soc_0, self.soc_100
+        return (x0 + soc * (x1 - x0), y0 - soc * (y0 - y1))
+
+
+#: Charge between 0 % and 100 % SOC [C/m^2]; chen2020 and prada2013 from PyBaMM 26.10.1.1
+#: ESOH, (x_100 - x_0) * c_max,n * eps_n * L_n * F (equal to the positive-electrode value).
+_CAPACITY_C_M2: dict[str, float] = {
+    "marquis2019": SOC_CAPACITY_C_M2,
+    "chen2020": 180637.91600232283,
+    "prada2013": 46069.019814478146,
+}
+
+#: The parameter sets with reference data (values from PyBaMM 26.10.1.1).
+SETS: dict[str, ParameterSetSpec] = {
+    "marquis2019": ParameterSetSpec(
+        "marquis2019",
+        "Marquis2019",
+        PLATE_AREA_M2,
+        ONE_C_A_M2,
+        SOC_0,
+        SOC_100,
+        3.105,
+        4.1,
+        DEFAULT_STATE,
+        True,
+        diagnostics=False,
+    ),
+    # LG M50 (NMC811 / graphite-SiOx modelled as graphite), 5 A h, 0.065 m x 1.58 m.
+    "chen2020": ParameterSetSpec(
+        "chen2020",
+        "Chen2020",
+        0.065 * 1.58,
+        5.0 / (0.065 * 1.58),
+        (0.02634579027064577, 0.853974674630047),
+        (0.9106180466524094, 0.2638452245913298),
+        2.5,
+        4.2,
+        (29866.0 / 33133.0, 17038.0 / 63104.0),
+        True,
+    ),
+    # A123 LFP / graphite (PyBaMM reuses Chen2020's LG M50 graphite), 2.3 A h, 0.6 m x 0.3 m.
+    "prada2013": ParameterSetSpec(
+        "prada2013",
+        "Prada2013",
+        0.6 * 0.3,
+        2.3 / (0.6 * 0.3),
+        (0.017617931791027226, 0.7035020209291313),
+        (0.8100434952651947, 0.0037615921079256352),
+        2.0,
+        3.6,
+        (24749.55 / 30555.0, 86.6628 / 22806.0),
+        False,
+    ),
+}
+
+
+def get_spec(param_set: str | ParameterSetSpec) -> ParameterSetSpec:
+    """Return the :class:`ParameterSetSpec` of a set name (or the spec itself)."""
+    if isinstance(param_set, ParameterSetSpec):
+        return param_set
+    try:
+        return SETS[param_set]
+    except KeyError:
+        raise ValueError(f"param_set must be one of {sorted(SETS)}, got {param_set!r}") from None
+
+
+def check_spec(spec: ParameterSetSpec, tol: float = 1e-8) -> dict[str, Any]:
+    """Re-derive a spec's constants with the installed PyBaMM; raise if they moved.
+
+    Parameters
+    ----------
+    spec
+        The set to check.
+    tol
+        Largest accepted absolute (stoichiometries) or relative (areas, 1C, capacity) change.
+
+    Returns
+    -------
+    dict
+        The re-derived values (for metadata).
+    """
+    import pybamm
+
+    params = pybamm.ParameterValues(spec.pybamm_name)
+    x0, x100, y100, y0 = (float(v) for v in pybamm.lithium_ion.get_min_max_stoichiometries(params))
+    area = params["Electrode height [m]"] * params["Electrode width [m]"]
+    one_c = params["Nominal cell capacity [A.h]"] / area
+    q_n = (
+        (x100 - x0)
+        * params["Maximum concentration in negative electrode [mol.m-3]"]
+        * params["Negative electrode active material volume fraction"]
+        * params["Negative electrode thickness [m]"]
+        * pybamm.constants.F.value
+    )
+    derived = {
+        "soc_0": (x0, y0),
+        "soc_100": (x100, y100),
+        "plate_area_m2": area,
+        "one_c_a_m2": one_c,
+        "soc_capacity_c_m2": q_n,
+        "v_min": params["Lower voltage cut-off [V]"],
+        "v_max": params["Upper voltage cut-off [V]"],
+    }
+    problems = []
+    for key in ("soc_0", "soc_100"):
+        if max(abs(a - b) for a, b in zip(derived[key], getattr(spec, key), strict=True)) > tol:
+            problems.append(f"{key}: {derived[key]} vs {getattr(spec, key)}")
+    for key in ("plate_area_m2", "one_c_a_m2", "soc_capacity_c_m2", "v_min", "v_max"):
+        if not math.isclose(derived[key], getattr(spec, key), rel_tol=tol):
+            problems.append(f"{key}: {derived[key]} vs {getattr(spec, key)}")
+    if problems:
+        raise RuntimeError(f"{spec.name}: PyBaMM {pybamm.__version__} differs: {problems}")
+    return derived
+
+
 _CURRENT_INPUT = "Current function [A]"
 _CE_X0 = "Electrolyte concentration at x=0 [mol.m-3]"
 _CE_XL = "Electrolyte concentration at x=L [mol.m-3]"
@@ -96,6 +273,15 @@ PYBAMM_VARIABLES: dict[str, str] = {
     "ce_xL": _CE_XL,
     "eta_sr": "Negative electrode surface potential difference at separator interface [V]",
     "x_n_bulk": "Average negative particle stoichiometry",
+}
+
+#: PyBaMM variables whose extremes over every node and step are recorded per run (per-node
+#: fields; only for sets with ``diagnostics``): they show which stoichiometry and electrolyte
+#: ranges the material functions must cover.
+DIAGNOSTIC_VARIABLES: dict[str, str] = {
+    "x_n_surf": "Negative particle surface stoichiometry",
+    "y_p_surf": "Positive particle surface stoichiometry",
+    "c_e": "Electrolyte concentration [mol.m-3]",
 }
 
 StopCondition = Callable[[Mapping[str, float]], bool]
@@ -139,12 +325,19 @@ class PybammCell:
         CasADi function ``(t, y, p) -> [voltage, temperature, ce_x0, ce_xL, eta_sr, x_n_bulk]``.
     config
         The settings the cell was built with (for metadata).
+    plate_area_m2
+        Plate area that converts a current density to PyBaMM's current in A [m^2].
+    diagnostics
+        CasADi function ``(t, y, p) -> [x_n_surf (all x_n nodes), y_p_surf (all x_p nodes),
+        c_e (all nodes)]`` or None (see :data:`DIAGNOSTIC_VARIABLES`).
     """
 
     model: pybamm.BaseModel
     solver: pybamm.IDAKLUSolver
     outputs: casadi.Function
     config: dict[str, Any] = field(default_factory=dict)
+    plate_area_m2: float = PLATE_AREA_M2
+    diagnostics: casadi.Function | None = None
 
     def step(
         self, solution: pybamm.Solution | None, current_a_m2: float, dt: float = 1.0
@@ -165,7 +358,7 @@ class PybammCell:
         pybamm.Solution
             The solution of this step only (``save=False``).
         """
-        inputs = {_CURRENT_INPUT: float(current_a_m2) * PLATE_AREA_M2}
+        inputs = {_CURRENT_INPUT: float(current_a_m2) * self.plate_area_m2}
         return self.solver.step(solution, self.model, dt, inputs=inputs, save=False)
 
     def observe(self, solution: pybamm.Solution, current_a_m2: float) -> dict[str, float]:
@@ -183,10 +376,37 @@ class PybammCell:
         dict
             Values of :data:`PYBAMM_VARIABLES` keys plus ``t`` [s] and ``current`` [A/m^2].
         """
-        values = self.outputs(solution.t[-1], solution.y[:, -1], current_a_m2 * PLATE_AREA_M2)
+        values = self.outputs(solution.t[-1], solution.y[:, -1], current_a_m2 * self.plate_area_m2)
         row = {"t": float(solution.t[-1]), "current": float(current_a_m2)}
         row.update(zip(PYBAMM_VARIABLES, np.asarray(values, dtype=float).ravel(), strict=True))
         return row
+
+    def extremes(self, solution: pybamm.Solution, current_a_m2: float) -> dict[str, float]:
+        """Min and max of the :data:`DIAGNOSTIC_VARIABLES` at the end of ``solution``.
+
+        Parameters
+        ----------
+        solution
+            A solution returned by :meth:`step`.
+        current_a_m2
+            The current density of that step [A/m^2].
+
+        Returns
+        -------
+        dict
+            ``{"<key>_min": ..., "<key>_max": ...}`` per diagnostic (empty without them).
+        """
+        if self.diagnostics is None:
+            return {}
+        values = self.diagnostics(
+            solution.t[-1], solution.y[:, -1], current_a_m2 * self.plate_area_m2
+        )
+        out: dict[str, float] = {}
+        for key, value in zip(DIAGNOSTIC_VARIABLES, values, strict=True):
+            arr = np.asarray(value, dtype=float).ravel()
+            out[f"{key}_min"] = float(arr.min())
+            out[f"{key}_max"] = float(arr.max())
+        return out
 
 
 def build_dfn(
@@ -199,17 +419,20 @@ def build_dfn(
     atol: float = 1e-8,
     keep_events: bool = False,
     parameter_updates: Mapping[str, Any] | None = None,
+    param_set: str | ParameterSetSpec = "marquis2019",
 ) -> PybammCell:
-    """Build PyBaMM's DFN with the Marquis2019 set and an input current.
+    """Build PyBaMM's DFN with a parameter set of :data:`SETS` and an input current.
 
     Parameters
     ----------
     x_n, y_p
         Initial (uniform) stoichiometry of the negative and positive particles; they set
         "Initial concentration in negative/positive electrode [mol.m-3]" = stoichiometry x c_max.
-        The electrolyte starts at 1000 mol/m^3 and the cell at 298.15 K.
+        The electrolyte and the temperature start at the set's own initial values (marquis2019
+        and chen2020: 1000 mol/m^3, 298.15 K; prada2013: 1200 mol/m^3, 298 K).
     thermal
-        False: isothermal at 298.15 K. True: ``{"thermal": "lumped"}`` (ambient 298.15 K).
+        False: isothermal at the set's ambient temperature. True: ``{"thermal": "lumped"}``
+        (only for sets with lumped thermal parameters).
     mesh_pts
         Points per region and per particle, see :func:`mesh_points`.
     rtol, atol
@@ -220,6 +443,9 @@ def build_dfn(
         environment does (and so that a 3C charge can continue past 4.1 V).
     parameter_updates
         Extra ``pybamm.ParameterValues`` entries to override.
+    param_set
+        Name of the set (a key of :data:`SETS`) or its spec. The default ``x_n``, ``y_p`` are
+        marquis2019's default state; pass the stoichiometries for other sets.
 
     Returns
     -------
@@ -229,7 +455,10 @@ def build_dfn(
     import casadi
     import pybamm
 
-    params = pybamm.ParameterValues("Marquis2019")
+    spec = get_spec(param_set)
+    if thermal and not spec.has_thermal:
+        raise ValueError(f"{spec.name} has no lumped thermal parameters in PyBaMM")
+    params = pybamm.ParameterValues(spec.pybamm_name)
     params.update(
         {
             _CURRENT_INPUT: "[input]",
@@ -267,6 +496,15 @@ def build_dfn(
         for name in PYBAMM_VARIABLES.values()
     ]
     outputs = casadi.Function("outputs", [t_sym, y_sym, p_sym], [casadi.vertcat(*exprs)])
+    diagnostics = None
+    if spec.diagnostics:
+        diag = [
+            built.get_processed_variable(name).to_casadi(
+                t_sym, y_sym, inputs={_CURRENT_INPUT: p_sym}
+            )
+            for name in DIAGNOSTIC_VARIABLES.values()
+        ]
+        diagnostics = casadi.Function("diagnostics", [t_sym, y_sym, p_sym], diag)
     config = {
         "x_n0": x_n,
         "y_p0": y_p,
@@ -277,7 +515,16 @@ def build_dfn(
         "n_states": int(built.len_rhs_and_alg),
         "pybamm_version": pybamm.__version__,
     }
-    return PybammCell(model=built, solver=solver, outputs=outputs, config=config)
+    if spec.name != "marquis2019":
+        config["parameter_set"] = spec.pybamm_name
+    return PybammCell(
+        model=built,
+        solver=solver,
+        outputs=outputs,
+        config=config,
+        plate_area_m2=spec.plate_area_m2,
+        diagnostics=diagnostics,
+    )
 
 
 @dataclass
@@ -291,10 +538,14 @@ class RunResult:
         state at the end of step k, ``current`` is the current held during that step).
     status
         ``"completed"``, ``"stopped: <reason>"`` or ``"solver failure at t=...: <message>"``.
+    extremes
+        Min/max of the cell's diagnostics over all nodes and completed steps (see
+        :meth:`PybammCell.extremes`; empty without diagnostics).
     """
 
     data: dict[str, np.ndarray]
     status: str
+    extremes: dict[str, float] = field(default_factory=dict)
 
     @property
     def n_steps(self) -> int:
@@ -315,6 +566,11 @@ def voltage_above(v_max: float) -> StopCondition:
 def ce_xl_below(c_min: float) -> StopCondition:
     """Stop condition: electrolyte concentration at x = L < ``c_min`` [mol/m^3]."""
     return lambda row: row["ce_xL"] < c_min
+
+
+def ce_x0_below(c_min: float) -> StopCondition:
+    """Stop condition: electrolyte concentration at x = 0 < ``c_min`` [mol/m^3]."""
+    return lambda row: row["ce_x0"] < c_min
 
 
 def run_profile(
@@ -356,6 +612,7 @@ def run_profile(
         conditions = {"condition": stop}
 
     rows: list[dict[str, float]] = []
+    extremes: dict[str, float] = {}
     status = "completed"
     solution = None
     for k, current in enumerate(np.asarray(profile, dtype=float)):
@@ -379,13 +636,16 @@ def run_profile(
             break
         row["t"] = t_expected  # exact grid time (PyBaMM adds a nextafter shift per step)
         rows.append(row)
+        for key, value in cell.extremes(new, current).items():
+            pick = min if key.endswith("_min") else max
+            extremes[key] = pick(extremes.get(key, value), value)
         solution = new
         hit = [name for name, cond in conditions.items() if cond(row)]
         if hit:
             status = f"stopped: {', '.join(hit)} at t={t_expected:g} s"
             break
     data = {c: np.array([r[c] for r in rows], dtype=float) for c in COLUMNS}
-    return RunResult(data=data, status=status)
+    return RunResult(data=data, status=status, extremes=extremes)
 
 
 def time_steps(
@@ -400,6 +660,7 @@ def time_steps(
     dt: float = 1.0,
     n_warmup: int = 10,
     repeats: int = 1,
+    param_set: str | ParameterSetSpec = "marquis2019",
 ) -> dict[str, Any]:
     """Wall-clock milliseconds per ``solver.step`` call over a current profile.
 
@@ -422,6 +683,8 @@ def time_steps(
         Untimed steps taken before timing.
     repeats
         Number of timed passes over the profile (each restarts from the initial state).
+    param_set
+        As in :func:`build_dfn`.
 
     Returns
     -------
@@ -431,7 +694,9 @@ def time_steps(
         configuration.
     """
     profile = np.asarray(profile, dtype=float)
-    cell = build_dfn(x_n, y_p, thermal=thermal, mesh_pts=mesh_pts, rtol=rtol, atol=atol)
+    cell = build_dfn(
+        x_n, y_p, thermal=thermal, mesh_pts=mesh_pts, rtol=rtol, atol=atol, param_set=param_set
+    )
     solution = None
     for current in profile[: max(n_warmup, 0)]:
         solution = cell.step(solution, current, dt)
@@ -466,6 +731,121 @@ def time_steps(
     }
 
 
+#: Stoichiometry grid of the tabulated OCPs and particle diffusivities (step 5e-4).
+MATERIAL_STO_GRID = np.linspace(0.0, 1.0, 2001)
+#: Stoichiometry grid of functions of (stoichiometry, temperature) (step 2e-3).
+MATERIAL_STO_GRID_2D = np.linspace(0.0, 1.0, 501)
+#: Electrolyte-concentration grid of the tabulated electrolyte functions [mol/m^3].
+MATERIAL_CE_GRID = np.linspace(0.0, 4000.0, 401)
+#: Temperatures of the tabulated temperature-dependent functions [K].
+MATERIAL_T_GRID = (263.15, 278.15, 298.0, 298.15, 318.15, 333.15)
+#: Electrolyte concentrations and surface stoichiometries of the exchange-current table.
+MATERIAL_J0_CE = (1.0, 100.0, 500.0, 1000.0, 1200.0, 2000.0, 3000.0)
+MATERIAL_J0_STO = tuple(np.round(np.linspace(0.0, 1.0, 21), 10)) + (0.001, 0.999)
+
+_MATERIAL_ARGUMENTS = {
+    # PyBaMM input name prefix of a FunctionParameter -> grid kind
+    "sto": "sto",
+    "c_e": "c_e",
+    "T": "T",
+    "c_s_surf": "c_s_surf",
+    "c_s_max": "c_s_max",
+}
+
+
+def _evaluate(function: Callable[..., Any], *args: np.ndarray) -> np.ndarray:
+    """Evaluate a PyBaMM parameter function on numpy arrays through PyBaMM's expression tree."""
+    import pybamm
+
+    symbols = [pybamm.Vector(np.asarray(a, dtype=float).ravel()) for a in args]
+    value = function(*symbols)
+    if isinstance(value, pybamm.Symbol):
+        value = value.evaluate()
+    out = np.asarray(value, dtype=float).ravel()
+    size = np.asarray(args[0]).size
+    return np.broadcast_to(out, (size,)).copy() if out.size == 1 else out
+
+
+def material_tables(param_set: str | ParameterSetSpec) -> dict[str, Any]:
+    """Tabulate every function parameter of a set, plus its scalars, with PyBaMM itself.
+
+    Each function of the set (``pybamm.ParameterValues`` entries that are callables) is
+    evaluated exactly as the parameter set defines it (the raw function, through PyBaMM's
+    expression tree: no clipping, no regularisation) on grids chosen by its argument names:
+    ``sto`` on :data:`MATERIAL_STO_GRID`; ``(c_e, T)`` on :data:`MATERIAL_CE_GRID` x
+    :data:`MATERIAL_T_GRID`; ``(sto, T)`` on :data:`MATERIAL_STO_GRID_2D` x temperatures;
+    exchange-current densities ``(c_e, c_s_surf, c_s_max, T)`` on :data:`MATERIAL_J0_CE` x
+    :data:`MATERIAL_J0_STO` (times the set's c_max) x temperatures. The OCP barrier that
+    PyBaMM's DFN adds to every OCP, ``U_asymptotes(sto)``, is tabulated on the stoichiometry
+    grid too (PyBaMM's model OCP is U_ref(clip(sto, 1e-10, 1 - 1e-10)) + (T - T_ref)
+    dU/dT + U_asymptotes(sto)).
+
+    Parameters
+    ----------
+    param_set
+        Name of the set (a key of :data:`SETS`) or its spec.
+
+    Returns
+    -------
+    dict
+        ``{"scalars": {...}, "functions": {name: {"python_name", "arguments", "grids",
+        "values"}}, "U_asymptotes": {...}, "pybamm_tolerances": {...}}`` (JSON-serialisable;
+        values are flattened in C order over the listed grids).
+    """
+    import inspect
+
+    import pybamm
+    from pybamm.parameters.lithium_ion_parameters import U_asymptotes
+
+    spec = get_spec(param_set)
+    params = pybamm.ParameterValues(spec.pybamm_name)
+    scalars: dict[str, Any] = {}
+    functions: dict[str, Any] = {}
+    for key in sorted(params.keys()):
+        value = params[key]
+        if not callable(value):
+            scalars[key] = value if isinstance(value, str | list) else float(value)
+            continue
+        names = list(inspect.signature(value).parameters)
+        if names == ["sto"]:
+            grids = {"sto": MATERIAL_STO_GRID}
+        elif names == ["c_e", "T"]:
+            grids = {"T": np.array(MATERIAL_T_GRID), "c_e": MATERIAL_CE_GRID}
+        elif names == ["sto", "T"]:
+            grids = {"T": np.array(MATERIAL_T_GRID), "sto": MATERIAL_STO_GRID_2D}
+        elif names == ["c_e", "c_s_surf", "c_s_max", "T"]:
+            domain = "negative" if key.startswith("Negative") else "positive"
+            c_max = float(params[f"Maximum concentration in {domain} electrode [mol.m-3]"])
+            grids = {
+                "T": np.array(MATERIAL_T_GRID),
+                "c_e": np.array(MATERIAL_J0_CE),
+                "c_s_surf": np.array(MATERIAL_J0_STO) * c_max,
+                "c_s_max": np.array([c_max]),
+            }
+        else:
+            raise ValueError(f"{spec.name}: no grid for function {key!r} of {names}")
+        mesh = np.meshgrid(*grids.values(), indexing="ij")
+        by_name = dict(zip(grids, mesh, strict=True))
+        values = _evaluate(value, *(by_name[n] for n in names))
+        functions[key] = {
+            "python_name": value.__name__,
+            "arguments": names,
+            "grid_order": list(grids),
+            "grids": {k: v.tolist() for k, v in grids.items()},
+            "values": values.tolist(),
+        }
+    asym = _evaluate(U_asymptotes, MATERIAL_STO_GRID)
+    return {
+        "parameter_set": spec.pybamm_name,
+        "pybamm_version": pybamm.__version__,
+        "constants": {"F": pybamm.constants.F.value, "R": pybamm.constants.R.value},
+        "scalars": scalars,
+        "functions": functions,
+        "U_asymptotes": {"sto": MATERIAL_STO_GRID.tolist(), "values": asym.tolist()},
+        "pybamm_tolerances": dict(pybamm.settings.tolerances),
+    }
+
+
 def dynamic_profile(
     seed: int = 0,
     duration_s: int = 1200,
@@ -476,6 +856,8 @@ def dynamic_profile(
     hold_s: tuple[int, int] = (5, 60),
     p_rest: float = 0.25,
     p_discharge: float = 0.7,
+    one_c_a_m2: float = ONE_C_A_M2,
+    soc_capacity_c_m2: float = SOC_CAPACITY_C_M2,
 ) -> np.ndarray:
     """Deterministic pseudo-random pulse/rest current profile on a 1 s grid.
 
@@ -498,11 +880,15 @@ def dynamic_profile(
     soc_bounds
         SOC range the profile is kept within.
     max_c_rate
-        Largest |current| in C (1C = 24 A/m^2).
+        Largest |current| in C.
     hold_s
         Shortest and longest hold [s].
     p_rest, p_discharge
         Probabilities of a rest segment and of a discharge (vs charge) level.
+    one_c_a_m2, soc_capacity_c_m2
+        1C [A/m^2] and the 0-100 % SOC charge [C/m^2] of the set (defaults: marquis2019; the
+        same seed gives the same sequence of holds and C-rates for every set, up to the
+        SOC-bound reversals).
 
     Returns
     -------
@@ -520,14 +906,14 @@ def dynamic_profile(
             level = 0.0
         else:
             c_rate = float(rng.choice(c_rates))
-            level = c_rate * ONE_C_A_M2 * (1.0 if rng.random() < p_discharge else -1.0)
+            level = c_rate * one_c_a_m2 * (1.0 if rng.random() < p_discharge else -1.0)
         for candidate in (level, -level, 0.0):
-            soc_end = soc - candidate * hold / SOC_CAPACITY_C_M2
+            soc_end = soc - candidate * hold / soc_capacity_c_m2
             if soc_bounds[0] <= soc_end <= soc_bounds[1]:
                 level = candidate
                 break
         profile[t : t + hold] = level
-        soc -= level * hold / SOC_CAPACITY_C_M2
+        soc -= level * hold / soc_capacity_c_m2
         t += hold
     return profile
 
