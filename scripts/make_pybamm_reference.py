@@ -4,21 +4,38 @@ Usage (from the repository root; PyBaMM is never a dependency of battery_env)::
 
     python3 -m venv /work/pybamm-venv && /work/pybamm-venv/bin/pip install pybamm
     /work/pybamm-venv/bin/python scripts/make_pybamm_reference.py --check-mesh
+    /work/pybamm-venv/bin/python scripts/make_pybamm_reference.py --set chen2020
+    /work/pybamm-venv/bin/python scripts/make_pybamm_reference.py --set chen2020 --check-mesh-only
 
-Made with PyBaMM 26.10.1.1 (``pybamm.lithium_ion.DFN``, ``ParameterValues("Marquis2019")``),
-``IDAKLUSolver(rtol=1e-8, atol=1e-8)``, a uniform mesh of 50 points in each of the negative
-electrode, separator and positive electrode and 50 radial points in each particle, stepped
-with ``solver.step`` once per 1 s of a piecewise-constant current, as an environment would
-(see scripts/pybamm_common.py for how every column is obtained).
+Made with PyBaMM 26.10.1.1 (``pybamm.lithium_ion.DFN``, ``ParameterValues("Marquis2019")``,
+``"Chen2020"`` or ``"Prada2013"``), ``IDAKLUSolver(rtol=1e-8, atol=1e-8)``, a uniform mesh of
+50 points in each of the negative electrode, separator and positive electrode and 50 radial
+points in each particle, stepped with ``solver.step`` once per 1 s of a piecewise-constant
+current, as an environment would (see scripts/pybamm_common.py for how every column is
+obtained).
+
+``--set marquis2019`` (the default) writes to tests/data/pybamm: 1C discharge and charge, 3C
+charge, 7C discharge, a dynamic profile and two lumped-thermal cases. ``--set chen2020`` and
+``--set prada2013`` write to tests/data/pybamm/<set>/: 1C discharge from 100 % SOC to the
+set's lower cut-off, 1C and 3C charge from 10 % to 80 % SOC (the 3C one stops earlier at the
+upper cut-off or when c_e(x = 0) < 20 mol/m^3), the dynamic profile scaled to the set's 1C
+from 80 % SOC and, for chen2020, a lumped-thermal 2C discharge (prada2013 has no thermal
+parameters in PyBaMM), plus ``materials.json`` (every function parameter tabulated by PyBaMM,
+every scalar). SOC is PyBaMM's ESOH definition (see ``pybamm_common.ParameterSetSpec``).
 
 Writes one CSV per case (header line of column names, 6-7 significant digits; every 1 s step
 for cases up to 1500 s, every 5 s plus the final step beyond), ``summary.json`` (plating-onset
-and electrolyte-depletion times, mesh, tolerances, PyBaMM version, mesh-convergence check) and
-``README.md`` describing the cases and columns. ``--check-mesh`` repeats the 1C discharge, 3C
-charge and 7C discharge on a mesh twice as fine and records the differences; ``--cases NAME ...``
-reruns only those cases (updating their entries in summary.json); ``--readme-only`` rewrites
-README.md from summary.json. A full run with ``--check-mesh`` takes about 45 min on 2 cores
-(the lumped-thermal cases step about 10x slower than the isothermal ones).
+and electrolyte-depletion times, mesh, tolerances, PyBaMM version, mesh-convergence check; for
+the new sets also stoichiometries, 1C, SOC definition, all scalar parameters and the ranges of
+surface stoichiometry and c_e each run visits) and ``README.md`` describing the cases and
+columns. ``--check-mesh`` repeats the set's mesh-check cases (marquis2019: 1C discharge, 3C
+charge, 7C discharge; the others: 1C discharge, 1C and 3C charge, dynamic) on a mesh twice as
+fine and records the differences; ``--check-mesh-only [CASE ...]`` does only that, against the
+stored CSV files (at their rows); ``--cases NAME ...`` reruns only those cases (updating their
+entries in summary.json); ``--readme-only`` rewrites README.md from summary.json;
+``--materials-only`` writes only materials.json. A full marquis2019 run with ``--check-mesh``
+takes about 45 min on 2 cores (the lumped-thermal cases step about 10x slower than the
+isothermal ones); see the per-set summary.json (``seconds``) for the others.
 """
 
 from __future__ import annotations
@@ -106,12 +123,16 @@ class Case:
     metrics: tuple[str, ...] = ()
     soc0: float | None = None
 
+    def current_sign(self) -> int:
+        """-1 if the profile has any charging step (current < 0), else +1."""
+        return -1 if np.any(self.profile < 0) else 1
+
 
 #: Cases whose 2x-mesh check ``--check-mesh`` runs, per set.
 MESH_CHECK_CASES: dict[str, tuple[str, ...]] = {
     "marquis2019": ("cc_discharge_1C", "cc_charge_3C", "cc_discharge_7C"),
-    "chen2020": ("cc_discharge_1C", "cc_charge_1C"),
-    "prada2013": ("cc_discharge_1C", "cc_charge_1C"),
+    "chen2020": ("cc_discharge_1C", "cc_charge_1C", "cc_charge_3C", "dynamic"),
+    "prada2013": ("cc_discharge_1C", "cc_charge_1C", "cc_charge_3C", "dynamic"),
 }
 #: SOC window of the new sets' charge cases.
 CHARGE_SOC = (0.1, 0.8)
@@ -541,6 +562,11 @@ def other_sets_text(out: Path) -> str:
             f"({', '.join(summ['cases'])}) and `materials.json`; plating onset "
             f"(first eta_sr < 0): {onsets or 'none'}."
         )
+    if (out / "materials.json").exists():
+        lines.append(
+            "- `materials.json` in this folder: Marquis2019's function parameters and scalars "
+            "tabulated the same way (`--materials-only`; see chen2020/README.md)."
+        )
     if not lines:
         return ""
     return (
@@ -639,10 +665,13 @@ Ranges PyBaMM's solution visits (over every node and step; `extremes` in summary
 Every function parameter of the set evaluated by PyBaMM {version} itself (through its expression
 tree, as the set defines it: no clipping, no regularisation), flattened in C order over the
 listed grids (`grid_order`): OCPs on 2001 stoichiometries 0 ... 1, electrolyte functions on
-c_e = 0 ... 4000 mol/m^3 (step 10) at T = {tgrid} K, exchange-current densities on c_e x
-surface stoichiometry x T (values in A/m^2; the prefactor is j0 / (c_e c_s (c_max - c_s))^0.5),
-plus PyBaMM's `U_asymptotes(sto)` (added by the DFN to every OCP), PyBaMM's clipping
-tolerances (`pybamm_tolerances`) and all scalar parameters. Functions of the set: {functions}.
+c_e = 0 ... 4000 mol/m^3 (step 10) at each temperature of `material_T_grid_K`
+(T = {tgrid} K), exchange-current densities on T x c_e x surface concentration (21
+stoichiometries 0 ... 1 plus 0.001 and 0.999, times c_max) (values in A/m^2; the prefactor
+is j0 / (c_e c_s (c_max - c_s))^0.5), plus PyBaMM's `U_asymptotes(sto)` (added by the DFN to
+every OCP), PyBaMM's clipping tolerances (`pybamm_tolerances`) and all scalar parameters.
+Functions of the set:
+{functions}
 """
 
 SET_DETAILS = {
@@ -665,6 +694,13 @@ SET_DETAILS = {
         "D_e and kappa_e are evaluated at max(c_e, 10 mol/m^3); the exchange-current powers "
         "are regularised (RegPower, delta = pybamm_tolerances['reg_power'] on c_e / c_e0, "
         "c_s / c_max, (c_max - c_s) / c_max).",
+        "Electrolyte transport limits this cell: at 3C charge c_e(x = 0) falls below 150 "
+        "mol/m^3 within about 30 s, so cc_charge_3C ends (c_e(x = 0) < 20 mol/m^3) after about "
+        "2 min, near 20 % SOC; the 2C discharge and the dynamic profile take c_e above 3000 "
+        "mol/m^3 at the other end, where the quadratic Nyman2008 D_e (minimum at 2260 "
+        "mol/m^3) grows again: the extremes above say which c_e range the tables must cover.",
+        "The 1C charge passes the 4.2 V upper cut-off before 80 % SOC (no cut-off is applied "
+        "here; see t_above_v_max_s).",
     ],
     "prada2013": [
         "PyBaMM's Prada2013 reuses the LG M50 graphite of Chen2020 (OCP "
@@ -722,6 +758,11 @@ def write_set_readme(out: Path, summary: Mapping[str, Any]) -> None:
                 f"- {name}: temperature rise {e['temperature_max_K'] - e['T0_K']:.3f} K "
                 f"(max {e['temperature_max_K']:.3f} K)."
             )
+        if e.get("t_above_v_max_s") is not None:
+            derived.append(
+                f"- {name}: voltage first above the {summary['v_max']:g} V upper cut-off "
+                f"(no cut-off applied here) at {e['t_above_v_max_s']:.2f} s."
+            )
         if "soc_end" in e:
             derived.append(f"- {name}: SOC at the end by coulomb counting {e['soc_end']:.5f}.")
     extremes = "\n".join(
@@ -768,7 +809,7 @@ def write_set_readme(out: Path, summary: Mapping[str, Any]) -> None:
         details="\n".join(f"- {d}" for d in details),
         mesh_text=mesh_text(summary.get("mesh_check")),
         tgrid=", ".join(f"{t:g}" for t in summary["material_T_grid_K"]),
-        functions=", ".join(f"{k} = `{v}`" for k, v in summary["function_parameters"].items()),
+        functions="\n".join(f"- {k}: `{v}`" for k, v in summary["function_parameters"].items()),
     )
     (out / "README.md").write_text(readme)
 
@@ -930,6 +971,9 @@ def main(argv: list[str] | None = None) -> None:
         if case.soc0 is not None:
             entry["soc_end"] = case.soc0 - entry["charge_C_m2"] / spec.soc_capacity_c_m2
         entry.update(case_metrics(case, result))
+        if new_set and case.current_sign() < 0:  # charging through: when V passes v_max
+            d = result.data
+            entry["t_above_v_max_s"] = first_crossing_below(d["t"], -d["voltage"], -spec.v_max)
         summary["cases"][case.name] = entry
         print(
             f"  {result.status}; {rows} rows; {seconds:.0f} s; "
