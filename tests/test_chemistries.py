@@ -299,7 +299,7 @@ def test_chen2020_heats_fast_in_a_2c_discharge():
 
 
 @pytest.mark.parametrize("name", SETS)
-@pytest.mark.parametrize("particle", ["pade3", ("fv", 6)])
+@pytest.mark.parametrize("particle", ["pade3", ("fv", 6), ("fv", 6, 1.5)])
 def test_jacobian_matches_finite_differences(name, particle):
     m = DFN(name, particle=particle, mesh=(6, 3, 6))
     s = m.initial_state(soc=0.6)
@@ -366,3 +366,40 @@ def test_rest_voltage_is_the_ocv(name):
     for _ in range(200):
         s, out = m.step(s, 0.0, 60.0)
     assert out.voltage == pytest.approx(out.ocv, abs=1e-4)
+
+
+# ---------------------------------------------------------------- graded finite-volume shells
+def test_graded_shells_conserve_and_refine_the_surface():
+    from battery_env.model.particle import FiniteVolumeParticle, make_particle
+
+    R = 5e-6
+    part = make_particle(("fv", 12, 1.3))
+    r = part.faces(R)
+    dr = np.diff(r)
+    assert r[0] == 0.0 and r[-1] == R and np.allclose(dr[:-1] / dr[1:], 1.3)
+    mats = part.matrices(R)
+    # no flux out of the particle but through the surface: the volume average is conserved
+    np.testing.assert_allclose(mats.w @ mats.A0, 0.0, atol=1e-12 * np.abs(mats.A0).max())
+    assert mats.w @ mats.B0 == pytest.approx(-3.0 / R, rel=1e-12)
+    assert mats.d0 == -dr[-1] / 2
+    # grading 1 is the equal-width model exactly
+    a, b = FiniteVolumeParticle(8).matrices(R), FiniteVolumeParticle(8, 1.0).matrices(R)
+    np.testing.assert_array_equal(a.A0, b.A0)
+    # the quasi-steady surface gradient c_ss - c_bar = -j R / (5 D) of a constant flux
+    # (measured: 1.4 % too steep with these 12 shells)
+    D, j = 1e-14, 1e-5
+    p = np.linalg.lstsq(D * mats.A0, -mats.B0 * j - (3.0 / R) * j, rcond=None)[0]
+    p -= mats.w @ p
+    c_ss = mats.C0 @ p + mats.d0 / D * j
+    assert c_ss == pytest.approx(-j * R / (5 * D), rel=2e-2)
+    for bad in (0.9, 3.5, "1.2", True):
+        with pytest.raises(ValueError, match="grading"):
+            FiniteVolumeParticle(8, bad)
+
+
+def test_grading_is_part_of_the_model_signature():
+    a = DFN("marquis2019", particle=("fv", 6, 1.2))
+    b = DFN("marquis2019", particle=("fv", 6))
+    s = b.initial_state(soc=0.5)
+    with pytest.raises(ValueError, match=r"^state was made by another model: .*particle model"):
+        a.step(s, 24.0)

@@ -15,8 +15,10 @@ def model():
 
 
 def test_parameter_sets_and_one_c():
-    assert set(available()) == {"paper", "marquis2019", "fastdfn"}
+    assert set(available()) == {"paper", "marquis2019", "fastdfn", "chen2020", "prada2013"}
     assert DFN("paper").one_c == 67.0
+    assert DFN("chen2020").one_c == pytest.approx(5.0 / (0.065 * 1.58), rel=1e-15)
+    assert DFN("prada2013").one_c == pytest.approx(2.3 / 0.18, rel=1e-15)
     assert DFN("marquis2019").one_c == pytest.approx(24.0, abs=1e-9)
     p = get("marquis2019")
     assert DFN(p).params is p

@@ -125,7 +125,8 @@ class DFN:
         Cells per region ``(n_n, n_s, n_p)``; default the set's ``default_mesh``, else
         (10, 5, 10).
     particle : str or object, optional
-        ``"pade3"``, ``"fv"`` or ``("fv", n_shells)``; default the set's
+        ``"pade3"``, ``"fv"``, ``("fv", n_shells)`` or ``("fv", n_shells, grading)`` (shells
+        thinner towards the surface, see :class:`FiniteVolumeParticle`); default the set's
         ``default_particle``, else ``"pade3"``.
     newton_tol : float
         Newton stops when the estimated error of every unknown, relative to its scale, is below
@@ -839,7 +840,7 @@ def _signature_of(model: DFN) -> ModelSignature:
             text = repr(v)
         values.append((f.name, text))
     part = model.particle
-    particle = part.name if part.name != "fv" else f"fv({part.n_shells})"
+    particle = part.name if part.name != "fv" else part.label
     m = model.mesh
     return intern_signature(
         (int(m.n_n), int(m.n_s), int(m.n_p)),

@@ -57,27 +57,53 @@ class PadeParticle:
 
 
 class FiniteVolumeParticle:
-    """Finite volumes in r: ``n_shells`` equal-width shells, exactly conservative.
+    """Finite volumes in r: ``n_shells`` shells, exactly conservative.
 
-    The surface value extrapolates the outer shell with the flux condition,
-    ``c_ss = c_last - j dr / (2 D)``.
+    Shell widths shrink geometrically towards the surface by the factor ``grading`` per
+    shell (1: equal widths; 1.3 with 10 shells makes the outer shell 10.6x thinner than the
+    inner one), which resolves the thin surface layer a current step makes in a slow particle
+    with few states. Face fluxes take the difference of the neighbouring shell-centre values
+    over their distance; the surface value extrapolates the outer shell with the flux
+    condition, ``c_ss = c_last - j dr_last / (2 D)``.
     """
 
     name = "fv"
 
-    def __init__(self, n_shells: int = 20):
+    def __init__(self, n_shells: int = 20, grading: float = 1.0):
         if isinstance(n_shells, bool) or not isinstance(n_shells, int | np.integer) or n_shells < 2:
             raise ValueError(f"particle: n_shells must be an integer >= 2, got {n_shells!r}")
+        ok = isinstance(grading, float | int) and not isinstance(grading, bool)
+        if not ok or not 1.0 <= float(grading) <= 3.0:
+            raise ValueError(f"particle: grading must be a number in [1, 3], got {grading!r}")
         self.n_shells = int(n_shells)
+        self.grading = float(grading)
+
+    @property
+    def label(self) -> str:
+        """``fv(n)`` or ``fv(n, grading)`` (what a model's signature records)."""
+        if self.grading == 1.0:
+            return f"fv({self.n_shells})"
+        return f"fv({self.n_shells}, {self.grading!r})"
+
+    def faces(self, R: float) -> np.ndarray:
+        """Shell faces 0 = r_0 < ... < r_n = R."""
+        widths = self.grading ** -np.arange(self.n_shells, dtype=float)
+        r = np.concatenate([[0.0], np.cumsum(widths)])
+        r *= R / r[-1]
+        r[-1] = R
+        return r
 
     def matrices(self, R: float) -> ParticleMatrices:
         n = self.n_shells
-        dr = R / n
-        r = np.arange(n + 1) * dr
+        r = self.faces(R)
+        if self.grading == 1.0:
+            r = np.arange(n + 1) * (R / n)  # the equal-width faces exactly (as before)
+        dr = np.diff(r)
+        mid = 0.5 * (r[1:] + r[:-1])
         vol = (r[1:] ** 3 - r[:-1] ** 3) / 3.0
         A0 = np.zeros((n, n))
         for k in range(1, n):  # interior face k between shells k-1 and k
-            g = r[k] ** 2 / dr
+            g = r[k] ** 2 / (mid[k] - mid[k - 1])
             A0[k - 1, k - 1] -= g / vol[k - 1]
             A0[k - 1, k] += g / vol[k - 1]
             A0[k, k] -= g / vol[k]
@@ -86,19 +112,26 @@ class FiniteVolumeParticle:
         B0[-1] = -(R**2) / vol[-1]
         C0 = np.zeros(n)
         C0[-1] = 1.0
-        return ParticleMatrices(A0, B0, C0, -dr / 2.0, vol / (R**3 / 3.0), False)
+        return ParticleMatrices(A0, B0, C0, -dr[-1] / 2.0, vol / (R**3 / 3.0), False)
 
 
 def make_particle(spec) -> PadeParticle | FiniteVolumeParticle:
-    """``"pade3"`` (default), ``"fv"`` or ``("fv", n_shells)``, or a particle object."""
+    """``"pade3"`` (default), ``"fv"``, ``("fv", n_shells)`` or ``("fv", n_shells, grading)``,
+    or a particle object."""
     if isinstance(spec, PadeParticle | FiniteVolumeParticle):
         return spec
     if not isinstance(spec, str | tuple | None):
-        raise ValueError(f"particle must be 'pade3', 'fv' or ('fv', n_shells), got {spec!r}")
+        raise ValueError(
+            f"particle must be 'pade3', 'fv', ('fv', n_shells) or ('fv', n_shells, grading), "
+            f"got {spec!r}"
+        )
     if spec in ("pade3", "pade", None):
         return PadeParticle()
     if spec == "fv":
         return FiniteVolumeParticle()
-    if isinstance(spec, tuple) and len(spec) == 2 and spec[0] == "fv":
-        return FiniteVolumeParticle(spec[1])
-    raise ValueError(f"particle must be 'pade3', 'fv' or ('fv', n_shells), got {spec!r}")
+    if isinstance(spec, tuple) and len(spec) in (2, 3) and spec[0] == "fv":
+        return FiniteVolumeParticle(*spec[1:])
+    raise ValueError(
+        f"particle must be 'pade3', 'fv', ('fv', n_shells) or ('fv', n_shells, grading), "
+        f"got {spec!r}"
+    )

@@ -36,6 +36,8 @@ from __future__ import annotations
 
 from .base import ParameterSet, constant_function
 from .pybamm_materials import (
+    FARADAY,
+    R_GAS,
     electrolyte_conductivity_nyman2008,
     electrolyte_diffusivity_nyman2008,
     graphite_lgm50_ocp_chen2020,
@@ -50,6 +52,15 @@ EPS_S_N, EPS_S_P = 0.75, 0.665
 PLATE_AREA = 0.065 * 1.58
 #: PyBaMM's ESOH stoichiometries (x_0, x_100, y_100, y_0) of this set (PyBaMM 26.10.1.1).
 ESOH = (0.02634579027064577, 0.9106180466524094, 0.2638452245913298, 0.853974674630047)
+
+#: Default mesh and particle model: the coarsest tried that meets the PyBaMM validation limits
+#: with a factor >= 2 margin (tests/test_validation_chemistries.py gives the figures). Pade-3
+#: particles miss the dynamic profile (15.7 mV RMSE at any x mesh: a -2C -> +3C step leaves
+#: a surface layer in the NMC particle, sqrt(D t) = 63 nm after 1 s, that the Pade form cannot
+#: represent), equal-width shells need ~60 of them; 12 shells graded 1.3 per shell towards
+#: the surface (outer shell 70-79 nm, the inner one 17.9x wider) do it at 0.27 ms per step.
+DEFAULT_MESH = (15, 5, 15)
+DEFAULT_PARTICLE = ("fv", 12, 1.3)
 
 WINDOW_SOURCE = (
     "Chen2020 OCP fits (graphite and NMC811, PyBaMM's functions of stoichiometry on [0, 1]): "
@@ -92,8 +103,8 @@ def make() -> ParameterSet:
         sigma_n=215.0,
         sigma_p=0.18,
         t_plus=0.2594,
-        F=96485.33212,
-        R_gas=8.314462618,
+        F=FARADAY,
+        R_gas=R_GAS,
         alpha=0.5,
         R_f_n=0.0,
         R_f_p=0.0,
@@ -132,4 +143,6 @@ def make() -> ParameterSet:
         theta_p_window=(1e-8, 1.0 - 1e-8),
         window_source=WINDOW_SOURCE,
         notes=__doc__,
+        default_mesh=DEFAULT_MESH,
+        default_particle=DEFAULT_PARTICLE,
     )

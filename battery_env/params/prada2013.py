@@ -35,6 +35,8 @@ from __future__ import annotations
 
 from .base import ParameterSet, constant_function
 from .pybamm_materials import (
+    FARADAY,
+    R_GAS,
     electrolyte_conductivity_prada2013,
     graphite_lgm50_ocp_chen2020,
     lfp_ocp_afshar2017,
@@ -81,8 +83,8 @@ def make() -> ParameterSet:
         sigma_n=215.0,
         sigma_p=0.33795074,
         t_plus=0.36,
-        F=96485.33212,
-        R_gas=8.314462618,
+        F=FARADAY,
+        R_gas=R_GAS,
         alpha=0.5,
         R_f_n=0.0,
         R_f_p=0.0,

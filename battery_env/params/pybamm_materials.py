@@ -27,6 +27,11 @@ import numpy as np
 
 from .base import MaterialFunction, MaterialKind
 
+#: PyBaMM's constants (SI 2019 exact: e N_A and k_B N_A), not the rounded 96485.33212 and
+#: 8.314462618 of the older sets (3e-11 and 2e-11 relative apart).
+FARADAY = 1.602176634e-19 * 6.02214076e23
+R_GAS = 1.380649e-23 * 6.02214076e23
+
 
 def _exp_tanh_vd(c0, c1, exps, tanhs, x):
     """Value and derivative of ``c0 + c1 x + sum e exp(f (x - g)) + sum a tanh(m (x - b))``."""
