@@ -5,6 +5,15 @@ Usage::
     python scripts/bench_model.py            # ours only (PyBaMM not importable)
     /path/to/pybamm-venv/bin/python scripts/bench_model.py   # side by side, with ratios
     python scripts/bench_model.py --compare /path/to/old/checkout   # old code vs this one
+    python scripts/bench_model.py --set chen2020 --pybamm-python /path/to/pybamm-venv/bin/python
+
+``--set chen2020`` / ``--set prada2013`` time the set's default model (its ``default_mesh``
+and ``default_particle``, isothermal) and Pade-3 at 10/5/10 on the set's own dynamic
+reference profile (tests/data/pybamm/<set>/dynamic.csv, pulses between -3C and +3C of that
+cell, from its initial state there) against PyBaMM on the same profile and cell. PyBaMM
+runs in-process when importable, else in the interpreter ``--pybamm-python`` names (a
+PyBaMM virtualenv without battery_env's dependencies), one subprocess per mesh, right after
+ours: the ratio is PyBaMM's wall ms per ``solver.step`` over ours per ``model.step``.
 
 ``--compare`` times two checkouts of the project in one process, interleaved (old, new, old,
 new, ...), on the same profile and reports each one's best CPU time per step and the ratio:
@@ -19,6 +28,8 @@ PyBaMM's per ``solver.step`` call (its outputs not read), both after warm-up.
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -34,15 +45,32 @@ from battery_env import DFN  # noqa: E402
 PROFILE_CSV = ROOT / "tests" / "data" / "pybamm" / "dynamic.csv"
 
 
-def load_profile() -> np.ndarray:
-    rows = PROFILE_CSV.read_text().splitlines()
+def load_profile(path: Path = PROFILE_CSV) -> np.ndarray:
+    rows = path.read_text().splitlines()
     col = rows[0].split(",").index("current")
     return np.array([float(r.split(",")[col]) for r in rows[1:]])
 
 
-def time_ours(profile: np.ndarray, thermal: bool, mesh=None, passes: int = 3) -> dict:
-    model = DFN("marquis2019", thermal=thermal, mesh=mesh)
-    s0 = model.initial_state(theta_n=0.8, theta_p=0.6)
+def set_profile(name: str) -> tuple[np.ndarray, tuple[float, float]]:
+    """A set's dynamic reference profile [A/m^2] and its initial (theta_n, theta_p)."""
+    if name == "marquis2019":
+        return load_profile(), (0.8, 0.6)
+    folder = PROFILE_CSV.parent / name
+    case = json.loads((folder / "summary.json").read_text())["cases"]["dynamic"]
+    return load_profile(folder / "dynamic.csv"), (case["x_n0"], case["y_p0"])
+
+
+def time_ours(
+    profile: np.ndarray,
+    thermal: bool,
+    mesh=None,
+    passes: int = 3,
+    name: str = "marquis2019",
+    particle=None,
+    init: tuple[float, float] = (0.8, 0.6),
+) -> dict:
+    model = DFN(name, thermal=thermal, mesh=mesh, particle=particle)
+    s0 = model.initial_state(theta_n=init[0], theta_p=init[1])
     model.step(s0, 1.0, 1.0)  # compile / load the kernel cache
     wall, cpu = [], []
     for _ in range(passes):
@@ -110,9 +138,23 @@ def main(argv=None) -> None:
         default=[20, 40],
         help="PyBaMM points per region and per particle",
     )
+    ap.add_argument(
+        "--set",
+        default="marquis2019",
+        choices=("marquis2019", "chen2020", "prada2013"),
+        help="parameter set (the new sets: their default model against PyBaMM)",
+    )
+    ap.add_argument(
+        "--pybamm-python",
+        type=Path,
+        help="interpreter of a PyBaMM virtualenv, used when PyBaMM is not importable here",
+    )
     args = ap.parse_args(argv)
     if args.compare is not None:
         compare(args.compare, args.rounds)
+        return
+    if args.set != "marquis2019":
+        bench_set(args)
         return
     profile = load_profile()
     rows = []
@@ -152,6 +194,79 @@ def main(argv=None) -> None:
         ratio = f"{wall / ours_iso:.1f}x" if name.startswith("PyBaMM") else ""
         cpu_s = "" if np.isnan(cpu) else f"{cpu:.3f}"
         print(f"| {name} | {wall:.3f} | {cpu_s} | {ratio} |")
+
+
+def pybamm_ms_per_step(
+    name: str, profile: np.ndarray, init, pts: int, passes: int, python: Path | None
+) -> tuple[str, float]:
+    """PyBaMM's best median wall ms per ``solver.step`` over ``passes`` runs of the profile."""
+    try:
+        import pybamm
+        from pybamm_common import time_steps
+    except ImportError:
+        if python is None:
+            raise
+    else:
+        runs = [
+            time_steps(profile, pts, x_n=init[0], y_p=init[1], param_set=name)
+            for _ in range(passes)
+        ]
+        return pybamm.__version__, min(r["ms_per_step"] for r in runs)
+    code = (
+        "import json, sys; import numpy as np; import pybamm; "
+        f"sys.path.insert(0, {str(ROOT / 'scripts')!r}); "
+        "from pybamm_common import time_steps; "
+        "a = json.loads(sys.stdin.read()); "
+        "ms = min(time_steps(np.array(a['profile']), a['pts'], x_n=a['init'][0], "
+        "y_p=a['init'][1], param_set=a['name'])['ms_per_step'] for _ in range(a['passes'])); "
+        "print(json.dumps([pybamm.__version__, ms]))"
+    )
+    payload = dict(profile=list(map(float, profile)), pts=pts, init=list(init), name=name)
+    payload["passes"] = passes
+    run = subprocess.run(
+        [str(python), "-c", code],
+        input=json.dumps(payload),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    version, ms = json.loads(run.stdout.strip().splitlines()[-1])
+    return version, float(ms)
+
+
+def bench_set(args) -> None:
+    """chen2020 / prada2013: our default model and Pade-3 10/5/10 against PyBaMM."""
+    name = args.set
+    profile, init = set_profile(name)
+    default = DFN(name, thermal=False)
+    label = (
+        f"{default.mesh.n_n}/{default.mesh.n_s}/{default.mesh.n_p}, {default.signature.particle}"
+    )
+    rows = []
+    r = time_ours(profile, False, passes=args.passes, name=name, init=init)
+    rows.append((f"battery_env DFN default ({label}), isothermal", r))
+    r = time_ours(
+        profile, False, mesh=(10, 5, 10), particle="pade3", passes=args.passes, name=name, init=init
+    )
+    rows.append(("battery_env DFN 10/5/10, Pade-3, isothermal", r))
+    ours_default = rows[0][1]["wall_ms"]
+    pyb = []
+    for pts in args.pybamm_mesh:
+        try:
+            version, ms = pybamm_ms_per_step(
+                name, profile, init, pts, args.passes, args.pybamm_python
+            )
+        except (ImportError, subprocess.CalledProcessError) as err:
+            print(f"(PyBaMM at {pts} pts not run: {type(err).__name__})")
+            continue
+        pyb.append((f"PyBaMM {version} DFN IDAKLU solver.step, {pts} pts", ms))
+    print(f"Profile: {len(profile)} steps of 1 s (tests/data/pybamm/{name}/dynamic.csv), {name}\n")
+    print("| model | ms per step (wall) | ms per step (CPU) | PyBaMM / our default |")
+    print("|---|---:|---:|---:|")
+    for text, r in rows:
+        print(f"| {text} | {r['wall_ms']:.3f} | {r['cpu_ms']:.3f} | |")
+    for text, ms in pyb:
+        print(f"| {text} | {ms:.3f} | | {ms / ours_default:.1f}x |")
 
 
 if __name__ == "__main__":
