@@ -403,3 +403,18 @@ def test_grading_is_part_of_the_model_signature():
     s = b.initial_state(soc=0.5)
     with pytest.raises(ValueError, match=r"^state was made by another model: .*particle model"):
         a.step(s, 24.0)
+
+
+def test_states_of_the_new_sets_are_checked():
+    chen, prada = DFN("chen2020"), DFN("prada2013")
+    s_chen, s_prada = chen.initial_state(soc=0.5), prada.initial_state(soc=0.5)
+    assert chen.check_state(s_chen) is s_chen and prada.check_state(s_prada) is s_prada
+    for model, foreign in ((chen, s_prada), (prada, s_chen)):
+        with pytest.raises(ValueError, match=r"^state was made by another model"):
+            model.check_state(foreign)
+        with pytest.raises(ValueError, match=r"^state was made by another model"):
+            model.step(foreign, model.one_c)
+    # the defaults are part of the model: an explicit equal configuration is the same model
+    same = DFN("chen2020", mesh=(15, 5, 15), particle=("fv", 12, 1.3), thermal=True)
+    assert same.signature is chen.signature
+    assert DFN("chen2020", particle="pade3").signature is not chen.signature

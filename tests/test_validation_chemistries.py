@@ -6,15 +6,20 @@ Each case is replayed with the set's default model (``DFN(name)``: its ``default
 ``default_particle``), 1 s steps.
 
 Measured at the defaults (chen2020: mesh 15/5/15, 12 finite-volume shells graded 1.3 towards
-the surface; prada2013: see ``DEFAULT_MESH`` in battery_env/params/prada2013.py)::
+the surface; prada2013: mesh 5/3/5, 20 shells graded 1.05; voltage RMSE, plating onset
+ours - PyBaMM, temperature rise)::
 
-    chen2020   1C discharge 1.86 mV, 1C charge 1.61 mV (plating onset -0.22 %),
-               3C charge 4.72 mV (onset -0.35 s), dynamic 2.35 mV (onset +0.00 s),
-               2C lumped-thermal discharge 4.71 mV, temperature rise +1.1 %
+    chen2020   1C discharge 1.86 mV; 1C charge 1.61 mV, onset -3.87 s (-0.22 %);
+               3C charge 4.72 mV, onset -0.38 s; dynamic 2.35 mV, onset +0.01 s;
+               2C lumped-thermal discharge 4.71 mV, rise 45.12 vs 44.63 K (+1.1 %)
+    prada2013  1C discharge 2.17 mV; 1C charge 0.86 mV (no plating in either model:
+               min eta_sr 18.0 vs 18.1 mV); 3C charge 3.48 mV, onset -1.99 s (-0.61 %);
+               dynamic 0.95 mV, onset -1.31 s (-0.77 %)
 
 The slow tests show why the defaults are not coarser (the next coarser options miss a limit
 or its factor-2 margin) and that twice the default resolution agrees better still (chen2020
-at 30/10/30 with 24 shells graded 1.14: 0.71, 0.64, 2.46, 1.07 and 1.55 mV), i.e. the
+at 30/10/30 with 24 shells graded 1.14: 0.71, 0.64, 2.46, 1.07 and 1.55 mV; prada2013 at
+10/6/10 with 40 shells graded 1.025: 0.70, 0.52, 1.97 and 0.43 mV), i.e. the
 defaults' agreement is convergence, not a cancellation of errors.
 """
 
@@ -99,7 +104,11 @@ COARSER = {
         (dict(mesh=(10, 5, 10)), "cc_charge_3C"),  # 7.25 mV, onset -0.65 s: no factor 2
         (dict(particle=("fv", 12, 1.0)), "dynamic"),  # equal shells: 15.3 mV
     ],
-    "prada2013": [],
+    "prada2013": [
+        (dict(particle="pade3"), "dynamic"),  # plating onset 9.4 s late (limit 3.4 s)
+        (dict(particle=("fv", 16, 1.05)), "cc_discharge_1C"),  # 3.3 mV: no factor 2
+        (dict(particle=("fv", 12, 1.3)), "cc_discharge_1C"),  # 9.4 mV
+    ],
 }
 
 

@@ -50,6 +50,19 @@ PLATE_AREA = 0.6 * 0.3
 #: PyBaMM's ESOH stoichiometries (x_0, x_100, y_100, y_0) of this set (PyBaMM 26.10.1.1).
 ESOH = (0.017617931791027226, 0.8100434952651947, 0.0037615921079256352, 0.7035020209291313)
 
+#: Default mesh and particle model (tests/test_validation_chemistries.py gives the figures).
+#: Pade-3 particles meet every voltage limit but put the dynamic profile's plating onset
+#: 9.4 s late (the limit is 3.4 s): the graphite surface after a current step, which the
+#: Pade form smooths. Graded shells need a fine inner grid too: at the end of the 1C
+#: discharge the graphite surface reaches theta = 0.02, where U_n falls 34 V per unit
+#: stoichiometry, so 12 shells graded 1.3 miss by 65 mV there (9.4 mV RMSE) and 16 shells
+#: graded 1.05 keep no factor-2 margin (3.3 mV); 20 shells graded 1.05 do (2.2 mV). The x
+#: mesh hardly matters (thin electrodes, c_e within 970-1430 mol/m^3): 4/2/4 meets the limits
+#: as well as 10/5/10; 5/3/5 keeps five cells per electrode for the face values the
+#: constraints read, at 0.15 ms per step.
+DEFAULT_MESH = (5, 3, 5)
+DEFAULT_PARTICLE = ("fv", 20, 1.05)
+
 WINDOW_SOURCE = (
     "Prada2013 OCP fits (PyBaMM's functions of stoichiometry on [0, 1]): the LG M50 graphite "
     "fit of Chen et al. (2020), smooth and strictly decreasing on [0, 1] (2.384 V at 0, "
@@ -123,4 +136,6 @@ def make() -> ParameterSet:
         theta_p_window=(1e-8, 1.0 - 1e-8),
         window_source=WINDOW_SOURCE,
         notes=__doc__,
+        default_mesh=DEFAULT_MESH,
+        default_particle=DEFAULT_PARTICLE,
     )
