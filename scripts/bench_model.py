@@ -13,7 +13,12 @@ reference profile (tests/data/pybamm/<set>/dynamic.csv, pulses between -3C and +
 cell, from its initial state there) against PyBaMM on the same profile and cell. PyBaMM
 runs in-process when importable, else in the interpreter ``--pybamm-python`` names (a
 PyBaMM virtualenv without battery_env's dependencies), one subprocess per mesh, right after
-ours: the ratio is PyBaMM's wall ms per ``solver.step`` over ours per ``model.step``.
+ours: the ratio is PyBaMM's wall ms per ``solver.step`` over ours per ``model.step``. Each
+row also gives its voltage RMSE over the profile against the stored 50-point PyBaMM
+reference, so that the ratio can be read at equal accuracy. Measured (2 shared cores, 2026-12,
+``--pybamm-mesh 20 50 --passes 2``): chen2020 default 0.264 ms (2.35 mV) against PyBaMM 20 pts
+4.37 ms (7.41 mV), 16.5x, and 50 pts 19.4 ms, 74x; prada2013 default 0.227 ms wall / 0.155 ms
+CPU (0.95 mV) against PyBaMM 20 pts 4.09 ms (1.98 mV), 18x, and 50 pts 17.1 ms, 75x.
 
 ``--compare`` times two checkouts of the project in one process, interleaved (old, new, old,
 new, ...), on the same profile and reports each one's best CPU time per step and the ratio:
@@ -48,6 +53,12 @@ PROFILE_CSV = ROOT / "tests" / "data" / "pybamm" / "dynamic.csv"
 def load_profile(path: Path = PROFILE_CSV) -> np.ndarray:
     rows = path.read_text().splitlines()
     col = rows[0].split(",").index("current")
+    return np.array([float(r.split(",")[col]) for r in rows[1:]])
+
+
+def load_profile_column(path: Path, column: str) -> np.ndarray:
+    rows = path.read_text().splitlines()
+    col = rows[0].split(",").index(column)
     return np.array([float(r.split(",")[col]) for r in rows[1:]])
 
 
@@ -196,77 +207,114 @@ def main(argv=None) -> None:
         print(f"| {name} | {wall:.3f} | {cpu_s} | {ratio} |")
 
 
-def pybamm_ms_per_step(
+_PYBAMM_CODE = """
+import json, sys
+import numpy as np
+sys.path.insert(0, {scripts!r})
+import pybamm
+from pybamm_common import build_dfn, run_profile, time_steps
+a = json.loads(sys.stdin.read())
+profile, (x_n, y_p) = np.array(a["profile"]), a["init"]
+ms = min(
+    time_steps(profile, a["pts"], x_n=x_n, y_p=y_p, param_set=a["name"])["ms_per_step"]
+    for _ in range(a["passes"])
+)
+cell = build_dfn(x_n, y_p, mesh_pts=a["pts"], param_set=a["name"])
+voltage = run_profile(cell, profile).data["voltage"]
+print(json.dumps([pybamm.__version__, ms, list(map(float, voltage))]))
+"""
+
+
+def pybamm_run(
     name: str, profile: np.ndarray, init, pts: int, passes: int, python: Path | None
-) -> tuple[str, float]:
-    """PyBaMM's best median wall ms per ``solver.step`` over ``passes`` runs of the profile."""
+) -> tuple[str, float, np.ndarray]:
+    """PyBaMM's best median wall ms per ``solver.step`` over ``passes`` runs of the profile,
+    and its voltage over one more run (PyBaMM in-process if importable, else ``python``)."""
+    payload = dict(profile=list(map(float, profile)), pts=pts, init=list(init), name=name)
+    payload["passes"] = passes
+    code = _PYBAMM_CODE.format(scripts=str(ROOT / "scripts"))
     try:
-        import pybamm
-        from pybamm_common import time_steps
+        import pybamm  # noqa: F401
     except ImportError:
         if python is None:
             raise
+        run = subprocess.run(
+            [str(python), "-c", code],
+            input=json.dumps(payload),
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        out = run.stdout.strip().splitlines()[-1]
     else:
-        runs = [
-            time_steps(profile, pts, x_n=init[0], y_p=init[1], param_set=name)
-            for _ in range(passes)
-        ]
-        return pybamm.__version__, min(r["ms_per_step"] for r in runs)
-    code = (
-        "import json, sys; import numpy as np; import pybamm; "
-        f"sys.path.insert(0, {str(ROOT / 'scripts')!r}); "
-        "from pybamm_common import time_steps; "
-        "a = json.loads(sys.stdin.read()); "
-        "ms = min(time_steps(np.array(a['profile']), a['pts'], x_n=a['init'][0], "
-        "y_p=a['init'][1], param_set=a['name'])['ms_per_step'] for _ in range(a['passes'])); "
-        "print(json.dumps([pybamm.__version__, ms]))"
-    )
-    payload = dict(profile=list(map(float, profile)), pts=pts, init=list(init), name=name)
-    payload["passes"] = passes
-    run = subprocess.run(
-        [str(python), "-c", code],
-        input=json.dumps(payload),
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    version, ms = json.loads(run.stdout.strip().splitlines()[-1])
-    return version, float(ms)
+        import contextlib
+        import io
+
+        buf = io.StringIO()
+        stdin = sys.stdin
+        try:
+            sys.stdin = io.StringIO(json.dumps(payload))
+            with contextlib.redirect_stdout(buf):
+                exec(code, {"__name__": "bench_pybamm"})  # noqa: S102 - our own code above
+        finally:
+            sys.stdin = stdin
+        out = buf.getvalue().strip().splitlines()[-1]
+    version, ms, voltage = json.loads(out)
+    return version, float(ms), np.asarray(voltage)
+
+
+def _rmse_mv(v: np.ndarray, ref: np.ndarray) -> float:
+    n = min(v.size, ref.size)
+    return float(np.sqrt(np.mean((v[:n] - ref[:n]) ** 2)) * 1e3)
+
+
+def _our_voltage(model: DFN, profile: np.ndarray, init) -> np.ndarray:
+    s = model.initial_state(theta_n=init[0], theta_p=init[1])
+    v = []
+    for current in profile:
+        s, out = model.step(s, float(current), 1.0)
+        v.append(out.voltage)
+    return np.array(v)
 
 
 def bench_set(args) -> None:
-    """chen2020 / prada2013: our default model and Pade-3 10/5/10 against PyBaMM."""
+    """chen2020 / prada2013: our default model and Pade-3 10/5/10 against PyBaMM.
+
+    Besides the step times, each row gives the voltage RMSE over the profile against the
+    stored PyBaMM reference (50 points per region and particle, tests/data/pybamm/<set>/), so
+    the ratio can be read at equal accuracy.
+    """
     name = args.set
     profile, init = set_profile(name)
-    default = DFN(name, thermal=False)
-    label = (
-        f"{default.mesh.n_n}/{default.mesh.n_s}/{default.mesh.n_p}, {default.signature.particle}"
-    )
+    ref_v = load_profile_column(PROFILE_CSV.parent / name / "dynamic.csv", "voltage")
     rows = []
-    r = time_ours(profile, False, passes=args.passes, name=name, init=init)
-    rows.append((f"battery_env DFN default ({label}), isothermal", r))
-    r = time_ours(
-        profile, False, mesh=(10, 5, 10), particle="pade3", passes=args.passes, name=name, init=init
-    )
-    rows.append(("battery_env DFN 10/5/10, Pade-3, isothermal", r))
-    ours_default = rows[0][1]["wall_ms"]
-    pyb = []
+    for options in (dict(), dict(mesh=(10, 5, 10), particle="pade3")):
+        model = DFN(name, thermal=False, **options)
+        m, sig = model.mesh, model.signature
+        r = time_ours(profile, False, passes=args.passes, name=name, init=init, **options)
+        rmse = _rmse_mv(_our_voltage(model, profile, init), ref_v)
+        label = "default " if not options else ""
+        text = f"battery_env DFN {label}{m.n_n}/{m.n_s}/{m.n_p}, {sig.particle}, isothermal"
+        rows.append((text, r["wall_ms"], r["cpu_ms"], rmse))
+    ours_default = rows[0][1]
     for pts in args.pybamm_mesh:
         try:
-            version, ms = pybamm_ms_per_step(
-                name, profile, init, pts, args.passes, args.pybamm_python
-            )
+            version, ms, v = pybamm_run(name, profile, init, pts, args.passes, args.pybamm_python)
         except (ImportError, subprocess.CalledProcessError) as err:
             print(f"(PyBaMM at {pts} pts not run: {type(err).__name__})")
             continue
-        pyb.append((f"PyBaMM {version} DFN IDAKLU solver.step, {pts} pts", ms))
+        text = f"PyBaMM {version} DFN IDAKLU solver.step, {pts} pts"
+        rows.append((text, ms, float("nan"), _rmse_mv(v, ref_v)))
     print(f"Profile: {len(profile)} steps of 1 s (tests/data/pybamm/{name}/dynamic.csv), {name}\n")
-    print("| model | ms per step (wall) | ms per step (CPU) | PyBaMM / our default |")
-    print("|---|---:|---:|---:|")
-    for text, r in rows:
-        print(f"| {text} | {r['wall_ms']:.3f} | {r['cpu_ms']:.3f} | |")
-    for text, ms in pyb:
-        print(f"| {text} | {ms:.3f} | | {ms / ours_default:.1f}x |")
+    print(
+        "| model | ms per step (wall) | ms per step (CPU) | V RMSE vs PyBaMM 50 pts [mV] "
+        "| PyBaMM / our default |"
+    )
+    print("|---|---:|---:|---:|---:|")
+    for text, wall, cpu, rmse in rows:
+        ratio = f"{wall / ours_default:.1f}x" if text.startswith("PyBaMM") else ""
+        cpu_s = "" if np.isnan(cpu) else f"{cpu:.3f}"
+        print(f"| {text} | {wall:.3f} | {cpu_s} | {rmse:.2f} | {ratio} |")
 
 
 if __name__ == "__main__":
