@@ -38,8 +38,10 @@ CONFIGS = [
     dict(thermal=True, particle=("fv", 6)),
     dict(thermal=True, mesh=(5, 3, 5)),
 ]
-#: plausibility window of outputs that have no hard physical bound
-V_RANGE = (0.0, 6.0)
+#: plausibility window of outputs that have no hard physical bound (an 18C charge of chen2020
+#: with the electrolyte at x ~ L_n starving reaches 6.4 V: its Nyman conductivity vanishes
+#: linearly with c_e, so the ohmic drop grows without bound before c_e <= 0 ends the run)
+V_RANGE = (0.0, 10.0)
 T_RANGE = (150.0, 700.0)
 
 
