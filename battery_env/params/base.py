@@ -111,8 +111,8 @@ def constant_function(name: str, c: float) -> MaterialFunction:
 class ParameterSet:
     """One cell's parameters. SI units throughout; areal quantities per m^2 of plate area.
 
-    Electrode quantities come in ``_n`` (negative, graphite) and ``_p`` (positive, LiCoO2)
-    pairs; electrolyte porosities also have a separator value ``_s``.
+    Electrode quantities come in ``_n`` (negative, graphite) and ``_p`` (positive: LiCoO2,
+    NMC or LFP) pairs; electrolyte porosities also have a separator value ``_s``.
 
     Attributes
     ----------
