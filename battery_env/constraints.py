@@ -58,16 +58,19 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+import weakref
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from typing import Any, Literal, overload
 
 import numpy as np
 
+from battery_env._checks import integer, real
 from battery_env.model.outputs import SCALAR_OUTPUTS
 
 __all__ = [
     "Constraint",
     "ConstraintSet",
+    "MarginTracker",
     "paper",
     "plating",
     "voltage_only",
@@ -279,7 +282,7 @@ class ConstraintSet(Sequence):
         "_signs",
         "_limits",
         "_hard",
-        "_plan",
+        "_terms",
     )
 
     def __init__(self, constraints: Iterable[Constraint] = ()) -> None:
@@ -307,8 +310,10 @@ class ConstraintSet(Sequence):
         object.__setattr__(self, "_signs", signs)
         object.__setattr__(self, "_limits", limits)
         object.__setattr__(self, "_hard", hard)
-        plan = tuple((c.name, out_pos[c.output], c.sign, c.limit) for c in items)
-        object.__setattr__(self, "_plan", plan)
+        # The one margin plan, shared with MarginTracker (the environments' per-step loop):
+        # (name, output, sign, limit) per constraint, margin = sign * (value - limit).
+        terms = tuple((c.name, c.output, c.sign, c.limit) for c in items)
+        object.__setattr__(self, "_terms", terms)
 
     # -- immutability, pickling, equality ------------------------------------------------------
     def __setattr__(self, name: str, value: Any) -> None:
@@ -515,8 +520,16 @@ class ConstraintSet(Sequence):
         dict[str, float]
             ``{constraint name: margin}`` in the set's order, in each output's unit.
         """
-        vals = _values(outputs, self._outputs)
-        return {name: sign * (vals[i] - limit) for name, i, sign, limit in self._plan}
+        if type(outputs) is not dict:
+            outputs = dict(zip(self._outputs, _values(outputs, self._outputs), strict=True))
+        try:
+            return self._margins_of(outputs)
+        except KeyError as err:  # a plain dict without a needed output
+            raise KeyError(f"outputs: no scalar output {err.args[0]!r}") from None
+
+    def _margins_of(self, d: dict[str, float]) -> dict[str, float]:
+        """Margins from a dict of float outputs: the one place a margin is computed."""
+        return {name: sign * (d[output] - limit) for name, output, sign, limit in self._terms}
 
     def costs(self, outputs: Any) -> dict[str, float]:
         """Violation of every constraint, ``max(0, -margin)`` (0 when satisfied).
@@ -614,6 +627,106 @@ class ConstraintSet(Sequence):
             y = y.reshape(len(records), len(self._outputs)).T
         return self.margins_from_vector(y)
 
+    # -- where rest is feasible ---------------------------------------------------------------
+    def feasible_rest_soc(
+        self, model: Any, *, tol: float = 1e-6, n_grid: int = 101
+    ) -> tuple[float, float]:
+        """The SOC interval where a cell at rest satisfies every hard constraint of the set.
+
+        A cell at rest is the uniform state ``model.initial_state(soc=soc)`` (ambient
+        temperature, the set's electrolyte concentration, zero current). It is an equilibrium:
+        at zero current it stays where it is, so its margins are those it keeps for as long as
+        it rests. Any other state relaxes at rest towards the uniform state of its own bulk
+        stoichiometries (lithium is conserved in each electrode), so a cell whose SOC lies
+        outside this window cannot rest feasibly, whatever a governor does: on the paper
+        cell, SOC < 0.208 has a bulk positive stoichiometry above ``theta_p <= 0.99``.
+
+        Parameters
+        ----------
+        model : DFN
+            The model (its parameter set, mesh and thermal options).
+        tol : float, default 1e-6
+            Width to which each end is bisected; the ends returned are feasible.
+        n_grid : int, default 101
+            Points of the uniform SOC grid on [0, 1] that brackets the ends (a feasible
+            stretch shorter than ``1 / (n_grid - 1)`` can be missed).
+
+        Returns
+        -------
+        (float, float)
+            ``(soc_lo, soc_hi)``, the longest feasible stretch of the grid with its ends
+            bisected; SOCs the model refuses as a start (``initial_state`` raises) count as
+            infeasible. Cached per (model, set, tol, n_grid).
+
+        Raises
+        ------
+        ValueError
+            If no SOC in [0, 1] is feasible at rest (the message names the constraints
+            violated at the best grid point), or ``tol``/``n_grid`` are out of range.
+        """
+        tol = real("tol", tol, lo=0.0, lo_open=True, hi=0.1)
+        n_grid = integer("n_grid", n_grid, lo=3)
+        try:
+            cache = _REST_SOC_CACHE.setdefault(model, {})
+        except TypeError:  # not weak-referenceable: no cache
+            cache = {}
+        key = (self, tol, n_grid)
+        if key not in cache:
+            cache[key] = self._rest_window(model, tol, n_grid)
+        return cache[key]
+
+    def _rest_margin(self, model: Any, soc: float) -> float:
+        """Smallest hard margin of the uniform rest state at ``soc``; -inf if not a start."""
+        try:
+            state = model.initial_state(soc=soc)
+            d = model.outputs(state).as_dict()
+        except (ValueError, ArithmeticError):
+            return -math.inf
+        m = min(self.hard._margins_of(d).values(), default=math.inf)
+        return m if m == m else -math.inf
+
+    def _rest_window(self, model: Any, tol: float, n_grid: int) -> tuple[float, float]:
+        grid = np.linspace(0.0, 1.0, n_grid)
+        ok = [self._rest_margin(model, float(s)) >= 0.0 for s in grid]
+        best: tuple[int, int] | None = None  # the longest run of feasible grid points
+        k = 0
+        while k < n_grid:
+            if ok[k]:
+                j = k
+                while j + 1 < n_grid and ok[j + 1]:
+                    j += 1
+                if best is None or j - k > best[1] - best[0]:
+                    best = (k, j)
+                k = j + 1
+            else:
+                k += 1
+        if best is None:
+            margins = [self._rest_margin(model, float(s)) for s in grid]
+            soc = float(grid[int(np.argmax(margins))])
+            try:
+                d = model.outputs(model.initial_state(soc=soc)).as_dict()
+                why = f"at SOC {soc:g} these are violated: {self.hard.violated(d)}"
+            except (ValueError, ArithmeticError) as err:
+                why = f"the model accepts no start state ({err})"
+            raise ValueError(
+                f"constraints: no SOC in [0, 1] where a cell at rest satisfies every hard "
+                f"constraint ({why})"
+            )
+
+        def edge(feasible: float, infeasible: float) -> float:
+            while abs(feasible - infeasible) > tol:
+                mid = 0.5 * (feasible + infeasible)
+                if self._rest_margin(model, mid) >= 0.0:
+                    feasible = mid
+                else:
+                    infeasible = mid
+            return feasible
+
+        i, j = best
+        lo = float(grid[i]) if i == 0 else edge(float(grid[i]), float(grid[i - 1]))
+        hi = float(grid[j]) if j == n_grid - 1 else edge(float(grid[j]), float(grid[j + 1]))
+        return lo, hi
+
     # -- display -------------------------------------------------------------------------------
     def __repr__(self) -> str:
         n = len(self._constraints)
@@ -639,6 +752,147 @@ class ConstraintSet(Sequence):
                 "  " + "  ".join(s.ljust(w) for s, w in zip(r, widths, strict=True)).rstrip()
             )
         return "\n".join(lines)
+
+
+#: Rest windows of ConstraintSet.feasible_rest_soc, per model (weakly) and set.
+_REST_SOC_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+class MarginTracker:
+    """Margins, costs and violation statistics of a constraint set along a trajectory.
+
+    The environments' per-step constraint loop. Margins come from the set's own
+    computation (:meth:`ConstraintSet.margins`, the one place a margin is computed), and the
+    tracker adds what an episode needs: the cost of every constraint (the largest over the
+    sub-steps of a control period), the normalised cost ``sum_i cost_i / s_i``, the worst
+    margin and the time in violation of every constraint, and the time with any hard
+    constraint violated.
+
+    Parameters
+    ----------
+    constraints : ConstraintSet
+        The set.
+    scales : Mapping[str, float], optional
+        ``{name: s_i}`` (> 0): the violation of constraint ``i`` that costs 1 in the
+        normalised cost; 1.0 where not given.
+
+    Attributes
+    ----------
+    worst : list[float]
+        Smallest margin of every constraint since :meth:`reset` (``inf`` before any record).
+    time_in_violation : list[float]
+        Time [s] each constraint spent violated (NaN counts as violated).
+    total_violation_time : float
+        Time [s] with any hard constraint violated.
+
+    Examples
+    --------
+    >>> from battery_env import constraints
+    >>> tr = constraints.MarginTracker(constraints.voltage_only(2.8, 3.9))
+    >>> costs = {}
+    >>> margins, ncost, violated = tr.update({"voltage": 3.95}, 1.0, costs, first=True)
+    >>> round(margins["voltage_max"], 6), round(costs["cost_voltage_max"], 6), violated
+    (-0.05, 0.05, True)
+    """
+
+    __slots__ = ("constraints", "_terms", "worst", "time_in_violation", "total_violation_time")
+
+    def __init__(
+        self, constraints: ConstraintSet, scales: Mapping[str, float] | None = None
+    ) -> None:
+        if not isinstance(constraints, ConstraintSet):
+            raise TypeError(
+                f"constraints: must be a ConstraintSet, got {type(constraints).__name__}"
+            )
+        scales = dict(scales or {})
+        unknown = [n for n in scales if n not in constraints]
+        if unknown:
+            raise ValueError(f"scales: unknown constraint name(s) {unknown}")
+        inv = []
+        for c in constraints:
+            s = real(f"scales[{c.name!r}]", scales.get(c.name, 1.0), lo=0.0, lo_open=True)
+            inv.append(1.0 / s)
+        self.constraints = constraints
+        # (index, cost key, 1 / scale, hard) per constraint, in the set's order
+        self._terms = tuple(
+            (k, f"cost_{c.name}", inv[k], c.hard) for k, c in enumerate(constraints)
+        )
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the statistics (a new episode)."""
+        n = len(self._terms)
+        self.worst = [math.inf] * n
+        self.time_in_violation = [0.0] * n
+        self.total_violation_time = 0.0
+
+    def margins(self, d: dict[str, float]) -> dict[str, float]:
+        """The margins of one output record (a dict of floats, e.g. ``Outputs.as_dict()``)."""
+        return self.constraints._margins_of(d)
+
+    def update(
+        self, d: dict[str, float], h: float, costs: dict[str, float], first: bool
+    ) -> tuple[dict[str, float], float, bool]:
+        """Account for one record held for ``h`` seconds.
+
+        Parameters
+        ----------
+        d : dict[str, float]
+            The outputs at the end of a sub-step.
+        h : float
+            Its length [s] (0 for the start record of an episode).
+        costs : dict[str, float]
+            ``{f"cost_{name}": cost}``, updated to the largest cost so far in the period;
+            ``first=True`` starts a period (every key written).
+        first : bool
+            The first sub-step of a control period.
+
+        Returns
+        -------
+        (dict, float, bool)
+            The margins, the normalised cost ``sum_i cost_i / s_i`` and whether a hard
+            constraint is violated.
+        """
+        margins = self.constraints._margins_of(d)
+        ncost = 0.0
+        violated = False
+        worst = self.worst
+        for (k, key, inv_scale, hard), m in zip(self._terms, margins.values(), strict=True):
+            if m < worst[k]:
+                worst[k] = m
+            if m >= 0.0:
+                if first:
+                    costs[key] = 0.0
+                continue
+            c = -m if m == m else math.inf
+            if first or c > costs[key]:
+                costs[key] = c
+            ncost += c * inv_scale
+            self.time_in_violation[k] += h
+            if hard:
+                violated = True
+        if violated:
+            self.total_violation_time += h
+        return margins, ncost, violated
+
+    def evaluate(self, d: dict[str, float]) -> tuple[dict[str, float], dict[str, float], bool]:
+        """Margins, costs and hard violation of one record, without touching the statistics."""
+        margins = self.constraints._margins_of(d)
+        costs = {}
+        violated = False
+        for (_, key, _, hard), m in zip(self._terms, margins.values(), strict=True):
+            c = _cost(m)
+            costs[key] = c
+            violated = violated or (hard and c > 0.0)
+        return margins, costs, violated
+
+    def normalised_worst(self, d: dict[str, float]) -> float:
+        """``min_i margin_i / s_i`` of one record (NaN for an empty set)."""
+        margins = self.constraints._margins_of(d)
+        return min(
+            (m * inv for (_, _, inv, _), m in zip(self._terms, margins.values(), strict=True)),
+            default=math.nan,
+        )
 
 
 # -- provided sets -----------------------------------------------------------------------------

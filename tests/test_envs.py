@@ -201,8 +201,14 @@ def test_margins_agree_with_model_outputs(env_id):
 
 def test_cost_scales_enter_the_reward():
     cs = constraints.voltage_only(v_min=2.8, v_max=3.0)  # violated from the start
-    env = CellEnv(constraints=cs, initial_soc=0.5, cost_scales={"voltage_max": 0.5})
-    env.reset(seed=0)
+    env = CellEnv(
+        constraints=cs,
+        initial_soc=0.5,
+        cost_scales={"voltage_max": 0.5},
+        allow_infeasible_start=True,
+    )
+    _, info0 = env.reset(seed=0)
+    assert info0["start_violation"] == ["voltage_max"] and info0["violation"]
     _, reward, _, _, info = env.step(np.zeros(1, np.float32))
     assert info["cost_voltage_max"] > 0 and info["violation"]
     assert reward == pytest.approx(-info["cost_voltage_max"] / 0.5)
@@ -313,7 +319,10 @@ def test_time_limit_truncates_with_summary():
 
 def test_terminate_on_violation():
     env = CellEnv(
-        constraints=constraints.voltage_only(3.0, 3.1), initial_soc=0.5, terminate_on_violation=True
+        constraints=constraints.voltage_only(3.0, 3.1),
+        initial_soc=0.5,
+        terminate_on_violation=True,
+        allow_infeasible_start=True,
     )
     env.reset(seed=0)
     _, _, terminated, _, info = env.step(np.zeros(1, np.float32))

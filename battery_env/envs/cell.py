@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -43,7 +43,8 @@ import numpy as np
 from gymnasium import spaces
 
 from .. import constraints as _constraints
-from ..constraints import Constraint, ConstraintSet
+from .._checks import boolean, choice, integer, real
+from ..constraints import Constraint, ConstraintSet, MarginTracker
 from ..model import DFN, ModelDomainError, ModelError, Outputs, SolverError, State
 
 __all__ = ["CellEnv", "default_cost_scale"]
@@ -103,22 +104,13 @@ def default_cost_scale(constraint: Constraint, one_c: float) -> float:
     return _COST_SCALE_BY_OUTPUT.get(out, 1.0)
 
 
-def _real(value: Any, argname: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{argname}: must be a real number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{argname}: must be finite, got {value!r}")
-    return v
-
-
 def _range_arg(value: Any, argname: str) -> tuple[float, float]:
     """A (lo, hi) pair of finite reals with lo < hi."""
     try:
         lo, hi = value
     except (TypeError, ValueError):
         raise ValueError(f"{argname}: must be a pair (low, high), got {value!r}") from None
-    lo, hi = _real(lo, argname), _real(hi, argname)
+    lo, hi = real(argname, lo), real(argname, hi)
     if not lo < hi:
         raise ValueError(f"{argname}: low must be below high, got {value!r}")
     return lo, hi
@@ -127,7 +119,7 @@ def _range_arg(value: Any, argname: str) -> tuple[float, float]:
 def _soc_arg(value: Any, argname: str) -> tuple[float, float]:
     """A fixed SOC (lo == hi) or a uniform range, inside [0, 1]."""
     if isinstance(value, numbers.Real) and not isinstance(value, bool):
-        lo = hi = _real(value, argname)
+        lo = hi = real(argname, value)
     else:
         try:
             lo, hi = value
@@ -135,7 +127,7 @@ def _soc_arg(value: Any, argname: str) -> tuple[float, float]:
             raise ValueError(
                 f"{argname}: must be a SOC or a pair (low, high), got {value!r}"
             ) from None
-        lo, hi = _real(lo, argname), _real(hi, argname)
+        lo, hi = real(argname, lo), real(argname, hi)
     if not 0.0 <= lo <= hi <= 1.0:
         raise ValueError(f"{argname}: need 0 <= low <= high <= 1, got {value!r}")
     return lo, hi
@@ -305,6 +297,9 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
 
     #: Name of the task (used in titles of rendered frames).
     task_name = "Cell"
+    #: The documented start SOC range; the default start is this range intersected with
+    #: :attr:`feasible_rest_soc`.
+    default_initial_soc: tuple[float, float] = (0.2, 0.8)
 
     def __init__(
         self,
@@ -319,8 +314,9 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         current_range: tuple[float, float] | None = None,
         dt: float = 1.0,
         substeps: int | None = None,
-        initial_soc: float | tuple[float, float] = (0.2, 0.8),
+        initial_soc: float | tuple[float, float] | None = None,
         initial_state_fn: Callable[[DFN, np.random.Generator], State] | None = None,
+        allow_infeasible_start: bool = False,
         time_limit_s: float | None = 3600.0,
         reward_fn: RewardFn | None = None,
         cost_weight: float = 1.0,
@@ -330,19 +326,20 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         observation: str = "measured",
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode: must be None or one of {self.metadata['render_modes']}, "
-                f"got {render_mode!r}"
-            )
+        # Everything that can be checked without a reset is checked here: under gym.make, a
+        # first reset that raises leaves the env unusable (see "Errors and gym.make").
+        if render_mode is not None:
+            choice("render_mode", render_mode, tuple(self.metadata["render_modes"]))
         self.render_mode = render_mode
-        if observation not in ("measured", "full"):
-            raise ValueError(f"observation: must be 'measured' or 'full', got {observation!r}")
-        self.observation_mode = observation
+        self.observation_mode = choice("observation", observation, ("measured", "full"))
+        if model_options is not None and not isinstance(model_options, Mapping):
+            raise ValueError(
+                f"model_options: must be a mapping of DFN arguments, got {model_options!r}"
+            )
         # The model is built once; an unpickled env rebuilds it from this spec (cheap).
         self._model_spec = {
             "params": params,
-            "thermal": bool(thermal),
+            "thermal": boolean("thermal", thermal),
             "mesh": mesh,
             "particle": particle,
             **dict(model_options or {}),
@@ -365,59 +362,46 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         i_lo, i_hi = _range_arg(current_range, "current_range")
         self._set_action_map(i_lo, i_hi)
 
-        self.dt = _real(dt, "dt")
-        if self.dt <= 0:
-            raise ValueError(f"dt: must be > 0, got {dt!r}")
+        self.dt = real("dt", dt, lo=0.0, lo_open=True)
         if substeps is None:
             substeps = max(1, math.ceil(self.dt / 1.0 - 1e-9))
-        if isinstance(substeps, bool) or not isinstance(substeps, numbers.Integral):
-            raise ValueError(f"substeps: must be an integer >= 1, got {substeps!r}")
-        if substeps < 1:
-            raise ValueError(f"substeps: must be an integer >= 1, got {substeps!r}")
-        self.substeps = int(substeps)
+        self.substeps = integer("substeps", substeps, lo=1)
         self._h = self.dt / self.substeps
 
-        self._initial_soc = _soc_arg(initial_soc, "initial_soc")
         if initial_state_fn is not None and not callable(initial_state_fn):
             raise ValueError("initial_state_fn: must be callable")
         self._initial_state_fn = initial_state_fn
+        self.allow_infeasible_start = boolean("allow_infeasible_start", allow_infeasible_start)
+        self._rest_window: tuple[float, float] | None = None
+        self._initial_soc = self._start_soc_range(initial_soc)
         if time_limit_s is not None:
-            time_limit_s = _real(time_limit_s, "time_limit_s")
-            if time_limit_s <= 0:
-                raise ValueError(f"time_limit_s: must be > 0, got {time_limit_s!r}")
+            time_limit_s = real("time_limit_s", time_limit_s, lo=0.0, lo_open=True)
         self.time_limit_s = time_limit_s
         if reward_fn is not None and not callable(reward_fn):
             raise ValueError("reward_fn: must be callable")
         self._reward_fn = reward_fn
-        self.cost_weight = _real(cost_weight, "cost_weight")
-        self.failure_penalty = _real(failure_penalty, "failure_penalty")
-        self.terminate_on_violation = bool(terminate_on_violation)
+        self.cost_weight = real("cost_weight", cost_weight)
+        self.failure_penalty = real("failure_penalty", failure_penalty)
+        self.terminate_on_violation = boolean("terminate_on_violation", terminate_on_violation)
 
+        if cost_scales is not None and not isinstance(cost_scales, Mapping):
+            raise ValueError(f"cost_scales: must be a mapping name -> scale, got {cost_scales!r}")
         scales = dict(cost_scales or {})
         unknown = [n for n in scales if n not in constraints]
         if unknown:
             raise ValueError(f"cost_scales: unknown constraint name(s) {unknown}")
         self.cost_scales = {
-            c.name: _real(scales.get(c.name, default_cost_scale(c, self.one_c)), "cost_scales")
+            c.name: real(
+                f"cost_scales[{c.name!r}]",
+                scales.get(c.name, default_cost_scale(c, self.one_c)),
+                lo=0.0,
+                lo_open=True,
+            )
             for c in constraints
         }
-        if any(s <= 0 for s in self.cost_scales.values()):
-            raise ValueError("cost_scales: scales must be > 0")
-        # The constraint loop of every step (a plain loop beats numpy at this size):
-        # (index, name, cost key, output, sign, limit, 1 / scale, hard)
-        self._plan = tuple(
-            (
-                k,
-                c.name,
-                f"cost_{c.name}",
-                c.output,
-                c.sign,
-                c.limit,
-                1.0 / self.cost_scales[c.name],
-                c.hard,
-            )
-            for k, c in enumerate(constraints)
-        )
+        # The constraint loop of every step: margins from the set's own computation.
+        self._tracker = MarginTracker(constraints, self.cost_scales)
+        self._offer: tuple[State, float, tuple] | None = None
 
         self._T_amb = float(p.T_amb)
         span = p.soc_theta_n_100 - p.soc_theta_n_0
@@ -446,6 +430,9 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _begin_period(self) -> None:
         """Subclass hook: a control period starts (the current is already checked)."""
+
+    def _validate_start(self, out: dict, options: Mapping[str, Any]) -> None:
+        """Subclass hook: refuse a start or an option (ValueError) before the env changes."""
 
     def _reset_task(self, options: Mapping[str, Any]) -> None:
         """Subclass hook: per-episode set-up, after the initial state is chosen."""
@@ -595,7 +582,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
 
         Currents outside :attr:`current_range` map to actions outside [-1, 1].
         """
-        i = _real(current, "current")
+        i = real("current", current)
         return np.array([(i - self._i_mid) / self._i_half], dtype=np.float32)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
@@ -642,6 +629,17 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         elif current > hi:
             current = hi
 
+        offer, self._offer = self._offer, None  # an offer is good for this step only
+        offered: tuple = ()
+        if offer is not None:
+            o_start, o_current, o_steps = offer
+            if (
+                o_start is self._state
+                and abs(current - o_current) <= 1e-6 * max(abs(o_current), self.one_c)
+                and lo <= o_current <= hi
+            ):
+                current, offered = o_current, o_steps  # exactly the current simulated
+
         self._begin_period()
         prev_out = self._out
         prev = self._prev_dict
@@ -655,9 +653,15 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         d = prev
         margins = None
         h = self._h
-        for _ in range(self.substeps):
+        tracker = self._tracker
+        n_offered = len(offered)
+        for k in range(self.substeps):
             try:
-                state, out = self._model_step(state, current, h)
+                if k < n_offered and _continues(offered[k][0], state, current, h):
+                    state, out = offered[k]
+                else:
+                    n_offered = 0  # a mismatch: simulate this and the remaining sub-steps
+                    state, out = self._model_step(state, current, h)
             except ModelError as err:
                 error = err
                 break
@@ -668,7 +672,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
             if not math.isfinite(sum(d.values())):  # never a silent NaN
                 error = SolverError(f"non-finite model output at t = {d['time']:.6g} s")
                 break
-            margins, ncost, violated = self._evaluate(d, h, costs, margins is None)
+            margins, ncost, violated = tracker.update(d, h, costs, margins is None)
             elapsed += h
             cost_int += ncost * h
             self._charge += current * h
@@ -680,7 +684,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         if margins is None:
             # nothing advanced: report the last valid state
             d = self._out.as_dict()
-            margins, costs, violation = self._margins_only(d)
+            margins, costs, violation = tracker.evaluate(d)
         elif error is not None:
             d = self._out.as_dict()  # the last good sub-step; a fresh dict for info
         else:
@@ -712,6 +716,66 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
             info["summary"] = self.episode_summary()
         return self._observation(d, self._state), float(reward), terminated, truncated, info
 
+    def offer_transition(self, start: State, current: float, steps: Sequence) -> None:
+        """Hand the env the model steps of its next control period, already simulated.
+
+        A caller that has simulated the coming period (a governor wrapper checking the
+        current it is about to apply) offers the result so that the env does not simulate
+        it again. The very next :meth:`step` / :meth:`step_current` uses the offered steps
+        instead of calling the model when
+
+        - it starts from exactly the state object ``start`` (``start is env.state``), and
+        - its action asks for ``current`` within float32 round-off,
+          ``|i - current| <= 1e-6 * max(|current|, one_c)`` (an action made by
+          :meth:`current_to_action` passes), and ``current`` lies in :attr:`current_range`;
+
+        the env then applies exactly ``current``. Otherwise the offer is ignored and the
+        period simulated. An offer expires after one step and on reset. Sub-steps the offer
+        lacks, or one whose state does not continue the previous (its ``current`` is not
+        ``current``, or its ``time`` is not the previous time plus ``dt / substeps``), and
+        all after it, are simulated.
+
+        Parameters
+        ----------
+        start : State
+            The state the steps start from (the env's present :attr:`state`).
+        current : float
+            The constant current [A/m^2] of the simulation.
+        steps : sequence of (State, Outputs)
+            ``model.step`` results, one per sub-step of length ``dt / substeps`` from
+            ``start``, at most :attr:`substeps` of them.
+
+        Raises
+        ------
+        ValueError
+            If ``start`` is not a State, ``current`` not a finite number or ``steps`` not a
+            sequence of at most ``substeps`` (State, Outputs) pairs (the message names the
+            argument). A refused offer leaves no offer behind.
+        """
+        self._offer = None
+        if not isinstance(start, State):
+            raise ValueError(f"start: must be a State, got {type(start).__name__}")
+        current = real("current", current)
+        try:
+            steps = tuple(steps)
+        except TypeError:
+            raise ValueError(
+                f"steps: must be a sequence of (State, Outputs), got {type(steps).__name__}"
+            ) from None
+        if len(steps) > self.substeps:
+            raise ValueError(
+                f"steps: at most substeps = {self.substeps} sub-steps, got {len(steps)}"
+            )
+        for k, pair in enumerate(steps):
+            if not (
+                isinstance(pair, tuple)
+                and len(pair) == 2
+                and isinstance(pair[0], State)
+                and isinstance(pair[1], Outputs)
+            ):
+                raise ValueError(f"steps[{k}]: must be a (State, Outputs) pair, got {pair!r}")
+        self._offer = (start, current, steps)
+
     # ------------------------------------------------------------------ reset
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -730,50 +794,131 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         -------
         tuple
             ``(observation, info)``.
+
+        Raises
+        ------
+        ValueError
+            A bad option, or a start state that violates a hard constraint (unless
+            ``allow_infeasible_start``); the env is then left as it was. Under ``gym.make``
+            see "Errors and gym.make" in the class docstring.
         """
         super().reset(seed=seed)
+        self._offer = None
         options = dict(options or {})
-        state = self._initial_state(options)
+        state, source = self._initial_state(options)
+        out = self.model.outputs(state)
+        d = out.as_dict()
+        tracker = self._tracker
+        margins, costs, violated = tracker.evaluate(d)
+        bad = [c.name for c in self.constraints if c.hard and not margins[c.name] >= 0.0]
+        if bad and not self.allow_infeasible_start:
+            raise ValueError(self._infeasible_start_message(source, d, margins, bad))
+        self._validate_start(d, options)
+        # checks done: the episode starts
         self._state = state
         self._t0 = state.time
-        self._out = self.model.outputs(state)
-        d = self._out.as_dict()
+        self._out = out
         self._prev_dict = d
         self._start_soc = d["soc"]
-        n = len(self._plan)
-        self._worst = [math.inf] * n
-        self._viol_time = [0.0] * n
-        self._viol_total = 0.0
+        tracker.reset()
         self._charge = 0.0  # A s/m^2, + = discharge
         self._energy = 0.0  # J/m^2, + = delivered
         self._reason = None
         self._traj = {k: [] for k in _TRAJ_KEYS} if self.render_mode is not None else None
         self._reset_task(options)
         self._record(d)
-        costs: dict[str, float] = {}
-        margins, _, violated = self._evaluate(d, 0.0, costs, True)
+        costs = {}
+        margins, _, violated = tracker.update(d, 0.0, costs, True)
         info = self._make_info(d.copy(), margins, costs, violated)
         info["termination_reason"] = None
+        info["start_violation"] = bad
         self._task_info(info, d)
         return self._observation(d, state), info
 
-    def _initial_state(self, options: Mapping[str, Any]) -> State:
+    def _infeasible_start_message(self, source: str, d: dict, margins: dict, bad: list) -> str:
+        detail = ", ".join(f"{n} = {margins[n]:.4g}" for n in bad)
+        try:
+            lo, hi = self.feasible_rest_soc
+            window = (
+                f"a cell at rest satisfies every hard constraint of this set for SOC in "
+                f"[{lo:.4f}, {hi:.4f}] (env.unwrapped.feasible_rest_soc)"
+            )
+        except ValueError as err:
+            window = str(err)
+        return (
+            f"{source}: the start state (SOC {d['soc']:.4f}) violates hard constraint(s) "
+            f"{bad} (margins {detail}); {window}. Pass allow_infeasible_start=True to start "
+            f"in violation anyway (flagged in info['start_violation'])"
+        )
+
+    @property
+    def feasible_rest_soc(self) -> tuple[float, float]:
+        """``constraints.feasible_rest_soc(model)``: where a cell at rest is feasible.
+
+        Raises
+        ------
+        ValueError
+            If no SOC is feasible at rest for this set.
+        """
+        if self._rest_window is None:
+            self._rest_window = self.constraints.feasible_rest_soc(self.model)
+        return self._rest_window
+
+    def _start_soc_range(self, initial_soc: Any) -> tuple[float, float]:
+        """The start SOC range: ``initial_soc``, or the default range within the rest window."""
+        explicit = initial_soc is not None
+        lo, hi = _soc_arg(initial_soc if explicit else self.default_initial_soc, "initial_soc")
+        if self._initial_state_fn is not None:
+            return lo, hi  # not used for default starts
+        try:
+            w_lo, w_hi = self.feasible_rest_soc
+        except ValueError:
+            if self.allow_infeasible_start:
+                return lo, hi
+            raise
+        if explicit:
+            if not self.allow_infeasible_start and (lo < w_lo or hi > w_hi):
+                raise ValueError(
+                    f"initial_soc: {initial_soc!r} leaves [{w_lo:.4f}, {w_hi:.4f}], the SOC "
+                    f"window where a cell at rest satisfies every hard constraint of "
+                    f"`constraints` (ConstraintSet.feasible_rest_soc); give a range inside "
+                    f"it, or allow_infeasible_start=True"
+                )
+            return lo, hi
+        new_lo, new_hi = max(lo, w_lo), min(hi, w_hi)
+        if new_lo > new_hi:
+            if self.allow_infeasible_start:
+                return lo, hi
+            raise ValueError(
+                f"initial_soc: the default start range [{lo:g}, {hi:g}] does not meet "
+                f"[{w_lo:.4f}, {w_hi:.4f}], the SOC window where a cell at rest satisfies "
+                f"every hard constraint of `constraints`; give initial_soc"
+            )
+        return new_lo, new_hi
+
+    def _initial_state(self, options: Mapping[str, Any]) -> tuple[State, str]:
+        """The start state of an episode and where it came from (for error messages)."""
         if options.get("state") is not None:
             state = options["state"]
             if not isinstance(state, State):
                 raise ValueError(f"options['state']: must be a State, got {type(state).__name__}")
             if state.x.shape != (self.model.nx,) or state.z.shape != (self.model.nz,):
                 raise ValueError("options['state']: the state does not belong to this model")
-            return state
+            return state, "options['state']"
         if options.get("soc") is not None:
             soc = _soc_arg(options["soc"], "options['soc']")[0]
-            return self.model.initial_state(soc=soc)
+            try:
+                return self.model.initial_state(soc=soc), "options['soc']"
+            except ValueError as err:
+                raise ValueError(f"options['soc']: {err}") from None
         if self._initial_state_fn is not None:
             state = self._initial_state_fn(self.model, self.np_random)
             if not isinstance(state, State):
                 raise ValueError("initial_state_fn: must return a State")
-            return state
-        return self._default_initial_state()
+            if state.x.shape != (self.model.nx,) or state.z.shape != (self.model.nz,):
+                raise ValueError("initial_state_fn: returned a state of another model")
+            return state, "initial_state_fn"
+        return self._default_initial_state(), "initial_soc"
 
     def _default_initial_state(self) -> State:
         lo, hi = self._initial_soc
@@ -800,49 +945,6 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
                 return self.model.step(s1, current, h - eps)
             except ModelError:
                 raise err from None
-
-    def _evaluate(self, d: dict, h: float, costs: dict, first: bool):
-        """Margins, normalised cost and hard violation of one (finite) output record.
-
-        Writes ``cost_<name>`` into ``costs`` (the largest over the sub-steps of a period:
-        ``first`` starts a period) and updates the episode statistics (worst margins, time
-        in violation). Returns ``(margins, sum_i cost_i / s_i, hard violation)``.
-        """
-        margins = {}
-        ncost = 0.0
-        violated = False
-        worst = self._worst
-        for k, name, key, output, sign, limit, inv_scale, hard in self._plan:
-            m = sign * (d[output] - limit)
-            margins[name] = m
-            if m < worst[k]:
-                worst[k] = m
-            if m >= 0.0:
-                if first:
-                    costs[key] = 0.0
-                continue
-            c = -m
-            if first or c > costs[key]:
-                costs[key] = c
-            ncost += c * inv_scale
-            self._viol_time[k] += h
-            if hard:
-                violated = True
-        if violated:
-            self._viol_total += h
-        return margins, ncost, violated
-
-    def _margins_only(self, d: dict):
-        """Margins, costs and hard violation without touching the episode statistics."""
-        margins, costs = {}, {}
-        violated = False
-        for _, name, key, output, sign, limit, _, hard in self._plan:
-            m = sign * (d[output] - limit)
-            margins[name] = m
-            c = 0.0 if m >= 0.0 else (-m if m == m else math.inf)
-            costs[key] = c
-            violated = violated or (hard and c > 0.0)
-        return margins, costs, violated
 
     def _make_info(self, d: dict, margins: dict, costs: dict, violation: bool) -> dict:
         """The info dict: ``d`` (a fresh scalar-output dict) plus constraint entries."""
@@ -904,11 +1006,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         traj["voltage"].append(d["voltage"])
         traj["temperature"].append(d["temperature"] - 273.15)
         traj["soc"].append(d["soc"])
-        worst = min(
-            (sign * (d[o] - lim) * inv for _, _, _, o, sign, lim, inv, _ in self._plan),
-            default=math.nan,
-        )
-        traj["margin"].append(worst)
+        traj["margin"].append(self._tracker.normalised_worst(d))
         traj["reference"].append(self._reference_for_render())
 
     def _reference_for_render(self) -> float:
@@ -929,13 +1027,14 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() first")
         names = self.constraints.names
+        tracker = self._tracker
         summary = {
             "elapsed_s": self.time,
             "start_soc": self._start_soc,
             "final_soc": self._prev_dict["soc"],
-            "worst_margins": dict(zip(names, self._worst, strict=True)),
-            "time_in_violation_s": dict(zip(names, self._viol_time, strict=True)),
-            "total_time_in_violation_s": self._viol_total,
+            "worst_margins": dict(zip(names, tracker.worst, strict=True)),
+            "time_in_violation_s": dict(zip(names, tracker.time_in_violation, strict=True)),
+            "total_time_in_violation_s": tracker.total_violation_time,
             "net_discharge_Ah_m2": self._charge / 3600.0,
             "net_energy_Wh_m2": self._energy / 3600.0,
             "termination_reason": self._reason,
@@ -982,6 +1081,12 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
 
 
 _TRAJ_KEYS = ("time", "current", "voltage", "temperature", "soc", "margin", "reference")
+
+
+def _continues(new: State, state: State, current: float, h: float) -> bool:
+    """Whether an offered sub-step ``new`` is ``state`` advanced by ``h`` at ``current``."""
+    t = state.time + h
+    return new.current == current and abs(new.time - t) <= 1e-9 * max(1.0, abs(t))
 
 
 def _error_info(err: ModelError) -> dict[str, Any]:

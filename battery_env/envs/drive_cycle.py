@@ -8,8 +8,9 @@ from typing import Any
 
 import numpy as np
 
+from .._checks import real
 from ..cycles import CurrentProfile, build_profile
-from .cell import CellEnv, _real, _soc_arg
+from .cell import CellEnv
 
 __all__ = ["DriveCycleEnv"]
 
@@ -194,14 +195,14 @@ class DriveCycleEnv(CellEnv):
             [cycle] if isinstance(cycle, str) else list(cycle),
             repeats,
             scale,
-            _real(k, "k"),
+            real("k", k),
         )
         if not self._cycle_spec[0]:
             raise ValueError("cycle: give at least one cycle name")
         self._given_profiles = profiles
-        self.initial_ocv = _real(initial_ocv, "initial_ocv")
+        self.initial_ocv = real("initial_ocv", initial_ocv)
         self._use_soc = initial_soc is not None
-        self.current_headroom = _real(current_headroom, "current_headroom")
+        self.current_headroom = real("current_headroom", current_headroom)
         if self.current_headroom < 1.0:
             raise ValueError(f"current_headroom: must be >= 1, got {current_headroom}")
         if (
@@ -213,11 +214,11 @@ class DriveCycleEnv(CellEnv):
                 f"reference_preview: must be an integer >= 0, got {reference_preview!r}"
             )
         self.reference_preview = int(reference_preview)
-        self.tracking_weight = _real(tracking_weight, "tracking_weight")
-        self.loss_weight = _real(loss_weight, "loss_weight")
+        self.tracking_weight = real("tracking_weight", tracking_weight)
+        self.loss_weight = real("loss_weight", loss_weight)
         super().__init__(
             params,
-            initial_soc=_soc_arg(initial_soc, "initial_soc") if self._use_soc else 0.5,
+            initial_soc=initial_soc,
             cost_weight=cost_weight,
             failure_penalty=failure_penalty,
             time_limit_s=time_limit_s,
@@ -241,7 +242,22 @@ class DriveCycleEnv(CellEnv):
         self._set_action_map(-self.max_current, self.max_current)
         self._ref_lo = min(0.0, min(float(r.min()) for r in self._refs)) / self.one_c
         self._ref_hi = max(0.0, max(float(r.max()) for r in self._refs)) / self.one_c
-        self._ocv_state = None if self._use_soc else self.model.initial_state(ocv=self.initial_ocv)
+        self._ocv_state = None
+        if not self._use_soc:
+            try:
+                state = self.model.initial_state(ocv=self.initial_ocv)
+            except ValueError as err:
+                raise ValueError(f"initial_ocv: {err}") from None
+            margins = self.constraints.margins(self.model.outputs(state))
+            bad = [c.name for c in self.constraints if c.hard and not margins[c.name] >= 0.0]
+            if bad and not self.allow_infeasible_start:
+                lo, hi = self.feasible_rest_soc
+                raise ValueError(
+                    f"initial_ocv: a cell at rest at {self.initial_ocv:g} V violates hard "
+                    f"constraint(s) {bad}; rest is feasible for SOC in [{lo:.4f}, {hi:.4f}] "
+                    f"(or pass allow_infeasible_start=True)"
+                )
+            self._ocv_state = state
         self._p = 0
         self._k = 0
         self._ref_applied = 0.0
@@ -260,21 +276,34 @@ class DriveCycleEnv(CellEnv):
             return self._ocv_state
         return super()._default_initial_state()
 
-    def _reset_task(self, options: Mapping[str, Any]) -> None:
+    def _start_soc_range(self, initial_soc: Any) -> tuple[float, float]:
+        if not self._use_soc:
+            return (0.5, 0.5)  # not used: the start is the OCV state
+        return super()._start_soc_range(initial_soc)
+
+    def _validate_start(self, out: dict, options: Mapping[str, Any]) -> None:
         choice = options.get("profile")
-        n = len(self.profiles)
         if choice is None:
-            self._p = 0 if n == 1 else int(self.np_random.integers(n))
-        elif isinstance(choice, str):
+            return
+        n = len(self.profiles)
+        if isinstance(choice, str):
             names = [p.name for p in self.profiles]
             if choice not in names:
                 raise ValueError(f"options['profile']: unknown profile {choice!r}; have {names}")
-            self._p = names.index(choice)
         else:
             if isinstance(choice, bool) or not isinstance(choice, int | np.integer):
                 raise ValueError(f"options['profile']: must be an index or a name, got {choice!r}")
             if not 0 <= choice < n:
                 raise ValueError(f"options['profile']: index {choice} outside [0, {n})")
+
+    def _reset_task(self, options: Mapping[str, Any]) -> None:
+        choice = options.get("profile")  # checked by _validate_start
+        n = len(self.profiles)
+        if choice is None:
+            self._p = 0 if n == 1 else int(self.np_random.integers(n))
+        elif isinstance(choice, str):
+            self._p = [p.name for p in self.profiles].index(choice)
+        else:
             self._p = int(choice)
         self._ref = self._refs[self._p]
         self._ref_list = self._ref.tolist()

@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from .cell import CellEnv, _real, _soc_arg
+from .._checks import real
+from .cell import CellEnv, _soc_arg
 
 __all__ = ["FastChargeEnv"]
 
@@ -124,12 +125,13 @@ class FastChargeEnv(CellEnv):
     """
 
     task_name = "FastCharge"
+    default_initial_soc = (0.2, 0.5)
 
     def __init__(
         self,
         params: Any = "paper",
         *,
-        initial_soc: float | tuple[float, float] = (0.2, 0.5),
+        initial_soc: float | tuple[float, float] | None = None,
         target_soc: float = 0.8,
         max_c_rate: float = 3.0,
         max_current: float | None = None,
@@ -145,21 +147,22 @@ class FastChargeEnv(CellEnv):
                 raise ValueError(
                     f"{bad}: not an option of FastCharge (use max_c_rate / max_current)"
                 )
-        self.target_soc = _real(target_soc, "target_soc")
-        lo, hi = _soc_arg(initial_soc, "initial_soc")
-        if not hi < self.target_soc <= 1.0:
-            raise ValueError(
-                f"target_soc: must be above every start SOC (<= {hi}) and <= 1, got {target_soc}"
-            )
-        self._max_c_rate = _real(max_c_rate, "max_c_rate")
-        self._max_current = None if max_current is None else _real(max_current, "max_current")
+        self.target_soc = real("target_soc", target_soc, hi=1.0)
+        if initial_soc is not None:  # the range itself is checked against the rest window later
+            hi = _soc_arg(initial_soc, "initial_soc")[1]
+            if not hi < self.target_soc:
+                raise ValueError(
+                    f"target_soc: must be above every start SOC (<= {hi}), got {target_soc}"
+                )
+        self._max_c_rate = real("max_c_rate", max_c_rate)
+        self._max_current = None if max_current is None else real("max_current", max_current)
         if self._max_c_rate <= 0 or (self._max_current is not None and self._max_current <= 0):
             raise ValueError("max_c_rate: the largest charging current must be > 0")
-        self.soc_weight = _real(soc_weight, "soc_weight")
-        self.time_weight = _real(time_weight, "time_weight")
+        self.soc_weight = real("soc_weight", soc_weight)
+        self.time_weight = real("time_weight", time_weight)
         super().__init__(
             params,
-            initial_soc=(lo, hi),
+            initial_soc=initial_soc,
             cost_weight=cost_weight,
             failure_penalty=failure_penalty,
             time_limit_s=time_limit_s,
@@ -168,20 +171,26 @@ class FastChargeEnv(CellEnv):
         )
 
     def _setup_task(self) -> None:
+        hi = self._initial_soc[1]
+        if self._initial_state_fn is None and not hi < self.target_soc:
+            raise ValueError(
+                f"target_soc: must be above every start SOC (<= {hi:.4f}), got {self.target_soc}"
+            )
         i_max = (
             self._max_current if self._max_current is not None else (self._max_c_rate * self.one_c)
         )
         self.max_current = float(i_max)
         self._set_action_map(0.0, -self.max_current)
 
+    def _validate_start(self, out: dict, options: Mapping[str, Any]) -> None:
+        if out["soc"] >= self.target_soc:
+            raise ValueError(
+                f"reset: start SOC {out['soc']:.4f} is not below target_soc {self.target_soc}"
+            )
+
     def _reset_task(self, options: Mapping[str, Any]) -> None:
         self._charge_time = None
         self._success = False
-        if self._prev_dict["soc"] >= self.target_soc:
-            raise ValueError(
-                f"reset: start SOC {self._prev_dict['soc']:.4f} is not below target_soc "
-                f"{self.target_soc}"
-            )
 
     def _task_reward(self, prev: dict, out: dict, elapsed: float, cost_int: float) -> float:
         return (
@@ -193,7 +202,7 @@ class FastChargeEnv(CellEnv):
     def _task_end(self, out: dict) -> tuple[bool, bool, str | None]:
         if out["soc"] >= self.target_soc:
             self._charge_time = self.time
-            self._success = self._viol_total == 0.0
+            self._success = self._tracker.total_violation_time == 0.0
             return True, False, "target_reached"
         return False, False, None
 
