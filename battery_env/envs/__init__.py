@@ -13,7 +13,8 @@ id                              class
 >>> env = gym.make("battery_env/FastCharge-v0")
 
 Wrappers (governors, baselines) reach the model through ``env.unwrapped``; see
-:mod:`battery_env.envs.cell` for that protocol.
+:mod:`battery_env.envs.cell` for that protocol. Episode limits: :data:`MAX_EPISODE_STEPS`
+(``env.spec.max_episode_steps`` of ``gym.make``).
 """
 
 from __future__ import annotations
@@ -24,7 +25,14 @@ from .cell import CellEnv, default_cost_scale
 from .drive_cycle import DriveCycleEnv
 from .fast_charge import FastChargeEnv
 
-__all__ = ["ENV_IDS", "CellEnv", "DriveCycleEnv", "FastChargeEnv", "default_cost_scale"]
+__all__ = [
+    "ENV_IDS",
+    "MAX_EPISODE_STEPS",
+    "CellEnv",
+    "DriveCycleEnv",
+    "FastChargeEnv",
+    "default_cost_scale",
+]
 
 #: The registered ids and their entry points.
 ENV_IDS: dict[str, str] = {
@@ -34,11 +42,26 @@ ENV_IDS: dict[str, str] = {
 }
 
 
+#: ``max_episode_steps`` of each id: the default ``time_limit_s / dt`` (3600 s / 1 s), so that
+#: ``gym.make``'s TimeLimit and the env's own limit end an episode on the same step.
+#: DriveCycle has none: its episode is its profile, whose length in control periods depends on
+#: ``cycle``, ``repeats`` and ``dt`` (the env truncates itself at the profile's end,
+#: ``"end_of_cycle"``), and a fixed step limit would cut every longer profile short.
+MAX_EPISODE_STEPS: dict[str, int | None] = {
+    "battery_env/Cell-v0": 3600,
+    "battery_env/FastCharge-v0": 3600,
+    "battery_env/DriveCycle-v0": None,
+}
+
+
 def _register() -> None:
-    # Episode limits are internal (time_limit_s), so that the final info carries the summary.
     for env_id, entry_point in ENV_IDS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point)
+            gym.register(
+                id=env_id,
+                entry_point=entry_point,
+                max_episode_steps=MAX_EPISODE_STEPS[env_id],
+            )
 
 
 _register()

@@ -21,14 +21,20 @@ Governors and baselines wrap any environment of this package through ``env.unwra
 ``step_current(i)``             Step with a physical current [A/m^2] (clipped to
                                 ``current_range``); returns the usual
                                 ``(obs, reward, terminated, truncated, info)``.
+``offer_transition(s, i, st)``  Hand the env the model steps of the next period, already
+                                simulated from state ``s`` at current ``i`` (see the method):
+                                the next step uses them instead of simulating again.
+``feasible_rest_soc``           ``(soc_lo, soc_hi)``: where a cell at rest satisfies every hard
+                                constraint (:meth:`ConstraintSet.feasible_rest_soc`).
 ==============================  ==============================================================
 
-``step(action)`` is exactly ``step_current(action_to_current(action))``, so a governor wrapper
+``step(action)`` is exactly ``step_current(action_to_current(action))``. A governor wrapper
 computes ``i_ref = env.unwrapped.action_to_current(action)``, picks ``beta`` from
-``(model, state, i_ref)`` and calls ``env.unwrapped.step_current(beta * i_ref)``; rewards, costs
-and termination then follow the current actually applied. Calling ``env.unwrapped`` bypasses
-the wrappers in between (e.g. the ``TimeLimit`` of ``gym.make(..., max_episode_steps=n)``);
-the env's own ``time_limit_s`` always applies, so prefer it for episode lengths.
+``(model, state, i_ref)`` by simulating forward, offers the simulated period with
+``offer_transition(state, beta * i_ref, steps)`` and sends
+``current_to_action(beta * i_ref)`` down through the wrappers in between: the env applies
+exactly ``beta * i_ref`` and reuses the offered steps, and rewards, costs and termination
+follow the current actually applied.
 """
 
 from __future__ import annotations
@@ -197,9 +203,21 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Starting State
 
     A uniform cell at rest at ambient temperature, SOC drawn uniformly from ``initial_soc``
-    (default [0.2, 0.8]) with ``self.np_random``, or ``initial_state_fn(model, np_random)``.
+    with ``self.np_random``, or ``initial_state_fn(model, np_random)``.
     ``reset(options={"soc": 0.5})`` fixes the SOC, ``reset(options={"state": state})`` starts
     from a given :class:`~battery_env.State`.
+
+    Every start satisfies every hard constraint. The default ``initial_soc`` is the
+    documented range [0.2, 0.8] intersected with :attr:`feasible_rest_soc`, the SOC window
+    where a cell at rest satisfies the hard constraints
+    (:meth:`~battery_env.constraints.ConstraintSet.feasible_rest_soc`; paper cell and
+    ``paper()`` constraints: [0.2082, 0.9000], so the default is U(0.2082, 0.8)). A given
+    ``initial_soc`` must lie inside that window (else ``ValueError`` at construction). A start
+    from ``options`` or ``initial_state_fn`` that violates a hard constraint is refused:
+    ``reset`` raises ``ValueError`` naming the option, the violated constraints and the
+    window, and the env stays as it was. With ``allow_infeasible_start=True`` such starts
+    are accepted and flagged instead: the reset ``info["start_violation"]`` lists the violated
+    hard constraints (it is ``[]`` on every feasible start).
 
     ## Episode End
 
@@ -208,8 +226,27 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
       state stays at the last valid one. With ``terminate_on_violation=True`` also when a hard
       constraint is violated (``"constraint_violation"``).
     - Truncation: after ``time_limit_s`` simulated seconds (default 3600, reason
-      ``"time_limit"``). The limit is internal, so the final ``info`` carries the episode
-      summary; ``gym.make(..., max_episode_steps=n)`` adds an outer limit as usual.
+      ``"time_limit"``). The limit is the env's own, so the final ``info`` carries the reason
+      and the episode summary.
+
+    ``battery_env/Cell-v0`` and ``FastCharge-v0`` are registered with
+    ``max_episode_steps=3600``, the default ``time_limit_s / dt``, so ``env.spec`` shows the
+    limit and ``gym.make``'s ``TimeLimit`` truncates on the same step as the env itself (one
+    truncation, with reason and summary). If your arguments give an episode more than 3600
+    control periods (``dt < 1`` s or ``time_limit_s > 3600``), pass
+    ``max_episode_steps=math.ceil(time_limit_s / dt)`` (or ``-1``, no outer limit) to
+    ``gym.make``; otherwise ``TimeLimit`` ends the episode first, without ``summary``.
+
+    ## Errors and gym.make
+
+    Bad arguments raise ``ValueError`` (or ``TypeError``) naming the argument at
+    construction, where everything that does not depend on a reset is checked (the start
+    SOC range against the rest window too). Reset options are checked at reset. Gymnasium
+    1.4's ``PassiveEnvChecker`` (added by ``gym.make``) leaves the env unusable when its
+    *first* ``reset`` raises: it marks the reset checked before calling it, so every later
+    ``step`` fails with ``TypeError: cannot unpack non-iterable NoneType object``. Workaround:
+    after a failed first reset, make a new env (or ``gym.make(..., disable_env_checker=True)``,
+    or do the first reset without options); ``env.unwrapped`` is not affected.
 
     ## Info
 
@@ -221,8 +258,9 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
     the period); ``cost`` (sum of the ``cost_<name>``) and ``cost_<name>`` for every
     constraint (``max(0, -margin)``, the largest over the sub-steps of the period);
     ``violation`` (a hard constraint is violated); ``termination_reason`` (None while
-    running). On a model failure also ``model_error``: ``{"type", "message"}`` plus
-    ``"variable"``, ``"location_m"``, ``"value"`` for a domain error. The final step adds
+    running); at reset ``start_violation`` (hard constraints the start violates, ``[]``).
+    On a model failure also ``model_error``: ``{"type", "message"}`` plus ``"variable"``,
+    ``"location_m"``, ``"value"`` for a domain error. The final step adds
     ``summary``: ``elapsed_s``, ``start_soc``, ``final_soc``, ``worst_margins`` (per
     constraint), ``time_in_violation_s`` (per constraint), ``total_time_in_violation_s`` (any
     hard constraint), ``net_discharge_Ah_m2``, ``net_energy_Wh_m2`` and
@@ -250,10 +288,14 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         Control period [s] (one action per period).
     substeps : int, optional
         Model steps per period (length ``dt / substeps``); default ``ceil(dt / 1 s)``.
-    initial_soc : float or (float, float), default (0.2, 0.8)
-        Start SOC, or a range sampled uniformly.
+    initial_soc : float or (float, float), optional
+        Start SOC, or a range sampled uniformly; inside :attr:`feasible_rest_soc`. Default:
+        [0.2, 0.8] intersected with it (see Starting State).
     initial_state_fn : callable, optional
         ``f(model, np_random) -> State``, overrides ``initial_soc``.
+    allow_infeasible_start : bool, default False
+        Accept start states that violate a hard constraint (flagged in the reset
+        ``info["start_violation"]``) instead of refusing them.
     time_limit_s : float, default 3600.0
         Truncate after this many simulated seconds (``None``: never).
     reward_fn : callable, optional
@@ -1006,6 +1048,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         traj["voltage"].append(d["voltage"])
         traj["temperature"].append(d["temperature"] - 273.15)
         traj["soc"].append(d["soc"])
+        traj["eta_sr"].append(1e3 * d["eta_sr"])
         traj["margin"].append(self._tracker.normalised_worst(d))
         traj["reference"].append(self._reference_for_render())
 
@@ -1045,9 +1088,12 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
     def render(self) -> np.ndarray | None:
         """An RGB frame (``uint8``, shape (480, 640, 3)) of the episode's trajectory.
 
-        Panels: current (C-rate, with the reference where the task has one), voltage,
-        temperature, SOC and the smallest normalised margin ``min_i margin_i / s_i``.
-        Returns None when ``render_mode`` is None.
+        Panels: current (C-rate, with the reference where the task has one), voltage [V],
+        temperature [deg C], the plating overpotential eta_s(L-) [mV] and the smallest
+        normalised margin ``min_i margin_i / s_i``. The limits of the constraints on voltage,
+        temperature and eta_s(L-) are dashed lines labelled in the right margin (e.g.
+        ``T <= 45 deg C``); the title gives the SOC. Returns None when ``render_mode`` is
+        None.
         """
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; set render_mode='rgb_array'")
@@ -1055,10 +1101,33 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         from ._render import render_trajectory
 
         traj = self._traj or {k: [] for k in _TRAJ_KEYS}
-        return render_trajectory(traj, title=self._render_title())
+        return render_trajectory(traj, title=self._render_title(), limits=self._render_limits())
+
+    def _render_limits(self) -> list[tuple[str, float, str]]:
+        """Constraint lines of the render: ``(panel, value in panel units, label)``."""
+        lines = []
+        for c in self.constraints:
+            op = (
+                "\N{GREATER-THAN OR EQUAL TO}"
+                if c.bound == "lower"
+                else "\N{LESS-THAN OR EQUAL TO}"
+            )
+            if c.output == "voltage":
+                lines.append(("voltage", c.limit, f"V {op} {c.limit:g} V"))
+            elif c.output == "temperature":
+                deg = c.limit - 273.15
+                lines.append(("temperature", deg, f"T {op} {deg:.3g} \N{DEGREE SIGN}C"))
+            elif c.output == "eta_sr":
+                mv = 1e3 * c.limit
+                lines.append(("eta_sr", mv, f"$\\eta_s(L^-)$ {op} {mv:g} mV"))
+        return lines
 
     def _render_title(self) -> str:
-        return f"battery_env {self.task_name} ({self.model.params.name}), t = {self.time:.0f} s"
+        soc = self._prev_dict["soc"] if self._state is not None else math.nan
+        return (
+            f"battery_env {self.task_name} ({self.model.params.name}), "
+            f"t = {self.time:.0f} s, SOC {soc:.3f}"
+        )
 
     # ------------------------------------------------------------------ pickling
     def __getstate__(self) -> dict:
@@ -1080,7 +1149,16 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         )
 
 
-_TRAJ_KEYS = ("time", "current", "voltage", "temperature", "soc", "margin", "reference")
+_TRAJ_KEYS = (
+    "time",
+    "current",
+    "voltage",
+    "temperature",
+    "soc",
+    "eta_sr",
+    "margin",
+    "reference",
+)
 
 
 def _continues(new: State, state: State, current: float, h: float) -> bool:

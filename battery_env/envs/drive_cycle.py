@@ -90,7 +90,12 @@ class DriveCycleEnv(CellEnv):
     ## Starting State
 
     A uniform cell at rest at ambient temperature with open-circuit voltage ``initial_ocv``
-    (3.8 V, the paper's) or SOC ``initial_soc`` (a value or a range drawn uniformly). With
+    (3.8 V, the paper's) or SOC ``initial_soc`` (a value or a range drawn uniformly). Both
+    are checked at construction: the start must satisfy every hard constraint, i.e. its SOC
+    lies in ``env.unwrapped.feasible_rest_soc`` (paper cell and ``paper()`` constraints:
+    [0.2082, 0.9000]; 3.8 V is SOC 0.678). Starts from ``options`` that violate a hard
+    constraint are refused as in :class:`~battery_env.envs.CellEnv` (or flagged, with
+    ``allow_infeasible_start=True``). With
     several profiles one is drawn uniformly per episode; ``reset(options={"profile": i})``
     (index or name) chooses it, ``options={"soc": s}`` or ``{"state": state}`` the start.
 
@@ -100,6 +105,11 @@ class DriveCycleEnv(CellEnv):
       clock, so this is a time limit), or ``time_limit_s`` if given (``"time_limit"``).
     - Termination: the model fails (``"model_domain"``, ``"solver_failure"``), or with
       ``terminate_on_violation=True`` a hard violation (``"constraint_violation"``).
+
+    The id is registered without ``max_episode_steps`` (``env.spec.max_episode_steps`` is
+    None): the episode is the profile, whose number of control periods depends on ``cycle``,
+    ``repeats`` and ``dt`` (``len(env.unwrapped.period_references)``), and a fixed step
+    limit would cut every longer profile short without its summary.
 
     ## Info
 
@@ -364,6 +374,11 @@ class DriveCycleEnv(CellEnv):
 
     def _reference_for_render(self) -> float:
         return self._ref_applied / self.one_c
+
+    @property
+    def period_references(self) -> np.ndarray:
+        """The reference [A/m^2] of every control period of the episode's profile."""
+        return self._refs[self._p]
 
     @property
     def reference_current(self) -> float:

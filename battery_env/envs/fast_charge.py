@@ -64,9 +64,18 @@ class FastChargeEnv(CellEnv):
 
     ## Starting State
 
-    A uniform cell at rest at ambient temperature with SOC uniform in ``initial_soc``
-    (default [0.2, 0.5]). ``reset(options={"soc": s})`` fixes the start SOC,
-    ``reset(options={"state": state})`` starts from a given state.
+    A uniform cell at rest at ambient temperature with SOC uniform in ``initial_soc``.
+    ``reset(options={"soc": s})`` fixes the start SOC, ``reset(options={"state": state})``
+    starts from a given state.
+
+    The default range is [0.2, 0.5] intersected with ``env.unwrapped.feasible_rest_soc``,
+    the SOC window where a cell at rest satisfies every hard constraint: on the paper cell
+    with the ``paper()`` constraints U(0.2082, 0.5), since below SOC 0.2082 the bulk positive
+    stoichiometry is above ``theta_p <= 0.99`` and no charging policy can leave that
+    violation (at rest the surface relaxes to the bulk). A given ``initial_soc`` must lie in
+    the window; infeasible starts from ``options`` are refused (``ValueError``) or, with
+    ``allow_infeasible_start=True``, flagged in the reset ``info["start_violation"]``; see
+    :class:`~battery_env.envs.CellEnv`.
 
     ## Episode End
 
@@ -74,7 +83,9 @@ class FastChargeEnv(CellEnv):
       constraint was violated during the episode), or the model fails (``"model_domain"``,
       ``"solver_failure"``), or with ``terminate_on_violation=True`` a hard violation
       (``"constraint_violation"``).
-    - Truncation: ``time_limit_s`` (default 3600 s) of simulated time (``"time_limit"``).
+    - Truncation: ``time_limit_s`` (default 3600 s) of simulated time (``"time_limit"``);
+      the id's registered ``max_episode_steps=3600`` ends the episode on the same step at
+      the default ``dt`` (pass ``max_episode_steps`` to ``gym.make`` for longer episodes).
 
     ## Info
 
@@ -89,8 +100,9 @@ class FastChargeEnv(CellEnv):
 
     params : str or ParameterSet, default "paper"
         Parameter set (``"paper"``: SOC = bulk negative stoichiometry, 1C = 67 A/m^2).
-    initial_soc : float or (float, float), default (0.2, 0.5)
-        Start SOC or the range it is drawn from.
+    initial_soc : float or (float, float), optional
+        Start SOC or the range it is drawn from, inside the rest window; default
+        [0.2, 0.5] intersected with it (see Starting State).
     target_soc : float, default 0.8
         Target SOC (above every start SOC).
     max_c_rate : float, default 3.0
