@@ -317,3 +317,167 @@ def test_margins_from_vector_and_index_arrays():
         cs.margins_from_vector(np.zeros(2))
     with pytest.raises(ValueError, match="^values"):
         cs.margins_array({"eta_sr": np.zeros(3), "voltage": np.zeros(2), "ce_xL": np.zeros(3)})
+
+
+# ---------------------------------------------------------------- where rest is feasible
+def _rest_margins(model, cs, soc):
+    return cs.margins(model.outputs(model.initial_state(soc=soc)))
+
+
+@pytest.fixture(scope="module")
+def models():
+    from battery_env import DFN
+
+    return {name: DFN(name) for name in ("paper", "marquis2019", "fastdfn")}
+
+
+def test_feasible_rest_soc_paper_cell_and_paper_set(models):
+    m = models["paper"]
+    cs = constraints.paper()
+    lo, hi = cs.feasible_rest_soc(m)
+    # the issue's finding: below SOC 0.208 the bulk theta_p is above 0.99
+    assert 0.2081 < lo < 0.2083
+    assert hi == pytest.approx(0.9, abs=2e-6)  # theta_n <= 0.9, SOC = bulk theta_n here
+    at_lo, below = _rest_margins(m, cs, lo), _rest_margins(m, cs, lo - 2e-6)
+    assert min(at_lo.values()) >= 0.0 and at_lo["theta_p_xL_max"] < 1e-5
+    assert below["theta_p_xL_max"] < 0.0
+    assert min(_rest_margins(m, cs, hi).values()) >= 0.0
+    assert _rest_margins(m, cs, hi + 2e-6)["theta_n_x0_max"] < 0.0
+
+
+@pytest.mark.parametrize("params", ["paper", "marquis2019", "fastdfn"])
+@pytest.mark.parametrize("name", ["paper", "voltage_only", "cccv", "plating"])
+def test_feasible_rest_soc_ends_are_tight_for_every_set(models, params, name):
+    m = models[params]
+    cs = getattr(constraints, name)()
+    lo, hi = cs.feasible_rest_soc(m, tol=1e-7)
+    assert 0.0 <= lo < hi <= 1.0
+    for soc in np.linspace(lo, hi, 9):
+        assert min(_rest_margins(m, cs, soc).values()) >= 0.0
+    for soc, inside in ((lo - 1e-6, lo > 0.0), (hi + 1e-6, hi < 1.0)):
+        if inside:  # just outside an interior end: infeasible, or not a start at all
+            try:
+                margins = _rest_margins(m, cs, soc)
+            except ValueError:
+                continue
+            assert min(margins.values()) < 0.0
+
+
+def test_rest_state_is_an_equilibrium(models):
+    """A cell at rest keeps its margins: the window needs no relaxation."""
+    m = models["paper"]
+    cs = constraints.paper()
+    lo, _ = cs.feasible_rest_soc(m)
+    s = m.initial_state(soc=lo + 1e-4)
+    m0 = cs.margins(m.outputs(s))
+    for _ in range(6):
+        s, out = m.step(s, 0.0, 100.0)
+    m1 = cs.margins(out)
+    for n in m0:
+        assert m1[n] == pytest.approx(m0[n], abs=1e-9)
+    assert min(m1.values()) >= 0.0
+
+
+def test_a_relaxing_state_ends_at_its_bulk_soc_window(models):
+    """Charging lowers the surface theta_p below its limit, but at rest it relaxes back."""
+    m = models["paper"]
+    cs = constraints.paper()
+    lo, _ = cs.feasible_rest_soc(m)
+    s = m.initial_state(soc=lo - 0.002)
+    assert cs.margins(m.outputs(s))["theta_p_xL_max"] < 0.0
+    s, out = m.step(s, -67.0, 2.0)  # 1C for 2 s: SOC still below the window
+    assert out.soc < lo and cs.margins(out)["theta_p_xL_max"] > 0.0  # feasible while charging
+    for _ in range(30):
+        s, out = m.step(s, 0.0, 60.0)
+    assert cs.margins(out)["theta_p_xL_max"] < 0.0  # infeasible again at rest
+
+
+def test_feasible_rest_soc_is_cached_per_model_and_set(models):
+    m = models["paper"]
+    cs = constraints.paper()
+    calls = []
+    original = m.initial_state
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    w = cs.feasible_rest_soc(m, tol=1e-5)
+    m.initial_state = counting
+    try:
+        assert constraints.paper().feasible_rest_soc(m, tol=1e-5) == w  # equal set: cached
+        assert not calls
+        constraints.voltage_only().feasible_rest_soc(m, tol=1e-5)
+        assert calls  # another set: computed
+    finally:
+        del m.initial_state
+
+
+def test_feasible_rest_soc_errors(models):
+    m = models["paper"]
+    with pytest.raises(ValueError, match="constraints: no SOC"):
+        constraints.voltage_only(3.0, 3.1).feasible_rest_soc(m)
+    with pytest.raises(ValueError, match="tol"):
+        constraints.paper().feasible_rest_soc(m, tol=0.0)
+    with pytest.raises(ValueError, match="n_grid"):
+        constraints.paper().feasible_rest_soc(m, n_grid=2)
+    # soft constraints do not count
+    soft = constraints.voltage_only(3.0, 3.1).replace("voltage_max", hard=False)
+    soft = soft.replace("voltage_min", hard=False)
+    assert soft.feasible_rest_soc(m)[0] < 0.2
+
+
+# ---------------------------------------------------------------- MarginTracker
+def test_margin_tracker_matches_the_set_and_keeps_statistics():
+    cs = constraints.paper() + constraints.voltage_only(2.8, 4.0)
+    tr = constraints.MarginTracker(cs, {"voltage_max": 0.5})
+    rng = np.random.default_rng(0)
+    records = []
+    for _ in range(50):
+        d = {k: v * (1.0 + 0.05 * rng.standard_normal()) for k, v in SCALARS.items()}
+        records.append(d)
+    costs: dict[str, float] = {}
+    worst = {n: math.inf for n in cs.names}
+    viol = {n: 0.0 for n in cs.names}
+    total = 0.0
+    for k, d in enumerate(records):
+        first = k % 5 == 0
+        margins, ncost, violated = tr.update(d, 0.5, costs, first)
+        assert margins == cs.margins(d)
+        if first:
+            period = {n: 0.0 for n in cs.names}
+        for n, mg in margins.items():
+            period[n] = max(period[n], max(0.0, -mg))
+            worst[n] = min(worst[n], mg)
+            viol[n] += 0.5 if mg < 0 else 0.0
+        assert {n: costs[f"cost_{n}"] for n in cs.names} == pytest.approx(period)
+        expect = sum(
+            max(0.0, -mg) / (0.5 if n == "voltage_max" else 1.0) for n, mg in margins.items()
+        )
+        assert ncost == pytest.approx(expect)
+        assert violated == (not cs.satisfied(d, hard_only=True))
+        total += 0.5 if violated else 0.0
+    assert dict(zip(cs.names, tr.worst, strict=True)) == worst
+    assert dict(zip(cs.names, tr.time_in_violation, strict=True)) == pytest.approx(viol)
+    assert tr.total_violation_time == pytest.approx(total)
+    # evaluate() does not touch the statistics; reset() forgets them
+    before = list(tr.worst)
+    margins, costs2, violated = tr.evaluate({**SCALARS, "eta_sr": -5.0})
+    assert tr.worst == before and costs2["cost_eta_sr_min"] == pytest.approx(5.0) and violated
+    tr.reset()
+    assert tr.worst == [math.inf] * len(cs) and tr.total_violation_time == 0.0
+
+
+def test_margin_tracker_nan_and_arguments():
+    cs = constraints.plating()
+    tr = constraints.MarginTracker(cs)
+    costs: dict[str, float] = {}
+    margins, ncost, violated = tr.update({"eta_sr": math.nan}, 1.0, costs, True)
+    assert math.isnan(margins["eta_sr_min"]) and costs["cost_eta_sr_min"] == math.inf
+    assert violated and tr.total_violation_time == 1.0
+    with pytest.raises(ValueError, match="scales"):
+        constraints.MarginTracker(cs, {"nope": 1.0})
+    with pytest.raises(ValueError, match="scales"):
+        constraints.MarginTracker(cs, {"eta_sr_min": 0.0})
+    with pytest.raises(TypeError, match="constraints"):
+        constraints.MarginTracker([Constraint.at_least("eta_sr", 0.0)])

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import pickle
+import re
 import warnings
 
 import gymnasium as gym
@@ -475,3 +477,258 @@ def test_drive_cycle_profiles_and_bounds():
     for p in env.profiles:
         assert lo <= p.current_A_m2.min() / env.one_c + 1e-6
         assert p.current_A_m2.max() / env.one_c <= hi + 1e-6
+
+
+# ---------------------------------------------------------------- feasible starts
+@pytest.mark.parametrize("env_id", IDS)
+def test_default_starts_satisfy_every_hard_constraint(env_id):
+    env = make(env_id)
+    u = env.unwrapped
+    lo, hi = u.feasible_rest_soc
+    for seed in range(200):
+        _, info = env.reset(seed=seed)
+        assert info["start_violation"] == [] and not info["violation"]
+        assert lo <= info["soc"] <= hi
+        assert min(info["margins"].values()) >= 0.0
+
+
+def test_default_start_ranges_are_the_documented_ones_within_the_window():
+    fc = FastChargeEnv()
+    lo, hi = fc.feasible_rest_soc
+    assert 0.2081 < lo < 0.2083 and hi == pytest.approx(0.9, abs=2e-6)
+    assert fc._initial_soc == (lo, 0.5)  # U(0.2, 0.5) from before, less its infeasible part
+    assert CellEnv()._initial_soc == (lo, 0.8)
+    # the issue's finding, now refused: a start below the window
+    with pytest.raises(ValueError, match=r"options\['soc'\].*theta_p_x"):
+        fc.reset(seed=0, options={"soc": 0.205})
+    # another set moves the window and the default with it
+    vo = FastChargeEnv(constraints=constraints.voltage_only(3.7, 4.2))
+    w_lo, _ = vo.feasible_rest_soc
+    assert 0.4 < w_lo < 0.5 and vo._initial_soc == (w_lo, 0.5)
+    with pytest.raises(ValueError, match="initial_soc: the default"):
+        FastChargeEnv(constraints=constraints.voltage_only(3.8, 4.2))
+
+
+def test_explicit_start_ranges_are_checked_at_construction():
+    with pytest.raises(ValueError, match="initial_soc.*leaves"):
+        FastChargeEnv(initial_soc=(0.2, 0.5))
+    with pytest.raises(ValueError, match="initial_soc.*leaves"):
+        gym.make("battery_env/Cell-v0", initial_soc=0.95)
+    with pytest.raises(ValueError, match="initial_ocv"):
+        DriveCycleEnv(initial_ocv=3.45, cycle="udds", repeats=1)  # SOC ~ 0.2: infeasible
+    env = FastChargeEnv(initial_soc=(0.2, 0.5), allow_infeasible_start=True)
+    starts = [env.reset(seed=s)[1] for s in range(40)]
+    flagged = [i for i in starts if i["start_violation"]]
+    assert flagged and all(i["soc"] < env.feasible_rest_soc[0] for i in flagged)
+    assert all(i["start_violation"] == ["theta_p_xLnLs_max", "theta_p_xL_max"] for i in flagged)
+    with pytest.raises(ValueError, match="allow_infeasible_start"):
+        CellEnv(allow_infeasible_start="yes")
+    with pytest.raises(ValueError, match="thermal"):
+        CellEnv(thermal="no")
+
+
+def test_infeasible_start_options_are_refused_and_leave_the_env_as_it_was():
+    env = CellEnv()
+    env.reset(seed=0, options={"soc": 0.5})
+    env.step(np.array([0.3], np.float32))
+    state, t = env.state, env.time
+    hot = env.model.initial_state(soc=0.5, T0=330.0)
+    for options, name in (
+        ({"soc": 0.1}, "options['soc']"),  # outside the model's start window
+        ({"soc": 0.2}, "options['soc']"),  # a start, but theta_p > 0.99
+        ({"state": hot}, "options['state']"),  # T above 45 deg C
+    ):
+        with pytest.raises(ValueError, match=re.escape(name)):
+            env.reset(options=options)
+        assert env.state is state and env.time == t
+    env.step(np.array([0.3], np.float32))  # still usable
+
+    def hot_start(model, rng):
+        return model.initial_state(soc=0.5, T0=330.0)
+
+    env = CellEnv(initial_state_fn=hot_start)
+    with pytest.raises(ValueError, match="initial_state_fn.*temperature_max"):
+        env.reset(seed=0)
+    env = CellEnv(initial_state_fn=hot_start, allow_infeasible_start=True)
+    _, info = env.reset(seed=0)
+    assert info["start_violation"] == ["temperature_max"]
+
+
+def test_bad_reset_under_gym_make_and_the_workaround():
+    """The upstream PassiveEnvChecker behaviour documented in CellEnv, and its workaround."""
+    env = gym.make("battery_env/FastCharge-v0", disable_env_checker=True)
+    with pytest.raises(ValueError, match="options"):
+        env.reset(seed=0, options={"soc": 0.9})  # not below target_soc
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.2], np.float32))
+    assert info["margins"]
+    # every argument error that does not need a reset is raised by gym.make itself
+    for kwargs, name in (
+        ({"initial_soc": 0.1}, "initial_soc"),
+        ({"target_soc": 0.3}, "target_soc"),
+        ({"dt": -1.0}, "dt"),
+        ({"substeps": 0}, "substeps"),
+        ({"observation": "pixels"}, "observation"),
+        ({"cost_scales": {"eta_sr_min": -1.0}}, "cost_scales"),
+    ):
+        with pytest.raises(ValueError, match=name):
+            gym.make("battery_env/FastCharge-v0", **kwargs)
+
+
+# ---------------------------------------------------------------- episode limits
+@pytest.mark.parametrize("env_id", IDS)
+def test_registered_episode_limits_match_the_env_limit(env_id):
+    from battery_env.envs import MAX_EPISODE_STEPS
+
+    env = make(env_id)
+    u = env.unwrapped
+    steps = env.spec.max_episode_steps
+    assert steps == MAX_EPISODE_STEPS[env_id]
+    if steps is None:  # DriveCycle: the profile sets the length
+        assert u.time_limit_s is None
+        assert len(u.period_references) == 1800  # US06 x 3 at dt = 1 s
+    else:
+        assert steps * u.dt == pytest.approx(u.time_limit_s)
+
+
+def test_time_limit_and_registered_limit_end_an_episode_together():
+    env = gym.make("battery_env/Cell-v0")
+    env.reset(seed=0, options={"soc": 0.5})
+    rest = env.unwrapped.current_to_action(0.0)
+    n = 0
+    while True:
+        _, _, terminated, truncated, info = env.step(rest)
+        n += 1
+        if terminated or truncated:
+            break
+    assert n == env.spec.max_episode_steps == 3600
+    assert truncated and not terminated
+    assert info["termination_reason"] == "time_limit" and info["summary"]["elapsed_s"] == 3600
+
+
+# ---------------------------------------------------------------- offer_transition
+def _count_model_calls(monkeypatch, model):
+    calls = []
+    original = model.step
+
+    def counting(state, current, dt=1.0):
+        calls.append((state, current, dt))
+        return original(state, current, dt)
+
+    monkeypatch.setattr(model, "step", counting)
+    return calls
+
+
+def _simulate(model, state, current, h, n):
+    steps, s = [], state
+    for _ in range(n):
+        s, out = model.step(s, current, h)
+        steps.append((s, out))
+    return steps
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_an_offered_transition_is_used(env_id, monkeypatch):
+    env = make(env_id, dt=5.0)
+    u = env.unwrapped
+    env.reset(seed=0)
+    ref = make(env_id, dt=5.0)
+    ref.reset(seed=0)
+    i = 0.4 * u.current_range[0] + 0.6 * u.current_range[1]
+    i = i if i != 0.0 else 0.5 * u.current_range[0]
+    steps = _simulate(u.model, u.state, i, u.dt / u.substeps, u.substeps)
+    calls = _count_model_calls(monkeypatch, u.model)
+    u.offer_transition(u.state, i, steps)
+    action = u.current_to_action(i)  # float32: not exactly i
+    assert action.dtype == np.float32 and u.action_to_current(action) != i
+    got = env.step(action)  # through every wrapper of gym.make
+    assert calls == []  # no model call: the offered steps were used
+    assert u.state is steps[-1][0]
+    assert got[4]["current"] == i  # exactly the simulated current
+    # the same as simulating it
+    want = ref.unwrapped.step_current(i)
+    assert data_equivalence(got, want, exact=True)
+
+
+def test_a_mismatched_or_expired_offer_is_ignored(monkeypatch):
+    env = CellEnv(dt=3.0)
+    env.reset(seed=0, options={"soc": 0.5})
+    h = env.dt / env.substeps
+    calls = _count_model_calls(monkeypatch, env.model)
+
+    def offer_and_step(start, current, steps, action_current):
+        calls.clear()
+        env.offer_transition(start, current, steps)
+        env.step(env.current_to_action(action_current))
+        return len(calls)
+
+    s0 = env.state
+    good = _simulate(env.model, s0, 40.0, h, 3)
+    calls.clear()
+    # another start object (an equal state is not the same state)
+    twin = dataclasses.replace(s0)
+    assert twin is not s0 and np.array_equal(twin.x, s0.x)
+    assert offer_and_step(twin, 40.0, good, 40.0) == 3
+    s1 = env.state
+    good = _simulate(env.model, s1, 40.0, h, 3)
+    # another current: the action asks for 41 A/m^2
+    assert offer_and_step(s1, 40.0, good, 41.0) == 3
+    assert env.last_outputs.current == pytest.approx(41.0, rel=1e-6)
+    # expired: offered, then a step_current without offer use, then the next step
+    s2 = env.state
+    good = _simulate(env.model, s2, 40.0, h, 3)
+    env.offer_transition(s2, 40.0, good)
+    env.reset(seed=1, options={"soc": 0.5})  # a reset drops the offer
+    s3 = env.state
+    calls.clear()
+    env.step(env.current_to_action(40.0))
+    assert len(calls) == 3
+    env.offer_transition(s3, 40.0, _simulate(env.model, s3, 40.0, h, 3))
+    calls.clear()
+    env.step(env.current_to_action(40.0))  # s3 is no longer the state
+    assert len(calls) == 3
+    # partial offers and offers that do not continue are completed by simulation
+    s4 = env.state
+    part = _simulate(env.model, s4, 40.0, h, 2)
+    assert offer_and_step(s4, 40.0, part, 40.0) == 1
+    s5 = env.state
+    wrong_dt = _simulate(env.model, s5, 40.0, 0.5 * h, 3)
+    assert offer_and_step(s5, 40.0, wrong_dt, 40.0) == 3
+    s6 = env.state
+    mixed = _simulate(env.model, s6, 40.0, h, 1) + _simulate(env.model, s6, 40.0, h, 2)[1:]
+    assert offer_and_step(s6, 40.0, mixed, 40.0) == 2  # the 2nd does not continue the 1st
+
+
+def test_offer_transition_arguments():
+    env = CellEnv(dt=2.0)
+    env.reset(seed=0, options={"soc": 0.5})
+    s = env.state
+    steps = _simulate(env.model, s, 10.0, 1.0, 2)
+    with pytest.raises(ValueError, match="start"):
+        env.offer_transition("state", 10.0, steps)
+    with pytest.raises(ValueError, match="current"):
+        env.offer_transition(s, math.nan, steps)
+    with pytest.raises(ValueError, match="steps"):
+        env.offer_transition(s, 10.0, steps + steps)
+    with pytest.raises(ValueError, match=r"steps\[1\]"):
+        env.offer_transition(s, 10.0, [steps[0], steps[1][0]])
+    with pytest.raises(ValueError, match="steps"):
+        env.offer_transition(s, 10.0, 5)
+    assert env._offer is None  # a refused offer leaves nothing behind
+
+
+def test_float32_action_round_trip_is_within_the_offer_tolerance():
+    for env in (CellEnv(), FastChargeEnv(), DriveCycleEnv(cycle="udds", repeats=1)):
+        lo, hi = env.current_range
+        for i in np.linspace(lo, hi, 101):
+            back = env.action_to_current(env.current_to_action(float(i)))
+            assert abs(back - i) <= 1e-6 * max(abs(i), env.one_c)
+
+
+def test_render_labels_the_constraint_lines():
+    env = CellEnv(render_mode="rgb_array", constraints=constraints.paper() + constraints.cccv())
+    labels = {(k, round(v, 6)): text for k, v, text in env._render_limits()}
+    assert labels[("temperature", 45.0)] == "T \N{LESS-THAN OR EQUAL TO} 45 \N{DEGREE SIGN}C"
+    assert labels[("temperature", 0.0)].startswith("T \N{GREATER-THAN OR EQUAL TO} 0")
+    assert labels[("voltage", 4.2)] == "V \N{LESS-THAN OR EQUAL TO} 4.2 V"
+    assert "eta_s(L^-)" in labels[("eta_sr", 0.0)]
