@@ -695,8 +695,10 @@ def test_a_mismatched_or_expired_offer_is_ignored(monkeypatch):
     wrong_dt = _simulate(env.model, s5, 40.0, 0.5 * h, 3)
     assert offer_and_step(s5, 40.0, wrong_dt, 40.0) == 3
     s6 = env.state
-    mixed = _simulate(env.model, s6, 40.0, h, 1) + _simulate(env.model, s6, 40.0, h, 2)[1:]
-    assert offer_and_step(s6, 40.0, mixed, 40.0) == 2  # the 2nd does not continue the 1st
+    first = _simulate(env.model, s6, 40.0, h, 1)
+    mixed = first + _simulate(env.model, first[0][0], 45.0, h, 1)  # 2nd at another current
+    assert offer_and_step(s6, 40.0, mixed, 40.0) == 2
+    assert env.last_outputs.current == 40.0
 
 
 def test_offer_transition_arguments():
