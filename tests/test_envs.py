@@ -234,9 +234,12 @@ def test_non_finite_action_raises(env_id, bad):
 def test_malformed_action_raises():
     env = CellEnv()
     env.reset(seed=0)
-    for bad in (np.zeros(2), "x", [[0.1, 0.2]]):
+    for bad in (np.zeros(2), "x", "0.5", None, True, np.array([True]), [[0.1, 0.2]]):
         with pytest.raises(ValueError, match="action"):
             env.step(bad)
+    for bad in ("0.5", None, True, np.zeros(2)):
+        with pytest.raises(ValueError, match="current"):
+            env.step_current(bad)
     with pytest.raises(gym.error.ResetNeeded):
         CellEnv().step(np.zeros(1))
 

@@ -49,7 +49,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .. import constraints as _constraints
-from .._checks import boolean, choice, integer, real
+from .._checks import ArgumentTypeError, boolean, choice, integer, real
 from ..constraints import Constraint, ConstraintSet, MarginTracker
 from ..model import DFN, ModelDomainError, ModelError, Outputs, SolverError, State
 
@@ -605,9 +605,11 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
             v = float(action[0])  # the usual case, fast
         else:
             try:
-                a = np.asarray(action, dtype=np.float64)
+                a = np.asarray(action)
             except (TypeError, ValueError):
-                raise ValueError(f"action: must be one real number, got {action!r}") from None
+                a = None
+            if a is None or a.dtype.kind not in "iuf":  # no strings, None, bools, objects
+                raise ArgumentTypeError(f"action: must be one real number, got {action!r}")
             if a.size != 1:
                 raise ValueError(f"action: must hold exactly one number, got shape {a.shape}")
             v = float(a.reshape(-1)[0])
@@ -653,18 +655,8 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         """
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        if type(current) is not float:
-            if isinstance(current, bool) or not isinstance(current, numbers.Real):
-                try:
-                    arr = np.asarray(current, dtype=np.float64)
-                except (TypeError, ValueError):
-                    arr = None
-                if arr is None or arr.size != 1:
-                    raise ValueError(f"current: must be a real number, got {current!r}")
-                current = arr.reshape(-1)[0]
-            current = float(current)
-        if not math.isfinite(current):
-            raise ValueError(f"current: must be finite, got {current!r}")
+        if type(current) is not float or not math.isfinite(current):
+            current = real("current", current)
         lo, hi = self.current_range
         if current < lo:
             current = lo
