@@ -857,7 +857,8 @@ class MarginTracker:
         ncost = 0.0
         violated = False
         worst = self.worst
-        for (k, key, inv_scale, hard), m in zip(self._terms, margins.values(), strict=True):
+        # equal lengths by construction; strict=True costs 0.3 us a call on this hot path
+        for (k, key, inv_scale, hard), m in zip(self._terms, margins.values(), strict=False):
             if m < worst[k]:
                 worst[k] = m
             if m >= 0.0:

@@ -719,7 +719,24 @@ def test_offer_transition_arguments():
         env.offer_transition(s, 10.0, [steps[0], steps[1][0]])
     with pytest.raises(ValueError, match="steps"):
         env.offer_transition(s, 10.0, 5)
+    other = battery_env.DFN("paper", mesh=(5, 3, 5))
+    foreign = _simulate(other, other.initial_state(soc=0.5), 10.0, 1.0, 1)
+    with pytest.raises(ValueError, match=r"steps\[0\]"):
+        env.offer_transition(s, 10.0, foreign)
     assert env._offer is None  # a refused offer leaves nothing behind
+
+
+def test_reset_refuses_a_state_of_another_model():
+    env = CellEnv()
+    env.reset(seed=0, options={"soc": 0.5})
+    other = battery_env.DFN("paper", mesh=(5, 3, 5))
+    with pytest.raises(ValueError, match=re.escape("options['state']")):
+        env.reset(options={"state": other.initial_state(soc=0.5)})
+    with pytest.raises(ValueError, match=re.escape("options['state']")):
+        env.reset(options={"state": "not a state"})
+    env = CellEnv(initial_state_fn=lambda model, rng: other.initial_state(soc=0.5))
+    with pytest.raises(ValueError, match="initial_state_fn"):
+        env.reset(seed=0)
 
 
 def test_float32_action_round_trip_is_within_the_offer_tolerance():

@@ -808,6 +808,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
                 and isinstance(pair[1], Outputs)
             ):
                 raise ValueError(f"steps[{k}]: must be a (State, Outputs) pair, got {pair!r}")
+            self._check_state(pair[0], f"steps[{k}]")  # never adopt another model's state
         self._offer = (start, current, steps)
 
     # ------------------------------------------------------------------ reset
@@ -934,11 +935,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         """The start state of an episode and where it came from (for error messages)."""
         if options.get("state") is not None:
             state = options["state"]
-            if not isinstance(state, State):
-                raise ValueError(f"options['state']: must be a State, got {type(state).__name__}")
-            if state.x.shape != (self.model.nx,) or state.z.shape != (self.model.nz,):
-                raise ValueError("options['state']: the state does not belong to this model")
-            return state, "options['state']"
+            return self._check_state(state, "options['state']"), "options['state']"
         if options.get("soc") is not None:
             soc = _soc_arg(options["soc"], "options['soc']")[0]
             try:
@@ -947,12 +944,16 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ValueError(f"options['soc']: {err}") from None
         if self._initial_state_fn is not None:
             state = self._initial_state_fn(self.model, self.np_random)
-            if not isinstance(state, State):
-                raise ValueError("initial_state_fn: must return a State")
-            if state.x.shape != (self.model.nx,) or state.z.shape != (self.model.nz,):
-                raise ValueError("initial_state_fn: returned a state of another model")
-            return state, "initial_state_fn"
+            return self._check_state(state, "initial_state_fn"), "initial_state_fn"
         return self._default_initial_state(), "initial_soc"
+
+    def _check_state(self, state: Any, name: str) -> State:
+        """``state`` if it is a state of :attr:`model`, else ``ValueError`` naming ``name``."""
+        if not isinstance(state, State):
+            raise ValueError(f"{name}: must be a State, got {type(state).__name__}")
+        if state.x.shape != (self.model.nx,) or state.z.shape != (self.model.nz,):
+            raise ValueError(f"{name}: the state does not belong to this model")
+        return state
 
     def _default_initial_state(self) -> State:
         lo, hi = self._initial_soc
