@@ -13,7 +13,7 @@ from functools import partial
 import numpy as np
 
 from ._fits_jit import tanh_sum3
-from .base import MaterialFunction
+from .base import MaterialFunction, MaterialKind
 
 # U_n(theta) = 0.194 + 1.5 exp(-120 theta) + sum_i a_i tanh((theta - b_i) / w_i)   [V]
 _UN_A = np.array([0.0351, -0.0045, -0.035, -0.0147, -0.102, -0.022, -0.011, 0.0155])
@@ -80,8 +80,35 @@ def d2ocp_lco_fit(s):
     return lco_all(s)[2]
 
 
+#: Window of the graphite fit (see GRAPHITE_WINDOW_SOURCE).
+GRAPHITE_WINDOW = (1e-8, 1.0 - 1e-8)
+GRAPHITE_WINDOW_SOURCE = (
+    "U_n (DUALFOIL MCMB 2528 fit): DUALFOIL quotes 0.01 < theta < 0.9, but the fit is smooth "
+    "on all of [0, 1] (U_n from 1.82 V at 0 to 0.059 V at 1) and the sets' own SOC scales use "
+    "it outside that range (fastdfn down to 0.0095, marquis2019 up to 0.949, as PyBaMM does), "
+    "so its window is the model's domain (0, 1), closed 1e-8 short of the ends (where the "
+    "exchange current, proportional to sqrt(theta (1 - theta)), vanishes)."
+)
+#: Window of the LiCoO2 fit in its argument s = stretch * theta (see LCO_WINDOW_SOURCE).
+LCO_FIT_WINDOW = (0.35, 1.03)
+LCO_WINDOW_SOURCE = (
+    "U_p (DUALFOIL LiCoO2 fit, argument s = stretch * theta): DUALFOIL quotes 0.5 < s < 0.99; "
+    "the fit is smooth and monotone below 0.5 (U_p(0.35) = 4.45 V), and PyBaMM's Marquis2019 "
+    "SOC scale uses it up to s = 1.0206 (its 0 % at 3.105 V). Past s = 1.03 (U_p = 2.73 V) the "
+    "fit extrapolates its discharge knee towards U_p = 0 (1.04: 1.72 V, 1.06: 0.09 V), which "
+    "is what gave negative cell voltages on over-discharge, so the window is 0.35 <= s <= 1.03 "
+    "(and theta <= 1 - 1e-8)."
+)
+
+
+def lco_window(stretch: float = 1.0) -> tuple[float, float]:
+    """The LiCoO2 fit's window in theta for ``U_p(stretch * theta)``."""
+    lo, hi = LCO_FIT_WINDOW
+    return (lo / stretch, min(hi / stretch, GRAPHITE_WINDOW[1]))
+
+
 def _fit_spec(k0, s, order, c0, c1, c2, a, b, m):
-    return (1, (k0, s, order, c0, c1, c2, len(a), *a, *b, *m))
+    return (MaterialKind.FIT, (k0, s, order, c0, c1, c2, len(a), *a, *b, *m))
 
 
 def _graphite_spec(k0=1.0, order=0):
@@ -163,7 +190,10 @@ def _dde_capiglia(c):
 def electrolyte_diffusivity_capiglia() -> MaterialFunction:
     """D_e(c) = 5.34e-10 exp(-0.65 c/1000) m^2/s at T_ref."""
     return MaterialFunction(
-        "D_e(c_e) [m^2/s]", _de_capiglia, _dde_capiglia, compiled=(2, (5.34e-10, -0.65e-3))
+        "D_e(c_e) [m^2/s]",
+        _de_capiglia,
+        _dde_capiglia,
+        compiled=(MaterialKind.EXP, (5.34e-10, -0.65e-3)),
     )
 
 
@@ -183,5 +213,5 @@ def electrolyte_conductivity_capiglia() -> MaterialFunction:
         "kappa(c_e) [S/m]",
         _kappa_capiglia,
         _dkappa_capiglia,
-        compiled=(3, (4, 0.0911, 1.9101e-3, -1.052e-6, 0.1554e-9)),
+        compiled=(MaterialKind.POLY, (4, 0.0911, 1.9101e-3, -1.052e-6, 0.1554e-9)),
     )
