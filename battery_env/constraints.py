@@ -41,6 +41,18 @@ Provided sets
 Names are ``f"{output}_min"`` for lower and ``f"{output}_max"`` for upper bounds, e.g.
 ``"eta_sr_min"``, ``"ce_xL_min"``, ``"temperature_max"``.
 
+Where rest is feasible
+----------------------
+:meth:`ConstraintSet.feasible_rest_soc` gives, for a model, the SOC interval where a cell at
+rest satisfies every hard constraint of the set (the environments draw their start states
+inside it). With :func:`paper`: paper cell [0.2082, 0.9000], marquis2019 [0, 0.9356],
+fastdfn [0.0006, 0.9499].
+
+Margins along a trajectory
+--------------------------
+:class:`MarginTracker` is the environments' per-step constraint loop: margins from the set's
+own computation plus costs, the worst margin and the time in violation of every constraint.
+
 Examples
 --------
 >>> from battery_env import constraints
@@ -648,21 +660,22 @@ class ConstraintSet(Sequence):
         tol : float, default 1e-6
             Width to which each end is bisected; the ends returned are feasible.
         n_grid : int, default 101
-            Points of the uniform SOC grid on [0, 1] that brackets the ends (a feasible
-            stretch shorter than ``1 / (n_grid - 1)`` can be missed).
+            Points of the uniform SOC grid on ``model.soc_window`` (the SOCs
+            ``initial_state`` accepts) that brackets the ends (a feasible stretch shorter
+            than one grid interval can be missed).
 
         Returns
         -------
         (float, float)
-            ``(soc_lo, soc_hi)``, the longest feasible stretch of the grid with its ends
-            bisected; SOCs the model refuses as a start (``initial_state`` raises) count as
-            infeasible. Cached per (model, set, tol, n_grid).
+            ``(soc_lo, soc_hi)`` inside ``model.soc_window``: the longest feasible stretch
+            of the grid with its ends bisected. Cached per (model, set, tol, n_grid).
 
         Raises
         ------
         ValueError
-            If no SOC in [0, 1] is feasible at rest (the message names the constraints
-            violated at the best grid point), or ``tol``/``n_grid`` are out of range.
+            If no SOC of the model's window is feasible at rest (the message names the
+            constraints violated at the best grid point), or ``tol``/``n_grid`` are out of
+            range.
         """
         tol = real("tol", tol, lo=0.0, lo_open=True, hi=0.1)
         n_grid = integer("n_grid", n_grid, lo=3)
@@ -686,7 +699,8 @@ class ConstraintSet(Sequence):
         return m if m == m else -math.inf
 
     def _rest_window(self, model: Any, tol: float, n_grid: int) -> tuple[float, float]:
-        grid = np.linspace(0.0, 1.0, n_grid)
+        soc_lo, soc_hi = model.soc_window  # the SOCs initial_state accepts
+        grid = np.linspace(soc_lo, soc_hi, n_grid)
         ok = [self._rest_margin(model, float(s)) >= 0.0 for s in grid]
         best: tuple[int, int] | None = None  # the longest run of feasible grid points
         k = 0
@@ -709,8 +723,8 @@ class ConstraintSet(Sequence):
             except (ValueError, ArithmeticError) as err:
                 why = f"the model accepts no start state ({err})"
             raise ValueError(
-                f"constraints: no SOC in [0, 1] where a cell at rest satisfies every hard "
-                f"constraint ({why})"
+                f"constraints: no SOC in the model's window [{soc_lo:.4g}, {soc_hi:.4g}] where "
+                f"a cell at rest satisfies every hard constraint ({why})"
             )
 
         def edge(feasible: float, infeasible: float) -> float:

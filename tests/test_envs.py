@@ -734,6 +734,14 @@ def test_reset_refuses_a_state_of_another_model():
         env.reset(options={"state": other.initial_state(soc=0.5)})
     with pytest.raises(ValueError, match=re.escape("options['state']")):
         env.reset(options={"state": "not a state"})
+    # the issue's case: another parameter set, the same shapes, accepted silently before
+    marquis = battery_env.DFN("marquis2019").initial_state(soc=0.5)
+    assert marquis.x.shape == env.state.x.shape
+    with pytest.raises(ValueError, match=re.escape("options['state']") + ".*another model"):
+        env.reset(options={"state": marquis})
+    nan_state = dataclasses.replace(env.state, x=np.full_like(env.state.x, np.nan))
+    with pytest.raises(ValueError, match=re.escape("options['state']")):
+        env.reset(options={"state": nan_state})
     env = CellEnv(initial_state_fn=lambda model, rng: other.initial_state(soc=0.5))
     with pytest.raises(ValueError, match="initial_state_fn"):
         env.reset(seed=0)
@@ -754,3 +762,18 @@ def test_render_labels_the_constraint_lines():
     assert labels[("temperature", 0.0)].startswith("T \N{GREATER-THAN OR EQUAL TO} 0")
     assert labels[("voltage", 4.2)] == "V \N{LESS-THAN OR EQUAL TO} 4.2 V"
     assert "eta_s(L^-)" in labels[("eta_sr", 0.0)]
+
+
+def test_the_env_transition_is_model_step():
+    """One transition: the env calls DFN.step (which holds every rescue) and nothing else."""
+    env = CellEnv(c_rate_range=(-2.5, 2.5), dt=2.0)
+    env.reset(seed=0, options={"soc": 0.6})
+    model = env.model
+    for i in (130.0, -5.0, 160.0, 0.0, -150.0):  # large jumps, e.g. +130 -> -5 A/m^2
+        s0 = env.state
+        env.step_current(i)
+        s, _ = model.step(s0, i, 1.0)
+        s, out = model.step(s, i, 1.0)
+        assert np.array_equal(env.state.x, s.x) and np.array_equal(env.state.z, s.z)
+        assert env.last_outputs.voltage == out.voltage
+    assert not hasattr(env, "_model_step")

@@ -688,6 +688,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         margins = None
         h = self._h
         tracker = self._tracker
+        step = self.model.step
         n_offered = len(offered)
         for k in range(self.substeps):
             try:
@@ -695,7 +696,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
                     state, out = offered[k]
                 else:
                     n_offered = 0  # a mismatch: simulate this and the remaining sub-steps
-                    state, out = self._model_step(state, current, h)
+                    state, out = step(state, current, h)  # every rescue is in DFN.step
             except ModelError as err:
                 error = err
                 break
@@ -948,12 +949,12 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._default_initial_state(), "initial_soc"
 
     def _check_state(self, state: Any, name: str) -> State:
-        """``state`` if it is a state of :attr:`model`, else ``ValueError`` naming ``name``."""
-        if not isinstance(state, State):
-            raise ValueError(f"{name}: must be a State, got {type(state).__name__}")
-        if state.x.shape != (self.model.nx,) or state.z.shape != (self.model.nz,):
-            raise ValueError(f"{name}: the state does not belong to this model")
-        return state
+        """``state`` if :attr:`model` made it (:meth:`DFN.check_state`), else ``ValueError``.
+
+        Refused: a non-State, a state of another model (mesh, particle model, parameter set,
+        thermal flag), malformed or non-finite arrays; the message names ``name``.
+        """
+        return self.model.check_state(state, name)
 
     def _default_initial_state(self) -> State:
         lo, hi = self._initial_soc
@@ -961,26 +962,6 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         return self.model.initial_state(soc=soc)
 
     # ------------------------------------------------------------------ internals
-    def _model_step(self, state: State, current: float, h: float) -> tuple[State, Outputs]:
-        """``model.step`` with one retry through an intermediate current on a Newton failure.
-
-        Work-around: the model's Newton iteration can fail on a large current jump towards
-        zero current (e.g. +130 -> -5 A/m^2 on the paper set), which sub-stepping does not
-        cure; a 1 microsecond step at the mid-point current first gets it there.
-        """
-        try:
-            return self.model.step(state, current, h)
-        except SolverError as err:
-            if current == state.current:
-                raise
-            eps = min(1e-6, 1e-3 * h)
-            mid = 0.5 * (state.current + current)
-            try:
-                s1, _ = self.model.step(state, mid, eps)
-                return self.model.step(s1, current, h - eps)
-            except ModelError:
-                raise err from None
-
     def _make_info(self, d: dict, margins: dict, costs: dict, violation: bool) -> dict:
         """The info dict: ``d`` (a fresh scalar-output dict) plus constraint entries."""
         d["margins"] = margins

@@ -197,7 +197,8 @@ class FastChargeEnv(CellEnv):
     def _validate_start(self, out: dict, options: Mapping[str, Any]) -> None:
         if out["soc"] >= self.target_soc:
             raise ValueError(
-                f"reset: start SOC {out['soc']:.4f} is not below target_soc {self.target_soc}"
+                f"options / initial_state_fn: the start SOC {out['soc']:.4f} is not below "
+                f"target_soc {self.target_soc}"
             )
 
     def _reset_task(self, options: Mapping[str, Any]) -> None:
