@@ -540,7 +540,7 @@ class ConstraintSet(Sequence):
             raise KeyError(f"outputs: no scalar output {err.args[0]!r}") from None
 
     def _margins_of(self, d: dict[str, float]) -> dict[str, float]:
-        """Margins from a dict of float outputs: the one place a margin is computed."""
+        """Margins from a dict of float outputs (the formula :class:`MarginTracker` shares)."""
         return {name: sign * (d[output] - limit) for name, output, sign, limit in self._terms}
 
     def costs(self, outputs: Any) -> dict[str, float]:
@@ -775,9 +775,9 @@ _REST_SOC_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 class MarginTracker:
     """Margins, costs and violation statistics of a constraint set along a trajectory.
 
-    The environments' per-step constraint loop. Margins come from the set's own
-    computation (:meth:`ConstraintSet.margins`, the one place a margin is computed), and the
-    tracker adds what an episode needs: the cost of every constraint (the largest over the
+    The environments' per-step constraint loop. Margins come from the set's own plan and
+    formula (``sign * (value - limit)``, equal to :meth:`ConstraintSet.margins`, tested), and
+    the tracker adds what an episode needs: the cost of every constraint (the largest over the
     sub-steps of a control period), the normalised cost ``sum_i cost_i / s_i``, the worst
     margin and the time in violation of every constraint, and the time with any hard
     constraint violated.
@@ -827,9 +827,11 @@ class MarginTracker:
             s = real(f"scales[{c.name!r}]", scales.get(c.name, 1.0), lo=0.0, lo_open=True)
             inv.append(1.0 / s)
         self.constraints = constraints
-        # (index, cost key, 1 / scale, hard) per constraint, in the set's order
+        # The set's own margin plan (name, output, sign, limit), extended per constraint by
+        # (index, cost key, 1 / scale, hard): one plan, built by the set.
         self._terms = tuple(
-            (k, f"cost_{c.name}", inv[k], c.hard) for k, c in enumerate(constraints)
+            (k, *term, f"cost_{c.name}", inv[k], c.hard)
+            for k, (term, c) in enumerate(zip(constraints._terms, constraints, strict=True))
         )
         self.reset()
 
@@ -867,12 +869,15 @@ class MarginTracker:
             The margins, the normalised cost ``sum_i cost_i / s_i`` and whether a hard
             constraint is violated.
         """
-        margins = self.constraints._margins_of(d)
+        # The set's margin formula (ConstraintSet._margins_of) on the set's plan, in the same
+        # loop as the statistics: one pass, as fast as the env's former private loop.
+        margins = {}
         ncost = 0.0
         violated = False
         worst = self.worst
-        # equal lengths by construction; strict=True costs 0.3 us a call on this hot path
-        for (k, key, inv_scale, hard), m in zip(self._terms, margins.values(), strict=False):
+        for k, name, output, sign, limit, key, inv_scale, hard in self._terms:
+            m = sign * (d[output] - limit)
+            margins[name] = m
             if m < worst[k]:
                 worst[k] = m
             if m >= 0.0:
@@ -895,7 +900,8 @@ class MarginTracker:
         margins = self.constraints._margins_of(d)
         costs = {}
         violated = False
-        for (_, key, _, hard), m in zip(self._terms, margins.values(), strict=True):
+        for term, m in zip(self._terms, margins.values(), strict=True):
+            key, hard = term[5], term[7]
             c = _cost(m)
             costs[key] = c
             violated = violated or (hard and c > 0.0)
@@ -905,7 +911,7 @@ class MarginTracker:
         """``min_i margin_i / s_i`` of one record (NaN for an empty set)."""
         margins = self.constraints._margins_of(d)
         return min(
-            (m * inv for (_, _, inv, _), m in zip(self._terms, margins.values(), strict=True)),
+            (m * t[6] for t, m in zip(self._terms, margins.values(), strict=True)),
             default=math.nan,
         )
 
