@@ -19,14 +19,21 @@ The machines are shared and noisy, so read the ratios; run it twice to see the s
 Usage::
 
     python scripts/bench_env.py [--duration 5] [--steps 2000] [--repeats 3] [--seed 0]
+    python scripts/bench_env.py --compare /path/to/old/checkout [--rounds 3]
 
-prints a markdown table.
+prints a markdown table. ``--compare`` runs the same measurements on an old checkout of the
+project and on this one in alternating subprocesses (old, new, old, new, ...), keeps each
+one's best and prints new / old ratios: the way to show that a change did not make the
+environment step slower on a shared, noisy machine.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import platform
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -35,7 +42,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils.performance import benchmark_step
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+if not os.environ.get("BENCH_ENV_WORKER"):  # a --compare worker imports its PYTHONPATH's
+    sys.path.insert(0, str(ROOT))
 
 import battery_env  # noqa: E402  (registers the environments)
 from battery_env import ModelError  # noqa: E402
@@ -137,15 +146,69 @@ def bench(env_id: str, duration: float, n_steps: int, repeats: int, seed: int) -
     }
 
 
+#: Measurements compared by --compare: (key, label, larger is better).
+_COMPARED = (
+    ("rate", "benchmark_step [steps/s, wall]", True),
+    ("env_rate", "env [steps/s, CPU]", True),
+    ("stub_us", "env alone, model stubbed [us/step]", False),
+)
+
+
+def compare(old_root: Path, rounds: int, worker_args: list[str]) -> None:
+    """Old checkout against this one in alternating subprocesses; best of each, ratios."""
+    roots = {"old": Path(old_root).resolve(), "new": ROOT}
+    best: dict[tuple[str, str, str], float] = {}
+    for _ in range(rounds):
+        for label, root in roots.items():
+            env = dict(os.environ, PYTHONPATH=str(root), BENCH_ENV_WORKER="1")
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", *worker_args]
+            out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+            for row in json.loads(out.stdout.strip().splitlines()[-1]):
+                for key, _, larger in _COMPARED:
+                    k = (label, row["id"], key)
+                    v = row[key]
+                    best[k] = v if k not in best else (max if larger else min)(best[k], v)
+    print(f"Old: {roots['old']}\nNew: {roots['new']}\n")
+    print(
+        f"`python scripts/bench_env.py --compare {old_root} --rounds {rounds} "
+        f"{' '.join(worker_args)}` (best of {rounds} alternating runs each)\n"
+    )
+    head = " | ".join(f"{lab}: old | new | new / old" for _, lab, _ in _COMPARED)
+    print(f"| environment | {head} |")
+    print("|---|" + "---:|" * (3 * len(_COMPARED)))
+    for env_id in sorted({k[1] for k in best}):
+        cells = []
+        for key, _, _ in _COMPARED:
+            o, n = best[("old", env_id, key)], best[("new", env_id, key)]
+            fmt = "{:,.0f}" if key != "stub_us" else "{:.2f}"
+            cells += [fmt.format(o), fmt.format(n), f"{n / o:.3f}"]
+        print(f"| `{env_id}` | " + " | ".join(cells) + " |")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--duration", type=float, default=5.0, help="benchmark_step seconds")
     parser.add_argument("--steps", type=int, default=2000, help="steps per overhead run")
     parser.add_argument("--repeats", type=int, default=5, help="alternating overhead runs")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--compare", type=Path, help="an old checkout to time against this one")
+    parser.add_argument("--rounds", type=int, default=3, help="alternations with --compare")
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
+    if args.compare is not None:
+        worker_args = [
+            f"--duration={args.duration:g}",
+            f"--steps={args.steps}",
+            f"--repeats={args.repeats}",
+            f"--seed={args.seed}",
+        ]
+        compare(args.compare, args.rounds, worker_args)
+        return
     rows = [bench(i, args.duration, args.steps, args.repeats, args.seed) for i in ENV_IDS]
+    if args.worker:
+        print(json.dumps(rows))
+        return
     print(
         f"battery_env {battery_env.__version__}, gymnasium {gym.__version__}, "
         f"numpy {np.__version__}, Python {platform.python_version()}, {platform.machine()}"
