@@ -70,7 +70,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-import weakref
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from typing import Any, Literal, overload
 
@@ -668,7 +667,8 @@ class ConstraintSet(Sequence):
         -------
         (float, float)
             ``(soc_lo, soc_hi)`` inside ``model.soc_window``: the longest feasible stretch
-            of the grid with its ends bisected. Cached per (model, set, tol, n_grid).
+            of the grid with its ends bisected. Cached per (model signature, set, tol,
+            n_grid): equal models share it.
 
         Raises
         ------
@@ -679,14 +679,12 @@ class ConstraintSet(Sequence):
         """
         tol = real("tol", tol, lo=0.0, lo_open=True, hi=0.1)
         n_grid = integer("n_grid", n_grid, lo=3)
-        try:
-            cache = _REST_SOC_CACHE.setdefault(model, {})
-        except TypeError:  # not weak-referenceable: no cache
-            cache = {}
-        key = (self, tol, n_grid)
-        if key not in cache:
-            cache[key] = self._rest_window(model, tol, n_grid)
-        return cache[key]
+        # equal models (same layout, parameter values, thermal flag) share one signature
+        key = (model.signature, self, tol, n_grid)
+        window = _REST_SOC_CACHE.get(key)
+        if window is None:
+            window = _REST_SOC_CACHE[key] = self._rest_window(model, tol, n_grid)
+        return window
 
     def _rest_margin(self, model: Any, soc: float) -> float:
         """Smallest hard margin of the uniform rest state at ``soc``; -inf if not a start."""
@@ -768,8 +766,8 @@ class ConstraintSet(Sequence):
         return "\n".join(lines)
 
 
-#: Rest windows of ConstraintSet.feasible_rest_soc, per model (weakly) and set.
-_REST_SOC_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+#: Rest windows of ConstraintSet.feasible_rest_soc by (model signature, set, tol, n_grid).
+_REST_SOC_CACHE: dict[tuple, tuple[float, float]] = {}
 
 
 class MarginTracker:

@@ -411,6 +411,13 @@ def test_feasible_rest_soc_is_cached_per_model_and_set(models):
         assert calls  # another set: computed
     finally:
         del m.initial_state
+    # an equal model (another object, same signature) shares the cached window
+    from battery_env import DFN
+
+    twin = DFN("paper")
+    twin.initial_state = counting
+    calls.clear()
+    assert cs.feasible_rest_soc(twin, tol=1e-5) == w and not calls
 
 
 def test_feasible_rest_soc_errors(models):
