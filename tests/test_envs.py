@@ -777,3 +777,15 @@ def test_the_env_transition_is_model_step():
         assert np.array_equal(env.state.x, s.x) and np.array_equal(env.state.z, s.z)
         assert env.last_outputs.voltage == out.voltage
     assert not hasattr(env, "_model_step")
+
+
+def test_action_ends_map_exactly_onto_the_current_range():
+    """Round-off in i_mid + i_half * a must not put a = +-1 outside current_range (an offer
+    made for that current would then be refused); found by the env fuzz campaign."""
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        lo, hi = -rng.uniform(0.1, 300.0), rng.uniform(0.1, 300.0)
+        env = CellEnv(current_range=(lo, hi))
+        r_lo, r_hi = env.current_range
+        assert env.action_to_current([-1.0]) == r_lo and env.action_to_current([1.0]) == r_hi
+        assert r_lo <= env.action_to_current([rng.uniform(-1, 1)]) <= r_hi

@@ -202,16 +202,21 @@ def _episode(env_id: str, rng: np.random.Generator, counts: Counter, max_steps: 
     for _ in range(n_resets):
         for _ in range(max_steps):
             action, valid = _action(env, rng)
+            whole_offer = None  # the last state of a complete, correct offer
             if valid and rng.random() < 0.15:  # a governor-like offer, correct or not
                 i = u.action_to_current(action)
                 h = u.dt / u.substeps
                 try:
-                    steps, s = [], u.state
+                    steps, s, exact = [], u.state, True
                     for _ in range(int(rng.integers(0, u.substeps + 1))):
-                        s, out = u.model.step(s, i if rng.random() < 0.9 else i + 1.0, h)
+                        wrong = rng.random() < 0.1
+                        exact = exact and not wrong
+                        s, out = u.model.step(s, i + 1.0 if wrong else i, h)
                         steps.append((s, out))
                     u.offer_transition(u.state, i, steps)
                     counts["offers"] += 1
+                    if exact and len(steps) == u.substeps:
+                        whole_offer = steps[-1][0]
                 except battery_env.ModelError:
                     pass
             before = u.state
@@ -223,6 +228,9 @@ def _episode(env_id: str, rng: np.random.Generator, counts: Counter, max_steps: 
                 continue
             obs, reward, terminated, truncated, info = env.step(action)
             counts["steps"] += 1
+            if whole_offer is not None:  # used as offered, not simulated again
+                assert u.state is whole_offer
+                counts["offers_used_whole"] += 1
             _check_step(env, obs, reward, terminated, truncated, info, counts)
             if terminated or truncated:
                 last_state = u.state

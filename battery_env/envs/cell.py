@@ -498,6 +498,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         """Map action -1 to ``i_at_minus_one`` and +1 to ``i_at_plus_one`` [A/m^2]."""
         self._i_mid = 0.5 * (i_at_minus_one + i_at_plus_one)
         self._i_half = 0.5 * (i_at_plus_one - i_at_minus_one)
+        self._i_minus_one, self._i_plus_one = float(i_at_minus_one), float(i_at_plus_one)
         lo, hi = min(i_at_minus_one, i_at_plus_one), max(i_at_minus_one, i_at_plus_one)
         self.current_range = (lo, hi)
 
@@ -615,11 +616,13 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
             v = float(a.reshape(-1)[0])
         if not math.isfinite(v):
             raise ValueError(f"action: must be finite, got {v!r}")
-        if v > 1.0:
-            v = 1.0
-        elif v < -1.0:
-            v = -1.0
-        return self._i_mid + self._i_half * v
+        if v >= 1.0:  # the ends exactly (i_mid + i_half * v can be one ulp off)
+            return self._i_plus_one
+        if v <= -1.0:
+            return self._i_minus_one
+        i = self._i_mid + self._i_half * v
+        lo, hi = self.current_range  # round-off must not leave the range
+        return lo if i < lo else (hi if i > hi else i)
 
     def current_to_action(self, current: float) -> np.ndarray:
         """The action (``float32`` array of shape ``(1,)``) whose current is ``current``.
