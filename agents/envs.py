@@ -7,21 +7,19 @@ trained for. The stack, innermost first:
 
 1. ``gym.make(env_id, **env_kwargs)`` (a battery_env task);
 2. :class:`governors.GovernorWrapper` with an MRG or LMRG (the "shield"), if asked for;
-   it must sit directly on the environment;
 3. :class:`EpisodeSummaryInfo`: copies the final step's ``summary`` entries to top-level
    ``info`` keys (what ``Monitor(info_keywords=...)`` can log);
 4. optionally ``stable_baselines3.common.monitor.Monitor`` with :data:`MONITOR_KEYS`.
 
 Shield timing: with a control period ``dt`` sub-stepped in ``substeps`` model steps of
 ``h = dt / substeps``, the governor predicts in steps of ``h`` over a horizon of ``dt``,
-which is the environment's own transition at the held current (the wrapper's warning about
-``governor.dt != env.dt`` does not apply and is silenced).
+which is the environment's own transition at the held current (the MRG's simulated period
+is handed to the environment and not simulated again; see :class:`governors.GovernorWrapper`).
 """
 
 from __future__ import annotations
 
 import functools
-import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -166,9 +164,7 @@ def make_env(
     if gov is not None:
         from governors import GovernorWrapper
 
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="governor steps dt")
-            env = GovernorWrapper(env, gov)
+        env = GovernorWrapper(env, gov)
     env = EpisodeSummaryInfo(env)
     if monitor is not False and monitor is not None:
         from stable_baselines3.common.monitor import Monitor

@@ -9,15 +9,14 @@ governor does can change the caller's state.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from threadpoolctl import ThreadpoolController
 
-from battery_env import DFN, ModelError, State
+from battery_env import DFN, ModelError, Outputs, State
 from battery_env import constraints as _constraints
+from battery_env._checks import ArgumentTypeError, real, single_threaded_blas
 from battery_env.constraints import ConstraintSet
 
 __all__ = [
@@ -29,19 +28,9 @@ __all__ = [
     "margin_scales",
     "check_reference",
     "check_dt",
+    "check_state",
     "single_threaded_blas",
 ]
-
-_THREADPOOLS: ThreadpoolController | None = None
-
-
-def single_threaded_blas():
-    """Context pinning BLAS to one thread: small dense algebra is fastest (and least noisy)
-    that way, above all on a busy machine where a threaded BLAS can be 30x slower."""
-    global _THREADPOOLS
-    if _THREADPOOLS is None:
-        _THREADPOOLS = ThreadpoolController()
-    return _THREADPOOLS.limit(limits=1, user_api="blas")
 
 
 #: ``limiting`` value when the only reason a trial was rejected is a model failure
@@ -77,12 +66,14 @@ class GovernorResult:
         no constraint bounds it).
     power_capacity : float or None
         LMRG only (paper eq. 39): ``current_limit * V(t)`` [W/m^2].
-    next_state : State or None
-        When the governor simulated the returned current over one step of its own ``dt``
-        from the given state, the resulting state (what the plant will reach, since the model
-        is deterministic); lets closed loops on the bare model skip one step. Not compared.
-    next_outputs : Outputs or None
-        The outputs of ``next_state``.
+    steps : tuple of (State, Outputs)
+        The model steps the governor simulated at exactly ``current`` from the given state,
+        one per step of its own ``dt``, in order (the MRG: the whole horizon of the accepted
+        trial, or its steps up to the first violation or model failure; CC-CV: one step;
+        the LMRG simulates nothing: empty). The model is deterministic, so they are what the
+        plant reaches when it holds ``current``: closed loops and
+        :class:`~governors.GovernorWrapper` reuse them instead of simulating again. Not
+        compared, not in ``repr``.
     """
 
     beta: float
@@ -93,8 +84,17 @@ class GovernorResult:
     feasible: bool = True
     current_limit: float | None = None
     power_capacity: float | None = None
-    next_state: State | None = field(default=None, repr=False, compare=False)
-    next_outputs: Any = field(default=None, repr=False, compare=False)
+    steps: tuple[tuple[State, Outputs], ...] = field(default=(), repr=False, compare=False)
+
+    @property
+    def next_state(self) -> State | None:
+        """The state after the first simulated step (``None`` when nothing was simulated)."""
+        return self.steps[0][0] if self.steps else None
+
+    @property
+    def next_outputs(self) -> Outputs | None:
+        """The outputs of :attr:`next_state`."""
+        return self.steps[0][1] if self.steps else None
 
     def info(self) -> dict[str, float | int | str]:
         """The fields an environment's ``info`` reports (no states, no timings)."""
@@ -114,34 +114,40 @@ class GovernorResult:
 
 
 def check_reference(i_ref: Any) -> float:
-    """``i_ref`` as a finite float, else ``ValueError`` naming it."""
-    if isinstance(i_ref, np.ndarray) and i_ref.size == 1:
-        i_ref = i_ref.item()
-    if isinstance(i_ref, bool) or not isinstance(i_ref, int | float | np.integer | np.floating):
-        raise ValueError(f"i_ref must be a real number, got {i_ref!r}")
-    v = float(i_ref)
-    if not math.isfinite(v):
-        raise ValueError(f"i_ref must be finite, got {i_ref!r}")
-    return v
+    """``i_ref`` as a finite float; ``TypeError`` / ``ValueError`` naming it otherwise."""
+    return real("i_ref", i_ref)
+
+
+def check_state(model: DFN, state: Any) -> State:
+    """``state`` if ``model`` made it (shapes, finite entries, model fingerprint).
+
+    Raises
+    ------
+    TypeError
+        ``state`` is not a :class:`~battery_env.State` (an ``ArgumentTypeError``, also a
+        ``ValueError``).
+    ValueError
+        A state of another model (mesh, particle model, parameter set, thermal flag) or with
+        a non-finite entry (from :meth:`battery_env.DFN.check_state`), naming ``state``.
+    """
+    if not isinstance(state, State):
+        raise ArgumentTypeError(f"state must be a battery_env State, got {type(state).__name__}")
+    return model.check_state(state, name="state")
 
 
 def check_dt(dt: Any, horizon: Any | None = None) -> tuple[float, int]:
-    """Validate the control step ``dt`` and the ``horizon``; return ``(dt, n_steps)``.
+    """Validate the step ``dt`` [s] and the ``horizon`` [s]; return ``(dt, n_steps)``.
 
-    The horizon must be a whole number (>= 1) of control steps.
+    Both must be finite and > 0, and the horizon a whole number (>= 1) of steps ``dt``.
     """
-    dt = float(dt)
-    if not math.isfinite(dt) or dt <= 0:
-        raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
+    dt = real("dt", dt, lo=0.0, lo_open=True)
     if horizon is None:
         return dt, 1
-    horizon = float(horizon)
-    if not math.isfinite(horizon) or horizon <= 0:
-        raise ValueError(f"horizon must be a finite number > 0, got {horizon!r}")
+    horizon = real("horizon", horizon, lo=0.0, lo_open=True)
     n = round(horizon / dt)
     if n < 1 or abs(n * dt - horizon) > 1e-9 * max(horizon, 1.0):
         raise ValueError(
-            f"horizon must be a whole number of control steps dt = {dt:g} s, got {horizon:g} s"
+            f"horizon must be a whole number of steps dt = {dt:g} s, got {horizon:g} s"
         )
     return dt, int(n)
 
@@ -156,7 +162,15 @@ class Governor:
     constraints : ConstraintSet or None
         The constraints it enforces.
     dt : float
-        Control step [s]: the applied current is held for ``dt`` (the environment's step).
+        Step [s] of the governor's prediction: the applied current is held for at least
+        ``dt``. Around an environment that sub-steps its control period, ``dt`` is the
+        environment's sub-step (see :class:`~governors.GovernorWrapper`).
+
+    Attributes
+    ----------
+    horizon : float
+        The time [s] the governor's prediction covers from the present state (``dt`` unless
+        a subclass predicts further).
 
     Notes
     -----
@@ -168,14 +182,15 @@ class Governor:
 
     def __init__(self, model: DFN, constraints: ConstraintSet | None, dt: float = 1.0):
         if not isinstance(model, DFN):
-            raise TypeError(f"model must be a battery_env DFN, got {type(model).__name__}")
+            raise ArgumentTypeError(f"model must be a battery_env DFN, got {type(model).__name__}")
         if constraints is not None and not isinstance(constraints, ConstraintSet):
-            raise TypeError(
+            raise ArgumentTypeError(
                 f"constraints must be a ConstraintSet, got {type(constraints).__name__}"
             )
         self.model = model
         self.constraints = constraints
         self.dt, _ = check_dt(dt)
+        self.horizon = self.dt
 
     def __call__(self, state: State, i_ref: float) -> GovernorResult:  # pragma: no cover
         raise NotImplementedError
@@ -189,7 +204,7 @@ class Governor:
 
 
 class HorizonGovernor(Governor):
-    """A governor that predicts over a horizon of whole control steps (MRG, LMRG).
+    """A governor that predicts over a horizon of whole steps (MRG, LMRG).
 
     ``constraints`` defaults to :func:`battery_env.constraints.paper` and must not be empty;
     ``horizon`` [s] must be a whole number of steps ``dt`` (sets ``horizon``, ``n_steps``).
@@ -220,19 +235,19 @@ class ForwardSim:
     current : float
         The trial current [A/m^2].
     feasible : bool
-        Every constraint held at every sub-step and the model did not fail.
+        Every constraint held at every step and the model did not fail.
     worst : ndarray, shape (n_constraints,)
-        Per constraint, the smallest margin seen over the simulated sub-steps (the whole
-        horizon when feasible; up to and including the first violating sub-step otherwise).
+        Per constraint, the smallest margin seen over the simulated steps (the whole horizon
+        when feasible; up to and including the first violating step otherwise).
     limiting : int or None
-        Index of the constraint with the most negative margin at the first violating
-        sub-step (None when feasible or when the model failed before any violation).
+        Index of the constraint with the most negative margin at the first violating step
+        (None when feasible or when the model failed before any violation).
     model_error : bool
         The model raised ``ModelError`` during the horizon.
     n_steps : int
-        Model steps taken.
-    first : tuple or None
-        ``(state, outputs)`` after the first sub-step, if it was reached.
+        Model steps attempted (including a failed one).
+    steps : list of (State, Outputs)
+        The steps that succeeded, in order.
     """
 
     current: float
@@ -241,7 +256,7 @@ class ForwardSim:
     limiting: int | None
     model_error: bool
     n_steps: int
-    first: tuple | None
+    steps: list[tuple[State, Outputs]]
 
 
 def forward_sim(
@@ -252,37 +267,33 @@ def forward_sim(
     dt: float,
     n_steps: int,
     scales: np.ndarray | None = None,
-    stop_early: bool = True,
     floor: np.ndarray | None = None,
 ) -> ForwardSim:
     """Simulate ``n_steps`` steps of ``dt`` at constant ``current`` and check ``cs`` after each.
 
-    Stops at the first violating sub-step when ``stop_early``. A model failure makes the trial
-    infeasible. NaN margins count as violations. When several constraints are violated at
-    that sub-step, the limiting one has the most negative margin divided by ``scales``
-    (see :func:`margin_scales`). ``floor`` (per constraint, <= 0) lowers the bar: a margin
-    counts as satisfied while it stays >= its floor (the MRG's recovery from a state that
-    already violates a constraint); margins are reported relative to it.
+    Stops at the first violating step. A model failure makes the trial infeasible. NaN
+    margins count as violations. When several constraints are violated at that step, the
+    limiting one has the most negative margin divided by ``scales`` (see
+    :func:`margin_scales`). ``floor`` (per constraint, <= 0) lowers the bar: a margin counts
+    as satisfied while it stays >= its floor (the MRG's recovery from a state that already
+    violates a constraint); margins are reported relative to it.
     """
     worst = np.full(len(cs), np.inf)
     s = state
-    first = None
-    limiting = None
-    k = -1
+    steps: list[tuple[State, Outputs]] = []
     for k in range(n_steps):
         try:
             s, out = model.step(s, current, dt)
-        except ModelError:
-            return ForwardSim(current, False, worst, limiting, True, k + 1, first)
-        if k == 0:
-            first = (s, out)
+        except (ModelError, ArithmeticError, np.linalg.LinAlgError):
+            # a failed forward simulation is infeasible (the env ends its episode on these)
+            return ForwardSim(current, False, worst, None, True, k + 1, steps)
+        steps.append((s, out))
         m = cs.margins_from_vector(cs.values(out))
         if floor is not None:
             m = m - floor
         m[np.isnan(m)] = -np.inf  # an undefined output counts as violated
         np.minimum(worst, m, out=worst)
-        if limiting is None and m.min() < 0.0:
+        if m.min() < 0.0:
             limiting = int(np.argmin(m if scales is None else m / scales))
-            if stop_early:
-                break
-    return ForwardSim(current, limiting is None, worst, limiting, False, k + 1, first)
+            return ForwardSim(current, False, worst, limiting, False, k + 1, steps)
+    return ForwardSim(current, True, worst, None, False, len(steps), steps)

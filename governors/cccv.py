@@ -14,10 +14,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from battery_env import DFN, ModelError, State
 from battery_env import constraints as _constraints
+from battery_env._checks import integer, real
 
-from .base import Governor, GovernorResult, check_reference
+from .base import Governor, GovernorResult, check_reference, check_state
 
 __all__ = ["CCCV"]
 
@@ -38,7 +41,7 @@ class CCCV(Governor):
     v_tol : float
         Voltage tolerance of the CV phase [V].
     max_iter : int
-        Maximum single-step simulations per call.
+        Maximum single-step simulations per call (>= 2).
 
     Notes
     -----
@@ -56,20 +59,16 @@ class CCCV(Governor):
         v_tol: float = 1e-5,
         max_iter: int = 20,
     ):
-        v_max = float(v_max)
+        v_max = real("v_max", v_max)
         if v_min is not None:
-            v_min = float(v_min)
+            v_min = real("v_min", v_min)
             cs = _constraints.voltage_only(v_min, v_max)
         else:
             cs = _constraints.cccv(v_max)
         super().__init__(model, cs, dt)
-        if not math.isfinite(v_max):
-            raise ValueError(f"v_max must be finite, got {v_max!r}")
-        if not float(v_tol) > 0:
-            raise ValueError(f"v_tol must be > 0, got {v_tol!r}")
         self.v_max, self.v_min = v_max, v_min
-        self.v_tol = float(v_tol)
-        self.max_iter = max(int(max_iter), 2)
+        self.v_tol = real("v_tol", v_tol, lo=0.0, lo_open=True)
+        self.max_iter = integer("max_iter", max_iter, lo=2)
         self._cv_current: float | None = None
 
     def reset(self) -> None:
@@ -77,7 +76,17 @@ class CCCV(Governor):
         self._cv_current = None
 
     def __call__(self, state: State, i_ref: float) -> GovernorResult:
-        """Govern ``i_ref`` [A/m^2] from ``state``."""
+        """Govern ``i_ref`` [A/m^2] from ``state``.
+
+        The result's ``steps`` hold the one simulated step at ``current`` (none in the CC
+        phase of a discharge without ``v_min``, or when ``i_ref == 0``).
+
+        Raises
+        ------
+        TypeError, ValueError
+            ``state`` is not a state of this governor's model, ``i_ref`` not a finite number.
+        """
+        state = check_state(self.model, state)
         i_ref = check_reference(i_ref)
         if i_ref == 0.0:
             return GovernorResult(1.0, 0.0, 0.0, None, 0, True)
@@ -97,7 +106,7 @@ class CCCV(Governor):
             cur = beta * i_ref
             try:
                 s, out = self.model.step(state, cur, self.dt)
-            except ModelError:
+            except (ModelError, ArithmeticError, np.linalg.LinAlgError):
                 tried[beta] = (cur, None, None)
                 return math.inf
             tried[beta] = (cur, s, out)
@@ -105,9 +114,8 @@ class CCCV(Governor):
 
         def result(beta: float, limiting, feasible=True) -> GovernorResult:
             cur, s, out = tried[beta]
-            return GovernorResult(
-                float(beta), cur, i_ref, limiting, n, feasible, next_state=s, next_outputs=out
-            )
+            steps = () if s is None else ((s, out),)
+            return GovernorResult(float(beta), cur, i_ref, limiting, n, feasible, steps=steps)
 
         f_hi = excess(1.0)
         if f_hi <= self.v_tol:  # CC phase (at most v_tol over the limit, like the CV phase)

@@ -66,7 +66,8 @@ from typing import Literal
 import numpy as np
 import scipy.linalg as sla
 
-from battery_env import DFN, State
+from battery_env import DFN, ModelError, State
+from battery_env._checks import boolean, choice, real
 from battery_env.constraints import ConstraintSet
 
 from . import _lmrg_kernel as _kern
@@ -75,6 +76,7 @@ from .base import (
     GovernorResult,
     HorizonGovernor,
     check_reference,
+    check_state,
     single_threaded_blas,
 )
 
@@ -206,22 +208,14 @@ class LMRG(HorizonGovernor):
         tol: float = 1e-12,
     ):
         super().__init__(model, constraints, horizon, dt)
-        if expm not in ("action", "dense"):
-            raise ValueError(f"expm must be 'action' or 'dense', got {expm!r}")
-        if not (isinstance(tol, (int, float)) and 0.0 < tol < 1e-3):
-            raise ValueError(f"tol must be in (0, 1e-3), got {tol!r}")
-        self.expm = expm
-        self.tol = float(tol)
+        self.expm = choice("expm", expm, ("action", "dense"))
+        self.tol = real("tol", tol, lo=0.0, hi=1e-3, lo_open=True, hi_open=True)
+        self.linearize_at = choice("linearize_at", linearize_at, ("previous", "current"))
+        self.check = choice("check", check, ("all", "end"))
+        self.drift = boolean("drift", drift)
         self.n_dense_fallbacks = 0
         self._balance: np.ndarray | None = None
         self._balanced_rho = math.inf
-        if linearize_at not in ("previous", "current"):
-            raise ValueError(f"linearize_at must be 'previous' or 'current', got {linearize_at!r}")
-        if check not in ("all", "end"):
-            raise ValueError(f"check must be 'all' or 'end', got {check!r}")
-        self.linearize_at = linearize_at
-        self.check = check
-        self.drift = bool(drift)
         cs = self.constraints
         names = list(cs.outputs)
         if "voltage" not in names:
@@ -264,7 +258,15 @@ class LMRG(HorizonGovernor):
             ``self.output_names``.
         v_now : float
             Linearised voltage of the present state at its own current.
+
+        Raises
+        ------
+        TypeError, ValueError
+            ``state`` or ``lin_state`` is not a state of this governor's model.
         """
+        state = check_state(self.model, state)
+        if lin_state is not None:
+            lin_state = check_state(self.model, lin_state)
         with single_threaded_blas():  # small dense algebra: threads only cost here
             return self._predict(state, lin_state)
 
@@ -388,16 +390,27 @@ class LMRG(HorizonGovernor):
         return F, G
 
     def __call__(self, state: State, i_ref: float) -> GovernorResult:
-        """Govern ``i_ref`` [A/m^2] from ``state`` (explicitly: ``n_forward_sims = 0``)."""
+        """Govern ``i_ref`` [A/m^2] from ``state`` (explicitly: ``n_forward_sims = 0``).
+
+        Nothing is simulated: the result's ``steps`` are empty.
+
+        Raises
+        ------
+        TypeError, ValueError
+            ``state`` is not a state of this governor's model, ``i_ref`` not a finite number.
+        """
+        state = check_state(self.model, state)
         i_ref = check_reference(i_ref)
         lin_state = self._lin_point(state)
         self._prev = state
         try:
-            P, Q, v_now = self.predict(state, lin_state)
+            with single_threaded_blas():  # small dense algebra: threads only cost here
+                P, Q, v_now = self._predict(state, lin_state)
             if not (np.isfinite(P).all() and np.isfinite(Q).all() and math.isfinite(v_now)):
                 raise FloatingPointError("non-finite prediction")
-        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
-            # no usable linear model here (singular A22, non-finite Jacobian): safe fallback
+        except (ModelError, np.linalg.LinAlgError, ValueError, ArithmeticError):
+            # no usable linear model here (singular A22, non-finite Jacobian, the model
+            # outside its domain): the safe fallback
             return GovernorResult(0.0, 0.0 * i_ref, i_ref, MODEL_ERROR, 0, False, 0.0, 0.0)
         i_dir = i_ref if i_ref != 0.0 else self.model.one_c
         F, G = self.lp_rows(P, Q, i_dir)

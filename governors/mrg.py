@@ -33,6 +33,7 @@ import numpy as np
 
 from battery_env import DFN, State
 from battery_env import constraints as _constraints
+from battery_env._checks import boolean, integer, real
 from battery_env.constraints import ConstraintSet
 
 from .base import (
@@ -41,6 +42,7 @@ from .base import (
     GovernorResult,
     HorizonGovernor,
     check_reference,
+    check_state,
     forward_sim,
     margin_scales,
 )
@@ -98,15 +100,10 @@ class MRG(HorizonGovernor):
         recover: bool = True,
     ):
         super().__init__(model, constraints, horizon, dt)
-        tol = float(tol)
-        if not 0.0 < tol < 1.0:
-            raise ValueError(f"tol must be in (0, 1), got {tol!r}")
-        self.tol = tol
-        if int(max_iter) < 1:
-            raise ValueError(f"max_iter must be >= 1, got {max_iter!r}")
-        self.max_iter = int(max_iter)
-        self.warm_start = bool(warm_start)
-        self.recover = bool(recover)
+        self.tol = real("tol", tol, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        self.max_iter = integer("max_iter", max_iter, lo=1)
+        self.warm_start = boolean("warm_start", warm_start)
+        self.recover = boolean("recover", recover)
         self._floor: np.ndarray | None = None
         self._scales = margin_scales(self.constraints)
         self._roots: list[tuple[float, float]] = []  # (time, root current) of active calls
@@ -138,8 +135,14 @@ class MRG(HorizonGovernor):
         GovernorResult
             ``current == beta * i_ref``; ``n_forward_sims`` trial horizons were simulated
             (0 when ``i_ref == 0``: there is nothing to scale and ``beta = 1``, as in the
-            authors' code).
+            authors' code); ``steps`` are the simulated steps of the trial at ``current``.
+
+        Raises
+        ------
+        TypeError, ValueError
+            ``state`` is not a state of this governor's model, ``i_ref`` not a finite number.
         """
+        state = check_state(self.model, state)
         i_ref = check_reference(i_ref)
         if i_ref == 0.0:
             return GovernorResult(1.0, 0.0, 0.0, None, 0, True)
@@ -292,7 +295,6 @@ class MRG(HorizonGovernor):
         return self.constraints.names[sim.limiting]
 
     def _result(self, beta, i_ref, sim, limiting, n, feasible=True) -> GovernorResult:
-        nxt = sim.first if sim.feasible else None
         return GovernorResult(
             beta=float(beta),
             current=sim.current,
@@ -300,8 +302,7 @@ class MRG(HorizonGovernor):
             limiting=limiting,
             n_forward_sims=n,
             feasible=bool(feasible) and self._floor is None,
-            next_state=None if nxt is None else nxt[0],
-            next_outputs=None if nxt is None else nxt[1],
+            steps=tuple(sim.steps),
         )
 
     def __repr__(self) -> str:
@@ -336,6 +337,7 @@ class VoltageOnly(MRG):
         max_iter: int = 25,
         warm_start: bool = True,
     ):
+        v_min, v_max = real("v_min", v_min), real("v_max", v_max)  # order: voltage_only
         super().__init__(
             model,
             _constraints.voltage_only(v_min, v_max),
@@ -345,4 +347,4 @@ class VoltageOnly(MRG):
             max_iter=max_iter,
             warm_start=warm_start,
         )
-        self.v_min, self.v_max = float(v_min), float(v_max)
+        self.v_min, self.v_max = v_min, v_max

@@ -32,10 +32,11 @@ from typing import Any
 import numpy as np
 
 from battery_env import DFN, ModelError, State
+from battery_env._checks import ArgumentTypeError, boolean, integer
 from battery_env.constraints import ConstraintSet
 from battery_env.model.outputs import SCALAR_OUTPUTS
 
-from .base import Governor, check_dt
+from .base import Governor, check_dt, check_state
 
 __all__ = ["Trajectory", "reference_from_policy", "simulate"]
 
@@ -189,7 +190,21 @@ def simulate(
     Returns
     -------
     Trajectory
+
+    Raises
+    ------
+    TypeError, ValueError
+        An argument of the wrong kind or out of range (named): ``model`` not a DFN, ``state``
+        not one of its states, ``n_steps`` not an integer >= 0, ``governor`` not a
+        :class:`Governor`, ``dt`` not > 0 or not the governor's, a policy of no supported kind.
     """
+    if not isinstance(model, DFN):
+        raise ArgumentTypeError(f"model must be a battery_env DFN, got {type(model).__name__}")
+    state = check_state(model, state)
+    n_steps = integer("n_steps", n_steps, lo=0)
+    if governor is not None and not isinstance(governor, Governor):
+        raise ArgumentTypeError(f"governor must be a Governor, got {type(governor).__name__}")
+    stop_on_error = boolean("stop_on_error", stop_on_error)
     ref = reference_from_policy(policy, observe, action_to_current)
     if dt is None:
         dt = governor.dt if governor is not None else 1.0
@@ -202,9 +217,6 @@ def simulate(
         governor.reset()
     # the governor's own first trial step is the plant's step only if it is the same model
     reuse = governor is not None and governor.model is model
-    n_steps = int(n_steps)
-    if n_steps < 0:
-        raise ValueError(f"n_steps must be >= 0, got {n_steps}")
     out = model.outputs(state)
     rec = [out.as_dict()]
     i_refs, cur, betas, nfs, lims, feas, clim, pcap, cpu = [], [], [], [], [], [], [], [], []
@@ -231,8 +243,8 @@ def simulate(
             if res.current_limit is not None:
                 clim.append(res.current_limit)
                 pcap.append(res.power_capacity)
-            if reuse and res.next_state is not None:
-                nxt = (res.next_state, res.next_outputs)
+            if reuse and res.steps:
+                nxt = res.steps[0]
         if nxt is None:  # the governor did not simulate this step already
             t0 = _time.process_time()
             try:

@@ -1,8 +1,10 @@
 """A Gymnasium wrapper that puts a governor between any policy and a battery_env environment.
 
-The policy's action becomes the reference current, ``i_ref = env.action_to_current(action)``;
-the governor scales it from the environment's present state, and the environment applies
-``beta * i_ref`` through ``step_current``. ``info`` gains the governor's decision.
+The policy's action becomes the reference current, ``i_ref = action_to_current(action)``; the
+governor scales it from the environment's present state; the governed current goes back to
+an action (``current_to_action``) and down through ``self.env.step``, so every wrapper between
+this one and the environment runs as usual (a reward wrapper, ``RecordEpisodeStatistics``,
+``TimeLimit``). ``info`` gains the governor's decision.
 
 >>> import gymnasium as gym
 >>> import battery_env
@@ -13,24 +15,30 @@ the governor scales it from the environment's present state, and the environment
 >>> sorted(k for k in ("beta", "i_ref", "i_applied", "n_forward_sims") if k in info)
 ['beta', 'i_applied', 'i_ref', 'n_forward_sims']
 
-Protocol used (``env.unwrapped``, see :mod:`battery_env.envs.cell`): ``model``, ``state``,
-``dt``, ``action_to_current(action)`` and ``step_current(current)``.
+Protocol used (``env.unwrapped``, see :class:`battery_env.envs.CellEnv`): ``model``,
+``state``, ``dt``, ``substeps``, ``action_to_current(action)``, ``current_to_action(current)``
+and, optionally, ``offer_transition(start, current, steps)``.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 
+from battery_env._checks import ArgumentTypeError
+
 from .base import Governor
 
 __all__ = ["GovernorWrapper"]
 
-# wrappers whose step() can be bypassed without changing the transition
-_TRANSPARENT = (gym.wrappers.OrderEnforcing, gym.wrappers.PassiveEnvChecker)
+#: Relative tolerance (of ``max(|current|, one_c)``) within which the env's applied current
+#: counts as the governed one (the action is float32; the env applies an offered current
+#: exactly).
+_CURRENT_RTOL = 1e-5
 
 
 class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -39,91 +47,184 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     Parameters
     ----------
     env : gymnasium.Env
-        A battery_env environment (possibly made with ``gym.make``). Place this wrapper
-        directly around it: the governed current goes to ``env.unwrapped.step_current``, so
-        wrappers in between are bypassed in ``step`` (``TimeLimit`` is emulated; order
-        enforcing and the passive checker do not matter; any other one triggers a warning).
+        A battery_env environment, possibly wrapped (``gym.make``'s wrappers, a reward
+        wrapper, ``RecordEpisodeStatistics``, ...): the governed action goes down through
+        every wrapper between this one and the environment. Action wrappers are refused
+        there, see the notes.
     governor : Governor or callable
         A governor, or a factory ``f(model) -> Governor`` (e.g. the class ``MRG`` or
         ``functools.partial(LMRG, horizon=5.0)``) called with ``env.unwrapped.model``.
 
+    Raises
+    ------
+    TypeError
+        ``env`` is not a battery_env environment, or ``governor`` neither a Governor nor a
+        factory of one.
+    ValueError
+        An action wrapper (other than ``ClipAction``) sits between this wrapper and the
+        environment, or a wrapper in between changed the action space.
+
+    Warns
+    -----
+    UserWarning
+        At construction, when the governor's prediction is not the environment's transition:
+        it predicts with another model (a model-mismatch study), its step ``dt`` is not the
+        environment's sub-step ``env.dt / env.substeps``, or its horizon is shorter than the
+        control period ``env.dt``. At a step, when the environment applied another current
+        than the governed one (a wrapper in between changed the action).
+
     Notes
     -----
+    **Step.** ``step(action)``: ``i_ref = env.unwrapped.action_to_current(action)`` (the
+    policy acts in the environment's own action space), ``res = governor(state, i_ref)`` on
+    ``env.unwrapped.state``, then ``self.env.step(env.unwrapped.current_to_action(res.current))``.
     ``info`` of every step gains ``beta``, ``i_ref`` (the policy's reference) and
     ``i_applied`` [A/m^2], ``n_forward_sims``, ``limiting`` (constraint name, ``""`` when the
     governor is inactive), ``governor_feasible`` and, when the governor gives them (LMRG),
     ``current_limit`` [A/m^2] and ``power_capacity`` [W/m^2]. ``reset`` resets the governor.
 
+    **One simulation.** The MRG and CC-CV simulate the current they return; when they
+    predict with the environment's model object and step (below), the wrapper hands the
+    simulated steps of the control period to ``env.unwrapped.offer_transition`` and the
+    environment uses them instead of simulating the period again (it still applies the
+    action that reached it: the offer is only taken when that action maps to the governed
+    current, and missing sub-steps are simulated). The LMRG simulates nothing; the
+    environment then simulates the period itself.
+
+    **Timing.** An environment with control period ``dt`` sub-stepped in ``substeps`` model
+    steps of ``h = dt / substeps`` holds the action for ``dt``. A governor predicting in steps
+    of ``h`` over a horizon ``>= dt`` (e.g. ``MRG(model, horizon=env.dt, dt=h)``) predicts
+    exactly that transition, and the MRG's guarantee (every constraint holds at every model
+    step of the period) carries over to the environment. Any other setup warns once, at
+    construction.
+
+    **Wrappers in between.** Observation, reward and bookkeeping wrappers (``TimeLimit``,
+    ``RecordEpisodeStatistics``, ``TransformReward``, ...) see every step as usual. An action
+    wrapper would transform the *governed* action, so the environment would apply a current
+    the governor never checked: every ``gymnasium.ActionWrapper`` except ``ClipAction``
+    (the identity on governed actions, which lie in [-1, 1]) is refused; put it around the
+    ``GovernorWrapper`` instead, where it transforms the policy's action before the
+    governor sees it. A plain wrapper whose ``step`` changes the action cannot be detected
+    in advance: the environment then simulates the period itself (the offer does not match)
+    and the wrapper warns at the first step whose applied current differs from the governed
+    one.
+
     ``env.spec`` records the wrapper, so ``env.spec.make()`` recreates it; pass a factory
     (not an instance) if the copies must not share one governor's memory.
-
-    The MRG's guarantee (every constraint holds at the next control step) carries over to the
-    environment when the governor predicts with the environment's model, step and sub-steps
-    (``governor.dt == env.dt`` and one sub-step per period, the defaults); the wrapper warns
-    otherwise.
     """
 
     def __init__(self, env: gym.Env, governor: Governor | Callable[[Any], Governor]):
         gym.utils.RecordConstructorArgs.__init__(self, governor=governor)
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
-        missing = [
-            a for a in ("model", "action_to_current", "step_current") if not hasattr(base, a)
-        ]
+        need = ("model", "action_to_current", "current_to_action", "dt")
+        missing = [a for a in need if not hasattr(base, a)]
         if missing or not hasattr(type(base), "state"):
-            raise TypeError(
+            raise ArgumentTypeError(
                 f"env: not a battery_env environment (env.unwrapped lacks {missing or ['state']})"
             )
         if not isinstance(governor, Governor):
             if not callable(governor):
-                raise TypeError("governor: expected a Governor or a factory f(model) -> Governor")
+                raise ArgumentTypeError(
+                    "governor: expected a Governor or a factory f(model) -> Governor, got "
+                    f"{type(governor).__name__}"
+                )
             governor = governor(base.model)
             if not isinstance(governor, Governor):
-                raise TypeError(f"governor: the factory returned {type(governor).__name__}")
+                raise ArgumentTypeError(
+                    f"governor: the factory returned {type(governor).__name__}, not a Governor"
+                )
         self.governor = governor
-        if governor.model is not base.model and repr(governor.model) != repr(base.model):
-            warnings.warn(
-                f"governor predicts with {governor.model!r}, the environment runs "
-                f"{base.model!r}: model mismatch",
-                stacklevel=2,
-            )
-        env_dt = float(getattr(base, "dt", governor.dt))
-        substeps = int(getattr(base, "substeps", 1))
-        if abs(env_dt - governor.dt) > 1e-9 * env_dt or substeps != 1:
-            warnings.warn(
-                f"governor steps dt = {governor.dt:g} s, the environment dt = {env_dt:g} s in "
-                f"{substeps} sub-step(s): its prediction is not the environment's transition",
-                stacklevel=2,
-            )
-        # wrappers between this one and the base env
-        self._max_steps: int | None = None
+        self._check_stack(env)
+        self.action_space = base.action_space  # the policy acts in the environment's space
+        self._substeps = int(getattr(base, "substeps", 1))
+        self._offer = getattr(base, "offer_transition", None)
+        self._reuse = self._check_timing(base) and governor.model is base.model
+        self._warned_action = False
+
+    @staticmethod
+    def _check_stack(env: gym.Env) -> None:
+        """Refuse action wrappers and changed action spaces between here and the env."""
+        space = env.unwrapped.action_space
         e = env
         while isinstance(e, gym.Wrapper):
-            if isinstance(e, gym.wrappers.TimeLimit):
-                self._max_steps = int(e._max_episode_steps)
-            elif not isinstance(e, _TRANSPARENT):
-                warnings.warn(
-                    f"GovernorWrapper: {type(e).__name__} sits between it and the environment "
-                    f"and is bypassed by step(); wrap the environment directly",
-                    stacklevel=2,
+            if isinstance(e, gym.wrappers.ClipAction):  # widens its space; clips nothing here
+                e = e.env
+                continue
+            if isinstance(e, gym.ActionWrapper):
+                raise ValueError(
+                    f"env: {type(e).__name__} is an action wrapper inside the GovernorWrapper; "
+                    "it would change the governed action. Wrap it around the GovernorWrapper "
+                    "instead"
+                )
+            if e.action_space != space:
+                raise ValueError(
+                    f"env: {type(e).__name__} changed the action space to {e.action_space} "
+                    f"(the environment's is {space}); the governor needs the environment's "
+                    "actions"
                 )
             e = e.env
-        self._elapsed = 0
+
+    def _check_timing(self, base: Any) -> bool:
+        """Warn when the governor's prediction is not the environment's transition."""
+        gov = self.governor
+        same = True
+        if gov.model is not base.model and repr(gov.model) != repr(base.model):
+            warnings.warn(
+                f"GovernorWrapper: the governor predicts with {gov.model!r}, the environment "
+                f"runs {base.model!r}: model mismatch",
+                stacklevel=3,
+            )
+            same = False
+        period = float(base.dt)
+        h = period / self._substeps
+        if not math.isclose(gov.dt, h, rel_tol=1e-9):
+            warnings.warn(
+                f"GovernorWrapper: the governor predicts in steps of {gov.dt:g} s, the "
+                f"environment steps its model in {h:g} s (dt = {period:g} s in "
+                f"{self._substeps} sub-steps): its prediction is not the "
+                f"environment's transition (use dt={h:g})",
+                stacklevel=3,
+            )
+            same = False
+        if gov.horizon < period * (1.0 - 1e-9):
+            warnings.warn(
+                f"GovernorWrapper: the governor's horizon {gov.horizon:g} s is shorter than "
+                f"the environment's control period {period:g} s: the rest of the period is "
+                "not checked",
+                stacklevel=3,
+            )
+            same = False
+        return same
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Reset the environment and the governor's memory."""
         self.governor.reset()
-        self._elapsed = 0
         return self.env.reset(seed=seed, options=options)
 
     def step(self, action: Any):
-        """Treat ``action`` as the reference, apply the governed current."""
+        """Treat ``action`` as the reference; send the governed action down the stack."""
         base = self.env.unwrapped
-        i_ref = float(base.action_to_current(action))
-        res = self.governor(base.state, i_ref)
-        obs, reward, terminated, truncated, info = base.step_current(res.current)
+        i_ref = base.action_to_current(action)
+        state = base.state
+        res = self.governor(state, i_ref)
+        if self._reuse and res.steps and self._offer is not None:
+            self._offer(state, res.current, res.steps[: self._substeps])
+        obs, reward, terminated, truncated, info = self.env.step(
+            base.current_to_action(res.current)
+        )
+        applied = None if "model_error" in info else info.get("current")
+        if (
+            not self._warned_action
+            and applied is not None
+            and abs(applied - res.current)
+            > _CURRENT_RTOL * max(abs(res.current), float(getattr(base, "one_c", 1.0)))
+        ):
+            self._warned_action = True
+            warnings.warn(
+                f"GovernorWrapper: the environment applied {applied:g} A/m^2, the governor "
+                f"chose {res.current:g} A/m^2: a wrapper between them changed the action",
+                stacklevel=2,
+            )
         info.update(res.info())
-        self._elapsed += 1
-        if self._max_steps is not None and self._elapsed >= self._max_steps:
-            truncated = True
         return obs, reward, terminated, truncated, info

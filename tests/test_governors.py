@@ -486,18 +486,43 @@ def test_wrapper_with_lmrg_reports_limits_and_resets():
     assert env.governor._prev is None
 
 
-def test_wrapper_emulates_time_limit_and_warns():
+def test_wrapper_runs_time_limit_and_refuses_action_wrappers():
+    # TimeLimit (from gym.make) sits inside the wrapper and truncates by itself
     env = GovernorWrapper(gym.make("battery_env/Cell-v0", max_episode_steps=3), MRG)
     env.reset(seed=0)
     flags = [env.step(np.array([0.0], dtype=np.float32))[3] for _ in range(3)]
     assert flags == [False, False, True]
     base_env = gym.make("battery_env/Cell-v0")
-    with pytest.warns(UserWarning, match="bypassed"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # ClipAction is the identity on governed actions
         GovernorWrapper(gym.wrappers.ClipAction(base_env), MRG)
-    with pytest.warns(UserWarning, match="dt"):
-        GovernorWrapper(base_env, MRG(base_env.unwrapped.model, dt=2.0, horizon=4.0))
+    rescaled = gym.wrappers.RescaleAction(base_env, np.float32(-2.0), np.float32(2.0))
+    with pytest.raises(ValueError, match="RescaleAction.*around the GovernorWrapper"):
+        GovernorWrapper(rescaled, MRG)
     with pytest.raises(TypeError, match="battery_env"):
         GovernorWrapper(gym.make("CartPole-v1"), MRG)
+    with pytest.raises(TypeError, match="governor"):
+        GovernorWrapper(base_env, "mrg")
+    with pytest.raises(TypeError, match="factory returned"):
+        GovernorWrapper(base_env, lambda m: None)
+
+
+def test_wrapper_warns_only_when_prediction_differs_from_transition():
+    # env dt 10 s in 10 sub-steps of 1 s; the governor predicts 1 s steps over >= 10 s
+    env = gym.make("battery_env/Cell-v0", dt=10.0)
+    m = env.unwrapped.model
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        GovernorWrapper(env, MRG(m, horizon=10.0, dt=1.0))
+        GovernorWrapper(env, MRG(m, horizon=20.0, dt=1.0))
+        GovernorWrapper(env, LMRG(m, horizon=10.0, dt=1.0))
+        GovernorWrapper(env, MRG(DFN("paper", thermal=True), horizon=10.0))  # an equal model
+    with pytest.warns(UserWarning, match="steps of 10 s.*use dt=1"):
+        GovernorWrapper(env, MRG(m, horizon=10.0, dt=10.0))
+    with pytest.warns(UserWarning, match="horizon 5 s is shorter"):
+        GovernorWrapper(env, MRG(m, horizon=5.0, dt=1.0))
+    with pytest.warns(UserWarning, match="model mismatch"):
+        GovernorWrapper(env, MRG(DFN("marquis2019"), horizon=10.0))
 
 
 def test_wrapper_guarantee_in_env():
