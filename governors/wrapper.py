@@ -79,7 +79,9 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     policy acts in the environment's own action space), ``res = governor(state, i_ref)`` on
     ``env.unwrapped.state``, then ``self.env.step(env.unwrapped.current_to_action(res.current))``.
     ``info`` of every step gains ``beta``, ``i_ref`` (the policy's reference) and
-    ``i_applied`` [A/m^2], ``n_forward_sims``, ``limiting`` (constraint name, ``""`` when the
+    ``i_applied`` [A/m^2] (the governed current; the environment's own ``current`` entry is
+    what it applied: exactly that when it took the offer below, else that up to the float32
+    round-off of the action), ``n_forward_sims``, ``limiting`` (constraint name, ``""`` when the
     governor is inactive), ``governor_feasible`` and, when the governor gives them (LMRG),
     ``current_limit`` [A/m^2] and ``power_capacity`` [W/m^2]. ``reset`` resets the governor.
 
