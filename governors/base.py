@@ -216,6 +216,7 @@ class HorizonGovernor(Governor):
         super().__init__(model, constraints, dt)
         if len(constraints) == 0:
             raise ValueError("constraints: the set is empty")
+        horizon = real("horizon", horizon, lo=0.0, lo_open=True)  # None is not "no horizon"
         self.dt, self.n_steps = check_dt(dt, horizon)
         self.horizon = self.dt * self.n_steps
 

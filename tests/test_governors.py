@@ -160,17 +160,109 @@ def test_mrg_model_failure_counts_as_infeasible(model):
     assert forward_sim(model, constraints.voltage_only(), s, res.current, 1.0, 5).feasible
 
 
-def test_governor_argument_errors(model):
-    with pytest.raises(ValueError, match="i_ref"):
-        MRG(model)(model.initial_state(ocv=3.8), float("nan"))
-    with pytest.raises(ValueError, match="horizon"):
-        MRG(model, horizon=2.5, dt=1.0)
-    with pytest.raises(ValueError, match="tol"):
-        MRG(model, tol=0.0)
+GOVERNORS = {
+    "MRG": lambda m, **kw: MRG(m, ACTIVE, **kw),
+    "LMRG": lambda m, **kw: LMRG(m, ACTIVE, **kw),
+    "VoltageOnly": lambda m, **kw: VoltageOnly(m, **kw),
+    "CCCV": lambda m, **kw: CCCV(m, **kw),
+}
+
+# (governor, keyword, bad value, error type); ArgumentTypeError is both TypeError and ValueError
+BAD_ARGUMENTS = (
+    [
+        (g, "dt", v, e)
+        for g in GOVERNORS
+        for v, e in [
+            (0.0, ValueError),
+            (-1.0, ValueError),
+            (math.nan, ValueError),
+            ("1", TypeError),
+        ]
+    ]
+    + [
+        (g, "horizon", v, e)
+        for g in ("MRG", "LMRG", "VoltageOnly")
+        for v, e in [
+            (0.0, ValueError),
+            (math.inf, ValueError),
+            (2.5, ValueError),  # not a whole number of steps of 1 s
+            ("5", TypeError),
+            (None, TypeError),
+        ]
+    ]
+    + [
+        ("MRG", "tol", 0.0, ValueError),
+        ("MRG", "tol", 1.0, ValueError),
+        ("MRG", "tol", math.nan, ValueError),
+        ("MRG", "tol", "0.005", TypeError),
+        ("MRG", "max_iter", 0, ValueError),
+        ("MRG", "max_iter", 2.5, TypeError),
+        ("MRG", "max_iter", True, TypeError),
+        ("MRG", "warm_start", "no", TypeError),
+        ("MRG", "recover", 1, TypeError),
+        ("VoltageOnly", "v_min", "2.8", TypeError),
+        ("VoltageOnly", "v_max", math.nan, ValueError),
+        ("VoltageOnly", "v_min", 4.0, ValueError),  # not below v_max = 3.9
+        ("LMRG", "tol", 0.1, ValueError),
+        ("LMRG", "tol", -1e-12, ValueError),
+        ("LMRG", "expm", "pade", ValueError),
+        ("LMRG", "check", "middle", ValueError),
+        ("LMRG", "linearize_at", "next", ValueError),
+        ("LMRG", "drift", "yes", TypeError),
+        ("CCCV", "v_max", "4.2", TypeError),
+        ("CCCV", "v_max", math.inf, ValueError),
+        ("CCCV", "v_min", math.nan, ValueError),
+        ("CCCV", "v_tol", 0.0, ValueError),
+        ("CCCV", "max_iter", 1, ValueError),
+        ("CCCV", "max_iter", 3.0, TypeError),
+    ]
+)
+
+
+@pytest.mark.parametrize(("kind", "arg", "value", "error"), BAD_ARGUMENTS)
+def test_governor_constructor_arguments(model, kind, arg, value, error):
+    with pytest.raises(error, match=arg):
+        GOVERNORS[kind](model, **{arg: value})
+
+
+@pytest.mark.parametrize("kind", list(GOVERNORS))
+def test_governor_model_and_constraints_arguments(model, kind):
     with pytest.raises(TypeError, match="model"):
-        MRG("paper")
-    with pytest.raises(ValueError, match="check"):
-        LMRG(model, check="middle")
+        GOVERNORS[kind]("paper")
+    if kind in ("MRG", "LMRG"):
+        cls = MRG if kind == "MRG" else LMRG
+        with pytest.raises(TypeError, match="constraints"):
+            cls(model, "paper")
+        with pytest.raises(ValueError, match="constraints"):
+            cls(model, ACTIVE.select())
+
+
+@pytest.mark.parametrize("kind", list(GOVERNORS))
+def test_governor_call_arguments(model, kind):
+    """``MRG(...)("x", 10.0)`` and friends: TypeError / ValueError naming the argument, and a
+    state of another model (parameter set, mesh) is refused by name."""
+    gov = GOVERNORS[kind](model)
+    s = model.initial_state(soc=0.5)
+    for bad in ("x", None, s.x, 3.0):
+        with pytest.raises(TypeError, match="state"):
+            gov(bad, -10.0)
+    foreign = DFN("marquis2019").initial_state(soc=0.5)
+    with pytest.raises(ValueError, match="state"):
+        gov(foreign, -10.0)
+    with pytest.raises(ValueError, match="state"):
+        gov(DFN("paper", thermal=True, mesh=(5, 3, 5)).initial_state(soc=0.5), -10.0)
+    for bad, error in [
+        ("x", TypeError),
+        (None, TypeError),
+        (True, TypeError),
+        ([1.0, 2.0], TypeError),
+        (math.nan, ValueError),
+        (math.inf, ValueError),
+    ]:
+        with pytest.raises(error, match="i_ref"):
+            gov(s, bad)
+    # the argument checks leave the governor usable
+    assert 0.0 <= gov(s, np.float64(-10.0)).beta <= 1.0
 
 
 # ----------------------------------------------------------------------------- the guarantee
@@ -375,13 +467,6 @@ def test_chebyshev_action_kernel_against_expm():
         np.testing.assert_allclose(Y[j], ref, rtol=0, atol=1e-9 * np.abs(ref).max())
     # a spectrum far outside the interval is detected, not silently wrong
     assert kern.chebyshev_action(A + 30.0 * np.eye(n), V, C, times, -rho, 0.0, 1e-12, 60)[1] == -1
-
-
-def test_lmrg_argument_errors(model):
-    with pytest.raises(ValueError, match="expm"):
-        LMRG(model, ACTIVE, expm="pade")
-    with pytest.raises(ValueError, match="tol"):
-        LMRG(model, ACTIVE, tol=0.1)
 
 
 def test_lmrg_vs_mrg_on_plating(runs):
