@@ -27,12 +27,20 @@ failure and the caller falls back to the dense exponential. ``rho`` is a rigorou
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 from numba import njit
 from scipy.linalg import lapack as _lapack
 
-__all__ = ["eliminate", "balance", "scaled_norm", "bessel_ive_series", "chebyshev_action"]
+__all__ = [
+    "eliminate",
+    "balance",
+    "scaled_norm",
+    "bessel_ive_series",
+    "chebyshev_action",
+    "announce_compilation",
+]
 
 
 def eliminate(A11, A12, A21, A22, B1, B2, f0, g0, Cx, Cz, D, y0, drift: bool, dt: float):
@@ -218,14 +226,14 @@ def chebyshev_action(M, V, Ceff, times, a, b, tol, kmax):  # pragma: no cover - 
     for i in range(n):
         Mh[i, i] -= mid
     Mh /= alpha
-    coef = np.empty((nt, kmax + 1))
+    coef = np.empty((kmax + 1, nt))  # coef[k]: the k-th term's weight at every time
     buf = np.empty(kmax + 1)
     for j in range(nt):
         bessel_ive_series(alpha * times[j], kmax, buf)
         scale = math.exp(b * times[j])
-        coef[j, 0] = buf[0] * scale
+        coef[0, j] = buf[0] * scale
         for k in range(1, kmax + 1):
-            coef[j, k] = 2.0 * buf[k] * scale
+            coef[k, j] = 2.0 * buf[k] * scale
     Y = np.zeros((nt, nr, p))
     T0 = np.ascontiguousarray(V.T)  # one row per vector
     T1 = np.empty((p, n))
@@ -238,11 +246,11 @@ def chebyshev_action(M, V, Ceff, times, a, b, tol, kmax):  # pragma: no cover - 
         vnorm[c] = s if s > 0.0 else 1.0
     _matvecs(Mh, T0, T1)
     CT = np.empty((nr, p))
-    _accumulate(Ceff, T0, coef, 0, Y, CT)
+    _accumulate(Ceff, T0, coef[0], Y, CT)
     growth = 1.0
     k = 1
     while True:
-        _accumulate(Ceff, T1, coef, k, Y, CT)
+        _accumulate(Ceff, T1, coef[k], Y, CT)
         for c in range(p):
             s = 0.0
             for i in range(n):
@@ -251,7 +259,7 @@ def chebyshev_action(M, V, Ceff, times, a, b, tol, kmax):  # pragma: no cover - 
             if not g <= 1e300:
                 return Y, -1
             growth = max(growth, g)
-        if k >= 2 and (coef[nt - 1, k] + coef[nt - 1, k - 1]) * growth < tol:
+        if k >= 2 and (coef[k, nt - 1] + coef[k - 1, nt - 1]) * growth < tol:
             return Y, k + 1
         if k >= kmax:
             return Y, -1
@@ -288,8 +296,9 @@ def _matvecs(M, T, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def _accumulate(Ceff, T, coef, k, Y, CT):  # pragma: no cover - compiled
-    """``Y[j] += coef[j, k] * Ceff @ T[:, :nx].T`` for every time ``j``."""
+def _accumulate(Ceff, T, w, Y, CT):  # pragma: no cover - compiled
+    """``Y[j] += w[j] * Ceff @ T[:, :nx].T`` for every time ``j`` (``w``: one term's weights;
+    an array, not an index into them, so that one compiled signature serves every call)."""
     nr, nx = Ceff.shape
     p = T.shape[0]
     for r in range(nr):
@@ -299,7 +308,50 @@ def _accumulate(Ceff, T, coef, k, Y, CT):  # pragma: no cover - compiled
                 acc += Ceff[r, i] * T[c, i]
             CT[r, c] = acc
     for j in range(Y.shape[0]):
-        w = coef[j, k]
+        wj = w[j]
         for r in range(nr):
             for c in range(p):
-                Y[j, r, c] += w * CT[r, c]
+                Y[j, r, c] += wj * CT[r, c]
+
+
+_KERNELS = (
+    _row_times,
+    _assemble_eliminated,
+    balance,
+    scaled_norm,
+    bessel_ive_series,
+    chebyshev_action,
+    _matvecs,
+    _accumulate,
+)
+_announced = False
+
+
+def _will_compile(kernel) -> bool:
+    """True when ``kernel`` has no compiled code in this process and no fresh on-disk cache
+    (numba's cache index is missing, from another numba version, or stale)."""
+    if kernel.signatures:
+        return False
+    try:
+        return not kernel._cache._cache_file._load_index()  # numba internals: {} when no cache
+    except Exception:  # noqa: BLE001 - an unknown numba layout: say nothing rather than fail
+        return False
+
+
+def announce_compilation() -> None:
+    """Say once per process, on stderr, that the LMRG kernel is about to be compiled.
+
+    Called before the first prediction; prints only when numba will compile (not when it
+    loads its on-disk cache, which takes well under a second).
+    """
+    global _announced
+    if _announced:
+        return
+    _announced = True
+    if any(_will_compile(k) for k in _KERNELS):
+        print(
+            "governors: compiling the LMRG kernel (numba, first use only, ~5-15 s; cached "
+            "on disk for later runs)",
+            file=sys.stderr,
+            flush=True,
+        )

@@ -273,6 +273,7 @@ class LMRG(HorizonGovernor):
     def _predict(self, state: State, lin_state: State | None):
         if self.expm == "dense":
             return self._predict_dense(state, lin_state)
+        _kern.announce_compilation()
         m = self.model
         ls = state if lin_state is None else lin_state
         lin = m.linearize(ls, sparse=False)

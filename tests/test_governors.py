@@ -700,3 +700,28 @@ def test_mrg_recovers_from_a_state_that_already_violates():
         res = mrg(state, -201.0)
         state, out = model.step(state, res.current, 1.0)
     assert min(cs.margins(out).values()) >= 0.0  # the violation is cleared
+
+
+def test_lmrg_compile_notice_once_and_only_when_compiling(model, monkeypatch, capsys):
+    from types import SimpleNamespace
+
+    from governors import _lmrg_kernel as kern
+
+    def kernel(signatures, index):
+        cache = SimpleNamespace(_cache_file=SimpleNamespace(_load_index=lambda: index))
+        return SimpleNamespace(signatures=signatures, _cache=cache)
+
+    cases = [
+        ((kernel([], {}),), True),  # nothing compiled, no (fresh) cache: numba will compile
+        ((kernel([], {"sig": "data"}),), False),  # a fresh on-disk cache: a quick load
+        ((kernel(["float64()"], {}),), False),  # already compiled in this process
+        (kern._KERNELS, False),  # the real kernels, compiled or loaded just below
+    ]
+    LMRG(model)(model.initial_state(soc=0.5), -10.0)
+    for kernels, expect in cases:
+        monkeypatch.setattr(kern, "_KERNELS", kernels)
+        monkeypatch.setattr(kern, "_announced", False)
+        kern.announce_compilation()
+        kern.announce_compilation()  # once per process
+        err = capsys.readouterr().err
+        assert err.count("compiling the LMRG kernel") == (1 if expect else 0)
