@@ -500,7 +500,8 @@ def test_voltage_only_keeps_window(model):
         ref = pulses(amp)
         free = simulate(model, model.initial_state(ocv=ocv), ref, 40)
         v = free.outputs["voltage"]
-        assert v.max() > hi or v.min() < lo
+        # ungoverned, the pulses leave the window (or the model's domain, on the way down)
+        assert v.max() > hi or v.min() < lo or free.error is not None
         run = simulate(
             model, model.initial_state(ocv=ocv), ref, 40, governor=VoltageOnly(model, lo, hi)
         )
