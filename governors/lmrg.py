@@ -418,8 +418,16 @@ class LMRG(HorizonGovernor):
         sol = solve_beta_lp(F, G)
         lim_cur = i_dir * max(sol.upper, 0.0) if sol.feasible else 0.0  # eq. 38 (+-inf if free)
         p_cap = lim_cur * v_now  # eq. 39
-        if i_ref == 0.0:
-            beta, limiting, feasible = 1.0, None, True
+        if i_ref == 0.0:  # nothing to scale; rest is feasible if every row holds at I = 0
+            beta = 1.0
+            feasible = bool(np.all(G >= 0.0))  # False with a NaN row too
+            limiting = (
+                None
+                if feasible
+                else self.constraints.names[
+                    int(np.argmin(np.nan_to_num(G, nan=-np.inf))) % len(self.constraints)
+                ]
+            )
         else:
             beta, feasible = sol.beta, sol.feasible
             limiting = (

@@ -133,9 +133,12 @@ class MRG(HorizonGovernor):
         Returns
         -------
         GovernorResult
-            ``current == beta * i_ref``; ``n_forward_sims`` trial horizons were simulated
-            (0 when ``i_ref == 0``: there is nothing to scale and ``beta = 1``, as in the
-            authors' code); ``steps`` are the simulated steps of the trial at ``current``.
+            ``current == beta * i_ref``; ``n_forward_sims`` trial horizons were simulated;
+            ``steps`` are the simulated steps of the trial at ``current``. For
+            ``i_ref == 0`` there is nothing to scale: ``beta = 1`` (as in the authors' code),
+            and the one horizon at rest is simulated all the same, so that ``feasible``
+            says whether rest keeps the constraints (it need not: a cell relaxing after a
+            charge can cross a limit at zero current).
 
         Raises
         ------
@@ -144,14 +147,16 @@ class MRG(HorizonGovernor):
         """
         state = check_state(self.model, state)
         i_ref = check_reference(i_ref)
-        if i_ref == 0.0:
-            return GovernorResult(1.0, 0.0, 0.0, None, 0, True)
         self._floor = None
         if self.recover:  # a constraint violated already must only not get worse
             cs = self.constraints
             m0 = cs.margins_from_vector(cs.values(self.model.outputs(state)))
             if np.any(m0 < 0.0):
                 self._floor = np.minimum(np.nan_to_num(m0, nan=0.0), 0.0)
+        if i_ref == 0.0:  # nothing to scale; is rest feasible?
+            rest = self._trial(state, 0.0, 1.0)
+            limiting = None if rest.feasible else self._name(rest)
+            return self._result(1.0, 0.0, rest, limiting, 1, feasible=rest.feasible)
         tol = self.tol
         n = 1
         top = self._trial(state, i_ref, 1.0)

@@ -82,9 +82,30 @@ def test_mrg_beta_one_when_feasible(model):
     assert res.limiting is None and res.n_forward_sims == 1 and res.feasible
 
 
-def test_mrg_zero_reference_needs_no_simulation(model):
+def test_mrg_zero_reference_checks_rest(model):
     res = MRG(model)(model.initial_state(ocv=3.8), 0.0)
-    assert (res.beta, res.current, res.n_forward_sims) == (1.0, 0.0, 0)
+    assert (res.beta, res.current, res.n_forward_sims, res.feasible) == (1.0, 0.0, 1, True)
+    assert len(res.steps) == 5 and res.steps[0][1].current == 0.0
+    # 10C charge from SOC 0.8 until the next second would cross theta_n(L-) <= 0.9: rest
+    # then crosses it at once (the surface stoichiometry follows the current step to zero)
+    cs = constraints.paper().select("theta_n_xLn_max")
+    s = model.initial_state(soc=0.8)
+    while True:
+        nxt, out = model.step(s, -10.0 * model.one_c)
+        if cs.margins(out)["theta_n_xLn_max"] < 0.0:
+            break
+        s = nxt
+    assert cs.margins(model.outputs(s))["theta_n_xLn_max"] >= 0.0
+    _, rest = model.step(s, 0.0)
+    assert cs.margins(rest)["theta_n_xLn_max"] < 0.0
+    res = MRG(model, cs, recover=False)(s, 0.0)
+    assert res.beta == 1.0 and res.current == 0.0 and not res.feasible
+    assert res.limiting == "theta_n_xLn_max" and len(res.steps) == 1  # stopped at the violation
+    # the LMRG reports rest from its linear prediction: infeasible once in violation
+    s_rest, _ = model.step(s, 0.0)
+    lin = LMRG(model, cs, horizon=2.0)(s_rest, 0.0)
+    assert lin.beta == 1.0 and not lin.feasible and lin.limiting == "theta_n_xLn_max"
+    assert LMRG(model, cs)(model.initial_state(soc=0.5), 0.0).feasible
 
 
 def test_mrg_result_is_feasible_and_within_tolerance(model):
