@@ -218,21 +218,21 @@ class MRG(HorizonGovernor):
     def _warm_guesses(self, t: float, i_ref: float) -> list[float]:
         """Two trials straddling the predicted root, one tolerance apart (lower one first).
 
-        The root (as a current) is extrapolated from the last active control steps: quadratic
-        through the last three if they are consecutive, linear through two, else the last.
+        The root (as a current) is extrapolated from the last active calls: quadratic through
+        the last three if they are evenly spaced in time and end one spacing ago, linear
+        through two, else the last. The spacing is the caller's control period (``dt``, or
+        a whole sub-stepped environment period around :class:`~governors.GovernorWrapper`).
         """
         if not self.warm_start or not self._roots:
             return []
-        dt = self.dt
-        chain = [self._roots[-1]]  # consecutive roots, newest first, ending one step ago
-        if abs((t - chain[0][0]) - dt) < 1e-9 * max(dt, 1.0):
+        period = t - self._roots[-1][0]
+        chain = [self._roots[-1]]  # evenly spaced roots, newest first, ending one period ago
+        if period > 0.0:
             for tr, r in reversed(self._roots[:-1]):
-                if abs((chain[-1][0] - tr) - dt) < 1e-9 * max(dt, 1.0):
+                if abs((chain[-1][0] - tr) - period) < 1e-9 * max(period, 1.0):
                     chain.append((tr, r))
                 else:
                     break
-        else:
-            chain = chain[:1]
         r = [c[1] for c in chain]
         if len(r) >= 3:
             pred = 3.0 * r[0] - 3.0 * r[1] + r[2]

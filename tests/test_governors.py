@@ -145,6 +145,31 @@ def test_mrg_warm_start_changes_cost_not_answer(model):
     assert warm_gov._roots == []
 
 
+def test_mrg_warm_start_across_sub_stepped_periods(model):
+    """Calls one 10 s period apart (a governor predicting 1 s sub-steps around an env with
+    dt = 10 s): the roots of evenly spaced calls are extrapolated as for dt-spaced calls, and
+    the answer stays that of a cold search to the tolerance."""
+    runs = {}
+    for warm in (True, False):
+        gov = MRG(model, ACTIVE, horizon=10.0, dt=1.0, warm_start=warm)
+        s = model.initial_state(soc=0.6)
+        runs[warm] = []
+        for _ in range(6):
+            res = gov(s, -5.0 * model.one_c)
+            runs[warm].append(res.beta)
+            s = res.steps[9][0]  # the state one period later
+    assert sum(b < 1.0 for b in runs[False]) >= 5  # active from the second call on
+    np.testing.assert_allclose(runs[True], runs[False], atol=0.005)
+    gov = MRG(model, ACTIVE, horizon=10.0, dt=1.0)
+    gov._roots = [(0.0, -100.0), (10.0, -110.0), (20.0, -125.0)]
+    pred = 3.0 * -125.0 - 3.0 * -110.0 + -100.0  # quadratic through three evenly spaced roots
+    lo, hi = gov._warm_guesses(30.0, -201.0)
+    assert lo == pytest.approx(pred / -201.0 - 0.45 * gov.tol)
+    assert hi - lo == pytest.approx(0.99 * gov.tol)
+    lo, _ = gov._warm_guesses(35.0, -201.0)  # not one spacing later: the last root only
+    assert lo == pytest.approx(-125.0 / -201.0 - 0.45 * gov.tol)
+
+
 def test_mrg_monotone_in_reference(model):
     s = charged_state(model)
     refs = -np.array([50.0, 100.0, 150.0, 201.0, 300.0, 400.0])
