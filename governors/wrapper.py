@@ -16,8 +16,8 @@ this one and the environment runs as usual (a reward wrapper, ``RecordEpisodeSta
 ['beta', 'i_applied', 'i_ref', 'n_forward_sims']
 
 Protocol used (``env.unwrapped``, see :class:`battery_env.envs.CellEnv`): ``model``,
-``state``, ``dt``, ``substeps``, ``action_to_current(action)``, ``current_to_action(current)``
-and, optionally, ``offer_transition(start, current, steps)``.
+``state``, ``dt``, ``substeps``, ``one_c``, ``action_to_current(action)``,
+``current_to_action(current)`` and ``offer_transition(start, current, steps)``.
 """
 
 from __future__ import annotations
@@ -97,14 +97,17 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     steps of ``h = dt / substeps`` holds the action for ``dt``. A governor predicting in steps
     of ``h`` over a horizon ``>= dt`` (e.g. ``MRG(model, horizon=env.dt, dt=h)``) predicts
     exactly that transition, and the MRG's guarantee (every constraint holds at every model
-    step of the period) carries over to the environment. Any other setup warns once, at
-    construction.
+    step of the period whenever ``governor_feasible``) carries over to the environment. Any
+    other setup warns once, at construction; e.g. the class ``MRG`` as a factory predicts
+    5 s in 1 s steps, right for ``dt = 1`` (the default) and too short for ``dt = 10``,
+    where ``functools.partial(MRG, horizon=10.0)`` fits.
 
     **Wrappers in between.** Observation, reward and bookkeeping wrappers (``TimeLimit``,
     ``RecordEpisodeStatistics``, ``TransformReward``, ...) see every step as usual. An action
     wrapper would transform the *governed* action, so the environment would apply a current
     the governor never checked: every ``gymnasium.ActionWrapper`` except ``ClipAction``
-    (the identity on governed actions, which lie in [-1, 1]) is refused; put it around the
+    (the identity on governed actions, which lie in [-1, 1] when the environment's current
+    range includes zero, as every shipped task's does) is refused; put it around the
     ``GovernorWrapper`` instead, where it transforms the policy's action before the
     governor sees it. A plain wrapper whose ``step`` changes the action cannot be detected
     in advance: the environment then simulates the period itself (the offer does not match)
@@ -119,7 +122,15 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         gym.utils.RecordConstructorArgs.__init__(self, governor=governor)
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
-        need = ("model", "action_to_current", "current_to_action", "dt")
+        need = (
+            "model",
+            "dt",
+            "substeps",
+            "one_c",
+            "action_to_current",
+            "current_to_action",
+            "offer_transition",
+        )
         missing = [a for a in need if not hasattr(base, a)]
         if missing or not hasattr(type(base), "state"):
             raise ArgumentTypeError(
@@ -139,8 +150,7 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.governor = governor
         self._check_stack(env)
         self.action_space = base.action_space  # the policy acts in the environment's space
-        self._substeps = int(getattr(base, "substeps", 1))
-        self._offer = getattr(base, "offer_transition", None)
+        self._substeps = int(base.substeps)
         self._reuse = self._check_timing(base) and governor.model is base.model
         self._warned_action = False
 
@@ -210,8 +220,8 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         i_ref = base.action_to_current(action)
         state = base.state
         res = self.governor(state, i_ref)
-        if self._reuse and res.steps and self._offer is not None:
-            self._offer(state, res.current, res.steps[: self._substeps])
+        if self._reuse and res.steps:
+            base.offer_transition(state, res.current, res.steps[: self._substeps])
         obs, reward, terminated, truncated, info = self.env.step(
             base.current_to_action(res.current)
         )
@@ -219,8 +229,7 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if (
             not self._warned_action
             and applied is not None
-            and abs(applied - res.current)
-            > _CURRENT_RTOL * max(abs(res.current), float(getattr(base, "one_c", 1.0)))
+            and abs(applied - res.current) > _CURRENT_RTOL * max(abs(res.current), base.one_c)
         ):
             self._warned_action = True
             warnings.warn(
