@@ -18,7 +18,14 @@ same model, stepped independently of the governor) and counts:
 - bad inputs: malformed states, references and constructor arguments must raise TypeError or
   ValueError naming the argument (a miss counts as a crash).
 
-CI runs a few scenarios; the long campaign (>= 200 scenarios) is marked slow::
+A second campaign runs the MRG through :class:`~governors.GovernorWrapper` on gym.make
+environments (FastCharge and Cell, parameter sets, control periods 1-10 s sub-stepped in
+1 s steps or fewer, horizons of one or two periods, random actions): whenever the governor
+said feasible, the environment's own transition (``info["violation"]``, every sub-step) must
+keep every hard constraint, and the environment must not have simulated the period again.
+
+CI runs a few scenarios; the long campaigns (>= 200 closed-loop scenarios, 60 wrapped
+episodes) are marked slow::
 
     PYTHONPATH=. python -m pytest -q -m slow tests/test_fuzz_governors.py -s
 """
@@ -29,11 +36,13 @@ import math
 from collections import Counter
 from functools import cache
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
+import battery_env  # noqa: F401  (registers the environments)
 from battery_env import DFN, ModelError, constraints
-from governors import CCCV, LMRG, MRG, VoltageOnly
+from governors import CCCV, LMRG, MRG, GovernorWrapper, VoltageOnly
 
 SETS = ("paper", "marquis2019", "fastdfn")
 KINDS = ("MRG", "LMRG", "VoltageOnly", "CCCV")
@@ -123,19 +132,23 @@ def _malformed(rng: np.random.Generator, counts: Counter, model: DFN, gov, state
     _expect_error(counts, lambda: gov(s, -model.one_c), "state")
     r = bad_refs[int(rng.integers(len(bad_refs)))]
     _expect_error(counts, lambda: gov(state, r), "i_ref")
-    bad_kwargs = [
-        ("horizon", 0.0),
-        ("horizon", math.nan),
-        ("horizon", "5"),
-        ("horizon", 1.5),
-        ("dt", -1.0),
-        ("dt", "1"),
-        ("tol", 0.0),
-        ("max_iter", 0),
-        ("max_iter", 2.5),
-    ]
-    arg, value = bad_kwargs[int(rng.integers(len(bad_kwargs)))]
-    _expect_error(counts, lambda: MRG(model, constraints.paper(), **{arg: value}), arg)
+    makers = {
+        "MRG": lambda **kw: MRG(model, constraints.paper(), **kw),
+        "LMRG": lambda **kw: LMRG(model, constraints.paper(), **kw),
+        "VoltageOnly": lambda **kw: VoltageOnly(model, **kw),
+        "CCCV": lambda **kw: CCCV(model, **kw),
+    }
+    common = [("dt", -1.0), ("dt", "1"), ("dt", math.inf), ("dt", None)]
+    horizon = [("horizon", 0.0), ("horizon", math.nan), ("horizon", "5"), ("horizon", 1.5)]
+    bad_kwargs = {
+        "MRG": common + horizon + [("tol", 0.0), ("max_iter", 0), ("max_iter", 2.5)],
+        "LMRG": common + horizon + [("tol", 1.0), ("check", "x"), ("drift", "no")],
+        "VoltageOnly": common + horizon + [("v_min", "2.8"), ("v_max", math.nan)],
+        "CCCV": common + [("v_max", None), ("v_tol", -1.0), ("max_iter", 1)],
+    }
+    kind = KINDS[int(rng.integers(len(KINDS)))]
+    arg, value = bad_kwargs[kind][int(rng.integers(len(bad_kwargs[kind])))]
+    _expect_error(counts, lambda: makers[kind](**{arg: value}), arg)
 
 
 def _check_result(counts: Counter, res, i_ref: float, names) -> bool:
@@ -228,6 +241,56 @@ def _assert_clean(total: Counter) -> None:
     assert total["nan_outputs"] == 0
     assert total["mrg_violations"] == 0
     assert total["prediction_mismatches"] == 0
+    assert total["not_reused"] == 0
+
+
+class _RecordedMRG(MRG):
+    """An MRG that keeps its last result (to see what the wrapper offered)."""
+
+    last = None
+
+    def __call__(self, state, i_ref):
+        self.last = super().__call__(state, i_ref)
+        return self.last
+
+
+def run_wrapped_episode(seed: int, max_steps: int) -> Counter:
+    """One random-action episode of the MRG through GovernorWrapper on a gym.make env."""
+    rng = np.random.default_rng(seed)
+    counts: Counter = Counter(episodes=1)
+    env_id = str(rng.choice(["battery_env/FastCharge-v0", "battery_env/Cell-v0"]))
+    dt = float(rng.choice([1.0, 2.0, 5.0, 10.0]))
+    substeps = int(rng.choice([s for s in (1, 2, 5, 10) if s <= dt]))
+    kwargs = {"dt": dt, "substeps": substeps, "params": str(rng.choice(SETS))}
+    if env_id.endswith("Cell-v0"):
+        kwargs["c_rate_range"] = (-float(rng.uniform(1.0, 10.0)), float(rng.uniform(1.0, 10.0)))
+    env = gym.make(env_id, max_episode_steps=max_steps, **kwargs)
+    base = env.unwrapped
+    gov = _RecordedMRG(
+        base.model, base.constraints, horizon=dt * int(rng.integers(1, 3)), dt=dt / substeps
+    )
+    env = GovernorWrapper(env, gov)
+    env.action_space.seed(seed)
+    hard = [c.name for c in base.constraints if c.hard]
+    env.reset(seed=seed)
+    done = False
+    while not done:
+        _, _, terminated, truncated, info = env.step(env.action_space.sample())
+        done = terminated or truncated
+        counts["steps"] += 1
+        if not all(math.isfinite(info[k]) for k in ("voltage", "beta", "i_applied")):
+            counts["nan_or_bad_result"] += 1
+        if info["governor_feasible"]:
+            counts["feasible_mrg_decisions"] += 1
+            if info["violation"] or "model_error" in info:
+                counts["mrg_violations"] += 1
+            elif min(info["margins"][n] for n in hard) < 0.0:
+                counts["mrg_violations"] += 1
+            # the env took the governor's simulated period instead of simulating it again
+            if base.state is not gov.last.steps[substeps - 1][0]:
+                counts["not_reused"] += 1
+    env.close()
+    return counts
 
 
 def test_fuzz_governors_short():
@@ -235,6 +298,25 @@ def test_fuzz_governors_short():
     _assert_clean(total)
     assert total["scenarios"] == 8 and total["bad_inputs"] == 24
     assert total["feasible_mrg_decisions"] > 0
+
+
+def test_fuzz_wrapper_short():
+    total = Counter()
+    for seed in range(2):
+        total.update(run_wrapped_episode(seed, max_steps=8))
+    _assert_clean(total)
+    assert total["feasible_mrg_decisions"] > 0
+
+
+@pytest.mark.slow
+def test_fuzz_wrapper_long():
+    n = 60
+    total = Counter()
+    for seed in range(2000, 2000 + n):
+        total.update(run_wrapped_episode(seed, max_steps=60))
+    print("\nwrapper fuzz:", dict(sorted(total.items())))
+    _assert_clean(total)
+    assert total["episodes"] == n
 
 
 @pytest.mark.slow
