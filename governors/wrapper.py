@@ -181,10 +181,11 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """Warn when the governor's prediction is not the environment's transition."""
         gov = self.governor
         same = True
-        if gov.model is not base.model and repr(gov.model) != repr(base.model):
+        if gov.model is not base.model and gov.model.signature != base.model.signature:
+            diff = "; ".join(base.model.signature.differences(gov.model.signature))
             warnings.warn(
                 f"GovernorWrapper: the governor predicts with {gov.model!r}, the environment "
-                f"runs {base.model!r}: model mismatch",
+                f"runs {base.model!r}: model mismatch ({diff})",
                 stacklevel=3,
             )
             same = False

@@ -653,8 +653,10 @@ def test_wrapper_warns_only_when_prediction_differs_from_transition():
         GovernorWrapper(env, MRG(m, horizon=10.0, dt=10.0))
     with pytest.warns(UserWarning, match="horizon 5 s is shorter"):
         GovernorWrapper(env, MRG(m, horizon=5.0, dt=1.0))
-    with pytest.warns(UserWarning, match="model mismatch"):
+    with pytest.warns(UserWarning, match="model mismatch.*parameter set 'marquis2019'"):
         GovernorWrapper(env, MRG(DFN("marquis2019"), horizon=10.0))
+    with pytest.warns(UserWarning, match="model mismatch.*thermal"):
+        GovernorWrapper(env, MRG(DFN("paper", thermal=False), horizon=10.0))
 
 
 def test_wrapper_guarantee_in_env():
