@@ -3,7 +3,8 @@
 Every governor has one call signature::
 
     res = governor(state, i_ref)     # GovernorResult: beta in [0, 1], current == beta * i_ref,
-                                     # limiting, n_forward_sims, feasible (+ LMRG limits)
+                                     # limiting, n_forward_sims, feasible, steps (the model
+                                     # steps simulated at current), + LMRG limits
 
 >>> from battery_env import DFN, constraints
 >>> from governors import MRG, LMRG, CCCV, GovernorWrapper
@@ -16,7 +17,9 @@ Every governor has one call signature::
 - :class:`LMRG`: linearised, explicit 1-D linear program (eq. 26-39), fast, approximate.
 - :class:`VoltageOnly`: the MRG on ``V in [2.8, 3.9] V`` (the paper's VO controller).
 - :class:`CCCV`: constant current until ``v_max``, then the current that holds ``v_max``.
-- :class:`GovernorWrapper`: a Gymnasium wrapper; the action becomes the reference.
+- :class:`GovernorWrapper`: a Gymnasium wrapper; the action becomes the reference, the
+  governed action goes down through every wrapper below it, and the period the governor
+  simulated is handed to the environment instead of being simulated twice.
 - :func:`simulate`: a closed loop of any policy (a function, an SB3 model), governed or not,
   on the bare model, outside any environment.
 
