@@ -151,3 +151,16 @@ def test_a_wrapper_that_changes_the_action_is_detected():
     env.reset(seed=0)
     with pytest.warns(UserWarning, match="changed the action"):
         env.step(np.array([1.0], dtype=np.float32))
+
+
+@pytest.mark.parametrize("kind", ["mrg", "lmrg"])
+def test_agents_shield_needs_no_silenced_warning(kind):
+    """agents.envs.make_env's shield (1 s sub-steps over the 10 s period) warns nothing."""
+    from agents.envs import make_env
+
+    env = make_env("battery_env/FastCharge-v0", {"dt": DT}, governor=kind)
+    gov = env.env.governor
+    assert (gov.dt, gov.horizon) == (DT / SUBSTEPS, DT)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))
+    assert 0.0 <= info["beta"] <= 1.0
