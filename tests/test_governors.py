@@ -19,7 +19,7 @@ import pytest
 from scipy.optimize import linprog
 
 import battery_env  # noqa: F401  (registers the environments)
-from battery_env import DFN, State, constraints
+from battery_env import DFN, ModelDomainError, State, constraints
 from battery_env.constraints import Constraint, ConstraintSet
 from governors import (
     CCCV,
@@ -201,8 +201,10 @@ def test_mrg_fallback_when_nothing_positive_is_feasible(model):
 def test_mrg_model_failure_counts_as_infeasible(model):
     # 7C from a low state of charge leaves the model's domain within the horizon
     s = model.initial_state(ocv=3.65)
+    full = forward_sim(model, constraints.voltage_only(), s, 469.0, 1.0, 5)
+    assert full.model_error and not full.feasible and full.limiting is None
     res = MRG(model, constraints.voltage_only())(s, 469.0)
-    assert res.beta < 1.0 and res.feasible
+    assert res.beta < 1.0 and res.feasible and res.limiting == "model_error"
     assert forward_sim(model, constraints.voltage_only(), s, res.current, 1.0, 5).feasible
 
 
@@ -482,6 +484,13 @@ def test_lmrg_without_a_finite_linear_model_falls_back_to_zero(model, monkeypatc
     res = lmrg(s, -201.0)
     assert res.beta == 0.0 and res.current == 0.0 and not res.feasible
     assert res.limiting == "model_error"
+
+    def outside(state, current=None, sparse=True):  # the point left the model's domain
+        raise ModelDomainError("theta_surf_p", 130e-6, 1.2, window=(0.35, 0.9999))
+
+    monkeypatch.setattr(model, "linearize", outside)
+    res = lmrg(s, -201.0)
+    assert (res.beta, res.feasible, res.limiting) == (0.0, False, "model_error")
 
 
 def test_chebyshev_action_kernel_against_expm():
