@@ -42,9 +42,9 @@ class ModelDomainError(ModelError):
         self.time = time
         self.window = window
         when = "" if time is None else f" at t = {time:.6g} s"
-        where = "" if window is None else f" [{window[0]:.6g}, {window[1]:.6g}]"
+        where = "" if window is None else f" [{window[0]:.10g}, {window[1]:.10g}]"
         super().__init__(
-            f"{variable} = {value:.6g} at x = {location * 1e6:.2f} um left the model "
+            f"{variable} = {value:.10g} at x = {location * 1e6:.2f} um left the model "
             f"domain{where}{when}"
         )
 
@@ -54,3 +54,23 @@ class ModelDomainError(ModelError):
 
 class SolverError(ModelError):
     """Newton's method failed even with sub-stepping."""
+
+
+class NewtonFailure(Exception):
+    """Internal: one Newton solve failed (the model rescues it, or raises SolverError).
+
+    ``domain`` holds the :class:`ModelDomainError` when the failure is a domain exit.
+    """
+
+    def __init__(self, msg: str, domain: ModelDomainError | None = None):
+        super().__init__(msg if domain is None else f"{msg}: {domain}")
+        self.domain = domain
+
+
+#: Meaning of the compiled Newton's failure codes.
+NEWTON_STATUS = {
+    1: "singular Newton matrix",
+    2: "non-finite Newton update",
+    3: "Newton diverging",
+    4: "no Newton convergence",
+}
