@@ -41,6 +41,18 @@ Provided sets
 Names are ``f"{output}_min"`` for lower and ``f"{output}_max"`` for upper bounds, e.g.
 ``"eta_sr_min"``, ``"ce_xL_min"``, ``"temperature_max"``.
 
+Where rest is feasible
+----------------------
+:meth:`ConstraintSet.feasible_rest_soc` gives, for a model, the SOC interval where a cell at
+rest satisfies every hard constraint of the set (the environments draw their start states
+inside it). With :func:`paper`: paper cell [0.2082, 0.9000], marquis2019 [0, 0.9356],
+fastdfn [0.0006, 0.9499].
+
+Margins along a trajectory
+--------------------------
+:class:`MarginTracker` is the environments' per-step constraint loop: margins from the set's
+own computation plus costs, the worst margin and the time in violation of every constraint.
+
 Examples
 --------
 >>> from battery_env import constraints
@@ -528,7 +540,7 @@ class ConstraintSet(Sequence):
             raise KeyError(f"outputs: no scalar output {err.args[0]!r}") from None
 
     def _margins_of(self, d: dict[str, float]) -> dict[str, float]:
-        """Margins from a dict of float outputs: the one place a margin is computed."""
+        """Margins from a dict of float outputs (the formula :class:`MarginTracker` shares)."""
         return {name: sign * (d[output] - limit) for name, output, sign, limit in self._terms}
 
     def costs(self, outputs: Any) -> dict[str, float]:
@@ -648,21 +660,22 @@ class ConstraintSet(Sequence):
         tol : float, default 1e-6
             Width to which each end is bisected; the ends returned are feasible.
         n_grid : int, default 101
-            Points of the uniform SOC grid on [0, 1] that brackets the ends (a feasible
-            stretch shorter than ``1 / (n_grid - 1)`` can be missed).
+            Points of the uniform SOC grid on ``model.soc_window`` (the SOCs
+            ``initial_state`` accepts) that brackets the ends (a feasible stretch shorter
+            than one grid interval can be missed).
 
         Returns
         -------
         (float, float)
-            ``(soc_lo, soc_hi)``, the longest feasible stretch of the grid with its ends
-            bisected; SOCs the model refuses as a start (``initial_state`` raises) count as
-            infeasible. Cached per (model, set, tol, n_grid).
+            ``(soc_lo, soc_hi)`` inside ``model.soc_window``: the longest feasible stretch
+            of the grid with its ends bisected. Cached per (model, set, tol, n_grid).
 
         Raises
         ------
         ValueError
-            If no SOC in [0, 1] is feasible at rest (the message names the constraints
-            violated at the best grid point), or ``tol``/``n_grid`` are out of range.
+            If no SOC of the model's window is feasible at rest (the message names the
+            constraints violated at the best grid point), or ``tol``/``n_grid`` are out of
+            range.
         """
         tol = real("tol", tol, lo=0.0, lo_open=True, hi=0.1)
         n_grid = integer("n_grid", n_grid, lo=3)
@@ -686,7 +699,8 @@ class ConstraintSet(Sequence):
         return m if m == m else -math.inf
 
     def _rest_window(self, model: Any, tol: float, n_grid: int) -> tuple[float, float]:
-        grid = np.linspace(0.0, 1.0, n_grid)
+        soc_lo, soc_hi = model.soc_window  # the SOCs initial_state accepts
+        grid = np.linspace(soc_lo, soc_hi, n_grid)
         ok = [self._rest_margin(model, float(s)) >= 0.0 for s in grid]
         best: tuple[int, int] | None = None  # the longest run of feasible grid points
         k = 0
@@ -709,8 +723,8 @@ class ConstraintSet(Sequence):
             except (ValueError, ArithmeticError) as err:
                 why = f"the model accepts no start state ({err})"
             raise ValueError(
-                f"constraints: no SOC in [0, 1] where a cell at rest satisfies every hard "
-                f"constraint ({why})"
+                f"constraints: no SOC in the model's window [{soc_lo:.4g}, {soc_hi:.4g}] where "
+                f"a cell at rest satisfies every hard constraint ({why})"
             )
 
         def edge(feasible: float, infeasible: float) -> float:
@@ -761,9 +775,9 @@ _REST_SOC_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 class MarginTracker:
     """Margins, costs and violation statistics of a constraint set along a trajectory.
 
-    The environments' per-step constraint loop. Margins come from the set's own
-    computation (:meth:`ConstraintSet.margins`, the one place a margin is computed), and the
-    tracker adds what an episode needs: the cost of every constraint (the largest over the
+    The environments' per-step constraint loop. Margins come from the set's own plan and
+    formula (``sign * (value - limit)``, equal to :meth:`ConstraintSet.margins`, tested), and
+    the tracker adds what an episode needs: the cost of every constraint (the largest over the
     sub-steps of a control period), the normalised cost ``sum_i cost_i / s_i``, the worst
     margin and the time in violation of every constraint, and the time with any hard
     constraint violated.
@@ -813,9 +827,11 @@ class MarginTracker:
             s = real(f"scales[{c.name!r}]", scales.get(c.name, 1.0), lo=0.0, lo_open=True)
             inv.append(1.0 / s)
         self.constraints = constraints
-        # (index, cost key, 1 / scale, hard) per constraint, in the set's order
+        # The set's own margin plan (name, output, sign, limit), extended per constraint by
+        # (index, cost key, 1 / scale, hard): one plan, built by the set.
         self._terms = tuple(
-            (k, f"cost_{c.name}", inv[k], c.hard) for k, c in enumerate(constraints)
+            (k, *term, f"cost_{c.name}", inv[k], c.hard)
+            for k, (term, c) in enumerate(zip(constraints._terms, constraints, strict=True))
         )
         self.reset()
 
@@ -853,11 +869,15 @@ class MarginTracker:
             The margins, the normalised cost ``sum_i cost_i / s_i`` and whether a hard
             constraint is violated.
         """
-        margins = self.constraints._margins_of(d)
+        # The set's margin formula (ConstraintSet._margins_of) on the set's plan, in the same
+        # loop as the statistics: one pass, as fast as the env's former private loop.
+        margins = {}
         ncost = 0.0
         violated = False
         worst = self.worst
-        for (k, key, inv_scale, hard), m in zip(self._terms, margins.values(), strict=True):
+        for k, name, output, sign, limit, key, inv_scale, hard in self._terms:
+            m = sign * (d[output] - limit)
+            margins[name] = m
             if m < worst[k]:
                 worst[k] = m
             if m >= 0.0:
@@ -880,7 +900,8 @@ class MarginTracker:
         margins = self.constraints._margins_of(d)
         costs = {}
         violated = False
-        for (_, key, _, hard), m in zip(self._terms, margins.values(), strict=True):
+        for term, m in zip(self._terms, margins.values(), strict=True):
+            key, hard = term[5], term[7]
             c = _cost(m)
             costs[key] = c
             violated = violated or (hard and c > 0.0)
@@ -890,7 +911,7 @@ class MarginTracker:
         """``min_i margin_i / s_i`` of one record (NaN for an empty set)."""
         margins = self.constraints._margins_of(d)
         return min(
-            (m * inv for (_, _, inv, _), m in zip(self._terms, margins.values(), strict=True)),
+            (m * t[6] for t, m in zip(self._terms, margins.values(), strict=True)),
             default=math.nan,
         )
 

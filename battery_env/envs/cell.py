@@ -49,7 +49,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .. import constraints as _constraints
-from .._checks import boolean, choice, integer, real
+from .._checks import ArgumentTypeError, boolean, choice, integer, real
 from ..constraints import Constraint, ConstraintSet, MarginTracker
 from ..model import DFN, ModelDomainError, ModelError, Outputs, SolverError, State
 
@@ -605,9 +605,11 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
             v = float(action[0])  # the usual case, fast
         else:
             try:
-                a = np.asarray(action, dtype=np.float64)
+                a = np.asarray(action)
             except (TypeError, ValueError):
-                raise ValueError(f"action: must be one real number, got {action!r}") from None
+                a = None
+            if a is None or a.dtype.kind not in "iuf":  # no strings, None, bools, objects
+                raise ArgumentTypeError(f"action: must be one real number, got {action!r}")
             if a.size != 1:
                 raise ValueError(f"action: must hold exactly one number, got shape {a.shape}")
             v = float(a.reshape(-1)[0])
@@ -653,18 +655,8 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         """
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        if type(current) is not float:
-            if isinstance(current, bool) or not isinstance(current, numbers.Real):
-                try:
-                    arr = np.asarray(current, dtype=np.float64)
-                except (TypeError, ValueError):
-                    arr = None
-                if arr is None or arr.size != 1:
-                    raise ValueError(f"current: must be a real number, got {current!r}")
-                current = arr.reshape(-1)[0]
-            current = float(current)
-        if not math.isfinite(current):
-            raise ValueError(f"current: must be finite, got {current!r}")
+        if type(current) is not float or not math.isfinite(current):
+            current = real("current", current)
         lo, hi = self.current_range
         if current < lo:
             current = lo
@@ -696,6 +688,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         margins = None
         h = self._h
         tracker = self._tracker
+        step = self.model.step
         n_offered = len(offered)
         for k in range(self.substeps):
             try:
@@ -703,7 +696,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
                     state, out = offered[k]
                 else:
                     n_offered = 0  # a mismatch: simulate this and the remaining sub-steps
-                    state, out = self._model_step(state, current, h)
+                    state, out = step(state, current, h)  # every rescue is in DFN.step
             except ModelError as err:
                 error = err
                 break
@@ -816,6 +809,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
                 and isinstance(pair[1], Outputs)
             ):
                 raise ValueError(f"steps[{k}]: must be a (State, Outputs) pair, got {pair!r}")
+            self._check_state(pair[0], f"steps[{k}]")  # never adopt another model's state
         self._offer = (start, current, steps)
 
     # ------------------------------------------------------------------ reset
@@ -942,11 +936,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         """The start state of an episode and where it came from (for error messages)."""
         if options.get("state") is not None:
             state = options["state"]
-            if not isinstance(state, State):
-                raise ValueError(f"options['state']: must be a State, got {type(state).__name__}")
-            if state.x.shape != (self.model.nx,) or state.z.shape != (self.model.nz,):
-                raise ValueError("options['state']: the state does not belong to this model")
-            return state, "options['state']"
+            return self._check_state(state, "options['state']"), "options['state']"
         if options.get("soc") is not None:
             soc = _soc_arg(options["soc"], "options['soc']")[0]
             try:
@@ -955,12 +945,16 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ValueError(f"options['soc']: {err}") from None
         if self._initial_state_fn is not None:
             state = self._initial_state_fn(self.model, self.np_random)
-            if not isinstance(state, State):
-                raise ValueError("initial_state_fn: must return a State")
-            if state.x.shape != (self.model.nx,) or state.z.shape != (self.model.nz,):
-                raise ValueError("initial_state_fn: returned a state of another model")
-            return state, "initial_state_fn"
+            return self._check_state(state, "initial_state_fn"), "initial_state_fn"
         return self._default_initial_state(), "initial_soc"
+
+    def _check_state(self, state: Any, name: str) -> State:
+        """``state`` if :attr:`model` made it (:meth:`DFN.check_state`), else ``ValueError``.
+
+        Refused: a non-State, a state of another model (mesh, particle model, parameter set,
+        thermal flag), malformed or non-finite arrays; the message names ``name``.
+        """
+        return self.model.check_state(state, name)
 
     def _default_initial_state(self) -> State:
         lo, hi = self._initial_soc
@@ -968,26 +962,6 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         return self.model.initial_state(soc=soc)
 
     # ------------------------------------------------------------------ internals
-    def _model_step(self, state: State, current: float, h: float) -> tuple[State, Outputs]:
-        """``model.step`` with one retry through an intermediate current on a Newton failure.
-
-        Work-around: the model's Newton iteration can fail on a large current jump towards
-        zero current (e.g. +130 -> -5 A/m^2 on the paper set), which sub-stepping does not
-        cure; a 1 microsecond step at the mid-point current first gets it there.
-        """
-        try:
-            return self.model.step(state, current, h)
-        except SolverError as err:
-            if current == state.current:
-                raise
-            eps = min(1e-6, 1e-3 * h)
-            mid = 0.5 * (state.current + current)
-            try:
-                s1, _ = self.model.step(state, mid, eps)
-                return self.model.step(s1, current, h - eps)
-            except ModelError:
-                raise err from None
-
     def _make_info(self, d: dict, margins: dict, costs: dict, violation: bool) -> dict:
         """The info dict: ``d`` (a fresh scalar-output dict) plus constraint entries."""
         d["margins"] = margins
