@@ -13,9 +13,9 @@ Kinds (paper cell ``DFN("paper")``, thermal, 1 s control steps, 5 s horizon):
     The paper's motivating scenarios (Section II-D): ``"plating"``, -3C = -201 A/m^2 pulses
     10 s on / 10 s off from OCV 3.88 V, and ``"depletion"``, +7C = +469 A/m^2 pulses from OCV
     3.765 V, for 120 s, ungoverned or governed by the MRG or the LMRG (Figs. 2, 3, 6, 7,
-    Table I). Constraint sets: ``"scenario"`` is the set the paper's pulse runs enforced
-    (fastDFN ``bisection_dfn_fnew.m``: c_e >= 150 mol/m^3 at both collectors, eta_sr >= 0),
-    ``"paper"`` the full :func:`battery_env.constraints.paper`.
+    Table I). Constraint sets: ``"scenario"`` is the set the authors' pulse scripts enforced
+    (c_e >= 150 mol/m^3 at both collectors, eta_s(L-) >= 0), ``"paper"`` the full
+    :func:`battery_env.constraints.paper`.
 ``charge``
     Fig. 5: 1C (-67 A/m^2) charge from 60 % SOC for 45 min (the authors' 2700 s), by CC-CV at
     4.2 V or by the MRG on the plating constraint alone. The charger terminates (the reference
@@ -79,15 +79,17 @@ CHARGE_DURATION_S = 2700
 DRIVE_OCV_V = 3.8
 
 _ROOT = Path(__file__).resolve().parents[2]
-#: Sources whose bytes define the results (relative to the repository root).
+#: Sources whose bytes define the results (relative to the repository root) ...
 _HASHED = (
     "battery_env/model",
     "battery_env/params",
     "battery_env/cycles",
     "battery_env/constraints.py",
     "governors",
-    "agents/reproduce/runs.py",
 )
+#: ... except this package, of which only this module defines results (the report, figures
+#: and plan only read them, so editing them reuses the cached simulations).
+_PAPER = Path(__file__).resolve().parent
 
 
 @dataclass(frozen=True)
@@ -187,7 +189,13 @@ def code_version() -> str:
             files = (
                 [p]
                 if p.is_file()
-                else sorted(f for f in p.rglob("*") if f.suffix in (".py", ".csv") and f.is_file())
+                else sorted(
+                    f
+                    for f in p.rglob("*")
+                    if f.suffix in (".py", ".csv")
+                    and f.is_file()
+                    and (_PAPER not in f.resolve().parents or f.name == "runs.py")
+                )
             )
             for f in files:
                 h.update(str(f.relative_to(_ROOT)).encode())
