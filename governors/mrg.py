@@ -10,7 +10,10 @@ governor returns the largest feasible ``beta`` in [0, 1] to a tolerance:
   ``beta_hi - beta <= tol`` was simulated infeasible (the paper's bisection stops with the
   same resolution, but may return an untested or infeasible trial; this never does);
 - ``beta = 0``, the safe fallback, when no positive ``beta`` was found feasible (zero current
-  is simulated as well; ``feasible`` says whether even rest keeps the constraints).
+  is simulated as well; ``feasible`` says whether even rest keeps the constraints);
+- for a zero reference, ``beta = 1`` (nothing to scale) after simulating the horizon at rest,
+  so that ``feasible`` is true only when rest keeps the constraints (after a hard charge the
+  negative surface can cross its limit at the current step to zero).
 
 The search beats the paper's >= 9 horizons per active step without weakening that guarantee:
 
