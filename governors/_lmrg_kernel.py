@@ -350,8 +350,8 @@ def announce_compilation() -> None:
     _announced = True
     if any(_will_compile(k) for k in _KERNELS):
         print(
-            "governors: compiling the LMRG kernel (numba, first use only, ~5-15 s; cached "
-            "on disk for later runs)",
+            "governors: compiling the LMRG kernel on first use (numba, 5-20 s with the "
+            "model's linearisation, once; cached afterwards)",
             file=sys.stderr,
             flush=True,
         )
