@@ -776,6 +776,7 @@ def test_lmrg_compile_notice_once_and_only_when_compiling(model, monkeypatch, ca
         (kern._KERNELS, False),  # the real kernels, compiled or loaded just below
     ]
     LMRG(model)(model.initial_state(soc=0.5), -10.0)
+    capsys.readouterr()  # a real notice, if this process compiled the kernel just now
     for kernels, expect in cases:
         monkeypatch.setattr(kern, "_KERNELS", kernels)
         monkeypatch.setattr(kern, "_announced", False)
