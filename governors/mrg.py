@@ -10,7 +10,10 @@ governor returns the largest feasible ``beta`` in [0, 1] to a tolerance:
   ``beta_hi - beta <= tol`` was simulated infeasible (the paper's bisection stops with the
   same resolution, but may return an untested or infeasible trial; this never does);
 - ``beta = 0``, the safe fallback, when no positive ``beta`` was found feasible (zero current
-  is simulated as well; ``feasible`` says whether even rest keeps the constraints).
+  is simulated as well; ``feasible`` says whether even rest keeps the constraints);
+- for a zero reference, ``beta = 1`` (nothing to scale) after simulating the horizon at rest,
+  so that ``feasible`` is true only when rest keeps the constraints (after a hard charge the
+  negative surface can cross its limit at the current step to zero).
 
 The search beats the paper's >= 9 horizons per active step without weakening that guarantee:
 
@@ -33,6 +36,7 @@ import numpy as np
 
 from battery_env import DFN, State
 from battery_env import constraints as _constraints
+from battery_env._checks import boolean, integer, real
 from battery_env.constraints import ConstraintSet
 
 from .base import (
@@ -41,6 +45,7 @@ from .base import (
     GovernorResult,
     HorizonGovernor,
     check_reference,
+    check_state,
     forward_sim,
     margin_scales,
 )
@@ -98,15 +103,10 @@ class MRG(HorizonGovernor):
         recover: bool = True,
     ):
         super().__init__(model, constraints, horizon, dt)
-        tol = float(tol)
-        if not 0.0 < tol < 1.0:
-            raise ValueError(f"tol must be in (0, 1), got {tol!r}")
-        self.tol = tol
-        if int(max_iter) < 1:
-            raise ValueError(f"max_iter must be >= 1, got {max_iter!r}")
-        self.max_iter = int(max_iter)
-        self.warm_start = bool(warm_start)
-        self.recover = bool(recover)
+        self.tol = real("tol", tol, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        self.max_iter = integer("max_iter", max_iter, lo=1)
+        self.warm_start = boolean("warm_start", warm_start)
+        self.recover = boolean("recover", recover)
         self._floor: np.ndarray | None = None
         self._scales = margin_scales(self.constraints)
         self._roots: list[tuple[float, float]] = []  # (time, root current) of active calls
@@ -136,19 +136,30 @@ class MRG(HorizonGovernor):
         Returns
         -------
         GovernorResult
-            ``current == beta * i_ref``; ``n_forward_sims`` trial horizons were simulated
-            (0 when ``i_ref == 0``: there is nothing to scale and ``beta = 1``, as in the
-            authors' code).
+            ``current == beta * i_ref``; ``n_forward_sims`` trial horizons were simulated;
+            ``steps`` are the simulated steps of the trial at ``current``. For
+            ``i_ref == 0`` there is nothing to scale: ``beta = 1`` (as in the authors' code),
+            and the one horizon at rest is simulated all the same, so that ``feasible``
+            says whether rest keeps the constraints (it need not: a cell relaxing after a
+            charge can cross a limit at zero current).
+
+        Raises
+        ------
+        TypeError, ValueError
+            ``state`` is not a state of this governor's model, ``i_ref`` not a finite number.
         """
+        state = check_state(self.model, state)
         i_ref = check_reference(i_ref)
-        if i_ref == 0.0:
-            return GovernorResult(1.0, 0.0, 0.0, None, 0, True)
         self._floor = None
         if self.recover:  # a constraint violated already must only not get worse
             cs = self.constraints
             m0 = cs.margins_from_vector(cs.values(self.model.outputs(state)))
             if np.any(m0 < 0.0):
                 self._floor = np.minimum(np.nan_to_num(m0, nan=0.0), 0.0)
+        if i_ref == 0.0:  # nothing to scale; is rest feasible?
+            rest = self._trial(state, 0.0, 1.0)
+            limiting = None if rest.feasible else self._name(rest)
+            return self._result(1.0, 0.0, rest, limiting, 1, feasible=rest.feasible)
         tol = self.tol
         n = 1
         top = self._trial(state, i_ref, 1.0)
@@ -210,21 +221,21 @@ class MRG(HorizonGovernor):
     def _warm_guesses(self, t: float, i_ref: float) -> list[float]:
         """Two trials straddling the predicted root, one tolerance apart (lower one first).
 
-        The root (as a current) is extrapolated from the last active control steps: quadratic
-        through the last three if they are consecutive, linear through two, else the last.
+        The root (as a current) is extrapolated from the last active calls: quadratic through
+        the last three if they are evenly spaced in time and end one spacing ago, linear
+        through two, else the last. The spacing is the caller's control period (``dt``, or
+        a whole sub-stepped environment period around :class:`~governors.GovernorWrapper`).
         """
         if not self.warm_start or not self._roots:
             return []
-        dt = self.dt
-        chain = [self._roots[-1]]  # consecutive roots, newest first, ending one step ago
-        if abs((t - chain[0][0]) - dt) < 1e-9 * max(dt, 1.0):
+        period = t - self._roots[-1][0]
+        chain = [self._roots[-1]]  # evenly spaced roots, newest first, ending one period ago
+        if period > 0.0:
             for tr, r in reversed(self._roots[:-1]):
-                if abs((chain[-1][0] - tr) - dt) < 1e-9 * max(dt, 1.0):
+                if abs((chain[-1][0] - tr) - period) < 1e-9 * max(period, 1.0):
                     chain.append((tr, r))
                 else:
                     break
-        else:
-            chain = chain[:1]
         r = [c[1] for c in chain]
         if len(r) >= 3:
             pred = 3.0 * r[0] - 3.0 * r[1] + r[2]
@@ -292,7 +303,6 @@ class MRG(HorizonGovernor):
         return self.constraints.names[sim.limiting]
 
     def _result(self, beta, i_ref, sim, limiting, n, feasible=True) -> GovernorResult:
-        nxt = sim.first if sim.feasible else None
         return GovernorResult(
             beta=float(beta),
             current=sim.current,
@@ -300,8 +310,7 @@ class MRG(HorizonGovernor):
             limiting=limiting,
             n_forward_sims=n,
             feasible=bool(feasible) and self._floor is None,
-            next_state=None if nxt is None else nxt[0],
-            next_outputs=None if nxt is None else nxt[1],
+            steps=tuple(sim.steps),
         )
 
     def __repr__(self) -> str:
@@ -336,6 +345,7 @@ class VoltageOnly(MRG):
         max_iter: int = 25,
         warm_start: bool = True,
     ):
+        v_min, v_max = real("v_min", v_min), real("v_max", v_max)  # order: voltage_only
         super().__init__(
             model,
             _constraints.voltage_only(v_min, v_max),
@@ -345,4 +355,4 @@ class VoltageOnly(MRG):
             max_iter=max_iter,
             warm_start=warm_start,
         )
-        self.v_min, self.v_max = float(v_min), float(v_max)
+        self.v_min, self.v_max = v_min, v_max

@@ -19,7 +19,7 @@ import pytest
 from scipy.optimize import linprog
 
 import battery_env  # noqa: F401  (registers the environments)
-from battery_env import DFN, State, constraints
+from battery_env import DFN, ModelDomainError, State, constraints
 from battery_env.constraints import Constraint, ConstraintSet
 from governors import (
     CCCV,
@@ -82,9 +82,30 @@ def test_mrg_beta_one_when_feasible(model):
     assert res.limiting is None and res.n_forward_sims == 1 and res.feasible
 
 
-def test_mrg_zero_reference_needs_no_simulation(model):
+def test_mrg_zero_reference_checks_rest(model):
     res = MRG(model)(model.initial_state(ocv=3.8), 0.0)
-    assert (res.beta, res.current, res.n_forward_sims) == (1.0, 0.0, 0)
+    assert (res.beta, res.current, res.n_forward_sims, res.feasible) == (1.0, 0.0, 1, True)
+    assert len(res.steps) == 5 and res.steps[0][1].current == 0.0
+    # 10C charge from SOC 0.8 until the next second would cross theta_n(L-) <= 0.9: rest
+    # then crosses it at once (the surface stoichiometry follows the current step to zero)
+    cs = constraints.paper().select("theta_n_xLn_max")
+    s = model.initial_state(soc=0.8)
+    while True:
+        nxt, out = model.step(s, -10.0 * model.one_c)
+        if cs.margins(out)["theta_n_xLn_max"] < 0.0:
+            break
+        s = nxt
+    assert cs.margins(model.outputs(s))["theta_n_xLn_max"] >= 0.0
+    _, rest = model.step(s, 0.0)
+    assert cs.margins(rest)["theta_n_xLn_max"] < 0.0
+    res = MRG(model, cs, recover=False)(s, 0.0)
+    assert res.beta == 1.0 and res.current == 0.0 and not res.feasible
+    assert res.limiting == "theta_n_xLn_max" and len(res.steps) == 1  # stopped at the violation
+    # the LMRG reports rest from its linear prediction: infeasible once in violation
+    s_rest, _ = model.step(s, 0.0)
+    lin = LMRG(model, cs, horizon=2.0)(s_rest, 0.0)
+    assert lin.beta == 1.0 and not lin.feasible and lin.limiting == "theta_n_xLn_max"
+    assert LMRG(model, cs)(model.initial_state(soc=0.5), 0.0).feasible
 
 
 def test_mrg_result_is_feasible_and_within_tolerance(model):
@@ -124,6 +145,31 @@ def test_mrg_warm_start_changes_cost_not_answer(model):
     assert warm_gov._roots == []
 
 
+def test_mrg_warm_start_across_sub_stepped_periods(model):
+    """Calls one 10 s period apart (a governor predicting 1 s sub-steps around an env with
+    dt = 10 s): the roots of evenly spaced calls are extrapolated as for dt-spaced calls, and
+    the answer stays that of a cold search to the tolerance."""
+    runs = {}
+    for warm in (True, False):
+        gov = MRG(model, ACTIVE, horizon=10.0, dt=1.0, warm_start=warm)
+        s = model.initial_state(soc=0.6)
+        runs[warm] = []
+        for _ in range(6):
+            res = gov(s, -5.0 * model.one_c)
+            runs[warm].append(res.beta)
+            s = res.steps[9][0]  # the state one period later
+    assert sum(b < 1.0 for b in runs[False]) >= 5  # active from the second call on
+    np.testing.assert_allclose(runs[True], runs[False], atol=0.005)
+    gov = MRG(model, ACTIVE, horizon=10.0, dt=1.0)
+    gov._roots = [(0.0, -100.0), (10.0, -110.0), (20.0, -125.0)]
+    pred = 3.0 * -125.0 - 3.0 * -110.0 + -100.0  # quadratic through three evenly spaced roots
+    lo, hi = gov._warm_guesses(30.0, -201.0)
+    assert lo == pytest.approx(pred / -201.0 - 0.45 * gov.tol)
+    assert hi - lo == pytest.approx(0.99 * gov.tol)
+    lo, _ = gov._warm_guesses(35.0, -201.0)  # not one spacing later: the last root only
+    assert lo == pytest.approx(-125.0 / -201.0 - 0.45 * gov.tol)
+
+
 def test_mrg_monotone_in_reference(model):
     s = charged_state(model)
     refs = -np.array([50.0, 100.0, 150.0, 201.0, 300.0, 400.0])
@@ -155,22 +201,116 @@ def test_mrg_fallback_when_nothing_positive_is_feasible(model):
 def test_mrg_model_failure_counts_as_infeasible(model):
     # 7C from a low state of charge leaves the model's domain within the horizon
     s = model.initial_state(ocv=3.65)
+    full = forward_sim(model, constraints.voltage_only(), s, 469.0, 1.0, 5)
+    assert full.model_error and not full.feasible and full.limiting is None
     res = MRG(model, constraints.voltage_only())(s, 469.0)
-    assert res.beta < 1.0 and res.feasible
+    assert res.beta < 1.0 and res.feasible and res.limiting == "model_error"
     assert forward_sim(model, constraints.voltage_only(), s, res.current, 1.0, 5).feasible
 
 
-def test_governor_argument_errors(model):
-    with pytest.raises(ValueError, match="i_ref"):
-        MRG(model)(model.initial_state(ocv=3.8), float("nan"))
-    with pytest.raises(ValueError, match="horizon"):
-        MRG(model, horizon=2.5, dt=1.0)
-    with pytest.raises(ValueError, match="tol"):
-        MRG(model, tol=0.0)
+GOVERNORS = {
+    "MRG": lambda m, **kw: MRG(m, ACTIVE, **kw),
+    "LMRG": lambda m, **kw: LMRG(m, ACTIVE, **kw),
+    "VoltageOnly": lambda m, **kw: VoltageOnly(m, **kw),
+    "CCCV": lambda m, **kw: CCCV(m, **kw),
+}
+
+# (governor, keyword, bad value, error type); ArgumentTypeError is both TypeError and ValueError
+BAD_ARGUMENTS = (
+    [
+        (g, "dt", v, e)
+        for g in GOVERNORS
+        for v, e in [
+            (0.0, ValueError),
+            (-1.0, ValueError),
+            (math.nan, ValueError),
+            ("1", TypeError),
+        ]
+    ]
+    + [
+        (g, "horizon", v, e)
+        for g in ("MRG", "LMRG", "VoltageOnly")
+        for v, e in [
+            (0.0, ValueError),
+            (math.inf, ValueError),
+            (2.5, ValueError),  # not a whole number of steps of 1 s
+            ("5", TypeError),
+            (None, TypeError),
+        ]
+    ]
+    + [
+        ("MRG", "tol", 0.0, ValueError),
+        ("MRG", "tol", 1.0, ValueError),
+        ("MRG", "tol", math.nan, ValueError),
+        ("MRG", "tol", "0.005", TypeError),
+        ("MRG", "max_iter", 0, ValueError),
+        ("MRG", "max_iter", 2.5, TypeError),
+        ("MRG", "max_iter", True, TypeError),
+        ("MRG", "warm_start", "no", TypeError),
+        ("MRG", "recover", 1, TypeError),
+        ("VoltageOnly", "v_min", "2.8", TypeError),
+        ("VoltageOnly", "v_max", math.nan, ValueError),
+        ("VoltageOnly", "v_min", 4.0, ValueError),  # not below v_max = 3.9
+        ("LMRG", "tol", 0.1, ValueError),
+        ("LMRG", "tol", -1e-12, ValueError),
+        ("LMRG", "expm", "pade", ValueError),
+        ("LMRG", "check", "middle", ValueError),
+        ("LMRG", "linearize_at", "next", ValueError),
+        ("LMRG", "drift", "yes", TypeError),
+        ("CCCV", "v_max", "4.2", TypeError),
+        ("CCCV", "v_max", math.inf, ValueError),
+        ("CCCV", "v_min", math.nan, ValueError),
+        ("CCCV", "v_tol", 0.0, ValueError),
+        ("CCCV", "max_iter", 1, ValueError),
+        ("CCCV", "max_iter", 3.0, TypeError),
+    ]
+)
+
+
+@pytest.mark.parametrize(("kind", "arg", "value", "error"), BAD_ARGUMENTS)
+def test_governor_constructor_arguments(model, kind, arg, value, error):
+    with pytest.raises(error, match=arg):
+        GOVERNORS[kind](model, **{arg: value})
+
+
+@pytest.mark.parametrize("kind", list(GOVERNORS))
+def test_governor_model_and_constraints_arguments(model, kind):
     with pytest.raises(TypeError, match="model"):
-        MRG("paper")
-    with pytest.raises(ValueError, match="check"):
-        LMRG(model, check="middle")
+        GOVERNORS[kind]("paper")
+    if kind in ("MRG", "LMRG"):
+        cls = MRG if kind == "MRG" else LMRG
+        with pytest.raises(TypeError, match="constraints"):
+            cls(model, "paper")
+        with pytest.raises(ValueError, match="constraints"):
+            cls(model, ACTIVE.select())
+
+
+@pytest.mark.parametrize("kind", list(GOVERNORS))
+def test_governor_call_arguments(model, kind):
+    """``MRG(...)("x", 10.0)`` and friends: TypeError / ValueError naming the argument, and a
+    state of another model (parameter set, mesh) is refused by name."""
+    gov = GOVERNORS[kind](model)
+    s = model.initial_state(soc=0.5)
+    for bad in ("x", None, s.x, 3.0):
+        with pytest.raises(TypeError, match="state"):
+            gov(bad, -10.0)
+    foreign = DFN("marquis2019").initial_state(soc=0.5)
+    with pytest.raises(ValueError, match="state"):
+        gov(foreign, -10.0)
+    with pytest.raises(ValueError, match="state"):
+        gov(DFN("paper", thermal=True, mesh=(5, 3, 5)).initial_state(soc=0.5), -10.0)
+    for bad, error in [
+        ("x", TypeError),
+        (None, TypeError),
+        (True, TypeError),
+        ([1.0, 2.0], TypeError),
+        (math.nan, ValueError),
+        (math.inf, ValueError),
+    ]:
+        with pytest.raises(error, match="i_ref"):
+            gov(s, bad)
+    # the argument checks leave the governor usable
+    assert 0.0 <= gov(s, np.float64(-10.0)).beta <= 1.0
 
 
 # ----------------------------------------------------------------------------- the guarantee
@@ -345,6 +485,13 @@ def test_lmrg_without_a_finite_linear_model_falls_back_to_zero(model, monkeypatc
     assert res.beta == 0.0 and res.current == 0.0 and not res.feasible
     assert res.limiting == "model_error"
 
+    def outside(state, current=None, sparse=True):  # the point left the model's domain
+        raise ModelDomainError("theta_surf_p", 130e-6, 1.2, window=(0.35, 0.9999))
+
+    monkeypatch.setattr(model, "linearize", outside)
+    res = lmrg(s, -201.0)
+    assert (res.beta, res.feasible, res.limiting) == (0.0, False, "model_error")
+
 
 def test_chebyshev_action_kernel_against_expm():
     import scipy.linalg as sla
@@ -375,13 +522,6 @@ def test_chebyshev_action_kernel_against_expm():
         np.testing.assert_allclose(Y[j], ref, rtol=0, atol=1e-9 * np.abs(ref).max())
     # a spectrum far outside the interval is detected, not silently wrong
     assert kern.chebyshev_action(A + 30.0 * np.eye(n), V, C, times, -rho, 0.0, 1e-12, 60)[1] == -1
-
-
-def test_lmrg_argument_errors(model):
-    with pytest.raises(ValueError, match="expm"):
-        LMRG(model, ACTIVE, expm="pade")
-    with pytest.raises(ValueError, match="tol"):
-        LMRG(model, ACTIVE, tol=0.1)
 
 
 def test_lmrg_vs_mrg_on_plating(runs):
@@ -415,7 +555,8 @@ def test_voltage_only_keeps_window(model):
         ref = pulses(amp)
         free = simulate(model, model.initial_state(ocv=ocv), ref, 40)
         v = free.outputs["voltage"]
-        assert v.max() > hi or v.min() < lo
+        # ungoverned, the pulses leave the window (or the model's domain, on the way down)
+        assert v.max() > hi or v.min() < lo or free.error is not None
         run = simulate(
             model, model.initial_state(ocv=ocv), ref, 40, governor=VoltageOnly(model, lo, hi)
         )
@@ -486,18 +627,45 @@ def test_wrapper_with_lmrg_reports_limits_and_resets():
     assert env.governor._prev is None
 
 
-def test_wrapper_emulates_time_limit_and_warns():
+def test_wrapper_runs_time_limit_and_refuses_action_wrappers():
+    # TimeLimit (from gym.make) sits inside the wrapper and truncates by itself
     env = GovernorWrapper(gym.make("battery_env/Cell-v0", max_episode_steps=3), MRG)
     env.reset(seed=0)
     flags = [env.step(np.array([0.0], dtype=np.float32))[3] for _ in range(3)]
     assert flags == [False, False, True]
     base_env = gym.make("battery_env/Cell-v0")
-    with pytest.warns(UserWarning, match="bypassed"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # ClipAction is the identity on governed actions
         GovernorWrapper(gym.wrappers.ClipAction(base_env), MRG)
-    with pytest.warns(UserWarning, match="dt"):
-        GovernorWrapper(base_env, MRG(base_env.unwrapped.model, dt=2.0, horizon=4.0))
+    rescaled = gym.wrappers.RescaleAction(base_env, np.float32(-2.0), np.float32(2.0))
+    with pytest.raises(ValueError, match="RescaleAction.*around the GovernorWrapper"):
+        GovernorWrapper(rescaled, MRG)
     with pytest.raises(TypeError, match="battery_env"):
         GovernorWrapper(gym.make("CartPole-v1"), MRG)
+    with pytest.raises(TypeError, match="governor"):
+        GovernorWrapper(base_env, "mrg")
+    with pytest.raises(TypeError, match="factory returned"):
+        GovernorWrapper(base_env, lambda m: None)
+
+
+def test_wrapper_warns_only_when_prediction_differs_from_transition():
+    # env dt 10 s in 10 sub-steps of 1 s; the governor predicts 1 s steps over >= 10 s
+    env = gym.make("battery_env/Cell-v0", dt=10.0)
+    m = env.unwrapped.model
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        GovernorWrapper(env, MRG(m, horizon=10.0, dt=1.0))
+        GovernorWrapper(env, MRG(m, horizon=20.0, dt=1.0))
+        GovernorWrapper(env, LMRG(m, horizon=10.0, dt=1.0))
+        GovernorWrapper(env, MRG(DFN("paper", thermal=True), horizon=10.0))  # an equal model
+    with pytest.warns(UserWarning, match="steps of 10 s.*use dt=1"):
+        GovernorWrapper(env, MRG(m, horizon=10.0, dt=10.0))
+    with pytest.warns(UserWarning, match="horizon 5 s is shorter"):
+        GovernorWrapper(env, MRG(m, horizon=5.0, dt=1.0))
+    with pytest.warns(UserWarning, match="model mismatch.*parameter set 'marquis2019'"):
+        GovernorWrapper(env, MRG(DFN("marquis2019"), horizon=10.0))
+    with pytest.warns(UserWarning, match="model mismatch.*thermal"):
+        GovernorWrapper(env, MRG(DFN("paper", thermal=False), horizon=10.0))
 
 
 def test_wrapper_guarantee_in_env():
@@ -590,3 +758,29 @@ def test_mrg_recovers_from_a_state_that_already_violates():
         res = mrg(state, -201.0)
         state, out = model.step(state, res.current, 1.0)
     assert min(cs.margins(out).values()) >= 0.0  # the violation is cleared
+
+
+def test_lmrg_compile_notice_once_and_only_when_compiling(model, monkeypatch, capsys):
+    from types import SimpleNamespace
+
+    from governors import _lmrg_kernel as kern
+
+    def kernel(signatures, index):
+        cache = SimpleNamespace(_cache_file=SimpleNamespace(_load_index=lambda: index))
+        return SimpleNamespace(signatures=signatures, _cache=cache)
+
+    cases = [
+        ((kernel([], {}),), True),  # nothing compiled, no (fresh) cache: numba will compile
+        ((kernel([], {"sig": "data"}),), False),  # a fresh on-disk cache: a quick load
+        ((kernel(["float64()"], {}),), False),  # already compiled in this process
+        (kern._KERNELS, False),  # the real kernels, compiled or loaded just below
+    ]
+    LMRG(model)(model.initial_state(soc=0.5), -10.0)
+    capsys.readouterr()  # a real notice, if this process compiled the kernel just now
+    for kernels, expect in cases:
+        monkeypatch.setattr(kern, "_KERNELS", kernels)
+        monkeypatch.setattr(kern, "_announced", False)
+        kern.announce_compilation()
+        kern.announce_compilation()  # once per process
+        err = capsys.readouterr().err
+        assert err.count("compiling the LMRG kernel") == (1 if expect else 0)
