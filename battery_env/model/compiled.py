@@ -61,9 +61,12 @@ class CompiledEngine:
         sc[_k.S_WN_LO], sc[_k.S_WN_HI] = p.theta_n_window
         sc[_k.S_WP_LO], sc[_k.S_WP_HI] = p.theta_p_window
         mk = np.zeros(len(_MATERIAL_FIELDS), dtype=np.int64)
-        mp = np.zeros((len(_MATERIAL_FIELDS), _k.MAX_MAT_PARAMS))
-        for i, name in enumerate(_MATERIAL_FIELDS):
-            kind, coef = getattr(p, name).compiled
+        specs = [getattr(p, name).compiled for name in _MATERIAL_FIELDS]
+        # one row per material, as wide as the set's longest vector (tabulated kinds can be
+        # long); analytic-only sets keep the fixed width, so their kernels see the same data
+        width = max([_k.MAX_MAT_PARAMS] + [len(coef) for _, coef in specs])
+        mp = np.zeros((len(_MATERIAL_FIELDS), width))
+        for i, (kind, coef) in enumerate(specs):
             mk[i] = int(kind)
             mp[i, : len(coef)] = coef
         c = np.ascontiguousarray

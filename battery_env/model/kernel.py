@@ -96,7 +96,7 @@ class KernelData(NamedTuple):
     Hd0_e: np.ndarray  # (Ne,) flux term of the heat OCP
     sc: np.ndarray  # (N_SC,) scalars at the S_* positions
     mk: np.ndarray  # int64 (6,) MaterialKind of each of MATERIALS
-    mp: np.ndarray  # (6, MAX_MATERIAL_COEFFS) their coefficients
+    mp: np.ndarray  # (6, >= MAX_MATERIAL_COEFFS) their coefficients (rows zero-padded)
     bpos: np.ndarray  # int64 (n,) banded position of each unknown (-1: T)
     border: np.ndarray  # int64 (n - 1,) unknown at each banded position
     kl: int  # lower bandwidth
@@ -370,6 +370,7 @@ MAT_CONST = int(MaterialKind.CONSTANT)
 MAT_FIT = int(MaterialKind.FIT)
 MAT_EXP = int(MaterialKind.EXP)
 MAT_POLY = int(MaterialKind.POLY)
+MAT_SPLINE = int(MaterialKind.SPLINE)
 MAX_MAT_PARAMS = MAX_MATERIAL_COEFFS
 
 
@@ -400,6 +401,8 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
                 vv = vv * xs[i] + prm[1 + q]
             out_v[i] = vv
             out_d[i] = dd
+    elif kind == MAT_SPLINE:
+        _eval_spline(prm, xs, out_v, out_d)
     else:
         k0, s, order = prm[0], prm[1], int(prm[2])
         c0, c1, c2 = prm[3], prm[4], prm[5]
@@ -430,6 +433,34 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
             else:
                 out_v[i] = k0 * g2
                 out_d[i] = k0 * s * g3
+
+
+@njit(cache=True, error_model="numpy")
+def _eval_spline(prm, xs, out_v, out_d):  # pragma: no cover - compiled
+    """``MaterialKind.SPLINE``: uniform-knot cubic Hermite spline, linear beyond the ends."""
+    x0, h, nint = prm[0], prm[1], int(prm[2])
+    ih = 1.0 / h
+    oy = 3
+    om = 3 + nint + 1
+    for i in range(xs.size):
+        u = (xs[i] - x0) * ih
+        if u <= 0.0:
+            out_d[i] = prm[om]
+            out_v[i] = prm[oy] + prm[om] * (xs[i] - x0)
+        elif u >= nint:
+            out_d[i] = prm[om + nint]
+            out_v[i] = prm[oy + nint] + prm[om + nint] * (xs[i] - x0 - nint * h)
+        else:
+            q = min(int(u), nint - 1)
+            t = u - q
+            y0, y1 = prm[oy + q], prm[oy + q + 1]
+            m0, m1 = prm[om + q] * h, prm[om + q + 1] * h
+            # Hermite basis: y0 h00 + m0 h10 + y1 h01 + m1 h11, t in [0, 1]
+            t2 = t * t
+            a = 2.0 * (y0 - y1) + m0 + m1
+            b = 3.0 * (y1 - y0) - 2.0 * m0 - m1
+            out_v[i] = y0 + t * (m0 + t * (b + t * a))
+            out_d[i] = (m0 + 2.0 * b * t + 3.0 * a * t2) * ih
 
 
 # ---------------------------------------------------------------- banded LU (partial pivoting)

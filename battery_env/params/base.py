@@ -30,18 +30,30 @@ class MaterialKind(IntEnum):
     * ``EXP``: ``(p0, p1)``, ``p0 exp(p1 x)``.
     * ``POLY``: ``(n, p_0..p_{n-1})``, ``sum_i p_i x^i``.
 
-    Tabulated functions (splines imported from PyBaMM) will be a new kind with its knots
-    and coefficients as the vector; the kernel dispatches on the kind.
+    * ``SPLINE`` (30): ``(x0, h, n, y_0..y_n, m_0..m_n)``, a C2 cubic spline on the ``n + 1``
+      uniform knots ``x0 + i h`` in Hermite form (knot values y_i, knot slopes m_i: on each
+      interval the cubic Hermite polynomial of its two end knots), continued linearly beyond
+      the end knots with the end slope (C1 there). Value and derivative are those of this
+      piecewise polynomial exactly (see :mod:`battery_env.params.spline`).
+      Any length: coefficient vectors of ``SPLINE`` kinds are exempt from
+      :data:`MAX_MATERIAL_COEFFS`.
+
+    The kernel dispatches on the kind. Values 20-29 are for further analytic kinds, 30-39
+    for tabulated ones.
     """
 
     CONSTANT = 0
     FIT = 1
     EXP = 2
     POLY = 3
+    SPLINE = 30
 
 
-#: Longest coefficient vector of a compiled material function.
+#: Longest coefficient vector of an analytic compiled material function (tabulated kinds,
+#: :data:`TABULATED_KINDS`, may be longer: the compiled engine sizes its storage per set).
 MAX_MATERIAL_COEFFS = 64
+#: Kinds whose coefficient vectors have no length limit.
+TABULATED_KINDS = frozenset({MaterialKind.SPLINE})
 
 
 @dataclass(frozen=True)
@@ -72,7 +84,9 @@ class MaterialFunction:
     def __post_init__(self):
         if self.compiled is not None:
             kind, coef = self.compiled
-            if not isinstance(kind, MaterialKind) or len(coef) > MAX_MATERIAL_COEFFS:
+            if not isinstance(kind, MaterialKind) or (
+                kind not in TABULATED_KINDS and len(coef) > MAX_MATERIAL_COEFFS
+            ):
                 raise ValueError(
                     f"compiled must be (MaterialKind, <= {MAX_MATERIAL_COEFFS} coefficients), "
                     f"got {self.compiled!r}"
@@ -288,6 +302,13 @@ class ParameterSet:
     def ocv(self, theta_n, theta_p):
         """Open-circuit voltage U_p(theta_p) - U_n(theta_n) [V]."""
         return self.ocp_p(np.asarray(theta_p, float)) - self.ocp_n(np.asarray(theta_n, float))
+
+    def save(self, path):
+        """Write the set as a JSON file (material functions by their compiled form); read it
+        back with :func:`battery_env.params.load`, without PyBaMM. Returns the path."""
+        from .io import save
+
+        return save(self, path)
 
     def replace(self, **changes) -> ParameterSet:
         """A copy with some fields changed (e.g. ``params.replace(c_e0=2000.0)``)."""

@@ -1,0 +1,255 @@
+"""PyBaMM parameter import (``battery_env.params.from_pybamm``), its spline material kind and
+the saved sets.
+
+The saved sets (battery_env/params/data/pybamm_*.json) are tested without PyBaMM; the tests
+that import a set from PyBaMM itself skip when it is not installed (CI has no PyBaMM).
+Measured: imported Marquis2019 vs the hand-written set, 1C discharge max |dV| 0.02 mV, dynamic
+profile 0.01 mV (limit 0.1 mV); against PyBaMM's DFN (30-point mesh, reference in
+tests/data/pybamm_import), 1C discharge / dynamic voltage RMSE: Chen2020 see _RMSE_LIMIT_MV.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from battery_env import DFN, params
+from battery_env.params import MaterialKind, PybammImportError, load
+from battery_env.params.spline import spline_from_coefficients, tabulate
+
+DATA = Path(__file__).parent / "data" / "pybamm_import"
+SAVED = sorted(p.stem for p in params.DATA_DIR.glob("pybamm_*.json"))
+
+try:  # pragma: no cover - depends on the environment
+    import pybamm  # noqa: F401
+
+    HAVE_PYBAMM = True
+except ImportError:
+    HAVE_PYBAMM = False
+needs_pybamm = pytest.mark.skipif(not HAVE_PYBAMM, reason="PyBaMM not installed")
+
+
+def _discharge(model, soc=1.0, c_rate=1.0, n=3000, v_stop=None):
+    st = model.initial_state(soc=soc)
+    v = []
+    i = c_rate * model.one_c
+    for _ in range(n):
+        st, out = model.step(st, current=i, dt=1.0)
+        v.append(out.voltage)
+        if v_stop is not None and out.voltage < v_stop:
+            break
+    return np.array(v)
+
+
+def _dynamic(model, seed=3, n=300):
+    rng = np.random.default_rng(seed)
+    levels = rng.choice([-2.0, -1.0, 0.0, 0.5, 1.0, 2.0], size=n // 20)
+    st = model.initial_state(soc=0.6)
+    v = []
+    for c in np.repeat(levels, 20):
+        st, out = model.step(st, current=float(c) * model.one_c, dt=1.0)
+        v.append(out.voltage)
+    return np.array(v)
+
+
+# ---------------------------------------------------------------- the spline kind
+def test_spline_matches_function_and_exact_derivative():
+    f = np.sin
+    mf, err = tabulate("sin", f, 0.0, 3.0, 300)
+    assert mf.compiled[0] == MaterialKind.SPLINE
+    assert err < 1e-9
+    x = np.linspace(-0.5, 3.5, 4001)  # also beyond the ends (linear continuation)
+    v, d = mf.value_and_deriv(x)
+    h = 1e-6
+    fd = (mf(x + h) - mf(x - h)) / (2 * h)
+    # derivative of exactly what is evaluated (away from the knots, where it is C2)
+    assert np.max(np.abs(d - fd)) < 1e-7
+    inside = (x > 0) & (x < 3)
+    assert np.max(np.abs(v[inside] - np.sin(x[inside]))) < 1e-9
+
+
+def test_spline_compiled_equals_numpy():
+    from battery_env.model.kernel import eval_material
+
+    mf, _ = tabulate("exp", lambda x: np.exp(-3 * x) + x**2, 0.0, 1.0, 200)
+    kind, coef = mf.compiled
+    x = np.linspace(-0.2, 1.2, 777)
+    v, d = np.empty_like(x), np.empty_like(x)
+    eval_material(int(kind), np.array(coef), x, v, d)
+    vn, dn = mf.value_and_deriv(x)
+    assert np.max(np.abs(v - vn)) < 1e-14 and np.max(np.abs(d - dn)) < 1e-12
+
+
+def test_spline_rejects_bad_coefficients():
+    with pytest.raises(ValueError, match="coef"):
+        spline_from_coefficients("bad", (0.0, 0.1, 3, 1.0, 2.0))
+    with pytest.raises(ValueError, match="coef"):
+        spline_from_coefficients("bad", (0.0, -0.1, 1, 1.0, 2.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="not finite"):
+        tabulate("log", np.log, 0.0, 1.0, 10)
+
+
+# ---------------------------------------------------------------- saved sets, no PyBaMM
+def test_saved_sets_exist():
+    assert {"pybamm_marquis2019", "pybamm_chen2020"} <= set(SAVED)
+    assert set(SAVED) <= set(params.available())
+
+
+@pytest.mark.parametrize("name", SAVED)
+def test_saved_round_trip_exact(name, tmp_path):
+    p = params.get(name)
+    path = p.save(tmp_path / "copy.json")
+    q = load(path)
+    a = json.loads(Path(path).read_text())
+    b = json.loads(q.save(tmp_path / "again.json").read_text())
+    assert a == b
+    for f in ("ocp_n", "ocp_p", "dUdT_n", "dUdT_p", "D_e", "kappa"):
+        assert getattr(p, f).compiled == getattr(q, f).compiled
+    m1, m2 = DFN(p), DFN(q)
+    s1, s2 = m1.initial_state(soc=0.5), m2.initial_state(soc=0.5)
+    for _ in range(5):
+        s1, o1 = m1.step(s1, current=p.one_c, dt=1.0)
+        s2, o2 = m2.step(s2, current=p.one_c, dt=1.0)
+    assert o1.voltage == o2.voltage
+
+
+def test_load_rejects_other_json(tmp_path):
+    path = tmp_path / "x.json"
+    path.write_text('{"a": 1}')
+    with pytest.raises(ValueError, match="path"):
+        load(path)
+
+
+def test_imported_marquis_equals_hand_written():
+    """1C discharge and a dynamic profile agree within 0.1 mV (the spline tabulation)."""
+    ours, ref = DFN(params.get("pybamm_marquis2019")), DFN("marquis2019")
+    v1, v2 = _discharge(ours, v_stop=3.2), _discharge(ref, v_stop=3.2)
+    n = min(len(v1), len(v2))
+    assert n > 3000 * 0.9
+    assert np.max(np.abs(v1[:n] - v2[:n])) < 1e-4
+    d1, d2 = _dynamic(ours), _dynamic(ref)
+    assert np.max(np.abs(d1 - d2)) < 1e-4
+
+
+@pytest.mark.parametrize("name", SAVED)
+def test_spline_set_jacobian_matches_finite_differences(name):
+    """The Newton Jacobian of a spline-material set is exact (central differences)."""
+    p = params.get(name)
+    model = DFN(p, thermal=np.isfinite(p.heat_capacity))
+    st = model.initial_state(soc=0.5)
+    for _ in range(3):
+        st, _out = model.step(st, current=p.one_c, dt=1.0)
+    eng = model._engine
+    x, z = st.x.copy(), st.z.copy()
+    J, R = eng.dense_jacobian(x, z, p.one_c)
+    y = np.concatenate([x, z])
+    nx = len(x)
+    rng = np.random.default_rng(0)
+    cols = rng.choice(len(y), size=min(40, len(y)), replace=False)
+    for c in cols:
+        h = 1e-7 * max(1.0, abs(y[c]))
+        yp, ym = y.copy(), y.copy()
+        yp[c] += h
+        ym[c] -= h
+        Rp = eng.dense_jacobian(yp[:nx], yp[nx:], p.one_c)[1]
+        Rm = eng.dense_jacobian(ym[:nx], ym[nx:], p.one_c)[1]
+        fd = (Rp - Rm) / (2 * h)
+        scale = np.maximum(np.abs(J[:, c]), 1e-6 * np.max(np.abs(J)))
+        assert np.max(np.abs(fd - J[:, c]) / scale) < 1e-4, c
+
+
+# ---------------------------------------------------------------- against PyBaMM (stored data)
+#: (set, case) -> (DFN options, voltage RMSE limit [mV]). Chen2020's particles (positive
+#: R^2/D = 6800 s) are too slow for the Pade form under +-3C pulses (15.6 mV RMSE at the
+#: default model); with 40 finite-volume shells and a 20/10/20 mesh it is 5.8 mV, most of it
+#: in the first seconds of each pulse, where neither this model nor PyBaMM's 30-point
+#: reference resolves the sqrt(D t) surface layer.
+_DEFAULT: dict = {}
+_FINE = {"particle": ("fv", 40), "mesh": (20, 10, 20)}
+_CASES = {
+    ("chen2020", "cc_discharge_1C"): (_DEFAULT, 5.0),
+    ("chen2020", "dynamic"): (_FINE, 8.0),
+    ("mohtat2020", "cc_discharge_1C"): (_DEFAULT, 5.0),
+    ("mohtat2020", "dynamic"): (_DEFAULT, 5.0),
+    ("prada2013", "cc_discharge_1C"): (_DEFAULT, 5.0),
+    ("prada2013", "dynamic"): (_DEFAULT, 5.0),
+}
+
+
+def _replay(set_dir, case, **kw):
+    meta = json.loads((DATA / set_dir / "meta.json").read_text())
+    ref = np.loadtxt(DATA / set_dir / f"{case}.csv", delimiter=",", skiprows=1)
+    model = DFN(params.get(meta["params"]), thermal=False, **kw)
+    st = model.initial_state(theta_n=meta["cases"][case]["theta_n0"])
+    v = []
+    for i in ref[:, 1]:
+        st, out = model.step(st, current=float(i), dt=1.0)
+        v.append(out.voltage)
+    return np.array(v), ref
+
+
+@pytest.mark.parametrize("set_dir, case", sorted(_CASES))
+def test_imported_set_matches_pybamm(set_dir, case):
+    if not (DATA / set_dir / f"{case}.csv").exists():
+        pytest.skip(f"no PyBaMM reference for {set_dir}/{case}")
+    kw, limit = _CASES[(set_dir, case)]
+    v, ref = _replay(set_dir, case, **kw)
+    rmse = 1e3 * np.sqrt(np.mean((v - ref[:, 2]) ** 2))
+    assert len(v) > 300
+    assert rmse <= limit, rmse
+
+
+def test_every_reference_set_is_tested():
+    on_disk = {p.name for p in DATA.iterdir() if p.is_dir()}
+    assert on_disk <= {s for s, _ in _CASES}
+    assert {"chen2020", "mohtat2020"} <= on_disk
+
+
+# ---------------------------------------------------------------- with PyBaMM
+@needs_pybamm
+def test_import_marquis_equals_saved_file():
+    p = params.from_pybamm("Marquis2019")
+    assert p.ocp_n.compiled == params.get("pybamm_marquis2019").ocp_n.compiled
+    hand = params.get("marquis2019")
+    for f in ("L_n", "R_p", "k_n", "k_p", "D_s_n", "E_De", "c_max_p", "one_c", "h"):
+        assert getattr(p, f) == pytest.approx(getattr(hand, f), rel=1e-12), f
+    assert p.soc_theta_n_0 == pytest.approx(hand.soc_theta_n_0, abs=1e-8)
+    assert p.heat_capacity == pytest.approx(hand.heat_capacity, rel=2e-4)  # V_cell != A L
+
+
+@needs_pybamm
+@pytest.mark.parametrize(
+    "set_name, expected",
+    [
+        ("OKane2022", ["Lithium plating kinetic rate constant [m.s-1]"]),
+        ("Ecker2015", ["Exchange-current density for plating [A.m-2]"]),
+        ("Ai2020", ["Positive electrode LAM constant proportional term [s-1]"]),
+        ("Ramadass2004", ["Bruggeman coefficient (electrolyte)"]),
+        ("NCA_Kim2011", ["Electrolyte diffusivity [m2.s-1]"]),
+        ("ORegan2022", ["Negative particle diffusivity [m2.s-1]", "Thermodynamic factor"]),
+    ],
+)
+def test_refused_sets_name_offending_parameters(set_name, expected):
+    with pytest.raises(PybammImportError) as info:
+        params.from_pybamm(set_name)
+    text = "\n".join(info.value.offending)
+    for e in expected:
+        assert e in text
+    assert "name_or_values" in str(info.value)
+
+
+@needs_pybamm
+def test_refuses_particle_size_distribution_and_options():
+    import pybamm
+
+    pv = pybamm.ParameterValues("Marquis2019")
+    pv = pybamm.get_size_distribution_parameters(pv)
+    with pytest.raises(PybammImportError, match="particle-size"):
+        params.from_pybamm(pv)
+    with pytest.raises(PybammImportError, match="option 'SEI'"):
+        params.from_pybamm("Marquis2019", options={"SEI": "reaction limited"})
+    with pytest.raises(TypeError, match="name_or_values"):
+        params.from_pybamm(3.0)
