@@ -1,7 +1,8 @@
-"""Parameter sets as data: ``get("paper")``, ``get("marquis2019")``, ``get("fastdfn")``.
+"""Parameter sets as data: ``get("paper")``, ``get("marquis2019")``, ``get("fastdfn")``,
+``get("chen2020")`` (LG M50, NMC811/graphite), ``get("prada2013")`` (A123 LFP/graphite).
 
 Sets imported from PyBaMM (:func:`from_pybamm`) and saved as JSON files in ``params/data/``
-are available by their file name too (``get("pybamm_ramadass2004")``), without PyBaMM;
+are available by their file name too (``get("pybamm_mohtat2020")``), without PyBaMM;
 :func:`load` reads any saved set.
 """
 
@@ -9,12 +10,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import fastdfn, marquis2019, paper
+from . import chen2020, fastdfn, marquis2019, paper, prada2013
 from .base import MaterialFunction, MaterialKind, ParameterSet, constant_function
 from .io import load
 from .pybamm_import import PybammImportError, from_pybamm
 
-_REGISTRY = {"paper": paper.make, "marquis2019": marquis2019.make, "fastdfn": fastdfn.make}
+_REGISTRY = {
+    "paper": paper.make,
+    "marquis2019": marquis2019.make,
+    "fastdfn": fastdfn.make,
+    "chen2020": chen2020.make,
+    "prada2013": prada2013.make,
+}
 
 
 #: Saved sets (imported from PyBaMM) shipped with the package, by file stem.
