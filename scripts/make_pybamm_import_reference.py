@@ -10,7 +10,8 @@ Run in a PyBaMM venv only, from the repository root::
 For each set: imports it (``from_pybamm``), saves it to ``battery_env/params/data/`` (the file
 the tests and ``params.get`` use without PyBaMM), and runs PyBaMM's default isothermal DFN
 (``pybamm.lithium_ion.DFN()``, ``IDAKLUSolver(rtol=atol=1e-8)``, 30 points per region and
-particle, one ``solver.step`` per 1 s of piecewise-constant current, events removed) on
+particle by default (``--mesh``; the stored Chen2020 data: 50), one ``solver.step`` per 1 s
+of piecewise-constant current, events removed) on
 
 * ``cc_discharge_1C``: 1C from 100 % SOC (the imported set's SOC) until 50 mV above v_min;
 * ``dynamic``: the pulse profile of ``scripts/pybamm_common.dynamic_profile`` (seed 0, 600 s,
@@ -39,6 +40,9 @@ DATA = ROOT / "battery_env" / "params" / "data"
 MESH = 30
 RTOL = ATOL = 1e-8
 CURRENT = "Current function [A]"
+#: DFN defaults stored with an imported set: Chen2020's are those of the hand-written
+#: ``chen2020`` (chosen there against PyBaMM: its particles are too slow for Pade-3).
+DEFAULTS = {"Chen2020": {"default_mesh": (15, 5, 15), "default_particle": ("fv", 12, 1.3)}}
 
 
 def _initial(params, soc: float) -> tuple[float, float]:
@@ -46,7 +50,7 @@ def _initial(params, soc: float) -> tuple[float, float]:
     return float(th_n), float(params.theta_p_from_theta_n(th_n))
 
 
-def run(set_name: str, params, profile, soc0: float, v_stop: float | None):
+def run(set_name: str, params, profile, soc0: float, v_stop: float | None, mesh: int = MESH):
     import pybamm
 
     pv = pybamm.ParameterValues(set_name)
@@ -65,7 +69,7 @@ def run(set_name: str, params, profile, soc0: float, v_stop: float | None):
     )
     model = pybamm.lithium_ion.DFN()
     model.events = []
-    pts = dict.fromkeys(("x_n", "x_s", "x_p", "r_n", "r_p"), MESH)
+    pts = dict.fromkeys(("x_n", "x_s", "x_p", "r_n", "r_p"), mesh)
     solver = pybamm.IDAKLUSolver(rtol=RTOL, atol=ATOL)
     sim = pybamm.Simulation(model, parameter_values=pv, var_pts=pts, solver=solver)
     sim.build()
@@ -82,7 +86,7 @@ def run(set_name: str, params, profile, soc0: float, v_stop: float | None):
         "theta_n0": th_n,
         "theta_p0": th_p,
         "soc0": soc0,
-        "mesh": MESH,
+        "mesh": mesh,
         "rtol": RTOL,
         "atol": ATOL,
         "pybamm": pybamm.__version__,
@@ -95,9 +99,10 @@ def main(argv=None) -> None:
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("sets", nargs="+")
+    ap.add_argument("--mesh", type=int, default=MESH, help="PyBaMM points per region/particle")
     args = ap.parse_args(argv)
     for set_name in args.sets:
-        params = from_pybamm(set_name)
+        params = from_pybamm(set_name, **DEFAULTS.get(set_name, {}))
         params.save(DATA / f"{params.name}.json")
         out = OUT / set_name.lower()
         out.mkdir(parents=True, exist_ok=True)
@@ -108,7 +113,7 @@ def main(argv=None) -> None:
         }
         meta_all = {"set": set_name, "params": params.name, "cases": {}}
         for case, (profile, soc0, v_stop) in cases.items():
-            data, meta = run(set_name, params, profile, soc0, v_stop)
+            data, meta = run(set_name, params, profile, soc0, v_stop, args.mesh)
             np.savetxt(
                 out / f"{case}.csv",
                 data,

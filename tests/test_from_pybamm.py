@@ -95,7 +95,8 @@ def test_spline_rejects_bad_coefficients():
 # ---------------------------------------------------------------- saved sets, no PyBaMM
 def test_saved_sets_exist():
     assert {"pybamm_marquis2019", "pybamm_chen2020"} <= set(SAVED)
-    assert set(SAVED) <= set(params.available())
+    assert set(SAVED) == set(params.imported())
+    assert not set(SAVED) & set(params.available())
 
 
 @pytest.mark.parametrize("name", SAVED)
@@ -103,9 +104,8 @@ def test_saved_round_trip_exact(name, tmp_path):
     p = params.get(name)
     path = p.save(tmp_path / "copy.json")
     q = load(path)
-    a = json.loads(Path(path).read_text())
-    b = json.loads(q.save(tmp_path / "again.json").read_text())
-    assert a == b
+    assert Path(path).read_text() == q.save(tmp_path / "again.json").read_text()
+    assert Path(path).read_text() == params.DATA_DIR.joinpath(f"{name}.json").read_text()
     for f in ("ocp_n", "ocp_p", "dUdT_n", "dUdT_p", "D_e", "kappa"):
         assert getattr(p, f).compiled == getattr(q, f).compiled
     m1, m2 = DFN(p), DFN(q)
@@ -123,22 +123,45 @@ def test_load_rejects_other_json(tmp_path):
         load(path)
 
 
-def test_imported_marquis_equals_hand_written():
-    """1C discharge and a dynamic profile agree within 0.1 mV (the spline tabulation)."""
-    ours, ref = DFN(params.get("pybamm_marquis2019")), DFN("marquis2019")
-    v1, v2 = _discharge(ours, v_stop=3.2), _discharge(ref, v_stop=3.2)
+@pytest.mark.parametrize(
+    "hand, imported",
+    [
+        ("marquis2019", "pybamm_marquis2019"),
+        ("chen2020", "pybamm_chen2020"),
+        ("prada2013", "pybamm_prada2013"),
+    ],
+)
+def test_imported_set_steps_like_hand_written(hand, imported):
+    """A 1C discharge and a dynamic profile agree within 0.1 mV with the hand-written set
+    (measured: <= 0.0002 mV; the splines differ from the analytic functions by <= 2e-7 V)."""
+    a = params.get(hand)
+    kw = {"mesh": a.default_mesh, "particle": a.default_particle or "pade3"}
+    ref, ours = DFN(a, thermal=False, **kw), DFN(params.get(imported), thermal=False, **kw)
+    v1 = _discharge(ours, n=4000, v_stop=a.v_min + 0.05)
+    v2 = _discharge(ref, n=4000, v_stop=a.v_min + 0.05)
     n = min(len(v1), len(v2))
-    assert n > 3000 * 0.9
+    assert n > 2500 and abs(len(v1) - len(v2)) <= 1
     assert np.max(np.abs(v1[:n] - v2[:n])) < 1e-4
     d1, d2 = _dynamic(ours), _dynamic(ref)
     assert np.max(np.abs(d1 - d2)) < 1e-4
+    if a.has_thermal:  # lumped thermal 2C, 600 s: voltage and temperature
+        t1, t2 = DFN(a, thermal=True, **kw), DFN(params.get(imported), thermal=True, **kw)
+        s1, s2 = t1.initial_state(soc=0.9), t2.initial_state(soc=0.9)
+        for _ in range(600):
+            s1, o1 = t1.step(s1, current=2 * a.one_c, dt=1.0)
+            s2, o2 = t2.step(s2, current=2 * a.one_c, dt=1.0)
+        assert abs(o1.voltage - o2.voltage) < 1e-4
+        # PyBaMM's lumped heat capacity uses the cell volume: Marquis2019's 7.8e-6 m^3 is
+        # 0.016 % more than plate area x thickness, which the hand-written set uses
+        rise = o1.temperature - a.T_amb
+        assert abs(o2.temperature - o1.temperature) < 1e-3 * rise
 
 
 @pytest.mark.parametrize("name", SAVED)
 def test_spline_set_jacobian_matches_finite_differences(name):
     """The Newton Jacobian of a spline-material set is exact (central differences)."""
     p = params.get(name)
-    model = DFN(p, thermal=np.isfinite(p.heat_capacity))
+    model = DFN(p, thermal=p.has_thermal)
     st = model.initial_state(soc=0.5)
     for _ in range(3):
         st, _out = model.step(st, current=p.one_c, dt=1.0)
@@ -161,21 +184,29 @@ def test_spline_set_jacobian_matches_finite_differences(name):
         assert np.max(np.abs(fd - J[:, c]) / scale) < 1e-4, c
 
 
+def test_spline_set_numpy_engine_equals_compiled():
+    p = params.get("pybamm_mohtat2020")
+    fast, ref = DFN(p, backend="compiled"), DFN(p, backend="numpy")
+    s1, s2 = fast.initial_state(soc=0.7), ref.initial_state(soc=0.7)
+    for c in (1.0, 2.0, -1.5, 0.0, 3.0):
+        s1, o1 = fast.step(s1, current=c * p.one_c, dt=1.0)
+        s2, o2 = ref.step(s2, current=c * p.one_c, dt=1.0)
+        assert abs(o1.voltage - o2.voltage) < 1e-9
+        assert abs(o1.temperature - o2.temperature) < 1e-9
+
+
 # ---------------------------------------------------------------- against PyBaMM (stored data)
-#: (set, case) -> (DFN options, voltage RMSE limit [mV]). Chen2020's particles (positive
-#: R^2/D = 6800 s) are too slow for the Pade form under +-3C pulses (15.6 mV RMSE at the
-#: default model); with 40 finite-volume shells and a 20/10/20 mesh it is 5.8 mV, most of it
-#: in the first seconds of each pulse, where neither this model nor PyBaMM's 30-point
-#: reference resolves the sqrt(D t) surface layer.
-_DEFAULT: dict = {}
-_FINE = {"particle": ("fv", 40), "mesh": (20, 10, 20)}
+#: (set, case) -> voltage RMSE limit [mV], each set at its default model: 10/5/10 Pade-3,
+#: except Chen2020, whose particles (positive R^2/D = 6800 s) are too slow for the Pade form
+#: under +-3C pulses (17.9 mV RMSE): the import stores the hand-written chen2020's default
+#: (mesh 15/5/15, 12 finite-volume shells graded 1.3 towards the surface).
 _CASES = {
-    ("chen2020", "cc_discharge_1C"): (_DEFAULT, 5.0),
-    ("chen2020", "dynamic"): (_FINE, 8.0),
-    ("mohtat2020", "cc_discharge_1C"): (_DEFAULT, 5.0),
-    ("mohtat2020", "dynamic"): (_DEFAULT, 5.0),
-    ("prada2013", "cc_discharge_1C"): (_DEFAULT, 5.0),
-    ("prada2013", "dynamic"): (_DEFAULT, 5.0),
+    ("chen2020", "cc_discharge_1C"): 5.0,
+    ("chen2020", "dynamic"): 5.0,
+    ("mohtat2020", "cc_discharge_1C"): 5.0,
+    ("mohtat2020", "dynamic"): 5.0,
+    ("prada2013", "cc_discharge_1C"): 5.0,
+    ("prada2013", "dynamic"): 5.0,
 }
 
 
@@ -195,8 +226,8 @@ def _replay(set_dir, case, **kw):
 def test_imported_set_matches_pybamm(set_dir, case):
     if not (DATA / set_dir / f"{case}.csv").exists():
         pytest.skip(f"no PyBaMM reference for {set_dir}/{case}")
-    kw, limit = _CASES[(set_dir, case)]
-    v, ref = _replay(set_dir, case, **kw)
+    limit = _CASES[(set_dir, case)]
+    v, ref = _replay(set_dir, case)
     rmse = 1e3 * np.sqrt(np.mean((v - ref[:, 2]) ** 2))
     assert len(v) > 300
     assert rmse <= limit, rmse
@@ -230,6 +261,7 @@ def test_import_marquis_equals_saved_file():
         ("Ramadass2004", ["Bruggeman coefficient (electrolyte)"]),
         ("NCA_Kim2011", ["Electrolyte diffusivity [m2.s-1]"]),
         ("ORegan2022", ["Negative particle diffusivity [m2.s-1]", "Thermodynamic factor"]),
+        ("Xu2019", ["Negative particle radius [m] (missing)"]),  # a lithium-metal half cell
     ],
 )
 def test_refused_sets_name_offending_parameters(set_name, expected):

@@ -33,8 +33,13 @@ def _data_sets() -> dict[str, Path]:
 
 
 def available() -> list[str]:
-    """Names accepted by :func:`get`."""
-    return sorted(set(_REGISTRY) | set(_data_sets()))
+    """Names of the hand-written sets (:func:`get` also takes those of :func:`imported`)."""
+    return sorted(_REGISTRY)
+
+
+def imported() -> list[str]:
+    """Names of the saved PyBaMM imports shipped in ``params/data/`` (for :func:`get`)."""
+    return sorted(_data_sets())
 
 
 def get(name_or_params: str | ParameterSet) -> ParameterSet:
@@ -47,7 +52,8 @@ def get(name_or_params: str | ParameterSet) -> ParameterSet:
             return load(files[name_or_params])
     if not isinstance(name_or_params, str) or name_or_params not in _REGISTRY:
         raise ValueError(
-            f"params: unknown parameter set {name_or_params!r}; available: {available()}"
+            f"params: unknown parameter set {name_or_params!r}; available: {available()}, "
+            f"imported from PyBaMM: {imported()}"
         )
     return _REGISTRY[name_or_params]()
 
@@ -61,5 +67,6 @@ __all__ = [
     "constant_function",
     "from_pybamm",
     "get",
+    "imported",
     "load",
 ]

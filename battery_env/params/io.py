@@ -63,6 +63,15 @@ def material_from_spec(name: str, kind: MaterialKind, coef) -> MaterialFunction:
     )
 
 
+def _to_list(v):
+    return [_to_list(c) if isinstance(c, tuple) else c for c in v]
+
+
+def _to_tuple(v):
+    # JSON keeps ints and floats apart (default_mesh stays ints, windows floats)
+    return tuple(_to_tuple(c) if isinstance(c, list) else c for c in v)
+
+
 def to_dict(params: ParameterSet) -> dict:
     """The JSON-able dict of a parameter set (see the module docstring).
 
@@ -83,7 +92,7 @@ def to_dict(params: ParameterSet) -> dict:
             kind, coef = v.compiled
             v = {"name": v.name, "kind": kind.name, "coef": [float(c) for c in coef]}
         elif isinstance(v, tuple):
-            v = [float(c) for c in v]
+            v = _to_list(v)
         out[f.name] = v
     return out
 
@@ -110,7 +119,7 @@ def from_dict(data: dict) -> ParameterSet:
         if key in _MATERIALS:
             v = material_from_spec(v["name"], MaterialKind[v["kind"]], v["coef"])
         elif isinstance(v, list):
-            v = tuple(float(c) for c in v)
+            v = _to_tuple(v)
         kw[key] = v
     try:
         return ParameterSet(**kw)

@@ -247,6 +247,8 @@ def from_pybamm(
     ignore: Iterable[str] = (),
     n_sto: int = N_STO,
     n_ce: int = N_CE,
+    default_mesh: tuple[int, int, int] | None = None,
+    default_particle: str | tuple | None = None,
 ) -> ParameterSet:
     """A PyBaMM parameter set as a :class:`ParameterSet` usable as ``DFN(params)``.
 
@@ -265,6 +267,10 @@ def from_pybamm(
         PyBaMM parameter names to drop knowingly (they are then listed in ``notes``).
     n_sto, n_ce : int
         Spline intervals in stoichiometry and in c_e.
+    default_mesh, default_particle : optional
+        Stored as the set's :attr:`ParameterSet.default_mesh` / ``default_particle`` (what
+        ``DFN(params)`` uses when given none; None: the model's 10/5/10 Pade-3). PyBaMM does
+        not say; slow particles (R^2 / D_s of thousands of seconds) need finite volumes.
 
     Returns
     -------
@@ -540,6 +546,8 @@ def from_pybamm(
         heat_source="surface",
         theta_n_window=w_n,
         theta_p_window=w_p,
+        default_mesh=None if default_mesh is None else tuple(int(n) for n in default_mesh),
+        default_particle=default_particle,
         window_source=(
             f"imported from PyBaMM {set_name}: OCP windows {w_n}, {w_p} (PyBaMM's OCP "
             "asymptote barrier is below 1 mV inside (0.001, 0.999)); PyBaMM states no fit range"
@@ -564,13 +572,13 @@ def from_pybamm(
 
 
 def _isothermal(out: dict, notes: list, missing: list[str]) -> None:
-    """No thermal parameters: an isothermal set (``DFN(..., thermal=True)`` keeps T fixed:
-    an infinite heat capacity, no cooling)."""
-    out["heat_capacity"] = float("inf")
-    out["h"] = 0.0
+    """No thermal parameters: an isothermal set (heat capacity and h NaN, ``has_thermal``
+    False: ``DFN(..., thermal=True)`` is refused)."""
+    out["heat_capacity"] = float("nan")
+    out["h"] = float("nan")
     notes.append(
-        "isothermal: the PyBaMM set has no lumped-thermal parameters (missing "
-        f"{missing}); heat_capacity = inf and h = 0, so a thermal model keeps T = T_amb"
+        "isothermal only: the PyBaMM set has no lumped-thermal parameters (missing "
+        f"{missing}); heat_capacity = h = NaN"
     )
 
 
