@@ -40,9 +40,13 @@ DATA = ROOT / "battery_env" / "params" / "data"
 MESH = 30
 RTOL = ATOL = 1e-8
 CURRENT = "Current function [A]"
-#: DFN defaults stored with an imported set: Chen2020's are those of the hand-written
-#: ``chen2020`` (chosen there against PyBaMM: its particles are too slow for Pade-3).
-DEFAULTS = {"Chen2020": {"default_mesh": (15, 5, 15), "default_particle": ("fv", 12, 1.3)}}
+#: DFN defaults stored with an imported set: those of the hand-written ``chen2020`` and
+#: ``prada2013`` (chosen there against PyBaMM: Chen2020's particles are too slow for Pade-3,
+#: and Pade-3 puts Prada2013's plating onset late).
+DEFAULTS = {
+    "Chen2020": {"default_mesh": (15, 5, 15), "default_particle": ("fv", 12, 1.3)},
+    "Prada2013": {"default_mesh": (5, 3, 5), "default_particle": ("fv", 20, 1.05)},
+}
 
 
 def _initial(params, soc: float) -> tuple[float, float]:

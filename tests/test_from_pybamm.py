@@ -3,9 +3,12 @@ the saved sets.
 
 The saved sets (battery_env/params/data/pybamm_*.json) are tested without PyBaMM; the tests
 that import a set from PyBaMM itself skip when it is not installed (CI has no PyBaMM).
-Measured: imported Marquis2019 vs the hand-written set, 1C discharge max |dV| 0.02 mV, dynamic
-profile 0.01 mV (limit 0.1 mV); against PyBaMM's DFN (30-point mesh, reference in
-tests/data/pybamm_import), 1C discharge / dynamic voltage RMSE: Chen2020 see _RMSE_LIMIT_MV.
+Measured: the imported Marquis2019, Chen2020 and Prada2013 step within 0.0002 mV of the
+hand-written sets (1C discharge to v_min + 50 mV, a +-2C pulse profile; limit 0.1 mV).
+Against PyBaMM 26.10's DFN (50-point mesh, tests/data/pybamm_import, made by
+scripts/make_pybamm_import_reference.py), voltage RMSE at each imported set's default model:
+Chen2020 1C discharge 1.83 mV, dynamic (+-3C pulses) 2.94 mV; Mohtat2020 0.14 / 2.76 mV;
+Prada2013 2.01 / 1.16 mV (limit 5 mV).
 """
 
 from __future__ import annotations
@@ -196,10 +199,11 @@ def test_spline_set_numpy_engine_equals_compiled():
 
 
 # ---------------------------------------------------------------- against PyBaMM (stored data)
-#: (set, case) -> voltage RMSE limit [mV], each set at its default model: 10/5/10 Pade-3,
-#: except Chen2020, whose particles (positive R^2/D = 6800 s) are too slow for the Pade form
-#: under +-3C pulses (17.9 mV RMSE): the import stores the hand-written chen2020's default
-#: (mesh 15/5/15, 12 finite-volume shells graded 1.3 towards the surface).
+#: (set, case) -> voltage RMSE limit [mV], each set at its default model: 10/5/10 Pade-3 for
+#: Mohtat2020; Chen2020 and Prada2013 store the hand-written sets' defaults (15/5/15 with 12
+#: finite-volume shells graded 1.3, and 5/3/5 with 20 shells graded 1.05): Chen2020's
+#: particles (positive R^2/D = 6800 s) are too slow for the Pade form under +-3C pulses
+#: (17.9 mV RMSE at 10/5/10 Pade-3), Prada2013's dynamic case is 4.9 mV with it.
 _CASES = {
     ("chen2020", "cc_discharge_1C"): 5.0,
     ("chen2020", "dynamic"): 5.0,
@@ -271,6 +275,19 @@ def test_refused_sets_name_offending_parameters(set_name, expected):
     for e in expected:
         assert e in text
     assert "name_or_values" in str(info.value)
+
+
+@needs_pybamm
+def test_ignore_drops_named_parameters_knowingly():
+    """OKane2022 (Chen2020 + plating, LAM, cracking) imports when those are dropped by name."""
+    with pytest.raises(PybammImportError) as info:
+        params.from_pybamm("OKane2022")
+    drop = [o.split(" (")[0] for o in info.value.offending]
+    p = params.from_pybamm("OKane2022", ignore=drop)
+    assert "dropped on request" in p.notes and drop[0] in p.notes
+    model = DFN(p, thermal=False)
+    st, out = model.step(model.initial_state(soc=0.5), current=p.one_c, dt=1.0)
+    assert 3.0 < out.voltage < 4.2
 
 
 @needs_pybamm

@@ -1,6 +1,6 @@
 """Import a PyBaMM parameter set as a :class:`~battery_env.params.ParameterSet`.
 
-``from_pybamm("Ramadass2004")`` (or a ``pybamm.ParameterValues``) reads the parameters that
+``from_pybamm("Mohtat2020")`` (or a ``pybamm.ParameterValues``) reads the parameters that
 PyBaMM's default DFN (``pybamm.lithium_ion.DFN()``, with ``{"thermal": "lumped"}`` for the
 thermal ones) uses and turns them into this package's set. PyBaMM is needed only here (the
 ``pybamm`` extra: ``pip install battery_env[pybamm]``); the result can be saved
@@ -18,7 +18,7 @@ Mapping (PyBaMM name -> field; n/p stand for "Negative"/"Positive")
                                                                          ** (b / brug)``
 ``{n,p} electrode conductivity [S.m-1]`` (constant)                      ``sigma_n``, ``sigma_p``
 ``Cation transference number`` (constant)                                ``t_plus``
-``{n,p} electrode charge transfer coefficient`` (0.5 in both)            ``alpha``
+PyBaMM's default symmetric Butler-Volmer, ``2 j0 sinh(F eta / 2RT)``   ``alpha = 0.5``
 ``{n,p} electrode exchange-current density [A.m-2]``                     ``k`` and ``E_k``:
     must be ``k(T) sqrt(c_e c_s (c_max - c_s))`` with Arrhenius ``k(T)``
 ``{n,p} particle diffusivity [m2.s-1]`` (independent of stoichiometry)   ``D_s`` and ``E_Ds``
@@ -71,7 +71,7 @@ model options; parameters of particle-size distributions, of a second particle p
 cracking with values that switch them on; any parameter PyBaMM's default DFN uses that is
 not in the table above, and mapped parameters whose form this DFN cannot represent
 (stoichiometry-dependent D_s or sigma, position-dependent porosity, a non-separable
-temperature dependence, asymmetric Butler-Volmer, a thermodynamic factor other than 1,
+temperature dependence, a thermodynamic factor other than 1,
 different electrolyte Bruggeman exponents per region). The SEI parameters that nearly every
 PyBaMM set carries are not used by PyBaMM's default DFN either, and are ignored (listed in
 ``notes``).
@@ -125,7 +125,6 @@ _DOMAIN_KEYS = (
     "{D} electrode Bruggeman coefficient (electrolyte)",
     "{D} electrode Bruggeman coefficient (electrode)",
     "{D} electrode conductivity [S.m-1]",
-    "{D} electrode charge transfer coefficient",
     "{D} electrode exchange-current density [A.m-2]",
     "{D} particle diffusivity [m2.s-1]",
     "Maximum concentration in {d} electrode [mol.m-3]",
@@ -406,12 +405,6 @@ def from_pybamm(
         b_s = float(pv[f"{D} electrode Bruggeman coefficient (electrode)"])
         out[f"solid_frac_{d}"] = (1.0 - out[f"eps_e_{d}"]) ** (b_s / brug)
         out[f"sigma_{d}"] = const(f"{D} electrode conductivity [S.m-1]", np.full(3, 0.5), temps)
-        a = pv[f"{D} electrode charge transfer coefficient"]
-        if is_function(f"{D} electrode charge transfer coefficient") or float(a) != 0.5:
-            offending.append(
-                f"{D} electrode charge transfer coefficient = {a!r} (symmetric Butler-Volmer, "
-                "0.5, is modelled)"
-            )
         c_max = float(pv[f"Maximum concentration in {dd} electrode [mol.m-3]"])
         out[f"c_max_{d}"] = c_max
         # solid diffusivity: constant in stoichiometry, Arrhenius in T
