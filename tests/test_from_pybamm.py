@@ -119,6 +119,22 @@ def test_saved_round_trip_exact(name, tmp_path):
     assert o1.voltage == o2.voltage
 
 
+@pytest.mark.parametrize("name", ["paper", "marquis2019", "chen2020", "prada2013"])
+def test_hand_written_sets_save_and_load(name, tmp_path):
+    """Any set with compiled material functions is data: analytic kinds round-trip too."""
+    p = params.get(name)
+    q = load(p.save(tmp_path / f"{name}.json"))
+    x = np.linspace(0.05, 0.95, 101)
+    for f in ("ocp_n", "ocp_p", "dUdT_n", "dUdT_p"):
+        assert np.max(np.abs(getattr(p, f)(x) - getattr(q, f)(x))) < 1e-12, f
+    m1, m2 = DFN(p, thermal=False), DFN(q, thermal=False)
+    s1, s2 = m1.initial_state(soc=0.5), m2.initial_state(soc=0.5)
+    for c in (1.0, -2.0, 0.5):
+        s1, o1 = m1.step(s1, current=c * p.one_c, dt=1.0)
+        s2, o2 = m2.step(s2, current=c * p.one_c, dt=1.0)
+        assert o1.voltage == o2.voltage
+
+
 def test_load_rejects_other_json(tmp_path):
     path = tmp_path / "x.json"
     path.write_text('{"a": 1}')
@@ -275,6 +291,17 @@ def test_refused_sets_name_offending_parameters(set_name, expected):
     for e in expected:
         assert e in text
     assert "name_or_values" in str(info.value)
+
+
+@needs_pybamm
+def test_parameter_values_object_with_updates():
+    import pybamm
+
+    pv = pybamm.ParameterValues("Marquis2019")
+    pv.update({"Initial concentration in electrolyte [mol.m-3]": 1200.0})
+    p = params.from_pybamm(pv, name="marquis_ce1200")
+    assert p.name == "marquis_ce1200" and p.c_e0 == 1200.0
+    assert p.k_n == pytest.approx(params.get("marquis2019").k_n, rel=1e-12)
 
 
 @needs_pybamm
