@@ -294,6 +294,19 @@ def test_refused_sets_name_offending_parameters(set_name, expected):
 
 
 @needs_pybamm
+@pytest.mark.parametrize("set_name", ["Marquis2019", "Chen2020", "Mohtat2020", "Prada2013"])
+def test_saved_files_are_what_from_pybamm_makes(set_name, tmp_path, monkeypatch):
+    """The shipped JSON files are reproduced exactly by the import (with the script's stored
+    DFN defaults)."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "scripts"))
+    from make_pybamm_import_reference import DEFAULTS
+
+    p = params.from_pybamm(set_name, **DEFAULTS.get(set_name, {}))
+    text = p.save(tmp_path / "x.json").read_text()
+    assert text == (params.DATA_DIR / f"{p.name}.json").read_text()
+
+
+@needs_pybamm
 def test_parameter_values_object_with_updates():
     import pybamm
 
