@@ -41,6 +41,7 @@ isothermal ones); see the per-set summary.json (``seconds``) for the others.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import sys
@@ -336,7 +337,7 @@ def write_csv(path: Path, result: RunResult) -> int:
 
 
 def run_case(
-    case: Case, mesh_pts: int, param_set: str = "marquis2019"
+    case: Case, mesh_pts: int | Mapping[str, int], param_set: str = "marquis2019"
 ) -> tuple[RunResult, dict[str, Any], float]:
     """Build the cell for ``case`` and run it; return the result, the cell config, seconds."""
     t0 = time.perf_counter()
@@ -380,17 +381,33 @@ def mesh_check(
     param_set: str = "marquis2019",
     out: Path | None = None,
     names: list[str] | None = None,
+    split: bool = False,
 ) -> dict[str, Any]:
     """Repeat cases on a mesh twice as fine and compare with the reference runs.
 
     The reference of a case is its run in ``ref`` or, when it was not run now, its stored CSV
     in ``out`` (compared at the stored rows). ``names`` defaults to
-    :data:`MESH_CHECK_CASES` of the set.
+    :data:`MESH_CHECK_CASES` of the set. ``split`` refines the x mesh (all three regions) and
+    the particle (radial) mesh separately instead (entries "<case> [x: 2n, r: n]" and
+    "<case> [x: n, r: 2n]"), to tell which one the differences come from.
     """
     fine = 2 * mesh_pts
     report: dict[str, Any] = {"reference_mesh": mesh_pts, "fine_mesh": fine}
     names = list(names or MESH_CHECK_CASES[param_set])
-    for case in cases(param_set):
+    if split:
+        variants: list[tuple[str, int | dict[str, int]]] = [
+            (
+                f" [x: {fine}, r: {mesh_pts}]",
+                {"x_n": fine, "x_s": fine, "x_p": fine, "r_n": mesh_pts, "r_p": mesh_pts},
+            ),
+            (
+                f" [x: {mesh_pts}, r: {fine}]",
+                {"x_n": mesh_pts, "x_s": mesh_pts, "x_p": mesh_pts, "r_n": fine, "r_p": fine},
+            ),
+        ]
+    else:
+        variants = [("", fine)]
+    for case, (suffix, mesh) in itertools.product(cases(param_set), variants):
         if case.name not in names:
             continue
         if case.name in ref:
@@ -399,8 +416,8 @@ def mesh_check(
             reference = read_csv(out / f"{case.name}.csv")
         else:
             continue
-        print(f"mesh check: {case.name} at {fine} points ...", flush=True)
-        result, _, seconds = run_case(case, fine, param_set)
+        print(f"mesh check: {case.name} on {mesh} ...", flush=True)
+        result, _, seconds = run_case(case, mesh, param_set)
         a, b = reference.data, result.data
         # compare at the reference's rows that the fine run reached
         t_b = b["t"]
@@ -435,7 +452,7 @@ def mesh_check(
         for key, value in case_metrics(case, result).items():
             entry[f"{key}_fine"] = value
             entry[f"{key}_reference"] = ref_metrics[key]
-        report[case.name] = entry
+        report[case.name + suffix] = entry
     return report
 
 
@@ -661,6 +678,11 @@ Ranges PyBaMM's solution visits (over every node and step; `extremes` in summary
 ## Mesh convergence
 {mesh_text}
 
+Differences are taken at the stored rows (every 5 s in cases longer than {full} s). Entries
+named "[x: 2n, r: n]" / "[x: n, r: 2n]" refine only the x mesh (all three regions) or only
+the particle (radial) mesh (`--check-mesh-only CASE ... --split`), to show where the
+differences come from.
+{mesh_notes}
 ## materials.json
 Every function parameter of the set evaluated by PyBaMM {version} itself (through its expression
 tree, as the set defines it: no clipping, no regularisation), flattened in C order over the
@@ -721,11 +743,38 @@ SET_DETAILS = {
         "100 % SOC (theta_p = 0.00376) is on the steep left edge of the LFP OCP "
         "(0.5 exp(-150 theta_p)); 0 % SOC is negative-limited: theta_n = 0.0176 where the "
         "graphite OCP is about 1.4 V (2.0 V cell voltage), while theta_p = 0.70 only.",
+        "The 1C discharge reaches 2.0 V at about 84 % of the 0-100 % SOC charge (soc_end "
+        "about 0.16): the graphite particles' diffusion time R^2 / D_n = 8300 s is longer "
+        "than the discharge, and their surface empties first (x_n surface down to 0.021).",
         "PyBaMM's DFN adds U_asymptotes(sto) to both OCPs (1 mV at sto = 0.001 / 0.999, "
         "tabulated in materials.json) and clips sto to [1e-10, 1 - 1e-10] inside the OCP; "
         "D_e and kappa_e are evaluated at max(c_e, 10 mol/m^3); the exchange-current powers "
         "are regularised (RegPower, delta = pybamm_tolerances['reg_power']).",
     ],
+}
+
+
+#: Reading of the mesh checks (README.md), from the runs recorded in summary.json.
+MESH_NOTES: dict[str, str] = {
+    "chen2020": (
+        "\nThe differences come from the particle (radial) mesh: refining only x changes "
+        "cc_charge_3C by at most 0.40 mV and dynamic by 0.42 mV, refining only r by 4.07 and "
+        "7.56 mV (RMS 0.95 and 1.50 mV). The largest ones follow current steps (t = 1 s from "
+        "rest; t = 409 s in dynamic, where 2.5C discharge, which took c_e(x = L) to 45 mol/m^3, "
+        "turns into 1.5C charge): sqrt(D_p t) = 0.06 um after 1 s for the NMC particles "
+        "(D_p = 4e-15 m^2/s), less than the 0.10 um radial cell at 50 points. Plating-onset "
+        "times move by at most 0.05 s. Read the dynamic reference as good to about 1.5-2 mV RMS "
+        "(7.8 mV at the worst step); the 1C cases to about 0.2 mV RMS.\n"
+    ),
+    "prada2013": (
+        "\nThe differences come from the particle (radial) mesh alone: refining only x "
+        "changes cc_charge_3C and dynamic by at most 0.01 mV, refining only r by 17.9 mV (at "
+        "t = 1 s after the step from rest; 2.2 mV after 10 s) and 3.1 mV; eta_sr moves by the "
+        "same amounts, i.e. the graphite particles (D_n = 3e-15 m^2/s, R = 5 um: sqrt(D_n t) = "
+        "0.05 um after 1 s against 0.10 um radial cells) set them. Plating onset moves by "
+        "0.38 s (cc_charge_3C, 0.12 %) and 0.74 s (dynamic, 0.44 %) with the finer particle "
+        "mesh.\n"
+    ),
 }
 
 
@@ -808,6 +857,7 @@ def write_set_readme(out: Path, summary: Mapping[str, Any]) -> None:
         extremes=extremes or "not recorded",
         details="\n".join(f"- {d}" for d in details),
         mesh_text=mesh_text(summary.get("mesh_check")),
+        mesh_notes=MESH_NOTES.get(summary["battery_env_name"], ""),
         tgrid=", ".join(f"{t:g}" for t in summary["material_T_grid_K"]),
         functions="\n".join(f"- {k}: `{v}`" for k, v in summary["function_parameters"].items()),
     )
@@ -919,6 +969,11 @@ def main(argv: list[str] | None = None) -> None:
         "stored CSV files and update summary.json",
     )
     parser.add_argument(
+        "--split",
+        action="store_true",
+        help="with --check-mesh-only: refine the x and the particle mesh separately",
+    )
+    parser.add_argument(
         "--cases",
         nargs="*",
         help="rerun only these cases (default: all) and update their entries in summary.json",
@@ -947,7 +1002,12 @@ def main(argv: list[str] | None = None) -> None:
     if args.check_mesh_only is not None:
         summary = json.loads(summary_path.read_text())
         check = mesh_check(
-            {}, summary["var_pts"]["x_n"], param_set, out, args.check_mesh_only or None
+            {},
+            summary["var_pts"]["x_n"],
+            param_set,
+            out,
+            args.check_mesh_only or None,
+            split=args.split,
         )
         summary["mesh_check"] = {**(summary.get("mesh_check") or {}), **check}
         summary_path.write_text(json.dumps(summary, indent=2) + "\n")
