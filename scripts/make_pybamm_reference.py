@@ -21,7 +21,9 @@ set's lower cut-off, 1C and 3C charge from 10 % to 80 % SOC (the 3C one stops ea
 upper cut-off or when c_e(x = 0) < 20 mol/m^3), the dynamic profile scaled to the set's 1C
 from 80 % SOC and, for chen2020, a lumped-thermal 2C discharge (prada2013 has no thermal
 parameters in PyBaMM), plus ``materials.json`` (every function parameter tabulated by PyBaMM,
-every scalar). SOC is PyBaMM's ESOH definition (see ``pybamm_common.ParameterSetSpec``).
+every scalar). Their 3C charge and dynamic cases use 100 radial points per particle (their
+mesh differences come from the particle mesh, after current steps). SOC is PyBaMM's ESOH
+definition (see ``pybamm_common.ParameterSetSpec``).
 
 Writes one CSV per case (header line of column names, 6-7 significant digits; every 1 s step
 for cases up to 1500 s, every 5 s plus the final step beyond), ``summary.json`` (plating-onset
@@ -72,6 +74,7 @@ from pybamm_common import (  # noqa: E402 - path set up above
     check_spec,
     dynamic_profile,
     material_tables,
+    mesh_points,
     run_profile,
     voltage_above,
     voltage_below,
@@ -112,6 +115,9 @@ class Case:
         minimum eta_sr, time below 0), ``"depletion"`` (c_e(x=L) below :data:`DEPLETION_CE`).
     soc0
         Initial SOC (None when the case starts from a state given only by stoichiometries).
+    radial_factor
+        Radial points per particle = this factor x the points per x region (the cases whose
+        differences come from the particle mesh use 2).
     """
 
     name: str
@@ -123,6 +129,12 @@ class Case:
     stop: Mapping[str, StopCondition] = field(default_factory=dict)
     metrics: tuple[str, ...] = ()
     soc0: float | None = None
+    radial_factor: int = 1
+
+    def mesh(self, n: int, x_factor: int = 1, r_factor: int = 1) -> dict[str, int]:
+        """PyBaMM ``var_pts`` of this case for ``n`` points per x region (times the factors)."""
+        x, r = n * x_factor, n * self.radial_factor * r_factor
+        return {"x_n": x, "x_s": x, "x_p": x, "r_n": r, "r_p": r}
 
     def current_sign(self) -> int:
         """-1 if the profile has any charging step (current < 0), else +1."""
@@ -252,12 +264,14 @@ def _new_set_cases(spec: ParameterSetSpec) -> list[Case]:
                 f"cc_charge_{c_rate}C",
                 f"-{c_rate * one_c:.6g} A/m^2 ({c_rate}C charge) from 10 % SOC for {n} s (to "
                 f"{100 * soc_end:.2f} % SOC by coulomb counting){limit}"
-                f"{'' if limit else ' (no voltage cut-off)'}; isothermal",
+                f"{'' if limit else ' (no voltage cut-off)'}; isothermal"
+                f"{'; 100 radial points per particle' if c_rate == 3 else ''}",
                 np.full(n, -c_rate * one_c),
                 *low,
                 stop=stop,
                 metrics=("plating",),
                 soc0=CHARGE_SOC[0],
+                radial_factor=2 if c_rate == 3 else 1,
             )
         )
     dyn = dynamic_profile(
@@ -269,11 +283,12 @@ def _new_set_cases(spec: ParameterSetSpec) -> list[Case]:
             "seeded pulse/rest profile (pybamm_common.dynamic_profile(seed 0, soc0=0.8, "
             f"one_c_a_m2={one_c:.6g}, soc_capacity_c_m2={spec.soc_capacity_c_m2:.6g}), 1200 s, "
             "-3C ... +3C, holds 5-60 s, SOC 25-85 % by coulomb counting) from 80 % SOC; "
-            "isothermal",
+            "isothermal; 100 radial points per particle",
             dyn,
             *spec.soc_stoichiometries(DYNAMIC_SOC0),
             metrics=("plating",),
             soc0=DYNAMIC_SOC0,
+            radial_factor=2,
         )
     )
     if spec.has_thermal:
@@ -341,6 +356,8 @@ def run_case(
 ) -> tuple[RunResult, dict[str, Any], float]:
     """Build the cell for ``case`` and run it; return the result, the cell config, seconds."""
     t0 = time.perf_counter()
+    if not isinstance(mesh_pts, Mapping):
+        mesh_pts = case.mesh(mesh_pts)
     cell = build_dfn(
         case.x_n,
         case.y_p,
@@ -394,22 +411,12 @@ def mesh_check(
     fine = 2 * mesh_pts
     report: dict[str, Any] = {"reference_mesh": mesh_pts, "fine_mesh": fine}
     names = list(names or MESH_CHECK_CASES[param_set])
-    if split:
-        variants: list[tuple[str, int | dict[str, int]]] = [
-            (
-                f" [x: {fine}, r: {mesh_pts}]",
-                {"x_n": fine, "x_s": fine, "x_p": fine, "r_n": mesh_pts, "r_p": mesh_pts},
-            ),
-            (
-                f" [x: {mesh_pts}, r: {fine}]",
-                {"x_n": mesh_pts, "x_s": mesh_pts, "x_p": mesh_pts, "r_n": fine, "r_p": fine},
-            ),
-        ]
-    else:
-        variants = [("", fine)]
-    for case, (suffix, mesh) in itertools.product(cases(param_set), variants):
+    factors = [(2, 1), (1, 2)] if split else [(2, 2)]
+    for case, (fx, fr) in itertools.product(cases(param_set), factors):
         if case.name not in names:
             continue
+        mesh = case.mesh(mesh_pts, fx, fr)
+        suffix = f" [x: {mesh['x_n']}, r: {mesh['r_n']}]" if split else ""
         if case.name in ref:
             reference = ref[case.name]
         elif out is not None and (out / f"{case.name}.csv").exists():
@@ -627,8 +634,9 @@ virtualenv; PyBaMM is not a dependency of battery_env) with PyBaMM {version}:
 `ParameterValues("{pname}")` unchanged except the input current and the initial particle
 concentrations,
 `IDAKLUSolver(rtol={rtol:g}, atol={atol:g})`, uniform mesh of {mesh} points in each of the
-negative electrode, separator and positive electrode and {mesh} radial points per particle.
-PyBaMM's voltage cut-off events are removed; each run is stepped with
+negative electrode, separator and positive electrode and {mesh} radial points per particle
+(twice that in the cases whose description says so; each case's `var_pts` is in
+summary.json). PyBaMM's voltage cut-off events are removed; each run is stepped with
 `solver.step(..., dt=1 s, save=False)` and stops after the first step at which its stop
 condition holds (that step is the last row). Every scalar parameter of the set is in
 summary.json (`parameters`), the function parameters are tabulated in materials.json.
@@ -757,23 +765,29 @@ SET_DETAILS = {
 #: Reading of the mesh checks (README.md), from the runs recorded in summary.json.
 MESH_NOTES: dict[str, str] = {
     "chen2020": (
-        "\nThe differences come from the particle (radial) mesh: refining only x changes "
-        "cc_charge_3C by at most 0.40 mV and dynamic by 0.42 mV, refining only r by 4.07 and "
-        "7.56 mV (RMS 0.95 and 1.50 mV). The largest ones follow current steps (t = 1 s from "
-        "rest; t = 409 s in dynamic, where 2.5C discharge, which took c_e(x = L) to 45 mol/m^3, "
-        "turns into 1.5C charge): sqrt(D_p t) = 0.06 um after 1 s for the NMC particles "
-        "(D_p = 4e-15 m^2/s), less than the 0.10 um radial cell at 50 points. Plating-onset "
-        "times move by at most 0.05 s. Read the dynamic reference as good to about 1.5-2 mV RMS "
-        "(7.8 mV at the worst step); the 1C cases to about 0.2 mV RMS.\n"
+        "\nWith 50 radial points everywhere (an earlier run of this script, same settings "
+        "otherwise) the dynamic and 3C-charge differences came from the particle (radial) "
+        "mesh: refining only x changed them by at most 0.42 / 0.40 mV, refining only r by "
+        "7.56 / 4.07 mV (RMS 1.50 / 0.95 mV), after current steps (t = 1 s from rest; "
+        "t = 409 s in dynamic, where a 2.5C discharge that took c_e(x = L) to 45 mol/m^3 "
+        "turns into a 1.5C charge): sqrt(D_p t) = 0.06 um after 1 s in the NMC particles "
+        "(D_p = 4e-15 m^2/s) is less than a 0.10 um radial cell. Those two cases are "
+        "therefore stored with 100 radial points; the split check above gives their "
+        "remaining differences (dynamic: 2.96 mV at worst, 0.43 mV RMS, going to 200 radial "
+        "points). Plating-onset times move by at most 0.16 s (cc_charge_1C, 0.01 %).\n"
     ),
     "prada2013": (
-        "\nThe differences come from the particle (radial) mesh alone: refining only x "
-        "changes cc_charge_3C and dynamic by at most 0.01 mV, refining only r by 17.9 mV (at "
-        "t = 1 s after the step from rest; 2.2 mV after 10 s) and 3.1 mV; eta_sr moves by the "
-        "same amounts, i.e. the graphite particles (D_n = 3e-15 m^2/s, R = 5 um: sqrt(D_n t) = "
-        "0.05 um after 1 s against 0.10 um radial cells) set them. Plating onset moves by "
-        "0.38 s (cc_charge_3C, 0.12 %) and 0.74 s (dynamic, 0.44 %) with the finer particle "
-        "mesh.\n"
+        "\nWith 50 radial points everywhere (an earlier run of this script, same settings "
+        "otherwise) the differences came from the particle (radial) mesh alone: refining only "
+        "x changed cc_charge_3C and dynamic by at most 0.01 mV, refining only r by 17.9 mV "
+        "(t = 1 s after the step from rest; 2.2 mV after 10 s) and 3.1 mV, and eta_sr by the "
+        "same amounts: the graphite particles (D_n = 3e-15 m^2/s, R = 5 um: sqrt(D_n t) = "
+        "0.05 um after 1 s against 0.10 um radial cells) set them, and plating onset moved by "
+        "0.38 s (cc_charge_3C) and 0.74 s (dynamic). Those two cases are therefore stored with "
+        "100 radial points; going to 200 (split check above) moves them by 7.5 mV at t = 1 s, "
+        "0.52 mV after 10 s, 0.37 mV RMS (cc_charge_3C) and 0.89 mV at worst, 0.11 mV RMS "
+        "(dynamic), and plating onset by 0.09 s (0.03 %) and 0.19 s (0.11 %). The 1C cases "
+        "(50 radial points) differ by 0.16 and 0.32 mV RMS from the 100-point mesh.\n"
     ),
 }
 
@@ -921,6 +935,16 @@ def set_metadata(param_set: str, materials: Mapping[str, Any]) -> dict[str, Any]
     }
 
 
+def _fill_var_pts(summary: dict[str, Any], param_set: str) -> None:
+    """Give every case entry of a new set its ``var_pts`` (entries written before per-case
+    meshes existed were run on the set-level mesh times the case's radial factor)."""
+    n = summary["var_pts"]["x_n"]
+    for case in cases(param_set):
+        entry = summary["cases"].get(case.name)
+        if entry is not None:
+            entry.setdefault("var_pts", case.mesh(n))
+
+
 def _case_entry(
     case: Case, result: RunResult, rows: int, seconds: float, t0: float
 ) -> dict[str, Any]:
@@ -1001,6 +1025,8 @@ def main(argv: list[str] | None = None) -> None:
 
     if args.check_mesh_only is not None:
         summary = json.loads(summary_path.read_text())
+        if new_set:
+            _fill_var_pts(summary, param_set)
         check = mesh_check(
             {},
             summary["var_pts"]["x_n"],
@@ -1030,6 +1056,7 @@ def main(argv: list[str] | None = None) -> None:
         entry = _case_entry(case, result, rows, seconds, t0)
         if case.soc0 is not None:
             entry["soc_end"] = case.soc0 - entry["charge_C_m2"] / spec.soc_capacity_c_m2
+            entry["var_pts"] = config["var_pts"]
         entry.update(case_metrics(case, result))
         if new_set and case.current_sign() < 0:  # charging through: when V passes v_max
             d = result.data
@@ -1049,8 +1076,14 @@ def main(argv: list[str] | None = None) -> None:
             check = {**old["mesh_check"], **check}
         elif check is None:
             check = old.get("mesh_check")
-        if check:
-            check = {k: v for k, v in check.items() if k in summary["cases"] or "mesh" in k}
+        if check:  # drop the checks of cases that were just rerun without one (stale)
+            rerun = set() if args.check_mesh or not new_set else set(args.cases)
+            check = {
+                k: v
+                for k, v in check.items()
+                if "mesh" in k
+                or (k.split(" [")[0] in summary["cases"] and k.split(" [")[0] not in rerun)
+            }
     summary["cases"] = {
         c.name: summary["cases"][c.name] for c in all_cases if c.name in summary["cases"]
     }
@@ -1069,8 +1102,11 @@ def main(argv: list[str] | None = None) -> None:
             "rtol": RTOL,
             "atol": ATOL,
             "dt_s": 1.0,
-            "var_pts": config.get("var_pts"),
-            "mesh": "PyBaMM default uniform submeshes (x and r), var_pts points per domain",
+            "var_pts": mesh_points(args.mesh),
+            "mesh": (
+                "PyBaMM default uniform submeshes (x and r), var_pts points per domain; cases "
+                "with their own var_pts (finer particle mesh) say so"
+            ),
             **set_metadata(param_set, materials),
             "plating_onset_s": onsets,
             "plating_onset_definition": "first eta_sr < 0, linear interpolation between 1 s rows",
@@ -1079,6 +1115,7 @@ def main(argv: list[str] | None = None) -> None:
         }
         # keep the summary a fixed order: cases last
         summary["cases"] = summary.pop("cases")
+        _fill_var_pts(summary, param_set)
         summary_path.write_text(json.dumps(summary, indent=2) + "\n")
         write_set_readme(out, summary)
         if out.resolve() == (OUT_DIR / param_set).resolve():  # list it in ../README.md
