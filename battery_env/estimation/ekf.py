@@ -62,7 +62,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._checks import ArgumentTypeError, real
+from .._checks import ArgumentTypeError, integer, real, single_threaded_blas
 from ..model.dfn import DFN
 from ..model.state import State
 from .sensors import Measurement, Sensor
@@ -125,6 +125,16 @@ class EKF:
     process_rel_std : float
         Model-error random walk of every unknown, relative to its scale [1/sqrt(s)]
         (default 1e-5).
+    max_iterations : int
+        Most Gauss-Newton iterations of the measurement update (iterated EKF; 1 = the plain
+        EKF). Default 5.
+    iterate_tol : float
+        The update is iterated (relinearised at the corrected state) while the measured
+        outputs predicted there differ from their linear prediction by more than this many
+        measurement standard deviations (default 0.5). Near the truth one linear update is
+        exact enough and no iteration happens; from a wrong SOC (a 20 % error moves the
+        voltage by tens of mV) the plain EKF would overshoot and leave an over-confident
+        covariance.
 
     Raises
     ------
@@ -150,6 +160,8 @@ class EKF:
         particle_rel_std0: float = 2e-3,
         process_soc_std: float = 2e-5,
         process_rel_std: float = 1e-5,
+        max_iterations: int = 5,
+        iterate_tol: float = 0.5,
     ) -> None:
         if not isinstance(model, DFN):
             raise ArgumentTypeError(f"model must be a DFN, got {type(model).__name__}")
@@ -165,6 +177,8 @@ class EKF:
         self.particle_rel_std0 = real("particle_rel_std0", particle_rel_std0, lo=0.0)
         self.process_soc_std = real("process_soc_std", process_soc_std, lo=0.0)
         self.process_rel_std = real("process_rel_std", process_rel_std, lo=0.0)
+        self.max_iterations = integer("max_iterations", max_iterations, lo=1)
+        self.iterate_tol = real("iterate_tol", iterate_tol, lo=0.0, lo_open=True)
         m = model
         N, Ne, nr = m.N, m.Ne, m.nr
         p = m.params
@@ -174,7 +188,8 @@ class EKF:
         w[:N] = m.eps * m.dx
         w[N : N + Ne * nr] = (m.w_e * (eps_s * m.dx_e)[:, None]).ravel()
         self.lithium_weights = w
-        self._Pi = np.eye(m.nx) - np.outer(w, w) / (w @ w)
+        self._w_unit = w / np.linalg.norm(w)
+        self._Pi = np.eye(m.nx) - np.outer(self._w_unit, self._w_unit)
         scale = np.ones(m.nx)
         scale[:N] = p.c_e0
         scale[N : N + Ne * nr] = np.repeat(m.cmax_e, nr)
@@ -218,7 +233,10 @@ class EKF:
         self._finish()
 
     def _project(self, P: np.ndarray) -> np.ndarray:
-        P = self._Pi @ P @ self._Pi.T
+        """``Pi P Pi^T``, symmetrised (as rank-one corrections: O(nx^2))."""
+        u = self._w_unit
+        Pu = P @ u
+        P = P - np.outer(u, Pu) - np.outer(Pu, u) + (u @ Pu) * np.outer(u, u)
         return 0.5 * (P + P.T)
 
     def _consistent(self, x, z, current: float, time: float) -> State:
@@ -261,11 +279,15 @@ class EKF:
 
     def predict(self, current: float, dt: float = 1.0) -> None:
         """Advance the estimate by ``dt`` s at the (measured) ``current`` [A/m^2]."""
-        m = self.model
         current = real("current", current)
         dt = real("dt", dt, lo=0.0, lo_open=True)
         if self._state is None:
             raise ValueError("EKF: predict before the filter has started (no initial state)")
+        with single_threaded_blas():
+            self._predict(current, dt)
+
+    def _predict(self, current: float, dt: float) -> None:
+        m = self.model
         s1, _ = m.step(self._state, current, dt)
         lin = m.linearize(s1, sparse=False)
         A22i = np.linalg.solve(lin.A22, np.column_stack([lin.A21, lin.B2]))
@@ -290,43 +312,59 @@ class EKF:
 
     def update(self, measurement: Measurement) -> EKFEstimate:
         """Correct the estimate with a measured voltage (and temperature if thermal)."""
-        m, s = self.model, self.sensor
         if not isinstance(measurement, Measurement):
             raise ArgumentTypeError(
                 f"measurement must be a Measurement, got {type(measurement).__name__}"
             )
+        if self._state is None:
+            raise ValueError("EKF: update before the filter has started (no initial state)")
+        with single_threaded_blas():
+            return self._update(measurement)
+
+    def _update(self, measurement: Measurement) -> EKFEstimate:
+        m, s = self.model, self.sensor
         st = self._state
-        ol = m.output_linearization(st, names=self._y_names)
-        H = ol.Cx + ol.Cz @ self._dzdx
         y = np.array([real("measurement.voltage", measurement.voltage)]
                      + ([real("measurement.temperature", measurement.temperature)]
                         if m.thermal else []))  # fmt: skip
-        nu = y - ol.y0
+        ol = m.output_linearization(st, names=self._y_names)
         dv_di = float(ol.D[0] + ol.Cz[0] @ self._dzdI)
         R = np.diag([s.sigma_v**2 + s.v_step**2 / 12 + dv_di**2 * self._var_i]
                     + ([s.sigma_t**2 + s.t_step**2 / 12] if m.thermal else []))  # fmt: skip
         P = self._P
-        PHt = P @ H.T
-        S = H @ PHt + R
-        K = self._Pi @ np.linalg.solve(S, PHt.T).T
-        dx = K @ nu
-        frac = 1.0
-        for _ in range(12):
-            try:
-                xn = st.x + frac * dx
-                zn = st.z + self._dzdx @ (frac * dx)
-                new = self._consistent(xn, zn, st.current, st.time)
+        x_pred = st.x
+        xi, dzdx = st, self._dzdx
+        self.last_innovation = y - ol.y0
+        for _ in range(self.max_iterations):
+            # iterated EKF (Gauss-Newton on the measurement): relinearise at the iterate xi
+            H = ol.Cx + ol.Cz @ dzdx
+            PHt = P @ H.T
+            S = H @ PHt + R
+            K = self._Pi @ np.linalg.solve(S, PHt.T).T
+            nu = y - ol.y0 - H @ (x_pred - xi.x)
+            target = x_pred + K @ nu
+            step = target - xi.x
+            frac = 1.0
+            for _ in range(12):
+                try:
+                    new = self._consistent(
+                        xi.x + frac * step, xi.z + dzdx @ (frac * step), st.current, st.time
+                    )
+                    break
+                except (ValueError, RuntimeError):
+                    frac *= 0.5
+            else:
+                new, frac = xi, 0.0
+                self._consistent(xi.x, xi.z, st.current, st.time)
+            y_lin = ol.y0 + H @ (new.x - xi.x)  # the linear model's prediction at new
+            xi, dzdx = new, self._dzdx
+            ol = m.output_linearization(xi, names=self._y_names)
+            lin_err = np.max(np.abs(ol.y0 - y_lin) / np.sqrt(np.diag(R)))
+            if lin_err < self.iterate_tol or frac == 0.0:
                 break
-            except (ValueError, RuntimeError):
-                frac *= 0.5
-        else:
-            new = self._consistent(st.x, st.z, st.current, st.time)
-            frac = 0.0
-        Kf = frac * K
-        A = np.eye(m.nx) - Kf @ H
-        self._P = self._project(A @ P @ A.T + Kf @ R @ Kf.T)
-        self._state = new
-        self.last_innovation = nu
+        A = np.eye(m.nx) - K @ H
+        self._P = self._project(A @ P @ A.T + K @ R @ K.T)
+        self._state = xi
         return self._finish()
 
     def step(self, measurement: Measurement, dt: float = 1.0) -> EKFEstimate:
@@ -345,8 +383,11 @@ class EKF:
             st = m.initial_state(ocv=real("measurement.voltage", measurement.voltage), T0=T0)
             self._start(st)
             return self._estimate
-        self.predict(measurement.current, dt)
-        return self.update(measurement)
+        current = real("measurement.current", measurement.current)
+        dt = real("dt", dt, lo=0.0, lo_open=True)
+        with single_threaded_blas():
+            self._predict(current, dt)
+            return self._update(measurement)
 
     def _finish(self) -> EKFEstimate:
         m = self.model

@@ -33,7 +33,7 @@ __all__ = ["Sensor", "Measurement"]
 
 @dataclass(frozen=True)
 class Measurement:
-    """One reading of a :class:`Sensor`: ``voltage`` [V], ``current`` [A/m^2], ``temperature`` [K]."""
+    """A :class:`Sensor` reading: ``voltage`` [V], ``current`` [A/m^2], ``temperature`` [K]."""
 
     voltage: float
     current: float

@@ -1,0 +1,218 @@
+"""The sensor model and the EKF on the DFN (battery_env.estimation): figures, not smoke."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from battery_env.estimation import EKF, Measurement, Sensor
+from battery_env.model import DFN
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return DFN("paper")
+
+
+@pytest.fixture(scope="module")
+def marquis():
+    return DFN("marquis2019")
+
+
+def pulse_current(model, k):
+    """1C discharge in 30 s pulses alternating with 0.3C (the test profile)."""
+    return model.one_c if (k // 30) % 2 == 0 else 0.3 * model.one_c
+
+
+def run(model, seed, soc_true=0.6, soc_guess=0.4, steps=300, sensor=None):
+    """Truth and EKF side by side; returns arrays of SOC error, soc_std, eta_sr error/std."""
+    sensor = Sensor() if sensor is None else sensor
+    rng = np.random.default_rng(seed)
+    truth = model.initial_state(soc=soc_true)
+    ekf = EKF(model, initial_state=model.initial_state(soc=soc_guess), sensor=sensor)
+    err, std, eta_err, eta_std = [], [], [], []
+    for k in range(steps):
+        truth, out = model.step(truth, pulse_current(model, k), 1.0)
+        est = ekf.step(sensor.measure(out, rng), 1.0)
+        err.append(est.soc - out.soc)
+        std.append(est.soc_std)
+        eta_err.append(est.outputs["eta_sr"] - out.eta_sr)
+        eta_std.append(est.output_std["eta_sr"])
+    return np.array(err), np.array(std), np.array(eta_err), np.array(eta_std), ekf
+
+
+# ------------------------------------------------------------------------------ sensor
+def test_sensor_noise_statistics_match_parameters():
+    s = Sensor(sigma_v=3e-3, sigma_i_rel=0.01, sigma_i_abs=0.1, current_offset=0.5,
+               current_gain_error=0.01, sigma_t=0.5, v_step=0, i_step=0, t_step=0)  # fmt: skip
+    rng = np.random.default_rng(1)
+    true = {"voltage": 3.8, "current": 50.0, "temperature": 300.0}
+    ms = [s.measure(true, rng) for _ in range(20000)]
+    v = np.array([m.voltage for m in ms])
+    i = np.array([m.current for m in ms])
+    t = np.array([m.temperature for m in ms])
+    # standard errors of the mean / std for N = 20000 are sigma/141 and sigma/200
+    assert abs(v.mean() - 3.8) < 4 * 3e-3 / 141
+    assert abs(v.std() / 3e-3 - 1) < 0.03
+    assert abs(i.mean() - (1.01 * 50.0 + 0.5)) < 4 * 0.6 / 141  # gain and offset
+    assert abs(i.std() / (0.01 * 50 + 0.1) - 1) < 0.03
+    assert abs(t.mean() - 300.0) < 4 * 0.5 / 141
+    assert abs(t.std() / 0.5 - 1) < 0.03
+
+
+def test_sensor_quantises_and_is_seeded(paper):
+    s = Sensor()
+    out = paper.step(paper.initial_state(soc=0.5), paper.one_c, 1.0)[1]
+    a = s.measure(out, np.random.default_rng(7))
+    b = s.measure(out, np.random.default_rng(7))
+    assert a == b
+    assert abs(a.voltage / 1e-3 - round(a.voltage / 1e-3)) < 1e-9
+    assert abs(a.temperature / 0.1 - round(a.temperature / 0.1)) < 1e-9
+    assert abs(a.voltage - out.voltage) < 5 * 2e-3 + 1e-3
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name", "exc"),
+    [
+        ({"sigma_v": -1e-3}, "sigma_v", ValueError),
+        ({"sigma_i_rel": "big"}, "sigma_i_rel", TypeError),
+        ({"sigma_t": float("nan")}, "sigma_t", ValueError),
+        ({"current_gain_error": -1.0}, "current_gain_error", ValueError),
+        ({"v_step": True}, "v_step", TypeError),
+    ],
+)
+def test_sensor_bad_arguments_named(kwargs, name, exc):
+    with pytest.raises(exc, match=name):
+        Sensor(**kwargs)
+
+
+def test_sensor_measure_bad_input_named():
+    s = Sensor()
+    good = {"voltage": 3.8, "current": 1.0, "temperature": 300.0}
+    with pytest.raises(TypeError, match="rng"):
+        s.measure(good, None)
+    with pytest.raises(ValueError, match="temperature"):
+        s.measure({"voltage": 3.8, "current": 1.0}, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="voltage"):
+        s.measure({**good, "voltage": float("nan")}, np.random.default_rng(0))
+
+
+# ------------------------------------------------------------------------------ EKF
+def test_lithium_weights_are_the_models_inventory(paper):
+    ekf = EKF(paper, initial_state=paper.initial_state(soc=0.5))
+    s = paper.initial_state(soc=0.5)
+    for _ in range(20):
+        s, _ = paper.step(s, 2 * paper.one_c, 1.0)
+    total = paper.lithium_inventory(s)["total"]
+    assert abs(ekf.lithium_weights @ s.x / total - 1) < 1e-13
+
+
+def test_step_sensitivity_matches_finite_differences(paper):
+    """F = (I - h (A11 - A12 A22^-1 A21))^-1 against central differences of model.step."""
+    s = paper.initial_state(soc=0.7)
+    for _ in range(5):
+        s, _ = paper.step(s, paper.one_c, 1.0)
+    ekf = EKF(paper, initial_state=s)
+    x0 = ekf.estimate.state
+    ekf.predict(paper.one_c, 1.0)
+    F = ekf.last_sensitivity
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _ in range(3):
+        d = ekf._Pi @ (rng.standard_normal(paper.nx) * ekf._scale) * 1e-6
+        d[-1] = 1e-4 * rng.standard_normal()
+        xs = []
+        for sign in (1, -1):
+            p = ekf._consistent(x0.x + sign * d, x0.z, x0.current, x0.time)
+            xs.append(paper.step(p, paper.one_c, 1.0)[0].x)
+        fd = (xs[0] - xs[1]) / 2
+        worst = max(worst, np.max(np.abs(fd - F @ d)) / np.max(np.abs(F @ d)))
+    assert worst < 1e-5, worst
+
+
+@pytest.mark.parametrize("name", ["paper", "marquis"])
+def test_converges_from_wrong_soc(name, paper, marquis):
+    """True SOC 0.6, guess 0.4, 1C/0.3C pulses, default sensor noise: measured |error| after
+    300 s 2e-4 (paper) and 1e-3 (marquis2019), asserted below 1 %; after 60 s below 2 %."""
+    model = paper if name == "paper" else marquis
+    err, std, eta_err, _, _ = run(model, seed=0)
+    assert abs(err[59]) < 0.02, err[59]
+    assert abs(err[-1]) < 0.01, err[-1]
+    assert np.max(np.abs(err[-60:])) < 0.01
+    assert np.max(np.abs(eta_err[-60:])) < 5e-3  # eta_sr within 5 mV over the last minute
+
+
+def test_update_conserves_lithium(paper):
+    err, _, _, _, ekf = run(paper, seed=1, steps=40)
+    x_before = ekf.estimate.state.x
+    w = ekf.lithium_weights
+    s = Sensor()
+    st = ekf.estimate.state
+    ekf.predict(paper.one_c, 1.0)
+    n_pred = w @ ekf._state.x
+    out = paper.outputs(paper.step(paper.initial_state(soc=0.6), paper.one_c, 1.0)[0])
+    ekf.update(Measurement(out.voltage + 0.05, paper.one_c, out.temperature))  # big innovation
+    n_upd = w @ ekf.estimate.state.x
+    assert abs(n_upd / n_pred - 1) < 1e-9
+    assert np.max(np.abs(ekf.estimate.state.x - x_before)) > 0  # the update moved the state
+    assert (
+        np.max(np.abs(w @ ekf.estimate.covariance))
+        < 1e-9 * np.max(np.abs(ekf.estimate.covariance)) * np.abs(w).sum()
+    )
+    del st, s, err
+
+
+def test_soc_std_consistent_with_actual_error(paper):
+    """|SOC error| < 3 soc_std in >= 90 % of the steps, over three seeds (measured: 100 %)."""
+    inside = []
+    for seed in (10, 11, 12):
+        err, std, _, _, _ = run(paper, seed=seed, steps=200)
+        inside.append(np.abs(err) < 3 * std)
+    frac = np.mean(np.concatenate(inside))
+    assert frac >= 0.9, frac
+
+
+def test_reports_std_of_every_constrained_output(paper):
+    ekf = EKF(paper, initial_state=paper.initial_state(soc=0.5))
+    est = ekf.estimate
+    want = {"eta_sr", "ce_x0", "ce_xL", "temperature", *paper.layout.theta_faces}
+    assert want <= set(est.output_std)
+    assert all(np.isfinite(v) and v >= 0 for v in est.output_std.values())
+    assert est.output_std["temperature"] == pytest.approx(1.0, rel=1e-6)
+    assert est.soc_std == pytest.approx(0.2, rel=0.05)
+    assert est.covariance.shape == (paper.nx, paper.nx)
+    assert paper.check_state(est.state) is est.state
+
+
+def test_initial_guess_from_first_voltage(paper):
+    """No initial_state: the first (rest) measurement starts the filter by OCV inversion."""
+    s = Sensor()
+    rng = np.random.default_rng(5)
+    truth = paper.initial_state(soc=0.55)
+    ekf = EKF(paper, sensor=s)
+    assert not ekf.started
+    est = ekf.step(s.measure(paper.outputs(truth), rng))
+    assert abs(est.soc - 0.55) < 0.02
+    est = ekf.step(s.measure(paper.step(truth, paper.one_c, 1.0)[1], rng))
+    assert np.isfinite(est.soc_std)
+
+
+def test_ekf_bad_arguments_named(paper, marquis):
+    with pytest.raises(TypeError, match="model"):
+        EKF("paper")
+    with pytest.raises(ValueError, match="soc_std0"):
+        EKF(paper, soc_std0=-0.1)
+    with pytest.raises(TypeError, match="sensor"):
+        EKF(paper, sensor={"sigma_v": 1})
+    with pytest.raises(ValueError, match="initial_state"):
+        EKF(paper, initial_state=marquis.initial_state(soc=0.5))
+    ekf = EKF(paper)
+    with pytest.raises(ValueError, match="no estimate"):
+        _ = ekf.estimate
+    with pytest.raises(TypeError, match="measurement"):
+        ekf.step((3.8, 1.0, 300.0))
+    ekf = EKF(paper, initial_state=paper.initial_state(soc=0.5))
+    with pytest.raises(ValueError, match="dt"):
+        ekf.predict(1.0, dt=0.0)
+    with pytest.raises(ValueError, match="measurement.voltage"):
+        ekf.update(Measurement(float("nan"), 1.0, 300.0))
