@@ -127,13 +127,14 @@ def test_step_sensitivity_matches_finite_differences(paper):
             xs.append(paper.step(p, paper.one_c, 1.0)[0].x)
         fd = (xs[0] - xs[1]) / 2
         worst = max(worst, np.max(np.abs(fd - F @ d)) / np.max(np.abs(F @ d)))
-    assert worst < 1e-5, worst
+    assert worst < 1e-7, worst  # measured 8e-10 at this perturbation size
 
 
 @pytest.mark.parametrize("name", ["paper", "marquis"])
 def test_converges_from_wrong_soc(name, paper, marquis):
-    """True SOC 0.6, guess 0.4, 1C/0.3C pulses, default sensor noise: measured |error| after
-    300 s 2e-4 (paper) and 1e-3 (marquis2019), asserted below 1 %; after 60 s below 2 %."""
+    """True SOC 0.6, guess 0.4, 1C/0.3C pulses, default sensor noise (seed 0). Measured SOC
+    error after 60 s / 300 s: 1.2e-3 / 4.0e-4 (paper), 7.3e-4 / 1.1e-3 (marquis2019);
+    asserted below 2 % / 1 %. eta_sr error over the last minute: 0.56 / 0.20 mV."""
     model = paper if name == "paper" else marquis
     err, std, eta_err, _, _ = run(model, seed=0)
     assert abs(err[59]) < 0.02, err[59]
@@ -163,7 +164,10 @@ def test_update_conserves_lithium(paper):
 
 
 def test_soc_std_consistent_with_actual_error(paper):
-    """|SOC error| < 3 soc_std in >= 90 % of the steps, over three seeds (measured: 100 %)."""
+    """|SOC error| < 3 soc_std in >= 90 % of the steps, over three seeds.
+
+    Measured: 100 % of the steps (paper and marquis2019, seeds 10-12, 200 s each).
+    """
     inside = []
     for seed in (10, 11, 12):
         err, std, _, _, _ = run(paper, seed=seed, steps=200)
