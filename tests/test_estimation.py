@@ -130,12 +130,16 @@ def test_step_sensitivity_matches_finite_differences(paper):
     assert worst < 1e-7, worst  # measured 8e-10 at this perturbation size
 
 
-@pytest.mark.parametrize("name", ["paper", "marquis"])
+@pytest.mark.parametrize("name", ["paper", "marquis", "marquis_isothermal"])
 def test_converges_from_wrong_soc(name, paper, marquis):
     """True SOC 0.6, guess 0.4, 1C/0.3C pulses, default sensor noise (seed 0). Measured SOC
     error after 60 s / 300 s: 1.2e-3 / 4.0e-4 (paper), 7.3e-4 / 1.1e-3 (marquis2019);
-    asserted below 2 % / 1 %. eta_sr error over the last minute: 0.56 / 0.20 mV."""
-    model = paper if name == "paper" else marquis
+    asserted below 2 % / 1 %. eta_sr error over the last minute: 0.56 / 0.20 mV. Isothermal
+    marquis2019 (voltage only): 5e-5 / 1.1e-3."""
+    if name == "marquis_isothermal":
+        model = DFN("marquis2019", thermal=False)
+    else:
+        model = paper if name == "paper" else marquis
     err, std, eta_err, _, _ = run(model, seed=0)
     assert abs(err[59]) < 0.02, err[59]
     assert abs(err[-1]) < 0.01, err[-1]
@@ -144,23 +148,23 @@ def test_converges_from_wrong_soc(name, paper, marquis):
 
 
 def test_update_conserves_lithium(paper):
-    err, _, _, _, ekf = run(paper, seed=1, steps=40)
-    x_before = ekf.estimate.state.x
+    """The projected correction leaves the total lithium unchanged (measured ~1e-15 relative,
+    asserted 1e-9) while moving the SOC by a 50 mV innovation; over 300 filter cycles from a
+    wrong SOC the estimate keeps the guess's inventory to 1e-12 (measured ~3e-14)."""
+    err, _, _, _, ekf = run(paper, seed=1, steps=300)
     w = ekf.lithium_weights
-    s = Sensor()
-    st = ekf.estimate.state
+    n0 = paper.lithium_inventory(paper.initial_state(soc=0.4))["total"]
+    assert abs(w @ ekf.estimate.state.x / n0 - 1) < 1e-12
     ekf.predict(paper.one_c, 1.0)
     n_pred = w @ ekf._state.x
-    out = paper.outputs(paper.step(paper.initial_state(soc=0.6), paper.one_c, 1.0)[0])
-    ekf.update(Measurement(out.voltage + 0.05, paper.one_c, out.temperature))  # big innovation
-    n_upd = w @ ekf.estimate.state.x
-    assert abs(n_upd / n_pred - 1) < 1e-9
-    assert np.max(np.abs(ekf.estimate.state.x - x_before)) > 0  # the update moved the state
-    assert (
-        np.max(np.abs(w @ ekf.estimate.covariance))
-        < 1e-9 * np.max(np.abs(ekf.estimate.covariance)) * np.abs(w).sum()
-    )
-    del st, s, err
+    soc_pred = paper.outputs(ekf._state).soc
+    v = paper.outputs(ekf._state).voltage
+    est = ekf.update(Measurement(v + 0.05, paper.one_c, 298.15))  # a 50 mV surprise
+    assert abs(est.soc - soc_pred) > 1e-4  # the update moved the SOC (measured 2.4e-4)
+    assert abs(w @ est.state.x / n_pred - 1) < 1e-9
+    assert abs(paper.lithium_inventory(est.state)["total"] / n_pred - 1) < 1e-9
+    P = est.covariance  # no variance along the inventory
+    assert np.abs(w @ P @ w) < 1e-12 * np.abs(w) @ np.abs(P) @ np.abs(w)
 
 
 def test_soc_std_consistent_with_actual_error(paper):
