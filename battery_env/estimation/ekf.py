@@ -61,6 +61,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import lu_factor, lu_solve
 
 from .._checks import ArgumentTypeError, integer, real, single_threaded_blas
 from ..model.dfn import DFN
@@ -254,14 +255,15 @@ class EKF:
             z.setflags(write=False)
             st = State(float(time), float(current), x, z, signature=m.signature)
             lin = m.linearize(st, sparse=False)
-            dz = np.linalg.solve(lin.A22, lin.g0)
+            lu = lu_factor(lin.A22, check_finite=False)
+            dz = lu_solve(lu, lin.g0, check_finite=False)
             if np.max(np.abs(dz) / zscale) < 1e-12:
                 break
             z = z - dz
         else:
             raise RuntimeError("EKF: z did not converge at the corrected x")
         self._lin = lin
-        self._dzdx = -np.linalg.solve(lin.A22, lin.A21)
+        self._dzdx = -lu_solve(lu, lin.A21, check_finite=False)
         return st
 
     # ----------------------------------------------------------------- filter
@@ -290,11 +292,16 @@ class EKF:
         m = self.model
         s1, _ = m.step(self._state, current, dt)
         lin = m.linearize(s1, sparse=False)
-        A22i = np.linalg.solve(lin.A22, np.column_stack([lin.A21, lin.B2]))
+        A22i = lu_solve(
+            lu_factor(lin.A22, check_finite=False),
+            np.column_stack([lin.A21, lin.B2]),
+            check_finite=False,
+        )
         dzdx, dzdI = -A22i[:, :-1], -A22i[:, -1]
         h = dt
         M = np.eye(m.nx) - h * (lin.A11 + lin.A12 @ dzdx)
-        FG = np.linalg.solve(M, np.column_stack([np.eye(m.nx), h * (lin.B1 + lin.A12 @ dzdI)]))
+        rhs = np.column_stack([np.eye(m.nx), h * (lin.B1 + lin.A12 @ dzdI)])
+        FG = lu_solve(lu_factor(M, check_finite=False), rhs, check_finite=False)
         F, G = FG[:, :-1], FG[:, -1]
         self.last_sensitivity = F
         s = self.sensor
@@ -395,7 +402,7 @@ class EKF:
         names = (*self._names, "soc", "voltage")
         ol = m.output_linearization(st, names=names)
         H = ol.Cx + ol.Cz @ self._dzdx
-        std = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", H, self._P, H), 0.0))
+        std = np.sqrt(np.maximum(((H @ self._P) * H).sum(axis=1), 0.0))
         vals = dict(zip(names, ol.y0.tolist(), strict=True))
         sd = dict(zip(names, std.tolist(), strict=True))
         soc, soc_std = vals.pop("soc"), sd.pop("soc")
