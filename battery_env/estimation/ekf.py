@@ -369,8 +369,9 @@ class EKF:
             lin_err = np.max(np.abs(ol.y0 - y_lin) / np.sqrt(np.diag(R)))
             if lin_err < self.iterate_tol or frac == 0.0:
                 break
-        A = np.eye(m.nx) - K @ H
-        self._P = self._project(A @ P @ A.T + K @ R @ K.T)
+        # Joseph form (I - K H) P (I - K H)^T + K R K^T, expanded: rank-m terms, O(nx^2 m)
+        KHP = K @ PHt.T
+        self._P = self._project(P - KHP - KHP.T + K @ S @ K.T)
         self._state = xi
         return self._finish()
 
