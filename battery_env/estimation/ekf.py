@@ -31,6 +31,17 @@ Measurement update on ``y = [V]`` (``[V, T]`` for a thermal model): with the out
 the algebraic manifold is ``H = Cx + Cz dz/dx = Cx - Cz A22^{-1} A21``. The gain is the
 usual ``K = P H^T (H P H^T + R)^{-1}`` with ``R`` from the :class:`Sensor` (voltage noise,
 quantisation ``step^2 / 12``, and the instantaneous effect of the current noise on ``V``).
+The current sensor's offset and gain error are unknown to the filter and enter its noise
+variance, ``sigma_I^2 = (sigma_rel |I| + sigma_abs)^2 + offset^2 + (gain I)^2 + step^2/12``
+(a bias treated as white noise: over 300 s at the default 0.1 A/m^2 offset it moves the
+paper cell's SOC by 1.2e-4, far below the filter's SOC standard deviation).
+
+The update is iterated (Gauss-Newton on the measurement equation, the iterated EKF of
+Bell and Cathey) while the outputs predicted at the corrected state differ from their
+linear prediction by more than ``iterate_tol`` measurement standard deviations: from a
+20 % SOC error a single linear update over- or undershoots (the OCV is curved) and leaves a
+covariance that claims 12-sigma confidence in a wrong SOC; iterated, the reported
+``soc_std`` bounds the actual error (tests/test_estimation.py).
 
 Lithium conservation. The total lithium is linear in ``x``, ``n_Li = w . x`` with weights
 ``eps dx`` on the electrolyte cells and ``w_e eps_s dx_e`` on the particle unknowns (the
@@ -52,6 +63,8 @@ G. L. Plett, "Extended Kalman filtering for battery management systems of LiPB-b
 battery packs, part 3", J. Power Sources 134 (2004) 277-292 (the EKF for a BMS).
 D. Simon and T. L. Chia, "Kalman filtering with state equality constraints", IEEE Trans.
 Aerosp. Electron. Syst. 38 (2002) 128-136 (projection of the estimate onto a constraint).
+B. M. Bell and F. W. Cathey, "The iterated Kalman filter update as a Gauss-Newton method",
+IEEE Trans. Autom. Control 38 (1993) 294-297.
 R. Klein et al., "Electrochemical model based observer design for a lithium-ion battery",
 IEEE Trans. Control Syst. Technol. 21 (2013) 289-301 (observers on the DFN DAE).
 """
