@@ -224,3 +224,37 @@ def test_ekf_bad_arguments_named(paper, marquis):
         ekf.predict(1.0, dt=0.0)
     with pytest.raises(ValueError, match="measurement.voltage"):
         ekf.update(Measurement(float("nan"), 1.0, 300.0))
+
+
+def charge_error(model, soc_true, soc_guess, seed, steps=300):
+    """SOC error after ``steps`` s of 1C/0.3C charge pulses; guess None = BMS start at rest."""
+    sensor = Sensor()
+    rng = np.random.default_rng(seed)
+    truth = model.initial_state(soc=soc_true)
+    if soc_guess is None:
+        ekf = EKF(model, sensor=sensor)
+        ekf.step(sensor.measure(model.outputs(truth), rng))  # rest-voltage inversion
+    else:
+        ekf = EKF(model, initial_state=model.initial_state(soc=soc_guess), sensor=sensor)
+    for k in range(steps):
+        truth, out = model.step(truth, -pulse_current(model, k), 1.0)
+        est = ekf.step(sensor.measure(out, rng), 1.0)
+    return est.soc - out.soc
+
+
+def test_charge_from_rest_start_converges(paper):
+    """A BMS start (rest voltage -> SOC, measured error 0.6 %) then 1C/0.3C charge pulses:
+    measured SOC error after 300 s -3.7e-4 (paper, true SOC 0.4, seed 1); asserted < 1 %."""
+    assert abs(charge_error(paper, 0.4, None, seed=1)) < 0.01
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known limitation: on the paper cell the 1C-charge voltage is not monotonic in SOC "
+    "over 0.25-0.45 (3.940, 3.932, 3.924, 3.921, 3.924 V 1 s into a 1C charge from rest), so "
+    "from a guess of 0.3 the (iterated) EKF locks onto the wrong SOC branch (error -0.36 "
+    "after 300 s, with an over-confident soc_std); needs a sigma-point or multi-hypothesis "
+    "start (issue 12, item 2)",
+)
+def test_charge_from_wrong_soc_on_a_non_monotonic_branch(paper):
+    assert abs(charge_error(paper, 0.5, 0.3, seed=1)) < 0.01

@@ -57,6 +57,12 @@ After the correction, ``z`` is re-solved at the corrected ``x`` by Newton on ``g
 ``A22`` from :meth:`DFN.linearize`, starting from the linear prediction ``z + dz/dx dx``),
 so the estimate is a State the model accepts (:meth:`DFN.check_state`).
 
+Limitation: the EKF is local. Where the measured voltage is not monotonic in SOC (the
+paper cell 1 s into a 1C charge: 3.940, 3.932, 3.924, 3.921, 3.924 V at SOC 0.25 ... 0.45)
+a guess on the wrong side locks onto the wrong branch with an over-confident covariance
+(true 0.5, guess 0.3: error -0.36 after 300 s; tests/test_estimation.py, an xfail). The
+BMS start at rest avoids it (the rest voltage is monotonic), as does a sigma-point filter.
+
 References
 ----------
 G. L. Plett, "Extended Kalman filtering for battery management systems of LiPB-based HEV
