@@ -317,8 +317,9 @@ class CCCVPolicy(_StateFeedback):
         Charging current [A/m^2] (negative); default ``-c_rate * one_c``.
     c_rate : float
         Charging C-rate (positive number) when ``current`` is not given; default 1.
-    v_max : float
-        CV voltage [V] (paper: 4.2 V).
+    v_max : float, optional
+        CV voltage [V]; default the parameter set's ``v_max`` (paper and chen2020: 4.2 V,
+        prada2013: 3.6 V).
     v_tol : float
         Voltage tolerance of the CV phase [V].
     """
@@ -329,7 +330,7 @@ class CCCVPolicy(_StateFeedback):
         current: float | None = None,
         *,
         c_rate: float = 1.0,
-        v_max: float = 4.2,
+        v_max: float | None = None,
         v_tol: float = 1e-5,
     ):
         from governors import CCCV
@@ -342,7 +343,7 @@ class CCCVPolicy(_StateFeedback):
         self.current = float(current) if current is not None else -abs(float(c_rate)) * one_c
         if self.current >= 0.0:
             raise ValueError(f"current: a charging current is negative, got {self.current}")
-        self.v_max = float(v_max)
+        self.v_max = float(self._governors[0].v_max)
 
     def _reference(self, index: int) -> float:
         return self.current

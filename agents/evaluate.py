@@ -11,7 +11,8 @@ Policies (every one in the same task, ``battery_env/FastCharge-v0`` with the arg
 
 - every agent given (zoo names or :mod:`agents.train` output directories), in the
   environment it was trained for (shielded agents inside their shield);
-- ``CC-CV 1C`` (and 2C): :class:`agents.baselines.CCCVPolicy`, 4.2 V;
+- ``CC-CV 1C`` (and 2C): :class:`agents.baselines.CCCVPolicy` at the set's ``v_max``
+  (4.2 V on the paper cell);
 - ``CC 1C``, ``CC 2C``, ``CC 3C``: constant current (3C is the task's maximum current);
 - ``MRG max`` and ``LMRG max``: the maximum current (action +1) under the MRG / LMRG shield
   of :func:`agents.envs.make_env` (the governed maximum current of the paper's Fig. 5).
@@ -46,6 +47,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -119,19 +121,28 @@ class PolicySpec:
     shield: str = field(default="none")
 
 
-def _task_env_args(governor: str = "none") -> dict[str, Any]:
+def _task_env_args(
+    governor: str = "none", env_kwargs: dict[str, Any] | None = None
+) -> dict[str, Any]:
     return {
         "env_id": ENV_ID,
-        "env_kwargs": dict(H.ENV_DEFAULTS[ENV_ID]),
+        "env_kwargs": {**H.ENV_DEFAULTS[ENV_ID], **dict(env_kwargs or {})},
         "governor": governor,
         "governor_kwargs": dict(H.GOVERNOR_DEFAULTS[governor]),
     }
 
 
 def baseline_specs(
-    cccv_c_rates: Sequence[float] = (1.0, 2.0), cc_c_rates: Sequence[float] = (1.0, 2.0, 3.0)
+    cccv_c_rates: Sequence[float] = (1.0, 2.0),
+    cc_c_rates: Sequence[float] = (1.0, 2.0, 3.0),
+    env_kwargs: dict[str, Any] | None = None,
 ) -> list[PolicySpec]:
-    """CC-CV, constant-current and governed-maximum-current baselines (module docstring)."""
+    """CC-CV, constant-current and governed-maximum-current baselines (module docstring).
+
+    ``env_kwargs`` are ``gym.make`` arguments on top of :data:`agents.hyperparams.ENV_DEFAULTS`
+    (e.g. ``{"params": "chen2020", "initial_soc": 0.1}``): the baselines then run on that
+    parameter set, with its default constraints, its 1C and its ``v_max`` for CC-CV.
+    """
     from .baselines import CCCVPolicy, ConstantCurrent
 
     specs = []
@@ -140,8 +151,8 @@ def baseline_specs(
             PolicySpec(
                 f"CC-CV {c:g}C",
                 "baseline",
-                _task_env_args(),
-                lambda env, c=c: CCCVPolicy(env, c_rate=c, v_max=4.2),
+                _task_env_args(env_kwargs=env_kwargs),
+                lambda env, c=c: CCCVPolicy(env, c_rate=c),
             )
         )
     for c in cc_c_rates:
@@ -149,7 +160,7 @@ def baseline_specs(
             PolicySpec(
                 f"CC {c:g}C",
                 "baseline",
-                _task_env_args(),
+                _task_env_args(env_kwargs=env_kwargs),
                 lambda env, c=c: ConstantCurrent(c_rate=-c, env=env),
             )
         )
@@ -158,7 +169,7 @@ def baseline_specs(
             PolicySpec(
                 f"{gov.upper()} max",
                 "baseline",
-                _task_env_args(gov),
+                _task_env_args(gov, env_kwargs),
                 lambda env: ConstantCurrent(action=1.0, env=env),
                 shield=gov,
             )
@@ -570,6 +581,19 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--seed", type=int, default=12345)
     ap.add_argument("--out", type=Path, default=Path("results/agents"))
     ap.add_argument("--no-baselines", action="store_true")
+    ap.add_argument(
+        "--env-kwargs",
+        type=json.loads,
+        default=None,
+        help="JSON dict of gym.make arguments for the baselines on top of ENV_DEFAULTS, "
+        'e.g. \'{"params": "chen2020", "initial_soc": 0.1}\' (agents use their own config)',
+    )
+    ap.add_argument(
+        "--cccv-c-rates", type=float, nargs="*", default=[1.0, 2.0], help="CC-CV baselines"
+    )
+    ap.add_argument(
+        "--cc-c-rates", type=float, nargs="*", default=[1.0, 2.0, 3.0], help="CC baselines"
+    )
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument(
         "--merge",
@@ -587,7 +611,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
     torch.set_num_threads(1)
     agent_names = zoo.list() if args.agents is None else args.agents
-    specs = [] if args.no_baselines else baseline_specs()
+    specs = (
+        []
+        if args.no_baselines
+        else baseline_specs(args.cccv_c_rates, args.cc_c_rates, env_kwargs=args.env_kwargs)
+    )
     specs += [agent_spec(n) for n in agent_names]
     prior_rows: list[dict] = []
     prior_traj: dict[str, dict] = {}
@@ -605,8 +633,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     _, episode_rows, trajectories = evaluate(specs, args.episodes, args.seed, start_socs=start)
     episode_rows = prior_rows + episode_rows
     trajectories = {**prior_traj, **trajectories}
-    names = make_env(**_task_env_args()).unwrapped.constraints.names
-    scales = dict(make_env(**_task_env_args()).unwrapped.cost_scales)
+    task_env = make_env(
+        **(specs[0].env_args if specs else _task_env_args(env_kwargs=args.env_kwargs))
+    )
+    names = task_env.unwrapped.constraints.names
+    scales = dict(task_env.unwrapped.cost_scales)
+    task_env.close()
     rows = summarize(episode_rows, names, scales=scales)
     cmd = "python -m agents.evaluate " + " ".join(argv if argv is not None else [])
     wall = sum(r["wall_s"] for r in episode_rows if r.get("wall_s") is not None)

@@ -37,6 +37,13 @@ Provided sets
     V in [v_min, v_max], by default [2.8, 3.9] V: the paper's industry-standard "VO" controller.
 :func:`cccv`
     V <= v_max (4.2 V by default), the voltage limit of CC-CV charging.
+:func:`chemistry`
+    The electrochemical constraints of any parameter set, built from what the set declares
+    (its OCP fits' stoichiometry windows) plus the plating, electrolyte and temperature limits.
+:func:`default_for`
+    The default set of a parameter set (what the environments and governors use when no set
+    is given): :func:`paper` for the paper cell and its two variants, :func:`chemistry` for
+    every other set (see :data:`DEFAULT_SETS` and the reasoning in :func:`chemistry`).
 
 Names are ``f"{output}_min"`` for lower and ``f"{output}_max"`` for upper bounds, e.g.
 ``"eta_sr_min"``, ``"ce_xL_min"``, ``"temperature_max"``.
@@ -86,6 +93,9 @@ __all__ = [
     "plating",
     "voltage_only",
     "cccv",
+    "default_for",
+    "chemistry",
+    "DEFAULT_SETS",
 ]
 
 _BOUNDS = ("lower", "upper")
@@ -982,3 +992,167 @@ def voltage_only(v_min: float = 2.8, v_max: float = 3.9) -> ConstraintSet:
 def cccv(v_max: float = 4.2) -> ConstraintSet:
     """Terminal voltage ``<= v_max`` V (hard), the CC-CV charging limit, named ``"voltage_max"``."""
     return ConstraintSet([Constraint.at_most("voltage", v_max)])
+
+
+# -- per-chemistry defaults ---------------------------------------------------------------------
+#: Parameter sets whose default constraints are :func:`paper`: the 1998 LiCoO2 / graphite cell
+#: of Perez et al. (2015) in its three variants (the paper's, PyBaMM's Marquis2019, the
+#: authors' fastDFN scripts). Every other set gets :func:`chemistry` of its own declarations.
+DEFAULT_SETS: dict[str, str] = {
+    "paper": "paper",
+    "marquis2019": "paper",
+    "fastdfn": "paper",
+}
+
+#: Electrolyte bounds [mol/m^3] and temperature bounds [K] of :func:`chemistry`.
+CE_BOUNDS = (150.0, 3000.0)
+T_BOUNDS = (273.15, 318.15)
+
+
+def _params_of(params_or_model: Any) -> Any:
+    """The ParameterSet of a name, a ParameterSet or a model (anything with ``.params``)."""
+    from battery_env.params import ParameterSet, get
+
+    obj = params_or_model
+    if isinstance(obj, str):
+        return get(obj)
+    if isinstance(obj, ParameterSet):
+        return obj
+    p = getattr(obj, "params", None)
+    if isinstance(p, ParameterSet):
+        return p
+    raise TypeError(
+        "params_or_model: must be a parameter-set name, a ParameterSet or a model with "
+        f".params, got {type(obj).__name__}"
+    )
+
+
+def chemistry(
+    params_or_model: Any,
+    *,
+    plating_margin: float = 0.0,
+    t_max: float = T_BOUNDS[1],
+    t_min: float = T_BOUNDS[0],
+    ce_bounds: tuple[float, float] = CE_BOUNDS,
+) -> ConstraintSet:
+    """The electrochemical constraints of a parameter set, from what the set declares; all hard.
+
+    The same 15 outputs and names as :func:`paper` (so environments, governors, agents and
+    their cost scales treat every set alike), with limits chosen per set as follows.
+
+    - **Lithium plating**, ``eta_sr >= plating_margin`` (``"eta_sr_min"``): the side-reaction
+      overpotential phi_s - phi_e - U_s (U_s = 0 V vs Li/Li+) at the negative electrode's
+      separator face x = L_n, where it is smallest during a charge. Plating is
+      thermodynamically possible when it is negative; a margin > 0 [V] (e.g. 0.005) covers
+      model error, as an SPMe-based governor needs against the DFN. Default 0 V: the DFN here
+      is the model the limit is checked in.
+    - **Stoichiometry window of the OCP fits**: the surface stoichiometry at the four electrode
+      ends (``theta_n_x0``, ``theta_n_xLn``, ``theta_p_xLnLs``, ``theta_p_xL``) within the
+      set's declared ``theta_n_window`` / ``theta_p_window`` (:class:`ParameterSet`), where its
+      OCP fits hold. Outside them the model raises :class:`~battery_env.ModelDomainError`; as
+      constraints they make a governor back off before that. For chen2020 and prada2013 the
+      windows are the model's domain (0, 1) closed 1e-8 short of the ends (their
+      ``window_source`` explains why: the fits are smooth on all of [0, 1] and PyBaMM uses
+      them there; 100 % SOC of the LFP set sits at theta_p = 0.0038), so these bounds only
+      keep the exchange current from vanishing; plating, not saturation, limits these cells.
+    - **Electrolyte**, ``c_e`` at both current collectors in ``ce_bounds`` (default the paper's
+      [150, 3000] mol/m^3 for every set): 150 mol/m^3 is depletion (the conductivity and the
+      log(c_e) diffusion potential collapse towards c_e = 0, the cell becomes diffusion
+      limited), 3000 mol/m^3 salt saturation, well above every fit's data and far from what a
+      charge of these cells reaches (c_e0 = 1000 and 1200 mol/m^3).
+    - **Temperature** in [t_min, t_max], default [0, 45] C: 45 C is the usual upper limit of
+      charging in cell datasheets (the LG M50's), 0 C the usual lower limit (below it plating
+      dominates). The isothermal prada2013 sits at its 298 K ambient and always satisfies it.
+
+    Parameters
+    ----------
+    params_or_model : str, ParameterSet or DFN
+        The set (by name), or a model whose ``params`` it is.
+    plating_margin : float, default 0.0
+        Lower limit of ``eta_sr`` [V] (>= 0 in the usual use; any finite value accepted).
+    t_max, t_min : float
+        Temperature limits [K].
+    ce_bounds : (float, float)
+        Electrolyte limits [mol/m^3].
+
+    Returns
+    -------
+    ConstraintSet
+        ``theta_n_x0_min`` ... ``temperature_max``, ``eta_sr_min`` (the order of :func:`paper`).
+
+    Raises
+    ------
+    TypeError
+        If ``params_or_model`` is neither a name, a ParameterSet nor a model.
+    ValueError
+        If a limit is not finite or a lower limit is not below its upper limit (the message
+        names the argument).
+
+    Examples
+    --------
+    >>> from battery_env import constraints
+    >>> cs = constraints.chemistry("chen2020", plating_margin=0.005)
+    >>> cs["eta_sr_min"].limit, cs["temperature_max"].limit
+    (0.005, 318.15)
+    """
+    p = _params_of(params_or_model)
+    margin = real("plating_margin", plating_margin)
+    t_min = real("t_min", t_min)
+    t_max = real("t_max", t_max)
+    if not t_min < t_max:
+        raise ValueError(f"t_max: must be above t_min, got t_min={t_min}, t_max={t_max}")
+    if not isinstance(ce_bounds, Sequence) or len(ce_bounds) != 2:
+        raise ValueError(f"ce_bounds: must be a pair (lo, hi), got {ce_bounds!r}")
+    ce_lo = real("ce_bounds[0]", ce_bounds[0], lo=0.0)
+    ce_hi = real("ce_bounds[1]", ce_bounds[1])
+    if not ce_lo < ce_hi:
+        raise ValueError(f"ce_bounds: must have lo < hi, got {ce_bounds!r}")
+    n_lo, n_hi = (float(v) for v in p.theta_n_window)
+    p_lo, p_hi = (float(v) for v in p.theta_p_window)
+    cons: list[Constraint] = []
+    for out in ("theta_n_x0", "theta_n_xLn"):
+        cons += _range(out, n_lo, n_hi)
+    for out in ("theta_p_xLnLs", "theta_p_xL"):
+        cons += _range(out, p_lo, p_hi)
+    for out in ("ce_x0", "ce_xL"):
+        cons += _range(out, ce_lo, ce_hi)
+    cons += _range("temperature", t_min, t_max)
+    cons.append(Constraint.at_least("eta_sr", margin))
+    return ConstraintSet(cons)
+
+
+def default_for(params_or_model: Any, *, plating_margin: float | None = None) -> ConstraintSet:
+    """The default constraint set of a parameter set (what envs and governors use by default).
+
+    The paper cell and its variants (``"paper"``, ``"marquis2019"``, ``"fastdfn"``, see
+    :data:`DEFAULT_SETS`) keep :func:`paper`, the limits the paper's experiments used on
+    that LiCoO2 / graphite cell. Every other set (``"chen2020"``, ``"prada2013"``, sets
+    imported from PyBaMM) gets :func:`chemistry` of its own declared OCP windows, whose
+    docstring gives the reasoning for each limit.
+
+    Parameters
+    ----------
+    params_or_model : str, ParameterSet or DFN
+        The set (by name), or a model whose ``params`` it is.
+    plating_margin : float, optional
+        If given, the lower limit of ``eta_sr`` [V] instead of 0 (both kinds of set).
+
+    Returns
+    -------
+    ConstraintSet
+
+    Examples
+    --------
+    >>> from battery_env import constraints
+    >>> constraints.default_for("paper") == constraints.paper()
+    True
+    >>> constraints.default_for("prada2013")["theta_p_xL_min"].limit
+    1e-08
+    """
+    p = _params_of(params_or_model)
+    if DEFAULT_SETS.get(p.name) == "paper":
+        cs = paper()
+        if plating_margin is not None:
+            cs = cs.with_limits(eta_sr_min=real("plating_margin", plating_margin))
+        return cs
+    return chemistry(p, plating_margin=0.0 if plating_margin is None else plating_margin)

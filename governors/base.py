@@ -206,13 +206,14 @@ class Governor:
 class HorizonGovernor(Governor):
     """A governor that predicts over a horizon of whole steps (MRG, LMRG).
 
-    ``constraints`` defaults to :func:`battery_env.constraints.paper` and must not be empty;
+    ``constraints`` defaults to :func:`battery_env.constraints.default_for` of the model's
+    parameter set (:func:`~battery_env.constraints.paper` on the paper cell) and must not be empty;
     ``horizon`` [s] must be a whole number of steps ``dt`` (sets ``horizon``, ``n_steps``).
     """
 
     def __init__(self, model: DFN, constraints: ConstraintSet | None, horizon: float, dt: float):
         if constraints is None:
-            constraints = _constraints.paper()
+            constraints = _constraints.default_for(model)
         super().__init__(model, constraints, dt)
         if len(constraints) == 0:
             raise ValueError("constraints: the set is empty")

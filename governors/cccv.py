@@ -32,8 +32,9 @@ class CCCV(Governor):
     ----------
     model : DFN
         The cell model.
-    v_max : float
-        Charge voltage limit [V] (paper: 4.2 V).
+    v_max : float, optional
+        Charge voltage limit [V]; default the parameter set's ``v_max`` (paper: 4.2 V,
+        chen2020: 4.2 V, prada2013: 3.6 V).
     v_min : float, optional
         Discharge voltage limit [V]; ``None`` (default) passes discharge references through.
     dt : float
@@ -53,13 +54,13 @@ class CCCV(Governor):
     def __init__(
         self,
         model: DFN,
-        v_max: float = 4.2,
+        v_max: float | None = None,
         v_min: float | None = None,
         dt: float = 1.0,
         v_tol: float = 1e-5,
         max_iter: int = 20,
     ):
-        v_max = real("v_max", v_max)
+        v_max = real("v_max", model.params.v_max if v_max is None else v_max)
         if v_min is not None:
             v_min = real("v_min", v_min)
             cs = _constraints.voltage_only(v_min, v_max)

@@ -269,17 +269,23 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Arguments
 
     params : str or ParameterSet, default "paper"
-        Parameter set: ``"paper"``, ``"marquis2019"``, ``"fastdfn"`` or a ``ParameterSet``.
-    thermal : bool, default True
-        Lumped thermal model (else isothermal).
+        Parameter set: ``"paper"``, ``"marquis2019"``, ``"fastdfn"``, ``"chen2020"``,
+        ``"prada2013"`` or a ``ParameterSet``.
+    thermal : bool, optional
+        Lumped thermal model (else isothermal); default: the set's ``has_thermal`` (True
+        except for the isothermal prada2013).
     mesh : tuple, optional
-        Cells per region ``(n_n, n_s, n_p)``; the model's default (10, 5, 10).
-    particle : str, default "pade3"
-        Particle model (``"pade3"``, ``"fv"``, ``("fv", n)``).
+        Cells per region ``(n_n, n_s, n_p)``; default the set's ``default_mesh`` (the
+        model's 10/5/10 where it declares none).
+    particle : str or tuple, optional
+        Particle model (``"pade3"``, ``"fv"``, ``("fv", n)``, ``("fv", n, grading)``);
+        default the set's ``default_particle`` (``"pade3"`` where it declares none).
     model_options : dict, optional
         Further :class:`~battery_env.DFN` keyword arguments (``newton_tol``, ...).
     constraints : ConstraintSet, optional
-        Constraints reported in ``info`` and priced in the reward; default ``paper()``.
+        Constraints reported in ``info`` and priced in the reward; default
+        :func:`battery_env.constraints.default_for` of the set (``paper()`` on the paper
+        cell and its variants, ``chemistry(params)`` on the others).
     c_rate_range : (float, float), default (-3.0, 3.0)
         Current range as C-rates (times ``model.one_c``).
     current_range : (float, float), optional
@@ -347,9 +353,9 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         self,
         params: Any = "paper",
         *,
-        thermal: bool = True,
+        thermal: bool | None = None,
         mesh: tuple | None = None,
-        particle: Any = "pade3",
+        particle: Any = None,
         model_options: Mapping[str, Any] | None = None,
         constraints: ConstraintSet | None = None,
         c_rate_range: tuple[float, float] = (-3.0, 3.0),
@@ -381,7 +387,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         # The model is built once; an unpickled env rebuilds it from this spec (cheap).
         self._model_spec = {
             "params": params,
-            "thermal": boolean("thermal", thermal),
+            "thermal": None if thermal is None else boolean("thermal", thermal),
             "mesh": mesh,
             "particle": particle,
             **dict(model_options or {}),
@@ -391,7 +397,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         self.one_c = float(self.model.one_c)
 
         if constraints is None:
-            constraints = _constraints.paper()
+            constraints = _constraints.default_for(p)
         if not isinstance(constraints, ConstraintSet):
             raise ValueError(
                 f"constraints: must be a ConstraintSet, got {type(constraints).__name__}"

@@ -117,9 +117,9 @@ class FastChargeEnv(CellEnv):
         Truncation time [s].
     **kwargs
         Any other :class:`~battery_env.envs.CellEnv` argument: ``thermal``, ``mesh``,
-        ``constraints`` (default ``paper()``), ``dt`` (control period; e.g. ``dt=10.0``
-        sub-steps the model ten times per action), ``substeps``, ``observation``,
-        ``terminate_on_violation``, ``cost_scales``, ``render_mode``, ...
+        ``constraints`` (default ``constraints.default_for(params)``), ``dt`` (control
+        period; e.g. ``dt=10.0`` sub-steps the model ten times per action), ``substeps``,
+        ``observation``, ``terminate_on_violation``, ``cost_scales``, ``render_mode``, ...
 
     ## Example
 
