@@ -90,7 +90,8 @@ class DriveCycleEnv(CellEnv):
     ## Starting State
 
     A uniform cell at rest at ambient temperature with open-circuit voltage ``initial_ocv``
-    (3.8 V, the paper's) or SOC ``initial_soc`` (a value or a range drawn uniformly). Both
+    (3.8 V, the paper's, on the paper cell and its variants; SOC 0.7 on other sets) or SOC
+    ``initial_soc`` (a value or a range drawn uniformly). Both
     are checked at construction: the start must satisfy every hard constraint, i.e. its SOC
     lies in ``env.unwrapped.feasible_rest_soc`` (paper cell and ``paper()`` constraints:
     [0.2082, 0.9000]; 3.8 V is SOC 0.678). Starts from ``options`` that violate a hard
@@ -134,8 +135,10 @@ class DriveCycleEnv(CellEnv):
         Current multiplier (the paper's 1.0I, 1.2I, 1.4I).
     profile : CurrentProfile or sequence of CurrentProfile, optional
         Ready-made profiles, instead of ``cycle``/``repeats``/``scale``/``k``.
-    initial_ocv : float, default 3.8
-        Start open-circuit voltage [V] (ignored when ``initial_soc`` is given).
+    initial_ocv : float, optional
+        Start open-circuit voltage [V] (ignored when ``initial_soc`` is given). Default: 3.8 V
+        (the paper's) on the paper cell and its variants; on other sets the start is SOC
+        :attr:`DEFAULT_SOC` = 0.7 instead.
     initial_soc : float or (float, float), optional
         Start SOC or range.
     current_headroom : float, default 1.0
@@ -169,6 +172,10 @@ class DriveCycleEnv(CellEnv):
     """
 
     task_name = "DriveCycle"
+    #: Start SOC of the sets other than the paper cell when neither ``initial_ocv`` nor
+    #: ``initial_soc`` is given (3.8 V is SOC 0.678 on the paper cell; on an LFP cell's flat
+    #: OCV a voltage is a poor SOC marker, and 3.8 V lies above its full charge).
+    DEFAULT_SOC = 0.7
 
     def __init__(
         self,
@@ -179,7 +186,7 @@ class DriveCycleEnv(CellEnv):
         scale: str = "paper",
         k: float = 1.0,
         profile: CurrentProfile | Sequence[CurrentProfile] | None = None,
-        initial_ocv: float = 3.8,
+        initial_ocv: float | None = None,
         initial_soc: float | tuple[float, float] | None = None,
         current_headroom: float = 1.0,
         reference_preview: int = 0,
@@ -210,7 +217,16 @@ class DriveCycleEnv(CellEnv):
         if not self._cycle_spec[0]:
             raise ValueError("cycle: give at least one cycle name")
         self._given_profiles = profiles
-        self.initial_ocv = real("initial_ocv", initial_ocv)
+        if initial_ocv is None and initial_soc is None:
+            from battery_env.constraints import DEFAULT_SETS
+            from battery_env.params import ParameterSet, get
+
+            name = params.name if isinstance(params, ParameterSet) else get(params).name
+            if DEFAULT_SETS.get(name) == "paper":
+                initial_ocv = 3.8  # the paper's start (SOC 0.678 on its cell)
+            else:
+                initial_soc = self.DEFAULT_SOC
+        self.initial_ocv = None if initial_ocv is None else real("initial_ocv", initial_ocv)
         self._use_soc = initial_soc is not None
         self.current_headroom = real("current_headroom", current_headroom)
         if self.current_headroom < 1.0:
