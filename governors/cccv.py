@@ -60,7 +60,9 @@ class CCCV(Governor):
         v_tol: float = 1e-5,
         max_iter: int = 20,
     ):
-        v_max = real("v_max", model.params.v_max if v_max is None else v_max)
+        if v_max is None:  # the set's; a non-model is refused by name in Governor.__init__
+            v_max = getattr(getattr(model, "params", None), "v_max", 4.2)
+        v_max = real("v_max", v_max)
         if v_min is not None:
             v_min = real("v_min", v_min)
             cs = _constraints.voltage_only(v_min, v_max)
