@@ -65,10 +65,36 @@ ANCHOR: dict[str, dict[str, tuple[float | None, float | None, str]]] = {
     },
 }
 
+ANCHOR["chen2020-isothermal"] = ANCHOR["chen2020"]  # the anchor's thermal setting: not stated
+
 #: Cases: (set, start SOC, target SOC, CC-CV C-rates, bisection bracket in C).
+#: ``chen2020-isothermal``: the same cell held at 25 C (``thermal=False``), as PyBaMM's
+#: isothermal validation runs it: without self-heating the 1C charge plates.
 CASES = {
-    "chen2020": {"soc0": 0.1, "soc1": 0.8, "cccv": (1.0,), "bracket": (0.3, 1.0)},
-    "prada2013": {"soc0": 0.1, "soc1": 0.8, "cccv": (1.0, 2.0), "bracket": (0.3, 3.0)},
+    "chen2020": {
+        "set": "chen2020",
+        "thermal": True,
+        "soc0": 0.1,
+        "soc1": 0.8,
+        "cccv": (1.0,),
+        "bracket": (0.3, 3.0),
+    },
+    "chen2020-isothermal": {
+        "set": "chen2020",
+        "thermal": False,
+        "soc0": 0.1,
+        "soc1": 0.8,
+        "cccv": (1.0,),
+        "bracket": (0.3, 3.0),
+    },
+    "prada2013": {
+        "set": "prada2013",
+        "thermal": False,
+        "soc0": 0.1,
+        "soc1": 0.8,
+        "cccv": (1.0, 2.0),
+        "bracket": (0.3, 3.0),
+    },
 }
 T_MAX = 318.15  # 45 C
 MAX_C = 3.0
@@ -210,7 +236,7 @@ def fastest_plating_free(
 
 
 def run_case(name: str, case: dict, tiny: bool, bisect_tol: float, progress) -> dict[str, Any]:
-    model = DFN(name)
+    model = DFN(case["set"], thermal=case["thermal"])
     soc0, soc1 = case["soc0"], case["soc1"]
     i_max = -MAX_C * model.one_c
     runs: list[Run] = []
@@ -247,6 +273,7 @@ def run_case(name: str, case: dict, tiny: bool, bisect_tol: float, progress) -> 
         r["anchor_note"] = anchor[2] if anchor else ""
     return {
         "set": name,
+        "params": case["set"],
         "soc0": soc0,
         "soc1": soc1,
         "one_c": model.one_c,
