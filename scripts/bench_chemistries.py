@@ -97,6 +97,8 @@ CASES = {
     },
 }
 T_MAX = 318.15  # 45 C
+#: The results page keeps whatever follows this line when the script rewrites it.
+NOTES_MARK = "<!-- notes: written by hand, kept when the script rewrites this page -->"
 MAX_C = 3.0
 
 
@@ -332,9 +334,24 @@ def markdown(results: list[dict], cmd: str, wall: float) -> str:
                 f"{1e3 * r['cpu_per_sim_s']:.2f} |"
             )
         bis = ", ".join(f"{c:.3f}C {'ok' if g else 'plates'}" for c, g in res["bisection"])
+        by = {r["protocol"]: r for r in res["rows"]}
+        goals = []
+        for label in ("MRG, eta_sr >= 0", "MRG, eta_sr >= 5 mV"):
+            r = by.get(label)
+            if r is None:
+                continue
+            free = r["reached"] and r["min_eta_sr_mV"] >= 0.0
+            sp = r["speedup_vs_fastest_safe_cccv"]
+            goals.append(
+                f"{label}: {'plating-free' if free else 'PLATES'} in the DFN "
+                f"(min {r['min_eta_sr_mV']:.2f} mV), {_fmt(sp, '.0%')} faster than the fastest "
+                f"plating-free CC-CV (goal >= 40 %: {'met' if sp >= 0.4 else 'not met'})"
+            )
         lines += [
             "",
             f"Bisection on the CC-CV C-rate (eta_sr >= 0 at every step): {bis}.",
+            "",
+            "Goals: " + "; ".join(goals) + ".",
             "",
             f"![{name}]({name}.png)",
             "",
@@ -409,7 +426,11 @@ def write(out: Path, results: list[dict], cmd: str, wall: float, plots: bool) ->
     if plots:
         for res in results:
             plot(out / f"{res['set']}.png", res)
-    (out / "README.md").write_text(markdown(results, cmd, wall))
+    page = markdown(results, cmd, wall)
+    readme = out / "README.md"
+    if readme.is_file() and NOTES_MARK in readme.read_text():  # keep the hand-written notes
+        page += "\n" + NOTES_MARK + readme.read_text().split(NOTES_MARK, 1)[1]
+    readme.write_text(page)
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
