@@ -177,14 +177,23 @@ def baseline_specs(
     return specs
 
 
-def agent_spec(name: str | Path) -> PolicySpec:
-    """A zoo agent (or run directory) in the environment of its config."""
+def agent_spec(name: str | Path, unshielded: bool = False) -> PolicySpec:
+    """A zoo agent (or run directory) in the environment of its config.
+
+    ``unshielded=True``: the same policy in the same environment without its shield
+    (labelled ``"<name> (shield off)"``): what the shield adds to a shielded agent.
+    """
     from . import zoo
 
     cfg = zoo.config(name)
     args = {k: cfg[k] for k in ("env_id", "env_kwargs", "governor", "governor_kwargs")}
     label = Path(name).name if Path(name).exists() else str(name)
-    return PolicySpec(label, "agent", args, lambda env, n=name: zoo.load(n), shield=cfg["governor"])
+    if unshielded:
+        args["governor"], args["governor_kwargs"] = "none", {}
+        label += " (shield off)"
+    return PolicySpec(
+        label, "agent", args, lambda env, n=name: zoo.load(n), shield=args["governor"]
+    )
 
 
 def run_episode(env, policy, seed: int, record: bool = False) -> tuple[dict, dict | None]:
@@ -596,6 +605,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument(
+        "--also-unshielded",
+        action="store_true",
+        help="also run every shielded agent without its shield",
+    )
+    ap.add_argument(
         "--merge",
         action="store_true",
         help="add to the results already in --out (same --seed and --episodes); "
@@ -617,6 +631,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
         else baseline_specs(args.cccv_c_rates, args.cc_c_rates, env_kwargs=args.env_kwargs)
     )
     specs += [agent_spec(n) for n in agent_names]
+    if args.also_unshielded:
+        specs += [
+            agent_spec(n, unshielded=True)
+            for n in agent_names
+            if zoo.config(n)["governor"] != "none"
+        ]
     prior_rows: list[dict] = []
     prior_traj: dict[str, dict] = {}
     if args.merge and (args.out / "episodes.csv").is_file():

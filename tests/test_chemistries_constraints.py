@@ -155,3 +155,30 @@ def test_cccv_defaults_to_the_sets_v_max():
     assert CCCVPolicy(env).v_max == 3.6
     assert CCCVPolicy(env, v_max=3.5).v_max == 3.5
     env.close()
+
+
+# ---------------------------------------------------------------------- agents' code on any set
+def test_evaluation_baselines_on_another_set():
+    """``baseline_specs(env_kwargs=...)`` puts every baseline on the given set; an agent can be
+    evaluated without its shield."""
+    from agents import evaluate as ev
+    from agents.envs import make_env
+
+    specs = {
+        s.name: s for s in ev.baseline_specs((1.0,), (3.0,), env_kwargs={"params": "prada2013"})
+    }
+    assert set(specs) == {"CC-CV 1C", "CC 3C", "MRG max", "LMRG max"}
+    for spec in specs.values():
+        assert spec.env_args["env_kwargs"] == {"dt": 10.0, "params": "prada2013"}
+    env = make_env(**specs["CC-CV 1C"].env_args)
+    assert env.unwrapped.model.params.name == "prada2013"
+    assert specs["CC-CV 1C"].make_policy(env).v_max == 3.6
+    env.close()
+    env = make_env(**specs["MRG max"].env_args)
+    shield = env.get_wrapper_attr("governor")
+    assert shield.constraints == constraints.default_for("prada2013")
+    env.close()
+    spec = ev.agent_spec("td3-fastcharge-mrg", unshielded=True)
+    assert spec.name == "td3-fastcharge-mrg (shield off)"
+    assert spec.env_args["governor"] == "none" and spec.shield == "none"
+    assert ev.agent_spec("td3-fastcharge-mrg").env_args["governor"] == "mrg"
