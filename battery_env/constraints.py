@@ -1064,6 +1064,10 @@ def chemistry(
       charging in cell datasheets (the LG M50's), 0 C the usual lower limit (below it plating
       dominates). The isothermal prada2013 sits at its 298 K ambient and always satisfies it.
 
+    No terminal-voltage bound, as in :func:`paper` (the electrochemical limits replace the
+    voltage limit); add ``cccv(p.v_max)`` for one: governed Chen2020 charges to 80 % end at
+    4.23 V (results/chemistries).
+
     Parameters
     ----------
     params_or_model : str, ParameterSet or DFN
