@@ -226,7 +226,25 @@ def _add_evaluate(sub) -> None:
     )
     p.add_argument("--out", type=Path, default=Path("results/agents"), help="output directory")
     p.add_argument("--no-baselines", action="store_true", help="only the agents given")
+    p.add_argument(
+        "--env-kwargs",
+        type=json.loads,
+        default=None,
+        help="JSON dict of gym.make arguments for the baselines on top of the task defaults, "
+        'e.g. \'{"params": "chen2020", "initial_soc": 0.1}\' (agents use their own config)',
+    )
+    p.add_argument(
+        "--cccv-c-rates", type=float, nargs="*", default=[1.0, 2.0], help="CC-CV baselines"
+    )
+    p.add_argument(
+        "--cc-c-rates", type=float, nargs="*", default=[1.0, 2.0, 3.0], help="CC baselines"
+    )
     p.add_argument("--no-plots", action="store_true", help="no figures")
+    p.add_argument(
+        "--also-unshielded",
+        action="store_true",
+        help="also run every shielded agent without its shield",
+    )
     p.add_argument(
         "--merge",
         action="store_true",
