@@ -182,3 +182,30 @@ def test_evaluation_baselines_on_another_set():
     assert spec.name == "td3-fastcharge-mrg (shield off)"
     assert spec.env_args["governor"] == "none" and spec.shield == "none"
     assert ev.agent_spec("td3-fastcharge-mrg").env_args["governor"] == "mrg"
+
+
+@pytest.mark.parametrize("name", ["chen2020", "prada2013"])
+def test_drive_cycle_paper_scaling_fits_each_cell(name):
+    """US06x3 scaled as in the paper discharges the same fraction of each set's 1C charge
+    (14 A h/m^2 on the 67 A/m^2 paper cell), so the whole profile runs on the LFP cell too."""
+    from battery_env.envs import DriveCycleEnv
+
+    p = get(name)
+    assert DriveCycleEnv.paper_net_discharge(get("paper")) == pytest.approx(14.0)
+    assert DriveCycleEnv.paper_net_discharge(p) == pytest.approx(14.0 * p.one_c / 67.0)
+    env = gym.make("battery_env/DriveCycle-v0", params=name)
+    obs, info = env.reset(seed=0)
+    soc0 = info["soc"]
+    ref = np.asarray(env.unwrapped._refs[0])
+    net_Ah = float(ref.sum()) * env.unwrapped.dt / 3600.0
+    assert net_Ah == pytest.approx(14.0 * p.one_c / 67.0, rel=1e-6)
+    done = False
+    while not done:  # track the reference (obs[4] is the coming period's, in C)
+        action = env.unwrapped.current_to_action(float(obs[4]) * p.one_c)
+        obs, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+    assert info["termination_reason"] == "end_of_cycle"
+    assert info["summary"]["completed"]
+    assert info["summary"]["net_discharge_Ah_m2"] == pytest.approx(net_Ah, rel=1e-3)
+    assert 0.0 < soc0 - info["soc"] < 0.5
+    env.close()

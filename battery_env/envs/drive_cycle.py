@@ -130,7 +130,9 @@ class DriveCycleEnv(CellEnv):
     repeats : int, default 3
         Back-to-back repeats of the schedule (the paper's US06x3).
     scale : {"paper", "peak", "none"}, default "paper"
-        Profile scaling (see :func:`battery_env.cycles.build_profile`).
+        Profile scaling (see :func:`battery_env.cycles.build_profile`); ``"paper"`` on a
+        set other than the paper cell scales to the same fraction of its 1C charge
+        (:meth:`paper_net_discharge`).
     k : float, default 1.0
         Current multiplier (the paper's 1.0I, 1.2I, 1.4I).
     profile : CurrentProfile or sequence of CurrentProfile, optional
@@ -252,13 +254,35 @@ class DriveCycleEnv(CellEnv):
         )
 
     # ------------------------------------------------------------------ set-up
+    @staticmethod
+    def paper_net_discharge(params: Any) -> float:
+        """Net discharge [A h/m^2] of a ``scale="paper"`` profile at ``k = 1`` on a set.
+
+        The paper cell and its variants: the authors' 0.4 * 35 = 14 A h/m^2
+        (:data:`battery_env.cycles.profiles.PAPER_NET_DISCHARGE_AH_M2`). Other sets: the same
+        fraction of the set's 1C charge as on the paper cell, ``14 * one_c / 67``
+        (Chen2020: 10.2 A h/m^2; Prada2013: 2.7 A h/m^2, where 14 would exceed the LFP
+        cell's whole 12.8 A h/m^2).
+        """
+        from battery_env.constraints import DEFAULT_SETS
+        from battery_env.cycles.profiles import PAPER_NET_DISCHARGE_AH_M2
+        from battery_env.params import get
+
+        if DEFAULT_SETS.get(params.name) == "paper":
+            return PAPER_NET_DISCHARGE_AH_M2
+        return PAPER_NET_DISCHARGE_AH_M2 * float(params.one_c) / float(get("paper").one_c)
+
     def _setup_task(self) -> None:
         if self._given_profiles is not None:
             self.profiles = tuple(self._given_profiles)
         else:
             names, repeats, scale, k = self._cycle_spec
+            extra = {}
+            if scale == "paper":
+                extra["net_discharge_Ah_m2"] = self.paper_net_discharge(self.model.params)
             self.profiles = tuple(
-                build_profile(c, repeats, one_c=self.one_c, scale=scale, k=k) for c in names
+                build_profile(c, repeats, one_c=self.one_c, scale=scale, k=k, **extra)
+                for c in names
             )
         self._refs = [_period_references(p, self.dt) for p in self.profiles]
         peak = max(float(np.max(np.abs(r))) for r in self._refs)
