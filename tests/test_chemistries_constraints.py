@@ -209,3 +209,13 @@ def test_drive_cycle_paper_scaling_fits_each_cell(name):
     assert info["summary"]["net_discharge_Ah_m2"] == pytest.approx(net_Ah, rel=1e-3)
     assert 0.0 < soc0 - info["soc"] < 0.5
     env.close()
+
+
+@pytest.mark.parametrize("name", ["chen2020", "prada2013"])
+def test_sb3_check_env_on_the_new_sets(name):
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = gym.make("battery_env/FastCharge-v0", params=name, dt=10.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3_checker.check_env(env.unwrapped, warn=True)
+    env.close()
