@@ -660,7 +660,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     scales = dict(task_env.unwrapped.cost_scales)
     task_env.close()
     rows = summarize(episode_rows, names, scales=scales)
-    cmd = "python -m agents.evaluate " + " ".join(argv if argv is not None else [])
+    import shlex
+    import sys
+
+    cmd = "python -m agents.evaluate " + shlex.join(argv if argv is not None else sys.argv[1:])
     wall = sum(r["wall_s"] for r in episode_rows if r.get("wall_s") is not None)
     header = (
         f"# Charging policies on battery_env/FastCharge-v0\n\n"
