@@ -4,12 +4,14 @@ Each agent is a directory ``agents/zoo/<name>/`` with the SB3 model (``model.zip
 ``VecNormalize`` statistics (``vecnormalize.pkl``) and the training config
 (``config.json``, written by :mod:`agents.train`; it names the environment, its arguments and
 the shield). Names read ``<algo>-<task>-<shield>``, e.g. ``ppo-fastcharge-mrg`` (trained and
-run inside the MRG shield) and ``ppo-fastcharge-none`` (no shield).
+run inside the MRG shield) and ``ppo-fastcharge-none`` (no shield), on the paper cell; an
+agent on another parameter set names it: ``td3-fastcharge-chen2020-mrg`` (LG M50 cell,
+10 -> 80 %, results/chemistries/agent).
 
 >>> import agents.zoo as zoo
 >>> zoo.list()                                       # doctest: +SKIP
 ['ppo-fastcharge-mrg', 'ppo-fastcharge-none', 'sac-fastcharge-mrg', 'sac-fastcharge-none',
- 'td3-fastcharge-mrg', 'td3-fastcharge-none']
+ 'td3-fastcharge-chen2020-mrg', 'td3-fastcharge-mrg', 'td3-fastcharge-none']
 >>> agent = zoo.load("sac-fastcharge-mrg")           # doctest: +SKIP
 >>> env = zoo.make_env("sac-fastcharge-mrg")         # the env it was trained for, shield included
 >>> obs, info = env.reset(seed=0)                    # doctest: +SKIP
