@@ -90,7 +90,8 @@ class DriveCycleEnv(CellEnv):
     ## Starting State
 
     A uniform cell at rest at ambient temperature with open-circuit voltage ``initial_ocv``
-    (3.8 V, the paper's) or SOC ``initial_soc`` (a value or a range drawn uniformly). Both
+    (3.8 V, the paper's, on the paper cell and its variants; SOC 0.7 on other sets) or SOC
+    ``initial_soc`` (a value or a range drawn uniformly). Both
     are checked at construction: the start must satisfy every hard constraint, i.e. its SOC
     lies in ``env.unwrapped.feasible_rest_soc`` (paper cell and ``paper()`` constraints:
     [0.2082, 0.9000]; 3.8 V is SOC 0.678). Starts from ``options`` that violate a hard
@@ -129,13 +130,17 @@ class DriveCycleEnv(CellEnv):
     repeats : int, default 3
         Back-to-back repeats of the schedule (the paper's US06x3).
     scale : {"paper", "peak", "none"}, default "paper"
-        Profile scaling (see :func:`battery_env.cycles.build_profile`).
+        Profile scaling (see :func:`battery_env.cycles.build_profile`); ``"paper"`` on a
+        set other than the paper cell scales to the same fraction of its 1C charge
+        (:meth:`paper_net_discharge`).
     k : float, default 1.0
         Current multiplier (the paper's 1.0I, 1.2I, 1.4I).
     profile : CurrentProfile or sequence of CurrentProfile, optional
         Ready-made profiles, instead of ``cycle``/``repeats``/``scale``/``k``.
-    initial_ocv : float, default 3.8
-        Start open-circuit voltage [V] (ignored when ``initial_soc`` is given).
+    initial_ocv : float, optional
+        Start open-circuit voltage [V] (ignored when ``initial_soc`` is given). Default: 3.8 V
+        (the paper's) on the paper cell and its variants; on other sets the start is SOC
+        :attr:`DEFAULT_SOC` = 0.7 instead.
     initial_soc : float or (float, float), optional
         Start SOC or range.
     current_headroom : float, default 1.0
@@ -169,6 +174,10 @@ class DriveCycleEnv(CellEnv):
     """
 
     task_name = "DriveCycle"
+    #: Start SOC of the sets other than the paper cell when neither ``initial_ocv`` nor
+    #: ``initial_soc`` is given (3.8 V is SOC 0.678 on the paper cell; on an LFP cell's flat
+    #: OCV a voltage is a poor SOC marker, and 3.8 V lies above its full charge).
+    DEFAULT_SOC = 0.7
 
     def __init__(
         self,
@@ -179,7 +188,7 @@ class DriveCycleEnv(CellEnv):
         scale: str = "paper",
         k: float = 1.0,
         profile: CurrentProfile | Sequence[CurrentProfile] | None = None,
-        initial_ocv: float = 3.8,
+        initial_ocv: float | None = None,
         initial_soc: float | tuple[float, float] | None = None,
         current_headroom: float = 1.0,
         reference_preview: int = 0,
@@ -210,7 +219,16 @@ class DriveCycleEnv(CellEnv):
         if not self._cycle_spec[0]:
             raise ValueError("cycle: give at least one cycle name")
         self._given_profiles = profiles
-        self.initial_ocv = real("initial_ocv", initial_ocv)
+        if initial_ocv is None and initial_soc is None:
+            from battery_env.constraints import DEFAULT_SETS
+            from battery_env.params import ParameterSet, get
+
+            name = params.name if isinstance(params, ParameterSet) else get(params).name
+            if DEFAULT_SETS.get(name) == "paper":
+                initial_ocv = 3.8  # the paper's start (SOC 0.678 on its cell)
+            else:
+                initial_soc = self.DEFAULT_SOC
+        self.initial_ocv = None if initial_ocv is None else real("initial_ocv", initial_ocv)
         self._use_soc = initial_soc is not None
         self.current_headroom = real("current_headroom", current_headroom)
         if self.current_headroom < 1.0:
@@ -236,13 +254,35 @@ class DriveCycleEnv(CellEnv):
         )
 
     # ------------------------------------------------------------------ set-up
+    @staticmethod
+    def paper_net_discharge(params: Any) -> float:
+        """Net discharge [A h/m^2] of a ``scale="paper"`` profile at ``k = 1`` on a set.
+
+        The paper cell and its variants: the authors' 0.4 * 35 = 14 A h/m^2
+        (:data:`battery_env.cycles.profiles.PAPER_NET_DISCHARGE_AH_M2`). Other sets: the same
+        fraction of the set's 1C charge as on the paper cell, ``14 * one_c / 67``
+        (Chen2020: 10.2 A h/m^2; Prada2013: 2.7 A h/m^2, where 14 would exceed the LFP
+        cell's whole 12.8 A h/m^2).
+        """
+        from battery_env.constraints import DEFAULT_SETS
+        from battery_env.cycles.profiles import PAPER_NET_DISCHARGE_AH_M2
+        from battery_env.params import get
+
+        if DEFAULT_SETS.get(params.name) == "paper":
+            return PAPER_NET_DISCHARGE_AH_M2
+        return PAPER_NET_DISCHARGE_AH_M2 * float(params.one_c) / float(get("paper").one_c)
+
     def _setup_task(self) -> None:
         if self._given_profiles is not None:
             self.profiles = tuple(self._given_profiles)
         else:
             names, repeats, scale, k = self._cycle_spec
+            extra = {}
+            if scale == "paper":
+                extra["net_discharge_Ah_m2"] = self.paper_net_discharge(self.model.params)
             self.profiles = tuple(
-                build_profile(c, repeats, one_c=self.one_c, scale=scale, k=k) for c in names
+                build_profile(c, repeats, one_c=self.one_c, scale=scale, k=k, **extra)
+                for c in names
             )
         self._refs = [_period_references(p, self.dt) for p in self.profiles]
         peak = max(float(np.max(np.abs(r))) for r in self._refs)
