@@ -144,7 +144,7 @@ def _malformed(rng: np.random.Generator, counts: Counter, model: DFN, gov, state
         "MRG": common + horizon + [("tol", 0.0), ("max_iter", 0), ("max_iter", 2.5)],
         "LMRG": common + horizon + [("tol", 1.0), ("check", "x"), ("drift", "no")],
         "VoltageOnly": common + horizon + [("v_min", "2.8"), ("v_max", math.nan)],
-        "CCCV": common + [("v_max", None), ("v_tol", -1.0), ("max_iter", 1)],
+        "CCCV": common + [("v_max", "4.2"), ("v_tol", -1.0), ("max_iter", 1)],
     }
     kind = KINDS[int(rng.integers(len(KINDS)))]
     arg, value = bad_kwargs[kind][int(rng.integers(len(bad_kwargs[kind])))]
