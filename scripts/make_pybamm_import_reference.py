@@ -2,16 +2,18 @@
 
 Run in a PyBaMM venv only, from the repository root::
 
-    python3 -m venv /work/pybamm-venv-import
-    /work/pybamm-venv-import/bin/pip install pybamm==26.10.1.1 numpy scipy numba threadpoolctl
-    PYTHONPATH=. /work/pybamm-venv-import/bin/python scripts/make_pybamm_import_reference.py \\
-        Chen2020 Mohtat2020
+    python3 -m venv /work/pybamm-venv
+    /work/pybamm-venv/bin/pip install pybamm==26.10.1.1 numpy scipy numba threadpoolctl gymnasium
+    PYTHONPATH=. /work/pybamm-venv/bin/python scripts/make_pybamm_import_reference.py \\
+        Chen2020 Mohtat2020 OKane2022 --mesh 50
 
-For each set: imports it (``from_pybamm``), saves it to ``battery_env/params/data/`` (the file
-the tests and ``params.get`` use without PyBaMM), and runs PyBaMM's default isothermal DFN
+For each set: imports it (``from_pybamm`` with the set's keyword arguments in
+:data:`DEFAULTS`: its stored DFN defaults and, for OKane2022, the degradation parameters
+dropped by name), saves it to ``battery_env/params/data/`` (the file the tests and
+``params.get`` use without PyBaMM), and runs PyBaMM's default isothermal DFN
 (``pybamm.lithium_ion.DFN()``, ``IDAKLUSolver(rtol=atol=1e-8)``, 30 points per region and
-particle by default (``--mesh``; the stored Chen2020 data: 50), one ``solver.step`` per 1 s
-of piecewise-constant current, events removed) on
+particle by default (``--mesh``; the stored data of Chen2020, Mohtat2020 and OKane2022: 50),
+one ``solver.step`` per 1 s of piecewise-constant current, events removed) on
 
 * ``cc_discharge_1C``: 1C from 100 % SOC (the imported set's SOC) until 50 mV above v_min;
 * ``dynamic``: the pulse profile of ``scripts/pybamm_common.dynamic_profile`` (seed 0, 600 s,
@@ -40,12 +42,32 @@ DATA = ROOT / "battery_env" / "params" / "data"
 MESH = 30
 RTOL = ATOL = 1e-8
 CURRENT = "Current function [A]"
-#: DFN defaults stored with an imported set: those of the hand-written ``chen2020`` and
-#: ``prada2013`` (chosen there against PyBaMM: Chen2020's particles are too slow for Pade-3,
-#: and Pade-3 puts Prada2013's plating onset late).
+#: Degradation parameters of OKane2022 (the LG M50 cell of Chen2020 with lithium plating,
+#: loss of active material and particle cracking switched on) dropped knowingly: PyBaMM's
+#: default DFN, which the reference runs use, does not use them either. What remains differs
+#: from Chen2020 in its Arrhenius electrolyte and particle transport and in the electrodes'
+#: Bruggeman exponent for solid conductivity (1.5 instead of 0).
+OKANE2022_DEGRADATION = (
+    "Dead lithium decay constant [s-1]",
+    "Exchange-current density for plating [A.m-2]",
+    "Lithium plating kinetic rate constant [m.s-1]",
+    "Negative electrode LAM constant proportional term [s-1]",
+    "Negative electrode initial crack length [m]",
+    "Positive electrode LAM constant proportional term [s-1]",
+    "Positive electrode initial crack length [m]",
+)
+#: ``from_pybamm`` keyword arguments of each set: the DFN defaults stored with it (those of
+#: the hand-written ``chen2020`` and ``prada2013``, chosen there against PyBaMM: Chen2020's
+#: particles are too slow for Pade-3, and Pade-3 puts Prada2013's plating onset late;
+#: OKane2022 is the same LG M50 cell) and the parameters dropped on request.
 DEFAULTS = {
     "Chen2020": {"default_mesh": (15, 5, 15), "default_particle": ("fv", 12, 1.3)},
     "Prada2013": {"default_mesh": (5, 3, 5), "default_particle": ("fv", 20, 1.05)},
+    "OKane2022": {
+        "default_mesh": (15, 5, 15),
+        "default_particle": ("fv", 12, 1.3),
+        "ignore": OKANE2022_DEGRADATION,
+    },
 }
 
 

@@ -8,7 +8,19 @@ hand-written sets (1C discharge to v_min + 50 mV, a +-2C pulse profile; limit 0.
 Against PyBaMM 26.10's DFN (50-point mesh, tests/data/pybamm_import, made by
 scripts/make_pybamm_import_reference.py), voltage RMSE at each imported set's default model:
 Chen2020 1C discharge 1.83 mV, dynamic (+-3C pulses) 2.94 mV; Mohtat2020 0.14 / 2.76 mV;
-Prada2013 2.01 / 1.16 mV (limit 5 mV).
+OKane2022 (imported with its plating, loss-of-active-material and cracking parameters dropped
+by name) 1.86 / 2.97 mV; Prada2013 2.01 / 1.16 mV (limit 5 mV).
+
+Which PyBaMM 26.10 sets import and which are refused (tested below when PyBaMM is
+installed): Marquis2019, Chen2020, Mohtat2020, Prada2013 import as they are; OKane2022
+imports with ``ignore=`` its degradation parameters (PyBaMM's default DFN does not use
+them). Refused: Ramadass2004 (electrolyte Bruggeman exponent 4 in the electrodes, 1.98 in
+the separator), Ecker2015 (plating; without it still region-wise Bruggeman exponents and
+stoichiometry-dependent D_s), Ai2020 (LAM, cracking; without them still region-wise
+Bruggeman exponents and a thermodynamic factor), NCA_Kim2011 (electrolyte functions not
+f(c_e) x Arrhenius), ORegan2022 (stoichiometry-dependent D_s, non-separable j0, varying
+t+, thermodynamic factor), Chen2020_composite (two particle phases), Xu2019 (lithium-metal
+half cell, no negative particles).
 """
 
 from __future__ import annotations
@@ -219,12 +231,15 @@ def test_spline_set_numpy_engine_equals_compiled():
 #: Mohtat2020; Chen2020 and Prada2013 store the hand-written sets' defaults (15/5/15 with 12
 #: finite-volume shells graded 1.3, and 5/3/5 with 20 shells graded 1.05): Chen2020's
 #: particles (positive R^2/D = 6800 s) are too slow for the Pade form under +-3C pulses
-#: (17.9 mV RMSE at 10/5/10 Pade-3), Prada2013's dynamic case is 4.9 mV with it.
+#: (17.9 mV RMSE at 10/5/10 Pade-3), Prada2013's dynamic case is 4.9 mV with it. OKane2022
+#: (the same LG M50 cell) stores Chen2020's defaults: 17.8 mV dynamic at 10/5/10 Pade-3.
 _CASES = {
     ("chen2020", "cc_discharge_1C"): 5.0,
     ("chen2020", "dynamic"): 5.0,
     ("mohtat2020", "cc_discharge_1C"): 5.0,
     ("mohtat2020", "dynamic"): 5.0,
+    ("okane2022", "cc_discharge_1C"): 5.0,
+    ("okane2022", "dynamic"): 5.0,
     ("prada2013", "cc_discharge_1C"): 5.0,
     ("prada2013", "dynamic"): 5.0,
 }
@@ -256,14 +271,30 @@ def test_imported_set_matches_pybamm(set_dir, case):
 def test_every_reference_set_is_tested():
     on_disk = {p.name for p in DATA.iterdir() if p.is_dir()}
     assert on_disk <= {s for s, _ in _CASES}
-    assert {"chen2020", "mohtat2020"} <= on_disk
+    assert {"chen2020", "mohtat2020", "okane2022"} <= on_disk
+    # every further PyBaMM set has its shipped import, and vice versa
+    assert {f"pybamm_{d}" for d in on_disk} <= set(SAVED)
+
+
+def test_okane2022_import_is_the_lg_m50_cell_without_degradation():
+    """The shipped OKane2022 import records what was dropped; it is Chen2020's cell (same
+    geometry and capacity) with PyBaMM's Arrhenius transport and a solid-conductivity
+    Bruggeman exponent of 1.5 (Chen2020: 0)."""
+    ok, chen = params.get("pybamm_okane2022"), params.get("pybamm_chen2020")
+    assert "dropped on request" in ok.notes and "Lithium plating kinetic rate constant" in ok.notes
+    for f in ("L_n", "L_p", "R_n", "R_p", "c_max_n", "c_max_p", "one_c", "k_n", "D_s_p"):
+        assert getattr(ok, f) == pytest.approx(getattr(chen, f), rel=1e-12), f
+    assert chen.solid_frac_n == 1.0
+    assert ok.solid_frac_n == pytest.approx((1 - ok.eps_e_n) ** (1.5 / ok.brug), rel=1e-12)
+    assert ok.E_Ds_n > 0 and chen.E_Ds_n == 0.0 and ok.E_De > 0 and chen.E_De == 0.0
+    assert ok.default_mesh == chen.default_mesh == (15, 5, 15)
 
 
 # ---------------------------------------------------------------- with PyBaMM
 @needs_pybamm
 def test_import_marquis_equals_saved_file():
     p = params.from_pybamm("Marquis2019")
-    assert p.ocp_n.compiled == params.get("pybamm_marquis2019").ocp_n.compiled
+    _assert_same_set(p, params.get("pybamm_marquis2019"))
     hand = params.get("marquis2019")
     for f in ("L_n", "R_p", "k_n", "k_p", "D_s_n", "E_De", "c_max_p", "one_c", "h"):
         assert getattr(p, f) == pytest.approx(getattr(hand, f), rel=1e-12), f
@@ -294,16 +325,63 @@ def test_refused_sets_name_offending_parameters(set_name, expected):
 
 
 @needs_pybamm
-@pytest.mark.parametrize("set_name", ["Marquis2019", "Chen2020", "Mohtat2020", "Prada2013"])
-def test_saved_files_are_what_from_pybamm_makes(set_name, tmp_path, monkeypatch):
-    """The shipped JSON files are reproduced exactly by the import (with the script's stored
-    DFN defaults)."""
+@pytest.mark.parametrize(
+    "set_name, expected",
+    [
+        (
+            "Ecker2015",
+            ["Bruggeman coefficient (electrolyte) differ", "Negative particle diffusivity"],
+        ),
+        ("Ai2020", ["Bruggeman coefficient (electrolyte) differ", "Thermodynamic factor"]),
+    ],
+)
+def test_refused_even_without_degradation(set_name, expected):
+    """Dropping the degradation parameters is not enough for these: their transport is not of
+    a form this DFN has."""
+    with pytest.raises(PybammImportError) as info:
+        params.from_pybamm(set_name)
+    drop = [o.split(" (")[0] for o in info.value.offending if "degradation" in o]
+    assert drop
+    with pytest.raises(PybammImportError) as info:
+        params.from_pybamm(set_name, ignore=drop)
+    text = "\n".join(info.value.offending)
+    for e in expected:
+        assert e in text
+
+
+@needs_pybamm
+@pytest.mark.parametrize(
+    "set_name", ["Marquis2019", "Chen2020", "Mohtat2020", "OKane2022", "Prada2013"]
+)
+def test_saved_files_are_what_from_pybamm_makes(set_name, monkeypatch):
+    """The shipped JSON files are reproduced by the import (with the script's stored keyword
+    arguments): every scalar exactly, the spline coefficients to round-off (the tridiagonal
+    solve of a spline differs in its last digits between machines: measured <= 5e-9 of the
+    largest coefficient)."""
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "scripts"))
     from make_pybamm_import_reference import DEFAULTS
 
     p = params.from_pybamm(set_name, **DEFAULTS.get(set_name, {}))
-    text = p.save(tmp_path / "x.json").read_text()
-    assert text == (params.DATA_DIR / f"{p.name}.json").read_text()
+    _assert_same_set(p, params.get(p.name))
+
+
+def _assert_same_set(p, q) -> None:
+    """``p`` equals ``q`` up to round-off in the material functions' spline coefficients."""
+    import dataclasses
+    import re
+
+    for f in dataclasses.fields(p):
+        a, b = getattr(p, f.name), getattr(q, f.name)
+        if f.name == "notes":  # the spline errors in the notes are round-off too
+            num = re.compile(r"spline error [0-9.e+-]+")
+            assert num.sub("", a) == num.sub("", b)
+        elif hasattr(a, "compiled"):
+            (ka, ca), (kb, cb) = a.compiled, b.compiled
+            ca, cb = np.asarray(ca), np.asarray(cb)
+            assert ka == kb and ca.shape == cb.shape, f.name
+            assert np.max(np.abs(ca - cb)) <= 1e-8 * np.max(np.abs(cb)), f.name
+        else:
+            assert a == b or a != a and b != b, f.name  # NaN: an isothermal set
 
 
 @needs_pybamm
