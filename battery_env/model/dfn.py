@@ -36,6 +36,7 @@ and the numerical rescue.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import sys
 from dataclasses import dataclass
@@ -47,6 +48,7 @@ from .._checks import boolean, choice, integer, real, single_threaded_blas
 from ..params import MaterialFunction, ParameterSet
 from ..params import get as get_params
 from . import kernel as _k
+from . import longstep as _ls
 from .compiled import CompiledEngine
 from .errors import ModelDomainError, ModelError, NewtonFailure, SolverError
 from .layout import Layout, bounded_face
@@ -139,6 +141,13 @@ class DFN:
         function in compiled form; ``"numpy"`` (:mod:`~battery_env.model.reference`) is the
         readable reference implementation (the same equations, slower, any material
         function).
+    long_step_above : float
+        :meth:`step` calls with ``dt`` above this many seconds (default 60) are
+        error-controlled long steps (adaptive internal steps, :mod:`~battery_env.model.
+        longstep`); shorter ones are one BDF step as always. ``inf`` switches long steps off.
+    long_step_rtol : float
+        Local error tolerance of long steps and :meth:`simulate_until` (default 5e-3 of each
+        concentration's scale and 5 mK; see :mod:`~battery_env.model.longstep`).
 
     Raises
     ------
@@ -163,6 +172,8 @@ class DFN:
         max_newton: int = 12,
         max_substeps: int = 32,
         backend: str = "compiled",
+        long_step_above: float = _ls.DEFAULT_LONG_STEP_ABOVE,
+        long_step_rtol: float = _ls.DEFAULT_RTOL,
     ):
         self.params = p = get_params(params)
         if thermal is None:
@@ -180,6 +191,12 @@ class DFN:
         self.max_substeps = integer("max_substeps", max_substeps, lo=1, hi=1 << 20)
         self.one_c = float(p.one_c)
         self.backend = choice("backend", backend, ("compiled", "numpy"))
+        self.long_step_above = (
+            np.inf
+            if isinstance(long_step_above, float) and long_step_above == np.inf
+            else real("long_step_above", long_step_above, lo=0.0)
+        )
+        self.long_step_rtol = real("long_step_rtol", long_step_rtol, lo=0.0, lo_open=True, hi=0.1)
         self.layout = lay = Layout(p, m, self.particle)
         for name in _LAYOUT_NAMES:  # the layout's sizes and maps, read often
             setattr(self, name, getattr(lay, name))
@@ -505,7 +522,15 @@ class DFN:
     def step(self, state: State, current: float, dt: float = 1.0) -> tuple[State, Outputs]:
         """Advance ``state`` by ``dt`` seconds at constant ``current`` [A/m^2, + = discharge].
 
-        Returns the new state and its outputs; ``state`` itself is never modified.
+        Returns the new state and its outputs; ``state`` itself is never modified. A step of
+        at most :attr:`long_step_above` seconds (60 s by default: every closed-loop step) is
+        one BDF step, sub-stepped only to rescue a failed Newton iteration. A longer step is
+        error-controlled: adaptive internal steps with a local error of at most
+        :attr:`long_step_rtol` (see :mod:`~battery_env.model.longstep`), so that one call can
+        run a whole constant-current segment (measured: a 1C discharge of the marquis2019
+        cell as one 3000 s step lands within 0.05 mV and 1e-6 SOC of 1 s stepping in
+        about 20 internal steps, tests/test_long_steps.py). For a stop at a voltage cut-off
+        or a constraint, see :meth:`simulate_until`.
 
         Raises
         ------
@@ -519,12 +544,105 @@ class DFN:
         current = _check_current(current)
         dt = real("dt", dt, lo=0.0, lo_open=True)
         state = self.check_state(state)
-        if not self._engine.needs_blas:
+        if dt > self.long_step_above:
+            with self._blas():
+                new = _ls.integrate(self, state, current, dt, rtol=self.long_step_rtol)
+        elif not self._engine.needs_blas:
             new = self._advance(state, current, dt)
         else:
             with single_threaded_blas():
                 new = self._advance(state, current, dt)
         return new, self._outputs(self._trusted(new))
+
+    def _blas(self):
+        """Single-threaded BLAS around the stepper when the engine calls BLAS at all."""
+        if not self._engine.needs_blas:
+            return contextlib.nullcontext()
+        return single_threaded_blas()
+
+    def simulate_until(
+        self,
+        state: State,
+        current: float,
+        duration: float,
+        stop=None,
+        *,
+        rtol: float | None = None,
+        max_step: float | None = None,
+        event_tol: float = _ls.DEFAULT_EVENT_TOL,
+    ) -> _ls.Segment:
+        """Run at constant ``current`` for up to ``duration`` s, stopping at an event.
+
+        One error-controlled segment (adaptive internal BDF2 steps, as a long :meth:`step`)
+        that ends early when a constraint of ``stop`` reaches its limit: the full charge or
+        discharge of a sweep in one call.
+
+        Parameters
+        ----------
+        state : State
+            The start; never modified.
+        current : float
+            Current density [A/m^2], + = discharge, held for the whole segment.
+        duration : float
+            Longest duration [s] (> 0).
+        stop : Constraint, ConstraintSet, "voltage" or None
+            The event: the first time the smallest margin of these constraints
+            (:mod:`battery_env.constraints`) reaches zero. ``"voltage"`` is the set's
+            cut-offs ``voltage_only(params.v_min, params.v_max)``. None: run the duration.
+        rtol : float, optional
+            Local error tolerance (default :attr:`long_step_rtol`, 5e-3; at most 0.1).
+        max_step : float, optional
+            Longest internal step [s] (default unbounded). Margins are checked on internal
+            steps only, so this bounds how short an excursion of a constraint can be missed.
+        event_tol : float
+            The event time is located to this many seconds (default 0.01 s).
+
+        Returns
+        -------
+        Segment
+            ``state`` and ``outputs`` at the end, ``event`` (the constraint's name, or None
+            when the duration ran out), ``trajectory`` (the scalar outputs at the start and
+            at every internal step) and step counts. At an event every watched margin of
+            ``stop`` is ``>= 0`` at the returned state and the crossing lies at most
+            ``event_tol`` s later. A constraint violated at the start (``voltage_max`` at
+            rest at 100 % SOC) is watched from the first internal step where it holds.
+
+        Raises
+        ------
+        TypeError, ValueError
+            A bad argument, named in the message.
+        ModelDomainError
+            The segment leaves the model's domain before any event.
+        SolverError
+            Newton failed even with the shortest internal step.
+
+        Examples
+        --------
+        >>> model = DFN("marquis2019", thermal=False)
+        >>> seg = model.simulate_until(model.initial_state(soc=1.0), 24.0, 7200.0, stop="voltage")
+        >>> seg.event, seg.n_steps < 60
+        ('voltage_min', True)
+        """
+        current = _check_current(current)
+        duration = real("duration", duration, lo=0.0, lo_open=True)
+        rtol = self.long_step_rtol if rtol is None else real("rtol", rtol, lo=0.0, lo_open=True)
+        if rtol > 0.1:
+            raise ValueError(f"rtol must be <= 0.1, got {rtol}")
+        max_step = np.inf if max_step is None else real("max_step", max_step, lo=0.0, lo_open=True)
+        event_tol = real("event_tol", event_tol, lo=0.0, lo_open=True)
+        state = self.check_state(state)
+        with self._blas():
+            return _ls.integrate(
+                self,
+                state,
+                current,
+                duration,
+                rtol=rtol,
+                max_step=max_step,
+                stop=stop,
+                event_tol=event_tol,
+                record=True,
+            )
 
     def _advance(self, state: State, current: float, dt: float) -> State:
         """One step with every rescue the model has; ``step`` is exactly this transition.
@@ -587,9 +705,18 @@ class DFN:
             s = self._bdf_step(s, current, h)
         return s
 
-    def _bdf_step(self, s: State, I: float, h: float) -> State:
+    def _bdf_step(
+        self,
+        s: State,
+        I: float,
+        h: float,
+        guess: np.ndarray | None = None,
+        tol: float | None = None,
+    ) -> State:
         """One variable-step BDF2 step of length ``h`` at current ``I`` (backward Euler when
-        there is no history or the step grows by more than 2.4x)."""
+        there is no history or the step grows by more than 2.4x). ``guess``: Newton's start
+        ``[x; z]`` instead of the linear extrapolation, ``tol``: its tolerance instead of
+        ``newton_tol`` (both for long steps)."""
         xn = s.x
         omega = None if s.x_prev is None else h / s.dt_prev
         if omega is not None and omega <= 2.4:
@@ -607,7 +734,10 @@ class DFN:
         hist = np.empty(self.nx)
         sens_in = s.sens if use_sens else self._no_sens
         _k.bdf_guess(xn, xp, s.z, zp, sens_in, a1, a2, omega, same_current, dI, y, hist)
-        y, sens = self._engine.newton(y, hist, gam, I, s.time + h, self.newton_tol, self.max_newton)
+        if guess is not None:
+            y[:] = guess
+        tol = self.newton_tol if tol is None else tol
+        y, sens = self._engine.newton(y, hist, gam, I, s.time + h, tol, self.max_newton)
         x_new = y[: self.nx]
         z_new = y[self.nx :]
         x_new.setflags(write=False)

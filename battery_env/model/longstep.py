@@ -1,0 +1,451 @@
+"""Long steps: error-controlled adaptive sub-steps and event stops at constant current.
+
+:meth:`DFN.step <battery_env.model.dfn.DFN.step>` with ``dt`` above the model's
+``long_step_above`` (60 s by default) and :meth:`DFN.simulate_until
+<battery_env.model.dfn.DFN.simulate_until>` integrate a constant-current segment with the
+model's own variable-step BDF2, choosing the internal step sizes from a local error estimate,
+so that a whole charge or discharge costs a few dozen internal steps instead of thousands.
+
+Error control
+-------------
+The first internal step after a change of current (or from a state without a history of at
+least 1 s) is one step of ``min(duration, 1 s)``, taken exactly as ``model.step(state,
+current, 1.0)`` takes it (the closed loop's step, with all its rescues). Every later step of
+length ``h`` is checked: Newton starts from the polynomial extrapolation ``x_pred`` of the
+last accepted points at this current (quadratic through three points, linear through two;
+``z`` likewise, from points after the current change only), and its BDF2 solution ``x``
+(differential unknowns: electrolyte and particle concentrations, temperature) is compared
+with that predictor. For smooth solutions ``x - x_pred = (C_c + C_p) x'''`` with the
+corrector's and the predictor's error constants for the actual (variable) step sizes, so the
+local error of the step is estimated as ``e = C_c / (C_c + C_p) (x - x_pred)`` (with two
+points only, the larger first-order estimate ``h / (2 h + h_prev) (x - x_pred)`` of backward
+Euler, a conservative bound). Measured against fine sub-stepping from the same state, the
+estimate is 0.2 to 5 times the true local error (marquis2019 and chen2020 at 1C, steps of 20
+to 300 s). The step is accepted when
+
+    ``err = max(|e_c| / c_e0, |e_surf| / c_max, |e_mean| / c_max, |e_T| / 1 K) <= rtol``
+
+over all cells: electrolyte concentrations, each particle's surface and mean concentrations
+(the combinations the kinetics and the outputs see; a Pade particle's internal states are
+not concentrations) and the temperature. The default ``rtol = 5e-3`` bounds the local error
+of each step by 0.5 % of c_e0 and of c_max, and 5 mK; the voltage is far less sensitive than
+the worst cell's concentration: measured against 1 s stepping, 1C discharges as one long
+step land within 0.3 mV (paper cell; chen2020 0.05 mV) and 10 mK, and the voltage cut-off
+events of full 1C discharges and charges within 0.4 s (tests/test_long_steps.py; with
+``rtol = 1e-2``: 0.5 mV in a fifth fewer steps). The next step is
+``h * 0.9 err^(-0.7/3) err_prev^(0.4/3)`` (a PI controller), between 0.2 h and 2 h (a growth
+of at most 2 keeps BDF2's step ratio inside its zero-stable range), not growing right after a
+rejection, and capped by ``max_step``; a rejected step is retried shorter by
+``0.9 err^(-1/3)`` (0.2x to 0.9x). Newton solves the checked steps to
+``max(newton_tol, 1e-4 rtol)``, first without the compiled engine's flux projection (it
+globalises Newton for Pade particles at extreme currents, but stops steps of minutes from
+converging), then with it. A step whose Newton iteration still fails is retried 4x shorter,
+down to 1 ms; then the model's usual :class:`~battery_env.model.errors.ModelDomainError` or
+:class:`~battery_env.model.errors.SolverError` is raised (the input state is never modified:
+states are immutable).
+
+Events
+------
+With ``stop`` (a :class:`~battery_env.constraints.Constraint` or
+:class:`~battery_env.constraints.ConstraintSet`, or ``"voltage"`` for the set's
+``[v_min, v_max]`` cut-offs) the margins are evaluated at every accepted internal step. The
+constraints that hold at the start are watched; one that is violated at the start (such as
+``voltage_max`` at rest at exactly 100 % SOC) is watched from the first accepted point where
+it holds. When the smallest watched margin turns negative (or NaN) between two accepted
+points, the crossing is located by re-stepping from the last feasible point (Illinois regula
+falsi on that margin as a function of the step length, bisection when the bracket does not
+halve in three trials) until the bracket is at most ``event_tol`` seconds wide (default
+0.01 s). The segment ends at the bracket's feasible end: every watched margin is ``>= 0``
+there and the crossing lies at most ``event_tol`` later. Margins are only looked at on
+accepted points, so an excursion shorter than one internal step can be missed: bound the
+internal step with ``max_step`` when that matters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .errors import ModelError, NewtonFailure, SolverError
+from .outputs import SCALAR_OUTPUTS, Outputs
+from .state import State
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .dfn import DFN
+
+#: Default relative local-error tolerance of a long step (see the module docstring).
+DEFAULT_RTOL = 5e-3
+#: Steps longer than this [s] are error-controlled by default (``DFN(long_step_above=...)``).
+DEFAULT_LONG_STEP_ABOVE = 60.0
+#: Temperature scale of the error norm [K].
+T_SCALE = 1.0
+#: Default event-location tolerance [s].
+DEFAULT_EVENT_TOL = 1e-2
+#: The first step after a current change [s] (a closed-loop step).
+FIRST_STEP = 1.0
+#: Smallest internal step [s] before the segment gives up.
+MIN_STEP = 1e-3
+#: Step-size controller: safety factor, largest growth and shrink factors, and the PI
+#: exponents (Gustafsson's controller as in Hairer and Wanner: ``err^(-KI/k) err_prev^(KP/k)``).
+SAFETY, GROW, SHRINK = 0.9, 2.0, 0.2
+KI, KP = 0.7, 0.4
+#: Newton tolerance of the checked internal steps: this fraction of ``rtol`` (or the model's
+#: ``newton_tol`` if larger), far below the local error the step is allowed.
+NEWTON_TOL_FACTOR = 1e-4
+#: Event location: most re-steps before giving up on a bracket width.
+MAX_EVENT_ITERATIONS = 60
+
+_NAMES = tuple(SCALAR_OUTPUTS)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """The result of :meth:`DFN.simulate_until <battery_env.model.dfn.DFN.simulate_until>`.
+
+    Attributes
+    ----------
+    state : State
+        The state at the end of the segment (the event or the end of the duration).
+    outputs : Outputs
+        Its outputs.
+    event : str or None
+        Name of the constraint whose margin reached zero first (``"voltage_min"``, ...), or
+        None when the whole duration ran.
+    trajectory : dict of str to numpy.ndarray
+        Every scalar output (:data:`~battery_env.model.outputs.SCALAR_OUTPUTS`) at the start
+        state and at each accepted internal step, the segment's end last.
+    n_steps : int
+        Accepted internal steps (including the located event step).
+    n_rejected : int
+        Rejected internal steps (error too large or Newton failure).
+    n_event_steps : int
+        Re-steps spent locating the event.
+    """
+
+    state: State
+    outputs: Outputs
+    event: str | None
+    trajectory: dict[str, np.ndarray] = field(repr=False)
+    n_steps: int
+    n_rejected: int
+    n_event_steps: int
+
+    @property
+    def time(self) -> float:
+        """End time of the segment [s] (``state.time``)."""
+        return float(self.state.time)
+
+
+class _Stop:
+    """Margins of a constraint set from the model's scalar-output vector."""
+
+    def __init__(self, stop: Any, model: DFN):
+        from .. import constraints as _c
+
+        if isinstance(stop, str):
+            if stop != "voltage":
+                raise ValueError(f"stop: 'voltage' or a Constraint/ConstraintSet, got {stop!r}")
+            p = model.params
+            stop = _c.voltage_only(p.v_min, p.v_max)
+        elif isinstance(stop, _c.Constraint):
+            stop = _c.ConstraintSet([stop])
+        if not isinstance(stop, _c.ConstraintSet):
+            raise TypeError(
+                f"stop: a Constraint, a ConstraintSet, 'voltage' or None, got {type(stop).__name__}"
+            )
+        if len(stop) == 0:
+            raise ValueError("stop: the constraint set is empty")
+        unknown = [o for o in stop.outputs if o not in SCALAR_OUTPUTS]
+        if unknown:
+            raise ValueError(f"stop: unknown outputs {unknown}; known: {list(_NAMES)}")
+        self.cs = stop
+        self.rows = np.array([_NAMES.index(o) for o in stop.outputs], dtype=int)
+
+        self.active = np.ones(len(stop), dtype=bool)
+
+    def margins(self, vec: np.ndarray) -> np.ndarray:
+        m = self.cs.margins_from_vector(vec[self.rows])
+        m[np.isnan(m)] = -np.inf  # an undefined output counts as violated
+        return m
+
+    def start(self, vec: np.ndarray) -> None:
+        """Watch the constraints that hold at the start (the others once they hold)."""
+        self.active = self.margins(vec) >= 0.0
+
+    def g(self, vec: np.ndarray) -> float:
+        """The smallest margin of the watched constraints (``inf`` if none is watched)."""
+        m = self.margins(vec)
+        return float(m[self.active].min()) if self.active.any() else np.inf
+
+    def accept(self, vec: np.ndarray) -> None:
+        """An accepted feasible point: start watching the constraints that hold there."""
+        self.active |= self.margins(vec) >= 0.0
+
+    def first(self, vec: np.ndarray) -> str:
+        """Name of the watched constraint with the smallest margin at ``vec``."""
+        m = np.where(self.active, self.margins(vec), np.inf)
+        return self.cs.names[int(np.argmin(m))]
+
+
+class _ErrorNorm:
+    """Scaled max-norm of a local error of the differential unknowns: c_e / c_e0, the
+    particles' surface and mean concentrations / c_max (the combinations the outputs and the
+    kinetics see; a Pade particle's internal states are not concentrations), T / T_SCALE."""
+
+    def __init__(self, model: DFN):
+        lay = model.layout
+        self.i_c, self.i_P, self.i_T = lay.i_c, lay.i_P, lay.i_T
+        self.inv_ce = 1.0 / model.params.c_e0
+        self.surf = lay.C0_e / lay.cmax_e[:, None]
+        self.mean = lay.w_e / lay.cmax_e[:, None]
+
+    def __call__(self, e: np.ndarray) -> float:
+        P = e[self.i_P]
+        return max(
+            float(np.max(np.abs(e[self.i_c]))) * self.inv_ce,
+            float(np.max(np.abs(np.einsum("ei,ei->e", self.surf, P)))),
+            float(np.max(np.abs(np.einsum("ei,ei->e", self.mean, P)))),
+            abs(float(e[self.i_T])) / T_SCALE,
+        )
+
+
+def _scalars(model: DFN, s: State) -> np.ndarray:
+    """The scalar outputs of ``s`` as a vector in :data:`SCALAR_OUTPUTS` order."""
+    d = model._engine.scalars(s.x, s.z, s.current, s.time)
+    return np.array([d[n] for n in _NAMES])
+
+
+def _error_factor(ts: Sequence[float], h: float) -> tuple[float, int]:
+    """``(C_c / (C_c + C_p), order)`` of the local error estimate for the next step ``h``.
+
+    ``ts`` are the times of the accepted points at this current, newest last (at least two).
+    """
+    h1 = ts[-1] - ts[-2]
+    if len(ts) >= 3:
+        h2 = ts[-2] - ts[-3]
+        omega = h / h1
+        if omega <= 2.4:  # BDF2 is used (see DFN._bdf_step)
+            a1 = (1 + omega) ** 2 / (1 + 2 * omega)
+            a2 = omega**2 / (1 + 2 * omega)
+            cc = (a2 * (h + h1) ** 3 - a1 * h**3) / 6.0
+            cp = h * (h + h1) * (h + h1 + h2) / 6.0
+            return cc / (cc + cp), 3
+    # backward Euler error over a linear predictor (also a bound for BDF2's smaller error)
+    return h / (2.0 * h + h1), 2
+
+
+def _predict(ts: Sequence[float], xs: Sequence[np.ndarray], t: float) -> np.ndarray:
+    """Lagrange extrapolation of the last two or three points to ``t``."""
+    if len(ts) >= 3:
+        t0, t1, t2 = ts[-3], ts[-2], ts[-1]
+        l0 = (t - t1) * (t - t2) / ((t0 - t1) * (t0 - t2))
+        l1 = (t - t0) * (t - t2) / ((t1 - t0) * (t1 - t2))
+        l2 = (t - t0) * (t - t1) / ((t2 - t0) * (t2 - t1))
+        return l0 * xs[-3] + l1 * xs[-2] + l2 * xs[-1]
+    t0, t1 = ts[-2], ts[-1]
+    w = (t - t0) / (t1 - t0)
+    return (1.0 - w) * xs[-2] + w * xs[-1]
+
+
+def integrate(
+    model: DFN,
+    state: State,
+    current: float,
+    duration: float,
+    *,
+    rtol: float = DEFAULT_RTOL,
+    max_step: float = np.inf,
+    stop: Any = None,
+    event_tol: float = DEFAULT_EVENT_TOL,
+    record: bool = False,
+) -> Segment | State:
+    """Advance ``state`` by up to ``duration`` s at ``current`` with error control.
+
+    The engine behind :meth:`DFN.step` for long steps (``record=False``, ``stop=None``:
+    returns the final :class:`State`) and :meth:`DFN.simulate_until` (returns a
+    :class:`Segment`). Arguments are checked by the callers; see the module docstring for
+    the algorithm and its tolerances.
+    """
+    norm = _ErrorNorm(model)
+    t0 = float(state.time)
+    t_end = t0 + duration
+    ev = None if stop is None else _Stop(stop, model)
+    rows: list[np.ndarray] = []
+    if record or ev is not None:
+        vec0 = _scalars(model, state)
+        rows.append(vec0)
+        if ev is not None:
+            ev.start(vec0)
+
+    # the accepted points of the smooth solution piece at this current: x is continuous
+    # across a current change, z jumps (its points start after the change)
+    s = state
+    n_steps = n_rej = 0
+    if state.current == current and state.x_prev is not None and state.dt_prev >= FIRST_STEP:
+        ts = [t0 - float(state.dt_prev), t0]
+        xs = [state.x_prev, state.x]
+        same = state.current_prev == current
+        tz, zs = (ts[:], [state.z_prev, state.z]) if same else ([t0], [state.z])
+        h = min(GROW * float(state.dt_prev), max_step)
+    else:  # the first step: exactly a closed-loop step (fully rescued)
+        h = min(FIRST_STEP, duration, max_step)
+        s = model._trusted(model._advance(s, current, h))
+        n_steps = 1
+        ts, xs = [t0, s.time], [state.x, s.x]
+        tz, zs = [s.time], [s.z]
+        h = min(GROW * h, max_step)
+        if rows:
+            vec = _scalars(model, s)
+            rows.append(vec)
+            if ev is not None:
+                if ev.g(vec) < 0.0:
+                    return _locate(model, state, s, current, ev, rows, n_steps, n_rej, event_tol)
+                ev.accept(vec)
+    nx = model.nx
+    guess = np.empty(model.n)
+    newton_tol = max(model.newton_tol, NEWTON_TOL_FACTOR * rtol)
+    err_prev, rejected = 1.0, False
+    while True:
+        rem = t_end - s.time
+        if rem <= 1e-9 * max(1.0, abs(t_end)):
+            break
+        if h >= rem:
+            h = rem
+        elif h > 0.5 * rem:
+            h = 0.5 * rem
+        t_new = s.time + h
+        # Newton starts from the predictor (fewer iterations than a linear guess)
+        guess[:nx] = _predict(ts, xs, t_new)
+        guess[nx:] = _predict(tz, zs, t_new) if len(zs) > 1 else zs[-1]
+        try:
+            new = _checked_step(model, s, current, h, guess, newton_tol)
+        except NewtonFailure as err:
+            n_rej += 1
+            h *= 0.25
+            if h < MIN_STEP:
+                _give_up(model, s, current, h, err)
+            continue
+        factor, order = _error_factor(ts, h)
+        err = max(norm(factor * (new.x - guess[:nx])) / rtol, 1e-10)
+        if err > 1.0:
+            n_rej += 1
+            rejected = True
+            h *= min(max(SHRINK, SAFETY * err ** (-1.0 / order)), 0.9)
+            if h < MIN_STEP:
+                _give_up(model, s, current, h, None)
+            continue
+        # PI step-size control (Gustafsson): smoother than err^(-1/k) alone
+        scale = SAFETY * err ** (-KI / order) * err_prev ** (KP / order)
+        scale = min(1.0 if rejected else GROW, max(SHRINK, scale))
+        err_prev, rejected = err, False
+        prev = s
+        s = model._trusted(new)
+        n_steps += 1
+        for t_list, v_list, v in ((ts, xs, s.x), (tz, zs, s.z)):
+            t_list.append(s.time)
+            v_list.append(v)
+            if len(t_list) > 3:
+                del t_list[0], v_list[0]
+        h = min(h * scale, max_step)
+        if rows:
+            vec = _scalars(model, s)
+            rows.append(vec)
+            if ev is not None:
+                if ev.g(vec) < 0.0:
+                    return _locate(model, prev, s, current, ev, rows, n_steps, n_rej, event_tol)
+                ev.accept(vec)
+    if not (record or ev is not None):
+        return s
+    return _segment(model, s, rows, n_steps, n_rej, 0)
+
+
+def _checked_step(
+    model: DFN, s: State, current: float, h: float, guess: np.ndarray, tol: float
+) -> State:
+    """One internal BDF2 step from the predictor, Newton without the compiled engine's flux
+    projection first (the projection globalises Newton for Pade particles at extreme currents
+    but stops it converging on steps of minutes: measured on marquis2019 at 1C, no step of
+    200 s or more converged with it, every one up to 600 s without), then with it."""
+    eng = model._engine
+    project = getattr(eng, "project", False)
+    if project:
+        eng.project = False
+        try:
+            return model._bdf_step(s, current, h, guess, tol)
+        except NewtonFailure as err:
+            if err.domain is not None:
+                raise
+        finally:
+            eng.project = project
+    return model._bdf_step(s, current, h, guess, tol)
+
+
+def _give_up(model: DFN, s: State, current: float, h: float, err: Exception | None):
+    """Raise the model's error for a segment that cannot advance past ``s``."""
+    dom = getattr(err, "domain", None)
+    if dom is not None:
+        raise dom
+    raise SolverError(
+        f"long step: no internal step of at least {MIN_STEP:g} s is accepted at t = "
+        f"{s.time:.6g} s, I = {current:.6g} A/m^2" + (f": {err}" if err is not None else "")
+    )
+
+
+def _segment(model: DFN, s: State, rows: list, n_steps, n_rej, n_event, event=None) -> Segment:
+    traj = np.array(rows).T
+    trajectory = {name: traj[i].copy() for i, name in enumerate(_NAMES)}
+    return Segment(s, model._outputs(s), event, trajectory, n_steps, n_rej, n_event)
+
+
+def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n_rej, tol):
+    """Find the first zero of the smallest margin between the accepted states ``a`` and
+    ``b`` (``rows[-2]``, ``rows[-1]`` their outputs) by re-stepping from ``a``; the segment
+    ends at the feasible end of the final bracket."""
+    va, vb = rows[-2], rows[-1]
+    ga, gb = ev.g(va), ev.g(vb)
+    lo, hi = 0.0, float(b.time - a.time)
+    s_lo, vec_lo, vec_hi = a, va, vb
+    side = n_event = 0
+    width = hi - lo
+    while hi - lo > tol and n_event < MAX_EVENT_ITERATIONS:
+        stalled = n_event % 3 == 2 and hi - lo > 0.5 * width  # not halved in three
+        if n_event % 3 == 2:
+            width = hi - lo
+        if stalled or not np.isfinite(gb):
+            tau = 0.5 * (lo + hi)
+        else:  # Illinois regula falsi, strictly inside the bracket
+            tau = lo + (hi - lo) * ga / (ga - gb)
+            tau = min(max(tau, lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
+        n_event += 1
+        try:
+            # re-step from a: after a current change rescued like a closed-loop step
+            if a.current == current:
+                s = model._bdf_step(a, current, tau)
+            else:
+                s = model._advance(a, current, tau)
+            vec = _scalars(model, s)
+            g = ev.g(vec)
+        except ModelError:
+            s, vec, g = None, None, -np.inf
+        if g >= 0.0:
+            lo, ga, s_lo, vec_lo = tau, g, model._trusted(s), vec
+            if side == 1:
+                gb *= 0.5  # Illinois: halve the retained end
+            side = 1
+        else:
+            hi, gb = tau, g
+            if vec is not None:
+                vec_hi = vec
+            if side == -1:
+                ga *= 0.5
+            side = -1
+    name = ev.first(vec_hi)
+    if s_lo is a:  # the crossing is within tol of a: end there
+        rows.pop()
+        n_steps -= 1
+    else:
+        rows[-1] = vec_lo
+    return _segment(model, s_lo, rows, n_steps, n_rej, n_event, event=name)

@@ -1,0 +1,223 @@
+"""Long steps (``DFN.step`` with ``dt`` above ``long_step_above``) and ``DFN.simulate_until``
+(issue 13 item 5): error-controlled adaptive internal steps against 1 s stepping, event stops
+at the voltage cut-off and at a constraint, unchanged short steps and failure behaviour.
+
+Measured at the default tolerance (rtol 1e-2), against 1 s stepping of the same model:
+paper cell (lumped thermal) 1C discharge as one 1500 s step 0.05 mV, 0.2 mK, in 42 internal
+steps; chen2020 (default 15/5/15 mesh, 12 finite-volume shells, lumped thermal) as one 3000 s
+step 0.04 mV in about 50; voltage cut-off events of full 1C discharges and charges within
+0.02 s (discharges) and 0.4 s (charges, whose voltage rises slowly at the cut-off) of the
+interpolated 1 s crossing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from battery_env import DFN, constraints
+from battery_env.model import longstep
+from battery_env.model.errors import ModelDomainError, SolverError
+
+# (set, start SOC, C-rate, duration of the one long step [s]: before any cut-off or domain edge)
+_LONG = {
+    "paper": (1.0, 1.0, 1500.0),
+    "chen2020": (1.0, 1.0, 3000.0),
+}
+
+
+def _one_second(model, state, current, n):
+    """``n`` 1 s steps; the outputs after each."""
+    out = []
+    s = state
+    for _ in range(n):
+        s, o = model.step(s, current, 1.0)
+        out.append(o)
+    return s, out
+
+
+def _first_crossing(model, state, current, margin, n_max):
+    """The interpolated time at which ``margin(outputs)`` first turns negative in 1 s steps."""
+    s, prev = state, margin(model.outputs(state))
+    for k in range(1, n_max + 1):
+        s, o = model.step(s, current, 1.0)
+        g = margin(o)
+        if g < 0.0:
+            return (k - 1) + prev / (prev - g)
+        prev = g
+    raise AssertionError("no crossing")
+
+
+@pytest.fixture(scope="module")
+def models():
+    return {name: DFN(name) for name in _LONG}
+
+
+@pytest.mark.parametrize("name", sorted(_LONG))
+def test_one_long_step_matches_1s_stepping(models, name):
+    """A 1C discharge as one long step: within 1 mV, 1e-4 SOC and 20 mK of 1 s stepping,
+    in at most 80 internal steps (measured: paper 51 steps, 0.25 mV, 10 mK; chen2020 63,
+    0.01 mV, 9 mK)."""
+    m = models[name]
+    soc, c_rate, T = _LONG[name]
+    s0 = m.initial_state(soc=soc)
+    current = c_rate * m.one_c
+    _, ref = _one_second(m, s0, current, int(T))
+    s1, out = m.step(s0, current, T)
+    assert out.time == pytest.approx(T, abs=1e-9)
+    assert abs(out.voltage - ref[-1].voltage) < 1e-3
+    assert abs(out.soc - ref[-1].soc) < 1e-4
+    assert abs(out.temperature - ref[-1].temperature) < 2e-2
+    seg = m.simulate_until(s0, current, T)
+    assert seg.event is None and seg.n_steps <= 80
+    # step() is the same integration: the same end state
+    assert np.array_equal(seg.state.x, s1.x) and np.array_equal(seg.state.z, s1.z)
+    # the trajectory: start plus every internal step, times increasing to T
+    t = seg.trajectory["time"]
+    assert t.size == seg.n_steps + 1 and t[0] == 0.0 and t[-1] == pytest.approx(T)
+    assert np.all(np.diff(t) > 0)
+    # the state carries the last internal step as its BDF history
+    assert s1.dt_prev == pytest.approx(t[-1] - t[-2])
+    # and 1 s stepping continues from it as from any state
+    _, o2 = m.step(s1, current, 1.0)
+    assert abs(o2.voltage - ref[-1].voltage) < 2e-3
+
+
+@pytest.mark.parametrize("name", ["paper", "chen2020"])
+def test_short_steps_take_todays_path(models, name, monkeypatch):
+    """dt <= long_step_above (60 s) is one BDF step, exactly as before: the same transition as
+    a model with long steps switched off, bit for bit."""
+    m = models[name]
+    off = DFN(name, long_step_above=np.inf)
+    s_on = s_off = m.initial_state(soc=0.6)
+    for dt, c in ((1.0, 1.0), (1.0, -2.0), (10.0, 0.5), (60.0, 1.0)):
+        s_on, o_on = m.step(s_on, c * m.one_c, dt)
+        s_off, o_off = off.step(s_off, c * m.one_c, dt)
+        assert np.array_equal(s_on.x, s_off.x) and np.array_equal(s_on.z, s_off.z)
+        assert o_on.voltage == o_off.voltage
+    calls = []
+    bdf = m._bdf_step
+    monkeypatch.setattr(m, "_bdf_step", lambda *a, **k: calls.append(a[2]) or bdf(*a, **k))
+    m.step(s_on, m.one_c, 60.0)
+    assert calls == [60.0]
+    calls.clear()
+    s1, _ = m.step(s_on, m.one_c, 1.0)
+    calls.clear()
+    m.step(s1, m.one_c, 61.0)
+    assert len(calls) > 1 and max(calls) < 61.0  # error-controlled internal steps
+
+
+# (set, start SOC, C-rate): full 1C discharges and charges to the voltage cut-off
+_CUTOFF = [
+    ("chen2020", 1.0, 1.0),
+    ("chen2020", 0.1, -1.0),
+    ("paper", 0.25, -1.0),
+]
+
+
+@pytest.mark.parametrize("name, soc, c_rate", _CUTOFF)
+def test_voltage_cutoff_event_within_1s_of_1s_stepping(models, name, soc, c_rate):
+    m = models[name]
+    p = m.params
+    s0 = m.initial_state(soc=soc)
+    current = c_rate * m.one_c
+    discharge = current > 0
+
+    def margin(o):
+        return o.voltage - p.v_min if discharge else p.v_max - o.voltage
+
+    t_ref = _first_crossing(m, s0, current, margin, 20000)
+    seg = m.simulate_until(s0, current, 20000.0, stop="voltage")
+    assert seg.event == ("voltage_min" if discharge else "voltage_max")
+    assert abs(seg.time - t_ref) < 1.0
+    assert margin(seg.outputs) >= 0.0 and margin(seg.outputs) < 2e-3
+    assert seg.n_steps <= 80 and seg.n_event_steps <= 20
+    assert seg.trajectory["voltage"][-1] == seg.outputs.voltage
+
+
+def test_constraint_event_plating_onset_in_a_charge(models):
+    """A ConstraintSet as the stop: chen2020's 1C charge from 10 % plates (eta_sr < 0, as
+    PyBaMM's DFN does). eta_sr approaches zero slowly (50 uV/s), so its onset time is
+    sensitive to the tolerance: within 5 s of 1 s stepping at the default rtol (measured
+    2.1 s, an eta_sr error of 0.1 mV), within 1 s at rtol 5e-4 (0.6 s, 92 steps)."""
+    m = models["chen2020"]
+    s0 = m.initial_state(soc=0.1)
+    cs = constraints.plating()
+    t_ref = _first_crossing(m, s0, -m.one_c, lambda o: o.eta_sr, 5000)
+    seg = m.simulate_until(s0, -m.one_c, 5000.0, stop=cs)
+    assert seg.event == "eta_sr_min"
+    assert abs(seg.time - t_ref) < 5.0
+    seg = m.simulate_until(s0, -m.one_c, 5000.0, stop=cs, rtol=5e-4)
+    assert seg.event == "eta_sr_min"
+    assert abs(seg.time - t_ref) < 1.0
+    assert 0.0 <= seg.outputs.eta_sr < 1e-3
+    # the same with a single Constraint and a bounded internal step
+    seg2 = m.simulate_until(s0, -m.one_c, 5000.0, stop=cs["eta_sr_min"], max_step=100.0)
+    assert seg2.event == "eta_sr_min" and abs(seg2.time - t_ref) < 5.0
+    assert np.max(np.diff(seg2.trajectory["time"])) <= 100.0 + 1e-9
+
+
+def test_constraint_violated_at_start_is_watched_once_it_holds(models):
+    """paper at 100 % SOC violates its theta_n <= 0.9 limit at rest; the discharge still
+    stops where a constraint that held is reached (theta_p at the separator, 1.56e3 s)."""
+    m = models["paper"]
+    s0 = m.initial_state(soc=1.0)
+    cs = constraints.default_for(m)
+    assert cs.margins(m.outputs(s0))["theta_n_x0_max"] < 0
+    seg = m.simulate_until(s0, m.one_c, 20000.0, stop=cs)
+    assert seg.event == "theta_p_xLnLs_max"
+    assert 1400.0 < seg.time < 1700.0
+    assert cs.margins(seg.outputs)["theta_p_xLnLs_max"] >= 0.0
+
+
+def test_failures_unchanged_and_state_untouched(models):
+    """Leaving the domain raises ModelDomainError, a Newton that cannot converge SolverError,
+    as a 1 s step does; the input state is unchanged."""
+    m = models["chen2020"]
+    s0 = m.initial_state(soc=0.3)
+    x0, z0 = s0.x.copy(), s0.z.copy()
+    with pytest.raises(ModelDomainError):
+        m.step(s0, 2.0 * m.one_c, 7200.0)  # far past empty
+    with pytest.raises(ModelDomainError):
+        m.simulate_until(s0, 2.0 * m.one_c, 7200.0)
+    assert np.array_equal(s0.x, x0) and np.array_equal(s0.z, z0)
+    weak = DFN("paper", max_newton=1)
+    with pytest.raises(SolverError):
+        weak.step(weak.initial_state(soc=0.5), 67.0, 600.0)
+
+
+def test_bad_arguments_are_named(models):
+    m = models["paper"]
+    s0 = m.initial_state(soc=0.5)
+    for kwargs, word in (
+        (dict(duration=-1.0), "duration"),
+        (dict(duration=float("nan")), "duration"),
+        (dict(duration=10.0, stop="volts"), "stop"),
+        (dict(duration=10.0, rtol=0.0), "rtol"),
+        (dict(duration=10.0, rtol=0.5), "rtol"),
+        (dict(duration=10.0, max_step=0.0), "max_step"),
+        (dict(duration=10.0, event_tol=-1.0), "event_tol"),
+    ):
+        with pytest.raises(ValueError, match=word):
+            m.simulate_until(s0, 10.0, **kwargs)
+    with pytest.raises(TypeError, match="stop"):
+        m.simulate_until(s0, 10.0, 10.0, stop=3)
+    with pytest.raises(ValueError, match="stop"):
+        m.simulate_until(s0, 10.0, 10.0, stop=constraints.ConstraintSet())
+    with pytest.raises(ValueError, match="long_step_above"):
+        DFN("paper", long_step_above=-1.0)
+    with pytest.raises(ValueError, match="long_step_rtol"):
+        DFN("paper", long_step_rtol=0.0)
+
+
+def test_error_estimate_constants():
+    """The estimate's factor is C_c / (C_c + C_p): 2/11 for equal BDF2 steps, and the
+    backward-Euler bound h / (2h + h_prev) with two points."""
+    f, order = longstep._error_factor([0.0, 1.0, 2.0], 1.0)
+    assert order == 3 and f == pytest.approx(2.0 / 11.0, rel=1e-12)
+    f, order = longstep._error_factor([0.0, 1.0], 1.0)
+    assert order == 2 and f == pytest.approx(1.0 / 3.0, rel=1e-12)
+    # the quadratic predictor is exact on quadratics
+    ts = [0.0, 1.5, 2.0]
+    xs = [np.array([t * t - t + 1.0]) for t in ts]
+    assert longstep._predict(ts, xs, 3.7)[0] == pytest.approx(3.7**2 - 3.7 + 1.0, rel=1e-12)
