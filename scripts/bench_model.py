@@ -160,7 +160,23 @@ def main(argv=None) -> None:
         type=Path,
         help="interpreter of a PyBaMM virtualenv, used when PyBaMM is not importable here",
     )
+    ap.add_argument(
+        "--trajectory",
+        action="store_true",
+        help="whole trajectories: a full 1C discharge and charge as long steps, 1 s steps and "
+        "PyBaMM's solve (--set marquis2019 or chen2020)",
+    )
     args = ap.parse_args(argv)
+    if args.trajectory:
+        print_trajectory_table(
+            whole_trajectory(
+                args.set,
+                passes=args.passes,
+                pybamm_mesh=args.pybamm_mesh,
+                pybamm_python=args.pybamm_python,
+            )
+        )
+        return
     if args.compare is not None:
         compare(args.compare, args.rounds)
         return
@@ -315,6 +331,198 @@ def bench_set(args) -> None:
         ratio = f"{wall / ours_default:.1f}x" if text.startswith("PyBaMM") else ""
         cpu_s = "" if np.isnan(cpu) else f"{cpu:.3f}"
         print(f"| {text} | {wall:.3f} | {cpu_s} | {rmse:.2f} | {ratio} |")
+
+
+# ---------------------------------------------------------------- whole trajectories
+#: The experiments: (label, start SOC, C-rate); each runs to the set's voltage cut-off.
+TRAJECTORY_CASES = (
+    ("1C discharge 100 % -> v_min", 1.0, 1.0),
+    ("1C charge 10 % -> v_max", 0.1, -1.0),
+)
+
+_PYBAMM_TRAJ_CODE = """
+import json, sys, time
+sys.path.insert(0, {scripts!r})
+import pybamm
+from pybamm_common import build_dfn
+a = json.loads(sys.stdin.read())
+cell = build_dfn(a["x_n"], a["y_p"], mesh_pts=a["pts"], param_set=a["name"], keep_events=True,
+                 rtol=a["rtol"], atol=a["atol"])
+inputs = {{"Current function [A]": a["current"] * cell.plate_area_m2}}
+walls, cpus = [], []
+for k in range(a["passes"] + 1):  # the first solve is a warm-up
+    w0, c0 = time.perf_counter(), time.process_time()
+    sol = cell.solver.solve(cell.model, t_eval=[0.0, a["t_max"]], inputs=inputs)
+    if k:
+        walls.append(time.perf_counter() - w0)
+        cpus.append(time.process_time() - c0)
+v = float(sol["Voltage [V]"].entries[-1])
+print(json.dumps([pybamm.__version__, min(walls), min(cpus), float(sol.t[-1]), v,
+                  str(sol.termination), int(len(sol.t))]))
+"""
+
+
+def _pybamm_trajectory(payload: dict, python: Path | None) -> list:
+    """PyBaMM's solve of one experiment: in-process when importable, else in ``python``."""
+    code = _PYBAMM_TRAJ_CODE.format(scripts=str(ROOT / "scripts"))
+    try:
+        import pybamm  # noqa: F401
+    except ImportError:
+        if python is None:
+            raise
+        run = subprocess.run(
+            [str(python), "-c", code],
+            input=json.dumps(payload),
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        return json.loads(run.stdout.strip().splitlines()[-1])
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    stdin = sys.stdin
+    try:
+        sys.stdin = io.StringIO(json.dumps(payload))
+        with contextlib.redirect_stdout(buf):
+            exec(code, {"__name__": "bench_pybamm_trajectory"})  # noqa: S102 - our code
+    finally:
+        sys.stdin = stdin
+    return json.loads(buf.getvalue().strip().splitlines()[-1])
+
+
+def whole_trajectory(
+    name: str = "marquis2019",
+    *,
+    passes: int = 3,
+    pybamm_mesh=(20,),
+    pybamm_python: Path | None = None,
+    pybamm_tol: tuple[float, float] = (1e-4, 1e-6),
+) -> list[dict]:
+    """Time whole constant-current trajectories to the voltage cut-off, in one run.
+
+    For each case of :data:`TRAJECTORY_CASES` (a full 1C discharge from 100 % SOC and a 1C
+    charge from 10 %, isothermal, the set's default model): our long steps
+    (``DFN.simulate_until(..., stop="voltage")``, best of ``passes``), our 1 s steps to the
+    same cut-off (one pass), and PyBaMM's ``IDAKLUSolver.solve`` of the same experiment
+    (same initial stoichiometries and cut-offs, its voltage events on, ``pybamm_tol`` =
+    (rtol, atol), PyBaMM's defaults; best of ``passes`` after a warm-up solve) at each
+    ``pybamm_mesh`` (points per region and particle). PyBaMM runs in-process when importable,
+    else in the interpreter ``pybamm_python``; skipped when neither works.
+
+    Returns
+    -------
+    list of dict
+        One row per (case, method): ``case``, ``method``, ``wall_ms``, ``cpu_ms``,
+        ``t_end`` [s] (the cut-off time), ``steps``, and for the long steps ``dv_mv`` (the
+        largest voltage difference from 1 s stepping over the internal steps, 1 s stepping
+        interpolated linearly) and ``dt_event`` [s] (event time minus the interpolated 1 s
+        crossing). This function is what ``scripts/bench_scale.py`` imports.
+    """
+    model = DFN(name, thermal=False)
+    p = model.params
+    rows = []
+    for case, soc, c_rate in TRAJECTORY_CASES:
+        s0 = model.initial_state(soc=soc)
+        current = c_rate * model.one_c
+        model.simulate_until(s0, current, 20000.0, stop="voltage")  # warm-up (kernel cache)
+        walls, cpus = [], []
+        for _ in range(passes):
+            w0, c0 = time.perf_counter(), time.process_time()
+            seg = model.simulate_until(s0, current, 20000.0, stop="voltage")
+            walls.append(time.perf_counter() - w0)
+            cpus.append(time.process_time() - c0)
+        # 1 s steps to the same cut-off, timed, with the interpolated crossing
+        lim = p.v_min if current > 0 else p.v_max
+        sign = 1.0 if current > 0 else -1.0
+        s, v = s0, [model.outputs(s0).voltage]
+        w0, c0 = time.perf_counter(), time.process_time()
+        while True:
+            s, out = model.step(s, current, 1.0)
+            v.append(out.voltage)
+            if sign * (out.voltage - lim) < 0.0:
+                break
+        w1, c1 = time.perf_counter() - w0, time.process_time() - c0
+        v = np.array(v)
+        k = v.size - 1
+        t_cross = (k - 1) + (v[k - 1] - lim) / (v[k - 1] - v[k])
+        t = seg.trajectory["time"]
+        dv = np.max(np.abs(seg.trajectory["voltage"][1:] - np.interp(t[1:], np.arange(v.size), v)))
+        rows.append(
+            dict(
+                case=case,
+                method=f"battery_env long steps (simulate_until, rtol {model.long_step_rtol:g})",
+                wall_ms=min(walls) * 1e3,
+                cpu_ms=min(cpus) * 1e3,
+                t_end=seg.time,
+                steps=seg.n_steps + seg.n_rejected + seg.n_event_steps,
+                dv_mv=dv * 1e3,
+                dt_event=seg.time - t_cross,
+            )
+        )
+        rows.append(
+            dict(
+                case=case,
+                method="battery_env 1 s steps (model.step)",
+                wall_ms=w1 * 1e3,
+                cpu_ms=c1 * 1e3,
+                t_end=t_cross,
+                steps=k,
+            )
+        )
+        th_n = float(p.soc_theta_n_0 + soc * (p.soc_theta_n_100 - p.soc_theta_n_0))
+        payload = dict(
+            name=name,
+            x_n=th_n,
+            y_p=float(p.theta_p_from_theta_n(th_n)),
+            current=current,
+            t_max=20000.0,
+            rtol=pybamm_tol[0],
+            atol=pybamm_tol[1],
+            passes=passes,
+        )
+        for pts in pybamm_mesh:
+            try:
+                version, wall, cpu, t_end, _v, term, n_t = _pybamm_trajectory(
+                    dict(payload, pts=int(pts)), pybamm_python
+                )
+            except (ImportError, subprocess.CalledProcessError) as err:
+                print(f"(PyBaMM at {pts} pts not run: {type(err).__name__})")
+                continue
+            rows.append(
+                dict(
+                    case=case,
+                    method=f"PyBaMM {version} IDAKLU solve, {pts} pts, rtol/atol "
+                    f"{pybamm_tol[0]:g}/{pybamm_tol[1]:g} ({term})",
+                    wall_ms=wall * 1e3,
+                    cpu_ms=cpu * 1e3,
+                    t_end=t_end,
+                    steps=n_t,
+                )
+            )
+    return rows
+
+
+def print_trajectory_table(rows: list[dict]) -> None:
+    """The rows of :func:`whole_trajectory` as a Markdown table, with ratios to our long
+    steps of the same case (wall)."""
+    print(
+        "| case | method | wall ms | CPU ms | cut-off at [s] | (internal) steps "
+        "| vs 1 s: max dV [mV], event dt [s] | wall / long steps |"
+    )
+    print("|---|---|---:|---:|---:|---:|---|---:|")
+    base = {}
+    for r in rows:
+        if r["method"].startswith("battery_env long"):
+            base[r["case"]] = r["wall_ms"]
+    for r in rows:
+        acc = f"{r['dv_mv']:.3f}, {r['dt_event']:+.3f}" if "dv_mv" in r else ""
+        ratio = r["wall_ms"] / base[r["case"]]
+        print(
+            f"| {r['case']} | {r['method']} | {r['wall_ms']:.1f} | {r['cpu_ms']:.1f} "
+            f"| {r['t_end']:.1f} | {r['steps']} | {acc} | {ratio:.1f}x |"
+        )
 
 
 if __name__ == "__main__":

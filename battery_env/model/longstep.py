@@ -69,6 +69,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from . import kernel as _kernel
+from .compiled import CompiledEngine
 from .errors import ModelError, NewtonFailure, SolverError
 from .outputs import SCALAR_OUTPUTS, Outputs
 from .state import State
@@ -162,12 +164,15 @@ class _Stop:
         if unknown:
             raise ValueError(f"stop: unknown outputs {unknown}; known: {list(_NAMES)}")
         self.cs = stop
-        self.rows = np.array([_NAMES.index(o) for o in stop.outputs], dtype=int)
+        # margin k = sign_k (value of output row_k - limit_k), from the scalar-output vector
+        out_rows = np.array([_NAMES.index(o) for o in stop.outputs], dtype=int)
+        self.rows = out_rows[stop.index]
+        self.signs, self.limits = stop.signs.astype(float), stop.limits.astype(float)
 
         self.active = np.ones(len(stop), dtype=bool)
 
     def margins(self, vec: np.ndarray) -> np.ndarray:
-        m = self.cs.margins_from_vector(vec[self.rows])
+        m = self.signs * (vec[self.rows] - self.limits)
         m[np.isnan(m)] = -np.inf  # an undefined output counts as violated
         return m
 
@@ -178,11 +183,13 @@ class _Stop:
     def g(self, vec: np.ndarray) -> float:
         """The smallest margin of the watched constraints (``inf`` if none is watched)."""
         m = self.margins(vec)
+        self._last = m
         return float(m[self.active].min()) if self.active.any() else np.inf
 
-    def accept(self, vec: np.ndarray) -> None:
-        """An accepted feasible point: start watching the constraints that hold there."""
-        self.active |= self.margins(vec) >= 0.0
+    def accept(self) -> None:
+        """The last point given to :meth:`g` is accepted and feasible: start watching the
+        constraints that hold there."""
+        self.active |= self._last >= 0.0
 
     def first(self, vec: np.ndarray) -> str:
         """Name of the watched constraint with the smallest margin at ``vec``."""
@@ -193,29 +200,33 @@ class _Stop:
 class _ErrorNorm:
     """Scaled max-norm of a local error of the differential unknowns: c_e / c_e0, the
     particles' surface and mean concentrations / c_max (the combinations the outputs and the
-    kinetics see; a Pade particle's internal states are not concentrations), T / T_SCALE."""
+    kinetics see; a Pade particle's internal states are not concentrations), T / T_SCALE.
+    One matrix-vector product: the rows of those combinations, scaled."""
 
     def __init__(self, model: DFN):
         lay = model.layout
-        self.i_c, self.i_P, self.i_T = lay.i_c, lay.i_P, lay.i_T
-        self.inv_ce = 1.0 / model.params.c_e0
-        self.surf = lay.C0_e / lay.cmax_e[:, None]
-        self.mean = lay.w_e / lay.cmax_e[:, None]
+        N, Ne, nx = lay.N, lay.Ne, model.nx
+        M = np.zeros((N + 2 * Ne + 1, nx))
+        M[np.arange(N), lay.i_c] = 1.0 / model.params.c_e0
+        rows = np.arange(Ne)[:, None]
+        M[N + rows, lay.i_P] = lay.C0_e / lay.cmax_e[:, None]
+        M[N + Ne + rows, lay.i_P] = lay.w_e / lay.cmax_e[:, None]
+        M[-1, lay.i_T] = 1.0 / T_SCALE
+        self.M = M
 
     def __call__(self, e: np.ndarray) -> float:
-        P = e[self.i_P]
-        return max(
-            float(np.max(np.abs(e[self.i_c]))) * self.inv_ce,
-            float(np.max(np.abs(np.einsum("ei,ei->e", self.surf, P)))),
-            float(np.max(np.abs(np.einsum("ei,ei->e", self.mean, P)))),
-            abs(float(e[self.i_T])) / T_SCALE,
-        )
+        return float(np.max(np.abs(self.M @ e)))
 
 
 def _scalars(model: DFN, s: State) -> np.ndarray:
     """The scalar outputs of ``s`` as a vector in :data:`SCALAR_OUTPUTS` order."""
-    d = model._engine.scalars(s.x, s.z, s.current, s.time)
-    return np.array([d[n] for n in _NAMES])
+    eng = model._engine
+    if isinstance(eng, CompiledEngine):  # the kernel fills them in this order
+        vec = np.empty(len(_NAMES))
+        _kernel.scalar_outputs_call(s.x, s.z, float(s.current), float(s.time), vec, *eng.od)
+        return vec
+    d = eng.scalars(s.x, s.z, s.current, s.time)
+    return np.fromiter((d[n] for n in _NAMES), dtype=float, count=len(_NAMES))
 
 
 def _error_factor(ts: Sequence[float], h: float) -> tuple[float, int]:
@@ -303,7 +314,7 @@ def integrate(
             if ev is not None:
                 if ev.g(vec) < 0.0:
                     return _locate(model, state, s, current, ev, rows, n_steps, n_rej, event_tol)
-                ev.accept(vec)
+                ev.accept()
     nx = model.nx
     guess = np.empty(model.n)
     newton_tol = max(model.newton_tol, NEWTON_TOL_FACTOR * rtol)
@@ -355,8 +366,12 @@ def integrate(
             rows.append(vec)
             if ev is not None:
                 if ev.g(vec) < 0.0:
-                    return _locate(model, prev, s, current, ev, rows, n_steps, n_rej, event_tol)
-                ev.accept(vec)
+                    guess_at = _guesser(model, ts, xs, tz, zs)
+                    return _locate(
+                        model, prev, s, current, ev, rows, n_steps, n_rej, event_tol,
+                        guess_at, newton_tol,
+                    )  # fmt: skip
+                ev.accept()
     if not (record or ev is not None):
         return s
     return _segment(model, s, rows, n_steps, n_rej, 0)
@@ -400,10 +415,38 @@ def _segment(model: DFN, s: State, rows: list, n_steps, n_rej, n_event, event=No
     return Segment(s, model._outputs(s), event, trajectory, n_steps, n_rej, n_event)
 
 
-def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n_rej, tol):
+def _guesser(model: DFN, ts, xs, tz, zs):
+    """Newton guesses ``[x; z]`` at a time between accepted points: the interpolant of the
+    last accepted points (copies of the lists, which the caller goes on changing)."""
+    ts, xs, tz, zs = list(ts), list(xs), list(tz), list(zs)
+    nx = model.nx
+
+    def guess_at(t: float) -> np.ndarray:
+        y = np.empty(model.n)
+        y[:nx] = _predict(ts, xs, t)
+        y[nx:] = _predict(tz, zs, t) if len(zs) > 1 else zs[-1]
+        return y
+
+    return guess_at
+
+
+def _locate(
+    model: DFN,
+    a: State,
+    b: State,
+    current,
+    ev: _Stop,
+    rows,
+    n_steps,
+    n_rej,
+    tol,
+    guess_at=None,
+    newton_tol=None,
+):
     """Find the first zero of the smallest margin between the accepted states ``a`` and
-    ``b`` (``rows[-2]``, ``rows[-1]`` their outputs) by re-stepping from ``a``; the segment
-    ends at the feasible end of the final bracket."""
+    ``b`` (``rows[-2]``, ``rows[-1]`` their outputs) by re-stepping from ``a`` (Newton from
+    ``guess_at(t)``, the interpolant of the accepted points, when given); the segment ends
+    at the feasible end of the final bracket."""
     va, vb = rows[-2], rows[-1]
     ga, gb = ev.g(va), ev.g(vb)
     lo, hi = 0.0, float(b.time - a.time)
@@ -422,7 +465,9 @@ def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n
         n_event += 1
         try:
             # re-step from a: after a current change rescued like a closed-loop step
-            if a.current == current:
+            if guess_at is not None:
+                s = _checked_step(model, a, current, tau, guess_at(a.time + tau), newton_tol)
+            elif a.current == current:
                 s = model._bdf_step(a, current, tau)
             else:
                 s = model._advance(a, current, tau)
