@@ -166,6 +166,7 @@ def main(argv=None) -> None:
         help="whole trajectories: a full 1C discharge and charge as long steps, 1 s steps and "
         "PyBaMM's solve (--set marquis2019 or chen2020)",
     )
+    ap.add_argument("--rtol", type=float, help="long-step tolerance with --trajectory")
     args = ap.parse_args(argv)
     if args.trajectory:
         print_trajectory_table(
@@ -174,6 +175,7 @@ def main(argv=None) -> None:
                 passes=args.passes,
                 pybamm_mesh=args.pybamm_mesh,
                 pybamm_python=args.pybamm_python,
+                rtol=args.rtol,
             )
         )
         return
@@ -399,6 +401,7 @@ def whole_trajectory(
     pybamm_mesh=(20,),
     pybamm_python: Path | None = None,
     pybamm_tol: tuple[float, float] = (1e-4, 1e-6),
+    rtol: float | None = None,
 ) -> list[dict]:
     """Time whole constant-current trajectories to the voltage cut-off, in one run.
 
@@ -409,7 +412,8 @@ def whole_trajectory(
     (same initial stoichiometries and cut-offs, its voltage events on, ``pybamm_tol`` =
     (rtol, atol), PyBaMM's defaults; best of ``passes`` after a warm-up solve) at each
     ``pybamm_mesh`` (points per region and particle). PyBaMM runs in-process when importable,
-    else in the interpreter ``pybamm_python``; skipped when neither works.
+    else in the interpreter ``pybamm_python``; skipped when neither works. ``rtol``: our
+    long steps' tolerance (default the model's ``long_step_rtol``).
 
     Returns
     -------
@@ -421,6 +425,8 @@ def whole_trajectory(
         crossing). This function is what ``scripts/bench_scale.py`` imports.
     """
     model = DFN(name, thermal=False)
+    if rtol is not None:
+        model = DFN(name, thermal=False, long_step_rtol=rtol)
     p = model.params
     rows = []
     for case, soc, c_rate in TRAJECTORY_CASES:

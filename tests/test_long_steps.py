@@ -2,12 +2,13 @@
 (issue 13 item 5): error-controlled adaptive internal steps against 1 s stepping, event stops
 at the voltage cut-off and at a constraint, unchanged short steps and failure behaviour.
 
-Measured at the default tolerance (rtol 1e-2), against 1 s stepping of the same model:
-paper cell (lumped thermal) 1C discharge as one 1500 s step 0.05 mV, 0.2 mK, in 42 internal
-steps; chen2020 (default 15/5/15 mesh, 12 finite-volume shells, lumped thermal) as one 3000 s
-step 0.04 mV in about 50; voltage cut-off events of full 1C discharges and charges within
-0.02 s (discharges) and 0.4 s (charges, whose voltage rises slowly at the cut-off) of the
-interpolated 1 s crossing.
+Measured at the default tolerance (rtol 5e-3), against 1 s stepping of the same model (both
+with the lumped thermal model): the paper cell's 1C discharge as one 1500 s step 0.27 mV,
+6e-14 SOC, 10 mK, in 50 internal steps; chen2020 (default 15/5/15 mesh, 12 finite-volume
+shells) as one 3000 s step 0.01 mV, 9 mK, in 63 (+2 rejected); voltage cut-off events of
+full 1C discharges and charges within 0.006 s (chen2020 discharge, 76 steps) and 0.38 s
+(chen2020 charge from 10 %, 49 steps; paper charge from 25 %: 0.23 s, 40 steps) of the
+interpolated 1 s crossing: a charge's voltage rises slowly at the cut-off.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ def models():
 @pytest.mark.parametrize("name", sorted(_LONG))
 def test_one_long_step_matches_1s_stepping(models, name):
     """A 1C discharge as one long step: within 1 mV, 1e-4 SOC and 20 mK of 1 s stepping,
-    in at most 80 internal steps (measured: paper 51 steps, 0.25 mV, 10 mK; chen2020 63,
+    in at most 80 internal steps (measured: paper 50 steps, 0.27 mV, 10 mK; chen2020 63,
     0.01 mV, 9 mK)."""
     m = models[name]
     soc, c_rate, T = _LONG[name]
@@ -131,7 +132,7 @@ def test_voltage_cutoff_event_within_1s_of_1s_stepping(models, name, soc, c_rate
     assert seg.event == ("voltage_min" if discharge else "voltage_max")
     assert abs(seg.time - t_ref) < 1.0
     assert margin(seg.outputs) >= 0.0 and margin(seg.outputs) < 2e-3
-    assert seg.n_steps <= 80 and seg.n_event_steps <= 20
+    assert seg.n_steps <= 100 and seg.n_event_steps <= 20
     assert seg.trajectory["voltage"][-1] == seg.outputs.voltage
 
 

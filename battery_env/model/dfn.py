@@ -527,10 +527,11 @@ class DFN:
         one BDF step, sub-stepped only to rescue a failed Newton iteration. A longer step is
         error-controlled: adaptive internal steps with a local error of at most
         :attr:`long_step_rtol` (see :mod:`~battery_env.model.longstep`), so that one call can
-        run a whole constant-current segment (measured: a 1C discharge of the marquis2019
-        cell as one 3000 s step lands within 0.05 mV and 1e-6 SOC of 1 s stepping in
-        about 20 internal steps, tests/test_long_steps.py). For a stop at a voltage cut-off
-        or a constraint, see :meth:`simulate_until`.
+        run a whole constant-current segment (measured: a 1C discharge as one step lands
+        within 0.25 mV, 1e-12 SOC and 10 mK of 1 s stepping in about 50 internal steps on
+        the paper cell (1500 s) and 0.01 mV in about 60 on chen2020 (3000 s),
+        tests/test_long_steps.py). For a stop at a voltage cut-off or a constraint, see
+        :meth:`simulate_until`.
 
         Raises
         ------
