@@ -1,4 +1,4 @@
-"""Benchmark: milliseconds per 1 s DFN step, ours against PyBaMM's IDAKLU, in one run.
+"""Benchmark: milliseconds per 1 s DFN step (and per whole trajectory), ours against PyBaMM.
 
 Usage::
 
@@ -6,6 +6,8 @@ Usage::
     /path/to/pybamm-venv/bin/python scripts/bench_model.py   # side by side, with ratios
     python scripts/bench_model.py --compare /path/to/old/checkout   # old code vs this one
     python scripts/bench_model.py --set chen2020 --pybamm-python /path/to/pybamm-venv/bin/python
+    python scripts/bench_model.py --trajectory --pybamm-python /work/pybamm-venv/bin/python \
+        --pybamm-mesh 20 30 --passes 5      # whole 1C discharge / charge
 
 ``--set chen2020`` / ``--set prada2013`` time the set's default model (its ``default_mesh``
 and ``default_particle``, isothermal) and Pade-3 at 10/5/10 on the set's own dynamic
@@ -19,6 +21,20 @@ reference, so that the ratio can be read at equal accuracy. Measured (2 shared c
 ``--pybamm-mesh 20 50 --passes 2``): chen2020 default 0.264 ms (2.35 mV) against PyBaMM 20 pts
 4.37 ms (7.41 mV), 16.5x, and 50 pts 19.4 ms, 74x; prada2013 default 0.227 ms wall / 0.155 ms
 CPU (0.95 mV) against PyBaMM 20 pts 4.09 ms (1.98 mV), 18x, and 50 pts 17.1 ms, 75x.
+
+``--trajectory`` (``--set marquis2019`` or ``chen2020``) times whole trajectories instead
+(:func:`whole_trajectory`, importable by ``scripts/bench_scale.py``): a full 1C discharge
+from 100 % SOC and a 1C charge from 10 % to the set's voltage cut-off, isothermal, as our
+error-controlled long steps (``DFN.simulate_until(..., stop="voltage")``), as 1 s steps, and
+as PyBaMM's ``IDAKLUSolver.solve`` of the same experiment (same stoichiometries, its voltage
+events, its default rtol/atol 1e-4/1e-6) at each ``--pybamm-mesh``. Measured (2 cores shared
+by about 8 processes, load ~12, 2026-12; CPU ms, which the load distorts less than wall ms;
+``--pybamm-mesh 20 30 --passes 5``): marquis2019 (10/5/10 Pade-3) discharge 10.1 ms in 52
+internal steps, 0.24 mV from 1 s stepping (511 ms, 51x), PyBaMM 20 pts 32.9 ms (3.3x), 30 pts
+63.5 ms (6.3x); charge 8.7 ms, 0.17 mV, PyBaMM 31.0 / 48.4 ms (3.6x / 5.6x). chen2020
+(15/5/15, 12 shells) discharge 40.5 ms in 75 solves, 0.26 mV (1 s steps 1161 ms), PyBaMM 20
+pts 25.2 ms (0.6x), 30 pts 54.3 ms (1.3x); charge 26.6 ms against 19.1 / 32.8 ms. PyBaMM's
+20-point DFN is the less accurate model (see the step benchmark above).
 
 ``--compare`` times two checkouts of the project in one process, interleaved (old, new, old,
 new, ...), on the same profile and reports each one's best CPU time per step and the ratio:

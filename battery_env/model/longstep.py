@@ -473,7 +473,7 @@ def _locate(
                 s = model._advance(a, current, tau)
             vec = _scalars(model, s)
             g = ev.g(vec)
-        except ModelError:
+        except (ModelError, NewtonFailure):  # no step there: treat as past the event
             s, vec, g = None, None, -np.inf
         if g >= 0.0:
             lo, ga, s_lo, vec_lo = tau, g, model._trusted(s), vec
