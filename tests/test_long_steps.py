@@ -222,3 +222,14 @@ def test_error_estimate_constants():
     ts = [0.0, 1.5, 2.0]
     xs = [np.array([t * t - t + 1.0]) for t in ts]
     assert longstep._predict(ts, xs, 3.7)[0] == pytest.approx(3.7**2 - 3.7 + 1.0, rel=1e-12)
+
+
+def test_numpy_engine_takes_the_same_long_steps():
+    """The readable NumPy engine runs the same error control: the same internal steps and
+    the same voltage to round-off (measured 6e-13 V after 600 s at 1C on the paper cell)."""
+    fast, ref = DFN("paper"), DFN("paper", backend="numpy")
+    a = fast.simulate_until(fast.initial_state(soc=0.8), 67.0, 600.0, stop="voltage")
+    b = ref.simulate_until(ref.initial_state(soc=0.8), 67.0, 600.0, stop="voltage")
+    assert a.n_steps == b.n_steps and a.event is b.event is None
+    assert abs(a.outputs.voltage - b.outputs.voltage) < 1e-9
+    assert abs(a.outputs.temperature - b.outputs.temperature) < 1e-9
