@@ -646,7 +646,8 @@ class DFN:
             )
 
     def _advance(self, state: State, current: float, dt: float) -> State:
-        """One step with every rescue the model has; ``step`` is exactly this transition.
+        """One step with every rescue the model has; ``step`` with ``dt <= long_step_above`` is
+        exactly this transition (and a long step starts with it after a current change).
 
         First :meth:`_advance_substepped` (current ramp, then sub-steps). If Newton still fails
         after a current change, the step is retried through the mid-point current: a step of
