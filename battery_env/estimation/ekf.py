@@ -54,8 +54,16 @@ Pi^T``. Then ``w^T P = 0`` stays true and the total is unchanged by every update
 round-off). A correction that would leave the model's domain is halved until it does not.
 
 After the correction, ``z`` is re-solved at the corrected ``x`` by Newton on ``g`` (with
-``A22`` from :meth:`DFN.linearize`, starting from the linear prediction ``z + dz/dx dx``),
-so the estimate is a State the model accepts (:meth:`DFN.check_state`).
+``A22`` from the model's dense Jacobian, starting from the linear prediction
+``z + dz/dx dx``), so the estimate is a State the model accepts (:meth:`DFN.check_state`).
+
+Cost. ``dz/dx`` is never formed: it is applied to a correction (one solve with ``A22``) or,
+transposed, to the few output rows (``H = Cx - (A22^{-T} Cz^T)^T A21``); the voltage and
+temperature rows are state-independent; Newton on ``g`` stops after the iteration whose
+scaled update is below 1e-6 (quadratic convergence). What remains per 1 s cycle is one
+model step, one dense Jacobian at the predicted and one at the corrected state, the LU
+of ``A22`` (65 x 65 at the default mesh) and of ``I - h (A11 + A12 dz/dx)`` (86 x 86), and
+``F P F^T`` (scripts/bench_estimation.py).
 
 Limitation: the EKF is local. Where the measured voltage is not monotonic in SOC (the
 paper cell 1 s into a 1C charge: 3.940, 3.932, 3.924, 3.921, 3.924 V at SOC 0.25 ... 0.45)
@@ -77,48 +85,21 @@ IEEE Trans. Control Syst. Technol. 21 (2013) 289-301 (observers on the DFN DAE).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
-from scipy.linalg import lu_factor, lu_solve
 
-from .._checks import ArgumentTypeError, integer, real, single_threaded_blas
+from .._checks import integer, real
 from ..model.dfn import DFN
 from ..model.state import State
-from .sensors import Measurement, Sensor
+from .base import DFNFilter, StateEstimate
+from .sensors import Sensor
 
 __all__ = ["EKF", "EKFEstimate"]
 
-
-@dataclass(frozen=True)
-class EKFEstimate:
-    """What the filter knows after an update.
-
-    Attributes
-    ----------
-    state : State
-        The estimated model state (consistent: ``z`` solves ``g(x, z, I) = 0``).
-    covariance : ndarray
-        Covariance of the estimated ``x`` (``nx`` x ``nx``).
-    soc, soc_std : float
-        Estimated state of charge and its standard deviation.
-    outputs : dict
-        Estimated value of each constrained output (``eta_sr``, ``ce_x0``, ``ce_xL``, the
-        ``theta_*`` faces, ``temperature``) and ``voltage``.
-    output_std : dict
-        Standard deviation of each of those outputs, ``sqrt(h P h^T)`` with ``h`` the row of
-        ``Cx + Cz dz/dx``.
-    """
-
-    state: State
-    covariance: np.ndarray
-    soc: float
-    soc_std: float
-    outputs: dict
-    output_std: dict
+#: the estimate type of the EKF (kept importable; the same type for every filter)
+EKFEstimate = StateEstimate
 
 
-class EKF:
+class EKF(DFNFilter):
     """Extended Kalman filter on a :class:`~battery_env.model.DFN` (see the module docstring).
 
     Parameters
@@ -168,6 +149,8 @@ class EKF:
     >>> est = ekf.step(Measurement(voltage=3.9, current=67.0, temperature=298.15), dt=1.0)
     """
 
+    kind = "EKF"
+
     def __init__(
         self,
         model: DFN,
@@ -183,248 +166,32 @@ class EKF:
         max_iterations: int = 5,
         iterate_tol: float = 0.5,
     ) -> None:
-        if not isinstance(model, DFN):
-            raise ArgumentTypeError(f"model must be a DFN, got {type(model).__name__}")
-        if sensor is None:
-            sensor = Sensor()
-        if not isinstance(sensor, Sensor):
-            raise ArgumentTypeError(f"sensor must be a Sensor, got {type(sensor).__name__}")
-        self.model = model
-        self.sensor = sensor
-        self.soc_std0 = real("soc_std0", soc_std0, lo=0.0)
-        self.temperature_std0 = real("temperature_std0", temperature_std0, lo=0.0)
-        self.ce_rel_std0 = real("ce_rel_std0", ce_rel_std0, lo=0.0)
-        self.particle_rel_std0 = real("particle_rel_std0", particle_rel_std0, lo=0.0)
-        self.process_soc_std = real("process_soc_std", process_soc_std, lo=0.0)
-        self.process_rel_std = real("process_rel_std", process_rel_std, lo=0.0)
         self.max_iterations = integer("max_iterations", max_iterations, lo=1)
         self.iterate_tol = real("iterate_tol", iterate_tol, lo=0.0, lo_open=True)
-        m = model
-        N, Ne, nr = m.N, m.Ne, m.nr
-        p = m.params
-        # lithium weights: n_Li = w . x (the quadrature of DFN.lithium_inventory)
-        eps_s = np.where(m.is_n, p.eps_s_n, p.eps_s_p)
-        w = np.zeros(m.nx)
-        w[:N] = m.eps * m.dx
-        w[N : N + Ne * nr] = (m.w_e * (eps_s * m.dx_e)[:, None]).ravel()
-        self.lithium_weights = w
-        self._w_unit = w / np.linalg.norm(w)
-        self._Pi = np.eye(m.nx) - np.outer(self._w_unit, self._w_unit)
-        scale = np.ones(m.nx)
-        scale[:N] = p.c_e0
-        scale[N : N + Ne * nr] = np.repeat(m.cmax_e, nr)
-        self._scale = scale
-        self._Qc = np.diag((self.process_rel_std * scale) ** 2)
-        self._Qc[-1, -1] = self.process_rel_std**2 if m.thermal else 0.0
-        self._names = ("eta_sr", "ce_x0", "ce_xL", *m.layout.theta_faces, "temperature")
-        self._y_names = ("voltage", "temperature") if m.thermal else ("voltage",)
-        self._state: State | None = None
-        self._P: np.ndarray | None = None
-        self._dzdx: np.ndarray | None = None
-        self._estimate: EKFEstimate | None = None
-        if initial_state is not None:
-            self._start(m.check_state(initial_state, "initial_state"))
-
-    # ----------------------------------------------------------------- construction
-    def _soc_direction(self, state: State) -> np.ndarray:
-        """``dx/dSOC`` along rest states (lithium moved between the electrodes)."""
-        m = self.model
-        soc = float(m.outputs(state).soc)
-        lo, hi = m.soc_window
-        d = 1e-3
-        a, b = max(lo, soc - d), min(hi, soc + d)
-        xa = m.initial_state(soc=a, T0=float(state.x[-1])).x
-        xb = m.initial_state(soc=b, T0=float(state.x[-1])).x
-        v = (xb - xa) / (b - a)
-        v[: m.N] = 0.0
-        return v
-
-    def _start(self, state: State) -> None:
-        m = self.model
-        v = self._soc_direction(state)
-        self._v_soc = v
-        sd = np.zeros(m.nx)
-        sd[: m.N] = self.ce_rel_std0 * m.params.c_e0
-        sd[m.N : -1] = self.particle_rel_std0 * self._scale[m.N : -1]
-        sd[-1] = self.temperature_std0 if m.thermal else 0.0
-        P = self.soc_std0**2 * np.outer(v, v) + np.diag(sd**2)
-        self._P = self._project(P)
-        self._state = self._consistent(state.x, state.z, state.current, state.time)
-        self._finish()
-
-    def _project(self, P: np.ndarray) -> np.ndarray:
-        """``Pi P Pi^T``, symmetrised (as rank-one corrections: O(nx^2))."""
-        u = self._w_unit
-        Pu = P @ u
-        P = P - np.outer(u, Pu) - np.outer(Pu, u) + (u @ Pu) * np.outer(u, u)
-        return 0.5 * (P + P.T)
-
-    def _consistent(self, x, z, current: float, time: float) -> State:
-        """A history-free State at ``x`` with ``z`` re-solved from ``g(x, z, I) = 0``.
-
-        Also stores ``dz/dx = -A22^{-1} A21`` at the solution. Raises ``ValueError`` (from
-        :meth:`DFN.check_state`) when ``x`` is outside the model's domain.
-        """
-        m = self.model
-        x = np.array(x, dtype=float)
-        x.setflags(write=False)
-        z = np.array(z, dtype=float)
-        zscale = 1.0 + np.abs(z)
-        for _ in range(8):
-            z.setflags(write=False)
-            st = State(float(time), float(current), x, z, signature=m.signature)
-            lin = m.linearize(st, sparse=False)
-            lu = lu_factor(lin.A22, check_finite=False)
-            dz = lu_solve(lu, lin.g0, check_finite=False)
-            if np.max(np.abs(dz) / zscale) < 1e-12:
-                break
-            z = z - dz
-        else:
-            raise RuntimeError("EKF: z did not converge at the corrected x")
-        self._lin = lin
-        self._dzdx = -lu_solve(lu, lin.A21, check_finite=False)
-        return st
-
-    # ----------------------------------------------------------------- filter
-    @property
-    def started(self) -> bool:
-        """Whether the filter has an estimate (after ``initial_state`` or a first step)."""
-        return self._state is not None
-
-    @property
-    def estimate(self) -> EKFEstimate:
-        """The current :class:`EKFEstimate` (``ValueError`` before the first measurement)."""
-        if self._estimate is None:
-            raise ValueError("EKF: no estimate yet (give initial_state or call step first)")
-        return self._estimate
-
-    def predict(self, current: float, dt: float = 1.0) -> None:
-        """Advance the estimate by ``dt`` s at the (measured) ``current`` [A/m^2]."""
-        current = real("current", current)
-        dt = real("dt", dt, lo=0.0, lo_open=True)
-        if self._state is None:
-            raise ValueError("EKF: predict before the filter has started (no initial state)")
-        with single_threaded_blas():
-            self._predict(current, dt)
+        super().__init__(
+            model,
+            initial_state,
+            sensor=sensor,
+            soc_std0=soc_std0,
+            temperature_std0=temperature_std0,
+            ce_rel_std0=ce_rel_std0,
+            particle_rel_std0=particle_rel_std0,
+            process_soc_std=process_soc_std,
+            process_rel_std=process_rel_std,
+        )
 
     def _predict(self, current: float, dt: float) -> None:
         m = self.model
-        s1, _ = m.step(self._state, current, dt)
-        lin = m.linearize(s1, sparse=False)
-        A22i = lu_solve(
-            lu_factor(lin.A22, check_finite=False),
-            np.column_stack([lin.A21, lin.B2]),
-            check_finite=False,
-        )
-        dzdx, dzdI = -A22i[:, :-1], -A22i[:, -1]
-        h = dt
-        M = np.eye(m.nx) - h * (lin.A11 + lin.A12 @ dzdx)
-        rhs = np.column_stack([np.eye(m.nx), h * (lin.B1 + lin.A12 @ dzdI)])
-        FG = lu_solve(lu_factor(M, check_finite=False), rhs, check_finite=False)
-        F, G = FG[:, :-1], FG[:, -1]
+        s1, out = m.step(self._state, current, dt)
+        # drop the BDF2 history: the next step from the estimate is backward Euler again
+        st = m._trusted(State(s1.time, s1.current, s1.x, s1.z, signature=m.signature))
+        F, G = self._step_linearization(st, dt)
         self.last_sensitivity = F
-        s = self.sensor
-        var_i = s.current_std(current) ** 2 + s.current_offset**2
-        var_i += (s.current_gain_error * current) ** 2 + s.i_step**2 / 12
-        self._var_i = var_i
-        Q = var_i * np.outer(G, G) + h * (self.process_soc_std**2 * np.outer(self._v_soc,
-                                                                           self._v_soc)
-                                          + self._Qc)  # fmt: skip
+        self._var_i = self._current_var(current)
+        Q = self._process_noise(G, self._var_i, dt)
         self._P = self._project(F @ self._P @ F.T + Q)
-        x1 = np.array(s1.x)  # drop BDF2 history: the next step is backward Euler again
-        x1.setflags(write=False)
-        self._state = State(s1.time, s1.current, x1, s1.z, signature=m.signature)
-        self._lin, self._dzdx, self._dzdI = lin, dzdx, dzdI
+        self._state = st
+        self._y_pred = np.array([getattr(out, n) for n in self._y_names])
 
-    def update(self, measurement: Measurement) -> EKFEstimate:
-        """Correct the estimate with a measured voltage (and temperature if thermal)."""
-        if not isinstance(measurement, Measurement):
-            raise ArgumentTypeError(
-                f"measurement must be a Measurement, got {type(measurement).__name__}"
-            )
-        if self._state is None:
-            raise ValueError("EKF: update before the filter has started (no initial state)")
-        with single_threaded_blas():
-            return self._update(measurement)
-
-    def _update(self, measurement: Measurement) -> EKFEstimate:
-        m, s = self.model, self.sensor
-        st = self._state
-        y = np.array([real("measurement.voltage", measurement.voltage)]
-                     + ([real("measurement.temperature", measurement.temperature)]
-                        if m.thermal else []))  # fmt: skip
-        ol = m.output_linearization(st, names=self._y_names)
-        dv_di = float(ol.D[0] + ol.Cz[0] @ self._dzdI)
-        R = np.diag([s.sigma_v**2 + s.v_step**2 / 12 + dv_di**2 * self._var_i]
-                    + ([s.sigma_t**2 + s.t_step**2 / 12] if m.thermal else []))  # fmt: skip
-        P = self._P
-        x_pred = st.x
-        xi, dzdx = st, self._dzdx
-        self.last_innovation = y - ol.y0
-        for _ in range(self.max_iterations):
-            # iterated EKF (Gauss-Newton on the measurement): relinearise at the iterate xi
-            H = ol.Cx + ol.Cz @ dzdx
-            PHt = P @ H.T
-            S = H @ PHt + R
-            K = self._Pi @ np.linalg.solve(S, PHt.T).T
-            nu = y - ol.y0 - H @ (x_pred - xi.x)
-            target = x_pred + K @ nu
-            step = target - xi.x
-            frac = 1.0
-            for _ in range(12):
-                try:
-                    new = self._consistent(
-                        xi.x + frac * step, xi.z + dzdx @ (frac * step), st.current, st.time
-                    )
-                    break
-                except (ValueError, RuntimeError):
-                    frac *= 0.5
-            else:
-                new, frac = xi, 0.0
-                self._consistent(xi.x, xi.z, st.current, st.time)
-            y_lin = ol.y0 + H @ (new.x - xi.x)  # the linear model's prediction at new
-            xi, dzdx = new, self._dzdx
-            ol = m.output_linearization(xi, names=self._y_names)
-            lin_err = np.max(np.abs(ol.y0 - y_lin) / np.sqrt(np.diag(R)))
-            if lin_err < self.iterate_tol or frac == 0.0:
-                break
-        # Joseph form (I - K H) P (I - K H)^T + K R K^T, expanded: rank-m terms, O(nx^2 m)
-        KHP = K @ PHt.T
-        self._P = self._project(P - KHP - KHP.T + K @ S @ K.T)
-        self._state = xi
-        return self._finish()
-
-    def step(self, measurement: Measurement, dt: float = 1.0) -> EKFEstimate:
-        """One filter cycle: predict over ``dt`` at the measured current, then update.
-
-        On the first call of a filter made without ``initial_state`` the estimate starts
-        from the measurement instead (rest-voltage inversion, see the class docstring).
-        """
-        if not isinstance(measurement, Measurement):
-            raise ArgumentTypeError(
-                f"measurement must be a Measurement, got {type(measurement).__name__}"
-            )
-        if self._state is None:
-            m = self.model
-            T0 = real("measurement.temperature", measurement.temperature) if m.thermal else None
-            st = m.initial_state(ocv=real("measurement.voltage", measurement.voltage), T0=T0)
-            self._start(st)
-            return self._estimate
-        current = real("measurement.current", measurement.current)
-        dt = real("dt", dt, lo=0.0, lo_open=True)
-        with single_threaded_blas():
-            self._predict(current, dt)
-            return self._update(measurement)
-
-    def _finish(self) -> EKFEstimate:
-        m = self.model
-        st = self._state
-        names = (*self._names, "soc", "voltage")
-        ol = m.output_linearization(st, names=names)
-        H = ol.Cx + ol.Cz @ self._dzdx
-        std = np.sqrt(np.maximum(((H @ self._P) * H).sum(axis=1), 0.0))
-        vals = dict(zip(names, ol.y0.tolist(), strict=True))
-        sd = dict(zip(names, std.tolist(), strict=True))
-        soc, soc_std = vals.pop("soc"), sd.pop("soc")
-        self._estimate = EKFEstimate(st, self._P.copy(), soc, soc_std, vals, sd)
-        return self._estimate
+    def _update(self, y: np.ndarray) -> StateEstimate:
+        return self._ekf_update(y, self.max_iterations, self.iterate_tol)
