@@ -5,5 +5,6 @@ on the DFN itself, both returning a :class:`StateEstimate`."""
 from .base import DFNFilter, StateEstimate
 from .ekf import EKF, EKFEstimate
 from .sensors import Measurement, Sensor
+from .ukf import UKF
 
-__all__ = ["Sensor", "Measurement", "EKF", "EKFEstimate", "StateEstimate", "DFNFilter"]
+__all__ = ["Sensor", "Measurement", "EKF", "EKFEstimate", "UKF", "StateEstimate", "DFNFilter"]
