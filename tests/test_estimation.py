@@ -1,11 +1,12 @@
-"""The sensor model and the EKF on the DFN (battery_env.estimation): figures, not smoke."""
+"""The sensor model, the EKF and the sigma-point UKF on the DFN (battery_env.estimation):
+figures, not smoke."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from battery_env.estimation import EKF, Measurement, Sensor
+from battery_env.estimation import EKF, UKF, EKFEstimate, Measurement, Sensor, StateEstimate
 from battery_env.model import DFN
 
 
@@ -24,15 +25,16 @@ def pulse_current(model, k):
     return model.one_c if (k // 30) % 2 == 0 else 0.3 * model.one_c
 
 
-def run(model, seed, soc_true=0.6, soc_guess=0.4, steps=300, sensor=None):
-    """Truth and EKF side by side; returns arrays of SOC error, soc_std, eta_sr error/std."""
+def run(model, seed, soc_true=0.6, soc_guess=0.4, steps=300, sensor=None, cls=EKF, sign=1.0):
+    """Truth and a filter side by side on 1C/0.3C pulses (``sign`` -1: charge); returns
+    arrays of SOC error, soc_std, eta_sr error and std, and the filter."""
     sensor = Sensor() if sensor is None else sensor
     rng = np.random.default_rng(seed)
     truth = model.initial_state(soc=soc_true)
-    ekf = EKF(model, initial_state=model.initial_state(soc=soc_guess), sensor=sensor)
+    ekf = cls(model, initial_state=model.initial_state(soc=soc_guess), sensor=sensor)
     err, std, eta_err, eta_std = [], [], [], []
     for k in range(steps):
-        truth, out = model.step(truth, pulse_current(model, k), 1.0)
+        truth, out = model.step(truth, sign * pulse_current(model, k), 1.0)
         est = ekf.step(sensor.measure(out, rng), 1.0)
         err.append(est.soc - out.soc)
         std.append(est.soc_std)
@@ -168,7 +170,7 @@ def test_update_conserves_lithium(paper):
 
 
 def test_soc_std_consistent_with_actual_error(paper):
-    """|SOC error| < 3 soc_std in >= 90 % of the steps, over three seeds.
+    """|SOC error| < 3 soc_std in >= 95 % of the steps, over three seeds.
 
     Measured: 100 % of the steps (paper and marquis2019, seeds 10-12, 200 s each).
     """
@@ -177,7 +179,7 @@ def test_soc_std_consistent_with_actual_error(paper):
         err, std, _, _, _ = run(paper, seed=seed, steps=200)
         inside.append(np.abs(err) < 3 * std)
     frac = np.mean(np.concatenate(inside))
-    assert frac >= 0.9, frac
+    assert frac >= 0.95, frac
 
 
 def test_reports_std_of_every_constrained_output(paper):
@@ -226,16 +228,16 @@ def test_ekf_bad_arguments_named(paper, marquis):
         ekf.update(Measurement(float("nan"), 1.0, 300.0))
 
 
-def charge_error(model, soc_true, soc_guess, seed, steps=300):
+def charge_error(model, soc_true, soc_guess, seed, steps=300, cls=EKF):
     """SOC error after ``steps`` s of 1C/0.3C charge pulses; guess None = BMS start at rest."""
     sensor = Sensor()
     rng = np.random.default_rng(seed)
     truth = model.initial_state(soc=soc_true)
     if soc_guess is None:
-        ekf = EKF(model, sensor=sensor)
+        ekf = cls(model, sensor=sensor)
         ekf.step(sensor.measure(model.outputs(truth), rng))  # rest-voltage inversion
     else:
-        ekf = EKF(model, initial_state=model.initial_state(soc=soc_guess), sensor=sensor)
+        ekf = cls(model, initial_state=model.initial_state(soc=soc_guess), sensor=sensor)
     for k in range(steps):
         truth, out = model.step(truth, -pulse_current(model, k), 1.0)
         est = ekf.step(sensor.measure(out, rng), 1.0)
@@ -250,11 +252,181 @@ def test_charge_from_rest_start_converges(paper):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known limitation: on the paper cell the 1C-charge voltage is not monotonic in SOC "
-    "over 0.25-0.45 (3.940, 3.932, 3.924, 3.921, 3.924 V 1 s into a 1C charge from rest), so "
-    "from a guess of 0.3 the (iterated) EKF locks onto the wrong SOC branch (error -0.36 "
-    "after 300 s, with an over-confident soc_std); needs a sigma-point or multi-hypothesis "
-    "start (issue 12, item 2)",
+    reason="known limitation of the EKF (the UKF passes, next test): on the paper cell the "
+    "1C-charge voltage is not monotonic in SOC over 0.25-0.45 (3.940, 3.932, 3.924, 3.921, "
+    "3.924 V 1 s into a 1C charge from rest), so from a guess of 0.3 the (iterated) EKF locks "
+    "onto the wrong SOC branch (error -0.36 after 300 s, with an over-confident soc_std)",
 )
-def test_charge_from_wrong_soc_on_a_non_monotonic_branch(paper):
+def test_ekf_charge_from_wrong_soc_on_a_non_monotonic_branch(paper):
     assert abs(charge_error(paper, 0.5, 0.3, seed=1)) < 0.01
+
+
+def test_ukf_charge_from_wrong_soc_on_a_non_monotonic_branch(paper):
+    """The sigma points see the voltage over the whole SOC spread, not its local slope: from
+    the guess 0.3 (true 0.5) on the non-monotonic 1C-charge branch the UKF converges.
+    Measured SOC error after 300 s (seed 1): -9.2e-4 (EKF: -0.36); asserted < 1 %."""
+    assert abs(charge_error(paper, 0.5, 0.3, seed=1, cls=UKF)) < 0.01
+
+
+# ------------------------------------------------------------------------------ UKF
+@pytest.mark.parametrize(
+    ("name", "soc_true", "soc_guess", "sign"),
+    [("paper", 0.6, 0.4, 1.0), ("paper", 0.4, 0.6, 1.0), ("marquis", 0.6, 0.4, 1.0),
+     ("marquis", 0.3, 0.5, -1.0)],
+)  # fmt: skip
+def test_ukf_converges_from_wrong_soc(name, soc_true, soc_guess, sign, paper, marquis):
+    """+-20 % SOC error, 1C/0.3C pulses (sign -1: charge), default sensor noise, seed 0.
+    Measured SOC error after 60 s / 300 s: paper -20 %: 1.6e-3 / 4.4e-4; paper +20 %:
+    3.7e-3 / 1.0e-3; marquis2019 -20 %: 1.6e-3 / 7.0e-4; marquis2019 +20 % charge:
+    see the assertion message. Asserted below 2 % / 1 %, eta_sr within 5 mV over the last
+    minute, and |error| <= 3 soc_std in >= 95 % of the steps."""
+    model = paper if name == "paper" else marquis
+    err, std, eta_err, _, ukf = run(model, 0, soc_true, soc_guess, cls=UKF, sign=sign)
+    assert abs(err[59]) < 0.02, err[59]
+    assert abs(err[-1]) < 0.01, err[-1]
+    assert np.max(np.abs(eta_err[-60:])) < 5e-3
+    assert np.mean(np.abs(err) <= 3 * std) >= 0.95
+    assert isinstance(ukf.estimate, StateEstimate)
+
+
+def test_ukf_conserves_lithium(paper):
+    """Every sigma direction is P c with w^T P = 0 and the gain is projected: over 150 cycles
+    from a wrong SOC the estimate keeps the guess's inventory (measured ~1e-14 relative,
+    asserted 1e-9), and the covariance has no variance along the inventory."""
+    err, _, _, _, ukf = run(paper, seed=2, steps=150, cls=UKF)
+    n0 = paper.lithium_inventory(paper.initial_state(soc=0.4))["total"]
+    est = ukf.estimate
+    assert abs(paper.lithium_inventory(est.state)["total"] / n0 - 1) < 1e-9
+    w = ukf.lithium_weights
+    P = est.covariance
+    assert np.abs(w @ P @ w) < 1e-12 * np.abs(w) @ np.abs(P) @ np.abs(w)
+    assert abs(err[-1]) < 0.01
+
+
+def test_ukf_prediction_matches_linearisation_when_nearly_linear(paper):
+    """With a tiny covariance the sigma points see a linear map: the UKF's predicted mean
+    and covariance equal the EKF's step and F P F^T + Q (measured relative differences
+    ~1e-6 and ~1e-5; asserted 1e-4 and 1e-3)."""
+    s = paper.initial_state(soc=0.5)
+    for _ in range(5):
+        s, _ = paper.step(s, paper.one_c, 1.0)
+    tiny = {"soc_std0": 1e-5, "temperature_std0": 1e-3, "ce_rel_std0": 1e-5,
+            "particle_rel_std0": 1e-6}  # fmt: skip
+    ukf = UKF(paper, initial_state=s, **tiny)
+    ekf = EKF(paper, initial_state=s, **tiny)
+    ukf.predict(paper.one_c, 1.0)
+    ekf.predict(paper.one_c, 1.0)
+    x_ukf = ukf._sig[3]
+    dx = np.abs(x_ukf - ekf._state.x) / ekf._scale
+    assert np.max(dx) < 1e-4 * ekf.soc_std0 + 1e-12, np.max(dx)
+    Pu, Pe = ukf._P, ekf._P
+    assert np.max(np.abs(Pu - Pe)) < 1e-3 * np.max(np.abs(Pe)), np.max(np.abs(Pu - Pe))
+
+
+def test_output_rows_are_state_independent_and_match_finite_differences(paper):
+    """The cached V/T/SOC rows equal output_linearization at a state under current, and the
+    manifold rows H = Cx - (A22^-T Cz^T)^T A21 of every reported output equal central
+    differences of the outputs along consistent states (z re-solved); measured worst
+    relative difference 2e-8, asserted 1e-5."""
+    s = paper.initial_state(soc=0.3)
+    for _ in range(8):
+        s, _ = paper.step(s, 1.5 * paper.one_c, 1.0)
+    f = EKF(paper, initial_state=s)
+    ol = paper.output_linearization(s, names=("voltage", "temperature", "soc"))
+    assert np.array_equal(ol.Cx[:2], f._Cy) and np.array_equal(ol.Cz[:2], f._Dzy)
+    assert np.array_equal(ol.Cx[2], f._c_soc)
+    st = f._consistent(s.x, s.z, s.current, s.time)
+    olall = paper.output_linearization(st, names=f._all_names)
+    H = f._rows(olall.Cx, olall.Cz)
+    rng = np.random.default_rng(4)
+    worst = 0.0
+    for _ in range(3):
+        d = f._Pi @ (rng.standard_normal(paper.nx) * f._scale) * 1e-7
+        d[-1] = 1e-5 * rng.standard_normal()
+        ys = []
+        for sign in (1, -1):
+            p = f._consistent(st.x + sign * d, st.z, st.current, st.time)
+            sc = paper.outputs(p).as_dict()
+            ys.append(np.array([sc[n] for n in f._all_names]))
+        fd = (ys[0] - ys[1]) / 2
+        worst = max(worst, np.max(np.abs(fd - H @ d) / (np.abs(H) @ np.abs(d) + 1e-300)))
+    assert worst < 1e-5, worst
+
+
+@pytest.mark.parametrize("cls", [EKF, UKF])
+def test_estimate_is_a_consistent_state(cls, paper):
+    """The one-iteration z re-solve: after 40 cycles from a wrong SOC the algebraic residual
+    at the estimate is at round-off (measured 3e-13 of its scale; asserted 1e-8)."""
+    _, _, _, _, f = run(paper, seed=3, steps=40, cls=cls)
+    st = f.estimate.state
+    _, g = paper.residual(st.x, st.z, st.current)
+    scale = paper.layout.res_scale[paper.nx :]
+    assert np.max(np.abs(g) * scale) < 1e-8, np.max(np.abs(g) * scale)
+    assert paper.check_state(st) is st
+
+
+def test_ukf_interface_and_bms_start(paper):
+    """Factory use as a BMS: no initial_state, the first (rest) measurement starts it."""
+    s = Sensor()
+    rng = np.random.default_rng(5)
+    truth = paper.initial_state(soc=0.55)
+    ukf = UKF(paper, sensor=s)
+    assert not ukf.started
+    est = ukf.step(s.measure(paper.outputs(truth), rng))
+    assert ukf.started and abs(est.soc - 0.55) < 0.02
+    for _ in range(5):
+        truth, out = paper.step(truth, paper.one_c, 1.0)
+        est = ukf.step(s.measure(out, rng))
+    assert EKFEstimate is StateEstimate and isinstance(est, StateEstimate)
+    want = {"eta_sr", "ce_x0", "ce_xL", "temperature", "voltage", *paper.layout.theta_faces}
+    assert want == set(est.outputs) == set(est.output_std)
+    assert all(np.isfinite(v) and v > 0 for v in est.output_std.values())
+    assert abs(est.soc - out.soc) < 3 * est.soc_std
+    assert len(ukf.sigma_intervals) == 4  # SOC, voltage and 2 leading directions
+
+
+def test_ukf_bad_arguments_named(paper, marquis):
+    with pytest.raises(TypeError, match="model"):
+        UKF("paper")
+    with pytest.raises(ValueError, match="n_directions"):
+        UKF(paper, n_directions=-1)
+    with pytest.raises(TypeError, match="n_directions"):
+        UKF(paper, n_directions=1.5)
+    with pytest.raises(ValueError, match="interval"):
+        UKF(paper, interval=0.0)
+    with pytest.raises(ValueError, match="initial_state"):
+        UKF(paper, initial_state=marquis.initial_state(soc=0.5))
+    ukf = UKF(paper)
+    with pytest.raises(ValueError, match="no estimate"):
+        _ = ukf.estimate
+    with pytest.raises(ValueError, match="predict before"):
+        ukf.predict(1.0)
+    ukf = UKF(paper, initial_state=paper.initial_state(soc=0.5))
+    before = ukf.estimate
+    with pytest.raises(ValueError, match="dt"):
+        ukf.step(Measurement(3.8, 1.0, 298.15), dt=-1.0)
+    with pytest.raises(ValueError, match="measurement.voltage"):
+        ukf.step(Measurement(float("inf"), 1.0, 298.15))
+    with pytest.raises(TypeError, match="measurement"):
+        ukf.update({"voltage": 3.8})
+    assert ukf.estimate is before  # state untouched by the refused calls
+
+
+# ------------------------------------------------------------------------------ slow
+@pytest.mark.slow
+@pytest.mark.parametrize("cls", [EKF, UKF])
+@pytest.mark.parametrize("name", ["paper", "marquis2019"])
+def test_seeded_campaign_from_wrong_soc(cls, name):
+    """10 seeds x +-20 % initial SOC error (discharge pulses, true SOC 0.5 +- 0.1 by seed):
+    SOC error below 1 % after 300 s in every run, |error| <= 3 soc_std in >= 95 % of the
+    steps overall."""
+    model = DFN(name)
+    inside, finals = [], []
+    for seed in range(10):
+        soc_true = 0.45 + 0.02 * seed
+        for d in (0.2, -0.2):
+            err, std, _, _, _ = run(model, seed, soc_true, soc_true + d, cls=cls)
+            inside.append(np.abs(err) <= 3 * std)
+            finals.append(err[-1])
+    assert np.max(np.abs(finals)) < 0.01, finals
+    assert np.mean(np.concatenate(inside)) >= 0.95

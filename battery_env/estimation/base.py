@@ -155,6 +155,12 @@ class DFNFilter:
         qc = (self.process_rel_std * scale) ** 2
         qc[-1] = self.process_rel_std**2 if m.thermal else 0.0
         self._qc = qc
+        self._th_rows = None
+        if m.pm_n.diagonal:  # surface stoichiometry = C0_e . P_e / cmax_e
+            th = np.zeros((Ne, m.nx))
+            for e in range(Ne):
+                th[e, m.i_P[e]] = m.C0_e[e] / m.cmax_e[e]
+            self._th_rows = th
         self._names = (*CONSTRAINED, *m.layout.theta_faces, "temperature")
         self._all_names = (*self._names, "soc", "voltage")
         self._y_names = ("voltage", "temperature") if m.thermal else ("voltage",)
@@ -227,7 +233,10 @@ class DFNFilter:
             raise ValueError(f"{self.kind}: non-finite state")
         if x[: m.N].min() <= 0.0 or x[-1] <= 0.0:
             raise ValueError(f"{self.kind}: c_e or T outside the domain")
-        th = lay.theta_surf(x, z)
+        if self._th_rows is not None:  # Pade particle: theta_surf linear in x
+            th = self._th_rows @ x
+        else:
+            th = lay.theta_surf(x, z)
         if np.any(th < lay.th_lo_e) or np.any(th > lay.th_hi_e):
             raise ValueError(f"{self.kind}: a surface stoichiometry outside its window")
 

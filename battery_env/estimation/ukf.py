@@ -13,21 +13,26 @@ sequential rank-one deflation (a Cholesky factorisation in the ``P`` metric): fo
 stays positive semi-definite and has no variance left along ``c``). The probes are, in this
 order, the SOC gradient (so the SOC uncertainty lies entirely in the sigma points), the
 voltage row ``h_V = Cx + Cz dz/dx`` on the algebraic manifold, and the ``n_directions``
-leading eigenvectors of the scaled remaining covariance (found by two subspace iterations
+leading eigenvectors of the scaled remaining covariance (one subspace iteration per cycle,
 warm-started from the previous cycle's; scale: ``c_e0`` for the electrolyte, ``c_max`` for
 the particles). Default ``r`` = 2 + 2: 9 model steps per update.
 
-Prediction (the central-difference / Stirling-interpolation form of Norgaard et al., which
-keeps the covariance positive semi-definite for any interval): with interval ``h_j``
-(default ``sqrt(3)``, the Gaussian optimum) the ``2 r + 1`` points ``x, x +- h_j e_j`` are
-advanced by ``model.step`` (backward Euler from a history-free state, as in the EKF) to
-``chi_0, chi_j+-``, each with its measured outputs ``y = [V, T]`` from the same step. With
-``zeta = [chi; y]``::
+Prediction (the central-difference / Stirling-interpolation filter of Norgaard et al.,
+which keeps the covariance positive semi-definite for any interval): the points
+``x + t e_j`` at ``t = +h_j+`` and ``t = -h_j-`` (default ``h = sqrt(3)``, the Gaussian
+optimum; each side shrinks on its own where a point would leave the model's domain, so a
+guess near the edge of the SOC window still sees the other side) and ``x`` are advanced by
+``model.step`` (backward Euler from a history-free state, as in the EKF) to ``chi``, each
+with its measured outputs ``y = [V, T]`` from the same step. With ``zeta = [chi; y]`` and,
+per direction, the quadratic ``zeta(t) ~ zeta_0 + a_j t + b_j t^2`` through the three
+points (divided differences), for ``t ~ N(0, 1)``::
 
-    mean   = zeta_0 + sum_j (zeta_j+ + zeta_j- - 2 zeta_0) / (2 h_j^2)
-    S1_j   = (zeta_j+ - zeta_j-) / (2 h_j)
-    S2_j   = sqrt(h_j^2 - 1) / (2 h_j^2) (zeta_j+ + zeta_j- - 2 zeta_0)
-    P_zeta = sum_j S1_j S1_j^T + S2_j S2_j^T
+    mean   = zeta_0 + sum_j b_j
+    P_zeta = sum_j a_j a_j^T + k_j b_j b_j^T,   k_j = h+^2 - h+ h- + h-^2 - 1
+
+(``k_j = h^2 - 1`` for symmetric points: the fourth moment of the sigma-point set, exactly
+the central-difference filter's second-order term). One side missing: the secant, no
+curvature.
 
 The residual ``P_perp`` (small: the particle and electrolyte profiles' own uncertainty,
 which diffusion damps) goes through the exact step sensitivity ``F`` of the EKF at the
@@ -75,6 +80,20 @@ from .base import DFNFilter, StateEstimate
 from .sensors import Sensor
 
 __all__ = ["UKF"]
+
+
+def _quadratic(g0, gp, gm, tp: float, tm: float):
+    """Slope ``a`` and curvature ``b`` of the quadratic through ``(0, g0)``, ``(tp, gp)``,
+    ``(-tm, gm)`` (``g(t) ~ g0 + a t + b t^2``); one side missing (None): the secant, no
+    curvature; both: ``(None, None)``."""
+    if gp is None and gm is None:
+        return None, None
+    if gm is None:
+        return (gp - g0) / tp, None
+    if gp is None:
+        return (g0 - gm) / tm, None
+    d1, d2 = (gp - g0) / tp, (g0 - gm) / tm
+    return (d1 * tm + d2 * tp) / (tp + tm), (d1 - d2) / (tp + tm)
 
 
 class UKF(DFNFilter):
@@ -180,8 +199,7 @@ class UKF(DFNFilter):
             if Q is None or Q.shape[1] != k:
                 Q = np.zeros((A.shape[0], k))
                 Q[np.argsort(np.diag(A))[::-1][:k], np.arange(k)] = 1.0
-            for _ in range(2):
-                Q, _ = np.linalg.qr(A @ Q)
+            Q, _ = np.linalg.qr(A @ Q)  # one subspace iteration per cycle (warm start)
             self._probe = Q
             for j in range(k):
                 deflate(Q[:, j] / s)
@@ -203,6 +221,10 @@ class UKF(DFNFilter):
     def _predict(self, current: float, dt: float) -> None:
         m = self.model
         nx = m.nx
+        if self._sig is not None:  # two predictions in a row: make the mean the estimate
+            x_mean, z_mean = self._sig[3], self._sig[4]
+            self._sig = None
+            self._state = self._consistent(x_mean, z_mean, self._state.current, self._state.time)
         st, P = self._state, self._P
         E = self._directions(P)
         dZ = self._dz(E) if E.shape[1] else np.zeros((m.nz, 0))  # z guesses (LU at st)
@@ -214,27 +236,30 @@ class UKF(DFNFilter):
         S = []
         hs = []
         for j in range(E.shape[1]):
-            h = self.interval
-            while h >= 1e-3:
-                try:
-                    pts = [
-                        np.concatenate(self._point_step(st, sg * h * E[:, j], sg * h * dZ[:, j],
-                                                        current, dt))
-                        for sg in (1.0, -1.0)
-                    ]  # fmt: skip
-                    break
-                except (ValueError, ModelError):
-                    h *= 0.6
-            else:  # no sigma point fits in the domain: this direction is linear
+            pts, ts = [], []
+            for sg in (1.0, -1.0):  # each side's interval shrinks on its own to fit the domain
+                t = self.interval
+                while t >= 1e-3:
+                    try:
+                        pts.append(np.concatenate(self._point_step(
+                            st, sg * t * E[:, j], sg * t * dZ[:, j], current, dt)))  # fmt: skip
+                        ts.append(t)
+                        break
+                    except (ValueError, ModelError):
+                        t *= 0.6
+                else:
+                    pts.append(None)
+                    ts.append(0.0)
+            hs.append(tuple(ts))
+            a, b = _quadratic(zeta0, pts[0], pts[1], ts[0], ts[1])
+            if a is None:  # no sigma point fits in the domain: this direction is linear
                 P_perp += np.outer(E[:, j], E[:, j])
-                hs.append(0.0)
                 continue
-            hs.append(h)
-            second = pts[0] + pts[1] - 2.0 * zeta0
-            mean += second / (2.0 * h * h)
-            S.append((pts[0] - pts[1]) / (2.0 * h))
-            if h > 1.0:
-                S.append(np.sqrt(h * h - 1.0) / (2.0 * h * h) * second)
+            S.append(a)
+            if b is not None:
+                mean += b
+                tp, tm = ts  # the fourth moment of the three-point set, minus one
+                S.append(np.sqrt(max(tp * tp - tp * tm + tm * tm - 1.0, 0.0)) * b)
         nz = m.nz
         S = np.column_stack(S) if S else np.zeros((zeta0.size, 0))
         Sx, Sy = S[:nx], S[nx + nz :]
@@ -245,41 +270,39 @@ class UKF(DFNFilter):
         self._var_i = self._current_var(current)
         FPF = self._project(F @ P_perp @ F.T + self._process_noise(G, self._var_i, dt))
         x_mean, z_mean, y_mean = mean[:nx], mean[nx : nx + nz], mean[nx + nz :]
-        try:
-            new = self._consistent(x_mean, z_mean, s0.current, s0.time)
-        except (ValueError, RuntimeError):  # the mean outside the domain: the central point
-            new = self._consistent(s0.x, s0.z, s0.current, s0.time)
-            y_mean = y0
+        # H at the central point (its LU of A22 is current: the update's z guesses use it)
         H = self._rows(self._Cy, self._Dzy)
         FH = FPF @ H.T
         self._P = self._project(Sx @ Sx.T + FPF)
-        self._sig = (Sx @ Sy.T + FH, Sy @ Sy.T + H @ FH, y_mean)
-        self._state = new
+        self._sig = (Sx @ Sy.T + FH, Sy @ Sy.T + H @ FH, y_mean, x_mean, z_mean)
+        self._state = s0
         self._y_pred = y_mean
-        self.sigma_intervals = hs  # the interval used per direction (0: linear)
+        self.sigma_intervals = hs  # the (+, -) intervals per direction (0: no point)
 
     def _update(self, y: np.ndarray) -> StateEstimate:
         if self._sig is None:
             return self._ekf_update(y, self.max_iterations, self.iterate_tol)
-        Pxy, Pyy, y_mean = self._sig
+        Pxy, Pyy, y_mean, x_mean, _ = self._sig
         self._sig = None
-        st, P = self._state, self._P
+        s0, P = self._state, self._P  # the central point (consistent) and the prior
         Pyy = Pyy + self._meas_cov(self._var_i)
         K = self._project_cols(np.linalg.solve(Pyy, Pxy.T).T)
         self.last_innovation = y - y_mean
-        step = K @ (y - y_mean)
+        corr = K @ (y - y_mean)
+        step = x_mean + corr - s0.x  # from the central point, whose LU is current
         dz = self._dz(step)
         frac = 1.0
         for _ in range(12):
             try:
-                new = self._consistent(st.x + frac * step, st.z + frac * dz, st.current, st.time)
+                new = self._consistent(s0.x + frac * step, s0.z + frac * dz, s0.current, s0.time)
                 break
             except (ValueError, RuntimeError):
                 frac *= 0.5
         else:
-            new, frac = st, 0.0
-            self._consistent(st.x, st.z, st.current, st.time)
-        Kf = frac * K  # P - Kf Pxy^T - Pxy Kf^T + Kf Pyy Kf^T (= P - K Pyy K^T at frac 1)
+            new, frac = s0, 0.0
+            self._consistent(s0.x, s0.z, s0.current, s0.time)
+        # a rescued (shortened) step is not the Kalman correction: keep the prior covariance
+        Kf = K if frac == 1.0 else 0.0 * K  # P - Kf Pxy^T - Pxy Kf^T + Kf Pyy Kf^T
         KP = Kf @ Pxy.T
         self._P = self._project(P - KP - KP.T + Kf @ Pyy @ Kf.T)
         self._state = new
