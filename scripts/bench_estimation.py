@@ -69,10 +69,13 @@ def time_updates(
     Returns
     -------
     dict
-        ``{"set", "nx", "nz", "plant_ms", "filters": {name: {"ms", "mean_ms", "p90_ms",
-        "ratio", "err60", "err300", "err_final", "eta_err_mV"}}}``; ms are medians over the
-        timed steps, ``ratio`` is the filter's median over the plant step's median,
-        ``eta_err_mV`` the largest eta_sr error over the last 60 s.
+        ``{"set", "nx", "nz", "plant_ms", "plant_cpu_ms", "filters": {name: {"ms",
+        "cpu_ms", "mean_ms", "p90_ms", "ratio", "cpu_ratio", "err60", "err300",
+        "err_final", "eta_err_mV"}}}``; ``ms`` are wall-clock medians over the timed steps,
+        ``cpu_ms`` medians of the thread's CPU time (``time.thread_time``: on a shared
+        machine it leaves out the time the process waits for a core, which inflates the
+        wall-clock mean and tail), ``ratio``/``cpu_ratio`` the filter's median over the
+        plant step's, ``eta_err_mV`` the largest eta_sr error over the last 60 s.
     """
     if isinstance(model, str):
         model = DFN(model)
@@ -86,30 +89,37 @@ def time_updates(
     fs = [c(model, initial_state=guess, sensor=sensor, **options.get(n, {}))
           for c, n in zip(classes, names, strict=True)]  # fmt: skip
     sign = -1.0 if charge else 1.0
-    t_plant = []
+    t_plant, c_plant = [], []
     t_f = [[] for _ in fs]
+    c_f = [[] for _ in fs]
     err = [[] for _ in fs]
     eta = [[] for _ in fs]
     for k in range(steps):
         current = sign * (model.one_c if (k // 30) % 2 == 0 else 0.3 * model.one_c)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         truth, out = model.step(truth, current, 1.0)
         t_plant.append(time.perf_counter() - t0)
+        c_plant.append(time.thread_time() - c0)
         meas = sensor.measure(out, rng)
         for i, f in enumerate(fs):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             est = f.step(meas, 1.0)
             t_f[i].append(time.perf_counter() - t0)
+            c_f[i].append(time.thread_time() - c0)
             err[i].append(est.soc - out.soc)
             eta[i].append(est.outputs["eta_sr"] - out.eta_sr)
     plant = float(np.median(t_plant[warmup:])) * 1e3
+    plant_cpu = float(np.median(c_plant[warmup:])) * 1e3
     res = {"set": model.params.name, "nx": model.nx, "nz": model.nz, "plant_ms": plant,
-           "filters": {}}  # fmt: skip
+           "plant_cpu_ms": plant_cpu, "filters": {}}  # fmt: skip
     for i, n in enumerate(names):
         t = np.array(t_f[i][warmup:]) * 1e3
+        c = np.array(c_f[i][warmup:]) * 1e3
         e = err[i]
         res["filters"][n] = {
             "ms": float(np.median(t)),
+            "cpu_ms": float(np.median(c)),
+            "cpu_ratio": float(np.median(c)) / plant_cpu,
             "mean_ms": float(np.mean(t)),
             "p90_ms": float(np.percentile(t, 90)),
             "ratio": float(np.median(t)) / plant,
@@ -130,14 +140,16 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     kw = {"soc_true": 0.5, "soc_guess": 0.3, "charge": True} if args.charge else {}
-    print(f"{'set':<12} {'nx':>3} {'plant ms':>9} {'filter':>6} {'ms':>7} {'mean':>7} "
-          f"{'p90':>7} {'x plant':>8} {'SOC err 60 s':>13} {'300 s':>9} {'eta mV':>7}")  # fmt: skip
+    print(f"{'set':<12} {'nx':>3} {'plant ms':>9} {'filter':>6} {'ms':>7} {'cpu ms':>7} "
+          f"{'mean':>7} {'p90':>7} {'x plant':>8} {'cpu x':>6} {'SOC err 60 s':>13} "
+          f"{'300 s':>9} {'eta mV':>7}")  # fmt: skip
     for name in args.sets:
         r = time_updates(name, args.filters, steps=args.steps, seed=args.seed, **kw)
         for fn, f in r["filters"].items():
             print(f"{r['set']:<12} {r['nx']:>3} {r['plant_ms']:>9.3f} {fn:>6} {f['ms']:>7.3f} "
-                  f"{f['mean_ms']:>7.3f} {f['p90_ms']:>7.3f} {f['ratio']:>8.1f} "
-                  f"{f['err60']:>13.2e} {f['err300']:>9.2e} {f['eta_err_mV']:>7.2f}")  # fmt: skip
+                  f"{f['cpu_ms']:>7.3f} {f['mean_ms']:>7.3f} {f['p90_ms']:>7.3f} "
+                  f"{f['ratio']:>8.1f} {f['cpu_ratio']:>6.1f} {f['err60']:>13.2e} "
+                  f"{f['err300']:>9.2e} {f['eta_err_mV']:>7.2f}")  # fmt: skip
         ratios = [f["ms"] for f in r["filters"].values()]
         if len(ratios) > 1:
             print(f"{'':<12} cost ratio {' / '.join(r['filters'])}: "

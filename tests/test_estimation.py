@@ -276,10 +276,10 @@ def test_ukf_charge_from_wrong_soc_on_a_non_monotonic_branch(paper):
 )  # fmt: skip
 def test_ukf_converges_from_wrong_soc(name, soc_true, soc_guess, sign, paper, marquis):
     """+-20 % SOC error, 1C/0.3C pulses (sign -1: charge), default sensor noise, seed 0.
-    Measured SOC error after 60 s / 300 s: paper -20 %: 1.6e-3 / 4.4e-4; paper +20 %:
-    3.7e-3 / 1.0e-3; marquis2019 -20 %: 1.6e-3 / 7.0e-4; marquis2019 +20 % charge:
-    see the assertion message. Asserted below 2 % / 1 %, eta_sr within 5 mV over the last
-    minute, and |error| <= 3 soc_std in >= 95 % of the steps."""
+    Measured SOC error after 60 s / 300 s: paper -20 %: -1.4e-3 / 3.9e-4; paper +20 %:
+    -1.8e-3 / -3.2e-4; marquis2019 -20 %: -1.6e-3 / 7.0e-4; marquis2019 +20 % charge:
+    -3.3e-3 / 3.0e-4; eta_sr error over the last minute 0.6 (paper), 0.2 mV (marquis2019);
+    |error| <= 3 soc_std in 99.7-100 % of the steps. Asserted below 2 % / 1 %, 5 mV, 95 %."""
     model = paper if name == "paper" else marquis
     err, std, eta_err, _, ukf = run(model, 0, soc_true, soc_guess, cls=UKF, sign=sign)
     assert abs(err[59]) < 0.02, err[59]
@@ -291,7 +291,7 @@ def test_ukf_converges_from_wrong_soc(name, soc_true, soc_guess, sign, paper, ma
 
 def test_ukf_conserves_lithium(paper):
     """Every sigma direction is P c with w^T P = 0 and the gain is projected: over 150 cycles
-    from a wrong SOC the estimate keeps the guess's inventory (measured ~1e-14 relative,
+    from a wrong SOC the estimate keeps the guess's inventory (measured 4e-16 relative,
     asserted 1e-9), and the covariance has no variance along the inventory."""
     err, _, _, _, ukf = run(paper, seed=2, steps=150, cls=UKF)
     n0 = paper.lithium_inventory(paper.initial_state(soc=0.4))["total"]
@@ -305,8 +305,8 @@ def test_ukf_conserves_lithium(paper):
 
 def test_ukf_prediction_matches_linearisation_when_nearly_linear(paper):
     """With a tiny covariance the sigma points see a linear map: the UKF's predicted mean
-    and covariance equal the EKF's step and F P F^T + Q (measured relative differences
-    ~1e-6 and ~1e-5; asserted 1e-4 and 1e-3)."""
+    and covariance equal the EKF's step and F P F^T + Q (measured: mean within 2e-11 of the
+    unknowns' scale, covariance within 1.3e-10 relative; asserted 1e-9 and 1e-7)."""
     s = paper.initial_state(soc=0.5)
     for _ in range(5):
         s, _ = paper.step(s, paper.one_c, 1.0)
@@ -318,16 +318,16 @@ def test_ukf_prediction_matches_linearisation_when_nearly_linear(paper):
     ekf.predict(paper.one_c, 1.0)
     x_ukf = ukf._sig[3]
     dx = np.abs(x_ukf - ekf._state.x) / ekf._scale
-    assert np.max(dx) < 1e-4 * ekf.soc_std0 + 1e-12, np.max(dx)
+    assert np.max(dx) < 1e-9, np.max(dx)
     Pu, Pe = ukf._P, ekf._P
-    assert np.max(np.abs(Pu - Pe)) < 1e-3 * np.max(np.abs(Pe)), np.max(np.abs(Pu - Pe))
+    assert np.max(np.abs(Pu - Pe)) < 1e-7 * np.max(np.abs(Pe)), np.max(np.abs(Pu - Pe))
 
 
 def test_output_rows_are_state_independent_and_match_finite_differences(paper):
     """The cached V/T/SOC rows equal output_linearization at a state under current, and the
     manifold rows H = Cx - (A22^-T Cz^T)^T A21 of every reported output equal central
     differences of the outputs along consistent states (z re-solved); measured worst
-    relative difference 2e-8, asserted 1e-5."""
+    relative difference 5.4e-9 over all ten outputs, asserted 1e-6."""
     s = paper.initial_state(soc=0.3)
     for _ in range(8):
         s, _ = paper.step(s, 1.5 * paper.one_c, 1.0)
@@ -350,18 +350,19 @@ def test_output_rows_are_state_independent_and_match_finite_differences(paper):
             ys.append(np.array([sc[n] for n in f._all_names]))
         fd = (ys[0] - ys[1]) / 2
         worst = max(worst, np.max(np.abs(fd - H @ d) / (np.abs(H) @ np.abs(d) + 1e-300)))
-    assert worst < 1e-5, worst
+    assert worst < 1e-6, worst
 
 
 @pytest.mark.parametrize("cls", [EKF, UKF])
 def test_estimate_is_a_consistent_state(cls, paper):
     """The one-iteration z re-solve: after 40 cycles from a wrong SOC the algebraic residual
-    at the estimate is at round-off (measured 3e-13 of its scale; asserted 1e-8)."""
+    at the estimate is at round-off (measured 5e-12 (EKF), 3e-12 (UKF) of its scale;
+    asserted 1e-9)."""
     _, _, _, _, f = run(paper, seed=3, steps=40, cls=cls)
     st = f.estimate.state
     _, g = paper.residual(st.x, st.z, st.current)
     scale = paper.layout.res_scale[paper.nx :]
-    assert np.max(np.abs(g) * scale) < 1e-8, np.max(np.abs(g) * scale)
+    assert np.max(np.abs(g) * scale) < 1e-9, np.max(np.abs(g) * scale)
     assert paper.check_state(st) is st
 
 
