@@ -69,6 +69,16 @@ def _lu(a: np.ndarray):
     return lu, piv
 
 
+def _inv_small(S: np.ndarray) -> np.ndarray:
+    """Inverse of the 1 x 1 or 2 x 2 innovation covariance (closed form), else LAPACK."""
+    if S.shape == (1, 1):
+        return 1.0 / S
+    if S.shape == (2, 2):
+        a, b, c, d = S[0, 0], S[0, 1], S[1, 0], S[1, 1]
+        return np.array([[d, -b], [-c, a]]) / (a * d - b * c)
+    return np.linalg.inv(S)
+
+
 def _solve(lu, b: np.ndarray, trans: int = 0) -> np.ndarray:
     x, info = dgetrs(lu[0], lu[1], b, trans=trans)
     if info != 0:  # pragma: no cover - only on a malformed call
@@ -206,7 +216,8 @@ class DFNFilter:
         sd[-1] = self.temperature_std0 if m.thermal else 0.0
         P = self.soc_std0**2 * np.outer(v, v) + np.diag(sd**2)
         self._P = self._project(P)
-        self._state = self._consistent(state.x, state.z, state.current, state.time)
+        self._state = st = self._consistent(state.x, state.z, state.current, state.time)
+        self._dzdI = -_solve(self._lu22, m._d_dcurrent(st.z, st.current)[1])
         self._var_i = self._current_var(state.current)
         self._y_pred = None
         self._finish()
@@ -229,7 +240,7 @@ class DFNFilter:
         their OCP-fit windows)."""
         m = self.model
         lay = m.layout
-        if not (np.isfinite(x).all() and np.isfinite(z).all()):
+        if not np.isfinite(x.sum() + z.sum()):  # finite iff every entry is
             raise ValueError(f"{self.kind}: non-finite state")
         if x[: m.N].min() <= 0.0 or x[-1] <= 0.0:
             raise ValueError(f"{self.kind}: c_e or T outside the domain")
@@ -253,7 +264,6 @@ class DFNFilter:
         nx = m.nx
         x = np.array(x, dtype=float)
         z = np.array(z, dtype=float)
-        self._check_domain(x, z)
         inv_scale = m.layout.inv_scale[nx:]
         eng = m._engine
         for _ in range(8):
@@ -273,7 +283,6 @@ class DFNFilter:
             raise RuntimeError(f"{self.kind}: z did not converge at the corrected x")
         self._check_domain(x, z)
         self._lu22, self._A21 = lu, J[nx:, :nx]
-        self._dzdI = -_solve(lu, m._d_dcurrent(z, current)[1])
         x.setflags(write=False)
         z.setflags(write=False)
         # the arrays and the domain were checked above: mark it as the model's own state
@@ -436,7 +445,7 @@ class DFNFilter:
             # iterated EKF (Gauss-Newton on the measurement): relinearise at the iterate xi
             PHt = P @ H.T
             S = H @ PHt + R
-            K = self._project_cols(np.linalg.solve(S, PHt.T).T)
+            K = self._project_cols(PHt @ _inv_small(S))
             nu = y - yi - H @ (x_pred - xi.x)
             step = x_pred + K @ nu - xi.x
             dz = self._dz(step)
@@ -460,9 +469,11 @@ class DFNFilter:
             if lin_err < iterate_tol or frac == 0.0:
                 break
             H = self._rows(self._Cy, self._Dzy)
-        # Joseph form (I - K H) P (I - K H)^T + K R K^T, expanded: rank-m terms, O(nx^2 m)
-        KHP = K @ PHt.T
-        self._P = self._project(P - KHP - KHP.T + K @ S @ K.T)
+        # Joseph form (I - K H) P (I - K H)^T + K R K^T with the optimal (projected) gain
+        # K = Pi P H^T S^-1: P - K S K^T, a rank-m update that keeps w^T P = 0
+        KS = K @ S
+        P = P - KS @ K.T
+        self._P = 0.5 * (P + P.T)
         self._state = xi
         self._y_pred = None
         return self._finish(ol)

@@ -76,7 +76,7 @@ from .._checks import integer, real
 from ..model.dfn import DFN
 from ..model.errors import ModelError
 from ..model.state import State
-from .base import DFNFilter, StateEstimate
+from .base import DFNFilter, StateEstimate, _inv_small
 from .sensors import Sensor
 
 __all__ = ["UKF"]
@@ -286,7 +286,7 @@ class UKF(DFNFilter):
         self._sig = None
         s0, P = self._state, self._P  # the central point (consistent) and the prior
         Pyy = Pyy + self._meas_cov(self._var_i)
-        K = self._project_cols(np.linalg.solve(Pyy, Pxy.T).T)
+        K = self._project_cols(Pxy @ _inv_small(Pyy))
         self.last_innovation = y - y_mean
         corr = K @ (y - y_mean)
         step = x_mean + corr - s0.x  # from the central point, whose LU is current
