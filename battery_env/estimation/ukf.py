@@ -37,12 +37,13 @@ curvature.
 The residual ``P_perp`` (small: the particle and electrolyte profiles' own uncertainty,
 which diffusion damps) goes through the exact step sensitivity ``F`` of the EKF at the
 central point, and the current noise ``Q = G G^T sigma_I^2 + h Q_c`` as in the EKF. A
-sigma point that would leave the model's domain (or whose step fails) shrinks its
-direction's interval ``h_j`` (by 0.6, down to 1e-3: then the direction joins the residual).
+sigma point that would leave the model's domain (or whose step fails) shrinks its side's
+interval (by 0.6, down to 1e-3; a direction with no point left joins the residual).
 
 Update: ``P_xy = Sx Sy^T + (F P_perp F^T + Q) H^T``, ``P_yy = Sy Sy^T + H (F P_perp F^T +
-Q) H^T + R`` (``H`` at the predicted mean), ``K = Pi P_xy P_yy^{-1}``, ``x = mean + K (y -
-y_mean)``, ``P <- P - K P_yy K^T``. No relinearisation of the voltage at one point: the
+Q) H^T + R`` (``H`` at the central point), ``K = Pi P_xy P_yy^{-1}``, ``x = mean + K (y -
+y_mean)``, ``P <- P - K P_yy K^T`` (a correction that has to be shortened to stay in the
+domain keeps the prior covariance). No relinearisation of the voltage at one point: the
 sigma points see the voltage over the whole SOC spread, which is what lets the filter leave
 the wrong branch of a non-monotonic voltage (tests/test_estimation.py).
 
