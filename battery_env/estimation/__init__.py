@@ -1,10 +1,21 @@
 """State estimation from what a battery management system measures (voltage, current,
 temperature): the :class:`Sensor` model, the :class:`EKF` and the sigma-point :class:`UKF`
-on the DFN itself, both returning a :class:`StateEstimate`."""
+on the DFN itself, both returning a :class:`StateEstimate`, and a multi-hypothesis start
+for either (:class:`GaussianSum`)."""
 
 from .base import DFNFilter, StateEstimate
 from .ekf import EKF, EKFEstimate
+from .mixture import GaussianSum
 from .sensors import Measurement, Sensor
 from .ukf import UKF
 
-__all__ = ["Sensor", "Measurement", "EKF", "EKFEstimate", "UKF", "StateEstimate", "DFNFilter"]
+__all__ = [
+    "Sensor",
+    "Measurement",
+    "EKF",
+    "EKFEstimate",
+    "UKF",
+    "GaussianSum",
+    "StateEstimate",
+    "DFNFilter",
+]

@@ -445,6 +445,8 @@ class DFNFilter:
             # iterated EKF (Gauss-Newton on the measurement): relinearise at the iterate xi
             PHt = P @ H.T
             S = H @ PHt + R
+            if ol is None:  # the innovation covariance of the prediction (first iteration)
+                self.last_innovation_cov = S
             K = self._project_cols(PHt @ _inv_small(S))
             nu = y - yi - H @ (x_pred - xi.x)
             step = x_pred + K @ nu - xi.x

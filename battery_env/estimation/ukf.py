@@ -289,6 +289,7 @@ class UKF(DFNFilter):
         Pyy = Pyy + self._meas_cov(self._var_i)
         K = self._project_cols(Pxy @ _inv_small(Pyy))
         self.last_innovation = y - y_mean
+        self.last_innovation_cov = Pyy
         corr = K @ (y - y_mean)
         step = x_mean + corr - s0.x  # from the central point, whose LU is current
         dz = self._dz(step)
