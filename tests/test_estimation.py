@@ -6,7 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from battery_env.estimation import EKF, UKF, EKFEstimate, Measurement, Sensor, StateEstimate
+from battery_env.estimation import (
+    EKF,
+    UKF,
+    EKFEstimate,
+    GaussianSum,
+    Measurement,
+    Sensor,
+    StateEstimate,
+)
 from battery_env.model import DFN
 
 
@@ -228,20 +236,25 @@ def test_ekf_bad_arguments_named(paper, marquis):
         ekf.update(Measurement(float("nan"), 1.0, 300.0))
 
 
-def charge_error(model, soc_true, soc_guess, seed, steps=300, cls=EKF):
-    """SOC error after ``steps`` s of 1C/0.3C charge pulses; guess None = BMS start at rest."""
+def charge_error(model, soc_true, soc_guess, seed, steps=300, cls=EKF, cc=False, out=None, **kw):
+    """SOC error after ``steps`` s of 1C/0.3C charge pulses (``cc``: constant 1C charge);
+    guess None = BMS start at rest. ``out`` (a list) receives the filter."""
     sensor = Sensor()
     rng = np.random.default_rng(seed)
     truth = model.initial_state(soc=soc_true)
     if soc_guess is None:
-        ekf = cls(model, sensor=sensor)
+        ekf = cls(model, sensor=sensor, **kw)
         ekf.step(sensor.measure(model.outputs(truth), rng))  # rest-voltage inversion
     else:
-        ekf = cls(model, initial_state=model.initial_state(soc=soc_guess), sensor=sensor)
+        guess = model.initial_state(soc=soc_guess)
+        ekf = cls(model, initial_state=guess, sensor=sensor, **kw)
     for k in range(steps):
-        truth, out = model.step(truth, -pulse_current(model, k), 1.0)
-        est = ekf.step(sensor.measure(out, rng), 1.0)
-    return est.soc - out.soc
+        current = -model.one_c if cc else -pulse_current(model, k)
+        truth, o = model.step(truth, current, 1.0)
+        est = ekf.step(sensor.measure(o, rng), 1.0)
+    if out is not None:
+        out.append(ekf)
+    return est.soc - o.soc
 
 
 def test_charge_from_rest_start_converges(paper):
@@ -266,6 +279,76 @@ def test_ukf_charge_from_wrong_soc_on_a_non_monotonic_branch(paper):
     the guess 0.3 (true 0.5) on the non-monotonic 1C-charge branch the UKF converges.
     Measured SOC error after 300 s (seed 1): -9.2e-4 (EKF: -0.36); asserted < 1 %."""
     assert abs(charge_error(paper, 0.5, 0.3, seed=1, cls=UKF)) < 0.01
+
+
+# ------------------------------------------------------------------------------ GaussianSum
+@pytest.mark.xfail(
+    strict=True,
+    reason="known limitation of the UKF alone (GaussianSum passes, next test): constant 1C "
+    "charge of the paper cell from SOC 0.2 with the guess 0.4 (the voltage minimum of the "
+    "charge branch lies between): error +0.149 after 300 s with soc_std 1.2e-3",
+)
+def test_ukf_constant_charge_from_wrong_side_of_the_voltage_minimum(paper):
+    assert abs(charge_error(paper, 0.2, 0.4, seed=0, cls=UKF, cc=True)) < 0.01
+
+
+@pytest.mark.parametrize(
+    ("member", "soc_true", "soc_guess", "cc", "seed"),
+    [("EKF", 0.5, 0.3, False, 1), ("UKF", 0.2, 0.4, True, 0), ("EKF", 0.3, 0.5, True, 1)],
+)
+def test_gaussian_sum_leaves_the_wrong_branch(member, soc_true, soc_guess, cc, seed, paper):
+    """The multi-hypothesis start on the cases where a single filter locks onto the wrong
+    side of the paper cell's charge-voltage minimum. Measured SOC error after 300 s:
+    EKF members, 0.5/0.3 pulses -9.1e-4 (plain EKF -0.36); UKF members, 0.2/0.4 constant
+    1C -1.5e-3 (plain UKF +0.149); EKF members, 0.3/0.5 constant 1C -8.5e-4 (plain EKF
+    +7.3e-2). The bank is one filter again within 30 s (measured 5-28 s). Asserted < 1 %."""
+    out = []
+    err = charge_error(paper, soc_true, soc_guess, seed, cls=GaussianSum, cc=cc, out=out,
+                       filter=member)  # fmt: skip
+    bank = out[0]
+    assert abs(err) < 0.01, err
+    assert len(bank.members) == 1
+    assert isinstance(bank.members[0], EKF if member == "EKF" else UKF)
+    assert abs(err) <= 3 * bank.estimate.soc_std
+
+
+def test_gaussian_sum_start_interface_and_bad_arguments(paper, marquis):
+    """Members spread over the prior, one lithium inventory, weights summing to one, the
+    spread of the members in soc_std; named errors."""
+    s = Sensor()
+    rng = np.random.default_rng(2)
+    truth = paper.initial_state(soc=0.5)
+    bank = GaussianSum(paper, initial_state=paper.initial_state(soc=0.4), sensor=s)
+    assert len(bank.members) == 5
+    socs = [f.estimate.soc for f in bank.members]
+    assert np.allclose(socs, [0.1927656 + 1e-3 * (1 - 0.1927656), 0.25, 0.4, 0.55, 0.7],
+                       atol=1e-6)  # fmt: skip
+    n0 = [paper.lithium_inventory(f.estimate.state)["total"] for f in bank.members]
+    assert np.ptp(n0) < 1e-12 * n0[0]
+    truth, out = paper.step(truth, paper.one_c, 1.0)
+    est = bank.step(s.measure(out, rng))
+    assert abs(bank.weights.sum() - 1) < 1e-12
+    best = bank.members[int(np.argmax(bank.weights))].estimate
+    assert est.soc == best.soc and est.soc_std >= best.soc_std
+    assert set(est.output_std) == set(best.output_std)
+    with pytest.raises(ValueError, match="filter"):
+        GaussianSum(paper, filter="XKF")
+    with pytest.raises(TypeError, match="filter"):
+        GaussianSum(paper, filter=dict)
+    with pytest.raises(ValueError, match="n_hypotheses"):
+        GaussianSum(paper, n_hypotheses=0)
+    with pytest.raises(ValueError, match="prune"):
+        GaussianSum(paper, prune=2.0)
+    with pytest.raises(ValueError, match="interval"):
+        GaussianSum(paper, filter="UKF", interval=-1.0)
+    with pytest.raises(ValueError, match="initial_state"):
+        GaussianSum(paper, initial_state=marquis.initial_state(soc=0.5))
+    with pytest.raises(ValueError, match="no estimate"):
+        _ = GaussianSum(paper).estimate
+    before = bank.estimate
+    with pytest.raises(ValueError, match="measurement.voltage"):
+        bank.step(Measurement(float("nan"), 1.0, 298.15))
+    assert bank.estimate is before
 
 
 # ------------------------------------------------------------------------------ UKF
