@@ -69,7 +69,9 @@ Limitation: the EKF is local. Where the measured voltage is not monotonic in SOC
 paper cell 1 s into a 1C charge: 3.940, 3.932, 3.924, 3.921, 3.924 V at SOC 0.25 ... 0.45)
 a guess on the wrong side locks onto the wrong branch with an over-confident covariance
 (true 0.5, guess 0.3: error -0.36 after 300 s; tests/test_estimation.py, an xfail). The
-BMS start at rest avoids it (the rest voltage is monotonic), as does a sigma-point filter.
+BMS start at rest avoids it (the rest voltage is monotonic), as do the sigma-point
+:class:`~battery_env.estimation.UKF` (-9e-4) and a bank of EKFs started at spread guesses,
+:class:`~battery_env.estimation.GaussianSum` (-9.1e-4).
 
 References
 ----------
