@@ -8,7 +8,8 @@ step (``model.step``) and of a filter cycle, their ratio, and the SOC error afte
 300 s. Goals of issue 12: EKF <= 1 ms, sigma-point filter <= 10 ms per 1 s step.
 
 Usage: ``python scripts/bench_estimation.py [--steps 300] [--sets paper marquis2019]
-[--filters EKF UKF] [--charge]``
+[--filters EKF UKF GaussianSum] [--charge]`` (``GaussianSum`` with EKF members: its median
+is the cost after the bank has become one filter; mean and p90 include the start).
 
 :func:`time_updates` is importable (``from bench_estimation import time_updates`` with
 ``scripts/`` on the path) for other benchmarks.
@@ -140,20 +141,20 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     kw = {"soc_true": 0.5, "soc_guess": 0.3, "charge": True} if args.charge else {}
-    print(f"{'set':<12} {'nx':>3} {'plant ms':>9} {'filter':>6} {'ms':>7} {'cpu ms':>7} "
+    print(f"{'set':<12} {'nx':>3} {'plant ms':>9} {'filter':>11} {'ms':>7} {'cpu ms':>7} "
           f"{'mean':>7} {'p90':>7} {'x plant':>8} {'cpu x':>6} {'SOC err 60 s':>13} "
           f"{'300 s':>9} {'eta mV':>7}")  # fmt: skip
     for name in args.sets:
         r = time_updates(name, args.filters, steps=args.steps, seed=args.seed, **kw)
         for fn, f in r["filters"].items():
-            print(f"{r['set']:<12} {r['nx']:>3} {r['plant_ms']:>9.3f} {fn:>6} {f['ms']:>7.3f} "
+            print(f"{r['set']:<12} {r['nx']:>3} {r['plant_ms']:>9.3f} {fn:>11} {f['ms']:>7.3f} "
                   f"{f['cpu_ms']:>7.3f} {f['mean_ms']:>7.3f} {f['p90_ms']:>7.3f} "
                   f"{f['ratio']:>8.1f} {f['cpu_ratio']:>6.1f} {f['err60']:>13.2e} "
                   f"{f['err300']:>9.2e} {f['eta_err_mV']:>7.2f}")  # fmt: skip
-        ratios = [f["ms"] for f in r["filters"].values()]
-        if len(ratios) > 1:
-            print(f"{'':<12} cost ratio {' / '.join(r['filters'])}: "
-                  f"{' : '.join(f'{x / ratios[0]:.2f}' for x in ratios)}")  # fmt: skip
+        cpu = [f["cpu_ms"] for f in r["filters"].values()]
+        if len(cpu) > 1:
+            print(f"{'':<12} CPU cost ratio {' / '.join(r['filters'])}: "
+                  f"{' : '.join(f'{x / cpu[0]:.2f}' for x in cpu)}")  # fmt: skip
 
 
 if __name__ == "__main__":

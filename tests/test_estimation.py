@@ -331,6 +331,10 @@ def test_gaussian_sum_start_interface_and_bad_arguments(paper, marquis):
     best = bank.members[int(np.argmax(bank.weights))].estimate
     assert est.soc == best.soc and est.soc_std >= best.soc_std
     assert set(est.output_std) == set(best.output_std)
+    cold = GaussianSum(paper, filter=UKF, sensor=s)  # a BMS start: first rest voltage
+    assert not cold.started
+    first = cold.step(s.measure(paper.outputs(paper.initial_state(soc=0.6)), rng))
+    assert cold.started and len(cold.members) == 5 and abs(first.soc - 0.6) < 0.02
     with pytest.raises(ValueError, match="filter"):
         GaussianSum(paper, filter="XKF")
     with pytest.raises(TypeError, match="filter"):
