@@ -518,3 +518,36 @@ def test_seeded_campaign_from_wrong_soc(cls, name):
             finals.append(err[-1])
     assert np.max(np.abs(finals)) < 0.01, finals
     assert np.mean(np.concatenate(inside)) >= 0.95
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("cls", [EKF, UKF])
+def test_parameter_mismatch_bias_is_bounded_but_not_in_the_std(cls):
+    """Plant with D_s_n +10 %, D_s_p -10 %, k_n +20 %, k_p -20 % against the nominal paper
+    model (-20 % guess, 1C/0.3C discharge pulses, seed 0). Measured (EKF and UKF alike):
+    SOC error -2.3e-2 after 60 s, -1.4e-2 after 300 s; eta_sr error up to 10.3 mV over the
+    last minute. The reported standard deviations cover only the state uncertainty
+    (soc_std 1e-3, eta_sr std 0.2 mV): a parameter error is not a state error, so a governor
+    back-off under mismatch needs a model-error margin of its own. Asserted: the bias stays
+    bounded (SOC < 3 %, eta_sr < 15 mV) and the std does not claim to cover it."""
+    import dataclasses
+
+    p = DFN("paper").params
+    pp = dataclasses.replace(p, D_s_n=p.D_s_n * 1.1, D_s_p=p.D_s_p * 0.9, k_n=p.k_n * 1.2,
+                             k_p=p.k_p * 0.8)  # fmt: skip
+    plant, model = DFN(pp), DFN("paper")
+    sensor = Sensor()
+    rng = np.random.default_rng(0)
+    truth = plant.initial_state(soc=0.6)
+    f = cls(model, initial_state=model.initial_state(soc=0.4), sensor=sensor)
+    err, std, eta = [], [], []
+    for k in range(300):
+        truth, out = plant.step(truth, pulse_current(model, k), 1.0)
+        est = f.step(sensor.measure(out, rng), 1.0)
+        err.append(est.soc - out.soc)
+        std.append(est.soc_std)
+        eta.append(est.outputs["eta_sr"] - out.eta_sr)
+    err, std = np.array(err), np.array(std)
+    assert 0.005 < abs(err[-1]) < 0.03, err[-1]
+    assert np.max(np.abs(eta[-60:])) < 15e-3
+    assert np.mean(np.abs(err) <= 3 * std) < 0.5  # over-confident under mismatch
