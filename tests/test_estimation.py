@@ -157,6 +157,19 @@ def test_converges_from_wrong_soc(name, paper, marquis):
     assert np.max(np.abs(eta_err[-60:])) < 5e-3  # eta_sr within 5 mV over the last minute
 
 
+@pytest.mark.parametrize("name", ["paper", "marquis"])
+def test_ekf_converges_from_an_soc_guess_too_high(name, paper, marquis):
+    """True SOC 0.4, guess 0.6 (+20 %), 1C/0.3C pulses, seed 0. Measured SOC error after
+    60 s / 300 s: -1.8e-3 / -3.3e-4 (paper), -4.9e-4 / 8.9e-4 (marquis2019); eta_sr error
+    over the last minute 0.60 / 0.17 mV; |error| <= 3 soc_std in 100 % of the steps.
+    Asserted below 2 % / 1 %, 5 mV, 95 %."""
+    model = paper if name == "paper" else marquis
+    err, std, eta_err, _, _ = run(model, 0, soc_true=0.4, soc_guess=0.6)
+    assert abs(err[59]) < 0.02 and abs(err[-1]) < 0.01, (err[59], err[-1])
+    assert np.max(np.abs(eta_err[-60:])) < 5e-3
+    assert np.mean(np.abs(err) <= 3 * std) >= 0.95
+
+
 def test_update_conserves_lithium(paper):
     """The projected correction leaves the total lithium unchanged (measured ~1e-15 relative,
     asserted 1e-9) while moving the SOC by a 50 mV innovation; over 300 filter cycles from a
