@@ -55,6 +55,14 @@ consistent State), and the output standard deviations are ``sqrt(h P h^T)`` as f
 An :meth:`update` without a preceding :meth:`predict` (right after the start) is the
 iterated EKF update.
 
+Limitation: a Gaussian with one mean. Where the prior straddles the minimum of a
+non-monotonic voltage the posterior is bimodal and the filter can still pick the wrong
+mode (paper cell, constant 1C charge from SOC 0.2 with the guess 0.4: +0.149 after 300 s,
+a strict xfail in tests/test_estimation.py); a bank of filters at spread guesses,
+:class:`~battery_env.estimation.GaussianSum`, does not (-1.5e-3). Cost: 9 model steps and
+one EKF-sized linearisation per update (22 model steps' worth in CPU time,
+scripts/bench_estimation.py).
+
 References
 ----------
 S. J. Julier and J. K. Uhlmann, "Unscented filtering and nonlinear estimation",
