@@ -484,6 +484,18 @@ def test_ukf_interface_and_bms_start(paper):
     assert all(np.isfinite(v) and v > 0 for v in est.output_std.values())
     assert abs(est.soc - out.soc) < 3 * est.soc_std
     assert len(ukf.sigma_intervals) == 4  # SOC, voltage and 2 leading directions
+    # two predictions in a row (the first mean becomes the estimate), then one update; an
+    # update right after the start (no prediction: the iterated EKF update)
+    n0 = paper.lithium_inventory(est.state)["total"]
+    ukf.predict(out.current, 1.0)
+    ukf.predict(out.current, 1.0)
+    truth, out = paper.step(truth, paper.one_c, 2.0)
+    est = ukf.update(s.measure(out, rng))
+    assert abs(est.soc - out.soc) < 3 * est.soc_std
+    assert abs(paper.lithium_inventory(est.state)["total"] / n0 - 1) < 1e-9
+    fresh = UKF(paper, initial_state=paper.initial_state(soc=0.5), sensor=s)
+    est = fresh.update(s.measure(paper.outputs(paper.initial_state(soc=0.52)), rng))
+    assert 0.5 < est.soc < 0.55 and est.soc_std < 0.2
 
 
 def test_ukf_bad_arguments_named(paper, marquis):
