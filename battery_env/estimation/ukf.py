@@ -1,0 +1,320 @@
+r"""Sigma-point Kalman filter on the DFN: sigma points in the dominant subspace, the rest linear.
+
+A full sigma-point set for the DFN's ``nx`` = 86 differential unknowns would cost 173 model
+steps per update. Almost all of the nonlinearity the filter meets is along a few
+directions: the SOC (the OCV curve, the non-monotonic charge voltage of the paper cell) and
+the measured voltage. The filter therefore splits the covariance exactly,
+
+    P = E E^T + P_perp,
+
+where the columns of ``E`` are the covariance's components along ``r`` probe vectors, by
+sequential rank-one deflation (a Cholesky factorisation in the ``P`` metric): for a probe
+``c``, ``e = P c / sqrt(c^T P c)`` and ``P <- P - e e^T`` (a Schur complement, so ``P_perp``
+stays positive semi-definite and has no variance left along ``c``). The probes are, in this
+order, the SOC gradient (so the SOC uncertainty lies entirely in the sigma points), the
+voltage row ``h_V = Cx + Cz dz/dx`` on the algebraic manifold, and the ``n_directions``
+leading eigenvectors of the scaled remaining covariance (one subspace iteration per cycle,
+warm-started from the previous cycle's; scale: ``c_e0`` for the electrolyte, ``c_max`` for
+the particles). Default ``r`` = 2 + 2: 9 model steps per update.
+
+Prediction (the central-difference / Stirling-interpolation filter of Norgaard et al.,
+which keeps the covariance positive semi-definite for any interval): the points
+``x + t e_j`` at ``t = +h_j+`` and ``t = -h_j-`` (default ``h = sqrt(3)``, the Gaussian
+optimum; each side shrinks on its own where a point would leave the model's domain, so a
+guess near the edge of the SOC window still sees the other side) and ``x`` are advanced by
+``model.step`` (backward Euler from a history-free state, as in the EKF) to ``chi``, each
+with its measured outputs ``y = [V, T]`` from the same step. With ``zeta = [chi; y]`` and,
+per direction, the quadratic ``zeta(t) ~ zeta_0 + a_j t + b_j t^2`` through the three
+points (divided differences), for ``t ~ N(0, 1)``::
+
+    mean   = zeta_0 + sum_j b_j
+    P_zeta = sum_j a_j a_j^T + k_j b_j b_j^T,   k_j = h+^2 - h+ h- + h-^2 - 1
+
+(``k_j = h^2 - 1`` for symmetric points: the fourth moment of the sigma-point set, exactly
+the central-difference filter's second-order term). One side missing: the secant, no
+curvature.
+
+The residual ``P_perp`` (small: the particle and electrolyte profiles' own uncertainty,
+which diffusion damps) goes through the exact step sensitivity ``F`` of the EKF at the
+central point, and the current noise ``Q = G G^T sigma_I^2 + h Q_c`` as in the EKF. A
+sigma point that would leave the model's domain (or whose step fails) shrinks its side's
+interval (by 0.6, down to 1e-3; a direction with no point left joins the residual).
+
+Update: ``P_xy = Sx Sy^T + (F P_perp F^T + Q) H^T``, ``P_yy = Sy Sy^T + H (F P_perp F^T +
+Q) H^T + R`` (``H`` at the central point), ``K = Pi P_xy P_yy^{-1}``, ``x = mean + K (y -
+y_mean)``, ``P <- P - K P_yy K^T`` (a correction that has to be shortened to stay in the
+domain keeps the prior covariance). No relinearisation of the voltage at one point: the
+sigma points see the voltage over the whole SOC spread, which is what lets the filter leave
+the wrong branch of a non-monotonic voltage (tests/test_estimation.py).
+
+Lithium conservation: every direction ``e_j`` is ``P c`` with ``w^T P = 0``, so all sigma
+points hold the estimate's lithium; the model's step conserves it; the mean is an affine
+combination of them; the gain is projected (``Pi K``) as in the EKF. The estimate keeps
+its total lithium to round-off. After the correction, ``z`` is re-solved (the estimate is a
+consistent State), and the output standard deviations are ``sqrt(h P h^T)`` as for the EKF.
+An :meth:`update` without a preceding :meth:`predict` (right after the start) is the
+iterated EKF update.
+
+Limitation: a Gaussian with one mean. Where the prior straddles the minimum of a
+non-monotonic voltage the posterior is bimodal and the filter can still pick the wrong
+mode (paper cell, constant 1C charge from SOC 0.2 with the guess 0.4: +0.149 after 300 s,
+a strict xfail in tests/test_estimation.py); a bank of filters at spread guesses,
+:class:`~battery_env.estimation.GaussianSum`, does not (-1.5e-3). Cost: 9 model steps and
+one EKF-sized linearisation per update (22 model steps' worth in CPU time,
+scripts/bench_estimation.py).
+
+References
+----------
+S. J. Julier and J. K. Uhlmann, "Unscented filtering and nonlinear estimation",
+Proc. IEEE 92 (2004) 401-422.
+M. Norgaard, N. K. Poulsen and O. Ravn, "New developments in state estimation for nonlinear
+systems", Automatica 36 (2000) 1627-1638 (the divided-difference / central-difference
+filter used here).
+M. Verlaan and A. W. Heemink, "Tidal flow forecasting using reduced rank square root
+filters", Stoch. Hydrol. Hydraul. 11 (1997) 349-368 (sigma points only in the dominant
+subspace of a large state).
+G. L. Plett, "Sigma-point Kalman filtering for battery management systems of LiPB-based HEV
+battery packs, part 2", J. Power Sources 161 (2006) 1369-1384.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._checks import integer, real
+from ..model.dfn import DFN
+from ..model.errors import ModelError
+from ..model.state import State
+from .base import DFNFilter, StateEstimate, _inv_small
+from .sensors import Sensor
+
+__all__ = ["UKF"]
+
+
+def _quadratic(g0, gp, gm, tp: float, tm: float):
+    """Slope ``a`` and curvature ``b`` of the quadratic through ``(0, g0)``, ``(tp, gp)``,
+    ``(-tm, gm)`` (``g(t) ~ g0 + a t + b t^2``); one side missing (None): the secant, no
+    curvature; both: ``(None, None)``."""
+    if gp is None and gm is None:
+        return None, None
+    if gm is None:
+        return (gp - g0) / tp, None
+    if gp is None:
+        return (g0 - gm) / tm, None
+    d1, d2 = (gp - g0) / tp, (g0 - gm) / tm
+    return (d1 * tm + d2 * tp) / (tp + tm), (d1 - d2) / (tp + tm)
+
+
+class UKF(DFNFilter):
+    """Sigma-point (central-difference unscented) Kalman filter on a DFN, reduced subspace.
+
+    See the module docstring for the equations. Same interface as :class:`EKF`.
+
+    Parameters
+    ----------
+    model : DFN
+        The estimator's model of the cell.
+    initial_state : State, optional
+        The initial guess; default from the first measurement (rest-voltage inversion, as
+        :class:`EKF`).
+    sensor : Sensor, optional
+        The noise model the filter assumes (default ``Sensor()``).
+    soc_std0, temperature_std0, ce_rel_std0, particle_rel_std0 : float
+        Initial standard deviations, as for :class:`EKF` (defaults 0.2, 1 K, 0.01, 0.002).
+    process_soc_std, process_rel_std : float
+        Model-error random walks, as for :class:`EKF` (defaults 2e-5, 1e-5 per sqrt(s)).
+    n_directions : int
+        Leading covariance directions with sigma points beyond the SOC and voltage ones
+        (default 2: 2 (2 + 2) + 1 = 9 model steps per update).
+    interval : float
+        Sigma-point interval ``h`` in standard deviations (default ``sqrt(3)``); shrunk per
+        direction where a point would leave the model's domain.
+    max_iterations, iterate_tol
+        Of the iterated EKF update used when :meth:`update` follows no :meth:`predict`.
+
+    Raises
+    ------
+    TypeError, ValueError
+        A bad argument, named in the message.
+
+    Examples
+    --------
+    >>> model = DFN("paper")
+    >>> ukf = UKF(model, initial_state=model.initial_state(soc=0.4))
+    >>> est = ukf.step(Measurement(voltage=3.9, current=67.0, temperature=298.15), dt=1.0)
+    """
+
+    kind = "UKF"
+
+    def __init__(
+        self,
+        model: DFN,
+        initial_state: State | None = None,
+        *,
+        sensor: Sensor | None = None,
+        soc_std0: float = 0.2,
+        temperature_std0: float = 1.0,
+        ce_rel_std0: float = 0.01,
+        particle_rel_std0: float = 2e-3,
+        process_soc_std: float = 2e-5,
+        process_rel_std: float = 1e-5,
+        n_directions: int = 2,
+        interval: float = 3.0**0.5,
+        max_iterations: int = 5,
+        iterate_tol: float = 0.5,
+    ) -> None:
+        self.n_directions = integer("n_directions", n_directions, lo=0, hi=64)
+        self.interval = real("interval", interval, lo=0.0, lo_open=True, hi=10.0)
+        self.max_iterations = integer("max_iterations", max_iterations, lo=1)
+        self.iterate_tol = real("iterate_tol", iterate_tol, lo=0.0, lo_open=True)
+        self._probe: np.ndarray | None = None
+        self._sig = None
+        super().__init__(
+            model,
+            initial_state,
+            sensor=sensor,
+            soc_std0=soc_std0,
+            temperature_std0=temperature_std0,
+            ce_rel_std0=ce_rel_std0,
+            particle_rel_std0=particle_rel_std0,
+            process_soc_std=process_soc_std,
+            process_rel_std=process_rel_std,
+        )
+
+    # ----------------------------------------------------------------- subspace
+    def _directions(self, P: np.ndarray) -> np.ndarray:
+        """``E`` (``nx`` x ``r``) with ``P - E E^T`` positive semi-definite and without
+        variance along the probes (SOC, voltage, leading scaled eigenvectors); the LU of
+        ``A22`` at the estimate must be current (for the voltage row)."""
+        cols = []
+        P = P.copy()
+        ref = max(float(np.trace(P)), 1e-300)
+
+        def deflate(c: np.ndarray) -> None:
+            pc = P @ c
+            g = float(c @ pc)
+            if g > 1e-14 * ref * float(c @ c) and g > 0.0:
+                e = pc / np.sqrt(g)
+                cols.append(e)
+                P[...] -= np.outer(e, e)
+
+        deflate(self._c_soc)
+        deflate(self._rows(self._Cy[:1], self._Dzy[:1])[0])
+        k = self.n_directions
+        if k:
+            s = self._scale
+            A = P / np.outer(s, s)
+            Q = self._probe
+            if Q is None or Q.shape[1] != k:
+                Q = np.zeros((A.shape[0], k))
+                Q[np.argsort(np.diag(A))[::-1][:k], np.arange(k)] = 1.0
+            Q, _ = np.linalg.qr(A @ Q)  # one subspace iteration per cycle (warm start)
+            self._probe = Q
+            for j in range(k):
+                deflate(Q[:, j] / s)
+        return np.column_stack(cols) if cols else np.zeros((P.shape[0], 0))
+
+    def _point_step(self, st: State, dx, dz, current: float, dt: float):
+        """``model.step`` from ``(x + dx, z + dz)`` (history-free): ``(x1, z1, y1)``."""
+        m = self.model
+        x = st.x + dx
+        z = st.z + dz
+        self._check_domain(x, z)
+        x.setflags(write=False)
+        z.setflags(write=False)
+        s = m._trusted(State(st.time, st.current, x, z, signature=m.signature))
+        s1, out = m.step(s, current, dt)
+        return s1.x, s1.z, np.array([getattr(out, n) for n in self._y_names])
+
+    # ----------------------------------------------------------------- cycle
+    def _predict(self, current: float, dt: float) -> None:
+        m = self.model
+        nx = m.nx
+        if self._sig is not None:  # two predictions in a row: make the mean the estimate
+            x_mean, z_mean = self._sig[3], self._sig[4]
+            self._sig = None
+            self._state = self._consistent(x_mean, z_mean, self._state.current, self._state.time)
+        st, P = self._state, self._P
+        E = self._directions(P)
+        dZ = self._dz(E) if E.shape[1] else np.zeros((m.nz, 0))  # z guesses (LU at st)
+        P_perp = P - E @ E.T
+        s0, out0 = m.step(st, current, dt)
+        y0 = np.array([getattr(out0, n) for n in self._y_names])
+        zeta0 = np.concatenate([s0.x, s0.z, y0])
+        mean = zeta0.copy()
+        S = []
+        hs = []
+        for j in range(E.shape[1]):
+            pts, ts = [], []
+            for sg in (1.0, -1.0):  # each side's interval shrinks on its own to fit the domain
+                t = self.interval
+                while t >= 1e-3:
+                    try:
+                        pts.append(np.concatenate(self._point_step(
+                            st, sg * t * E[:, j], sg * t * dZ[:, j], current, dt)))  # fmt: skip
+                        ts.append(t)
+                        break
+                    except (ValueError, ModelError):
+                        t *= 0.6
+                else:
+                    pts.append(None)
+                    ts.append(0.0)
+            hs.append(tuple(ts))
+            a, b = _quadratic(zeta0, pts[0], pts[1], ts[0], ts[1])
+            if a is None:  # no sigma point fits in the domain: this direction is linear
+                P_perp += np.outer(E[:, j], E[:, j])
+                continue
+            S.append(a)
+            if b is not None:
+                mean += b
+                tp, tm = ts  # the fourth moment of the three-point set, minus one
+                S.append(np.sqrt(max(tp * tp - tp * tm + tm * tm - 1.0, 0.0)) * b)
+        nz = m.nz
+        S = np.column_stack(S) if S else np.zeros((zeta0.size, 0))
+        Sx, Sy = S[:nx], S[nx + nz :]
+        # the residual through the exact step sensitivity at the central point
+        s0 = m._trusted(State(s0.time, s0.current, s0.x, s0.z, signature=m.signature))
+        F, G = self._step_linearization(s0, dt)
+        self.last_sensitivity = F
+        self._var_i = self._current_var(current)
+        FPF = self._project(F @ P_perp @ F.T + self._process_noise(G, self._var_i, dt))
+        x_mean, z_mean, y_mean = mean[:nx], mean[nx : nx + nz], mean[nx + nz :]
+        # H at the central point (its LU of A22 is current: the update's z guesses use it)
+        H = self._rows(self._Cy, self._Dzy)
+        FH = FPF @ H.T
+        self._P = self._project(Sx @ Sx.T + FPF)
+        self._sig = (Sx @ Sy.T + FH, Sy @ Sy.T + H @ FH, y_mean, x_mean, z_mean)
+        self._state = s0
+        self._y_pred = y_mean
+        self.sigma_intervals = hs  # the (+, -) intervals per direction (0: no point)
+
+    def _update(self, y: np.ndarray) -> StateEstimate:
+        if self._sig is None:
+            return self._ekf_update(y, self.max_iterations, self.iterate_tol)
+        Pxy, Pyy, y_mean, x_mean, _ = self._sig
+        self._sig = None
+        s0, P = self._state, self._P  # the central point (consistent) and the prior
+        Pyy = Pyy + self._meas_cov(self._var_i)
+        K = self._project_cols(Pxy @ _inv_small(Pyy))
+        self.last_innovation = y - y_mean
+        self.last_innovation_cov = Pyy
+        corr = K @ (y - y_mean)
+        step = x_mean + corr - s0.x  # from the central point, whose LU is current
+        dz = self._dz(step)
+        frac = 1.0
+        for _ in range(12):
+            try:
+                new = self._consistent(s0.x + frac * step, s0.z + frac * dz, s0.current, s0.time)
+                break
+            except (ValueError, RuntimeError):
+                frac *= 0.5
+        else:
+            new, frac = s0, 0.0
+            self._consistent(s0.x, s0.z, s0.current, s0.time)
+        # a rescued (shortened) step is not the Kalman correction: keep the prior covariance
+        Kf = K if frac == 1.0 else 0.0 * K  # P - Kf Pxy^T - Pxy Kf^T + Kf Pyy Kf^T
+        KP = Kf @ Pxy.T
+        self._P = self._project(P - KP - KP.T + Kf @ Pyy @ Kf.T)
+        self._state = new
+        self._y_pred = None
+        return self._finish()
