@@ -11,6 +11,7 @@ from .envs import CellEnv, DriveCycleEnv, FastChargeEnv
 from .model import (
     DFN,
     SCALAR_OUTPUTS,
+    BatchDFN,
     Linearization,
     Mesh,
     ModelDomainError,
@@ -24,6 +25,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "DFN",
+    "BatchDFN",
     "Linearization",
     "Mesh",
     "ModelDomainError",

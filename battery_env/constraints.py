@@ -101,6 +101,7 @@ __all__ = [
 ]
 
 _BOUNDS = ("lower", "upper")
+_SCALAR_ROW = {name: i for i, name in enumerate(SCALAR_OUTPUTS)}  # rows of BatchOutputs.matrix
 
 
 def _unit_of(output: str) -> str:
@@ -618,6 +619,38 @@ class ConstraintSet(Sequence):
             return self._signs * (sel - self._limits)
         shape = (-1,) + (1,) * (y.ndim - 1)
         return self._signs.reshape(shape) * (sel - self._limits.reshape(shape))
+
+    def margins_batch(self, outputs: Any, as_dict: bool = False) -> np.ndarray | dict:
+        """Margins of every constraint for N cells at once (one row per cell).
+
+        Parameters
+        ----------
+        outputs : BatchOutputs or Mapping[str, array_like]
+            The outputs of :meth:`battery_env.model.BatchDFN.step` (read through their
+            ``matrix``, rows in :data:`SCALAR_OUTPUTS` order), or ``{output name: (N,) array}``.
+        as_dict : bool, default False
+            Return ``{constraint name: (N,) array}`` instead of the matrix.
+
+        Returns
+        -------
+        numpy.ndarray, shape (N, n_constraints), or dict
+            Row ``i`` holds cell ``i``'s margins in the set's order (NaN outputs give NaN).
+        """
+        mat = getattr(outputs, "matrix", None)
+        if isinstance(mat, np.ndarray) and mat.ndim == 2 and mat.shape[0] == len(SCALAR_OUTPUTS):
+            rows = [_SCALAR_ROW[o] for o in self._outputs]
+            m = (mat[rows][self._index] - self._limits[:, None]) * self._signs[:, None]
+            m = m.T
+        elif isinstance(outputs, Mapping):
+            m = self.margins_array(outputs).T
+        else:
+            raise TypeError(
+                "outputs must be BatchOutputs or a mapping {output name: (N,) array}, got "
+                f"{type(outputs).__name__}"
+            )
+        if as_dict:
+            return {c.name: m[:, k] for k, c in enumerate(self._constraints)}
+        return m
 
     def margins_array(self, values: Mapping[str, np.ndarray] | Sequence[Any]) -> np.ndarray:
         """Margins of every constraint at many times.

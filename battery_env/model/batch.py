@@ -1,0 +1,669 @@
+"""Many cells per call: :class:`BatchDFN` steps N cells of one layout together.
+
+Every cell has its own state, current and (optionally) its own parameter values; one call
+advances all of them. Each cell's transition is exactly :meth:`DFN.step` of a single model
+built with that cell's parameters (the reference; the tests hold the two equal to 1e-12):
+the batched path runs the same compiled Newton kernel for every cell in one numba call with
+threads over cells, and a cell whose first attempt fails falls back to the single model's
+Python rescue (current ramp, sub-steps, mid-point retry). Failures are per cell: a cell's
+:class:`~battery_env.model.ModelDomainError` or :class:`~battery_env.model.SolverError` is
+reported in its status and message, its state is left as it was, and the other cells step on.
+
+States of a batch are a :class:`BatchState`: stacked arrays, immutable like :class:`State`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .._checks import ArgumentTypeError, integer, real, single_threaded_blas
+from ..params import ParameterSet
+from ..params import get as get_params
+from .dfn import DFN
+from .errors import ModelDomainError, SolverError
+from .outputs import SCALAR_OUTPUTS
+from .state import State
+
+__all__ = ["BatchDFN", "BatchOutputs", "BatchState", "CELL_PARAMS", "CellStatus"]
+
+_NAMES = tuple(SCALAR_OUTPUTS)
+_ROW = {n: i for i, n in enumerate(_NAMES)}
+
+#: Parameter-set fields that may vary per cell (``BatchDFN(cell_params={name: (N,) array})``):
+#: capacity and active material, resistances and film, transport, kinetics, particle size
+#: and thermal values. Every one is a scalar that leaves the mesh and unknown layout alone.
+CELL_PARAMS: tuple[str, ...] = (
+    # capacity / active material / lithium inventory
+    "c_max_n", "c_max_p", "eps_s_n", "eps_s_p", "n_li", "one_c",
+    # resistances and films
+    "R_f_n", "R_f_p", "R_c", "sigma_n", "sigma_p",
+    # solid diffusion and particle size
+    "D_s_n", "D_s_p", "R_n", "R_p",
+    # reaction rates and activation energies
+    "k_n", "k_p", "E_k_n", "E_k_p", "E_Ds_n", "E_Ds_p",
+    # thermal
+    "heat_capacity", "h", "T_amb",
+)  # fmt: skip
+
+#: Environment variable with the default number of threads of :class:`BatchDFN`.
+THREADS_ENV = "BATTERY_ENV_THREADS"
+
+
+class CellStatus(enum.IntEnum):
+    """Per-cell result of :meth:`BatchDFN.step` (``BatchOutputs.status``)."""
+
+    #: stepped by the batched kernel in one attempt
+    OK = 0
+    #: stepped, after the single model's rescue (current ramp, sub-steps, mid-point)
+    RESCUED = 1
+    #: not stepped: ``active`` was False for this cell (state and outputs unchanged)
+    SKIPPED = 2
+    #: failed with :class:`ModelDomainError`; state unchanged
+    DOMAIN_ERROR = 3
+    #: failed with :class:`SolverError`; state unchanged
+    SOLVER_ERROR = 4
+
+
+@dataclass(frozen=True, eq=False)
+class BatchState:
+    """The states of N cells, stacked (read-only arrays; :meth:`BatchDFN.step` returns a new one).
+
+    Attributes
+    ----------
+    time, current : ndarray, shape (N,)
+        As :class:`State` per cell.
+    x, z : ndarray, shape (N, nx), (N, nz)
+    x_prev, z_prev : ndarray, shape (N, nx), (N, nz)
+        BDF history; rows of cells without history are zeros (see ``dt_prev``).
+    dt_prev : ndarray, shape (N,)
+        Length of the last step, NaN where a cell has no history (a fresh state).
+    current_prev : ndarray, shape (N,)
+        Current of the last step, NaN where unknown.
+    sens : ndarray, shape (N, nx + nz)
+        ``d[x; z]/dI`` of the last step; rows with ``has_sens`` False are zeros.
+    has_sens : ndarray of bool, shape (N,)
+    owner : object
+        The :class:`BatchDFN` token that made it (a foreign batch state is refused).
+
+    Use :meth:`BatchDFN.cell_state` for one cell as a :class:`State` and
+    :meth:`BatchDFN.stack` for the reverse.
+    """
+
+    time: np.ndarray
+    current: np.ndarray
+    x: np.ndarray
+    z: np.ndarray
+    x_prev: np.ndarray
+    z_prev: np.ndarray
+    dt_prev: np.ndarray
+    current_prev: np.ndarray
+    sens: np.ndarray
+    has_sens: np.ndarray
+    owner: Any = field(default=None, repr=False)
+
+    @property
+    def n_cells(self) -> int:
+        """Number of cells N."""
+        return int(self.time.shape[0])
+
+    @property
+    def has_history(self) -> np.ndarray:
+        """Boolean (N,): cells with a BDF history (stepped at least once since their reset)."""
+        return ~np.isnan(self.dt_prev)
+
+    def __len__(self) -> int:
+        return self.n_cells
+
+
+_STATE_FIELDS = tuple(f.name for f in dataclasses.fields(BatchState) if f.name != "owner")
+
+
+def _freeze(*arrays: np.ndarray) -> None:
+    for a in arrays:
+        a.setflags(write=False)
+
+
+class BatchOutputs(Mapping):
+    """Scalar outputs of N cells as arrays, plus each cell's status.
+
+    Every name of :data:`SCALAR_OUTPUTS` is an attribute and a key giving a read-only (N,)
+    array. For failed or skipped cells the outputs are those of their unchanged state.
+
+    Attributes
+    ----------
+    matrix : ndarray, shape (len(SCALAR_OUTPUTS), N)
+        All scalar outputs, rows in :data:`SCALAR_OUTPUTS` order (read-only).
+    status : ndarray of int8, shape (N,)
+        :class:`CellStatus` codes.
+    errors : tuple
+        Per cell: the :class:`ModelError` it failed with, or None.
+    """
+
+    __slots__ = ("matrix", "status", "errors")
+
+    def __init__(self, matrix: np.ndarray, status: np.ndarray, errors: tuple):
+        _freeze(matrix, status)
+        object.__setattr__(self, "matrix", matrix)
+        object.__setattr__(self, "status", status)
+        object.__setattr__(self, "errors", errors)
+
+    def __setattr__(self, name, value):
+        raise AttributeError("BatchOutputs is read-only")
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        row = _ROW.get(name)
+        if row is None:
+            raise AttributeError(f"BatchOutputs has no field {name!r}")
+        return self.matrix[row]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        row = _ROW.get(name)
+        if row is None:
+            raise KeyError(name)
+        return self.matrix[row]
+
+    def __iter__(self):
+        return iter(_NAMES)
+
+    def __len__(self) -> int:
+        return len(_NAMES)
+
+    @property
+    def n_cells(self) -> int:
+        """Number of cells N."""
+        return int(self.matrix.shape[1])
+
+    @property
+    def ok(self) -> np.ndarray:
+        """Boolean (N,): cells stepped (``OK`` or ``RESCUED``)."""
+        return self.status <= CellStatus.RESCUED
+
+    @property
+    def failed(self) -> np.ndarray:
+        """Boolean (N,): cells that failed (``DOMAIN_ERROR`` or ``SOLVER_ERROR``)."""
+        return self.status >= CellStatus.DOMAIN_ERROR
+
+    @property
+    def messages(self) -> tuple[str, ...]:
+        """Per cell: the error message, ``""`` when it did not fail."""
+        return tuple("" if e is None else str(e) for e in self.errors)
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        """``{name: (N,) array}`` for every scalar output."""
+        return {n: self.matrix[i] for i, n in enumerate(_NAMES)}
+
+    def cell(self, i: int) -> dict[str, float]:
+        """Cell ``i``'s scalar outputs as ``{name: float}`` (like ``Outputs.as_dict()``)."""
+        col = self.matrix[:, int(i)]
+        return dict(zip(_NAMES, col.tolist(), strict=True))
+
+    def raise_first(self) -> None:
+        """Raise the first failed cell's error (if any), for callers that want single semantics."""
+        for e in self.errors:
+            if e is not None:
+                raise e
+
+    def __repr__(self) -> str:
+        n_fail = int(self.failed.sum())
+        return f"BatchOutputs(n_cells={self.n_cells}, failed={n_fail})"
+
+
+def _threads_default() -> int | None:
+    v = os.environ.get(THREADS_ENV)
+    if v is None or v == "":
+        return None
+    try:
+        return int(v)
+    except ValueError:
+        raise ValueError(f"{THREADS_ENV} must be an integer, got {v!r}") from None
+
+
+class BatchDFN:
+    """N DFN cells of one layout, stepped together.
+
+    Parameters
+    ----------
+    params : str or ParameterSet
+        The base parameter set (as for :class:`DFN`).
+    n_cells : int
+        Number of cells N (>= 1).
+    cell_params : Mapping[str, array_like], optional
+        Per-cell values, ``{name: (N,) array}`` for names in :data:`CELL_PARAMS`; the other
+        fields come from ``params``. Cell ``i`` then behaves exactly as
+        ``DFN(dataclasses.replace(params, **{name: values[i]}), ...)`` (its :attr:`models`
+        entry). Cells with equal values share one model.
+    thermal, mesh, particle, newton_tol, max_newton, max_substeps
+        As for :class:`DFN`, common to all cells.
+    threads : int, optional
+        Threads over cells of the compiled step (numba). Default: the environment variable
+        ``BATTERY_ENV_THREADS``, else numba's thread count (the cores). BLAS is pinned to one
+        thread while stepping.
+    backend : {"compiled", "loop"}
+        ``"compiled"`` (default): one numba call for all cells; ``"loop"``: a Python loop over
+        the cells' single models (the reference, same results and interface).
+
+    Raises
+    ------
+    TypeError, ValueError
+        A bad argument, named in the message.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> bm = BatchDFN("paper", n_cells=4, cell_params={"k_n": np.full(4, 1e-5)})
+    >>> bs = bm.initial_state(soc=0.5)
+    >>> bs2, out = bm.step(bs, current=np.full(4, bm.one_c[0]), dt=1.0)
+    >>> out.voltage.shape
+    (4,)
+    """
+
+    def __init__(
+        self,
+        params: str | ParameterSet = "paper",
+        n_cells: int = 1,
+        *,
+        cell_params: Mapping[str, Any] | None = None,
+        thermal: bool | None = None,
+        mesh=None,
+        particle=None,
+        newton_tol: float = 1e-9,
+        max_newton: int = 12,
+        max_substeps: int = 32,
+        threads: int | None = None,
+        backend: str = "compiled",
+    ):
+        base = get_params(params)
+        self.n_cells = N = integer("n_cells", n_cells, lo=1, hi=1 << 22)
+        if backend not in ("compiled", "loop"):
+            raise ValueError(f"backend must be one of ['compiled', 'loop'], got {backend!r}")
+        self.backend = backend
+        if threads is None:
+            threads = _threads_default()
+        if threads is not None:
+            import numba
+
+            threads = integer("threads", threads, lo=1, hi=int(numba.config.NUMBA_NUM_THREADS))
+        self.threads = threads
+        values = self._cell_values(cell_params, N)
+        # one model per distinct set of per-cell values
+        keys = list(zip(*values.values(), strict=True)) if values else [()] * N
+        distinct: dict[tuple, int] = {}
+        self.param_index = np.empty(N, dtype=np.int64)
+        for i, key in enumerate(keys):
+            self.param_index[i] = distinct.setdefault(key, len(distinct))
+        _freeze(self.param_index)
+        names = tuple(values)
+        self.cell_param_names = names
+        kw = dict(
+            thermal=thermal,
+            mesh=mesh,
+            particle=particle,
+            newton_tol=newton_tol,
+            max_newton=max_newton,
+            max_substeps=max_substeps,
+        )
+        models = []
+        for key in distinct:
+            p = dataclasses.replace(base, **dict(zip(names, key, strict=True))) if names else base
+            try:
+                models.append(DFN(p, **kw))
+            except (TypeError, ValueError) as err:
+                if names:
+                    raise ValueError(
+                        f"cell_params: {dict(zip(names, key, strict=True))}: {err}"
+                    ) from None
+                raise
+        #: the distinct single-cell models; cell ``i`` uses ``models[param_index[i]]``
+        self.models: tuple[DFN, ...] = tuple(models)
+        m0 = models[0]
+        self.params = base
+        self.thermal = m0.thermal
+        self.nx, self.nz, self.n = m0.nx, m0.nz, m0.n
+        self.one_c = np.array([models[k].one_c for k in self.param_index])
+        _freeze(self.one_c)
+        self._token = object()  # identifies this batch's states
+        self._fast = None  # the compiled batched path (kernel_batch) replaces the loop here
+
+    # ------------------------------------------------------------------ construction helpers
+    @staticmethod
+    def _cell_values(cell_params, N: int) -> dict[str, np.ndarray]:
+        if cell_params is None:
+            return {}
+        if not isinstance(cell_params, Mapping):
+            raise ArgumentTypeError(
+                f"cell_params must be a mapping {{name: (n_cells,) array}}, got "
+                f"{type(cell_params).__name__}"
+            )
+        out = {}
+        for name, v in cell_params.items():
+            if name not in CELL_PARAMS:
+                raise ValueError(
+                    f"cell_params: {name!r} cannot vary per cell; allowed: {list(CELL_PARAMS)}"
+                )
+            try:
+                a = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                raise ArgumentTypeError(f"cell_params[{name!r}] must be real numbers") from None
+            if a.ndim == 0:
+                a = np.full(N, float(a))
+            if a.shape != (N,):
+                raise ValueError(
+                    f"cell_params[{name!r}] must have shape ({N},) (n_cells), got {a.shape}"
+                )
+            if not np.isfinite(a).all():
+                raise ValueError(f"cell_params[{name!r}] has a non-finite entry")
+            out[name] = a
+        return out
+
+    def model_of(self, i: int) -> DFN:
+        """The single-cell :class:`DFN` of cell ``i`` (its reference and rescue path)."""
+        i = integer("i", i, lo=0, hi=self.n_cells - 1)
+        return self.models[self.param_index[i]]
+
+    # ------------------------------------------------------------------ states
+    def _check_cells(self, cells, name: str = "cells") -> np.ndarray:
+        """Cell indices from ``None`` (all), an int, a sequence of ints or a boolean (N,) mask."""
+        N = self.n_cells
+        if cells is None:
+            return np.arange(N)
+        if isinstance(cells, int | np.integer) and not isinstance(cells, bool | np.bool_):
+            cells = [int(cells)]
+        a = np.asarray(cells)
+        if a.dtype == bool:
+            if a.shape != (N,):
+                raise ValueError(f"{name}: a boolean mask must have shape ({N},), got {a.shape}")
+            return np.flatnonzero(a)
+        if a.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        if a.ndim != 1 or a.dtype.kind not in "iu":
+            raise ArgumentTypeError(
+                f"{name} must be None, an int, a sequence of ints or a boolean mask"
+            )
+        if a.min() < 0 or a.max() >= N:
+            raise ValueError(f"{name}: indices must be in [0, {N - 1}], got {a.tolist()}")
+        if np.unique(a).size != a.size:
+            raise ValueError(f"{name}: duplicate indices {a.tolist()}")
+        return a.astype(np.int64)
+
+    def _empty(self) -> dict[str, np.ndarray]:
+        N, nx, nz, n = self.n_cells, self.nx, self.nz, self.n
+        return dict(
+            time=np.zeros(N),
+            current=np.zeros(N),
+            x=np.zeros((N, nx)),
+            z=np.zeros((N, nz)),
+            x_prev=np.zeros((N, nx)),
+            z_prev=np.zeros((N, nz)),
+            dt_prev=np.full(N, np.nan),
+            current_prev=np.full(N, np.nan),
+            sens=np.zeros((N, n)),
+            has_sens=np.zeros(N, dtype=bool),
+        )
+
+    def _make(self, arrays: dict[str, np.ndarray]) -> BatchState:
+        _freeze(*arrays.values())
+        return BatchState(**arrays, owner=self._token)
+
+    def _copy(self, bs: BatchState) -> dict[str, np.ndarray]:
+        return {f: getattr(bs, f).copy() for f in _STATE_FIELDS}
+
+    @staticmethod
+    def _put(arrays: dict[str, np.ndarray], i: int, s: State) -> None:
+        """Write single state ``s`` into row ``i``."""
+        arrays["time"][i] = s.time
+        arrays["current"][i] = s.current
+        arrays["x"][i] = s.x
+        arrays["z"][i] = s.z
+        if s.x_prev is None:
+            arrays["x_prev"][i] = 0.0
+            arrays["z_prev"][i] = 0.0
+            arrays["dt_prev"][i] = np.nan
+        else:
+            arrays["x_prev"][i] = s.x_prev
+            arrays["z_prev"][i] = s.z_prev
+            arrays["dt_prev"][i] = s.dt_prev
+        arrays["current_prev"][i] = np.nan if s.current_prev is None else s.current_prev
+        if s.sens is None:
+            arrays["sens"][i] = 0.0
+            arrays["has_sens"][i] = False
+        else:
+            arrays["sens"][i] = s.sens
+            arrays["has_sens"][i] = True
+
+    def check_state(self, state, name: str = "state") -> BatchState:
+        """``state`` if this batch made it, else a ``ValueError`` naming ``name``."""
+        if not isinstance(state, BatchState):
+            what = type(state).__name__
+            hint = " (use stack() for single States)" if isinstance(state, State) else ""
+            raise ValueError(f"{name} must be a BatchState, got {what}{hint}")
+        if state.owner is not self._token:
+            raise ValueError(
+                f"{name} was made by another BatchDFN (use this batch's initial_state, stack "
+                "or step)"
+            )
+        return state
+
+    def initial_state(self, soc=None, **kwargs) -> BatchState:
+        """Every cell at rest, as :meth:`DFN.initial_state` of its model.
+
+        ``soc`` (and any other keyword of :meth:`DFN.initial_state`: ``theta_n``,
+        ``theta_p``, ``ocv``, ``c_e0``, ``T0``) is a scalar or an (N,) array of per-cell
+        values.
+        """
+        arrays = self._empty()
+        self._fill_rest(arrays, np.arange(self.n_cells), soc, kwargs)
+        return self._make(arrays)
+
+    def _fill_rest(self, arrays, idx: np.ndarray, soc, kwargs) -> None:
+        kw = dict(kwargs)
+        if soc is not None:
+            kw["soc"] = soc
+        per_cell = {}
+        for k, v in kw.items():
+            if v is None:
+                continue
+            a = np.asarray(v) if not isinstance(v, int | float) else None
+            if a is not None and a.ndim == 1:
+                if a.shape != (idx.size,):
+                    raise ValueError(
+                        f"{k} must be a scalar or have one value per cell ({idx.size}), "
+                        f"got shape {a.shape}"
+                    )
+                per_cell[k] = a
+            elif a is not None and a.ndim > 1:
+                raise ValueError(f"{k} must be a scalar or a 1-D array, got shape {a.shape}")
+            else:
+                per_cell[k] = None
+        for j, i in enumerate(idx):
+            kwi = {k: (kw[k] if a is None else a[j]) for k, a in per_cell.items()}
+            if "soc" not in kwi and not any(k in kwi for k in ("theta_n", "ocv")):
+                raise ValueError("initial_state: give exactly one of soc, theta_n or ocv")
+            try:
+                s = self.models[self.param_index[i]].initial_state(**kwi)
+            except ValueError as err:
+                raise ValueError(f"cell {int(i)}: {err}") from None
+            self._put(arrays, int(i), s)
+
+    def reset(self, state: BatchState, cells=None, soc=None, **kwargs) -> BatchState:
+        """A new batch state with ``cells`` (indices or a boolean (N,) mask) at rest.
+
+        ``soc`` and the other :meth:`DFN.initial_state` keywords: a scalar or one value per
+        reset cell. The other cells keep their state (the input is never modified).
+        """
+        state = self.check_state(state)
+        idx = self._check_cells(cells)
+        arrays = self._copy(state)
+        self._fill_rest(arrays, idx, soc, kwargs)
+        return self._make(arrays)
+
+    def replace_cells(self, state: BatchState, cells, states: Sequence[State]) -> BatchState:
+        """A new batch state with cell ``cells[k]`` set to single state ``states[k]``."""
+        state = self.check_state(state)
+        idx = self._check_cells(cells)
+        states = list(states)
+        if len(states) != idx.size:
+            raise ValueError(f"states: {len(states)} states for {idx.size} cells")
+        arrays = self._copy(state)
+        for j, i in enumerate(idx):
+            s = self.models[self.param_index[i]].check_state(states[j], f"states[{j}]")
+            self._put(arrays, int(i), s)
+        return self._make(arrays)
+
+    def stack(self, states: Sequence[State]) -> BatchState:
+        """A batch state from N single states (``states[i]`` checked against cell i's model)."""
+        states = list(states)
+        if len(states) != self.n_cells:
+            raise ValueError(f"states: need {self.n_cells} states (n_cells), got {len(states)}")
+        arrays = self._empty()
+        for i, s in enumerate(states):
+            s = self.models[self.param_index[i]].check_state(s, f"states[{i}]")
+            self._put(arrays, i, s)
+        return self._make(arrays)
+
+    def cell_state(self, state: BatchState, i: int) -> State:
+        """Cell ``i`` of a batch state as a single :class:`State` of its model."""
+        state = self.check_state(state)
+        i = integer("i", i, lo=0, hi=self.n_cells - 1)
+        return self._cell_state(state, i)
+
+    def _cell_state(self, bs: BatchState, i: int) -> State:
+        m = self.models[self.param_index[i]]
+
+        def ro(a):
+            a = a.copy()
+            a.setflags(write=False)
+            return a
+
+        hist = not np.isnan(bs.dt_prev[i])
+        cp = bs.current_prev[i]
+        s = State(
+            float(bs.time[i]),
+            float(bs.current[i]),
+            ro(bs.x[i]),
+            ro(bs.z[i]),
+            ro(bs.x_prev[i]) if hist else None,
+            float(bs.dt_prev[i]) if hist else None,
+            ro(bs.z_prev[i]) if hist else None,
+            None if np.isnan(cp) else float(cp),
+            ro(bs.sens[i]) if bs.has_sens[i] else None,
+            m.signature,
+        )
+        return m._trusted(s)
+
+    def unstack(self, state: BatchState) -> list[State]:
+        """Every cell as a single :class:`State` (the inverse of :meth:`stack`)."""
+        state = self.check_state(state)
+        return [self._cell_state(state, i) for i in range(self.n_cells)]
+
+    # ------------------------------------------------------------------ stepping
+    def _check_per_cell(self, name: str, v, positive: bool = False) -> np.ndarray:
+        N = self.n_cells
+        if isinstance(v, bool | np.bool_):
+            raise ArgumentTypeError(f"{name} must be a real number or an ({N},) array, got {v!r}")
+        if isinstance(v, int | float | np.number):
+            a = np.full(N, real(name, v, lo=0.0 if positive else None, lo_open=positive))
+            return a
+        try:
+            a = np.asarray(v)
+        except Exception:  # pragma: no cover - exotic objects
+            raise ArgumentTypeError(f"{name} must be real numbers") from None
+        if a.dtype.kind not in "iuf":
+            raise ArgumentTypeError(f"{name} must be real numbers, got dtype {a.dtype}")
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        if a.ndim == 0:
+            return np.full(N, real(name, float(a), lo=0.0 if positive else None, lo_open=positive))
+        if a.shape != (N,):
+            raise ValueError(
+                f"{name} must be a scalar or have shape ({N},) (n_cells), got {a.shape}"
+            )
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            raise ValueError(f"{name} is non-finite at cells {bad[:10].tolist()}")
+        if positive and (a <= 0).any():
+            k = int(np.flatnonzero(a <= 0)[0])
+            raise ValueError(f"{name} must be > 0, got {a[k]!r} at cell {k}")
+        return a
+
+    def step(
+        self, state: BatchState, current, dt=1.0, active=None
+    ) -> tuple[BatchState, BatchOutputs]:
+        """Advance every (active) cell by ``dt`` at its own constant current.
+
+        Parameters
+        ----------
+        state : BatchState
+            Made by this batch (:meth:`initial_state`, :meth:`stack`, :meth:`reset`, ``step``).
+        current : float or array_like, shape (N,)
+            Per-cell current [A/m^2, + = discharge]; a scalar applies to every cell.
+        dt : float or array_like, shape (N,)
+            Step length [s] (> 0), common or per cell.
+        active : array_like of bool, shape (N,), optional
+            Cells to step (default all); the others keep state and report ``SKIPPED``.
+
+        Returns
+        -------
+        (BatchState, BatchOutputs)
+            The new states (failed and skipped cells unchanged) and the outputs with per-cell
+            :class:`CellStatus` and errors. Never raises for a cell's model failure.
+
+        Raises
+        ------
+        ValueError, TypeError
+            Bad arguments (named): shapes, non-finite currents, dt <= 0, a foreign state.
+        """
+        state = self.check_state(state)
+        I = self._check_per_cell("current", current)
+        h = self._check_per_cell("dt", dt, positive=True)
+        if active is None:
+            act = np.ones(self.n_cells, dtype=bool)
+        else:
+            act = np.asarray(active)
+            if act.dtype != bool or act.shape != (self.n_cells,):
+                raise ValueError(
+                    f"active must be a boolean array of shape ({self.n_cells},), got "
+                    f"{act.dtype} {act.shape}"
+                )
+        with single_threaded_blas():
+            if self._fast is not None:
+                return self._fast.step(state, I, h, act)
+            return self._step_loop(state, I, h, act)
+
+    def _step_loop(self, state: BatchState, I, h, act) -> tuple[BatchState, BatchOutputs]:
+        """Reference path: each cell through its single model's :meth:`DFN.step`."""
+        N = self.n_cells
+        arrays = self._copy(state)
+        mat = np.empty((len(_NAMES), N))
+        status = np.zeros(N, dtype=np.int8)
+        errors: list = [None] * N
+        for i in range(N):
+            m = self.models[self.param_index[i]]
+            s = self._cell_state(state, i)
+            if not act[i]:
+                status[i] = CellStatus.SKIPPED
+            else:
+                try:
+                    s_new, _ = m.step(s, float(I[i]), float(h[i]))
+                except ModelDomainError as err:
+                    status[i], errors[i] = CellStatus.DOMAIN_ERROR, err
+                except SolverError as err:
+                    status[i], errors[i] = CellStatus.SOLVER_ERROR, err
+                else:
+                    s = s_new
+                    self._put(arrays, i, s)
+            mat[:, i] = list(m._engine.scalars(s.x, s.z, s.current, s.time).values())
+        return self._make(arrays), BatchOutputs(mat, status, tuple(errors))
+
+    def __repr__(self) -> str:
+        m = self.models[0]
+        return (
+            f"BatchDFN({self.params.name!r}, n_cells={self.n_cells}, thermal={self.thermal}, "
+            f"mesh={m.mesh}, cell_params={list(self.cell_param_names)}, "
+            f"models={len(self.models)}, backend={self.backend!r})"
+        )
