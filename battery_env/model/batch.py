@@ -293,7 +293,8 @@ class BatchDFN:
         self.threads = threads
         values = self._cell_values(cell_params, N)
         # one model per distinct set of per-cell values
-        keys = list(zip(*values.values(), strict=True)) if values else [()] * N
+        cols = [a.tolist() for a in values.values()]  # Python floats: reprs as in DFN(...)
+        keys = list(zip(*cols, strict=True)) if values else [()] * N
         distinct: dict[tuple, int] = {}
         self.param_index = np.empty(N, dtype=np.int64)
         for i, key in enumerate(keys):
@@ -329,7 +330,12 @@ class BatchDFN:
         self.one_c = np.array([models[k].one_c for k in self.param_index])
         _freeze(self.one_c)
         self._token = object()  # identifies this batch's states
-        self._fast = None  # the compiled batched path (kernel_batch) replaces the loop here
+        self._fast = None
+        if backend == "compiled":
+            from .kernel_batch import BatchKernel
+
+            self._fast = BatchKernel(self)
+        self._needs_blas = any(m._engine.needs_blas for m in models)
 
     # ------------------------------------------------------------------ construction helpers
     @staticmethod
@@ -630,10 +636,38 @@ class BatchDFN:
                     f"active must be a boolean array of shape ({self.n_cells},), got "
                     f"{act.dtype} {act.shape}"
                 )
-        with single_threaded_blas():
-            if self._fast is not None:
-                return self._fast.step(state, I, h, act)
-            return self._step_loop(state, I, h, act)
+        if self._fast is not None:
+            return self._step_fast(state, I, h, act)
+        if self._needs_blas:  # pragma: no cover - compiled engines use no BLAS
+            with single_threaded_blas():
+                return self._step_loop(state, I, h, act)
+        return self._step_loop(state, I, h, act)
+
+    def _step_fast(self, state: BatchState, I, h, act) -> tuple[BatchState, BatchOutputs]:
+        """Compiled path: one threaded kernel call, then the single model's rescue per failure."""
+        if self.threads is not None:
+            import numba
+
+            numba.set_num_threads(self.threads)
+        arrays, mat, kst = self._fast.step(state, I, h, act)
+        status = np.where(kst == -1, CellStatus.SKIPPED, CellStatus.OK).astype(np.int8)
+        errors: list = [None] * self.n_cells
+        for i in np.flatnonzero(kst > 0):  # the kernel's attempt failed: the single path
+            i = int(i)
+            m = self.models[self.param_index[i]]
+            s = self._cell_state(state, i)
+            try:
+                s_new, _ = m.step(s, float(I[i]), float(h[i]))
+            except ModelDomainError as err:
+                status[i], errors[i] = CellStatus.DOMAIN_ERROR, err
+            except SolverError as err:
+                status[i], errors[i] = CellStatus.SOLVER_ERROR, err
+            else:
+                status[i] = CellStatus.RESCUED
+                s = s_new
+                self._put(arrays, i, s)
+            mat[:, i] = list(m._engine.scalars(s.x, s.z, s.current, s.time).values())
+        return self._make(arrays), BatchOutputs(mat, status, tuple(errors))
 
     def _step_loop(self, state: BatchState, I, h, act) -> tuple[BatchState, BatchOutputs]:
         """Reference path: each cell through its single model's :meth:`DFN.step`."""

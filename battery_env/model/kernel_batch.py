@@ -1,0 +1,254 @@
+"""Compiled batched step: the single-cell kernels of :mod:`~battery_env.model.kernel`, threaded
+over cells with ``numba.prange``.
+
+Each cell runs exactly the first attempt of :meth:`DFN._bdf_step` (BDF2, or backward Euler
+without history; the Newton predictor with the current-change sensitivity), through the
+same compiled functions (:func:`~battery_env.model.kernel.bdf_guess`,
+:func:`~battery_env.model.kernel.newton_step`, :func:`~battery_env.model.kernel.scalar_outputs`)
+on its own :class:`~battery_env.model.kernel.KernelData`. Per-cell parameter values travel as
+stacked arrays, one row per distinct model, and ``pidx[i]`` picks cell ``i``'s row. A cell
+whose attempt fails (Newton failure, a domain exit, voltage <= 0) is flagged and left to
+the caller (:class:`~battery_env.model.batch.BatchDFN`), which falls back to the single
+model's Python rescue for that cell only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from . import kernel as _k
+from .kernel import KernelData, OutputData
+
+#: status codes written by :func:`batch_step` (besides 0: stepped)
+K_SKIPPED = -1  # inactive cell, copied
+# > 0: the single kernel's Newton status (1-6), or 8: voltage <= 0 after a converged step
+K_VOLTAGE = 8
+
+
+@njit(cache=True, error_model="numpy")
+def _cell_kd(kds, p):  # pragma: no cover - compiled
+    """Cell row ``p`` of the stacked :class:`KernelData` fields (scalars are shared)."""
+    return KernelData(
+        kds[0][p],
+        kds[1][p],
+        kds[2][p],
+        kds[3][p],
+        kds[4][p],
+        kds[5][p],
+        kds[6][p],
+        kds[7][p],
+        kds[8][p],
+        kds[9][p],
+        kds[10][p],
+        kds[11][p],
+        kds[12][p],
+        kds[13][p],
+        kds[14][p],
+        kds[15][p],
+        kds[16][p],
+        kds[17][p],
+        kds[18][p],
+        kds[19],
+        kds[20][p],
+        kds[21][p],
+        kds[22][p],
+        kds[23][p],
+        kds[24][p],
+        kds[25][p],
+        kds[26],
+        kds[27],
+        kds[28][p],
+        kds[29][p],
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _cell_od(ods, p):  # pragma: no cover - compiled
+    """Cell row ``p`` of the stacked :class:`OutputData` fields."""
+    return OutputData(
+        ods[0][p],
+        ods[1][p],
+        ods[2][p],
+        ods[3][p],
+        ods[4][p],
+        ods[5][p],
+        ods[6][p],
+        ods[7][p],
+        ods[8][p],
+        ods[9][p],
+        ods[10][p],
+        ods[11][p],
+        ods[12][p],
+        ods[13][p],
+        ods[14][p],
+        ods[15],
+    )
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def batch_step(
+    X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS,
+    I, H, ACT, pidx, thermal, tol, max_iter, project, v_pos,
+    Xn, Zn, XPn, ZPn, SENSn, TIMEn, CURn, CURPn, DTPn, HASSn, status, OUT,
+    kds, ods,
+):  # fmt: skip  # pragma: no cover - compiled
+    """Step every active cell once (see the module docstring); rows of cells that are not
+    stepped (inactive or failed) are copied unchanged, their outputs are those of the old
+    state. ``OUT`` is ``(n_outputs, N)``; ``v_pos`` the voltage row."""
+    N = X.shape[0]
+    nx = X.shape[1]
+    nz = Z.shape[1]
+    n = nx + nz
+    n_out = OUT.shape[0]
+    for i in prange(N):
+        p = pidx[i]
+        od = _cell_od(ods, p)
+        o = np.empty(n_out)
+        stepped = False
+        st = K_SKIPPED
+        if ACT[i]:
+            kd = _cell_kd(kds, p)
+            h = H[i]
+            Ii = I[i]
+            omega = h / DTP[i]  # NaN without history: backward Euler below
+            if omega <= 2.4:
+                a1 = (1 + omega) ** 2 / (1 + 2 * omega)
+                a2 = omega**2 / (1 + 2 * omega)
+                gam = h * (1 + omega) / (1 + 2 * omega)
+                xp = XP[i]
+                zp = ZP[i]
+                same = Ii == CUR[i] and CUR[i] == CURP[i]
+            else:
+                a1, a2, omega, gam = 1.0, 0.0, 0.0, h
+                xp = X[i]
+                zp = Z[i]
+                same = False
+            use_sens = HASS[i] and Ii != CUR[i] and DTP[i] == h
+            dI = Ii - CUR[i] if use_sens else 0.0
+            sens_in = SENS[i] if use_sens else np.empty(0)
+            y = np.empty(n)
+            hist = np.empty(nx)
+            _k.bdf_guess(X[i], xp, Z[i], zp, sens_in, a1, a2, omega, same, dI, y, hist)
+            sens = SENSn[i]
+            st, _its, _idx, _val = _k.newton_step(
+                y, hist, gam, Ii, thermal, kd, tol, max_iter, project, sens
+            )
+            if st == 0:
+                t_new = TIME[i] + h
+                _k.scalar_outputs(y[:nx], y[nx:], Ii, t_new, od, o)
+                if not o[v_pos] > 0.0:
+                    st = K_VOLTAGE
+                else:
+                    stepped = True
+                    for k in range(nx):
+                        Xn[i, k] = y[k]
+                        XPn[i, k] = X[i, k]
+                    for k in range(nz):
+                        Zn[i, k] = y[nx + k]
+                        ZPn[i, k] = Z[i, k]
+                    TIMEn[i] = t_new
+                    CURn[i] = Ii
+                    CURPn[i] = CUR[i]
+                    DTPn[i] = h
+                    HASSn[i] = True
+        status[i] = st
+        if not stepped:
+            for k in range(nx):
+                Xn[i, k] = X[i, k]
+                XPn[i, k] = XP[i, k]
+            for k in range(nz):
+                Zn[i, k] = Z[i, k]
+                ZPn[i, k] = ZP[i, k]
+            for k in range(n):
+                SENSn[i, k] = SENS[i, k]
+            TIMEn[i] = TIME[i]
+            CURn[i] = CUR[i]
+            CURPn[i] = CURP[i]
+            DTPn[i] = DTP[i]
+            HASSn[i] = HASS[i]
+            if st == K_SKIPPED:
+                _k.scalar_outputs(X[i], Z[i], CUR[i], TIME[i], od, o)
+        if st <= 0:
+            for k in range(n_out):
+                OUT[k, i] = o[k]
+
+
+def _stack(values: list, name: str):
+    """One row per model for an array field; a scalar field must agree across models."""
+    v0 = values[0]
+    if isinstance(v0, np.ndarray):
+        shapes = {v.shape for v in values}
+        if len(shapes) != 1:
+            raise ValueError(f"cell_params: kernel field {name} differs in shape across cells")
+        out = np.ascontiguousarray(np.stack(values))
+        out.setflags(write=False)
+        return out
+    if any(v != v0 for v in values[1:]):
+        raise ValueError(f"cell_params: kernel field {name} must be common to all cells")
+    return v0
+
+
+class BatchKernel:
+    """The stacked kernel data of a :class:`~battery_env.model.batch.BatchDFN` and its call.
+
+    Parameters
+    ----------
+    batch : BatchDFN
+    """
+
+    def __init__(self, batch):
+        from .compiled import CompiledEngine
+
+        engines = [m._engine for m in batch.models]
+        if not all(isinstance(e, CompiledEngine) for e in engines):  # pragma: no cover
+            raise ValueError("backend: the batched kernel needs compiled single models")
+        self.batch = batch
+        kds = [e.kd for e in engines]
+        ods = [e.od for e in engines]
+        self.kds = tuple(
+            _stack([kd[f] for kd in kds], name) for f, name in enumerate(KernelData._fields)
+        )
+        od_fields = []
+        for f, name in enumerate(OutputData._fields):
+            vals = [od[f] for od in ods]
+            if name in ("soc0", "soc100"):
+                vals = [np.array(v, dtype=float) for v in vals]  # per model: (P,) array
+            od_fields.append(_stack(vals, name))
+        od_fields[-1] = ods[0].out_pos  # common (checked equal by _stack)
+        self.ods = tuple(od_fields)
+        self.project = bool(engines[0].project)
+        m0 = batch.models[0]
+        self.tol, self.max_iter = float(m0.newton_tol), int(m0.max_newton)
+        from .outputs import SCALAR_OUTPUTS
+
+        self.n_out = len(SCALAR_OUTPUTS)
+        self.v_pos = list(SCALAR_OUTPUTS).index("voltage")
+
+    def step(self, bs, I: np.ndarray, H: np.ndarray, act: np.ndarray):
+        """Raw batched step: new state arrays, outputs ``(n_out, N)`` and kernel status (N,)."""
+        N = bs.time.shape[0]
+        new = {
+            "time": np.empty(N),
+            "current": np.empty(N),
+            "x": np.empty_like(bs.x),
+            "z": np.empty_like(bs.z),
+            "x_prev": np.empty_like(bs.x_prev),
+            "z_prev": np.empty_like(bs.z_prev),
+            "dt_prev": np.empty(N),
+            "current_prev": np.empty(N),
+            "sens": np.empty_like(bs.sens),
+            "has_sens": np.empty(N, dtype=bool),
+        }
+        status = np.empty(N, dtype=np.int64)
+        out = np.empty((self.n_out, N))
+        batch_step(
+            bs.x, bs.z, bs.x_prev, bs.z_prev, bs.sens, bs.time, bs.current, bs.current_prev,
+            bs.dt_prev, bs.has_sens,
+            I, H, act, self.batch.param_index, self.batch.thermal, self.tol, self.max_iter,
+            self.project, self.v_pos,
+            new["x"], new["z"], new["x_prev"], new["z_prev"], new["sens"], new["time"],
+            new["current"], new["current_prev"], new["dt_prev"], new["has_sens"], status, out,
+            self.kds, self.ods,
+        )  # fmt: skip
+        return new, out, status

@@ -1,0 +1,293 @@
+"""BatchDFN: N cells per call equal N single DFN steps, per-cell failures, resets, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numba
+import numpy as np
+import pytest
+
+from battery_env import DFN, BatchDFN, constraints
+from battery_env.model import SCALAR_OUTPUTS, BatchState, CellStatus, ModelDomainError
+from battery_env.params import get as get_params
+
+NAMES = tuple(SCALAR_OUTPUTS)
+
+
+def _single_models(name: str, thermal: bool, cell_params: dict, n: int) -> list[DFN]:
+    """Independent single models with each cell's parameter values (the reference)."""
+    base = get_params(name)
+    return [
+        DFN(dataclasses.replace(base, **{k: float(v[i]) for k, v in cell_params.items()}),
+            thermal=thermal)
+        for i in range(n)
+    ]  # fmt: skip
+
+
+def _assert_cell_equal(bm, bs, i, s_ref, out_ref, out_b, tol=1e-12):
+    """Row i of the batch state and outputs equal the single state and outputs."""
+    s = bm.cell_state(bs, i)
+    for fld in ("x", "z", "x_prev", "z_prev", "sens"):
+        a, b = getattr(s, fld), getattr(s_ref, fld)
+        assert (a is None) == (b is None), fld
+        if a is not None:
+            scale = np.maximum(np.abs(b), 1.0)
+            assert np.max(np.abs(a - b) / scale) <= tol, fld
+    assert s.time == pytest.approx(s_ref.time, abs=1e-12)
+    assert s.current == s_ref.current
+    assert s.dt_prev == s_ref.dt_prev
+    ref = np.array([out_ref[n] for n in NAMES])
+    got = out_b.matrix[:, i]
+    assert np.max(np.abs(got - ref) / np.maximum(np.abs(ref), 1.0)) <= tol
+
+
+CASES = [
+    ("paper", True, 240),
+    ("paper", False, 200),
+    ("chen2020", True, 100),
+    ("chen2020", False, 80),
+]
+
+
+@pytest.mark.parametrize(("name", "thermal", "n_steps"), CASES)
+def test_batch_equals_single_steps_with_per_cell_params(name, thermal, n_steps):
+    """Mixed per-cell currents (jumps every few steps, two step lengths) and per-cell rate
+    constants, solid diffusivities and contact resistances: every row equals its own single
+    DFN to 1e-12 over hundreds of steps."""
+    N = 4
+    base = get_params(name)
+    cp = {
+        "k_n": base.k_n * np.array([0.7, 1.0, 1.4, 1.0]),
+        "D_s_p": base.D_s_p * np.array([1.0, 0.8, 1.25, 1.0]),
+        "R_c": base.R_c + np.array([0.0, 1e-3, 0.0, 2e-3]),
+    }
+    bm = BatchDFN(name, N, cell_params=cp, thermal=thermal)
+    assert len(bm.models) == N and bm.thermal == thermal
+    refs = _single_models(name, thermal, cp, N)
+    socs = np.array([0.4, 0.5, 0.6, 0.55])
+    bs = bm.initial_state(soc=socs)
+    states = [refs[i].initial_state(soc=float(socs[i])) for i in range(N)]
+    rng = np.random.default_rng(7)
+    one_c = bm.one_c
+    current = np.zeros(N)
+    n_ok = 0
+    for k in range(n_steps):
+        if k % 9 == 0:  # per-cell current jumps
+            current = rng.uniform(-1.5, 1.5, N) * one_c
+        dt = 2.0 if (k // 25) % 2 else 1.0
+        bs, out = bm.step(bs, current, dt)
+        for i in range(N):
+            s_new, o_new = refs[i].step(states[i], float(current[i]), dt)
+            states[i] = s_new
+            assert out.status[i] in (CellStatus.OK, CellStatus.RESCUED)
+            _assert_cell_equal(bm, bs, i, s_new, o_new.as_dict(), out)
+        n_ok += int((out.status == CellStatus.OK).sum())
+    assert n_ok >= 0.95 * N * n_steps  # the compiled path did the work
+
+
+def test_rescue_and_domain_errors_per_cell():
+    """60 s steps from 1C at currents -8C..8C: some cells need the single model's rescue
+    (sub-steps), some leave the domain; each row matches its single step or its error, and
+    failed rows keep their old state and old outputs."""
+    N = 16
+    bm = BatchDFN("paper", N)
+    m = bm.models[0]
+    bs = bm.initial_state(soc=0.5)
+    for _ in range(5):
+        bs, _ = bm.step(bs, bm.one_c, 1.0)
+    old = bm.unstack(bs)
+    I = np.linspace(-8, 8, N) * m.one_c
+    bs2, out = bm.step(bs, I, 60.0)
+    st = out.status
+    assert (st == CellStatus.RESCUED).sum() >= 1
+    assert (st == CellStatus.DOMAIN_ERROR).sum() >= 1
+    assert (st == CellStatus.OK).sum() >= 4
+    for i in range(N):
+        try:
+            s_ref, o_ref = m.step(old[i], float(I[i]), 60.0)
+        except ModelDomainError as err:
+            assert st[i] == CellStatus.DOMAIN_ERROR
+            assert out.failed[i] and not out.ok[i]
+            assert out.messages[i] == str(err)
+            assert isinstance(out.errors[i], ModelDomainError)
+            np.testing.assert_array_equal(bs2.x[i], bs.x[i])
+            np.testing.assert_array_equal(bs2.z[i], bs.z[i])
+            assert bs2.time[i] == bs.time[i]
+            ref = m.outputs(old[i]).as_dict()
+            np.testing.assert_array_equal(out.matrix[:, i], [ref[n] for n in NAMES])
+        else:
+            assert st[i] in (CellStatus.OK, CellStatus.RESCUED)
+            assert out.messages[i] == ""
+            _assert_cell_equal(bm, bs2, i, s_ref, o_ref.as_dict(), out)
+    with pytest.raises(ModelDomainError):
+        out.raise_first()
+
+
+def test_one_cell_out_of_domain_does_not_stop_the_others():
+    """Cell 1 driven at 100C leaves the domain every step; cells 0 and 2 step on exactly as
+    single models, cell 1 stays where it was and steps again once its current is sane."""
+    bm = BatchDFN("paper", 3)
+    m = bm.models[0]
+    bs = bm.initial_state(soc=0.6)
+    singles = [m.initial_state(soc=0.6) for _ in range(3)]
+    one = m.one_c
+    x1 = bs.x[1].copy()
+    for _ in range(8):
+        I = np.array([one, 100 * one, -one])
+        bs, out = bm.step(bs, I, 1.0)
+        assert out.status.tolist() == [0, CellStatus.DOMAIN_ERROR, 0]
+        assert "left the model domain" in out.messages[1]
+        for i in (0, 2):
+            singles[i], o = m.step(singles[i], float(I[i]), 1.0)
+            _assert_cell_equal(bm, bs, i, singles[i], o.as_dict(), out)
+        np.testing.assert_array_equal(bs.x[1], x1)
+        assert bs.time[1] == 0.0
+    bs, out = bm.step(bs, np.array([one, one, -one]), 1.0)
+    assert out.status.tolist() == [0, 0, 0]
+    s1, o1 = m.step(singles[1], one, 1.0)
+    _assert_cell_equal(bm, bs, 1, s1, o1.as_dict(), out)
+
+
+def test_per_cell_reset_active_mask_and_per_cell_dt():
+    bm = BatchDFN("paper", 4)
+    m = bm.models[0]
+    bs = bm.initial_state(soc=0.5)
+    for _ in range(10):
+        bs, _ = bm.step(bs, -bm.one_c, 1.0)
+    # reset cells 1 and 3 (index list, per-cell soc); the others are untouched bit for bit
+    r = bm.reset(bs, [1, 3], soc=np.array([0.9, 0.3]))
+    for i in (0, 2):
+        np.testing.assert_array_equal(r.x[i], bs.x[i])
+        np.testing.assert_array_equal(r.x_prev[i], bs.x_prev[i])
+        assert r.time[i] == bs.time[i] == 10.0
+    for i, soc in ((1, 0.9), (3, 0.3)):
+        s0 = m.initial_state(soc=soc)
+        np.testing.assert_array_equal(r.x[i], s0.x)
+        np.testing.assert_array_equal(r.z[i], s0.z)
+        assert r.time[i] == 0.0 and not r.has_history[i] and not r.has_sens[i]
+    assert r.has_history.tolist() == [True, False, True, False]
+    # a boolean mask and a scalar soc
+    r2 = bm.reset(bs, np.array([True, False, False, False]), soc=0.7)
+    np.testing.assert_array_equal(r2.x[0], m.initial_state(soc=0.7).x)
+    np.testing.assert_array_equal(r2.x[1:], bs.x[1:])
+    # after a reset the cell steps like a fresh single state; inactive cells are skipped
+    active = np.array([True, True, False, True])
+    dt = np.array([1.0, 2.0, 1.0, 0.5])
+    r3, out = bm.step(r, m.one_c, dt, active=active)
+    assert out.status.tolist() == [0, 0, CellStatus.SKIPPED, 0]
+    np.testing.assert_array_equal(r3.x[2], r.x[2])
+    s_ref, o_ref = m.step(m.initial_state(soc=0.9), m.one_c, 2.0)
+    _assert_cell_equal(bm, r3, 1, s_ref, o_ref.as_dict(), out)
+    ref2 = m.outputs(bm.cell_state(r, 2)).as_dict()
+    np.testing.assert_array_equal(out.matrix[:, 2], [ref2[n] for n in NAMES])
+    # the input batch state is never modified
+    assert r.time.tolist() == [10.0, 0.0, 10.0, 0.0]
+
+
+def test_stack_unstack_loop_backend_and_threads_agree():
+    bm = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 3e-5]})
+    loop = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 3e-5]}, backend="loop")
+    one_thread = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 3e-5]}, threads=1)
+    singles = [bm.model_of(i).initial_state(soc=s) for i, s in enumerate((0.3, 0.5, 0.7))]
+    a = bm.stack(singles)
+    b = loop.stack(singles)
+    c = one_thread.stack(singles)
+    I = np.array([1.0, -1.0, 2.0]) * bm.one_c
+    for _ in range(15):
+        a, oa = bm.step(a, I, 1.0)
+        b, ob = loop.step(b, I, 1.0)
+        c, oc = one_thread.step(c, I, 1.0)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.x, c.x)
+    np.testing.assert_array_equal(oa.matrix, ob.matrix)
+    back = bm.unstack(a)
+    assert [s.time for s in back] == [15.0] * 3
+    assert all(s.signature is bm.model_of(i).signature for i, s in enumerate(back))
+    # a single model continues a cell of the batch exactly
+    s_next, o_next = bm.model_of(2).step(back[2], float(I[2]), 1.0)
+    a2, oa2 = bm.step(a, I, 1.0)
+    _assert_cell_equal(bm, a2, 2, s_next, o_next.as_dict(), oa2)
+    assert oa2.cell(2) == pytest.approx(o_next.as_dict(), rel=1e-12)
+    fresh = bm.model_of(0).initial_state(soc=0.9)
+    np.testing.assert_array_equal(bm.replace_cells(a, [0], [fresh]).x[0], fresh.x)
+    with pytest.raises(ValueError, match=r"states\[0\] was made by another model"):
+        bm.replace_cells(a, [0], [back[1]])  # cell 1's parameters, not cell 0's
+    # equal per-cell values give the same signature as a DFN built directly
+    direct = DFN(dataclasses.replace(get_params("paper"), k_n=2e-5))
+    assert bm.model_of(1).signature is direct.signature
+    if numba.config.NUMBA_NUM_THREADS >= 2:
+        two = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 3e-5]}, threads=2)
+        d = two.stack(singles)
+        for _ in range(15):
+            d, _ = two.step(d, I, 1.0)
+        np.testing.assert_array_equal(a.x, d.x)
+
+
+def test_margins_batch_equal_single_margins():
+    bm = BatchDFN("paper", 3)
+    bs = bm.initial_state(soc=np.array([0.3, 0.6, 0.85]))
+    bs, out = bm.step(bs, np.array([-2.0, 1.0, -1.0]) * bm.one_c, 1.0)
+    cs = constraints.default_for(bm.params)
+    M = cs.margins_batch(out)
+    assert M.shape == (3, len(cs))
+    D = cs.margins_batch(out, as_dict=True)
+    for i in range(3):
+        ref = cs.margins(bm.models[0].outputs(bm.cell_state(bs, i)))
+        np.testing.assert_array_equal(M[i], list(ref.values()))
+        assert {k: float(v[i]) for k, v in D.items()} == ref
+    np.testing.assert_array_equal(cs.margins_batch(out.as_dict()), M)
+    with pytest.raises(TypeError, match="outputs"):
+        cs.margins_batch([1.0, 2.0])
+
+
+def test_bad_inputs_are_named():
+    bm = BatchDFN("paper", 3)
+    bs = bm.initial_state(soc=0.5)
+    with pytest.raises(ValueError, match=r"current must be a scalar or have shape \(3,\)"):
+        bm.step(bs, np.ones(4))
+    with pytest.raises(ValueError, match=r"current is non-finite at cells \[1\]"):
+        bm.step(bs, np.array([1.0, np.nan, 1.0]))
+    with pytest.raises(ValueError, match="current"):
+        bm.step(bs, np.inf)
+    with pytest.raises(TypeError, match="current"):
+        bm.step(bs, np.array(["a", "b", "c"]))
+    with pytest.raises(ValueError, match="dt must be > 0"):
+        bm.step(bs, 1.0, np.array([1.0, 0.0, 1.0]))
+    with pytest.raises(ValueError, match="dt"):
+        bm.step(bs, 1.0, -1.0)
+    with pytest.raises(ValueError, match="active"):
+        bm.step(bs, 1.0, active=np.array([1, 0, 1]))
+    other = BatchDFN("paper", 3)
+    with pytest.raises(ValueError, match="another BatchDFN"):
+        other.step(bs, 1.0)
+    with pytest.raises(ValueError, match="must be a BatchState.*stack"):
+        bm.step(bm.models[0].initial_state(soc=0.5), 1.0)
+    with pytest.raises(ValueError, match=r"states\[1\] was made by another model"):
+        bm.stack([bm.models[0].initial_state(soc=0.5), DFN("marquis2019").initial_state(soc=0.5),
+                  bm.models[0].initial_state(soc=0.5)])  # fmt: skip
+    with pytest.raises(ValueError, match="cell_params: 'brug' cannot vary"):
+        BatchDFN("paper", 2, cell_params={"brug": [1.5, 1.6]})
+    with pytest.raises(ValueError, match=r"cell_params\['k_n'\] must have shape \(2,\)"):
+        BatchDFN("paper", 2, cell_params={"k_n": [1e-5, 2e-5, 3e-5]})
+    with pytest.raises(ValueError, match=r"cell_params\['k_n'\] has a non-finite"):
+        BatchDFN("paper", 2, cell_params={"k_n": [1e-5, np.nan]})
+    with pytest.raises(ValueError, match="n_cells must be >= 1"):
+        BatchDFN("paper", 0)
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        BatchDFN("paper", 2, threads=0)
+    with pytest.raises(ValueError, match="backend"):
+        BatchDFN("paper", 2, backend="gpu")
+    with pytest.raises(ValueError, match=r"soc must be a scalar or have one value per cell"):
+        bm.initial_state(soc=[0.5, 0.5])
+    with pytest.raises(ValueError, match="cell 2: soc must be in"):
+        bm.initial_state(soc=[0.5, 0.5, 1.5])
+    with pytest.raises(ValueError, match=r"cells: indices must be in \[0, 2\]"):
+        bm.reset(bs, [3], soc=0.5)
+    with pytest.raises(ValueError, match="cells: duplicate"):
+        bm.reset(bs, [1, 1], soc=0.5)
+    # batch states are read-only and untouched by refused calls
+    assert isinstance(bs, BatchState)
+    with pytest.raises(ValueError):
+        bs.x[0, 0] = 1.0
+    assert bs.time.tolist() == [0.0, 0.0, 0.0]
