@@ -638,9 +638,9 @@ class ConstraintSet(Sequence):
         """
         mat = getattr(outputs, "matrix", None)
         if isinstance(mat, np.ndarray) and mat.ndim == 2 and mat.shape[0] == len(SCALAR_OUTPUTS):
-            rows = [_SCALAR_ROW[o] for o in self._outputs]
-            m = (mat[rows][self._index] - self._limits[:, None]) * self._signs[:, None]
-            m = m.T
+            outs = self._outputs
+            rows = [_SCALAR_ROW[outs[k]] for k in self._index.tolist()]
+            m = ((mat[rows] - self._limits[:, None]) * self._signs[:, None]).T
         elif isinstance(outputs, Mapping):
             m = self.margins_array(outputs).T
         else:

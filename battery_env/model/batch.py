@@ -21,6 +21,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba as _numba
 import numpy as np
 
 from .._checks import ArgumentTypeError, integer, real, single_threaded_blas
@@ -69,6 +70,9 @@ class CellStatus(enum.IntEnum):
     DOMAIN_ERROR = 3
     #: failed with :class:`SolverError`; state unchanged
     SOLVER_ERROR = 4
+
+
+_SKIPPED = int(CellStatus.SKIPPED)
 
 
 @dataclass(frozen=True, eq=False)
@@ -287,9 +291,7 @@ class BatchDFN:
         if threads is None:
             threads = _threads_default()
         if threads is not None:
-            import numba
-
-            threads = integer("threads", threads, lo=1, hi=int(numba.config.NUMBA_NUM_THREADS))
+            threads = integer("threads", threads, lo=1, hi=int(_numba.config.NUMBA_NUM_THREADS))
         self.threads = threads
         values = self._cell_values(cell_params, N)
         # one model per distinct set of per-cell values
@@ -570,32 +572,36 @@ class BatchDFN:
 
     # ------------------------------------------------------------------ stepping
     def _check_per_cell(self, name: str, v, positive: bool = False) -> np.ndarray:
+        """``v`` as a finite float (N,) array (a scalar broadcasts), else an error naming it."""
         N = self.n_cells
-        if isinstance(v, bool | np.bool_):
+        if isinstance(v, np.ndarray) and v.dtype == np.float64 and v.shape == (N,):
+            a = v  # the common case: no conversion
+        elif isinstance(v, bool | np.bool_):
             raise ArgumentTypeError(f"{name} must be a real number or an ({N},) array, got {v!r}")
-        if isinstance(v, int | float | np.number):
-            a = np.full(N, real(name, v, lo=0.0 if positive else None, lo_open=positive))
-            return a
-        try:
-            a = np.asarray(v)
-        except Exception:  # pragma: no cover - exotic objects
-            raise ArgumentTypeError(f"{name} must be real numbers") from None
-        if a.dtype.kind not in "iuf":
-            raise ArgumentTypeError(f"{name} must be real numbers, got dtype {a.dtype}")
-        a = np.ascontiguousarray(a, dtype=np.float64)
-        if a.ndim == 0:
-            return np.full(N, real(name, float(a), lo=0.0 if positive else None, lo_open=positive))
-        if a.shape != (N,):
-            raise ValueError(
-                f"{name} must be a scalar or have shape ({N},) (n_cells), got {a.shape}"
-            )
-        bad = np.flatnonzero(~np.isfinite(a))
-        if bad.size:
+        elif isinstance(v, int | float | np.number):
+            return np.full(N, real(name, v, lo=0.0 if positive else None, lo_open=positive))
+        else:
+            try:
+                a = np.asarray(v)
+            except Exception:  # pragma: no cover - exotic objects
+                raise ArgumentTypeError(f"{name} must be real numbers") from None
+            if a.dtype.kind not in "iuf":
+                raise ArgumentTypeError(f"{name} must be real numbers, got dtype {a.dtype}")
+            if a.ndim == 0:
+                lo = 0.0 if positive else None
+                return np.full(N, real(name, float(a), lo=lo, lo_open=positive))
+            if a.shape != (N,):
+                raise ValueError(
+                    f"{name} must be a scalar or have shape ({N},) (n_cells), got {a.shape}"
+                )
+            a = a.astype(np.float64)
+        if not np.isfinite(a).all():
+            bad = np.flatnonzero(~np.isfinite(a))
             raise ValueError(f"{name} is non-finite at cells {bad[:10].tolist()}")
-        if positive and (a <= 0).any():
-            k = int(np.flatnonzero(a <= 0)[0])
+        if positive and not (a > 0).all():
+            k = int(np.flatnonzero(~(a > 0))[0])
             raise ValueError(f"{name} must be > 0, got {a[k]!r} at cell {k}")
-        return a
+        return np.ascontiguousarray(a)
 
     def step(
         self, state: BatchState, current, dt=1.0, active=None
@@ -645,15 +651,16 @@ class BatchDFN:
 
     def _step_fast(self, state: BatchState, I, h, act) -> tuple[BatchState, BatchOutputs]:
         """Compiled path: one threaded kernel call, then the single model's rescue per failure."""
-        if self.threads is not None:
-            import numba
-
-            numba.set_num_threads(self.threads)
-        arrays, mat, kst = self._fast.step(state, I, h, act)
-        status = np.where(kst == -1, CellStatus.SKIPPED, CellStatus.OK).astype(np.int8)
+        threads = self.threads
+        if threads is not None and _numba.get_num_threads() != threads:
+            _numba.set_num_threads(threads)
+        elif threads is None:
+            threads = _numba.get_num_threads()
+        parallel = threads > 1 and self.n_cells > 1  # else the same kernel without threads
+        arrays, mat, kst = self._fast.step(state, I, h, act, parallel)
+        status = (kst == -1).astype(np.int8) * np.int8(_SKIPPED)  # OK = 0 elsewhere
         errors: list = [None] * self.n_cells
-        for i in np.flatnonzero(kst > 0):  # the kernel's attempt failed: the single path
-            i = int(i)
+        for i in np.flatnonzero(kst > 0).tolist():  # the kernel's attempt failed: single path
             m = self.models[self.param_index[i]]
             s = self._cell_state(state, i)
             try:

@@ -25,6 +25,10 @@ K_SKIPPED = -1  # inactive cell, copied
 # > 0: the single kernel's Newton status (1-6), or 8: voltage <= 0 after a converged step
 K_VOLTAGE = 8
 
+# _cell_kd / _cell_od below spell out the fields by position
+if len(KernelData._fields) != 30 or len(OutputData._fields) != 16:  # pragma: no cover
+    raise RuntimeError("kernel_batch: KernelData/OutputData changed; update _cell_kd/_cell_od")
+
 
 @njit(cache=True, error_model="numpy")
 def _cell_kd(kds, p):  # pragma: no cover - compiled
@@ -65,24 +69,24 @@ def _cell_kd(kds, p):  # pragma: no cover - compiled
 
 @njit(cache=True, error_model="numpy")
 def _cell_od(ods, p):  # pragma: no cover - compiled
-    """Cell row ``p`` of the stacked :class:`OutputData` fields."""
+    """Cell row ``p`` of the stacked :class:`OutputData` fields (after the 30 KernelData ones)."""
     return OutputData(
-        ods[0][p],
-        ods[1][p],
-        ods[2][p],
-        ods[3][p],
-        ods[4][p],
-        ods[5][p],
-        ods[6][p],
-        ods[7][p],
-        ods[8][p],
-        ods[9][p],
-        ods[10][p],
-        ods[11][p],
-        ods[12][p],
-        ods[13][p],
-        ods[14][p],
-        ods[15],
+        ods[30][p],
+        ods[31][p],
+        ods[32][p],
+        ods[33][p],
+        ods[34][p],
+        ods[35][p],
+        ods[36][p],
+        ods[37][p],
+        ods[38][p],
+        ods[39][p],
+        ods[40][p],
+        ods[41][p],
+        ods[42][p],
+        ods[43][p],
+        ods[44][p],
+        ods[45],
     )
 
 
@@ -91,11 +95,13 @@ def batch_step(
     X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS,
     I, H, ACT, pidx, thermal, tol, max_iter, project, v_pos,
     Xn, Zn, XPn, ZPn, SENSn, TIMEn, CURn, CURPn, DTPn, HASSn, status, OUT,
-    kds, ods,
+    *data,
 ):  # fmt: skip  # pragma: no cover - compiled
     """Step every active cell once (see the module docstring); rows of cells that are not
     stepped (inactive or failed) are copied unchanged, their outputs are those of the old
-    state. ``OUT`` is ``(n_outputs, N)``; ``v_pos`` the voltage row."""
+    state. ``OUT`` is ``(n_outputs, N)``; ``v_pos`` the voltage row; ``data`` the stacked
+    :class:`KernelData` fields then the :class:`OutputData` ones (separate arguments: numba's
+    dispatcher types them far faster than nested tuples)."""
     N = X.shape[0]
     nx = X.shape[1]
     nz = Z.shape[1]
@@ -103,12 +109,12 @@ def batch_step(
     n_out = OUT.shape[0]
     for i in prange(N):
         p = pidx[i]
-        od = _cell_od(ods, p)
+        od = _cell_od(data, p)
         o = np.empty(n_out)
         stepped = False
         st = K_SKIPPED
         if ACT[i]:
-            kd = _cell_kd(kds, p)
+            kd = _cell_kd(data, p)
             h = H[i]
             Ii = I[i]
             omega = h / DTP[i]  # NaN without history: backward Euler below
@@ -174,6 +180,10 @@ def batch_step(
                 OUT[k, i] = o[k]
 
 
+#: the same kernel without threads (one thread, or too few cells to share)
+batch_step_serial = njit(cache=True, error_model="numpy")(batch_step.py_func)
+
+
 def _stack(values: list, name: str):
     """One row per model for an array field; a scalar field must agree across models."""
     v0 = values[0]
@@ -217,6 +227,7 @@ class BatchKernel:
             od_fields.append(_stack(vals, name))
         od_fields[-1] = ods[0].out_pos  # common (checked equal by _stack)
         self.ods = tuple(od_fields)
+        self.data = self.kds + self.ods
         self.project = bool(engines[0].project)
         m0 = batch.models[0]
         self.tol, self.max_iter = float(m0.newton_tol), int(m0.max_newton)
@@ -225,7 +236,7 @@ class BatchKernel:
         self.n_out = len(SCALAR_OUTPUTS)
         self.v_pos = list(SCALAR_OUTPUTS).index("voltage")
 
-    def step(self, bs, I: np.ndarray, H: np.ndarray, act: np.ndarray):
+    def step(self, bs, I: np.ndarray, H: np.ndarray, act: np.ndarray, parallel: bool = True):
         """Raw batched step: new state arrays, outputs ``(n_out, N)`` and kernel status (N,)."""
         N = bs.time.shape[0]
         new = {
@@ -242,13 +253,14 @@ class BatchKernel:
         }
         status = np.empty(N, dtype=np.int64)
         out = np.empty((self.n_out, N))
-        batch_step(
+        kernel = batch_step if parallel else batch_step_serial
+        kernel(
             bs.x, bs.z, bs.x_prev, bs.z_prev, bs.sens, bs.time, bs.current, bs.current_prev,
             bs.dt_prev, bs.has_sens,
             I, H, act, self.batch.param_index, self.batch.thermal, self.tol, self.max_iter,
             self.project, self.v_pos,
             new["x"], new["z"], new["x_prev"], new["z_prev"], new["sens"], new["time"],
             new["current"], new["current_prev"], new["dt_prev"], new["has_sens"], status, out,
-            self.kds, self.ods,
+            *self.data,
         )  # fmt: skip
         return new, out, status

@@ -1,0 +1,260 @@
+"""Scale benchmark: cell-steps per second against the number of cells N, in one run.
+
+Section ``model`` (this file's first section) measures, for every N of ``--n``:
+
+* ``loop``: a Python loop over N single cells, each ``DFN.step`` plus its constraint margins
+  (``ConstraintSet.margins`` of the step's outputs): what one gets without batching;
+* ``batch tK``: :class:`battery_env.BatchDFN` with ``threads=K`` for every K of
+  ``--threads``, one ``step`` call for all N cells plus the margins of all of them
+  (``ConstraintSet.margins_batch``).
+
+Every implementation does the same work: N cells from SOC 0.5 through the same per-cell
+current sequence (uniform in [-1, 1] C per cell, new values every 10 steps, 1 s steps). The
+machine is shared with other jobs, so the implementations are measured side by side: for
+every N the loop and each batch run alternate ``--repeats`` times (each about
+``--seconds``), and every ratio is taken between runs of the same round (median over rounds).
+Read the ratios; the absolute rates move with the machine's load (the load average is
+recorded). ``cpu_ratio_vs_loop`` is the same ratio in CPU seconds of this process (robust to
+other jobs for one thread; with two threads it counts both).
+
+More sections (the native vector env, SB3 vector envs, ...) register themselves in
+:data:`SECTIONS` as ``name -> function(args) -> list of row dicts``; every row has at least
+``section, impl, n, threads, cell_steps_per_s, ratio_vs_loop``.
+
+Usage::
+
+    python scripts/bench_scale.py [--sections model] [--params paper] \\
+        [--n 1 4 16 64 256 1024] [--threads 1 2] [--seconds 1.0] [--repeats 3] \\
+        [--out results/scale]
+
+writes ``<out>/scale.csv``, ``<out>/scale.json``, ``<out>/scale.md`` (the README table)
+and ``<out>/scaling.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from battery_env import DFN, BatchDFN, constraints  # noqa: E402
+
+SECTIONS: dict[str, Callable[[argparse.Namespace], list[dict]]] = {}
+
+
+def section(name: str):
+    """Register a benchmark section."""
+
+    def deco(fn):
+        SECTIONS[name] = fn
+        return fn
+
+    return deco
+
+
+def _progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def current_schedule(n: int, one_c: np.ndarray, n_steps: int, seed: int = 0) -> np.ndarray:
+    """``(n_steps, n)`` per-cell currents: uniform in [-1, 1] C, new every 10 steps."""
+    rng = np.random.default_rng(seed)
+    blocks = rng.uniform(-1.0, 1.0, size=(n_steps // 10 + 1, n)) * one_c
+    return np.repeat(blocks, 10, axis=0)[:n_steps]
+
+
+def _loop_runner(model: DFN, cs, n: int, schedule: np.ndarray):
+    """``run(steps)``: N single cells from SOC 0.5 through ``steps`` rows of the schedule."""
+    sched = schedule.tolist()
+    s0 = model.initial_state(soc=0.5)
+
+    def run(steps: int) -> None:
+        states = [s0] * n
+        for k in range(steps):
+            row = sched[k]
+            for i in range(n):
+                states[i], out = model.step(states[i], row[i], 1.0)
+                cs.margins(out)
+
+    return run
+
+
+def _batch_runner(bm: BatchDFN, cs, schedule: np.ndarray):
+    """``run(steps)``: the same trajectories in one BatchDFN."""
+    bs0 = bm.initial_state(soc=0.5)
+
+    def run(steps: int) -> None:
+        bs = bs0
+        for k in range(steps):
+            bs, out = bm.step(bs, schedule[k], 1.0)
+            cs.margins_batch(out)
+            if out.failed.any():  # pragma: no cover - the schedule stays inside the domain
+                raise RuntimeError(f"bench: a cell failed: {out.messages}")
+
+    return run
+
+
+def _timed(run, steps: int) -> tuple[float, float]:
+    """(wall, CPU) seconds of ``run(steps)``."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    run(steps)
+    return time.perf_counter() - w0, time.process_time() - c0
+
+
+@section("model")
+def bench_model(args: argparse.Namespace) -> list[dict]:
+    """Batched model (threads 1, 2, ...) against a Python loop of single cells.
+
+    Every implementation does the same work in a round: N cells from SOC 0.5 at rest through
+    the same ``steps`` rows of the current schedule (a multiple of 10, so whole blocks of
+    constant current, sized from the loop's warm-up to take about ``--seconds``).
+    """
+    model = DFN(args.params)
+    cs = constraints.default_for(model.params)
+    rows = []
+    for n in args.n:
+        schedule = current_schedule(n, np.full(n, model.one_c), 400, seed=args.seed)
+        impls = {"loop": (_loop_runner(model, cs, n, schedule), 1)}
+        for t in args.threads:
+            bm = BatchDFN(args.params, n, threads=t)
+            runner = _batch_runner(bm, cs, schedule)
+            runner(2)  # warm-up (and the compile on a cold cache)
+            impls[f"batch t{t}"] = (runner, t)
+        wall, _ = _timed(impls["loop"][0], 10)
+        steps = int(np.clip(10 * round(args.seconds / wall), 10, 400))
+        wall_rate: dict[str, list[float]] = {k: [] for k in impls}
+        cpu_rate: dict[str, list[float]] = {k: [] for k in impls}
+        for r in range(args.repeats):
+            for name, (runner, _) in impls.items():
+                wall, cpu = _timed(runner, steps)
+                wall_rate[name].append(n * steps / wall)
+                cpu_rate[name].append(n * steps / cpu)
+            _progress(
+                f"model N={n:5d} ({steps} steps) round {r + 1}/{args.repeats}: "
+                + ", ".join(f"{k} {v[-1]:,.0f}" for k, v in wall_rate.items())
+            )
+        loop_w = np.array(wall_rate["loop"])
+        loop_c = np.array(cpu_rate["loop"])
+        for name, (_, t) in impls.items():
+            w = np.array(wall_rate[name])
+            c = np.array(cpu_rate[name])
+            rows.append(
+                {
+                    "section": "model",
+                    "impl": name if name == "loop" else "BatchDFN",
+                    "n": n,
+                    "threads": t,
+                    "steps": steps,
+                    "cell_steps_per_s": float(np.median(w)),
+                    "ratio_vs_loop": float(np.median(w / loop_w)),
+                    "cpu_ratio_vs_loop": float(np.median(c / loop_c)),
+                    "rounds_wall": [float(x) for x in w],
+                }
+            )
+    return rows
+
+
+def write_results(rows: list[dict], out: Path, meta: dict) -> None:
+    """CSV, JSON, the markdown table and the scaling plot."""
+    out.mkdir(parents=True, exist_ok=True)
+    keys = ["section", "impl", "n", "threads", "steps", "cell_steps_per_s", "ratio_vs_loop"]
+    keys += ["cpu_ratio_vs_loop"]
+    with open(out / "scale.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    (out / "scale.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    lines = [
+        "| section | implementation | threads | "
+        + " | ".join(f"N={n}" for n in sorted({r["n"] for r in rows}))
+        + " |",
+    ]
+    ns = sorted({r["n"] for r in rows})
+    lines.append("|" + "---|" * (3 + len(ns)))
+    groups: dict[tuple, dict[int, dict]] = {}
+    for r in rows:
+        groups.setdefault((r["section"], r["impl"], r["threads"]), {})[r["n"]] = r
+    for (sec, impl, t), by_n in groups.items():
+        cells = []
+        for n in ns:
+            r = by_n.get(n)
+            if r is None:
+                cells.append("")
+            elif impl == "loop":
+                cells.append(f"{r['cell_steps_per_s']:,.0f}")
+            else:
+                cells.append(f"{r['cell_steps_per_s']:,.0f} ({r['ratio_vs_loop']:.1f}x)")
+        lines.append(f"| {sec} | {impl} | {t} | " + " | ".join(cells) + " |")
+    (out / "scale.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for (sec, impl, t), by_n in groups.items():
+        x = sorted(by_n)
+        y = [by_n[n]["cell_steps_per_s"] for n in x]
+        ls = "--" if impl == "loop" else "-"
+        ax.loglog(x, y, ls, marker="o", label=f"{sec}: {impl} ({t} thread{'s' * (t > 1)})")
+    ax.axhline(50000, color="grey", lw=0.8, ls=":", label="goal 50,000 at N=256")
+    ax.set_xlabel("cells N")
+    ax.set_ylabel("cell-steps per second (wall)")
+    ax.set_title(f"{meta['params']}: 1 s steps, +-1C, margins computed (shared 2-core machine)")
+    ax.title.set_fontsize(9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "scaling.png", dpi=120)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sections", nargs="+", default=["model"])
+    ap.add_argument("--params", default="paper")
+    ap.add_argument("--n", nargs="+", type=int, default=[1, 4, 16, 64, 256, 1024])
+    ap.add_argument("--threads", nargs="+", type=int, default=[1, 2])
+    ap.add_argument("--seconds", type=float, default=1.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=str(ROOT / "results" / "scale"))
+    args = ap.parse_args(argv)
+    unknown = [s for s in args.sections if s not in SECTIONS]
+    if unknown:
+        ap.error(f"--sections: unknown {unknown}; known: {list(SECTIONS)}")
+    load0 = os.getloadavg()
+    t0 = time.time()
+    rows: list[dict] = []
+    for name in args.sections:
+        rows += SECTIONS[name](args)
+    meta = {
+        "params": args.params,
+        "n": args.n,
+        "threads": args.threads,
+        "seconds": args.seconds,
+        "repeats": args.repeats,
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "loadavg_start": load0,
+        "loadavg_end": os.getloadavg(),
+        "wall_s": time.time() - t0,
+        "command": " ".join(["python", "scripts/bench_scale.py", *sys.argv[1:]]),
+    }
+    write_results(rows, Path(args.out), meta)
+    _progress(f"load average start {load0}, end {meta['loadavg_end']}")
+
+
+if __name__ == "__main__":
+    main()
