@@ -14,8 +14,9 @@ machine is shared with other jobs, so the implementations are measured side by s
 every N the loop and each batch run alternate ``--repeats`` times (each about
 ``--seconds``), and every ratio is taken between runs of the same round (median over rounds).
 Read the ratios; the absolute rates move with the machine's load (the load average is
-recorded). ``cpu_ratio_vs_loop`` is the same ratio in CPU seconds of this process (robust to
-other jobs for one thread; with two threads it counts both).
+recorded). ``cpu_ratio_vs_loop`` is the same ratio in CPU seconds of this process and
+``cpu_us_per_cell_step`` the CPU cost of one cell-step (both threads counted): the work,
+whatever share of the machine the process got.
 
 More sections (the native vector env, SB3 vector envs, ...) register themselves in
 :data:`SECTIONS` as ``name -> function(args) -> list of row dicts``; every row has at least
@@ -159,6 +160,7 @@ def bench_model(args: argparse.Namespace) -> list[dict]:
                     "cell_steps_per_s": float(np.median(w)),
                     "ratio_vs_loop": float(np.median(w / loop_w)),
                     "cpu_ratio_vs_loop": float(np.median(c / loop_c)),
+                    "cpu_us_per_cell_step": float(1e6 / np.median(c)),
                     "rounds_wall": [float(x) for x in w],
                 }
             )
@@ -169,7 +171,7 @@ def write_results(rows: list[dict], out: Path, meta: dict) -> None:
     """CSV, JSON, the markdown table and the scaling plot."""
     out.mkdir(parents=True, exist_ok=True)
     keys = ["section", "impl", "n", "threads", "steps", "cell_steps_per_s", "ratio_vs_loop"]
-    keys += ["cpu_ratio_vs_loop"]
+    keys += ["cpu_ratio_vs_loop", "cpu_us_per_cell_step"]
     with open(out / "scale.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
         w.writeheader()

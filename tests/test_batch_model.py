@@ -216,6 +216,10 @@ def test_stack_unstack_loop_backend_and_threads_agree():
     # equal per-cell values give the same signature as a DFN built directly
     direct = DFN(dataclasses.replace(get_params("paper"), k_n=2e-5))
     assert bm.model_of(1).signature is direct.signature
+    # cells with equal values share one model
+    shared = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 1e-5]}, backend="loop")
+    assert len(shared.models) == 2 and shared.param_index.tolist() == [0, 1, 0]
+    assert shared.model_of(2) is shared.model_of(0)
     if numba.config.NUMBA_NUM_THREADS >= 2:
         two = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 3e-5]}, threads=2)
         d = two.stack(singles)

@@ -338,6 +338,10 @@ class BatchDFN:
 
             self._fast = BatchKernel(self)
         self._needs_blas = any(m._engine.needs_blas for m in models)
+        # threads=None: numba's own thread count (all cores unless NUMBA_NUM_THREADS says less)
+        self._parallel_default = _numba.config.NUMBA_NUM_THREADS > 1 and N > 1
+        self._all_active = np.ones(N, dtype=bool)
+        _freeze(self._all_active)
 
     # ------------------------------------------------------------------ construction helpers
     @staticmethod
@@ -634,7 +638,7 @@ class BatchDFN:
         I = self._check_per_cell("current", current)
         h = self._check_per_cell("dt", dt, positive=True)
         if active is None:
-            act = np.ones(self.n_cells, dtype=bool)
+            act = self._all_active
         else:
             act = np.asarray(active)
             if act.dtype != bool or act.shape != (self.n_cells,):
@@ -652,14 +656,18 @@ class BatchDFN:
     def _step_fast(self, state: BatchState, I, h, act) -> tuple[BatchState, BatchOutputs]:
         """Compiled path: one threaded kernel call, then the single model's rescue per failure."""
         threads = self.threads
-        if threads is not None and _numba.get_num_threads() != threads:
-            _numba.set_num_threads(threads)
-        elif threads is None:
-            threads = _numba.get_num_threads()
-        parallel = threads > 1 and self.n_cells > 1  # else the same kernel without threads
-        arrays, mat, kst = self._fast.step(state, I, h, act, parallel)
-        status = (kst == -1).astype(np.int8) * np.int8(_SKIPPED)  # OK = 0 elsewhere
+        if threads is None:
+            parallel = self._parallel_default
+        else:
+            parallel = threads > 1 and self.n_cells > 1  # else the kernel without threads
+            if parallel and _numba.get_num_threads() != threads:
+                _numba.set_num_threads(threads)
+        arrays, mat, kst, n_other = self._fast.step(state, I, h, act, parallel)
         errors: list = [None] * self.n_cells
+        if n_other == 0:  # the common case: every cell stepped by the kernel
+            status = np.zeros(self.n_cells, dtype=np.int8)
+            return self._make(arrays), BatchOutputs(mat, status, tuple(errors))
+        status = (kst == -1).astype(np.int8) * np.int8(_SKIPPED)  # OK = 0 elsewhere
         for i in np.flatnonzero(kst > 0).tolist():  # the kernel's attempt failed: single path
             m = self.models[self.param_index[i]]
             s = self._cell_state(state, i)

@@ -97,16 +97,19 @@ def batch_step(
     Xn, Zn, XPn, ZPn, SENSn, TIMEn, CURn, CURPn, DTPn, HASSn, status, OUT,
     *data,
 ):  # fmt: skip  # pragma: no cover - compiled
-    """Step every active cell once (see the module docstring); rows of cells that are not
-    stepped (inactive or failed) are copied unchanged, their outputs are those of the old
-    state. ``OUT`` is ``(n_outputs, N)``; ``v_pos`` the voltage row; ``data`` the stacked
-    :class:`KernelData` fields then the :class:`OutputData` ones (separate arguments: numba's
-    dispatcher types them far faster than nested tuples)."""
+    """Step every active cell once (see the module docstring); returns how many were not.
+
+    Rows of cells that are not stepped (inactive or failed) are copied unchanged, their
+    outputs are those of the old state. ``OUT`` is ``(n_outputs, N)``; ``v_pos`` the voltage
+    row; ``data`` the stacked :class:`KernelData` fields then the :class:`OutputData` ones
+    (separate arguments: numba's dispatcher types them far faster than nested tuples).
+    """
     N = X.shape[0]
     nx = X.shape[1]
     nz = Z.shape[1]
     n = nx + nz
     n_out = OUT.shape[0]
+    n_other = 0  # cells not stepped here (skipped or failed)
     for i in prange(N):
         p = pidx[i]
         od = _cell_od(data, p)
@@ -159,6 +162,8 @@ def batch_step(
                     DTPn[i] = h
                     HASSn[i] = True
         status[i] = st
+        if st != 0:
+            n_other += 1
         if not stepped:
             for k in range(nx):
                 Xn[i, k] = X[i, k]
@@ -178,6 +183,7 @@ def batch_step(
         if st <= 0:
             for k in range(n_out):
                 OUT[k, i] = o[k]
+    return n_other
 
 
 #: the same kernel without threads (one thread, or too few cells to share)
@@ -237,7 +243,8 @@ class BatchKernel:
         self.v_pos = list(SCALAR_OUTPUTS).index("voltage")
 
     def step(self, bs, I: np.ndarray, H: np.ndarray, act: np.ndarray, parallel: bool = True):
-        """Raw batched step: new state arrays, outputs ``(n_out, N)`` and kernel status (N,)."""
+        """Raw batched step: new state arrays, outputs ``(n_out, N)``, kernel status (N,) and
+        the number of cells it did not step."""
         N = bs.time.shape[0]
         new = {
             "time": np.empty(N),
@@ -254,7 +261,7 @@ class BatchKernel:
         status = np.empty(N, dtype=np.int64)
         out = np.empty((self.n_out, N))
         kernel = batch_step if parallel else batch_step_serial
-        kernel(
+        n_other = kernel(
             bs.x, bs.z, bs.x_prev, bs.z_prev, bs.sens, bs.time, bs.current, bs.current_prev,
             bs.dt_prev, bs.has_sens,
             I, H, act, self.batch.param_index, self.batch.thermal, self.tol, self.max_iter,
@@ -263,4 +270,4 @@ class BatchKernel:
             new["current"], new["current_prev"], new["dt_prev"], new["has_sens"], status, out,
             *self.data,
         )  # fmt: skip
-        return new, out, status
+        return new, out, status, int(n_other)
