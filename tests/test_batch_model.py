@@ -295,3 +295,15 @@ def test_bad_inputs_are_named():
     with pytest.raises(ValueError):
         bs.x[0, 0] = 1.0
     assert bs.time.tolist() == [0.0, 0.0, 0.0]
+
+
+def test_threads_from_the_environment(monkeypatch):
+    monkeypatch.setenv("BATTERY_ENV_THREADS", "1")
+    assert BatchDFN("paper", 2, backend="loop").threads == 1
+    assert BatchDFN("paper", 2, threads=1, backend="loop").threads == 1
+    monkeypatch.setenv("BATTERY_ENV_THREADS", "many")
+    with pytest.raises(ValueError, match="BATTERY_ENV_THREADS must be an integer"):
+        BatchDFN("paper", 2, backend="loop")
+    monkeypatch.setenv("BATTERY_ENV_THREADS", "0")
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        BatchDFN("paper", 2, backend="loop")

@@ -246,9 +246,11 @@ class BatchDFN:
     thermal, mesh, particle, newton_tol, max_newton, max_substeps
         As for :class:`DFN`, common to all cells.
     threads : int, optional
-        Threads over cells of the compiled step (numba). Default: the environment variable
-        ``BATTERY_ENV_THREADS``, else numba's thread count (the cores). BLAS is pinned to one
-        thread while stepping.
+        Threads over cells of the compiled step (``numba.prange``; set per call with
+        ``numba.set_num_threads``). Default: the environment variable
+        ``BATTERY_ENV_THREADS``, else numba's thread count (the cores). With one thread or
+        one cell the same kernel runs compiled without threads. The compiled path calls no
+        BLAS; the single models pin BLAS to one thread where their engine uses it.
     backend : {"compiled", "loop"}
         ``"compiled"`` (default): one numba call for all cells; ``"loop"``: a Python loop over
         the cells' single models (the reference, same results and interface).
