@@ -307,3 +307,15 @@ def test_threads_from_the_environment(monkeypatch):
     monkeypatch.setenv("BATTERY_ENV_THREADS", "0")
     with pytest.raises(ValueError, match="threads must be >= 1"):
         BatchDFN("paper", 2, backend="loop")
+
+
+def test_threaded_and_serial_kernels_have_their_own_cache_entries():
+    """numba's on-disk cache is keyed by function name and line, not by ``parallel``: one
+    name would let the serial build be loaded for the threaded kernel (it was, once)."""
+    from battery_env.model import kernel_batch
+
+    par, ser = kernel_batch.batch_step, kernel_batch.batch_step_serial
+    assert par.targetoptions.get("parallel") is True
+    assert not ser.targetoptions.get("parallel", False)
+    assert par.py_func.__qualname__ != ser.py_func.__qualname__
+    assert par.py_func.__code__.co_code == ser.py_func.__code__.co_code

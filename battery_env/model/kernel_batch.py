@@ -14,6 +14,8 @@ model's Python rescue for that cell only.
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
 from numba import njit, prange
 
@@ -186,8 +188,20 @@ def batch_step(
     return n_other
 
 
+def _renamed(fn, name: str):
+    """A copy of ``fn`` under another name: its own numba cache file (the cache is keyed by
+    the function's name and line, not by ``parallel``, so one name would share one entry)."""
+    code = fn.__code__.replace(co_name=name)
+    g = types.FunctionType(code, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    g.__qualname__ = name
+    g.__doc__ = fn.__doc__
+    return g
+
+
 #: the same kernel without threads (one thread, or too few cells to share)
-batch_step_serial = njit(cache=True, error_model="numpy")(batch_step.py_func)
+batch_step_serial = njit(cache=True, error_model="numpy")(
+    _renamed(batch_step.py_func, "batch_step_serial")
+)
 
 
 def _stack(values: list, name: str):
