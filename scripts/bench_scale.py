@@ -48,6 +48,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+# numba's OpenMP workers spin while they wait; on a shared machine that burns the share of
+# the process (threads=2 ran at 0.1x of threads=1 at N = 4 here). Set before numba starts.
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")
 
 from battery_env import DFN, BatchDFN, constraints  # noqa: E402
 
@@ -248,6 +251,7 @@ def main(argv: list[str] | None = None) -> None:
         "seconds": args.seconds,
         "repeats": args.repeats,
         "cpu_count": os.cpu_count(),
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
         "platform": platform.platform(),
         "loadavg_start": load0,
         "loadavg_end": os.getloadavg(),

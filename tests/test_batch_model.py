@@ -298,6 +298,8 @@ def test_bad_inputs_are_named():
 
 
 def test_threads_from_the_environment(monkeypatch):
+    monkeypatch.delenv("BATTERY_ENV_THREADS", raising=False)
+    assert BatchDFN("paper", 2, backend="loop").threads == 1  # threads are opt-in
     monkeypatch.setenv("BATTERY_ENV_THREADS", "1")
     assert BatchDFN("paper", 2, backend="loop").threads == 1
     assert BatchDFN("paper", 2, threads=1, backend="loop").threads == 1

@@ -247,10 +247,14 @@ class BatchDFN:
         As for :class:`DFN`, common to all cells.
     threads : int, optional
         Threads over cells of the compiled step (``numba.prange``; set per call with
-        ``numba.set_num_threads``). Default: the environment variable
-        ``BATTERY_ENV_THREADS``, else numba's thread count (the cores). With one thread or
-        one cell the same kernel runs compiled without threads. The compiled path calls no
-        BLAS; the single models pin BLAS to one thread where their engine uses it.
+        ``numba.set_num_threads``), at most ``numba.config.NUMBA_NUM_THREADS``. Default:
+        the environment variable ``BATTERY_ENV_THREADS``, else 1. Threads are opt-in
+        because they only pay on an otherwise idle machine: on a shared one the worker
+        threads of numba's OpenMP layer spin while waiting for each other (set
+        ``OMP_WAIT_POLICY=passive`` before numba starts its threads, or use
+        ``NUMBA_THREADING_LAYER=workqueue``). With one thread or one cell the same kernel
+        runs compiled without threads. The compiled path calls no BLAS; the single models
+        pin BLAS to one thread where their engine uses it.
     backend : {"compiled", "loop"}
         ``"compiled"`` (default): one numba call for all cells; ``"loop"``: a Python loop over
         the cells' single models (the reference, same results and interface).
@@ -292,8 +296,9 @@ class BatchDFN:
         self.backend = backend
         if threads is None:
             threads = _threads_default()
-        if threads is not None:
-            threads = integer("threads", threads, lo=1, hi=int(_numba.config.NUMBA_NUM_THREADS))
+        if threads is None:
+            threads = 1  # threads are opt-in: on a shared machine they cost (see docstring)
+        threads = integer("threads", threads, lo=1, hi=int(_numba.config.NUMBA_NUM_THREADS))
         self.threads = threads
         values = self._cell_values(cell_params, N)
         # one model per distinct set of per-cell values
@@ -340,8 +345,6 @@ class BatchDFN:
 
             self._fast = BatchKernel(self)
         self._needs_blas = any(m._engine.needs_blas for m in models)
-        # threads=None: numba's own thread count (all cores unless NUMBA_NUM_THREADS says less)
-        self._parallel_default = _numba.config.NUMBA_NUM_THREADS > 1 and N > 1
         self._all_active = np.ones(N, dtype=bool)
         _freeze(self._all_active)
 
@@ -658,12 +661,9 @@ class BatchDFN:
     def _step_fast(self, state: BatchState, I, h, act) -> tuple[BatchState, BatchOutputs]:
         """Compiled path: one threaded kernel call, then the single model's rescue per failure."""
         threads = self.threads
-        if threads is None:
-            parallel = self._parallel_default
-        else:
-            parallel = threads > 1 and self.n_cells > 1  # else the kernel without threads
-            if parallel and _numba.get_num_threads() != threads:
-                _numba.set_num_threads(threads)
+        parallel = threads > 1 and self.n_cells > 1  # else the kernel without threads
+        if parallel and _numba.get_num_threads() != threads:
+            _numba.set_num_threads(threads)
         arrays, mat, kst, n_other = self._fast.step(state, I, h, act, parallel)
         errors: list = [None] * self.n_cells
         if n_other == 0:  # the common case: every cell stepped by the kernel
