@@ -18,6 +18,10 @@ recorded). ``cpu_ratio_vs_loop`` is the same ratio in CPU seconds of this proces
 ``cpu_us_per_cell_step`` the CPU cost of one cell-step (both threads counted): the work,
 whatever share of the machine the process got.
 
+Section ``kernel`` (``--sections kernel``) gives the CPU cost of the parts of one compiled
+Newton step of a single cell (assembly, banded LU, band solve, flux projection), written to
+``<out>/kernel_parts.md`` and ``.json``.
+
 More sections (the native vector env, SB3 vector envs, ...) register themselves in
 :data:`SECTIONS` as ``name -> function(args) -> list of row dicts``; every row has at least
 ``section, impl, n, threads, cell_steps_per_s, ratio_vs_loop``.
@@ -170,9 +174,105 @@ def bench_model(args: argparse.Namespace) -> list[dict]:
     return rows
 
 
+@section("kernel")
+def bench_kernel(args: argparse.Namespace) -> list[dict]:
+    """CPU microseconds of the parts of one compiled Newton step (single cell, in numba).
+
+    At the state after 20 steps of 1C from SOC 0.5, for the BDF2 step that follows: one
+    residual + Jacobian assembly, one banded LU (with the copy it factorises), one band
+    solve, one flux projection, and the whole ``newton_step``. Best of 5 runs of 2000 calls.
+    """
+    from numba import njit
+
+    from battery_env.model import kernel as _k
+
+    model = DFN(args.params)
+    kd = model._engine.kd
+    s = model.initial_state(soc=0.5)
+    for _ in range(20):
+        s, _ = model.step(s, model.one_c, 1.0)
+    y = np.empty(model.n)
+    hist = np.empty(model.nx)
+    omega = 1.0
+    a1, a2, gam = (1 + omega) ** 2 / (1 + 2 * omega), omega**2 / (1 + 2 * omega), 2.0 / 3.0
+    _k.bdf_guess(s.x, s.x_prev, s.z, s.z_prev, np.zeros(0), a1, a2, omega, True, 0.0, y, hist)
+    project = bool(model._engine.project)
+    thermal = bool(model.thermal)
+
+    @njit
+    def parts(y0, hist, gam, I, kd, reps, which):  # pragma: no cover - compiled
+        nx = hist.size
+        N, Ne = kd.dims[0], kd.dims[1]
+        kl, ku = kd.kl, kd.ku
+        nb = y0.size - 1
+        L = 2 * kl + ku + 1
+        size = L * nb + 2 * nb + 1
+        W = np.zeros(size)
+        R = np.empty(y0.size)
+        mw = np.zeros((14, max(N, Ne)))
+        _k.assemble(y0[:nx], y0[nx:], I, hist, gam, thermal, kd, mw, R, W)
+        Wf = W.copy()
+        ipiv = np.zeros(nb, dtype=np.int64)
+        abT = Wf[: L * nb].reshape((nb, L))
+        _k.band_lu(abT, kl, ku, ipiv)
+        rb = np.empty(nb)
+        tmp3 = np.empty(3)
+        yt = y0.copy()
+        sens = np.empty(y0.size)
+        its = 0
+        for _ in range(reps):
+            if which == 0:
+                _k.assemble(y0[:nx], y0[nx:], I, hist, gam, thermal, kd, mw, R, W)
+            elif which == 1:
+                for k in range(size):
+                    Wf[k] = W[k]
+                _k.band_lu(abT, kl, ku, ipiv)
+            elif which == 2:
+                rb[:] = 1.0
+                _k.band_solve(abT, kl, ku, ipiv, rb)
+            elif which == 3:
+                yt[:] = y0
+                _k._project_fluxes(yt, kd, tmp3)
+            else:
+                yt[:] = y0
+                its = _k.newton_step(yt, hist, gam, I, thermal, kd, 1e-9, 12, project, sens)[1]
+        return its
+
+    names = ("assembly (residual + Jacobian)", "banded LU (+ copy)", "band solve",
+             "flux projection", "newton_step (whole)")  # fmt: skip
+    best = [np.inf] * len(names)
+    its = 0
+    for which in range(len(names)):
+        parts(y, hist, gam, model.one_c, kd, 1, which)  # compile
+    for _ in range(5):
+        for which in range(len(names)):
+            c0 = time.process_time()
+            r = parts(y, hist, gam, model.one_c, kd, 2000, which)
+            best[which] = min(best[which], (time.process_time() - c0) / 2000 * 1e6)
+            its = r if which == 4 else its
+    rows = [
+        {"section": "kernel", "part": name, "cpu_us": float(us), "params": args.params}
+        for name, us in zip(names, best, strict=True)
+    ]
+    rows[-1]["newton_iterations"] = int(its)
+    for r in rows:
+        _progress(f"kernel {r['part']}: {r['cpu_us']:.1f} us")
+    return rows
+
+
 def write_results(rows: list[dict], out: Path, meta: dict) -> None:
     """CSV, JSON, the markdown table and the scaling plot."""
     out.mkdir(parents=True, exist_ok=True)
+    parts = [r for r in rows if "cpu_us" in r]
+    rows = [r for r in rows if "cell_steps_per_s" in r]
+    if parts:
+        lines = ["| part of one Newton step | CPU us |", "|---|---|"]
+        lines += [f"| {r['part']} | {r['cpu_us']:.1f} |" for r in parts]
+        (out / "kernel_parts.md").write_text("\n".join(lines) + "\n")
+        (out / "kernel_parts.json").write_text(json.dumps({"meta": meta, "rows": parts}, indent=1))
+        print("\n".join(lines))
+    if not rows:
+        return
     keys = ["section", "impl", "n", "threads", "steps", "cell_steps_per_s", "ratio_vs_loop"]
     keys += ["cpu_ratio_vs_loop", "cpu_us_per_cell_step"]
     with open(out / "scale.csv", "w", newline="") as f:
