@@ -2,11 +2,15 @@
 
 Usage::
 
-    python scripts/reproduce_paper.py [--quick] [--out DIR] [--jobs N]
+    python scripts/reproduce_paper.py [--quick] [--out DIR] [--jobs N] [--backend {local,ray}]
 
 A thin wrapper around :func:`governors.paper.main` (also ``battery-env reproduce``): writes
 PNG figures, ``REPORT.md`` and ``summary.json`` into DIR (default ``results/paper/``), caches
 every run in ``DIR/cache`` and prints the headline table (paper vs ours).
+
+``--backend ray`` runs the simulations as Ray tasks (at most ``--jobs`` at once) on the cluster
+named by ``RAY_ADDRESS``, or on a local Ray instance, instead of local worker processes; the
+results are the same (:mod:`governors.paper.pool`; needs ``pip install "battery_env[ray]"``).
 """
 
 from __future__ import annotations

@@ -5,8 +5,8 @@ One call runs every simulation the paper's Figs. 2, 3, 5-12, Tables I-III and Re
 per paper result: the paper's number, ours, and a sentence on the difference) and
 ``summary.json`` into the output directory, and returns the numbers::
 
-    python scripts/reproduce_paper.py [--quick] [--out DIR] [--jobs N]
-    battery-env reproduce [--quick] [--out DIR] [--jobs N]
+    python scripts/reproduce_paper.py [--quick] [--out DIR] [--jobs N] [--backend {local,ray}]
+    battery-env reproduce [--quick] [--out DIR] [--jobs N] [--backend {local,ray}]
 
 >>> from governors.paper import reproduce
 >>> rep = reproduce(quick=True, jobs=2)  # into results/paper/quick/  # doctest: +SKIP
@@ -176,6 +176,7 @@ def reproduce(
     progress: bool = True,
     cache: bool | str | os.PathLike = True,
     command: str | None = None,
+    backend: str = "local",
 ) -> Reproduction:
     """Run (or load from the cache) every simulation, write the figures and the report.
 
@@ -195,6 +196,9 @@ def reproduce(
         ``results/paper/cache`` when ``out_dir`` is the default) or False (no cache).
     command : str, optional
         The command line to quote in the report.
+    backend : {"local", "ray"}
+        Where the runs execute: a local process pool, or Ray tasks on the connected (or a
+        local) Ray cluster (:mod:`governors.paper.pool`; same results, ``ray`` extra).
 
     Returns
     -------
@@ -216,7 +220,7 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     plan = make_plan(quick)
     specs = plan.specs()
-    results, stats = run_all(specs, cache_dir, jobs=jobs, progress=progress)
+    results, stats = run_all(specs, cache_dir, jobs=jobs, progress=progress, backend=backend)
     history = (
         None if cache_dir is None else cache_dir / f"last_run_{'quick' if quick else 'full'}.json"
     )
@@ -287,6 +291,13 @@ def build_parser(
         default=min(2, os.cpu_count() or 1),
         help="worker processes for independent runs (default here: min(2, CPUs))",
     )
+    ap.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="where the runs execute: local worker processes, or Ray tasks (at most --jobs at "
+        "once) on the cluster of RAY_ADDRESS or a local Ray instance; same results (ray extra)",
+    )
     ap.add_argument("--no-cache", action="store_true", help="ignore and do not fill the cache")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
@@ -302,6 +313,8 @@ def run_from_args(args: argparse.Namespace, prog: str = "reproduce_paper.py") ->
     quoted in the report)."""
     cmd = prog + (" --quick" if args.quick else "")
     cmd += (f" --out {args.out}" if args.out is not None else "") + f" --jobs {args.jobs}"
+    backend = getattr(args, "backend", "local")
+    cmd += " --backend ray" if backend == "ray" else ""
     rep = reproduce(
         args.out,
         quick=args.quick,
@@ -309,6 +322,7 @@ def run_from_args(args: argparse.Namespace, prog: str = "reproduce_paper.py") ->
         progress=not args.no_progress,
         cache=not args.no_cache,
         command=cmd,
+        backend=backend,
     )
     print(rep.headline)
     print(

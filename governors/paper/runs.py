@@ -476,6 +476,7 @@ def run_all(
     cache_dir: Path | None,
     jobs: int = 1,
     progress: bool = True,
+    backend: str = "local",
 ) -> tuple[dict[RunSpec, dict[str, Any]], RunStats]:
     """Execute ``specs`` (deduplicated), reusing and filling the cache.
 
@@ -485,9 +486,12 @@ def run_all(
     cache_dir : Path or None
         Where results are cached (``None``: no cache).
     jobs : int
-        Worker processes; 1 runs everything in this process.
+        Worker processes; 1 runs everything in this process (``backend="local"``).
     progress : bool
         Show a tqdm progress bar (on stderr).
+    backend : {"local", "ray"}
+        ``"local"``: a process pool on this machine; ``"ray"``: Ray tasks, at most ``jobs``
+        at once (:mod:`governors.paper.pool`; same results, needs the ``ray`` extra).
 
     Returns
     -------
@@ -497,6 +501,9 @@ def run_all(
     """
     from tqdm import tqdm
 
+    from .pool import check_backend, ray_execute
+
+    check_backend(backend)
     tqdm.monitor_interval = 0  # no monitor thread in a process that forks workers
     w0 = time.perf_counter()
     version = code_version()
@@ -526,7 +533,9 @@ def run_all(
         bar.update(1)
 
     jobs = max(1, min(int(jobs), len(todo))) if todo else 1
-    if jobs == 1:
+    if backend == "ray" and todo:
+        ray_execute(todo, jobs, done)
+    elif jobs == 1:
         _worker_init()
         for spec in todo:
             done(spec, execute(spec))

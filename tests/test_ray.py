@@ -1,0 +1,152 @@
+"""Ray recipes on a local Ray instance: RLlib on the registered envs, the Tune study's table,
+and the paper reproduction's ``--backend ray`` against the local pool (issue 13 item 4).
+
+Ray's ``local_mode`` is gone (Ray >= 2.x: "no longer supported"), so one real local instance
+with 2 CPUs serves the whole module; skipped without the ``ray`` extra.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from agents import ray_recipes as R  # noqa: E402
+from governors.paper import pool  # noqa: E402
+from governors.paper.runs import pulse_spec, run_all  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    """One local Ray instance for the module (unless the caller connected one already)."""
+    started = not ray.is_initialized()
+    R.init_ray(num_cpus=2)
+    yield ray
+    if started:
+        ray.shutdown()
+
+
+def _same(a: Any, b: Any, path: str = "") -> None:
+    """Assert ``a`` and ``b`` are identical (arrays bit-for-bit, NaN where NaN)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), path
+        for k in a:
+            _same(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, np.ndarray):
+        assert isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape, path
+        if a.dtype.kind in "fc":
+            assert np.array_equal(a, b, equal_nan=True), path
+        else:
+            assert np.array_equal(a, b), path
+    elif isinstance(a, list | tuple):
+        assert type(a) is type(b) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) and math.isnan(a):
+        assert isinstance(b, float) and math.isnan(b), path
+    else:
+        assert a == b, path
+
+
+def test_register_ray_envs_builds_the_governed_stack(ray_local):
+    from ray.tune.registry import ENV_CREATOR, _global_registry
+
+    from battery_env.envs import ENV_IDS
+
+    names = R.register_ray_envs()
+    assert names == list(ENV_IDS)
+    creator = _global_registry.get(ENV_CREATOR, "battery_env/FastCharge-v0")
+    env = creator({"dt": 10.0, "governor": "mrg", "governor_kwargs": {"tol": 0.005}})
+    try:
+        _, info = env.reset(seed=3)
+        _, _, _, _, info = env.step(env.action_space.high)
+        assert 0.0 <= info["beta"] <= 1.0 and info["n_forward_sims"] >= 1
+        assert info["i_ref"] == pytest.approx(-3.0 * env.unwrapped.model.one_c)
+    finally:
+        env.close()
+
+
+def test_ppo_config_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="governor"):
+        R.ppo_config(governor="pid")
+    with pytest.raises(ValueError, match="num_env_runners"):
+        R.ppo_config(num_env_runners=-1)
+
+
+def test_rllib_ppo_trains_one_iteration_on_the_governed_env(ray_local, tmp_path):
+    cfg = R.ppo_config(governor="mrg", smoke=True, seed=0)
+    assert cfg.env == "battery_env/FastCharge-v0" and cfg.env_config["governor"] == "mrg"
+    run = R.train_rllib(cfg, iterations=1, out_dir=tmp_path)
+    (row,) = run.history
+    assert row["iteration"] == 1
+    assert run.env_steps >= 64  # the smoke batch
+    assert run.env_steps_per_s > 0
+    with (tmp_path / "progress.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 1 and int(rows[0]["env_steps"]) == run.env_steps
+    assert run.checkpoint is not None and (tmp_path / "checkpoint").is_dir()
+
+
+def test_tune_sweep_writes_one_table_equal_to_direct_runs(ray_local, tmp_path):
+    kw = {"params": "paper", "start_soc": 0.3, "target_soc": 0.4}
+    res = R.sweep_charge_time(
+        tmp_path,
+        plating_margins_mV=(0.0, 20.0),
+        max_c_rates=(6.0,),
+        params=("paper",),
+        start_soc=kw["start_soc"],
+        target_soc=kw["target_soc"],
+    )
+    assert [(r["max_c_rate"], r["plating_margin_mV"]) for r in res.rows] == [
+        (6.0, 0.0),
+        (6.0, 20.0),
+    ]
+    for row in res.rows:
+        direct = R.run_charge(
+            plating_margin_mV=row["plating_margin_mV"], max_c_rate=row["max_c_rate"], **kw
+        )
+        assert row == direct  # a Tune trial is the same deterministic simulation
+        # 6C is cut by the MRG, still faster than 2C's 1.83 min (beta = 1, 11 periods)
+        assert row["final_soc"] >= 0.4 and row["time_in_violation_s"] == 0.0
+        assert row["mean_beta"] < 1.0 and row["charge_time_min"] < 11 / 6
+        assert row["min_eta_sr_mV"] >= row["plating_margin_mV"]
+    slow = R.run_charge(max_c_rate=2.0, **kw)
+    assert slow["mean_beta"] == 1.0 and slow["charge_time_min"] == pytest.approx(11 / 6)
+    with res.csv.open() as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == 2 and list(table[0]) == list(R.CHARGE_TIME_COLUMNS)
+    assert float(table[1]["charge_time_min"]) == pytest.approx(res.rows[1]["charge_time_min"])
+    md = res.md.read_text().splitlines()
+    assert md[2].startswith("| params | plating_margin_mV |") and len(md) == 3 + 1 + 2
+
+
+def test_reproduce_backend_ray_equals_local_pool(ray_local):
+    specs = [pulse_spec("plating", "none"), pulse_spec("depletion", "mrg")]
+    local, _ = run_all(specs, None, jobs=1, progress=False)
+    remote, stats = run_all(specs, None, jobs=2, progress=False, backend="ray")
+    assert stats.executed == 2
+    for spec in specs:
+        # everything but the measured timings (wall_s, cpu_s, cpu_model, ...)
+        a = {k: v for k, v in local[spec].items() if not k.startswith(("wall", "cpu"))}
+        b = {k: v for k, v in remote[spec].items() if not k.startswith(("wall", "cpu"))}
+        assert len(a) >= 10 and a.keys() == b.keys()
+        _same(a, b, spec.label)
+    assert local[specs[1]]["outputs"]["ce_xL"].size > 100
+
+
+def test_backend_is_checked():
+    with pytest.raises(ValueError, match="backend"):
+        run_all([pulse_spec("plating", "none")], None, backend="dask")
+    assert pool.check_backend("ray") == "ray"
+
+
+def test_reproduce_cli_takes_backend():
+    from governors.paper import build_parser
+
+    assert build_parser().parse_args(["--backend", "ray"]).backend == "ray"
+    assert build_parser().parse_args([]).backend == "local"
