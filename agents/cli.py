@@ -6,6 +6,8 @@
     battery-env reproduce [--quick] [--out DIR] [--jobs N]   # the paper, side by side
     battery-env train --algo ppo --governor mrg --out runs/ppo-mrg   # needs the rl extra
     battery-env evaluate [--agents NAME ...]          # needs the rl extra
+    battery-env ray-train --governor mrg --iterations 10   # RLlib PPO; needs the ray extra
+    battery-env ray-sweep --out results/ray/sweep     # Ray Tune study; needs the ray extra
 
 ``demo`` runs the paper's two motivating scenarios on the paper cell without a governor
 (10 s / 10 s 3C charge pulses from OCV 3.88 V and 7C discharge pulses from OCV 3.765 V),
@@ -14,7 +16,9 @@ eta_s(L-) and the electrolyte concentration at the positive collector c_e(0+).
 ``reproduce`` is :mod:`governors.paper` (also ``scripts/reproduce_paper.py``). ``train`` and
 ``evaluate`` take the arguments of ``python -m agents.train`` and ``python -m
 agents.evaluate``, which they run; both need stable-baselines3 and torch
-(``pip install "battery_env[rl]"``) and say so when they are missing.
+(``pip install "battery_env[rl]"``) and say so when they are missing. ``ray-train`` and
+``ray-sweep`` are :func:`agents.ray_recipes.main_train` / :func:`~agents.ray_recipes.main_sweep`
+(``pip install "battery_env[ray]"``; ``--address`` or ``RAY_ADDRESS`` for a cluster).
 """
 
 from __future__ import annotations
@@ -253,8 +257,25 @@ def _add_evaluate(sub) -> None:
     )
 
 
+def _add_ray(sub) -> None:
+    from agents.ray_recipes import build_sweep_parser, build_train_parser
+
+    for name, make, text in (
+        ("ray-train", build_train_parser, "train RLlib PPO on FastCharge on Ray (ray extra)"),
+        ("ray-sweep", build_sweep_parser, "Ray Tune study of MRG charge time (ray extra)"),
+    ):
+        parent = make(add_help=False)
+        sub.add_parser(
+            name,
+            parents=[parent],
+            help=text,
+            description=parent.description,
+            formatter_class=_Formatter,
+        )
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The ``battery-env`` parser with its four subcommands."""
+    """The ``battery-env`` parser with its subcommands."""
     ap = argparse.ArgumentParser(
         prog="battery-env",
         description=DESCRIPTION,
@@ -266,6 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reproduce(sub)
     _add_train(sub, env_ids())
     _add_evaluate(sub)
+    _add_ray(sub)
     return ap
 
 
@@ -379,6 +401,14 @@ def main(argv: Sequence[str] | None = None) -> None:
             from agents.evaluate import main as evaluate_main
 
             evaluate_main(rest)
+    elif cmd in ("ray-train", "ray-sweep"):
+        if importlib.util.find_spec("ray") is None:
+            from governors.paper.pool import RAY_EXTRA_HINT
+
+            ap.exit(1, RAY_EXTRA_HINT.format(what=f"battery-env {cmd}", err="no module ray"))
+        from agents import ray_recipes
+
+        (ray_recipes.main_train if cmd == "ray-train" else ray_recipes.main_sweep)(args)
     elif cmd == "reproduce":
         from governors.paper import run_from_args
 

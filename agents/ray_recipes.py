@@ -404,6 +404,8 @@ CHARGE_TIME_COLUMNS = (
     "limiting",
 )
 
+_TEXT = ("params", "limiting")
+
 
 def run_charge(
     params: str = "paper",
@@ -568,7 +570,7 @@ def sweep_charge_time(
         f"{len(rows)} Ray Tune trials in {wall:.0f} s.",
         "",
         "| " + " | ".join(CHARGE_TIME_COLUMNS) + " |",
-        "|" + "|".join("---" if c == "params" else "---:" for c in CHARGE_TIME_COLUMNS) + "|",
+        "|" + "|".join("---" if c in _TEXT else "---:" for c in CHARGE_TIME_COLUMNS) + "|",
     ]
     lines += ["| " + " | ".join(_fmt(r[c]) for c in CHARGE_TIME_COLUMNS) + " |" for r in rows]
     text = "\n".join(lines) + "\n"
@@ -588,12 +590,22 @@ def build_train_parser(prog: str = "battery-env ray-train", add_help: bool = Tru
         "shielded) on a local Ray instance or the cluster of --address / RAY_ADDRESS. "
         "Writes DIR/progress.csv and DIR/checkpoint. Needs the ray extra.",
     )
-    ap.add_argument("--governor", choices=tuple(H.GOVERNOR_DEFAULTS), default="none")
+    ap.add_argument(
+        "--governor",
+        choices=tuple(H.GOVERNOR_DEFAULTS),
+        default="none",
+        help="shield around the policy: none, the MRG or the LMRG",
+    )
     ap.add_argument("--iterations", type=int, default=10, help="training iterations")
     ap.add_argument("--time-budget-s", type=float, default=None, help="stop after this [s]")
     ap.add_argument("--num-env-runners", type=int, default=0, help="remote sampling workers")
-    ap.add_argument("--num-envs-per-env-runner", type=int, default=None)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--num-envs-per-env-runner",
+        type=int,
+        default=None,
+        help="envs per sampling worker (default: 4 split over the workers)",
+    )
+    ap.add_argument("--seed", type=int, default=0, help="seed of the env runners and networks")
     ap.add_argument("--smoke", action="store_true", help="tiny batches and networks")
     ap.add_argument("--out", type=Path, default=None, help="progress.csv and checkpoint here")
     ap.add_argument("--address", default=None, help='Ray cluster ("auto", ray://HOST:10001)')
@@ -610,12 +622,24 @@ def build_sweep_parser(prog: str = "battery-env ray-sweep", add_help: bool = Tru
         "against the plating back-off and the reference C-rate; writes OUT/charge_time.csv "
         "and OUT/charge_time.md. Needs the ray extra.",
     )
-    ap.add_argument("--out", type=Path, default=Path("results/ray/sweep"))
-    ap.add_argument("--margins-mv", type=float, nargs="+", default=[0.0, 5.0, 10.0, 20.0])
-    ap.add_argument("--c-rates", type=float, nargs="+", default=[2.0, 3.0])
+    ap.add_argument("--out", type=Path, default=Path("results/ray/sweep"), help="output directory")
+    ap.add_argument(
+        "--margins-mv",
+        type=float,
+        nargs="+",
+        default=[0.0, 5.0, 10.0, 20.0],
+        help="plating back-offs: eta_sr >= margin [mV]",
+    )
+    ap.add_argument(
+        "--c-rates",
+        type=float,
+        nargs="+",
+        default=[2.0, 3.0],
+        help="reference (maximum) charging C-rates",
+    )
     ap.add_argument("--params", nargs="+", default=["chen2020"], help="parameter sets")
-    ap.add_argument("--start-soc", type=float, default=0.1)
-    ap.add_argument("--target-soc", type=float, default=0.8)
+    ap.add_argument("--start-soc", type=float, default=0.1, help="SOC at the start")
+    ap.add_argument("--target-soc", type=float, default=0.8, help="SOC that ends the charge")
     ap.add_argument("--max-concurrent", type=int, default=None, help="trials at once")
     ap.add_argument("--address", default=None, help='Ray cluster ("auto", ray://HOST:10001)')
     ap.add_argument("--num-cpus", type=int, default=None, help="CPUs of a local Ray instance")

@@ -150,3 +150,17 @@ def test_reproduce_cli_takes_backend():
 
     assert build_parser().parse_args(["--backend", "ray"]).backend == "ray"
     assert build_parser().parse_args([]).backend == "local"
+
+
+@pytest.mark.parametrize("cmd", ["ray-train", "ray-sweep"])
+def test_ray_subcommands_are_named_battery_env_and_every_option_explained(cmd):
+    import argparse
+
+    from agents.cli import build_parser
+
+    (action,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    sub = action.choices[cmd]
+    assert sub.prog == f"battery-env {cmd}"
+    opts = [a for a in sub._actions if a.option_strings and a.dest != "help"]
+    assert len(opts) >= 8 and all(a.help for a in opts), [a.dest for a in opts if not a.help]
+    assert sub.parse_args(["--address", "auto"]).address == "auto"
