@@ -282,7 +282,9 @@ class RLlibRun:
     ----------
     history : list of dict
         Per iteration: ``iteration``, ``env_steps`` (cumulative), ``episodes`` (cumulative),
-        ``episode_return_mean``, ``episode_len_mean``, ``wall_s`` (cumulative).
+        ``episode_return_mean``, ``episode_len_mean``, ``wall_s`` (cumulative), ``sample_s``
+        and ``learn_s`` (RLlib's timers of sampling and of the learner update; RLlib smooths
+        them over iterations).
     env_steps : int
         Env steps sampled in total.
     wall_s : float
@@ -361,6 +363,8 @@ def train_rllib(
                 "episode_return_mean": _num(er.get("episode_return_mean")),
                 "episode_len_mean": _num(er.get("episode_len_mean")),
                 "wall_s": time.perf_counter() - t1,
+                "sample_s": _num(res.get("timers", {}).get("env_runner_sampling_timer")),
+                "learn_s": _num(res.get("timers", {}).get("learner_update_timer")),
             }
             run.history.append(row)
             if progress:

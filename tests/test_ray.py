@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import math
+import sys
 from typing import Any
 
 import numpy as np
@@ -53,22 +54,42 @@ def _same(a: Any, b: Any, path: str = "") -> None:
         assert a == b, path
 
 
-def test_register_ray_envs_builds_the_governed_stack(ray_local):
+def _governed_step_in_a_worker(name: str) -> dict[str, float]:
+    """Build a registered env from Ray's registry (as an RLlib env runner does) and step it."""
     from ray.tune.registry import ENV_CREATOR, _global_registry
+
+    env = _global_registry.get(ENV_CREATOR, name)(
+        {"dt": 10.0, "governor": "mrg", "governor_kwargs": {"tol": 0.005}}
+    )
+    try:
+        env.reset(seed=3)
+        _, _, _, _, info = env.step(env.action_space.high)
+        one_c = env.unwrapped.model.one_c
+    finally:
+        env.close()
+    return {
+        "beta": info["beta"],
+        "i_ref": info["i_ref"],
+        "sims": info["n_forward_sims"],
+        "one_c": one_c,
+    }
+
+
+def test_register_ray_envs_reaches_remote_workers(ray_local):
+    import os
 
     from battery_env.envs import ENV_IDS
 
     names = R.register_ray_envs()
     assert names == list(ENV_IDS)
-    creator = _global_registry.get(ENV_CREATOR, "battery_env/FastCharge-v0")
-    env = creator({"dt": 10.0, "governor": "mrg", "governor_kwargs": {"tol": 0.005}})
-    try:
-        _, info = env.reset(seed=3)
-        _, _, _, _, info = env.step(env.action_space.high)
-        assert 0.0 <= info["beta"] <= 1.0 and info["n_forward_sims"] >= 1
-        assert info["i_ref"] == pytest.approx(-3.0 * env.unwrapped.model.one_c)
-    finally:
-        env.close()
+    # this test module is not importable in the workers: ship its helper by value
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    task = ray.remote(num_cpus=1)(lambda name: (os.getpid(), _governed_step_in_a_worker(name)))
+    pid, info = ray.get(task.remote("battery_env/FastCharge-v0"))
+    assert pid != os.getpid()  # built in a Ray worker process, from the registry
+    assert 0.0 <= info["beta"] <= 1.0 and info["sims"] >= 1
+    assert info["i_ref"] == pytest.approx(-3.0 * info["one_c"])
+    assert info == _governed_step_in_a_worker("battery_env/FastCharge-v0")  # deterministic
 
 
 def test_ppo_config_rejects_bad_arguments():
@@ -79,8 +100,11 @@ def test_ppo_config_rejects_bad_arguments():
 
 
 def test_rllib_ppo_trains_one_iteration_on_the_governed_env(ray_local, tmp_path):
+    # sampling in the driver (num_env_runners=0); remote runners build the env the way
+    # test_register_ray_envs_reaches_remote_workers does
     cfg = R.ppo_config(governor="mrg", smoke=True, seed=0)
     assert cfg.env == "battery_env/FastCharge-v0" and cfg.env_config["governor"] == "mrg"
+    assert cfg.num_env_runners == 0 and cfg.num_envs_per_env_runner == 4
     run = R.train_rllib(cfg, iterations=1, out_dir=tmp_path)
     (row,) = run.history
     assert row["iteration"] == 1
@@ -164,3 +188,17 @@ def test_ray_subcommands_are_named_battery_env_and_every_option_explained(cmd):
     opts = [a for a in sub._actions if a.option_strings and a.dest != "help"]
     assert len(opts) >= 8 and all(a.help for a in opts), [a.dest for a in opts if not a.help]
     assert sub.parse_args(["--address", "auto"]).address == "auto"
+
+
+def test_missing_ray_names_the_extra(monkeypatch, capsys):
+    from agents.cli import main
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    with pytest.raises(ImportError, match=r'(?s)needs the "ray" extra.*battery_env\[ray\]'):
+        pool.import_ray()
+    with pytest.raises(ImportError, match='"ray" extra'):
+        run_all([pulse_spec("plating", "none")], None, backend="ray", progress=False)
+    with pytest.raises(SystemExit) as exc:
+        main(["ray-sweep"])
+    assert exc.value.code == 1
+    assert 'battery-env ray-sweep needs the "ray" extra' in capsys.readouterr().err
