@@ -2,7 +2,8 @@
 its commands exist, its argument names exist, and its paper table is the reproduction's own.
 
 A block that needs the ``rl`` extra says so on its first line (``# needs the rl extra: ...``)
-and is skipped only when stable-baselines3 is not installed.
+and is skipped only when stable-baselines3 is not installed; likewise ``# needs the ray
+extra`` and Ray.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 HAVE_SB3 = importlib.util.find_spec("stable_baselines3") is not None
 RL_MARK = "# needs the rl extra"
+HAVE_RAY = importlib.util.find_spec("ray") is not None
+RAY_MARK = "# needs the ray extra"
 #: Wall-time limit per block [s] (the slowest, the zoo agent's governed episode, takes ~20 s).
 TIMEOUT_S = 600
 
@@ -52,6 +55,8 @@ def test_the_readme_has_the_blocks_it_promises():
     for _, code in PYTHON_BLOCKS:  # every block that imports the rl extra says so
         if "stable_baselines3" in code or "agents.zoo" in code:
             assert code.startswith(RL_MARK), code.splitlines()[0]
+        if "ray_recipes" in code or "import ray" in code:
+            assert code.startswith(RAY_MARK), code.splitlines()[0]
 
 
 @pytest.mark.parametrize(
@@ -60,6 +65,8 @@ def test_the_readme_has_the_blocks_it_promises():
 def test_python_block_runs_in_a_fresh_interpreter(line, code, tmp_path):
     if code.startswith(RL_MARK) and not HAVE_SB3:
         pytest.skip("needs the rl extra (stable-baselines3 is not installed)")
+    if code.startswith(RAY_MARK) and not HAVE_RAY:
+        pytest.skip("needs the ray extra (ray is not installed)")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
     res = subprocess.run(
         [sys.executable, "-c", code],
