@@ -12,6 +12,10 @@ id                              class
 >>> import battery_env
 >>> env = gym.make("battery_env/FastCharge-v0")
 
+Every id also has a native vector environment (``vector_entry_point``,
+:mod:`battery_env.envs.vector`): ``gym.make_vec("battery_env/FastCharge-v0", num_envs=64)``
+steps 64 cells together on the batched model.
+
 Wrappers (governors, baselines) reach the model through ``env.unwrapped``; see
 :mod:`battery_env.envs.cell` for that protocol. Episode limits: :data:`MAX_EPISODE_STEPS`
 (``env.spec.max_episode_steps`` of ``gym.make``).
@@ -24,13 +28,18 @@ import gymnasium as gym
 from .cell import CellEnv, default_cost_scale
 from .drive_cycle import DriveCycleEnv
 from .fast_charge import FastChargeEnv
+from .vector import CellVectorEnv, DriveCycleVectorEnv, FastChargeVectorEnv
 
 __all__ = [
     "ENV_IDS",
     "MAX_EPISODE_STEPS",
+    "VECTOR_ENTRY_POINTS",
     "CellEnv",
+    "CellVectorEnv",
     "DriveCycleEnv",
+    "DriveCycleVectorEnv",
     "FastChargeEnv",
+    "FastChargeVectorEnv",
     "default_cost_scale",
 ]
 
@@ -39,6 +48,14 @@ ENV_IDS: dict[str, str] = {
     "battery_env/Cell-v0": "battery_env.envs.cell:CellEnv",
     "battery_env/FastCharge-v0": "battery_env.envs.fast_charge:FastChargeEnv",
     "battery_env/DriveCycle-v0": "battery_env.envs.drive_cycle:DriveCycleEnv",
+}
+
+#: The native vector environment of each id (``gym.make_vec(id, num_envs=N)``; see
+#: :mod:`battery_env.envs.vector`).
+VECTOR_ENTRY_POINTS: dict[str, str] = {
+    "battery_env/Cell-v0": "battery_env.envs.vector:CellVectorEnv",
+    "battery_env/FastCharge-v0": "battery_env.envs.vector:FastChargeVectorEnv",
+    "battery_env/DriveCycle-v0": "battery_env.envs.vector:DriveCycleVectorEnv",
 }
 
 
@@ -60,6 +77,7 @@ def _register() -> None:
             gym.register(
                 id=env_id,
                 entry_point=entry_point,
+                vector_entry_point=VECTOR_ENTRY_POINTS[env_id],
                 max_episode_steps=MAX_EPISODE_STEPS[env_id],
             )
 

@@ -1,0 +1,427 @@
+"""Native vector environments: N cells of one task stepped together on the batched model.
+
+``gym.make_vec("battery_env/FastCharge-v0", num_envs=256)`` (the registered
+``vector_entry_point``) returns a :class:`CellVectorEnv`: a
+:class:`gymnasium.vector.VectorEnv` whose N sub-environments are ordinary task environments
+(:class:`~battery_env.envs.CellEnv`, :class:`~battery_env.envs.FastChargeEnv`,
+:class:`~battery_env.envs.DriveCycleEnv`) sharing one :class:`~battery_env.DFN`. Each step
+simulates the control period of every running cell in one batched model call per sub-step
+(:func:`batch_period`), hands each sub-environment its simulated period through the
+:meth:`~battery_env.envs.CellEnv.offer_transition` protocol, and lets the sub-environment do
+everything else exactly as a single environment does: the action map, reward, costs,
+margins, termination reasons, observation modes, episode summary. A cell whose batched step
+fails is re-simulated from its last good sub-step by its own environment with the
+single-cell model, which raises the typed error and ends that episode with its reason
+(``"model_domain"``, ``"solver_failure"``); the others go on.
+
+Semantics (tested against Gymnasium's ``SyncVectorEnv`` of ``gym.make`` environments with
+the same seeds, bit for bit):
+
+- autoreset ``AutoresetMode.NEXT_STEP`` (``metadata["autoreset_mode"]``, the
+  ``SyncVectorEnv`` default): the step after a sub-environment's episode ended resets it
+  (no seed: its own generator continues) and returns the reset observation and info, reward
+  0 and ``terminated = truncated = False``; its action is ignored;
+- ``info`` is the vector convention: a dict of arrays, one entry per sub-environment, with a
+  boolean mask ``info["_key"]`` of the sub-environments that reported ``key``; nested dicts
+  (``margins``, ``summary``) nest the same way (``VectorEnv._add_info``);
+- episode limits: ``max_episode_steps`` (given by ``gym.make_vec`` from the id's spec)
+  truncates a sub-environment after that many steps, as ``gym.make``'s ``TimeLimit`` does;
+- ``reset(seed=s)`` seeds sub-environment ``i`` with ``s + i`` (a list gives one seed each),
+  ``options`` go to every sub-environment, ``options["reset_mask"]`` resets only those.
+
+Not yet vectorised: the ``sensors`` observation mode of issue 12 (a sub-environment option
+passed through, untested here), rendering beyond a tuple of each sub-environment's frame.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .._checks import ArgumentTypeError, integer
+from ..model import DFN, ModelError, Outputs, SolverError, State
+from .cell import CellEnv
+from .drive_cycle import DriveCycleEnv
+from .fast_charge import FastChargeEnv
+
+__all__ = [
+    "CellVectorEnv",
+    "DriveCycleVectorEnv",
+    "FastChargeVectorEnv",
+    "batch_period",
+    "batch_step",
+    "clone_env",
+]
+
+StepResult = tuple[State, Outputs] | ModelError
+
+
+def batch_step(
+    model: DFN, states: Sequence[State], currents: Sequence[float], dt: float
+) -> list[StepResult]:
+    """One model step of length ``dt`` for every cell: ``model.step`` per cell, batched.
+
+    Parameters
+    ----------
+    model : DFN
+        The model every state belongs to.
+    states : sequence of State
+        One state per cell.
+    currents : sequence of float
+        The current [A/m^2] of each cell.
+    dt : float
+        Step [s].
+
+    Returns
+    -------
+    list
+        Per cell, ``(new_state, outputs)`` exactly as ``model.step`` returns them, or the
+        :class:`~battery_env.ModelError` that cell's step raised (the others are unaffected).
+    """
+    out: list[StepResult] = []
+    step = model.step
+    for s, i in zip(states, currents, strict=True):
+        try:
+            out.append(step(s, i, dt))
+        except ModelError as err:
+            out.append(err)
+        except (ArithmeticError, np.linalg.LinAlgError) as err:
+            out.append(SolverError(f"{type(err).__name__} in the model step: {err}"))
+    return out
+
+
+def batch_period(
+    model: DFN,
+    states: Sequence[State],
+    currents: Sequence[float],
+    h: float,
+    substeps: int,
+) -> list[list[tuple[State, Outputs]]]:
+    """The model steps of one control period (``substeps`` steps of ``h``) for every cell.
+
+    Each sub-step is one :func:`batch_step` over the cells still running; a cell stops at its
+    first failed sub-step.
+
+    Returns
+    -------
+    list of list
+        Per cell, its successful ``(State, Outputs)`` sub-steps in order (fewer than
+        ``substeps`` when a step failed).
+    """
+    n = len(states)
+    steps: list[list[tuple[State, Outputs]]] = [[] for _ in range(n)]
+    now = list(states)
+    alive = list(range(n))
+    for _ in range(substeps):
+        if not alive:
+            break
+        res = batch_step(model, [now[j] for j in alive], [currents[j] for j in alive], h)
+        still = []
+        for j, r in zip(alive, res, strict=True):
+            if isinstance(r, ModelError):
+                continue  # the cell's own env re-simulates this sub-step and reports it
+            steps[j].append(r)
+            now[j] = r[0]
+            still.append(j)
+        alive = still
+    return steps
+
+
+def clone_env(proto: CellEnv) -> CellEnv:
+    """A copy of a (not yet reset) environment that shares ``proto.model``.
+
+    Every other attribute is deep-copied, so the copy has its own random generator, margin
+    tracker and episode state; the model is stateless between calls and shared.
+    """
+    memo = {id(proto.model): proto.model}
+    new = object.__new__(type(proto))
+    for key, value in proto.__dict__.items():
+        new.__dict__[key] = copy.deepcopy(value, memo)
+    return new
+
+
+class CellVectorEnv(VectorEnv):
+    """N cells of one battery_env task, stepped together (the ids' ``vector_entry_point``).
+
+    Parameters
+    ----------
+    num_envs : int
+        Number of sub-environments (>= 1).
+    max_episode_steps : int, optional
+        Truncate a sub-environment after this many steps (``gym.make_vec`` passes the id's
+        ``spec.max_episode_steps``); ``None`` or ``-1``: only the task's own limits.
+    **kwargs
+        Arguments of the task environment (:attr:`env_class`), the same for every cell.
+
+    Attributes
+    ----------
+    envs : list of CellEnv
+        The sub-environments (``envs[i].state``, ``.last_outputs``, ... as for single envs).
+    model : DFN
+        The model they share.
+
+    Notes
+    -----
+    See the module docstring for the semantics. :meth:`step_currents` steps with physical
+    currents (the vector form of ``CellEnv.step_current``), for governors and packs.
+    """
+
+    metadata: dict[str, Any] = {
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+        "render_modes": ["rgb_array"],
+        "render_fps": 30,
+    }
+    #: The task environment of every cell.
+    env_class: type[CellEnv] = CellEnv
+
+    def __init__(
+        self, num_envs: int = 1, *, max_episode_steps: int | None = None, **kwargs: Any
+    ) -> None:
+        n = integer("num_envs", num_envs, lo=1)
+        if max_episode_steps is not None and max_episode_steps != -1:
+            max_episode_steps = integer("max_episode_steps", max_episode_steps, lo=1)
+        else:
+            max_episode_steps = None
+        proto = self.env_class(**kwargs)
+        self.envs: list[CellEnv] = [proto] + [clone_env(proto) for _ in range(n - 1)]
+        self.num_envs = n
+        self.model = proto.model
+        self.max_episode_steps = max_episode_steps
+        self.metadata = dict(type(self).metadata)
+        self.render_mode = proto.render_mode
+        self.single_action_space = proto.action_space
+        self.single_observation_space = proto.observation_space
+        self.action_space = batch_space(self.single_action_space, n)
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self._h = proto.dt / proto.substeps
+        self._substeps = proto.substeps
+        self._elapsed = np.zeros(n, dtype=np.int64)
+        self._autoreset = np.zeros(n, dtype=np.bool_)
+        self._started = np.zeros(n, dtype=np.bool_)
+        self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the sub-environments (all, or those of ``options["reset_mask"]``).
+
+        Parameters
+        ----------
+        seed : int or sequence, optional
+            ``int``: sub-environment ``i`` gets ``seed + i``; a sequence: one seed (or None)
+            per sub-environment; None: no seeding.
+        options : dict, optional
+            Reset options of the task, given to every sub-environment; ``"reset_mask"``
+            (bool array of shape ``(num_envs,)``) resets only the marked ones.
+
+        Returns
+        -------
+        tuple
+            ``(observations, infos)``; observations of sub-environments not reset are their
+            last ones.
+        """
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(
+                    f"seed: a list of seeds needs one per sub-environment ({n}), got {len(seeds)}"
+                )
+        opts = dict(options) if options is not None else None
+        mask = np.ones(n, dtype=np.bool_)
+        if opts is not None and "reset_mask" in opts:
+            mask = opts.pop("reset_mask")
+            if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,)):
+                raise ValueError(
+                    f"options['reset_mask']: must be a bool array of shape ({n},), got {mask!r}"
+                )
+            if not mask.any():
+                raise ValueError("options['reset_mask']: must mark at least one sub-environment")
+            if not mask.all() and not self._started[~mask].all():
+                raise gym.error.ResetNeeded(
+                    "options['reset_mask']: the first reset must reset every sub-environment"
+                )
+        infos: dict[str, Any] = {}
+        for i in np.flatnonzero(mask):
+            obs, info = self.envs[i].reset(seed=seeds[i], options=opts)
+            self._obs[i] = obs
+            self._elapsed[i] = 0
+            self._autoreset[i] = False
+            self._started[i] = True
+            infos = self._add_info(infos, info, int(i))
+        return self._obs.copy(), infos
+
+    # ------------------------------------------------------------------ step
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every sub-environment with its action (rows of ``actions``).
+
+        Raises
+        ------
+        ValueError
+            ``actions`` is not an array of shape ``(num_envs, 1)``, or an action is not
+            finite (nothing is stepped then).
+        """
+        a = np.asarray(actions)
+        if a.dtype.kind not in "iuf":
+            raise ArgumentTypeError(f"actions: must be real numbers, got dtype {a.dtype}")
+        if a.shape != (self.num_envs, 1):
+            raise ValueError(f"actions: must have shape ({self.num_envs}, 1), got {a.shape}")
+        self._check_started()
+        envs = self.envs
+        currents = [
+            0.0 if self._autoreset[i] else envs[i].action_to_current(a[i])
+            for i in range(self.num_envs)
+        ]
+        return self._step(currents)
+
+    def step_currents(
+        self, currents: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step with physical currents [A/m^2, + = discharge], one per sub-environment.
+
+        The vector form of :meth:`CellEnv.step_current` (currents are clipped to each
+        sub-environment's ``current_range``; autoresetting sub-environments ignore theirs).
+
+        Raises
+        ------
+        ValueError
+            ``currents`` is not ``num_envs`` finite numbers (nothing is stepped then).
+        """
+        c = np.asarray(currents)
+        if c.dtype.kind not in "iuf":
+            raise ArgumentTypeError(f"currents: must be real numbers, got dtype {c.dtype}")
+        c = c.astype(np.float64).reshape(-1) if c.size == self.num_envs else None
+        if c is None:
+            raise ValueError(f"currents: must hold {self.num_envs} numbers")
+        if not np.isfinite(c).all():
+            raise ValueError("currents: must be finite")
+        self._check_started()
+        return self._step(c.tolist())
+
+    def _check_started(self) -> None:
+        if not self._started.all():
+            raise gym.error.ResetNeeded("call reset() before step()")
+
+    def _step(self, currents: list[float]):
+        n = self.num_envs
+        envs = self.envs
+        auto = self._autoreset
+        run = [i for i in range(n) if not auto[i]]
+        # the current each env will apply (step_current clips to its range)
+        applied = []
+        for i in run:
+            lo, hi = envs[i].current_range
+            c = currents[i]
+            applied.append(lo if c < lo else (hi if c > hi else c))
+        self._simulate(run, applied)
+        rewards = np.zeros(n, dtype=np.float64)
+        terms = np.zeros(n, dtype=np.bool_)
+        truncs = np.zeros(n, dtype=np.bool_)
+        infos: dict[str, Any] = {}
+        limit = self.max_episode_steps
+        obs_buf = self._obs
+        k = 0
+        for i in range(n):
+            env = envs[i]
+            if auto[i]:
+                obs, info = env.reset()
+                self._elapsed[i] = 0
+            else:
+                obs, r, te, tr, info = env.step_current(applied[k])
+                k += 1
+                self._elapsed[i] += 1
+                if limit is not None and self._elapsed[i] >= limit:
+                    tr = True
+                rewards[i], terms[i], truncs[i] = r, te, tr
+            obs_buf[i] = obs
+            infos = self._add_info(infos, info, i)
+        self._autoreset = terms | truncs
+        return obs_buf.copy(), rewards, terms, truncs, infos
+
+    def _simulate(self, idx: list[int], currents: list[float]) -> None:
+        """Simulate the coming period of the envs ``idx`` in one batch; offer it to each.
+
+        An env that already holds an offer for exactly this period from its present state
+        (a governor simulated it) keeps it and is not simulated again.
+        """
+        envs = self.envs
+        todo, todo_cur = [], []
+        for i, c in zip(idx, currents, strict=True):
+            offer = envs[i]._offer
+            if (
+                offer is not None
+                and offer[0] is envs[i].state
+                and offer[1] == c
+                and len(offer[2]) == self._substeps
+            ):
+                continue
+            todo.append(i)
+            todo_cur.append(c)
+        if not todo:
+            return
+        starts = [envs[i].state for i in todo]
+        steps = batch_period(self.model, starts, todo_cur, self._h, self._substeps)
+        for i, s, c, st in zip(todo, starts, todo_cur, steps, strict=True):
+            envs[i].offer_transition(s, c, st)
+
+    # ------------------------------------------------------------------ access
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        """``getattr(env, name)`` of every sub-environment."""
+        return tuple(getattr(env, name) for env in self.envs)
+
+    def set_attr(self, name: str, values: Any) -> None:
+        """Set ``name`` on every sub-environment (one value, or a list of ``num_envs``)."""
+        if not isinstance(values, list | tuple):
+            values = [values] * self.num_envs
+        if len(values) != self.num_envs:
+            raise ValueError(f"values: need {self.num_envs} values, got {len(values)}")
+        for env, v in zip(self.envs, values, strict=True):
+            setattr(env, name, v)
+
+    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
+        """Call method ``name`` of every sub-environment (attributes are returned as is)."""
+        out = []
+        for env in self.envs:
+            f = getattr(env, name)
+            out.append(f(*args, **kwargs) if callable(f) else f)
+        return tuple(out)
+
+    def render(self) -> tuple[np.ndarray | None, ...]:
+        """Each sub-environment's frame (``render_mode="rgb_array"``)."""
+        return tuple(env.render() for env in self.envs)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Close the sub-environments."""
+        for env in self.envs:
+            env.close()
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(num_envs={self.num_envs}, env={self.envs[0]!r})"
+
+
+class FastChargeVectorEnv(CellVectorEnv):
+    """N :class:`~battery_env.envs.FastChargeEnv` cells (``battery_env/FastCharge-v0``)."""
+
+    env_class = FastChargeEnv
+
+
+class DriveCycleVectorEnv(CellVectorEnv):
+    """N :class:`~battery_env.envs.DriveCycleEnv` cells (``battery_env/DriveCycle-v0``)."""
+
+    env_class = DriveCycleEnv
