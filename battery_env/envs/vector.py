@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
+from functools import partial
 from typing import Any
 
 import gymnasium as gym
@@ -45,92 +46,164 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .._checks import ArgumentTypeError, integer
-from ..model import DFN, ModelError, Outputs, SolverError, State
+from ..model import DFN, BatchDFN, ModelError, Outputs, State
+from ..model.batch import CellStatus
+from ..model.outputs import SCALAR_OUTPUTS
 from .cell import CellEnv
 from .drive_cycle import DriveCycleEnv
 from .fast_charge import FastChargeEnv
+
+_V_ROW = tuple(SCALAR_OUTPUTS).index("voltage")
 
 __all__ = [
     "CellVectorEnv",
     "DriveCycleVectorEnv",
     "FastChargeVectorEnv",
-    "batch_period",
-    "batch_step",
+    "BatchStepper",
     "clone_env",
 ]
 
-StepResult = tuple[State, Outputs] | ModelError
 
+class BatchStepper:
+    """Control periods of N cells of one model on :class:`~battery_env.model.BatchDFN`.
 
-def batch_step(
-    model: DFN, states: Sequence[State], currents: Sequence[float], dt: float
-) -> list[StepResult]:
-    """One model step of length ``dt`` for every cell: ``model.step`` per cell, batched.
+    Keeps the batch state between calls and replaces only the rows whose single state
+    changed outside it (a reset, a re-simulated failure), so a step costs one batched model
+    call per sub-step plus the per-cell :class:`~battery_env.State` and
+    :class:`~battery_env.Outputs` objects the environments consume.
 
     Parameters
     ----------
     model : DFN
-        The model every state belongs to.
-    states : sequence of State
-        One state per cell.
-    currents : sequence of float
-        The current [A/m^2] of each cell.
-    dt : float
-        Step [s].
+        The single-cell model of every cell (its parameter set, mesh, particle model and
+        solver options make the batch).
+    n_cells : int
+        Number of cells.
+    backend : {"compiled", "loop"}, optional
+        :class:`~battery_env.model.BatchDFN` backend; default its own.
 
-    Returns
-    -------
-    list
-        Per cell, ``(new_state, outputs)`` exactly as ``model.step`` returns them, or the
-        :class:`~battery_env.ModelError` that cell's step raised (the others are unaffected).
+    Notes
+    -----
+    A model on the NumPy reference engine (``DFN(backend="numpy")``) has no batched twin:
+    its cells are stepped by ``model.step`` in a loop (same results, no speed-up).
     """
-    out: list[StepResult] = []
-    step = model.step
-    for s, i in zip(states, currents, strict=True):
-        try:
-            out.append(step(s, i, dt))
-        except ModelError as err:
-            out.append(err)
-        except (ArithmeticError, np.linalg.LinAlgError) as err:
-            out.append(SolverError(f"{type(err).__name__} in the model step: {err}"))
-    return out
 
+    def __init__(self, model: DFN, n_cells: int, backend: str | None = None) -> None:
+        self.model = model
+        self.n_cells = n_cells
+        self.batch: BatchDFN | None = None
+        if model.backend == "compiled":
+            kw = {} if backend is None else {"backend": backend}
+            self.batch = BatchDFN(
+                model.params,
+                n_cells,
+                thermal=model.thermal,
+                mesh=model.mesh,
+                particle=model.particle,
+                newton_tol=model.newton_tol,
+                max_newton=model.max_newton,
+                max_substeps=model.max_substeps,
+                **kw,
+            )
+        self._bs = None
+        self._rows: list[State | None] = [None] * n_cells
 
-def batch_period(
-    model: DFN,
-    states: Sequence[State],
-    currents: Sequence[float],
-    h: float,
-    substeps: int,
-) -> list[list[tuple[State, Outputs]]]:
-    """The model steps of one control period (``substeps`` steps of ``h``) for every cell.
+    def _sync(self, idx: Sequence[int], states: Sequence[State]) -> None:
+        """Make rows ``idx`` of the batch state hold ``states``."""
+        bm = self.batch
+        if self._bs is None:
+            full = list(self._rows)
+            for i, s in zip(idx, states, strict=True):
+                full[i] = s
+            fill = next(s for s in full if s is not None)
+            self._bs = bm.stack([fill if s is None else s for s in full])
+            self._rows = full
+            return
+        rows = self._rows
+        changed = [(i, s) for i, s in zip(idx, states, strict=True) if rows[i] is not s]
+        if changed:
+            cells = [i for i, _ in changed]
+            self._bs = bm.replace_cells(self._bs, cells, [s for _, s in changed])
+            for i, s in changed:
+                rows[i] = s
 
-    Each sub-step is one :func:`batch_step` over the cells still running; a cell stops at its
-    first failed sub-step.
+    def period(
+        self,
+        idx: Sequence[int],
+        states: Sequence[State],
+        currents: Sequence[float],
+        h: float,
+        substeps: int,
+    ) -> list[list[tuple[State, Outputs]]]:
+        """The model steps of one control period for cells ``idx``.
 
-    Returns
-    -------
-    list of list
-        Per cell, its successful ``(State, Outputs)`` sub-steps in order (fewer than
-        ``substeps`` when a step failed).
-    """
-    n = len(states)
-    steps: list[list[tuple[State, Outputs]]] = [[] for _ in range(n)]
-    now = list(states)
-    alive = list(range(n))
-    for _ in range(substeps):
-        if not alive:
-            break
-        res = batch_step(model, [now[j] for j in alive], [currents[j] for j in alive], h)
-        still = []
-        for j, r in zip(alive, res, strict=True):
-            if isinstance(r, ModelError):
-                continue  # the cell's own env re-simulates this sub-step and reports it
-            steps[j].append(r)
-            now[j] = r[0]
-            still.append(j)
-        alive = still
-    return steps
+        Parameters
+        ----------
+        idx : sequence of int
+            The cells (distinct, in ``[0, n_cells)``).
+        states : sequence of State
+            Their present states.
+        currents : sequence of float
+            Their constant currents [A/m^2].
+        h : float
+            Sub-step [s].
+        substeps : int
+            Sub-steps in the period.
+
+        Returns
+        -------
+        list of list
+            Per cell of ``idx``, its successful ``(State, Outputs)`` sub-steps in order, as
+            ``model.step`` gives them; a cell stops at its first failed sub-step (fewer than
+            ``substeps``), and its environment re-simulates that one with the single model,
+            which raises the typed error.
+        """
+        if self.batch is None:
+            return self._period_loop(states, currents, h, substeps)
+        bm = self.batch
+        N = self.n_cells
+        self._sync(idx, states)
+        steps: list[list[tuple[State, Outputs]]] = [[] for _ in idx]
+        active = np.zeros(N, dtype=np.bool_)
+        cur = np.zeros(N)
+        pos = {}
+        for j, (i, c) in enumerate(zip(idx, currents, strict=True)):
+            active[i] = True
+            cur[i] = c
+            pos[i] = j
+        rows = self._rows
+        for _ in range(substeps):
+            if not active.any():
+                break
+            bs, out = bm.step(self._bs, cur, h, active)
+            ok = out.status <= CellStatus.RESCUED
+            volt = out.matrix[_V_ROW]
+            for i in np.flatnonzero(active).tolist():
+                if not (ok[i] and volt[i] > 0.0):
+                    # failed (or a voltage the single model refuses): the env re-simulates
+                    active[i] = False
+                    continue
+                st = bm._cell_state(bs, i)  # noqa: SLF001 - the row as a trusted State
+                m = bm.models[bm.param_index[i]]
+                o = Outputs(out.cell(i), profile_fn=partial(m._profiles, st))
+                steps[pos[i]].append((st, o))
+                rows[i] = st
+            self._bs = bs
+        return steps
+
+    def _period_loop(self, states, currents, h, substeps):
+        step = self.model.step
+        res = []
+        for s, c in zip(states, currents, strict=True):
+            cell = []
+            for _ in range(substeps):
+                try:
+                    s, o = step(s, c, h)
+                except (ModelError, ArithmeticError, np.linalg.LinAlgError):
+                    break  # the env re-simulates this sub-step and reports it
+                cell.append((s, o))
+            res.append(cell)
+        return res
 
 
 def clone_env(proto: CellEnv) -> CellEnv:
@@ -156,6 +229,8 @@ class CellVectorEnv(VectorEnv):
     max_episode_steps : int, optional
         Truncate a sub-environment after this many steps (``gym.make_vec`` passes the id's
         ``spec.max_episode_steps``); ``None`` or ``-1``: only the task's own limits.
+    batch_backend : {"compiled", "loop"}, optional
+        Backend of the :class:`~battery_env.model.BatchDFN` (default its own, compiled).
     **kwargs
         Arguments of the task environment (:attr:`env_class`), the same for every cell.
 
@@ -181,7 +256,12 @@ class CellVectorEnv(VectorEnv):
     env_class: type[CellEnv] = CellEnv
 
     def __init__(
-        self, num_envs: int = 1, *, max_episode_steps: int | None = None, **kwargs: Any
+        self,
+        num_envs: int = 1,
+        *,
+        max_episode_steps: int | None = None,
+        batch_backend: str | None = None,
+        **kwargs: Any,
     ) -> None:
         n = integer("num_envs", num_envs, lo=1)
         if max_episode_steps is not None and max_episode_steps != -1:
@@ -200,6 +280,7 @@ class CellVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, n)
         self.observation_space = batch_space(self.single_observation_space, n)
         self._h = proto.dt / proto.substeps
+        self.stepper = BatchStepper(self.model, n, backend=batch_backend)
         self._substeps = proto.substeps
         self._elapsed = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=np.bool_)
@@ -376,7 +457,7 @@ class CellVectorEnv(VectorEnv):
         if not todo:
             return
         starts = [envs[i].state for i in todo]
-        steps = batch_period(self.model, starts, todo_cur, self._h, self._substeps)
+        steps = self.stepper.period(todo, starts, todo_cur, self._h, self._substeps)
         for i, s, c, st in zip(todo, starts, todo_cur, steps, strict=True):
             envs[i].offer_transition(s, c, st)
 
