@@ -202,3 +202,22 @@ def test_step_currents_equals_step_current_of_single_envs():
         np.testing.assert_array_equal(obs[k], o)
         assert rew[k] == r
     assert info["current"][1] == singles[1].current_range[1]
+
+
+def test_merge_infos_equals_gymnasium_add_info():
+    from battery_env.envs.vector import merge_infos
+
+    env = gym.make_vec("battery_env/Cell-v0", num_envs=4)
+    pairs = [
+        (0, {"a": 1.0, "b": {"c": 2, "d": True}, "s": "x", "v": np.arange(3.0)}),
+        (2, {"a": 3.5, "n": None, "b": {"c": 7}, "v": np.ones(3)}),
+        (3, {"b": {}, "i": np.int32(4), "l": [1, 2], "a": True}),
+    ]
+    ref: dict = {}
+    for i, info in pairs:
+        ref = env.unwrapped._add_info(ref, info, i)
+    got = merge_infos(4, pairs)
+    assert list(got) == list(ref)  # same keys in the same order
+    assert_same(got, ref)
+    assert got["a"].tolist() == [1.0, 0.0, 3.5, 1.0] and got["_a"].tolist() == [1, 0, 1, 1]
+    assert got["l"][3] == [1, 2] and got["b"]["c"].tolist() == [2, 0, 7, 0]

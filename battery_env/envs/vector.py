@@ -61,6 +61,7 @@ __all__ = [
     "FastChargeVectorEnv",
     "BatchStepper",
     "clone_env",
+    "merge_infos",
 ]
 
 
@@ -206,6 +207,82 @@ class BatchStepper:
         return res
 
 
+def merge_infos(n: int, pairs: Sequence[tuple[int, dict[str, Any]]]) -> dict[str, Any]:
+    """The vector info of sub-environment infos: what Gymnasium's ``VectorEnv._add_info``
+    makes when called on each ``(env index, info)`` of ``pairs`` in order, built key by key.
+
+    Every key becomes an array with one entry per sub-environment and a boolean mask
+    ``"_key"`` of the sub-environments that reported it; the array's dtype is the type of
+    the first value (``int``, ``float``, ``bool``, NumPy numbers), ``(n, *shape)`` of a NumPy
+    array's dtype, else ``object``; dict values nest. Keys come in order of first
+    appearance, each mask right after its key, as in ``_add_info``.
+
+    Parameters
+    ----------
+    n : int
+        Number of sub-environments.
+    pairs : sequence of (int, dict)
+        The infos, in the order ``_add_info`` would see them.
+
+    Returns
+    -------
+    dict
+        The vector info.
+    """
+    infos = [info for _, info in pairs]
+    where = [i for i, _ in pairs]
+    if infos and all(info.keys() == infos[0].keys() for info in infos):
+        # the usual case: every sub-environment reported the same keys
+        keys: Any = infos[0].keys()
+        uniform = True
+        full = np.zeros(n, dtype=np.bool_)
+        full[where] = True
+    else:
+        keys = {}
+        for info in infos:
+            for k in info:
+                if k not in keys:
+                    keys[k] = None
+        uniform = False
+    out: dict[str, Any] = {}
+    for k in keys:
+        if uniform:
+            idx, vals = where, [info[k] for info in infos]
+            mask = full.copy()
+        else:
+            idx = [i for i, info in pairs if k in info]
+            vals = [info[k] for info in infos if k in info]
+            mask = np.zeros(n, dtype=np.bool_)
+            mask[idx] = True
+        first = vals[0]
+        t = type(first)
+        if t is dict and k != "final_obs":
+            if not all(type(v) is dict for v in vals):
+                raise _Irregular(k)
+            arr: Any = merge_infos(n, list(zip(idx, vals, strict=True)))
+        else:
+            if k == "final_obs":
+                arr = np.full(n, None, dtype=object)
+            elif t in (int, float, bool) or issubclass(t, np.number):
+                arr = np.zeros(n, dtype=t)
+            elif isinstance(first, np.ndarray):
+                arr = np.zeros((n, *first.shape), dtype=first.dtype)
+            else:
+                arr = np.full(n, None, dtype=object)
+            if arr.dtype != object and arr.ndim == 1 and set(map(type, vals)) == {t}:
+                arr[idx] = vals
+            else:
+                for i, v in zip(idx, vals, strict=True):
+                    arr[i] = v
+        out[k] = arr
+        out[f"_{k}"] = mask
+    return out
+
+
+class _Irregular(Exception):
+    """A key whose values are dicts in some infos and not in others (``_add_info`` path)."""
+
+
 def clone_env(proto: CellEnv) -> CellEnv:
     """A copy of a (not yet reset) environment that shares ``proto.model``.
 
@@ -336,15 +413,15 @@ class CellVectorEnv(VectorEnv):
                 raise gym.error.ResetNeeded(
                     "options['reset_mask']: the first reset must reset every sub-environment"
                 )
-        infos: dict[str, Any] = {}
-        for i in np.flatnonzero(mask):
+        pairs = []
+        for i in np.flatnonzero(mask).tolist():
             obs, info = self.envs[i].reset(seed=seeds[i], options=opts)
             self._obs[i] = obs
             self._elapsed[i] = 0
             self._autoreset[i] = False
             self._started[i] = True
-            infos = self._add_info(infos, info, int(i))
-        return self._obs.copy(), infos
+            pairs.append((i, info))
+        return self._obs.copy(), self._merge(pairs)
 
     # ------------------------------------------------------------------ step
     def step(
@@ -414,7 +491,7 @@ class CellVectorEnv(VectorEnv):
         rewards = np.zeros(n, dtype=np.float64)
         terms = np.zeros(n, dtype=np.bool_)
         truncs = np.zeros(n, dtype=np.bool_)
-        infos: dict[str, Any] = {}
+        pairs = []
         limit = self.max_episode_steps
         obs_buf = self._obs
         k = 0
@@ -431,9 +508,19 @@ class CellVectorEnv(VectorEnv):
                     tr = True
                 rewards[i], terms[i], truncs[i] = r, te, tr
             obs_buf[i] = obs
-            infos = self._add_info(infos, info, i)
+            pairs.append((i, info))
         self._autoreset = terms | truncs
-        return obs_buf.copy(), rewards, terms, truncs, infos
+        return obs_buf.copy(), rewards, terms, truncs, self._merge(pairs)
+
+    def _merge(self, pairs: list[tuple[int, dict]]) -> dict[str, Any]:
+        """The vector info of ``pairs`` (:func:`merge_infos`; ``_add_info`` when irregular)."""
+        try:
+            return merge_infos(self.num_envs, pairs)
+        except Exception:  # irregular infos: Gymnasium's own loop, and its own errors
+            infos: dict[str, Any] = {}
+            for i, info in pairs:
+                infos = self._add_info(infos, info, i)
+            return infos
 
     def _simulate(self, idx: list[int], currents: list[float]) -> None:
         """Simulate the coming period of the envs ``idx`` in one batch; offer it to each.
