@@ -415,11 +415,8 @@ class CellVectorEnv(VectorEnv):
                 )
         pairs = []
         for i in np.flatnonzero(mask).tolist():
-            obs, info = self.envs[i].reset(seed=seeds[i], options=opts)
+            obs, info = self._reset_env(i, seeds[i], opts)
             self._obs[i] = obs
-            self._elapsed[i] = 0
-            self._autoreset[i] = False
-            self._started[i] = True
             pairs.append((i, info))
         return self._obs.copy(), self._merge(pairs)
 
@@ -478,39 +475,57 @@ class CellVectorEnv(VectorEnv):
 
     def _step(self, currents: list[float]):
         n = self.num_envs
-        envs = self.envs
         auto = self._autoreset
         run = [i for i in range(n) if not auto[i]]
-        # the current each env will apply (step_current clips to its range)
-        applied = []
-        for i in run:
-            lo, hi = envs[i].current_range
-            c = currents[i]
-            applied.append(lo if c < lo else (hi if c > hi else c))
-        self._simulate(run, applied)
+        results = self._advance(run, [currents[i] for i in run])
         rewards = np.zeros(n, dtype=np.float64)
         terms = np.zeros(n, dtype=np.bool_)
         truncs = np.zeros(n, dtype=np.bool_)
         pairs = []
-        limit = self.max_episode_steps
         obs_buf = self._obs
         k = 0
         for i in range(n):
-            env = envs[i]
-            if auto[i]:
-                obs, info = env.reset()
-                self._elapsed[i] = 0
+            if auto[i]:  # NEXT_STEP autoreset: this step is the reset
+                obs, info = self._reset_env(i)
             else:
-                obs, r, te, tr, info = env.step_current(applied[k])
+                obs, rewards[i], terms[i], truncs[i], info = results[k]
                 k += 1
-                self._elapsed[i] += 1
-                if limit is not None and self._elapsed[i] >= limit:
-                    tr = True
-                rewards[i], terms[i], truncs[i] = r, te, tr
             obs_buf[i] = obs
             pairs.append((i, info))
         self._autoreset = terms | truncs
         return obs_buf.copy(), rewards, terms, truncs, self._merge(pairs)
+
+    def _reset_env(
+        self, i: int, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
+        """Reset sub-environment ``i`` (its step counter too)."""
+        obs, info = self.envs[i].reset(seed=seed, options=options)
+        self._elapsed[i] = 0
+        self._autoreset[i] = False
+        self._started[i] = True
+        return obs, info
+
+    def _advance(self, idx: list[int], currents: list[float]) -> list[tuple]:
+        """Step the sub-environments ``idx`` (running, not autoresetting) one period.
+
+        Returns their ``(obs, reward, terminated, truncated, info)``, with the episode limit
+        applied as ``TimeLimit`` does.
+        """
+        envs = self.envs
+        applied = []
+        for i, c in zip(idx, currents, strict=True):
+            lo, hi = envs[i].current_range  # step_current clips to the range
+            applied.append(lo if c < lo else (hi if c > hi else c))
+        self._simulate(idx, applied)
+        limit = self.max_episode_steps
+        out = []
+        for i, c in zip(idx, applied, strict=True):
+            obs, r, te, tr, info = envs[i].step_current(c)
+            self._elapsed[i] += 1
+            if limit is not None and self._elapsed[i] >= limit:
+                tr = True
+            out.append((obs, r, te, tr, info))
+        return out
 
     def _merge(self, pairs: list[tuple[int, dict]]) -> dict[str, Any]:
         """The vector info of ``pairs`` (:func:`merge_infos`; ``_add_info`` when irregular)."""
