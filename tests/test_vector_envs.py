@@ -221,3 +221,59 @@ def test_merge_infos_equals_gymnasium_add_info():
     assert_same(got, ref)
     assert got["a"].tolist() == [1.0, 0.0, 3.5, 1.0] and got["_a"].tolist() == [1, 0, 1, 1]
     assert got["l"][3] == [1, 2] and got["b"]["c"].tolist() == [2, 0, 7, 0]
+
+
+def test_sb3_adapter_equals_dummy_vec_env():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from battery_env.envs.sb3 import SB3VecEnv, make_sb3_vec_env
+
+    n, kw = 3, {"initial_soc": (0.76, 0.79), "target_soc": 0.8}
+    ours = make_sb3_vec_env("battery_env/FastCharge-v0", n, **kw)
+    ref = DummyVecEnv([lambda: gym.make("battery_env/FastCharge-v0", **kw)] * n)
+    ours.seed(9)
+    ref.seed(9)
+    np.testing.assert_array_equal(ours.reset(), ref.reset())
+    assert_same({"r": ours.reset_infos}, {"r": ref.reset_infos})
+    rng = np.random.default_rng(3)
+    n_done = 0
+    for t in range(40):
+        a = rng.uniform(0.5, 1, (n, 1)).astype(np.float32)
+        o1, r1, d1, i1 = ours.step(a)
+        o2, r2, d2, i2 = ref.step(a)
+        np.testing.assert_array_equal(o1, o2, err_msg=f"step {t}")
+        assert r1.dtype == r2.dtype == np.float32
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(d1, d2)
+        for x, y in zip(i1, i2, strict=True):
+            assert sorted(x) == sorted(y)
+            for k in x:
+                if k not in ("summary", "margins", "model_error"):
+                    assert_same(np.asarray(x[k]), np.asarray(y[k]), f"step {t} {k}")
+                else:
+                    assert x[k] == y[k]
+        n_done += int(d1.sum())
+    assert n_done >= n  # autoresets happened (terminal_observation compared above)
+    assert ours.get_attr("target_soc") == [0.8] * n
+    assert ours.env_is_wrapped(gym.Wrapper) == [False] * n
+    with pytest.raises(TypeError, match="venv"):
+        SB3VecEnv(gym.make("battery_env/Cell-v0"))
+
+
+def test_sb3_ppo_learns_on_the_native_vector_env():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from battery_env.envs.sb3 import make_sb3_vec_env
+
+    venv = VecMonitor(
+        make_sb3_vec_env("battery_env/FastCharge-v0", 8, initial_soc=(0.76, 0.79), dt=5.0)
+    )
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=256)
+    assert model.num_timesteps == 256
+    # episodes ended and were recorded by VecMonitor (the target is a few 5 s steps away)
+    assert len(model.ep_info_buffer) >= 8
+    assert all(np.isfinite(ep["r"]) for ep in model.ep_info_buffer)
