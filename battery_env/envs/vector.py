@@ -159,51 +159,67 @@ class BatchStepper:
             ``substeps``), and its environment re-simulates that one with the single model,
             which raises the typed error.
         """
+        steps: list[list[tuple[State, Outputs]]] = [[] for _ in idx]
+        alive = list(range(len(idx)))
+        now = list(states)
+        for _ in range(substeps):
+            if not alive:
+                break
+            res = self.step_cells(
+                [idx[j] for j in alive], [now[j] for j in alive], [currents[j] for j in alive], h
+            )
+            still = []
+            for j, r in zip(alive, res, strict=True):
+                if r is None:
+                    continue  # failed: the env re-simulates this sub-step and reports it
+                steps[j].append(r)
+                now[j] = r[0]
+                still.append(j)
+            alive = still
+        return steps
+
+    def step_cells(
+        self, idx: Sequence[int], states: Sequence[State], currents: Sequence[float], h: float
+    ) -> list[tuple[State, Outputs] | None]:
+        """One model step of length ``h`` for cells ``idx`` in one batched call.
+
+        Returns, per cell of ``idx``, ``(State, Outputs)`` exactly as ``model.step`` would,
+        or None where the step failed (a model error; the single model raises it).
+        """
         if self.batch is None:
-            return self._period_loop(states, currents, h, substeps)
+            return self._step_loop(states, currents, h)
         bm = self.batch
         N = self.n_cells
         self._sync(idx, states)
-        steps: list[list[tuple[State, Outputs]]] = [[] for _ in idx]
         active = np.zeros(N, dtype=np.bool_)
         cur = np.zeros(N)
-        pos = {}
-        for j, (i, c) in enumerate(zip(idx, currents, strict=True)):
-            active[i] = True
-            cur[i] = c
-            pos[i] = j
+        active[list(idx)] = True
+        cur[list(idx)] = currents
+        bs, out = bm.step(self._bs, cur, h, active)
+        ok = out.status <= CellStatus.RESCUED
+        volt = out.matrix[_V_ROW]
         rows = self._rows
-        for _ in range(substeps):
-            if not active.any():
-                break
-            bs, out = bm.step(self._bs, cur, h, active)
-            ok = out.status <= CellStatus.RESCUED
-            volt = out.matrix[_V_ROW]
-            for i in np.flatnonzero(active).tolist():
-                if not (ok[i] and volt[i] > 0.0):
-                    # failed (or a voltage the single model refuses): the env re-simulates
-                    active[i] = False
-                    continue
-                st = bm._cell_state(bs, i)  # noqa: SLF001 - the row as a trusted State
-                m = bm.models[bm.param_index[i]]
-                o = Outputs(out.cell(i), profile_fn=partial(m._profiles, st))
-                steps[pos[i]].append((st, o))
-                rows[i] = st
-            self._bs = bs
-        return steps
+        res: list[tuple[State, Outputs] | None] = []
+        for i in idx:
+            if not (ok[i] and volt[i] > 0.0):  # failed, or a voltage the single model refuses
+                res.append(None)
+                continue
+            st = bm._cell_state(bs, i)  # the row as a trusted State
+            m = bm.models[bm.param_index[i]]
+            res.append((st, Outputs(out.cell(i), profile_fn=partial(m._profiles, st))))
+            rows[i] = st
+        # rows of failed cells still hold their old state (BatchDFN keeps it)
+        self._bs = bs
+        return res
 
-    def _period_loop(self, states, currents, h, substeps):
+    def _step_loop(self, states, currents, h):
         step = self.model.step
-        res = []
+        res: list[tuple[State, Outputs] | None] = []
         for s, c in zip(states, currents, strict=True):
-            cell = []
-            for _ in range(substeps):
-                try:
-                    s, o = step(s, c, h)
-                except (ModelError, ArithmeticError, np.linalg.LinAlgError):
-                    break  # the env re-simulates this sub-step and reports it
-                cell.append((s, o))
-            res.append(cell)
+            try:
+                res.append(step(s, c, h))
+            except (ModelError, ArithmeticError, np.linalg.LinAlgError):
+                res.append(None)
         return res
 
 
@@ -540,20 +556,21 @@ class CellVectorEnv(VectorEnv):
     def _simulate(self, idx: list[int], currents: list[float]) -> None:
         """Simulate the coming period of the envs ``idx`` in one batch; offer it to each.
 
-        An env that already holds an offer for exactly this period from its present state
-        (a governor simulated it) keeps it and is not simulated again.
+        An env holding an offer that its ``step_current`` will take (a governor simulated
+        the period: same start state, current within the float32 round-off of an action,
+        see :meth:`CellEnv.offer_transition`) keeps it and is not simulated here.
         """
         envs = self.envs
         todo, todo_cur = [], []
         for i, c in zip(idx, currents, strict=True):
-            offer = envs[i]._offer
-            if (
-                offer is not None
-                and offer[0] is envs[i].state
-                and offer[1] == c
-                and len(offer[2]) == self._substeps
-            ):
-                continue
+            env = envs[i]
+            offer = env._offer
+            if offer is not None and offer[0] is env.state:
+                # CellEnv.step_current's acceptance test of an offer
+                lo, hi = env.current_range
+                o_cur = offer[1]
+                if abs(c - o_cur) <= 1e-6 * max(abs(o_cur), env.one_c) and lo <= o_cur <= hi:
+                    continue
             todo.append(i)
             todo_cur.append(c)
         if not todo:
