@@ -1,0 +1,465 @@
+"""Governors over N cells at once, and the governed native vector environment.
+
+:class:`BatchMRG` runs N modified reference governors (each cell its own ``beta``, its own
+warm-start memory) whose trial horizons are simulated together: every round of the search
+simulates one trial per still-searching cell in batched model calls
+(:class:`~battery_env.envs.vector.BatchStepper` on :class:`~battery_env.model.BatchDFN`),
+one call per step of the horizon, each trial stopping at its first violating step as in
+:func:`~governors.base.forward_sim`. Each cell's search is exactly :class:`~governors.MRG`'s
+(the same trials in the same order: beta = 1 first, the warm-started bracket, regula falsi
+and bisection), so its result equals a single MRG's on the same state and reference
+(tested), while the model work of N searches is done N cells per call.
+
+:class:`BatchLMRG` is N :class:`~governors.LMRG` over N cells; its linearisation,
+elimination and matrix-exponential action are per-cell dense algebra and run in a loop over
+the cells (``BatchDFN`` has no batched linearisation yet).
+
+:class:`GovernedVectorEnv` is :class:`~governors.GovernorWrapper` for the native vector
+environments: the action of every sub-environment is its reference, the batched governor
+scales all of them at once, the MRG's simulated periods are handed to the sub-environments
+(not simulated again), and ``info`` gains the governor's entries for every sub-environment
+that stepped. It equals a ``SyncVectorEnv`` of ``GovernorWrapper(gym.make(id), MRG)``
+environments (tested).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Generator, Iterable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from battery_env import DFN, State
+from battery_env._checks import ArgumentTypeError, integer
+from battery_env.envs.vector import BatchStepper, CellVectorEnv, merge_infos
+
+from .base import ForwardSim, GovernorResult, check_reference, check_state
+from .lmrg import LMRG
+from .mrg import MRG
+
+__all__ = ["BatchLMRG", "BatchMRG", "GovernedVectorEnv"]
+
+Search = Generator[float, ForwardSim, GovernorResult]
+
+
+def _cells(n_cells: int, cells: Iterable[int] | None, n_given: int | None = None) -> list[int]:
+    """The governor indices ``cells`` (default: all), checked."""
+    if cells is None:
+        idx = list(range(n_cells))
+    else:
+        idx = [integer("cells", c, lo=0, hi=n_cells - 1) for c in cells]
+        if len(set(idx)) != len(idx):
+            raise ValueError(f"cells: indices must be distinct, got {idx}")
+    if n_given is not None and n_given != len(idx):
+        raise ValueError(f"states: {n_given} states for {len(idx)} cells")
+    return idx
+
+
+def mrg_search(gov: MRG, state: State, i_ref: float) -> Search:
+    """:meth:`MRG.__call__` as a generator: yields each trial's current, receives its
+    :class:`~governors.base.ForwardSim`, returns the :class:`~governors.GovernorResult`.
+
+    The body is ``MRG.__call__`` with ``self._trial(state, i_ref, t)`` replaced by
+    ``yield t * i_ref`` (the same trials, in the same order; ``gov``'s warm-start memory is
+    read and updated as by a call).
+    """
+    state = check_state(gov.model, state)
+    i_ref = check_reference(i_ref)
+    gov._floor = None
+    if gov.recover:  # a constraint violated already must only not get worse
+        cs = gov.constraints
+        m0 = cs.margins_from_vector(cs.values(gov.model.outputs(state)))
+        if np.any(m0 < 0.0):
+            gov._floor = np.minimum(np.nan_to_num(m0, nan=0.0), 0.0)
+    if i_ref == 0.0:  # nothing to scale; is rest feasible?
+        rest = yield 1.0 * 0.0
+        limiting = None if rest.feasible else gov._name(rest)
+        return gov._result(1.0, 0.0, rest, limiting, 1, feasible=rest.feasible)
+    tol = gov.tol
+    n = 1
+    top = yield 1.0 * i_ref
+    if top.feasible:
+        gov._roots = []
+        return gov._result(1.0, i_ref, top, None, n)
+
+    lo, lo_sim = 0.0, None
+    hi, hi_sim = 1.0, top
+    sims: list[tuple[float, ForwardSim]] = [(1.0, top)]
+    pending = gov._warm_guesses(state.time, i_ref)
+    checkpoint_width, since_checkpoint = hi - lo, 0
+    while hi - lo > tol and n < gov.max_iter:
+        t = None
+        while pending and t is None:
+            g = pending.pop(0)
+            if lo < g < hi:
+                t = g
+        if t is None:
+            force_bisect = since_checkpoint >= 3 and hi - lo > 0.5 * checkpoint_width
+            r = None if force_bisect else gov._interpolate(i_ref, lo, lo_sim, hi, hi_sim, sims)
+            if force_bisect:
+                checkpoint_width, since_checkpoint = hi - lo, 0
+            if r is None:
+                t = 0.5 * (lo + hi)
+            elif r - lo <= 0.5 * tol:
+                t = lo + 0.99 * tol
+            elif hi - r <= 0.5 * tol:
+                t = hi - 0.99 * tol
+            else:
+                t = r - 0.45 * tol
+        eps = 1e-3 * tol
+        t = min(max(t, lo + eps), hi - eps)
+        sim = yield t * i_ref
+        n += 1
+        since_checkpoint += 1
+        sims.append((t, sim))
+        if sim.feasible:
+            lo, lo_sim = t, sim
+        else:
+            hi, hi_sim = t, sim
+        if hi - lo <= 0.5 * checkpoint_width:
+            checkpoint_width, since_checkpoint = hi - lo, 0
+
+    limiting = gov._name(hi_sim)
+    if lo_sim is not None:
+        gov._remember(state.time, 0.5 * (lo + hi) * i_ref)
+        gov._learn_slope(i_ref, lo, lo_sim, hi, hi_sim)
+        return gov._result(lo, i_ref, lo_sim, limiting, n)
+    gov._roots = []
+    zero = yield 0.0 * i_ref
+    n += 1
+    return gov._result(0.0, i_ref, zero, limiting, n, feasible=zero.feasible)
+
+
+class BatchMRG:
+    """N modified reference governors whose trial horizons are simulated together.
+
+    Parameters
+    ----------
+    model : DFN
+        The cell model of every cell (predictions use it, batched).
+    n_cells : int
+        Number of cells N; governor ``i`` keeps cell ``i``'s warm-start memory.
+    constraints, horizon, dt, tol, max_iter, warm_start, recover
+        As for :class:`~governors.MRG` (common to all cells).
+    batch_backend : {"compiled", "loop"}, optional
+        Backend of the :class:`~battery_env.model.BatchDFN` of the trials.
+
+    Attributes
+    ----------
+    governors : list of MRG
+        The per-cell governors (their settings and memory).
+    n_rounds : int
+        Batched trial rounds of the last call (the largest number of trials any cell used).
+
+    Examples
+    --------
+    >>> from battery_env import DFN
+    >>> model = DFN("paper")
+    >>> gov = BatchMRG(model, 2)
+    >>> s = model.initial_state(soc=0.5)
+    >>> [round(r.beta, 3) for r in gov([s, s], [-67.0, -1000.0])][0]
+    1.0
+    """
+
+    def __init__(
+        self,
+        model: DFN,
+        n_cells: int,
+        constraints: Any = None,
+        horizon: float = 5.0,
+        dt: float = 1.0,
+        tol: float = 0.005,
+        max_iter: int = 25,
+        warm_start: bool = True,
+        recover: bool = True,
+        batch_backend: str | None = None,
+    ) -> None:
+        if not isinstance(model, DFN):
+            raise ArgumentTypeError(f"model must be a battery_env DFN, got {type(model).__name__}")
+        self.n_cells = integer("n_cells", n_cells, lo=1)
+        self.governors = [
+            MRG(model, constraints, horizon, dt, tol, max_iter, warm_start, recover)
+            for _ in range(self.n_cells)
+        ]
+        g0 = self.governors[0]
+        self.model = model
+        self.constraints = g0.constraints
+        self.dt, self.n_steps, self.horizon = g0.dt, g0.n_steps, g0.horizon
+        self.stepper = BatchStepper(model, self.n_cells, backend=batch_backend)
+        self.n_rounds = 0
+
+    def reset(self, cells: Iterable[int] | None = None) -> None:
+        """Forget the warm-start memory of ``cells`` (default all)."""
+        for i in _cells(self.n_cells, cells):
+            self.governors[i].reset()
+
+    def __call__(
+        self,
+        states: Sequence[State],
+        i_refs: Sequence[float],
+        cells: Iterable[int] | None = None,
+    ) -> list[GovernorResult]:
+        """Govern reference ``i_refs[k]`` from ``states[k]`` for cell ``cells[k]``.
+
+        Parameters
+        ----------
+        states : sequence of State
+            One state per governed cell (of :attr:`model`).
+        i_refs : sequence of float
+            Their reference currents [A/m^2].
+        cells : iterable of int, optional
+            Which cells (governors) these are; default all, in order.
+
+        Returns
+        -------
+        list of GovernorResult
+            Per cell, what :class:`~governors.MRG` returns for it (``steps`` included).
+
+        Raises
+        ------
+        TypeError, ValueError
+            A state of another model, a non-finite reference, bad ``cells`` (nothing is
+            governed then).
+        """
+        states = list(states)
+        idx = _cells(self.n_cells, cells, len(states))
+        refs = [check_reference(r) for r in i_refs]
+        if len(refs) != len(idx):
+            raise ValueError(f"i_refs: {len(refs)} references for {len(idx)} cells")
+        for s in states:
+            check_state(self.model, s)
+        searches: dict[int, Search] = {}
+        trial: dict[int, float] = {}
+        results: dict[int, GovernorResult] = {}
+        start = dict(zip(idx, states, strict=True))
+        for i, s, r in zip(idx, states, refs, strict=True):
+            g = mrg_search(self.governors[i], s, r)
+            searches[i] = g
+            trial[i] = next(g)  # the first trial never returns: beta = 1 or rest
+        rounds = 0
+        while trial:
+            rounds += 1
+            sims = self._trials(list(trial), [start[i] for i in trial], list(trial.values()))
+            nxt: dict[int, float] = {}
+            for i, sim in sims.items():
+                try:
+                    nxt[i] = searches[i].send(sim)
+                except StopIteration as stop:
+                    results[i] = stop.value
+            trial = nxt
+        self.n_rounds = rounds
+        return [results[i] for i in idx]
+
+    def _trials(
+        self, idx: list[int], states: list[State], currents: list[float]
+    ) -> dict[int, ForwardSim]:
+        """:func:`~governors.base.forward_sim` of every cell's trial, batched per step."""
+        cs = self.constraints
+        n_c = len(cs)
+        worst = {i: np.full(n_c, np.inf) for i in idx}
+        steps: dict[int, list] = {i: [] for i in idx}
+        cur = dict(zip(idx, currents, strict=True))
+        now = dict(zip(idx, states, strict=True))
+        done: dict[int, ForwardSim] = {}
+        alive = list(idx)
+        for k in range(self.n_steps):
+            if not alive:
+                break
+            res = self.stepper.step_cells(
+                alive, [now[i] for i in alive], [cur[i] for i in alive], self.dt
+            )
+            still = []
+            for i, r in zip(alive, res, strict=True):
+                gov = self.governors[i]
+                if r is None:  # a failed forward simulation is infeasible
+                    done[i] = ForwardSim(cur[i], False, worst[i], None, True, k + 1, steps[i])
+                    continue
+                s, out = r
+                steps[i].append(r)
+                m = cs.margins_from_vector(cs.values(out))
+                if gov._floor is not None:
+                    m = m - gov._floor
+                m[np.isnan(m)] = -np.inf
+                np.minimum(worst[i], m, out=worst[i])
+                if m.min() < 0.0:
+                    lim = int(np.argmin(m / gov._scales))
+                    done[i] = ForwardSim(cur[i], False, worst[i], lim, False, k + 1, steps[i])
+                    continue
+                now[i] = s
+                still.append(i)
+            alive = still
+        for i in alive:
+            done[i] = ForwardSim(cur[i], True, worst[i], None, False, len(steps[i]), steps[i])
+        return done
+
+    def __repr__(self) -> str:
+        g = self.governors[0]
+        return f"BatchMRG(n_cells={self.n_cells}, {g!r})"
+
+
+class BatchLMRG:
+    """N linearised modified reference governors (a loop over the cells).
+
+    Parameters
+    ----------
+    model : DFN
+        The cell model.
+    n_cells : int
+        Number of cells; governor ``i`` keeps cell ``i``'s linearisation point.
+    **kwargs
+        :class:`~governors.LMRG` arguments (``constraints``, ``horizon``, ``dt``, ...).
+
+    Notes
+    -----
+    The LMRG simulates nothing: each cell's linearisation (the model's Jacobian blocks), the
+    elimination of z and the exponential's action are per-cell dense algebra, done here cell
+    by cell (``BatchDFN`` has no batched ``linearize``). Results equal N single LMRGs.
+    """
+
+    def __init__(self, model: DFN, n_cells: int, **kwargs: Any) -> None:
+        self.n_cells = integer("n_cells", n_cells, lo=1)
+        self.governors = [LMRG(model, **kwargs) for _ in range(self.n_cells)]
+        g0 = self.governors[0]
+        self.model = model
+        self.constraints = g0.constraints
+        self.dt, self.n_steps, self.horizon = g0.dt, g0.n_steps, g0.horizon
+
+    def reset(self, cells: Iterable[int] | None = None) -> None:
+        """Forget the linearisation points of ``cells`` (default all)."""
+        for i in _cells(self.n_cells, cells):
+            self.governors[i].reset()
+
+    def __call__(
+        self,
+        states: Sequence[State],
+        i_refs: Sequence[float],
+        cells: Iterable[int] | None = None,
+    ) -> list[GovernorResult]:
+        """Per cell what :class:`~governors.LMRG` returns (see :meth:`BatchMRG.__call__`)."""
+        states = list(states)
+        idx = _cells(self.n_cells, cells, len(states))
+        refs = list(i_refs)
+        if len(refs) != len(idx):
+            raise ValueError(f"i_refs: {len(refs)} references for {len(idx)} cells")
+        return [self.governors[i](s, r) for i, s, r in zip(idx, states, refs, strict=True)]
+
+    def __repr__(self) -> str:
+        return f"BatchLMRG(n_cells={self.n_cells}, {self.governors[0]!r})"
+
+
+BatchGovernor = BatchMRG | BatchLMRG
+
+
+class GovernedVectorEnv(gym.vector.VectorWrapper):
+    """Govern every sub-environment of a native vector environment (GovernorWrapper, batched).
+
+    Parameters
+    ----------
+    env : CellVectorEnv
+        A native vector environment (``gym.make_vec(id, num_envs=N)``).
+    governor : BatchMRG or BatchLMRG or callable
+        A batched governor over ``env.num_envs`` cells of ``env.unwrapped.model``, or a
+        factory ``f(model, n_cells)`` (e.g. the class :class:`BatchMRG`, or
+        ``functools.partial(BatchMRG, horizon=10.0)``).
+
+    Notes
+    -----
+    ``step(actions)``: the reference of sub-environment ``i`` is
+    ``envs[i].action_to_current(actions[i])``; the governor scales all references from the
+    sub-environments' states in one batched call; the governed currents go down as actions
+    (``current_to_action``) with the MRG's simulated periods offered to the sub-environments,
+    so nothing is simulated twice. ``info`` gains ``beta``, ``i_ref``, ``i_applied``,
+    ``n_forward_sims``, ``limiting``, ``governor_feasible`` (and the LMRG's
+    ``current_limit``, ``power_capacity``) for every sub-environment that stepped (masks
+    ``_beta``, ...). A sub-environment's governor memory is reset with its episode
+    (autoreset included). Warns at construction when the governor's prediction is not the
+    environment's transition (its ``dt`` is not the sub-step, or its horizon is shorter than
+    the control period), as :class:`~governors.GovernorWrapper` does.
+    """
+
+    def __init__(
+        self, env: CellVectorEnv, governor: BatchGovernor | Callable[[DFN, int], BatchGovernor]
+    ) -> None:
+        base = getattr(env, "unwrapped", env)
+        if not isinstance(base, CellVectorEnv):
+            raise ArgumentTypeError(
+                f"env: must be a battery_env native vector env, got {type(env).__name__}"
+            )
+        super().__init__(env)
+        if not isinstance(governor, BatchMRG | BatchLMRG):
+            if not callable(governor):
+                raise ArgumentTypeError(
+                    f"governor: expected a BatchMRG/BatchLMRG or a factory f(model, n_cells), "
+                    f"got {type(governor).__name__}"
+                )
+            governor = governor(base.model, base.num_envs)
+            if not isinstance(governor, BatchMRG | BatchLMRG):
+                raise ArgumentTypeError(
+                    f"governor: the factory returned {type(governor).__name__}, not a batched "
+                    "governor"
+                )
+        if governor.n_cells != base.num_envs:
+            raise ValueError(
+                f"governor: governs {governor.n_cells} cells, the env has {base.num_envs}"
+            )
+        self.governor = governor
+        e0 = base.envs[0]
+        h = e0.dt / e0.substeps
+        self._substeps = e0.substeps
+        same = governor.model is base.model
+        if not math.isclose(governor.dt, h, rel_tol=1e-9):
+            warnings.warn(
+                f"GovernedVectorEnv: the governor predicts in steps of {governor.dt:g} s, the "
+                f"environment steps its model in {h:g} s (use dt={h:g})",
+                stacklevel=2,
+            )
+            same = False
+        if governor.horizon < e0.dt * (1.0 - 1e-9):
+            warnings.warn(
+                f"GovernedVectorEnv: the governor's horizon {governor.horizon:g} s is shorter "
+                f"than the environment's control period {e0.dt:g} s",
+                stacklevel=2,
+            )
+            same = False
+        self._reuse = same
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ):
+        """Reset the sub-environments (all, or ``options["reset_mask"]``) and their governors."""
+        mask = None if options is None else options.get("reset_mask")
+        cells = None if mask is None else np.flatnonzero(np.asarray(mask)).tolist()
+        out = self.env.reset(seed=seed, options=options)
+        self.governor.reset(cells)
+        return out
+
+    def step(self, actions: Any):
+        """Treat each action as its sub-environment's reference; step with the governed ones."""
+        base = self.env.unwrapped
+        a = np.asarray(actions)
+        if a.dtype.kind not in "iuf" or a.shape != (base.num_envs, 1):
+            raise ValueError(f"actions: must be real numbers of shape ({base.num_envs}, 1)")
+        base._check_started()
+        envs = base.envs
+        auto = base._autoreset
+        run = [i for i in range(base.num_envs) if not auto[i]]
+        refs = [envs[i].action_to_current(a[i]) for i in run]
+        states = [envs[i].state for i in run]
+        results = self.governor(states, refs, cells=run) if run else []
+        governed = np.zeros((base.num_envs, 1), dtype=np.float32)  # autoresets ignore theirs
+        for i, s, res in zip(run, states, results, strict=True):
+            if self._reuse and res.steps:
+                envs[i].offer_transition(s, res.current, res.steps[: self._substeps])
+            governed[i] = envs[i].current_to_action(res.current)
+        resetting = [i for i in range(base.num_envs) if auto[i]]
+        if resetting:
+            self.governor.reset(resetting)
+        obs, rewards, terms, truncs, infos = self.env.step(governed)
+        extra = merge_infos(
+            base.num_envs, [(i, r.info()) for i, r in zip(run, results, strict=True)]
+        )
+        infos.update(extra)
+        return obs, rewards, terms, truncs, infos
