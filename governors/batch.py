@@ -27,20 +27,37 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable, Generator, Iterable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from battery_env import DFN, State
-from battery_env._checks import ArgumentTypeError, integer
+from battery_env._checks import ArgumentTypeError, integer, real
+from battery_env.envs.pack import PackEnv, PackStepError
 from battery_env.envs.vector import BatchStepper, CellVectorEnv, merge_infos
 
-from .base import ForwardSim, GovernorResult, check_reference, check_state
+from .base import (
+    MODEL_ERROR,
+    ForwardSim,
+    GovernorResult,
+    check_dt,
+    check_reference,
+    check_state,
+    margin_scales,
+)
 from .lmrg import LMRG
 from .mrg import MRG
 
-__all__ = ["BatchLMRG", "BatchMRG", "GovernedVectorEnv"]
+__all__ = [
+    "BatchLMRG",
+    "BatchMRG",
+    "GovernedPackEnv",
+    "GovernedVectorEnv",
+    "PackGovernorResult",
+    "PackMRG",
+]
 
 Search = Generator[float, ForwardSim, GovernorResult]
 
@@ -463,3 +480,169 @@ class GovernedVectorEnv(gym.vector.VectorWrapper):
         )
         infos.update(extra)
         return obs, rewards, terms, truncs, infos
+
+
+@dataclass(frozen=True)
+class PackGovernorResult:
+    """The pack governor's decision for one control period.
+
+    Attributes
+    ----------
+    beta : float
+        Scaling of the pack reference current, in [0, 1].
+    current : float
+        The pack current to apply, ``beta * i_ref`` [A/m^2].
+    i_ref : float
+        The reference.
+    limiting : str or None
+        The constraint that limits (None when ``beta == 1``; ``"model_error"`` when only a
+        failed pack step was seen).
+    limiting_cell : int or None
+        The cell that limits: the most limiting cell decides.
+    n_forward_sims : int
+        Trial horizons simulated (each a pack simulation with its current splits).
+    feasible : bool
+        The returned current was simulated feasible (every cell, every step).
+    """
+
+    beta: float
+    current: float
+    i_ref: float
+    limiting: str | None
+    limiting_cell: int | None
+    n_forward_sims: int
+    feasible: bool
+
+    def info(self) -> dict[str, Any]:
+        """The entries a governed pack adds to ``info``."""
+        return {
+            "beta": self.beta,
+            "i_ref": self.i_ref,
+            "i_applied": self.current,
+            "n_forward_sims": self.n_forward_sims,
+            "limiting": self.limiting or "",
+            "limiting_cell": -1 if self.limiting_cell is None else self.limiting_cell,
+            "governor_feasible": self.feasible,
+        }
+
+
+class PackMRG:
+    """Modified reference governor of a whole pack: the most limiting cell decides.
+
+    A trial ``beta`` is feasible when the pack, simulated for the horizon at the constant
+    pack current ``beta * i_ref`` (every cell, with the current split of
+    :class:`~battery_env.envs.pack.PackModel` at every step), keeps every constraint of every
+    cell at every step; a failed pack step is infeasible. The governor returns ``beta = 1``
+    when 1 is feasible, else the bisection result (tolerance ``tol``): a ``beta`` simulated
+    feasible with ``beta + tol`` or less simulated infeasible; ``beta = 0`` when nothing
+    positive was feasible (``feasible`` then says whether rest is).
+
+    Parameters
+    ----------
+    env : PackEnv
+        The pack (``env.unwrapped``): its model, constraints and sub-step.
+    horizon : float
+        Prediction horizon [s], a whole number of the pack's sub-steps.
+    tol : float
+        Resolution of ``beta``.
+    max_iter : int
+        Trial horizons per call at most.
+    constraints : ConstraintSet, optional
+        Default: the pack's.
+    """
+
+    def __init__(
+        self,
+        env: PackEnv,
+        horizon: float = 5.0,
+        tol: float = 0.005,
+        max_iter: int = 25,
+        constraints: Any = None,
+    ) -> None:
+        base = getattr(env, "unwrapped", env)
+        if not isinstance(base, PackEnv):
+            raise ArgumentTypeError(f"env: must be a PackEnv, got {type(env).__name__}")
+        self.env = base
+        self.constraints = base.constraints if constraints is None else constraints
+        self.dt, self.n_steps = check_dt(base._h, horizon)
+        self.horizon = self.dt * self.n_steps
+        self.tol = real("tol", tol, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        self.max_iter = integer("max_iter", max_iter, lo=1)
+        self._scales = margin_scales(self.constraints)
+
+    def _trial(self, state, current, guess) -> tuple[bool, str | None, int | None]:
+        cs = self.constraints
+        try:
+            for _, out, _split in self.env.simulate(state, current, self.n_steps, guess):
+                M = cs.margins_batch(out)
+                M = np.where(np.isnan(M), -np.inf, M)
+                if (M < 0.0).any():
+                    cell, k = np.unravel_index(np.argmin(M / self._scales), M.shape)
+                    return False, cs.names[int(k)], int(cell)
+        except PackStepError as err:
+            return False, MODEL_ERROR, err.cell
+        return True, None, None
+
+    def __call__(self, state: Any, i_ref: float, guess: np.ndarray | None = None):
+        """Govern pack reference ``i_ref`` [A/m^2] from the cells' ``state`` (BatchState).
+
+        ``guess``: the last current split (the env's), to start each step's split solve.
+        """
+        i_ref = check_reference(i_ref)
+        ok, lim, cell = self._trial(state, i_ref, guess)
+        n = 1
+        if ok:
+            return PackGovernorResult(1.0, i_ref, i_ref, None, None, n, True)
+        lo, hi, found = 0.0, 1.0, False
+        while hi - lo > self.tol and n < self.max_iter:
+            t = 0.5 * (lo + hi)
+            ok, lim_t, cell_t = self._trial(state, t * i_ref, guess)
+            n += 1
+            if ok:
+                lo, found = t, True
+            else:
+                hi, lim, cell = t, lim_t, cell_t
+        if found:
+            return PackGovernorResult(lo, lo * i_ref, i_ref, lim, cell, n, True)
+        ok0, _, _ = self._trial(state, 0.0 * i_ref, guess)
+        return PackGovernorResult(0.0, 0.0 * i_ref, i_ref, lim, cell, n + 1, ok0)
+
+
+class GovernedPackEnv(gym.Wrapper):
+    """A pack whose action is the reference of a :class:`PackMRG` (``control="current"``).
+
+    ``step(action)``: ``i_ref = env.unwrapped.action_to_current(action)``, the governor's
+    current is applied with ``step_current``; ``info`` gains ``beta``, ``i_ref``,
+    ``i_applied``, ``n_forward_sims``, ``limiting``, ``limiting_cell`` and
+    ``governor_feasible``. The applied period is simulated again by the env (the governor's
+    trials are not reused).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A ``battery_env/Pack-v0`` environment with ``control="current"``.
+    governor : PackMRG or callable, optional
+        Default ``PackMRG(env)``; a factory ``f(env) -> PackMRG`` also works.
+    """
+
+    def __init__(self, env: gym.Env, governor: Any = None) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if not isinstance(base, PackEnv):
+            raise ArgumentTypeError(f"env: must be a PackEnv, got {type(base).__name__}")
+        if base.control != "current":
+            raise ValueError("env: the pack governor needs control='current'")
+        if governor is None:
+            governor = PackMRG(base)
+        elif not isinstance(governor, PackMRG):
+            governor = governor(base)
+        self.governor = governor
+
+    def step(self, action: Any):
+        """Govern the action's pack current, then step with it."""
+        base = self.env.unwrapped
+        i_ref = base.action_to_current(action)
+        res = self.governor(base.state, i_ref, base._split)
+        obs, reward, terminated, truncated, info = base.step_current(res.current)
+        info.update(res.info())
+        return obs, reward, terminated, truncated, info

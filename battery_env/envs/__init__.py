@@ -6,6 +6,7 @@ id                              class
 ``battery_env/Cell-v0``         :class:`CellEnv`: the generic current-controlled cell
 ``battery_env/FastCharge-v0``   :class:`FastChargeEnv`: charge to a target SOC, fast and safe
 ``battery_env/DriveCycle-v0``   :class:`DriveCycleEnv`: deliver a drive-cycle current
+``battery_env/Pack-v0``         :class:`PackEnv`: cells in series and parallel (pack current)
 ==============================  ==========================================================
 
 >>> import gymnasium as gym
@@ -28,6 +29,7 @@ import gymnasium as gym
 from .cell import CellEnv, default_cost_scale
 from .drive_cycle import DriveCycleEnv
 from .fast_charge import FastChargeEnv
+from .pack import PackEnv
 from .vector import CellVectorEnv, DriveCycleVectorEnv, FastChargeVectorEnv
 
 __all__ = [
@@ -40,6 +42,7 @@ __all__ = [
     "DriveCycleVectorEnv",
     "FastChargeEnv",
     "FastChargeVectorEnv",
+    "PackEnv",
     "default_cost_scale",
 ]
 
@@ -48,14 +51,17 @@ ENV_IDS: dict[str, str] = {
     "battery_env/Cell-v0": "battery_env.envs.cell:CellEnv",
     "battery_env/FastCharge-v0": "battery_env.envs.fast_charge:FastChargeEnv",
     "battery_env/DriveCycle-v0": "battery_env.envs.drive_cycle:DriveCycleEnv",
+    "battery_env/Pack-v0": "battery_env.envs.pack:PackEnv",
 }
 
 #: The native vector environment of each id (``gym.make_vec(id, num_envs=N)``; see
 #: :mod:`battery_env.envs.vector`).
-VECTOR_ENTRY_POINTS: dict[str, str] = {
+VECTOR_ENTRY_POINTS: dict[str, str | None] = {
     "battery_env/Cell-v0": "battery_env.envs.vector:CellVectorEnv",
     "battery_env/FastCharge-v0": "battery_env.envs.vector:FastChargeVectorEnv",
     "battery_env/DriveCycle-v0": "battery_env.envs.vector:DriveCycleVectorEnv",
+    # a pack is itself a batch of cells: gym.make_vec of packs uses SyncVectorEnv
+    "battery_env/Pack-v0": None,
 }
 
 
@@ -68,6 +74,7 @@ MAX_EPISODE_STEPS: dict[str, int | None] = {
     "battery_env/Cell-v0": 3600,
     "battery_env/FastCharge-v0": 3600,
     "battery_env/DriveCycle-v0": None,
+    "battery_env/Pack-v0": 3600,
 }
 
 
