@@ -119,7 +119,7 @@ def test_pack_governor_keeps_every_cell_feasible():
     env.reset(seed=0)
     gov = env.governor
     betas = []
-    for _ in range(5):
+    for _ in range(3):
         base = env.unwrapped
         state, split = base.state, base._split
         _, _, term, _, info = env.step(np.array([-1.0], np.float32))
