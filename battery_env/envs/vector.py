@@ -82,6 +82,8 @@ class BatchStepper:
         Number of cells.
     backend : {"compiled", "loop"}, optional
         :class:`~battery_env.model.BatchDFN` backend; default its own.
+    threads : int, optional
+        Its threads over cells; default its own (``BATTERY_ENV_THREADS``, else the cores).
 
     Notes
     -----
@@ -89,12 +91,16 @@ class BatchStepper:
     its cells are stepped by ``model.step`` in a loop (same results, no speed-up).
     """
 
-    def __init__(self, model: DFN, n_cells: int, backend: str | None = None) -> None:
+    def __init__(
+        self, model: DFN, n_cells: int, backend: str | None = None, threads: int | None = None
+    ) -> None:
         self.model = model
         self.n_cells = n_cells
         self.batch: BatchDFN | None = None
         if model.backend == "compiled":
-            kw = {} if backend is None else {"backend": backend}
+            kw: dict[str, Any] = {} if backend is None else {"backend": backend}
+            if threads is not None:
+                kw["threads"] = threads
             self.batch = BatchDFN(
                 model.params,
                 n_cells,
@@ -324,6 +330,8 @@ class CellVectorEnv(VectorEnv):
         ``spec.max_episode_steps``); ``None`` or ``-1``: only the task's own limits.
     batch_backend : {"compiled", "loop"}, optional
         Backend of the :class:`~battery_env.model.BatchDFN` (default its own, compiled).
+    batch_threads : int, optional
+        Its threads over cells (default its own: ``BATTERY_ENV_THREADS``, else the cores).
     **kwargs
         Arguments of the task environment (:attr:`env_class`), the same for every cell.
 
@@ -354,6 +362,7 @@ class CellVectorEnv(VectorEnv):
         *,
         max_episode_steps: int | None = None,
         batch_backend: str | None = None,
+        batch_threads: int | None = None,
         **kwargs: Any,
     ) -> None:
         n = integer("num_envs", num_envs, lo=1)
@@ -373,7 +382,7 @@ class CellVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, n)
         self.observation_space = batch_space(self.single_observation_space, n)
         self._h = proto.dt / proto.substeps
-        self.stepper = BatchStepper(self.model, n, backend=batch_backend)
+        self.stepper = BatchStepper(self.model, n, backend=batch_backend, threads=batch_threads)
         self._substeps = proto.substeps
         self._elapsed = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=np.bool_)
