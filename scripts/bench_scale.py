@@ -165,6 +165,25 @@ def bench_model(args: argparse.Namespace) -> list[dict]:
     return rows
 
 
+# -- environment sections (branch vecenv): scripts/bench_scale_env.py -----------------------
+@section("env")
+def bench_env(args: argparse.Namespace) -> list[dict]:
+    """Native vector env vs SyncVectorEnv, SB3 DummyVecEnv and SubprocVecEnv of single envs
+    (FastCharge, same seeds and actions; native rows say whether the trajectory is identical
+    to SyncVectorEnv's). ``ratio_vs_loop`` is over SyncVectorEnv."""
+    from scripts.bench_scale_env import env_rows
+
+    return env_rows(list(args.n), threads=list(args.threads), repeats=args.repeats, log=_progress)
+
+
+@section("train")
+def bench_train(args: argparse.Namespace) -> list[dict]:
+    """SB3 PPO timesteps/s on the native vector env and on a DummyVecEnv (N = 16)."""
+    from scripts.bench_scale_env import train_rows
+
+    return train_rows(16, 2048, log=_progress)
+
+
 def write_results(rows: list[dict], out: Path, meta: dict) -> None:
     """CSV, JSON, the markdown table and the scaling plot."""
     out.mkdir(parents=True, exist_ok=True)

@@ -11,13 +11,14 @@ Steps per second of N FastCharge cells, side by side in one run:
 Every row steps the same seeded episodes with the same actions; the native and sync
 trajectories (observations, rewards) are compared bit for bit (``identical``). Then SB3 PPO
 training throughput (timesteps/s) on the native env (:class:`battery_env.envs.sb3.SB3VecEnv`)
-and on a DummyVecEnv. Ratios are what to read: the machine is shared.
+and on a DummyVecEnv. Ratios are what to read: the machine is shared, so the
+implementations alternate over ``--repeats`` rounds and every ratio is taken within a round.
 
     PYTHONPATH=. python scripts/bench_scale_env.py                 # N = 1 ... 1024
     PYTHONPATH=. python scripts/bench_scale_env.py --n 1,64 --no-train --out results/x.json
 
-``scripts/bench_scale.py`` (the batched-model benchmark) calls :func:`env_rows` and
-:func:`train_rows` for its environment section.
+``scripts/bench_scale.py --sections model env train`` runs these rows (:func:`env_rows`,
+:func:`train_rows`) next to the batched-model section, into one table and plot.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -46,81 +48,150 @@ def _actions(n: int, steps: int, seed: int = 0) -> list[np.ndarray]:
     return [rng.uniform(-1.0, 1.0, (n, 1)).astype(np.float32) for _ in range(steps)]
 
 
-def _time_gym(env, actions) -> tuple[float, list[np.ndarray], list[np.ndarray]]:
-    env.reset(seed=0)
-    env.step(actions[0])  # warm (first-call work)
-    env.reset(seed=0)
-    obs, rew = [], []
-    t = time.perf_counter()
-    for a in actions:
-        o, r, *_ = env.step(a)
-        obs.append(o)
-        rew.append(r)
-    return time.perf_counter() - t, obs, rew
+class _Gym:
+    """A Gymnasium vector env as a benchmark runner (NEXT_STEP autoreset inside)."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def reset(self):
+        return self.env.reset(seed=0)[0]
+
+    def step(self, a):
+        o, r, *_ = self.env.step(a)
+        return o, r
 
 
-def _time_sb3(venv, actions) -> float:
-    venv.seed(0)
-    venv.reset()
-    venv.step(actions[0])
-    t = time.perf_counter()
+class _SB3:
+    """An SB3 VecEnv as a benchmark runner (same-step autoreset inside)."""
+
+    def __init__(self, venv):
+        self.env = venv
+
+    def reset(self):
+        self.env.seed(0)
+        return self.env.reset()
+
+    def step(self, a):
+        o, r, *_ = self.env.step(a)
+        return o, r
+
+
+def _run(runner, actions) -> tuple[float, float]:
+    """(wall, CPU) seconds of stepping through ``actions``."""
+    w0, c0 = time.perf_counter(), time.process_time()
     for a in actions:
-        venv.step(a)
-    return time.perf_counter() - t
+        runner.step(a)
+    return time.perf_counter() - w0, time.process_time() - c0
+
+
+def _identical(a, b, actions) -> bool:
+    """Native and sync trajectories from the same seeds and actions, bit for bit."""
+    same = bool(np.array_equal(a.reset(), b.reset()))
+    for act in actions:
+        (o1, r1), (o2, r2) = a.step(act), b.step(act)
+        same = same and np.array_equal(o1, o2) and np.array_equal(r1, r2)
+    return same
 
 
 def env_rows(
     ns: list[int],
     budget: int = 512,
+    threads: list[int] | None = None,
+    repeats: int = 3,
     max_sync: int = 1024,
     max_dummy: int = 256,
     max_subproc: int = 16,
     log=print,
 ) -> list[dict[str, Any]]:
-    """One row per N: cell-steps/s of each vector env and the ratios to the native one.
+    """Rows per N and implementation: cell-steps/s and the ratio to the SyncVectorEnv.
 
     Parameters
     ----------
     ns : list of int
         Numbers of cells.
     budget : int
-        Cell-steps per measurement (``max(3, ceil(budget / N))`` steps).
+        Cell-steps per measurement (``max(3, ceil(budget / N))`` env steps).
+    threads : list of int, optional
+        ``BatchDFN`` threads of the native env (one row each); default: its own default.
+    repeats : int
+        Rounds; in every round each implementation runs once, and every ratio is taken
+        between runs of the same round (median over rounds), as in ``bench_scale.py``.
     max_sync, max_dummy, max_subproc : int
         Largest N for the SyncVectorEnv, DummyVecEnv and SubprocVecEnv rows.
+
+    Returns
+    -------
+    list of dict
+        ``section="env"``, ``impl``, ``n``, ``threads``, ``steps``, ``cell_steps_per_s``
+        (median wall), ``ratio_vs_loop`` (over SyncVectorEnv, the loop of single envs),
+        ``identical`` (native rows: bit-identical trajectory to SyncVectorEnv).
     """
     try:
         from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
     except ImportError:  # pragma: no cover - SB3 is optional
         DummyVecEnv = SubprocVecEnv = None
+    threads = threads or [None]
     rows = []
     for n in ns:
         steps = max(3, math.ceil(budget / n))
         acts = _actions(n, steps)
-        row: dict[str, Any] = {"n": n, "steps": steps}
-        nat = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", **ENV_KW)
-        t_nat, o_nat, r_nat = _time_gym(nat, acts)
-        row["native"] = n * steps / t_nat
+        impls: dict[str, tuple[Any, Any]] = {}
+        for t in threads:
+            nat = gym.make_vec(
+                ENV_ID,
+                num_envs=n,
+                vectorization_mode="vector_entry_point",
+                batch_threads=t,
+                **ENV_KW,
+            )
+            impls[f"native t{t}" if t else "native"] = (_Gym(nat), t)
         if n <= max_sync:
             syn = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="sync", **ENV_KW)
-            t_syn, o_syn, r_syn = _time_gym(syn, acts)
-            row["sync"] = n * steps / t_syn
-            row["native_over_sync"] = t_syn / t_nat
-            row["identical"] = all(
-                np.array_equal(a, b) for a, b in zip(o_nat + r_nat, o_syn + r_syn, strict=True)
-            )
+            impls["SyncVectorEnv"] = (_Gym(syn), 1)
         if DummyVecEnv is not None and n <= max_dummy:
-            dummy = DummyVecEnv([lambda: gym.make(ENV_ID, **ENV_KW)] * n)
-            row["dummy"] = n * steps / _time_sb3(dummy, acts)
-            row["native_over_dummy"] = row["native"] / row["dummy"]
+            impls["SB3 DummyVecEnv"] = (
+                _SB3(DummyVecEnv([lambda: gym.make(ENV_ID, **ENV_KW)] * n)),
+                1,
+            )
         if SubprocVecEnv is not None and n <= max_subproc:
-            sub = SubprocVecEnv([lambda: gym.make(ENV_ID, **ENV_KW)] * n)
-            try:
-                row["subproc"] = n * steps / _time_sb3(sub, acts)
-            finally:
-                sub.close()
-            row["native_over_subproc"] = row["native"] / row["subproc"]
-        log(_fmt_row(row))
-        rows.append(row)
+            impls["SB3 SubprocVecEnv"] = (
+                _SB3(SubprocVecEnv([lambda: gym.make(ENV_ID, **ENV_KW)] * n)),
+                n,
+            )
+        ident = {}
+        for name, (runner, _) in impls.items():
+            if name.startswith("native") and "SyncVectorEnv" in impls:
+                ident[name] = _identical(runner, impls["SyncVectorEnv"][0], acts)
+            runner.reset()
+            runner.step(acts[0])  # warm (first calls, compile on a cold cache)
+        wall: dict[str, list[float]] = {k: [] for k in impls}
+        for r in range(repeats):
+            for name, (runner, _) in impls.items():
+                w, _ = _run(runner, acts)
+                wall[name].append(n * steps / w)
+            log(
+                f"  env N={n:5d} ({steps} steps) round {r + 1}/{repeats}: "
+                + ", ".join(f"{k} {v[-1]:,.0f}" for k, v in wall.items())
+            )
+        ref = np.array(wall["SyncVectorEnv"]) if "SyncVectorEnv" in wall else None
+        for name, (runner, t) in impls.items():
+            w = np.array(wall[name])
+            rows.append(
+                {
+                    "section": "env",
+                    "impl": name,
+                    "n": n,
+                    "threads": t or 0,
+                    "steps": steps,
+                    "cell_steps_per_s": float(np.median(w)),
+                    "ratio_vs_loop": float(np.median(w / ref)) if ref is not None else math.nan,
+                    "identical": ident.get(name),
+                    "rounds_wall": [float(x) for x in w],
+                }
+            )
+            if name == "SB3 SubprocVecEnv":
+                runner.env.close()
     return rows
 
 
@@ -154,44 +225,29 @@ def train_rows(n: int = 16, timesteps: int = 2048, log=print) -> list[dict[str, 
     return out
 
 
-def _fmt_row(row: dict[str, Any]) -> str:
-    def f(k):
-        return f"{row[k]:9.0f}" if k in row else "        -"
-
-    def r(k):
-        return f"{row[k]:6.2f}x" if k in row else "      -"
-
-    ident = {True: "yes", False: "NO"}.get(row.get("identical"), "-")
-    return (
-        f"  N={row['n']:5d}  native {f('native')}  sync {f('sync')}  dummy {f('dummy')}  "
-        f"subproc {f('subproc')}  native/sync {r('native_over_sync')}  "
-        f"native/dummy {r('native_over_dummy')}  identical {ident}"
-    )
-
-
-def markdown(rows: list[dict[str, Any]], train: list[dict[str, Any]] | None = None) -> str:
-    """The README table of the rows."""
-    lines = [
-        "| N | native vector env | SyncVectorEnv | SB3 DummyVecEnv | SB3 SubprocVecEnv | "
-        "native / Sync | native / Dummy | identical |",
-        "|---:|---:|---:|---:|---:|---:|---:|:---:|",
-    ]
-    for row in rows:
-
-        def c(k, row=row):
-            return f"{row[k]:,.0f}" if k in row else "-"
-
-        def x(k, row=row):
-            return f"{row[k]:.2f}x" if k in row else "-"
-
-        ident = {True: "yes", False: "no"}.get(row.get("identical"), "-")
-        lines.append(
-            f"| {row['n']} | {c('native')} | {c('sync')} | {c('dummy')} | {c('subproc')} | "
-            f"{x('native_over_sync')} | {x('native_over_dummy')} | {ident} |"
-        )
-    if train:
-        lines += ["", "| PPO on | N | timesteps/s |", "|---|---:|---:|"]
-        lines += [f"| {t['vec_env']} | {t['n']} | {t['fps']:,.0f} |" for t in train]
+def markdown(rows: list[dict[str, Any]]) -> str:
+    """The README table: cell-steps/s per implementation and N (ratio to SyncVectorEnv)."""
+    ns = sorted({r["n"] for r in rows})
+    lines = ["| section | implementation | " + " | ".join(f"N={n}" for n in ns) + " |"]
+    lines.append("|" + "---|" * (2 + len(ns)))
+    groups: dict[tuple, dict[int, dict]] = {}
+    for r in rows:
+        groups.setdefault((r["section"], r["impl"]), {})[r["n"]] = r
+    for (sec, impl), by_n in groups.items():
+        cells = []
+        for n in ns:
+            r = by_n.get(n)
+            if r is None:
+                cells.append("")
+                continue
+            c = f"{r['cell_steps_per_s']:,.0f}"
+            ratio = r.get("ratio_vs_loop")
+            if ratio is not None and math.isfinite(ratio) and impl != "SyncVectorEnv":
+                c += f" ({ratio:.2f}x)"
+            if r.get("identical") is not None:
+                c += " =" if r["identical"] else " DIFFERS"
+            cells.append(c)
+        lines.append(f"| {sec} | {impl} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -199,18 +255,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", default="1,4,16,64,256,1024", help="comma-separated N")
     ap.add_argument("--budget", type=int, default=512, help="cell-steps per measurement")
+    ap.add_argument("--threads", default="", help="BatchDFN threads of the native env, e.g. 1,2")
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-train", action="store_true", help="skip the PPO rows")
     ap.add_argument("--train-n", type=int, default=16)
     ap.add_argument("--train-steps", type=int, default=2048)
     ap.add_argument("--out", type=Path, default=None, help="write the rows as JSON")
     args = ap.parse_args(argv)
     ns = [int(v) for v in args.n.split(",")]
+    threads = [int(v) for v in args.threads.split(",") if v] or None
     print(f"{ENV_ID} {ENV_KW}: cell-steps/s (higher is better)")
-    rows = env_rows(ns, budget=args.budget)
-    train = None if args.no_train else train_rows(args.train_n, args.train_steps)
+    load0 = os.getloadavg()
+    rows = env_rows(ns, budget=args.budget, threads=threads, repeats=args.repeats)
+    if not args.no_train:
+        rows += train_rows(args.train_n, args.train_steps)
     print()
-    print(markdown(rows, train))
-    res = {"env": rows, "train": train}
+    print(markdown(rows))
+    res = {"rows": rows, "loadavg_start": load0, "loadavg_end": os.getloadavg()}
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(res, indent=2))
