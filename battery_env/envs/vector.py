@@ -84,6 +84,9 @@ class BatchStepper:
         :class:`~battery_env.model.BatchDFN` backend; default its own.
     threads : int, optional
         Its threads over cells; default its own (``BATTERY_ENV_THREADS``, else the cores).
+    min_batch : int, default 2
+        Fewer cells than this in a call are stepped by the single model (``model.step``,
+        which the batched rows equal bit for bit) to save the batched call's fixed cost.
 
     Notes
     -----
@@ -92,7 +95,12 @@ class BatchStepper:
     """
 
     def __init__(
-        self, model: DFN, n_cells: int, backend: str | None = None, threads: int | None = None
+        self,
+        model: DFN,
+        n_cells: int,
+        backend: str | None = None,
+        threads: int | None = None,
+        min_batch: int = 2,
     ) -> None:
         self.model = model
         self.n_cells = n_cells
@@ -112,6 +120,7 @@ class BatchStepper:
                 max_substeps=model.max_substeps,
                 **kw,
             )
+        self.min_batch = integer("min_batch", min_batch, lo=1)
         self._bs = None
         self._rows: list[State | None] = [None] * n_cells
 
@@ -192,8 +201,8 @@ class BatchStepper:
         Returns, per cell of ``idx``, ``(State, Outputs)`` exactly as ``model.step`` would,
         or None where the step failed (a model error; the single model raises it).
         """
-        if self.batch is None:
-            return self._step_loop(states, currents, h)
+        if self.batch is None or len(idx) < self.min_batch:
+            return self._step_loop(states, currents, h)  # rows resync at the next batch
         bm = self.batch
         N = self.n_cells
         self._sync(idx, states)
