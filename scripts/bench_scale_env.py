@@ -209,19 +209,25 @@ def train_rows(n: int = 16, timesteps: int = 2048, log=print) -> list[dict[str, 
     }
     for name, make in makers.items():
         venv = VecMonitor(make())
+        venv.reset()
+        venv.step(np.zeros((n, 1), np.float32))  # warm (first calls, compile on a cold cache)
         model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=2, seed=0, device="cpu")
         t = time.perf_counter()
         model.learn(total_timesteps=timesteps)
         dt = time.perf_counter() - t
+        fps = model.num_timesteps / dt  # timesteps (cell-steps) per second of learn()
         row = {
-            "vec_env": name,
+            "section": "train",
+            "impl": f"PPO on {name}",
             "n": n,
-            "timesteps": model.num_timesteps,
-            "fps": model.num_timesteps / dt,
+            "threads": 0,
+            "steps": model.num_timesteps,
+            "cell_steps_per_s": fps,
         }
-        log(f"  PPO on {name:20s} N={n:4d}: {row['fps']:8.0f} timesteps/s")
+        log(f"  PPO on {name:20s} N={n:4d}: {fps:8.0f} timesteps/s")
         out.append(row)
-    out[0]["ratio"] = out[0]["fps"] / out[1]["fps"]
+    for row in out:  # over PPO on the DummyVecEnv
+        row["ratio_vs_loop"] = row["cell_steps_per_s"] / out[1]["cell_steps_per_s"]
     return out
 
 
