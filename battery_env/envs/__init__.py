@@ -13,7 +13,7 @@ id                              class
 >>> import battery_env
 >>> env = gym.make("battery_env/FastCharge-v0")
 
-Every id also has a native vector environment (``vector_entry_point``,
+Every cell id also has a native vector environment (``vector_entry_point``,
 :mod:`battery_env.envs.vector`): ``gym.make_vec("battery_env/FastCharge-v0", num_envs=64)``
 steps 64 cells together on the batched model.
 
@@ -35,6 +35,7 @@ from .vector import CellVectorEnv, DriveCycleVectorEnv, FastChargeVectorEnv
 __all__ = [
     "ENV_IDS",
     "MAX_EPISODE_STEPS",
+    "PACK_ENV_IDS",
     "VECTOR_ENTRY_POINTS",
     "CellEnv",
     "CellVectorEnv",
@@ -51,18 +52,20 @@ ENV_IDS: dict[str, str] = {
     "battery_env/Cell-v0": "battery_env.envs.cell:CellEnv",
     "battery_env/FastCharge-v0": "battery_env.envs.fast_charge:FastChargeEnv",
     "battery_env/DriveCycle-v0": "battery_env.envs.drive_cycle:DriveCycleEnv",
-    "battery_env/Pack-v0": "battery_env.envs.pack:PackEnv",
 }
 
 #: The native vector environment of each id (``gym.make_vec(id, num_envs=N)``; see
 #: :mod:`battery_env.envs.vector`).
-VECTOR_ENTRY_POINTS: dict[str, str | None] = {
+VECTOR_ENTRY_POINTS: dict[str, str] = {
     "battery_env/Cell-v0": "battery_env.envs.vector:CellVectorEnv",
     "battery_env/FastCharge-v0": "battery_env.envs.vector:FastChargeVectorEnv",
     "battery_env/DriveCycle-v0": "battery_env.envs.vector:DriveCycleVectorEnv",
-    # a pack is itself a batch of cells: gym.make_vec of packs uses SyncVectorEnv
-    "battery_env/Pack-v0": None,
 }
+
+#: Ids of environments that are not single cells (``ENV_IDS`` are the cell tasks, with the
+#: CellEnv protocol): the pack, ``max_episode_steps=3600``. A pack is itself a batch of cells;
+#: it has no native vector env (``gym.make_vec`` of packs uses ``SyncVectorEnv``).
+PACK_ENV_IDS: dict[str, str] = {"battery_env/Pack-v0": "battery_env.envs.pack:PackEnv"}
 
 
 #: ``max_episode_steps`` of each id: the default ``time_limit_s / dt`` (3600 s / 1 s), so that
@@ -74,7 +77,6 @@ MAX_EPISODE_STEPS: dict[str, int | None] = {
     "battery_env/Cell-v0": 3600,
     "battery_env/FastCharge-v0": 3600,
     "battery_env/DriveCycle-v0": None,
-    "battery_env/Pack-v0": 3600,
 }
 
 
@@ -87,6 +89,9 @@ def _register() -> None:
                 vector_entry_point=VECTOR_ENTRY_POINTS[env_id],
                 max_episode_steps=MAX_EPISODE_STEPS[env_id],
             )
+    for env_id, entry_point in PACK_ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=3600)
 
 
 _register()
