@@ -216,6 +216,10 @@ def test_stack_unstack_loop_backend_and_threads_agree():
     # equal per-cell values give the same signature as a DFN built directly
     direct = DFN(dataclasses.replace(get_params("paper"), k_n=2e-5))
     assert bm.model_of(1).signature is direct.signature
+    # cells with equal values share one model
+    shared = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 1e-5]}, backend="loop")
+    assert len(shared.models) == 2 and shared.param_index.tolist() == [0, 1, 0]
+    assert shared.model_of(2) is shared.model_of(0)
     if numba.config.NUMBA_NUM_THREADS >= 2:
         two = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 3e-5]}, threads=2)
         d = two.stack(singles)
@@ -291,3 +295,29 @@ def test_bad_inputs_are_named():
     with pytest.raises(ValueError):
         bs.x[0, 0] = 1.0
     assert bs.time.tolist() == [0.0, 0.0, 0.0]
+
+
+def test_threads_from_the_environment(monkeypatch):
+    monkeypatch.delenv("BATTERY_ENV_THREADS", raising=False)
+    assert BatchDFN("paper", 2, backend="loop").threads == 1  # threads are opt-in
+    monkeypatch.setenv("BATTERY_ENV_THREADS", "1")
+    assert BatchDFN("paper", 2, backend="loop").threads == 1
+    assert BatchDFN("paper", 2, threads=1, backend="loop").threads == 1
+    monkeypatch.setenv("BATTERY_ENV_THREADS", "many")
+    with pytest.raises(ValueError, match="BATTERY_ENV_THREADS must be an integer"):
+        BatchDFN("paper", 2, backend="loop")
+    monkeypatch.setenv("BATTERY_ENV_THREADS", "0")
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        BatchDFN("paper", 2, backend="loop")
+
+
+def test_threaded_and_serial_kernels_have_their_own_cache_entries():
+    """numba's on-disk cache is keyed by function name and line, not by ``parallel``: one
+    name would let the serial build be loaded for the threaded kernel (it was, once)."""
+    from battery_env.model import kernel_batch
+
+    par, ser = kernel_batch.batch_step, kernel_batch.batch_step_serial
+    assert par.targetoptions.get("parallel") is True
+    assert not ser.targetoptions.get("parallel", False)
+    assert par.py_func.__qualname__ != ser.py_func.__qualname__
+    assert par.py_func.__code__.co_code == ser.py_func.__code__.co_code

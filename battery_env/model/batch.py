@@ -246,9 +246,15 @@ class BatchDFN:
     thermal, mesh, particle, newton_tol, max_newton, max_substeps
         As for :class:`DFN`, common to all cells.
     threads : int, optional
-        Threads over cells of the compiled step (numba). Default: the environment variable
-        ``BATTERY_ENV_THREADS``, else numba's thread count (the cores). BLAS is pinned to one
-        thread while stepping.
+        Threads over cells of the compiled step (``numba.prange``; set per call with
+        ``numba.set_num_threads``), at most ``numba.config.NUMBA_NUM_THREADS``. Default:
+        the environment variable ``BATTERY_ENV_THREADS``, else 1. Threads are opt-in
+        because they only pay on an otherwise idle machine: on a shared one the worker
+        threads of numba's OpenMP layer spin while waiting for each other (set
+        ``OMP_WAIT_POLICY=passive`` before numba starts its threads, or use
+        ``NUMBA_THREADING_LAYER=workqueue``). With one thread or one cell the same kernel
+        runs compiled without threads. The compiled path calls no BLAS; the single models
+        pin BLAS to one thread where their engine uses it.
     backend : {"compiled", "loop"}
         ``"compiled"`` (default): one numba call for all cells; ``"loop"``: a Python loop over
         the cells' single models (the reference, same results and interface).
@@ -290,8 +296,9 @@ class BatchDFN:
         self.backend = backend
         if threads is None:
             threads = _threads_default()
-        if threads is not None:
-            threads = integer("threads", threads, lo=1, hi=int(_numba.config.NUMBA_NUM_THREADS))
+        if threads is None:
+            threads = 1  # threads are opt-in: on a shared machine they cost (see docstring)
+        threads = integer("threads", threads, lo=1, hi=int(_numba.config.NUMBA_NUM_THREADS))
         self.threads = threads
         values = self._cell_values(cell_params, N)
         # one model per distinct set of per-cell values
@@ -338,6 +345,8 @@ class BatchDFN:
 
             self._fast = BatchKernel(self)
         self._needs_blas = any(m._engine.needs_blas for m in models)
+        self._all_active = np.ones(N, dtype=bool)
+        _freeze(self._all_active)
 
     # ------------------------------------------------------------------ construction helpers
     @staticmethod
@@ -634,7 +643,7 @@ class BatchDFN:
         I = self._check_per_cell("current", current)
         h = self._check_per_cell("dt", dt, positive=True)
         if active is None:
-            act = np.ones(self.n_cells, dtype=bool)
+            act = self._all_active
         else:
             act = np.asarray(active)
             if act.dtype != bool or act.shape != (self.n_cells,):
@@ -652,14 +661,15 @@ class BatchDFN:
     def _step_fast(self, state: BatchState, I, h, act) -> tuple[BatchState, BatchOutputs]:
         """Compiled path: one threaded kernel call, then the single model's rescue per failure."""
         threads = self.threads
-        if threads is not None and _numba.get_num_threads() != threads:
+        parallel = threads > 1 and self.n_cells > 1  # else the kernel without threads
+        if parallel and _numba.get_num_threads() != threads:
             _numba.set_num_threads(threads)
-        elif threads is None:
-            threads = _numba.get_num_threads()
-        parallel = threads > 1 and self.n_cells > 1  # else the same kernel without threads
-        arrays, mat, kst = self._fast.step(state, I, h, act, parallel)
-        status = (kst == -1).astype(np.int8) * np.int8(_SKIPPED)  # OK = 0 elsewhere
+        arrays, mat, kst, n_other = self._fast.step(state, I, h, act, parallel)
         errors: list = [None] * self.n_cells
+        if n_other == 0:  # the common case: every cell stepped by the kernel
+            status = np.zeros(self.n_cells, dtype=np.int8)
+            return self._make(arrays), BatchOutputs(mat, status, tuple(errors))
+        status = (kst == -1).astype(np.int8) * np.int8(_SKIPPED)  # OK = 0 elsewhere
         for i in np.flatnonzero(kst > 0).tolist():  # the kernel's attempt failed: single path
             m = self.models[self.param_index[i]]
             s = self._cell_state(state, i)
