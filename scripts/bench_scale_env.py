@@ -32,10 +32,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
-import numpy as np
+# numba's OpenMP workers spin-wait by default; on a shared machine that starves other work
+# (set before numba loads, as scripts/bench_scale.py does)
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")
 
-import battery_env  # noqa: F401  (registers the ids)
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
+import battery_env  # noqa: E402, F401  (registers the ids)
 
 ENV_ID = "battery_env/FastCharge-v0"
 #: Episodes end within the measurement (target 5 % SOC above a random start), so autoreset
