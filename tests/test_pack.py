@@ -146,5 +146,7 @@ def test_bad_pack_arguments():
         env = PackEnv(n_series=1, n_parallel=1)
         env.reset(seed=0)
         env.step(np.array([np.nan]))
+    with pytest.raises(TypeError, match="action"):
+        env.step(["a"])
     with pytest.raises(TypeError, match="env"):
         PackMRG(gym.make("battery_env/Cell-v0"))

@@ -38,9 +38,9 @@ import numpy as np
 from gymnasium import spaces
 
 from .. import constraints as _constraints
-from .._checks import boolean, choice, integer, real
+from .._checks import ArgumentTypeError, boolean, choice, integer, real
 from ..constraints import ConstraintSet
-from ..model import CELL_PARAMS, BatchDFN, BatchOutputs, BatchState
+from ..model import CELL_PARAMS, BatchDFN, BatchOutputs, BatchState, SolverError
 from .cell import _range_arg, _soc_arg, default_cost_scale
 
 __all__ = ["PackEnv", "PackModel", "PackStepError", "parameter_spread"]
@@ -224,11 +224,7 @@ class PackModel:
         if fail.size:
             k = int(fail[0])
             err = out.errors[k]
-            reason = (
-                "solver_failure"
-                if err is not None and "Solver" in type(err).__name__
-                else ("model_domain")
-            )
+            reason = "solver_failure" if isinstance(err, SolverError) else "model_domain"
             msg = str(err) if err is not None else f"voltage {out.voltage[k]:.4g} V"
             raise PackStepError(reason, f"cell {k}: {msg}", k)
         return bs, out
@@ -406,7 +402,10 @@ class PackEnv(gym.Env[np.ndarray, np.ndarray]):
     # ------------------------------------------------------------------ actions
     def action_to_current(self, action: Any) -> float:
         """The pack current [A/m^2] an action asks for (``control="current"``)."""
-        a = np.asarray(action, dtype=float).reshape(-1)
+        try:
+            a = np.asarray(action, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ArgumentTypeError(f"action: must be one real number, got {action!r}") from None
         if a.size != 1 or not np.isfinite(a[0]):
             raise ValueError(f"action: must be one finite number, got {action!r}")
         v = min(max(float(a[0]), -1.0), 1.0)
