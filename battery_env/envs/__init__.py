@@ -6,11 +6,16 @@ id                              class
 ``battery_env/Cell-v0``         :class:`CellEnv`: the generic current-controlled cell
 ``battery_env/FastCharge-v0``   :class:`FastChargeEnv`: charge to a target SOC, fast and safe
 ``battery_env/DriveCycle-v0``   :class:`DriveCycleEnv`: deliver a drive-cycle current
+``battery_env/Pack-v0``         :class:`PackEnv`: cells in series and parallel (pack current)
 ==============================  ==========================================================
 
 >>> import gymnasium as gym
 >>> import battery_env
 >>> env = gym.make("battery_env/FastCharge-v0")
+
+Every cell id also has a native vector environment (``vector_entry_point``,
+:mod:`battery_env.envs.vector`): ``gym.make_vec("battery_env/FastCharge-v0", num_envs=64)``
+steps 64 cells together on the batched model.
 
 Wrappers (governors, baselines) reach the model through ``env.unwrapped``; see
 :mod:`battery_env.envs.cell` for that protocol. Episode limits: :data:`MAX_EPISODE_STEPS`
@@ -24,13 +29,21 @@ import gymnasium as gym
 from .cell import CellEnv, default_cost_scale
 from .drive_cycle import DriveCycleEnv
 from .fast_charge import FastChargeEnv
+from .pack import PackEnv
+from .vector import CellVectorEnv, DriveCycleVectorEnv, FastChargeVectorEnv
 
 __all__ = [
     "ENV_IDS",
     "MAX_EPISODE_STEPS",
+    "PACK_ENV_IDS",
+    "VECTOR_ENTRY_POINTS",
     "CellEnv",
+    "CellVectorEnv",
     "DriveCycleEnv",
+    "DriveCycleVectorEnv",
     "FastChargeEnv",
+    "FastChargeVectorEnv",
+    "PackEnv",
     "default_cost_scale",
 ]
 
@@ -40,6 +53,19 @@ ENV_IDS: dict[str, str] = {
     "battery_env/FastCharge-v0": "battery_env.envs.fast_charge:FastChargeEnv",
     "battery_env/DriveCycle-v0": "battery_env.envs.drive_cycle:DriveCycleEnv",
 }
+
+#: The native vector environment of each id (``gym.make_vec(id, num_envs=N)``; see
+#: :mod:`battery_env.envs.vector`).
+VECTOR_ENTRY_POINTS: dict[str, str] = {
+    "battery_env/Cell-v0": "battery_env.envs.vector:CellVectorEnv",
+    "battery_env/FastCharge-v0": "battery_env.envs.vector:FastChargeVectorEnv",
+    "battery_env/DriveCycle-v0": "battery_env.envs.vector:DriveCycleVectorEnv",
+}
+
+#: Ids of environments that are not single cells (``ENV_IDS`` are the cell tasks, with the
+#: CellEnv protocol): the pack, ``max_episode_steps=3600``. A pack is itself a batch of cells;
+#: it has no native vector env (``gym.make_vec`` of packs uses ``SyncVectorEnv``).
+PACK_ENV_IDS: dict[str, str] = {"battery_env/Pack-v0": "battery_env.envs.pack:PackEnv"}
 
 
 #: ``max_episode_steps`` of each id: the default ``time_limit_s / dt`` (3600 s / 1 s), so that
@@ -60,8 +86,12 @@ def _register() -> None:
             gym.register(
                 id=env_id,
                 entry_point=entry_point,
+                vector_entry_point=VECTOR_ENTRY_POINTS[env_id],
                 max_episode_steps=MAX_EPISODE_STEPS[env_id],
             )
+    for env_id, entry_point in PACK_ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=3600)
 
 
 _register()

@@ -1,0 +1,645 @@
+"""Native vector environments: N cells of one task stepped together on the batched model.
+
+``gym.make_vec("battery_env/FastCharge-v0", num_envs=256)`` (the registered
+``vector_entry_point``) returns a :class:`CellVectorEnv`: a
+:class:`gymnasium.vector.VectorEnv` whose N sub-environments are ordinary task environments
+(:class:`~battery_env.envs.CellEnv`, :class:`~battery_env.envs.FastChargeEnv`,
+:class:`~battery_env.envs.DriveCycleEnv`) sharing one :class:`~battery_env.DFN`. Each step
+simulates the control period of every running cell in one batched model call per sub-step
+(:func:`batch_period`), hands each sub-environment its simulated period through the
+:meth:`~battery_env.envs.CellEnv.offer_transition` protocol, and lets the sub-environment do
+everything else exactly as a single environment does: the action map, reward, costs,
+margins, termination reasons, observation modes, episode summary. A cell whose batched step
+fails is re-simulated from its last good sub-step by its own environment with the
+single-cell model, which raises the typed error and ends that episode with its reason
+(``"model_domain"``, ``"solver_failure"``); the others go on.
+
+Semantics (tested against Gymnasium's ``SyncVectorEnv`` of ``gym.make`` environments with
+the same seeds, bit for bit):
+
+- autoreset ``AutoresetMode.NEXT_STEP`` (``metadata["autoreset_mode"]``, the
+  ``SyncVectorEnv`` default): the step after a sub-environment's episode ended resets it
+  (no seed: its own generator continues) and returns the reset observation and info, reward
+  0 and ``terminated = truncated = False``; its action is ignored;
+- ``info`` is the vector convention: a dict of arrays, one entry per sub-environment, with a
+  boolean mask ``info["_key"]`` of the sub-environments that reported ``key``; nested dicts
+  (``margins``, ``summary``) nest the same way (``VectorEnv._add_info``);
+- episode limits: ``max_episode_steps`` (given by ``gym.make_vec`` from the id's spec)
+  truncates a sub-environment after that many steps, as ``gym.make``'s ``TimeLimit`` does;
+- ``reset(seed=s)`` seeds sub-environment ``i`` with ``s + i`` (a list gives one seed each),
+  ``options`` go to every sub-environment, ``options["reset_mask"]`` resets only those.
+
+Not yet vectorised: the ``sensors`` observation mode of issue 12 (a sub-environment option
+passed through, untested here), rendering beyond a tuple of each sub-environment's frame.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from functools import partial
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .._checks import ArgumentTypeError, integer
+from ..model import DFN, BatchDFN, ModelError, Outputs, State
+from ..model.batch import CellStatus
+from ..model.outputs import SCALAR_OUTPUTS
+from .cell import CellEnv
+from .drive_cycle import DriveCycleEnv
+from .fast_charge import FastChargeEnv
+
+_V_ROW = tuple(SCALAR_OUTPUTS).index("voltage")
+
+__all__ = [
+    "CellVectorEnv",
+    "DriveCycleVectorEnv",
+    "FastChargeVectorEnv",
+    "BatchStepper",
+    "clone_env",
+    "merge_infos",
+]
+
+
+class BatchStepper:
+    """Control periods of N cells of one model on :class:`~battery_env.model.BatchDFN`.
+
+    Keeps the batch state between calls and replaces only the rows whose single state
+    changed outside it (a reset, a re-simulated failure), so a step costs one batched model
+    call per sub-step plus the per-cell :class:`~battery_env.State` and
+    :class:`~battery_env.Outputs` objects the environments consume.
+
+    Parameters
+    ----------
+    model : DFN
+        The single-cell model of every cell (its parameter set, mesh, particle model and
+        solver options make the batch).
+    n_cells : int
+        Number of cells.
+    backend : {"compiled", "loop"}, optional
+        :class:`~battery_env.model.BatchDFN` backend; default its own.
+    threads : int, optional
+        Its threads over cells; default its own (``BATTERY_ENV_THREADS``, else the cores).
+    min_batch : int, default 2
+        Fewer cells than this in a call are stepped by the single model (``model.step``,
+        which the batched rows equal bit for bit) to save the batched call's fixed cost.
+
+    Notes
+    -----
+    A model on the NumPy reference engine (``DFN(backend="numpy")``) has no batched twin:
+    its cells are stepped by ``model.step`` in a loop (same results, no speed-up).
+    """
+
+    def __init__(
+        self,
+        model: DFN,
+        n_cells: int,
+        backend: str | None = None,
+        threads: int | None = None,
+        min_batch: int = 2,
+    ) -> None:
+        self.model = model
+        self.n_cells = n_cells
+        self.batch: BatchDFN | None = None
+        if model.backend == "compiled":
+            kw: dict[str, Any] = {} if backend is None else {"backend": backend}
+            if threads is not None:
+                kw["threads"] = threads
+            self.batch = BatchDFN(
+                model.params,
+                n_cells,
+                thermal=model.thermal,
+                mesh=model.mesh,
+                particle=model.particle,
+                newton_tol=model.newton_tol,
+                max_newton=model.max_newton,
+                max_substeps=model.max_substeps,
+                **kw,
+            )
+        self.min_batch = integer("min_batch", min_batch, lo=1)
+        self._bs = None
+        self._rows: list[State | None] = [None] * n_cells
+
+    def _sync(self, idx: Sequence[int], states: Sequence[State]) -> None:
+        """Make rows ``idx`` of the batch state hold ``states``."""
+        bm = self.batch
+        if self._bs is None:
+            full = list(self._rows)
+            for i, s in zip(idx, states, strict=True):
+                full[i] = s
+            fill = next(s for s in full if s is not None)
+            self._bs = bm.stack([fill if s is None else s for s in full])
+            self._rows = full
+            return
+        rows = self._rows
+        changed = [(i, s) for i, s in zip(idx, states, strict=True) if rows[i] is not s]
+        if changed:
+            cells = [i for i, _ in changed]
+            self._bs = bm.replace_cells(self._bs, cells, [s for _, s in changed])
+            for i, s in changed:
+                rows[i] = s
+
+    def period(
+        self,
+        idx: Sequence[int],
+        states: Sequence[State],
+        currents: Sequence[float],
+        h: float,
+        substeps: int,
+    ) -> list[list[tuple[State, Outputs]]]:
+        """The model steps of one control period for cells ``idx``.
+
+        Parameters
+        ----------
+        idx : sequence of int
+            The cells (distinct, in ``[0, n_cells)``).
+        states : sequence of State
+            Their present states.
+        currents : sequence of float
+            Their constant currents [A/m^2].
+        h : float
+            Sub-step [s].
+        substeps : int
+            Sub-steps in the period.
+
+        Returns
+        -------
+        list of list
+            Per cell of ``idx``, its successful ``(State, Outputs)`` sub-steps in order, as
+            ``model.step`` gives them; a cell stops at its first failed sub-step (fewer than
+            ``substeps``), and its environment re-simulates that one with the single model,
+            which raises the typed error.
+        """
+        steps: list[list[tuple[State, Outputs]]] = [[] for _ in idx]
+        alive = list(range(len(idx)))
+        now = list(states)
+        for _ in range(substeps):
+            if not alive:
+                break
+            res = self.step_cells(
+                [idx[j] for j in alive], [now[j] for j in alive], [currents[j] for j in alive], h
+            )
+            still = []
+            for j, r in zip(alive, res, strict=True):
+                if r is None:
+                    continue  # failed: the env re-simulates this sub-step and reports it
+                steps[j].append(r)
+                now[j] = r[0]
+                still.append(j)
+            alive = still
+        return steps
+
+    def step_cells(
+        self, idx: Sequence[int], states: Sequence[State], currents: Sequence[float], h: float
+    ) -> list[tuple[State, Outputs] | None]:
+        """One model step of length ``h`` for cells ``idx`` in one batched call.
+
+        Returns, per cell of ``idx``, ``(State, Outputs)`` exactly as ``model.step`` would,
+        or None where the step failed (a model error; the single model raises it).
+        """
+        if self.batch is None or len(idx) < self.min_batch:
+            return self._step_loop(states, currents, h)  # rows resync at the next batch
+        bm = self.batch
+        N = self.n_cells
+        self._sync(idx, states)
+        active = np.zeros(N, dtype=np.bool_)
+        cur = np.zeros(N)
+        active[list(idx)] = True
+        cur[list(idx)] = currents
+        bs, out = bm.step(self._bs, cur, h, active)
+        ok = out.status <= CellStatus.RESCUED
+        volt = out.matrix[_V_ROW]
+        rows = self._rows
+        res: list[tuple[State, Outputs] | None] = []
+        for i in idx:
+            if not (ok[i] and volt[i] > 0.0):  # failed, or a voltage the single model refuses
+                res.append(None)
+                continue
+            st = bm._cell_state(bs, i)  # the row as a trusted State
+            m = bm.models[bm.param_index[i]]
+            res.append((st, Outputs(out.cell(i), profile_fn=partial(m._profiles, st))))
+            rows[i] = st
+        # rows of failed cells still hold their old state (BatchDFN keeps it)
+        self._bs = bs
+        return res
+
+    def _step_loop(self, states, currents, h):
+        step = self.model.step
+        res: list[tuple[State, Outputs] | None] = []
+        for s, c in zip(states, currents, strict=True):
+            try:
+                res.append(step(s, c, h))
+            except (ModelError, ArithmeticError, np.linalg.LinAlgError):
+                res.append(None)
+        return res
+
+
+def merge_infos(n: int, pairs: Sequence[tuple[int, dict[str, Any]]]) -> dict[str, Any]:
+    """The vector info of sub-environment infos: what Gymnasium's ``VectorEnv._add_info``
+    makes when called on each ``(env index, info)`` of ``pairs`` in order, built key by key.
+
+    Every key becomes an array with one entry per sub-environment and a boolean mask
+    ``"_key"`` of the sub-environments that reported it; the array's dtype is the type of
+    the first value (``int``, ``float``, ``bool``, NumPy numbers), ``(n, *shape)`` of a NumPy
+    array's dtype, else ``object``; dict values nest. Keys come in order of first
+    appearance, each mask right after its key, as in ``_add_info``.
+
+    Parameters
+    ----------
+    n : int
+        Number of sub-environments.
+    pairs : sequence of (int, dict)
+        The infos, in the order ``_add_info`` would see them.
+
+    Returns
+    -------
+    dict
+        The vector info.
+    """
+    infos = [info for _, info in pairs]
+    where = [i for i, _ in pairs]
+    if infos and all(info.keys() == infos[0].keys() for info in infos):
+        # the usual case: every sub-environment reported the same keys
+        keys: Any = infos[0].keys()
+        uniform = True
+        full = np.zeros(n, dtype=np.bool_)
+        full[where] = True
+    else:
+        keys = {}
+        for info in infos:
+            for k in info:
+                if k not in keys:
+                    keys[k] = None
+        uniform = False
+    out: dict[str, Any] = {}
+    for k in keys:
+        if uniform:
+            idx, vals = where, [info[k] for info in infos]
+            mask = full.copy()
+        else:
+            idx = [i for i, info in pairs if k in info]
+            vals = [info[k] for info in infos if k in info]
+            mask = np.zeros(n, dtype=np.bool_)
+            mask[idx] = True
+        first = vals[0]
+        t = type(first)
+        if t is dict and k != "final_obs":
+            if not all(type(v) is dict for v in vals):
+                raise _Irregular(k)
+            arr: Any = merge_infos(n, list(zip(idx, vals, strict=True)))
+        else:
+            if k == "final_obs":
+                arr = np.full(n, None, dtype=object)
+            elif t in (int, float, bool) or issubclass(t, np.number):
+                arr = np.zeros(n, dtype=t)
+            elif isinstance(first, np.ndarray):
+                arr = np.zeros((n, *first.shape), dtype=first.dtype)
+            else:
+                arr = np.full(n, None, dtype=object)
+            if arr.dtype != object and arr.ndim == 1 and set(map(type, vals)) == {t}:
+                arr[idx] = vals
+            else:
+                for i, v in zip(idx, vals, strict=True):
+                    arr[i] = v
+        out[k] = arr
+        out[f"_{k}"] = mask
+    return out
+
+
+class _Irregular(Exception):
+    """A key whose values are dicts in some infos and not in others (``_add_info`` path)."""
+
+
+def clone_env(proto: CellEnv) -> CellEnv:
+    """A copy of a (not yet reset) environment that shares ``proto.model``.
+
+    Every other attribute is deep-copied, so the copy has its own random generator, margin
+    tracker and episode state; the model is stateless between calls and shared.
+    """
+    memo = {id(proto.model): proto.model}
+    new = object.__new__(type(proto))
+    for key, value in proto.__dict__.items():
+        new.__dict__[key] = copy.deepcopy(value, memo)
+    return new
+
+
+class CellVectorEnv(VectorEnv):
+    """N cells of one battery_env task, stepped together (the ids' ``vector_entry_point``).
+
+    Parameters
+    ----------
+    num_envs : int
+        Number of sub-environments (>= 1).
+    max_episode_steps : int, optional
+        Truncate a sub-environment after this many steps (``gym.make_vec`` passes the id's
+        ``spec.max_episode_steps``); ``None`` or ``-1``: only the task's own limits.
+    batch_backend : {"compiled", "loop"}, optional
+        Backend of the :class:`~battery_env.model.BatchDFN` (default its own, compiled).
+    batch_threads : int, optional
+        Its threads over cells (default its own: ``BATTERY_ENV_THREADS``, else the cores).
+    **kwargs
+        Arguments of the task environment (:attr:`env_class`), the same for every cell.
+
+    Attributes
+    ----------
+    envs : list of CellEnv
+        The sub-environments (``envs[i].state``, ``.last_outputs``, ... as for single envs).
+    model : DFN
+        The model they share.
+
+    Notes
+    -----
+    See the module docstring for the semantics. :meth:`step_currents` steps with physical
+    currents (the vector form of ``CellEnv.step_current``), for governors and packs.
+    """
+
+    metadata: dict[str, Any] = {
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+        "render_modes": ["rgb_array"],
+        "render_fps": 30,
+    }
+    #: The task environment of every cell.
+    env_class: type[CellEnv] = CellEnv
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *,
+        max_episode_steps: int | None = None,
+        batch_backend: str | None = None,
+        batch_threads: int | None = None,
+        **kwargs: Any,
+    ) -> None:
+        n = integer("num_envs", num_envs, lo=1)
+        if max_episode_steps is not None and max_episode_steps != -1:
+            max_episode_steps = integer("max_episode_steps", max_episode_steps, lo=1)
+        else:
+            max_episode_steps = None
+        proto = self.env_class(**kwargs)
+        self.envs: list[CellEnv] = [proto] + [clone_env(proto) for _ in range(n - 1)]
+        self.num_envs = n
+        self.model = proto.model
+        self.max_episode_steps = max_episode_steps
+        self.metadata = dict(type(self).metadata)
+        self.render_mode = proto.render_mode
+        self.single_action_space = proto.action_space
+        self.single_observation_space = proto.observation_space
+        self.action_space = batch_space(self.single_action_space, n)
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self._h = proto.dt / proto.substeps
+        self.stepper = BatchStepper(self.model, n, backend=batch_backend, threads=batch_threads)
+        self._substeps = proto.substeps
+        self._elapsed = np.zeros(n, dtype=np.int64)
+        self._autoreset = np.zeros(n, dtype=np.bool_)
+        self._started = np.zeros(n, dtype=np.bool_)
+        self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the sub-environments (all, or those of ``options["reset_mask"]``).
+
+        Parameters
+        ----------
+        seed : int or sequence, optional
+            ``int``: sub-environment ``i`` gets ``seed + i``; a sequence: one seed (or None)
+            per sub-environment; None: no seeding.
+        options : dict, optional
+            Reset options of the task, given to every sub-environment; ``"reset_mask"``
+            (bool array of shape ``(num_envs,)``) resets only the marked ones.
+
+        Returns
+        -------
+        tuple
+            ``(observations, infos)``; observations of sub-environments not reset are their
+            last ones.
+        """
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(
+                    f"seed: a list of seeds needs one per sub-environment ({n}), got {len(seeds)}"
+                )
+        opts = dict(options) if options is not None else None
+        mask = np.ones(n, dtype=np.bool_)
+        if opts is not None and "reset_mask" in opts:
+            mask = opts.pop("reset_mask")
+            if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,)):
+                raise ValueError(
+                    f"options['reset_mask']: must be a bool array of shape ({n},), got {mask!r}"
+                )
+            if not mask.any():
+                raise ValueError("options['reset_mask']: must mark at least one sub-environment")
+            if not mask.all() and not self._started[~mask].all():
+                raise gym.error.ResetNeeded(
+                    "options['reset_mask']: the first reset must reset every sub-environment"
+                )
+        pairs = []
+        for i in np.flatnonzero(mask).tolist():
+            obs, info = self._reset_env(i, seeds[i], opts)
+            self._obs[i] = obs
+            pairs.append((i, info))
+        return self._obs.copy(), self._merge(pairs)
+
+    # ------------------------------------------------------------------ step
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every sub-environment with its action (rows of ``actions``).
+
+        Raises
+        ------
+        ValueError
+            ``actions`` is not an array of shape ``(num_envs, 1)``, or an action is not
+            finite (nothing is stepped then).
+        """
+        a = np.asarray(actions)
+        if a.dtype.kind not in "iuf":
+            raise ArgumentTypeError(f"actions: must be real numbers, got dtype {a.dtype}")
+        if a.shape != (self.num_envs, 1):
+            raise ValueError(f"actions: must have shape ({self.num_envs}, 1), got {a.shape}")
+        self._check_started()
+        envs = self.envs
+        currents = [
+            0.0 if self._autoreset[i] else envs[i].action_to_current(a[i])
+            for i in range(self.num_envs)
+        ]
+        return self._step(currents)
+
+    def step_currents(
+        self, currents: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step with physical currents [A/m^2, + = discharge], one per sub-environment.
+
+        The vector form of :meth:`CellEnv.step_current` (currents are clipped to each
+        sub-environment's ``current_range``; autoresetting sub-environments ignore theirs).
+
+        Raises
+        ------
+        ValueError
+            ``currents`` is not ``num_envs`` finite numbers (nothing is stepped then).
+        """
+        c = np.asarray(currents)
+        if c.dtype.kind not in "iuf":
+            raise ArgumentTypeError(f"currents: must be real numbers, got dtype {c.dtype}")
+        c = c.astype(np.float64).reshape(-1) if c.size == self.num_envs else None
+        if c is None:
+            raise ValueError(f"currents: must hold {self.num_envs} numbers")
+        if not np.isfinite(c).all():
+            raise ValueError("currents: must be finite")
+        self._check_started()
+        return self._step(c.tolist())
+
+    def _check_started(self) -> None:
+        if not self._started.all():
+            raise gym.error.ResetNeeded("call reset() before step()")
+
+    def _step(self, currents: list[float]):
+        n = self.num_envs
+        auto = self._autoreset
+        run = [i for i in range(n) if not auto[i]]
+        results = self._advance(run, [currents[i] for i in run])
+        rewards = np.zeros(n, dtype=np.float64)
+        terms = np.zeros(n, dtype=np.bool_)
+        truncs = np.zeros(n, dtype=np.bool_)
+        pairs = []
+        obs_buf = self._obs
+        k = 0
+        for i in range(n):
+            if auto[i]:  # NEXT_STEP autoreset: this step is the reset
+                obs, info = self._reset_env(i)
+            else:
+                obs, rewards[i], terms[i], truncs[i], info = results[k]
+                k += 1
+            obs_buf[i] = obs
+            pairs.append((i, info))
+        self._autoreset = terms | truncs
+        return obs_buf.copy(), rewards, terms, truncs, self._merge(pairs)
+
+    def _reset_env(
+        self, i: int, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
+        """Reset sub-environment ``i`` (its step counter too)."""
+        obs, info = self.envs[i].reset(seed=seed, options=options)
+        self._elapsed[i] = 0
+        self._autoreset[i] = False
+        self._started[i] = True
+        return obs, info
+
+    def _advance(self, idx: list[int], currents: list[float]) -> list[tuple]:
+        """Step the sub-environments ``idx`` (running, not autoresetting) one period.
+
+        Returns their ``(obs, reward, terminated, truncated, info)``, with the episode limit
+        applied as ``TimeLimit`` does.
+        """
+        envs = self.envs
+        applied = []
+        for i, c in zip(idx, currents, strict=True):
+            lo, hi = envs[i].current_range  # step_current clips to the range
+            applied.append(lo if c < lo else (hi if c > hi else c))
+        self._simulate(idx, applied)
+        limit = self.max_episode_steps
+        out = []
+        for i, c in zip(idx, applied, strict=True):
+            obs, r, te, tr, info = envs[i].step_current(c)
+            self._elapsed[i] += 1
+            if limit is not None and self._elapsed[i] >= limit:
+                tr = True
+            out.append((obs, r, te, tr, info))
+        return out
+
+    def _merge(self, pairs: list[tuple[int, dict]]) -> dict[str, Any]:
+        """The vector info of ``pairs`` (:func:`merge_infos`; ``_add_info`` when irregular)."""
+        try:
+            return merge_infos(self.num_envs, pairs)
+        except Exception:  # irregular infos: Gymnasium's own loop, and its own errors
+            infos: dict[str, Any] = {}
+            for i, info in pairs:
+                infos = self._add_info(infos, info, i)
+            return infos
+
+    def _simulate(self, idx: list[int], currents: list[float]) -> None:
+        """Simulate the coming period of the envs ``idx`` in one batch; offer it to each.
+
+        An env holding an offer that its ``step_current`` will take (a governor simulated
+        the period: same start state, current within the float32 round-off of an action,
+        see :meth:`CellEnv.offer_transition`) keeps it and is not simulated here.
+        """
+        envs = self.envs
+        todo, todo_cur = [], []
+        for i, c in zip(idx, currents, strict=True):
+            env = envs[i]
+            offer = env._offer
+            if offer is not None and offer[0] is env.state:
+                # CellEnv.step_current's acceptance test of an offer
+                lo, hi = env.current_range
+                o_cur = offer[1]
+                if abs(c - o_cur) <= 1e-6 * max(abs(o_cur), env.one_c) and lo <= o_cur <= hi:
+                    continue
+            todo.append(i)
+            todo_cur.append(c)
+        if not todo:
+            return
+        starts = [envs[i].state for i in todo]
+        steps = self.stepper.period(todo, starts, todo_cur, self._h, self._substeps)
+        for i, s, c, st in zip(todo, starts, todo_cur, steps, strict=True):
+            envs[i].offer_transition(s, c, st)
+
+    # ------------------------------------------------------------------ access
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        """``getattr(env, name)`` of every sub-environment."""
+        return tuple(getattr(env, name) for env in self.envs)
+
+    def set_attr(self, name: str, values: Any) -> None:
+        """Set ``name`` on every sub-environment (one value, or a list of ``num_envs``)."""
+        if not isinstance(values, list | tuple):
+            values = [values] * self.num_envs
+        if len(values) != self.num_envs:
+            raise ValueError(f"values: need {self.num_envs} values, got {len(values)}")
+        for env, v in zip(self.envs, values, strict=True):
+            setattr(env, name, v)
+
+    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
+        """Call method ``name`` of every sub-environment (attributes are returned as is)."""
+        out = []
+        for env in self.envs:
+            f = getattr(env, name)
+            out.append(f(*args, **kwargs) if callable(f) else f)
+        return tuple(out)
+
+    def render(self) -> tuple[np.ndarray | None, ...]:
+        """Each sub-environment's frame (``render_mode="rgb_array"``)."""
+        return tuple(env.render() for env in self.envs)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Close the sub-environments."""
+        for env in self.envs:
+            env.close()
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(num_envs={self.num_envs}, env={self.envs[0]!r})"
+
+
+class FastChargeVectorEnv(CellVectorEnv):
+    """N :class:`~battery_env.envs.FastChargeEnv` cells (``battery_env/FastCharge-v0``)."""
+
+    env_class = FastChargeEnv
+
+
+class DriveCycleVectorEnv(CellVectorEnv):
+    """N :class:`~battery_env.envs.DriveCycleEnv` cells (``battery_env/DriveCycle-v0``)."""
+
+    env_class = DriveCycleEnv
