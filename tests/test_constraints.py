@@ -335,8 +335,9 @@ def test_feasible_rest_soc_paper_cell_and_paper_set(models):
     m = models["paper"]
     cs = constraints.paper()
     lo, hi = cs.feasible_rest_soc(m)
-    # the finding: below SOC 0.208 the bulk theta_p is above 0.99
-    assert 0.2081 < lo < 0.2083
+    # below SOC 0.1668 the bulk theta_p is above 0.99 (0.2082 with dfn_rg.m's n_Li = 2.5975;
+    # n_Li is now derived from the paper's 96 % equilibrium at 4.2 V)
+    assert 0.1667 < lo < 0.1668
     assert hi == pytest.approx(0.9, abs=2e-6)  # theta_n <= 0.9, SOC = bulk theta_n here
     at_lo, below = _rest_margins(m, cs, lo), _rest_margins(m, cs, lo - 2e-6)
     assert min(at_lo.values()) >= 0.0 and at_lo["theta_p_xL_max"] < 1e-5

@@ -498,12 +498,14 @@ def test_default_starts_satisfy_every_hard_constraint(env_id):
 def test_default_start_ranges_are_the_documented_ones_within_the_window():
     fc = FastChargeEnv()
     lo, hi = fc.feasible_rest_soc
-    assert 0.2081 < lo < 0.2083 and hi == pytest.approx(0.9, abs=2e-6)
-    assert fc._initial_soc == (lo, 0.5)  # U(0.2, 0.5) from before, less its infeasible part
-    assert CellEnv()._initial_soc == (lo, 0.8)
+    # paper set with n_Li derived from the paper's 96 % equilibrium: theta_p <= 0.99 at rest
+    # from SOC 0.1668 (it was 0.2082 with dfn_rg.m's n_Li), so the documented ranges fit
+    assert 0.1667 < lo < 0.1668 and hi == pytest.approx(0.9, abs=2e-6)
+    assert fc._initial_soc == (0.2, 0.5)  # U(0.2, 0.5), inside the window
+    assert CellEnv()._initial_soc == (0.2, 0.8)
     # the finding, now refused: a start below the window
     with pytest.raises(ValueError, match=r"options\['soc'\].*theta_p_x"):
-        fc.reset(seed=0, options={"soc": 0.205})
+        fc.reset(seed=0, options={"soc": 0.16})
     # another set moves the window and the default with it
     vo = FastChargeEnv(constraints=constraints.voltage_only(3.7, 4.2))
     w_lo, _ = vo.feasible_rest_soc
@@ -514,12 +516,12 @@ def test_default_start_ranges_are_the_documented_ones_within_the_window():
 
 def test_explicit_start_ranges_are_checked_at_construction():
     with pytest.raises(ValueError, match="initial_soc.*leaves"):
-        FastChargeEnv(initial_soc=(0.2, 0.5))
+        FastChargeEnv(initial_soc=(0.155, 0.5))
     with pytest.raises(ValueError, match="initial_soc.*leaves"):
         gym.make("battery_env/Cell-v0", initial_soc=0.95)
     with pytest.raises(ValueError, match="initial_ocv"):
-        DriveCycleEnv(initial_ocv=3.45, cycle="udds", repeats=1)  # SOC ~ 0.2: infeasible
-    env = FastChargeEnv(initial_soc=(0.2, 0.5), allow_infeasible_start=True)
+        DriveCycleEnv(initial_ocv=3.59, cycle="udds", repeats=1)  # SOC 0.159: infeasible
+    env = FastChargeEnv(initial_soc=(0.155, 0.3), allow_infeasible_start=True)
     starts = [env.reset(seed=s)[1] for s in range(40)]
     flagged = [i for i in starts if i["start_violation"]]
     assert flagged and all(i["soc"] < env.feasible_rest_soc[0] for i in flagged)
@@ -538,7 +540,7 @@ def test_infeasible_start_options_are_refused_and_leave_the_env_as_it_was():
     hot = env.model.initial_state(soc=0.5, T0=330.0)
     for options, name in (
         ({"soc": 0.1}, "options['soc']"),  # outside the model's start window
-        ({"soc": 0.2}, "options['soc']"),  # a start, but theta_p > 0.99
+        ({"soc": 0.16}, "options['soc']"),  # a start, but theta_p > 0.99
         ({"state": hot}, "options['state']"),  # T above 45 deg C
     ):
         with pytest.raises(ValueError, match=re.escape(name)):

@@ -67,7 +67,10 @@ def runs(model):
     return out
 
 
-def charged_state(model, ocv=3.88, amp=-201.0, seconds=9) -> State:
+def charged_state(model, ocv=3.88, amp=-201.0, seconds=14) -> State:
+    """``seconds`` of ``amp`` from rest at ``ocv``: by default 14 s of 3C from 3.88 V, 5 s
+    before eta_s(L-) crosses 0 (at 19 s; the paper set's n_Li derived from its 96 %
+    equilibrium puts 3.88 V at 76 % SOC), so the MRG's 5 s horizon binds."""
     s = model.initial_state(ocv=ocv)
     for _ in range(seconds):
         s, _ = model.step(s, amp)
@@ -138,7 +141,7 @@ def test_mrg_warm_start_changes_cost_not_answer(model):
     s = charged_state(model)
     cold = MRG(model, ACTIVE, warm_start=False)(s, -201.0)
     warm_gov = MRG(model, ACTIVE)
-    warm_gov(charged_state(model, seconds=8), -201.0)  # memory from the previous step
+    warm_gov(charged_state(model, seconds=13), -201.0)  # memory from the previous step
     warm = warm_gov(s, -201.0)
     assert abs(warm.beta - cold.beta) <= 0.005
     warm_gov.reset()
@@ -386,8 +389,9 @@ def test_lmrg_lp_signs_and_clamping():
 
 
 def test_lmrg_result_fields_and_memory(model):
-    s_prev = charged_state(model, ocv=3.95, seconds=4)
-    s = charged_state(model, ocv=3.95, seconds=5)
+    # from 4.0 V (85 % SOC) 3C plates after 7 s, so the 5 s horizon binds from the 3rd second
+    s_prev = charged_state(model, ocv=4.0, seconds=4)
+    s = charged_state(model, ocv=4.0, seconds=5)
     lmrg = LMRG(model, ACTIVE)
     lmrg(s_prev, -201.0)
     res = lmrg(s, -201.0)
@@ -529,7 +533,9 @@ def test_lmrg_vs_mrg_on_plating(runs):
     mrg, lmrg = runs["plating", "mrg"], runs["plating", "lmrg"]
     assert lmrg.violations(ACTIVE) == []
     eta_m, eta_l = mrg.outputs["eta_sr"][1:].min(), lmrg.outputs["eta_sr"][1:].min()
-    assert 0.0 <= eta_m < 0.02 and eta_l >= eta_m - 1e-4
+    # both stay clear of 0; with the paper set's derived n_Li the MRG's minimum is 0.3 mV above
+    # the LMRG's (12.2 vs 11.9 mV), so "more conservative" holds to 1 mV only
+    assert 0.0 <= eta_m < 0.02 and 0.0 <= eta_l and eta_l >= eta_m - 1e-3
     charge_m, charge_l = -mrg.current.sum(), -lmrg.current.sum()
     assert charge_l <= 1.02 * charge_m and charge_l >= 0.85 * charge_m
 
@@ -741,13 +747,14 @@ def test_simulate_policy_kinds_and_errors(model):
 
 
 def test_mrg_recovers_from_a_state_that_already_violates():
-    # paper cell at SOC 0.2: theta_p > 0.99 at rest; only charging relieves it
+    # paper cell at SOC 0.16: theta_p = 0.994 > 0.99 at rest; only charging relieves it (with
+    # n_Li derived from the paper's 96 % equilibrium, SOC 0.2 has theta_p = 0.968, feasible)
     from battery_env import DFN, constraints
     from governors import MRG
 
     model = DFN("paper")
     cs = constraints.paper()
-    state = model.initial_state(soc=0.2)
+    state = model.initial_state(soc=0.16)
     assert min(cs.margins(model.outputs(state)).values()) < 0.0
     stuck = MRG(model, cs, recover=False)(state, -201.0)
     assert stuck.beta == 0.0 and not stuck.feasible

@@ -262,3 +262,95 @@ def test_reproduction_imports_only_battery_env_and_governors():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT
     )
     assert res.returncode == 0, res.stderr
+
+
+# ------------------------------------------------------------------ issue 14: the paper set
+def test_paper_set_rest_equilibrium_at_4p2_v_is_the_papers_96_percent():
+    """n_Li is derived from the paper's sentence, not fitted to its results: the rest state at
+    OCV 4.2 V has SOC 96 % (to 0.1 %), also with the other cathode capacity (n_Li re-derived);
+    the old dfn_rg.m value 2.5975 put it at 99.0 %."""
+    from battery_env import DFN
+    from battery_env.params import paper
+
+    assert "96%" in paper.PAPER_EQUILIBRIUM_SENTENCE
+    p = paper.make()
+    assert abs(p.n_li - 2.5354) < 1e-3, p.n_li
+    for params in (p, paper.make(c_max_p=3.6e3 * 274 * 5010 / paper.F_FASTDFN)):
+        m = DFN(params)
+        soc = m.outputs(m.initial_state(ocv=4.2)).soc
+        assert abs(soc - 0.96) < 1e-3, soc
+    old = DFN(paper.make(n_li=paper.N_LI_DFN_RG))
+    assert abs(old.outputs(old.initial_state(ocv=4.2)).soc - 0.990) < 1e-3
+    with pytest.raises(ValueError, match="soc"):
+        paper.n_li_for_rest_equilibrium(p, soc=1.5)
+    with pytest.raises(ValueError, match="voltage"):
+        paper.n_li_for_rest_equilibrium(p, voltage=9.0)
+
+
+def test_lossy_electrolyte_emulation_loses_lithium_at_its_rate_only_when_asked():
+    from governors.paper.variants import CE_LOSS_RATE_PER_S, VARIANTS, make_model
+
+    assert abs(CE_LOSS_RATE_PER_S - 1.2028e-4) < 1e-8  # ln(0.1669 / 0.0702) / 7200 s
+    base = make_model("base")
+    lossy = make_model("ce_loss")
+    s0 = lossy.initial_state(ocv=3.8)
+    s = s0
+    for _ in range(10):
+        s, _out = lossy.step(s, 0.0, 1.0)
+    e0 = lossy.lithium_inventory(s0)["electrolyte"]
+    e1 = lossy.lithium_inventory(s)["electrolyte"]
+    assert math.isclose(e1 / e0, math.exp(-10 * CE_LOSS_RATE_PER_S), rel_tol=1e-9)
+    # the solid keeps its lithium; the base model conserves the electrolyte's
+    assert math.isclose(
+        lossy.lithium_inventory(s)["solid"], lossy.lithium_inventory(s0)["solid"], rel_tol=1e-9
+    )
+    b = base.initial_state(ocv=3.8)
+    b1, _ = base.step(b, 0.0, 10.0)
+    assert math.isclose(
+        base.lithium_inventory(b1)["electrolyte"],
+        base.lithium_inventory(b)["electrolyte"],
+        rel_tol=1e-9,
+    )
+    assert all(v.ce_loss_per_s == 0.0 for v in VARIANTS.values() if v.group != "electrolyte")
+
+
+def test_profile_variants_keep_the_net_discharge_and_change_what_they_say():
+    from battery_env.cycles import paper_profiles
+    from governors.paper.variants import make_profiles
+
+    base = paper_profiles(1.4, 67.0)["US06x3"].current_A_m2
+
+    def regen(i):
+        return -i[i < 0].sum() / i[i > 0].sum()
+
+    for name in ("regen_1.0", "regen_0.3", "mass_2200", "peaks_1.5"):
+        i = make_profiles(name, 1.4, 67.0)["US06x3"].current_A_m2
+        assert math.isclose(i.sum() / 3600.0, 19.6, rel_tol=1e-9), name
+    assert regen(make_profiles("regen_1.0", 1.4, 67.0)["US06x3"].current_A_m2) > regen(base)
+    assert regen(make_profiles("regen_0.3", 1.4, 67.0)["US06x3"].current_A_m2) < regen(base)
+    peaky = make_profiles("peaks_1.5", 1.4, 67.0)["US06x3"].current_A_m2
+    assert peaky.max() > 1.5 * base.max()
+    with pytest.raises(ValueError, match="variant"):
+        drive_spec("US06x3", 1.4, "mrg", "no_such_variant")
+
+
+def test_binding_and_regeneration_bookkeeping():
+    from governors.paper.appendix import binding, regeneration
+
+    res = {
+        "time": np.arange(7.0),
+        "i_ref": np.array([100.0, 100.0, -50.0, -50.0, 100.0, 100.0]),
+        "current": np.array([100.0, 64.0, -50.0, -14.0, 100.0, 28.0]),
+        "beta": np.array([1.0, 0.64, 1.0, 0.28, 1.0, 0.28]),
+        "limiting": ["", "theta_p_xL_max", "", "v_max", "", "theta_p_xL_max"],
+        "profile_current": np.zeros(6),
+    }
+    b = binding(res)
+    assert set(b) == {"theta_p_xL_max", "v_max"}
+    assert b["theta_p_xL_max"]["steps"] == 2
+    assert math.isclose(b["theta_p_xL_max"]["cut_discharge_Ah_m2"], (36.0 + 72.0) / 3600.0)
+    assert math.isclose(b["theta_p_xL_max"]["late_share_discharge"], 72.0 / 108.0)
+    assert math.isclose(b["v_max"]["cut_charge_Ah_m2"], 36.0 / 3600.0)
+    assert b["v_max"]["first_min"] == 3.0 / 60.0
+    r = regeneration(res)
+    assert math.isclose(r["share"], 64.0 / 100.0)

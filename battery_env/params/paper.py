@@ -4,8 +4,16 @@ Source: fastDFN's root ``params_dualfoil.m`` with the overrides in ``dfn_rg.m``
 (fastdfn_model_spec.md sections 2, 8, 10 and 11.4). Choices where the sources are uncertain,
 each one field to change with ``params.replace(...)``:
 
-* ``c_max_p`` uses the paper-era 247 mAh/g (46170.9 mol/m^3), ``n_li`` the ``dfn_rg.m``
-  override 2.5975 mol/m^2, and film resistances 1e-5 / 5e-5 Ohm m^2 (``dfn_rg.m``).
+* ``c_max_p`` uses the paper-era 247 mAh/g (46170.9 mol/m^3) [UNCERTAIN: HEAD uses 274],
+  and film resistances 1e-5 / 5e-5 Ohm m^2 (``dfn_rg.m``) [UNCERTAIN: HEAD 1e-3 / 0].
+* ``n_li`` (the electrode balance) is not a free choice: the paper states a fact about the
+  cell that fixes it, :data:`PAPER_EQUILIBRIUM_SENTENCE` (Section IV, on Fig. 5): CC-CV at
+  4.2 V converges to the rest state whose OCV is 4.2 V, so that state has SOC 96 %. With the
+  paper's SOC (bulk negative stoichiometry) this gives theta_n = 0.96 and, from the OCPs,
+  theta_p with U_p(theta_p) = 4.2 V + U_n(0.96); :func:`n_li_for_rest_equilibrium` returns
+  the lithium of that state, 2.5354 mol/m^2 (the ``dfn_rg.m`` override 2.5975,
+  :data:`N_LI_DFN_RG`, puts the equilibrium at 99.0 %). Only this stated cell fact is used,
+  never the paper's results (charge times, benefits).
 * ``c_e0 = 1000`` mol/m^3 as in ``dfn_rg_fnew.m`` / ``dfn_linrg.m``, the paper-era governor
   scripts with the plating and depletion constraints [UNCERTAIN: ``dfn_rg.m`` and the drive
   cycle scripts use 2000]. With 2000 the paper's 7C pulses never deplete the electrolyte;
@@ -23,6 +31,8 @@ each one field to change with ``params.replace(...)``:
 
 from __future__ import annotations
 
+from scipy.optimize import brentq
+
 from .base import ParameterSet, constant_function
 from .materials import (
     GRAPHITE_WINDOW,
@@ -36,9 +46,78 @@ from .materials import (
 )
 
 F_FASTDFN = 96487.0
+#: The paper's sentence that fixes the electrode balance (Section IV, Fig. 5).
+PAPER_EQUILIBRIUM_SENTENCE = (
+    "Also note that CCCV reaches an equilibrium SOC of 96%, whereas the MRG achieves 100% SOC."
+)
+#: The equilibrium it states: SOC 0.96 at rest at the CC-CV voltage 4.2 V.
+PAPER_EQUILIBRIUM_SOC = 0.96
+PAPER_EQUILIBRIUM_V = 4.2
+#: The ``dfn_rg.m`` override of ``n_li`` [mol/m^2] the set used before (equilibrium 99.0 %).
+N_LI_DFN_RG = 2.5975
 
 
-def make() -> ParameterSet:
+def n_li_for_rest_equilibrium(
+    params: ParameterSet,
+    soc: float = PAPER_EQUILIBRIUM_SOC,
+    voltage: float = PAPER_EQUILIBRIUM_V,
+) -> float:
+    """The cyclable lithium [mol/m^2] that makes ``soc`` the rest state at OCV ``voltage``.
+
+    The set's SOC maps to ``theta_n`` linearly (``soc_theta_n_0`` .. ``soc_theta_n_100``);
+    ``theta_p`` solves ``U_p(theta_p) - U_n(theta_n) = voltage`` inside the positive OCP-fit
+    window (``U_p`` is monotone there); the result is the lithium of both electrodes,
+    ``eps_s_n L_n c_max_n theta_n + eps_s_p L_p c_max_p theta_p``.
+
+    Parameters
+    ----------
+    params : ParameterSet
+        The set (its ``n_li`` is ignored).
+    soc : float
+        Equilibrium SOC, in (0, 1); default the paper's 96 %.
+    voltage : float
+        Rest voltage [V]; default the paper's 4.2 V.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    ValueError
+        ``soc`` outside (0, 1), or no ``theta_p`` in the window gives ``voltage``.
+    """
+    if not 0.0 < soc < 1.0:
+        raise ValueError(f"soc: must be in (0, 1), got {soc!r}")
+    th_n = params.soc_theta_n_0 + soc * (params.soc_theta_n_100 - params.soc_theta_n_0)
+    u_p = voltage + float(params.ocp_n(th_n))
+    lo, hi = params.theta_p_window
+
+    def resid(t: float) -> float:
+        return float(params.ocp_p(t)) - u_p
+
+    if resid(lo) * resid(hi) > 0:
+        raise ValueError(
+            f"voltage: {voltage} V at SOC {soc} needs U_p = {u_p:.4f} V, outside the positive "
+            f"OCP over its window {params.theta_p_window}"
+        )
+    th_p = brentq(resid, lo, hi, xtol=1e-14)
+    q_n = params.eps_s_n * params.L_n * params.c_max_n
+    q_p = params.eps_s_p * params.L_p * params.c_max_p
+    return float(q_n * th_n + q_p * th_p)
+
+
+def make(**changes) -> ParameterSet:
+    """The paper set; ``changes`` replace fields (e.g. ``c_max_p``) *before* ``n_li`` is derived
+    from the paper's 96 % equilibrium at 4.2 V (pass ``n_li`` to set it directly)."""
+    n_li = changes.pop("n_li", None)
+    base = _make().replace(**changes)
+    if n_li is None:
+        n_li = n_li_for_rest_equilibrium(base)
+    return base.replace(n_li=float(n_li))
+
+
+def _make() -> ParameterSet:
     return ParameterSet(
         name="paper",
         L_n=100e-6,
@@ -80,7 +159,7 @@ def make() -> ParameterSet:
         T_amb=298.15,
         heat_capacity=0.816565 * 2000.0,
         h=0.36,
-        n_li=2.5975,
+        n_li=N_LI_DFN_RG,  # replaced by the derived value in make()
         v_min=2.8,
         v_max=4.2,
         one_c=67.0,

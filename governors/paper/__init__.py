@@ -140,6 +140,10 @@ def _figures(results, plan: Plan, summary: dict[str, Any], out: Path) -> list[Pa
             out / "remark2_limits.png",
         )
     )
+    if summary.get("appendix"):
+        from .appendix import fig_sensitivity
+
+        paths.append(fig_sensitivity(summary, out / "appendix_sensitivity.png"))
     ours = {(d["cycle"], d["k"]): d["benefits"] for d in summary["drive"].values()}
     paper = {}
     for j, k in enumerate(PN.SCALES):

@@ -10,6 +10,11 @@ Fig. 5                    CC-CV and MRG, 45 min, MRG charger stops    MRG charge
                           at 99.9 % SOC                               99 % SOC
 Figs. 8-12, Tables II-III six cycles x 1.0I, 1.2I, 1.4I x {MRG, VO}  US06x3 x 1.0I, 1.4I
 Remark 2                  US06x3 1.0I, MRG probes every 10 s          probes every 30 s
+Sensitivity appendix      every variant of :mod:`.variants`: Fig. 5   not run
+                          (charger stops at 99 %), ungoverned 7C
+                          pulses, six cycles x three scales x {MRG,
+                          VO}; diagnostic MRG without theta_p <= 0.99
+                          at 1.2I and 1.4I
 ========================  ==========================================  ========================
 """
 
@@ -19,10 +24,28 @@ from dataclasses import dataclass
 
 from .paper_numbers import CYCLES, SCALES
 from .runs import PULSE_SCENARIOS, RunSpec, charge_spec, drive_spec, limits_spec, pulse_spec
+from .variants import VARIANTS
 
 __all__ = ["PULSE_GOVERNORS", "Plan", "make_plan"]
 
 PULSE_GOVERNORS: tuple[str, ...] = ("none", "mrg", "lmrg", "lmrg_paper")
+#: SOC at which the appendix's Fig. 5 MRG charger stops (its t95 does not depend on it).
+APPENDIX_STOP_SOC = 0.99
+#: The variants the full plan runs, in priority order (:data:`VARIANTS` defines two more,
+#: ``regen_0.3`` and ``ce_loss_x4``, left out to keep the full run within its time budget).
+APPENDIX_VARIANTS: tuple[str, ...] = (
+    "n_li_dfn_rg",
+    "c_e0_2000",
+    "ce_loss",
+    "regen_1.0",
+    "peaks_1.5",
+    "mass_2200",
+    "c_max_p_274",
+    "films_head",
+    "no_arrhenius",
+)
+#: Scales of the diagnostic MRG runs without the theta_p <= 0.99 limits.
+DIAGNOSTIC_SCALES: tuple[float, ...] = (1.2, 1.4)
 
 
 @dataclass(frozen=True)
@@ -40,6 +63,8 @@ class Plan:
         SOC at which the Fig. 5 MRG charger terminates.
     limits_every_s : int
         Spacing of the MRG probes in the Remark 2 run.
+    variants : tuple of str
+        Sensitivity variants run (:data:`governors.paper.variants.VARIANTS`; quick: none).
     """
 
     quick: bool
@@ -47,15 +72,43 @@ class Plan:
     scales: tuple[float, ...]
     stop_soc: float
     limits_every_s: int
+    variants: tuple[str, ...] = ()
 
-    def pulse(self, scenario: str, governor: str, constraints: str = "scenario") -> RunSpec:
-        return pulse_spec(scenario, governor, constraints)
+    def pulse(
+        self, scenario: str, governor: str, constraints: str = "scenario", variant: str = "base"
+    ) -> RunSpec:
+        return pulse_spec(scenario, governor, constraints, variant)
 
-    def charge(self, governor: str) -> RunSpec:
-        return charge_spec(governor, self.stop_soc)
+    def charge(self, governor: str, variant: str = "base") -> RunSpec:
+        stop = self.stop_soc if variant == "base" else APPENDIX_STOP_SOC
+        return charge_spec(governor, stop, variant)
 
-    def drive(self, cycle: str, k: float, controller: str) -> RunSpec:
-        return drive_spec(cycle, k, controller)
+    def drive(self, cycle: str, k: float, controller: str, variant: str = "base") -> RunSpec:
+        return drive_spec(cycle, k, controller, variant)
+
+    def diagnostic_scales(self) -> tuple[float, ...]:
+        """Scales of the MRG-without-theta_p runs (none in the quick plan)."""
+        return tuple(k for k in DIAGNOSTIC_SCALES if k in self.scales) if self.variants else ()
+
+    def appendix_specs(self) -> list[RunSpec]:
+        """The sensitivity appendix's runs (and the base set's diagnostic runs)."""
+        out = []
+        for name in self.variants:
+            v = VARIANTS[name]
+            if v.runs_cell:
+                out += [self.charge("cccv", name), self.charge("mrg", name)]
+            if v.runs_pulse:
+                out.append(self.pulse("depletion", "none", variant=name))
+            out += [
+                self.drive(c, k, g, name)
+                for k in self.scales
+                for c in self.cycles
+                for g in ("mrg", "vo")
+            ]
+        out += [
+            self.drive(c, k, "mrg_no_thetap") for k in self.diagnostic_scales() for c in self.cycles
+        ]
+        return out
 
     def limits(self) -> RunSpec:
         return limits_spec("US06x3", 1.0, self.limits_every_s)
@@ -71,11 +124,13 @@ class Plan:
             self.drive(c, k, g) for k in self.scales for c in self.cycles for g in ("mrg", "vo")
         ]
         out.append(self.limits())
-        return out
+        return out + self.appendix_specs()
 
 
 def make_plan(quick: bool = False) -> Plan:
-    """The full plan, or the quick one (US06x3 at 1.0I and 1.4I only)."""
+    """The full plan (with the sensitivity appendix), or the quick one (US06x3 at 1.0I and 1.4I
+    only, no appendix)."""
     if quick:
         return Plan(True, ("US06x3",), (1.0, 1.4), 0.99, 30)
-    return Plan(False, CYCLES, SCALES, 0.999, 10)
+    assert set(APPENDIX_VARIANTS) <= set(VARIANTS)
+    return Plan(False, CYCLES, SCALES, 0.999, 10, APPENDIX_VARIANTS)

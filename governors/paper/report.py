@@ -11,6 +11,7 @@ import numpy as np
 
 from . import metrics as M
 from . import paper_numbers as PN
+from .appendix import headline_notes, section_appendix, summarize_appendix
 from .plan import Plan
 from .runs import RunSpec, constraint_set
 
@@ -24,9 +25,11 @@ TABLE_I_SCENARIOS: tuple[tuple[str, str], ...] = (
 
 # --------------------------------------------------------------------- shared explanations
 WHY_PARAMS = (
-    "the paper-era parameter set is reconstructed from the authors' scripts and several of its "
-    "values are uncertain (cathode c_max with 247 mAh/g, n_Li = 2.5975 mol/m^2, film "
-    "resistances, c_e0 = 1000 mol/m^3, Arrhenius terms; battery_env/params/paper.py)"
+    "the paper-era parameter set is reconstructed from the authors' scripts; its electrode "
+    "balance n_Li is derived from the paper's own statement that CC-CV at 4.2 V converges to "
+    "96 % SOC, and several other values are uncertain (cathode c_max with 247 mAh/g, film "
+    "resistances, c_e0 = 1000 mol/m^3, Arrhenius terms; battery_env/params/paper.py); "
+    "Appendix A changes each of them"
 )
 WHY_ELECTROLYTE = (
     "our finite-volume electrolyte conserves lithium exactly, whereas the paper-era electrolyte "
@@ -54,6 +57,26 @@ WHY_MESH = (
     "our mesh is 10/5/10 finite volumes with Pade-3 particles (0.11 mV from a 4x finer mesh), "
     "the paper's was (likely) 70/35/70 central differences"
 )
+
+
+def _app(s: Mapping[str, Any], variant: str, key: str) -> Any:
+    """A headline number of an appendix variant (None when the appendix was not run)."""
+    a = s.get("appendix") or {}
+    return a.get("variants", {}).get(variant, {}).get("numbers", {}).get(key)
+
+
+def _app_range(s: Mapping[str, Any], key: str, group: str = "cell") -> str:
+    """``"a to b <unit> (name_lo .. name_hi)"`` over the appendix variants of ``group``."""
+    a = s.get("appendix") or {}
+    vals = [
+        (v["numbers"][key], n)
+        for n, v in a.get("variants", {}).items()
+        if v["group"] == group and v["numbers"].get(key) is not None
+    ]
+    if not vals:
+        return ""
+    lo, hi = min(vals), max(vals)
+    return f"{lo[0]:.1f} (`{lo[1]}`) to {hi[0]:.1f} (`{hi[1]}`)"
 
 
 def _fmt(x: Any, nd: int = 2, unit: str = "") -> str:
@@ -167,6 +190,7 @@ def summarize(results: Mapping[RunSpec, Mapping[str, Any]], plan: Plan) -> dict[
     # safety of every governed (MRG) run on its own set
     s["mrg_hard_violations"] = _mrg_violations(R, plan)
     s["cpu_total_s"] = float(sum(r.get("cpu_s", 0.0) for r in R.values()))
+    s["appendix"] = summarize_appendix(R, plan)
     return s
 
 
@@ -227,13 +251,18 @@ def _mrg_violations(R: Mapping[RunSpec, Mapping[str, Any]], plan: Plan) -> dict[
     return out
 
 
-def _near(ours: float | None, paper: float, rel: float) -> str:
-    """'Close to the paper' / 'Longer' / 'Shorter' for a time, within ``rel``."""
+def _near(
+    ours: float | None,
+    paper: float,
+    rel: float,
+    words: tuple[str, str] = ("Later than the paper", "Earlier than the paper"),
+) -> str:
+    """'Within x % of the paper' or ``words`` (above, below) for a number, within ``rel``."""
     if ours is None:
         return "Not reached"
     if abs(ours - paper) <= rel * paper:
         return f"Within {100 * rel:.0f} % of the paper"
-    return "Later than the paper" if ours > paper else "Earlier than the paper"
+    return (words[0] if ours > paper else words[1]) + f" ({100 * (ours / paper - 1):+.0f} %)"
 
 
 def _span(values: list[float], fmt: str = "{:.0f}", unit: str = "") -> str:
@@ -389,7 +418,11 @@ def headline_table(s: Mapping[str, Any]) -> str:
             "none" if nviol == 0 else f"{nviol}: {', '.join(s['mrg_hard_violations'])}",
         ]
     )
-    return _table(["result", "paper", "ours"], rows, "|---|---:|---:|")
+    table = _table(["result", "paper", "ours"], rows, "|---|---:|---:|")
+    notes = headline_notes(s)
+    return table + (
+        "\n\nWhich run explains each difference:\n\n" + "\n".join(notes) if notes else ""
+    )
 
 
 _FAILURE_TEXT = {
@@ -457,9 +490,24 @@ def render_report(s: Mapping[str, Any], meta: Mapping[str, Any]) -> str:
     L.extend(_section_table1(s))
     L.extend(_section_drive(s))
     L.extend(_section_limits(s))
+    L.extend(section_appendix(s))
     L.extend(_section_definitions())
     L.extend(_section_differences())
     return "\n".join(L) + "\n"
+
+
+def _t_cc_min() -> float:
+    """Minutes a constant 1C takes from 60 to 95 % SOC on the paper set."""
+    from battery_env.params import paper
+
+    p = paper.make()
+    return 0.35 * p.eps_s_n * p.L_n * p.c_max_n * p.F / p.one_c / 60.0
+
+
+def _n_li_for(soc: float, v: float) -> float:
+    from battery_env.params import paper
+
+    return paper.n_li_for_rest_equilibrium(paper.make(), soc, v)
 
 
 def _section_pulses(s) -> list[str]:
@@ -471,7 +519,13 @@ def _section_pulses(s) -> list[str]:
             f"{PN.fmt(PN.FIG2_FIG3['plating_soc_pct'], '%')} / "
             f"{PN.fmt(PN.FIG2_FIG3['depletion_soc_pct'], '%')}",
             f"{100 * pl['soc0']:.1f} % / {100 * de['soc0']:.1f} %",
-            "Same OCVs (3.88 V, 3.765 V) as the authors' scripts; the SOC follows from our OCPs.",
+            "Same OCVs (3.88 V, 3.765 V) as the authors' scripts; the SOC follows from our OCPs "
+            "and n_Li, derived from the paper's 96 % at 4.2 V. With these OCPs the paper's own "
+            "statements disagree: 80 % at 3.88 V and 60 % at 3.765 V need n_Li = "
+            f"{_n_li_for(0.8, 3.88):.4f} and {_n_li_for(0.6, 3.765):.4f} mol/m^2 (close to "
+            "dfn_rg.m's 2.5975), 96 % at 4.2 V needs "
+            f"{_n_li_for(0.96, 4.2):.4f} (run: `battery_env.params.paper."
+            "n_li_for_rest_equilibrium`).",
         ],
         [
             "3C, no governor: eta_s(L-) < 0",
@@ -510,7 +564,8 @@ def _section_pulses(s) -> list[str]:
                 else ": our model stops when a state leaves the range its parameter set is valid "
                 "on, here before the electrolyte is depleted, where the paper's stopped on "
                 "depletion; " + WHY_ELECTROLYTE + "."
-            ),
+            )
+            + _stop_7c_runs(s),
         ],
         [
             "7C, MRG: c_e(0+) >= 150 mol/m^3",
@@ -547,6 +602,33 @@ def _section_pulses(s) -> list[str]:
     ]
 
 
+def _stop_7c_runs(s: Mapping[str, Any]) -> str:
+    """The appendix runs that move the 7C stop, as a sentence (empty without the appendix)."""
+    a = s.get("appendix") or {}
+    parts = []
+    for n, v in a.get("variants", {}).items():
+        t = v["numbers"].get("stop_7c_s", "absent")
+        if t == "absent":
+            continue
+        what = "no stop in 120 s" if t is None else f"{t:.0f} s"
+        var = v["numbers"].get("stop_7c_variable")
+        parts.append(f"`{n}` {what}" + (f" ({_failure_text(var)})" if t is not None else ""))
+    if not parts:
+        return ""
+    return " Runs (Appendix A): " + "; ".join(parts) + "."
+
+
+def _fig5_runs(s: Mapping[str, Any], key: str, nd: int = 1) -> str:
+    """The appendix's cell variants' values of a Fig. 5 number, as a sentence."""
+    a = s.get("appendix") or {}
+    parts = [
+        f"`{n}` {v['numbers'][key]:.{nd}f}"
+        for n, v in a.get("variants", {}).items()
+        if v["group"] == "cell" and v["numbers"].get(key) is not None
+    ]
+    return (" Runs (Appendix A): " + ", ".join(parts) + ".") if parts else ""
+
+
 def _section_charge(s) -> list[str]:
     ch = s["charge"]
     c, m = ch["cccv"], ch["mrg"]
@@ -564,38 +646,60 @@ def _section_charge(s) -> list[str]:
             "time 60 -> 95 % SOC, CC-CV",
             PN.fmt(PN.FIG5["t95_cccv_min"], "min"),
             _fmt(c["t95_min"], 1, " min"),
-            ("Shorter" if (c["t95_min"] or 0) < PN.FIG5["t95_cccv_min"] else "Longer")
+            _near(
+                c["t95_min"],
+                PN.FIG5["t95_cccv_min"],
+                0.1,
+                ("Longer than the paper's", "Shorter than the paper's"),
+            )
             + ": CC-CV converges to the SOC at which the OCV is 4.2 V, "
-            f"{100 * ch['soc_eq_4p2']:.0f} % in our cell against the paper's "
-            f"{PN.fmt(PN.FIG5['soc_cccv_pct'], '%')}, so its CV "
-            "taper passes 95 % much earlier (the paper's had to come within 1 % of its "
-            "asymptote); that level is set by the electrode balance, where " + WHY_PARAMS + ".",
+            f"{100 * ch['soc_eq_4p2']:.1f} % in our cell as in the paper (n_Li is derived from "
+            "it), so its CV taper has to come within 1 % of its asymptote, as the paper's; "
+            "with dfn_rg.m's n_Li (run `n_li_dfn_rg`, equilibrium "
+            f"{_fmt(_app(s, 'n_li_dfn_rg', 'soc_eq_pct'), 1, ' %')}) it takes "
+            f"{_fmt(_app(s, 'n_li_dfn_rg', 't95_cccv_min'), 1, ' min')}. How fast the taper "
+            "converges depends on the cell's resistances and diffusion."
+            + _fig5_runs(s, "t95_cccv_min"),
         ],
         [
             "time 60 -> 95 % SOC, MRG on eta_s(L-) >= 0",
             PN.fmt(PN.FIG5["t95_mrg_min"], "min"),
             _fmt(m["t95_min"], 1, " min"),
-            _near(m["t95_min"], PN.FIG5["t95_mrg_min"], 0.2)
+            _near(
+                m["t95_min"],
+                PN.FIG5["t95_mrg_min"],
+                0.1,
+                ("Longer than the paper's", "Shorter than the paper's"),
+            )
             + ": the MRG charges at 1C until eta_s(L-) reaches 0, then "
-            "holds it there; when it gets there depends on the same uncertain kinetics.",
+            "holds it there; 35 % of SOC at an uncut 1C takes "
+            f"{_t_cc_min():.1f} min (0.35 eps_s,n L_n c_max,n F / 67 A/m^2), so ours loses "
+            f"only {m['t95_min'] - _t_cc_min():.1f} min to its current cuts, the paper's "
+            f"{PN.FIG5['t95_mrg_min'] - _t_cc_min():.1f} min: its eta_s(L-) reached 0 earlier "
+            "(kinetics, films)." + _fig5_runs(s, "t95_mrg_min"),
         ],
         [
             "60-95 % charging time reduction",
             PN.fmt(PN.FIG5["reduction_pct"], "%"),
             _fmt(ch["reduction_pct"], 0, " %"),
-            ("Smaller" if (ch["reduction_pct"] or 0) < PN.FIG5["reduction_pct"] else "Larger")
-            + " than the paper's, mostly because our CC-CV baseline differs more from the paper's "
-            "than our MRG does (rows above).",
+            _near(
+                ch["reduction_pct"],
+                PN.FIG5["reduction_pct"],
+                0.1,
+                ("Larger than the paper's", "Smaller than the paper's"),
+            )
+            + ": it follows from the two rows above."
+            + _fig5_runs(s, "reduction_pct", 0),
         ],
         [
             "SOC reached, CC-CV",
             f"{PN.fmt(PN.FIG5['soc_cccv_pct'], '%')} (equilibrium)",
             f"{100 * c['soc_end']:.1f} % at {c['t_end_min']:.0f} min; equilibrium (OCV = 4.2 V) "
             f"{100 * ch['soc_eq_4p2']:.1f} %",
-            "With our parameter set the OCV is 4.2 V at the equilibrium SOC given, above the "
-            f"paper's {PN.fmt(PN.FIG5['soc_cccv_pct'], '%')}: the electrode balance (n_Li, "
-            "cathode c_max) is among the uncertain parameters; after 45 min our CC-CV is still "
-            "creeping towards it.",
+            f"The equilibrium is the paper's {PN.fmt(PN.FIG5['soc_cccv_pct'], '%')} by "
+            "construction (n_Li is derived from it); after 45 min our CC-CV is "
+            f"{100 * (ch['soc_eq_4p2'] - c['soc_end']):.1f} points below it, still creeping "
+            "towards it." + _fig5_runs(s, "soc_cccv_pct"),
         ],
         [
             "SOC reached, MRG",
@@ -610,13 +714,13 @@ def _section_charge(s) -> list[str]:
             "charge capacity gain",
             PN.fmt(PN.FIG5["capacity_gain_pct"], "%"),
             f"{100 * (m['soc_end'] - c['soc_end']):.1f} points of SOC",
-            (
-                "Smaller"
-                if 100 * (m["soc_end"] - c["soc_end"]) < PN.FIG5["capacity_gain_pct"]
-                else "Not smaller"
+            _near(
+                100 * (m["soc_end"] - c["soc_end"]),
+                PN.FIG5["capacity_gain_pct"],
+                0.2,
+                ("Larger than the paper's", "Smaller than the paper's"),
             )
-            + " because our CC-CV gets closer to full within 45 min and our MRG charger stops "
-            "at the SOC above.",
+            + ": the MRG's SOC at its stop minus CC-CV's at 45 min.",
         ],
         [
             "max voltage under the MRG",
@@ -799,7 +903,12 @@ def _section_drive(s) -> list[str]:
                 else f"{', '.join(fv[1])} at {fv[0]:.1f} min "
                 f"(min c_e(0+) {f['vo_min_ce_xL']:.0f} mol/m^3)",
                 "In our cell the cathode surface saturates (theta_p > 0.99) before the electrolyte "
-                "depletes: " + WHY_ELECTROLYTE + ", and " + WHY_PARAMS + ".",
+                "depletes: "
+                + WHY_ELECTROLYTE
+                + ", and "
+                + WHY_PARAMS
+                + _electrolyte_pointer(s)
+                + ".",
             ],
             [
                 "MRG: first active constraint",
@@ -812,7 +921,8 @@ def _section_drive(s) -> list[str]:
                     + _fmt(f["mrg_thetap_first_min"], 1, " min")
                 ),
                 "Same constraint family (cathode surface saturation at the separator) binds; its "
-                "timing follows the profile, whose peaks differ: " + WHY_CYCLES + ".",
+                "timing follows the profile, whose peaks differ: " + WHY_CYCLES + " (Appendix B: "
+                "when each constraint binds; Appendix A: the profile variants).",
             ],
             [
                 "MRG: voltage above the VO limit 3.9 V",
@@ -992,6 +1102,49 @@ def _paper_mean(cycles: list[str], mode: str, k: float) -> float:
     return float(np.mean([PN.TABLE_II[(c, mode)][j] for c in cycles]))
 
 
+def _regen_pointer(s: Mapping[str, Any]) -> str:
+    d = (s.get("appendix") or {}).get("diagnosis", {}).get("regeneration", {})
+    k = max(s["scales"])
+    r = d.get(f"US06x3@{k:g}")
+    if not r or r["ceiling_pct"] is None:
+        return ""
+    return (
+        f" (Appendix B: on US06x3 {k:.1f}I our VO accepts {100 * r['vo_share']:.1f} % of the "
+        f"reference's regeneration, so no governor can gain more than {r['ceiling_pct']:.1f} % "
+        "of charge over it; runs `regen_1.0`, `mass_2200`, `peaks_1.5` change the profiles)"
+    )
+
+
+def _no_thetap_pointer(s: Mapping[str, Any]) -> str:
+    d = (s.get("appendix") or {}).get("diagnosis", {}).get("no_thetap", {})
+    if not d:
+        return ""
+    parts = [f"{r['discharge']:+.2f} % at {float(k):.1f}I" for k, r in d.items()]
+    return (
+        "; without its two theta_p <= 0.99 limits the MRG's average discharge benefit is "
+        + ", ".join(parts)
+        + " (runs `controller=mrg_no_thetap`, Appendix B)"
+    )
+
+
+def _electrolyte_pointer(s: Mapping[str, Any]) -> str:
+    a = (s.get("appendix") or {}).get("variants", {})
+    k = max(s["scales"])
+    parts = []
+    for n, v in a.items():
+        if v["group"] != "electrolyte":
+            continue
+        pc = v["numbers"]["per_cycle"]
+        dep = sum(1 for r in pc.values() if r["vo_first_ce_xL_150_s"] is not None)
+        parts.append(
+            f"with the paper-era electrolyte emulated (run `{n}`) the VO depletes c_e(0+) below "
+            f"150 mol/m^3 in {dep} of {len(pc)} runs and the {k:.1f}I average net energy benefit "
+            f"is {v['numbers'].get(f'energy@{k:g}'):+.2f} % (base "
+            f"{s['drive_summary'][f'energy@{k:g}']['mean']:+.2f} %)"
+        )
+    return ("; " + "; ".join(parts)) if parts else ""
+
+
 def _drive_differences(s: Mapping[str, Any]) -> str:
     """The paragraph explaining the Table II-III differences, from the numbers."""
     d = list(s["drive"].values())
@@ -1025,7 +1178,9 @@ def _drive_differences(s: Mapping[str, Any]) -> str:
         f"profiles regenerate {_span(regen, unit=' %')} of the charge they discharge. Our "
         f"{which}charge benefits are {chg}: {trend}; the paper's VO cut ever more "
         "regeneration as the currents grew (a cell whose voltage rose further above 3.9 V "
-        "under braking). (2) Discharge power: late in the high-scale cycles the cathode surface "
+        "under braking)"
+        + _regen_pointer(s)
+        + ". (2) Discharge power: late in the high-scale cycles the cathode surface "
         "saturates; the MRG enforces theta_p <= 0.99 there, and the VO, whose 2.8 V floor is "
         f"never reached (lowest VO voltage {vmin:.2f} V: the LiCoO2 OCP stays above 3.8 V up "
         "to theta_p = 0.999), does not"
@@ -1043,11 +1198,12 @@ def _drive_differences(s: Mapping[str, Any]) -> str:
                 f"; the VO violates theta_p <= 0.99 in {_count_text(n_viol, len(neg))} where it "
                 "is negative, drawing its extra discharge energy from that violation (table above)"
             )
+        txt += _no_thetap_pointer(s)
     txt += (
-        ". The paper's VO instead depleted the electrolyte at 0+ (Fig. 8); a likely reason "
-        "why its MRG still discharged more is that depletion collapses the voltage onto the "
-        "VO's 2.8 V floor, and the paper-era electrolyte model, which loses lithium, depleted "
-        "easily. Table III combines both effects, the discharge energy weighing most. The "
+        ". The paper's VO instead depleted the electrolyte at 0+ (Fig. 8), which could have "
+        "collapsed its voltage onto the VO's 2.8 V floor"
+        + _electrolyte_pointer(s)
+        + ". Table III combines both effects, the discharge energy weighing most. The "
         f"paper's text gives {PN.pct(PN.TEXT_US06X3_14I['discharge'])} for US06x3 1.4I "
         f"discharge, its Table II {PN.pct(PN.TABLE_II[('US06x3', 'Discharge')][2])} (both "
         "quoted as written)."
@@ -1132,7 +1288,8 @@ def _section_differences() -> list[str]:
         "drive cycles use all 15 constraints of `constraints.paper()` at the locations the "
         "paper lists; which limits the published drive-cycle runs enforced is not known (the "
         "authors' scripts enforce different subsets), and their initial electrolyte "
-        "concentration was 2000 mol/m^3 where the paper set (and we) use 1000.",
+        "concentration was 2000 mol/m^3 where the paper set (and we) use 1000 (run `c_e0_2000`, "
+        "Appendix A).",
         "Fig. 5: the MRG charger terminates at the SOC stated (the cell then rests), because the "
         "last fraction of a percent costs more than the rest of the reproduction.",
     ]

@@ -23,12 +23,17 @@ Kinds (paper cell ``DFN("paper")``, thermal, 1 s control steps, 5 s horizon):
 ``drive``
     Figs. 8-12, Tables II-III: a paper drive-cycle profile (:func:`battery_env.cycles.
     paper_profiles`, scaled to a net discharge of 0.4 k 35 A h/m^2) from OCV 3.8 V, governed by
-    the MRG on :func:`battery_env.constraints.paper` or by voltage-only 2.8-3.9 V.
+    the MRG on :func:`battery_env.constraints.paper` or by voltage-only 2.8-3.9 V
+    (``"mrg_no_thetap"``: the MRG without the two theta_p <= 0.99 limits, a diagnostic).
 ``limits``
     Remark 2: the same drive cycle under the MRG while the LMRG's explicit program gives, at
     every step, the largest safe discharge and charge current (eq. 38) and the power capacity
     (eq. 39); every ``every_s`` seconds the MRG itself, asked for +-``probe_c`` C, gives the
     simulated limit to compare with.
+
+Every kind but ``limits`` takes an optional ``variant`` (a key of
+:data:`governors.paper.variants.VARIANTS`; absent = the base set and profiles): the sensitivity
+appendix's runs.
 """
 
 from __future__ import annotations
@@ -90,6 +95,7 @@ _HASHED = (
 #: ... except this package, of which only this module defines results (the report, figures
 #: and plan only read them, so editing them reuses the cached simulations).
 _PAPER = Path(__file__).resolve().parent
+_PAPER_HASHED = ("runs.py", "variants.py")
 
 
 @dataclass(frozen=True)
@@ -111,9 +117,17 @@ class RunSpec:
         """A spec from keyword arguments."""
         return cls(kind, tuple(sorted(args.items())))
 
-    def get(self, name: str) -> Any:
-        """The argument ``name``."""
-        return dict(self.args)[name]
+    def get(self, name: str, default: Any = KeyError) -> Any:
+        """The argument ``name`` (``default`` if given and the spec has none)."""
+        args = dict(self.args)
+        if default is KeyError or name in args:
+            return args[name]
+        return default
+
+    @property
+    def variant(self) -> str:
+        """The sensitivity variant of the run (``"base"``: none)."""
+        return self.get("variant", "base")
 
     @property
     def label(self) -> str:
@@ -138,18 +152,36 @@ class RunSpec:
             return 5.0 + 40.0 * (self.get("governor") == "mrg") * (self.get("stop_soc") > 0.995)
         if self.kind == "limits":
             return 20.0
-        return (4.0 if self.get("controller") == "mrg" else 6.0) * self.get("k") ** 4
+        return (4.0 if self.get("controller") != "vo" else 6.0) * self.get("k") ** 4
 
 
-def pulse_spec(scenario: str, governor: str, constraints: str = "scenario") -> RunSpec:
+def _variant_args(variant: str) -> dict[str, str]:
+    if variant == "base":
+        return {}
+    from .variants import VARIANTS
+
+    if variant not in VARIANTS:
+        raise ValueError(f"variant: unknown {variant!r}; known: base, {sorted(VARIANTS)}")
+    return {"variant": variant}
+
+
+def pulse_spec(
+    scenario: str, governor: str, constraints: str = "scenario", variant: str = "base"
+) -> RunSpec:
     """A pulse run: ``scenario`` in :data:`PULSE_SCENARIOS`; ``governor`` one of ``"none"``,
     ``"mrg"``, ``"lmrg"`` (library defaults: every horizon step checked, affine drift kept) or
     ``"lmrg_paper"`` (the paper's eq. 29-31: end of horizon only, no drift); ``constraints``
-    ``"scenario"`` or ``"paper"``."""
-    return RunSpec.make("pulse", scenario=scenario, governor=governor, constraints=constraints)
+    ``"scenario"`` or ``"paper"``; ``variant`` a sensitivity variant (``"base"``: none)."""
+    return RunSpec.make(
+        "pulse",
+        scenario=scenario,
+        governor=governor,
+        constraints=constraints,
+        **_variant_args(variant),
+    )
 
 
-def charge_spec(governor: str, stop_soc: float = 0.999) -> RunSpec:
+def charge_spec(governor: str, stop_soc: float = 0.999, variant: str = "base") -> RunSpec:
     """A Fig. 5 run: ``governor`` ``"cccv"`` (4.2 V) or ``"mrg"`` (plating only)."""
     return RunSpec.make(
         "charge",
@@ -158,12 +190,16 @@ def charge_spec(governor: str, stop_soc: float = 0.999) -> RunSpec:
         c_rate=-1.0,
         duration_s=CHARGE_DURATION_S,
         stop_soc=float(stop_soc),
+        **_variant_args(variant),
     )
 
 
-def drive_spec(cycle: str, k: float, controller: str) -> RunSpec:
-    """A drive-cycle run: paper cycle key, scale ``k``, ``controller`` ``"mrg"`` or ``"vo"``."""
-    return RunSpec.make("drive", cycle=cycle, k=float(k), controller=controller)
+def drive_spec(cycle: str, k: float, controller: str, variant: str = "base") -> RunSpec:
+    """A drive-cycle run: paper cycle key, scale ``k``, ``controller`` ``"mrg"``, ``"vo"`` or
+    ``"mrg_no_thetap"``."""
+    return RunSpec.make(
+        "drive", cycle=cycle, k=float(k), controller=controller, **_variant_args(variant)
+    )
 
 
 def limits_spec(
@@ -194,7 +230,7 @@ def code_version() -> str:
                     for f in p.rglob("*")
                     if f.suffix in (".py", ".csv")
                     and f.is_file()
-                    and (_PAPER not in f.resolve().parents or f.name == "runs.py")
+                    and (_PAPER not in f.resolve().parents or f.name in _PAPER_HASHED)
                 )
             )
             for f in files:
@@ -205,7 +241,7 @@ def code_version() -> str:
 
 
 # ---------------------------------------------------------------------------------- workers
-_MODEL = None
+_MODELS: dict[str, Any] = {}
 
 
 def _worker_init() -> None:
@@ -218,18 +254,20 @@ def _worker_init() -> None:
     _model()
 
 
-def _model():
-    global _MODEL
-    if _MODEL is None:
-        from battery_env import DFN
+def _model(variant: str = "base"):
+    """The paper cell (or a sensitivity variant's), built once per process."""
+    if variant not in _MODELS:
+        from .variants import make_model
 
-        _MODEL = DFN("paper")
-        _MODEL.step(_MODEL.initial_state(ocv=3.8), 1.0, 1.0)  # compile / load the kernel
-    return _MODEL
+        m = make_model(variant)
+        m.step(m.initial_state(ocv=3.8), 1.0, 1.0)  # compile / load the kernel
+        _MODELS[variant] = m
+    return _MODELS[variant]
 
 
 def constraint_set(name: str):
-    """``"scenario"`` (the paper's pulse-run set), ``"paper"``, ``"plating"`` or ``"vo"``."""
+    """``"scenario"`` (the paper's pulse-run set), ``"paper"``, ``"plating"``, ``"vo"`` or
+    ``"paper_no_thetap"`` (the paper's without theta_p <= 0.99)."""
     from battery_env import constraints
 
     if name == "scenario":
@@ -240,6 +278,8 @@ def constraint_set(name: str):
         return constraints.plating()
     if name == "vo":
         return constraints.voltage_only(2.8, 3.9)
+    if name == "paper_no_thetap":
+        return constraints.paper().drop("theta_p_xLnLs_max", "theta_p_xL_max")
     raise ValueError(f"constraints: unknown set {name!r}")
 
 
@@ -266,7 +306,7 @@ def _trajectory_dict(traj) -> dict[str, Any]:
 def _run_pulse(spec: RunSpec) -> dict[str, Any]:
     from governors import LMRG, MRG, simulate
 
-    model = _model()
+    model = _model(spec.variant)
     ocv, c_rate = PULSE_SCENARIOS[spec.get("scenario")]
     amp = c_rate * model.one_c
     cs = constraint_set(spec.get("constraints"))
@@ -291,7 +331,7 @@ def _run_pulse(spec: RunSpec) -> dict[str, Any]:
 def _run_charge(spec: RunSpec) -> dict[str, Any]:
     from governors import CCCV, MRG, simulate
 
-    model = _model()
+    model = _model(spec.variant)
     amp = spec.get("c_rate") * model.one_c
     stop = spec.get("stop_soc")
     if spec.get("governor") == "cccv":
@@ -315,19 +355,21 @@ def _run_charge(spec: RunSpec) -> dict[str, Any]:
     return res
 
 
-def _profile(cycle: str, k: float):
-    from battery_env.cycles import paper_profiles
+def _profile(cycle: str, k: float, variant: str = "base"):
+    from .variants import make_profiles
 
-    return paper_profiles(k, _model().one_c)[cycle]
+    return make_profiles(variant, k, _model().one_c)[cycle]
 
 
 def _run_drive(spec: RunSpec) -> dict[str, Any]:
     from governors import MRG, VoltageOnly, simulate
 
-    model = _model()
-    prof = _profile(spec.get("cycle"), spec.get("k"))
-    if spec.get("controller") == "mrg":
-        gov = MRG(model, constraint_set("paper"), horizon=HORIZON_S, dt=DT_S)
+    model = _model(spec.variant)
+    prof = _profile(spec.get("cycle"), spec.get("k"), spec.variant)
+    ctrl = spec.get("controller")
+    if ctrl in ("mrg", "mrg_no_thetap"):
+        cs = constraint_set("paper" if ctrl == "mrg" else "paper_no_thetap")
+        gov = MRG(model, cs, horizon=HORIZON_S, dt=DT_S)
     else:
         gov = VoltageOnly(model, 2.8, 3.9, horizon=HORIZON_S, dt=DT_S)
 

@@ -1,0 +1,666 @@
+"""The sensitivity appendix and the high-scale diagnosis of Tables II-III, from the runs.
+
+:func:`summarize_appendix` computes, for the base set and every variant of
+:mod:`governors.paper.variants`, every headline number (Fig. 5 times and SOCs, the ungoverned
+7C pulses' stop, the Tables II-III averages at each scale) and its change from the base; and,
+on the base runs, which constraint binds when for each controller, how much regeneration each
+controller lets through (the charge benefit's ceiling) and the MRG without the theta_p <= 0.99
+limits. :func:`section_appendix` renders both as REPORT.md sections, :func:`fig_sensitivity`
+draws the appendix figure. Every statement is computed from the runs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import metrics as M
+from . import paper_numbers as PN
+from .plan import Plan
+from .runs import DT_S, RunSpec, constraint_set
+from .variants import VARIANTS
+
+__all__ = [
+    "HEADLINE_KEYS",
+    "binding_table",
+    "fig_sensitivity",
+    "headline_notes",
+    "headline_numbers",
+    "section_appendix",
+    "summarize_appendix",
+]
+
+Results = Mapping[RunSpec, Mapping[str, Any]]
+
+#: The headline numbers of the appendix: key -> (label, unit, paper value or None).
+HEADLINE_KEYS: dict[str, tuple[str, str, float | None]] = {
+    "t95_cccv_min": ("Fig. 5 CC-CV 60->95 %", "min", PN.FIG5["t95_cccv_min"]),
+    "t95_mrg_min": ("Fig. 5 MRG 60->95 %", "min", PN.FIG5["t95_mrg_min"]),
+    "reduction_pct": ("Fig. 5 reduction", "%", PN.FIG5["reduction_pct"]),
+    "soc_cccv_pct": ("Fig. 5 CC-CV SOC at 45 min", "%", PN.FIG5["soc_cccv_pct"]),
+    "soc_eq_pct": ("equilibrium SOC at 4.2 V", "%", PN.FIG5["soc_cccv_pct"]),
+    "stop_7c_s": ("7C pulses: model stops", "s", PN.FIG2_FIG3["depletion_model_stops_s"]),
+}
+for _k in PN.SCALES:
+    _j = PN.SCALES.index(_k)
+    for _m, _mode in (("discharge", "Discharge"), ("charge", "Charge")):
+        HEADLINE_KEYS[f"{_m}@{_k:g}"] = (
+            f"Table II avg {_m} {_k:.1f}I",
+            "%",
+            PN.TABLE_II_SUMMARY[("Average", _mode)][_j],
+        )
+    HEADLINE_KEYS[f"energy@{_k:g}"] = (
+        f"Table III avg energy {_k:.1f}I",
+        "%",
+        PN.TABLE_III_SUMMARY["Average"][_j],
+    )
+
+
+# ------------------------------------------------------------------------------ numbers
+def headline_numbers(R: Results, plan: Plan, variant: str = "base") -> dict[str, Any]:
+    """Every headline number the runs of ``variant`` give (keys of :data:`HEADLINE_KEYS`;
+    absent where the variant does not repeat the run), plus drive-cycle details."""
+    v = None if variant == "base" else VARIANTS[variant]
+    out: dict[str, Any] = {}
+    if v is None or v.runs_cell:
+        cc, mr = R[plan.charge("cccv", variant)], R[plan.charge("mrg", variant)]
+        c, m = M.charge_metrics(cc), M.charge_metrics(mr)
+        out["t95_cccv_min"] = c["t95_min"]
+        out["t95_mrg_min"] = m["t95_min"]
+        out["reduction_pct"] = (
+            100.0 * (1.0 - m["t95_min"] / c["t95_min"]) if c["t95_min"] and m["t95_min"] else None
+        )
+        out["soc_cccv_pct"] = 100.0 * c["soc_end"]
+        out["soc_eq_pct"] = 100.0 * float(cc["soc_eq_4p2"])
+    if v is None or v.runs_pulse:
+        pm = M.pulse_metrics(R[plan.pulse("depletion", "none", variant=variant)])
+        out["stop_7c_s"] = pm["failure_s"]
+        out["stop_7c_variable"] = pm["failure_variable"]
+        out["depletion_7c_s"] = pm["first_depletion_s"]
+    per_cycle: dict[str, Any] = {}
+    for k in plan.scales:
+        vals: dict[str, list[float]] = {"discharge": [], "charge": [], "energy": []}
+        for cyc in plan.cycles:
+            mrg, vo = R[plan.drive(cyc, k, "mrg", variant)], R[plan.drive(cyc, k, "vo", variant)]
+            b = M.benefits(mrg, vo)
+            for key in vals:
+                vals[key].append(b[key])
+            ce_vo = np.asarray(vo["outputs"]["ce_xL"][1:], float)
+            per_cycle[f"{cyc}@{k:g}"] = {
+                **{key: b[key] for key in vals},
+                "vo_min_ce_xL": float(ce_vo.min()) if ce_vo.size else None,
+                "vo_first_ce_xL_150_s": M.first_time(
+                    np.asarray(vo["time"][1:], float), ce_vo < 150.0
+                ),
+                "vo_error": vo.get("error"),
+                "mrg_error": mrg.get("error"),
+            }
+        for key, vs in vals.items():
+            out[f"{key}@{k:g}"] = M.mean_std(vs)[0]
+    out["per_cycle"] = per_cycle
+    return out
+
+
+def _governed_steps(res: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    beta = np.asarray(res["beta"], float)
+    n = beta.size
+    lim = np.array([x or "" for x in res["limiting"]][:n], dtype=object)
+    return {
+        "t": np.asarray(res["time"], float)[:n],
+        "i_ref": np.asarray(res["i_ref"], float)[:n],
+        "i": np.asarray(res["current"], float)[:n],
+        "gov": beta < 1.0 - 1e-12,
+        "lim": lim,
+    }
+
+
+def binding(res: Mapping[str, Any]) -> dict[str, dict[str, float]]:
+    """Per limiting constraint of one run: governed steps, the charge cut while discharging
+    and while charging [A h/m^2], the first time it binds and the share of its discharge cut
+    that falls in the last third of the cycle."""
+    g = _governed_steps(res)
+    n_cycle = len(res["profile_current"])
+    out: dict[str, dict[str, float]] = {}
+    for name in sorted(set(g["lim"][g["gov"]])):
+        mask = g["gov"] & (g["lim"] == name)
+        dis, chg = mask & (g["i_ref"] > 0), mask & (g["i_ref"] < 0)
+        cut = np.abs(g["i_ref"] - g["i"]) * DT_S / 3600.0
+        late = g["t"] >= 2.0 * n_cycle * DT_S / 3.0
+        cut_dis = float(cut[dis].sum())
+        out[name or "(none named)"] = {
+            "steps": int(mask.sum()),
+            "cut_discharge_Ah_m2": cut_dis,
+            "cut_charge_Ah_m2": float(cut[chg].sum()),
+            "first_min": float(g["t"][mask][0] / 60.0),
+            "late_share_discharge": float(cut[dis & late].sum() / cut_dis) if cut_dis else 0.0,
+        }
+    return out
+
+
+def regeneration(res: Mapping[str, Any]) -> dict[str, float]:
+    """Charge [A h/m^2] the reference asks to regenerate and the share the run accepted."""
+    g = _governed_steps(res)
+    ref = float(-np.clip(g["i_ref"], None, 0.0).sum() * DT_S / 3600.0)
+    got = float(-np.clip(g["i"], None, 0.0).sum() * DT_S / 3600.0)
+    return {"ref_Ah_m2": ref, "accepted_Ah_m2": got, "share": got / ref if ref else math.nan}
+
+
+def binding_table(R: Results, plan: Plan, k: float, controller: str) -> dict[str, Any]:
+    """:func:`binding` summed over the cycles at scale ``k`` for ``controller``."""
+    agg: dict[str, dict[str, Any]] = {}
+    for cyc in plan.cycles:
+        for name, b in binding(R[plan.drive(cyc, k, controller)]).items():
+            a = agg.setdefault(
+                name,
+                {
+                    "steps": 0,
+                    "cut_discharge_Ah_m2": 0.0,
+                    "cut_charge_Ah_m2": 0.0,
+                    "cycles": 0,
+                    "first_min": [],
+                    "late_dis": 0.0,
+                },
+            )
+            a["steps"] += b["steps"]
+            a["cut_discharge_Ah_m2"] += b["cut_discharge_Ah_m2"]
+            a["cut_charge_Ah_m2"] += b["cut_charge_Ah_m2"]
+            a["cycles"] += 1
+            a["first_min"].append(b["first_min"])
+            a["late_dis"] += b["late_share_discharge"] * b["cut_discharge_Ah_m2"]
+    for a in agg.values():
+        a["late_share_discharge"] = (
+            a["late_dis"] / a["cut_discharge_Ah_m2"] if a["cut_discharge_Ah_m2"] else 0.0
+        )
+        a["first_min_range"] = [min(a["first_min"]), max(a["first_min"])]
+        del a["late_dis"], a["first_min"]
+    return agg
+
+
+def summarize_appendix(R: Results, plan: Plan) -> dict[str, Any]:
+    """The appendix's numbers (JSON-friendly); empty for a plan without variants."""
+    if not plan.variants:
+        return {}
+    base = headline_numbers(R, plan, "base")
+    variants: dict[str, Any] = {}
+    for name in plan.variants:
+        v = VARIANTS[name]
+        h = headline_numbers(R, plan, name)
+        delta = {
+            key: (h[key] - base[key])
+            if h.get(key) is not None and base.get(key) is not None
+            else None
+            for key in HEADLINE_KEYS
+            if key in h
+        }
+        variants[name] = {
+            "group": v.group,
+            "label": v.label,
+            "why": v.why,
+            "numbers": h,
+            "delta": delta,
+        }
+    high = [k for k in plan.scales if k > 1.0]
+    diag: dict[str, Any] = {"binding": {}, "regeneration": {}, "no_thetap": {}}
+    for k in high:
+        diag["binding"][f"{k:g}"] = {c: binding_table(R, plan, k, c) for c in ("mrg", "vo")}
+    for k in plan.scales:
+        for cyc in plan.cycles:
+            mrg, vo = R[plan.drive(cyc, k, "mrg")], R[plan.drive(cyc, k, "vo")]
+            rv, rm = regeneration(vo), regeneration(mrg)
+            diag["regeneration"][f"{cyc}@{k:g}"] = {
+                "ref_Ah_m2": rv["ref_Ah_m2"],
+                "vo_share": rv["share"],
+                "mrg_share": rm["share"],
+                "ceiling_pct": 100.0 * (1.0 / rv["share"] - 1.0) if rv["share"] else None,
+                "charge_benefit_pct": M.benefits(mrg, vo)["charge"],
+            }
+    for k in plan.diagnostic_scales():
+        vals: dict[str, list[float]] = {"discharge": [], "charge": [], "energy": []}
+        viol = 0
+        for cyc in plan.cycles:
+            nt, vo = R[plan.drive(cyc, k, "mrg_no_thetap")], R[plan.drive(cyc, k, "vo")]
+            b = M.benefits(nt, vo)
+            for key in vals:
+                vals[key].append(b[key])
+            viol += bool(M.violations(nt, constraint_set("paper")))
+        diag["no_thetap"][f"{k:g}"] = {
+            **{key: M.mean_std(vs)[0] for key, vs in vals.items()},
+            "per_cycle_discharge": vals["discharge"],
+            "runs_violating_paper_set": viol,
+        }
+    return {"base": base, "variants": variants, "diagnosis": diag}
+
+
+# ------------------------------------------------------------------------------ text
+def _f(x: float | None, nd: int = 1, unit: str = "") -> str:
+    return "-" if x is None or not math.isfinite(x) else f"{x:.{nd}f}{unit}"
+
+
+def _d(x: float | None, nd: int = 1) -> str:
+    return "" if x is None or not math.isfinite(x) else f" ({x:+.{nd}f})"
+
+
+def _nd(key: str) -> int:
+    return 0 if key == "stop_7c_s" else (2 if "@" in key else 1)
+
+
+def _sign(x: float | None) -> int:
+    return 0 if x is None or not math.isfinite(x) else (1 if x > 0 else -1)
+
+
+def section_appendix(s: Mapping[str, Any]) -> list[str]:
+    """REPORT.md sections: the sensitivity appendix, the high-scale diagnosis, the closing
+    note (explanations confirmed, refuted, open)."""
+    a = s.get("appendix") or {}
+    if not a:
+        return []
+    base, var = a["base"], a["variants"]
+    L: list[str] = ["\n## Appendix A: sensitivity to the uncertain choices\n"]
+    L.append(
+        "Each run changes one [UNCERTAIN] choice of the paper set (battery_env/params/paper.py) "
+        "or of the drive-cycle construction, all else as in the base runs above, and repeats "
+        "every run a headline number depends on (cell: Fig. 5, the ungoverned 7C pulses and the "
+        "36 drive-cycle runs; profile and electrolyte: the drive cycles, electrolyte also the 7C "
+        "pulses). Cells: the variant's value, in parentheses its change from the base; '-' = "
+        "not repeated (unchanged). The appendix's Fig. 5 MRG charger stops at 99 % (its 60 -> "
+        "95 % time does not depend on it). Variant runs are labelled `variant=<name>` in the "
+        "cache. Figure: `appendix_sensitivity.png`.\n"
+    )
+    keys = list(HEADLINE_KEYS)
+    cols_a = [k for k in keys if "@" not in k]
+    cols_b = [k for k in keys if "@" in k]
+    for cols, title in ((cols_a, "Fig. 5 and the 7C pulses"), (cols_b, "Tables II-III averages")):
+        head = ["variant", *[f"{HEADLINE_KEYS[k][0]} [{HEADLINE_KEYS[k][1]}]" for k in cols]]
+        rows = [
+            ["paper", *[_f(HEADLINE_KEYS[k][2], _nd(k)) for k in cols]],
+            ["**base** (this report)", *[_f(base.get(k), _nd(k)) for k in cols]],
+        ]
+        for name, v in var.items():
+            if cols is cols_a and v["group"] == "profile":
+                continue
+            rows.append(
+                [
+                    f"`{name}`: {v['label']}",
+                    *[
+                        _f(v["numbers"].get(k), _nd(k)) + _d(v["delta"].get(k), _nd(k))
+                        if k in v["numbers"]
+                        else "-"
+                        for k in cols
+                    ],
+                ]
+            )
+        L.append(f"\n**{title}**\n")
+        L.append(_md_table(head, rows))
+    L.append("\nWhere each alternative comes from:\n")
+    for name, v in var.items():
+        L.append(f"- `{name}` ({v['group']}): {v['why']}.")
+    L.extend(_section_diagnosis(s))
+    L.extend(_closing_note(s))
+    return L
+
+
+def _md_table(head: list[str], rows: list[list[Any]]) -> str:
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _section_diagnosis(s: Mapping[str, Any]) -> list[str]:
+    a = s["appendix"]
+    d = a["diagnosis"]
+    L = ["\n## Appendix B: Tables II-III at high scale, what binds and why\n"]
+    L.append(
+        "Which constraint cuts the reference, when, for each controller (base runs, summed over "
+        "the six cycles). 'cut' = the charge [A h/m^2] the governor removed from the reference "
+        "while it asked to discharge / to charge; 'late' = the share of the discharge cut in the "
+        "last third of the cycle; 'first' = when it first binds (range over cycles).\n"
+    )
+    rows = []
+    for k, per in d["binding"].items():
+        for ctrl, tab in per.items():
+            for name, b in sorted(tab.items(), key=lambda kv: -kv[1]["cut_discharge_Ah_m2"]):
+                rows.append(
+                    [
+                        f"{float(k):.1f}I",
+                        "MRG" if ctrl == "mrg" else "VO",
+                        name,
+                        f"{b['cycles']}",
+                        f"{b['steps']}",
+                        f"{b['cut_discharge_Ah_m2']:.3f}",
+                        f"{b['cut_charge_Ah_m2']:.3f}",
+                        f"{100 * b['late_share_discharge']:.0f} %",
+                        f"{b['first_min_range'][0]:.1f}-{b['first_min_range'][1]:.1f} min",
+                    ]
+                )
+    L.append(
+        _md_table(
+            [
+                "scale",
+                "controller",
+                "binding constraint",
+                "cycles",
+                "steps",
+                "cut discharging",
+                "cut charging",
+                "late",
+                "first",
+            ],
+            rows,
+        )
+    )
+    # regeneration ceiling
+    L.append(
+        "\nThe charge benefit's ceiling: the share of the reference's regenerative charge each "
+        "controller accepts. No governor can accept more than the reference, so the charge "
+        "benefit over VO is at most 1 / (VO share) - 1 (in charge; power differs by the "
+        "voltage).\n"
+    )
+    rows = []
+    for key, r in d["regeneration"].items():
+        cyc, k = key.split("@")
+        if float(k) != max(s["scales"]) and cyc != "US06x3":
+            continue
+        j = PN.SCALES.index(float(k)) if float(k) in PN.SCALES else None
+        paper = PN.TABLE_II[(cyc, "Charge")][j] if j is not None else None
+        rows.append(
+            [
+                f"{cyc} {float(k):.1f}I",
+                f"{r['ref_Ah_m2']:.2f}",
+                f"{100 * r['vo_share']:.1f} %",
+                f"{100 * r['mrg_share']:.1f} %",
+                _f(r["ceiling_pct"], 1, " %"),
+                _f(r["charge_benefit_pct"], 2, "%"),
+                PN.pct(paper) if paper is not None else "-",
+            ]
+        )
+    L.append(
+        _md_table(
+            [
+                "run",
+                "reference regen [A h/m^2]",
+                "VO accepts",
+                "MRG accepts",
+                "ceiling",
+                "ours",
+                "paper",
+            ],
+            rows,
+        )
+    )
+    if d["no_thetap"]:
+        L.append(
+            "\nThe MRG without the two theta_p <= 0.99 limits (`controller=mrg_no_thetap`, "
+            "the other 13 constraints kept) against the same VO runs:\n"
+        )
+        rows = []
+        for k, r in d["no_thetap"].items():
+            rows.append(
+                [
+                    f"{float(k):.1f}I",
+                    _f(s["drive_summary"][f"discharge@{k}"]["mean"], 2, "%"),
+                    _f(r["discharge"], 2, "%"),
+                    _f(s["drive_summary"][f"energy@{k}"]["mean"], 2, "%"),
+                    _f(r["energy"], 2, "%"),
+                    _f(r["charge"], 2, "%"),
+                    f"{r['runs_violating_paper_set']} of {len(r['per_cycle_discharge'])}",
+                ]
+            )
+        L.append(
+            _md_table(
+                [
+                    "scale",
+                    "discharge: MRG",
+                    "discharge: MRG w/o theta_p",
+                    "energy: MRG",
+                    "energy: MRG w/o theta_p",
+                    "charge: MRG w/o theta_p",
+                    "w/o theta_p runs violating theta_p",
+                ],
+                rows,
+            )
+        )
+    return L
+
+
+def _closing_note(s: Mapping[str, Any]) -> list[str]:
+    """Each explanation the report gives, with the run that tests it and its verdict."""
+    a = s["appendix"]
+    base, var, d = a["base"], a["variants"], a["diagnosis"]
+    kmax = f"{max(s['scales']):g}"
+    items: list[tuple[str, str, str]] = []  # (verdict, explanation, evidence)
+
+    def num(name: str, key: str):
+        return var.get(name, {}).get("numbers", {}).get(key)
+
+    # 1. electrode balance -> Fig. 5
+    t_base, t_old = base.get("t95_cccv_min"), num("n_li_dfn_rg", "t95_cccv_min")
+    p = PN.FIG5["t95_cccv_min"]
+    if t_base is not None and t_old is not None:
+        ok = abs(t_base / p - 1) <= 0.10 and abs(t_old / p - 1) > 0.10
+        items.append(
+            (
+                "confirmed" if ok else "not confirmed",
+                "The Fig. 5 CC-CV time differed because of the electrode balance (n_Li).",
+                f"with n_Li derived from the paper's 96 % at 4.2 V, CC-CV takes {t_base:.1f} min "
+                f"(paper {p}); run `n_li_dfn_rg` (2.5975, equilibrium "
+                f"{_f(num('n_li_dfn_rg', 'soc_eq_pct'))} %) gives {t_old:.1f} min",
+            )
+        )
+    # 2. parameter choices -> sign of Tables II-III at high scale
+    e_base = base.get(f"energy@{kmax}")
+    cell = {n: v for n, v in var.items() if v["group"] == "cell"}
+    flips = [n for n, v in cell.items() if _sign(v["numbers"].get(f"energy@{kmax}")) > 0]
+    rng = [v["numbers"].get(f"energy@{kmax}") for v in cell.values()]
+    rng = [x for x in rng if x is not None]
+    if rng and e_base is not None:
+        items.append(
+            (
+                "refuted" if not flips and e_base < 0 else "supported",
+                f"An uncertain cell parameter (n_Li, c_max_p, c_e0, films, Arrhenius) explains the "
+                f"sign of the {float(kmax):.1f}I net energy benefit (paper +"
+                f"{PN.TABLE_III_SUMMARY['Average'][-1]:.2f} %).",
+                f"base {e_base:+.2f} %; the five cell variants give {min(rng):+.2f} to "
+                f"{max(rng):+.2f} %"
+                + (f"; positive with {', '.join(f'`{n}`' for n in flips)}" if flips else ""),
+            )
+        )
+    # 3. theta_p limit -> negative discharge benefit
+    nt = d["no_thetap"].get(kmax)
+    dis = s["drive_summary"][f"discharge@{kmax}"]["mean"]
+    if nt is not None:
+        ok = nt["discharge"] >= -0.5 and dis < nt["discharge"]
+        items.append(
+            (
+                "confirmed" if ok else "not confirmed",
+                "The MRG draws less discharge power than VO late in the high-scale cycles because "
+                "it enforces theta_p <= 0.99 at the cathode surface, which VO ignores.",
+                f"{float(kmax):.1f}I average discharge benefit {dis:+.2f} % with it, "
+                f"{nt['discharge']:+.2f} % without it (`mrg_no_thetap`); Appendix B: the MRG's "
+                "discharge cut is theta_p's",
+            )
+        )
+    # 4. charge benefit ceiling
+    us = d["regeneration"].get(f"US06x3@{kmax}")
+    if us is not None and us["ceiling_pct"] is not None:
+        paper = PN.TABLE_II[("US06x3", "Charge")][PN.SCALES.index(float(kmax))]
+        items.append(
+            (
+                "confirmed" if us["ceiling_pct"] < paper else "refuted",
+                "Our US06x3 charge benefit is small because our VO already accepts most of the "
+                "reference's regeneration.",
+                f"VO accepts {100 * us['vo_share']:.1f} % of it at {float(kmax):.1f}I, so no "
+                f"governor can exceed +{us['ceiling_pct']:.1f} % (paper: {PN.pct(paper)}; "
+                f"ours {us['charge_benefit_pct']:.2f} %)",
+            )
+        )
+    # 5. profiles
+    prof = {n: v for n, v in var.items() if v["group"] == "profile"}
+    if prof and e_base is not None:
+        pos = [n for n, v in prof.items() if _sign(v["numbers"].get(f"energy@{kmax}")) > 0]
+        vals = ", ".join(
+            f"`{n}` {v['numbers'].get(f'energy@{kmax}'):+.2f} % (charge "
+            f"{v['numbers'].get(f'charge@{kmax}'):+.1f} %)"
+            for n, v in prof.items()
+        )
+        items.append(
+            (
+                "supported" if pos else "refuted (for the constructions tried)",
+                "Profiles with more regeneration or other peaks (the paper's measured currents) "
+                f"would change the sign of the {float(kmax):.1f}I net energy benefit.",
+                vals,
+            )
+        )
+    # 6. paper-era electrolyte
+    el = {n: v for n, v in var.items() if v["group"] == "electrolyte"}
+    if el and e_base is not None:
+        pos = [n for n, v in el.items() if _sign(v["numbers"].get(f"energy@{kmax}")) > 0]
+        parts = []
+        for n, v in el.items():
+            pc = v["numbers"]["per_cycle"]
+            dep = [c for c, r in pc.items() if r["vo_first_ce_xL_150_s"] is not None]
+            parts.append(
+                f"`{n}` {v['numbers'].get(f'energy@{kmax}'):+.2f} % (VO runs depleting c_e(0+) "
+                f"below 150: {len(dep)} of {len(pc)}; 7C stop "
+                f"{_f(v['numbers'].get('stop_7c_s'), 0, ' s')})"
+            )
+        items.append(
+            (
+                "supported" if pos else "refuted (for the emulation)",
+                "The paper-era electrolyte, which lost lithium, would change the sign (through "
+                "VO depleting c_e(0+) as in the paper's Fig. 8).",
+                "; ".join(parts),
+            )
+        )
+    L = ["\n## Closing note: the explanations, tested\n"]
+    for verdict, what, ev in items:
+        L.append(f"- **{verdict}**: {what} Evidence: {ev}.")
+    L.append(
+        "- **still open**: the paper's measured LiFePO4-cell current profiles themselves (not "
+        "public; the profile variants only bracket them), the constraint subset the published "
+        "drive-cycle runs enforced, the 35 vs 67 A/m^2 reading of the drive-cycle scaling, the "
+        "spatial pattern of the paper-era electrolyte's loss (the emulation reproduces only its "
+        "size) and the 70/35/70 mesh."
+    )
+    return L
+
+
+# ------------------------------------------------------------------------------ figure
+def fig_sensitivity(s: Mapping[str, Any], path: Path) -> Path:
+    """Every headline number of every variant beside the base's and the paper's."""
+    from .figures import _save, _subplots
+
+    a = s["appendix"]
+    base, var = a["base"], a["variants"]
+    keys = [k for k in HEADLINE_KEYS if k != "soc_eq_pct"]
+    ncol = 4
+    nrow = math.ceil(len(keys) / ncol)
+    fig, axes = _subplots(nrow, ncol, figsize=(13.0, 2.6 * nrow + 0.8), squeeze=False)
+    names = list(var)
+    y = np.arange(len(names))
+    for ax, key in zip(axes.ravel(), keys, strict=False):
+        label, unit, paper = HEADLINE_KEYS[key]
+        vals = [var[n]["numbers"].get(key, np.nan) for n in names]
+        vals = [np.nan if v is None else v for v in vals]
+        colors = [
+            {"cell": "C0", "profile": "C2", "electrolyte": "C3"}[var[n]["group"]] for n in names
+        ]
+        ax.barh(y, vals, color=colors, height=0.7)
+        if base.get(key) is not None:
+            ax.axvline(base[key], color="k", lw=1.2, label="base")
+        if paper is not None:
+            ax.axvline(paper, color="0.5", lw=1.2, ls="--", label="paper")
+        if "@" in key:
+            ax.axvline(0.0, color="k", lw=0.4)
+        ax.set_yticks(y, names if ax in axes[:, 0] else [""] * len(names), fontsize=7)
+        ax.invert_yaxis()
+        ax.set_title(f"{label} [{unit}]", fontsize=8)
+        ax.tick_params(axis="x", labelsize=7)
+    for ax in axes.ravel()[len(keys) :]:
+        ax.axis("off")
+    fig.suptitle(
+        "Appendix A: headline numbers per variant (blue: cell, green: profile, red: electrolyte "
+        "emulation; black: base, dashed: paper; no bar: not repeated)",
+        fontsize=9,
+    )
+    return _save(fig, path)
+
+
+# ------------------------------------------------------------------------------ headline
+def _rel(ours: float | None, paper: float) -> str:
+    return "-" if ours is None else f"{100 * (ours / paper - 1):+.0f} %"
+
+
+def _span_of(a: Mapping[str, Any], key: str, groups: tuple[str, ...]) -> str:
+    vals = [
+        (v["numbers"][key], n)
+        for n, v in a["variants"].items()
+        if v["group"] in groups and v["numbers"].get(key) is not None
+    ]
+    if not vals:
+        return "-"
+    (lo, nlo), (hi, nhi) = min(vals), max(vals)
+    nd = 0 if key == "stop_7c_s" else (2 if "@" in key else 1)
+    return f"{lo:.{nd}f} (`{nlo}`) to {hi:.{nd}f} (`{nhi}`)"
+
+
+def headline_notes(s: Mapping[str, Any]) -> list[str]:
+    """One line per headline row that differs from the paper, naming the runs that explain it
+    (empty without the appendix, e.g. in the quick run)."""
+    a = s.get("appendix") or {}
+    if not a:
+        return []
+    base, var, diag = a["base"], a["variants"], a["diagnosis"]
+    L: list[str] = []
+    old = var.get("n_li_dfn_rg", {}).get("numbers", {})
+    for key, row in (
+        ("t95_cccv_min", "Fig. 5 CC-CV"),
+        ("t95_mrg_min", "Fig. 5 MRG"),
+        ("reduction_pct", "Fig. 5 reduction"),
+    ):
+        label, unit, paper = HEADLINE_KEYS[key]
+        ours = base.get(key)
+        within = ours is not None and abs(ours / paper - 1) <= 0.10
+        txt = (
+            f"- {row}: {_f(ours)} {unit} vs {paper:g} {unit} ({_rel(ours, paper)}, "
+            + ("within 10 %" if within else "not within 10 %")
+            + f"). With dfn_rg.m's n_Li (run `n_li_dfn_rg`): {_f(old.get(key))} {unit}; "
+            f"over the cell variants of Appendix A: {_span_of(a, key, ('cell',))}"
+        )
+        L.append(txt + ".")
+    t7 = base.get("stop_7c_s")
+    L.append(
+        f"- Fig. 3 7C stop: {_f(t7, 0)} s vs 66 s; with the paper-era electrolyte emulated "
+        f"(runs `ce_loss`): {_span_of(a, 'stop_7c_s', ('electrolyte',))} s; over the cell "
+        f"variants: {_span_of(a, 'stop_7c_s', ('cell',))} s (Appendix A)."
+    )
+    L.append(
+        "- Table I: hardware and implementation (a MATLAB laptop vs compiled code); no run "
+        "explains it, `scripts/bench_governors.py` measures ours."
+    )
+    for k in s["scales"]:
+        if k not in (1.0, 1.4):
+            continue
+        kk = f"{k:g}"
+        r = diag["regeneration"].get(f"US06x3@{kk}", {})
+        nt = diag["no_thetap"].get(kk)
+        txt = (
+            f"- Tables II-III {k:.1f}I: net energy {_f(base.get(f'energy@{kk}'), 2)} % vs "
+            f"{HEADLINE_KEYS[f'energy@{kk}'][2]:.2f} %; over every variant "
+            f"{_span_of(a, f'energy@{kk}', ('cell', 'profile', 'electrolyte'))} % (Appendix A)"
+        )
+        if r.get("ceiling_pct") is not None:
+            txt += (
+                f"; charge: our VO already accepts {100 * r['vo_share']:.0f} % of US06x3's "
+                f"regeneration, a ceiling of +{r['ceiling_pct']:.0f} % (Appendix B)"
+            )
+        if nt is not None:
+            txt += (
+                f"; discharge: {nt['discharge']:+.2f} % without the MRG's theta_p <= 0.99 "
+                "limits (runs `mrg_no_thetap`, Appendix B)"
+            )
+        L.append(txt + ".")
+    return L
