@@ -509,7 +509,7 @@ def test_default_start_ranges_are_the_documented_ones_within_the_window():
     # another set moves the window and the default with it
     vo = FastChargeEnv(constraints=constraints.voltage_only(3.7, 4.2))
     w_lo, _ = vo.feasible_rest_soc
-    assert 0.4 < w_lo < 0.5 and vo._initial_soc == (w_lo, 0.5)
+    assert 0.39 < w_lo < 0.5 and vo._initial_soc == (w_lo, 0.5)  # 3.7 V at rest: SOC 0.3995
     with pytest.raises(ValueError, match="initial_soc: the default"):
         FastChargeEnv(constraints=constraints.voltage_only(3.8, 4.2))
 

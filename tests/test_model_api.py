@@ -38,9 +38,13 @@ def test_paper_soc_is_bulk_negative_stoichiometry():
     m = DFN("paper")
     out = m.outputs(m.initial_state(ocv=3.88))
     assert out.voltage == pytest.approx(3.88, abs=1e-9)
-    assert out.soc == pytest.approx(0.798, abs=2e-3)  # the paper's "80 %"
+    # n_Li is derived from the paper's 96 % at 4.2 V; with it the scripts' "80 %" (3.88 V) and
+    # "60 %" (3.765 V) are 76.0 % and 56.5 % (they would need n_Li = 2.601 and 2.593 mol/m^2)
+    assert out.soc == pytest.approx(0.760, abs=2e-3)
     out = m.outputs(m.initial_state(ocv=3.765))
-    assert out.soc == pytest.approx(0.603, abs=3e-3)  # the paper's "60 %"
+    assert out.soc == pytest.approx(0.565, abs=2e-3)
+    out = m.outputs(m.initial_state(ocv=4.2))
+    assert out.soc == pytest.approx(0.96, abs=1e-3)  # the paper's equilibrium at 4.2 V
 
 
 def test_initial_state_arguments(model):

@@ -231,7 +231,9 @@ def test_paper_plating_hazard_without_governor():
     eta = np.array(eta)
     assert eta.min() < -0.05
     first = int(np.argmax(eta < 0))
-    assert 20 <= first < 30  # measured: in the second pulse, t = 27 s
+    # measured: in the third pulse, t = 48 s (with n_Li derived from the paper's 96 %
+    # equilibrium 3.88 V is SOC 76 %; with dfn_rg.m's 2.5975 it was 80 % and t = 27 s)
+    assert 40 <= first < 50
 
 
 def test_paper_depletion_hazard_without_governor():

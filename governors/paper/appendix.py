@@ -82,7 +82,7 @@ def headline_numbers(R: Results, plan: Plan, variant: str = "base") -> dict[str,
         out["stop_7c_variable"] = pm["failure_variable"]
         out["depletion_7c_s"] = pm["first_depletion_s"]
     per_cycle: dict[str, Any] = {}
-    for k in plan.scales:
+    for k in plan.scales if v is None else plan.variant_scales(variant):
         vals: dict[str, list[float]] = {"discharge": [], "charge": [], "energy": []}
         for cyc in plan.cycles:
             mrg, vo = R[plan.drive(cyc, k, "mrg", variant)], R[plan.drive(cyc, k, "vo", variant)]
@@ -232,7 +232,15 @@ def summarize_appendix(R: Results, plan: Plan) -> dict[str, Any]:
             "per_cycle_discharge": vals["discharge"],
             "runs_violating_paper_set": viol,
         }
-    return {"base": base, "variants": variants, "diagnosis": diag}
+    app = set(plan.appendix_specs())
+    cpu_app = float(sum(R[x].get("cpu_s", 0.0) for x in app))
+    cpu_base = float(sum(r.get("cpu_s", 0.0) for x, r in R.items() if x not in app))
+    return {
+        "base": base,
+        "variants": variants,
+        "diagnosis": diag,
+        "cost": {"n_runs": len(app), "cpu_appendix_s": cpu_app, "cpu_base_s": cpu_base},
+    }
 
 
 # ------------------------------------------------------------------------------ text
@@ -270,6 +278,18 @@ def section_appendix(s: Mapping[str, Any]) -> list[str]:
         "95 % time does not depend on it). Variant runs are labelled `variant=<name>` in the "
         "cache. Figure: `appendix_sensitivity.png`.\n"
     )
+    partial = [
+        f"`{n}`"
+        for n, v in var.items()
+        if any(k.startswith("energy@") for k in v["numbers"])
+        and not all(f"energy@{k:g}" in v["numbers"] for k in s["scales"])
+    ]
+    if partial:
+        L.append(
+            f"{', '.join(partial)} repeat the drive cycles at {max(s['scales']):.1f}I only (the "
+            "scale where the paper's claim and ours differ in sign), to keep the full run "
+            "within its time budget.\n"
+        )
     keys = list(HEADLINE_KEYS)
     cols_a = [k for k in keys if "@" not in k]
     cols_b = [k for k in keys if "@" in k]
@@ -295,6 +315,15 @@ def section_appendix(s: Mapping[str, Any]) -> list[str]:
             )
         L.append(f"\n**{title}**\n")
         L.append(_md_table(head, rows))
+    c = a["cost"]
+    L.append(
+        f"\nCost: the appendix is {c['n_runs']} runs, {c['cpu_appendix_s']:.0f} CPU s of "
+        f"simulation beside the base plan's {c['cpu_base_s']:.0f} (process time of each run, "
+        "measured here on a 2-core machine shared with other jobs, which inflates it). On 2 "
+        "idle workers the whole full run therefore needs about "
+        f"{(c['cpu_appendix_s'] + c['cpu_base_s']) / 2 / 60:.0f} min of wall time (CPU s / 2, "
+        "as the pool keeps both busy; longest runs start first); `--quick` runs none of it."
+    )
     L.append("\nWhere each alternative comes from:\n")
     for name, v in var.items():
         L.append(f"- `{name}` ({v['group']}): {v['why']}.")
@@ -317,7 +346,10 @@ def _section_diagnosis(s: Mapping[str, Any]) -> list[str]:
         "Which constraint cuts the reference, when, for each controller (base runs, summed over "
         "the six cycles). 'cut' = the charge [A h/m^2] the governor removed from the reference "
         "while it asked to discharge / to charge; 'late' = the share of the discharge cut in the "
-        "last third of the cycle; 'first' = when it first binds (range over cycles).\n"
+        "last third of the cycle; 'first' = when it first binds (range over cycles); "
+        "`model_error` = the governor cut the reference because its trial left the model's "
+        "domain (a forward simulation raised a ModelError, e.g. a surface stoichiometry "
+        "leaving its OCP fit's window), a limit the VO respects as the MRG does.\n"
     )
     rows = []
     for k, per in d["binding"].items():
@@ -356,8 +388,8 @@ def _section_diagnosis(s: Mapping[str, Any]) -> list[str]:
     L.append(
         "\nThe charge benefit's ceiling: the share of the reference's regenerative charge each "
         "controller accepts. No governor can accept more than the reference, so the charge "
-        "benefit over VO is at most 1 / (VO share) - 1 (in charge; power differs by the "
-        "voltage).\n"
+        "benefit over VO is at most 1 / (VO share) - 1 in charge (the power benefit can exceed "
+        "it a little: the MRG regenerates at a higher voltage).\n"
     )
     rows = []
     for key, r in d["regeneration"].items():
@@ -440,14 +472,51 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
     t_base, t_old = base.get("t95_cccv_min"), num("n_li_dfn_rg", "t95_cccv_min")
     p = PN.FIG5["t95_cccv_min"]
     if t_base is not None and t_old is not None:
-        ok = abs(t_base / p - 1) <= 0.10 and abs(t_old / p - 1) > 0.10
+        ok = abs(t_base - p) < 0.5 * abs(t_old - p)
+        rest = _span_of(a, "t95_cccv_min", ("cell",))
         items.append(
             (
                 "confirmed" if ok else "not confirmed",
-                "The Fig. 5 CC-CV time differed because of the electrode balance (n_Li).",
+                "The Fig. 5 CC-CV time differed mainly because of the electrode balance (n_Li).",
                 f"with n_Li derived from the paper's 96 % at 4.2 V, CC-CV takes {t_base:.1f} min "
-                f"(paper {p}); run `n_li_dfn_rg` (2.5975, equilibrium "
-                f"{_f(num('n_li_dfn_rg', 'soc_eq_pct'))} %) gives {t_old:.1f} min",
+                f"(paper {p}, {100 * (t_base / p - 1):+.0f} %); run `n_li_dfn_rg` (2.5975, "
+                f"equilibrium {_f(num('n_li_dfn_rg', 'soc_eq_pct'))} %) gives {t_old:.1f} min "
+                f"({100 * (t_old / p - 1):+.0f} %). The remaining gap is open: over the cell "
+                f"variants it spans {rest} min",
+            )
+        )
+    # 1b. every Fig. 5 number: within 10 % of the paper, or which single variant gets it there
+    for key in ("t95_cccv_min", "t95_mrg_min", "reduction_pct", "soc_cccv_pct"):
+        label, unit, paper = HEADLINE_KEYS[key]
+        ours = base.get(key)
+        if ours is None:
+            continue
+        if abs(ours / paper - 1) <= 0.10:
+            items.append(
+                (
+                    "reproduced",
+                    f"{label}: within 10 % of the paper.",
+                    f"{ours:.1f} {unit} vs {paper:g} {unit}",
+                )
+            )
+            continue
+        close = [
+            n
+            for n, v in var.items()
+            if v["numbers"].get(key) is not None and abs(v["numbers"][key] / paper - 1) <= 0.10
+        ]
+        items.append(
+            (
+                "open" if not close else "supported",
+                f"{label}: {ours:.1f} {unit} vs the paper's {paper:g} {unit} "
+                f"({100 * (ours / paper - 1):+.0f} %) is explained by one uncertain choice.",
+                (
+                    f"within 10 % with {', '.join(f'`{n}`' for n in close)}"
+                    if close
+                    else "no single variant brings it within 10 % of the paper (range "
+                    f"{_span_of(a, key, ('cell',))} {unit}), so it cannot be reproduced by "
+                    "changing one of these choices alone"
+                ),
             )
         )
     # 2. parameter choices -> sign of Tables II-III at high scale
@@ -463,7 +532,7 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
                 f"An uncertain cell parameter (n_Li, c_max_p, c_e0, films, Arrhenius) explains the "
                 f"sign of the {float(kmax):.1f}I net energy benefit (paper +"
                 f"{PN.TABLE_III_SUMMARY['Average'][-1]:.2f} %).",
-                f"base {e_base:+.2f} %; the five cell variants give {min(rng):+.2f} to "
+                f"base {e_base:+.2f} %; the {len(rng)} cell variants give {min(rng):+.2f} to "
                 f"{max(rng):+.2f} %"
                 + (f"; positive with {', '.join(f'`{n}`' for n in flips)}" if flips else ""),
             )
@@ -493,8 +562,9 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
                 "Our US06x3 charge benefit is small because our VO already accepts most of the "
                 "reference's regeneration.",
                 f"VO accepts {100 * us['vo_share']:.1f} % of it at {float(kmax):.1f}I, so no "
-                f"governor can exceed +{us['ceiling_pct']:.1f} % (paper: {PN.pct(paper)}; "
-                f"ours {us['charge_benefit_pct']:.2f} %)",
+                f"governor can accept more than {us['ceiling_pct']:.1f} % more charge (paper's "
+                f"power benefit: {PN.pct(paper)}; ours {us['charge_benefit_pct']:.2f} %, a little "
+                "above the charge ceiling because the MRG regenerates at higher voltage)",
             )
         )
     # 5. profiles

@@ -10,11 +10,11 @@ Fig. 5                    CC-CV and MRG, 45 min, MRG charger stops    MRG charge
                           at 99.9 % SOC                               99 % SOC
 Figs. 8-12, Tables II-III six cycles x 1.0I, 1.2I, 1.4I x {MRG, VO}  US06x3 x 1.0I, 1.4I
 Remark 2                  US06x3 1.0I, MRG probes every 10 s          probes every 30 s
-Sensitivity appendix      every variant of :mod:`.variants`: Fig. 5   not run
-                          (charger stops at 99 %), ungoverned 7C
-                          pulses, six cycles x three scales x {MRG,
-                          VO}; diagnostic MRG without theta_p <= 0.99
-                          at 1.2I and 1.4I
+Sensitivity appendix      :data:`APPENDIX_VARIANTS`: Fig. 5 (charger  not run
+                          stops at 99 %), ungoverned 7C pulses, six
+                          cycles x {MRG, VO} at three scales (four
+                          variants at 1.4I only); diagnostic MRG
+                          without theta_p <= 0.99 at 1.2I and 1.4I
 ========================  ==========================================  ========================
 """
 
@@ -44,6 +44,14 @@ APPENDIX_VARIANTS: tuple[str, ...] = (
     "films_head",
     "no_arrhenius",
 )
+#: Variants whose drive cycles run at 1.4I only (the scale where the paper's claim and ours
+#: differ in sign), to keep the full run within its time budget; the others run all three.
+APPENDIX_DRIVE_SCALES: dict[str, tuple[float, ...]] = {
+    "mass_2200": (1.4,),
+    "c_max_p_274": (1.4,),
+    "films_head": (1.4,),
+    "no_arrhenius": (1.4,),
+}
 #: Scales of the diagnostic MRG runs without the theta_p <= 0.99 limits.
 DIAGNOSTIC_SCALES: tuple[float, ...] = (1.2, 1.4)
 
@@ -90,6 +98,11 @@ class Plan:
         """Scales of the MRG-without-theta_p runs (none in the quick plan)."""
         return tuple(k for k in DIAGNOSTIC_SCALES if k in self.scales) if self.variants else ()
 
+    def variant_scales(self, variant: str) -> tuple[float, ...]:
+        """The scales at which ``variant``'s drive cycles run."""
+        only = APPENDIX_DRIVE_SCALES.get(variant)
+        return self.scales if only is None else tuple(k for k in self.scales if k in only)
+
     def appendix_specs(self) -> list[RunSpec]:
         """The sensitivity appendix's runs (and the base set's diagnostic runs)."""
         out = []
@@ -101,7 +114,7 @@ class Plan:
                 out.append(self.pulse("depletion", "none", variant=name))
             out += [
                 self.drive(c, k, g, name)
-                for k in self.scales
+                for k in self.variant_scales(name)
                 for c in self.cycles
                 for g in ("mrg", "vo")
             ]
