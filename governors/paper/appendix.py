@@ -284,11 +284,27 @@ def section_appendix(s: Mapping[str, Any]) -> list[str]:
         if any(k.startswith("energy@") for k in v["numbers"])
         and not all(f"energy@{k:g}" in v["numbers"] for k in s["scales"])
     ]
-    if partial:
+    no_drive = [
+        f"`{n}`"
+        for n, v in var.items()
+        if v["group"] == "cell" and not any(k.startswith("energy@") for k in v["numbers"])
+    ]
+    if partial or no_drive:
         L.append(
-            f"{', '.join(partial)} repeat the drive cycles at {max(s['scales']):.1f}I only (the "
-            "scale where the paper's claim and ours differ in sign), to keep the full run "
-            "within its time budget.\n"
+            "To keep the full run within its time budget"
+            + (
+                f", {', '.join(partial)} repeat the drive cycles at {max(s['scales']):.1f}I only "
+                "(the scale where the paper's claim and ours differ in sign)"
+                if partial
+                else ""
+            )
+            + (
+                f"{' and' if partial else ','} {', '.join(no_drive)} repeat only Fig. 5 and the "
+                "7C pulses (their Tables II-III effect is not measured)"
+                if no_drive
+                else ""
+            )
+            + ".\n"
         )
     keys = list(HEADLINE_KEYS)
     cols_a = [k for k in keys if "@" not in k]
@@ -306,7 +322,11 @@ def section_appendix(s: Mapping[str, Any]) -> list[str]:
                 [
                     f"`{name}`: {v['label']}",
                     *[
-                        _f(v["numbers"].get(k), _nd(k)) + _d(v["delta"].get(k), _nd(k))
+                        (
+                            "none in 120 s"
+                            if v["numbers"][k] is None
+                            else _f(v["numbers"][k], _nd(k)) + _d(v["delta"].get(k), _nd(k))
+                        )
                         if k in v["numbers"]
                         else "-"
                         for k in cols
@@ -605,6 +625,11 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
                 "; ".join(parts),
             )
         )
+    untested = [
+        f"`{n}`"
+        for n, v in var.items()
+        if v["group"] == "cell" and not any(k.startswith("energy@") for k in v["numbers"])
+    ]
     L = ["\n## Closing note: the explanations, tested\n"]
     for verdict, what, ev in items:
         L.append(f"- **{verdict}**: {what} Evidence: {ev}.")
@@ -613,7 +638,14 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
         "public; the profile variants only bracket them), the constraint subset the published "
         "drive-cycle runs enforced, the 35 vs 67 A/m^2 reading of the drive-cycle scaling, the "
         "spatial pattern of the paper-era electrolyte's loss (the emulation reproduces only its "
-        "size) and the 70/35/70 mesh."
+        "size) and the 70/35/70 mesh"
+        + (
+            f"; the Tables II-III effect of {', '.join(untested)} (run for Fig. 5 and the 7C "
+            "pulses only)"
+            if untested
+            else ""
+        )
+        + "."
     )
     return L
 

@@ -12,8 +12,8 @@ Figs. 8-12, Tables II-III six cycles x 1.0I, 1.2I, 1.4I x {MRG, VO}  US06x3 x 1.
 Remark 2                  US06x3 1.0I, MRG probes every 10 s          probes every 30 s
 Sensitivity appendix      :data:`APPENDIX_VARIANTS`: Fig. 5 (charger  not run
                           stops at 99 %), ungoverned 7C pulses, six
-                          cycles x {MRG, VO} at three scales (four
-                          variants at 1.4I only); diagnostic MRG
+                          cycles x {MRG, VO} at the scales of
+                          :data:`APPENDIX_DRIVE_SCALES`; diagnostic MRG
                           without theta_p <= 0.99 at 1.2I and 1.4I
 ========================  ==========================================  ========================
 """
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 from .paper_numbers import CYCLES, SCALES
 from .runs import PULSE_SCENARIOS, RunSpec, charge_spec, drive_spec, limits_spec, pulse_spec
-from .variants import VARIANTS
+from .variants import VARIANTS, Variant
 
 __all__ = ["PULSE_GOVERNORS", "Plan", "make_plan"]
 
@@ -43,14 +43,36 @@ APPENDIX_VARIANTS: tuple[str, ...] = (
     "c_max_p_274",
     "films_head",
     "no_arrhenius",
+    "c_e0_2000+no_arrhenius",
 )
+#: Combinations (the union of the parts' changes), named "a+b": chosen after the single
+#: variants' results, so they show only whether a gap lies within the uncertain choices; they
+#: are never adopted (that would fit the set to the paper's results).
+APPENDIX_COMBINATIONS: dict[str, tuple[str, ...]] = {
+    "c_e0_2000+no_arrhenius": ("c_e0_2000", "no_arrhenius"),
+}
+for _name, _parts in APPENDIX_COMBINATIONS.items():
+    if _name not in VARIANTS:  # a combination is fully defined by its parts' (hashed) changes
+        VARIANTS[_name] = Variant(
+            _name,
+            "cell",
+            " and ".join(VARIANTS[p].label for p in _parts) + " (combined)",
+            "chosen after the single runs: each part moved one Fig. 5 number towards the "
+            "paper; not adopted, it would fit the set to the paper's results",
+            params={k: v for p in _parts for k, v in VARIANTS[p].params.items()},
+        )
 #: Variants whose drive cycles run at 1.4I only (the scale where the paper's claim and ours
-#: differ in sign), to keep the full run within its time budget; the others run all three.
+#: differ in sign) or not at all (only Fig. 5 and the 7C pulses), to keep the full run within
+#: its time budget; the others run all three scales.
 APPENDIX_DRIVE_SCALES: dict[str, tuple[float, ...]] = {
+    "ce_loss": (1.4,),
+    "regen_1.0": (1.4,),
+    "peaks_1.5": (1.4,),
     "mass_2200": (1.4,),
-    "c_max_p_274": (1.4,),
-    "films_head": (1.4,),
-    "no_arrhenius": (1.4,),
+    "c_max_p_274": (),
+    "films_head": (),
+    "no_arrhenius": (),
+    "c_e0_2000+no_arrhenius": (),
 }
 #: Scales of the diagnostic MRG runs without the theta_p <= 0.99 limits.
 DIAGNOSTIC_SCALES: tuple[float, ...] = (1.2, 1.4)
