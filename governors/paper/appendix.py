@@ -323,7 +323,7 @@ def section_appendix(s: Mapping[str, Any]) -> list[str]:
                     f"`{name}`: {v['label']}",
                     *[
                         (
-                            "none in 120 s"
+                            ("none in 120 s" if k == "stop_7c_s" else "not reached")
                             if v["numbers"][k] is None
                             else _f(v["numbers"][k], _nd(k)) + _d(v["delta"].get(k), _nd(k))
                         )
@@ -529,13 +529,41 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
             (
                 "open" if not close else "supported",
                 f"{label}: {ours:.1f} {unit} vs the paper's {paper:g} {unit} "
-                f"({100 * (ours / paper - 1):+.0f} %) is explained by one uncertain choice.",
+                f"({100 * (ours / paper - 1):+.0f} %) lies within one uncertain choice.",
                 (
                     f"within 10 % with {', '.join(f'`{n}`' for n in close)}"
                     if close
                     else "no single variant brings it within 10 % of the paper (range "
                     f"{_span_of(a, key, ('cell',))} {unit}), so it cannot be reproduced by "
                     "changing one of these choices alone"
+                ),
+            )
+        )
+    # 1c. all Fig. 5 numbers at once
+    f5 = ("t95_cccv_min", "t95_mrg_min", "reduction_pct", "soc_cccv_pct")
+
+    def all_within(nums: Mapping[str, Any]) -> bool:
+        return all(
+            nums.get(k) is not None and abs(nums[k] / HEADLINE_KEYS[k][2] - 1) <= 0.10 for k in f5
+        )
+
+    if not all_within(base):
+        ok = [n for n, v in var.items() if all_within(v["numbers"])]
+        items.append(
+            (
+                "supported" if ok else "open",
+                "All four Fig. 5 numbers at once within 10 % of the paper by one variant.",
+                (
+                    f"with {', '.join(f'`{n}`' for n in ok)}"
+                    if ok
+                    else "no variant run (single or combined) does it: the CC-CV time comes "
+                    "within 10 % only with c_e0 = 2000, the MRG time only without Arrhenius "
+                    "terms, and with both (`c_e0_2000+no_arrhenius`) CC-CV takes "
+                    f"{_f(num('c_e0_2000+no_arrhenius', 't95_cccv_min'))} min and the reduction "
+                    f"is {_f(num('c_e0_2000+no_arrhenius', 'reduction_pct'))} %, so these choices "
+                    "cannot bring all four within 10 % together"
+                    if "c_e0_2000+no_arrhenius" in var
+                    else "no variant run does it"
                 ),
             )
         )
@@ -754,6 +782,21 @@ def headline_notes(s: Mapping[str, Any]) -> list[str]:
             f"{HEADLINE_KEYS[f'energy@{kk}'][2]:.2f} %; over every variant "
             f"{_span_of(a, f'energy@{kk}', ('cell', 'profile', 'electrolyte'))} % (Appendix A)"
         )
+        best = max(
+            (
+                (v["numbers"][f"energy@{kk}"], n)
+                for n, v in var.items()
+                if v["numbers"].get(f"energy@{kk}") is not None
+            ),
+            default=None,
+        )
+        if best is not None:
+            bn = var[best[1]]["numbers"]
+            txt += (
+                f"; the largest, run `{best[1]}` ({var[best[1]]['label']}): discharge / "
+                f"charge / energy {bn[f'discharge@{kk}']:+.2f} / {bn[f'charge@{kk}']:+.2f} / "
+                f"{bn[f'energy@{kk}']:+.2f} %"
+            )
         if r.get("ceiling_pct") is not None:
             txt += (
                 f"; charge: our VO already accepts {100 * r['vo_share']:.0f} % of US06x3's "

@@ -1108,10 +1108,22 @@ def _regen_pointer(s: Mapping[str, Any]) -> str:
     r = d.get(f"US06x3@{k:g}")
     if not r or r["ceiling_pct"] is None:
         return ""
+    prof = [
+        f"`{n}` {v['numbers'][f'charge@{k:g}']:+.1f} % charge, "
+        f"{v['numbers'][f'energy@{k:g}']:+.2f} % energy"
+        for n, v in (s.get("appendix") or {}).get("variants", {}).items()
+        if v["group"] == "profile" and v["numbers"].get(f"energy@{k:g}") is not None
+    ]
     return (
         f" (Appendix B: on US06x3 {k:.1f}I our VO accepts {100 * r['vo_share']:.1f} % of the "
         f"reference's regeneration, so no governor can gain more than {r['ceiling_pct']:.1f} % "
-        "of charge over it; runs `regen_1.0`, `mass_2200`, `peaks_1.5` change the profiles)"
+        "of charge over it"
+        + (
+            f"; averages at {k:.1f}I with other profiles (Appendix A): " + ", ".join(prof)
+            if prof
+            else ""
+        )
+        + ")"
     )
 
 
