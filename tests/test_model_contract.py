@@ -149,14 +149,15 @@ def test_bad_constructor_arguments_name_the_argument(kwargs, match):
 def test_soc_windows_follow_the_ocp_fit_windows():
     paper = DFN("paper")
     lo, hi = paper.soc_window
-    # theta_p <= 1 - 1e-8 needs theta_n >= 0.19277 (the 0.193); SOC 1 is theta_n = 1,
-    # clamped onto the window end 1 - 1e-8
-    assert lo == pytest.approx(0.192766, abs=1e-6) and hi == 1.0
+    # theta_p <= 1 - 1e-8 needs theta_n >= 0.15137 (0.19277 with dfn_rg.m's n_Li = 2.5975; n_Li
+    # is now derived from the paper's 96 % at 4.2 V); SOC 1 is theta_n = 1, clamped onto the
+    # window end 1 - 1e-8
+    assert lo == pytest.approx(0.151370, abs=1e-6) and hi == 1.0
     for soc in (lo, hi):
         out = paper.outputs(paper.initial_state(soc=soc))
         assert out.soc == pytest.approx(soc, abs=1e-7)
     for soc in (0.0, 0.1, 1.0 + 1e-9):
-        with pytest.raises(ValueError, match=r"^soc must be in \[0\.1927656141, 1\]"):
+        with pytest.raises(ValueError, match=r"^soc must be in \[0\.1513695441, 1\]"):
             paper.initial_state(soc=soc)
     # marquis2019 and fastdfn: their whole SOC scale, both ends included
     for name in ("marquis2019", "fastdfn"):
@@ -170,7 +171,7 @@ def test_initial_state_messages_name_the_argument_passed():
     m = DFN("paper")
     with pytest.raises(ValueError, match="theta_p needs theta_n"):
         m.initial_state(theta_p=0.5)
-    with pytest.raises(ValueError, match=r"^theta_n = 0\.1 gives theta_p = 1\.06"):
+    with pytest.raises(ValueError, match=r"^theta_n = 0\.1 gives theta_p = 1\.03"):
         m.initial_state(theta_n=0.1)
     with pytest.raises(ValueError, match=r"^theta_p must be in \[0\.35, 0\.99999999\]"):
         m.initial_state(theta_n=0.5, theta_p=0.2)

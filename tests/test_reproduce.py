@@ -354,3 +354,14 @@ def test_binding_and_regeneration_bookkeeping():
     assert b["v_max"]["first_min"] == 3.0 / 60.0
     r = regeneration(res)
     assert math.isclose(r["share"], 64.0 / 100.0)
+
+
+def test_quick_plan_runs_no_appendix_and_the_full_plan_runs_every_variant():
+    from governors.paper.plan import APPENDIX_VARIANTS, make_plan
+
+    quick, full = make_plan(True), make_plan(False)
+    assert quick.appendix_specs() == [] and len(quick.specs()) == 17
+    variants = {s.variant for s in full.appendix_specs()}
+    assert variants == {"base", *APPENDIX_VARIANTS}  # base: the MRG without theta_p limits
+    base = [s for s in full.specs() if s.variant == "base" and s not in full.appendix_specs()]
+    assert len(base) == 49  # the paper's runs, unchanged by the appendix
