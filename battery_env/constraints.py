@@ -524,6 +524,93 @@ class ConstraintSet(Sequence):
             dataclasses.replace(c, **changes) if c.name == name else c for c in self._constraints
         )
 
+    def tightened(
+        self, offsets: Mapping[str, float] | Sequence[float] | np.ndarray
+    ) -> ConstraintSet:
+        """A copy with every constraint moved inward by ``offsets`` (a back-off).
+
+        A lower limit rises and an upper limit falls by the constraint's offset, so each
+        margin of the copy is the margin here minus the offset: ``tightened(o).margins(y) ==
+        margins(y) - o``. Governors acting on an estimated state enforce the set tightened
+        by ``k * sigma`` per constraint (see :meth:`offsets_from_std`).
+
+        Parameters
+        ----------
+        offsets : Mapping[str, float] or array_like, shape (n_constraints,)
+            Non-negative offsets in each constraint's unit: by constraint name (names not
+            given are not moved) or one per constraint in the set's order.
+
+        Returns
+        -------
+        ConstraintSet
+            ``self`` itself when every offset is zero (nothing changes), else a new set with
+            the same names, outputs, bounds and hardness.
+
+        Raises
+        ------
+        ValueError
+            An unknown name, a wrong length, or an offset that is negative or not finite
+            (the message names ``offsets``).
+        """
+        if isinstance(offsets, Mapping):
+            self._check_names(offsets, "offsets")
+            arr = np.array([float(offsets.get(n, 0.0)) for n in self.names], dtype=float)
+        else:
+            try:
+                arr = np.asarray(offsets, dtype=float)
+            except (TypeError, ValueError):
+                raise TypeError(
+                    f"offsets: expected a mapping name -> offset or {len(self)} numbers, "
+                    f"got {offsets!r}"
+                ) from None
+            if arr.shape != (len(self),):
+                raise ValueError(
+                    f"offsets: expected {len(self)} numbers (one per constraint), got shape "
+                    f"{arr.shape}"
+                )
+        if not np.all(np.isfinite(arr)) or np.any(arr < 0.0):
+            raise ValueError(f"offsets: must be finite and >= 0, got {arr.tolist()}")
+        if not np.any(arr > 0.0):
+            return self
+        return ConstraintSet(
+            dataclasses.replace(c, limit=c.limit + c.sign * float(o)) if o > 0.0 else c
+            for c, o in zip(self._constraints, arr, strict=True)
+        )
+
+    def offsets_from_std(self, std: Mapping[str, float], backoff: float) -> np.ndarray:
+        """Per-constraint back-off ``backoff * std[output]`` (for :meth:`tightened`).
+
+        Parameters
+        ----------
+        std : Mapping[str, float]
+            Standard deviation of each constrained output (an estimator's ``output_std``,
+            plus ``"soc"`` if the set constrains it), in the output's unit.
+        backoff : float
+            The multiple ``k >= 0`` of the standard deviation. Under a Gaussian estimation
+            error the true output then satisfies a tightened constraint's limit with
+            probability ``Phi(k)`` at least per constraint and instant (one-sided): 1.0 ->
+            84 %, 1.645 -> 95 %, 2.326 -> 99 %. Zero gives zeros.
+
+        Raises
+        ------
+        ValueError
+            ``backoff`` negative or not finite; a constrained output missing from ``std``
+            (when ``backoff > 0``) or a negative / non-finite standard deviation (named).
+        """
+        backoff = real("backoff", backoff, lo=0.0)
+        if backoff == 0.0:
+            return np.zeros(len(self))
+        missing = [o for o in self._outputs if o not in std]
+        if missing:
+            raise ValueError(
+                f"std: no standard deviation of the constrained output(s) {missing}; "
+                f"given: {sorted(std)}"
+            )
+        sd = np.array([float(std[o]) for o in self._outputs], dtype=float)
+        if not np.all(np.isfinite(sd)) or np.any(sd < 0.0):
+            raise ValueError(f"std: standard deviations must be finite and >= 0, got {sd}")
+        return backoff * sd[self._index]
+
     # -- evaluation on one output record -------------------------------------------------------
     def values(self, outputs: Any) -> np.ndarray:
         """The needed outputs as a vector in :attr:`outputs` order (for the fast path)."""

@@ -189,11 +189,57 @@ class Governor:
             )
         self.model = model
         self.constraints = constraints
+        #: The constraints as given; :attr:`constraints` is this set tightened by :meth:`tighten`.
+        self.nominal_constraints = constraints
         self.dt, _ = check_dt(dt)
         self.horizon = self.dt
 
     def __call__(self, state: State, i_ref: float) -> GovernorResult:  # pragma: no cover
         raise NotImplementedError
+
+    def tighten(self, offsets: Any = None) -> None:
+        """Enforce the constraints tightened by ``offsets`` from the next call on (back-off).
+
+        :attr:`constraints` becomes ``nominal_constraints.tightened(offsets)`` (see
+        :meth:`battery_env.constraints.ConstraintSet.tightened`): every lower limit raised
+        and every upper limit lowered by its offset, so every margin the governor checks is
+        the nominal margin minus the offset. A governor acting on an estimated state is
+        tightened each step by ``backoff * sigma`` of each constrained output
+        (:meth:`back_off`). ``None`` or all-zero offsets restore the nominal set exactly.
+
+        Raises
+        ------
+        ValueError
+            The governor has no constraints, or bad offsets (named ``offsets``).
+        """
+        if self.nominal_constraints is None:
+            raise ValueError("offsets: this governor has no constraints to tighten")
+        if offsets is None:
+            self.constraints = self.nominal_constraints
+        else:
+            self.constraints = self.nominal_constraints.tightened(offsets)
+
+    def back_off(self, std: Any, backoff: float) -> np.ndarray:
+        """Tighten each constraint by ``backoff`` standard deviations of its output.
+
+        Parameters
+        ----------
+        std : Mapping[str, float]
+            Standard deviation of each constrained output (an estimator's ``output_std``).
+        backoff : float
+            Multiple ``k >= 0``: a one-sided Gaussian confidence level ``Phi(k)`` per
+            constraint and instant (1.645 -> 95 %, 2.326 -> 99 %); 0 is the nominal set.
+
+        Returns
+        -------
+        ndarray
+            The offsets applied, one per constraint (in its unit).
+        """
+        if self.nominal_constraints is None:
+            raise ValueError("backoff: this governor has no constraints to tighten")
+        offsets = self.nominal_constraints.offsets_from_std(std, backoff)
+        self.tighten(offsets)
+        return offsets
 
     def reset(self) -> None:
         """Forget any memory kept between calls (no-op for memoryless governors)."""

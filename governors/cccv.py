@@ -94,9 +94,10 @@ class CCCV(Governor):
         if i_ref == 0.0:
             return GovernorResult(1.0, 0.0, 0.0, None, 0, True)
         if i_ref < 0.0:
-            target, sgn, name = self.v_max, 1.0, "voltage_max"
+            # the limits of self.constraints: v_max / v_min, or tighter after tighten()
+            target, sgn, name = self.constraints["voltage_max"].limit, 1.0, "voltage_max"
         elif self.v_min is not None:
-            target, sgn, name = self.v_min, -1.0, "voltage_min"
+            target, sgn, name = self.constraints["voltage_min"].limit, -1.0, "voltage_min"
         else:
             return GovernorResult(1.0, i_ref, i_ref, None, 0, True)
         n = 0

@@ -224,7 +224,6 @@ class LMRG(HorizonGovernor):
         self._iv = names.index("voltage")
         self._sel = np.asarray(cs.index)  # constraint -> row of the selected outputs
         self._signs = np.asarray(cs.signs, dtype=float)
-        self._limits = np.asarray(cs.limits, dtype=float)
         self._prev: State | None = None
 
     def reset(self) -> None:
@@ -385,7 +384,7 @@ class LMRG(HorizonGovernor):
 
     def lp_rows(self, P: np.ndarray, Q: np.ndarray, i_ref: float) -> tuple[np.ndarray, np.ndarray]:
         """Rows ``F beta <= G`` (eq. 33-34), one per constraint and checked time (time-major)."""
-        s, lim, sel = self._signs, self._limits, self._sel
+        s, lim, sel = self._signs, self.constraints.limits, self._sel  # tightened, if so
         F = (-s * Q[:, sel] * i_ref).ravel()
         G = (s * (P[:, sel] - lim)).ravel()
         return F, G

@@ -34,9 +34,17 @@ import numpy as np
 from battery_env import DFN, ModelError, State
 from battery_env._checks import ArgumentTypeError, boolean, integer
 from battery_env.constraints import ConstraintSet
+from battery_env.estimation import Sensor
 from battery_env.model.outputs import SCALAR_OUTPUTS
 
 from .base import Governor, check_dt, check_state
+from .feedback import (
+    check_backoff,
+    feed_estimator,
+    govern_estimate,
+    make_estimator,
+    start_estimator,
+)
 
 __all__ = ["Trajectory", "reference_from_policy", "simulate"]
 
@@ -117,7 +125,23 @@ class Trajectory:
         governor already simulated the step the plant takes, that step is reused and costs
         the plant nothing).
     cpu_step : ndarray (n,)
-        Process time [s] of each control step (policy, governor and plant).
+        Process time [s] of each control step (policy, governor, plant and estimator).
+    soc_estimate, soc_std : ndarray (n + 1,) or None
+        With an estimator in the loop: the estimated SOC and its standard deviation after
+        each measurement (the first from the initial reading); the true SOC is
+        ``outputs["soc"]``.
+    estimate_outputs, estimate_std : dict[str, ndarray (n + 1,)] or None
+        With an estimator: the estimated value and standard deviation of every output the
+        estimator reports (``eta_sr``, ``ce_x0``, ``ce_xL``, the ``theta_*`` faces,
+        ``temperature``, ``voltage``).
+    cpu_estimator : ndarray (n,)
+        Process time [s] of each estimator update (empty without an estimator).
+    backoff : float
+        The back-off (multiple of each constrained output's standard deviation) used.
+    violation_time : float or None
+        With a governor: time [s] the TRUE plant spent in violation of a hard constraint of
+        the governor's nominal set, checked at the end of every control step (each
+        violating step counts ``dt``); see :meth:`time_in_violation`.
     """
 
     time: np.ndarray
@@ -135,6 +159,13 @@ class Trajectory:
     cpu_governor: float = 0.0
     cpu_model: float = 0.0
     cpu_step: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    soc_estimate: np.ndarray | None = None
+    soc_std: np.ndarray | None = None
+    estimate_outputs: dict[str, np.ndarray] | None = None
+    estimate_std: dict[str, np.ndarray] | None = None
+    cpu_estimator: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    backoff: float = 0.0
+    violation_time: float | None = None
 
     @property
     def n_steps(self) -> int:
@@ -144,6 +175,18 @@ class Trajectory:
     def margins(self, constraints: ConstraintSet) -> np.ndarray:
         """Margins ``(n_constraints, n + 1)`` of every recorded state."""
         return constraints.margins_array(self.outputs)
+
+    def time_in_violation(self, constraints: ConstraintSet, hard_only: bool = True) -> float:
+        """Time [s] the recorded (true) states violate ``constraints`` (hard ones by default).
+
+        Every recorded state after the first that violates some constraint (a NaN output
+        counts) adds the length of the step that led to it.
+        """
+        cs = constraints.hard if hard_only else constraints
+        if len(cs) == 0 or self.n_steps == 0:
+            return 0.0
+        bad = ~(self.margins(cs)[:, 1:] >= 0.0).all(axis=0)
+        return float(np.diff(self.time)[bad].sum())
 
     def violations(self, constraints: ConstraintSet, skip_initial: bool = True) -> list[str]:
         """Names of the constraints violated at some recorded state (after the first one)."""
@@ -164,6 +207,11 @@ def simulate(
     observe: Callable[[State, Any], Any] | None = None,
     action_to_current: Callable[[Any], float] | None = None,
     stop_on_error: bool = True,
+    *,
+    estimator: Any = None,
+    sensor: Sensor | None = None,
+    backoff: float = 0.0,
+    seed: int = 0,
 ) -> Trajectory:
     """Run a (governed) closed loop of ``policy`` on ``model`` from ``state``.
 
@@ -185,7 +233,26 @@ def simulate(
     observe, action_to_current : callable, optional
         Needed for ``predict()`` policies.
     stop_on_error : bool
-        End the run (recording ``error``) when the plant's model fails; else re-raise.
+        End the run (recording ``error``) when the plant's model (or the estimator) fails;
+        else re-raise.
+    estimator : estimator or callable, optional
+        Output feedback: an estimator (e.g. ``EKF(model)``) or a factory ``f(model) ->
+        estimator`` (e.g. ``EKF``), made with the governor's model (the plant's without a
+        governor; see :func:`governors.feedback.make_estimator`). It is fed a ``sensor``
+        reading of the plant at the start and after every step; the governor and the policy
+        act on its estimate, never on the plant's state (a function policy gets the outputs
+        of the estimated state, a ``predict()`` policy observes the estimated state). An
+        instance is copied, so it can be reused.
+    sensor : Sensor, optional
+        What reads the plant for the estimator (default ``Sensor()``); only with
+        ``estimator``.
+    backoff : float
+        With an estimator and a governor: tighten each constraint by ``backoff`` standard
+        deviations of its estimated output (a one-sided Gaussian confidence level
+        ``Phi(backoff)`` per constraint, e.g. 1.645 ~ 95 %; see :mod:`governors.feedback`).
+        Default 0 (certainty equivalence).
+    seed : int
+        Seed of the sensor's noise (default 0).
 
     Returns
     -------
@@ -196,7 +263,23 @@ def simulate(
     TypeError, ValueError
         An argument of the wrong kind or out of range (named): ``model`` not a DFN, ``state``
         not one of its states, ``n_steps`` not an integer >= 0, ``governor`` not a
-        :class:`Governor`, ``dt`` not > 0 or not the governor's, a policy of no supported kind.
+        :class:`Governor`, ``dt`` not > 0 or not the governor's, a policy of no supported kind,
+        ``sensor`` / ``backoff`` without an estimator, ``backoff`` negative, an estimator
+        of another model than the governor's.
+
+    Examples
+    --------
+    The plant a perturbed copy of the cell, the governor and the EKF on the nominal model:
+
+    >>> from battery_env import params
+    >>> from battery_env.estimation import EKF, Sensor
+    >>> from governors import MRG
+    >>> model = DFN("paper")
+    >>> plant = DFN(params.perturb(params.get("paper"), diffusivity=1.1, capacity=0.95))
+    >>> traj = simulate(plant, plant.initial_state(soc=0.3), -67.0, 5, governor=MRG(model),
+    ...                 estimator=EKF, sensor=Sensor(), backoff=1.645, seed=1)
+    >>> traj.soc_estimate.shape, traj.violation_time
+    ((6,), 0.0)
     """
     if not isinstance(model, DFN):
         raise ArgumentTypeError(f"model must be a battery_env DFN, got {type(model).__name__}")
@@ -215,23 +298,56 @@ def simulate(
                 f"dt: {dt:g} s differs from the governor's control step {governor.dt:g} s"
             )
         governor.reset()
+    backoff = check_backoff(backoff)
+    seed = integer("seed", seed, lo=0)
+    est = None
+    if estimator is None:
+        if sensor is not None:
+            raise ValueError("sensor: only used with an estimator (pass estimator=...)")
+        if backoff != 0.0:
+            raise ValueError("backoff: only used with an estimator (pass estimator=...)")
+    else:
+        if sensor is None:
+            sensor = Sensor()
+        if not isinstance(sensor, Sensor):
+            raise ArgumentTypeError(f"sensor must be a Sensor, got {type(sensor).__name__}")
+        est_model = governor.model if governor is not None else model
+        est = make_estimator(estimator, est_model, sensor)
+        rng = np.random.default_rng(seed)
     # the governor's own first trial step is the plant's step only if it is the same model
-    reuse = governor is not None and governor.model is model
+    # and it predicted from the plant's own state (never with an estimator)
+    reuse = governor is not None and governor.model is model and est is None
     out = model.outputs(state)
     rec = [out.as_dict()]
+    soc_est, soc_sd, est_rec, est_sd, cpu_est = [], [], [], [], []
+
+    def record(e) -> None:
+        soc_est.append(float(e.soc))
+        soc_sd.append(float(e.soc_std))
+        est_rec.append(dict(e.outputs))
+        est_sd.append(dict(e.output_std))
+
+    if est is not None:
+        estimate = start_estimator(est, sensor.measure(out, rng))
+        record(estimate)
+        est_out = est.model.outputs(estimate.state)
     i_refs, cur, betas, nfs, lims, feas, clim, pcap, cpu = [], [], [], [], [], [], [], [], []
     cpu_gov = cpu_model = 0.0
     error = None
     s = state
     for _ in range(n_steps):
         t_start = _time.process_time()
-        i_ref = ref(s, out)
+        # the policy sees the estimate when there is one, never the plant's state
+        i_ref = ref(s, out) if est is None else ref(estimate.state, est_out)
         nxt = None
         if governor is None:
             res_cur, beta, nf, lim, ok = i_ref, 1.0, 0, None, True
         else:
             t0 = _time.process_time()
-            res = governor(s, i_ref)
+            if est is None:
+                res = governor(s, i_ref)
+            else:
+                res = govern_estimate(governor, estimate, i_ref, backoff)
             cpu_gov += _time.process_time() - t0
             res_cur, beta, nf, lim, ok = (
                 res.current,
@@ -259,6 +375,24 @@ def simulate(
                     pcap.pop()
                 break
             cpu_model += _time.process_time() - t0
+        if est is not None:
+            meas = sensor.measure(nxt[1], rng)
+            t0 = _time.process_time()
+            try:
+                new_estimate = feed_estimator(est, meas, dt)
+                new_out = est.model.outputs(new_estimate.state)
+            except (ModelError, ValueError, RuntimeError, ArithmeticError,
+                    np.linalg.LinAlgError) as err:  # fmt: skip
+                if not stop_on_error:
+                    raise
+                error = f"estimator: {type(err).__name__}: {err}"
+                if clim and len(clim) > len(i_refs):
+                    clim.pop()
+                    pcap.pop()
+                break
+            cpu_est.append(_time.process_time() - t0)
+            estimate, est_out = new_estimate, new_out
+            record(estimate)
         s, out = nxt
         cpu.append(_time.process_time() - t_start)
         rec.append(out.as_dict())
@@ -269,7 +403,19 @@ def simulate(
         lims.append(lim)
         feas.append(ok)
     outputs = {k: np.array([r[k] for r in rec]) for k in SCALAR_OUTPUTS}
-    return Trajectory(
+    if governor is not None and governor.nominal_constraints is not None:
+        governor.tighten(None)  # leave the governor as it was given: nominal constraints
+    est_fields: dict[str, Any] = {}
+    if est is not None:
+        names = list(est_rec[0])
+        est_fields = {
+            "soc_estimate": np.array(soc_est),
+            "soc_std": np.array(soc_sd),
+            "estimate_outputs": {k: np.array([r[k] for r in est_rec]) for k in names},
+            "estimate_std": {k: np.array([r[k] for r in est_sd]) for k in names},
+            "cpu_estimator": np.array(cpu_est, dtype=float),
+        }
+    traj = Trajectory(
         time=outputs["time"].copy(),
         outputs=outputs,
         i_ref=np.array(i_refs, dtype=float),
@@ -285,4 +431,9 @@ def simulate(
         cpu_governor=cpu_gov,
         cpu_model=cpu_model,
         cpu_step=np.array(cpu, dtype=float),
+        backoff=backoff,
+        **est_fields,
     )
+    if governor is not None and governor.nominal_constraints is not None:
+        traj.violation_time = traj.time_in_violation(governor.nominal_constraints)
+    return traj

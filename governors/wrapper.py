@@ -17,7 +17,9 @@ this one and the environment runs as usual (a reward wrapper, ``RecordEpisodeSta
 
 Protocol used (``env.unwrapped``, see :class:`battery_env.envs.CellEnv`): ``model``,
 ``state``, ``dt``, ``substeps``, ``one_c``, ``action_to_current(action)``,
-``current_to_action(current)`` and ``offer_transition(start, current, steps)``.
+``current_to_action(current)`` and ``offer_transition(start, current, steps)``; with an
+estimator also ``sensor`` and the readings ``info["measured_voltage"]``,
+``info["measured_current"]``, ``info["measured_temperature"]`` of reset and step.
 """
 
 from __future__ import annotations
@@ -29,9 +31,18 @@ from typing import Any
 
 import gymnasium as gym
 
+from battery_env import DFN
 from battery_env._checks import ArgumentTypeError
+from battery_env.estimation import Measurement
 
 from .base import Governor
+from .feedback import (
+    check_backoff,
+    feed_estimator,
+    govern_estimate,
+    make_estimator,
+    start_estimator,
+)
 
 __all__ = ["GovernorWrapper"]
 
@@ -53,16 +64,35 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         there, see the notes.
     governor : Governor or callable
         A governor, or a factory ``f(model) -> Governor`` (e.g. the class ``MRG`` or
-        ``functools.partial(LMRG, horizon=5.0)``) called with ``env.unwrapped.model``.
+        ``functools.partial(LMRG, horizon=5.0)``) called with ``model``.
+    estimator : estimator or callable, optional
+        Output feedback (see the notes): an estimator such as
+        :class:`battery_env.estimation.EKF` (an instance, copied at every reset, or a
+        factory ``f(model) -> estimator`` such as the class ``EKF`` or
+        ``functools.partial(EKF, soc_std0=0.1)``, called with ``model`` at every reset). The
+        governor then acts on the estimate fed by the environment's sensor readings, never
+        on the environment's state. The environment needs a sensor (``sensor=``).
+    model : DFN, optional
+        The model the governor (and the estimator) predict with; default the environment's
+        ``env.unwrapped.model``. Another model (e.g. the nominal cell, while the
+        environment runs a :func:`battery_env.params.perturb` copy) needs an ``estimator``:
+        the governor cannot act on another model's state.
+    backoff : float
+        With an estimator: tighten each constraint by ``backoff`` standard deviations of its
+        estimated output, a one-sided Gaussian confidence level ``Phi(backoff)`` per
+        constraint and instant (0: trust the estimate; 1.645 ~ 95 %; 2.326 ~ 99 %; see
+        :mod:`governors.feedback`). Default 0.
 
     Raises
     ------
     TypeError
-        ``env`` is not a battery_env environment, or ``governor`` neither a Governor nor a
-        factory of one.
+        ``env`` is not a battery_env environment, ``governor`` neither a Governor nor a
+        factory of one, ``estimator`` neither an estimator nor a factory, ``model`` not a DFN.
     ValueError
         An action wrapper (other than ``ClipAction``) sits between this wrapper and the
-        environment, or a wrapper in between changed the action space.
+        environment, or a wrapper in between changed the action space; an ``estimator`` on
+        an environment without a sensor; ``model`` without an ``estimator``; ``backoff``
+        negative, or without an estimator; an estimator of another model than the governor's.
 
     Warns
     -----
@@ -114,12 +144,35 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     and the wrapper warns at the first step whose applied current differs from the governed
     one.
 
+    **Output feedback.** With an ``estimator``, a fresh estimator starts at every reset from
+    the reset's sensor reading (``info["measured_voltage"]``, ``["measured_current"]``,
+    ``["measured_temperature"]``; a filter without an initial guess starts from it as a BMS
+    would) and is fed the reading after every step (predicted over the control period at the
+    measured current, corrected by the measured voltage and temperature). The governor is
+    called on the estimated state, with every constraint tightened by ``backoff`` times the
+    estimated standard deviation of its output; nothing of the environment's state reaches
+    it, and no simulated steps are offered to the environment (they start from the
+    estimate, not from the cell): the environment simulates its own transition. ``info``
+    (of the reset and every step) gains ``soc_estimate`` and ``soc_std`` next to the true
+    ``soc``. The policy sees what the environment observes: make it with
+    ``observation="sensors"`` for a policy that sees only measurements. An estimator fails
+    loudly (its error propagates) rather than leaving the governor on a stale estimate.
+
     ``env.spec`` records the wrapper, so ``env.spec.make()`` recreates it; pass a factory
     (not an instance) if the copies must not share one governor's memory.
     """
 
-    def __init__(self, env: gym.Env, governor: Governor | Callable[[Any], Governor]):
-        gym.utils.RecordConstructorArgs.__init__(self, governor=governor)
+    def __init__(
+        self,
+        env: gym.Env,
+        governor: Governor | Callable[[Any], Governor],
+        estimator: Any = None,
+        model: DFN | None = None,
+        backoff: float = 0.0,
+    ):
+        gym.utils.RecordConstructorArgs.__init__(
+            self, governor=governor, estimator=estimator, model=model, backoff=backoff
+        )
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
         need = (
@@ -136,22 +189,49 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ArgumentTypeError(
                 f"env: not a battery_env environment (env.unwrapped lacks {missing or ['state']})"
             )
+        self.backoff = check_backoff(backoff)
+        if model is None:
+            model = base.model
+        elif not isinstance(model, DFN):
+            raise ArgumentTypeError(f"model must be a battery_env DFN, got {type(model).__name__}")
+        if estimator is None:
+            if model is not base.model:
+                raise ValueError(
+                    "model: without an estimator the governor acts on the environment's own "
+                    "state, a state of env.unwrapped.model; pass estimator=... to predict with "
+                    "another model"
+                )
+            if self.backoff != 0.0:
+                raise ValueError("backoff: only used with an estimator (pass estimator=...)")
+        elif getattr(base, "sensor", None) is None:
+            raise ValueError(
+                "estimator: the environment has no sensor, so there is nothing to estimate "
+                "from; make it with sensor=battery_env.Sensor(...) (e.g. gym.make(id, "
+                "sensor=Sensor()))"
+            )
         if not isinstance(governor, Governor):
             if not callable(governor):
                 raise ArgumentTypeError(
                     "governor: expected a Governor or a factory f(model) -> Governor, got "
                     f"{type(governor).__name__}"
                 )
-            governor = governor(base.model)
+            governor = governor(model)
             if not isinstance(governor, Governor):
                 raise ArgumentTypeError(
                     f"governor: the factory returned {type(governor).__name__}, not a Governor"
                 )
         self.governor = governor
+        self._estimator_spec = estimator
+        self.estimator: Any = None  # the running estimator (made at every reset)
+        self.estimate: Any = None  # its latest estimate
+        if estimator is not None:  # refuse a bad estimator now, not at the first reset
+            make_estimator(estimator, governor.model, base.sensor)
         self._check_stack(env)
         self.action_space = base.action_space  # the policy acts in the environment's space
         self._substeps = int(base.substeps)
-        self._reuse = self._check_timing(base) and governor.model is base.model
+        same = self._check_timing(base, mismatch_expected=estimator is not None)
+        # offered steps would carry the estimate into the plant: only on the true state
+        self._reuse = same and governor.model is base.model and estimator is None
         self._warned_action = False
 
     @staticmethod
@@ -177,18 +257,20 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 )
             e = e.env
 
-    def _check_timing(self, base: Any) -> bool:
-        """Warn when the governor's prediction is not the environment's transition."""
+    def _check_timing(self, base: Any, mismatch_expected: bool = False) -> bool:
+        """Warn when the governor's prediction is not the environment's transition (model
+        mismatch is asked for, and not warned about, with an estimator and ``model=``)."""
         gov = self.governor
         same = True
         if gov.model is not base.model and gov.model.signature != base.model.signature:
-            diff = "; ".join(base.model.signature.differences(gov.model.signature))
-            warnings.warn(
-                f"GovernorWrapper: the governor predicts with {gov.model!r}, the environment "
-                f"runs {base.model!r}: model mismatch ({diff})",
-                stacklevel=3,
-            )
             same = False
+            if not mismatch_expected:
+                diff = "; ".join(base.model.signature.differences(gov.model.signature))
+                warnings.warn(
+                    f"GovernorWrapper: the governor predicts with {gov.model!r}, the "
+                    f"environment runs {base.model!r}: model mismatch ({diff})",
+                    stacklevel=3,
+                )
         period = float(base.dt)
         h = period / self._substeps
         if not math.isclose(gov.dt, h, rel_tol=1e-9):
@@ -211,21 +293,42 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return same
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Reset the environment and the governor's memory."""
+        """Reset the environment and the governor's memory (and start a fresh estimator)."""
         self.governor.reset()
-        return self.env.reset(seed=seed, options=options)
+        obs, info = self.env.reset(seed=seed, options=options)
+        if self._estimator_spec is not None:
+            base = self.env.unwrapped
+            self.estimator = make_estimator(self._estimator_spec, self.governor.model, base.sensor)
+            self.estimate = start_estimator(self.estimator, _measurement(info))
+            self._estimate_info(info)
+        return obs, info
+
+    def _estimate_info(self, info: dict) -> None:
+        info["soc_estimate"] = float(self.estimate.soc)
+        info["soc_std"] = float(self.estimate.soc_std)
 
     def step(self, action: Any):
         """Treat ``action`` as the reference; send the governed action down the stack."""
         base = self.env.unwrapped
         i_ref = base.action_to_current(action)
-        state = base.state
-        res = self.governor(state, i_ref)
-        if self._reuse and res.steps:
-            base.offer_transition(state, res.current, res.steps[: self._substeps])
+        if self.estimator is not None:
+            res = govern_estimate(self.governor, self.estimate, i_ref, self.backoff)
+        elif self._estimator_spec is not None:
+            raise gym.error.ResetNeeded("call reset() before using the environment")
+        else:
+            state = base.state
+            res = self.governor(state, i_ref)
+            if self._reuse and res.steps:
+                base.offer_transition(state, res.current, res.steps[: self._substeps])
         obs, reward, terminated, truncated, info = self.env.step(
             base.current_to_action(res.current)
         )
+        if self.estimator is not None and "model_error" not in info:
+            self.estimate = feed_estimator(
+                self.estimator, _measurement(info), float(base.dt), self._substeps
+            )
+        if self.estimator is not None:
+            self._estimate_info(info)
         applied = None if "model_error" in info else info.get("current")
         if (
             not self._warned_action
@@ -240,3 +343,18 @@ class GovernorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
         info.update(res.info())
         return obs, reward, terminated, truncated, info
+
+
+def _measurement(info: dict) -> Measurement:
+    """The sensor reading an environment's ``info`` carries."""
+    try:
+        return Measurement(
+            voltage=float(info["measured_voltage"]),
+            current=float(info["measured_current"]),
+            temperature=float(info["measured_temperature"]),
+        )
+    except KeyError as err:
+        raise ValueError(
+            f"estimator: the environment's info has no {err.args[0]!r}; make the environment "
+            "with sensor=battery_env.Sensor(...)"
+        ) from None

@@ -13,6 +13,7 @@ from pathlib import Path
 from . import chen2020, fastdfn, marquis2019, paper, prada2013
 from .base import MaterialFunction, MaterialKind, ParameterSet, constant_function
 from .io import load
+from .perturb import perturb, perturb_random
 from .pybamm_import import PybammImportError, from_pybamm
 
 _REGISTRY = {
@@ -69,4 +70,6 @@ __all__ = [
     "get",
     "imported",
     "load",
+    "perturb",
+    "perturb_random",
 ]
