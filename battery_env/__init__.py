@@ -8,6 +8,7 @@
 
 from . import envs, params  # envs registers the Gymnasium environments
 from .envs import CellEnv, DriveCycleEnv, FastChargeEnv
+from .estimation import Measurement, Sensor
 from .model import (
     DFN,
     SCALAR_OUTPUTS,
@@ -36,5 +37,7 @@ __all__ = [
     "CellEnv",
     "DriveCycleEnv",
     "FastChargeEnv",
+    "Measurement",
+    "Sensor",
     "envs",
 ]

@@ -2,14 +2,17 @@
 
 Each episode draws constructor arguments from the documented space of its id (parameter set,
 thermal option, current range, control period and sub-steps, start SOC, constraint set,
-observation mode, task options), resets with random seeds and options (a SOC anywhere in
-[0, 1], the state another episode ended in, a profile), and steps with random actions that
-include the extremes, out-of-range values and malformed ones (NaN, inf, wrong shape, a
-string), sometimes through :meth:`CellEnv.offer_transition`. It checks: no exception except
-a ``ValueError`` naming the bad argument (the env then unchanged), no NaN or infinity in an
-observation, a reward or an ``info`` number, observations inside the observation space, a
-reason and a summary for every end of an episode, and ``info["margins"]`` and costs equal to
-the constraint set's margins of the env's outputs.
+observation mode including ``"sensors"``, a random BMS sensor, task options), resets with
+random seeds and options (a SOC anywhere in [0, 1], the state another episode ended in, a
+profile), and steps with random actions that include the extremes, out-of-range values and
+malformed ones (NaN, inf, wrong shape, a string), sometimes through
+:meth:`CellEnv.offer_transition`. It checks: no exception except a ``ValueError`` naming the
+bad argument (the env then unchanged), no NaN or infinity in an observation, a reward or an
+``info`` number, observations inside the observation space, a reason and a summary for every
+end of an episode, ``info["margins"]`` and costs equal to the constraint set's margins of the
+env's outputs, and with a sensor its reading in ``info["measured_*"]``, in
+``env.unwrapped.measurement`` and (in ``"sensors"`` mode, clipped to the box) in the
+observation.
 
 The short version runs in CI; the long one (>= 50 episodes per id) is ``-m slow``::
 
@@ -26,7 +29,7 @@ import numpy as np
 import pytest
 
 import battery_env  # noqa: F401  (registers the environments)
-from battery_env import State, constraints
+from battery_env import Sensor, State, constraints
 from battery_env.cycles import available_cycles
 from battery_env.envs import ENV_IDS
 
@@ -59,6 +62,21 @@ def _constraint_set(rng: np.random.Generator) -> constraints.ConstraintSet | Non
     return constraints.plating()
 
 
+def _sensor(rng: np.random.Generator) -> Sensor:
+    """A random BMS sensor: noise, offset, gain error and quantisation over wide ranges."""
+    return Sensor(
+        sigma_v=float(rng.choice([0.0, rng.uniform(0.0, 0.05)])),
+        sigma_i_rel=float(rng.uniform(0.0, 0.05)),
+        sigma_i_abs=float(rng.uniform(0.0, 2.0)),
+        current_offset=float(rng.uniform(-5.0, 5.0)),
+        current_gain_error=float(rng.uniform(-0.1, 0.1)),
+        sigma_t=float(rng.uniform(0.0, 3.0)),
+        v_step=float(rng.choice([0.0, 1e-3, 0.02])),
+        i_step=float(rng.choice([0.0, 0.01, 1.0])),
+        t_step=float(rng.choice([0.0, 0.1, 1.0])),
+    )
+
+
 def _kwargs(env_id: str, rng: np.random.Generator) -> dict:
     """Random constructor arguments from the documented space of ``env_id``."""
     kw: dict = {"params": PARAMS[int(rng.integers(len(PARAMS)))]}
@@ -71,8 +89,13 @@ def _kwargs(env_id: str, rng: np.random.Generator) -> dict:
     kw["dt"] = dt
     if rng.random() < 0.3:
         kw["substeps"] = int(rng.integers(1, 6))
-    if rng.random() < 0.3:
+    r = rng.random()
+    if r < 0.25:
         kw["observation"] = "full"
+    elif r < 0.5:
+        kw["observation"] = "sensors"  # Sensor() unless one is drawn below
+    if rng.random() < 0.3:
+        kw["sensor"] = _sensor(rng)
     if rng.random() < 0.3:
         kw["terminate_on_violation"] = True
     if rng.random() < 0.2:
@@ -154,9 +177,28 @@ def _finite_numbers(obj, path="info"):
         assert math.isfinite(float(obj)), f"{path} = {obj!r}"
 
 
+def _check_reading(env, obs, info, counts):
+    """The sensor's reading in ``info``, in ``measurement`` and (clipped) in the observation."""
+    u = env.unwrapped
+    keys = ("measured_voltage", "measured_current", "measured_temperature")
+    if u.sensor is None:
+        assert not set(keys) & set(info) and u.observation_mode != "sensors"
+        return
+    m = u.measurement
+    assert (m.voltage, m.current, m.temperature) == tuple(info[k] for k in keys)
+    if u.observation_mode == "sensors":
+        lo, hi = env.observation_space.low, env.observation_space.high
+        want = (m.voltage, m.current / u.one_c, m.temperature - u.model.params.T_amb)
+        for k, v in enumerate(want):
+            assert obs[k] == np.float32(min(max(v, float(lo[k])), float(hi[k])))
+        assert "soc" not in u.observation_names
+    counts["readings"] += 1
+
+
 def _check_step(env, obs, reward, terminated, truncated, info, counts):
     u = env.unwrapped
     assert np.all(np.isfinite(obs)) and obs in env.observation_space
+    _check_reading(env, obs, info, counts)
     assert isinstance(reward, float) and math.isfinite(reward)
     _finite_numbers(info)
     margins = u.constraints.margins(u.last_outputs)
@@ -197,6 +239,7 @@ def _episode(env_id: str, rng: np.random.Generator, counts: Counter, max_steps: 
         obs in env.observation_space and info["start_violation"] == [] or (u.allow_infeasible_start)
     )
     _finite_numbers(info)
+    _check_reading(env, obs, info, counts)
     last_state = None
     n_resets = 1 + int(rng.integers(0, 3))
     for _ in range(n_resets):
@@ -219,11 +262,11 @@ def _episode(env_id: str, rng: np.random.Generator, counts: Counter, max_steps: 
                         whole_offer = steps[-1][0]
                 except battery_env.ModelError:
                     pass
-            before = u.state
+            before, reading = u.state, u.measurement
             if not valid:
                 with pytest.raises(ValueError):
                     env.step(action)
-                assert u.state is before
+                assert u.state is before and u.measurement is reading
                 counts["malformed_refused"] += 1
                 continue
             obs, reward, terminated, truncated, info = env.step(action)
@@ -250,6 +293,7 @@ def _episode(env_id: str, rng: np.random.Generator, counts: Counter, max_steps: 
             obs, info = env.reset()
         assert obs in env.observation_space
         _finite_numbers(info)
+        _check_reading(env, obs, info, counts)
         if not u.allow_infeasible_start:
             assert info["start_violation"] == []
     env.close()

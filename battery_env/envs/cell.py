@@ -51,11 +51,20 @@ from gymnasium import spaces
 from .. import constraints as _constraints
 from .._checks import ArgumentTypeError, boolean, choice, integer, real
 from ..constraints import Constraint, ConstraintSet, MarginTracker
+from ..estimation.sensors import Measurement, Sensor
 from ..model import DFN, ModelDomainError, ModelError, Outputs, SolverError, State
 
 __all__ = ["CellEnv", "default_cost_scale"]
 
 RewardFn = Callable[[Outputs, Outputs, dict], float]
+
+#: Observation modes of every env.
+OBSERVATION_MODES = ("measured", "full", "sensors")
+#: Last entry of the spawn key of the sensor's seed sequence (see ``CellEnv`` "Sensors").
+_SENSOR_SPAWN_KEY = 0x5E5502
+#: The sensor's current error that the "sensors" observation bounds leave room for, in
+#: standard deviations of its noise (values beyond are clipped into the box).
+_SENSOR_NOISE_ROOM = 6.0
 
 #: Bounds of the measured observation entries (physical, generous; values are clipped).
 _V_BOUNDS = (0.0, 6.0)  # V
@@ -189,6 +198,45 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
     [-5, 10] and pore-wall fluxes j / j_1C in [-100, 100] (j_1C = one_c / (a_n F L_n)).
     ``env.unwrapped.observation_names`` names every entry.
 
+    ``observation="sensors"``: only what a battery management system measures, through the
+    env's :class:`~battery_env.Sensor` (``Sensor()`` when ``sensor`` is None): a ``Box`` of
+    shape ``(3,)``, ``float32``, no SOC and no internal state:
+
+    | Num | Observation                      | Unit | Min                   | Max                |
+    |-----|----------------------------------|------|-----------------------|--------------------|
+    | 0   | measured terminal voltage V_m    | V    | 0                     | 6                  |
+    | 1   | measured current I_m / one_c     | 1/h  | ``i_min / one_c - e`` | ``i_max/one_c + e``|
+    | 2   | measured temperature T_m - T_amb | K    | -100                  | 200                |
+
+    ``e`` is the sensor's current error at the ends of the range (gain error, offset and
+    six standard deviations of noise, plus one quantisation step) / one_c, so a reading is
+    clipped only in a six-sigma event. Tasks append their reference (FastCharge: the target
+    SOC; DriveCycle: the reference currents); T_amb is the set's ambient temperature, a
+    constant of the env.
+
+    ## Sensors
+
+    With ``sensor=Sensor(...)`` (or ``observation="sensors"``) every ``reset`` and every
+    ``step`` draws one reading of the outputs at the end of the period, ``V_m, I_m, T_m``
+    (see :class:`~battery_env.Sensor`: noise, current offset and gain error,
+    quantisation). ``info`` carries it as ``measured_voltage`` [V], ``measured_current``
+    [A/m^2] and ``measured_temperature`` [K] next to the true ``voltage``, ``current``,
+    ``temperature``, and ``env.unwrapped.measurement`` is the latest
+    :class:`~battery_env.Measurement` (None before the first reset). The reading is an
+    observation only: rewards, costs, margins and the physics use the true outputs, and
+    the ``"measured"`` and ``"full"`` observations stay noise-free.
+
+    The readings come from their own generator, derived from ``self.np_random`` without
+    drawing from it: a child of the seed sequence of ``np_random``'s bit generator
+    (``SeedSequence(entropy, spawn_key=(*spawn_key, 0x5E5502))``), re-derived whenever
+    ``np_random`` is replaced (``reset(seed=...)``, assignment). So a seeded run is
+    deterministic, and a sensor changes neither the physics trajectory nor any other random
+    draw of the env (start SOC, profile) compared with the same run without one. Only a
+    generator whose bit generator has no seed sequence (built from a saved state) falls back
+    to seeding the sensor from one draw of ``np_random``. :meth:`observe` (an observation of
+    a model state, for simulations outside the env) gives the noise-free reading in
+    ``"sensors"`` mode and draws nothing.
+
     ## Rewards
 
     Per control period of length ``dt`` (sub-steps ``k`` of length ``h``)::
@@ -315,8 +363,12 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         Reward on a step where the model fails is ``-failure_penalty``.
     terminate_on_violation : bool, default False
         End the episode when a hard constraint is violated.
-    observation : {"measured", "full"}, default "measured"
+    observation : {"measured", "full", "sensors"}, default "measured"
         Observation mode (see above).
+    sensor : Sensor, optional
+        The BMS sensor whose readings go to ``info`` (and make the ``"sensors"``
+        observation); default None: no sensor, except ``Sensor()`` for
+        ``observation="sensors"`` (see Sensors).
     render_mode : {None, "rgb_array"}
         ``"rgb_array"``: ``render()`` draws the episode's trajectory (matplotlib, Agg).
 
@@ -372,6 +424,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         failure_penalty: float = 10.0,
         terminate_on_violation: bool = False,
         observation: str = "measured",
+        sensor: Sensor | None = None,
         render_mode: str | None = None,
     ) -> None:
         # Everything that can be checked without a reset is checked here: under gym.make, a
@@ -379,7 +432,19 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         if render_mode is not None:
             choice("render_mode", render_mode, tuple(self.metadata["render_modes"]))
         self.render_mode = render_mode
-        self.observation_mode = choice("observation", observation, ("measured", "full"))
+        self.observation_mode = choice("observation", observation, OBSERVATION_MODES)
+        if sensor is not None and not isinstance(sensor, Sensor):
+            raise ArgumentTypeError(
+                f"sensor: must be a battery_env.Sensor (or None), got {type(sensor).__name__}"
+            )
+        if sensor is None and self.observation_mode == "sensors":
+            sensor = Sensor()  # the documented realistic defaults
+        #: The BMS sensor (None: no readings).
+        self.sensor: Sensor | None = sensor
+        #: The latest reading (a :class:`Measurement`; None without a sensor or before reset).
+        self.measurement: Measurement | None = None
+        self._sensor_rng: np.random.Generator | None = None
+        self._sensor_parent: np.random.Generator | None = None
         if model_options is not None and not isinstance(model_options, Mapping):
             raise ValueError(
                 f"model_options: must be a mapping of DFN arguments, got {model_options!r}"
@@ -511,12 +576,20 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
     def _build_spaces(self) -> None:
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         lo_i, hi_i = self.current_range
-        spec = [
-            ("voltage", *_V_BOUNDS),
-            ("current_c_rate", lo_i / self.one_c, hi_i / self.one_c),
-            ("temperature_rise", *_DT_BOUNDS),
-            ("soc", *self._soc_bounds),
-        ]
+        if self.observation_mode == "sensors":
+            e = self._sensor_current_room() / self.one_c
+            spec = [
+                ("measured_voltage", *_V_BOUNDS),
+                ("measured_current_c_rate", lo_i / self.one_c - e, hi_i / self.one_c + e),
+                ("measured_temperature_rise", *_DT_BOUNDS),
+            ]
+        else:
+            spec = [
+                ("voltage", *_V_BOUNDS),
+                ("current_c_rate", lo_i / self.one_c, hi_i / self.one_c),
+                ("temperature_rise", *_DT_BOUNDS),
+                ("soc", *self._soc_bounds),
+            ]
         spec += self._extra_obs_spec()
         self._n_measured = len(spec)
         names = [s[0] for s in spec]
@@ -536,6 +609,38 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         # clip bounds of the measured part, as float64 copies of the float32 box
         self._obs_lo = [float(v) for v in low[: self._n_measured]]
         self._obs_hi = [float(v) for v in high[: self._n_measured]]
+
+    def _sensor_current_room(self) -> float:
+        """The sensor's largest current error [A/m^2] at the ends of the range (6 sigma)."""
+        s = self.sensor
+        i_abs = max(abs(self.current_range[0]), abs(self.current_range[1]))
+        return (
+            abs(s.current_gain_error) * i_abs
+            + abs(s.current_offset)
+            + _SENSOR_NOISE_ROOM * s.current_std(i_abs)
+            + s.i_step
+        )
+
+    def _read_sensor(self, d: dict) -> Measurement | None:
+        """One sensor reading of the outputs ``d`` (None without a sensor); see "Sensors"."""
+        if self.sensor is None:
+            return None
+        parent = self.np_random
+        if self._sensor_parent is not parent:  # np_random was (re)seeded or replaced
+            seq = getattr(parent.bit_generator, "seed_seq", None)
+            if isinstance(seq, np.random.SeedSequence):
+                child = np.random.SeedSequence(
+                    seq.entropy,
+                    spawn_key=(*seq.spawn_key, _SENSOR_SPAWN_KEY),
+                    pool_size=seq.pool_size,
+                )
+            else:  # no seed sequence to derive from: one draw of np_random (documented)
+                child = np.random.SeedSequence(int(parent.integers(2**63)))
+            self._sensor_rng = np.random.Generator(np.random.PCG64(child))
+            self._sensor_parent = parent
+        m = self.sensor.measure(d, self._sensor_rng)
+        self.measurement = m
+        return m
 
     def _full_layout(self):
         """Names, bounds, offsets and inverse scales of the normalised [x; z] entries."""
@@ -735,6 +840,9 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
             d = d.copy()
 
         info = self._make_info(d, margins, costs, violation)
+        reading = self._read_sensor(d)  # one reading per period, also on a failed step
+        if reading is not None:
+            _put_reading(info, reading)
         terminated = truncated = False
         reason = None
         if error is not None:
@@ -758,7 +866,8 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         if terminated or truncated:
             self._reason = reason
             info["summary"] = self.episode_summary()
-        return self._observation(d, self._state), float(reward), terminated, truncated, info
+        obs = self._observation(d, self._state, reading)
+        return obs, float(reward), terminated, truncated, info
 
     def offer_transition(self, start: State, current: float, steps: Sequence) -> None:
         """Hand the env the model steps of its next control period, already simulated.
@@ -875,10 +984,13 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         costs = {}
         margins, _, violated = tracker.update(d, 0.0, costs, True)
         info = self._make_info(d.copy(), margins, costs, violated)
+        reading = self._read_sensor(d)
+        if reading is not None:
+            _put_reading(info, reading)
         info["termination_reason"] = None
         info["start_violation"] = bad
         self._task_info(info, d)
-        return self._observation(d, state), info
+        return self._observation(d, state, reading), info
 
     def _infeasible_start_message(self, source: str, d: dict, margins: dict, bad: list) -> str:
         detail = ", ".join(f"{n} = {margins[n]:.4g}" for n in bad)
@@ -993,19 +1105,27 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
         -------
         numpy.ndarray
             As from :meth:`step`; task entries (e.g. the drive-cycle reference) are those of
-            the env's present position in its episode.
+            the env's present position in its episode. In ``"sensors"`` mode the reading is
+            noise-free (the true V, I, T) and no random number is drawn.
         """
         if outputs is None:
             outputs = self.model.outputs(state)
         return self._observation(outputs.as_dict(), state)
 
-    def _observation(self, d: dict, state: State) -> np.ndarray:
-        vals = [
-            d["voltage"],
-            d["current"] / self.one_c,
-            d["temperature"] - self._T_amb,
-            d["soc"],
-        ]
+    def _observation(self, d: dict, state: State, reading: Measurement | None = None) -> np.ndarray:
+        if self.observation_mode == "sensors":
+            if reading is None:  # observe(): a perfect sensor
+                v, i, t = d["voltage"], d["current"], d["temperature"]
+            else:
+                v, i, t = reading.voltage, reading.current, reading.temperature
+            vals = [v, i / self.one_c, t - self._T_amb]
+        else:
+            vals = [
+                d["voltage"],
+                d["current"] / self.one_c,
+                d["temperature"] - self._T_amb,
+                d["soc"],
+            ]
         vals += self._extra_obs()
         lo, hi = self._obs_lo, self._obs_hi
         for k, v in enumerate(vals):
@@ -1148,6 +1268,12 @@ def _continues(new: State, state: State, current: float, h: float) -> bool:
     """Whether an offered sub-step ``new`` is ``state`` advanced by ``h`` at ``current``."""
     t = state.time + h
     return new.current == current and abs(new.time - t) <= 1e-9 * max(1.0, abs(t))
+
+
+def _put_reading(info: dict, m: Measurement) -> None:
+    info["measured_voltage"] = m.voltage
+    info["measured_current"] = m.current
+    info["measured_temperature"] = m.temperature
 
 
 def _error_info(err: ModelError) -> dict[str, Any]:

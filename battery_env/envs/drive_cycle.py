@@ -73,6 +73,20 @@ class DriveCycleEnv(CellEnv):
     The reference bounds are the smallest and largest references of the profiles (and 0);
     the reference is 0 after the end of the profile.
 
+    ``observation="sensors"``: what a BMS measures (through ``sensor``, default
+    ``Sensor()``; see "Sensors" in :class:`~battery_env.envs.CellEnv`) and the reference,
+    ``Box`` of shape ``(4 + reference_preview,)``, ``float32``, no SOC:
+
+    | Num | Observation                             | Unit | Min               | Max              |
+    |-----|-----------------------------------------|------|-------------------|------------------|
+    | 0   | measured terminal voltage V_m           | V    | 0                 | 6                |
+    | 1   | measured current I_m / one_c            | 1/h  | -i_max / one_c - e| i_max / one_c + e|
+    | 2   | measured temperature T_m - T_amb        | K    | -100              | 200              |
+    | 3   | reference for the coming period / one_c | 1/h  | min ref           | max ref          |
+    | 3+j | reference j periods further / one_c     | 1/h  | min ref           | max ref          |
+
+    (``e``: the sensor's current error at the ends of the range, six sigma, / one_c.)
+
     ## Rewards
 
     Per control period of length ``dt`` with reference ``I_ref`` (its mean over the period)::
@@ -155,7 +169,8 @@ class DriveCycleEnv(CellEnv):
         Truncation time [s]; default: the end of the profile.
     **kwargs
         Any other :class:`~battery_env.envs.CellEnv` argument (``thermal``, ``mesh``,
-        ``constraints``, ``dt``, ``substeps``, ``observation``, ``render_mode``, ...).
+        ``constraints``, ``dt``, ``substeps``, ``observation``, ``sensor``,
+        ``render_mode``, ...).
 
     ## Example
 

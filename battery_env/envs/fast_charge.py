@@ -47,6 +47,19 @@ class FastChargeEnv(CellEnv):
     | 2   | temperature rise T - T_amb  | K    | -100           | 200 |
     | 3   | state of charge             | -    | SOC(theta_n=0) | SOC(theta_n=1) |
 
+    ``observation="sensors"``: what a BMS measures (through ``sensor``, default
+    ``Sensor()``; see "Sensors" in :class:`~battery_env.envs.CellEnv`) and the task's
+    reference, ``Box`` of shape ``(4,)``, ``float32``, no SOC:
+
+    | Num | Observation                       | Unit | Min                | Max     |
+    |-----|-----------------------------------|------|--------------------|---------|
+    | 0   | measured terminal voltage V_m     | V    | 0                  | 6       |
+    | 1   | measured current I_m / one_c      | 1/h  | -max_c_rate - e    | 0 + e   |
+    | 2   | measured temperature T_m - T_amb  | K    | -100               | 200     |
+    | 3   | target SOC (``target_soc``)       | -    | 0                  | 1       |
+
+    (``e``: the sensor's current error at the ends of the range, six sigma, / one_c.)
+
     ## Rewards
 
     Per control period of length ``dt`` (sub-steps ``k`` of length ``h``)::
@@ -119,7 +132,8 @@ class FastChargeEnv(CellEnv):
         Any other :class:`~battery_env.envs.CellEnv` argument: ``thermal``, ``mesh``,
         ``constraints`` (default ``constraints.default_for(params)``), ``dt`` (control
         period; e.g. ``dt=10.0`` sub-steps the model ten times per action), ``substeps``,
-        ``observation``, ``terminate_on_violation``, ``cost_scales``, ``render_mode``, ...
+        ``observation``, ``sensor``, ``terminate_on_violation``, ``cost_scales``,
+        ``render_mode``, ...
 
     ## Example
 
@@ -193,6 +207,13 @@ class FastChargeEnv(CellEnv):
         )
         self.max_current = float(i_max)
         self._set_action_map(0.0, -self.max_current)
+
+    def _extra_obs_spec(self) -> list[tuple[str, float, float]]:
+        # the reference of the sensor-only observation (the other modes carry the SOC)
+        return [("target_soc", 0.0, 1.0)] if self.observation_mode == "sensors" else []
+
+    def _extra_obs(self) -> list[float]:
+        return [self.target_soc] if self.observation_mode == "sensors" else []
 
     def _validate_start(self, out: dict, options: Mapping[str, Any]) -> None:
         if out["soc"] >= self.target_soc:
