@@ -277,3 +277,80 @@ def test_perturb_random_refuses_bad_arguments():
         params.perturb_random(p, 0, capacity_fade=1.0)
     with pytest.raises(TypeError, match="params"):
         params.perturb("paper", diffusivity=1.1)
+
+
+# ------------------------------------------------------------------ the wrapper
+class _RecordingMRG(MRG):
+    """The MRG, recording the states it is asked to govern from."""
+
+    def __init__(self, model: DFN) -> None:
+        super().__init__(model)
+        self.seen: list = []
+
+    def __call__(self, state, i_ref):
+        self.seen.append(state)
+        return super().__call__(state, i_ref)
+
+
+def test_wrapper_governs_the_estimate_of_a_sensor_env(model):
+    """FastCharge on a plant with 10 % faster diffusion, observation='sensors', the MRG and
+    the EKF on the nominal model, 2-sigma back-off: the policy gets only measurements, the
+    governor only estimated states, info has the estimate next to the truth, and the true
+    cell stays inside every hard constraint for 90 s of 3C reference."""
+    import gymnasium as gym
+
+    from governors import GovernorWrapper
+
+    plant = params.perturb(params.get("paper"), diffusivity=1.1)
+    env = gym.make(
+        "battery_env/FastCharge-v0",
+        params=plant,
+        observation="sensors",
+        sensor=Sensor(),
+        initial_soc=0.3,
+    )
+    gov = _RecordingMRG(model)
+    w = GovernorWrapper(env, gov, estimator=EKF, model=model, backoff=2.0)
+    obs, info = w.reset(seed=0)
+    assert obs.shape == env.observation_space.shape == env.unwrapped.observation_space.shape
+    assert {"soc", "soc_estimate", "soc_std", "measured_voltage"} <= set(info)
+    assert info["soc_std"] > 0.01  # the BMS start: the SOC from one rest voltage
+    base = env.unwrapped
+    errors, betas = [], []
+    for _ in range(90):
+        truth = base.state
+        obs, r, term, trunc, info = w.step(np.array([1.0], dtype=np.float32))
+        seen = gov.seen[-1]
+        assert seen is not truth and seen.signature == model.signature
+        assert not info["violation"], info["margins"]
+        assert info["i_ref"] == pytest.approx(-3.0 * ONE_C)
+        errors.append(info["soc_estimate"] - info["soc"])
+        betas.append(info["beta"])
+        assert obs in env.observation_space
+        assert not (term or trunc)
+    assert min(betas) < 0.98  # the (backed-off) constraints bound the 3C reference
+    assert abs(errors[-1]) < 0.01 and info["soc_std"] < 0.005
+    assert w.estimate.soc == info["soc_estimate"]
+
+
+def test_wrapper_refuses_bad_output_feedback_arguments(model):
+    import gymnasium as gym
+
+    from governors import GovernorWrapper
+
+    with pytest.raises(ValueError, match="estimator: the environment has no sensor.*sensor="):
+        GovernorWrapper(gym.make("battery_env/FastCharge-v0"), MRG, estimator=EKF)
+    env = gym.make("battery_env/FastCharge-v0", sensor=Sensor())
+    with pytest.raises(ValueError, match="model: without an estimator"):
+        GovernorWrapper(env, MRG, model=model)
+    with pytest.raises(ValueError, match="backoff: only used with an estimator"):
+        GovernorWrapper(env, MRG, backoff=1.0)
+    with pytest.raises(ValueError, match="backoff"):
+        GovernorWrapper(env, MRG, estimator=EKF, backoff=-0.5)
+    with pytest.raises(TypeError, match="estimator: expected an estimator"):
+        GovernorWrapper(env, MRG, estimator="EKF")
+    with pytest.raises(TypeError, match="model must be a battery_env DFN"):
+        GovernorWrapper(env, MRG, estimator=EKF, model="paper")
+    w = GovernorWrapper(env, MRG, estimator=EKF)
+    with pytest.raises(gym.error.ResetNeeded):
+        w.step(np.array([0.0], dtype=np.float32))
