@@ -10,6 +10,13 @@ step (``model.step``) and of a filter cycle, their ratio, and the SOC error afte
 Usage: ``python scripts/bench_estimation.py [--steps 300] [--sets paper marquis2019]
 [--filters EKF UKF] [--charge]``
 
+``--charges``: the closed-loop benchmark of issue 12, item 4 (:func:`charge_benchmark`): on
+the paper cell and chen2020, seeded randomized charges of the MRG acting on the estimate of a
+filter that runs on the nominal model while the plant is a perturbed copy, for a grid of
+back-offs, against the full-state MRG on the plant; writes ``results/estimation/`` (table,
+JSON, plots). ``python scripts/bench_estimation.py --charges [--n 100] [--jobs 2]
+[--quick]``; finished charges are cached in ``results/estimation/cache/``.
+
 :func:`time_updates` is importable (``from bench_estimation import time_updates`` with
 ``scripts/`` on the path) for other benchmarks.
 """
@@ -17,7 +24,11 @@ Usage: ``python scripts/bench_estimation.py [--steps 300] [--sets paper marquis2
 from __future__ import annotations
 
 import argparse
+import functools
+import hashlib
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -121,6 +132,464 @@ def time_updates(
     return res
 
 
+# ============================================================ the 100-charge benchmark
+ROOT = Path(__file__).resolve().parent.parent
+OUT_DIR = ROOT / "results" / "estimation"
+
+#: The two cells: the paper's (its own 10/5/10 mesh, Pade particles) and the LG M50 cell
+#: (chen2020) on the same coarse discretisation (its default 15/5/15 mesh with 12-shell
+#: particles is nx = 396 and 3x the CPU per filter update; the plant and the filter share
+#: the discretisation, so the study isolates estimation and parameter mismatch).
+CELLS = {
+    "paper": {"kwargs": {}, "soc0": (0.25, 0.5)},
+    "chen2020": {"kwargs": {"mesh": (10, 5, 10), "particle": "pade3"}, "soc0": (0.1, 0.5)},
+}
+
+#: The randomized conditions of one charge (issue 12, item 4).
+CONDITIONS = {
+    "soc_error": 0.2,  # initial SOC guess = true + U(-0.2, 0.2)
+    "sigma_v": (1e-3, 5e-3),  # V, uniform
+    "sigma_i_rel": 5e-3,
+    "current_offset_c": 3e-3,  # offset U(-1, 1) * 0.3 % of 1C
+    "sigma_t": 0.5,  # K
+    "diffusivity": 0.1,  # +-10 % D_s (each electrode)
+    "reaction_rate": 0.2,  # +-20 % k (each electrode)
+    "capacity_fade": 0.05,  # capacity U(0.95, 1)
+    "c_rate": 3.0,  # charge reference, the MRG cuts it
+    "window": 300,  # s of charge
+}
+BACKOFFS = (0.0, 2.0, 4.0, 8.0)
+
+
+def _draw(cell: str, index: int, cond: dict) -> dict:
+    """The random conditions of charge ``index`` on ``cell`` (seeded by both)."""
+    from battery_env import params as _params
+
+    seed = [list(CELLS).index(cell), index]
+    rng = np.random.default_rng(seed)
+    lo, hi = CELLS[cell]["soc0"]
+    soc0 = float(rng.uniform(lo, hi))
+    guess = float(np.clip(soc0 + rng.uniform(-1.0, 1.0) * cond["soc_error"], 0.02, 0.98))
+    nominal = _params.get(cell)
+    sensor = Sensor(
+        sigma_v=float(rng.uniform(*cond["sigma_v"])),
+        sigma_i_rel=cond["sigma_i_rel"],
+        current_offset=float(rng.uniform(-1.0, 1.0) * cond["current_offset_c"] * nominal.one_c),
+        sigma_t=cond["sigma_t"],
+    )
+    _, factors = _params.perturb_random(
+        nominal,
+        int(rng.integers(2**31)),
+        diffusivity=cond["diffusivity"],
+        reaction_rate=cond["reaction_rate"],
+        capacity_fade=cond["capacity_fade"],
+    )
+    return {
+        "soc0": soc0,
+        "guess": guess,
+        "sensor": sensor,
+        "factors": factors,
+        "noise_seed": int(rng.integers(2**31)),
+    }
+
+
+@functools.lru_cache(maxsize=4)
+def _models(cell: str, factors_key: tuple) -> tuple[DFN, DFN]:
+    from battery_env import params as _params
+
+    kw = CELLS[cell]["kwargs"]
+    nominal = _params.get(cell)
+    f = dict(factors_key)
+    plant = _params.perturb(
+        nominal,
+        diffusivity=(f["D_s_n"], f["D_s_p"]),
+        reaction_rate=(f["k_n"], f["k_p"]),
+        capacity=f["capacity"],
+    )
+    return DFN(nominal, **kw), DFN(plant, **kw)
+
+
+def run_one(job: tuple) -> dict:
+    """One randomized charge: the MRG on the filter's estimate at one back-off, or (level
+    ``"full"``) the full-state MRG on the plant itself."""
+    from battery_env._checks import single_threaded_blas
+    from battery_env.constraints import default_for
+    from governors import MRG, simulate
+
+    cell, index, level, filt, cond = job
+    d = _draw(cell, index, cond)
+    nominal, plant = _models(cell, tuple(sorted(d["factors"].items())))
+    start = plant.initial_state(soc=d["soc0"])
+    i_ref = -cond["c_rate"] * nominal.one_c
+    n = int(cond["window"])
+    rec = {"cell": cell, "index": index, "level": level}
+    with single_threaded_blas():
+        if level == "full":  # a little longer: to time the same SOC gain as a faster run
+            tr = simulate(plant, start, i_ref, n + n // 10, governor=MRG(plant))
+            rec.update(soc=tr.outputs["soc"].tolist(), violation=float(tr.violation_time))
+            return rec
+        est = functools.partial(
+            getattr(estimation, filt),
+            initial_state=nominal.initial_state(soc=d["guess"]),
+            sensor=d["sensor"],
+        )
+        tr = simulate(plant, start, i_ref, n, governor=MRG(nominal), estimator=est,
+                      sensor=d["sensor"], backoff=float(level), seed=d["noise_seed"])  # fmt: skip
+    soc_err = tr.soc_estimate - tr.outputs["soc"]
+    eta_err = tr.estimate_outputs["eta_sr"] - tr.outputs["eta_sr"]
+    m = default_for(nominal).hard.margins_array(tr.outputs)[:, 1:]
+    names = default_for(nominal).hard.names
+    rec.update(
+        soc0=d["soc0"],
+        guess=d["guess"],
+        sigma_v=d["sensor"].sigma_v,
+        factors=d["factors"],
+        steps=tr.n_steps,
+        error=tr.error,
+        violation=float(tr.violation_time),
+        worst_margin={c: float(m[i].min()) for i, c in enumerate(names) if m[i].min() < 0.0},
+        dsoc=float(tr.outputs["soc"][-1] - tr.outputs["soc"][0]),
+        soc_err=soc_err[::5].tolist(),  # every 5 s from the first reading
+        soc_std=tr.soc_std[::5].tolist(),
+        eta_err_rms_mV=float(np.sqrt(np.mean(eta_err[60:] ** 2)) * 1e3),
+        eta_std_mV=float(np.median(tr.estimate_std["eta_sr"][60:]) * 1e3),
+        cpu_update_ms=float(np.median(tr.cpu_estimator) * 1e3),
+    )
+    return rec
+
+
+def _time_to_soc(time_s: np.ndarray, soc: np.ndarray, dsoc: float) -> float:
+    """Time [s] a SOC record first gains ``dsoc`` (linear interpolation; inf if never)."""
+    gain = soc - soc[0]
+    k = np.nonzero(gain >= dsoc)[0]
+    if k.size == 0:
+        return float("inf")
+    k = int(k[0])
+    if k == 0:
+        return 0.0
+    return float(time_s[k - 1] + (dsoc - gain[k - 1]) / (gain[k] - gain[k - 1]))
+
+
+class _Runner:
+    """Runs jobs (cached per job as JSON, in parallel with ``jobs`` processes)."""
+
+    def __init__(self, filt: str, cond: dict, cache_dir: Path, jobs: int, progress: bool):
+        self.filt, self.cond, self.jobs, self.progress = filt, cond, jobs, progress
+        self.cache_dir = Path(cache_dir)
+        self.cache_dir.mkdir(parents=True, exist_ok=True)
+        self.key = hashlib.sha1(
+            json.dumps(
+                [filt, cond, {c: CELLS[c]["kwargs"] for c in CELLS}], sort_keys=True, default=str
+            ).encode()  # fmt: skip
+        ).hexdigest()[:10]
+        self.pool = None
+        self.n_computed = 0
+
+    def _path(self, cell: str, index: int, level) -> Path:
+        lv = level if level == "full" else f"k{float(level):g}"
+        return self.cache_dir / f"{cell}-{index:03d}-{lv}-{self.key}.json"
+
+    def run(self, items: list[tuple], desc: str = "charges") -> list[dict]:
+        """Records of ``(cell, index, level)`` items, in order."""
+        out: dict[tuple, dict] = {}
+        todo = []
+        for it in dict.fromkeys(items):
+            f = self._path(*it)
+            if f.exists():
+                out[it] = json.loads(f.read_text())
+            else:
+                todo.append(it)
+        if todo:
+            bar = None
+            if self.progress:
+                from tqdm import tqdm
+
+                bar = tqdm(total=len(todo), desc=desc, unit="run", leave=False)
+            jobs = [(c, i, lv, self.filt, self.cond) for c, i, lv in todo]
+            if self.jobs > 1:
+                if self.pool is None:
+                    import multiprocessing as mp
+
+                    self.pool = mp.get_context("fork").Pool(self.jobs)
+                results = self.pool.imap_unordered(run_one, jobs)
+            else:
+                results = map(run_one, jobs)
+            for rec in results:
+                it = (rec["cell"], rec["index"], rec["level"])
+                self._path(*it).write_text(json.dumps(rec))
+                out[it] = rec
+                self.n_computed += 1
+                if bar is not None:
+                    bar.update(1)
+            if bar is not None:
+                bar.close()
+        return [out[it] for it in items]
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.close()
+            self.pool.join()
+            self.pool = None
+
+
+def charge_benchmark(
+    n: int = 100,
+    cells=("paper", "chen2020"),
+    filt: str = "EKF",
+    backoffs=BACKOFFS,
+    cond: dict | None = None,
+    jobs: int = 1,
+    cache_dir: Path | None = None,
+    progress: bool = True,
+    sweep: int = 6,
+) -> dict:
+    """The randomized charges of every cell; the smallest back-off with zero violation.
+
+    1. Every charge at the first back-off (the SOC and eta_sr error statistics), and the
+       first ``sweep`` charges at every back-off and full-state (the back-off curves).
+    2. Per cell, back-offs in ascending order: a back-off fails at the first charge (in
+       index order) whose TRUE plant spends time in hard violation; the first back-off
+       that all ``n`` charges pass is the answer. (Every back-off below it has a violating
+       charge, every charge was run at it: no monotonicity is assumed.)
+    3. The full-state MRG on every charge at the answer, for the charge-time cost.
+
+    Returns ``{"runs": {cell: {level: {index: record}}}, "best": {cell: backoff or None},
+    "n": n, "backoffs": [...], "sweep": sweep}``. Runs are cached per charge and level in
+    ``cache_dir`` (default ``results/estimation/cache``).
+    """
+    cond = dict(CONDITIONS if cond is None else cond)
+    cache_dir = OUT_DIR / "cache" if cache_dir is None else Path(cache_dir)
+    runner = _Runner(filt, cond, cache_dir, jobs, progress)
+    runs: dict = {c: {} for c in cells}
+
+    def take(recs):
+        for r in recs:
+            runs[r["cell"]].setdefault(r["level"], {})[r["index"]] = r
+
+    sweep = min(sweep, n)
+    try:
+        first = [(c, i, backoffs[0]) for i in range(n) for c in cells]
+        first += [(c, i, b) for i in range(sweep) for c in cells for b in backoffs[1:]]
+        first += [(c, i, "full") for i in range(sweep) for c in cells]
+        take(runner.run(first, "first back-off + sweep"))
+        best: dict = {}
+        for c in cells:
+            best[c] = None
+            for b in backoffs:
+                have = runs[c].get(b, {})
+                if any(r["violation"] > 0.0 for r in have.values()):
+                    continue  # failed already
+                failed = False
+                todo = [i for i in range(n) if i not in have]
+                step = max(2 * jobs, 4)
+                for k in range(0, len(todo), step):
+                    recs = runner.run([(c, i, b) for i in todo[k : k + step]], f"{c} k={b:g}")
+                    take(recs)
+                    if any(r["violation"] > 0.0 for r in recs):
+                        failed = True
+                        break
+                if not failed:
+                    best[c] = b
+                    break
+        full = [(c, i, "full") for c in cells if best[c] is not None for i in range(n)]
+        take(runner.run(full, "full-state MRG"))
+    finally:
+        runner.close()
+    return {"runs": runs, "best": best, "n": n, "backoffs": list(backoffs), "sweep": sweep,
+            "computed": runner.n_computed}  # fmt: skip
+
+
+def _cost(rec: dict, full: dict) -> tuple[float, float]:
+    """(time of the run, time the full-state MRG needs for the same SOC gain)."""
+    soc = np.asarray(full["soc"])
+    return float(rec["steps"]), _time_to_soc(np.arange(soc.size, dtype=float), soc, rec["dsoc"])
+
+
+def summarize(bench: dict) -> dict:
+    """Per cell: SOC and eta_sr errors (at the first back-off, every charge), violations
+    per back-off (of the charges run there), the answer, its charge-time cost, CPU."""
+    res = {}
+    n, backoffs, sweep = bench["n"], bench["backoffs"], bench["sweep"]
+    for cell, runs in bench["runs"].items():
+        lv0 = [runs[backoffs[0]][i] for i in range(n)]
+        e60 = np.array([r["soc_err"][12] for r in lv0])
+        e300 = np.array([r["soc_err"][min(60, len(r["soc_err"]) - 1)] for r in lv0])
+        eta = np.array([r["eta_err_rms_mV"] for r in lv0])
+        per = {}
+        for b in backoffs:
+            rs = list(runs.get(b, {}).values())
+            viol = np.array([r["violation"] for r in rs])
+            depth = [r["worst_margin"].get("eta_sr_min", 0.0) for r in rs]
+            names = sorted({k for r in rs for k in r["worst_margin"]})
+            sw = [r for r in rs if r["index"] < sweep]
+            costs = [_cost(r, runs["full"][r["index"]]) for r in sw]
+            per[b] = {
+                "runs": len(rs),
+                "in_violation": int((viol > 0).sum()),
+                "violation_s_total": float(viol.sum()),
+                "violated": names,
+                "eta_margin_min_mV": float(min(depth, default=0.0) * 1e3),
+                "sweep_violation_s_mean": float(np.mean([r["violation"] for r in sw])),
+                "sweep_cost": float(sum(t for t, _ in costs) / sum(f for _, f in costs) - 1.0),
+                "errors": int(sum(r["error"] is not None for r in rs)),
+            }
+        best = bench["best"][cell]
+        cost = cost_med = None
+        if best is not None:
+            cs = [_cost(runs[best][i], runs["full"][i]) for i in range(n)]
+            cost = float(sum(t for t, _ in cs) / sum(f for _, f in cs) - 1.0)
+            cost_med = float(np.median([t / f - 1.0 for t, f in cs]))
+        res[cell] = {
+            "n": n,
+            "per_backoff": per,
+            "best_backoff": best,
+            "cost_total": cost,
+            "cost_median": cost_med,
+            "soc_err60_rms": float(np.sqrt(np.mean(e60**2))),
+            "soc_err60_p95": float(np.percentile(np.abs(e60), 95)),
+            "soc_err300_rms": float(np.sqrt(np.mean(e300**2))),
+            "soc_err300_p95": float(np.percentile(np.abs(e300), 95)),
+            "soc_err300_below_1pct": float(np.mean(np.abs(e300) < 0.01)),
+            "eta_err_rms_mV_median": float(np.median(eta)),
+            "eta_err_rms_mV_p95": float(np.percentile(eta, 95)),
+            "eta_std_mV_median": float(np.median([r["eta_std_mV"] for r in lv0])),
+            "guess_err_rms": float(np.sqrt(np.mean([(r["guess"] - r["soc0"]) ** 2 for r in lv0]))),
+            "cpu_update_ms": float(np.median([r["cpu_update_ms"] for r in lv0])),
+            "full_violation_s": float(sum(r["violation"] for r in runs.get("full", {}).values())),
+        }
+    return res
+
+
+def _fmt_b(b) -> str:
+    return "none in grid" if b is None else f"{b:g}"
+
+
+def results_table(summary: dict, backoffs=BACKOFFS, filt: str = "EKF") -> str:
+    """The README tables (markdown) of :func:`summarize`."""
+    from math import erf, sqrt
+
+    lines = [
+        "| cell | charges | SOC error 60 s (RMS / p95) | 300 s (RMS / p95; share < 1 %) | "
+        "eta_sr error RMS [mV] (median / p95; filter's sigma) | smallest back-off with zero "
+        f"violation | charge-time cost vs full-state MRG (total / median) | {filt} ms/update |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for cell, s in summary.items():
+        best = s["best_backoff"]
+        cost = "n/a" if best is None else (
+            f"{100 * s['cost_total']:+.1f} % / {100 * s['cost_median']:+.1f} %")  # fmt: skip
+        lines.append(
+            f"| {cell} | {s['n']} | {100 * s['soc_err60_rms']:.2f} % / "
+            f"{100 * s['soc_err60_p95']:.2f} % | {100 * s['soc_err300_rms']:.2f} % / "
+            f"{100 * s['soc_err300_p95']:.2f} %; {100 * s['soc_err300_below_1pct']:.0f} % | "
+            f"{s['eta_err_rms_mV_median']:.2f} / {s['eta_err_rms_mV_p95']:.2f}; "
+            f"{s['eta_std_mV_median']:.2f} | {_fmt_b(best)} | {cost} | "
+            f"{s['cpu_update_ms']:.2f} |"
+        )
+    lines += [
+        "",
+        "| cell | back-off k (Phi(k)) | charges run | in violation | time in violation [s] "
+        "| violated | deepest eta_sr [mV] | first sweep charges: violation [s/charge], "
+        "time cost |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for cell, s in summary.items():
+        for b in backoffs:
+            p = s["per_backoff"][b]
+            conf = 0.5 * (1.0 + erf(b / sqrt(2.0)))
+            lines.append(
+                f"| {cell} | {b:g} ({100 * conf:.1f} %) | {p['runs']} | {p['in_violation']} | "
+                f"{p['violation_s_total']:.0f} | {', '.join(p['violated']) or '-'} | "
+                f"{p['eta_margin_min_mV']:.2f} | {p['sweep_violation_s_mean']:.1f}, "
+                f"{100 * p['sweep_cost']:+.1f} % |"
+            )
+    return "\n".join(lines)
+
+
+def plot_results(bench: dict, summary: dict, out_dir: Path) -> list:
+    """SOC error against time, and violations and cost against the back-off (PNG files)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    backoffs = bench["backoffs"]
+    paths = []
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for cell, runs in bench["runs"].items():
+        lv = list(runs[backoffs[0]].values())
+        m = min(len(r["soc_err"]) for r in lv)
+        e = np.abs(np.array([r["soc_err"][:m] for r in lv]))
+        t = 5.0 * np.arange(m)
+        (line,) = ax.semilogy(t, 100 * np.median(e, axis=0), label=f"{cell}: median")
+        ax.fill_between(t, 100 * np.percentile(e, 5, axis=0), 100 * np.percentile(e, 95, axis=0),
+                        color=line.get_color(), alpha=0.2, label=f"{cell}: 5-95 %")  # fmt: skip
+    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="1 % goal")
+    ax.set_xlabel("time into the charge [s]")
+    ax.set_ylabel("|SOC estimate - true SOC| [%]")
+    ax.set_title(f"SOC error, {bench['n']} charges per cell (perturbed plants)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = out_dir / "soc_error.png"
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    paths.append(p)
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9.0, 3.6))
+    for cell, s in summary.items():
+        per = s["per_backoff"]
+        a1.plot(backoffs, [per[b]["sweep_violation_s_mean"] for b in backoffs], "o-", label=cell)
+        a2.plot(backoffs, [100 * per[b]["sweep_cost"] for b in backoffs], "o-", label=cell)
+    a1.set_xlabel("back-off k [sigma]")
+    a1.set_ylabel("time in violation per charge [s]")
+    a1.set_title(f"true plant, hard constraints ({bench['sweep']} charges)")
+    a2.set_xlabel("back-off k [sigma]")
+    a2.set_ylabel("charge-time cost vs full-state MRG [%]")
+    a2.set_title("time to the same SOC gain")
+    for a in (a1, a2):
+        a.legend(fontsize=8)
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    p = out_dir / "backoff.png"
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    paths.append(p)
+    return paths
+
+
+def charges_main(args) -> None:
+    cond = dict(CONDITIONS)
+    n, backoffs, out_dir, sweep = args.n, tuple(args.backoffs), Path(args.out), args.sweep
+    if args.quick:
+        n, sweep = min(n, 2), min(sweep, 2)
+        cond["window"] = 90
+        backoffs = tuple(backoffs[:2])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    bench = charge_benchmark(n, args.cells, args.filter, backoffs, cond, jobs=args.jobs,
+                             cache_dir=out_dir / "cache", progress=not args.no_progress,
+                             sweep=sweep)  # fmt: skip
+    summary = summarize(bench)
+    table = results_table(summary, backoffs, args.filter)
+    print(table)
+    cpu = {}
+    if not args.quick:
+        for cell in args.cells:
+            r = time_updates(DFN(cell, **CELLS[cell]["kwargs"]), steps=60, charge=True,
+                             soc_true=0.5, soc_guess=0.3)  # fmt: skip
+            cpu[cell] = {f: v["ms"] for f, v in r["filters"].items()}
+            cpu[cell]["plant"] = r["plant_ms"]
+        print("CPU per update (median ms, time_updates, 60 charge steps):", json.dumps(cpu))
+    payload = {"conditions": cond, "cells": {c: CELLS[c]["kwargs"] for c in args.cells},
+               "filter": args.filter, "backoffs": list(backoffs), "best": bench["best"],
+               "summary": summary, "time_updates_ms": cpu, "wall_s": time.time() - t0,
+               "runs_computed": bench["computed"]}  # fmt: skip
+    (out_dir / "results.json").write_text(json.dumps(payload, indent=1, default=str))
+    (out_dir / "table.md").write_text(table + "\n")
+    for p in plot_results(bench, summary, out_dir):
+        print("wrote", p)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300)
@@ -128,7 +597,20 @@ def main() -> None:
     ap.add_argument("--filters", nargs="+", default=list(FILTERS))
     ap.add_argument("--charge", action="store_true", help="charge pulses (guess 0.3, true 0.5)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--charges", action="store_true", help="the randomized-charge benchmark")
+    ap.add_argument("--n", type=int, default=100, help="charges per cell (--charges)")
+    ap.add_argument("--cells", nargs="+", default=list(CELLS), choices=list(CELLS))
+    ap.add_argument("--filter", default="EKF", choices=list(FILTERS))
+    ap.add_argument("--backoffs", nargs="+", type=float, default=list(BACKOFFS))
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--sweep", type=int, default=6, help="charges run at every back-off")
+    ap.add_argument("--quick", action="store_true", help="2 charges of 90 s, 2 back-offs")
+    ap.add_argument("--out", default=str(OUT_DIR))
+    ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args()
+    if args.charges:
+        charges_main(args)
+        return
     kw = {"soc_true": 0.5, "soc_guess": 0.3, "charge": True} if args.charge else {}
     print(f"{'set':<12} {'nx':>3} {'plant ms':>9} {'filter':>6} {'ms':>7} {'mean':>7} "
           f"{'p90':>7} {'x plant':>8} {'SOC err 60 s':>13} {'300 s':>9} {'eta mV':>7}")  # fmt: skip

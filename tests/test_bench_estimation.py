@@ -1,0 +1,89 @@
+"""scripts/bench_estimation.py --charges on a short window: the draws, one charge, the cache,
+the summary and the table (about 10 s of CPU)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location(
+        "bench_estimation", ROOT / "scripts" / "bench_estimation.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_draws_span_the_conditions_of_the_issue(bench):
+    """100 draws per cell: start SOC in the cell's range, guess error within +-20 %,
+    sigma_V in 1-5 mV, offset within 0.3 % of 1C, D_s +-10 %, k +-20 %, capacity 0.95-1;
+    seeded (the same draw twice) and actually spread."""
+    from battery_env import params
+
+    c = bench.CONDITIONS
+    for cell, spec in bench.CELLS.items():
+        one_c = params.get(cell).one_c
+        d = [bench._draw(cell, i, c) for i in range(100)]
+        assert bench._draw(cell, 7, c)["factors"] == d[7]["factors"]
+        soc0 = np.array([x["soc0"] for x in d])
+        err = np.array([x["guess"] - x["soc0"] for x in d])
+        sv = np.array([x["sensor"].sigma_v for x in d])
+        off = np.array([abs(x["sensor"].current_offset) for x in d])
+        assert spec["soc0"][0] <= soc0.min() and soc0.max() <= spec["soc0"][1]
+        assert np.abs(err).max() <= 0.2 + 1e-12 and np.abs(err).max() > 0.15
+        assert err.min() < 0.0 < err.max()
+        assert 1e-3 <= sv.min() and sv.max() <= 5e-3 and sv.max() - sv.min() > 3e-3
+        assert off.max() <= 3e-3 * one_c + 1e-12
+        for name, lo, hi in (("D_s_p", 0.9, 1.1), ("k_n", 0.8, 1.2), ("capacity", 0.95, 1.0)):
+            v = np.array([x["factors"][name] for x in d])
+            assert lo <= v.min() and v.max() <= hi and v.max() - v.min() > 0.6 * (hi - lo)
+
+
+def test_one_short_charge_is_recorded_cached_and_summarized(bench, tmp_path):
+    cond = dict(bench.CONDITIONS, window=60)
+    kw = dict(cond=cond, jobs=1, cache_dir=tmp_path, progress=False, sweep=1)
+    res = bench.charge_benchmark(1, ("paper",), "EKF", (0.0, 2.0), **kw)
+    runs = res["runs"]["paper"]
+    assert set(runs) == {0.0, 2.0, "full"} and res["computed"] == 3
+    for b in (0.0, 2.0):
+        r = runs[b][0]
+        assert r["steps"] == 60 and r["error"] is None
+        assert len(r["soc_err"]) == 13  # every 5 s, from the first reading
+        assert r["violation"] >= 0.0 and r["dsoc"] > 0.02  # a 3C-reference charge
+        assert abs(r["soc_err"][-1]) < 0.05  # the rest reading corrected the +-20 % guess
+        t, t_full = bench._cost(r, runs["full"][0])
+        assert t == 60.0 and 30.0 < t_full < 66.0  # the full-state MRG: about as fast
+    assert runs["full"][0]["violation"] == 0.0  # the full-state MRG on the true plant
+    # the answer: the first back-off whose (one) charge is free of violation
+    free = [b for b in (0.0, 2.0) if runs[b][0]["violation"] == 0.0]
+    assert res["best"]["paper"] == (free[0] if free else None)
+    files = sorted(p.name for p in tmp_path.glob("paper-000-*.json"))
+    assert len(files) == 3
+    # a second call reads the cache: the same records, nothing computed
+    again = bench.charge_benchmark(1, ("paper",), "EKF", (0.0, 2.0), **kw)
+    assert again["computed"] == 0 and again["runs"] == res["runs"]
+    s = bench.summarize(res)["paper"]
+    assert s["n"] == 1 and set(s["per_backoff"]) == {0.0, 2.0}
+    assert s["soc_err60_rms"] == pytest.approx(abs(runs[0.0][0]["soc_err"][12]))
+    assert s["per_backoff"][2.0]["runs"] == 1
+    table = bench.results_table({"paper": s}, (0.0, 2.0))
+    assert "| paper | 1 |" in table and "| paper | 2 (97.7 %) | 1 |" in table
+
+
+def test_time_to_soc_interpolates(bench):
+    t = np.arange(6, dtype=float)
+    soc = np.array([0.4, 0.41, 0.42, 0.43, 0.44, 0.45])
+    assert bench._time_to_soc(t, soc, 0.02) == pytest.approx(2.0)
+    assert bench._time_to_soc(t, soc, 0.025) == pytest.approx(2.5)
+    assert bench._time_to_soc(t, soc, 0.0) == 0.0
+    assert bench._time_to_soc(t, soc, 0.2) == float("inf")
