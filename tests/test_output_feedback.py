@@ -118,6 +118,21 @@ def test_backoff_binds_where_the_estimate_is_uncertain(model):
     assert b3 < b0 - 0.05
 
 
+def test_cccv_tightened_holds_the_lowered_voltage(model):
+    """CC-CV with its v_max backed off by 50 mV holds 4.15 V instead of 4.2 V."""
+    from governors import CCCV
+
+    s = model.initial_state(ocv=4.12)
+    g = CCCV(model, v_max=4.2)
+    assert g(s, -ONE_C).steps[0][1].voltage == pytest.approx(4.2, abs=1e-5)
+    g.tighten({"voltage_max": 0.05})
+    res = g(s, -ONE_C)
+    assert res.limiting == "voltage_max"
+    assert res.steps[0][1].voltage == pytest.approx(4.15, abs=1e-5)
+    g.tighten(None)
+    assert g.constraints is g.nominal_constraints
+
+
 def test_governor_tighten_refuses_bad_offsets(model):
     g = MRG(model)
     with pytest.raises(ValueError, match="offsets"):
