@@ -219,6 +219,8 @@ def run_one(job: tuple) -> dict:
     cell, index, level, filt, cond = job
     d = _draw(cell, index, cond)
     nominal, plant = _models(cell, tuple(sorted(d["factors"].items())))
+    lo, hi = nominal.soc_window  # a guess outside the model's window is its edge
+    d["guess"] = float(np.clip(d["guess"], lo + 1e-3, hi - 1e-3))
     start = plant.initial_state(soc=d["soc0"])
     i_ref = -cond["c_rate"] * nominal.one_c
     n = int(cond["window"])
@@ -325,6 +327,12 @@ class _Runner:
                 bar.close()
         return [out[it] for it in items]
 
+    def terminate(self) -> None:
+        """Stop the workers now (after an error: nothing more is worth computing)."""
+        if self.pool is not None:
+            self.pool.terminate()
+            self.pool = None
+
     def close(self) -> None:
         if self.pool is not None:
             self.pool.close()
@@ -341,7 +349,7 @@ def charge_benchmark(
     jobs: int = 1,
     cache_dir: Path | None = None,
     progress: bool = True,
-    sweep: int = 6,
+    sweep: int = 4,
 ) -> dict:
     """The randomized charges of every cell; the smallest back-off with zero violation.
 
@@ -393,8 +401,10 @@ def charge_benchmark(
                     break
         full = [(c, i, "full") for c in cells if best[c] is not None for i in range(n)]
         take(runner.run(full, "full-state MRG"))
-    finally:
-        runner.close()
+    except BaseException:
+        runner.terminate()
+        raise
+    runner.close()
     return {"runs": runs, "best": best, "n": n, "backoffs": list(backoffs), "sweep": sweep,
             "computed": runner.n_computed}  # fmt: skip
 
@@ -496,9 +506,9 @@ def results_table(summary: dict, backoffs=BACKOFFS, filt: str = "EKF") -> str:
     for cell, s in summary.items():
         for b in backoffs:
             p = s["per_backoff"][b]
-            conf = 0.5 * (1.0 + erf(b / sqrt(2.0)))
+            conf = 0.5 * (1.0 + erf(b / sqrt(2.0)))  # one-sided Gaussian level
             lines.append(
-                f"| {cell} | {b:g} ({100 * conf:.1f} %) | {p['runs']} | {p['in_violation']} | "
+                f"| {cell} | {b:g} ({100 * conf:.5g} %) | {p['runs']} | {p['in_violation']} | "
                 f"{p['violation_s_total']:.0f} | {', '.join(p['violated']) or '-'} | "
                 f"{p['eta_margin_min_mV']:.2f} | {p['sweep_violation_s_mean']:.1f}, "
                 f"{100 * p['sweep_cost']:+.1f} % |"
@@ -574,12 +584,15 @@ def charges_main(args) -> None:
     print(table)
     cpu = {}
     if not args.quick:
-        for cell in args.cells:
-            r = time_updates(DFN(cell, **CELLS[cell]["kwargs"]), steps=60, charge=True,
-                             soc_true=0.5, soc_guess=0.3)  # fmt: skip
+        for cell in args.cells:  # the filters' own timing scenario, on the benchmark's mesh
+            try:
+                r = time_updates(DFN(cell, **CELLS[cell]["kwargs"]), steps=60)
+            except Exception as err:  # noqa: BLE001 -- reported, the table stands without it
+                cpu[cell] = {"error": f"{type(err).__name__}: {err}"}
+                continue
             cpu[cell] = {f: v["ms"] for f, v in r["filters"].items()}
             cpu[cell]["plant"] = r["plant_ms"]
-        print("CPU per update (median ms, time_updates, 60 charge steps):", json.dumps(cpu))
+        print("CPU per update (median ms; time_updates: 60 s of 1C/0.3C pulses):", json.dumps(cpu))
     payload = {"conditions": cond, "cells": {c: CELLS[c]["kwargs"] for c in args.cells},
                "filter": args.filter, "backoffs": list(backoffs), "best": bench["best"],
                "summary": summary, "time_updates_ms": cpu, "wall_s": time.time() - t0,
@@ -603,7 +616,7 @@ def main() -> None:
     ap.add_argument("--filter", default="EKF", choices=list(FILTERS))
     ap.add_argument("--backoffs", nargs="+", type=float, default=list(BACKOFFS))
     ap.add_argument("--jobs", type=int, default=1)
-    ap.add_argument("--sweep", type=int, default=6, help="charges run at every back-off")
+    ap.add_argument("--sweep", type=int, default=4, help="charges run at every back-off")
     ap.add_argument("--quick", action="store_true", help="2 charges of 90 s, 2 back-offs")
     ap.add_argument("--out", default=str(OUT_DIR))
     ap.add_argument("--no-progress", action="store_true")

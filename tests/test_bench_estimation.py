@@ -77,7 +77,7 @@ def test_one_short_charge_is_recorded_cached_and_summarized(bench, tmp_path):
     assert s["soc_err60_rms"] == pytest.approx(abs(runs[0.0][0]["soc_err"][12]))
     assert s["per_backoff"][2.0]["runs"] == 1
     table = bench.results_table({"paper": s}, (0.0, 2.0))
-    assert "| paper | 1 |" in table and "| paper | 2 (97.7 %) | 1 |" in table
+    assert "| paper | 1 |" in table and "| paper | 2 (97.725 %) | 1 |" in table
 
 
 def test_time_to_soc_interpolates(bench):
