@@ -87,3 +87,23 @@ def test_time_to_soc_interpolates(bench):
     assert bench._time_to_soc(t, soc, 0.025) == pytest.approx(2.5)
     assert bench._time_to_soc(t, soc, 0.0) == 0.0
     assert bench._time_to_soc(t, soc, 0.2) == float("inf")
+
+
+def test_quick_mode_writes_the_results_page(bench, tmp_path):
+    """``--charges --quick`` (2 charges of 90 s at 2 back-offs, one cell): the table, the
+    JSON and both plots are written, and the JSON has the summary the table shows."""
+    import argparse
+
+    args = argparse.Namespace(
+        n=100, cells=["paper"], filter="EKF", backoffs=list(bench.BACKOFFS), jobs=1,
+        quick=True, out=str(tmp_path), no_progress=True, sweep=4,
+    )  # fmt: skip
+    bench.charges_main(args)
+    for name in ("table.md", "results.json", "soc_error.png", "backoff.png"):
+        assert (tmp_path / name).stat().st_size > 100, name
+    import json
+
+    res = json.loads((tmp_path / "results.json").read_text())
+    s = res["summary"]["paper"]
+    assert s["n"] == 2 and res["backoffs"] == [0.0, 2.0] and res["conditions"]["window"] == 90
+    assert f"| paper | 2 | {100 * s['soc_err60_rms']:.2f} %" in (tmp_path / "table.md").read_text()
