@@ -22,6 +22,10 @@ Every governor has one call signature::
   simulated is handed to the environment instead of being simulated twice.
 - :func:`simulate`: a closed loop of any policy (a function, an SB3 model), governed or not,
   on the bare model, outside any environment.
+- Output feedback (:mod:`governors.feedback`): ``GovernorWrapper(env, MRG, estimator=EKF,
+  backoff=k)`` and ``simulate(..., estimator=EKF, sensor=Sensor(), backoff=k)`` govern the
+  state estimate of a filter fed by sensor readings, each constraint tightened by ``k``
+  standard deviations of its estimated output (``Governor.back_off``).
 
 Nothing here imports Gymnasium except :mod:`governors.wrapper` (loaded on first use of
 ``GovernorWrapper``).
