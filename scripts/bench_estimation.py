@@ -158,7 +158,7 @@ CONDITIONS = {
     "c_rate": 3.0,  # charge reference, the MRG cuts it
     "window": 300,  # s of charge
 }
-BACKOFFS = (0.0, 2.0, 4.0, 8.0)
+BACKOFFS = (0.0, 2.0, 4.0, 8.0, 16.0)
 
 
 def _draw(cell: str, index: int, cond: dict) -> dict:
