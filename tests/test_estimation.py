@@ -295,13 +295,11 @@ def test_ukf_charge_from_wrong_soc_on_a_non_monotonic_branch(paper):
 
 
 # ------------------------------------------------------------------------------ GaussianSum
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limitation of the UKF alone (GaussianSum passes, next test): constant 1C "
-    "charge of the paper cell from SOC 0.2 with the guess 0.4 (the voltage minimum of the "
-    "charge branch lies between): error +0.149 after 300 s with soc_std 1.2e-3",
-)
 def test_ukf_constant_charge_from_wrong_side_of_the_voltage_minimum(paper):
+    """Constant 1C charge of the paper cell from SOC 0.2 with the guess 0.4. With n_Li derived
+    from the paper's 96 % equilibrium (issue 14) the UKF alone converges: measured -9.9e-4
+    after 300 s (with the earlier n_Li it locked on at +0.149; the plain EKF still does,
+    +0.13, which GaussianSum fixes). Asserted < 1 %."""
     assert abs(charge_error(paper, 0.2, 0.4, seed=0, cls=UKF, cc=True)) < 0.01
 
 
@@ -313,8 +311,9 @@ def test_gaussian_sum_leaves_the_wrong_branch(member, soc_true, soc_guess, cc, s
     """The multi-hypothesis start on the cases where a single filter locks onto the wrong
     side of the paper cell's charge-voltage minimum. Measured SOC error after 300 s:
     EKF members, 0.5/0.3 pulses -9.1e-4 (plain EKF -0.36); UKF members, 0.2/0.4 constant
-    1C -1.5e-3 (plain UKF +0.149); EKF members, 0.3/0.5 constant 1C -8.5e-4 (plain EKF
-    +7.3e-2). The bank is one filter again within 30 s (measured 5-28 s). Asserted < 1 %."""
+    1C -1.5e-3 (plain UKF +0.149 with the earlier n_Li, -9.9e-4 now); EKF members, 0.3/0.5
+    constant 1C -8.5e-4 (plain EKF +7.3e-2). The bank is one filter again within 30 s
+    (measured 5-28 s). Asserted < 1 %."""
     out = []
     err = charge_error(paper, soc_true, soc_guess, seed, cls=GaussianSum, cc=cc, out=out,
                        filter=member)  # fmt: skip
