@@ -5,6 +5,8 @@
     battery-env demo [--out DIR]                      # the paper cell's two hazards, ungoverned
     battery-env reproduce [--quick] [--out DIR] [--jobs N]   # the paper, side by side
     battery-env train --algo ppo --governor mrg --out runs/ppo-mrg   # needs the rl extra
+    battery-env train --algo td3 --governor mrg --observation sensors --estimator ekf \
+        --out runs/td3-of                             # output feedback (rl extra)
     battery-env evaluate [--agents NAME ...]          # needs the rl extra
 
 ``demo`` runs the paper's two motivating scenarios on the paper cell without a governor
@@ -180,6 +182,37 @@ def _add_train(sub, ids: Sequence[str]) -> None:
         default=None,
         help="JSON object of overrides of agents.hyperparams.HYPERPARAMS[algo]",
     )
+    p.add_argument(
+        "--observation",
+        choices=H.OBSERVATIONS,
+        default=None,
+        help="observation mode, merged into the env kwargs ('sensors': only what a BMS "
+        "measures, V, I, T through a noisy Sensor, and the target; no SOC)",
+    )
+    p.add_argument(
+        "--sensor",
+        type=_json_dict,
+        default=None,
+        help="JSON object of battery_env.Sensor arguments (default Sensor())",
+    )
+    p.add_argument(
+        "--estimator",
+        choices=tuple(H.ESTIMATOR_DEFAULTS),
+        default="none",
+        help="state estimator in the shield: output feedback, the governor acts on its "
+        "estimate (needs --governor and a sensor)",
+    )
+    p.add_argument(
+        "--estimator-kwargs", type=_json_dict, default=None, help="JSON object of its options"
+    )
+    p.add_argument(
+        "--backoff",
+        type=float,
+        default=None,
+        help="constraint back-off in estimated standard deviations (default: "
+        + ", ".join(f"{k} {v:g}" for k, v in H.BACKOFF_DEFAULT.items())
+        + ")",
+    )
     p.add_argument("--smoke", action="store_true", help="tiny networks and batches (tests)")
     p.add_argument(
         "--eval-freq", type=int, default=5000, help="evaluate every N total steps (0: never)"
@@ -251,6 +284,9 @@ def _add_evaluate(sub) -> None:
         help="add to the results already in --out (same --seed and --episodes); "
         "policies evaluated now replace their earlier rows",
     )
+    from agents.evaluate import add_output_feedback_args
+
+    add_output_feedback_args(p)
 
 
 def build_parser() -> argparse.ArgumentParser:

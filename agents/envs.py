@@ -1,12 +1,17 @@
 """The environments the RL agents train and are evaluated in, built from a JSON-able spec.
 
 One function, :func:`make_env`, builds the exact wrapper stack from ``(env_id, env_kwargs,
-governor, governor_kwargs)``; the training config stores these four, so
+governor, governor_kwargs, estimator, estimator_kwargs, backoff)``; the training config
+stores these (configs without the last three are full-state runs), so
 :func:`agents.zoo.make_env` and :mod:`agents.evaluate` rebuild the environment an agent was
 trained for. The stack, innermost first:
 
-1. ``gym.make(env_id, **env_kwargs)`` (a battery_env task);
-2. :class:`governors.GovernorWrapper` with an MRG or LMRG (the "shield"), if asked for;
+1. ``gym.make(env_id, **env_kwargs)`` (a battery_env task; a ``"sensor"`` entry may be a
+   dict of :class:`battery_env.Sensor` arguments, so that configs stay JSON);
+2. :class:`governors.GovernorWrapper` with an MRG or LMRG (the "shield"), if asked for; with
+   an ``estimator`` (output feedback) the shield acts on the estimator's state estimate,
+   fed by the env's sensor readings, with constraints tightened by ``backoff`` estimated
+   standard deviations, never on the true state;
 3. :class:`EpisodeSummaryInfo`: copies the final step's ``summary`` entries to top-level
    ``info`` keys (what ``Monitor(info_keywords=...)`` can log);
 4. optionally ``stable_baselines3.common.monitor.Monitor`` with :data:`MONITOR_KEYS`.
@@ -28,11 +33,14 @@ import gymnasium as gym
 import battery_env  # noqa: F401  (registers the environments)
 
 __all__ = [
+    "ESTIMATORS",
     "EpisodeSummaryInfo",
     "MONITOR_KEYS",
     "SUMMARY_KEYS",
+    "build_estimator",
     "build_governor",
     "env_factory",
+    "gym_kwargs",
     "make_env",
 ]
 
@@ -126,6 +134,49 @@ def build_governor(env: gym.Env, kind: str, **kwargs: Any):
     raise ValueError(f"governor: expected 'none', 'mrg' or 'lmrg', got {kind!r}")
 
 
+#: Estimators by name: ``name -> class name in battery_env.estimation``.
+ESTIMATORS = {"ekf": "EKF"}
+
+
+def build_estimator(kind: str, **kwargs: Any) -> Callable[..., Any] | None:
+    """The estimator factory of an output-feedback shield, or None for ``"none"``.
+
+    Parameters
+    ----------
+    kind : {"none", "ekf"}
+        ``"ekf"``: :class:`battery_env.estimation.EKF`.
+    **kwargs
+        Estimator options (JSON values), bound with ``functools.partial``.
+
+    Returns
+    -------
+    callable or None
+        ``f(model, **more) -> estimator`` (what :class:`governors.GovernorWrapper` takes).
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``kind``.
+    """
+    if kind == "none":
+        return None
+    if kind not in ESTIMATORS:
+        raise ValueError(f"estimator: expected one of {['none', *ESTIMATORS]}, got {kind!r}")
+    from battery_env import estimation
+
+    cls = getattr(estimation, ESTIMATORS[kind])
+    return functools.partial(cls, **kwargs) if kwargs else cls
+
+
+def gym_kwargs(env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
+    """``env_kwargs`` as ``gym.make`` arguments: a ``"sensor"`` dict becomes a ``Sensor``."""
+    kwargs = dict(env_kwargs or {})
+    sensor = kwargs.get("sensor")
+    if isinstance(sensor, dict):
+        kwargs["sensor"] = battery_env.Sensor(**sensor)
+    return kwargs
+
+
 def make_env(
     env_id: str = "battery_env/FastCharge-v0",
     env_kwargs: dict[str, Any] | None = None,
@@ -133,6 +184,9 @@ def make_env(
     governor_kwargs: dict[str, Any] | None = None,
     monitor: str | None | bool = False,
     render_mode: str | None = None,
+    estimator: str = "none",
+    estimator_kwargs: dict[str, Any] | None = None,
+    backoff: float = 0.0,
 ) -> gym.Env:
     """Build the wrapper stack of the module docstring.
 
@@ -141,11 +195,20 @@ def make_env(
     env_id : str
         A registered battery_env id.
     env_kwargs : dict, optional
-        ``gym.make`` keyword arguments (e.g. ``{"dt": 10.0}``).
+        ``gym.make`` keyword arguments (e.g. ``{"dt": 10.0}``, ``{"observation":
+        "sensors", "sensor": {"sigma_v": 0.003}}``).
     governor : {"none", "mrg", "lmrg"}
         Shield around the environment.
     governor_kwargs : dict, optional
         See :func:`build_governor`.
+    estimator : {"none", "ekf"}
+        Output feedback: the shield acts on this estimator's estimate (see
+        :func:`build_estimator`). Needs a shield and a sensor on the env (``sensor`` in
+        ``env_kwargs``, or ``observation="sensors"``, whose default is ``Sensor()``).
+    estimator_kwargs : dict, optional
+        Estimator options.
+    backoff : float
+        Constraint tightening in estimated standard deviations (with an estimator).
     monitor : str, bool or None
         Wrap in SB3's ``Monitor`` with :data:`MONITOR_KEYS`: a file prefix for its CSV, or
         True for no file; False / None: no Monitor.
@@ -156,15 +219,26 @@ def make_env(
     -------
     gymnasium.Env
     """
-    kwargs = dict(env_kwargs or {})
+    kwargs = gym_kwargs(env_kwargs)
     if render_mode is not None:
         kwargs["render_mode"] = render_mode
+    est = build_estimator(estimator, **dict(estimator_kwargs or {}))
+    if est is not None and governor == "none":
+        raise ValueError(
+            f"estimator: {estimator!r} feeds a shield's state estimate; give a governor "
+            "('mrg' or 'lmrg') too"
+        )
+    if est is None and backoff:
+        raise ValueError("backoff: only used with an estimator")
     env = gym.make(env_id, **kwargs)
     gov = build_governor(env, governor, **dict(governor_kwargs or {}))
     if gov is not None:
         from governors import GovernorWrapper
 
-        env = GovernorWrapper(env, gov)
+        if est is None:
+            env = GovernorWrapper(env, gov)
+        else:
+            env = GovernorWrapper(env, gov, estimator=est, backoff=float(backoff))
     env = EpisodeSummaryInfo(env)
     if monitor is not False and monitor is not None:
         from stable_baselines3.common.monitor import Monitor

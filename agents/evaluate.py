@@ -15,7 +15,16 @@ Policies (every one in the same task, ``battery_env/FastCharge-v0`` with the arg
   (4.2 V on the paper cell);
 - ``CC 1C``, ``CC 2C``, ``CC 3C``: constant current (3C is the task's maximum current);
 - ``MRG max`` and ``LMRG max``: the maximum current (action +1) under the MRG / LMRG shield
-  of :func:`agents.envs.make_env` (the governed maximum current of the paper's Fig. 5).
+  of :func:`agents.envs.make_env` (the governed maximum current of the paper's Fig. 5);
+- with ``--output-feedback``: ``MRG max, EKF k=<backoff>`` for every ``--backoffs`` value,
+  the same maximum current under an output-feedback shield (:func:`output_feedback_specs`:
+  the MRG acts on an extended Kalman filter's estimate from the env's ``Sensor()``
+  readings, constraints tightened by ``backoff`` estimated standard deviations).
+
+Output-feedback agents (trained with ``--estimator``) run inside their own output-feedback
+shield, seeing only their sensor observation. Every time in violation, charge time and
+margin is that of the TRUE plant (the environment's summary), never of the estimate, so
+output-feedback rows compare directly with the full-state ones.
 
 Episode ``k`` of every policy starts from ``env.reset(seed=seed + k)``: the same start SOC
 (drawn from the task's ``initial_soc``) for every policy, checked. Per policy:
@@ -65,6 +74,7 @@ __all__ = [
     "PolicySpec",
     "baseline_specs",
     "agent_spec",
+    "output_feedback_specs",
     "evaluate",
     "run_episode",
     "summarize",
@@ -177,23 +187,71 @@ def baseline_specs(
     return specs
 
 
+def shield_label(governor: str, estimator: str = "none", backoff: float = 0.0) -> str:
+    """The ``shield`` column: ``"mrg"``, or ``"mrg+ekf k=1.645"`` for output feedback."""
+    if estimator == "none":
+        return governor
+    return f"{governor}+{estimator} k={backoff:g}"
+
+
+def output_feedback_specs(
+    backoffs: Sequence[float] = (H.BACKOFF_DEFAULT["ekf"],),
+    estimator: str = "ekf",
+    governor: str = "mrg",
+    env_kwargs: dict[str, Any] | None = None,
+) -> list[PolicySpec]:
+    """The governed maximum current (action +1) under output-feedback shields.
+
+    One policy per back-off: the env gets ``observation="sensors"`` (so its ``Sensor()``,
+    unless ``env_kwargs`` gives a ``sensor``), the shield acts on the ``estimator``'s
+    estimate with constraints tightened by ``backoff`` estimated standard deviations.
+    Labelled ``"MRG max, EKF k=<backoff>"``.
+    """
+    from .baselines import ConstantCurrent
+
+    specs = []
+    for k in backoffs:
+        args = _task_env_args(governor, {"observation": "sensors", **dict(env_kwargs or {})})
+        args.update(
+            estimator=estimator,
+            estimator_kwargs=dict(H.ESTIMATOR_DEFAULTS[estimator]),
+            backoff=float(k),
+        )
+        specs.append(
+            PolicySpec(
+                f"{governor.upper()} max, {estimator.upper()} k={float(k):g}",
+                "baseline",
+                args,
+                lambda env: ConstantCurrent(action=1.0, env=env),
+                shield=shield_label(governor, estimator, float(k)),
+            )
+        )
+    return specs
+
+
 def agent_spec(name: str | Path, unshielded: bool = False) -> PolicySpec:
     """A zoo agent (or run directory) in the environment of its config.
 
-    ``unshielded=True``: the same policy in the same environment without its shield
-    (labelled ``"<name> (shield off)"``): what the shield adds to a shielded agent.
+    An output-feedback agent (its config names an ``estimator``) runs inside its
+    output-feedback shield. ``unshielded=True``: the same policy in the same environment
+    without its shield (labelled ``"<name> (shield off)"``): what the shield adds.
     """
     from . import zoo
 
     cfg = zoo.config(name)
     args = {k: cfg[k] for k in ("env_id", "env_kwargs", "governor", "governor_kwargs")}
+    if cfg.get("estimator", "none") != "none":
+        args["estimator"] = cfg["estimator"]
+        args["estimator_kwargs"] = dict(cfg.get("estimator_kwargs") or {})
+        args["backoff"] = float(cfg.get("backoff", 0.0))
     label = Path(name).name if Path(name).exists() else str(name)
     if unshielded:
         args["governor"], args["governor_kwargs"] = "none", {}
+        for k in ("estimator", "estimator_kwargs", "backoff"):
+            args.pop(k, None)
         label += " (shield off)"
-    return PolicySpec(
-        label, "agent", args, lambda env, n=name: zoo.load(n), shield=args["governor"]
-    )
+    shield = shield_label(args["governor"], args.get("estimator", "none"), args.get("backoff", 0.0))
+    return PolicySpec(label, "agent", args, lambda env, n=name: zoo.load(n), shield=shield)
 
 
 def run_episode(env, policy, seed: int, record: bool = False) -> tuple[dict, dict | None]:
@@ -573,6 +631,23 @@ def write_outputs(
     return paths
 
 
+def add_output_feedback_args(ap: argparse.ArgumentParser) -> None:
+    """``--output-feedback`` and ``--backoffs`` (shared with ``battery-env evaluate``)."""
+    ap.add_argument(
+        "--output-feedback",
+        action="store_true",
+        help="add the governed maximum current under output-feedback shields (MRG on an "
+        "EKF's estimate from Sensor() readings), one per --backoffs value",
+    )
+    ap.add_argument(
+        "--backoffs",
+        type=float,
+        nargs="*",
+        default=[H.BACKOFF_DEFAULT["ekf"]],
+        help="back-offs (estimated standard deviations) of the --output-feedback baselines",
+    )
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     """Command-line entry point (see the module docstring)."""
     from . import zoo
@@ -615,6 +690,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         help="add to the results already in --out (same --seed and --episodes); "
         "policies evaluated now replace their earlier rows",
     )
+    add_output_feedback_args(ap)
     args = ap.parse_args(argv)
     try:
         import torch
@@ -630,6 +706,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         if args.no_baselines
         else baseline_specs(args.cccv_c_rates, args.cc_c_rates, env_kwargs=args.env_kwargs)
     )
+    if args.output_feedback:
+        specs += output_feedback_specs(args.backoffs, env_kwargs=args.env_kwargs)
     specs += [agent_spec(n) for n in agent_names]
     if args.also_unshielded:
         specs += [

@@ -42,8 +42,11 @@ from typing import Any
 __all__ = [
     "ALGOS",
     "ALGO_ENV_KWARGS",
+    "BACKOFF_DEFAULT",
     "ENV_DEFAULTS",
+    "ESTIMATOR_DEFAULTS",
     "GOVERNOR_DEFAULTS",
+    "OBSERVATIONS",
     "HYPERPARAMS",
     "N_ENVS",
     "SMOKE_OVERRIDES",
@@ -89,6 +92,27 @@ GOVERNOR_DEFAULTS: dict[str, dict[str, Any]] = {
     "mrg": {"horizon": None, "dt": None, "tol": 0.005},
     "lmrg": {"horizon": None, "dt": None},
 }
+
+#: Observation modes an agent can train on (``gym.make(..., observation=...)``): ``"measured"``
+#: (true V, I, T, SOC: the paper's full-information setting, the environments' default),
+#: ``"full"`` (plus the DFN state) and ``"sensors"`` (only a BMS's noisy readings of V, I, T
+#: and the target SOC, through the env's ``sensor``; output feedback).
+OBSERVATIONS = ("measured", "full", "sensors")
+
+#: State estimators the shield can act on (output feedback), with their default arguments
+#: (``battery_env.estimation.EKF(model, **kwargs)``; the wrapper hands the env's sensor to
+#: the filter so that it is tuned to the sensor that reads the cell). ``"none"``: the shield
+#: reads the true state (full-state feedback, the paper's assumption).
+ESTIMATOR_DEFAULTS: dict[str, dict[str, Any]] = {
+    "none": {},
+    "ekf": {},
+}
+
+#: Default back-off of an output-feedback shield: every constraint tightened by this many
+#: estimated standard deviations of its output (a one-sided Gaussian confidence
+#: ``Phi(backoff)`` per constraint and instant: 1.645 ~ 95 %; see ``governors.feedback``).
+#: 0 for full-state shields (no estimate, nothing to back off from).
+BACKOFF_DEFAULT: dict[str, float] = {"none": 0.0, "ekf": 1.645}
 
 #: Number of environments in the (Dummy)VecEnv per algorithm.
 N_ENVS: dict[str, int] = {"ppo": 4, "sac": 1, "td3": 1}

@@ -5,6 +5,8 @@
     python -m agents.train --algo {ppo,sac,td3} --env battery_env/FastCharge-v0 \\
         --governor {none,mrg,lmrg} --timesteps N --seed S --out DIR
     python -m agents.train --config DIR/config.json --out DIR2    # repeat a run exactly
+    python -m agents.train --algo td3 --governor mrg --observation sensors \
+        --estimator ekf --backoff 1.645 --out DIR      # output feedback (see below)
 
 What a run does:
 
@@ -20,6 +22,13 @@ What a run does:
   ``DIR/checkpoints/``; TensorBoard logs under ``DIR/tb/``; SB3's progress bar;
 - at the end ``DIR/model.zip``, ``DIR/vecnormalize.pkl`` and ``DIR/config.json`` (every
   argument, the resolved hyperparameters, library versions, steps done, wall time).
+
+Output feedback: ``--observation sensors`` gives the policy only a BMS's noisy readings of
+V, I, T and the target SOC (the env's ``sensor``: ``Sensor()`` unless ``--sensor`` gives
+its arguments as JSON), and ``--estimator ekf`` puts an extended Kalman filter on the DFN in
+the shield: the MRG acts on its estimate with every constraint tightened by ``--backoff``
+estimated standard deviations (:class:`governors.GovernorWrapper`). Rewards, costs and the
+episode summaries stay on the true plant.
 
 Hyperparameters live in :mod:`agents.hyperparams`. ``--time-budget-s`` stops training
 cleanly after that much wall time; the config then records ``timesteps_done``, and
@@ -142,6 +151,9 @@ def _vec_env(cfg: dict[str, Any], n_envs: int, seed: int, monitor: str | bool, v
             env_kwargs=cfg["env_kwargs"],
             governor=cfg["governor"],
             governor_kwargs=cfg["governor_kwargs"],
+            estimator=cfg.get("estimator", "none"),
+            estimator_kwargs=cfg.get("estimator_kwargs") or {},
+            backoff=cfg.get("backoff", 0.0),
             monitor=monitor,
         )
         for i in range(n_envs)
@@ -191,6 +203,9 @@ def train(
     env_kwargs: dict[str, Any] | None = None,
     governor_kwargs: dict[str, Any] | None = None,
     hyperparams: dict[str, Any] | None = None,
+    estimator: str = "none",
+    estimator_kwargs: dict[str, Any] | None = None,
+    backoff: float | None = None,
     n_envs: int | None = None,
     eval_freq: int = 5000,
     eval_episodes: int = 3,
@@ -225,6 +240,15 @@ def train(
         Default :data:`agents.hyperparams.GOVERNOR_DEFAULTS` for the governor.
     hyperparams : dict, optional
         Overrides of :data:`agents.hyperparams.HYPERPARAMS` for ``algo``.
+    estimator : {"none", "ekf"}
+        Output feedback: the shield acts on this estimator's state estimate (needs a
+        governor, and a sensor on the env: ``observation="sensors"`` or ``sensor`` in
+        ``env_kwargs``); see :func:`agents.envs.make_env`.
+    estimator_kwargs : dict, optional
+        Estimator options; default :data:`agents.hyperparams.ESTIMATOR_DEFAULTS`.
+    backoff : float, optional
+        Constraint tightening in estimated standard deviations; default
+        :data:`agents.hyperparams.BACKOFF_DEFAULT` of the estimator.
     n_envs : int, optional
         Parallel environments; default :data:`agents.hyperparams.N_ENVS`.
     eval_freq, eval_episodes : int
@@ -262,6 +286,14 @@ def train(
         )
     if vec not in ("dummy", "subproc"):
         raise ValueError(f"vec: expected 'dummy' or 'subproc', got {vec!r}")
+    if estimator not in H.ESTIMATOR_DEFAULTS:
+        raise ValueError(
+            f"estimator: expected one of {tuple(H.ESTIMATOR_DEFAULTS)}, got {estimator!r}"
+        )
+    if estimator != "none" and governor == "none":
+        raise ValueError(f"estimator: {estimator!r} needs a shield (governor 'mrg' or 'lmrg')")
+    if backoff is None:
+        backoff = H.BACKOFF_DEFAULT[estimator]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     hp = H.get_hyperparams(algo, hyperparams)
@@ -276,6 +308,11 @@ def train(
         "governor_kwargs": dict(
             H.GOVERNOR_DEFAULTS[governor] if governor_kwargs is None else governor_kwargs
         ),
+        "estimator": estimator,
+        "estimator_kwargs": dict(
+            H.ESTIMATOR_DEFAULTS[estimator] if estimator_kwargs is None else estimator_kwargs
+        ),
+        "backoff": float(backoff),
         "timesteps": int(timesteps),
         "seed": int(seed),
         "n_envs": n_envs,
@@ -393,6 +430,18 @@ def _cli_args(cfg: dict[str, Any]) -> list[str]:
         f"'{json.dumps(cfg['env_kwargs'])}'",
         "--governor-kwargs",
         f"'{json.dumps(cfg['governor_kwargs'])}'",
+        *(
+            []
+            if cfg.get("estimator", "none") == "none"
+            else [
+                "--estimator",
+                cfg["estimator"],
+                "--estimator-kwargs",
+                f"'{json.dumps(cfg['estimator_kwargs'])}'",
+                "--backoff",
+                repr(float(cfg["backoff"])),
+            ]
+        ),
         "--hyperparams",
         f"'{json.dumps(cfg['hyperparams'])}'",
         "--eval-freq",
@@ -417,6 +466,31 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--n-envs", type=int, default=None)
     ap.add_argument("--env-kwargs", type=json.loads, default=None, help="JSON dict")
     ap.add_argument("--governor-kwargs", type=json.loads, default=None, help="JSON dict")
+    ap.add_argument(
+        "--observation",
+        choices=H.OBSERVATIONS,
+        default=None,
+        help="observation mode, merged into the env kwargs ('sensors': only the BMS readings)",
+    )
+    ap.add_argument(
+        "--sensor",
+        type=json.loads,
+        default=None,
+        help="JSON dict of battery_env.Sensor arguments, merged into the env kwargs",
+    )
+    ap.add_argument(
+        "--estimator",
+        choices=tuple(H.ESTIMATOR_DEFAULTS),
+        default="none",
+        help="state estimator in the shield (output feedback)",
+    )
+    ap.add_argument("--estimator-kwargs", type=json.loads, default=None, help="JSON dict")
+    ap.add_argument(
+        "--backoff",
+        type=float,
+        default=None,
+        help="constraint back-off in estimated standard deviations (default: BACKOFF_DEFAULT)",
+    )
     ap.add_argument(
         "--hyperparams",
         type=json.loads,
@@ -457,6 +531,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             env_kwargs=cfg["env_kwargs"],
             governor_kwargs=cfg["governor_kwargs"],
             hyperparams=cfg["hyperparams"],
+            estimator=cfg.get("estimator", "none"),
+            estimator_kwargs=cfg.get("estimator_kwargs") or {},
+            backoff=cfg.get("backoff", 0.0),
             n_envs=cfg["n_envs"],
             vec=cfg.get("vec", "dummy"),
             eval_freq=cfg["eval_freq"],
@@ -468,15 +545,27 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             _parser().error("--algo is required (or --config)")
         hp = dict(H.SMOKE_OVERRIDES[args.algo]) if args.smoke else {}
         hp.update(args.hyperparams or {})
+        env_kwargs = args.env_kwargs
+        if args.observation is not None or args.sensor is not None:
+            if env_kwargs is None:
+                env_kwargs = H.default_env_kwargs(args.algo, args.env)
+            env_kwargs = dict(env_kwargs)
+            if args.observation is not None:
+                env_kwargs["observation"] = args.observation
+            if args.sensor is not None:
+                env_kwargs["sensor"] = args.sensor
         kwargs = dict(
             algo=args.algo,
             env_id=args.env,
             governor=args.governor,
             timesteps=args.timesteps,
             seed=args.seed,
-            env_kwargs=args.env_kwargs,
+            env_kwargs=env_kwargs,
             governor_kwargs=args.governor_kwargs,
             hyperparams=hp,
+            estimator=args.estimator,
+            estimator_kwargs=args.estimator_kwargs,
+            backoff=args.backoff,
             n_envs=args.n_envs,
             vec=args.vec,
             eval_freq=args.eval_freq,
@@ -492,8 +581,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         verbose=args.verbose,
         **kwargs,
     )
+    shield = cfg["governor"] + ("" if cfg["estimator"] == "none" else f" + {cfg['estimator']}")
     print(
-        f"{cfg['algo']} ({cfg['governor']}): {cfg['timesteps_done']} steps, "
+        f"{cfg['algo']} ({shield}): {cfg['timesteps_done']} steps, "
         f"{cfg['episodes']} episodes in {cfg['wall_time_s']:.0f} s -> {args.out}"
     )
     return cfg

@@ -7,6 +7,7 @@ Smoke runs use a cheap FastCharge (10 s period in two 5 s model steps) and tiny 
 from __future__ import annotations
 
 import csv
+import inspect
 import json
 import math
 
@@ -24,9 +25,21 @@ from agents.train import main as train_main  # noqa: E402
 CHEAP_ENV = {"dt": 10.0, "substeps": 2}
 
 
-def _smoke(algo: str, out, governor: str = "none", steps: int = 1000, env=None):
+def _has_output_feedback() -> bool:
+    from governors import GovernorWrapper
+
+    return "estimator" in inspect.signature(GovernorWrapper).parameters
+
+
+needs_output_feedback = pytest.mark.skipif(
+    not _has_output_feedback(), reason="GovernorWrapper without estimator support"
+)
+
+
+def _smoke(algo: str, out, governor: str = "none", steps: int = 1000, env=None, extra=()):
     return train_main(
         [
+            *extra,
             "--algo",
             algo,
             "--governor",
@@ -214,3 +227,74 @@ def test_config_repeats_a_run_exactly(tmp_path):
     a = PPO.load(first / "model.zip").policy.state_dict()
     b = PPO.load(tmp_path / "again" / "model.zip").policy.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+# ---------------------------------------------------------------- output feedback (issue 12)
+def test_output_feedback_arguments_are_checked():
+    with pytest.raises(ValueError, match="estimator"):
+        make_env(env_kwargs={"observation": "sensors"}, estimator="ekf")  # no shield
+    with pytest.raises(ValueError, match="estimator"):
+        make_env(governor="mrg", estimator="ukf-that-does-not-exist")
+    with pytest.raises(ValueError, match="backoff"):
+        make_env(governor="mrg", backoff=2.0)  # a back-off needs an estimate
+    with pytest.raises(ValueError, match="estimator"):
+        train_main(["--algo", "td3", "--estimator", "ekf", "--out", "unused", "--smoke"])
+
+
+def test_sensor_dict_in_env_kwargs_makes_a_sensor():
+    import battery_env
+
+    env = make_env(env_kwargs={**CHEAP_ENV, "observation": "sensors", "sensor": {"sigma_v": 0.004}})
+    assert env.unwrapped.sensor == battery_env.Sensor(sigma_v=0.004)
+    assert env.observation_space.shape == (4,)  # V, I, T, target: no SOC
+    _, info = env.reset(seed=0)
+    assert info["measured_voltage"] != info["voltage"]
+
+
+@needs_output_feedback
+def test_training_smoke_output_feedback(tmp_path):
+    """TD3 on the sensor-only observation with an EKF in the MRG shield: config, zoo, info."""
+    cfg = _smoke(
+        "td3",
+        tmp_path,
+        governor="mrg",
+        steps=300,
+        extra=["--observation", "sensors", "--estimator", "ekf", "--backoff", "2.0"],
+    )
+    assert cfg["env_kwargs"] == {**CHEAP_ENV, "observation": "sensors"}
+    assert cfg["estimator"] == "ekf" and cfg["backoff"] == 2.0
+    assert "--estimator ekf" in cfg["command"] and "--backoff 2.0" in cfg["command"]
+    assert cfg["timesteps_done"] >= 300
+    env = zoo.make_env(tmp_path)
+    wrapper = env.env
+    assert type(wrapper).__name__ == "GovernorWrapper" and wrapper.backoff == 2.0
+    agent = zoo.load(tmp_path)
+    assert agent.observation_space == env.observation_space
+    assert env.unwrapped.observation_names[-1] == "target_soc"
+    obs, info = env.reset(seed=2)
+    for _ in range(3):
+        obs, _, terminated, _, info = env.step(agent.predict(obs)[0])
+        # the policy sees the reading; the shield's estimate and the truth are in info
+        assert obs[0] == np.float32(info["measured_voltage"])
+        assert abs(info["soc_estimate"] - info["soc"]) < 5 * info["soc_std"] + 0.02
+        assert 0.0 <= info["beta"] <= 1.0
+    # the unshielded variant drops the estimator with the shield
+    spec = ev.agent_spec(tmp_path, unshielded=True)
+    assert spec.shield == "none" and "estimator" not in spec.env_args
+
+
+@needs_output_feedback
+def test_evaluation_output_feedback_rows(tmp_path):
+    base = {s.name: s for s in ev.baseline_specs(cccv_c_rates=(1.0,), cc_c_rates=())}
+    of = ev.output_feedback_specs(backoffs=(2.0,), env_kwargs={"substeps": 2})
+    assert [s.name for s in of] == ["MRG max, EKF k=2"] and of[0].shield == "mrg+ekf k=2"
+    base["MRG max"].env_args["env_kwargs"]["substeps"] = 2
+    rows, episodes, _ = ev.evaluate([base["MRG max"], *of], episodes=1, seed=7, progress=False)
+    by = {r["policy"]: r for r in rows}
+    row = by["MRG max, EKF k=2"]
+    assert row["shield"] == "mrg+ekf k=2" and row["episodes"] == 1
+    # the true plant's numbers: reached, its violation time measured by the environment
+    assert row["reached_rate"] == 1.0 and math.isfinite(row["time_in_violation_mean_s"])
+    # output feedback with a back-off is no faster than the full-state governed maximum
+    assert row["time_ratio_vs_mrg"] >= 1.0 - 1e-9
+    assert len({round(e["start_soc"], 12) for e in episodes}) == 1

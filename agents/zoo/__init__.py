@@ -155,7 +155,8 @@ def load(name: str | Path) -> NormalizedPolicy:
 
 
 def make_env(name: str | Path, monitor: bool = False, render_mode: str | None = None):
-    """The environment (wrappers included: shield, summary info) an agent was trained for.
+    """The environment (wrappers included: shield and its estimator, summary info) an agent
+    was trained for.
 
     Parameters
     ----------
@@ -180,6 +181,9 @@ def make_env(name: str | Path, monitor: bool = False, render_mode: str | None = 
         cfg["governor_kwargs"],
         monitor=monitor,
         render_mode=render_mode,
+        estimator=cfg.get("estimator", "none"),
+        estimator_kwargs=cfg.get("estimator_kwargs") or {},
+        backoff=cfg.get("backoff", 0.0),
     )
 
 
