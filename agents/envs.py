@@ -135,7 +135,7 @@ def build_governor(env: gym.Env, kind: str, **kwargs: Any):
 
 
 #: Estimators by name: ``name -> class name in battery_env.estimation``.
-ESTIMATORS = {"ekf": "EKF"}
+ESTIMATORS = {"ekf": "EKF", "ukf": "UKF"}
 
 
 def build_estimator(kind: str, **kwargs: Any) -> Callable[..., Any] | None:
@@ -143,8 +143,9 @@ def build_estimator(kind: str, **kwargs: Any) -> Callable[..., Any] | None:
 
     Parameters
     ----------
-    kind : {"none", "ekf"}
-        ``"ekf"``: :class:`battery_env.estimation.EKF`.
+    kind : {"none", "ekf", "ukf"}
+        ``"ekf"``: :class:`battery_env.estimation.EKF`; ``"ukf"``: the sigma-point
+        :class:`battery_env.estimation.UKF`.
     **kwargs
         Estimator options (JSON values), bound with ``functools.partial``.
 
@@ -201,7 +202,7 @@ def make_env(
         Shield around the environment.
     governor_kwargs : dict, optional
         See :func:`build_governor`.
-    estimator : {"none", "ekf"}
+    estimator : {"none", "ekf", "ukf"}
         Output feedback: the shield acts on this estimator's estimate (see
         :func:`build_estimator`). Needs a shield and a sensor on the env (``sensor`` in
         ``env_kwargs``, or ``observation="sensors"``, whose default is ``Sensor()``).

@@ -100,19 +100,25 @@ GOVERNOR_DEFAULTS: dict[str, dict[str, Any]] = {
 OBSERVATIONS = ("measured", "full", "sensors")
 
 #: State estimators the shield can act on (output feedback), with their default arguments
-#: (``battery_env.estimation.EKF(model, **kwargs)``; the wrapper hands the env's sensor to
-#: the filter so that it is tuned to the sensor that reads the cell). ``"none"``: the shield
-#: reads the true state (full-state feedback, the paper's assumption).
+#: (``battery_env.estimation.EKF(model, **kwargs)``, ``UKF`` likewise; the wrapper hands the
+#: env's sensor to the filter so that it is tuned to the sensor that reads the cell).
+#: ``"none"``: the shield reads the true state (full-state feedback, the paper's assumption).
 ESTIMATOR_DEFAULTS: dict[str, dict[str, Any]] = {
     "none": {},
     "ekf": {},
+    "ukf": {},
 }
 
 #: Default back-off of an output-feedback shield: every constraint tightened by this many
 #: estimated standard deviations of its output (a one-sided Gaussian confidence
-#: ``Phi(backoff)`` per constraint and instant: 1.645 ~ 95 %; see ``governors.feedback``).
-#: 0 for full-state shields (no estimate, nothing to back off from).
-BACKOFF_DEFAULT: dict[str, float] = {"none": 0.0, "ekf": 1.645}
+#: ``Phi(backoff)`` per constraint and instant: 2 ~ 97.7 %; see ``governors.feedback``).
+#: 0 for full-state shields (no estimate, nothing to back off from). Why 2: the governed
+#: maximum current under the EKF shield on the paper cell, 10 seeded starts (seed 12345),
+#: ``Sensor()``: time in violation of the true plant 229 s per charge at k = 0, 10.5 s at
+#: k = 1, 0.6 s at k = 2 (2 of 10 charges, at most 5 s), 3.6 s at k = 3 (one charge, 35 s),
+#: for charge times 8.4, 8.6, 8.8, 9.0 min (``agents.evaluate --output-feedback --backoffs
+#: 0 1 2 3 --episodes 10``). No back-off tried gave zero; 2 was the least violating.
+BACKOFF_DEFAULT: dict[str, float] = {"none": 0.0, "ekf": 2.0, "ukf": 2.0}
 
 #: Number of environments in the (Dummy)VecEnv per algorithm.
 N_ENVS: dict[str, int] = {"ppo": 4, "sac": 1, "td3": 1}

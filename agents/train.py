@@ -240,7 +240,7 @@ def train(
         Default :data:`agents.hyperparams.GOVERNOR_DEFAULTS` for the governor.
     hyperparams : dict, optional
         Overrides of :data:`agents.hyperparams.HYPERPARAMS` for ``algo``.
-    estimator : {"none", "ekf"}
+    estimator : {"none", "ekf", "ukf"}
         Output feedback: the shield acts on this estimator's state estimate (needs a
         governor, and a sensor on the env: ``observation="sensors"`` or ``sensor`` in
         ``env_kwargs``); see :func:`agents.envs.make_env`.
