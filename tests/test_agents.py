@@ -142,6 +142,7 @@ def test_zoo_agents_act_in_their_env(name):
     assert env.observation_space == agent.observation_space
     obs, info = env.reset(seed=1)
     shielded = cfg["governor"] != "none"
+    output_feedback = cfg.get("estimator", "none") != "none"
     steps = 0
     while True:
         action, _ = agent.predict(obs)
@@ -150,9 +151,14 @@ def test_zoo_agents_act_in_their_env(name):
         steps += 1
         if shielded:
             assert "beta" in info
+        if output_feedback:  # the shield's estimate next to the truth; no SOC in obs
+            assert abs(info["soc_estimate"] - info["soc"]) < 4 * info["soc_std"] + 0.01
+            assert "soc" not in env.unwrapped.observation_names
         if terminated or truncated or (not shielded and steps >= 20):
             break
-    if shielded:  # a full episode: the shield keeps every hard constraint
+    if shielded:  # a full episode: the shield keeps every hard constraint (from this start
+        # also the output-feedback one, on its estimate; not on every start, see
+        # results/agents/output_feedback/README.md)
         s = info["summary"]
         assert s["total_time_in_violation_s"] == 0.0
         assert s["charge_time_s"] is not None
