@@ -52,7 +52,7 @@ Where rest is feasible
 ----------------------
 :meth:`ConstraintSet.feasible_rest_soc` gives, for a model, the SOC interval where a cell at
 rest satisfies every hard constraint of the set (the environments draw their start states
-inside it). With :func:`paper`: paper cell [0.2082, 0.9000], marquis2019 [0, 0.9356],
+inside it). With :func:`paper`: paper cell [0.1668, 0.9000], marquis2019 [0, 0.9356],
 fastdfn [0.0006, 0.9499]. With their :func:`default_for` sets chen2020 and prada2013 rest
 feasibly at every SOC of their window, [0, 1] (with :func:`paper` instead, chen2020 only up
 to 0.5998: theta_n <= 0.9 is the LiCoO2 cell's limit, not this graphite's).

@@ -259,7 +259,7 @@ class CellEnv(gym.Env[np.ndarray, np.ndarray]):
     documented range [0.2, 0.8] intersected with :attr:`feasible_rest_soc`, the SOC window
     where a cell at rest satisfies the hard constraints
     (:meth:`~battery_env.constraints.ConstraintSet.feasible_rest_soc`; paper cell and
-    ``paper()`` constraints: [0.2082, 0.9000], so the default is U(0.2082, 0.8)). A given
+    ``paper()`` constraints: [0.1668, 0.9000], so the default is U(0.2, 0.8)). A given
     ``initial_soc`` must lie inside that window (else ``ValueError`` at construction). A start
     from ``options`` or ``initial_state_fn`` that violates a hard constraint is refused:
     ``reset`` raises ``ValueError`` naming the option, the violated constraints and the

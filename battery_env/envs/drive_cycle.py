@@ -108,7 +108,7 @@ class DriveCycleEnv(CellEnv):
     ``initial_soc`` (a value or a range drawn uniformly). Both
     are checked at construction: the start must satisfy every hard constraint, i.e. its SOC
     lies in ``env.unwrapped.feasible_rest_soc`` (paper cell and ``paper()`` constraints:
-    [0.2082, 0.9000]; 3.8 V is SOC 0.678). Starts from ``options`` that violate a hard
+    [0.1668, 0.9000]; 3.8 V is SOC 0.637). Starts from ``options`` that violate a hard
     constraint are refused as in :class:`~battery_env.envs.CellEnv` (or flagged, with
     ``allow_infeasible_start=True``). With
     several profiles one is drawn uniformly per episode; ``reset(options={"profile": i})``
