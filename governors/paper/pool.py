@@ -67,7 +67,7 @@ def _execute_in_worker(spec: Any) -> dict[str, Any]:
     """One run in a Ray worker: pin BLAS, load the kernel once per worker process, execute."""
     from governors.paper import runs
 
-    if runs._MODEL is None:
+    if not runs._MODELS:  # first task of this worker process
         runs._worker_init()
     return runs.execute(spec)
 
