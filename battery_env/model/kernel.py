@@ -153,6 +153,21 @@ def step_system(
     Step residual: rows of x are ``x - hist - gam * f(x, z, I)``, rows of z are ``g(x, z, I)``.
     Material values (``De`` ... ``ddUdT``) come from :func:`_materials`.
     """
+    _step_system(
+        x, z, I, hist, gam, thermal, kd, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT, R, W,
+        True,
+    )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def _step_system(
+    x, z, I, hist, gam, thermal, kd, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT, R, W, jac
+):  # pragma: no cover - compiled
+    """:func:`step_system`; with ``jac`` False only ``R`` (``W`` untouched).
+
+    The residual takes the same operations in the same order either way (bit-identical);
+    every Jacobian-only value is computed inside the ``jac`` branches.
+    """
     dims, dx, eps, Bru, elec, is_n = kd.dims, kd.dx, kd.eps, kd.Bru, kd.elec, kd.is_n
     aFdx, cmax_e, k_e, Ek_e, Rf_e, src_e = kd.aFdx, kd.cmax_e, kd.k_e, kd.Ek_e, kd.Rf_e, kd.src_e
     A0_e, B0_e, C0_e, w_e, d0_e = kd.A0_e, kd.B0_e, kd.C0_e, kd.Hw_e, kd.d0_e
@@ -167,8 +182,9 @@ def step_system(
     cfl, theps = sc[S_CFLOOR], sc[S_THEPS]
     for i in range(R.size):
         R[i] = 0.0
-    for i in range(W.size):
-        W[i] = 0.0
+    if jac:
+        for i in range(W.size):
+            W[i] = 0.0
     T = x[iT]
     ERT2 = 1.0 / (Rg * T * T)
     A_De = np.exp(sc[S_EDE] / Rg * (1.0 / Tref - 1.0 / T))
@@ -181,7 +197,9 @@ def step_system(
     # identity part of x rows and the residual skeleton x - hist
     for i in range(nx):
         R[i] = x[i] - hist[i]
-        W[_slot(bpos[i], bpos[i], L, kl, ku, nb)] += 1.0
+    if jac:
+        for i in range(nx):
+            W[_slot(bpos[i], bpos[i], L, kl, ku, nb)] += 1.0
     fT = 0.0
 
     # ---------------- electrolyte diffusion and charge, face by face
@@ -190,30 +208,31 @@ def step_system(
         cr = x[f + 1]
         ccl = max(cl, cfl)
         ccr = max(cr, cfl)
-        livel = 1.0 if cl > cfl else 0.0
-        liver = 1.0 if cr > cfl else 0.0
         # diffusion flux q (to the left)
         rl = dx[f] / (2.0 * De[f] * Bru[f])
         rr = dx[f + 1] / (2.0 * De[f + 1] * Bru[f + 1])
         rho = rl + rr
         dcf = cr - cl
         q = A_De * dcf / rho
-        drl = -dx[f] * dDe[f] * livel / (2.0 * De[f] * De[f] * Bru[f])
-        drr = -dx[f + 1] * dDe[f + 1] * liver / (2.0 * De[f + 1] * De[f + 1] * Bru[f + 1])
-        dq_l = A_De * (-1.0 / rho - dcf / (rho * rho) * drl)
-        dq_r = A_De * (1.0 / rho - dcf / (rho * rho) * drr)
-        dq_T = q * sc[S_EDE] * ERT2
         wl = 1.0 / (dx[f] * eps[f])
         wr = -1.0 / (dx[f + 1] * eps[f + 1])
         R[f] += mg * wl * q
         R[f + 1] += mg * wr * q
-        W[_slot(bpos[f], bpos[f], L, kl, ku, nb)] += mg * wl * dq_l
-        W[_slot(bpos[f], bpos[f + 1], L, kl, ku, nb)] += mg * wl * dq_r
-        W[_slot(bpos[f + 1], bpos[f], L, kl, ku, nb)] += mg * wr * dq_l
-        W[_slot(bpos[f + 1], bpos[f + 1], L, kl, ku, nb)] += mg * wr * dq_r
-        if thermal:
-            W[_slot(bpos[f], bpos[iT], L, kl, ku, nb)] += mg * wl * dq_T
-            W[_slot(bpos[f + 1], bpos[iT], L, kl, ku, nb)] += mg * wr * dq_T
+        livel = 1.0 if cl > cfl else 0.0
+        liver = 1.0 if cr > cfl else 0.0
+        if jac:
+            drl = -dx[f] * dDe[f] * livel / (2.0 * De[f] * De[f] * Bru[f])
+            drr = -dx[f + 1] * dDe[f + 1] * liver / (2.0 * De[f + 1] * De[f + 1] * Bru[f + 1])
+            dq_l = A_De * (-1.0 / rho - dcf / (rho * rho) * drl)
+            dq_r = A_De * (1.0 / rho - dcf / (rho * rho) * drr)
+            W[_slot(bpos[f], bpos[f], L, kl, ku, nb)] += mg * wl * dq_l
+            W[_slot(bpos[f], bpos[f + 1], L, kl, ku, nb)] += mg * wl * dq_r
+            W[_slot(bpos[f + 1], bpos[f], L, kl, ku, nb)] += mg * wr * dq_l
+            W[_slot(bpos[f + 1], bpos[f + 1], L, kl, ku, nb)] += mg * wr * dq_r
+            if thermal:
+                dq_T = q * sc[S_EDE] * ERT2
+                W[_slot(bpos[f], bpos[iT], L, kl, ku, nb)] += mg * wl * dq_T
+                W[_slot(bpos[f + 1], bpos[iT], L, kl, ku, nb)] += mg * wr * dq_T
         # electrolyte current ie on the face
         sl = dx[f] / (2.0 * kap[f] * Bru[f])
         sr = dx[f + 1] / (2.0 * kap[f + 1] * Bru[f + 1])
@@ -224,29 +243,33 @@ def step_system(
         per = z[f + 1]
         Delta = per - pel - nu * (lcr - lcl)
         ie = -A_k * Delta / sig
-        dsl = -dx[f] * dkap[f] * livel / (2.0 * kap[f] * kap[f] * Bru[f])
-        dsr = -dx[f + 1] * dkap[f + 1] * liver / (2.0 * kap[f + 1] * kap[f + 1] * Bru[f + 1])
-        di_pl = A_k / sig
-        di_pr = -A_k / sig
-        di_cl = -A_k * ((nu * livel / ccl) / sig - Delta / (sig * sig) * dsl)
-        di_cr = -A_k * ((-nu * liver / ccr) / sig - Delta / (sig * sig) * dsr)
-        di_T = ie * sc[S_EKAP] * ERT2 + A_k * (nu / T) * (lcr - lcl) / sig
-        for side in range(2):
-            row = f if side == 0 else f + 1
-            if row == 0:
-                continue  # gauge row
-            s = 1.0 if side == 0 else -1.0
-            rz = nx + row
-            R[rz] += s * ie
-            W[_slot(bpos[rz], bpos[nx + f], L, kl, ku, nb)] += s * di_pl
-            W[_slot(bpos[rz], bpos[nx + f + 1], L, kl, ku, nb)] += s * di_pr
-            W[_slot(bpos[rz], bpos[f], L, kl, ku, nb)] += s * di_cl
-            W[_slot(bpos[rz], bpos[f + 1], L, kl, ku, nb)] += s * di_cr
-            if thermal:
-                W[_slot(bpos[rz], bpos[iT], L, kl, ku, nb)] += s * di_T
+        if f != 0:
+            R[nx + f] += ie  # side 0 (row f; not the gauge row 0)
+        R[nx + f + 1] -= ie  # side 1 (as += -1.0 * ie)
+        if jac:
+            dsl = -dx[f] * dkap[f] * livel / (2.0 * kap[f] * kap[f] * Bru[f])
+            dsr = -dx[f + 1] * dkap[f + 1] * liver / (2.0 * kap[f + 1] * kap[f + 1] * Bru[f + 1])
+            di_pl = A_k / sig
+            di_pr = -A_k / sig
+            di_cl = -A_k * ((nu * livel / ccl) / sig - Delta / (sig * sig) * dsl)
+            di_cr = -A_k * ((-nu * liver / ccr) / sig - Delta / (sig * sig) * dsr)
+            di_T = ie * sc[S_EKAP] * ERT2 + A_k * (nu / T) * (lcr - lcl) / sig
+            for side in range(2):
+                row = f if side == 0 else f + 1
+                if row == 0:
+                    continue  # gauge row
+                s = 1.0 if side == 0 else -1.0
+                rz = nx + row
+                W[_slot(bpos[rz], bpos[nx + f], L, kl, ku, nb)] += s * di_pl
+                W[_slot(bpos[rz], bpos[nx + f + 1], L, kl, ku, nb)] += s * di_pr
+                W[_slot(bpos[rz], bpos[f], L, kl, ku, nb)] += s * di_cl
+                W[_slot(bpos[rz], bpos[f + 1], L, kl, ku, nb)] += s * di_cr
+                if thermal:
+                    W[_slot(bpos[rz], bpos[iT], L, kl, ku, nb)] += s * di_T
     # gauge: phi_e[0] = 0
     R[nx] = z[0]
-    W[_slot(bpos[nx], bpos[nx], L, kl, ku, nb)] += 1.0
+    if jac:
+        W[_slot(bpos[nx], bpos[nx], L, kl, ku, nb)] += 1.0
 
     # ---------------- solid charge balance (rows nx + N + e)
     o_ps = nx + N
@@ -260,10 +283,11 @@ def step_system(
         isf = -sg * (z[N + e + 1] - z[N + e])
         R[o_ps + e] += isf
         R[o_ps + e + 1] -= isf
-        W[_slot(bpos[o_ps + e], bpos[o_ps + e], L, kl, ku, nb)] += sg
-        W[_slot(bpos[o_ps + e], bpos[o_ps + e + 1], L, kl, ku, nb)] += -sg
-        W[_slot(bpos[o_ps + e + 1], bpos[o_ps + e + 1], L, kl, ku, nb)] += sg
-        W[_slot(bpos[o_ps + e + 1], bpos[o_ps + e], L, kl, ku, nb)] += -sg
+        if jac:
+            W[_slot(bpos[o_ps + e], bpos[o_ps + e], L, kl, ku, nb)] += sg
+            W[_slot(bpos[o_ps + e], bpos[o_ps + e + 1], L, kl, ku, nb)] += -sg
+            W[_slot(bpos[o_ps + e + 1], bpos[o_ps + e + 1], L, kl, ku, nb)] += sg
+            W[_slot(bpos[o_ps + e + 1], bpos[o_ps + e], L, kl, ku, nb)] += -sg
 
     # ---------------- per electrode cell: particle, kinetics, sources, heat
     dTsum = 0.0
@@ -272,12 +296,12 @@ def step_system(
         k = elec[e]
         neg = is_n[e] == 1
         Ds = Dsn if neg else Dsp
-        dDs = Ds * (E_Ds[0] if neg else E_Ds[1]) * ERT2
         j = z[N + Ne + e]
         ps = z[N + e]
         pe = z[k]
         cmax = cmax_e[e]
         base = N + e * nr
+        dDs = Ds * (E_Ds[0] if neg else E_Ds[1]) * ERT2
         # particle states
         cs = d0_e[e] / Ds * j
         for a in range(nr):
@@ -286,82 +310,94 @@ def step_system(
             acc = 0.0
             if pade:
                 acc = A0_e[e, a, a] * x[base + a]
-                W[_slot(bpos[base + a], bpos[base + a], L, kl, ku, nb)] += mg * Ds * A0_e[e, a, a]
+                if jac:
+                    W[_slot(bpos[base + a], bpos[base + a], L, kl, ku, nb)] += (
+                        mg * Ds * A0_e[e, a, a]
+                    )
             else:
                 for b in range(nr):
                     acc += A0_e[e, a, b] * x[base + b]
-                    if A0_e[e, a, b] != 0.0:
+                    if jac and A0_e[e, a, b] != 0.0:
                         W[_slot(bpos[base + a], bpos[base + b], L, kl, ku, nb)] += (
                             mg * Ds * A0_e[e, a, b]
                         )
             R[base + a] += mg * (Ds * acc + B0_e[e, a] * j)
-            W[_slot(bpos[base + a], bpos[o_j + e], L, kl, ku, nb)] += mg * B0_e[e, a]
-            if thermal:
-                W[_slot(bpos[base + a], bpos[iT], L, kl, ku, nb)] += mg * dDs * acc
+            if jac:
+                W[_slot(bpos[base + a], bpos[o_j + e], L, kl, ku, nb)] += mg * B0_e[e, a]
+                if thermal:
+                    W[_slot(bpos[base + a], bpos[iT], L, kl, ku, nb)] += mg * dDs * acc
         # electrolyte source
         R[k] += mg * src_e[e] * j
-        W[_slot(bpos[k], bpos[o_j + e], L, kl, ku, nb)] += mg * src_e[e]
+        if jac:
+            W[_slot(bpos[k], bpos[o_j + e], L, kl, ku, nb)] += mg * src_e[e]
         # electrolyte charge source (not in the gauge row)
         if k != 0:
             R[nx + k] -= aFdx[e] * j
-            W[_slot(bpos[nx + k], bpos[o_j + e], L, kl, ku, nb)] += -aFdx[e]
+            if jac:
+                W[_slot(bpos[nx + k], bpos[o_j + e], L, kl, ku, nb)] += -aFdx[e]
         # solid charge source
         R[o_ps + e] += aFdx[e] * j
-        W[_slot(bpos[o_ps + e], bpos[o_j + e], L, kl, ku, nb)] += aFdx[e]
+        if jac:
+            W[_slot(bpos[o_ps + e], bpos[o_j + e], L, kl, ku, nb)] += aFdx[e]
         # kinetics
         lo = theps * cmax
         hi = (1.0 - theps) * cmax
         csc = min(max(cs, lo), hi)
-        livecs = 1.0 if (cs > lo and cs < hi) else 0.0
         ce = max(x[k], cfl)
-        livece = 1.0 if x[k] > cfl else 0.0
         kT = k_e[e] * np.exp(Ek_e[e] / Rg * (1.0 / Tref - 1.0 / T))
         i0 = kT * np.sqrt(ce * csc * (cmax - csc))
         uu = F * j / (2.0 * i0)
         RTaF = Rg * T / (alpha * F)
         ash = np.arcsinh(uu)
-        sq = 1.0 / np.sqrt(1.0 + uu * uu)
         rj = o_j + e
         R[rj] = ps - pe - U[e] - F * Rf_e[e] * j - RTaF * ash
-        dlni0 = livecs * (0.5 / csc - 0.5 / (cmax - csc))
-        dg_dcs = -dU[e] / cmax + RTaF * sq * uu * dlni0
-        W[_slot(bpos[rj], bpos[o_ps + e], L, kl, ku, nb)] += 1.0
-        W[_slot(bpos[rj], bpos[nx + k], L, kl, ku, nb)] += -1.0
-        W[_slot(bpos[rj], bpos[k], L, kl, ku, nb)] += RTaF * sq * uu * 0.5 / ce * livece
-        for a in range(nr):
-            if C0_e[e, a] != 0.0:
-                W[_slot(bpos[rj], bpos[base + a], L, kl, ku, nb)] += dg_dcs * C0_e[e, a]
-        dg_dj = -F * Rf_e[e] - RTaF * sq * F / (2.0 * i0) + dg_dcs * d0_e[e] / Ds
-        W[_slot(bpos[rj], bpos[rj], L, kl, ku, nb)] += dg_dj
+        sq = 0.0
+        dg_dcs = 0.0
+        if jac:
+            livecs = 1.0 if (cs > lo and cs < hi) else 0.0
+            livece = 1.0 if x[k] > cfl else 0.0
+            sq = 1.0 / np.sqrt(1.0 + uu * uu)
+            dlni0 = livecs * (0.5 / csc - 0.5 / (cmax - csc))
+            dg_dcs = -dU[e] / cmax + RTaF * sq * uu * dlni0
+            W[_slot(bpos[rj], bpos[o_ps + e], L, kl, ku, nb)] += 1.0
+            W[_slot(bpos[rj], bpos[nx + k], L, kl, ku, nb)] += -1.0
+            W[_slot(bpos[rj], bpos[k], L, kl, ku, nb)] += RTaF * sq * uu * 0.5 / ce * livece
+            for a in range(nr):
+                if C0_e[e, a] != 0.0:
+                    W[_slot(bpos[rj], bpos[base + a], L, kl, ku, nb)] += dg_dcs * C0_e[e, a]
+            dg_dj = -F * Rf_e[e] - RTaF * sq * F / (2.0 * i0) + dg_dcs * d0_e[e] / Ds
+            W[_slot(bpos[rj], bpos[rj], L, kl, ku, nb)] += dg_dj
         if thermal:
-            dg_dT = (
-                -Rg / (alpha * F) * ash
-                + RTaF * sq * uu * Ek_e[e] * ERT2
-                - dg_dcs * d0_e[e] * j * dDs / (Ds * Ds)
-            )
-            W[_slot(bpos[rj], bpos[iT], L, kl, ku, nb)] += dg_dT
-            # heat: reaction term and its derivatives
+            # heat: reaction term (and its derivatives)
             hw = Ub[e] - T * dUdT[e]
             fT -= aFdx[e] * j * hw
-            dTsum += aFdx[e] * j * dUdT[e]
-            Cth = sc[S_CTH]
-            dPb = -aFdx[e] * j * (dUb[e] - T * ddUdT[e]) / cmax / Cth
-            W[_slot(bpos[iT], bpos[rj], L, kl, ku, nb)] += mg * (
-                -aFdx[e] * hw / Cth + dPb * Hd0_e[e] / Ds
-            )
-            dTsum_h += dPb * (-Hd0_e[e] * j * dDs / (Ds * Ds))
-            for a in range(nr):
-                if w_e[e, a] != 0.0:
-                    W[_slot(bpos[iT], bpos[base + a], L, kl, ku, nb)] += mg * dPb * w_e[e, a]
+            if jac:
+                dg_dT = (
+                    -Rg / (alpha * F) * ash
+                    + RTaF * sq * uu * Ek_e[e] * ERT2
+                    - dg_dcs * d0_e[e] * j * dDs / (Ds * Ds)
+                )
+                W[_slot(bpos[rj], bpos[iT], L, kl, ku, nb)] += dg_dT
+                dTsum += aFdx[e] * j * dUdT[e]
+                Cth = sc[S_CTH]
+                dPb = -aFdx[e] * j * (dUb[e] - T * ddUdT[e]) / cmax / Cth
+                W[_slot(bpos[iT], bpos[rj], L, kl, ku, nb)] += mg * (
+                    -aFdx[e] * hw / Cth + dPb * Hd0_e[e] / Ds
+                )
+                dTsum_h += dPb * (-Hd0_e[e] * j * dDs / (Ds * Ds))
+                for a in range(nr):
+                    if w_e[e, a] != 0.0:
+                        W[_slot(bpos[iT], bpos[base + a], L, kl, ku, nb)] += mg * dPb * w_e[e, a]
 
     if thermal:
         Cth = sc[S_CTH]
         V = z[N + Ne - 1] - z[N] + I * sc[S_DVDI]
         fT += sc[S_H] * (sc[S_TAMB] - T) - I * V
         R[iT] += mg * fT / Cth
-        W[_slot(bpos[iT], bpos[o_ps], L, kl, ku, nb)] += mg * I / Cth
-        W[_slot(bpos[iT], bpos[o_ps + Ne - 1], L, kl, ku, nb)] += mg * (-I / Cth)
-        W[_slot(bpos[iT], bpos[iT], L, kl, ku, nb)] += mg * ((-sc[S_H] + dTsum) / Cth + dTsum_h)
+        if jac:
+            W[_slot(bpos[iT], bpos[o_ps], L, kl, ku, nb)] += mg * I / Cth
+            W[_slot(bpos[iT], bpos[o_ps + Ne - 1], L, kl, ku, nb)] += mg * (-I / Cth)
+            W[_slot(bpos[iT], bpos[iT], L, kl, ku, nb)] += mg * ((-sc[S_H] + dTsum) / Cth + dTsum_h)
 
 
 # ---------------------------------------------------------------- compiled material functions
@@ -663,6 +699,24 @@ def _residual_norm(R, res_scale):
 
 
 @njit(cache=True, error_model="numpy")
+def _refactor_after(lam, unorm, prev, tol):  # pragma: no cover - compiled
+    """Whether :func:`newton_step` refactorises after accepting a step ``lam`` with scaled
+    update ``unorm`` (previous one ``prev``, -1 after a refactorisation): its decisions in
+    the same order."""
+    if lam < 1.0:
+        return True
+    if unorm < tol:
+        return False
+    if prev > 0.0:
+        rate = unorm / prev
+        if rate < 1.0 and rate / (1.0 - rate) * unorm < tol:
+            return False
+        if rate > 0.1:
+            return True
+    return unorm > 1e-3
+
+
+@njit(cache=True, error_model="numpy")
 def newton_step(
     y, hist, gam, I, thermal, kd, tol, max_iter, project, sens
 ):  # pragma: no cover - compiled
@@ -706,26 +760,28 @@ def newton_step(
     Rg, Tref = sc[S_RG], sc[S_TREF]
     L = 2 * kl + ku + 1
     size = L * nb + 2 * nb + 1
-    R = np.empty(n)
-    W = np.zeros(size)  # assembly at the current iterate
-    Rt = np.empty(n)
-    Wt = np.zeros(size)  # assembly at a trial point
-    Wf = np.zeros(size)  # factorised copy
+    # work arrays: no zeroing needed (assembly zeroes what it fills, the LU works on a copy)
+    R = np.empty(n)  # residual at the current iterate y
+    W = np.empty(size)  # Jacobian at y, when wvalid
+    Rt = np.empty(n)  # residual at a trial point
+    Wt = np.empty(size)  # Jacobian at a trial point
+    Wf = np.empty(size)  # the factorised matrix
     abT = Wf[: L * nb].reshape((nb, L))
     uf = Wf[L * nb : L * nb + nb]
     vf = Wf[L * nb + nb : L * nb + 2 * nb]
-    ipiv = np.zeros(nb, dtype=np.int64)
+    ipiv = np.empty(nb, dtype=np.int64)
     rb = np.empty(nb)
     d = np.empty(n)
     yt = np.empty(n)
     mw = np.zeros((14, max(N, Ne)))  # material values at an iterate (see assemble)
     tmp3 = np.empty(3)
 
-    def assemble_at(yy, RR, WW):
-        assemble(yy[:nx], yy[nx:], I, hist, gam, thermal, kd, mw, RR, WW)
+    def assemble_at(yy, RR, WW, jac):
+        _assemble(yy[:nx], yy[nx:], I, hist, gam, thermal, kd, mw, RR, WW, jac)
         return _residual_norm(RR, res_scale)
 
-    rnorm = assemble_at(y, R, W)
+    rnorm = assemble_at(y, R, W, True)
+    wvalid = True
     if not np.isfinite(rnorm):
         return 2, 0, -1, 0.0
     prev = -1.0
@@ -736,8 +792,15 @@ def newton_step(
     for it in range(max_iter):
         fresh = refactor
         if refactor:
-            for k in range(size):
-                Wf[k] = W[k]
+            # the Jacobian at y: assembled now if the step to y skipped it (the same
+            # arithmetic as at the trial, so the same matrix), then factorised in place
+            if not wvalid:
+                assemble_at(y, Rt, W, True)
+            W, Wf = Wf, W
+            wvalid = False
+            abT = Wf[: L * nb].reshape((nb, L))
+            uf = Wf[L * nb : L * nb + nb]
+            vf = Wf[L * nb + nb : L * nb + 2 * nb]
             if band_lu(abT, kl, ku, ipiv) != 0:
                 return 1, it, -1, 0.0
             den = Wf[size - 1]
@@ -768,12 +831,22 @@ def newton_step(
         # line search on the scaled residual, fluxes projected on their kinetics
         lam = 1.0
         accepted = False
+        need = True
         for _ls in range(12):
             for k in range(n):
                 yt[k] = y[k] - lam * d[k]
             if project:
                 _project_fluxes(yt, kd, tmp3)
-            rt = assemble_at(yt, Rt, Wt)
+                unorm = 0.0
+                for k in range(n):
+                    a = abs(yt[k] - y[k]) * inv_scale[k]
+                    if a > unorm:
+                        unorm = a
+            # will the next iteration factorise the Jacobian at yt, if accepted? (the
+            # decisions below, which depend on lam, unorm and prev only) If not, the trial
+            # needs its residual only.
+            need = _refactor_after(lam, unorm, prev, tol) and it + 1 < max_iter
+            rt = assemble_at(yt, Rt, Wt, need)
             if rt <= rnorm or rt < 1e-9:
                 accepted = True
                 break
@@ -785,16 +858,12 @@ def newton_step(
                 return 3, it + 1, -1, 0.0
             refactor = True  # stale Jacobian: refactorise at the same point
             continue
-        if project:
-            unorm = 0.0
-            for k in range(n):
-                a = abs(yt[k] - y[k]) * inv_scale[k]
-                if a > unorm:
-                    unorm = a
         for k in range(n):
             y[k] = yt[k]
         R, Rt = Rt, R
-        W, Wt = Wt, W
+        if need:
+            W, Wt = Wt, W
+        wvalid = need
         rnorm = rt
         if lam < 1.0:
             refactor = True
@@ -972,6 +1041,12 @@ def assemble(x, z, I, hist, gam, thermal, kd, mw, R, W):  # pragma: no cover - c
 
     ``mw`` is a zeroed (14, max(N, Ne)) scratch for the material values.
     """
+    _assemble(x, z, I, hist, gam, thermal, kd, mw, R, W, True)
+
+
+@njit(cache=True, error_model="numpy")
+def _assemble(x, z, I, hist, gam, thermal, kd, mw, R, W, jac):  # pragma: no cover - compiled
+    """:func:`assemble`; with ``jac`` False the residual only (``W`` untouched)."""
     dims, Ds_ref, E_Ds, sc = kd.dims, kd.Ds_ref, kd.E_Ds, kd.sc
     N, Ne = dims[0], dims[1]
     Rg, Tref = sc[S_RG], sc[S_TREF]
@@ -1003,9 +1078,10 @@ def assemble(x, z, I, hist, gam, thermal, kd, mw, R, W):  # pragma: no cover - c
         dUdT,
         ddUdT,
     )
-    step_system(
-        x, z, I, hist, gam, thermal, kd, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT, R, W
-    )
+    _step_system(
+        x, z, I, hist, gam, thermal, kd, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT, R, W,
+        jac,
+    )  # fmt: skip
 
 
 @njit(cache=True, error_model="numpy")
