@@ -567,13 +567,18 @@ def band_lu(abT, kl, ku, ipiv):  # pragma: no cover - compiled
                 abT[c, r1] = abT[c, r2]
                 abT[c, r2] = tmp
         piv = abT[j, kv]
-        for q in range(1, km + 1):
-            abT[j, kv + q] /= piv
+        # contiguous slices: the inner loops index from 0 (no negative-index wraparound),
+        # which LLVM vectorises; each entry sees the same operations in the same order
+        lj = abT[j, kv + 1 : kv + 1 + km]
+        for q in range(km):
+            lj[q] /= piv
         for c in range(j + 1, ju + 1):
-            ajc = abT[c, kv + j - c]
+            o = kv + j - c
+            ajc = abT[c, o]
             if ajc != 0.0:
-                for q in range(1, km + 1):
-                    abT[c, kv + j + q - c] -= abT[j, kv + q] * ajc
+                tc = abT[c, o + 1 : o + 1 + km]
+                for q in range(km):
+                    tc[q] -= lj[q] * ajc
     return 0
 
 
@@ -591,13 +596,18 @@ def band_solve(abT, kl, ku, ipiv, b):  # pragma: no cover - compiled
             b[p] = tmp
         bj = b[j]
         if bj != 0.0:
-            for q in range(1, km + 1):
-                b[j + q] -= abT[j, kv + q] * bj
+            bs = b[j + 1 : j + 1 + km]  # slices: vectorised loops (see band_lu)
+            cs = abT[j, kv + 1 : kv + 1 + km]
+            for q in range(km):
+                bs[q] -= cs[q] * bj
     for j in range(n - 1, -1, -1):
         b[j] /= abT[j, kv]
         bj = b[j]
-        for i in range(max(0, j - kv), j):
-            b[i] -= abT[j, kv + i - j] * bj
+        i0 = max(0, j - kv)
+        bs = b[i0:j]
+        cs = abT[j, kv + i0 - j : kv]
+        for q in range(j - i0):
+            bs[q] -= cs[q] * bj
 
 
 # ---------------------------------------------------------------- one whole implicit step
@@ -606,6 +616,33 @@ def _materials(
     x, z, thermal, kd, Ds_n, Ds_p, cc, cs, th, thb, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT
 ):  # pragma: no cover - compiled
     """Material values at an iterate; ``Hw_e``/``Hd0_e`` give the heat-OCP stoichiometry."""
+    _materials_pu(
+        x, z, thermal, kd, Ds_n, Ds_p, cc, cs, th, thb, De, dDe, kap, dkap, U, dU, Ub, dUb,
+        dUdT, ddUdT, np.empty((2, 0)), True,
+    )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def _ocp_at(kd, e, th, U, dU):  # pragma: no cover - compiled
+    """OCP and slope of electrode cell ``e`` at ``th[e]`` (one element of the array call:
+    the same arithmetic, so the same bits)."""
+    mat = M_OCP_N if e < kd.dims[2] else M_OCP_P
+    eval_material(kd.mk[mat], kd.mp[mat], th[e : e + 1], U[e : e + 1], dU[e : e + 1])
+
+
+@njit(cache=True, error_model="numpy")
+def _materials_pu(
+    x, z, thermal, kd, Ds_n, Ds_p, cc, cs, th, thb, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT,
+    ddUdT, pu, jac,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`_materials`, reusing OCP values already at hand (never recomputing one twice).
+
+    ``pu[0, e]`` is a stoichiometry where :func:`_project_fluxes` evaluated the OCP of cell
+    ``e``, ``pu[1, e]`` its value: with ``jac`` False (the slope not needed), an equal
+    ``th[e]`` takes that value. The heat OCP at ``thb[e]`` equal to ``th[e]`` (heat OCP at the
+    surface) takes the surface OCP and slope. A function's value at the same argument is the
+    same bits, so the results are those of evaluating everything.
+    """
     dims, is_n, cmax_e, C0_e, w_e = kd.dims, kd.is_n, kd.cmax_e, kd.C0_e, kd.Hw_e
     d0_e, Hd0_e, mk, mp, cfl = kd.d0_e, kd.Hd0_e, kd.mk, kd.mp, kd.sc[S_CFLOOR]
     N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
@@ -624,11 +661,22 @@ def _materials(
         cs[e] = acc
         th[e] = acc / cmax_e[e]
         thb[e] = accb / cmax_e[e]
-    eval_material(mk[M_OCP_N], mp[M_OCP_N], th[:nn], U[:nn], dU[:nn])
-    eval_material(mk[M_OCP_P], mp[M_OCP_P], th[nn:], U[nn:], dU[nn:])
+    if jac or pu.shape[1] != Ne:
+        eval_material(mk[M_OCP_N], mp[M_OCP_N], th[:nn], U[:nn], dU[:nn])
+        eval_material(mk[M_OCP_P], mp[M_OCP_P], th[nn:], U[nn:], dU[nn:])
+    else:
+        for e in range(Ne):
+            if th[e] == pu[0, e] and th[e] != 0.0:  # (+0 and -0 compare equal: evaluate)
+                U[e] = pu[1, e]
+            else:
+                _ocp_at(kd, e, th, U, dU)
     if thermal:
-        eval_material(mk[M_OCP_N], mp[M_OCP_N], thb[:nn], Ub[:nn], dUb[:nn])
-        eval_material(mk[M_OCP_P], mp[M_OCP_P], thb[nn:], Ub[nn:], dUb[nn:])
+        for e in range(Ne):
+            if thb[e] == th[e] and th[e] != 0.0:
+                Ub[e] = U[e]
+                dUb[e] = dU[e]  # (not needed, stale, without jac)
+            else:
+                _ocp_at(kd, e, thb, Ub, dUb)
         eval_material(mk[M_DUDT_N], mp[M_DUDT_N], thb[:nn], dUdT[:nn], ddUdT[:nn])
         eval_material(mk[M_DUDT_P], mp[M_DUDT_P], thb[nn:], dUdT[nn:], ddUdT[nn:])
 
@@ -642,6 +690,14 @@ def _project_fluxes(y, kd, tmp):  # pragma: no cover - compiled
     from the film-free root (monotone from there). This globalises the outer Newton: the
     asinh kinetics otherwise make it overshoot after large current changes.
     """
+    _project_fluxes_pu(y, kd, tmp, np.empty((2, 0)))
+
+
+@njit(cache=True, error_model="numpy")
+def _project_fluxes_pu(y, kd, tmp, pu):  # pragma: no cover - compiled
+    """:func:`_project_fluxes`; with ``pu`` of shape (2, Ne), the stoichiometry and OCP
+    value of its last OCP evaluation per cell go to ``pu[0]`` and ``pu[1]`` (see
+    :func:`_materials_pu`)."""
     sc, dims, elec, is_n, cmax_e = kd.sc, kd.dims, kd.elec, kd.is_n, kd.cmax_e
     k_e, Ek_e, Rf_e, C0_e, d0_e = kd.k_e, kd.Ek_e, kd.Rf_e, kd.C0_e, kd.d0_e
     Ds_ref, E_Ds, mk, mp = kd.Ds_ref, kd.E_Ds, kd.mk, kd.mp
@@ -665,6 +721,9 @@ def _project_fluxes(y, kd, tmp):  # pragma: no cover - compiled
             tmp[0] = cs / cmax
             mat = M_OCP_N if e < nn else M_OCP_P
             eval_material(mk[mat], mp[mat], tmp[:1], tmp[1:2], tmp[2:3])
+            if pu.shape[1] == Ne:
+                pu[0, e] = tmp[0]
+                pu[1, e] = tmp[1]
             csc = min(max(cs, theps * cmax), (1.0 - theps) * cmax)
             ce = max(y[k], cfl)
             i0 = (
@@ -775,9 +834,11 @@ def newton_step(
     yt = np.empty(n)
     mw = np.zeros((14, max(N, Ne)))  # material values at an iterate (see assemble)
     tmp3 = np.empty(3)
+    # OCP values of the last flux projection (see _materials_pu); none yet
+    pu = np.full((2, Ne if project else 0), np.nan)
 
     def assemble_at(yy, RR, WW, jac):
-        _assemble(yy[:nx], yy[nx:], I, hist, gam, thermal, kd, mw, RR, WW, jac)
+        _assemble(yy[:nx], yy[nx:], I, hist, gam, thermal, kd, mw, RR, WW, jac, pu)
         return _residual_norm(RR, res_scale)
 
     rnorm = assemble_at(y, R, W, True)
@@ -836,7 +897,7 @@ def newton_step(
             for k in range(n):
                 yt[k] = y[k] - lam * d[k]
             if project:
-                _project_fluxes(yt, kd, tmp3)
+                _project_fluxes_pu(yt, kd, tmp3, pu)
                 unorm = 0.0
                 for k in range(n):
                     a = abs(yt[k] - y[k]) * inv_scale[k]
@@ -1041,12 +1102,13 @@ def assemble(x, z, I, hist, gam, thermal, kd, mw, R, W):  # pragma: no cover - c
 
     ``mw`` is a zeroed (14, max(N, Ne)) scratch for the material values.
     """
-    _assemble(x, z, I, hist, gam, thermal, kd, mw, R, W, True)
+    _assemble(x, z, I, hist, gam, thermal, kd, mw, R, W, True, np.empty((2, 0)))
 
 
 @njit(cache=True, error_model="numpy")
-def _assemble(x, z, I, hist, gam, thermal, kd, mw, R, W, jac):  # pragma: no cover - compiled
-    """:func:`assemble`; with ``jac`` False the residual only (``W`` untouched)."""
+def _assemble(x, z, I, hist, gam, thermal, kd, mw, R, W, jac, pu):  # pragma: no cover - compiled
+    """:func:`assemble`; with ``jac`` False the residual only (``W`` untouched). ``pu``: OCP
+    values at hand, see :func:`_materials_pu`."""
     dims, Ds_ref, E_Ds, sc = kd.dims, kd.Ds_ref, kd.E_Ds, kd.sc
     N, Ne = dims[0], dims[1]
     Rg, Tref = sc[S_RG], sc[S_TREF]
@@ -1056,28 +1118,10 @@ def _assemble(x, z, I, hist, gam, thermal, kd, mw, R, W, jac):  # pragma: no cov
     cc, De, dDe, kap, dkap = mw[0, :N], mw[1, :N], mw[2, :N], mw[3, :N], mw[4, :N]
     cs, th, thb, U, dU = mw[5, :Ne], mw[6, :Ne], mw[7, :Ne], mw[8, :Ne], mw[9, :Ne]
     Ub, dUb, dUdT, ddUdT = mw[10, :Ne], mw[11, :Ne], mw[12, :Ne], mw[13, :Ne]
-    _materials(
-        x,
-        z,
-        thermal,
-        kd,
-        Ds_n,
-        Ds_p,
-        cc,
-        cs,
-        th,
-        thb,
-        De,
-        dDe,
-        kap,
-        dkap,
-        U,
-        dU,
-        Ub,
-        dUb,
-        dUdT,
-        ddUdT,
-    )
+    _materials_pu(
+        x, z, thermal, kd, Ds_n, Ds_p, cc, cs, th, thb, De, dDe, kap, dkap, U, dU, Ub, dUb,
+        dUdT, ddUdT, pu, jac,
+    )  # fmt: skip
     _step_system(
         x, z, I, hist, gam, thermal, kd, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT, R, W,
         jac,
