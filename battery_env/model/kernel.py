@@ -292,6 +292,8 @@ def _step_system(
     # ---------------- per electrode cell: particle, kinetics, sources, heat
     dTsum = 0.0
     dTsum_h = 0.0
+    ek_at = np.nan
+    ek_f = 0.0
     for e in range(Ne):
         k = elec[e]
         neg = is_n[e] == 1
@@ -344,7 +346,10 @@ def _step_system(
         hi = (1.0 - theps) * cmax
         csc = min(max(cs, lo), hi)
         ce = max(x[k], cfl)
-        kT = k_e[e] * np.exp(Ek_e[e] / Rg * (1.0 / Tref - 1.0 / T))
+        if Ek_e[e] != ek_at:  # Arrhenius factor: once per distinct activation energy
+            ek_at = Ek_e[e]
+            ek_f = np.exp(Ek_e[e] / Rg * (1.0 / Tref - 1.0 / T))
+        kT = k_e[e] * ek_f
         i0 = kT * np.sqrt(ce * csc * (cmax - csc))
         uu = F * j / (2.0 * i0)
         RTaF = Rg * T / (alpha * F)
@@ -495,8 +500,9 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
                 se = 1.0 - th * th
                 g0 += a * th
                 g1 += a * m * se
-                g2 += -2.0 * a * m * m * th * se
-                g3 += a * m * m * m * (-2.0 * se * se + 4.0 * th * th * se)
+                if order != 0:  # g2, g3 only where used (the others' bits unchanged)
+                    g2 += -2.0 * a * m * m * th * se
+                    g3 += a * m * m * m * (-2.0 * se * se + 4.0 * th * th * se)
             if order == 0:
                 out_v[i] = k0 * g0
                 out_d[i] = k0 * s * g1
@@ -661,22 +667,36 @@ def _materials_pu(
         cs[e] = acc
         th[e] = acc / cmax_e[e]
         thb[e] = accb / cmax_e[e]
-    if jac or pu.shape[1] != Ne:
+    # (+0 and -0 compare equal but may differ as arguments: never reused)
+    hits = 0
+    if not jac and pu.shape[1] == Ne:
+        for e in range(Ne):
+            if th[e] == pu[0, e] and th[e] != 0.0:
+                hits += 1
+    if hits == 0:
         eval_material(mk[M_OCP_N], mp[M_OCP_N], th[:nn], U[:nn], dU[:nn])
         eval_material(mk[M_OCP_P], mp[M_OCP_P], th[nn:], U[nn:], dU[nn:])
     else:
         for e in range(Ne):
-            if th[e] == pu[0, e] and th[e] != 0.0:  # (+0 and -0 compare equal: evaluate)
+            if th[e] == pu[0, e] and th[e] != 0.0:
                 U[e] = pu[1, e]
             else:
                 _ocp_at(kd, e, th, U, dU)
     if thermal:
+        hits = 0
         for e in range(Ne):
             if thb[e] == th[e] and th[e] != 0.0:
-                Ub[e] = U[e]
-                dUb[e] = dU[e]  # (not needed, stale, without jac)
-            else:
-                _ocp_at(kd, e, thb, Ub, dUb)
+                hits += 1
+        if hits == 0:
+            eval_material(mk[M_OCP_N], mp[M_OCP_N], thb[:nn], Ub[:nn], dUb[:nn])
+            eval_material(mk[M_OCP_P], mp[M_OCP_P], thb[nn:], Ub[nn:], dUb[nn:])
+        else:
+            for e in range(Ne):
+                if thb[e] == th[e] and th[e] != 0.0:
+                    Ub[e] = U[e]
+                    dUb[e] = dU[e]  # (not needed, so possibly stale, without jac)
+                else:
+                    _ocp_at(kd, e, thb, Ub, dUb)
         eval_material(mk[M_DUDT_N], mp[M_DUDT_N], thb[:nn], dUdT[:nn], ddUdT[:nn])
         eval_material(mk[M_DUDT_P], mp[M_DUDT_P], thb[nn:], dUdT[nn:], ddUdT[nn:])
 
@@ -709,6 +729,8 @@ def _project_fluxes_pu(y, kd, tmp, pu):  # pragma: no cover - compiled
     Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
     Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
     RTaF = Rg * T / (alpha * F)
+    ek_at = np.nan
+    ek_f = 0.0
     for e in range(Ne):
         k = elec[e]
         Ds = Ds_n if is_n[e] == 1 else Ds_p
@@ -726,11 +748,10 @@ def _project_fluxes_pu(y, kd, tmp, pu):  # pragma: no cover - compiled
                 pu[1, e] = tmp[1]
             csc = min(max(cs, theps * cmax), (1.0 - theps) * cmax)
             ce = max(y[k], cfl)
-            i0 = (
-                k_e[e]
-                * np.exp(Ek_e[e] / Rg * (1.0 / Tref - 1.0 / T))
-                * np.sqrt(ce * csc * (cmax - csc))
-            )
+            if Ek_e[e] != ek_at:  # once per distinct activation energy
+                ek_at = Ek_e[e]
+                ek_f = np.exp(Ek_e[e] / Rg * (1.0 / Tref - 1.0 / T))
+            i0 = k_e[e] * ek_f * np.sqrt(ce * csc * (cmax - csc))
             A = y[nx + N + e] - y[nx + k] - tmp[1]
             K = F * Rf_e[e] * 2.0 * i0 / F  # film drop per unit sinh(w)
             w = A / RTaF
