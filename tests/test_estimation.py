@@ -305,15 +305,20 @@ def test_ukf_constant_charge_from_wrong_side_of_the_voltage_minimum(paper):
 
 @pytest.mark.parametrize(
     ("member", "soc_true", "soc_guess", "cc", "seed"),
-    [("EKF", 0.5, 0.3, False, 1), ("UKF", 0.2, 0.4, True, 0), ("EKF", 0.3, 0.5, True, 1)],
-)
+    [("EKF", 0.5, 0.3, False, 1), ("UKF", 0.2, 0.4, True, 0), ("EKF", 0.2, 0.4, True, 1),
+     ("EKF", 0.3, 0.5, True, 1)],
+)  # fmt: skip
 def test_gaussian_sum_leaves_the_wrong_branch(member, soc_true, soc_guess, cc, seed, paper):
     """The multi-hypothesis start on the cases where a single filter locks onto the wrong
-    side of the paper cell's charge-voltage minimum. Measured SOC error after 300 s:
-    EKF members, 0.5/0.3 pulses -9.1e-4 (plain EKF -0.36); UKF members, 0.2/0.4 constant
-    1C -1.5e-3 (plain UKF +0.149 with the earlier n_Li, -9.9e-4 now); EKF members, 0.3/0.5
-    constant 1C -8.5e-4 (plain EKF +7.3e-2). The bank is one filter again within 30 s
-    (measured 5-28 s). Asserted < 1 %."""
+    side of the paper cell's charge-voltage extrema (n_Li from the 96 % equilibrium: 1 s
+    into a 1C charge a maximum at SOC 0.25, a minimum at 0.37-0.40). Measured SOC error
+    after 300 s (default 7 members), and the plain filter's:
+    EKF members, 0.5/0.3 pulses -1.0e-3 (plain EKF -0.36 with the earlier n_Li);
+    UKF members, 0.2/0.4 constant 1C -1.0e-3 (plain UKF -9.9e-4 now, +0.149 before);
+    EKF members, 0.2/0.4 constant 1C, seed 1: -1.6e-3 (plain EKF +0.131, the wrong branch);
+    EKF members, 0.3/0.5 constant 1C, seed 1: -1.1e-3 (plain EKF +1.25e-2; with 5 members,
+    spacing 0.15, none lands on the narrow middle branch and the bank gives -0.209).
+    The bank is one filter again within 30 s (measured 2-24 s). Asserted < 1 %."""
     out = []
     err = charge_error(paper, soc_true, soc_guess, seed, cls=GaussianSum, cc=cc, out=out,
                        filter=member)  # fmt: skip
@@ -331,10 +336,10 @@ def test_gaussian_sum_start_interface_and_bad_arguments(paper, marquis):
     rng = np.random.default_rng(2)
     truth = paper.initial_state(soc=0.5)
     bank = GaussianSum(paper, initial_state=paper.initial_state(soc=0.4), sensor=s)
-    assert len(bank.members) == 5
+    assert len(bank.members) == 7  # spacing 0.1, the lowest clipped into the SOC window
+    lo = paper.soc_window[0]
     socs = [f.estimate.soc for f in bank.members]
-    assert np.allclose(socs, [0.1927656 + 1e-3 * (1 - 0.1927656), 0.25, 0.4, 0.55, 0.7],
-                       atol=1e-6)  # fmt: skip
+    assert np.allclose(socs, [lo + 1e-3 * (1 - lo), 0.2, 0.3, 0.4, 0.5, 0.6, 0.7], atol=1e-6)
     n0 = [paper.lithium_inventory(f.estimate.state)["total"] for f in bank.members]
     assert np.ptp(n0) < 1e-12 * n0[0]
     truth, out = paper.step(truth, paper.one_c, 1.0)
@@ -346,7 +351,7 @@ def test_gaussian_sum_start_interface_and_bad_arguments(paper, marquis):
     cold = GaussianSum(paper, filter=UKF, sensor=s)  # a BMS start: first rest voltage
     assert not cold.started
     first = cold.step(s.measure(paper.outputs(paper.initial_state(soc=0.6)), rng))
-    assert cold.started and len(cold.members) == 5 and abs(first.soc - 0.6) < 0.02
+    assert cold.started and len(cold.members) == 7 and abs(first.soc - 0.6) < 0.02
     with pytest.raises(ValueError, match="filter"):
         GaussianSum(paper, filter="XKF")
     with pytest.raises(TypeError, match="filter"):

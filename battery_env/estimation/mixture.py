@@ -2,11 +2,19 @@ r"""A multi-hypothesis (Gaussian-sum) start for the DFN filters: robust to a wro
 where the measured voltage is not monotonic in SOC.
 
 A Gaussian filter (EKF or UKF) carries one mean. On the paper cell's 1C-charge branch the
-voltage is not monotonic in SOC (3.940, 3.932, 3.924, 3.921, 3.924 V at SOC 0.25 ... 0.45),
-so a 20 % SOC error can put the guess on the wrong side of the minimum: the EKF (true 0.5,
-guess 0.3) and the UKF (true 0.2, guess 0.4, constant 1C charge) then lock onto a wrong SOC
-with an over-confident covariance. The posterior is bimodal; a bank of filters represents
-it (a Gaussian sum, Alspach and Sorenson):
+voltage is not monotonic in SOC: 1 s into a 1C charge from rest (n_Li from the paper's 96 %
+equilibrium) it rises to a maximum at SOC 0.25 (3.9295 V), falls to a minimum at 0.37-0.40
+(3.920 V) and rises again (3.9064, 3.9276, 3.9295, 3.9242, 3.9197, 3.9202, 3.9280 V at SOC
+0.16, 0.22, 0.25, 0.31, 0.37, 0.40, 0.46), so one voltage has up to three SOCs and a 20 %
+SOC error can put the guess on a wrong branch: the EKF (true 0.2, guess 0.4, constant 1C
+charge) then locks onto a wrong SOC (+0.13) with an over-confident covariance. The
+posterior is multimodal; a bank of filters represents it (a Gaussian sum, Alspach and
+Sorenson). Each member's (iterated) update follows the local slope of its own
+neighbourhood, so the members must be spaced more finely than the narrowest branch (the
+middle one, 0.25-0.38): with 5 members (spacing 0.15) a true SOC of 0.3 from the guess 0.5
+has no member on its branch (the first update sends the member started at 0.35 past the
+maximum to 0.22 and the others to 0.46) and the bank settles on the low branch (-0.21 after
+300 s); the default 7 (spacing 0.1) put one at 0.29 after the first update (-1.1e-3).
 
 - ``n_hypotheses`` filters start at SOC guesses spread over the prior, ``guess + k d`` for
   ``k = -(n-1)/2 ... (n-1)/2`` with ``d = 2 spread soc_std0 / (n - 1)`` (default spread
@@ -64,7 +72,9 @@ class GaussianSum:
     filter : class or str
         The member filter: :class:`EKF` (default), :class:`UKF`, or their names.
     n_hypotheses : int
-        Members at the start (default 5; 1 = the plain filter).
+        Members at the start (default 7, spacing 0.1 in SOC at the default spread and
+        ``soc_std0``: finer than the paper cell's narrowest charge-voltage branch; 1 = the
+        plain filter).
     spread : float
         Half-width of the hypotheses in prior standard deviations (default 1.5).
     prune : float
@@ -98,7 +108,7 @@ class GaussianSum:
         initial_state: State | None = None,
         *,
         filter: type | str = EKF,  # noqa: A002 - the natural name of the option
-        n_hypotheses: int = 5,
+        n_hypotheses: int = 7,
         spread: float = 1.5,
         prune: float = 1e-3,
         merge: float = 1.0,
