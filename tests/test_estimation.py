@@ -306,19 +306,21 @@ def test_ukf_constant_charge_from_wrong_side_of_the_voltage_minimum(paper):
 @pytest.mark.parametrize(
     ("member", "soc_true", "soc_guess", "cc", "seed"),
     [("EKF", 0.5, 0.3, False, 1), ("UKF", 0.2, 0.4, True, 0), ("EKF", 0.2, 0.4, True, 1),
-     ("EKF", 0.3, 0.5, True, 1)],
+     ("EKF", 0.3, 0.5, True, 1), ("UKF", 0.28, 0.48, True, 0)],
 )  # fmt: skip
 def test_gaussian_sum_leaves_the_wrong_branch(member, soc_true, soc_guess, cc, seed, paper):
     """The multi-hypothesis start on the cases where a single filter locks onto the wrong
     side of the paper cell's charge-voltage extrema (n_Li from the 96 % equilibrium: 1 s
     into a 1C charge a maximum at SOC 0.25, a minimum at 0.37-0.40). Measured SOC error
-    after 300 s (default 7 members), and the plain filter's:
-    EKF members, 0.5/0.3 pulses -1.0e-3 (plain EKF -0.36 with the earlier n_Li);
+    after 300 s (default 7 members, each with SOC std half the 0.1 spacing), and others':
+    EKF members, 0.5/0.3 pulses -7.0e-4 (plain EKF -0.36 with the earlier n_Li);
     UKF members, 0.2/0.4 constant 1C -1.0e-3 (plain UKF -9.9e-4 now, +0.149 before);
     EKF members, 0.2/0.4 constant 1C, seed 1: -1.6e-3 (plain EKF +0.131, the wrong branch);
-    EKF members, 0.3/0.5 constant 1C, seed 1: -1.1e-3 (plain EKF +1.25e-2; with 5 members,
-    spacing 0.15, none lands on the narrow middle branch and the bank gives -0.209).
-    The bank is one filter again within 30 s (measured 2-24 s). Asserted < 1 %."""
+    EKF members, 0.3/0.5 constant 1C, seed 1: -1.1e-3 (plain EKF +1.25e-2; the earlier
+    5 members, spacing 0.15, put none on the narrow middle branch: -0.209);
+    UKF members, 0.28/0.48 constant 1C, seed 0: -1.1e-3 (7 members each with the full
+    spacing as std: the member on the true SOC wanders onto the low branch, -0.196).
+    The bank is one filter again within 30 s (measured 2-27 s). Asserted < 1 %."""
     out = []
     err = charge_error(paper, soc_true, soc_guess, seed, cls=GaussianSum, cc=cc, out=out,
                        filter=member)  # fmt: skip
@@ -340,6 +342,8 @@ def test_gaussian_sum_start_interface_and_bad_arguments(paper, marquis):
     lo = paper.soc_window[0]
     socs = [f.estimate.soc for f in bank.members]
     assert np.allclose(socs, [lo + 1e-3 * (1 - lo), 0.2, 0.3, 0.4, 0.5, 0.6, 0.7], atol=1e-6)
+    stds = [f.estimate.soc_std for f in bank.members]  # half the spacing
+    assert np.allclose(stds, 0.05, rtol=0.05), stds
     n0 = [paper.lithium_inventory(f.estimate.state)["total"] for f in bank.members]
     assert np.ptp(n0) < 1e-12 * n0[0]
     truth, out = paper.step(truth, paper.one_c, 1.0)
@@ -370,6 +374,19 @@ def test_gaussian_sum_start_interface_and_bad_arguments(paper, marquis):
     with pytest.raises(ValueError, match="measurement.voltage"):
         bank.step(Measurement(float("nan"), 1.0, 298.15))
     assert bank.estimate is before
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("member", ["EKF", "UKF"])
+def test_gaussian_sum_sweep_of_wrong_branch_starts(member, paper):
+    """Constant 1C charge from true SOCs around the paper cell's charge-voltage extrema with
+    a +-20 % guess, seeds 0, 2, 3 (15 runs per member). Measured worst |SOC error| after
+    300 s: EKF members 2.6e-3, UKF members 3.8e-3 (with the earlier 5 members, full-spacing
+    std: 3 of 15 EKF runs and 3 of 15 UKF runs above 1 %, up to 0.21). Asserted < 1 %."""
+    errs = [charge_error(paper, t, g, seed, cls=GaussianSum, cc=True, filter=member)
+            for t, g in ((0.3, 0.5), (0.2, 0.4), (0.28, 0.48), (0.32, 0.52), (0.36, 0.16))
+            for seed in (0, 2, 3)]  # fmt: skip
+    assert np.max(np.abs(errs)) < 0.01, errs
 
 
 # ------------------------------------------------------------------------------ UKF

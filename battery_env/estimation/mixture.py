@@ -14,12 +14,16 @@ neighbourhood, so the members must be spaced more finely than the narrowest bran
 middle one, 0.25-0.38): with 5 members (spacing 0.15) a true SOC of 0.3 from the guess 0.5
 has no member on its branch (the first update sends the member started at 0.35 past the
 maximum to 0.22 and the others to 0.46) and the bank settles on the low branch (-0.21 after
-300 s); the default 7 (spacing 0.1) put one at 0.29 after the first update (-1.1e-3).
+300 s); the default 7 (spacing 0.1) start one at 0.3 and find the true SOC (-1.1e-3).
+For the same reason a member's own prior is narrow (SOC standard deviation half the
+spacing): with the full spacing a UKF member started on the true SOC (0.28, guess 0.48,
+seed 0) wanders over the maximum onto the low branch within two updates (-0.196).
 
 - ``n_hypotheses`` filters start at SOC guesses spread over the prior, ``guess + k d`` for
   ``k = -(n-1)/2 ... (n-1)/2`` with ``d = 2 spread soc_std0 / (n - 1)`` (default spread
   1.5 standard deviations), clipped into the model's SOC window, each with the SOC standard
-  deviation ``d`` (neighbours overlap) and prior weight ``exp(-(k d)^2 / (2 soc_std0^2))``;
+  deviation ``d / 2`` (neighbours meet at one standard deviation) and prior weight
+  ``exp(-(k d)^2 / (2 soc_std0^2))``;
 - each cycle every member runs its own predict and update, and its weight is multiplied by
   the likelihood of its innovation, ``N(nu_i; 0, S_i)`` (``S_i`` the member's innovation
   covariance, the voltage and temperature prediction uncertainty plus the sensor's);
@@ -163,7 +167,7 @@ class GaussianSum:
                 continue  # clipped onto a neighbour
             socs.append(soc)
             st = state if k == 0 else m.initial_state(soc=soc, T0=float(state.x[-1]))
-            members.append(self.filter(m, st, soc_std0=d, **self.options))
+            members.append(self.filter(m, st, soc_std0=0.5 * d, **self.options))
             logw.append(-0.5 * ((soc - soc0) / self.soc_std0) ** 2)
         self.members = members
         self.log_weights = np.array(logw) - max(logw)
