@@ -169,7 +169,15 @@ CONDITIONS = {
     "c_rate": 3.0,  # charge reference, the MRG cuts it
     "window": 300,  # s of charge
 }
-BACKOFFS = (0.0, 2.0, 4.0, 8.0, 16.0)
+BACKOFFS = (0.0, 1.0, 1.645, 2.0, 3.0)
+
+#: Calibration of the filter's model-error term (``model_error_std``): governed charges at
+#: back-off 0 under the same randomized conditions, on charge indices ``CAL_OFFSET + i``
+#: (seeds ``[cell, CAL_OFFSET + i]``, disjoint from the evaluation charges ``0 .. n - 1``);
+#: the error statistics skip the first ``CAL_SKIP`` s (the filter's convergence from its
+#: wrong initial SOC, which its covariance describes).
+CAL_OFFSET = 1000
+CAL_SKIP = 60
 
 
 def _draw(cell: str, index: int, cond: dict) -> dict:
@@ -227,7 +235,7 @@ def run_one(job: tuple) -> dict:
     from battery_env.constraints import default_for
     from governors import MRG, simulate
 
-    cell, index, level, filt, cond = job
+    cell, index, level, filt, cond, mes = job
     d = _draw(cell, index, cond)
     nominal, plant = _models(cell, tuple(sorted(d["factors"].items())))
     lo, hi = nominal.soc_window  # a guess outside the model's window is its edge
@@ -245,13 +253,24 @@ def run_one(job: tuple) -> dict:
             getattr(estimation, filt),
             initial_state=nominal.initial_state(soc=d["guess"]),
             sensor=d["sensor"],
+            model_error_std=None if level == "cal" else mes,
         )
+        k = 0.0 if level == "cal" else float(level)
         tr = simulate(plant, start, i_ref, n, governor=MRG(nominal), estimator=est,
-                      sensor=d["sensor"], backoff=float(level), seed=d["noise_seed"])  # fmt: skip
+                      sensor=d["sensor"], backoff=k, seed=d["noise_seed"])  # fmt: skip
     soc_err = tr.soc_estimate - tr.outputs["soc"]
     eta_err = tr.estimate_outputs["eta_sr"] - tr.outputs["eta_sr"]
-    m = default_for(nominal).hard.margins_array(tr.outputs)[:, 1:]
-    names = default_for(nominal).hard.names
+    hard = default_for(nominal).hard
+    if level == "cal":  # the error and the state std of every hard-constrained output
+        rec.update(
+            error={o: (tr.outputs[o] - tr.estimate_outputs[o]).tolist() for o in hard.outputs},
+            state_std={o: tr.estimate_std[o].tolist() for o in hard.outputs},
+            violation=float(tr.violation_time),
+            run_error=tr.error,
+        )
+        return rec
+    m = hard.margins_array(tr.outputs)[:, 1:]
+    names = hard.names
     rec.update(
         soc0=d["soc0"],
         guess=d["guess"],
@@ -286,20 +305,31 @@ def _time_to_soc(time_s: np.ndarray, soc: np.ndarray, dsoc: float) -> float:
 class _Runner:
     """Runs jobs (cached per job as JSON, in parallel with ``jobs`` processes)."""
 
-    def __init__(self, filt: str, cond: dict, cache_dir: Path, jobs: int, progress: bool):
+    def __init__(
+        self,
+        filt: str,
+        cond: dict,
+        cache_dir: Path,
+        jobs: int,
+        progress: bool,
+        model_error: dict | None = None,
+    ):
         self.filt, self.cond, self.jobs, self.progress = filt, cond, jobs, progress
+        self.model_error = model_error or {}
         self.cache_dir = Path(cache_dir)
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         self.key = hashlib.sha1(
             json.dumps(
-                [filt, cond, {c: CELLS[c]["kwargs"] for c in CELLS}], sort_keys=True, default=str
+                [filt, cond, {c: CELLS[c]["kwargs"] for c in CELLS}, self.model_error],
+                sort_keys=True,
+                default=str,
             ).encode()  # fmt: skip
         ).hexdigest()[:10]
         self.pool = None
         self.n_computed = 0
 
     def _path(self, cell: str, index: int, level) -> Path:
-        lv = level if level == "full" else f"k{float(level):g}"
+        lv = level if level in ("full", "cal") else f"k{float(level):g}"
         return self.cache_dir / f"{cell}-{index:03d}-{lv}-{self.key}.json"
 
     def run(self, items: list[tuple], desc: str = "charges") -> list[dict]:
@@ -318,7 +348,7 @@ class _Runner:
                 from tqdm import tqdm
 
                 bar = tqdm(total=len(todo), desc=desc, unit="run", leave=False)
-            jobs = [(c, i, lv, self.filt, self.cond) for c, i, lv in todo]
+            jobs = [(c, i, lv, self.filt, self.cond, self.model_error.get(c)) for c, i, lv in todo]
             if self.jobs > 1:
                 if self.pool is None:
                     import multiprocessing as mp
@@ -351,6 +381,18 @@ class _Runner:
             self.pool = None
 
 
+def calibration(recs: list[dict], skip: int = CAL_SKIP) -> dict[str, float]:
+    """``model_error_std`` of one cell from its calibration records (level ``"cal"``): the
+    RMS error of every hard-constrained output beyond the filter's state std, pooled over
+    the runs' samples after ``skip`` s (:func:`battery_env.estimation.model_error_std`)."""
+    names = list(recs[0]["error"])
+    return estimation.model_error_std(
+        {o: [np.asarray(r["error"][o]) for r in recs] for o in names},
+        {o: [np.asarray(r["state_std"][o]) for r in recs] for o in names},
+        skip=skip,
+    )
+
+
 def charge_benchmark(
     n: int = 100,
     cells=("paper", "chen2020"),
@@ -361,11 +403,18 @@ def charge_benchmark(
     cache_dir: Path | None = None,
     progress: bool = True,
     sweep: int = 4,
+    n_cal: int = 30,
+    all_first: bool = True,
 ) -> dict:
     """The randomized charges of every cell; the smallest back-off with zero violation.
 
-    1. Every charge at the first back-off (the SOC and eta_sr error statistics), and the
-       first ``sweep`` charges at every back-off and full-state (the back-off curves).
+    0. With ``n_cal > 0``: calibrate each cell's filter model-error term on ``n_cal``
+       governed charges at back-off 0 with seeds disjoint from the evaluation charges
+       (indices ``CAL_OFFSET + i``; :func:`calibration`); every evaluation filter then
+       reports ``output_std = sqrt(h P h^T + sigma_model^2)``. ``n_cal = 0``: no model
+       error (the state covariance alone).
+    1. The first ``sweep`` charges at every back-off and full-state (the back-off
+       curves), and with ``all_first`` every charge at the first back-off.
     2. Per cell, back-offs in ascending order: a back-off fails at the first charge (in
        index order) whose TRUE plant spends time in hard violation; the first back-off
        that all ``n`` charges pass is the answer. (Every back-off below it has a violating
@@ -373,12 +422,13 @@ def charge_benchmark(
     3. The full-state MRG on every charge at the answer, for the charge-time cost.
 
     Returns ``{"runs": {cell: {level: {index: record}}}, "best": {cell: backoff or None},
-    "n": n, "backoffs": [...], "sweep": sweep}``. Runs are cached per charge and level in
-    ``cache_dir`` (default ``results/estimation/cache``).
+    "n": n, "backoffs": [...], "sweep": sweep, "model_error_std": {cell: {...}}}``. Runs
+    are cached per charge and level in ``cache_dir`` (default ``results/estimation/cache``).
     """
     cond = dict(CONDITIONS if cond is None else cond)
     cache_dir = OUT_DIR / "cache" if cache_dir is None else Path(cache_dir)
-    runner = _Runner(filt, cond, cache_dir, jobs, progress)
+    base = _Runner(filt, cond, cache_dir, jobs, progress)  # calibration and full-state runs
+    runner = None
     runs: dict = {c: {} for c in cells}
 
     def take(recs):
@@ -386,11 +436,20 @@ def charge_benchmark(
             runs[r["cell"]].setdefault(r["level"], {})[r["index"]] = r
 
     sweep = min(sweep, n)
+    mes: dict = {}
     try:
-        first = [(c, i, backoffs[0]) for i in range(n) for c in cells]
-        first += [(c, i, b) for i in range(sweep) for c in cells for b in backoffs[1:]]
-        first += [(c, i, "full") for i in range(sweep) for c in cells]
+        if n_cal > 0:
+            cal = base.run(
+                [(c, CAL_OFFSET + i, "cal") for i in range(n_cal) for c in cells], "calibration"
+            )
+            for c in cells:
+                mes[c] = calibration([r for r in cal if r["cell"] == c])
+        runner = _Runner(filt, cond, cache_dir, jobs, progress, model_error=mes)
+        first = [(c, i, b) for i in range(sweep) for c in cells for b in backoffs]
+        if all_first:  # every charge at the first back-off (its error statistics)
+            first += [(c, i, backoffs[0]) for i in range(sweep, n) for c in cells]
         take(runner.run(first, "first back-off + sweep"))
+        take(base.run([(c, i, "full") for i in range(sweep) for c in cells], "full-state"))
         best: dict = {}
         for c in cells:
             best[c] = None
@@ -411,13 +470,29 @@ def charge_benchmark(
                     best[c] = b
                     break
         full = [(c, i, "full") for c in cells if best[c] is not None for i in range(n)]
-        take(runner.run(full, "full-state MRG"))
+        take(base.run(full, "full-state MRG"))
     except BaseException:
-        runner.terminate()
+        base.terminate()
+        if runner is not None:
+            runner.terminate()
         raise
+    base.close()
     runner.close()
     return {"runs": runs, "best": best, "n": n, "backoffs": list(backoffs), "sweep": sweep,
-            "computed": runner.n_computed}  # fmt: skip
+            "computed": base.n_computed + runner.n_computed, "model_error_std": mes,
+            "n_cal": n_cal, "stats_level": _stats_level(runs, backoffs, best, n)}  # fmt: skip
+
+
+def _stats_level(runs: dict, backoffs, best: dict, n: int) -> dict:
+    """Per cell, the back-off whose runs give the SOC and eta_sr error statistics: the
+    first back-off if every charge ran there, else the answer (every charge ran there)."""
+    out = {}
+    for c, r in runs.items():
+        if len(r.get(backoffs[0], {})) == n or best.get(c) is None:
+            out[c] = backoffs[0]
+        else:
+            out[c] = best[c]
+    return out
 
 
 def _cost(rec: dict, full: dict) -> tuple[float, float]:
@@ -432,7 +507,8 @@ def summarize(bench: dict) -> dict:
     res = {}
     n, backoffs, sweep = bench["n"], bench["backoffs"], bench["sweep"]
     for cell, runs in bench["runs"].items():
-        lv0 = [runs[backoffs[0]][i] for i in range(n)]
+        stats_level = bench.get("stats_level", {}).get(cell, backoffs[0])
+        lv0 = sorted(runs[stats_level].values(), key=lambda r: r["index"])
         e60 = np.array([r["soc_err"][12] for r in lv0])
         e300 = np.array([r["soc_err"][min(60, len(r["soc_err"]) - 1)] for r in lv0])
         eta = np.array([r["eta_err_rms_mV"] for r in lv0])
@@ -477,6 +553,11 @@ def summarize(bench: dict) -> dict:
             "guess_err_rms": float(np.sqrt(np.mean([(r["guess"] - r["soc0"]) ** 2 for r in lv0]))),
             "cpu_update_ms": float(np.median([r["cpu_update_ms"] for r in lv0])),
             "full_violation_s": float(sum(r["violation"] for r in runs.get("full", {}).values())),
+            "full_runs": len(runs.get("full", {})),
+            "model_error_std": bench.get("model_error_std", {}).get(cell, {}),
+            "n_cal": bench.get("n_cal", 0),
+            "stats_level": stats_level,
+            "stats_runs": len(lv0),
         }
     return res
 
@@ -491,11 +572,14 @@ def results_table(summary: dict, backoffs=BACKOFFS, filt: str = "EKF") -> str:
 
     lines = [
         "| cell | charges | SOC error 60 s (RMS / p95) | 300 s (RMS / p95; share < 1 %) | "
-        "eta_sr error RMS [mV] (median / p95; filter's sigma) | smallest back-off with zero "
+        "eta_sr error RMS [mV] (median / p95; filter's sigma) | calibrated sigma_model of "
+        "eta_sr [mV] | smallest back-off with zero "
         f"violation | charge-time cost vs full-state MRG (total / median) | {filt} ms/update |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for cell, s in summary.items():
+        sm = s.get("model_error_std", {}).get("eta_sr")
+        sm = "none" if sm is None else f"{1e3 * sm:.2f} ({s['n_cal']} charges)"
         best = s["best_backoff"]
         cost = "n/a" if best is None else (
             f"{100 * s['cost_total']:+.1f} % / {100 * s['cost_median']:+.1f} %")  # fmt: skip
@@ -504,7 +588,7 @@ def results_table(summary: dict, backoffs=BACKOFFS, filt: str = "EKF") -> str:
             f"{100 * s['soc_err60_p95']:.2f} % | {100 * s['soc_err300_rms']:.2f} % / "
             f"{100 * s['soc_err300_p95']:.2f} %; {100 * s['soc_err300_below_1pct']:.0f} % | "
             f"{s['eta_err_rms_mV_median']:.2f} / {s['eta_err_rms_mV_p95']:.2f}; "
-            f"{s['eta_std_mV_median']:.2f} | {_fmt_b(best)} | {cost} | "
+            f"{s['eta_std_mV_median']:.2f} | {sm} | {_fmt_b(best)} | {cost} | "
             f"{s['cpu_update_ms']:.2f} |"
         )
     lines += [
@@ -538,7 +622,7 @@ def plot_results(bench: dict, summary: dict, out_dir: Path) -> list:
     paths = []
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for cell, runs in bench["runs"].items():
-        lv = list(runs[backoffs[0]].values())
+        lv = list(runs[bench.get("stats_level", {}).get(cell, backoffs[0])].values())
         m = min(len(r["soc_err"]) for r in lv)
         e = np.abs(np.array([r["soc_err"][:m] for r in lv]))
         t = 5.0 * np.arange(m)
@@ -582,14 +666,15 @@ def charges_main(args) -> None:
     cond = dict(CONDITIONS)
     n, backoffs, out_dir, sweep = args.n, tuple(args.backoffs), Path(args.out), args.sweep
     if args.quick:
-        n, sweep = min(n, 2), min(sweep, 2)
+        n, sweep, args.n_cal = min(n, 2), min(sweep, 2), min(args.n_cal, 2)
         cond["window"] = 90
         backoffs = tuple(backoffs[:2])
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     bench = charge_benchmark(n, args.cells, args.filter, backoffs, cond, jobs=args.jobs,
                              cache_dir=out_dir / "cache", progress=not args.no_progress,
-                             sweep=sweep)  # fmt: skip
+                             sweep=sweep, n_cal=args.n_cal,
+                             all_first=not args.no_all_first)  # fmt: skip
     summary = summarize(bench)
     table = results_table(summary, backoffs, args.filter)
     print(table)
@@ -606,6 +691,8 @@ def charges_main(args) -> None:
         print("CPU per update (median ms; time_updates: 60 s of 1C/0.3C pulses):", json.dumps(cpu))
     payload = {"conditions": cond, "cells": {c: CELLS[c]["kwargs"] for c in args.cells},
                "filter": args.filter, "backoffs": list(backoffs), "best": bench["best"],
+               "model_error_std": bench["model_error_std"], "n_cal": args.n_cal,
+               "cal_offset": CAL_OFFSET, "cal_skip_s": CAL_SKIP,
                "summary": summary, "time_updates_ms": cpu, "wall_s": time.time() - t0,
                "runs_computed": bench["computed"]}  # fmt: skip
     (out_dir / "results.json").write_text(json.dumps(payload, indent=1, default=str))
@@ -628,6 +715,13 @@ def main() -> None:
     ap.add_argument("--backoffs", nargs="+", type=float, default=list(BACKOFFS))
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--sweep", type=int, default=4, help="charges run at every back-off")
+    ap.add_argument(
+        "--no-all-first",
+        action="store_true",
+        help="error statistics from the answer's runs, not all at the first back-off",
+    )
+    ap.add_argument("--n-cal", type=int, default=30,
+                    help="calibration charges per cell for model_error_std (0: none)")  # fmt: skip
     ap.add_argument("--quick", action="store_true", help="2 charges of 90 s, 2 back-offs")
     ap.add_argument("--out", default=str(OUT_DIR))
     ap.add_argument("--no-progress", action="store_true")

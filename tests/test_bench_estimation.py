@@ -51,7 +51,7 @@ def test_draws_span_the_conditions_of_the_issue(bench):
 
 def test_one_short_charge_is_recorded_cached_and_summarized(bench, tmp_path):
     cond = dict(bench.CONDITIONS, window=60)
-    kw = dict(cond=cond, jobs=1, cache_dir=tmp_path, progress=False, sweep=1)
+    kw = dict(cond=cond, jobs=1, cache_dir=tmp_path, progress=False, sweep=1, n_cal=0)
     res = bench.charge_benchmark(1, ("paper",), "EKF", (0.0, 2.0), **kw)
     runs = res["runs"]["paper"]
     assert set(runs) == {0.0, 2.0, "full"} and res["computed"] == 3
@@ -96,7 +96,7 @@ def test_quick_mode_writes_the_results_page(bench, tmp_path):
 
     args = argparse.Namespace(
         n=100, cells=["paper"], filter="EKF", backoffs=list(bench.BACKOFFS), jobs=1,
-        quick=True, out=str(tmp_path), no_progress=True, sweep=4,
+        quick=True, out=str(tmp_path), no_progress=True, sweep=4, n_cal=30, no_all_first=False,
     )  # fmt: skip
     bench.charges_main(args)
     for name in ("table.md", "results.json", "soc_error.png", "backoff.png"):
@@ -105,5 +105,33 @@ def test_quick_mode_writes_the_results_page(bench, tmp_path):
 
     res = json.loads((tmp_path / "results.json").read_text())
     s = res["summary"]["paper"]
-    assert s["n"] == 2 and res["backoffs"] == [0.0, 2.0] and res["conditions"]["window"] == 90
+    assert s["n"] == 2 and res["backoffs"] == [0.0, 1.0] and res["conditions"]["window"] == 90
+    # quick mode calibrates on 2 charges of its own (seeds disjoint from the evaluation)
+    assert res["n_cal"] == 2 and res["cal_offset"] == bench.CAL_OFFSET > 2
+    assert res["model_error_std"]["paper"]["eta_sr"] > 0.0
     assert f"| paper | 2 | {100 * s['soc_err60_rms']:.2f} %" in (tmp_path / "table.md").read_text()
+
+
+def test_calibrated_model_error_removes_the_violation_of_an_uncalibrated_backoff(bench):
+    """The paper cell, evaluation charge 0 on a 90 s window: the filter's model-error term
+    calibrated on 2 other charges (indices CAL_OFFSET, CAL_OFFSET + 1: other plants, other
+    sensors) makes a 1-sigma back-off keep the TRUE plant free of violation, where the same
+    back-off on the state covariance alone violates for ~40 s (theta_n at the separator)."""
+    cond = dict(bench.CONDITIONS, window=90)
+    cal = [bench.run_one(("paper", bench.CAL_OFFSET + i, "cal", "EKF", cond, None))
+           for i in range(2)]  # fmt: skip
+    # different plants from the evaluation's (seeds disjoint)
+    ev = bench._draw("paper", 0, cond)["factors"]
+    assert all(bench._draw("paper", r["index"], cond)["factors"] != ev for r in cal)
+    mes = bench.calibration(cal, skip=30)
+    assert set(mes) == set(cal[0]["error"]) and all(v >= 0.0 for v in mes.values())
+    # the error beyond the state std is much larger than the state std itself (eta_sr)
+    eta_state = np.median(np.concatenate([r["state_std"]["eta_sr"][30:] for r in cal]))
+    assert mes["eta_sr"] > 3.0 * eta_state and 0.5e-3 < mes["eta_sr"] < 10e-3
+    plain = bench.run_one(("paper", 0, 1.0, "EKF", cond, None))
+    calib = bench.run_one(("paper", 0, 1.0, "EKF", cond, mes))
+    assert plain["error"] is None and calib["error"] is None
+    assert plain["violation"] >= 10.0 and "theta_n_xLn_max" in plain["worst_margin"]
+    assert calib["violation"] == 0.0 and calib["worst_margin"] == {}
+    # the price: a smaller SOC gain in the same 90 s, but still a fast charge
+    assert 0.7 * plain["dsoc"] < calib["dsoc"] < plain["dsoc"]

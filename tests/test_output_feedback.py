@@ -369,3 +369,83 @@ def test_wrapper_refuses_bad_output_feedback_arguments(model):
     w = GovernorWrapper(env, MRG, estimator=EKF)
     with pytest.raises(gym.error.ResetNeeded):
         w.step(np.array([0.0], dtype=np.float32))
+
+
+# ------------------------------------------------------------------ model-error term
+def _feed(f, model, n=20, seed=3):
+    """``n`` seeded 1 s steps of a 1C charge from SOC 0.5 into filter ``f``."""
+    rng = np.random.default_rng(seed)
+    st, sensor = model.initial_state(soc=0.5), Sensor()
+    for _ in range(n):
+        st, out = model.step(st, -ONE_C, 1.0)
+        est = f.step(sensor.measure(out, rng), 1.0)
+    return est
+
+
+def test_model_error_std_enters_output_std_in_quadrature(model):
+    guess = model.initial_state(soc=0.45)
+    sm = {"eta_sr": 2e-3, "theta_n_xLn": 0.01, "temperature": 0.3}
+    plain = _feed(EKF(model, initial_state=guess), model)
+    none = _feed(EKF(model, initial_state=guess, model_error_std=None), model)
+    empty = _feed(EKF(model, initial_state=guess, model_error_std={}), model)
+    cal = _feed(EKF(model, initial_state=guess, model_error_std=sm), model)
+    # the default (and an empty mapping) changes nothing
+    for e in (none, empty):
+        assert e.output_std == plain.output_std and e.soc_std == plain.soc_std
+    # the estimate itself is unchanged: the term is in the reported std only
+    np.testing.assert_array_equal(cal.state.x, plain.state.x)
+    np.testing.assert_array_equal(cal.covariance, plain.covariance)
+    assert cal.outputs == plain.outputs and cal.soc_std == plain.soc_std
+    for name, s0 in plain.output_std.items():
+        s1 = cal.output_std[name]
+        if name in sm:
+            assert s1**2 == pytest.approx(s0**2 + sm[name] ** 2, rel=1e-12)
+            assert s1 > sm[name] > 0.0
+        else:
+            assert s1 == s0
+    # eta_sr: the state part is ~0.2 mV, so the total is dominated by the 2 mV term
+    assert 2.0e-3 < cal.output_std["eta_sr"] < 2.1e-3
+    # the governor's back-off follows: k * sqrt(sigma_x^2 + sigma_m^2)
+    off = constraints.default_for(model).offsets_from_std(estimate_std(cal), 2.0)
+    i = constraints.default_for(model).names.index("eta_sr_min")
+    assert off[i] == pytest.approx(2.0 * np.hypot(plain.output_std["eta_sr"], 2e-3))
+
+
+@pytest.mark.parametrize(
+    "value, exc, match",
+    [
+        ({"nope": 1e-3}, ValueError, "model_error_std: unknown output"),
+        ({"eta_sr": -1e-3}, ValueError, "model_error_std\\['eta_sr'\\]"),
+        ({"eta_sr": float("nan")}, ValueError, "model_error_std\\['eta_sr'\\]"),
+        ([1e-3], TypeError, "model_error_std must be a mapping"),
+    ],
+)
+def test_model_error_std_refuses_bad_input(model, value, exc, match):
+    with pytest.raises(exc, match=match):
+        EKF(model, model_error_std=value)
+
+
+def test_model_error_std_moment_estimate_recovers_the_extra_spread():
+    from battery_env.estimation import model_error_std
+
+    rng = np.random.default_rng(0)
+    # 8 runs of 500 samples: state std 1 mV varying in time, model error 3 mV
+    s = [np.full(500, 1e-3) * (1.0 + 0.5 * np.sin(np.arange(500) / 50.0)) for _ in range(8)]
+    e = [rng.normal(0.0, np.sqrt(si**2 + 3e-3**2)) for si in s]
+    # the first 100 samples of every run are a transient the covariance describes
+    for ei, si in zip(e, s, strict=True):
+        si[:100] = 0.05
+        ei[:100] = rng.normal(0.0, 0.05, 100)
+    got = model_error_std({"eta_sr": e}, {"eta_sr": s}, skip=100)
+    assert got["eta_sr"] == pytest.approx(3e-3, rel=0.03)
+    # errors inside the state std: no model error (clipped at zero, not NaN)
+    small = model_error_std({"x": [0.1 * si for si in s]}, {"x": s}, skip=100)
+    assert small == {"x": 0.0}
+    with pytest.raises(ValueError, match="different outputs"):
+        model_error_std({"a": e}, {"b": s})
+    with pytest.raises(ValueError, match="no sample after skip=600"):
+        model_error_std({"a": e}, {"a": s}, skip=600)
+    with pytest.raises(ValueError, match="shaped like"):
+        model_error_std({"a": [e[0]]}, {"a": [s[0][:10]]})
+    with pytest.raises(ValueError, match="skip"):
+        model_error_std({"a": e}, {"a": s}, skip=-1)

@@ -4,6 +4,7 @@ on the DFN itself, both returning a :class:`StateEstimate`, and a multi-hypothes
 for either (:class:`GaussianSum`)."""
 
 from .base import DFNFilter, StateEstimate
+from .calibration import model_error_std
 from .ekf import EKF, EKFEstimate
 from .mixture import GaussianSum
 from .sensors import Measurement, Sensor
@@ -18,4 +19,5 @@ __all__ = [
     "GaussianSum",
     "StateEstimate",
     "DFNFilter",
+    "model_error_std",
 ]

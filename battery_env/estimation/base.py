@@ -16,6 +16,7 @@ voltage/temperature rows of the output map are state-independent and built once.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,9 +50,10 @@ class StateEstimate:
         Estimated value of each constrained output (``eta_sr``, ``ce_x0``, ``ce_xL``, the
         ``theta_*`` faces, ``temperature``) and ``voltage``.
     output_std : dict
-        Standard deviation of each of those outputs, ``sqrt(h P h^T)`` with ``h`` the row of
-        ``Cx + Cz dz/dx`` at the estimate (the output's sensitivity on the algebraic
-        manifold).
+        Standard deviation of each of those outputs, ``sqrt(h P h^T + sigma_model^2)`` with
+        ``h`` the row of ``Cx + Cz dz/dx`` at the estimate (the output's sensitivity on the
+        algebraic manifold) and ``sigma_model`` the filter's ``model_error_std`` of that
+        output (zero unless given).
     """
 
     state: State
@@ -113,6 +115,18 @@ class DFNFilter:
     process_rel_std : float
         Model-error random walk of every unknown, relative to its scale [1/sqrt(s)]
         (default 1e-5).
+    model_error_std : Mapping[str, float], optional
+        Standard deviation ``sigma_model`` of the error of each named output (in its unit:
+        V for ``eta_sr``, mol/m^3 for ``ce_*``, - for ``theta_*`` and ``soc``, K for
+        ``temperature``) that the *model* makes even at the true state: the output error
+        that uncertain parameters (diffusivities, reaction rates, capacity) cause, which no
+        state covariance contains. It is added in quadrature to the state part of every
+        reported standard deviation, ``output_std = sqrt(h P h^T + sigma_model^2)``, so a
+        back-off of ``k`` output standard deviations covers both. It does not enter the
+        filter's gain or covariance (the estimate itself is unchanged). Calibrate it offline
+        on perturbed plants (:func:`~battery_env.estimation.model_error_std`,
+        :func:`governors.feedback.calibrate_model_error`), never on the runs it is judged
+        on. Default none: ``output_std = sqrt(h P h^T)``.
     """
 
     #: name used in messages
@@ -130,6 +144,7 @@ class DFNFilter:
         particle_rel_std0: float = 2e-3,
         process_soc_std: float = 2e-5,
         process_rel_std: float = 1e-5,
+        model_error_std: Mapping[str, float] | None = None,
     ) -> None:
         if not isinstance(model, DFN):
             raise ArgumentTypeError(f"model must be a DFN, got {type(model).__name__}")
@@ -173,6 +188,7 @@ class DFNFilter:
             self._th_rows = th
         self._names = (*CONSTRAINED, *m.layout.theta_faces, "temperature")
         self._all_names = (*self._names, "soc", "voltage")
+        self.model_error_std, self._var_model = self._check_model_error(model_error_std)
         self._y_names = ("voltage", "temperature") if m.thermal else ("voltage",)
         # the voltage, temperature and SOC rows of the output map do not depend on the state
         # (V = phi_s(L) - phi_s(0) + I dV/dI, T = x[-1], SOC linear in the particle unknowns):
@@ -193,6 +209,25 @@ class DFNFilter:
             self._start(initial_state)
 
     # ----------------------------------------------------------------- construction
+    def _check_model_error(self, model_error_std) -> tuple[dict, np.ndarray | None]:
+        """``model_error_std`` as a dict of finite floats ``>= 0`` over known output names,
+        and their variances in ``_all_names`` order (``None`` when there are none)."""
+        if model_error_std is None:
+            return {}, None
+        if not isinstance(model_error_std, Mapping):
+            raise ArgumentTypeError(
+                "model_error_std must be a mapping output name -> standard deviation, got "
+                f"{type(model_error_std).__name__}"
+            )
+        unknown = [n for n in model_error_std if n not in self._all_names]
+        if unknown:
+            raise ValueError(
+                f"model_error_std: unknown output(s) {unknown}; known: {list(self._all_names)}"
+            )
+        sd = {n: real(f"model_error_std[{n!r}]", v, lo=0.0) for n, v in model_error_std.items()}
+        var = np.array([sd.get(n, 0.0) ** 2 for n in self._all_names])
+        return sd, (var if np.any(var > 0.0) else None)
+
     def _soc_direction(self, state: State) -> np.ndarray:
         """``dx/dSOC`` along rest states (lithium moved between the electrodes)."""
         m = self.model
@@ -487,7 +522,10 @@ class DFNFilter:
         if ol is None:
             ol = self._output_lin(st)
         H = self._rows(ol.Cx, ol.Cz)
-        std = np.sqrt(np.maximum(((H @ self._P) * H).sum(axis=1), 0.0))
+        var = np.maximum(((H @ self._P) * H).sum(axis=1), 0.0)
+        if self._var_model is not None:  # the model's own output error, in quadrature
+            var = var + self._var_model
+        std = np.sqrt(var)
         vals = dict(zip(names, ol.y0.tolist(), strict=True))
         sd = dict(zip(names, std.tolist(), strict=True))
         soc, soc_std = vals.pop("soc"), sd.pop("soc")

@@ -87,6 +87,8 @@ IEEE Trans. Control Syst. Technol. 21 (2013) 289-301 (observers on the DFN DAE).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from .._checks import integer, real
@@ -128,6 +130,10 @@ class EKF(DFNFilter):
     process_rel_std : float
         Model-error random walk of every unknown, relative to its scale [1/sqrt(s)]
         (default 1e-5).
+    model_error_std : Mapping[str, float], optional
+        Standard deviation of each named output's model error (parameter uncertainty),
+        added in quadrature to its reported standard deviation (see
+        :class:`~battery_env.estimation.DFNFilter`). Default none.
     max_iterations : int
         Most Gauss-Newton iterations of the measurement update (iterated EKF; 1 = the plain
         EKF). Default 5.
@@ -165,6 +171,7 @@ class EKF(DFNFilter):
         particle_rel_std0: float = 2e-3,
         process_soc_std: float = 2e-5,
         process_rel_std: float = 1e-5,
+        model_error_std: Mapping[str, float] | None = None,
         max_iterations: int = 5,
         iterate_tol: float = 0.5,
     ) -> None:
@@ -180,6 +187,7 @@ class EKF(DFNFilter):
             particle_rel_std0=particle_rel_std0,
             process_soc_std=process_soc_std,
             process_rel_std=process_rel_std,
+            model_error_std=model_error_std,
         )
 
     def _predict(self, current: float, dt: float) -> None:

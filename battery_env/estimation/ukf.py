@@ -79,6 +79,8 @@ battery packs, part 2", J. Power Sources 161 (2006) 1369-1384.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from .._checks import integer, real
@@ -123,6 +125,8 @@ class UKF(DFNFilter):
         Initial standard deviations, as for :class:`EKF` (defaults 0.2, 1 K, 0.01, 0.002).
     process_soc_std, process_rel_std : float
         Model-error random walks, as for :class:`EKF` (defaults 2e-5, 1e-5 per sqrt(s)).
+    model_error_std : Mapping[str, float], optional
+        Output model-error standard deviations, as for :class:`EKF` (default none).
     n_directions : int
         Leading covariance directions with sigma points beyond the SOC and voltage ones
         (default 2: 2 (2 + 2) + 1 = 9 model steps per update).
@@ -158,6 +162,7 @@ class UKF(DFNFilter):
         particle_rel_std0: float = 2e-3,
         process_soc_std: float = 2e-5,
         process_rel_std: float = 1e-5,
+        model_error_std: Mapping[str, float] | None = None,
         n_directions: int = 2,
         interval: float = 3.0**0.5,
         max_iterations: int = 5,
@@ -179,6 +184,7 @@ class UKF(DFNFilter):
             particle_rel_std0=particle_rel_std0,
             process_soc_std=process_soc_std,
             process_rel_std=process_rel_std,
+            model_error_std=model_error_std,
         )
 
     # ----------------------------------------------------------------- subspace
