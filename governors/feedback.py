@@ -14,7 +14,10 @@ filter's covariance claims), a tightened constraint that holds for the estimate 
 truth with probability at least ``Phi(k)``, per constraint and instant, one-sided: ``k = 1``
 -> 84 %, ``1.645`` -> 95 %, ``2.326`` -> 99 %, ``3`` -> 99.87 %. ``k = 0`` is certainty
 equivalence (the governor trusts the estimate). The guarantee is only as good as the
-covariance: model mismatch the filter does not know about is not in ``sigma``.
+covariance: model mismatch the filter does not know about is not in ``sigma``. A filter
+given a ``model_error_std`` (the output error that parameter uncertainty causes, calibrated
+offline on perturbed plants: :func:`battery_env.estimation.model_error_std`) reports
+``sigma_y = sqrt(h P h^T + sigma_model^2)``, so the same ``k`` then backs off from both.
 
 This module holds what :class:`~governors.GovernorWrapper` and :func:`~governors.simulate`
 share: building an estimator from a factory or an instance, feeding it, and applying the

@@ -124,9 +124,9 @@ class DFNFilter:
         reported standard deviation, ``output_std = sqrt(h P h^T + sigma_model^2)``, so a
         back-off of ``k`` output standard deviations covers both. It does not enter the
         filter's gain or covariance (the estimate itself is unchanged). Calibrate it offline
-        on perturbed plants (:func:`~battery_env.estimation.model_error_std`,
-        :func:`governors.feedback.calibrate_model_error`), never on the runs it is judged
-        on. Default none: ``output_std = sqrt(h P h^T)``.
+        on perturbed plants (:func:`~battery_env.estimation.model_error_std`; the
+        benchmark's ``calibration`` in ``scripts/bench_estimation.py``), never on the runs
+        it is judged on. Default none: ``output_std = sqrt(h P h^T)``.
     """
 
     #: name used in messages
