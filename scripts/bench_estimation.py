@@ -485,13 +485,16 @@ def charge_benchmark(
 
 def _stats_level(runs: dict, backoffs, best: dict, n: int) -> dict:
     """Per cell, the back-off whose runs give the SOC and eta_sr error statistics: the
-    first back-off if every charge ran there, else the answer (every charge ran there)."""
+    first back-off if every charge ran there, else the answer (every charge ran there),
+    else the back-off with the most charges run (the lowest of a tie)."""
     out = {}
     for c, r in runs.items():
-        if len(r.get(backoffs[0], {})) == n or best.get(c) is None:
+        if len(r.get(backoffs[0], {})) == n:
             out[c] = backoffs[0]
-        else:
+        elif best.get(c) is not None:
             out[c] = best[c]
+        else:
+            out[c] = max(backoffs, key=lambda b: (len(r.get(b, {})), -b))
     return out
 
 
@@ -571,7 +574,8 @@ def results_table(summary: dict, backoffs=BACKOFFS, filt: str = "EKF") -> str:
     from math import erf, sqrt
 
     lines = [
-        "| cell | charges | SOC error 60 s (RMS / p95) | 300 s (RMS / p95; share < 1 %) | "
+        "| cell | charges (error statistics: charges, at k) | SOC error 60 s (RMS / p95) | "
+        "300 s (RMS / p95; share < 1 %) | "
         "eta_sr error RMS [mV] (median / p95; filter's sigma) | calibrated sigma_model of "
         "eta_sr [mV] | smallest back-off with zero "
         f"violation | charge-time cost vs full-state MRG (total / median) | {filt} ms/update |",
@@ -584,7 +588,8 @@ def results_table(summary: dict, backoffs=BACKOFFS, filt: str = "EKF") -> str:
         cost = "n/a" if best is None else (
             f"{100 * s['cost_total']:+.1f} % / {100 * s['cost_median']:+.1f} %")  # fmt: skip
         lines.append(
-            f"| {cell} | {s['n']} | {100 * s['soc_err60_rms']:.2f} % / "
+            f"| {cell} | {s['n']} ({s.get('stats_runs', s['n'])} at "
+            f"{s.get('stats_level', backoffs[0]):g}) | {100 * s['soc_err60_rms']:.2f} % / "
             f"{100 * s['soc_err60_p95']:.2f} % | {100 * s['soc_err300_rms']:.2f} % / "
             f"{100 * s['soc_err300_p95']:.2f} %; {100 * s['soc_err300_below_1pct']:.0f} % | "
             f"{s['eta_err_rms_mV_median']:.2f} / {s['eta_err_rms_mV_p95']:.2f}; "

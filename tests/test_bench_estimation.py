@@ -77,7 +77,7 @@ def test_one_short_charge_is_recorded_cached_and_summarized(bench, tmp_path):
     assert s["soc_err60_rms"] == pytest.approx(abs(runs[0.0][0]["soc_err"][12]))
     assert s["per_backoff"][2.0]["runs"] == 1
     table = bench.results_table({"paper": s}, (0.0, 2.0))
-    assert "| paper | 1 |" in table and "| paper | 2 (97.725 %) | 1 |" in table
+    assert "| paper | 1 (1 at 0) |" in table and "| paper | 2 (97.725 %) | 1 |" in table
 
 
 def test_time_to_soc_interpolates(bench):
@@ -109,7 +109,7 @@ def test_quick_mode_writes_the_results_page(bench, tmp_path):
     # quick mode calibrates on 2 charges of its own (seeds disjoint from the evaluation)
     assert res["n_cal"] == 2 and res["cal_offset"] == bench.CAL_OFFSET > 2
     assert res["model_error_std"]["paper"]["eta_sr"] > 0.0
-    assert f"| paper | 2 | {100 * s['soc_err60_rms']:.2f} %" in (tmp_path / "table.md").read_text()
+    assert f"| paper | 2 (2 at 0) | {100 * s['soc_err60_rms']:.2f} %" in (tmp_path / "table.md").read_text()
 
 
 def test_calibrated_model_error_removes_the_violation_of_an_uncalibrated_backoff(bench):
