@@ -109,7 +109,8 @@ def test_quick_mode_writes_the_results_page(bench, tmp_path):
     # quick mode calibrates on 2 charges of its own (seeds disjoint from the evaluation)
     assert res["n_cal"] == 2 and res["cal_offset"] == bench.CAL_OFFSET > 2
     assert res["model_error_std"]["paper"]["eta_sr"] > 0.0
-    assert f"| paper | 2 (2 at 0) | {100 * s['soc_err60_rms']:.2f} %" in (tmp_path / "table.md").read_text()
+    table = (tmp_path / "table.md").read_text()
+    assert f"| paper | 2 (2 at 0) | {100 * s['soc_err60_rms']:.2f} %" in table
 
 
 def test_calibrated_model_error_removes_the_violation_of_an_uncalibrated_backoff(bench):
