@@ -85,10 +85,10 @@ class FastChargeEnv(CellEnv):
     the SOC window where a cell at rest satisfies every hard constraint: on the paper cell
     with the ``paper()`` constraints the window is [0.1668, 0.9000], so U(0.2, 0.5): below
     SOC 0.1668 the bulk positive stoichiometry is above ``theta_p <= 0.99`` and no charging
-    policy can leave that violation (at rest the surface relaxes to the bulk). A given ``initial_soc`` must lie in
-    the window; infeasible starts from ``options`` are refused (``ValueError``) or, with
-    ``allow_infeasible_start=True``, flagged in the reset ``info["start_violation"]``; see
-    :class:`~battery_env.envs.CellEnv`.
+    policy can leave that violation (at rest the surface relaxes to the bulk). A given
+    ``initial_soc`` must lie in the window; infeasible starts from ``options`` are refused
+    (``ValueError``) or, with ``allow_infeasible_start=True``, flagged in the reset
+    ``info["start_violation"]``; see :class:`~battery_env.envs.CellEnv`.
 
     ## Episode End
 
