@@ -8,12 +8,12 @@ import functools
 import gymnasium as gym
 import numpy as np
 import pytest
+from test_vector_envs import assert_same
 
 import battery_env  # noqa: F401
 from battery_env import DFN
 from governors import LMRG, MRG, GovernorWrapper
 from governors.batch import BatchLMRG, BatchMRG, GovernedVectorEnv
-from tests.test_vector_envs import assert_same
 
 
 @pytest.fixture(scope="module")
