@@ -75,81 +75,6 @@ def _cells(n_cells: int, cells: Iterable[int] | None, n_given: int | None = None
     return idx
 
 
-def mrg_search(gov: MRG, state: State, i_ref: float) -> Search:
-    """:meth:`MRG.__call__` as a generator: yields each trial's current, receives its
-    :class:`~governors.base.ForwardSim`, returns the :class:`~governors.GovernorResult`.
-
-    The body is ``MRG.__call__`` with ``self._trial(state, i_ref, t)`` replaced by
-    ``yield t * i_ref`` (the same trials, in the same order; ``gov``'s warm-start memory is
-    read and updated as by a call).
-    """
-    state = check_state(gov.model, state)
-    i_ref = check_reference(i_ref)
-    gov._floor = None
-    if gov.recover:  # a constraint violated already must only not get worse
-        cs = gov.constraints
-        m0 = cs.margins_from_vector(cs.values(gov.model.outputs(state)))
-        if np.any(m0 < 0.0):
-            gov._floor = np.minimum(np.nan_to_num(m0, nan=0.0), 0.0)
-    if i_ref == 0.0:  # nothing to scale; is rest feasible?
-        rest = yield 1.0 * 0.0
-        limiting = None if rest.feasible else gov._name(rest)
-        return gov._result(1.0, 0.0, rest, limiting, 1, feasible=rest.feasible)
-    tol = gov.tol
-    n = 1
-    top = yield 1.0 * i_ref
-    if top.feasible:
-        gov._roots = []
-        return gov._result(1.0, i_ref, top, None, n)
-
-    lo, lo_sim = 0.0, None
-    hi, hi_sim = 1.0, top
-    sims: list[tuple[float, ForwardSim]] = [(1.0, top)]
-    pending = gov._warm_guesses(state.time, i_ref)
-    checkpoint_width, since_checkpoint = hi - lo, 0
-    while hi - lo > tol and n < gov.max_iter:
-        t = None
-        while pending and t is None:
-            g = pending.pop(0)
-            if lo < g < hi:
-                t = g
-        if t is None:
-            force_bisect = since_checkpoint >= 3 and hi - lo > 0.5 * checkpoint_width
-            r = None if force_bisect else gov._interpolate(i_ref, lo, lo_sim, hi, hi_sim, sims)
-            if force_bisect:
-                checkpoint_width, since_checkpoint = hi - lo, 0
-            if r is None:
-                t = 0.5 * (lo + hi)
-            elif r - lo <= 0.5 * tol:
-                t = lo + 0.99 * tol
-            elif hi - r <= 0.5 * tol:
-                t = hi - 0.99 * tol
-            else:
-                t = r - 0.45 * tol
-        eps = 1e-3 * tol
-        t = min(max(t, lo + eps), hi - eps)
-        sim = yield t * i_ref
-        n += 1
-        since_checkpoint += 1
-        sims.append((t, sim))
-        if sim.feasible:
-            lo, lo_sim = t, sim
-        else:
-            hi, hi_sim = t, sim
-        if hi - lo <= 0.5 * checkpoint_width:
-            checkpoint_width, since_checkpoint = hi - lo, 0
-
-    limiting = gov._name(hi_sim)
-    if lo_sim is not None:
-        gov._remember(state.time, 0.5 * (lo + hi) * i_ref)
-        gov._learn_slope(i_ref, lo, lo_sim, hi, hi_sim)
-        return gov._result(lo, i_ref, lo_sim, limiting, n)
-    gov._roots = []
-    zero = yield 0.0 * i_ref
-    n += 1
-    return gov._result(0.0, i_ref, zero, limiting, n, feasible=zero.feasible)
-
-
 class BatchMRG:
     """N modified reference governors whose trial horizons are simulated together.
 
@@ -253,7 +178,7 @@ class BatchMRG:
         results: dict[int, GovernorResult] = {}
         start = dict(zip(idx, states, strict=True))
         for i, s, r in zip(idx, states, refs, strict=True):
-            g = mrg_search(self.governors[i], s, r)
+            g = self.governors[i].search(s, r)
             searches[i] = g
             trial[i] = next(g)  # the first trial never returns: beta = 1 or rest
         rounds = 0

@@ -31,6 +31,7 @@ Feasibility is assumed monotone in ``beta`` (as the paper's bisection does); eve
 from __future__ import annotations
 
 import math
+from collections.abc import Generator
 
 import numpy as np
 
@@ -148,6 +149,22 @@ class MRG(HorizonGovernor):
         TypeError, ValueError
             ``state`` is not a state of this governor's model, ``i_ref`` not a finite number.
         """
+        search = self.search(state, i_ref)
+        current = next(search)
+        while True:
+            try:
+                current = search.send(self._trial(state, current, 1.0))
+            except StopIteration as stop:
+                return stop.value
+
+    def search(self, state: State, i_ref: float) -> Generator[float, ForwardSim, GovernorResult]:
+        """:meth:`__call__` as a generator: yields each trial's current [A/m^2], receives its
+        :class:`~governors.base.ForwardSim`, returns the :class:`~governors.GovernorResult`.
+
+        The one search of the MRG: ``__call__`` simulates each trial itself,
+        :class:`~governors.batch.BatchMRG` simulates the trials of N searches together.
+        The warm-start memory is read and updated as by a call.
+        """
         state = check_state(self.model, state)
         i_ref = check_reference(i_ref)
         self._floor = None
@@ -157,12 +174,12 @@ class MRG(HorizonGovernor):
             if np.any(m0 < 0.0):
                 self._floor = np.minimum(np.nan_to_num(m0, nan=0.0), 0.0)
         if i_ref == 0.0:  # nothing to scale; is rest feasible?
-            rest = self._trial(state, 0.0, 1.0)
+            rest = yield 1.0 * 0.0
             limiting = None if rest.feasible else self._name(rest)
             return self._result(1.0, 0.0, rest, limiting, 1, feasible=rest.feasible)
         tol = self.tol
         n = 1
-        top = self._trial(state, i_ref, 1.0)
+        top = yield 1.0 * i_ref
         if top.feasible:
             self._roots = []  # inactive: the root lies beyond the reference
             return self._result(1.0, i_ref, top, None, n)
@@ -193,7 +210,7 @@ class MRG(HorizonGovernor):
                     t = r - 0.45 * tol  # just below the root; the next trial closes
             eps = 1e-3 * tol
             t = min(max(t, lo + eps), hi - eps)
-            sim = self._trial(state, i_ref, t)
+            sim = yield t * i_ref
             n += 1
             since_checkpoint += 1
             sims.append((t, sim))
@@ -211,7 +228,7 @@ class MRG(HorizonGovernor):
             return self._result(lo, i_ref, lo_sim, limiting, n)
         # safe fallback: nothing positive was feasible; rest is what remains
         self._roots = []
-        zero = self._trial(state, i_ref, 0.0)
+        zero = yield 0.0 * i_ref
         n += 1
         return self._result(0.0, i_ref, zero, limiting, n, feasible=zero.feasible)
 
