@@ -2,7 +2,7 @@
 
 ::
 
-    python -m agents.evaluate                       # the zoo agents + every baseline
+    python -m agents.evaluate                       # the task's zoo agents + every baseline
     python -m agents.evaluate --agents ppo-fastcharge-mrg runs/sac-mrg --episodes 20 \\
         --seed 12345 --out results/agents
 
@@ -185,6 +185,37 @@ def baseline_specs(
             )
         )
     return specs
+
+
+#: ``gym.make`` arguments that fix an episode's start state: policies compared in one table
+#: must agree on them (see :func:`evaluate`).
+START_STATE_KWARGS = ("params", "initial_soc")
+
+
+def same_task_agents(
+    names: Sequence[str], env_kwargs: dict[str, Any] | None = None
+) -> tuple[list[str], list[str]]:
+    """Split zoo agents into those trained on the baselines' task and the others.
+
+    An agent belongs in the same table as the baselines when its environment's
+    :data:`START_STATE_KWARGS` equal those of ``ENV_DEFAULTS`` updated by ``env_kwargs``
+    (otherwise its episodes start elsewhere and :func:`evaluate` refuses the comparison).
+
+    Returns
+    -------
+    same, other : list of str
+        Agent names in their given order.
+    """
+    from . import zoo
+
+    task = _task_env_args(env_kwargs=env_kwargs)["env_kwargs"]
+    same: list[str] = []
+    other: list[str] = []
+    for name in names:
+        kw = {**H.ENV_DEFAULTS[ENV_ID], **zoo.config(name).get("env_kwargs", {})}
+        match = all(kw.get(k) == task.get(k) for k in START_STATE_KWARGS)
+        (same if match else other).append(name)
+    return same, other
 
 
 def shield_label(governor: str, estimator: str = "none", backoff: float = 0.0) -> str:
@@ -659,7 +690,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "--agents",
         nargs="*",
         default=None,
-        help="zoo names or run directories (default: every zoo agent)",
+        help="zoo names or run directories (default: every zoo agent trained on the "
+        "baselines' task: the same parameter set and start SOC as --env-kwargs)",
     )
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--seed", type=int, default=12345)
@@ -700,7 +732,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
         raise SystemExit(RL_EXTRA_HINT.format(cmd="agents.evaluate", missing=err.name)) from None
 
     torch.set_num_threads(1)
-    agent_names = zoo.list() if args.agents is None else args.agents
+    if args.agents is None:
+        agent_names, other = same_task_agents(zoo.list(), args.env_kwargs)
+        if other:
+            print(
+                "agents.evaluate: not in this comparison (trained on another task; pass "
+                "--agents and that task's --env-kwargs): " + ", ".join(other)
+            )
+    else:
+        agent_names = args.agents
     specs = (
         []
         if args.no_baselines

@@ -304,3 +304,15 @@ def test_evaluation_output_feedback_rows(tmp_path):
     # output feedback with a back-off is no faster than the full-state governed maximum
     assert row["time_ratio_vs_mrg"] >= 1.0 - 1e-9
     assert len({round(e["start_soc"], 12) for e in episodes}) == 1
+
+
+def test_default_evaluation_takes_the_agents_of_the_baselines_task():
+    # plain `python -m agents.evaluate` must not mix agents whose episodes start elsewhere
+    from agents.evaluate import same_task_agents
+
+    same, other = same_task_agents(zoo.list())
+    assert "td3-fastcharge-chen2020-mrg" in other
+    assert "ppo-fastcharge-mrg" in same and "td3-fastcharge-sensors-ekf-mrg" in same
+    same_c, other_c = same_task_agents(zoo.list(), {"params": "chen2020", "initial_soc": 0.1})
+    assert same_c == ["td3-fastcharge-chen2020-mrg"]
+    assert sorted(same + other) == sorted(same_c + other_c) == sorted(zoo.list())
