@@ -99,6 +99,11 @@ def test_short_steps_take_todays_path(models, name, monkeypatch):
     calls = []
     bdf = m._bdf_step
     monkeypatch.setattr(m, "_bdf_step", lambda *a, **k: calls.append(a[2]) or bdf(*a, **k))
+    # the compiled engine's checked internal steps run in one kernel call (h: argument 14)
+    fast = longstep._kr.checked_step_call
+    monkeypatch.setattr(
+        longstep._kr, "checked_step_call", lambda *a: calls.append(a[14]) or fast(*a)
+    )
     m.step(s_on, m.one_c, 60.0)
     assert calls == [60.0]
     calls.clear()
@@ -226,10 +231,13 @@ def test_error_estimate_constants():
 
 def test_numpy_engine_takes_the_same_long_steps():
     """The readable NumPy engine runs the same error control: the same internal steps and
-    the same voltage to round-off (measured 6e-13 V after 600 s at 1C on the paper cell)."""
+    the same voltage to within the Newton tolerance of the internal steps (the compiled
+    engine reuses its factorised Newton matrix across them, the NumPy one refactorises:
+    measured 0.6 uV and 2.4 uK apart after 600 s at 1C on the paper cell; with the same
+    Newton both agreed to 6e-13 V)."""
     fast, ref = DFN("paper"), DFN("paper", backend="numpy")
     a = fast.simulate_until(fast.initial_state(soc=0.8), 67.0, 600.0, stop="voltage")
     b = ref.simulate_until(ref.initial_state(soc=0.8), 67.0, 600.0, stop="voltage")
     assert a.n_steps == b.n_steps and a.event is b.event is None
-    assert abs(a.outputs.voltage - b.outputs.voltage) < 1e-9
-    assert abs(a.outputs.temperature - b.outputs.temperature) < 1e-9
+    assert abs(a.outputs.voltage - b.outputs.voltage) < 1e-5
+    assert abs(a.outputs.temperature - b.outputs.temperature) < 1e-4

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import kernel as _k
+from . import kernel_reuse as _kr
 from .errors import NEWTON_STATUS, ModelDomainError, NewtonFailure, SolverError
 from .layout import C_FLOOR, THETA_EPS, Layout
 from .outputs import SCALAR_OUTPUTS
@@ -133,13 +134,34 @@ class CompiledEngine:
         Raises :class:`NewtonFailure` (with the domain error when the converged point, or the
         last iterate, is outside the domain).
         """
-        lay = self.lay
-        sens = np.empty(lay.n)
+        sens = np.empty(self.lay.n)
         status, _, idx, val = _k.newton_call(
             y, hist, gam, I, self.thermal, tol, max_iter, self.project, sens, *self.kd
         )
         if status == 0:
             return y, sens
+        self._fail(status, idx, val, y, t)
+
+    def new_keep(self) -> KeptFactorisation:
+        """An empty :class:`KeptFactorisation` for :meth:`newton_keep`."""
+        return KeptFactorisation(*_kr.keep_arrays(self.kd))
+
+    def newton_keep(self, y, hist, gam, I, t, tol: float, max_iter: int, keep):
+        """:meth:`newton` reusing the factorised Newton matrix held in ``keep`` (a
+        :class:`KeptFactorisation`, updated in place) across calls
+        (:func:`~battery_env.model.kernel_reuse.newton_step_keep`; long steps only)."""
+        sens = np.empty(self.lay.n)
+        status, _, idx, val = _kr.newton_keep_call(
+            y, hist, gam, I, self.thermal, tol, max_iter, self.project, sens, keep.matrix,
+            keep.pivots, keep.meta, keep.gam_tol, keep.max_rate, keep.far, *self.kd,
+        )  # fmt: skip
+        if status == 0:
+            return y, sens
+        self._fail(status, idx, val, y, t)
+
+    def _fail(self, status: int, idx: int, val: float, y, t):
+        """Raise the error of a failed Newton kernel call."""
+        lay = self.lay
         if status == 7:  # the kernel refused mismatched array sizes (never trusts them)
             raise SolverError("internal error: kernel arrays do not match the model layout")
         if status == 5:
@@ -188,3 +210,41 @@ class CompiledEngine:
         x, z = np.ascontiguousarray(x), np.ascontiguousarray(z)
         _k.phi_e_face_grad_call(x, z, float(T), int(k), g, *self.od)
         return g[:2], g[2:4], float(g[4])
+
+
+class KeptFactorisation:
+    """A factorised Newton matrix kept between implicit steps (see
+    :mod:`~battery_env.model.kernel_reuse`), with its reuse thresholds and counters.
+
+    Parameters
+    ----------
+    matrix, pivots, meta : ndarray
+        From :func:`~battery_env.model.kernel_reuse.keep_arrays`.
+    gam_tol, max_rate, far : float
+        Reuse while ``|gam / gam_f - 1| <= gam_tol``; refactorise when the simplified
+        iteration contracts slower than ``max_rate``, or while the scaled update exceeds
+        ``far``.
+    """
+
+    def __init__(
+        self,
+        matrix: np.ndarray,
+        pivots: np.ndarray,
+        meta: np.ndarray,
+        gam_tol: float = _kr.GAM_TOL,
+        max_rate: float = _kr.MAX_RATE,
+        far: float = _kr.FAR,
+    ):
+        self.matrix, self.pivots, self.meta = matrix, pivots, meta
+        self.gam_tol, self.max_rate, self.far = float(gam_tol), float(max_rate), float(far)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Newton calls, factorisations, iterations and residual assemblies so far."""
+        m = self.meta
+        return {
+            "calls": int(m[_kr.KEEP_NCALL]),
+            "factorisations": int(m[_kr.KEEP_NFAC]),
+            "iterations": int(m[_kr.KEEP_NITER]),
+            "assemblies": int(m[_kr.KEEP_NRES]),
+        }

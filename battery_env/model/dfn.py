@@ -714,11 +714,14 @@ class DFN:
         h: float,
         guess: np.ndarray | None = None,
         tol: float | None = None,
+        keep=None,
     ) -> State:
         """One variable-step BDF2 step of length ``h`` at current ``I`` (backward Euler when
         there is no history or the step grows by more than 2.4x). ``guess``: Newton's start
         ``[x; z]`` instead of the linear extrapolation, ``tol``: its tolerance instead of
-        ``newton_tol`` (both for long steps)."""
+        ``newton_tol``, ``keep``: a :class:`~battery_env.model.compiled.KeptFactorisation`
+        whose factorised Newton matrix the step may reuse and updates (all three for long
+        steps)."""
         xn = s.x
         omega = None if s.x_prev is None else h / s.dt_prev
         if omega is not None and omega <= 2.4:
@@ -739,7 +742,12 @@ class DFN:
         if guess is not None:
             y[:] = guess
         tol = self.newton_tol if tol is None else tol
-        y, sens = self._engine.newton(y, hist, gam, I, s.time + h, tol, self.max_newton)
+        if keep is None:
+            y, sens = self._engine.newton(y, hist, gam, I, s.time + h, tol, self.max_newton)
+        else:
+            y, sens = self._engine.newton_keep(
+                y, hist, gam, I, s.time + h, tol, self.max_newton, keep
+            )
         x_new = y[: self.nx]
         z_new = y[self.nx :]
         x_new.setflags(write=False)

@@ -37,9 +37,17 @@ events of full 1C discharges and charges within 0.4 s (tests/test_long_steps.py;
 of at most 2 keeps BDF2's step ratio inside its zero-stable range), not growing right after a
 rejection, and capped by ``max_step``; a rejected step is retried shorter by
 ``0.9 err^(-1/3)`` (0.2x to 0.9x). Newton solves the checked steps to
-``max(newton_tol, 1e-4 rtol)``, first without the compiled engine's flux projection (it
-globalises Newton for Pade particles at extreme currents, but stops steps of minutes from
-converging), then with it. A step whose Newton iteration still fails is retried 4x shorter,
+``max(newton_tol, 1e-2 rtol)`` (its error at most a hundredth of the local error allowed;
+1e-4 rtol before: the same voltages to 0.001 mV, a fifth more iterations), first without
+the compiled engine's flux projection (it globalises Newton for Pade particles at extreme
+currents, but stops steps of minutes from converging), then with it. On the compiled engine
+the factorised Newton matrix is kept across the internal steps of a segment and reused while
+the BDF coefficient stays within 30 % (:mod:`~battery_env.model.kernel_reuse`), and the
+predictor, the step and the error norm of a checked step run in one kernel call
+(:func:`~battery_env.model.kernel_reuse.checked_step`): measured on full 1C discharges,
+chen2020 (491 unknowns) 1.4x and marquis2019 1.5x less CPU than a fresh factorisation per
+solve and one kernel call per part (``scripts/bench_scale.py --sections trajectory``).
+A step whose Newton iteration still fails is retried 4x shorter,
 down to 1 ms; then the model's usual :class:`~battery_env.model.errors.ModelDomainError` or
 :class:`~battery_env.model.errors.SolverError` is raised (the input state is never modified:
 states are immutable).
@@ -70,6 +78,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import kernel as _kernel
+from . import kernel_reuse as _kr
 from .compiled import CompiledEngine
 from .errors import ModelError, NewtonFailure, SolverError
 from .outputs import SCALAR_OUTPUTS, Outputs
@@ -95,10 +104,15 @@ MIN_STEP = 1e-3
 SAFETY, GROW, SHRINK = 0.9, 2.0, 0.2
 KI, KP = 0.7, 0.4
 #: Newton tolerance of the checked internal steps: this fraction of ``rtol`` (or the model's
-#: ``newton_tol`` if larger), far below the local error the step is allowed.
-NEWTON_TOL_FACTOR = 1e-4
+#: ``newton_tol`` if larger), far below the local error the step is allowed (1e-4 before the
+#: kept factorisation; the same voltages to 0.001 mV).
+NEWTON_TOL_FACTOR = 1e-2
 #: Event location: most re-steps before giving up on a bracket width.
 MAX_EVENT_ITERATIONS = 60
+#: Keep the factorised Newton matrix across a segment's internal steps (compiled engine,
+#: :mod:`~battery_env.model.kernel_reuse`); False refactorises in every solve as closed-loop
+#: steps do (the previous behaviour, for comparisons).
+REUSE_FACTORISATION = True
 
 _NAMES = tuple(SCALAR_OUTPUTS)
 
@@ -170,6 +184,13 @@ class _Stop:
         self.signs, self.limits = stop.signs.astype(float), stop.limits.astype(float)
 
         self.active = np.ones(len(stop), dtype=bool)
+        # the same margins in Python floats, for the per-step checks (a few constraints:
+        # cheaper than NumPy's per-call overhead; the same IEEE operations)
+        self._terms = list(
+            zip(self.rows.tolist(), self.signs.tolist(), self.limits.tolist(), strict=True)
+        )
+        self._watch = [True] * len(stop)
+        self._last: list[float] = []
 
     def margins(self, vec: np.ndarray) -> np.ndarray:
         m = self.signs * (vec[self.rows] - self.limits)
@@ -179,17 +200,30 @@ class _Stop:
     def start(self, vec: np.ndarray) -> None:
         """Watch the constraints that hold at the start (the others once they hold)."""
         self.active = self.margins(vec) >= 0.0
+        self._watch = self.active.tolist()
 
     def g(self, vec: np.ndarray) -> float:
         """The smallest margin of the watched constraints (``inf`` if none is watched)."""
-        m = self.margins(vec)
-        self._last = m
-        return float(m[self.active].min()) if self.active.any() else np.inf
+        v = vec.tolist()
+        last = []
+        g = np.inf
+        for (r, sign, limit), watched in zip(self._terms, self._watch, strict=True):
+            m = sign * (v[r] - limit)
+            if m != m:
+                m = -np.inf  # an undefined output counts as violated
+            last.append(m)
+            if watched and m < g:
+                g = m
+        self._last = last
+        return float(g)
 
     def accept(self) -> None:
         """The last point given to :meth:`g` is accepted and feasible: start watching the
         constraints that hold there."""
-        self.active |= self._last >= 0.0
+        for k, m in enumerate(self._last):
+            if m >= 0.0 and not self._watch[k]:
+                self._watch[k] = True
+                self.active[k] = True
 
     def first(self, vec: np.ndarray) -> str:
         """Name of the watched constraint with the smallest margin at ``vec``."""
@@ -280,7 +314,9 @@ def integrate(
     :class:`Segment`). Arguments are checked by the callers; see the module docstring for
     the algorithm and its tolerances.
     """
-    norm = _ErrorNorm(model)
+    norm = model.__dict__.get("_error_norm")
+    if norm is None:  # built once per model
+        norm = model.__dict__["_error_norm"] = _ErrorNorm(model)
     t0 = float(state.time)
     t_end = t0 + duration
     ev = None if stop is None else _Stop(stop, model)
@@ -318,6 +354,8 @@ def integrate(
     nx = model.nx
     guess = np.empty(model.n)
     newton_tol = max(model.newton_tol, NEWTON_TOL_FACTOR * rtol)
+    keep = _new_keep(model)
+    fast = None if keep is None else _FastStep(model, norm, keep, newton_tol)
     err_prev, rejected = 1.0, False
     while True:
         rem = t_end - s.time
@@ -328,19 +366,30 @@ def integrate(
         elif h > 0.5 * rem:
             h = 0.5 * rem
         t_new = s.time + h
-        # Newton starts from the predictor (fewer iterations than a linear guess)
-        guess[:nx] = _predict(ts, xs, t_new)
-        guess[nx:] = _predict(tz, zs, t_new) if len(zs) > 1 else zs[-1]
-        try:
-            new = _checked_step(model, s, current, h, guess, newton_tol)
-        except NewtonFailure as err:
-            n_rej += 1
-            h *= 0.25
-            if h < MIN_STEP:
-                _give_up(model, s, current, h, err)
-            continue
         factor, order = _error_factor(ts, h)
-        err = max(norm(factor * (new.x - guess[:nx])) / rtol, 1e-10)
+        if keep is not None:  # compiled: predictor, step and error norm in one call
+            try:
+                new, enorm = fast.step(s, current, h, t_new, ts, xs, tz, zs)
+            except NewtonFailure as err:
+                n_rej += 1
+                h *= 0.25
+                if h < MIN_STEP:
+                    _give_up(model, s, current, h, err)
+                continue
+            err = max(abs(factor) * enorm / rtol, 1e-10)
+        else:
+            # Newton starts from the predictor (fewer iterations than a linear guess)
+            guess[:nx] = _predict(ts, xs, t_new)
+            guess[nx:] = _predict(tz, zs, t_new) if len(zs) > 1 else zs[-1]
+            try:
+                new = _checked_step(model, s, current, h, guess, newton_tol, keep)
+            except NewtonFailure as err:
+                n_rej += 1
+                h *= 0.25
+                if h < MIN_STEP:
+                    _give_up(model, s, current, h, err)
+                continue
+            err = max(norm(factor * (new.x - guess[:nx])) / rtol, 1e-10)
         if err > 1.0:
             n_rej += 1
             rejected = True
@@ -369,7 +418,7 @@ def integrate(
                     guess_at = _guesser(model, ts, xs, tz, zs)
                     return _locate(
                         model, prev, s, current, ev, rows, n_steps, n_rej, event_tol,
-                        guess_at, newton_tol,
+                        guess_at, newton_tol, keep,
                     )  # fmt: skip
                 ev.accept()
     if not (record or ev is not None):
@@ -377,25 +426,90 @@ def integrate(
     return _segment(model, s, rows, n_steps, n_rej, 0)
 
 
+class _FastStep:
+    """The checked internal step of the compiled engine in one kernel call
+    (:func:`~battery_env.model.kernel_reuse.checked_step`): the predictor, Newton with the
+    segment's kept factorisation (without, then with the flux projection, as
+    :func:`_checked_step`) and the error norm's matrix-vector product."""
+
+    def __init__(self, model: DFN, norm: _ErrorNorm, keep, tol: float):
+        self.model = model
+        self.eng = model._engine
+        self.keep = keep
+        self.tol = tol
+        csr = model.__dict__.get("_error_norm_csr")
+        if csr is None:  # the error-norm rows in CSR form, once per model
+            M = norm.M
+            rows, cols = np.nonzero(M)
+            csr = (
+                np.searchsorted(rows, np.arange(M.shape[0] + 1)).astype(np.int64),
+                cols.astype(np.int64),
+                np.ascontiguousarray(M[rows, cols]),
+            )
+            model.__dict__["_error_norm_csr"] = csr
+        self.m_ptr, self.m_idx, self.m_val = csr
+        self.xpred = np.empty(model.nx)
+
+    def step(self, s: State, current: float, h: float, t_new: float, ts, xs, tz, zs):
+        """``(new state, max |M (x - x_pred)|)``; NewtonFailure as ``_bdf_step`` raises it."""
+        m, eng, keep = self.model, self.eng, self.keep
+        kx, kz = len(xs), len(zs)
+        tx = np.array(ts[-3:] + [0.0] * (3 - kx))
+        tzz = np.array(tz[-3:] + [0.0] * (3 - kz))
+        X = xs + [xs[-1]] * (3 - kx)
+        Z = zs + [zs[-1]] * (3 - kz)
+        y = np.empty(m.n)
+        sens = np.empty(m.n)
+        st, idx, val, enorm = _kr.checked_step_call(
+            tx, kx, X[0], X[1], X[2], tzz, kz, Z[0], Z[1], Z[2], t_new, s.x, s.x_prev,
+            float(s.dt_prev), h, current, eng.thermal, self.tol, m.max_newton,
+            bool(eng.project), keep.matrix, keep.pivots, keep.meta, keep.gam_tol,
+            keep.max_rate, keep.far, self.m_ptr, self.m_idx, self.m_val, y, sens, self.xpred,
+            *eng.kd,
+        )  # fmt: skip
+        if st != 0:
+            eng._fail(st, idx, val, y, t_new)
+        nx = m.nx
+        x_new, z_new = y[:nx], y[nx:]
+        x_new.setflags(write=False)
+        z_new.setflags(write=False)
+        sens.setflags(write=False)
+        new = State(t_new, current, x_new, z_new, s.x, h, s.z, s.current, sens, m.signature)
+        return new, enorm
+
+
+def _new_keep(model: DFN):
+    """A kept factorisation for the internal steps of one segment (compiled engine), else
+    None (the NumPy engine refactorises as always)."""
+    eng = model._engine
+    if not REUSE_FACTORISATION or not isinstance(eng, CompiledEngine):
+        return None
+    return eng.new_keep()
+
+
 def _checked_step(
-    model: DFN, s: State, current: float, h: float, guess: np.ndarray, tol: float
+    model: DFN, s: State, current: float, h: float, guess: np.ndarray, tol: float, keep=None
 ) -> State:
     """One internal BDF2 step from the predictor, Newton without the compiled engine's flux
     projection first (the projection globalises Newton for Pade particles at extreme currents
     but stops it converging on steps of minutes: measured on marquis2019 at 1C, no step of
-    200 s or more converged with it, every one up to 600 s without), then with it."""
+    200 s or more converged with it, every one up to 600 s without), then with it.
+
+    ``keep``: the segment's kept factorisation (:mod:`~battery_env.model.kernel_reuse`):
+    Newton starts from the matrix of an earlier internal step while its BDF coefficient is
+    close, and refactorises only when the iteration contracts slowly."""
     eng = model._engine
     project = getattr(eng, "project", False)
     if project:
         eng.project = False
         try:
-            return model._bdf_step(s, current, h, guess, tol)
+            return model._bdf_step(s, current, h, guess, tol, keep)
         except NewtonFailure as err:
             if err.domain is not None:
                 raise
         finally:
             eng.project = project
-    return model._bdf_step(s, current, h, guess, tol)
+    return model._bdf_step(s, current, h, guess, tol, keep)
 
 
 def _give_up(model: DFN, s: State, current: float, h: float, err: Exception | None):
@@ -442,6 +556,7 @@ def _locate(
     tol,
     guess_at=None,
     newton_tol=None,
+    keep=None,
 ):
     """Find the first zero of the smallest margin between the accepted states ``a`` and
     ``b`` (``rows[-2]``, ``rows[-1]`` their outputs) by re-stepping from ``a`` (Newton from
@@ -466,7 +581,7 @@ def _locate(
         try:
             # re-step from a: after a current change rescued like a closed-loop step
             if guess_at is not None:
-                s = _checked_step(model, a, current, tau, guess_at(a.time + tau), newton_tol)
+                s = _checked_step(model, a, current, tau, guess_at(a.time + tau), newton_tol, keep)
             elif a.current == current:
                 s = model._bdf_step(a, current, tau)
             else:

@@ -1,0 +1,415 @@
+"""Newton with a kept factorisation: the Newton matrix's LU reused across implicit steps.
+
+:func:`newton_step_keep` is :func:`~battery_env.model.kernel.newton_step` (the same
+assembly, banded LU, line search, flux projection, stopping test, domain checks and
+current sensitivity, through the same compiled parts) with one change of policy: the
+factorised Newton matrix survives the call, in the caller's ``keep`` arrays, and the next
+call starts from it when its ``gam`` (the BDF coefficient the matrix was made with) is within
+``gam_tol`` of the new one, as CVODE and IDA do. Within a call the matrix is refactorised
+only when the contraction rate of the simplified iteration exceeds ``max_rate`` or a step
+does not decrease the residual (not, as in ``newton_step``, while the update is large), and
+a call that fails from a kept matrix is retried from the same guess with a fresh one. The
+converged point satisfies the same stopping test, so the solution differs from
+``newton_step``'s by no more than the Newton tolerance; the error-controlled long steps of
+:mod:`~battery_env.model.longstep` use it (their results are held to 1 s stepping by
+tests/test_long_steps.py). Closed-loop steps never do: they stay bit-identical.
+
+``meta`` holds, at the ``KEEP_*`` positions: whether ``keep`` holds a factorisation, its
+``gam`` and bordered-system denominator, and running counts of factorisations, iterations
+and residual assemblies (for profiles).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .kernel import (
+    S_CTH,
+    S_DVDI,
+    S_RG,
+    S_TREF,
+    S_WN_HI,
+    S_WN_LO,
+    S_WP_HI,
+    S_WP_LO,
+    KernelData,
+    _assemble,
+    _project_fluxes_pu,
+    _residual_norm,
+    band_lu,
+    band_solve,
+)
+
+#: positions in ``meta``
+KEEP_VALID, KEEP_GAM, KEEP_DEN, KEEP_NFAC, KEEP_NITER, KEEP_NRES, KEEP_NCALL = range(7)
+KEEP_META = 8
+#: defaults: reuse a matrix while ``|gam / gam_f - 1| <= GAM_TOL``; refactorise when the
+#: simplified iteration contracts slower than ``MAX_RATE`` per iteration
+GAM_TOL = 0.3
+MAX_RATE = 0.3
+#: refactorise while the scaled update exceeds this (``newton_step`` uses 1e-3)
+FAR = np.inf
+
+
+def keep_arrays(kd: KernelData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Empty ``(keep, ikeep, meta)`` for a model's :class:`KernelData` (no matrix kept yet)."""
+    n = int(kd.bpos.size)
+    nb = n - 1
+    size = (2 * int(kd.kl) + int(kd.ku) + 1) * nb + 2 * nb + 1
+    return np.empty(size), np.zeros(nb, dtype=np.int64), np.zeros(KEEP_META)
+
+
+@njit(cache=True, error_model="numpy")
+def _refactor_after_keep(lam, unorm, prev, tol, max_rate, far):  # pragma: no cover - compiled
+    """Whether :func:`_attempt` refactorises after accepting a step (its decisions, in order)."""
+    if lam < 1.0:
+        return True
+    if unorm < tol:
+        return False
+    if prev > 0.0:
+        rate = unorm / prev
+        if rate < 1.0 and rate / (1.0 - rate) * unorm < tol:
+            return False
+        if rate > max_rate:
+            return True
+    return unorm > far
+
+
+@njit(cache=True, error_model="numpy")
+def _attempt(
+    y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, reuse,
+    max_rate, far,
+):  # fmt: skip  # pragma: no cover - compiled
+    """One Newton solve (see the module docstring); ``reuse``: start from the kept matrix."""
+    dims, is_n, cmax_e = kd.dims, kd.is_n, kd.cmax_e
+    C0_e, d0_e, Ds_ref, E_Ds, sc = kd.C0_e, kd.d0_e, kd.Ds_ref, kd.E_Ds, kd.sc
+    border, kl, ku = kd.border, kd.kl, kd.ku
+    inv_scale, res_scale = kd.inv_scale, kd.res_scale
+    N, Ne = dims[0], dims[1]
+    nr = dims[3]
+    nx = N + Ne * nr + 1
+    n = y.size
+    iT = nx - 1
+    nb = n - 1
+    Rg, Tref = sc[S_RG], sc[S_TREF]
+    L = 2 * kl + ku + 1
+    size = L * nb + 2 * nb + 1
+    R = np.empty(n)
+    W = np.empty(size)
+    Rt = np.empty(n)
+    Wt = np.empty(size)
+    Wf = np.empty(size)
+    ipiv = np.empty(nb, dtype=np.int64)
+    rb = np.empty(nb)
+    d = np.empty(n)
+    yt = np.empty(n)
+    mw = np.zeros((14, max(N, Ne)))
+    tmp3 = np.empty(3)
+    pu = np.full((2, Ne if project else 0), np.nan)
+    meta[KEEP_NCALL] += 1.0
+
+    def assemble_at(yy, RR, WW, jac):
+        meta[KEEP_NRES] += 1.0
+        _assemble(yy[:nx], yy[nx:], I, hist, gam, thermal, kd, mw, RR, WW, jac, pu)
+        return _residual_norm(RR, res_scale)
+
+    rnorm = assemble_at(y, R, W, not reuse)
+    wvalid = not reuse
+    if not np.isfinite(rnorm):
+        return 2, 0, -1, 0.0
+    den = 1.0
+    refactor = True
+    if reuse:
+        for k in range(size):
+            Wf[k] = keep[k]
+        for k in range(nb):
+            ipiv[k] = ikeep[k]
+        den = meta[KEEP_DEN]
+        refactor = False
+    abT = Wf[: L * nb].reshape((nb, L))
+    uf = Wf[L * nb : L * nb + nb]
+    vf = Wf[L * nb + nb : L * nb + 2 * nb]
+    refreshed = False
+    prev = -1.0
+    status = 4
+    its = max_iter
+    for it in range(max_iter):
+        fresh = refactor
+        if refactor:
+            if not wvalid:
+                assemble_at(y, Rt, W, True)
+            W, Wf = Wf, W
+            wvalid = False
+            abT = Wf[: L * nb].reshape((nb, L))
+            uf = Wf[L * nb : L * nb + nb]
+            vf = Wf[L * nb + nb : L * nb + 2 * nb]
+            meta[KEEP_NFAC] += 1.0
+            if band_lu(abT, kl, ku, ipiv) != 0:
+                return 1, it, -1, 0.0
+            den = Wf[size - 1]
+            if thermal:
+                band_solve(abT, kl, ku, ipiv, uf)
+                for k in range(nb):
+                    den -= vf[k] * uf[k]
+            refactor = False
+            refreshed = True
+            prev = -1.0
+        for k in range(nb):
+            rb[k] = R[border[k]]
+        band_solve(abT, kl, ku, ipiv, rb)
+        num = R[iT]
+        if thermal:
+            for k in range(nb):
+                num -= vf[k] * rb[k]
+        dT = num / den
+        d[iT] = dT
+        for k in range(nb):
+            d[border[k]] = rb[k] - uf[k] * dT if thermal else rb[k]
+        unorm = 0.0
+        for k in range(n):
+            if not np.isfinite(d[k]):
+                return 2, it, -1, 0.0
+            a = abs(d[k]) * inv_scale[k]
+            if a > unorm:
+                unorm = a
+        lam = 1.0
+        accepted = False
+        need = True
+        rt = rnorm
+        for _ls in range(12):
+            for k in range(n):
+                yt[k] = y[k] - lam * d[k]
+            if project:
+                _project_fluxes_pu(yt, kd, tmp3, pu)
+                unorm = 0.0
+                for k in range(n):
+                    a = abs(yt[k] - y[k]) * inv_scale[k]
+                    if a > unorm:
+                        unorm = a
+            need = _refactor_after_keep(lam, unorm, prev, tol, max_rate, far) and it + 1 < max_iter
+            rt = assemble_at(yt, Rt, Wt, need)
+            if rt <= rnorm or rt < 1e-9:
+                accepted = True
+                break
+            if not fresh:
+                break
+            lam *= 0.5
+        if not accepted:
+            if fresh:
+                return 3, it + 1, -1, 0.0
+            refactor = True  # a kept or stale matrix: refactorise at the same point
+            continue
+        for k in range(n):
+            y[k] = yt[k]
+        R, Rt = Rt, R
+        if need:
+            W, Wt = Wt, W
+        wvalid = need
+        rnorm = rt
+        if lam < 1.0:
+            refactor = True
+            continue
+        if unorm < tol:
+            status = 0
+            its = it + 1
+            break
+        if prev > 0.0:
+            rate = unorm / prev
+            if rate < 1.0 and rate / (1.0 - rate) * unorm < tol:
+                status = 0
+                its = it + 1
+                break
+            if rate > max_rate:
+                refactor = True
+        if unorm > far:
+            refactor = True
+        prev = unorm
+    meta[KEEP_NITER] += its
+    if status != 0:
+        return status, its, -1, 0.0
+    for k in range(N):
+        if y[k] <= 0.0:
+            return 5, its, k, y[k]
+    T = y[iT]
+    Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
+    Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
+    for e in range(Ne):
+        Ds = Ds_n if is_n[e] == 1 else Ds_p
+        acc = d0_e[e] / Ds * y[nx + N + Ne + e]
+        for a in range(nr):
+            acc += C0_e[e, a] * y[N + e * nr + a]
+        t = acc / cmax_e[e]
+        neg = is_n[e] == 1
+        if t < (sc[S_WN_LO] if neg else sc[S_WP_LO]) or t > (sc[S_WN_HI] if neg else sc[S_WP_HI]):
+            return 6, its, e, t
+    o_ps = nx + N
+    for k in range(n):
+        d[k] = 0.0
+    d[o_ps] = 1.0
+    d[o_ps + Ne - 1] = -1.0
+    if thermal:
+        V = y[nx + N + Ne - 1] - y[nx + N] + I * sc[S_DVDI]
+        d[iT] = gam * (-(V + I * sc[S_DVDI])) / sc[S_CTH]
+    for k in range(nb):
+        rb[k] = d[border[k]]
+    band_solve(abT, kl, ku, ipiv, rb)
+    num = d[iT]
+    if thermal:
+        for k in range(nb):
+            num -= vf[k] * rb[k]
+    dT = num / den
+    sens[iT] = dT
+    for k in range(nb):
+        sens[border[k]] = rb[k] - uf[k] * dT if thermal else rb[k]
+    if refreshed:  # keep the newest factorisation for the next call
+        for k in range(size):
+            keep[k] = Wf[k]
+        for k in range(nb):
+            ikeep[k] = ipiv[k]
+        meta[KEEP_GAM] = gam
+        meta[KEEP_DEN] = den
+        meta[KEEP_VALID] = 1.0
+    return 0, its, -1, 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def newton_step_keep(
+    y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, gam_tol,
+    max_rate, far,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`~battery_env.model.kernel.newton_step` with the factorisation kept in
+    ``keep``/``ikeep``/``meta`` across calls (module docstring); same return values.
+
+    Sizes are checked by the caller (:func:`keep_arrays` makes them from the same data).
+    """
+    n = y.size
+    if keep.size != (2 * kd.kl + kd.ku + 1) * (n - 1) + 2 * (n - 1) + 1 or ikeep.size != n - 1:
+        return 7, 0, -1, 0.0
+    if meta.size < KEEP_META or sens.size != n or kd.bpos.size != n:
+        return 7, 0, -1, 0.0
+    reuse = meta[KEEP_VALID] > 0.0 and abs(gam / meta[KEEP_GAM] - 1.0) <= gam_tol
+    if not reuse:
+        return _attempt(
+            y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta,
+            False, max_rate, far,
+        )  # fmt: skip
+    y0 = y.copy()
+    r = _attempt(
+        y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, True,
+        max_rate, far,
+    )  # fmt: skip
+    if r[0] == 0:
+        return r
+    meta[KEEP_VALID] = 0.0  # the kept matrix failed: once more with a fresh one
+    for k in range(n):
+        y[k] = y0[k]
+    return _attempt(
+        y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, False,
+        max_rate, far,
+    )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def newton_keep_call(
+    y, hist, gam, I, thermal, tol, max_iter, project, sens, keep, ikeep, meta, gam_tol,
+    max_rate, far, *kd,
+):  # fmt: skip
+    """:func:`newton_step_keep` with the :class:`KernelData` fields as trailing arguments."""
+    return newton_step_keep(
+        y, hist, gam, I, thermal, KernelData(*kd), tol, max_iter, project, sens, keep, ikeep,
+        meta, gam_tol, max_rate, far,
+    )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def _lagrange(t, ts, k, p0, p1, p2, out):  # pragma: no cover - compiled
+    """Extrapolation of the last ``k`` (1 to 3) points ``(ts[i], p_i)`` to ``t`` into ``out``
+    (the formula of :func:`~battery_env.model.longstep._predict`; ``k = 1``: ``p0``)."""
+    if k >= 3:
+        t0, t1, t2 = ts[0], ts[1], ts[2]
+        l0 = (t - t1) * (t - t2) / ((t0 - t1) * (t0 - t2))
+        l1 = (t - t0) * (t - t2) / ((t1 - t0) * (t1 - t2))
+        l2 = (t - t0) * (t - t1) / ((t2 - t0) * (t2 - t1))
+        for i in range(out.size):
+            out[i] = l0 * p0[i] + l1 * p1[i] + l2 * p2[i]
+    elif k == 2:
+        t0, t1 = ts[0], ts[1]
+        w = (t - t0) / (t1 - t0)
+        for i in range(out.size):
+            out[i] = (1.0 - w) * p0[i] + w * p1[i]
+    else:
+        for i in range(out.size):
+            out[i] = p0[i]
+
+
+@njit(cache=True, error_model="numpy")
+def checked_step(
+    tx, kx, X0, X1, X2, tz, kz, Z0, Z1, Z2, t_new, xn, xp, dt_prev, h, I, thermal, kd, tol,
+    max_iter, project, keep, ikeep, meta, gam_tol, max_rate, far, m_ptr, m_idx, m_val, y,
+    sens, xpred,
+):  # fmt: skip  # pragma: no cover - compiled
+    """One error-checked internal step of a long step (:mod:`~battery_env.model.longstep`)
+    in one call: the predictor, the BDF2 step from it (Newton with the kept factorisation,
+    without the flux projection first, then with it when ``project``) and the error norm.
+
+    ``tx``/``X0..X2`` (``kx`` points) and ``tz``/``Z0..Z2`` (``kz``) are the accepted points
+    the predictor extrapolates, oldest first; ``xn``, ``xp``, ``dt_prev`` the BDF history.
+    On return ``y`` holds ``[x; z]``, ``sens`` its current sensitivity and ``xpred`` the
+    predicted ``x``. Returns ``(status, index, value, norm)``: the Newton status (0: solved;
+    a domain status 5/6 is not retried with the projection) and ``max |M (x - xpred)|``,
+    ``M`` the error-norm rows in CSR form (``m_ptr``, ``m_idx``, ``m_val``).
+    """
+    nx = xn.size
+    nz = y.size - nx
+    omega = h / dt_prev
+    if omega <= 2.4:
+        a1 = (1 + omega) ** 2 / (1 + 2 * omega)
+        a2 = omega**2 / (1 + 2 * omega)
+        gam = h * (1 + omega) / (1 + 2 * omega)
+    else:
+        a1, a2, gam = 1.0, 0.0, h
+    hist = np.empty(nx)
+    for i in range(nx):
+        hist[i] = a1 * xn[i] - a2 * xp[i]
+    _lagrange(t_new, tx, kx, X0, X1, X2, xpred)
+    zg = np.empty(nz)
+    _lagrange(t_new, tz, kz, Z0, Z1, Z2, zg)
+    passes = 2 if project else 1
+    st, idx, val = 4, -1, 0.0
+    for p in range(passes):
+        for i in range(nx):
+            y[i] = xpred[i]
+        for i in range(nz):
+            y[nx + i] = zg[i]
+        st, _its, idx, val = newton_step_keep(
+            y, hist, gam, I, thermal, kd, tol, max_iter, p == 1, sens, keep, ikeep, meta,
+            gam_tol, max_rate, far,
+        )  # fmt: skip
+        if st == 0 or st == 5 or st == 6 or st == 7:
+            break
+    if st != 0:
+        return st, idx, val, np.inf
+    norm = 0.0
+    for r in range(m_ptr.size - 1):
+        acc = 0.0
+        for q in range(m_ptr[r], m_ptr[r + 1]):
+            c = m_idx[q]
+            acc += m_val[q] * (y[c] - xpred[c])
+        if abs(acc) > norm:
+            norm = abs(acc)
+    return 0, -1, 0.0, norm
+
+
+@njit(cache=True, error_model="numpy")
+def checked_step_call(
+    tx, kx, X0, X1, X2, tz, kz, Z0, Z1, Z2, t_new, xn, xp, dt_prev, h, I, thermal, tol,
+    max_iter, project, keep, ikeep, meta, gam_tol, max_rate, far, m_ptr, m_idx, m_val, y,
+    sens, xpred, *kd,
+):  # fmt: skip
+    """:func:`checked_step` with the :class:`KernelData` fields as trailing arguments."""
+    return checked_step(
+        tx, kx, X0, X1, X2, tz, kz, Z0, Z1, Z2, t_new, xn, xp, dt_prev, h, I, thermal,
+        KernelData(*kd), tol, max_iter, project, keep, ikeep, meta, gam_tol, max_rate, far,
+        m_ptr, m_idx, m_val, y, sens, xpred,
+    )  # fmt: skip
