@@ -53,7 +53,8 @@ from .cell import CellEnv
 from .drive_cycle import DriveCycleEnv
 from .fast_charge import FastChargeEnv
 
-_V_ROW = tuple(SCALAR_OUTPUTS).index("voltage")
+_NAMES = tuple(SCALAR_OUTPUTS)
+_V_ROW = _NAMES.index("voltage")
 
 __all__ = [
     "CellVectorEnv",
@@ -211,17 +212,21 @@ class BatchStepper:
         active[list(idx)] = True
         cur[list(idx)] = currents
         bs, out = bm.step(self._bs, cur, h, active)
-        ok = out.status <= CellStatus.RESCUED
-        volt = out.matrix[_V_ROW]
+        ok = (out.status <= CellStatus.RESCUED).tolist()
+        cols = out.matrix.T.tolist()  # per cell, its outputs in SCALAR_OUTPUTS order
         rows = self._rows
+        good = [i for i in idx if ok[i] and cols[i][_V_ROW] > 0.0]
+        # failed, or a voltage the single model refuses: None
+        made = dict(zip(good, bm._row_states(bs, good), strict=True))
         res: list[tuple[State, Outputs] | None] = []
+        models, pidx = bm.models, bm.param_index
         for i in idx:
-            if not (ok[i] and volt[i] > 0.0):  # failed, or a voltage the single model refuses
+            st = made.get(i)
+            if st is None:
                 res.append(None)
                 continue
-            st = bm._cell_state(bs, i)  # the row as a trusted State
-            m = bm.models[bm.param_index[i]]
-            res.append((st, Outputs(out.cell(i), profile_fn=partial(m._profiles, st))))
+            prof = partial(models[pidx[i]]._profiles, st)
+            res.append((st, Outputs(dict(zip(_NAMES, cols[i], strict=True)), profile_fn=prof)))
             rows[i] = st
         # rows of failed cells still hold their old state (BatchDFN keeps it)
         self._bs = bs
@@ -596,7 +601,9 @@ class CellVectorEnv(VectorEnv):
         starts = [envs[i].state for i in todo]
         steps = self.stepper.period(todo, starts, todo_cur, self._h, self._substeps)
         for i, s, c, st in zip(todo, starts, todo_cur, steps, strict=True):
-            envs[i].offer_transition(s, c, st)
+            # CellEnv.offer_transition without its argument checks: the stepper made these
+            # (State, Outputs) pairs of this env's model, at most `substeps` of them
+            envs[i]._offer = (s, c, tuple(st))
 
     # ------------------------------------------------------------------ access
     def get_attr(self, name: str) -> tuple[Any, ...]:

@@ -574,6 +574,38 @@ class BatchDFN:
         )
         return m._trusted(s)
 
+    def _row_states(self, bs: BatchState, idx) -> list[State]:
+        """Trusted single States of the rows ``idx`` of ``bs`` as read-only row views (no
+        copies: the rows of a batch state never change), equal to :meth:`_cell_state`'s."""
+        x, z, xp, zp, sens = bs.x, bs.z, bs.x_prev, bs.z_prev, bs.sens
+        time = bs.time.tolist()
+        cur = bs.current.tolist()
+        dtp = bs.dt_prev.tolist()
+        cp = bs.current_prev.tolist()
+        hs = bs.has_sens.tolist()
+        pidx = self.param_index
+        models = self.models
+        out = []
+        for i in idx:
+            m = models[pidx[i]]
+            hist = dtp[i] == dtp[i]  # not NaN
+            c = cp[i]
+            s = State(
+                time[i],
+                cur[i],
+                x[i],
+                z[i],
+                xp[i] if hist else None,
+                dtp[i] if hist else None,
+                zp[i] if hist else None,
+                None if c != c else c,
+                sens[i] if hs[i] else None,
+                m.signature,
+            )
+            s.__dict__["_verified"] = m.signature  # made here: trusted (DFN._trusted)
+            out.append(s)
+        return out
+
     def unstack(self, state: BatchState) -> list[State]:
         """Every cell as a single :class:`State` (the inverse of :meth:`stack`)."""
         state = self.check_state(state)
