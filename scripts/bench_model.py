@@ -62,6 +62,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from battery_env import DFN  # noqa: E402
+from battery_env.model import longstep as _ls  # noqa: E402
 
 PROFILE_CSV = ROOT / "tests" / "data" / "pybamm" / "dynamic.csv"
 
@@ -183,6 +184,11 @@ def main(argv=None) -> None:
         "PyBaMM's solve (--set marquis2019 or chen2020)",
     )
     ap.add_argument("--rtol", type=float, help="long-step tolerance with --trajectory")
+    ap.add_argument(
+        "--compare-reuse",
+        action="store_true",
+        help="with --trajectory: also time the long steps without the kept factorisation",
+    )
     args = ap.parse_args(argv)
     if args.trajectory:
         print_trajectory_table(
@@ -192,6 +198,7 @@ def main(argv=None) -> None:
                 pybamm_mesh=args.pybamm_mesh,
                 pybamm_python=args.pybamm_python,
                 rtol=args.rtol,
+                compare_reuse=args.compare_reuse,
             )
         )
         return
@@ -418,6 +425,7 @@ def whole_trajectory(
     pybamm_python: Path | None = None,
     pybamm_tol: tuple[float, float] = (1e-4, 1e-6),
     rtol: float | None = None,
+    compare_reuse: bool = False,
 ) -> list[dict]:
     """Time whole constant-current trajectories to the voltage cut-off, in one run.
 
@@ -429,7 +437,10 @@ def whole_trajectory(
     (rtol, atol), PyBaMM's defaults; best of ``passes`` after a warm-up solve) at each
     ``pybamm_mesh`` (points per region and particle). PyBaMM runs in-process when importable,
     else in the interpreter ``pybamm_python``; skipped when neither works. ``rtol``: our
-    long steps' tolerance (default the model's ``long_step_rtol``).
+    long steps' tolerance (default the model's ``long_step_rtol``). ``compare_reuse``: also
+    time the long steps without the kept factorisation
+    (``longstep.REUSE_FACTORISATION = False``, the code before it), interleaved pass by pass
+    with the default (row key ``ratio_old_new_cpu``: median CPU ratio of the pairs).
 
     Returns
     -------
@@ -449,12 +460,31 @@ def whole_trajectory(
         s0 = model.initial_state(soc=soc)
         current = c_rate * model.one_c
         model.simulate_until(s0, current, 20000.0, stop="voltage")  # warm-up (kernel cache)
+        # the kept factorisation (now) and a fresh one in every solve (before), interleaved
+        variants = {True: ([], [], None), False: ([], [], None)} if compare_reuse else None
         walls, cpus = [], []
         for _ in range(passes):
-            w0, c0 = time.perf_counter(), time.process_time()
-            seg = model.simulate_until(s0, current, 20000.0, stop="voltage")
-            walls.append(time.perf_counter() - w0)
-            cpus.append(time.process_time() - c0)
+            for reuse in (True, False) if compare_reuse else (True,):
+                # before: a fresh LU in every solve, Newton tolerance 1e-4 rtol, one kernel
+                # call per part of the internal step
+                ntf = _ls.NEWTON_TOL_FACTOR
+                _ls.REUSE_FACTORISATION = reuse
+                _ls.NEWTON_TOL_FACTOR = ntf if reuse else 1e-4
+                try:
+                    w0, c0 = time.perf_counter(), time.process_time()
+                    seg_r = model.simulate_until(s0, current, 20000.0, stop="voltage")
+                    w, c = time.perf_counter() - w0, time.process_time() - c0
+                finally:
+                    _ls.REUSE_FACTORISATION = True
+                    _ls.NEWTON_TOL_FACTOR = ntf
+                if reuse:
+                    walls.append(w)
+                    cpus.append(c)
+                    seg = seg_r
+                if variants is not None:
+                    variants[reuse][0].append(w)
+                    variants[reuse][1].append(c)
+                    variants[reuse] = (*variants[reuse][:2], seg_r)
         # 1 s steps to the same cut-off, timed, with the interpolated crossing
         lim = p.v_min if current > 0 else p.v_max
         sign = 1.0 if current > 0 else -1.0
@@ -483,6 +513,24 @@ def whole_trajectory(
                 dt_event=seg.time - t_cross,
             )
         )
+        if variants is not None:
+            w_old, c_old, seg_o = variants[False]
+            t_o = seg_o.trajectory["time"]
+            v_o = seg_o.trajectory["voltage"][1:]
+            dv_o = np.max(np.abs(v_o - np.interp(t_o[1:], np.arange(v.size), v)))
+            rows.append(
+                dict(
+                    case=case,
+                    method="battery_env long steps as before (LU in every solve, tol 1e-4 rtol)",
+                    wall_ms=min(w_old) * 1e3,
+                    cpu_ms=min(c_old) * 1e3,
+                    t_end=seg_o.time,
+                    steps=seg_o.n_steps + seg_o.n_rejected + seg_o.n_event_steps,
+                    dv_mv=dv_o * 1e3,
+                    dt_event=seg_o.time - t_cross,
+                    ratio_old_new_cpu=float(np.median(np.array(c_old) / np.array(cpus))),
+                )
+            )
         rows.append(
             dict(
                 case=case,
@@ -536,7 +584,7 @@ def print_trajectory_table(rows: list[dict]) -> None:
     print("|---|---|---:|---:|---:|---:|---|---:|")
     base = {}
     for r in rows:
-        if r["method"].startswith("battery_env long"):
+        if r["method"].startswith("battery_env long steps (simulate_until"):
             base[r["case"]] = r["wall_ms"]
     for r in rows:
         acc = f"{r['dv_mv']:.3f}, {r['dt_event']:+.3f}" if "dv_mv" in r else ""

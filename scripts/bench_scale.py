@@ -193,6 +193,30 @@ def bench_train(args: argparse.Namespace) -> list[dict]:
     return train_rows(16, 2048, log=_progress)
 
 
+@section("trajectory")
+def bench_trajectory(args: argparse.Namespace) -> list[dict]:
+    """Whole 1C discharge and charge to the voltage cut-off (marquis2019 and chen2020): our
+    long steps with the kept factorisation (now) and with a fresh one in every solve
+    (before), interleaved, our 1 s steps, and PyBaMM's IDAKLU solve when it can run
+    (``--pybamm-python``); ``scripts/bench_model.whole_trajectory``."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from bench_model import whole_trajectory
+
+    rows = []
+    for name in args.trajectory_sets:
+        for r in whole_trajectory(
+            name,
+            passes=max(3, args.repeats),
+            pybamm_mesh=args.pybamm_mesh,
+            pybamm_python=args.pybamm_python,
+            compare_reuse=True,
+        ):
+            r.update(section="trajectory", params=name)
+            _progress(f"trajectory {name} {r['case']}: {r['method']}: {r['cpu_ms']:.1f} CPU ms")
+            rows.append(r)
+    return rows
+
+
 @section("kernel")
 def bench_kernel(args: argparse.Namespace) -> list[dict]:
     """CPU microseconds of the parts of one compiled Newton step (single cell, in numba).
@@ -283,7 +307,24 @@ def write_results(rows: list[dict], out: Path, meta: dict) -> None:
     """CSV, JSON, the markdown table and the scaling plot."""
     out.mkdir(parents=True, exist_ok=True)
     parts = [r for r in rows if "cpu_us" in r]
+    traj = [r for r in rows if r.get("section") == "trajectory"]
     rows = [r for r in rows if "cell_steps_per_s" in r]
+    if traj:
+        lines = [
+            "| set | case | method | wall ms | CPU ms | (internal) steps "
+            "| vs 1 s: max dV [mV], event dt [s] | CPU before / now |",
+            "|---|---|---|---:|---:|---:|---|---:|",
+        ]
+        for r in traj:
+            acc = f"{r['dv_mv']:.3f}, {r['dt_event']:+.3f}" if "dv_mv" in r else ""
+            ratio = f"{r['ratio_old_new_cpu']:.2f}x" if "ratio_old_new_cpu" in r else ""
+            lines.append(
+                f"| {r['params']} | {r['case']} | {r['method']} | {r['wall_ms']:.1f} "
+                f"| {r['cpu_ms']:.1f} | {r['steps']} | {acc} | {ratio} |"
+            )
+        (out / "trajectory.md").write_text("\n".join(lines) + "\n")
+        (out / "trajectory.json").write_text(json.dumps({"meta": meta, "rows": traj}, indent=1))
+        print("\n".join(lines))
     if parts:
         lines = ["| part of one Newton step | CPU us |", "|---|---|"]
         lines += [f"| {r['part']} | {r['cpu_us']:.1f} |" for r in parts]
@@ -354,6 +395,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "results" / "scale"))
+    ap.add_argument("--trajectory-sets", nargs="+", default=["marquis2019", "chen2020"])
+    ap.add_argument("--pybamm-mesh", nargs="+", type=int, default=[20])
+    ap.add_argument("--pybamm-python", type=Path, default=None)
     args = ap.parse_args(argv)
     unknown = [s for s in args.sections if s not in SECTIONS]
     if unknown:

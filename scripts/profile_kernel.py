@@ -1,0 +1,237 @@
+"""Where the time of a DFN step goes: counts per Newton step and CPU cost per part.
+
+Two measurements on the same trajectory (the scale benchmark's: N cells from SOC 0.5, per-cell
+currents uniform in [-1, 1] C, new every 10 steps, 1 s steps; or a long step with ``--long``):
+
+1. *Counts*: the Newton kernel run as Python (``newton_step.py_func``) with counting
+   wrappers around its compiled parts, so every call of the residual assembly (with and
+   without the Jacobian), the banded LU, the band solve and the flux projection is counted
+   per step. The kernel's arithmetic is that of the compiled one (the parts are the
+   compiled functions), so the counts are those of the compiled step.
+2. *Costs*: CPU microseconds of one call of each part, compiled, at a state of the
+   trajectory (best of a few repeats); the product gives the step's budget, next to the
+   measured CPU time of one whole compiled ``newton_step``, one ``DFN.step`` (the Python
+   layer around it) and one batched cell-step.
+
+Usage::
+
+    PYTHONPATH=. python scripts/profile_kernel.py [--params paper] [--steps 60]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from battery_env import DFN, BatchDFN, constraints  # noqa: E402
+from battery_env.model import kernel as _k  # noqa: E402
+
+_PARTS = ("_assemble", "band_lu", "band_solve", "_project_fluxes_pu")
+
+
+def count_calls(model: DFN, n_steps: int, seed: int = 0) -> tuple[Counter, int]:
+    """Calls of each kernel part over ``n_steps`` 1 s steps of one cell (Python-run Newton)."""
+    counts: Counter = Counter()
+    saved = {name: getattr(_k, name) for name in _PARTS}
+
+    def wrap(name, fn):
+        def counted(*a):
+            if name == "_assemble":
+                counts["assemble+jac" if a[10] else "assemble (residual only)"] += 1
+            else:
+                counts[name] += 1
+            return fn(*a)
+
+        return counted
+
+    eng = model._engine
+    orig_call = _k.newton_call
+
+    def py_newton(y, hist, gam, I, thermal, tol, max_iter, project, sens, *kd):
+        counts["newton_step"] += 1
+        r = _k.newton_step.py_func(
+            y, hist, gam, I, thermal, _k.KernelData(*kd), tol, max_iter, project, sens
+        )
+        counts["iterations"] += r[1]
+        return r
+
+    rng = np.random.default_rng(seed)
+    s = model.initial_state(soc=0.5)
+    try:
+        for name, fn in saved.items():
+            _k.__dict__[name] = wrap(name, fn)
+        _k.newton_call = py_newton
+        import battery_env.model.compiled as _c
+
+        _c._k.newton_call = py_newton
+        cur = 0.0
+        for k in range(n_steps):
+            if k % 10 == 0:
+                cur = float(rng.uniform(-1.0, 1.0)) * model.one_c
+            s, _ = model.step(s, cur, 1.0)
+    finally:
+        for name, fn in saved.items():
+            _k.__dict__[name] = fn
+        _k.newton_call = orig_call
+    del eng
+    return counts, n_steps
+
+
+def part_costs(model: DFN, reps: int = 2000) -> dict[str, float]:
+    """CPU us of one call of each compiled part at a state 20 s into a 1C discharge."""
+    from numba import njit
+
+    kd = model._engine.kd
+    s = model.initial_state(soc=0.5)
+    for _ in range(20):
+        s, _ = model.step(s, model.one_c, 1.0)
+    y = np.empty(model.n)
+    hist = np.empty(model.nx)
+    a1, a2, gam = 4.0 / 3.0, 1.0 / 3.0, 2.0 / 3.0
+    _k.bdf_guess(s.x, s.x_prev, s.z, s.z_prev, np.zeros(0), a1, a2, 1.0, True, 0.0, y, hist)
+    project = bool(model._engine.project)
+    thermal = bool(model.thermal)
+    od = model._engine.od
+
+    @njit
+    def parts(y0, hist, gam, I, kd, od, reps, which):  # pragma: no cover - compiled
+        nx = hist.size
+        N, Ne = kd.dims[0], kd.dims[1]
+        kl, ku = kd.kl, kd.ku
+        nb = y0.size - 1
+        L = 2 * kl + ku + 1
+        size = L * nb + 2 * nb + 1
+        W = np.zeros(size)
+        R = np.empty(y0.size)
+        mw = np.zeros((14, max(N, Ne)))
+        _k.assemble(y0[:nx], y0[nx:], I, hist, gam, thermal, kd, mw, R, W)
+        Wf = W.copy()
+        ipiv = np.zeros(nb, dtype=np.int64)
+        abT = Wf[: L * nb].reshape((nb, L))
+        _k.band_lu(abT, kl, ku, ipiv)
+        rb = np.empty(nb)
+        tmp3 = np.empty(3)
+        yt = y0.copy()
+        sens = np.empty(y0.size)
+        out = np.empty(32)
+        pu = np.empty((2, 0))
+        for _ in range(reps):
+            if which == 0:
+                _k._assemble(y0[:nx], y0[nx:], I, hist, gam, thermal, kd, mw, R, W, True, pu)
+            elif which == 1:
+                _k._assemble(y0[:nx], y0[nx:], I, hist, gam, thermal, kd, mw, R, W, False, pu)
+            elif which == 2:
+                for k in range(size):
+                    Wf[k] = W[k]
+                _k.band_lu(abT, kl, ku, ipiv)
+            elif which == 3:
+                rb[:] = 1.0
+                _k.band_solve(abT, kl, ku, ipiv, rb)
+            elif which == 4:
+                yt[:] = y0
+                _k._project_fluxes(yt, kd, tmp3)
+            elif which == 5:
+                _k.scalar_outputs(y0[:nx], y0[nx:], I, 1.0, od, out)
+            else:
+                yt[:] = y0
+                _k.newton_step(yt, hist, gam, I, thermal, kd, 1e-9, 12, project, sens)
+        return 0
+
+    names = (
+        "assemble+jac",
+        "assemble (residual only)",
+        "band_lu",
+        "band_solve",
+        "_project_fluxes_pu",
+        "scalar_outputs",
+        "newton_step (whole)",
+    )
+    best = dict.fromkeys(names, np.inf)
+    for which in range(len(names)):
+        parts(y, hist, gam, model.one_c, kd, od, 1, which)
+    for _ in range(5):
+        for which, name in enumerate(names):
+            c0 = time.process_time()
+            parts(y, hist, gam, model.one_c, kd, od, reps, which)
+            best[name] = min(best[name], (time.process_time() - c0) / reps * 1e6)
+    return best
+
+
+def layer_costs(params: str, n_cells: int, steps: int) -> dict[str, float]:
+    """CPU us per cell-step: DFN.step (+ margins) in a loop, and BatchDFN.step (+ margins)."""
+    model = DFN(params)
+    cs = constraints.default_for(model.params)
+    rng = np.random.default_rng(0)
+    sched = np.repeat(rng.uniform(-1, 1, (steps // 10 + 1, n_cells)), 10, axis=0)[:steps]
+    sched = sched * model.one_c
+    res = {}
+    s0 = model.initial_state(soc=0.5)
+    states = [s0] * n_cells
+    c0 = time.process_time()
+    for k in range(steps):
+        for i in range(n_cells):
+            states[i], out = model.step(states[i], float(sched[k, i]), 1.0)
+    res["DFN.step (loop)"] = (time.process_time() - c0) / (steps * n_cells) * 1e6
+    states = [s0] * n_cells
+    c0 = time.process_time()
+    for k in range(steps):
+        for i in range(n_cells):
+            states[i], out = model.step(states[i], float(sched[k, i]), 1.0)
+            cs.margins(out)
+    res["DFN.step + margins (loop)"] = (time.process_time() - c0) / (steps * n_cells) * 1e6
+    bm = BatchDFN(params, n_cells, threads=1)
+    bs = bm.initial_state(soc=0.5)
+    bm.step(bs, sched[0], 1.0)
+    c0 = time.process_time()
+    for k in range(steps):
+        bs, out = bm.step(bs, sched[k], 1.0)
+        cs.margins_batch(out)
+    res[f"BatchDFN.step + margins_batch (N={n_cells}, 1 thread)"] = (
+        (time.process_time() - c0) / (steps * n_cells) * 1e6
+    )
+    return res
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", default="paper")
+    ap.add_argument("--steps", type=int, default=60)
+    ap.add_argument("--n", type=int, default=64, help="cells of the layer measurement")
+    args = ap.parse_args(argv)
+    model = DFN(args.params)
+    costs = part_costs(model)
+    counts, n = count_calls(DFN(args.params), args.steps)
+    print(
+        f"{args.params}: n = {model.n} unknowns, kl = {model._engine.kd.kl}, "
+        f"ku = {model._engine.kd.ku}, thermal = {model.thermal}"
+    )
+    print("| part | calls per step | CPU us per call | us per step |")
+    print("|---|---:|---:|---:|")
+    total = 0.0
+    for name in ("assemble+jac", "assemble (residual only)", "band_lu", "band_solve",
+                 "_project_fluxes_pu"):  # fmt: skip
+        c = counts[name] / n
+        us = costs[name]
+        total += c * us
+        print(f"| {name} | {c:.2f} | {us:.2f} | {c * us:.1f} |")
+    print(f"| scalar_outputs | 1 | {costs['scalar_outputs']:.2f} | {costs['scalar_outputs']:.1f} |")
+    print(f"| sum of parts | | | {total + costs['scalar_outputs']:.1f} |")
+    print(f"| newton_step at the probe state | | | {costs['newton_step (whole)']:.1f} |")
+    print(
+        f"Newton iterations per step: {counts['iterations'] / n:.2f}, "
+        f"newton_step calls per step: {counts['newton_step'] / n:.2f}"
+    )
+    for k, v in layer_costs(args.params, args.n, args.steps).items():
+        print(f"{k}: {v:.1f} CPU us per cell-step")
+
+
+if __name__ == "__main__":
+    main()
