@@ -37,8 +37,11 @@ from battery_env.model import kernel as _k  # noqa: E402
 _PARTS = ("_assemble", "band_lu", "band_solve", "_project_fluxes_pu")
 
 
-def count_calls(model: DFN, n_steps: int, seed: int = 0) -> tuple[Counter, int]:
-    """Calls of each kernel part over ``n_steps`` 1 s steps of one cell (Python-run Newton)."""
+def count_calls(
+    model: DFN, n_steps: int, seed: int = 0, every: int = 10, c_range=(-1.0, 1.0)
+) -> tuple[Counter, int]:
+    """Calls of each kernel part over ``n_steps`` 1 s steps of one cell (Python-run Newton),
+    the current uniform in ``c_range`` C, new every ``every`` steps."""
     counts: Counter = Counter()
     saved = {name: getattr(_k, name) for name in _PARTS}
 
@@ -74,8 +77,8 @@ def count_calls(model: DFN, n_steps: int, seed: int = 0) -> tuple[Counter, int]:
         _c._k.newton_call = py_newton
         cur = 0.0
         for k in range(n_steps):
-            if k % 10 == 0:
-                cur = float(rng.uniform(-1.0, 1.0)) * model.one_c
+            if k % every == 0:
+                cur = float(rng.uniform(*c_range)) * model.one_c
             s, _ = model.step(s, cur, 1.0)
     finally:
         for name, fn in saved.items():
@@ -205,10 +208,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--params", default="paper")
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--n", type=int, default=64, help="cells of the layer measurement")
+    ap.add_argument("--every", type=int, default=10, help="steps between current changes")
+    ap.add_argument("--c-range", nargs=2, type=float, default=[-1.0, 1.0], help="C-rates")
     args = ap.parse_args(argv)
     model = DFN(args.params)
     costs = part_costs(model)
-    counts, n = count_calls(DFN(args.params), args.steps)
+    counts, n = count_calls(DFN(args.params), args.steps, every=args.every, c_range=args.c_range)
     print(
         f"{args.params}: n = {model.n} unknowns, kl = {model._engine.kd.kl}, "
         f"ku = {model._engine.kd.ku}, thermal = {model.thermal}"

@@ -321,3 +321,27 @@ def test_threaded_and_serial_kernels_have_their_own_cache_entries():
     assert not ser.targetoptions.get("parallel", False)
     assert par.py_func.__qualname__ != ser.py_func.__qualname__
     assert par.py_func.__code__.co_code == ser.py_func.__code__.co_code
+
+
+def test_row_states_are_read_only_views_equal_to_cell_states():
+    """BatchDFN._row_states (the vector env's per-cell States): the same fields as
+    cell_state, as read-only views of the batch arrays, trusted by the cell's model (with and
+    without history)."""
+    bm = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 1e-5]})
+    bs0 = bm.initial_state(soc=0.5)
+    bs1, _ = bm.step(bs0, np.array([10.0, -20.0, 5.0]), 1.0)
+    for bs in (bs0, bs1):
+        views = bm._row_states(bs, [2, 0, 1])
+        for i, s in zip([2, 0, 1], views, strict=True):
+            ref = bm.cell_state(bs, i)
+            for fld in ("time", "current", "dt_prev", "current_prev"):
+                assert getattr(s, fld) == getattr(ref, fld), fld
+            for fld in ("x", "z", "x_prev", "z_prev", "sens"):
+                a, b = getattr(s, fld), getattr(ref, fld)
+                assert (a is None) == (b is None), fld
+                if a is not None:
+                    assert np.array_equal(a, b) and not a.flags.writeable, fld
+            m = bm.model_of(i)
+            assert m.check_state(s) is s and s.signature is m.signature
+            s2, _ = m.step(s, 1.0, 1.0)  # steps as a single State
+            assert s2.time == s.time + 1.0
