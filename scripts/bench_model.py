@@ -579,19 +579,20 @@ def print_trajectory_table(rows: list[dict]) -> None:
     steps of the same case (wall)."""
     print(
         "| case | method | wall ms | CPU ms | cut-off at [s] | (internal) steps "
-        "| vs 1 s: max dV [mV], event dt [s] | wall / long steps |"
+        "| vs 1 s: max dV [mV], event dt [s] | wall / long steps | CPU / long steps |"
     )
-    print("|---|---|---:|---:|---:|---:|---|---:|")
+    print("|---|---|---:|---:|---:|---:|---|---:|---:|")
     base = {}
     for r in rows:
         if r["method"].startswith("battery_env long steps (simulate_until"):
-            base[r["case"]] = r["wall_ms"]
+            base[r["case"]] = (r["wall_ms"], r["cpu_ms"])
     for r in rows:
         acc = f"{r['dv_mv']:.3f}, {r['dt_event']:+.3f}" if "dv_mv" in r else ""
-        ratio = r["wall_ms"] / base[r["case"]]
+        ratio = r["wall_ms"] / base[r["case"]][0]
+        cratio = r["cpu_ms"] / base[r["case"]][1]
         print(
             f"| {r['case']} | {r['method']} | {r['wall_ms']:.1f} | {r['cpu_ms']:.1f} "
-            f"| {r['t_end']:.1f} | {r['steps']} | {acc} | {ratio:.1f}x |"
+            f"| {r['t_end']:.1f} | {r['steps']} | {acc} | {ratio:.1f}x | {cratio:.1f}x |"
         )
 
 

@@ -312,15 +312,21 @@ def write_results(rows: list[dict], out: Path, meta: dict) -> None:
     if traj:
         lines = [
             "| set | case | method | wall ms | CPU ms | (internal) steps "
-            "| vs 1 s: max dV [mV], event dt [s] | CPU before / now |",
-            "|---|---|---|---:|---:|---:|---|---:|",
+            "| vs 1 s: max dV [mV], event dt [s] | wall / long steps | CPU / long steps |",
+            "|---|---|---|---:|---:|---:|---|---:|---:|",
         ]
+        base = {
+            (r["params"], r["case"]): r
+            for r in traj
+            if r["method"].startswith("battery_env long steps (simulate_until")
+        }
         for r in traj:
             acc = f"{r['dv_mv']:.3f}, {r['dt_event']:+.3f}" if "dv_mv" in r else ""
-            ratio = f"{r['ratio_old_new_cpu']:.2f}x" if "ratio_old_new_cpu" in r else ""
+            b = base[(r["params"], r["case"])]
             lines.append(
                 f"| {r['params']} | {r['case']} | {r['method']} | {r['wall_ms']:.1f} "
-                f"| {r['cpu_ms']:.1f} | {r['steps']} | {acc} | {ratio} |"
+                f"| {r['cpu_ms']:.1f} | {r['steps']} | {acc} "
+                f"| {r['wall_ms'] / b['wall_ms']:.1f}x | {r['cpu_ms'] / b['cpu_ms']:.1f}x |"
             )
         (out / "trajectory.md").write_text("\n".join(lines) + "\n")
         (out / "trajectory.json").write_text(json.dumps({"meta": meta, "rows": traj}, indent=1))
