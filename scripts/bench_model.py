@@ -34,7 +34,12 @@ internal steps, 0.24 mV from 1 s stepping (511 ms, 51x), PyBaMM 20 pts 32.9 ms (
 63.5 ms (6.3x); charge 8.7 ms, 0.17 mV, PyBaMM 31.0 / 48.4 ms (3.6x / 5.6x). chen2020
 (15/5/15, 12 shells) discharge 40.5 ms in 75 solves, 0.26 mV (1 s steps 1161 ms), PyBaMM 20
 pts 25.2 ms (0.6x), 30 pts 54.3 ms (1.3x); charge 26.6 ms against 19.1 / 32.8 ms. PyBaMM's
-20-point DFN is the less accurate model (see the step benchmark above).
+20-point DFN is the less accurate model (see the step benchmark above). With the kept Newton
+factorisation and the one-call checked step (``--compare-reuse`` times both, interleaved;
+load 5-10, CPU ms): marquis2019 discharge 6.6 ms (before 9.4), PyBaMM 20 pts 43.5 ms (6.6x),
+30 pts 67.8 ms; charge 5.6 ms (7.9), PyBaMM 32.6 / 54.7 ms (5.8x / 9.8x); chen2020 discharge
+19.1 ms (32.0), PyBaMM 28.6 / 49.9 ms (1.5x / 2.6x); charge 13.0 ms (23.2), PyBaMM 22.2 ms
+(1.7x); voltages unchanged to 0.001 mV (``results/scale/trajectory.md``).
 
 ``--compare`` times two checkouts of the project in one process, interleaved (old, new, old,
 new, ...), on the same profile and reports each one's best CPU time per step and the ratio:

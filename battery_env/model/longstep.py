@@ -44,9 +44,10 @@ currents, but stops steps of minutes from converging), then with it. On the comp
 the factorised Newton matrix is kept across the internal steps of a segment and reused while
 the BDF coefficient stays within 30 % (:mod:`~battery_env.model.kernel_reuse`), and the
 predictor, the step and the error norm of a checked step run in one kernel call
-(:func:`~battery_env.model.kernel_reuse.checked_step`): measured on full 1C discharges,
-chen2020 (491 unknowns) 1.4x and marquis2019 1.5x less CPU than a fresh factorisation per
-solve and one kernel call per part (``scripts/bench_scale.py --sections trajectory``).
+(:func:`~battery_env.model.kernel_reuse.checked_step`): measured on full 1C discharges and
+charges, marquis2019 1.4x and chen2020 (491 unknowns) 1.7-1.8x less CPU than a fresh
+factorisation in every solve, the former Newton tolerance and one kernel call per part
+(``scripts/bench_scale.py --sections trajectory``; the same events and voltages).
 A step whose Newton iteration still fails is retried 4x shorter,
 down to 1 ms; then the model's usual :class:`~battery_env.model.errors.ModelDomainError` or
 :class:`~battery_env.model.errors.SolverError` is raised (the input state is never modified:
