@@ -51,6 +51,8 @@ import numpy as np
 
 try:
     from stable_baselines3.common.callbacks import BaseCallback
+
+    from battery_env.envs.sb3 import SB3VecEnv
 except ModuleNotFoundError as _err:  # the base install: say what to install, not a traceback
     from .cli import RL_EXTRA_HINT
 
@@ -60,7 +62,18 @@ except ModuleNotFoundError as _err:  # the base install: say what to install, no
 from . import hyperparams as H
 from .envs import env_factory
 
-__all__ = ["StopAtStepsCallback", "TimeBudgetCallback", "build_model", "main", "train"]
+__all__ = [
+    "GovernedSB3VecEnv",
+    "StopAtStepsCallback",
+    "TimeBudgetCallback",
+    "build_model",
+    "main",
+    "native_vec_env",
+    "train",
+]
+
+#: VecEnv kinds of ``--vec``.
+VECS = ("dummy", "subproc", "native")
 
 _ACTIVATIONS = {"tanh": "Tanh", "relu": "ReLU", "elu": "ELU", "leaky_relu": "LeakyReLU"}
 
@@ -140,8 +153,202 @@ class TimeBudgetCallback(BaseCallback):
         return True
 
 
+def _summary_to_info(env: Any, info: dict[str, Any]) -> None:
+    """What :class:`agents.envs.EpisodeSummaryInfo` adds to the final ``info`` of an episode.
+
+    The native vector env steps its sub-environments with ``step_current``, below any
+    wrapper, so the adapter does the wrapper's work itself (same keys, same values).
+    """
+    from .envs import SUMMARY_KEYS
+
+    summary = info.get("summary")
+    if summary is None:
+        return
+    for key in SUMMARY_KEYS:
+        if key in summary:
+            info[key] = summary[key]
+    ct = summary.get("charge_time_s")
+    info["charge_time_s"] = float("nan") if ct is None else float(ct)
+    worst = summary.get("worst_margins", {})
+    info["worst_margin_norm"] = min(
+        (
+            worst[c.name] / env.cost_scales[c.name]
+            for c in env.constraints
+            if c.hard and c.name in worst
+        ),
+        default=float("nan"),
+    )
+
+
+class GovernedSB3VecEnv(SB3VecEnv):
+    """SB3 ``VecEnv`` on a native vector env whose actions a batched governor shields.
+
+    The SB3 twin of :class:`governors.batch.GovernedVectorEnv` (which is a Gymnasium
+    vector wrapper with next-step autoreset, and which
+    :class:`~battery_env.envs.sb3.SB3VecEnv` cannot wrap: it steps the cells itself).
+    Per step, as :class:`governors.GovernorWrapper` does for one env: the action of cell
+    ``i`` is its reference ``envs[i].action_to_current(a_i)``; the batched governor
+    scales all references in one call; the governed current goes down as the action
+    ``current_to_action(current)`` with the governor's simulated period offered to the
+    cell (not simulated again). SB3 conventions as in ``SB3VecEnv`` (same-step
+    autoreset, ``terminal_observation``, ``TimeLimit.truncated``); ``info`` gains the
+    governor's entries (``beta``, ``i_ref``, ``i_applied``, ``n_forward_sims``,
+    ``limiting``, ``governor_feasible``) and, on an episode's last step, the summary
+    keys of :class:`agents.envs.EpisodeSummaryInfo`. A cell's governor memory is reset
+    with its episode. The same seeds give the same trajectories as a ``DummyVecEnv`` of
+    :func:`agents.envs.make_env` shielded envs (tested).
+
+    Parameters
+    ----------
+    venv : CellVectorEnv
+        ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``.
+    governor : BatchMRG or BatchLMRG
+        Over ``N`` cells of ``venv``'s model.
+    """
+
+    def __init__(self, venv: Any, governor: Any) -> None:
+        super().__init__(venv)
+        if governor.n_cells != self.num_envs:
+            raise ValueError(
+                f"governor: governs {governor.n_cells} cells, the env has {self.num_envs}"
+            )
+        self.governor = governor
+        e0 = self.venv.envs[0]
+        self._substeps = int(e0.substeps)
+        h = e0.dt / e0.substeps
+        self._reuse = (
+            governor.model is self.venv.model
+            and abs(governor.dt - h) <= 1e-9 * h
+            and governor.horizon >= e0.dt * (1.0 - 1e-9)
+        )
+
+    def reset(self) -> np.ndarray:
+        """Reset every cell and forget every governor memory."""
+        obs = super().reset()
+        self.governor.reset()
+        return obs
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        """Govern every cell's reference, step, reset ended episodes (same step)."""
+        if self._actions is None:
+            raise RuntimeError("step_wait: call step_async(actions) first")
+        a = np.asarray(self._actions)
+        self._actions = None
+        n = self.num_envs
+        if a.shape == (n,):
+            a = a.reshape(n, 1)
+        if a.dtype.kind not in "iuf" or a.shape != (n, 1):
+            raise ValueError(f"actions: must be an array of shape ({n}, 1), got {a.shape}")
+        venv = self.venv
+        if not venv._started.all():
+            raise RuntimeError("step_wait: call reset() before step()")
+        envs = venv.envs
+        cells = list(range(n))
+        states = [envs[i].state for i in cells]
+        results = self.governor(states, [envs[i].action_to_current(a[i]) for i in cells])
+        currents = []
+        for i, s, res in zip(cells, states, results, strict=True):
+            if self._reuse and res.steps:
+                envs[i].offer_transition(s, res.current, res.steps[: self._substeps])
+            # the action GovernorWrapper would send, and the current it asks for
+            currents.append(envs[i].action_to_current(envs[i].current_to_action(res.current)))
+        stepped = venv._advance(cells, currents)
+        rewards = np.zeros(n, dtype=np.float32)
+        dones = np.zeros(n, dtype=np.bool_)
+        infos = []
+        for i, (obs, r, te, tr, info) in enumerate(stepped):
+            info.update(results[i].info())
+            rewards[i] = r
+            done = te or tr
+            dones[i] = done
+            info["TimeLimit.truncated"] = tr and not te
+            if done:
+                _summary_to_info(envs[i], info)
+                info["terminal_observation"] = obs
+                obs, self.reset_infos[i] = venv._reset_env(i)
+                self.governor.reset([i])
+            self._obs[i] = obs
+            infos.append(info)
+        return self._obs.copy(), rewards, dones, infos
+
+
+def native_vec_env(
+    env_id: str,
+    n_envs: int,
+    env_kwargs: dict[str, Any] | None = None,
+    governor: str = "none",
+    governor_kwargs: dict[str, Any] | None = None,
+):
+    """An SB3 ``VecEnv`` of ``n_envs`` cells on the native vector env, shielded or not.
+
+    Parameters
+    ----------
+    env_id : str
+        A battery_env id with a native vector entry point (``gym.make_vec``).
+    n_envs : int
+        Number of cells.
+    env_kwargs : dict, optional
+        Task arguments (as in a config; a ``"sensor"`` dict becomes a ``Sensor``).
+    governor : {"none", "mrg", "lmrg"}
+        ``"mrg"``: a :class:`governors.batch.BatchMRG` over the cells; ``"lmrg"``: a
+        :class:`governors.batch.BatchLMRG`; ``"none"``: the plain
+        :class:`battery_env.envs.sb3.SB3VecEnv`.
+    governor_kwargs : dict, optional
+        Governor arguments (``horizon`` / ``dt`` of ``None``: the env's control period /
+        sub-step, as in :func:`agents.envs.build_governor`).
+
+    Returns
+    -------
+    VecEnv
+        ``SB3VecEnv`` or :class:`GovernedSB3VecEnv`.
+    """
+    import gymnasium as gym
+
+    from .envs import gym_kwargs
+
+    if governor not in H.GOVERNOR_DEFAULTS:
+        raise ValueError(
+            f"governor: expected one of {tuple(H.GOVERNOR_DEFAULTS)}, got {governor!r}"
+        )
+    venv = gym.make_vec(
+        env_id,
+        num_envs=int(n_envs),
+        vectorization_mode="vector_entry_point",
+        **gym_kwargs(env_kwargs),
+    )
+    if governor == "none":
+        return SB3VecEnv(venv)
+    from governors.batch import BatchLMRG, BatchMRG
+
+    base = venv.unwrapped
+    e0 = base.envs[0]
+    kw = dict(governor_kwargs or {})
+    if kw.get("horizon") is None:
+        kw["horizon"] = float(e0.dt)
+    if kw.get("dt") is None:
+        kw["dt"] = float(e0.dt) / int(e0.substeps)
+    cls = BatchMRG if governor == "mrg" else BatchLMRG
+    return GovernedSB3VecEnv(venv, cls(base.model, base.num_envs, **kw))
+
+
 def _vec_env(cfg: dict[str, Any], n_envs: int, seed: int, monitor: str | bool, vec: str):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    from stable_baselines3.common.vec_env.vec_monitor import VecMonitor
+
+    if vec == "native":
+        from .envs import MONITOR_KEYS
+
+        venv = native_vec_env(
+            cfg["env_id"],
+            n_envs,
+            cfg["env_kwargs"],
+            cfg["governor"],
+            cfg.get("train_governor_kwargs") or cfg["governor_kwargs"],
+        )
+        if monitor is False or monitor is None:
+            return venv
+        filename = None if monitor is True else f"{monitor}vec"
+        return VecMonitor(venv, filename=filename, info_keywords=MONITOR_KEYS)
 
     fns = [
         env_factory(
@@ -212,6 +419,7 @@ def train(
     checkpoint_freq: int = 10_000,
     time_budget_s: float | None = None,
     stop_at_steps: int | None = None,
+    train_governor_kwargs: dict[str, Any] | None = None,
     progress_bar: bool = True,
     vec: str = "dummy",
     tensorboard: bool = True,
@@ -261,8 +469,15 @@ def train(
         Stop at this step count the way a time budget does (repeats a budget-ended run).
     progress_bar : bool
         SB3's (tqdm + rich) progress bar.
-    vec : {"dummy", "subproc"}
-        VecEnv class.
+    train_governor_kwargs : dict, optional
+        The shield's arguments during training only (e.g. a coarser ``tol``); the model
+        is evaluated (``EvalCallback``, :mod:`agents.evaluate`, :func:`agents.zoo.make_env`)
+        in the shield of ``governor_kwargs``. Default: ``governor_kwargs``.
+    vec : {"dummy", "subproc", "native"}
+        VecEnv: SB3's ``DummyVecEnv`` / ``SubprocVecEnv`` of :func:`agents.envs.make_env`
+        environments, or ``"native"``: the ``n_envs`` cells of one native vector env
+        (``gym.make_vec``) with a batched shield, :func:`native_vec_env` (full-state
+        shields only, no estimator), under SB3's ``VecMonitor``.
     tensorboard : bool
         Write TensorBoard logs to ``out/tb``.
     verbose : int
@@ -284,14 +499,18 @@ def train(
         raise ValueError(
             f"governor: expected one of {tuple(H.GOVERNOR_DEFAULTS)}, got {governor!r}"
         )
-    if vec not in ("dummy", "subproc"):
-        raise ValueError(f"vec: expected 'dummy' or 'subproc', got {vec!r}")
+    if vec not in VECS:
+        raise ValueError(f"vec: expected one of {VECS}, got {vec!r}")
     if estimator not in H.ESTIMATOR_DEFAULTS:
         raise ValueError(
             f"estimator: expected one of {tuple(H.ESTIMATOR_DEFAULTS)}, got {estimator!r}"
         )
     if estimator != "none" and governor == "none":
         raise ValueError(f"estimator: {estimator!r} needs a shield (governor 'mrg' or 'lmrg')")
+    if vec == "native" and estimator != "none":
+        raise ValueError("vec: 'native' has no batched state estimator; use 'dummy' or 'subproc'")
+    if train_governor_kwargs is not None and governor == "none":
+        raise ValueError("train_governor_kwargs: given without a governor")
     if backoff is None:
         backoff = H.BACKOFF_DEFAULT[estimator]
     out = Path(out)
@@ -308,6 +527,9 @@ def train(
         "governor_kwargs": dict(
             H.GOVERNOR_DEFAULTS[governor] if governor_kwargs is None else governor_kwargs
         ),
+        "train_governor_kwargs": None
+        if train_governor_kwargs is None
+        else dict(train_governor_kwargs),
         "estimator": estimator,
         "estimator_kwargs": dict(
             H.ESTIMATOR_DEFAULTS[estimator] if estimator_kwargs is None else estimator_kwargs
@@ -369,7 +591,8 @@ def train(
     if stop_at_steps is not None:
         callbacks.append(StopAtStepsCallback(stop_at_steps))
 
-    t0 = time.perf_counter()
+    load_before = _load_average()
+    t0, c0 = time.perf_counter(), time.process_time()
     model.learn(
         total_timesteps=int(timesteps),
         callback=callbacks,
@@ -377,6 +600,7 @@ def train(
         tb_log_name=algo,
     )
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
 
     model.save(out / "model.zip")
     venv.save(str(out / "vecnormalize.pkl"))
@@ -385,12 +609,10 @@ def train(
             "timesteps_done": int(model.num_timesteps),
             "stopped_by_time_budget": bool(budget is not None and budget.stopped),
             "wall_time_s": round(wall, 1),
-            "episodes": int(
-                sum(
-                    len(getattr(e, "get_episode_rewards", list)())
-                    for e in getattr(venv.venv, "envs", [])
-                )
-            ),
+            # this process's CPU time (all its threads; not SubprocVecEnv's workers)
+            "cpu_time_s": round(cpu, 1),
+            "load_average": {"before": load_before, "after": _load_average()},
+            "episodes": _episodes(venv.venv),
             "versions": _versions(),
         }
     )
@@ -400,6 +622,23 @@ def train(
     (out / "config.json").write_text(json.dumps(cfg, indent=2, sort_keys=False) + "\n")
     venv.close()
     return cfg
+
+
+def _load_average() -> list[float] | None:
+    """The machine's 1, 5 and 15 min load averages (None where the OS has none)."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
+
+
+def _episodes(venv: Any) -> int:
+    """Episodes finished during training (VecMonitor's count, or the Monitors')."""
+    if hasattr(venv, "episode_count"):
+        return int(venv.episode_count)
+    return int(
+        sum(len(getattr(e, "get_episode_rewards", list)()) for e in getattr(venv, "envs", []))
+    )
 
 
 def _repeat_steps(cfg: dict[str, Any]) -> tuple[int, int | None]:
@@ -430,6 +669,12 @@ def _cli_args(cfg: dict[str, Any]) -> list[str]:
         f"'{json.dumps(cfg['env_kwargs'])}'",
         "--governor-kwargs",
         f"'{json.dumps(cfg['governor_kwargs'])}'",
+        *(
+            []
+            if cfg.get("train_governor_kwargs") is None
+            else ["--train-governor-kwargs", f"'{json.dumps(cfg['train_governor_kwargs'])}'"]
+        ),
+        *([] if cfg.get("vec", "dummy") == "dummy" else ["--vec", cfg["vec"]]),
         *(
             []
             if cfg.get("estimator", "none") == "none"
@@ -467,6 +712,13 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--env-kwargs", type=json.loads, default=None, help="JSON dict")
     ap.add_argument("--governor-kwargs", type=json.loads, default=None, help="JSON dict")
     ap.add_argument(
+        "--train-governor-kwargs",
+        type=json.loads,
+        default=None,
+        help="JSON dict: the shield's arguments during training only (evaluation: "
+        "--governor-kwargs)",
+    )
+    ap.add_argument(
         "--observation",
         choices=H.OBSERVATIONS,
         default=None,
@@ -503,12 +755,23 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--checkpoint-freq", type=int, default=10_000)
     ap.add_argument("--time-budget-s", type=float, default=None)
     ap.add_argument(
+        "--wall-minutes",
+        type=float,
+        default=None,
+        help="time budget in minutes (= --time-budget-s 60*M): stop training, save",
+    )
+    ap.add_argument(
         "--stop-at-steps",
         type=int,
         default=None,
         help="stop at this step count as a time budget would (exact repeats)",
     )
-    ap.add_argument("--vec", choices=("dummy", "subproc"), default="dummy")
+    ap.add_argument(
+        "--vec",
+        choices=VECS,
+        default="dummy",
+        help="'native': one native vector env of --n-envs cells, batched shield",
+    )
     ap.add_argument("--no-progress-bar", action="store_true")
     ap.add_argument("--no-tensorboard", action="store_true")
     ap.add_argument("-v", "--verbose", type=int, default=0)
@@ -534,6 +797,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             estimator=cfg.get("estimator", "none"),
             estimator_kwargs=cfg.get("estimator_kwargs") or {},
             backoff=cfg.get("backoff", 0.0),
+            train_governor_kwargs=cfg.get("train_governor_kwargs"),
             n_envs=cfg["n_envs"],
             vec=cfg.get("vec", "dummy"),
             eval_freq=cfg["eval_freq"],
@@ -543,6 +807,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     else:
         if args.algo is None:
             _parser().error("--algo is required (or --config)")
+        if args.wall_minutes is not None and args.time_budget_s is not None:
+            _parser().error("give --wall-minutes or --time-budget-s, not both")
+        budget_s = args.time_budget_s
+        if args.wall_minutes is not None:
+            budget_s = 60.0 * args.wall_minutes
         hp = dict(H.SMOKE_OVERRIDES[args.algo]) if args.smoke else {}
         hp.update(args.hyperparams or {})
         env_kwargs = args.env_kwargs
@@ -571,8 +840,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             eval_freq=args.eval_freq,
             eval_episodes=args.eval_episodes,
             checkpoint_freq=args.checkpoint_freq,
-            time_budget_s=args.time_budget_s,
+            time_budget_s=budget_s,
             stop_at_steps=args.stop_at_steps,
+            train_governor_kwargs=args.train_governor_kwargs,
         )
     cfg = train(
         out=args.out,

@@ -316,3 +316,117 @@ def test_default_evaluation_takes_the_agents_of_the_baselines_task():
     same_c, other_c = same_task_agents(zoo.list(), {"params": "chen2020", "initial_soc": 0.1})
     assert same_c == ["td3-fastcharge-chen2020-mrg"]
     assert sorted(same + other) == sorted(same_c + other_c) == sorted(zoo.list())
+
+
+# ---------------------------------------------------------------- fast training (issue 13)
+#: Short episodes (start near the target) so that a few dozen steps see autoresets.
+SHORT_ENV = {**CHEAP_ENV, "initial_soc": [0.70, 0.75]}
+
+
+def test_native_governed_vec_env_equals_dummy_vec_env_of_shielded_envs():
+    """``--vec native`` (one native vector env, batched MRG) is the DummyVecEnv of
+    ``make_env(..., governor="mrg")`` envs: same observations, rewards, dones, governor
+    entries, terminal observations and episode summaries, bit for bit."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.envs import env_factory
+    from agents.train import GovernedSB3VecEnv, native_vec_env
+
+    gk = H.GOVERNOR_DEFAULTS["mrg"]
+    kw = dict(env_id="battery_env/FastCharge-v0", env_kwargs=SHORT_ENV, governor="mrg")
+    native = native_vec_env(n_envs=2, governor_kwargs=gk, **kw)
+    assert isinstance(native, GovernedSB3VecEnv) and native._reuse
+    dummy = DummyVecEnv([env_factory(rank=i, governor_kwargs=gk, **kw) for i in range(2)])
+    native.seed(5)
+    dummy.seed(5)
+    np.testing.assert_array_equal(native.reset(), dummy.reset())
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(24):
+        a = rng.uniform(0.2, 1.0, (2, 1)).astype(np.float32)
+        o1, r1, d1, i1 = native.step(a)
+        o2, r2, d2, i2 = dummy.step(a)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(d1, d2)
+        for x, y in zip(i1, i2, strict=True):
+            for key in ("beta", "i_applied", "n_forward_sims", "limiting", "TimeLimit.truncated"):
+                assert x[key] == y[key], key
+            if "terminal_observation" in y:
+                ends += 1
+                np.testing.assert_array_equal(x["terminal_observation"], y["terminal_observation"])
+                for key in MONITOR_KEYS:
+                    assert x[key] == y[key] or (x[key] != x[key] and y[key] != y[key]), key
+    assert ends >= 2  # autoresets were compared
+
+
+def test_training_native_shielded_with_wall_budget(tmp_path):
+    """``--vec native --wall-minutes``: the budget stops training and saves; the config keeps
+    the training shield apart from the evaluation shield and repeats the run exactly."""
+    import torch
+    from stable_baselines3 import PPO
+
+    first = tmp_path / "first"
+    args = [
+        "--algo",
+        "ppo",
+        "--governor",
+        "mrg",
+        "--vec",
+        "native",
+        "--n-envs",
+        "4",
+        "--train-governor-kwargs",
+        json.dumps({"horizon": None, "dt": None, "tol": 0.02}),
+        "--timesteps",
+        "100000",
+        "--wall-minutes",
+        "0.05",
+        "--seed",
+        "2",
+        "--smoke",
+        "--hyperparams",
+        json.dumps({"n_steps": 8, "batch_size": 16}),  # updates within the budget
+        "--env-kwargs",
+        json.dumps(SHORT_ENV),
+        "--eval-freq",
+        "0",
+        "--checkpoint-freq",
+        "0",
+        "--no-progress-bar",
+        "--no-tensorboard",
+    ]
+    cfg = train_main([*args, "--out", str(first)])
+    assert cfg["stopped_by_time_budget"] and cfg["time_budget_s"] == pytest.approx(3.0)
+    done = cfg["timesteps_done"]
+    assert done >= 4 and done % 4 == 0 and f"--stop-at-steps {done}" in cfg["command"]
+    assert cfg["vec"] == "native" and "--vec native" in cfg["command"]
+    assert cfg["cpu_time_s"] > 0 and len(cfg["load_average"]["before"]) == 3
+    assert cfg["episodes"] >= 1  # VecMonitor counted the (short) episodes
+    with open(first / "monitor" / "vec.monitor.csv") as f:
+        f.readline()
+        assert set(MONITOR_KEYS) <= set(next(csv.reader(f)))
+    # evaluated in the standard shield, not the coarse training one
+    assert cfg["governor_kwargs"] == H.GOVERNOR_DEFAULTS["mrg"]
+    assert cfg["train_governor_kwargs"]["tol"] == 0.02
+    assert zoo.make_env(first).env.governor.tol == 0.005
+    again = train_main(
+        ["--config", str(first / "config.json"), "--out", str(tmp_path / "b"), *args[-2:]]
+    )
+    assert again["timesteps_done"] == done and not again["stopped_by_time_budget"]
+    a = PPO.load(first / "model.zip").policy.state_dict()
+    b = PPO.load(tmp_path / "b" / "model.zip").policy.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_native_vec_arguments_are_checked(tmp_path):
+    from agents.train import train
+
+    with pytest.raises(ValueError, match="vec"):
+        train("ppo", vec="ray", out=tmp_path)
+    with pytest.raises(ValueError, match="vec"):
+        train("ppo", governor="mrg", estimator="ekf", vec="native", out=tmp_path)
+    with pytest.raises(ValueError, match="train_governor_kwargs"):
+        train("ppo", train_governor_kwargs={"tol": 0.02}, out=tmp_path)
+    with pytest.raises(SystemExit):
+        train_main(["--algo", "ppo", "--wall-minutes", "1", "--time-budget-s", "60", "--out", "x"])
