@@ -32,6 +32,8 @@ steps per agent (a shielded step costs several forward simulations of the MRG). 
 - ``VecNormalize`` on observations and rewards (clip 10) for all three.
 
 :data:`SMOKE_OVERRIDES` shrinks everything for the test-suite's few-thousand-step runs.
+:data:`PRESETS` are whole training recipes (``--preset fast``: a shielded agent at the governed
+maximum within a 10 minute budget, issue 13).
 """
 
 from __future__ import annotations
@@ -49,10 +51,12 @@ __all__ = [
     "OBSERVATIONS",
     "HYPERPARAMS",
     "N_ENVS",
+    "PRESETS",
     "SMOKE_OVERRIDES",
     "VECNORMALIZE",
     "default_env_kwargs",
     "get_hyperparams",
+    "merge_overrides",
 ]
 
 #: Algorithms :mod:`agents.train` knows.
@@ -197,6 +201,57 @@ SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
 }
 
 
+#: Training recipes for ``python -m agents.train --preset NAME``: defaults of the command-line
+#: options (``algo``, ``governor``, ``vec``, ``n_envs``, ``wall_minutes``, ``eval_freq``,
+#: ``checkpoint_freq``) and hyperparameter overrides (``hyperparams``, applied on top of
+#: :data:`HYPERPARAMS`; ``--hyperparams`` overrides them in turn). Options given explicitly
+#: win over the preset's.
+#:
+#: ``fast`` (issue 13: a shielded agent within 2 % of the governed maximum in <= 10 min of
+#: training wall time on 2 cores). PPO inside the MRG shield on ONE native vector env of 16
+#: cells (``--vec native``: batched MRG trials, SB3 adapter
+#: :class:`agents.train.GovernedSB3VecEnv`), with the standard shield (tol 0.005, one 10 s
+#: period in 1 s steps) in training and evaluation, and the default FastCharge reward
+#: (with the SOC-progress term). Why it learns in minutes where ``ppo-fastcharge-mrg``
+#: took 45:
+#:
+#: - under the shield the applied current is ``min(request, safe current)``, and with the
+#:   SOC-progress term the reward of a period grows with the applied current: the greedy
+#:   request "as much as possible" is the governed maximum, and every period says so right
+#:   away. ``gamma = 0.95`` / ``gae_lambda = 0.9`` (horizon ~20 periods instead of ~100)
+#:   let PPO use that immediate signal without waiting for a long-horizon critic;
+#: - 16 cells x 32 steps = 512 transitions per update (about 10 episodes), so many updates
+#:   per minute; learning rate 1e-3;
+#: - ``log_std_init = 0`` (std 1 in action units): the samples cover the whole current range
+#:   from the start, so "more current" is tried everywhere; the policy mean rises above the
+#:   action bound +1 (the evaluation's deterministic action is the clipped mean: +1, i.e.
+#:   3C requested, and the shield cuts it to what is safe).
+#:
+#: No evaluation callback and no checkpoints by default (their simulations would count in
+#: the budget); ``--checkpoint-freq`` adds checkpoints (the learning curve).
+PRESETS: dict[str, dict[str, Any]] = {
+    "fast": {
+        "algo": "ppo",
+        "governor": "mrg",
+        "vec": "native",
+        "n_envs": 16,
+        "wall_minutes": 10.0,
+        "timesteps": 1_000_000,
+        "eval_freq": 0,
+        "checkpoint_freq": 0,
+        "hyperparams": {
+            "n_steps": 32,
+            "batch_size": 128,
+            "n_epochs": 10,
+            "learning_rate": 1e-3,
+            "gamma": 0.95,
+            "gae_lambda": 0.9,
+            "policy_kwargs": {"log_std_init": 0.0},
+        },
+    },
+}
+
+
 def get_hyperparams(algo: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """The hyperparameters of ``algo`` with ``overrides`` applied (a fresh deep copy).
 
@@ -226,6 +281,30 @@ def get_hyperparams(algo: str, overrides: dict[str, Any] | None = None) -> dict[
         else:
             hp[key] = copy.deepcopy(value)
     return hp
+
+
+def merge_overrides(*layers: dict[str, Any] | None) -> dict[str, Any]:
+    """Hyperparameter overrides layered left to right (later layers win; ``policy_kwargs``
+    merged key by key, as :func:`get_hyperparams` merges them into the defaults).
+
+    Parameters
+    ----------
+    *layers : dict or None
+        Overrides, e.g. a preset's, then :data:`SMOKE_OVERRIDES`, then the command line's.
+
+    Returns
+    -------
+    dict
+        One override dict (a fresh deep copy).
+    """
+    out: dict[str, Any] = {}
+    for layer in layers:
+        for key, value in (layer or {}).items():
+            if key == "policy_kwargs" and isinstance(value, dict):
+                out.setdefault("policy_kwargs", {}).update(copy.deepcopy(value))
+            else:
+                out[key] = copy.deepcopy(value)
+    return out
 
 
 def default_env_kwargs(algo: str, env_id: str) -> dict[str, Any]:

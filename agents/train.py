@@ -30,6 +30,23 @@ the shield: the MRG acts on its estimate with every constraint tightened by ``--
 estimated standard deviations (:class:`governors.GovernorWrapper`). Rewards, costs and the
 episode summaries stay on the true plant.
 
+Fast shielded training (issue 13)::
+
+    python -m agents.train --preset fast --seed 0 --out DIR     # PPO + MRG, 10 min budget
+
+``--vec native`` trains on ONE native vector env of ``--n-envs`` cells
+(``gym.make_vec(..., vectorization_mode="vector_entry_point")``) under the SB3 adapter
+:class:`GovernedSB3VecEnv`: the shield is a :class:`governors.batch.BatchMRG` (or
+``BatchLMRG``) over the cells, whose trial horizons are simulated in batched model calls;
+same trajectories as the ``DummyVecEnv`` of shielded envs (tested), SB3's ``VecMonitor``
+logging :data:`agents.envs.MONITOR_KEYS` to ``DIR/monitor/vec.monitor.csv``.
+``--train-governor-kwargs`` gives the shield other settings during training only (e.g. a
+coarser ``tol``): evaluation (``EvalCallback``, :mod:`agents.evaluate`, the zoo) always uses
+``--governor-kwargs``. ``--wall-minutes M`` is ``--time-budget-s 60*M``. ``--preset NAME``
+takes a recipe of :data:`agents.hyperparams.PRESETS` (option defaults and hyperparameters;
+options given explicitly win). The config records the training's wall and CPU time
+(``cpu_time_s``: this process, all threads) and the machine's load averages before and after.
+
 Hyperparameters live in :mod:`agents.hyperparams`. ``--time-budget-s`` stops training
 cleanly after that much wall time; the config then records ``timesteps_done``, and
 ``--config`` (or the config's ``command``: ``--stop-at-steps <timesteps_done>``) repeats the
@@ -420,6 +437,7 @@ def train(
     time_budget_s: float | None = None,
     stop_at_steps: int | None = None,
     train_governor_kwargs: dict[str, Any] | None = None,
+    preset: str | None = None,
     progress_bar: bool = True,
     vec: str = "dummy",
     tensorboard: bool = True,
@@ -473,6 +491,8 @@ def train(
         The shield's arguments during training only (e.g. a coarser ``tol``); the model
         is evaluated (``EvalCallback``, :mod:`agents.evaluate`, :func:`agents.zoo.make_env`)
         in the shield of ``governor_kwargs``. Default: ``governor_kwargs``.
+    preset : str, optional
+        The :data:`agents.hyperparams.PRESETS` recipe the arguments came from (recorded).
     vec : {"dummy", "subproc", "native"}
         VecEnv: SB3's ``DummyVecEnv`` / ``SubprocVecEnv`` of :func:`agents.envs.make_env`
         environments, or ``"native"``: the ``n_envs`` cells of one native vector env
@@ -547,6 +567,7 @@ def train(
         "checkpoint_freq": int(checkpoint_freq),
         "time_budget_s": None if time_budget_s is None else float(time_budget_s),
         "stop_at_steps": None if stop_at_steps is None else int(stop_at_steps),
+        "preset": preset,
     }
     (out / "monitor").mkdir(exist_ok=True)
     venv = _vec_env(cfg, n_envs, seed, f"{out / 'monitor'}/", vec)
@@ -750,6 +771,13 @@ def _parser() -> argparse.ArgumentParser:
         help="JSON dict of overrides of agents.hyperparams",
     )
     ap.add_argument("--smoke", action="store_true", help="apply SMOKE_OVERRIDES (tests)")
+    ap.add_argument(
+        "--preset",
+        choices=tuple(H.PRESETS),
+        default=None,
+        help="a training recipe of agents.hyperparams.PRESETS (its option defaults and "
+        "hyperparameters; explicit options win)",
+    )
     ap.add_argument("--eval-freq", type=int, default=5000)
     ap.add_argument("--eval-episodes", type=int, default=3)
     ap.add_argument("--checkpoint-freq", type=int, default=10_000)
@@ -778,9 +806,26 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """Parse; a ``--preset`` sets the defaults of the options it names first."""
+    ap = _parser()
+    known, _ = ap.parse_known_args(argv)
+    preset = dict(H.PRESETS[known.preset]) if known.preset else {}
+    preset_hp = preset.pop("hyperparams", None)
+    if preset:
+        ap.set_defaults(**preset)
+    args = ap.parse_args(argv)
+    if args.wall_minutes is not None and args.time_budget_s is not None:
+        given = argv if argv is not None else sys.argv[1:]
+        if "wall_minutes" in preset and not any(a.startswith("--wall-minutes") for a in given):
+            args.wall_minutes = None  # an explicit --time-budget-s beats the preset's budget
+    args.preset_hyperparams = preset_hp
+    return args
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Command-line entry point (see the module docstring)."""
-    args = _parser().parse_args(argv)
+    args = _parse_args(argv)
     if args.config is not None:
         cfg = json.loads(args.config.read_text())
         steps, stop = _repeat_steps(cfg)
@@ -798,6 +843,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             estimator_kwargs=cfg.get("estimator_kwargs") or {},
             backoff=cfg.get("backoff", 0.0),
             train_governor_kwargs=cfg.get("train_governor_kwargs"),
+            preset=cfg.get("preset"),
             n_envs=cfg["n_envs"],
             vec=cfg.get("vec", "dummy"),
             eval_freq=cfg["eval_freq"],
@@ -812,8 +858,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         budget_s = args.time_budget_s
         if args.wall_minutes is not None:
             budget_s = 60.0 * args.wall_minutes
-        hp = dict(H.SMOKE_OVERRIDES[args.algo]) if args.smoke else {}
-        hp.update(args.hyperparams or {})
+        hp = H.merge_overrides(
+            args.preset_hyperparams,
+            H.SMOKE_OVERRIDES[args.algo] if args.smoke else None,
+            args.hyperparams,
+        )
         env_kwargs = args.env_kwargs
         if args.observation is not None or args.sensor is not None:
             if env_kwargs is None:
@@ -843,6 +892,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             time_budget_s=budget_s,
             stop_at_steps=args.stop_at_steps,
             train_governor_kwargs=args.train_governor_kwargs,
+            preset=args.preset,
         )
     cfg = train(
         out=args.out,

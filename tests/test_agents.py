@@ -430,3 +430,21 @@ def test_native_vec_arguments_are_checked(tmp_path):
         train("ppo", train_governor_kwargs={"tol": 0.02}, out=tmp_path)
     with pytest.raises(SystemExit):
         train_main(["--algo", "ppo", "--wall-minutes", "1", "--time-budget-s", "60", "--out", "x"])
+
+
+def test_fast_preset_sets_defaults_and_explicit_options_win():
+    from agents.train import _parse_args
+
+    args = _parse_args(["--preset", "fast", "--out", "x"])
+    fast = H.PRESETS["fast"]
+    assert (args.algo, args.governor, args.vec, args.n_envs) == ("ppo", "mrg", "native", 16)
+    assert args.wall_minutes == 10.0 and args.eval_freq == 0
+    assert args.preset_hyperparams == fast["hyperparams"]
+    args = _parse_args(["--preset", "fast", "--out", "x", "--n-envs", "8", "--time-budget-s", "9"])
+    assert args.n_envs == 8 and args.time_budget_s == 9.0 and args.wall_minutes is None
+    # layers: preset, then smoke, then the command line; policy_kwargs merged key by key
+    hp = H.merge_overrides(
+        fast["hyperparams"], H.SMOKE_OVERRIDES["ppo"], {"policy_kwargs": {"net_arch": [8]}}
+    )
+    assert hp["n_steps"] == 64 and hp["gamma"] == 0.95  # smoke's rollout, the preset's gamma
+    assert hp["policy_kwargs"] == {"log_std_init": 0.0, "net_arch": [8]}
