@@ -212,9 +212,11 @@ SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
 #: cells (``--vec native``: batched MRG trials, SB3 adapter
 #: :class:`agents.train.GovernedSB3VecEnv`), with the standard shield (tol 0.005, one 10 s
 #: period in 1 s steps) in training and evaluation, and the default FastCharge reward
-#: (with the SOC-progress term). Why it learns in minutes where ``ppo-fastcharge-mrg``
-#: took 45:
-#:
+#: (with the SOC-progress term). Measured (seed 0, 20 starts of seed 12345, t / t(MRG max)):
+#: 1.011 after 4 096 steps (~45 s), 1.000 from 8 192 steps on; the default PPO recipe
+#: (:data:`HYPERPARAMS`, 4 dummy envs) gives 1.100 / 1.009 / 1.000 after 4 096 / 8 192 /
+#: 12 288 steps, so the 45 min of ``ppo-fastcharge-mrg`` were its budget, not the need, and
+#: this recipe needs about half the steps:
 #: - under the shield the applied current is ``min(request, safe current)``, and with the
 #:   SOC-progress term the reward of a period grows with the applied current: the greedy
 #:   request "as much as possible" is the governed maximum, and every period says so right
@@ -224,8 +226,9 @@ SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
 #:   per minute; learning rate 1e-3;
 #: - ``log_std_init = 0`` (std 1 in action units): the samples cover the whole current range
 #:   from the start, so "more current" is tried everywhere; the policy mean rises above the
-#:   action bound +1 (the evaluation's deterministic action is the clipped mean: +1, i.e.
-#:   3C requested, and the shield cuts it to what is safe).
+#:   action bound +1 in most states (the deterministic action is the clipped mean: +1, 3C
+#:   requested, cut by the shield to what is safe) and elsewhere stays above what the
+#:   shield allows.
 #:
 #: No evaluation callback and no checkpoints by default (their simulations would count in
 #: the budget); ``--checkpoint-freq`` adds checkpoints (the learning curve).
