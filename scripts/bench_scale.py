@@ -369,26 +369,63 @@ def write_results(rows: list[dict], out: Path, meta: dict) -> None:
         lines.append(f"| {sec} | {impl} | {t} | " + " | ".join(cells) + " |")
     (out / "scale.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    plot_scaling(groups, meta, out / "scaling.png")
+
+
+def plot_scaling(groups: dict[tuple, dict[int, dict]], meta: dict, path: Path) -> None:
+    """Cell-steps per second against N: the model (left) and the environments (right)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.4), sharey=True)
+    panels = {"model": axes[0], "env": axes[1], "train": axes[1]}
+    colors = plt.get_cmap("tab10").colors
+    used = {id(ax): 0 for ax in axes}
     for (sec, impl, t), by_n in groups.items():
+        ax = panels.get(sec)
+        if ax is None:
+            continue
         x = sorted(by_n)
         y = [by_n[n]["cell_steps_per_s"] for n in x]
-        ls = "--" if impl == "loop" else "-"
-        ax.loglog(x, y, ls, marker="o", label=f"{sec}: {impl} ({t} thread{'s' * (t > 1)})")
-    ax.axhline(50000, color="grey", lw=0.8, ls=":", label="goal 50,000 at N=256")
-    ax.set_xlabel("cells N")
-    ax.set_ylabel("cell-steps per second (wall)")
-    ax.set_title(f"{meta['params']}: 1 s steps, +-1C, margins computed (shared 2-core machine)")
-    ax.title.set_fontsize(9)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+        c = colors[used[id(ax)] % len(colors)]
+        used[id(ax)] += 1
+        base = impl in ("loop", "SyncVectorEnv") or impl.startswith("SB3")
+        label = f"{impl}" if sec != "train" else f"training: {impl}"
+        if sec != "train":
+            label += f" ({t} thread{'s' * (t > 1)})"
+        ax.loglog(
+            x, y, "--" if base else "-", color=c, marker="s" if sec == "train" else "o",
+            ms=4, label=label,
+        )  # fmt: skip
+    titles = ("the batched model (BatchDFN) vs a loop", "environments")
+    for ax, title in zip(axes, titles, strict=True):
+        ax.axhline(50000, color="grey", lw=0.8, ls=":", label="goal: 50,000 at N = 256")
+        ax.set_xlabel("cells N")
+        ax.set_title(title, fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.set_ylim(top=1e6)  # room for the legend above the goal line
+        ax.legend(fontsize=6.5, loc="upper left", ncol=2)
+    axes[0].set_ylabel("cell-steps per second (wall)")
+    load = meta.get("loadavg_start", [float("nan")])[0]
+    fig.suptitle(
+        f"{meta['params']}: 1 s steps, currents in +-1C, margins computed; 2 cores "
+        f"(load average {load:.1f} at the start)",
+        fontsize=9,
+    )
     fig.tight_layout()
-    fig.savefig(out / "scaling.png", dpi=120)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def replot(out: Path) -> None:
+    """Redraw ``out/scaling.png`` from ``out/scale.json`` (no benchmarking)."""
+    data = json.loads((out / "scale.json").read_text())
+    groups: dict[tuple, dict[int, dict]] = {}
+    for r in data["rows"]:
+        groups.setdefault((r["section"], r["impl"], r["threads"]), {})[r["n"]] = r
+    plot_scaling(groups, data["meta"], out / "scaling.png")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -404,7 +441,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--trajectory-sets", nargs="+", default=["marquis2019", "chen2020"])
     ap.add_argument("--pybamm-mesh", nargs="+", type=int, default=[20])
     ap.add_argument("--pybamm-python", type=Path, default=None)
+    ap.add_argument(
+        "--replot", action="store_true", help="only redraw --out/scaling.png from its scale.json"
+    )
     args = ap.parse_args(argv)
+    if args.replot:
+        replot(Path(args.out))
+        return
     unknown = [s for s in args.sections if s not in SECTIONS]
     if unknown:
         ap.error(f"--sections: unknown {unknown}; known: {list(SECTIONS)}")
