@@ -13,9 +13,10 @@ id                              class
 >>> import battery_env
 >>> env = gym.make("battery_env/FastCharge-v0")
 
-Every cell id also has a native vector environment (``vector_entry_point``,
-:mod:`battery_env.envs.vector`): ``gym.make_vec("battery_env/FastCharge-v0", num_envs=64)``
-steps 64 cells together on the batched model.
+Every id also has a native vector environment (``vector_entry_point``,
+:mod:`battery_env.envs.vector`, :mod:`battery_env.envs.pack_vector`):
+``gym.make_vec("battery_env/FastCharge-v0", num_envs=64)`` steps 64 cells together on the
+batched model, ``gym.make_vec("battery_env/Pack-v0", num_envs=16)`` the cells of 16 packs.
 
 Wrappers (governors, baselines) reach the model through ``env.unwrapped``; see
 :mod:`battery_env.envs.cell` for that protocol. Episode limits: :data:`MAX_EPISODE_STEPS`
@@ -30,12 +31,14 @@ from .cell import CellEnv, default_cost_scale
 from .drive_cycle import DriveCycleEnv
 from .fast_charge import FastChargeEnv
 from .pack import PackEnv
+from .pack_vector import PackVectorEnv
 from .vector import CellVectorEnv, DriveCycleVectorEnv, FastChargeVectorEnv
 
 __all__ = [
     "ENV_IDS",
     "MAX_EPISODE_STEPS",
     "PACK_ENV_IDS",
+    "PACK_VECTOR_ENTRY_POINTS",
     "VECTOR_ENTRY_POINTS",
     "CellEnv",
     "CellVectorEnv",
@@ -44,6 +47,7 @@ __all__ = [
     "FastChargeEnv",
     "FastChargeVectorEnv",
     "PackEnv",
+    "PackVectorEnv",
     "default_cost_scale",
 ]
 
@@ -63,9 +67,14 @@ VECTOR_ENTRY_POINTS: dict[str, str] = {
 }
 
 #: Ids of environments that are not single cells (``ENV_IDS`` are the cell tasks, with the
-#: CellEnv protocol): the pack, ``max_episode_steps=3600``. A pack is itself a batch of cells;
-#: it has no native vector env (``gym.make_vec`` of packs uses ``SyncVectorEnv``).
+#: CellEnv protocol): the pack, ``max_episode_steps=3600``.
 PACK_ENV_IDS: dict[str, str] = {"battery_env/Pack-v0": "battery_env.envs.pack:PackEnv"}
+
+#: The native vector environment of each pack id: N packs on one batched model of all their
+#: cells (:mod:`battery_env.envs.pack_vector`).
+PACK_VECTOR_ENTRY_POINTS: dict[str, str] = {
+    "battery_env/Pack-v0": "battery_env.envs.pack_vector:PackVectorEnv",
+}
 
 
 #: ``max_episode_steps`` of each id: the default ``time_limit_s / dt`` (3600 s / 1 s), so that
@@ -91,7 +100,12 @@ def _register() -> None:
             )
     for env_id, entry_point in PACK_ENV_IDS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=3600)
+            gym.register(
+                id=env_id,
+                entry_point=entry_point,
+                vector_entry_point=PACK_VECTOR_ENTRY_POINTS[env_id],
+                max_episode_steps=3600,
+            )
 
 
 _register()

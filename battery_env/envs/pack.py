@@ -30,7 +30,7 @@ Power control: the pack power ``P = V I`` [W/m^2 of one cell's plate area] is me
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Generator, Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -43,7 +43,14 @@ from ..constraints import ConstraintSet
 from ..model import CELL_PARAMS, BatchDFN, BatchOutputs, BatchState, SolverError
 from .cell import _range_arg, _soc_arg, default_cost_scale
 
-__all__ = ["PackEnv", "PackModel", "PackStepError", "parameter_spread"]
+__all__ = [
+    "PackEnv",
+    "PackModel",
+    "PackStepError",
+    "Requests",
+    "parameter_spread",
+    "run_requests",
+]
 
 
 class PackStepError(Exception):
@@ -98,6 +105,25 @@ def parameter_spread(
         z = np.clip(rng.standard_normal(n_cells), -3.0, 3.0)
         out[name] = float(getattr(p, name)) * (1.0 + std * z)
     return out
+
+
+#: A generator of model calls: yields ``(BatchState, currents (N,), dt)``, is sent the
+#: ``(BatchState, BatchOutputs)`` of ``BatchDFN.step`` on them, returns its result.
+Requests = Generator[tuple[BatchState, np.ndarray, float], tuple[BatchState, BatchOutputs], Any]
+
+
+def run_requests(gen: Requests, batch: BatchDFN) -> Any:
+    """Drive a generator of model calls (:meth:`PackModel.step_requests`) with ``batch``.
+
+    Every yielded ``(state, currents, dt)`` is answered with ``batch.step(state, currents,
+    dt)``; the generator's return value is returned, its exceptions propagate.
+    """
+    try:
+        req = next(gen)
+        while True:
+            req = gen.send(batch.step(*req))
+    except StopIteration as stop:
+        return stop.value
 
 
 class PackModel:
@@ -164,12 +190,24 @@ class PackModel:
         PackStepError
             A cell's model failed, or the split did not converge.
         """
+        return run_requests(self.step_requests(state, current, dt, guess), self.batch)
+
+    def step_requests(
+        self, state: BatchState, current: float, dt: float, guess: np.ndarray | None = None
+    ) -> Requests:
+        """:meth:`step` as a generator of its model calls (for batching packs together).
+
+        Yields ``(state, cell currents, dt)``: a call of ``batch.step`` it needs; is sent
+        that call's ``(BatchState, BatchOutputs)``; returns what :meth:`step` returns
+        (:func:`run_requests` drives it with this pack's batch, the pack vector env with one
+        batch of many packs). Raises :class:`PackStepError` as :meth:`step` does.
+        """
         bm = self.batch
         S, P = self.n_series, self.n_parallel
         current = real("current", current)
         if P == 1:
             i = np.full(S, current)
-            bs, out = self._call(state, i, dt)
+            bs, out = yield from self._call(state, i, dt)
             return bs, out, i
         if guess is not None and guess.shape == (self.n_cells,) and np.isfinite(guess).all():
             i = guess.reshape(S, P).copy()
@@ -178,13 +216,13 @@ class PackModel:
         else:
             i = np.full((S, P), current / P)
         i[:, -1] = current - i[:, :-1].sum(axis=1)
-        bs, out = self._call(state, i.ravel(), dt)
+        bs, out = yield from self._call(state, i.ravel(), dt)
         V = out.voltage.reshape(S, P).copy()
         if self._converged(V):
             return bs, out, i.ravel()
         # chord slopes dV/di per cell from one batched finite difference
         delta = 1e-4 * max(bm.one_c.max(), abs(current) / P)
-        _, out_d = self._call(state, i.ravel() + delta, dt)
+        _, out_d = yield from self._call(state, i.ravel() + delta, dt)
         R = (out_d.voltage.reshape(S, P) - V) / delta
         if not (np.isfinite(R).all() and (R < 0).all()):
             raise PackStepError(
@@ -196,7 +234,7 @@ class PackModel:
             Vg = (current - (i - V * inv).sum(axis=1)) / inv.sum(axis=1)
             i_new = i + (Vg[:, None] - V) * inv
             i_new[:, -1] = current - i_new[:, :-1].sum(axis=1)
-            bs, out = self._call(state, i_new.ravel(), dt)
+            bs, out = yield from self._call(state, i_new.ravel(), dt)
             V_new = out.voltage.reshape(S, P).copy()
             di = i_new - i
             dV = V_new - V
@@ -218,8 +256,9 @@ class PackModel:
         return bool(((V.max(axis=1) - V.min(axis=1)) <= self.split_tol).all())
 
     def _call(self, state, i, dt):
+        """One model call (a request), its failures raised as :class:`PackStepError`."""
         self.n_model_calls += 1
-        bs, out = self.batch.step(state, i, dt)
+        bs, out = yield state, i, dt
         fail = np.flatnonzero(out.failed | ~(out.voltage > 0.0))
         if fail.size:
             k = int(fail[0])
@@ -473,14 +512,15 @@ class PackEnv(gym.Env[np.ndarray, np.ndarray]):
             yield state, out, guess
 
     def _power_current(self, state, power):
-        """The pack current whose pack power over the next sub-step is ``power``."""
+        """The pack current whose pack power over the next sub-step is ``power`` (a
+        generator of model calls, see :meth:`PackModel.step_requests`)."""
         v_now = self.pack.voltage(self.last_outputs)
         i0 = power / v_now
-        bs, out, split = self.pack.step(state, i0, self._h, self._split)
+        bs, out, split = yield from self.pack.step_requests(state, i0, self._h, self._split)
         f0 = self.pack.voltage(out) * i0 - power
         i1 = power / self.pack.voltage(out)
         for _ in range(20):
-            bs, out, split = self.pack.step(state, i1, self._h, split)
+            bs, out, split = yield from self.pack.step_requests(state, i1, self._h, split)
             f1 = self.pack.voltage(out) * i1 - power
             if abs(f1) <= 1e-9 * max(abs(power), 1.0):
                 return i1, (bs, out, split)
@@ -490,6 +530,13 @@ class PackEnv(gym.Env[np.ndarray, np.ndarray]):
         raise PackStepError("split_failure", f"no pack current delivers {power:g} W/m^2")
 
     def _step(self, current: float | None, power: float | None):
+        return run_requests(self.step_requests(current, power), self.batch)
+
+    def step_requests(self, current: float | None, power: float | None) -> Requests:
+        """One control period at pack ``current`` or ``power`` (one of them None), as a
+        generator of its model calls (see :meth:`PackModel.step_requests`); returns
+        ``step``'s ``(obs, reward, terminated, truncated, info)``. The pack vector env
+        drives many of these together on one batched model."""
         if self.state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         cs = self.constraints
@@ -504,9 +551,11 @@ class PackEnv(gym.Env[np.ndarray, np.ndarray]):
         for _ in range(self.substeps):
             try:
                 if power is not None:
-                    applied, (bs, out, split) = self._power_current(self.state, power)
+                    applied, (bs, out, split) = yield from self._power_current(self.state, power)
                 else:
-                    bs, out, split = self.pack.step(self.state, applied, self._h, self._split)
+                    bs, out, split = yield from self.pack.step_requests(
+                        self.state, applied, self._h, self._split
+                    )
             except PackStepError as err:
                 error = err
                 break

@@ -1,0 +1,410 @@
+"""Native vector environment of packs: N packs stepped together on one batched model.
+
+``gym.make_vec("battery_env/Pack-v0", num_envs=16)`` (the id's ``vector_entry_point``)
+returns a :class:`PackVectorEnv`: a :class:`gymnasium.vector.VectorEnv` whose sub-environments
+are ordinary :class:`~battery_env.envs.PackEnv` packs. Every pack's control period is a
+generator of model calls (:meth:`PackEnv.step_requests`: the sub-steps, the Newton
+iterations of the parallel current split, the secant iterations of power control, each a
+``BatchDFN.step`` of the pack's cells); :class:`PackBatcher` answers the pending calls of all
+packs with ONE call of a :class:`~battery_env.model.BatchDFN` holding every cell of every
+pack (``N * n_series * n_parallel`` rows), round after round, until every pack's period is
+done. Each pack then does everything else exactly as a single pack does (margins, costs,
+reward, termination, info, summary), so its trajectory is bit for bit that of
+``gym.make("battery_env/Pack-v0")`` with the same seed: a cell's row of a batched call equals
+the same cell in a smaller batch. A pack whose cells fail ends its episode with its reason
+(``"model_domain"``, ``"solver_failure"``, ``"split_failure"``) while the others go on.
+
+Semantics are those of :mod:`battery_env.envs.vector` (tested against Gymnasium's
+``SyncVectorEnv`` of ``gym.make`` packs with the same seeds, bit for bit): autoreset
+``AutoresetMode.NEXT_STEP``; ``info`` in the vector convention (arrays with ``_key`` masks,
+nested dicts nested; per-cell arrays such as ``cell_current`` become ``(num_envs, n_cells)``);
+``max_episode_steps`` truncation as ``TimeLimit``; ``reset(seed=s)`` seeds pack ``i`` with
+``s + i``, ``options["reset_mask"]`` resets only the marked packs.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .._checks import ArgumentTypeError, integer
+from ..model import BatchDFN, BatchOutputs, BatchState
+from .pack import PackEnv, Requests
+from .vector import merge_infos
+
+__all__ = ["PackBatcher", "PackVectorEnv", "clone_pack"]
+
+_FIELDS = (
+    "time",
+    "current",
+    "x",
+    "z",
+    "x_prev",
+    "z_prev",
+    "dt_prev",
+    "current_prev",
+    "sens",
+    "has_sens",
+)
+
+
+def clone_pack(proto: PackEnv) -> PackEnv:
+    """A copy of a (not yet reset) pack that shares ``proto.batch`` (its cells' models).
+
+    Everything else (the :class:`~battery_env.envs.pack.PackModel` with its counter, the
+    random generator, the episode state) is deep-copied; the batched model is stateless
+    between calls and shared.
+    """
+    memo = {id(proto.batch): proto.batch}
+    new = object.__new__(type(proto))
+    for key, value in proto.__dict__.items():
+        new.__dict__[key] = copy.deepcopy(value, memo)
+    return new
+
+
+class PackBatcher:
+    """One batched model for the cells of N identical packs; drives their model calls.
+
+    Parameters
+    ----------
+    proto : PackEnv
+        The pack every one of the N is a copy of (its cells, parameter spread, mesh, solver
+        options).
+    n_packs : int
+        Number of packs N.
+    threads : int, optional
+        Threads over cells of the batched model (default :class:`BatchDFN`'s).
+
+    Attributes
+    ----------
+    batch : BatchDFN
+        ``N * proto.n_cells`` cells; rows ``k * n_cells ... (k + 1) * n_cells - 1`` are pack
+        ``k``'s, with its per-cell parameters.
+    n_calls : int
+        Batched model calls made.
+    """
+
+    def __init__(self, proto: PackEnv, n_packs: int, threads: int | None = None) -> None:
+        small = proto.batch
+        self.n_packs = n = integer("n_packs", n_packs, lo=1)
+        self.cells = m = small.n_cells
+        m0 = small.models[0]
+        values = {
+            name: np.tile([getattr(small.model_of(i).params, name) for i in range(m)], n)
+            for name in small.cell_param_names
+        }
+        kw: dict[str, Any] = {"backend": small.backend}
+        if threads is not None:
+            kw["threads"] = threads
+        self.small = small
+        self.batch = BatchDFN(
+            small.params,
+            n * m,
+            cell_params=values or None,
+            thermal=m0.thermal,
+            mesh=m0.mesh,
+            particle=m0.particle,
+            newton_tol=m0.newton_tol,
+            max_newton=m0.max_newton,
+            max_substeps=m0.max_substeps,
+            **kw,
+        )
+        self.n_calls = 0
+        self._fill: list[BatchState] = [small.initial_state(soc=0.5)] * n
+
+    def call(
+        self, requests: dict[int, tuple[BatchState, np.ndarray, float]]
+    ) -> dict[int, tuple[BatchState, BatchOutputs]]:
+        """Answer the model calls ``{pack: (state, currents, dt)}`` in one batched call.
+
+        Returns ``{pack: (BatchState, BatchOutputs)}`` exactly as ``pack.batch.step(state,
+        currents, dt)`` of each pack's own batch.
+        """
+        n, m = self.n_packs, self.cells
+        bm, small = self.batch, self.small
+        fill = self._fill
+        cur = np.zeros(n * m)
+        dt = np.ones(n * m)
+        active = np.zeros(n * m, dtype=np.bool_)
+        for k, (state, i, h) in requests.items():
+            small.check_state(state)
+            fill[k] = state
+            rows = slice(k * m, (k + 1) * m)
+            cur[rows] = i
+            dt[rows] = h
+            active[rows] = True
+        arrays = {f: np.concatenate([getattr(s, f) for s in fill]) for f in _FIELDS}
+        bs, out = bm.step(bm._make(arrays), cur, dt, active)
+        self.n_calls += 1
+        res = {}
+        for k in requests:
+            rows = slice(k * m, (k + 1) * m)
+            st = small._make({f: getattr(bs, f)[rows].copy() for f in _FIELDS})
+            o = BatchOutputs(out.matrix[:, rows].copy(), out.status[rows].copy(), out.errors[rows])
+            res[k] = (st, o)
+        return res
+
+    def run(self, gens: dict[int, Requests]) -> dict[int, Any]:
+        """Drive generators of model calls (one per pack) together; their return values."""
+        results: dict[int, Any] = {}
+        pending: dict[int, tuple] = {}
+        for k, g in gens.items():
+            try:
+                pending[k] = next(g)
+            except StopIteration as stop:
+                results[k] = stop.value
+        while pending:
+            answers = self.call(pending)
+            pending = {}
+            for k, ans in answers.items():
+                try:
+                    pending[k] = gens[k].send(ans)
+                except StopIteration as stop:
+                    results[k] = stop.value
+        return results
+
+
+class PackVectorEnv(VectorEnv):
+    """N packs (``battery_env/Pack-v0``) stepped together: the id's ``vector_entry_point``.
+
+    Parameters
+    ----------
+    num_envs : int
+        Number of packs (>= 1).
+    max_episode_steps : int, optional
+        Truncate a pack after this many steps (``gym.make_vec`` passes the id's
+        ``spec.max_episode_steps``); ``None`` or ``-1``: only the pack's own limits.
+    batch_threads : int, optional
+        Threads over cells of the batched model.
+    **kwargs
+        :class:`~battery_env.envs.PackEnv` arguments, the same for every pack (a parameter
+        ``spread`` is drawn once, with ``spread_seed``, as each ``gym.make`` pack draws it).
+
+    Attributes
+    ----------
+    envs : list of PackEnv
+        The packs (``envs[i].state``, ``.last_outputs``, ... as for single packs).
+    batcher : PackBatcher
+        The batched model of all their cells.
+
+    Notes
+    -----
+    See the module docstring. :meth:`step_currents` steps with pack currents (the vector
+    form of :meth:`PackEnv.step_current`).
+    """
+
+    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *,
+        max_episode_steps: int | None = None,
+        batch_threads: int | None = None,
+        **kwargs: Any,
+    ) -> None:
+        n = integer("num_envs", num_envs, lo=1)
+        if max_episode_steps is not None and max_episode_steps != -1:
+            max_episode_steps = integer("max_episode_steps", max_episode_steps, lo=1)
+        else:
+            max_episode_steps = None
+        proto = PackEnv(**kwargs)
+        self.envs: list[PackEnv] = [proto] + [clone_pack(proto) for _ in range(n - 1)]
+        self.num_envs = n
+        self.max_episode_steps = max_episode_steps
+        self.metadata = dict(type(self).metadata)
+        self.render_mode = None
+        self.single_action_space = proto.action_space
+        self.single_observation_space = proto.observation_space
+        self.action_space = batch_space(self.single_action_space, n)
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.batcher = PackBatcher(proto, n, threads=batch_threads)
+        self._elapsed = np.zeros(n, dtype=np.int64)
+        self._autoreset = np.zeros(n, dtype=np.bool_)
+        self._started = np.zeros(n, dtype=np.bool_)
+        self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the packs (all, or those of ``options["reset_mask"]``).
+
+        Parameters
+        ----------
+        seed : int or sequence, optional
+            ``int``: pack ``i`` gets ``seed + i``; a sequence: one seed (or None) per pack.
+        options : dict, optional
+            :meth:`PackEnv.reset` options for every pack; ``"reset_mask"`` (bool array of
+            shape ``(num_envs,)``) resets only the marked ones.
+
+        Returns
+        -------
+        tuple
+            ``(observations, infos)``; packs not reset keep their last observation.
+        """
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(
+                    f"seed: a list of seeds needs one per pack ({n}), got {len(seeds)}"
+                )
+        opts = dict(options) if options is not None else None
+        mask = np.ones(n, dtype=np.bool_)
+        if opts is not None and "reset_mask" in opts:
+            mask = opts.pop("reset_mask")
+            if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,)):
+                raise ValueError(
+                    f"options['reset_mask']: must be a bool array of shape ({n},), got {mask!r}"
+                )
+            if not mask.any():
+                raise ValueError("options['reset_mask']: must mark at least one pack")
+            if not mask.all() and not self._started[~mask].all():
+                raise gym.error.ResetNeeded(
+                    "options['reset_mask']: the first reset must reset every pack"
+                )
+        pairs = []
+        for i in np.flatnonzero(mask).tolist():
+            obs, info = self._reset_env(i, seeds[i], opts)
+            self._obs[i] = obs
+            pairs.append((i, info))
+        return self._obs.copy(), self._merge(pairs)
+
+    def _reset_env(self, i: int, seed: int | None = None, options: dict | None = None):
+        obs, info = self.envs[i].reset(seed=seed, options=options)
+        self._elapsed[i] = 0
+        self._autoreset[i] = False
+        self._started[i] = True
+        return obs, info
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: Any):
+        """Step every pack with its action (rows of ``actions``, as :meth:`PackEnv.step`).
+
+        Raises
+        ------
+        ValueError
+            ``actions`` is not an array of shape ``(num_envs, 1)``, or an action is not
+            finite (nothing is stepped then).
+        """
+        a = np.asarray(actions)
+        if a.dtype.kind not in "iuf":
+            raise ArgumentTypeError(f"actions: must be real numbers, got dtype {a.dtype}")
+        if a.shape != (self.num_envs, 1):
+            raise ValueError(f"actions: must have shape ({self.num_envs}, 1), got {a.shape}")
+        self._check_started()
+        envs = self.envs
+        gens = {}
+        for i in range(self.num_envs):
+            if not self._autoreset[i]:
+                env = envs[i]
+                value = env.action_to_current(a[i])
+                gens[i] = (value, None) if env.control == "current" else (None, value)
+        return self._step({i: envs[i].step_requests(*cp) for i, cp in gens.items()})
+
+    def step_currents(self, currents: Any):
+        """Step with pack currents [A/m^2, + = discharge], one per pack (clipped to each
+        pack's ``current_range``, as :meth:`PackEnv.step_current`; autoresetting packs ignore
+        theirs).
+
+        Raises
+        ------
+        ValueError
+            ``currents`` is not ``num_envs`` finite numbers (nothing is stepped then).
+        """
+        c = np.asarray(currents)
+        if c.dtype.kind not in "iuf":
+            raise ArgumentTypeError(f"currents: must be real numbers, got dtype {c.dtype}")
+        if c.size != self.num_envs:
+            raise ValueError(f"currents: must hold {self.num_envs} numbers")
+        c = c.astype(np.float64).reshape(-1)
+        if not np.isfinite(c).all():
+            raise ValueError("currents: must be finite")
+        self._check_started()
+        gens = {}
+        for i in range(self.num_envs):
+            if not self._autoreset[i]:
+                lo, hi = self.envs[i].current_range
+                ci = float(c[i])
+                gens[i] = self.envs[i].step_requests(min(max(ci, lo), hi), None)
+        return self._step(gens)
+
+    def _check_started(self) -> None:
+        if not self._started.all():
+            raise gym.error.ResetNeeded("call reset() before step()")
+
+    def _step(self, gens: dict[int, Requests]):
+        n = self.num_envs
+        results = self.batcher.run(gens)
+        limit = self.max_episode_steps
+        rewards = np.zeros(n, dtype=np.float64)
+        terms = np.zeros(n, dtype=np.bool_)
+        truncs = np.zeros(n, dtype=np.bool_)
+        pairs = []
+        for i in range(n):
+            if self._autoreset[i]:  # NEXT_STEP autoreset: this step is the reset
+                obs, info = self._reset_env(i)
+            else:
+                obs, rewards[i], terms[i], truncs[i], info = results[i]
+                self._elapsed[i] += 1
+                if limit is not None and self._elapsed[i] >= limit:
+                    truncs[i] = True
+            self._obs[i] = obs
+            pairs.append((i, info))
+        self._autoreset = terms | truncs
+        return self._obs.copy(), rewards, terms, truncs, self._merge(pairs)
+
+    def _merge(self, pairs: list[tuple[int, dict]]) -> dict[str, Any]:
+        """The vector info of ``pairs`` (:func:`~battery_env.envs.vector.merge_infos`;
+        Gymnasium's ``_add_info`` when irregular)."""
+        try:
+            return merge_infos(self.num_envs, pairs)
+        except Exception:  # irregular infos: Gymnasium's own loop, and its own errors
+            infos: dict[str, Any] = {}
+            for i, info in pairs:
+                infos = self._add_info(infos, info, i)
+            return infos
+
+    # ------------------------------------------------------------------ access
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        """``getattr(pack, name)`` of every pack."""
+        return tuple(getattr(env, name) for env in self.envs)
+
+    def set_attr(self, name: str, values: Any) -> None:
+        """Set ``name`` on every pack (one value, or a list of ``num_envs``)."""
+        if not isinstance(values, list | tuple):
+            values = [values] * self.num_envs
+        if len(values) != self.num_envs:
+            raise ValueError(f"values: need {self.num_envs} values, got {len(values)}")
+        for env, v in zip(self.envs, values, strict=True):
+            setattr(env, name, v)
+
+    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
+        """Call method ``name`` of every pack (attributes are returned as is)."""
+        out = []
+        for env in self.envs:
+            f = getattr(env, name)
+            out.append(f(*args, **kwargs) if callable(f) else f)
+        return tuple(out)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Close the packs."""
+        for env in self.envs:
+            env.close()
+
+    def __repr__(self) -> str:
+        return f"PackVectorEnv(num_envs={self.num_envs}, env={self.envs[0]!r})"
