@@ -10,6 +10,7 @@
     battery-env evaluate [--agents NAME ...]          # needs the rl extra
     battery-env ray-train --governor mrg --iterations 10   # RLlib PPO; needs the ray extra
     battery-env ray-sweep --out results/ray/sweep     # Ray Tune study; needs the ray extra
+    battery-env ray-sweep --study training --algos ppo sac --seeds 0 1 --margins-mv 0 20
 
 ``demo`` runs the paper's two motivating scenarios on the paper cell without a governor
 (10 s / 10 s 3C charge pulses from OCV 3.88 V and 7C discharge pulses from OCV 3.765 V),
@@ -297,8 +298,8 @@ def _add_ray(sub) -> None:
     from agents.ray_recipes import build_sweep_parser, build_train_parser
 
     for name, make, text in (
-        ("ray-train", build_train_parser, "train RLlib PPO on FastCharge on Ray (ray extra)"),
-        ("ray-sweep", build_sweep_parser, "Ray Tune study of MRG charge time (ray extra)"),
+        ("ray-train", build_train_parser, "train RLlib PPO/SAC on battery_env on Ray (ray extra)"),
+        ("ray-sweep", build_sweep_parser, "Ray Tune sweeps writing one table (ray extra)"),
     ):
         parent = make(add_help=False)
         sub.add_parser(

@@ -2,20 +2,27 @@
 
 Usage::
 
-    python scripts/bench_ray.py [--rounds 3] [--runners 0 2] [--governors none mrg]
-                                [--no-sb3] [--out results/ray]
+    python scripts/bench_ray.py [--rounds 3] [--runners 0] [--governors none mrg]
+                                [--envs 16] [--vectorize native sync] [--no-sb3]
+                                [--out results/ray]
 
-For each (governor, number of remote env runners) it builds :func:`agents.ray_recipes.
-ppo_config` (the project's PPO hyperparameters: 512 env steps per iteration, 10 epochs of
-minibatches of 64, 4 envs, 10 s control periods) and, unless ``--no-sb3``, stable-baselines3
-PPO with the same hyperparameters on a DummyVecEnv of 4 envs. Then, ``--rounds`` times, it
-trains every one of them for one iteration (512 env steps) in turn, so that all of them see
-the same machine load (the machines here are shared, and the load drifts over minutes). Reported:
-env steps per second of training wall time (sampling and learning, summed over the rounds),
-the time to build each algorithm (starting its env runners) and, for RLlib, the share of
-sampling in RLlib's own timers. All RLlib algorithms live on one local Ray instance whose
-logical CPUs are the sum of their env runners (only one trains at a time). Writes
-``OUT/bench_ray.md`` and ``OUT/bench_ray.json``.
+For each (governor, number of remote env runners, envs per runner, vectorisation) it builds
+:func:`agents.ray_recipes.ppo_config` (the project's PPO hyperparameters: 512 env steps per
+iteration, 10 epochs of minibatches of 64, 10 s control periods) with RLlib sampling either
+from ONE native vector env per runner (``--vectorize native``: one batched model for all its
+cells, RLlib's ``gym_env_vectorize_mode="vector_entry_point"``) or from Gymnasium's
+``SyncVectorEnv`` of single envs (``sync``, RLlib's default); and, unless ``--no-sb3``,
+stable-baselines3 PPO with the same hyperparameters (``n_steps = 512 / envs``) on a
+DummyVecEnv of single envs and, ungoverned, on the native vector env through
+:class:`battery_env.envs.sb3.SB3VecEnv`. Then, ``--rounds`` times, it trains every one of
+them for one iteration (512 env steps) in turn, so that all of them see the same machine load
+(the machines here are shared, and the load drifts over minutes), and, for RLlib without
+remote runners, times one extra ``sample()`` of 512 env steps by the driver's env runner
+alone (no learning). Reported: env steps per second of training wall time (sampling and
+learning, summed over the rounds), env steps per second of that sampling, and the time to
+build each algorithm. All RLlib algorithms live on one local Ray instance whose logical CPUs
+are the sum of their env runners (only one trains at a time). Writes ``OUT/bench_ray.md``
+and ``OUT/bench_ray.json``.
 
 :func:`rllib_throughput` and :func:`sb3_throughput` measure one configuration alone and are
 importable (``scripts/bench_scale.py`` can call them): each returns a dict with
@@ -41,29 +48,48 @@ ENV_ID = "battery_env/FastCharge-v0"
 class _RLlib:
     """One RLlib PPO algorithm, trained an iteration at a time."""
 
-    def __init__(self, governor: str, num_env_runners: int, seed: int = 0) -> None:
+    def __init__(
+        self,
+        governor: str,
+        num_env_runners: int,
+        seed: int = 0,
+        num_envs: int | None = None,
+        vectorize: str = "native",
+    ) -> None:
         from agents import ray_recipes as R
 
         R.register_ray_envs()
+        t0 = time.perf_counter()
+        cfg = R.ppo_config(
+            governor=governor,
+            num_env_runners=num_env_runners,
+            num_envs_per_env_runner=num_envs,
+            vectorize=vectorize,
+            seed=seed,
+        )
+        self.algo = cfg.build_algo()
         self.row: dict[str, Any] = {
-            "framework": "rllib",
+            "framework": f"rllib-{vectorize}",
             "governor": governor,
             "num_env_runners": num_env_runners,
+            "envs_per_runner": cfg.num_envs_per_env_runner,
+            "build_s": time.perf_counter() - t0,
         }
-        t0 = time.perf_counter()
-        cfg = R.ppo_config(governor=governor, num_env_runners=num_env_runners, seed=seed)
-        self.algo = cfg.build_algo()
-        self.row["build_s"] = time.perf_counter() - t0
-        self.steps, self.wall, self.sample, self.learn = 0, 0.0, 0.0, 0.0
+        self.batch = cfg.train_batch_size_per_learner
+        self.steps, self.wall = 0, 0.0
+        self.sample_steps, self.sample_wall = 0, 0.0
 
     def iteration(self) -> None:
         t0 = time.perf_counter()
         res = self.algo.train()
         self.wall += time.perf_counter() - t0
         self.steps = int(res["num_env_steps_sampled_lifetime"])
-        timers = res.get("timers", {})
-        self.sample += float(timers.get("env_runner_sampling_timer", float("nan")))
-        self.learn += float(timers.get("learner_update_timer", float("nan")))
+        if self.row["num_env_runners"] == 0:  # sampling alone, by the driver's env runner
+            runner = self.algo.env_runner_group.local_env_runner
+            t0 = time.perf_counter()
+            eps = runner.sample(num_timesteps=self.batch, explore=True)
+            self.sample_wall += time.perf_counter() - t0
+            self.sample_steps += sum(len(e) for e in eps)
 
     def result(self) -> dict[str, Any]:
         self.algo.stop()
@@ -72,12 +98,21 @@ class _RLlib:
             "env_steps": self.steps,
             "wall_s": self.wall,
             "env_steps_per_s": self.steps / self.wall,
-            "sample_share": self.sample / (self.sample + self.learn),
+            "sample_env_steps_per_s": (
+                self.sample_steps / self.sample_wall if self.sample_wall else float("nan")
+            ),
         }
 
 
-def build_sb3(governor: str = "none", seed: int = 0):
-    """SB3 PPO on FastCharge with the project's PPO hyperparameters, 4 envs, VecNormalize."""
+def build_sb3(
+    governor: str = "none", seed: int = 0, num_envs: int | None = None, native: bool = False
+):
+    """SB3 PPO on FastCharge with the project's PPO hyperparameters and VecNormalize.
+
+    ``num_envs`` envs (default :data:`agents.hyperparams.N_ENVS`), ``n_steps`` so that a
+    rollout is 512 env steps; ``native``: the native vector env through ``SB3VecEnv``
+    (ungoverned only), else a DummyVecEnv of single envs.
+    """
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -88,13 +123,24 @@ def build_sb3(governor: str = "none", seed: int = 0):
     hp = H.get_hyperparams("ppo")
     pk = dict(hp.pop("policy_kwargs"))
     pk["activation_fn"] = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pk["activation_fn"]]
-    kw = {
-        "env_id": ENV_ID,
-        "env_kwargs": H.default_env_kwargs("ppo", ENV_ID),
-        "governor": governor,
-        "governor_kwargs": H.GOVERNOR_DEFAULTS[governor],
-    }
-    venv = DummyVecEnv([env_factory(i, seed, **kw) for i in range(H.N_ENVS["ppo"])])
+    n = H.N_ENVS["ppo"] if num_envs is None else num_envs
+    hp["n_steps"] = hp["n_steps"] * H.N_ENVS["ppo"] // n
+    env_kwargs = H.default_env_kwargs("ppo", ENV_ID)
+    if native:
+        if governor != "none":
+            raise ValueError("native: SB3VecEnv takes the ungoverned native vector env only")
+        from battery_env.envs.sb3 import make_sb3_vec_env
+
+        venv = make_sb3_vec_env(ENV_ID, n, **env_kwargs)
+        venv.seed(seed)
+    else:
+        kw = {
+            "env_id": ENV_ID,
+            "env_kwargs": env_kwargs,
+            "governor": governor,
+            "governor_kwargs": H.GOVERNOR_DEFAULTS[governor],
+        }
+        venv = DummyVecEnv([env_factory(i, seed, **kw) for i in range(n)])
     venv = VecNormalize(venv, gamma=hp["gamma"], **H.VECNORMALIZE)
     return PPO("MlpPolicy", venv, seed=seed, policy_kwargs=pk, device="cpu", **hp)
 
@@ -102,13 +148,16 @@ def build_sb3(governor: str = "none", seed: int = 0):
 class _SB3:
     """SB3 PPO, trained one rollout (512 env steps) at a time."""
 
-    def __init__(self, governor: str, seed: int = 0) -> None:
+    def __init__(
+        self, governor: str, seed: int = 0, num_envs: int | None = None, native: bool = False
+    ) -> None:
         t0 = time.perf_counter()
-        self.model = build_sb3(governor, seed)
+        self.model = build_sb3(governor, seed, num_envs, native)
         self.row = {
-            "framework": "sb3",
+            "framework": "sb3-native" if native else "sb3-dummy",
             "governor": governor,
             "num_env_runners": 0,
+            "envs_per_runner": self.model.n_envs,
             "build_s": time.perf_counter() - t0,
         }
         self.rollout = self.model.n_steps * self.model.n_envs
@@ -130,29 +179,44 @@ class _SB3:
             "env_steps": steps,
             "wall_s": self.wall,
             "env_steps_per_s": steps / self.wall,
-            "sample_share": float("nan"),
+            "sample_env_steps_per_s": float("nan"),
         }
 
 
 def rllib_throughput(
-    governor: str = "none", num_env_runners: int = 0, iterations: int = 3, seed: int = 0
+    governor: str = "none",
+    num_env_runners: int = 0,
+    iterations: int = 3,
+    seed: int = 0,
+    num_envs: int | None = None,
+    vectorize: str = "native",
 ) -> dict[str, Any]:
     """RLlib PPO env steps per second on FastCharge, alone (starts Ray if needed)."""
     from agents import ray_recipes as R
 
     R.init_ray(num_cpus=max(2, num_env_runners))
-    bench = _RLlib(governor, num_env_runners, seed)
+    bench = _RLlib(governor, num_env_runners, seed, num_envs, vectorize)
     for _ in range(iterations):
         bench.iteration()
     return bench.result()
 
 
-def sb3_throughput(governor: str = "none", iterations: int = 3, seed: int = 0) -> dict[str, Any]:
+def sb3_throughput(
+    governor: str = "none",
+    iterations: int = 3,
+    seed: int = 0,
+    num_envs: int | None = None,
+    native: bool = False,
+) -> dict[str, Any]:
     """SB3 PPO env steps per second on FastCharge, the same hyperparameters, alone."""
-    bench = _SB3(governor, seed)
+    bench = _SB3(governor, seed, num_envs, native)
     for _ in range(iterations):
         bench.iteration()
     return bench.result()
+
+
+def _nan(x: float, fmt: str) -> str:
+    return "-" if x != x else format(x, fmt)
 
 
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
@@ -161,32 +225,44 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=3, help="iterations (512 steps) of each")
-    ap.add_argument("--runners", type=int, nargs="+", default=[0, 2], help="remote env runners")
+    ap.add_argument("--runners", type=int, nargs="+", default=[0], help="remote env runners")
     ap.add_argument("--governors", nargs="+", default=["none", "mrg"], help="shields")
+    ap.add_argument("--envs", type=int, default=16, help="envs per runner (and SB3's envs)")
+    ap.add_argument(
+        "--vectorize",
+        nargs="+",
+        default=["native", "sync"],
+        choices=["native", "sync"],
+        help="RLlib's env per runner: one native vector env, or SyncVectorEnv of single envs",
+    )
     ap.add_argument("--no-sb3", action="store_true", help="RLlib only")
     ap.add_argument("--out", type=Path, default=Path("results/ray"), help="output directory")
     args = ap.parse_args(argv)
-    R.init_ray(num_cpus=max(2, sum(args.runners) * len(args.governors)))
+    R.init_ray(num_cpus=max(2, sum(args.runners) * len(args.governors) * len(args.vectorize)))
     benches: list[Any] = []
     for gov in args.governors:
-        benches += [_RLlib(gov, n) for n in args.runners]
+        for n in args.runners:
+            benches += [_RLlib(gov, n, 0, args.envs, v) for v in args.vectorize]
         if not args.no_sb3:
-            benches.append(_SB3(gov))
+            benches.append(_SB3(gov, 0, args.envs))
+            if gov == "none":
+                benches.append(_SB3(gov, 0, args.envs, native=True))
     for k in range(args.rounds):
         for b in benches:
             b.iteration()
         print(f"round {k + 1}/{args.rounds} done", flush=True)
     rows = [b.result() for b in benches]
     lines = [
-        "| framework | shield | remote env runners | env steps | wall [s] | env steps/s "
-        "| build [s] | sampling share |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| framework | shield | remote env runners | envs per runner | env steps | wall [s] "
+        "| training env steps/s | sampling env steps/s | build [s] |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
-        share = "-" if r["sample_share"] != r["sample_share"] else f"{r['sample_share']:.2f}"
         lines.append(
-            f"| {r['framework']} | {r['governor']} | {r['num_env_runners']} | {r['env_steps']} "
-            f"| {r['wall_s']:.1f} | {r['env_steps_per_s']:.0f} | {r['build_s']:.1f} | {share} |"
+            f"| {r['framework']} | {r['governor']} | {r['num_env_runners']} "
+            f"| {r['envs_per_runner']} | {r['env_steps']} | {r['wall_s']:.1f} "
+            f"| {r['env_steps_per_s']:.0f} | {_nan(r['sample_env_steps_per_s'], '.0f')} "
+            f"| {r['build_s']:.1f} |"
         )
     text = "\n".join(lines)
     print(text)

@@ -1,5 +1,6 @@
-"""Ray recipes on a local Ray instance: RLlib on the registered envs, the Tune study's table,
-and the paper reproduction's ``--backend ray`` against the local pool (issue 13 item 4).
+"""Ray recipes on a local Ray instance: RLlib on the registered envs and on the native vector
+envs, the Tune sweeps' tables, and the paper reproduction's ``--backend ray`` against the local
+pool (issue 13 item 4).
 
 Ray's ``local_mode`` is gone (Ray >= 2.x: "no longer supported"), so one real local instance
 with 2 CPUs serves the whole module; skipped without the ``ray`` extra.
@@ -78,10 +79,10 @@ def _governed_step_in_a_worker(name: str) -> dict[str, float]:
 def test_register_ray_envs_reaches_remote_workers(ray_local):
     import os
 
-    from battery_env.envs import ENV_IDS
+    from battery_env.envs import ENV_IDS, PACK_ENV_IDS
 
     names = R.register_ray_envs()
-    assert names == list(ENV_IDS)
+    assert names == [*ENV_IDS, *PACK_ENV_IDS]
     # this test module is not importable in the workers: ship its helper by value
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
     task = ray.remote(num_cpus=1)(lambda name: (os.getpid(), _governed_step_in_a_worker(name)))
@@ -97,14 +98,78 @@ def test_ppo_config_rejects_bad_arguments():
         R.ppo_config(governor="pid")
     with pytest.raises(ValueError, match="num_env_runners"):
         R.ppo_config(num_env_runners=-1)
+    with pytest.raises(ValueError, match="algo"):
+        R.algo_config("dqn")
+    with pytest.raises(ValueError, match="vectorize"):
+        R.ppo_config(vectorize="async")
+    with pytest.raises(ValueError, match="plating_backoff_mV"):
+        R.ppo_config(plating_backoff_mV=10.0)  # a back-off needs a governor
+    with pytest.raises(ValueError, match="governor"):
+        R.make_vector_env("battery_env/Pack-v0", 2, governor="mrg")
+
+
+def _runner_episodes(cfg, steps):
+    """What an RLlib env runner (built as the algorithms build theirs) samples."""
+    from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
+
+    runner = SingleAgentEnvRunner(config=cfg)
+    try:
+        eps = runner.sample(num_timesteps=steps, explore=True)
+        env = runner.env.unwrapped
+        data = [(np.asarray(e.get_observations()), np.asarray(e.get_rewards())) for e in eps]
+    finally:
+        runner.stop()
+    return env, data
+
+
+def test_rllib_samples_the_native_vector_env_as_it_samples_single_envs(ray_local):
+    from gymnasium.vector import SyncVectorEnv
+
+    from battery_env.envs import FastChargeVectorEnv
+
+    R.register_ray_envs()
+    kw = {"dt": 10.0, "initial_soc": 0.7, "target_soc": 0.705}  # short episodes: autoresets
+    native = R.ppo_config(env_kwargs=kw, smoke=True, seed=3)
+    assert native.gym_env_vectorize_mode == "vector_entry_point"  # the default
+    env, nat = _runner_episodes(native, 40)
+    # ONE native vector env of the runner's 4 cells on one batched model
+    assert isinstance(env, FastChargeVectorEnv) and env.num_envs == 4
+    env, syn = _runner_episodes(
+        R.ppo_config(env_kwargs=kw, smoke=True, seed=3, vectorize="sync"), 40
+    )
+    assert isinstance(env, SyncVectorEnv) and env.num_envs == 4
+    # the same episodes, observation by observation (RLlib's policy, seeded, acts the same)
+    assert len(nat) == len(syn) > 4 and sum(len(r) for _, r in nat) >= 40
+    for (o1, r1), (o2, r2) in zip(nat, syn, strict=True):
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+
+
+def test_rllib_samples_the_pack_vector_env(ray_local):
+    from battery_env.envs import PackVectorEnv
+
+    R.register_ray_envs()
+    cfg = R.algo_config(
+        "ppo",
+        "battery_env/Pack-v0",
+        env_kwargs={"n_series": 2, "n_parallel": 2, "dt": 5.0},
+        num_envs_per_env_runner=3,
+        smoke=True,
+    )
+    env, data = _runner_episodes(cfg, 9)
+    assert isinstance(env, PackVectorEnv) and env.batcher.batch.n_cells == 3 * 4
+    assert len(data) == 3 and all(o.shape == (4, 6) for o, _ in data)
 
 
 def test_rllib_ppo_trains_one_iteration_on_the_governed_env(ray_local, tmp_path):
-    # sampling in the driver (num_env_runners=0); remote runners build the env the way
+    # sampling in the driver (num_env_runners=0) from the governed native vector env
+    # (GovernedVectorEnv, the batched MRG); remote runners build the env the way
     # test_register_ray_envs_reaches_remote_workers does
     cfg = R.ppo_config(governor="mrg", smoke=True, seed=0)
     assert cfg.env == "battery_env/FastCharge-v0" and cfg.env_config["governor"] == "mrg"
     assert cfg.num_env_runners == 0 and cfg.num_envs_per_env_runner == 4
+    venv = R.env_from_config(cfg.env, {**cfg.env_config, "num_envs": 4})
+    assert type(venv).__name__ == "GovernedVectorEnv" and venv.num_envs == 4
     run = R.train_rllib(cfg, iterations=1, out_dir=tmp_path)
     (row,) = run.history
     assert row["iteration"] == 1
@@ -114,6 +179,79 @@ def test_rllib_ppo_trains_one_iteration_on_the_governed_env(ray_local, tmp_path)
         rows = list(csv.DictReader(fh))
     assert len(rows) == 1 and int(rows[0]["env_steps"]) == run.env_steps
     assert run.checkpoint is not None and (tmp_path / "checkpoint").is_dir()
+
+
+def test_governor_backoff_is_the_governors_only():
+    # the shield keeps eta_sr >= 20 mV, the env still scores against its own limit (0 mV)
+    env = R.env_from_config(
+        "battery_env/FastCharge-v0", {"dt": 10.0, "governor": "mrg", "plating_backoff_mV": 20.0}
+    )
+    gov = env.env.governor
+    assert gov.constraints["eta_sr_min"].limit == pytest.approx(0.020)
+    assert env.unwrapped.constraints["eta_sr_min"].limit == 0.0
+    venv = R.env_from_config(
+        "battery_env/FastCharge-v0",
+        {"dt": 10.0, "governor": "mrg", "plating_backoff_mV": 20.0, "num_envs": 2},
+    )
+    assert venv.governor.constraints["eta_sr_min"].limit == pytest.approx(0.020)
+    assert venv.unwrapped.envs[0].constraints["eta_sr_min"].limit == 0.0
+
+
+#: Short episodes (SOC 0.3 -> 0.4 at a 6C reference, 5 min limit) for the training sweeps.
+_SHORT = {
+    "params": "paper",
+    "initial_soc": 0.3,
+    "target_soc": 0.4,
+    "max_c_rate": 6.0,
+    "time_limit_s": 300.0,
+}
+
+
+def _check_training_table(res, keys):
+    assert [(r["algo"], r["plating_backoff_mV"], r["seed"]) for r in res.rows] == keys
+    for row in res.rows:
+        assert row["env_steps"] >= 64 and row["eval_episodes"] == 1
+        # the shield: no violation of the true limits, eta_sr kept above the back-off
+        assert row["eval_time_in_violation_s"] == 0.0
+        assert row["eval_min_eta_sr_mV"] >= row["plating_backoff_mV"] - 1e-6
+        assert 0.0 <= row["eval_mean_beta"] <= 1.0
+    with res.csv.open() as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == len(keys) and list(table[0]) == list(R.TRAINING_COLUMNS)
+    md = res.md.read_text().splitlines()
+    assert md[2].startswith("| algo | seed | plating_backoff_mV |")
+    assert len(md) == 3 + 1 + len(keys)
+
+
+def test_tune_training_sweep_over_algorithms_writes_one_table(ray_local, tmp_path):
+    # CI size: PPO and SAC (tiny networks, 64 env steps) in two concurrent trials
+    res = R.sweep_training(
+        tmp_path,
+        algos=("ppo", "sac"),
+        seeds=(0,),
+        backoffs_mV=(20.0,),
+        env_steps=64,
+        eval_episodes=1,
+        env_kwargs=_SHORT,
+        smoke=True,
+    )
+    _check_training_table(res, [("ppo", 20.0, 0), ("sac", 20.0, 0)])
+
+
+@pytest.mark.slow
+def test_tune_training_sweep_seeds_x_algorithms_x_backoff(ray_local, tmp_path):
+    res = R.sweep_training(
+        tmp_path,
+        algos=("ppo", "sac"),
+        seeds=(0, 1),
+        backoffs_mV=(0.0, 20.0),
+        env_steps=64,
+        eval_episodes=1,
+        env_kwargs=_SHORT,
+        smoke=True,
+    )
+    keys = [(a, b, s) for a in ("ppo", "sac") for b in (0.0, 20.0) for s in (0, 1)]
+    _check_training_table(res, keys)
 
 
 def test_tune_sweep_writes_one_table_equal_to_direct_runs(ray_local, tmp_path):
@@ -188,6 +326,12 @@ def test_ray_subcommands_are_named_battery_env_and_every_option_explained(cmd):
     opts = [a for a in sub._actions if a.option_strings and a.dest != "help"]
     assert len(opts) >= 8 and all(a.help for a in opts), [a.dest for a in opts if not a.help]
     assert sub.parse_args(["--address", "auto"]).address == "auto"
+    if cmd == "ray-sweep":
+        a = sub.parse_args(["--study", "training", "--algos", "ppo", "sac", "--seeds", "0", "1"])
+        assert a.study == "training" and a.algos == ["ppo", "sac"] and a.seeds == [0, 1]
+    else:
+        a = sub.parse_args(["--algo", "sac", "--vectorize", "sync", "--backoff-mv", "5"])
+        assert (a.algo, a.vectorize, a.backoff_mv) == ("sac", "sync", 5.0)
 
 
 def test_missing_ray_names_the_extra(monkeypatch, capsys):
