@@ -116,7 +116,8 @@ class PackBatcher:
             **kw,
         )
         self.n_calls = 0
-        self._fill: list[BatchState] = [small.initial_state(soc=0.5)] * n
+        # per pack: the state its rows last held (rows of packs not called are skipped)
+        self._fill: list[BatchState | None] = [None] * n
 
     def call(
         self, requests: dict[int, tuple[BatchState, np.ndarray, float]]
@@ -139,7 +140,9 @@ class PackBatcher:
             cur[rows] = i
             dt[rows] = h
             active[rows] = True
-        arrays = {f: np.concatenate([getattr(s, f) for s in fill]) for f in _FIELDS}
+        first = next(iter(requests.values()))[0]
+        states = [first if s is None else s for s in fill]
+        arrays = {f: np.concatenate([getattr(s, f) for s in states]) for f in _FIELDS}
         bs, out = bm.step(bm._make(arrays), cur, dt, active)
         self.n_calls += 1
         res = {}
