@@ -17,12 +17,13 @@ DummyVecEnv of single envs and, ungoverned, on the native vector env through
 :class:`battery_env.envs.sb3.SB3VecEnv`. Then, ``--rounds`` times, it trains every one of
 them for one iteration (512 env steps) in turn, so that all of them see the same machine load
 (the machines here are shared, and the load drifts over minutes), and, for RLlib without
-remote runners, times one extra ``sample()`` of 512 env steps by the driver's env runner
-alone (no learning). Reported: env steps per second of training wall time (sampling and
-learning, summed over the rounds), env steps per second of that sampling, and the time to
-build each algorithm. All RLlib algorithms live on one local Ray instance whose logical CPUs
-are the sum of their env runners (only one trains at a time). Writes ``OUT/bench_ray.md``
-and ``OUT/bench_ray.json``.
+remote runners, times one ``sample()`` of 512 env steps by a second env runner of the same
+config (its own env and policy network; no learning), and steps the same env alone with
+random actions (``env alone`` rows: no policy, no RLlib). Reported: env steps per second of
+training wall time (sampling and learning, summed over the rounds), env steps per second of
+that sampling, and the time to build each algorithm. All RLlib algorithms live on one local
+Ray instance whose logical CPUs are the sum of their env runners (only one trains at a
+time). Writes ``OUT/bench_ray.md`` and ``OUT/bench_ray.json``.
 
 :func:`rllib_throughput` and :func:`sb3_throughput` measure one configuration alone and are
 importable (``scripts/bench_scale.py`` can call them): each returns a dict with
@@ -68,6 +69,11 @@ class _RLlib:
             seed=seed,
         )
         self.algo = cfg.build_algo()
+        self.runner = None
+        if num_env_runners == 0:  # a second env runner of the same config: sampling alone
+            from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
+
+            self.runner = SingleAgentEnvRunner(config=cfg)
         self.row: dict[str, Any] = {
             "framework": f"rllib-{vectorize}",
             "governor": governor,
@@ -84,15 +90,16 @@ class _RLlib:
         res = self.algo.train()
         self.wall += time.perf_counter() - t0
         self.steps = int(res["num_env_steps_sampled_lifetime"])
-        if self.row["num_env_runners"] == 0:  # sampling alone, by the driver's env runner
-            runner = self.algo.env_runner_group.local_env_runner
+        if self.runner is not None:
             t0 = time.perf_counter()
-            eps = runner.sample(num_timesteps=self.batch, explore=True)
+            eps = self.runner.sample(num_timesteps=self.batch, explore=True)
             self.sample_wall += time.perf_counter() - t0
             self.sample_steps += sum(len(e) for e in eps)
 
     def result(self) -> dict[str, Any]:
         self.algo.stop()
+        if self.runner is not None:
+            self.runner.stop()
         return {
             **self.row,
             "env_steps": self.steps,
@@ -183,6 +190,60 @@ class _SB3:
         }
 
 
+class _EnvAlone:
+    """The env RLlib samples from, stepped alone with random actions (no policy, no RLlib)."""
+
+    def __init__(self, governor: str, num_envs: int, vectorize: str, seed: int = 0) -> None:
+        import gymnasium as gym
+        import numpy as np
+
+        from agents import hyperparams as H
+        from agents import ray_recipes as R
+
+        cfg = {
+            **H.default_env_kwargs("ppo", ENV_ID),
+            "governor": governor,
+            "governor_kwargs": H.GOVERNOR_DEFAULTS[governor],
+        }
+        t0 = time.perf_counter()
+        if vectorize == "native":
+            self.env = R.env_from_config(ENV_ID, {**cfg, "num_envs": num_envs})
+        else:
+            fns = [lambda: R.env_from_config(ENV_ID, cfg) for _ in range(num_envs)]
+            self.env = gym.vector.SyncVectorEnv(fns)
+        self.env.reset(seed=seed)
+        self.row = {
+            "framework": f"env alone, {vectorize}",
+            "governor": governor,
+            "num_env_runners": 0,
+            "envs_per_runner": num_envs,
+            "build_s": time.perf_counter() - t0,
+        }
+        self.rng = np.random.default_rng(seed)
+        self.vsteps = max(1, 512 // num_envs)
+        self.steps, self.wall = 0, 0.0
+
+    def iteration(self) -> None:
+        n = self.env.num_envs
+        acts = self.rng.uniform(-1, 1, (self.vsteps, n, 1)).astype("float32")
+        t0 = time.perf_counter()
+        for a in acts:
+            self.env.step(a)
+        self.wall += time.perf_counter() - t0
+        self.steps += self.vsteps * n
+
+    def result(self) -> dict[str, Any]:
+        self.env.close()
+        rate = self.steps / self.wall
+        return {
+            **self.row,
+            "env_steps": self.steps,
+            "wall_s": self.wall,
+            "env_steps_per_s": float("nan"),
+            "sample_env_steps_per_s": rate,
+        }
+
+
 def rllib_throughput(
     governor: str = "none",
     num_env_runners: int = 0,
@@ -243,6 +304,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     for gov in args.governors:
         for n in args.runners:
             benches += [_RLlib(gov, n, 0, args.envs, v) for v in args.vectorize]
+        benches += [_EnvAlone(gov, args.envs, v) for v in args.vectorize]
         if not args.no_sb3:
             benches.append(_SB3(gov, 0, args.envs))
             if gov == "none":
@@ -261,7 +323,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         lines.append(
             f"| {r['framework']} | {r['governor']} | {r['num_env_runners']} "
             f"| {r['envs_per_runner']} | {r['env_steps']} | {r['wall_s']:.1f} "
-            f"| {r['env_steps_per_s']:.0f} | {_nan(r['sample_env_steps_per_s'], '.0f')} "
+            f"| {_nan(r['env_steps_per_s'], '.0f')} | {_nan(r['sample_env_steps_per_s'], '.0f')} "
             f"| {r['build_s']:.1f} |"
         )
     text = "\n".join(lines)
