@@ -250,6 +250,8 @@ def env_from_config(env_id: str, env_config: Any = None):
     governor_kwargs = cfg.pop("governor_kwargs", None)
     backoff = float(cfg.pop("plating_backoff_mV", 0.0))
     num_envs = cfg.pop("num_envs", None)
+    if backoff and governor == "none":
+        raise ValueError("plating_backoff_mV: the back-off is the governor's; give a governor")
     if num_envs is not None:
         return make_vector_env(env_id, num_envs, cfg, governor, governor_kwargs, backoff)
     if _is_pack(env_id):
@@ -269,7 +271,7 @@ def env_from_config(env_id: str, env_config: Any = None):
         if backoff:
             kw["constraints"] = _backoff_constraints(env, backoff)
         return GovernedPackEnv(env, PackMRG(env, **kw))
-    if not backoff or governor == "none":
+    if not backoff:
         return make_env(env_id, cfg, governor=governor, governor_kwargs=governor_kwargs)
     # the governor with the back-off, the env with its own constraints: make_env's stack
     import gymnasium as gym

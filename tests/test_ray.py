@@ -195,6 +195,17 @@ def test_governor_backoff_is_the_governors_only():
     )
     assert venv.governor.constraints["eta_sr_min"].limit == pytest.approx(0.020)
     assert venv.unwrapped.envs[0].constraints["eta_sr_min"].limit == 0.0
+    # a pack: the pack governor (the most limiting cell decides) with the back-off
+    pack = R.env_from_config(
+        "battery_env/Pack-v0",
+        {"n_series": 1, "n_parallel": 2, "governor": "mrg", "plating_backoff_mV": 20.0},
+    )
+    assert pack.governor.constraints["eta_sr_min"].limit == pytest.approx(0.020)
+    pack.reset(seed=0)
+    _, _, _, _, info = pack.step(np.array([-1.0], np.float32))
+    assert 0.0 <= info["beta"] <= 1.0 and info["n_forward_sims"] >= 1
+    with pytest.raises(ValueError, match="plating_backoff_mV"):
+        R.env_from_config("battery_env/FastCharge-v0", {"plating_backoff_mV": 5.0})
 
 
 #: Short episodes (SOC 0.3 -> 0.4 at a 6C reference, 5 min limit) for the training sweeps.
