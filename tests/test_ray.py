@@ -161,6 +161,23 @@ def test_rllib_samples_the_pack_vector_env(ray_local):
     assert len(data) == 3 and all(o.shape == (4, 6) for o, _ in data)
 
 
+@pytest.mark.slow
+def test_rllib_remote_env_runner_builds_the_governed_native_vector_env(ray_local):
+    # a remote env runner (its own Ray worker process) builds the env from the registry
+    cfg = R.ppo_config(governor="mrg", smoke=True, num_env_runners=1, num_envs_per_env_runner=3)
+    run = R.train_rllib(cfg, iterations=1)
+    assert run.env_steps >= 64
+    algo = cfg.build_algo()
+    try:
+        kinds = algo.env_runner_group.foreach_env_runner(
+            lambda r: (type(r.env.unwrapped).__name__, type(r.env.env).__name__, r.num_envs),
+            local_env_runner=False,
+        )
+    finally:
+        algo.stop()
+    assert kinds == [("FastChargeVectorEnv", "GovernedVectorEnv", 3)]
+
+
 def test_rllib_ppo_trains_one_iteration_on_the_governed_env(ray_local, tmp_path):
     # sampling in the driver (num_env_runners=0) from the governed native vector env
     # (GovernedVectorEnv, the batched MRG); remote runners build the env the way
