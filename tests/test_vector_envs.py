@@ -259,6 +259,12 @@ def test_sb3_adapter_equals_dummy_vec_env():
     assert ours.env_is_wrapped(gym.Wrapper) == [False] * n
     with pytest.raises(TypeError, match="venv"):
         SB3VecEnv(gym.make("battery_env/Cell-v0"))
+    # a vector wrapper (e.g. a governor) would be skipped by SB3's step: refused, not lost
+    wrapped = gym.wrappers.vector.RecordEpisodeStatistics(
+        gym.make_vec("battery_env/FastCharge-v0", 2, vectorization_mode="vector_entry_point")
+    )
+    with pytest.raises(TypeError, match="venv: a wrapped vector env"):
+        SB3VecEnv(wrapped)
 
 
 def test_sb3_ppo_learns_on_the_native_vector_env():

@@ -48,13 +48,13 @@ class SB3VecEnv(VecEnv):
     Parameters
     ----------
     venv : CellVectorEnv
-        A native vector environment (``gym.make_vec(id, num_envs=N)``; ``venv.unwrapped``
-        is used).
+        A native vector environment (``gym.make_vec(id, num_envs=N)``), not wrapped:
+        Gymnasium vector wrappers cannot act inside SB3's ``step``.
 
     Raises
     ------
     TypeError
-        ``venv`` is not a battery_env native vector environment.
+        ``venv`` is not a battery_env native vector environment, or is wrapped.
     """
 
     def __init__(self, venv: CellVectorEnv) -> None:
@@ -63,6 +63,14 @@ class SB3VecEnv(VecEnv):
             raise ArgumentTypeError(
                 f"venv: must be a battery_env native vector env (gym.make_vec), got "
                 f"{type(venv).__name__}"
+            )
+        if base is not venv:
+            # SB3 steps the bare env's cells itself: a Gymnasium vector wrapper (a governor,
+            # say) would be skipped silently
+            raise ArgumentTypeError(
+                f"venv: a wrapped vector env ({type(venv).__name__}) would lose its wrapper "
+                "here; pass the bare native env (shielded training: "
+                "agents.train.GovernedSB3VecEnv)"
             )
         self.venv = base
         self._actions: np.ndarray | None = None
