@@ -85,8 +85,9 @@ def test_every_battery_env_command_of_the_readme_parses():
 
     cmds = []
     for _, code in _blocks("bash"):
+        code = code.replace("\\\n", " ")  # line continuations
         for part in re.split(r"&&|\n", code):
-            tokens = shlex.split(part)
+            tokens = shlex.split(part, comments=True)
             if tokens[:1] == ["battery-env"]:
                 cmds.append(tokens[1:])
     cmds += [shlex.split(c)[1:] for c in re.findall(r"`(battery-env [^`]*)`", README)]
