@@ -188,6 +188,13 @@ def _add_train(sub, ids: Sequence[str]) -> None:
         help="JSON object of overrides of agents.hyperparams.HYPERPARAMS[algo]",
     )
     p.add_argument(
+        "--train-governor-kwargs",
+        type=_json_dict,
+        default=None,
+        help="JSON object: the shield's arguments during training only (evaluation and the "
+        "saved agent use --governor-kwargs)",
+    )
+    p.add_argument(
         "--observation",
         choices=H.OBSERVATIONS,
         default=None,
@@ -220,6 +227,13 @@ def _add_train(sub, ids: Sequence[str]) -> None:
     )
     p.add_argument("--smoke", action="store_true", help="tiny networks and batches (tests)")
     p.add_argument(
+        "--preset",
+        choices=tuple(H.PRESETS),
+        default=None,
+        help="a training recipe of agents.hyperparams.PRESETS ('fast': PPO + MRG on one native "
+        "vector env, 10 min budget); explicit options win",
+    )
+    p.add_argument(
         "--eval-freq", type=int, default=5000, help="evaluate every N total steps (0: never)"
     )
     p.add_argument("--eval-episodes", type=int, default=3, help="episodes per evaluation")
@@ -230,12 +244,23 @@ def _add_train(sub, ids: Sequence[str]) -> None:
         "--time-budget-s", type=float, default=None, help="stop cleanly after this wall time [s]"
     )
     p.add_argument(
+        "--wall-minutes",
+        type=float,
+        default=None,
+        help="time budget in minutes (= --time-budget-s 60*M): stop training, save",
+    )
+    p.add_argument(
         "--stop-at-steps",
         type=int,
         default=None,
         help="stop at this step count as a time budget would (exact repeats)",
     )
-    p.add_argument("--vec", choices=("dummy", "subproc"), default="dummy", help="SB3 VecEnv class")
+    p.add_argument(
+        "--vec",
+        choices=("dummy", "subproc", "native"),
+        default="dummy",
+        help="SB3 VecEnv class; 'native': one native vector env of --n-envs cells, batched shield",
+    )
     p.add_argument("--no-progress-bar", action="store_true", help="no SB3 progress bar")
     p.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard logs")
     p.add_argument("-v", "--verbose", type=int, default=0, help="SB3 verbosity (0, 1, 2)")

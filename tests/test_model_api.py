@@ -145,15 +145,16 @@ def test_solver_error_when_newton_cannot_converge():
 
 
 def test_substeps_rescue_a_hard_step(monkeypatch):
-    # one 600 s step at 2C does not converge in 8 Newton iterations; sub-steps do
-    m = DFN("marquis2019", max_newton=8)
+    # one 60 s closed-loop step from rest to 2C does not converge in 4 Newton iterations;
+    # sub-steps do (steps over 60 s are error-controlled long steps: tests/test_long_steps.py)
+    m = DFN("marquis2019", max_newton=4)
     calls = []
     bdf = m._bdf_step
     monkeypatch.setattr(m, "_bdf_step", lambda *a: calls.append(a[2]) or bdf(*a))
-    s, out = m.step(m.initial_state(soc=0.9), current=48.0, dt=600.0)
-    assert len(calls) > 2 and min(calls) < 600.0
-    assert out.time == pytest.approx(600.0) and np.isfinite(out.voltage)
-    assert out.soc == pytest.approx(0.9 - 48.0 * 600 / 3600 / 30.778, abs=2e-3)
+    s, out = m.step(m.initial_state(soc=0.9), current=48.0, dt=60.0)
+    assert len(calls) > 2 and min(calls) < 60.0
+    assert out.time == pytest.approx(60.0) and np.isfinite(out.voltage)
+    assert out.soc == pytest.approx(0.9 - 48.0 * 60 / 3600 / 30.778, abs=2e-4)
 
 
 def test_states_are_immutable_dataclasses(model):
