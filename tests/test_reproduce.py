@@ -365,3 +365,86 @@ def test_quick_plan_runs_no_appendix_and_the_full_plan_runs_every_variant():
     assert variants == {"base", *APPENDIX_VARIANTS}  # base: the MRG without theta_p limits
     base = [s for s in full.specs() if s.variant == "base" and s not in full.appendix_specs()]
     assert len(base) == 49  # the paper's runs, unchanged by the appendix
+
+
+def test_the_complete_appendix_runs_every_variant_at_every_scale():
+    from governors.paper.plan import ALL_VARIANTS, FIG5_ONLY, VARIANTS, make_plan
+
+    full, every = make_plan(False), make_plan(False, "all")
+    assert set(full.specs()) < set(every.specs())  # --appendix all adds runs, changes none
+    assert set(ALL_VARIANTS) == set(VARIANTS)  # every defined variant, regen_0.3 and ce_loss_x4
+    for name in ALL_VARIANTS:
+        drive = {
+            (s.get("k"), s.get("cycle"), s.get("controller"))
+            for s in every.appendix_specs()
+            if s.variant == name and s.kind == "drive"
+        }
+        n = 0 if name in FIG5_ONLY else 3 * 6 * 2  # scales x cycles x {MRG, VO}
+        assert len(drive) == n, name
+    assert full.variant_scales("regen_1.0") == (1.4,) and every.variant_scales("regen_1.0") == (
+        1.0,
+        1.2,
+        1.4,
+    )
+    with pytest.raises(ValueError, match="appendix"):
+        make_plan(False, "most")
+
+
+def test_the_equilibrium_variants_bracket_the_papers_rounded_96_percent():
+    """eq_95.5 / eq_96.5 derive n_Li as the base set does, for the ends of the paper's '96 %'
+    once rounded: the rest state at OCV 4.2 V has SOC 95.5 % / 96.5 %."""
+    from battery_env import DFN
+    from battery_env.params import paper
+    from governors.paper.plan import VARIANTS
+
+    socs = []
+    for name in ("eq_95.5", "eq_96.5"):
+        m = DFN(paper.make(**VARIANTS[name].params))
+        socs.append(m.outputs(m.initial_state(ocv=4.2)).soc)
+    assert socs == pytest.approx([0.955, 0.965], abs=1e-6)
+    assert VARIANTS["k_n_x0.5"].params == {"k_n": 0.5 * paper.make().k_n}
+
+
+def test_fig5_anatomy_splits_a_cccv_run_into_its_phases():
+    """On a synthetic CC-CV run (1C to SOC 0.8 in 7 min, then an exponential taper with tau =
+    12 min towards 0.96) and an MRG run cut from 12 min on, the anatomy recovers the phases,
+    the time constant and the MRG's time lost beyond the uncut bound."""
+    from governors.paper.appendix import _uncut_t95_min, fig5_anatomy, fig5_directions
+    from governors.paper.plan import make_plan
+
+    plan = make_plan(False)
+    t = np.arange(0.0, 2701.0)
+    t_cc, eq, tau = 420.0, 0.96, 720.0
+    soc = np.where(t < t_cc, 0.6 + 0.2 * t / t_cc, eq - (eq - 0.8) * np.exp(-(t - t_cc) / tau))
+    v = np.where(t < t_cc, 4.0, 4.2)
+    cc = {"time": t, "outputs": {"soc": soc, "voltage": v, "eta_sr": 0.1 + 0 * t}}
+    cc["soc_eq_4p2"] = eq
+    beta = np.where(t[:-1] < 720.0, 1.0, 0.5)
+    soc_m = np.minimum(0.6 + np.cumsum(np.r_[0.0, beta]) / 60.0 * 0.35 / 12.592, 1.0)
+    mr = {
+        "time": t,
+        "outputs": {"soc": soc_m, "voltage": v, "eta_sr": 0 * t},
+        "beta": beta,
+        "i_ref": -67.0 + 0 * beta,
+        "current": -67.0 * beta,
+        "limiting": ["eta_sr_min" if b < 1 else "" for b in beta],
+        "soc_eq_4p2": eq,
+    }
+    R = {plan.charge("cccv"): cc, plan.charge("mrg"): mr}
+    a = fig5_anatomy(R, plan)
+    assert a["t_cc_min"] == pytest.approx(7.0)
+    assert a["soc_cc"] == pytest.approx(0.8)
+    assert a["tau_cv_min"] == pytest.approx(12.0, rel=2e-3)  # 1 s sampling of the 95 % crossing
+    assert a["t_first_cut_min"] == pytest.approx(12.0)
+    assert a["t_uncut_min"] == pytest.approx(_uncut_t95_min("base"))
+    assert a["lost_min"] == pytest.approx(a["t95_mrg_min"] - a["t_uncut_min"])
+    base = dict(a, t95_cccv_min=40.0, t95_mrg_min=13.0)
+    s = {
+        "fig5": {
+            "base": base,
+            "x": dict(base, t95_cccv_min=30.0, t95_mrg_min=13.0),
+            "y": dict(base, t95_cccv_min=None, t95_mrg_min=14.0),
+            "z": dict(base, t95_cccv_min=38.0, t95_mrg_min=14.0),
+        }
+    }
+    assert fig5_directions(s) == {"x": "cccv only", "y": "same", "z": "opposite"}

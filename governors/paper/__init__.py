@@ -5,8 +5,9 @@ One call runs every simulation the paper's Figs. 2, 3, 5-12, Tables I-III and Re
 per paper result: the paper's number, ours, and a sentence on the difference) and
 ``summary.json`` into the output directory, and returns the numbers::
 
-    python scripts/reproduce_paper.py [--quick] [--out DIR] [--jobs N] [--backend {local,ray}]
-    battery-env reproduce [--quick] [--out DIR] [--jobs N] [--backend {local,ray}]
+    python scripts/reproduce_paper.py [--quick] [--appendix {full,all}] [--out DIR] [--jobs N]
+        [--backend {local,ray}]
+    battery-env reproduce [--quick] [--appendix {full,all}] [--out DIR] [--jobs N]
 
 >>> from governors.paper import reproduce
 >>> rep = reproduce(quick=True, jobs=2)  # into results/paper/quick/  # doctest: +SKIP
@@ -14,7 +15,10 @@ per paper result: the paper's number, ours, and a sentence on the difference) an
 
 ``--quick`` runs the same code on less work (drive cycle US06x3 at 1.0I and 1.4I only; see
 :mod:`governors.paper.plan`), by default into ``results/paper/quick/`` so that it never
-overwrites the committed full report. Results are cached (``results/paper/cache/``, or
+overwrites the committed full report. ``--appendix all`` runs the complete sensitivity appendix
+(every variant's drive cycles at every scale; about twice the full run's simulation time) where
+the default full run, kept within its time budget, runs some of them at 1.4I only or not at all
+(:mod:`governors.paper.plan`). Results are cached (``results/paper/cache/``, or
 ``DIR/cache/`` with ``--out DIR``) keyed by a hash of each run's specification and of the
 sources that define it (:func:`governors.paper.runs.code_version`), so a rerun simulates
 nothing (it only redraws the figures and the report) and a code change reruns what it may
@@ -141,9 +145,10 @@ def _figures(results, plan: Plan, summary: dict[str, Any], out: Path) -> list[Pa
         )
     )
     if summary.get("appendix"):
-        from .appendix import fig_sensitivity
+        from .appendix import fig_fig5_anatomy, fig_sensitivity
 
         paths.append(fig_sensitivity(summary, out / "appendix_sensitivity.png"))
+        paths.append(fig_fig5_anatomy(results, plan, summary, out / "appendix_fig5.png"))
     ours = {(d["cycle"], d["k"]): d["benefits"] for d in summary["drive"].values()}
     paper = {}
     for j, k in enumerate(PN.SCALES):
@@ -181,6 +186,7 @@ def reproduce(
     cache: bool | str | os.PathLike = True,
     command: str | None = None,
     backend: str = "local",
+    appendix: str = "full",
 ) -> Reproduction:
     """Run (or load from the cache) every simulation, write the figures and the report.
 
@@ -203,6 +209,9 @@ def reproduce(
     backend : {"local", "ray"}
         Where the runs execute: a local process pool, or Ray tasks on the connected (or a
         local) Ray cluster (:mod:`governors.paper.pool`; same results, ``ray`` extra).
+    appendix : {"full", "all"}
+        The sensitivity appendix of the full run, or the complete one (every variant's drive
+        cycles at every scale; :func:`governors.paper.plan.make_plan`). Ignored with ``quick``.
 
     Returns
     -------
@@ -222,11 +231,13 @@ def reproduce(
     elif cache is not True:
         cache_dir = Path(cache)
     out.mkdir(parents=True, exist_ok=True)
-    plan = make_plan(quick)
+    plan = make_plan(quick, appendix)
     specs = plan.specs()
     results, stats = run_all(specs, cache_dir, jobs=jobs, progress=progress, backend=backend)
     history = (
-        None if cache_dir is None else cache_dir / f"last_run_{'quick' if quick else 'full'}.json"
+        None
+        if cache_dir is None
+        else cache_dir / f"last_run_{'quick' if quick else plan.appendix}.json"
     )
     if history is not None and stats.executed:
         history.write_text(
@@ -246,11 +257,15 @@ def reproduce(
     meta = {
         "command": command
         or (
-            "python scripts/reproduce_paper.py" + (" --quick" if quick else "") + f" --jobs {jobs}"
+            "python scripts/reproduce_paper.py"
+            + (" --quick" if quick else "")
+            + (" --appendix all" if plan.appendix == "all" and not quick else "")
+            + f" --jobs {jobs}"
         ),
         "n_runs": len(specs),
         "cached": stats.cached,
         "jobs": jobs,
+        "appendix": None if quick else plan.appendix,
         "wall_s": wall,
         "version": code_version(),
         "last_run": last if last and last.get("version") == code_version() else None,
@@ -281,6 +296,14 @@ def build_parser(
         action="store_true",
         help="less work, same code paths (drive cycle US06x3 at 1.0I and 1.4I only; about a "
         "minute on 2 cores)",
+    )
+    ap.add_argument(
+        "--appendix",
+        choices=("full", "all"),
+        default="full",
+        help="the full run's sensitivity appendix (within its time budget: some variants' "
+        "drive cycles at 1.4I only or not at all), or all of it (every variant's drive cycles "
+        "at every scale; about twice the simulation time)",
     )
     ap.add_argument(
         "--out",
@@ -315,7 +338,9 @@ def main(argv: list[str] | None = None, prog: str = "reproduce_paper.py") -> Rep
 def run_from_args(args: argparse.Namespace, prog: str = "reproduce_paper.py") -> Reproduction:
     """Run the reproduction for parsed arguments of :func:`build_parser` (``prog`` is the command
     quoted in the report)."""
+    appendix = getattr(args, "appendix", "full")
     cmd = prog + (" --quick" if args.quick else "")
+    cmd += " --appendix all" if appendix == "all" and not args.quick else ""
     cmd += (f" --out {args.out}" if args.out is not None else "") + f" --jobs {args.jobs}"
     backend = getattr(args, "backend", "local")
     cmd += " --backend ray" if backend == "ray" else ""
@@ -327,6 +352,7 @@ def run_from_args(args: argparse.Namespace, prog: str = "reproduce_paper.py") ->
         cache=not args.no_cache,
         command=cmd,
         backend=backend,
+        appendix=appendix,
     )
     print(rep.headline)
     print(

@@ -20,13 +20,15 @@ import numpy as np
 
 from . import metrics as M
 from . import paper_numbers as PN
-from .plan import Plan
+from .plan import APPENDIX_PLANS, FIG5_ONLY, FIG5_RATE_FACTORS, Plan, make_plan
 from .runs import DT_S, RunSpec, constraint_set
 from .variants import VARIANTS
 
 __all__ = [
     "HEADLINE_KEYS",
     "binding_table",
+    "fig5_anatomy",
+    "fig_fig5_anatomy",
     "fig_sensitivity",
     "headline_notes",
     "headline_numbers",
@@ -103,6 +105,75 @@ def headline_numbers(R: Results, plan: Plan, variant: str = "base") -> dict[str,
             out[f"{key}@{k:g}"] = M.mean_std(vs)[0]
     out["per_cycle"] = per_cycle
     return out
+
+
+def _uncut_t95_min(variant: str) -> float:
+    """Minutes an uncut 1C takes from 60 to 95 % SOC in ``variant``'s cell: 35 % of the
+    negative electrode's capacity (SOC is its bulk stoichiometry) at ``one_c``."""
+    from battery_env.params import paper
+
+    p = paper.make(**({} if variant == "base" else VARIANTS[variant].params))
+    return 0.35 * p.eps_s_n * p.L_n * p.c_max_n * p.F / p.one_c / 60.0
+
+
+def fig5_anatomy(R: Results, plan: Plan, variant: str = "base") -> dict[str, Any]:
+    """What sets the two Fig. 5 times of ``variant``: CC-CV's constant-current phase (to
+    4.2 V) and its CV taper, the MRG's uncut bound and its current cuts.
+
+    Returns, in minutes and SOC fractions: ``t_cc_min`` (first time V reaches 4.2 V),
+    ``soc_cc``, ``t_cv_min`` (then to 95 % SOC), ``soc_eq`` (OCV = 4.2 V), ``tau_cv_min``
+    (the taper's effective time constant, ``t_cv / ln((soc_eq - soc_cc) / (soc_eq - 0.95))``:
+    a single exponential approach to ``soc_eq`` through both ends), ``t_uncut_min`` (an uncut
+    1C from 60 to 95 %), ``t_first_cut_min`` and ``soc_first_cut`` (the MRG's first step with
+    beta < 1), ``lost_min`` (MRG t95 minus the uncut bound) and ``mean_c_rate`` (the MRG's mean
+    current from 60 to 95 % as a fraction of 1C, the uncut bound over its t95).
+    """
+    cc, mr = R[plan.charge("cccv", variant)], R[plan.charge("mrg", variant)]
+    c, m = M.charge_metrics(cc), M.charge_metrics(mr)
+    out: dict[str, Any] = {"t95_cccv_min": c["t95_min"], "t95_mrg_min": m["t95_min"]}
+    t = np.asarray(cc["time"], float)
+    soc = np.asarray(cc["outputs"]["soc"], float)
+    eq = float(cc["soc_eq_4p2"])
+    t_cc = c["v_4p2_min"]
+    out["t_cc_min"] = t_cc
+    out["soc_eq"] = eq
+    out["soc_cc"] = None if t_cc is None else float(np.interp(60.0 * t_cc, t, soc))
+    out["t_cv_min"] = None if t_cc is None or c["t95_min"] is None else c["t95_min"] - t_cc
+    tau = None
+    if out["t_cv_min"] is not None and eq > 0.95 and out["soc_cc"] < 0.95:
+        tau = out["t_cv_min"] / math.log((eq - out["soc_cc"]) / (eq - 0.95))
+    out["tau_cv_min"] = tau
+    g = _governed_steps(mr)
+    cut = np.flatnonzero(g["gov"] & (g["i_ref"] != 0.0))
+    out["t_uncut_min"] = _uncut_t95_min(variant)
+    out["t_first_cut_min"] = float(g["t"][cut[0]] / 60.0) if cut.size else None
+    out["soc_first_cut"] = (
+        float(np.interp(g["t"][cut[0]], mr["time"], mr["outputs"]["soc"])) if cut.size else None
+    )
+    out["lost_min"] = None if m["t95_min"] is None else m["t95_min"] - out["t_uncut_min"]
+    out["mean_c_rate"] = None if m["t95_min"] is None else out["t_uncut_min"] / m["t95_min"]
+    return out
+
+
+def _paper_anatomy(t_uncut_min: float, tau_cv_min: float | None, soc_cc: float | None):
+    """The paper's Fig. 5 split the same way: CC phase "near 7.5 min", CV phase to 35.5 min,
+    its MRG's time lost beyond our cell's uncut bound (the bound depends only on eps_s,n,
+    L_n, c_max,n and the paper's 1C, which the set takes from the authors), and the
+    equilibrium SOC our taper (``tau_cv_min``, from ``soc_cc``) would need for the paper's
+    CV phase."""
+    t_cc = PN.FIG5["cccv_hits_4p2_min"]
+    t_cv = PN.FIG5["t95_cccv_min"] - t_cc
+    need = None
+    if tau_cv_min and soc_cc is not None:
+        r = math.exp(t_cv / tau_cv_min)  # (eq - soc_cc) / (eq - 0.95) = r
+        need = (0.95 * r - soc_cc) / (r - 1.0)
+    return {
+        "t_cc_min": t_cc,
+        "t_cv_min": t_cv,
+        "lost_min": PN.FIG5["t95_mrg_min"] - t_uncut_min,
+        "mean_c_rate": t_uncut_min / PN.FIG5["t95_mrg_min"],
+        "soc_eq_needed_by_our_taper": need,
+    }
 
 
 def _governed_steps(res: Mapping[str, Any]) -> dict[str, np.ndarray]:
@@ -232,14 +303,41 @@ def summarize_appendix(R: Results, plan: Plan) -> dict[str, Any]:
             "per_cycle_discharge": vals["discharge"],
             "runs_violating_paper_set": viol,
         }
+    fig5 = {"base": fig5_anatomy(R, plan)}
+    fig5.update({n: fig5_anatomy(R, plan, n) for n in plan.variants if VARIANTS[n].runs_cell})
+    b5 = fig5["base"]
+    fig5_paper = _paper_anatomy(b5["t_uncut_min"], b5["tau_cv_min"], b5["soc_cc"])
+    scales_run = {
+        n: {
+            p: list(pl.variant_scales(n)) if n in pl.variants else None
+            for p, pl in ((p, make_plan(False, p)) for p in APPENDIX_PLANS)
+        }
+        for n in plan.variants
+    }
     app = set(plan.appendix_specs())
     cpu_app = float(sum(R[x].get("cpu_s", 0.0) for x in app))
     cpu_base = float(sum(r.get("cpu_s", 0.0) for x, r in R.items() if x not in app))
+    full = set(make_plan(False, "full").specs())
+    cpu_full = float(sum(r.get("cpu_s", 0.0) for x, r in R.items() if x in full))
+    cpu_extra = float(sum(r.get("cpu_s", 0.0) for x, r in R.items() if x not in full))
+    n_extra = sum(x not in full for x in R)
     return {
         "base": base,
         "variants": variants,
         "diagnosis": diag,
-        "cost": {"n_runs": len(app), "cpu_appendix_s": cpu_app, "cpu_base_s": cpu_base},
+        "fig5": fig5,
+        "fig5_paper": fig5_paper,
+        "appendix_plan": plan.appendix,
+        "drive_scales": scales_run,
+        "cost": {
+            "n_runs": len(app),
+            "cpu_appendix_s": cpu_app,
+            "cpu_base_s": cpu_base,
+            "n_full_runs": len(full),
+            "cpu_full_s": cpu_full,
+            "n_all_only_runs": n_extra,
+            "cpu_all_only_s": cpu_extra,
+        },
     }
 
 
@@ -276,36 +374,9 @@ def section_appendix(s: Mapping[str, Any]) -> list[str]:
         "pulses). Cells: the variant's value, in parentheses its change from the base; '-' = "
         "not repeated (unchanged). The appendix's Fig. 5 MRG charger stops at 99 % (its 60 -> "
         "95 % time does not depend on it). Variant runs are labelled `variant=<name>` in the "
-        "cache. Figure: `appendix_sensitivity.png`.\n"
+        "cache. Figures: `appendix_sensitivity.png`, `appendix_fig5.png` (Appendix C).\n"
     )
-    partial = [
-        f"`{n}`"
-        for n, v in var.items()
-        if any(k.startswith("energy@") for k in v["numbers"])
-        and not all(f"energy@{k:g}" in v["numbers"] for k in s["scales"])
-    ]
-    no_drive = [
-        f"`{n}`"
-        for n, v in var.items()
-        if v["group"] == "cell" and not any(k.startswith("energy@") for k in v["numbers"])
-    ]
-    if partial or no_drive:
-        L.append(
-            "To keep the full run within its time budget"
-            + (
-                f", {', '.join(partial)} repeat the drive cycles at {max(s['scales']):.1f}I only "
-                "(the scale where the paper's claim and ours differ in sign)"
-                if partial
-                else ""
-            )
-            + (
-                f"{' and' if partial else ','} {', '.join(no_drive)} repeat only Fig. 5 and the "
-                "7C pulses (their Tables II-III effect is not measured)"
-                if no_drive
-                else ""
-            )
-            + ".\n"
-        )
+    L.extend(_scales_text(s))
     keys = list(HEADLINE_KEYS)
     cols_a = [k for k in keys if "@" not in k]
     cols_b = [k for k in keys if "@" in k]
@@ -318,6 +389,8 @@ def section_appendix(s: Mapping[str, Any]) -> list[str]:
         for name, v in var.items():
             if cols is cols_a and v["group"] == "profile":
                 continue
+            if cols is cols_b and name in FIG5_ONLY:
+                continue  # Fig. 5 diagnostics: no drive cycles in any plan
             rows.append(
                 [
                     f"`{name}`: {v['label']}",
@@ -337,18 +410,64 @@ def section_appendix(s: Mapping[str, Any]) -> list[str]:
         L.append(_md_table(head, rows))
     c = a["cost"]
     L.append(
-        f"\nCost: the appendix is {c['n_runs']} runs, {c['cpu_appendix_s']:.0f} CPU s of "
-        f"simulation beside the base plan's {c['cpu_base_s']:.0f} (process time of each run, "
-        "measured here on a 2-core machine shared with other jobs, which inflates it). On 2 "
-        "idle workers the whole full run therefore needs about "
-        f"{(c['cpu_appendix_s'] + c['cpu_base_s']) / 2 / 60:.0f} min of wall time (CPU s / 2, "
-        "as the pool keeps both busy; longest runs start first); `--quick` runs none of it."
+        f"\nCost: the appendix of this report is {c['n_runs']} runs, "
+        f"{c['cpu_appendix_s']:.0f} CPU s of simulation beside the base plan's "
+        f"{c['cpu_base_s']:.0f} (process time of each run, measured here on a 2-core machine "
+        "shared with other jobs, which inflates it). The default full run's "
+        f"{c['n_full_runs']} runs take {c['cpu_full_s']:.0f} CPU s, so about "
+        f"{c['cpu_full_s'] / 2 / 60:.0f} min of wall time on 2 idle workers (CPU s / 2, as the "
+        "pool keeps both busy; longest runs start first)"
+        + (
+            f"; `--appendix all` adds {c['n_all_only_runs']} runs, {c['cpu_all_only_s']:.0f} "
+            f"CPU s (about {c['cpu_all_only_s'] / 2 / 60:.0f} min more)"
+            if c.get("n_all_only_runs")
+            else ""
+        )
+        + "; `--quick` runs none of it."
     )
     L.append("\nWhere each alternative comes from:\n")
     for name, v in var.items():
         L.append(f"- `{name}` ({v['group']}): {v['why']}.")
     L.extend(_section_diagnosis(s))
+    L.extend(_section_fig5(s))
     L.extend(_closing_note(s))
+    return L
+
+
+def _scales_text(s: Mapping[str, Any]) -> list[str]:
+    """Which plan made this appendix and, per variant, at which scales its drive cycles ran
+    in the default full run and with ``--appendix all``."""
+    a = s["appendix"]
+    sc = a.get("drive_scales", {})
+    if not sc:
+        return []
+
+    def fmt(ks: list[float] | None) -> str:
+        if ks is None:
+            return "not run"
+        return ", ".join(f"{k:.1f}I" for k in ks) if ks else "none (Fig. 5 and 7C only)"
+
+    plan = a.get("appendix_plan", "full")
+    L = [
+        (
+            "This report was made with `--appendix all`: every row below comes from that run; "
+            "the default full run (`python scripts/reproduce_paper.py --jobs 2`, within the "
+            "15-minute budget) makes the rows and scales of its column only, the same numbers "
+            "(the runs are the same, cached by their inputs)."
+            if plan == "all"
+            else "This report was made by the default full run; `--appendix all` runs the "
+            "drive cycles of every variant at every scale (the second column)."
+        )
+        + " Drive cycles run per variant (MRG and VO on all six cycles at each scale listed; "
+        "profile and electrolyte variants run no Fig. 5; electrolyte variants run the 7C "
+        "pulses):\n"
+    ]
+    rows = []
+    for n, v in a["variants"].items():
+        d = sc.get(n, {})
+        rows.append([f"`{n}`", v["group"], fmt(d.get("full")), fmt(d.get("all"))])
+    L.append(_md_table(["variant", "group", "default full run", "`--appendix all`"], rows))
+    L.append("")
     return L
 
 
@@ -478,6 +597,233 @@ def _section_diagnosis(s: Mapping[str, Any]) -> list[str]:
     return L
 
 
+#: Variants that change the electrode balance only (n_Li; ``c_max_p_274`` re-derives it too but
+#: also changes the positive electrode's capacity).
+N_LI_VARIANTS: tuple[str, ...] = ("n_li_dfn_rg", "eq_95.5", "eq_96.5")
+#: A change of a Fig. 5 time smaller than this [min] counts as none.
+FIG5_NO_CHANGE_MIN = 0.15
+
+
+def fig5_directions(a: Mapping[str, Any]) -> dict[str, str]:
+    """For every cell variant with both Fig. 5 times: how it moves them against the base,
+    ``"cccv only"`` (the MRG time within :data:`FIG5_NO_CHANGE_MIN`), ``"mrg only"``,
+    ``"same"`` (both longer or both shorter), ``"opposite"`` or ``"neither"``. A CC-CV
+    that never reaches 95 % counts as longer."""
+    f5 = a.get("fig5", {})
+    b = f5.get("base")
+    out: dict[str, str] = {}
+    if not b:
+        return out
+    for n, x in f5.items():
+        if n == "base" or x["t95_mrg_min"] is None:
+            continue
+        dc = math.inf if x["t95_cccv_min"] is None else x["t95_cccv_min"] - b["t95_cccv_min"]
+        dm = x["t95_mrg_min"] - b["t95_mrg_min"]
+        small_c, small_m = abs(dc) < FIG5_NO_CHANGE_MIN, abs(dm) < FIG5_NO_CHANGE_MIN
+        if small_c and small_m:
+            out[n] = "neither"
+        elif small_m:
+            out[n] = "cccv only"
+        elif small_c:
+            out[n] = "mrg only"
+        else:
+            out[n] = "same" if (dc > 0) == (dm > 0) else "opposite"
+    return out
+
+
+def _section_fig5(s: Mapping[str, Any]) -> list[str]:
+    """Appendix C: the two Fig. 5 times taken apart, over the base and the cell variants."""
+    a = s["appendix"]
+    f5, pa = a.get("fig5", {}), a.get("fig5_paper", {})
+    b = f5.get("base")
+    if not b:
+        return []
+    L = ["\n## Appendix C: what sets the Fig. 5 times\n"]
+    L.append(
+        "CC-CV's 60 -> 95 % time is its constant-current phase (1C until V = 4.2 V) plus its "
+        "CV taper to 95 %; the taper approaches the equilibrium SOC (OCV = 4.2 V), so its "
+        "length is about tau ln((SOC_eq - SOC_cc) / (SOC_eq - 0.95)), with tau the column "
+        "below (that formula through the run's own ends). The MRG's time is the uncut bound "
+        "(35 % of the negative electrode at 1C: 0.35 eps_s,n L_n c_max,n F / (67 A/m^2), "
+        "set by the paper's 1C definition and SOC = bulk negative stoichiometry) plus the time "
+        "its current cuts cost once eta_s(L-) reaches 0 (first cut: the first step with "
+        "beta < 1). Paper row: its CC phase 'near 7.5 min', CV phase = 35.5 - 7.5 min, "
+        "time lost = 14.9 min minus our cell's uncut bound. Runs: each variant's two Fig. 5 "
+        "runs (Appendix A).\n"
+    )
+    head = [
+        "variant",
+        "CC phase [min]",
+        "SOC at 4.2 V [%]",
+        "CV phase to 95 % [min]",
+        "SOC_eq [%]",
+        "taper tau [min]",
+        "CC-CV 60->95 % [min]",
+        "MRG first cut [min / SOC %]",
+        "MRG lost to cuts [min]",
+        "MRG mean current [C]",
+        "MRG 60->95 % [min]",
+        "moves the two times",
+    ]
+    dirs = fig5_directions(a)
+    rows = [
+        [
+            "paper",
+            f"~{pa['t_cc_min']:g}",
+            "-",
+            f"{pa['t_cv_min']:.1f}",
+            f"{PN.FIG5['soc_cccv_pct']:g}",
+            "-",
+            f"{PN.FIG5['t95_cccv_min']:g}",
+            "-",
+            f"{pa['lost_min']:.1f}",
+            f"{pa['mean_c_rate']:.2f}",
+            f"{PN.FIG5['t95_mrg_min']:g}",
+            "-",
+        ]
+    ]
+    for n, x in f5.items():
+        rows.append(
+            [
+                "**base**" if n == "base" else f"`{n}`",
+                _f(x["t_cc_min"], 1),
+                _f(None if x["soc_cc"] is None else 100 * x["soc_cc"], 1),
+                _f(x["t_cv_min"], 1) if x["t95_cccv_min"] is not None else "not reached",
+                _f(100 * x["soc_eq"], 1),
+                _f(x["tau_cv_min"], 1),
+                _f(x["t95_cccv_min"], 1) if x["t95_cccv_min"] is not None else "not reached",
+                "-"
+                if x["t_first_cut_min"] is None
+                else f"{x['t_first_cut_min']:.1f} / {100 * x['soc_first_cut']:.1f}",
+                _f(x["lost_min"], 2),
+                _f(x["mean_c_rate"], 3),
+                _f(x["t95_mrg_min"], 1),
+                dirs.get(n, "-"),
+            ]
+        )
+    L.append(_md_table(head, rows))
+    L.append("")
+    L.extend(f"- {t}" for t in fig5_findings(s))
+    return L
+
+
+def fig5_findings(s: Mapping[str, Any]) -> list[str]:
+    """The Appendix C conclusions, each computed from the runs of its table."""
+    a = s["appendix"]
+    f5, pa = a["fig5"], a["fig5_paper"]
+    b = f5["base"]
+    out: list[str] = []
+    p_cc, p_cv = pa["t_cc_min"], pa["t_cv_min"]
+    out.append(
+        f"CC phase: ours {b['t_cc_min']:.1f} min, the paper's near {p_cc:g} min "
+        f"({100 * (b['t_cc_min'] / p_cc - 1):+.0f} %); CV phase: ours {b['t_cv_min']:.1f} min, "
+        f"the paper's {p_cv:.1f} min ({100 * (b['t_cv_min'] / p_cv - 1):+.0f} %). The CC-CV "
+        "gap lies in the CV taper, not in the CC phase."
+    )
+    ends = [n for n in ("eq_95.5", "eq_96.5") if n in f5]
+    if ends:
+        vals = ", ".join(
+            f"`{n}` (SOC_eq {100 * f5[n]['soc_eq']:.1f} %): "
+            + (
+                f"{f5[n]['t95_cccv_min']:.1f} min"
+                if f5[n]["t95_cccv_min"] is not None
+                else "95 % not reached"
+            )
+            + f", MRG {_f(f5[n]['t95_mrg_min'], 1)} min"
+            for n in ends
+        )
+        need = pa.get("soc_eq_needed_by_our_taper")
+        out.append(
+            "The taper must come within 1 point of its asymptote, so its length depends "
+            "steeply on the equilibrium, which the paper states only as '96 %' (95.5 to "
+            f"96.5 % once rounded): {vals} (base 96.0 %: {b['t95_cccv_min']:.1f} min)."
+            + (
+                f" With our taper (tau = {b['tau_cv_min']:.1f} min from SOC {100 * b['soc_cc']:.0f}"
+                f" %) the paper's {p_cv:.1f} min CV phase needs an equilibrium of "
+                f"{100 * need:.1f} %."
+                if need is not None
+                else ""
+            )
+        )
+    others = {
+        n: x
+        for n, x in f5.items()
+        if n not in ("base", *N_LI_VARIANTS) and x["lost_min"] is not None
+    }
+    if others:
+        lo = min(others.items(), key=lambda kv: kv[1]["lost_min"])
+        hi = max(others.items(), key=lambda kv: kv[1]["lost_min"])
+        out.append(
+            f"MRG: the uncut bound is {b['t_uncut_min']:.1f} min in every variant that keeps "
+            f"eps_s,n, L_n and c_max,n; ours loses {b['lost_min']:.2f} min to cuts (first cut "
+            f"at {b['t_first_cut_min']:.1f} min, SOC {100 * b['soc_first_cut']:.1f} %, mean "
+            f"{b['mean_c_rate']:.2f}C), the paper's {pa['lost_min']:.1f} min (mean "
+            f"{pa['mean_c_rate']:.2f}C): its eta_s(L-) reached 0 much earlier in the charge. "
+            f"Over the other cell variants the loss spans {lo[1]['lost_min']:.2f} (`{lo[0]}`) "
+            f"to {hi[1]['lost_min']:.2f} (`{hi[0]}`, first cut at SOC "
+            f"{100 * hi[1]['soc_first_cut']:.1f} %) min; the electrode balance does not move it "
+            + "("
+            + ", ".join(f"`{n}` {f5[n]['lost_min']:.2f}" for n in N_LI_VARIANTS if n in f5)
+            + " min)."
+        )
+    dirs = fig5_directions(a)
+    if dirs:
+        groups: dict[str, list[str]] = {}
+        for n, d in dirs.items():
+            groups.setdefault(d, []).append(f"`{n}`")
+        dc = PN.FIG5["t95_cccv_min"] - b["t95_cccv_min"]
+        dm = PN.FIG5["t95_mrg_min"] - b["t95_mrg_min"]
+        thr = FIG5_NO_CHANGE_MIN
+
+        def d_cccv(x: Mapping[str, Any]) -> float:
+            return math.inf if x["t95_cccv_min"] is None else x["t95_cccv_min"] - b["t95_cccv_min"]
+
+        longer_mrg = {n: f5[n] for n in dirs if f5[n]["t95_mrg_min"] - b["t95_mrg_min"] >= thr}
+        shorter_cccv = {n: f5[n] for n in dirs if d_cccv(f5[n]) <= -thr}
+        txt = (
+            f"Directions (last column; changes under {thr:g} min count as none): "
+            + "; ".join(f"{d}: {', '.join(ns)}" for d, ns in sorted(groups.items()))
+            + f". The paper's pair differs from ours by {dc:+.1f} min (CC-CV) and {dm:+.1f} "
+            "min (MRG)."
+        )
+        if longer_mrg:
+            txt += (
+                " Every run that lengthens the MRG lengthens CC-CV too ("
+                + ", ".join(
+                    f"`{n}` MRG {x['t95_mrg_min'] - b['t95_mrg_min']:+.1f}, CC-CV "
+                    + (
+                        "95 % not reached"
+                        if x["t95_cccv_min"] is None
+                        else f"{x['t95_cccv_min'] - b['t95_cccv_min']:+.1f}"
+                    )
+                    for n, x in longer_mrg.items()
+                )
+                + " min)"
+                if all(d_cccv(x) > 0 for x in longer_mrg.values())
+                else " Runs lengthening the MRG: " + ", ".join(f"`{n}`" for n in longer_mrg)
+            )
+        if shorter_cccv:
+            txt += (
+                "; every run that shortens CC-CV leaves the MRG within "
+                f"{thr:g} min or shortens it ("
+                + ", ".join(
+                    f"`{n}` {x['t95_mrg_min'] - b['t95_mrg_min']:+.2f}"
+                    for n, x in shorter_cccv.items()
+                )
+                + " min)"
+                if all(x["t95_mrg_min"] - b["t95_mrg_min"] < thr for x in shorter_cccv.values())
+                else ""
+            )
+        if (dc > 0) != (dm > 0) and "opposite" not in groups:
+            txt += (
+                ". No run moves the two times apart as the paper's pair needs, so no single "
+                "change of those run reproduces both, and a combination must trade one against "
+                "the other (`eq_96.5+no_arrhenius`, closing note)"
+            )
+        out.append(txt + ".")
+    return out
+
+
 def _closing_note(s: Mapping[str, Any]) -> list[str]:
     """Each explanation the report gives, with the run that tests it and its verdict."""
     a = s["appendix"]
@@ -506,6 +852,7 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
             )
         )
     # 1b. every Fig. 5 number: within 10 % of the paper, or which single variant gets it there
+    single = [n for n in var if "+" not in n and n not in FIG5_RATE_FACTORS]
     for key in ("t95_cccv_min", "t95_mrg_min", "reduction_pct", "soc_cccv_pct"):
         label, unit, paper = HEADLINE_KEYS[key]
         ours = base.get(key)
@@ -523,7 +870,9 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
         close = [
             n
             for n, v in var.items()
-            if v["numbers"].get(key) is not None and abs(v["numbers"][key] / paper - 1) <= 0.10
+            if n in single
+            and v["numbers"].get(key) is not None
+            and abs(v["numbers"][key] / paper - 1) <= 0.10
         ]
         items.append(
             (
@@ -547,23 +896,109 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
             nums.get(k) is not None and abs(nums[k] / HEADLINE_KEYS[k][2] - 1) <= 0.10 for k in f5
         )
 
+    def n_within(nums: Mapping[str, Any]) -> int:
+        return sum(
+            nums.get(k) is not None and abs(nums[k] / HEADLINE_KEYS[k][2] - 1) <= 0.10 for k in f5
+        )
+
     if not all_within(base):
-        ok = [n for n, v in var.items() if all_within(v["numbers"])]
+        cand = [n for n in var if n not in FIG5_RATE_FACTORS and var[n]["group"] == "cell"]
+        ok = [n for n in cand if all_within(var[n]["numbers"])]
+        best = sorted(cand, key=lambda n: -n_within(var[n]["numbers"]))[:3]
+        combo = "eq_96.5+no_arrhenius"
+        ev = (
+            f"with {', '.join(f'`{n}`' for n in ok)} (chosen after the single runs, not adopted)"
+            if ok
+            else "no variant run (single or combined) does it (base: "
+            f"{n_within(base)} of 4; most: "
+            + ", ".join(f"`{n}` {n_within(var[n]['numbers'])} of 4" for n in best)
+            + "). Appendix C shows why: the paper's CC-CV is shorter than ours and its MRG "
+            "longer, and no choice run moves the two apart (the electrode balance moves CC-CV "
+            "alone, every kinetic or transport change lengthens or shortens both)"
+            + (
+                f"; with the end of the paper's rounded 96 % that shortens CC-CV most and no "
+                f"Arrhenius terms, the one choice that lengthens the MRG within 10 % "
+                f"(`{combo}`), CC-CV takes {_f(num(combo, 't95_cccv_min'))} min, the MRG "
+                f"{_f(num(combo, 't95_mrg_min'))} min, the reduction "
+                f"{_f(num(combo, 'reduction_pct'))} % ({n_within(var[combo]['numbers'])} of 4 "
+                "within 10 %)"
+                if combo in var
+                else ""
+            )
+        )
         items.append(
             (
-                "supported" if ok else "open",
-                "All four Fig. 5 numbers at once within 10 % of the paper by one variant.",
+                "supported (by a combination)" if ok else "refuted (for the choices run)",
+                "One uncertain choice, or two combined, brings all four Fig. 5 numbers within "
+                "10 % of the paper at once.",
+                ev,
+            )
+        )
+    # 1d. Appendix C: the anatomy of the two times
+    f5a, pa = a.get("fig5", {}), a.get("fig5_paper", {})
+    b5 = f5a.get("base")
+    if b5 and b5.get("t_cv_min") is not None:
+        r_cc = b5["t_cc_min"] / pa["t_cc_min"] - 1
+        r_cv = b5["t_cv_min"] / pa["t_cv_min"] - 1
+        items.append(
+            (
+                "confirmed" if abs(r_cc) <= 0.10 < abs(r_cv) else "not confirmed",
+                "The CC-CV gap lies in its CV taper, not in its constant-current phase.",
+                f"CC phase {b5['t_cc_min']:.1f} min vs the paper's ~{pa['t_cc_min']:g} "
+                f"({100 * r_cc:+.0f} %), CV phase {b5['t_cv_min']:.1f} vs "
+                f"{pa['t_cv_min']:.1f} min ({100 * r_cv:+.0f} %) (Appendix C)",
+            )
+        )
+        ends = [n for n in ("eq_95.5", "eq_96.5") if n in f5a]
+        if ends:
+            t_end = {n: f5a[n]["t95_cccv_min"] for n in ends}
+            p = PN.FIG5["t95_cccv_min"]
+            fin = [t for t in t_end.values() if t is not None]
+            span = (max(fin) - min(fin)) / p if len(fin) == 2 else math.inf
+            near = [n for n, t in t_end.items() if t is not None and abs(t / p - 1) <= 0.10]
+            items.append(
                 (
-                    f"with {', '.join(f'`{n}`' for n in ok)}"
-                    if ok
-                    else "no variant run (single or combined) does it: the CC-CV time comes "
-                    "within 10 % only with c_e0 = 2000, the MRG time only without Arrhenius "
-                    "terms, and with both (`c_e0_2000+no_arrhenius`) CC-CV takes "
-                    f"{_f(num('c_e0_2000+no_arrhenius', 't95_cccv_min'))} min and the reduction "
-                    f"is {_f(num('c_e0_2000+no_arrhenius', 'reduction_pct'))} %, so these choices "
-                    "cannot bring all four within 10 % together"
-                    if "c_e0_2000+no_arrhenius" in var
-                    else "no variant run does it"
+                    "confirmed" if span > 0.20 else "not confirmed",
+                    "The CV taper's length, and so the CC-CV time, is set by how close 95 % is "
+                    "to the equilibrium SOC, which the paper gives only rounded ('96 %'): the "
+                    "rounding alone moves it by more than the 10 % tolerance.",
+                    ", ".join(
+                        f"`{n}` {_f(t, 1)} min" if t is not None else f"`{n}` 95 % not reached"
+                        for n, t in t_end.items()
+                    )
+                    + f" (base {b5['t95_cccv_min']:.1f}, paper {p:g})"
+                    + (
+                        f"; within 10 % of the paper at {', '.join(f'`{n}`' for n in near)}"
+                        if near
+                        else ""
+                    )
+                    + (
+                        "; with our taper the paper's CV phase needs an equilibrium of "
+                        f"{100 * pa['soc_eq_needed_by_our_taper']:.1f} %"
+                        if pa.get("soc_eq_needed_by_our_taper")
+                        else ""
+                    ),
+                )
+            )
+        slow = {
+            n: f5a[n]["lost_min"]
+            for n in f5a
+            if n not in ("base", *N_LI_VARIANTS) and f5a[n]["lost_min"] is not None
+        }
+        items.append(
+            (
+                "confirmed" if b5["lost_min"] < 0.5 * pa["lost_min"] else "not confirmed",
+                "Our MRG is faster than the paper's because its plating margin closes late: "
+                "it runs nearly uncut, while the paper's cut its current for minutes.",
+                f"uncut bound {b5['t_uncut_min']:.1f} min; ours loses {b5['lost_min']:.2f} min "
+                f"(first cut at SOC {100 * b5['soc_first_cut']:.1f} %), the paper's "
+                f"{pa['lost_min']:.1f} min; the electrode balance does not move it; over the other "
+                "cell variants "
+                + (
+                    f"{min(slow.values()):.2f} to {max(slow.values()):.2f} min, the most with "
+                    f"`{max(slow, key=slow.get)}` (Appendix C)"
+                    if slow
+                    else "-"
                 ),
             )
         )
@@ -656,7 +1091,9 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
     untested = [
         f"`{n}`"
         for n, v in var.items()
-        if v["group"] == "cell" and not any(k.startswith("energy@") for k in v["numbers"])
+        if v["group"] == "cell"
+        and n not in FIG5_ONLY
+        and not any(k.startswith("energy@") for k in v["numbers"])
     ]
     L = ["\n## Closing note: the explanations, tested\n"]
     for verdict, what, ev in items:
@@ -688,8 +1125,9 @@ def fig_sensitivity(s: Mapping[str, Any], path: Path) -> Path:
     keys = [k for k in HEADLINE_KEYS if k != "soc_eq_pct"]
     ncol = 4
     nrow = math.ceil(len(keys) / ncol)
-    fig, axes = _subplots(nrow, ncol, figsize=(13.0, 2.6 * nrow + 0.8), squeeze=False)
     names = list(var)
+    h_row = max(2.6, 0.15 * len(names) + 0.6)
+    fig, axes = _subplots(nrow, ncol, figsize=(13.0, h_row * nrow + 0.8), squeeze=False)
     y = np.arange(len(names))
     for ax, key in zip(axes.ravel(), keys, strict=False):
         label, unit, paper = HEADLINE_KEYS[key]
@@ -716,6 +1154,44 @@ def fig_sensitivity(s: Mapping[str, Any], path: Path) -> Path:
         "emulation; black: base, dashed: paper; no bar: not repeated)",
         fontsize=9,
     )
+    return _save(fig, path)
+
+
+def fig_fig5_anatomy(R: Results, plan: Plan, s: Mapping[str, Any], path: Path) -> Path:
+    """Appendix C's figure: CC-CV's SOC against time for the electrode-balance variants and
+    the slower-kinetics ones (paper: 95 % at 35.5 min), and the MRG's current against SOC
+    (paper: mean 0.85C from 60 to 95 %)."""
+    from .figures import _save, _subplots
+
+    a = s["appendix"]
+    f5 = a["fig5"]
+    fig, (ax1, ax2) = _subplots(1, 2, figsize=(12.0, 4.4))
+    names = ["base", *[n for n in f5 if n != "base"]]
+    for j, n in enumerate(names):
+        cc, mr = R[plan.charge("cccv", n)], R[plan.charge("mrg", n)]
+        kw = {"color": "k", "lw": 1.8} if n == "base" else {"color": f"C{j % 10}", "lw": 1.0}
+        t = np.asarray(cc["time"], float) / 60.0
+        ax1.plot(t, 100.0 * np.asarray(cc["outputs"]["soc"]), label=n, **kw)
+        soc = 100.0 * np.asarray(mr["outputs"]["soc"], float)
+        cur = -np.asarray(mr["outputs"]["current"], float) / 67.0
+        keep = soc <= 99.0
+        ax2.plot(soc[keep], cur[keep], label=n, **kw)
+    pa = a["fig5_paper"]
+    ax1.axhline(95.0, color="0.5", lw=0.8)
+    ax1.plot([PN.FIG5["t95_cccv_min"]], [95.0], "k*", ms=11, label="paper: 95 % at 35.5 min")
+    ax1.axvline(pa["t_cc_min"], color="0.5", lw=0.8, ls=":", label="paper: 4.2 V near 7.5 min")
+    ax1.set(xlabel="time [min]", ylabel="SOC [%]", ylim=(75.0, 99.5), title="CC-CV at 4.2 V")
+    ax1.legend(fontsize=6, ncol=2, loc="lower right")
+    ax2.axhline(pa["mean_c_rate"], color="0.5", lw=1.0, ls="--", label="paper: mean 60-95 %")
+    ax2.axvline(95.0, color="0.5", lw=0.8)
+    ax2.set(
+        xlabel="SOC [%]",
+        ylabel="charge current [C]",
+        xlim=(60.0, 99.0),
+        title="MRG on eta_s(L-) >= 0: where the cuts start",
+    )
+    ax2.legend(fontsize=6, ncol=2, loc="lower left")
+    fig.suptitle("Appendix C: what sets the Fig. 5 times (base and cell variants)", fontsize=9)
     return _save(fig, path)
 
 
@@ -746,6 +1222,9 @@ def headline_notes(s: Mapping[str, Any]) -> list[str]:
     base, var, diag = a["base"], a["variants"], a["diagnosis"]
     L: list[str] = []
     old = var.get("n_li_dfn_rg", {}).get("numbers", {})
+    f5, pa = a.get("fig5", {}), a.get("fig5_paper", {})
+    b5 = f5.get("base", {})
+    ends = [n for n in ("eq_95.5", "eq_96.5") if n in var]
     for key, row in (
         ("t95_cccv_min", "Fig. 5 CC-CV"),
         ("t95_mrg_min", "Fig. 5 MRG"),
@@ -757,9 +1236,40 @@ def headline_notes(s: Mapping[str, Any]) -> list[str]:
         txt = (
             f"- {row}: {_f(ours)} {unit} vs {paper:g} {unit} ({_rel(ours, paper)}, "
             + ("within 10 %" if within else "not within 10 %")
-            + f"). With dfn_rg.m's n_Li (run `n_li_dfn_rg`): {_f(old.get(key))} {unit}; "
-            f"over the cell variants of Appendix A: {_span_of(a, key, ('cell',))}"
+            + ")."
         )
+        if key == "t95_cccv_min" and b5.get("t_cv_min") is not None:
+            txt += (
+                f" Appendix C: the CC phase matches ({b5['t_cc_min']:.1f} vs ~"
+                f"{pa['t_cc_min']:g} min), the CV taper to 95 % is longer ({b5['t_cv_min']:.1f} "
+                f"vs {pa['t_cv_min']:.1f} min); its length depends steeply on the equilibrium, "
+                "which the paper rounds to 96 %"
+            )
+            if ends:
+                txt += " (runs " + ", ".join(
+                    f"`{n}`: {_f(var[n]['numbers'].get(key))} {unit}" for n in ends
+                )
+                txt += ")"
+            txt += f"; with dfn_rg.m's n_Li (run `n_li_dfn_rg`, 99 %): {_f(old.get(key))} {unit}"
+        elif key == "t95_mrg_min" and b5.get("lost_min") is not None:
+            txt += (
+                f" Appendix C: an uncut 1C takes {b5['t_uncut_min']:.1f} min; ours loses "
+                f"{b5['lost_min']:.2f} min to cuts (first at SOC "
+                f"{100 * b5['soc_first_cut']:.1f} %), the paper's {pa['lost_min']:.1f} min; "
+                "no change of the electrode balance moves it, slower kinetics do (runs "
+                + ", ".join(
+                    f"`{n}`: {_f(var[n]['numbers'].get(key))} {unit}"
+                    for n in ("no_arrhenius", "k_n_x0.5", "D_s_n_x0.5")
+                    if n in var
+                )
+                + ")"
+            )
+        else:
+            txt += (
+                " It follows from the two times; Appendix C: no choice run moves them apart "
+                "as the paper's pair needs"
+            )
+        txt += f"; over the cell variants of Appendix A: {_span_of(a, key, ('cell',))}"
         L.append(txt + ".")
     t7 = base.get("stop_7c_s")
     L.append(
