@@ -123,7 +123,9 @@ def fig5_anatomy(R: Results, plan: Plan, variant: str = "base") -> dict[str, Any
     Returns, in minutes and SOC fractions: ``t_cc_min`` (first time V reaches 4.2 V),
     ``soc_cc``, ``t_cv_min`` (then to 95 % SOC), ``soc_eq`` (OCV = 4.2 V), ``tau_cv_min``
     (the taper's effective time constant, ``t_cv / ln((soc_eq - soc_cc) / (soc_eq - 0.95))``:
-    a single exponential approach to ``soc_eq`` through both ends), ``t_uncut_min`` (an uncut
+    a single exponential approach to ``soc_eq`` through both ends; through the run's end at
+    45 min when it never reaches 95 %), ``soc_eq_for_paper`` (the equilibrium with which that
+    taper would reach 95 % at the paper's 35.5 min), ``t_uncut_min`` (an uncut
     1C from 60 to 95 %), ``t_first_cut_min`` and ``soc_first_cut`` (the MRG's first step with
     beta < 1), ``lost_min`` (MRG t95 minus the uncut bound) and ``mean_c_rate`` (the MRG's mean
     current from 60 to 95 % as a fraction of 1C, the uncut bound over its t95).
@@ -142,7 +144,16 @@ def fig5_anatomy(R: Results, plan: Plan, variant: str = "base") -> dict[str, Any
     tau = None
     if out["t_cv_min"] is not None and eq > 0.95 and out["soc_cc"] < 0.95:
         tau = out["t_cv_min"] / math.log((eq - out["soc_cc"]) / (eq - 0.95))
+    elif t_cc is not None and out["soc_cc"] < c["soc_end"] < eq:  # 95 % not reached: the
+        # same formula through the run's end instead of its 95 % crossing
+        tau = (c["t_end_min"] - t_cc) / math.log((eq - out["soc_cc"]) / (eq - c["soc_end"]))
     out["tau_cv_min"] = tau
+    # the equilibrium with which this taper, from this CC phase, reaches 95 % at the paper's
+    # 35.5 min: (eq - soc_cc) / (eq - 0.95) = exp((35.5 - t_cc) / tau)
+    out["soc_eq_for_paper"] = None
+    if tau and t_cc is not None and PN.FIG5["t95_cccv_min"] > t_cc:
+        r = math.exp((PN.FIG5["t95_cccv_min"] - t_cc) / tau)
+        out["soc_eq_for_paper"] = (0.95 * r - out["soc_cc"]) / (r - 1.0)
     g = _governed_steps(mr)
     cut = np.flatnonzero(g["gov"] & (g["i_ref"] != 0.0))
     out["t_uncut_min"] = _uncut_t95_min(variant)
@@ -374,7 +385,13 @@ def section_appendix(s: Mapping[str, Any]) -> list[str]:
         "pulses). Cells: the variant's value, in parentheses its change from the base; '-' = "
         "not repeated (unchanged). The appendix's Fig. 5 MRG charger stops at 99 % (its 60 -> "
         "95 % time does not depend on it). Variant runs are labelled `variant=<name>` in the "
-        "cache. Figures: `appendix_sensitivity.png`, `appendix_fig5.png` (Appendix C).\n"
+        "cache. Figures: `appendix_sensitivity.png`, `appendix_fig5.png` (Appendix C). "
+        "Besides the uncertain choices, Fig. 5 diagnostics (cell group, Fig. 5 and the 7C "
+        "pulses only): `eq_95.5` and `eq_96.5` derive n_Li for the two ends of the paper's "
+        "rounded 96 % equilibrium, as the base set does for 96 %; `k_n_x0.5` and `D_s_n_x0.5` "
+        "halve a rate of the negative electrode (not uncertain choices: they test how such a "
+        "change moves the two Fig. 5 times); names with '+' combine variants, chosen after "
+        "the single runs and never adopted.\n"
     )
     L.extend(_scales_text(s))
     keys = list(HEADLINE_KEYS)
@@ -643,7 +660,9 @@ def _section_fig5(s: Mapping[str, Any]) -> list[str]:
         "CC-CV's 60 -> 95 % time is its constant-current phase (1C until V = 4.2 V) plus its "
         "CV taper to 95 %; the taper approaches the equilibrium SOC (OCV = 4.2 V), so its "
         "length is about tau ln((SOC_eq - SOC_cc) / (SOC_eq - 0.95)), with tau the column "
-        "below (that formula through the run's own ends). The MRG's time is the uncut bound "
+        "below (that formula through the run's own ends; through its end at 45 min when it "
+        "never reaches 95 %), and the next column inverts it: the equilibrium with which this "
+        "taper would reach 95 % at the paper's 35.5 min. The MRG's time is the uncut bound "
         "(35 % of the negative electrode at 1C: 0.35 eps_s,n L_n c_max,n F / (67 A/m^2), "
         "set by the paper's 1C definition and SOC = bulk negative stoichiometry) plus the time "
         "its current cuts cost once eta_s(L-) reaches 0 (first cut: the first step with "
@@ -658,6 +677,7 @@ def _section_fig5(s: Mapping[str, Any]) -> list[str]:
         "CV phase to 95 % [min]",
         "SOC_eq [%]",
         "taper tau [min]",
+        "SOC_eq for the paper's 35.5 min [%]",
         "CC-CV 60->95 % [min]",
         "MRG first cut [min / SOC %]",
         "MRG lost to cuts [min]",
@@ -673,6 +693,7 @@ def _section_fig5(s: Mapping[str, Any]) -> list[str]:
             "-",
             f"{pa['t_cv_min']:.1f}",
             f"{PN.FIG5['soc_cccv_pct']:g}",
+            "-",
             "-",
             f"{PN.FIG5['t95_cccv_min']:g}",
             "-",
@@ -691,6 +712,7 @@ def _section_fig5(s: Mapping[str, Any]) -> list[str]:
                 _f(x["t_cv_min"], 1) if x["t95_cccv_min"] is not None else "not reached",
                 _f(100 * x["soc_eq"], 1),
                 _f(x["tau_cv_min"], 1),
+                _f(None if x["soc_eq_for_paper"] is None else 100 * x["soc_eq_for_paper"], 1),
                 _f(x["t95_cccv_min"], 1) if x["t95_cccv_min"] is not None else "not reached",
                 "-"
                 if x["t_first_cut_min"] is None
@@ -705,6 +727,10 @@ def _section_fig5(s: Mapping[str, Any]) -> list[str]:
     L.append("")
     L.extend(f"- {t}" for t in fig5_findings(s))
     return L
+
+
+def _pct_or_none(x: float | None) -> float | None:
+    return None if x is None else 100.0 * x
 
 
 def fig5_findings(s: Mapping[str, Any]) -> list[str]:
@@ -729,18 +755,18 @@ def fig5_findings(s: Mapping[str, Any]) -> list[str]:
                 if f5[n]["t95_cccv_min"] is not None
                 else "95 % not reached"
             )
-            + f", MRG {_f(f5[n]['t95_mrg_min'], 1)} min"
+            + f" (CC phase {_f(f5[n]['t_cc_min'], 1)} min), MRG {_f(f5[n]['t95_mrg_min'], 1)} min"
             for n in ends
         )
-        need = pa.get("soc_eq_needed_by_our_taper")
+        need = b.get("soc_eq_for_paper")
         out.append(
             "The taper must come within 1 point of its asymptote, so its length depends "
             "steeply on the equilibrium, which the paper states only as '96 %' (95.5 to "
             f"96.5 % once rounded): {vals} (base 96.0 %: {b['t95_cccv_min']:.1f} min)."
             + (
                 f" With our taper (tau = {b['tau_cv_min']:.1f} min from SOC {100 * b['soc_cc']:.0f}"
-                f" %) the paper's {p_cv:.1f} min CV phase needs an equilibrium of "
-                f"{100 * need:.1f} %."
+                f" %) CC-CV reaches 95 % at the paper's {PN.FIG5['t95_cccv_min']:g} min with an "
+                f"equilibrium of {100 * need:.1f} %."
                 if need is not None
                 else ""
             )
@@ -766,7 +792,9 @@ def fig5_findings(s: Mapping[str, Any]) -> list[str]:
             + ", ".join(f"`{n}` {f5[n]['lost_min']:.2f}" for n in N_LI_VARIANTS if n in f5)
             + " min)."
         )
-    dirs = fig5_directions(a)
+    all_dirs = fig5_directions(a)
+    dirs = {n: d for n, d in all_dirs.items() if "+" not in n}  # single changes
+    combos = {n: d for n, d in all_dirs.items() if "+" in n}
     if dirs:
         groups: dict[str, list[str]] = {}
         for n, d in dirs.items():
@@ -781,7 +809,8 @@ def fig5_findings(s: Mapping[str, Any]) -> list[str]:
         longer_mrg = {n: f5[n] for n in dirs if f5[n]["t95_mrg_min"] - b["t95_mrg_min"] >= thr}
         shorter_cccv = {n: f5[n] for n in dirs if d_cccv(f5[n]) <= -thr}
         txt = (
-            f"Directions (last column; changes under {thr:g} min count as none): "
+            f"Directions of the single changes (last column; changes under {thr:g} min count "
+            "as none): "
             + "; ".join(f"{d}: {', '.join(ns)}" for d, ns in sorted(groups.items()))
             + f". The paper's pair differs from ours by {dc:+.1f} min (CC-CV) and {dm:+.1f} "
             "min (MRG)."
@@ -814,11 +843,41 @@ def fig5_findings(s: Mapping[str, Any]) -> list[str]:
                 if all(x["t95_mrg_min"] - b["t95_mrg_min"] < thr for x in shorter_cccv.values())
                 else ""
             )
+        p_m = PN.FIG5["t95_mrg_min"]
+        mrg_ok = {
+            n: x
+            for n, x in f5.items()
+            if n in dirs and x["t95_mrg_min"] is not None and abs(x["t95_mrg_min"] / p_m - 1) <= 0.1
+        }
+        if mrg_ok:
+            txt += (
+                ". The runs whose MRG is within 10 % of the paper's ("
+                + ", ".join(f"`{n}` {x['t95_mrg_min']:.1f} min" for n, x in mrg_ok.items())
+                + ") have slower CV tapers, with which CC-CV would reach 95 % at the paper's "
+                "35.5 min only with an equilibrium of "
+                + ", ".join(
+                    f"{_f(_pct_or_none(x['soc_eq_for_paper']), 1)} %" for x in mrg_ok.values()
+                )
+                + " respectively, against 95.5-96.5 % for the paper's rounded 96 % (base "
+                f"{_f(_pct_or_none(b['soc_eq_for_paper']), 1)} %)"
+            )
         if (dc > 0) != (dm > 0) and "opposite" not in groups:
             txt += (
-                ". No run moves the two times apart as the paper's pair needs, so no single "
-                "change of those run reproduces both, and a combination must trade one against "
-                "the other (`eq_96.5+no_arrhenius`, closing note)"
+                ". No single change run moves the two times apart as the paper's pair needs, "
+                "so none reproduces both; a combination must pair a change that lengthens the "
+                "MRG with one that shortens CC-CV"
+            )
+        apart = [n for n, d in combos.items() if d == "opposite"]
+        if combos:
+            txt += "; of the combinations (chosen after these runs), " + (
+                ", ".join(
+                    f"`{n}` (CC-CV {f5[n]['t95_cccv_min'] - b['t95_cccv_min']:+.1f}, MRG "
+                    f"{f5[n]['t95_mrg_min'] - b['t95_mrg_min']:+.1f} min)"
+                    for n in apart
+                )
+                + " moves them apart (closing note)"
+                if apart
+                else "none moves them apart"
             )
         out.append(txt + ".")
     return out
@@ -847,8 +906,19 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
                 f"with n_Li derived from the paper's 96 % at 4.2 V, CC-CV takes {t_base:.1f} min "
                 f"(paper {p}, {100 * (t_base / p - 1):+.0f} %); run `n_li_dfn_rg` (2.5975, "
                 f"equilibrium {_f(num('n_li_dfn_rg', 'soc_eq_pct'))} %) gives {t_old:.1f} min "
-                f"({100 * (t_old / p - 1):+.0f} %). The remaining gap is open: over the cell "
-                f"variants it spans {rest} min",
+                f"({100 * (t_old / p - 1):+.0f} %). The remaining gap is the rounding of the "
+                "paper's 96 % (Appendix C: "
+                + (
+                    f"`eq_96.5` {_f(num('eq_96.5', 't95_cccv_min'))} min, `eq_95.5` "
+                    + (
+                        "95 % not reached"
+                        if num("eq_95.5", "t95_cccv_min") is None
+                        else f"{num('eq_95.5', 't95_cccv_min'):.1f} min"
+                    )
+                    if "eq_96.5" in var and "eq_95.5" in var
+                    else f"over the cell variants {rest} min"
+                )
+                + ")",
             )
         )
     # 1b. every Fig. 5 number: within 10 % of the paper, or which single variant gets it there
@@ -901,39 +971,87 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
             nums.get(k) is not None and abs(nums[k] / HEADLINE_KEYS[k][2] - 1) <= 0.10 for k in f5
         )
 
+    f5a = a.get("fig5", {})
+    mrg_ok = [
+        n
+        for n, x in f5a.items()
+        if n != "base"
+        and x["t95_mrg_min"] is not None
+        and abs(x["t95_mrg_min"] / PN.FIG5["t95_mrg_min"] - 1) <= 0.10
+    ]
     if not all_within(base):
         cand = [n for n in var if n not in FIG5_RATE_FACTORS and var[n]["group"] == "cell"]
-        ok = [n for n in cand if all_within(var[n]["numbers"])]
-        best = sorted(cand, key=lambda n: -n_within(var[n]["numbers"]))[:3]
-        combo = "eq_96.5+no_arrhenius"
-        ev = (
-            f"with {', '.join(f'`{n}`' for n in ok)} (chosen after the single runs, not adopted)"
-            if ok
-            else "no variant run (single or combined) does it (base: "
-            f"{n_within(base)} of 4; most: "
-            + ", ".join(f"`{n}` {n_within(var[n]['numbers'])} of 4" for n in best)
-            + "). Appendix C shows why: the paper's CC-CV is shorter than ours and its MRG "
-            "longer, and no choice run moves the two apart (the electrode balance moves CC-CV "
-            "alone, every kinetic or transport change lengthens or shortens both)"
-            + (
-                f"; with the end of the paper's rounded 96 % that shortens CC-CV most and no "
-                f"Arrhenius terms, the one choice that lengthens the MRG within 10 % "
-                f"(`{combo}`), CC-CV takes {_f(num(combo, 't95_cccv_min'))} min, the MRG "
-                f"{_f(num(combo, 't95_mrg_min'))} min, the reduction "
-                f"{_f(num(combo, 'reduction_pct'))} % ({n_within(var[combo]['numbers'])} of 4 "
-                "within 10 %)"
-                if combo in var
-                else ""
+        singles = [n for n in cand if "+" not in n]
+        combos = [n for n in cand if "+" in n]
+        ok1 = [n for n in singles if all_within(var[n]["numbers"])]
+        best = sorted(singles, key=lambda n: -n_within(var[n]["numbers"]))[:3]
+        why = (
+            "Appendix C shows why: the paper's CC-CV is shorter than ours and its MRG longer, "
+            "and no choice run moves the two apart (the electrode balance moves CC-CV alone, "
+            "every kinetic or transport change lengthens or shortens both)"
+            + "".join(
+                f"; `{n}`, the single choice with the MRG within 10 %, makes CC-CV "
+                + (
+                    "miss 95 % in 45 min"
+                    if num(n, "t95_cccv_min") is None
+                    else f"take {num(n, 't95_cccv_min'):.1f} min"
+                )
+                + (
+                    " (its taper would need an equilibrium of "
+                    f"{100 * f5a[n]['soc_eq_for_paper']:.1f} % for the paper's 35.5 min, above "
+                    "the paper's rounded 96 %, 95.5-96.5 %)"
+                    if f5a[n].get("soc_eq_for_paper") is not None
+                    else ""
+                )
+                for n in mrg_ok
+                if n in singles
             )
         )
         items.append(
             (
-                "supported (by a combination)" if ok else "refuted (for the choices run)",
-                "One uncertain choice, or two combined, brings all four Fig. 5 numbers within "
-                "10 % of the paper at once.",
-                ev,
+                "supported" if ok1 else "refuted",
+                "One uncertain choice brings all four Fig. 5 numbers within 10 % of the paper "
+                "at once.",
+                (
+                    f"with {', '.join(f'`{n}`' for n in ok1)}"
+                    if ok1
+                    else "no single choice run does it (base: "
+                    f"{n_within(base)} of 4; most: "
+                    + ", ".join(f"`{n}` {n_within(var[n]['numbers'])} of 4" for n in best)
+                    + "). "
+                    + why
+                ),
             )
         )
+        if combos:
+            okc = [n for n in combos if all_within(var[n]["numbers"])]
+
+            def four(n: str) -> str:
+                return (
+                    f"`{n}`: CC-CV {_f(num(n, 't95_cccv_min'))} min, MRG "
+                    f"{_f(num(n, 't95_mrg_min'))} min, reduction {_f(num(n, 'reduction_pct'))} %, "
+                    f"SOC {_f(num(n, 'soc_cccv_pct'))} % ({n_within(var[n]['numbers'])} of 4)"
+                )
+
+            items.append(
+                (
+                    "supported (by a combination chosen after the runs, not adopted)"
+                    if okc
+                    else "refuted (for the combinations run)",
+                    "A combination of uncertain choices, each moving one Fig. 5 number towards "
+                    "the paper, brings all four within 10 % at once.",
+                    "; ".join(four(n) for n in combos)
+                    + (
+                        f". {', '.join(f'`{n}`' for n in okc)} does it: the equilibrium at the "
+                        "top of the paper's rounded 96 % shortens the CV taper, c_e0 = 2000 "
+                        "quickens it, and without Arrhenius terms the plating margin closes "
+                        "earlier (the MRG's cut). Not adopted: choosing among the uncertain "
+                        "values by the paper's results would fit the set to them"
+                        if okc
+                        else ""
+                    ),
+                )
+            )
     # 1d. Appendix C: the anatomy of the two times
     f5a, pa = a.get("fig5", {}), a.get("fig5_paper", {})
     b5 = f5a.get("base")
@@ -973,9 +1091,9 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
                         else ""
                     )
                     + (
-                        "; with our taper the paper's CV phase needs an equilibrium of "
-                        f"{100 * pa['soc_eq_needed_by_our_taper']:.1f} %"
-                        if pa.get("soc_eq_needed_by_our_taper")
+                        "; with our taper CC-CV reaches 95 % at the paper's time with an "
+                        f"equilibrium of {100 * b5['soc_eq_for_paper']:.1f} %"
+                        if b5.get("soc_eq_for_paper")
                         else ""
                     ),
                 )
@@ -1054,9 +1172,19 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
     prof = {n: v for n, v in var.items() if v["group"] == "profile"}
     if prof and e_base is not None:
         pos = [n for n, v in prof.items() if _sign(v["numbers"].get(f"energy@{kmax}")) > 0]
+        other = [f"{k:g}" for k in s["scales"] if f"{k:g}" != kmax]
+
+        def at_other(v: Mapping[str, Any]) -> str:
+            got = [k for k in other if v["numbers"].get(f"energy@{k}") is not None]
+            if not got:
+                return ""
+            return "; at " + ", ".join(
+                f"{float(k):.1f}I {v['numbers'][f'energy@{k}']:+.2f} %" for k in got
+            )
+
         vals = ", ".join(
             f"`{n}` {v['numbers'].get(f'energy@{kmax}'):+.2f} % (charge "
-            f"{v['numbers'].get(f'charge@{kmax}'):+.1f} %)"
+            f"{v['numbers'].get(f'charge@{kmax}'):+.1f} %{at_other(v)})"
             for n, v in prof.items()
         )
         items.append(
@@ -1247,7 +1375,13 @@ def headline_notes(s: Mapping[str, Any]) -> list[str]:
             )
             if ends:
                 txt += " (runs " + ", ".join(
-                    f"`{n}`: {_f(var[n]['numbers'].get(key))} {unit}" for n in ends
+                    f"`{n}`: "
+                    + (
+                        "95 % not reached in 45 min"
+                        if var[n]["numbers"].get(key) is None
+                        else f"{_f(var[n]['numbers'].get(key))} {unit}"
+                    )
+                    for n in ends
                 )
                 txt += ")"
             txt += f"; with dfn_rg.m's n_Li (run `n_li_dfn_rg`, 99 %): {_f(old.get(key))} {unit}"
@@ -1269,6 +1403,26 @@ def headline_notes(s: Mapping[str, Any]) -> list[str]:
                 " It follows from the two times; Appendix C: no choice run moves them apart "
                 "as the paper's pair needs"
             )
+            combo_ok = [
+                n
+                for n, v in var.items()
+                if "+" in n
+                and all(
+                    v["numbers"].get(k) is not None
+                    and abs(v["numbers"][k] / HEADLINE_KEYS[k][2] - 1) <= 0.10
+                    for k in ("t95_cccv_min", "t95_mrg_min", "reduction_pct", "soc_cccv_pct")
+                )
+            ]
+            if combo_ok:
+                n = combo_ok[0]
+                txt += (
+                    f"; all four Fig. 5 numbers come within 10 % together only with a "
+                    f"combination of uncertain choices, run `{n}` (CC-CV "
+                    f"{_f(var[n]['numbers']['t95_cccv_min'])} min, MRG "
+                    f"{_f(var[n]['numbers']['t95_mrg_min'])} min, reduction "
+                    f"{_f(var[n]['numbers']['reduction_pct'])} %; chosen after the runs, not "
+                    "adopted)"
+                )
         txt += f"; over the cell variants of Appendix A: {_span_of(a, key, ('cell',))}"
         L.append(txt + ".")
     t7 = base.get("stop_7c_s")

@@ -94,6 +94,7 @@ _register_fig5_variants()
 APPENDIX_COMBINATIONS: dict[str, tuple[str, ...]] = {
     "c_e0_2000+no_arrhenius": ("c_e0_2000", "no_arrhenius"),
     "eq_96.5+no_arrhenius": ("eq_96.5", "no_arrhenius"),
+    "eq_96.5+c_e0_2000+no_arrhenius": ("eq_96.5", "c_e0_2000", "no_arrhenius"),
 }
 _COMBINATION_WHY = {
     "c_e0_2000+no_arrhenius": "chosen after the single runs: each part moved one Fig. 5 number "
@@ -101,6 +102,10 @@ _COMBINATION_WHY = {
     "eq_96.5+no_arrhenius": "chosen after the single runs: the only uncertain choice that "
     "brings the MRG time within 10 % (no Arrhenius terms) with the end of the paper's "
     "rounded 96 % that shortens CC-CV most; not adopted",
+    "eq_96.5+c_e0_2000+no_arrhenius": "chosen after the runs above: Appendix C's taper "
+    "estimate (c_e0_2000+no_arrhenius reaches 95 % at 35.5 min with an equilibrium of "
+    "96.7 %) says these three uncertain choices, each moving one Fig. 5 number towards the "
+    "paper, may bring all four within 10 % together; a test, not adopted",
 }
 for _name, _parts in APPENDIX_COMBINATIONS.items():
     if _name not in VARIANTS:  # a combination is fully defined by its parts' (hashed) changes
@@ -127,6 +132,7 @@ APPENDIX_VARIANTS: tuple[str, ...] = (
     "no_arrhenius",
     "c_e0_2000+no_arrhenius",
     "eq_96.5+no_arrhenius",
+    "eq_96.5+c_e0_2000+no_arrhenius",
     "k_n_x0.5",
     "D_s_n_x0.5",
 )
@@ -144,6 +150,7 @@ FIG5_ONLY: tuple[str, ...] = (
     "eq_95.5",
     "eq_96.5",
     "eq_96.5+no_arrhenius",
+    "eq_96.5+c_e0_2000+no_arrhenius",
     *FIG5_RATE_FACTORS,
 )
 #: In the full plan, variants whose drive cycles run at 1.4I only (the scale where the paper's

@@ -658,11 +658,16 @@ def _section_charge(s) -> list[str]:
             "with dfn_rg.m's n_Li (run `n_li_dfn_rg`, equilibrium "
             f"{_fmt(_app(s, 'n_li_dfn_rg', 'soc_eq_pct'), 1, ' %')}) it takes "
             f"{_fmt(_app(s, 'n_li_dfn_rg', 't95_cccv_min'), 1, ' min')}. How fast the taper "
-            "converges depends on the cell's resistances and diffusion; Appendix C takes the "
-            "time apart (the CC phase matches the paper's, the CV taper is longer; the ends "
-            "of the paper's rounded 96 %, runs `eq_95.5` and `eq_96.5`, give "
-            f"{_fmt(_app(s, 'eq_95.5', 't95_cccv_min'), 1, ' min')} and "
-            f"{_fmt(_app(s, 'eq_96.5', 't95_cccv_min'), 1, ' min')})."
+            "converges depends on the cell's resistances and diffusion"
+            + (
+                "; Appendix C takes the time apart (the CC phase matches the paper's, the CV "
+                "taper is longer; the ends of the paper's rounded 96 %, runs `eq_95.5` and "
+                f"`eq_96.5`, give {_fmt(_app(s, 'eq_95.5', 't95_cccv_min'), 1, ' min')} and "
+                f"{_fmt(_app(s, 'eq_96.5', 't95_cccv_min'), 1, ' min')})"
+                if s.get("appendix")
+                else ""
+            )
+            + "."
             + _fig5_runs(s, "t95_cccv_min"),
         ],
         [
@@ -680,8 +685,14 @@ def _section_charge(s) -> list[str]:
             f"{_t_cc_min():.1f} min (0.35 eps_s,n L_n c_max,n F / 67 A/m^2), so ours loses "
             f"only {m['t95_min'] - _t_cc_min():.1f} min to its current cuts, the paper's "
             f"{PN.FIG5['t95_mrg_min'] - _t_cc_min():.1f} min: its eta_s(L-) reached 0 earlier "
-            "in the charge (Appendix C: when ours first cuts, and which runs move it; the "
-            "film resistances do not, slower kinetics do)." + _fig5_runs(s, "t95_mrg_min"),
+            "in the charge"
+            + (
+                " (Appendix C: when ours first cuts, and which runs move it)"
+                if s.get("appendix")
+                else ""
+            )
+            + "."
+            + _fig5_runs(s, "t95_mrg_min"),
         ],
         [
             "60-95 % charging time reduction",
@@ -693,8 +704,14 @@ def _section_charge(s) -> list[str]:
                 0.1,
                 ("Larger than the paper's", "Smaller than the paper's"),
             )
-            + ": it follows from the two rows above (Appendix C: the paper's CC-CV is "
-            "shorter than ours and its MRG longer, and no choice run moves the two apart)."
+            + ": it follows from the two rows above"
+            + (
+                " (Appendix C: the paper's CC-CV is shorter than ours and its MRG longer, and "
+                "no choice run moves the two apart)"
+                if s.get("appendix")
+                else ""
+            )
+            + "."
             + _fig5_runs(s, "reduction_pct", 0),
         ],
         [
