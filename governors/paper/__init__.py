@@ -233,7 +233,9 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     plan = make_plan(quick, appendix)
     specs = plan.specs()
+    load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     results, stats = run_all(specs, cache_dir, jobs=jobs, progress=progress, backend=backend)
+    load1 = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     history = (
         None
         if cache_dir is None
@@ -247,6 +249,7 @@ def reproduce(
                     "wall_s": stats.wall_s,
                     "jobs": jobs,
                     "version": code_version(),
+                    "load_avg_1min": [load0, load1],
                 }
             )
         )

@@ -1231,7 +1231,10 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
         "public; the profile variants only bracket them), the constraint subset the published "
         "drive-cycle runs enforced, the 35 vs 67 A/m^2 reading of the drive-cycle scaling, the "
         "spatial pattern of the paper-era electrolyte's loss (the emulation reproduces only its "
-        "size) and the 70/35/70 mesh"
+        "size) and the 70/35/70 mesh; for Fig. 5, which slower negative electrode the "
+        "paper's cell had (no Arrhenius terms, a smaller k_n or D_s,n each lengthen the MRG as "
+        "the paper's is longer; no stated fact of the paper pins one down) and where in 95.5-"
+        "96.5 % its equilibrium lay"
         + (
             f"; the Tables II-III effect of {', '.join(untested)} (run for Fig. 5 and the 7C "
             "pulses only)"
@@ -1286,15 +1289,26 @@ def fig_sensitivity(s: Mapping[str, Any], path: Path) -> Path:
 
 
 def fig_fig5_anatomy(R: Results, plan: Plan, s: Mapping[str, Any], path: Path) -> Path:
-    """Appendix C's figure: CC-CV's SOC against time for the electrode-balance variants and
-    the slower-kinetics ones (paper: 95 % at 35.5 min), and the MRG's current against SOC
-    (paper: mean 0.85C from 60 to 95 %)."""
+    """Appendix C's figure: CC-CV's SOC against time for the electrode-balance variants, the
+    slower-kinetics ones and the combination that brings all four Fig. 5 numbers within 10 %
+    (paper: 95 % at 35.5 min), and the MRG's current against SOC (paper: mean 0.85C from 60
+    to 95 %)."""
     from .figures import _save, _subplots
 
     a = s["appendix"]
     f5 = a["fig5"]
     fig, (ax1, ax2) = _subplots(1, 2, figsize=(12.0, 4.4))
-    names = ["base", *[n for n in f5 if n != "base"]]
+    shown = (
+        "n_li_dfn_rg",
+        "eq_95.5",
+        "eq_96.5",
+        "c_e0_2000",
+        "no_arrhenius",
+        "k_n_x0.5",
+        "D_s_n_x0.5",
+        "eq_96.5+c_e0_2000+no_arrhenius",
+    )
+    names = ["base", *[n for n in shown if n in f5]]  # the others: Appendix C's table
     for j, n in enumerate(names):
         cc, mr = R[plan.charge("cccv", n)], R[plan.charge("mrg", n)]
         kw = {"color": "k", "lw": 1.8} if n == "base" else {"color": f"C{j % 10}", "lw": 1.0}
@@ -1319,7 +1333,10 @@ def fig_fig5_anatomy(R: Results, plan: Plan, s: Mapping[str, Any], path: Path) -
         title="MRG on eta_s(L-) >= 0: where the cuts start",
     )
     ax2.legend(fontsize=6, ncol=2, loc="lower left")
-    fig.suptitle("Appendix C: what sets the Fig. 5 times (base and cell variants)", fontsize=9)
+    fig.suptitle(
+        "Appendix C: what sets the Fig. 5 times (base and a selection of the cell variants)",
+        fontsize=9,
+    )
     return _save(fig, path)
 
 
@@ -1428,7 +1445,9 @@ def headline_notes(s: Mapping[str, Any]) -> list[str]:
     t7 = base.get("stop_7c_s")
     L.append(
         f"- Fig. 3 7C stop: {_f(t7, 0)} s vs 66 s; with the paper-era electrolyte emulated "
-        f"(runs `ce_loss`): {_span_of(a, 'stop_7c_s', ('electrolyte',))} s; over the cell "
+        "(runs "
+        + ", ".join(f"`{n}`" for n, v in var.items() if v["group"] == "electrolyte")
+        + f"): {_span_of(a, 'stop_7c_s', ('electrolyte',))} s; over the cell "
         f"variants: {_span_of(a, 'stop_7c_s', ('cell',))} s (Appendix A)."
     )
     L.append(

@@ -462,12 +462,27 @@ def render_report(s: Mapping[str, Any], meta: Mapping[str, Any]) -> str:
         f"{meta['jobs']} worker(s); {s['cpu_total_s']:.0f} CPU s of simulation; code version "
         f"`{meta['version']}`)."
     )
+    if meta.get("appendix") == "all":
+        a(
+            "\nWith `--appendix all`: the complete sensitivity appendix (every variant's drive "
+            "cycles at every scale). The default full run (`python scripts/reproduce_paper.py "
+            "--jobs 2`) makes the same base results and the appendix rows of a subset of these "
+            "runs; Appendix A lists, per variant, the scales at which each of the two runs its "
+            "drive cycles."
+        )
     last = meta.get("last_run")
     if last and meta["cached"]:
         a(
             f"\nThe simulations from the cache were last executed by this code version in "
             f"{last['wall_s']:.0f} s wall time ({last['executed']} runs, {last['jobs']} "
-            "worker(s))."
+            "worker(s)"
+            + (
+                f"; 1-minute load average {last['load_avg_1min'][0]:.1f} at the start, "
+                f"{last['load_avg_1min'][1]:.1f} at the end"
+                if all(x is not None for x in last.get("load_avg_1min") or [None])
+                else ""
+            )
+            + ")."
         )
     if s["quick"]:
         a(
