@@ -1417,8 +1417,8 @@ def headline_notes(s: Mapping[str, Any]) -> list[str]:
             )
         else:
             txt += (
-                " It follows from the two times; Appendix C: no choice run moves them apart "
-                "as the paper's pair needs"
+                " It follows from the two times; Appendix C: no single choice run moves them "
+                "apart as the paper's pair needs"
             )
             combo_ok = [
                 n

@@ -676,9 +676,13 @@ def _section_charge(s) -> list[str]:
             "converges depends on the cell's resistances and diffusion"
             + (
                 "; Appendix C takes the time apart (the CC phase matches the paper's, the CV "
-                "taper is longer; the ends of the paper's rounded 96 %, runs `eq_95.5` and "
-                f"`eq_96.5`, give {_fmt(_app(s, 'eq_95.5', 't95_cccv_min'), 1, ' min')} and "
-                f"{_fmt(_app(s, 'eq_96.5', 't95_cccv_min'), 1, ' min')})"
+                "taper is longer; at the ends of the paper's rounded 96 %, run `eq_95.5` "
+                + (
+                    "does not reach 95 % in 45 min"
+                    if _app(s, "eq_95.5", "t95_cccv_min") is None
+                    else f"takes {_fmt(_app(s, 'eq_95.5', 't95_cccv_min'), 1, ' min')}"
+                )
+                + f" and run `eq_96.5` takes {_fmt(_app(s, 'eq_96.5', 't95_cccv_min'), 1, ' min')})"
                 if s.get("appendix")
                 else ""
             )
@@ -721,8 +725,9 @@ def _section_charge(s) -> list[str]:
             )
             + ": it follows from the two rows above"
             + (
-                " (Appendix C: the paper's CC-CV is shorter than ours and its MRG longer, and "
-                "no choice run moves the two apart)"
+                " (Appendix C: the paper's CC-CV is shorter than ours and its MRG longer; no "
+                "single choice run moves the two apart, a combination of three does, closing "
+                "note)"
                 if s.get("appendix")
                 else ""
             )
