@@ -987,8 +987,8 @@ def _closing_note(s: Mapping[str, Any]) -> list[str]:
         best = sorted(singles, key=lambda n: -n_within(var[n]["numbers"]))[:3]
         why = (
             "Appendix C shows why: the paper's CC-CV is shorter than ours and its MRG longer, "
-            "and no choice run moves the two apart (the electrode balance moves CC-CV alone, "
-            "every kinetic or transport change lengthens or shortens both)"
+            "and no single choice run moves the two apart (the electrode balance moves CC-CV "
+            "alone, every kinetic or transport change lengthens or shortens both)"
             + "".join(
                 f"; `{n}`, the single choice with the MRG within 10 %, makes CC-CV "
                 + (
