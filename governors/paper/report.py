@@ -462,12 +462,27 @@ def render_report(s: Mapping[str, Any], meta: Mapping[str, Any]) -> str:
         f"{meta['jobs']} worker(s); {s['cpu_total_s']:.0f} CPU s of simulation; code version "
         f"`{meta['version']}`)."
     )
+    if meta.get("appendix") == "all":
+        a(
+            "\nWith `--appendix all`: the complete sensitivity appendix (every variant's drive "
+            "cycles at every scale). The default full run (`python scripts/reproduce_paper.py "
+            "--jobs 2`) makes the same base results and the appendix rows of a subset of these "
+            "runs; Appendix A lists, per variant, the scales at which each of the two runs its "
+            "drive cycles."
+        )
     last = meta.get("last_run")
     if last and meta["cached"]:
         a(
             f"\nThe simulations from the cache were last executed by this code version in "
             f"{last['wall_s']:.0f} s wall time ({last['executed']} runs, {last['jobs']} "
-            "worker(s))."
+            "worker(s)"
+            + (
+                f"; 1-minute load average {last['load_avg_1min'][0]:.1f} at the start, "
+                f"{last['load_avg_1min'][1]:.1f} at the end"
+                if all(x is not None for x in last.get("load_avg_1min") or [None])
+                else ""
+            )
+            + ")."
         )
     if s["quick"]:
         a(
@@ -658,7 +673,20 @@ def _section_charge(s) -> list[str]:
             "with dfn_rg.m's n_Li (run `n_li_dfn_rg`, equilibrium "
             f"{_fmt(_app(s, 'n_li_dfn_rg', 'soc_eq_pct'), 1, ' %')}) it takes "
             f"{_fmt(_app(s, 'n_li_dfn_rg', 't95_cccv_min'), 1, ' min')}. How fast the taper "
-            "converges depends on the cell's resistances and diffusion."
+            "converges depends on the cell's resistances and diffusion"
+            + (
+                "; Appendix C takes the time apart (the CC phase matches the paper's, the CV "
+                "taper is longer; at the ends of the paper's rounded 96 %, run `eq_95.5` "
+                + (
+                    "does not reach 95 % in 45 min"
+                    if _app(s, "eq_95.5", "t95_cccv_min") is None
+                    else f"takes {_fmt(_app(s, 'eq_95.5', 't95_cccv_min'), 1, ' min')}"
+                )
+                + f" and run `eq_96.5` takes {_fmt(_app(s, 'eq_96.5', 't95_cccv_min'), 1, ' min')})"
+                if s.get("appendix")
+                else ""
+            )
+            + "."
             + _fig5_runs(s, "t95_cccv_min"),
         ],
         [
@@ -676,7 +704,14 @@ def _section_charge(s) -> list[str]:
             f"{_t_cc_min():.1f} min (0.35 eps_s,n L_n c_max,n F / 67 A/m^2), so ours loses "
             f"only {m['t95_min'] - _t_cc_min():.1f} min to its current cuts, the paper's "
             f"{PN.FIG5['t95_mrg_min'] - _t_cc_min():.1f} min: its eta_s(L-) reached 0 earlier "
-            "(kinetics, films)." + _fig5_runs(s, "t95_mrg_min"),
+            "in the charge"
+            + (
+                " (Appendix C: when ours first cuts, and which runs move it)"
+                if s.get("appendix")
+                else ""
+            )
+            + "."
+            + _fig5_runs(s, "t95_mrg_min"),
         ],
         [
             "60-95 % charging time reduction",
@@ -688,7 +723,15 @@ def _section_charge(s) -> list[str]:
                 0.1,
                 ("Larger than the paper's", "Smaller than the paper's"),
             )
-            + ": it follows from the two rows above."
+            + ": it follows from the two rows above"
+            + (
+                " (Appendix C: the paper's CC-CV is shorter than ours and its MRG longer; no "
+                "single choice run moves the two apart, a combination of three does, closing "
+                "note)"
+                if s.get("appendix")
+                else ""
+            )
+            + "."
             + _fig5_runs(s, "reduction_pct", 0),
         ],
         [
