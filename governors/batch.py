@@ -28,6 +28,7 @@ import math
 import warnings
 from collections.abc import Callable, Generator, Iterable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import gymnasium as gym
@@ -37,6 +38,7 @@ from battery_env import DFN, State
 from battery_env._checks import ArgumentTypeError, integer, real
 from battery_env.envs.pack import PackEnv, PackStepError
 from battery_env.envs.vector import BatchStepper, CellVectorEnv, merge_infos
+from battery_env.model import SCALAR_OUTPUTS, BatchDFN, BatchState, CellStatus, Outputs
 
 from .base import (
     MODEL_ERROR,
@@ -60,6 +62,8 @@ __all__ = [
 ]
 
 Search = Generator[float, ForwardSim, GovernorResult]
+_NAMES = tuple(SCALAR_OUTPUTS)
+_V_ROW = _NAMES.index("voltage")
 
 
 def _cells(n_cells: int, cells: Iterable[int] | None, n_given: int | None = None) -> list[int]:
@@ -88,6 +92,10 @@ class BatchMRG:
         As for :class:`~governors.MRG` (common to all cells).
     batch_backend : {"compiled", "loop"}, optional
         Backend of the :class:`~battery_env.model.BatchDFN` of the trials.
+    min_batch : int, default 2
+        A round with fewer trials than this simulates them with the single model
+        (:func:`~governors.base.forward_sim`, as :class:`~governors.MRG` does) instead of
+        a batched call over all N rows.
 
     Attributes
     ----------
@@ -95,6 +103,8 @@ class BatchMRG:
         The per-cell governors (their settings and memory).
     n_rounds : int
         Batched trial rounds of the last call (the largest number of trials any cell used).
+    round_sizes : list of int
+        The number of trials (searching cells) in each round of the last call.
 
     Examples
     --------
@@ -118,6 +128,7 @@ class BatchMRG:
         warm_start: bool = True,
         recover: bool = True,
         batch_backend: str | None = None,
+        min_batch: int = 2,
     ) -> None:
         if not isinstance(model, DFN):
             raise ArgumentTypeError(f"model must be a battery_env DFN, got {type(model).__name__}")
@@ -131,7 +142,11 @@ class BatchMRG:
         self.constraints = g0.constraints
         self.dt, self.n_steps, self.horizon = g0.dt, g0.n_steps, g0.horizon
         self.stepper = BatchStepper(model, self.n_cells, backend=batch_backend)
+        self.min_batch = integer("min_batch", min_batch, lo=1)
+        self._scales = np.array([g._scales for g in self.governors])
+        self._floors = np.zeros((self.n_cells, len(self.constraints)))
         self.n_rounds = 0
+        self.round_sizes: list[int] = []
 
     def reset(self, cells: Iterable[int] | None = None) -> None:
         """Forget the warm-start memory of ``cells`` (default all)."""
@@ -181,10 +196,23 @@ class BatchMRG:
             g = self.governors[i].search(s, r)
             searches[i] = g
             trial[i] = next(g)  # the first trial never returns: beta = 1 or rest
+        floors = self._floors
+        floors[:] = 0.0  # x - 0.0 == x: no floor
+        for i in idx:
+            f = self.governors[i]._floor  # set by the search's start (recovery)
+            if f is not None:
+                floors[i] = f
+        bs0 = self._start(idx, states) if self.stepper.batch is not None else None
         rounds = 0
+        self.round_sizes = []
         while trial:
             rounds += 1
-            sims = self._trials(list(trial), [start[i] for i in trial], list(trial.values()))
+            self.round_sizes.append(len(trial))
+            if bs0 is None or len(trial) < self.min_batch:
+                # the single model: each trial is exactly the single MRG's forward_sim
+                sims = {i: self.governors[i]._trial(start[i], c, 1.0) for i, c in trial.items()}
+            else:
+                sims = self._trials(bs0, list(trial), list(trial.values()))
             nxt: dict[int, float] = {}
             for i, sim in sims.items():
                 try:
@@ -195,51 +223,110 @@ class BatchMRG:
         self.n_rounds = rounds
         return [results[i] for i in idx]
 
+    def _start(self, idx: list[int], states: list[State]) -> BatchState:
+        """The batch state whose rows ``idx`` hold ``states`` (the others: any start state);
+        every round of the call starts its trials from it (batch states are immutable)."""
+        bm = self.stepper.batch
+        full = [states[0]] * bm.n_cells
+        for i, s in zip(idx, states, strict=True):
+            full[i] = s
+        return bm.stack(full)
+
     def _trials(
-        self, idx: list[int], states: list[State], currents: list[float]
+        self, bs: BatchState, idx: list[int], currents: list[float]
     ) -> dict[int, ForwardSim]:
-        """:func:`~governors.base.forward_sim` of every cell's trial, batched per step."""
+        """:func:`~governors.base.forward_sim` of every cell's trial, batched per step.
+
+        The margins of all stepping cells are computed at once (the same element-wise
+        operations as ``forward_sim``'s, so the same numbers); the trial's steps are kept as
+        rows of the batch states and made into single ``(State, Outputs)`` only when read.
+        """
+        bm = self.stepper.batch
+        N = bm.n_cells
         cs = self.constraints
-        n_c = len(cs)
-        worst = {i: np.full(n_c, np.inf) for i in idx}
-        steps: dict[int, list] = {i: [] for i in idx}
-        cur = dict(zip(idx, currents, strict=True))
-        now = dict(zip(idx, states, strict=True))
+        cells = np.asarray(idx, dtype=np.intp)
+        cur = np.zeros(N)
+        cur[cells] = currents
+        alive = np.zeros(N, dtype=np.bool_)
+        alive[cells] = True
+        worst = np.full((N, len(cs)), np.inf)
+        trail: list[tuple[BatchState, np.ndarray]] = []
         done: dict[int, ForwardSim] = {}
-        alive = list(idx)
         for k in range(self.n_steps):
-            if not alive:
+            a = np.flatnonzero(alive)
+            if a.size == 0:
                 break
-            res = self.stepper.step_cells(
-                alive, [now[i] for i in alive], [cur[i] for i in alive], self.dt
+            bs, out = bm.step(bs, cur, self.dt, alive)
+            mat = out.matrix
+            good = (out.status[a] <= CellStatus.RESCUED) & (mat[_V_ROW, a] > 0.0)
+            for i in a[~good].tolist():  # a failed forward simulation is infeasible
+                steps = _Steps(bm, trail[:k], i)
+                done[i] = ForwardSim(
+                    cur[i].item(), False, worst[i].copy(), None, True, k + 1, steps
+                )
+                alive[i] = False
+            trail.append((bs, mat))
+            a = a[good]
+            m = cs.margins_batch(out)[a] - self._floors[a]
+            m[np.isnan(m)] = -np.inf
+            worst[a] = np.minimum(worst[a], m)
+            bad = m.min(axis=1) < 0.0
+            if bad.any():
+                lims = np.argmin(m[bad] / self._scales[a[bad]], axis=1).tolist()
+                for i, lim in zip(a[bad].tolist(), lims, strict=True):
+                    steps = _Steps(bm, trail[:], i)
+                    done[i] = ForwardSim(
+                        cur[i].item(), False, worst[i].copy(), lim, False, k + 1, steps
+                    )
+                    alive[i] = False
+        for i in np.flatnonzero(alive).tolist():
+            steps = _Steps(bm, trail, i)
+            done[i] = ForwardSim(
+                cur[i].item(), True, worst[i].copy(), None, False, len(steps), steps
             )
-            still = []
-            for i, r in zip(alive, res, strict=True):
-                gov = self.governors[i]
-                if r is None:  # a failed forward simulation is infeasible
-                    done[i] = ForwardSim(cur[i], False, worst[i], None, True, k + 1, steps[i])
-                    continue
-                s, out = r
-                steps[i].append(r)
-                m = cs.margins_from_vector(cs.values(out))
-                if gov._floor is not None:
-                    m = m - gov._floor
-                m[np.isnan(m)] = -np.inf
-                np.minimum(worst[i], m, out=worst[i])
-                if m.min() < 0.0:
-                    lim = int(np.argmin(m / gov._scales))
-                    done[i] = ForwardSim(cur[i], False, worst[i], lim, False, k + 1, steps[i])
-                    continue
-                now[i] = s
-                still.append(i)
-            alive = still
-        for i in alive:
-            done[i] = ForwardSim(cur[i], True, worst[i], None, False, len(steps[i]), steps[i])
         return done
 
     def __repr__(self) -> str:
         g = self.governors[0]
         return f"BatchMRG(n_cells={self.n_cells}, {g!r})"
+
+
+class _Steps(Sequence):
+    """The steps of one cell's trial, as rows of the trial's batch states and outputs.
+
+    Reads as the list of ``(State, Outputs)`` that :func:`~governors.base.forward_sim` makes
+    (made on first access, as :class:`~battery_env.envs.vector.BatchStepper` makes them), so
+    trials whose steps nobody reads cost no per-cell objects.
+    """
+
+    __slots__ = ("_bm", "_trail", "_i", "_made")
+
+    def __init__(self, bm: BatchDFN, trail: list[tuple[BatchState, np.ndarray]], i: int):
+        self._bm, self._trail, self._i = bm, trail, i
+        self._made: list[tuple[State, Outputs]] | None = None
+
+    def _steps(self) -> list[tuple[State, Outputs]]:
+        if self._made is None:
+            bm, i = self._bm, self._i
+            prof = bm.models[bm.param_index[i]]._profiles
+            made = []
+            for bs, mat in self._trail:
+                st = bm._row_states(bs, [i])[0]
+                out = Outputs(
+                    dict(zip(_NAMES, mat[:, i].tolist(), strict=True)), profile_fn=partial(prof, st)
+                )
+                made.append((st, out))
+            self._made = made
+        return self._made
+
+    def __len__(self) -> int:
+        return len(self._trail)
+
+    def __getitem__(self, k):
+        return self._steps()[k]
+
+    def __iter__(self):
+        return iter(self._steps())
 
 
 class BatchLMRG:

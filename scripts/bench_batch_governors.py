@@ -1,0 +1,158 @@
+"""Benchmark: N single MRGs in a loop vs one BatchMRG over N cells, in one run.
+
+Usage::
+
+    python scripts/bench_batch_governors.py                  # N = 16 and 64
+    python scripts/bench_batch_governors.py --cells 16 --calls 20 --profile
+
+N cells of the paper cell (all 15 constraints of :func:`battery_env.constraints.paper`) at
+spread states of charge, each asked a fast-charge reference (2C-10C, so most governors are
+active), are governed for ``--calls`` control steps of 1 s (horizon 5 s); each step applies
+the governed current (the first simulated step of the governed trial). The same states go
+to N single :class:`~governors.MRG` (each simulates its trials with ``DFN.step``) and to a
+:class:`~governors.batch.BatchMRG`; their results are checked equal and the wall time of
+each is the best of ``--passes`` runs. The robust figure is the ratio (single / batch), not
+the absolute times. ``--compare-to REV`` also times the BatchMRG of git revision ``REV``
+(its ``governors/batch.py`` loaded as a second module in the same process), so old and new
+are measured side by side. ``--profile`` adds a cProfile of the BatchMRG calls. The rounds
+per call and trials per round are the search statistics (``BatchMRG.round_sizes``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import functools
+import importlib.util
+import io
+import pstats
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from battery_env import DFN  # noqa: E402
+from governors import MRG  # noqa: E402
+from governors.batch import BatchMRG  # noqa: E402
+
+
+def scenario(model: DFN, n: int):
+    """N start states and fast-charge references (A/m^2)."""
+    one_c = 67.0
+    socs = np.linspace(0.2, 0.8, n)
+    c_rates = 2.0 + 8.0 * ((np.arange(n) * 7) % n) / max(n - 1, 1)
+    return [model.initial_state(soc=float(s)) for s in socs], [-one_c * c for c in c_rates]
+
+
+def run_singles(model, states, refs, calls):
+    govs = [MRG(model) for _ in states]
+    out = []
+    for _ in range(calls):
+        res = [g(s, r) for g, s, r in zip(govs, states, refs, strict=True)]
+        out.append(res)
+        states = [r.steps[0][0] for r in res]
+    return out
+
+
+def load_revision(rev: str):
+    """``governors/batch.py`` of git revision ``rev`` as module ``governors._batch_old``."""
+    src = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{rev}:governors/batch.py"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    spec = importlib.util.spec_from_loader("governors._batch_old", loader=None)
+    mod = importlib.util.module_from_spec(spec)
+    mod.__package__ = "governors"
+    sys.modules[spec.name] = mod
+    exec(compile(src, f"{rev}:governors/batch.py", "exec"), mod.__dict__)
+    return mod
+
+
+def run_batch(model, states, refs, calls, stats=None, cls=BatchMRG):
+    gov = cls(model, len(states))
+    out = []
+    for _ in range(calls):
+        res = gov(states, refs)
+        if stats is not None:
+            stats.append(list(gov.round_sizes))
+        out.append(res)
+        states = [r.steps[0][0] for r in res]
+    return out
+
+
+def check_same(a, b) -> None:
+    for ra, rb in zip(a, b, strict=True):
+        for x, y in zip(ra, rb, strict=True):
+            assert (x.beta, x.current, x.n_forward_sims) == (y.beta, y.current, y.n_forward_sims)
+            assert x.limiting == y.limiting and x.feasible == y.feasible
+            assert len(x.steps) == len(y.steps)
+            for (s1, o1), (s2, o2) in zip(x.steps, y.steps, strict=True):
+                assert np.array_equal(s1.x, s2.x) and o1.as_dict() == o2.as_dict()
+
+
+def best(fns, passes):
+    """Best wall time of each function over ``passes`` interleaved passes, and its output."""
+    t_best, outs = [np.inf] * len(fns), [None] * len(fns)
+    for _ in range(passes):
+        for k, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            outs[k] = fn()
+            t_best[k] = min(t_best[k], time.perf_counter() - t0)
+    return t_best, outs
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--cells", type=int, nargs="+", default=[16, 64])
+    p.add_argument("--calls", type=int, default=10)
+    p.add_argument("--passes", type=int, default=3)
+    p.add_argument("--compare-to", metavar="REV", help="also time this git revision's BatchMRG")
+    p.add_argument("--profile", action="store_true")
+    a = p.parse_args(argv)
+    model = DFN("paper")
+    kinds = {"batch": BatchMRG}
+    if a.compare_to:
+        kinds[f"batch@{a.compare_to}"] = load_revision(a.compare_to).BatchMRG
+    for cls in kinds.values():
+        run_batch(model, *scenario(model, 2), 1, cls=cls)  # compile the kernels
+    for n in a.cells:
+        states, refs = scenario(model, n)
+        fns = [lambda: run_singles(model, states, refs, a.calls)]  # noqa: B023
+        fns += [
+            functools.partial(run_batch, model, states, refs, a.calls, cls=c)
+            for c in kinds.values()
+        ]
+        times, outs = best(fns, a.passes)
+        for o in outs[1:]:
+            check_same(outs[0], o)
+        stats: list = []
+        run_batch(model, states, refs, a.calls, stats)
+        trials = np.mean([r.n_forward_sims for res in outs[0] for r in res])
+        rounds = np.mean([len(s) for s in stats])
+        per_round = np.mean([k for s in stats for k in s])
+        print(
+            f"N={n}: {a.calls} calls, {trials:.2f} trials per cell and call, "
+            f"{rounds:.2f} rounds per call, {per_round:.2f} trials per round"
+        )
+        print(f"  {'singles':<16} {times[0]:8.3f} s")
+        for (name, _), t in zip(kinds.items(), times[1:], strict=True):
+            print(f"  {name:<16} {t:8.3f} s   singles/batch = {times[0] / t:.2f}")
+        if a.profile:
+            pr = cProfile.Profile()
+            pr.enable()
+            run_batch(model, states, refs, a.calls)
+            pr.disable()
+            buf = io.StringIO()
+            pstats.Stats(pr, stream=buf).sort_stats("tottime").print_stats(25)
+            print(buf.getvalue())
+
+
+if __name__ == "__main__":
+    main()
