@@ -39,10 +39,11 @@ def cases(model):
     return [model.initial_state(soc=s) for s in socs], refs
 
 
-def test_batch_mrg_equals_single_mrgs_over_calls(model):
+@pytest.mark.parametrize("min_batch", [1, 2, 100], ids=["all-batched", "default", "all-single"])
+def test_batch_mrg_equals_single_mrgs_over_calls(model, min_batch):
     states, refs = cases(model)
     n = len(states)
-    batch = BatchMRG(model, n)
+    batch = BatchMRG(model, n, min_batch=min_batch)
     singles = [MRG(model) for _ in range(n)]
     for _call in range(3):  # warm starts from the previous calls' brackets
         got = batch(states, refs)
@@ -53,12 +54,43 @@ def test_batch_mrg_equals_single_mrgs_over_calls(model):
         assert any(r.beta < 1.0 for r in got) and any(r.beta == 1.0 for r in got)
         assert not got[-1].feasible  # the violated start: the recovery path
         assert batch.n_rounds == max(r.n_forward_sims for r in got)
+        assert len(batch.round_sizes) == batch.n_rounds and batch.round_sizes[0] == n
+        assert batch.round_sizes[-1] == sum(r.n_forward_sims == batch.n_rounds for r in got)
         states = [r.steps[0][0] for r in got]  # apply each governed current for 1 s
     # a subset of cells keeps its own memory
     got = batch(states[1:3], refs[1:3], cells=[1, 2])
     want = [singles[i](states[i], refs[i]) for i in (1, 2)]
     for a, b in zip(got, want, strict=True):
         same_result(a, b)
+
+
+def test_batch_mrg_failed_trials_equal_single_mrgs(model):
+    """Trials on which the model fails (electrolyte depleted by a 30C discharge) are
+    infeasible in the batch as in the single MRG; a cell can fall back to zero current."""
+    states = [model.initial_state(soc=s) for s in (0.3, 0.16, 0.5)]
+    refs = [2000.0, 2000.0, -670.0]
+    assert MRG(model)._trial(states[0], refs[0], 1.0).model_error  # the path is exercised
+    batch = BatchMRG(model, 3)
+    singles = [MRG(model) for _ in range(3)]
+    for _call in range(2):
+        got = batch(states, refs)
+        want = [g(s, r) for g, s, r in zip(singles, states, refs, strict=True)]
+        for a, b in zip(got, want, strict=True):
+            same_result(a, b)
+        assert 0.0 < got[0].beta < 0.5 and got[1].beta == 0.0
+        states = [r.steps[0][0] if r.steps else s for r, s in zip(got, states, strict=True)]
+
+
+def test_batch_mrg_numpy_backend_equals_single_mrgs():
+    """A model on the NumPy engine has no batched twin: each trial is the single MRG's."""
+    model = DFN("paper", backend="numpy")
+    states = [model.initial_state(soc=0.5), model.initial_state(soc=0.7)]
+    refs = [-67.0, -670.0]
+    got = BatchMRG(model, 2)(states, refs)
+    want = [MRG(model)(s, r) for s, r in zip(states, refs, strict=True)]
+    for a, b in zip(got, want, strict=True):
+        same_result(a, b)
+    assert got[0].beta == 1.0 and got[1].beta < 1.0
 
 
 def test_batch_lmrg_equals_single_lmrgs(model):
@@ -84,6 +116,8 @@ def test_batch_governor_bad_input(model):
         gov([s], [-67.0])
     with pytest.raises(ValueError, match="i_ref"):
         gov([s, s], [-67.0, np.nan])
+    with pytest.raises(ValueError, match="min_batch"):
+        BatchMRG(model, 2, min_batch=0)
     other = DFN("paper", mesh=(8, 5, 8)).initial_state(soc=0.5)
     with pytest.raises(ValueError, match="state"):
         gov([s, other], [-67.0, -67.0])
