@@ -87,6 +87,50 @@ def run_batch(model, states, refs, calls, stats=None, cls=BatchMRG):
     return out
 
 
+ENV_ID = "battery_env/FastCharge-v0"
+ENV_KW = {"max_c_rate": 10.0}  # up to 10C asked: the governors are active
+
+
+def run_env(n: int, steps: int, make) -> list:
+    """``steps`` steps of a governed vector env of N FastCharge cells (random actions, up to
+    10C asked)."""
+    env = make(n)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    out = []
+    for _ in range(steps):
+        a = rng.uniform(0.3, 1.0, (n, 1)).astype(np.float32)
+        obs, rew, *_ = env.step(a)
+        out.append((obs, rew))
+    env.close()
+    return out
+
+
+def env_makers(kinds: dict) -> dict:
+    """Vector env factories: a SyncVectorEnv of GovernorWrapper(MRG) envs, and the native
+    GovernedVectorEnv of each BatchMRG module."""
+    import gymnasium as gym
+
+    from governors import GovernorWrapper
+
+    def sync(n):
+        return gym.vector.SyncVectorEnv(
+            [lambda: GovernorWrapper(gym.make(ENV_ID, **ENV_KW), MRG)] * n
+        )
+
+    makers = {"sync of singles": sync}
+    for name, cls in kinds.items():
+        mod = sys.modules[cls.__module__]
+        makers[name] = functools.partial(
+            lambda n, mod, cls: mod.GovernedVectorEnv(
+                gym.make_vec(ENV_ID, num_envs=n, **ENV_KW), cls
+            ),
+            mod=mod,
+            cls=cls,
+        )
+    return makers
+
+
 def check_same(a, b) -> None:
     for ra, rb in zip(a, b, strict=True):
         for x, y in zip(ra, rb, strict=True):
@@ -115,6 +159,9 @@ def main(argv=None) -> None:
     p.add_argument("--passes", type=int, default=3)
     p.add_argument("--compare-to", metavar="REV", help="also time this git revision's BatchMRG")
     p.add_argument("--profile", action="store_true")
+    p.add_argument(
+        "--env-steps", type=int, default=0, help="also time this many governed vector-env steps"
+    )
     a = p.parse_args(argv)
     model = DFN("paper")
     kinds = {"batch": BatchMRG}
@@ -144,6 +191,19 @@ def main(argv=None) -> None:
         print(f"  {'singles':<16} {times[0]:8.3f} s")
         for (name, _), t in zip(kinds.items(), times[1:], strict=True):
             print(f"  {name:<16} {t:8.3f} s   singles/batch = {times[0] / t:.2f}")
+        if a.env_steps:
+            makers = env_makers(kinds)
+            fns = [functools.partial(run_env, n, a.env_steps, mk) for mk in makers.values()]
+            times, outs = best(fns, a.passes)
+            for o in outs[1:]:
+                for (o1, r1), (o2, r2) in zip(outs[0], o, strict=True):
+                    assert np.array_equal(o1, o2) and np.array_equal(r1, r2)
+            print(f"  governed FastCharge vector env, {a.env_steps} steps of N={n}:")
+            for name, t in zip(makers, times, strict=True):
+                print(
+                    f"    {name:<16} {n * a.env_steps / t:8.1f} env-steps/s   "
+                    f"vs sync = {times[0] / t:.2f}"
+                )
         if a.profile:
             pr = cProfile.Profile()
             pr.enable()
