@@ -3,12 +3,16 @@
 :class:`BatchMRG` runs N modified reference governors (each cell its own ``beta``, its own
 warm-start memory) whose trial horizons are simulated together: every round of the search
 simulates one trial per still-searching cell in batched model calls
-(:class:`~battery_env.envs.vector.BatchStepper` on :class:`~battery_env.model.BatchDFN`),
-one call per step of the horizon, each trial stopping at its first violating step as in
-:func:`~governors.base.forward_sim`. Each cell's search is exactly :class:`~governors.MRG`'s
-(the same trials in the same order: beta = 1 first, the warm-started bracket, regula falsi
-and bisection), so its result equals a single MRG's on the same state and reference
-(tested), while the model work of N searches is done N cells per call.
+(:meth:`~battery_env.model.BatchDFN.step` with an ``active`` mask), one call per step of the
+horizon, each trial stopping at its first violating step as in
+:func:`~governors.base.forward_sim`. Every round starts from one batch state of the call's
+start states, the margins of all stepping cells are computed in one array operation, and
+a trial's steps become single ``(State, Outputs)`` only for the trial whose steps the result
+returns; a round of one trial uses the single model (no batched call over N rows). Each
+cell's search is exactly :class:`~governors.MRG`'s (the same trials in the same order:
+beta = 1 first, the warm-started bracket, regula falsi and bisection), so its result equals
+a single MRG's on the same state and reference bit for bit (tested), while the model work
+of N searches is done N cells per call.
 
 :class:`BatchLMRG` is N :class:`~governors.LMRG` over N cells; its linearisation,
 elimination and matrix-exponential action are per-cell dense algebra and run in a loop over
