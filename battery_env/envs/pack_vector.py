@@ -25,18 +25,15 @@ nested dicts nested; per-cell arrays such as ``cell_current`` become ``(num_envs
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
-from gymnasium.vector import AutoresetMode, VectorEnv
-from gymnasium.vector.utils import batch_space
+from gymnasium.vector import AutoresetMode
 
 from .._checks import ArgumentTypeError, integer
 from ..model import BatchDFN, BatchOutputs, BatchState
 from .pack import PackEnv, Requests
-from .vector import merge_infos
+from .vector import SubEnvVectorEnv
 
 __all__ = ["PackBatcher", "PackVectorEnv", "clone_pack"]
 
@@ -173,7 +170,7 @@ class PackBatcher:
         return results
 
 
-class PackVectorEnv(VectorEnv):
+class PackVectorEnv(SubEnvVectorEnv):
     """N packs (``battery_env/Pack-v0``) stepped together: the id's ``vector_entry_point``.
 
     Parameters
@@ -203,6 +200,7 @@ class PackVectorEnv(VectorEnv):
     """
 
     metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    unit = "pack"
 
     def __init__(
         self,
@@ -213,86 +211,10 @@ class PackVectorEnv(VectorEnv):
         **kwargs: Any,
     ) -> None:
         n = integer("num_envs", num_envs, lo=1)
-        if max_episode_steps is not None and max_episode_steps != -1:
-            max_episode_steps = integer("max_episode_steps", max_episode_steps, lo=1)
-        else:
-            max_episode_steps = None
         proto = PackEnv(**kwargs)
-        self.envs: list[PackEnv] = [proto] + [clone_pack(proto) for _ in range(n - 1)]
-        self.num_envs = n
-        self.max_episode_steps = max_episode_steps
-        self.metadata = dict(type(self).metadata)
-        self.render_mode = None
-        self.single_action_space = proto.action_space
-        self.single_observation_space = proto.observation_space
-        self.action_space = batch_space(self.single_action_space, n)
-        self.observation_space = batch_space(self.single_observation_space, n)
+        self._setup([proto] + [clone_pack(proto) for _ in range(n - 1)], max_episode_steps, None)
+        self.envs: list[PackEnv]
         self.batcher = PackBatcher(proto, n, threads=batch_threads)
-        self._elapsed = np.zeros(n, dtype=np.int64)
-        self._autoreset = np.zeros(n, dtype=np.bool_)
-        self._started = np.zeros(n, dtype=np.bool_)
-        self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
-
-    # ------------------------------------------------------------------ reset
-    def reset(
-        self,
-        *,
-        seed: int | Sequence[int | None] | None = None,
-        options: dict[str, Any] | None = None,
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Reset the packs (all, or those of ``options["reset_mask"]``).
-
-        Parameters
-        ----------
-        seed : int or sequence, optional
-            ``int``: pack ``i`` gets ``seed + i``; a sequence: one seed (or None) per pack.
-        options : dict, optional
-            :meth:`PackEnv.reset` options for every pack; ``"reset_mask"`` (bool array of
-            shape ``(num_envs,)``) resets only the marked ones.
-
-        Returns
-        -------
-        tuple
-            ``(observations, infos)``; packs not reset keep their last observation.
-        """
-        n = self.num_envs
-        if seed is None:
-            seeds: list[int | None] = [None] * n
-        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
-            seeds = [int(seed) + i for i in range(n)]
-        else:
-            seeds = list(seed)
-            if len(seeds) != n:
-                raise ValueError(
-                    f"seed: a list of seeds needs one per pack ({n}), got {len(seeds)}"
-                )
-        opts = dict(options) if options is not None else None
-        mask = np.ones(n, dtype=np.bool_)
-        if opts is not None and "reset_mask" in opts:
-            mask = opts.pop("reset_mask")
-            if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,)):
-                raise ValueError(
-                    f"options['reset_mask']: must be a bool array of shape ({n},), got {mask!r}"
-                )
-            if not mask.any():
-                raise ValueError("options['reset_mask']: must mark at least one pack")
-            if not mask.all() and not self._started[~mask].all():
-                raise gym.error.ResetNeeded(
-                    "options['reset_mask']: the first reset must reset every pack"
-                )
-        pairs = []
-        for i in np.flatnonzero(mask).tolist():
-            obs, info = self._reset_env(i, seeds[i], opts)
-            self._obs[i] = obs
-            pairs.append((i, info))
-        return self._obs.copy(), self._merge(pairs)
-
-    def _reset_env(self, i: int, seed: int | None = None, options: dict | None = None):
-        obs, info = self.envs[i].reset(seed=seed, options=options)
-        self._elapsed[i] = 0
-        self._autoreset[i] = False
-        self._started[i] = True
-        return obs, info
 
     # ------------------------------------------------------------------ step
     def step(self, actions: Any):
@@ -346,68 +268,8 @@ class PackVectorEnv(VectorEnv):
                 gens[i] = self.envs[i].step_requests(min(max(ci, lo), hi), None)
         return self._step(gens)
 
-    def _check_started(self) -> None:
-        if not self._started.all():
-            raise gym.error.ResetNeeded("call reset() before step()")
-
     def _step(self, gens: dict[int, Requests]):
-        n = self.num_envs
         results = self.batcher.run(gens)
-        limit = self.max_episode_steps
-        rewards = np.zeros(n, dtype=np.float64)
-        terms = np.zeros(n, dtype=np.bool_)
-        truncs = np.zeros(n, dtype=np.bool_)
-        pairs = []
-        for i in range(n):
-            if self._autoreset[i]:  # NEXT_STEP autoreset: this step is the reset
-                obs, info = self._reset_env(i)
-            else:
-                obs, rewards[i], terms[i], truncs[i], info = results[i]
-                self._elapsed[i] += 1
-                if limit is not None and self._elapsed[i] >= limit:
-                    truncs[i] = True
-            self._obs[i] = obs
-            pairs.append((i, info))
-        self._autoreset = terms | truncs
-        return self._obs.copy(), rewards, terms, truncs, self._merge(pairs)
-
-    def _merge(self, pairs: list[tuple[int, dict]]) -> dict[str, Any]:
-        """The vector info of ``pairs`` (:func:`~battery_env.envs.vector.merge_infos`;
-        Gymnasium's ``_add_info`` when irregular)."""
-        try:
-            return merge_infos(self.num_envs, pairs)
-        except Exception:  # irregular infos: Gymnasium's own loop, and its own errors
-            infos: dict[str, Any] = {}
-            for i, info in pairs:
-                infos = self._add_info(infos, info, i)
-            return infos
-
-    # ------------------------------------------------------------------ access
-    def get_attr(self, name: str) -> tuple[Any, ...]:
-        """``getattr(pack, name)`` of every pack."""
-        return tuple(getattr(env, name) for env in self.envs)
-
-    def set_attr(self, name: str, values: Any) -> None:
-        """Set ``name`` on every pack (one value, or a list of ``num_envs``)."""
-        if not isinstance(values, list | tuple):
-            values = [values] * self.num_envs
-        if len(values) != self.num_envs:
-            raise ValueError(f"values: need {self.num_envs} values, got {len(values)}")
-        for env, v in zip(self.envs, values, strict=True):
-            setattr(env, name, v)
-
-    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
-        """Call method ``name`` of every pack (attributes are returned as is)."""
-        out = []
-        for env in self.envs:
-            f = getattr(env, name)
-            out.append(f(*args, **kwargs) if callable(f) else f)
-        return tuple(out)
-
-    def close_extras(self, **kwargs: Any) -> None:
-        """Close the packs."""
-        for env in self.envs:
-            env.close()
-
-    def __repr__(self) -> str:
-        return f"PackVectorEnv(num_envs={self.num_envs}, env={self.envs[0]!r})"
+        for i, (obs, r, te, tr, info) in results.items():
+            results[i] = (obs, r, te, self._count_step(i, tr), info)
+        return self._finish_step(results)

@@ -58,6 +58,7 @@ _V_ROW = _NAMES.index("voltage")
 
 __all__ = [
     "CellVectorEnv",
+    "SubEnvVectorEnv",
     "DriveCycleVectorEnv",
     "FastChargeVectorEnv",
     "BatchStepper",
@@ -332,7 +333,182 @@ def clone_env(proto: CellEnv) -> CellEnv:
     return new
 
 
-class CellVectorEnv(VectorEnv):
+class SubEnvVectorEnv(VectorEnv):
+    """What the native vector environments share: a list ``envs`` of ordinary single
+    environments stepped together, ``NEXT_STEP`` autoreset bookkeeping, seeding and reset
+    masks, episode limits, the vector ``info`` and attribute access.
+
+    Subclasses build ``envs`` and call :meth:`_setup`, then implement ``step`` (through
+    :meth:`_finish_step`) on their batched model.
+    """
+
+    #: What a sub-environment is called in error messages.
+    unit = "sub-environment"
+
+    def _setup(self, envs: list, max_episode_steps: int | None, render_mode: Any) -> None:
+        """Spaces, limits and autoreset state for the sub-environments ``envs``."""
+        if max_episode_steps is not None and max_episode_steps != -1:
+            max_episode_steps = integer("max_episode_steps", max_episode_steps, lo=1)
+        else:
+            max_episode_steps = None
+        n = len(envs)
+        proto = envs[0]
+        self.envs = envs
+        self.num_envs = n
+        self.max_episode_steps = max_episode_steps
+        self.metadata = dict(type(self).metadata)
+        self.render_mode = render_mode
+        self.single_action_space = proto.action_space
+        self.single_observation_space = proto.observation_space
+        self.action_space = batch_space(self.single_action_space, n)
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self._elapsed = np.zeros(n, dtype=np.int64)
+        self._autoreset = np.zeros(n, dtype=np.bool_)
+        self._started = np.zeros(n, dtype=np.bool_)
+        self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the sub-environments (all, or those of ``options["reset_mask"]``).
+
+        Parameters
+        ----------
+        seed : int or sequence, optional
+            ``int``: sub-environment ``i`` gets ``seed + i``; a sequence: one seed (or None)
+            per sub-environment; None: no seeding.
+        options : dict, optional
+            Reset options for every sub-environment; ``"reset_mask"`` (bool array of shape
+            ``(num_envs,)``) resets only the marked ones.
+
+        Returns
+        -------
+        tuple
+            ``(observations, infos)``; observations of sub-environments not reset are their
+            last ones.
+        """
+        n, unit = self.num_envs, self.unit
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(
+                    f"seed: a list of seeds needs one per {unit} ({n}), got {len(seeds)}"
+                )
+        opts = dict(options) if options is not None else None
+        mask = np.ones(n, dtype=np.bool_)
+        if opts is not None and "reset_mask" in opts:
+            mask = opts.pop("reset_mask")
+            if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,)):
+                raise ValueError(
+                    f"options['reset_mask']: must be a bool array of shape ({n},), got {mask!r}"
+                )
+            if not mask.any():
+                raise ValueError(f"options['reset_mask']: must mark at least one {unit}")
+            if not mask.all() and not self._started[~mask].all():
+                raise gym.error.ResetNeeded(
+                    f"options['reset_mask']: the first reset must reset every {unit}"
+                )
+        pairs = []
+        for i in np.flatnonzero(mask).tolist():
+            obs, info = self._reset_env(i, seeds[i], opts)
+            self._obs[i] = obs
+            pairs.append((i, info))
+        return self._obs.copy(), self._merge(pairs)
+
+    def _reset_env(
+        self, i: int, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
+        """Reset sub-environment ``i`` (its step counter too)."""
+        obs, info = self.envs[i].reset(seed=seed, options=options)
+        self._elapsed[i] = 0
+        self._autoreset[i] = False
+        self._started[i] = True
+        return obs, info
+
+    # ------------------------------------------------------------------ step
+    def _check_started(self) -> None:
+        if not self._started.all():
+            raise gym.error.ResetNeeded("call reset() before step()")
+
+    def _count_step(self, i: int, truncated: bool) -> bool:
+        """Count a step of sub-environment ``i``; its ``truncated`` with the episode limit
+        applied, as ``gym.make``'s ``TimeLimit`` does."""
+        self._elapsed[i] += 1
+        limit = self.max_episode_steps
+        if limit is not None and self._elapsed[i] >= limit:
+            return True
+        return truncated
+
+    def _finish_step(self, results: dict[int, tuple]):
+        """The vector step's return from each running sub-environment's ``(obs, reward,
+        terminated, truncated, info)`` (``results``, by index, counted by
+        :meth:`_count_step`; the others autoreset now)."""
+        n = self.num_envs
+        rewards = np.zeros(n, dtype=np.float64)
+        terms = np.zeros(n, dtype=np.bool_)
+        truncs = np.zeros(n, dtype=np.bool_)
+        pairs = []
+        obs_buf = self._obs
+        for i in range(n):
+            if self._autoreset[i]:  # NEXT_STEP autoreset: this step is the reset
+                obs, info = self._reset_env(i)
+            else:
+                obs, rewards[i], terms[i], truncs[i], info = results[i]
+            obs_buf[i] = obs
+            pairs.append((i, info))
+        self._autoreset = terms | truncs
+        return obs_buf.copy(), rewards, terms, truncs, self._merge(pairs)
+
+    def _merge(self, pairs: list[tuple[int, dict]]) -> dict[str, Any]:
+        """The vector info of ``pairs`` (:func:`merge_infos`; ``_add_info`` when irregular)."""
+        try:
+            return merge_infos(self.num_envs, pairs)
+        except Exception:  # irregular infos: Gymnasium's own loop, and its own errors
+            infos: dict[str, Any] = {}
+            for i, info in pairs:
+                infos = self._add_info(infos, info, i)
+            return infos
+
+    # ------------------------------------------------------------------ access
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        """``getattr(env, name)`` of every sub-environment."""
+        return tuple(getattr(env, name) for env in self.envs)
+
+    def set_attr(self, name: str, values: Any) -> None:
+        """Set ``name`` on every sub-environment (one value, or a list of ``num_envs``)."""
+        if not isinstance(values, list | tuple):
+            values = [values] * self.num_envs
+        if len(values) != self.num_envs:
+            raise ValueError(f"values: need {self.num_envs} values, got {len(values)}")
+        for env, v in zip(self.envs, values, strict=True):
+            setattr(env, name, v)
+
+    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
+        """Call method ``name`` of every sub-environment (attributes are returned as is)."""
+        out = []
+        for env in self.envs:
+            f = getattr(env, name)
+            out.append(f(*args, **kwargs) if callable(f) else f)
+        return tuple(out)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Close the sub-environments."""
+        for env in self.envs:
+            env.close()
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(num_envs={self.num_envs}, env={self.envs[0]!r})"
+
+
+class CellVectorEnv(SubEnvVectorEnv):
     """N cells of one battery_env task, stepped together (the ids' ``vector_entry_point``).
 
     Parameters
@@ -380,84 +556,14 @@ class CellVectorEnv(VectorEnv):
         **kwargs: Any,
     ) -> None:
         n = integer("num_envs", num_envs, lo=1)
-        if max_episode_steps is not None and max_episode_steps != -1:
-            max_episode_steps = integer("max_episode_steps", max_episode_steps, lo=1)
-        else:
-            max_episode_steps = None
         proto = self.env_class(**kwargs)
-        self.envs: list[CellEnv] = [proto] + [clone_env(proto) for _ in range(n - 1)]
-        self.num_envs = n
+        self._setup([proto] + [clone_env(proto) for _ in range(n - 1)], max_episode_steps,
+                    proto.render_mode)  # fmt: skip
+        self.envs: list[CellEnv]
         self.model = proto.model
-        self.max_episode_steps = max_episode_steps
-        self.metadata = dict(type(self).metadata)
-        self.render_mode = proto.render_mode
-        self.single_action_space = proto.action_space
-        self.single_observation_space = proto.observation_space
-        self.action_space = batch_space(self.single_action_space, n)
-        self.observation_space = batch_space(self.single_observation_space, n)
         self._h = proto.dt / proto.substeps
         self.stepper = BatchStepper(self.model, n, backend=batch_backend, threads=batch_threads)
         self._substeps = proto.substeps
-        self._elapsed = np.zeros(n, dtype=np.int64)
-        self._autoreset = np.zeros(n, dtype=np.bool_)
-        self._started = np.zeros(n, dtype=np.bool_)
-        self._obs = np.zeros((n, *self.single_observation_space.shape), dtype=np.float32)
-
-    # ------------------------------------------------------------------ reset
-    def reset(
-        self,
-        *,
-        seed: int | Sequence[int | None] | None = None,
-        options: dict[str, Any] | None = None,
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Reset the sub-environments (all, or those of ``options["reset_mask"]``).
-
-        Parameters
-        ----------
-        seed : int or sequence, optional
-            ``int``: sub-environment ``i`` gets ``seed + i``; a sequence: one seed (or None)
-            per sub-environment; None: no seeding.
-        options : dict, optional
-            Reset options of the task, given to every sub-environment; ``"reset_mask"``
-            (bool array of shape ``(num_envs,)``) resets only the marked ones.
-
-        Returns
-        -------
-        tuple
-            ``(observations, infos)``; observations of sub-environments not reset are their
-            last ones.
-        """
-        n = self.num_envs
-        if seed is None:
-            seeds: list[int | None] = [None] * n
-        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
-            seeds = [int(seed) + i for i in range(n)]
-        else:
-            seeds = list(seed)
-            if len(seeds) != n:
-                raise ValueError(
-                    f"seed: a list of seeds needs one per sub-environment ({n}), got {len(seeds)}"
-                )
-        opts = dict(options) if options is not None else None
-        mask = np.ones(n, dtype=np.bool_)
-        if opts is not None and "reset_mask" in opts:
-            mask = opts.pop("reset_mask")
-            if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,)):
-                raise ValueError(
-                    f"options['reset_mask']: must be a bool array of shape ({n},), got {mask!r}"
-                )
-            if not mask.any():
-                raise ValueError("options['reset_mask']: must mark at least one sub-environment")
-            if not mask.all() and not self._started[~mask].all():
-                raise gym.error.ResetNeeded(
-                    "options['reset_mask']: the first reset must reset every sub-environment"
-                )
-        pairs = []
-        for i in np.flatnonzero(mask).tolist():
-            obs, info = self._reset_env(i, seeds[i], opts)
-            self._obs[i] = obs
-            pairs.append((i, info))
-        return self._obs.copy(), self._merge(pairs)
 
     # ------------------------------------------------------------------ step
     def step(
@@ -508,41 +614,10 @@ class CellVectorEnv(VectorEnv):
         self._check_started()
         return self._step(c.tolist())
 
-    def _check_started(self) -> None:
-        if not self._started.all():
-            raise gym.error.ResetNeeded("call reset() before step()")
-
     def _step(self, currents: list[float]):
-        n = self.num_envs
-        auto = self._autoreset
-        run = [i for i in range(n) if not auto[i]]
+        run = [i for i in range(self.num_envs) if not self._autoreset[i]]
         results = self._advance(run, [currents[i] for i in run])
-        rewards = np.zeros(n, dtype=np.float64)
-        terms = np.zeros(n, dtype=np.bool_)
-        truncs = np.zeros(n, dtype=np.bool_)
-        pairs = []
-        obs_buf = self._obs
-        k = 0
-        for i in range(n):
-            if auto[i]:  # NEXT_STEP autoreset: this step is the reset
-                obs, info = self._reset_env(i)
-            else:
-                obs, rewards[i], terms[i], truncs[i], info = results[k]
-                k += 1
-            obs_buf[i] = obs
-            pairs.append((i, info))
-        self._autoreset = terms | truncs
-        return obs_buf.copy(), rewards, terms, truncs, self._merge(pairs)
-
-    def _reset_env(
-        self, i: int, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict]:
-        """Reset sub-environment ``i`` (its step counter too)."""
-        obs, info = self.envs[i].reset(seed=seed, options=options)
-        self._elapsed[i] = 0
-        self._autoreset[i] = False
-        self._started[i] = True
-        return obs, info
+        return self._finish_step(dict(zip(run, results, strict=True)))
 
     def _advance(self, idx: list[int], currents: list[float]) -> list[tuple]:
         """Step the sub-environments ``idx`` (running, not autoresetting) one period.
@@ -556,25 +631,11 @@ class CellVectorEnv(VectorEnv):
             lo, hi = envs[i].current_range  # step_current clips to the range
             applied.append(lo if c < lo else (hi if c > hi else c))
         self._simulate(idx, applied)
-        limit = self.max_episode_steps
         out = []
         for i, c in zip(idx, applied, strict=True):
             obs, r, te, tr, info = envs[i].step_current(c)
-            self._elapsed[i] += 1
-            if limit is not None and self._elapsed[i] >= limit:
-                tr = True
-            out.append((obs, r, te, tr, info))
+            out.append((obs, r, te, self._count_step(i, tr), info))
         return out
-
-    def _merge(self, pairs: list[tuple[int, dict]]) -> dict[str, Any]:
-        """The vector info of ``pairs`` (:func:`merge_infos`; ``_add_info`` when irregular)."""
-        try:
-            return merge_infos(self.num_envs, pairs)
-        except Exception:  # irregular infos: Gymnasium's own loop, and its own errors
-            infos: dict[str, Any] = {}
-            for i, info in pairs:
-                infos = self._add_info(infos, info, i)
-            return infos
 
     def _simulate(self, idx: list[int], currents: list[float]) -> None:
         """Simulate the coming period of the envs ``idx`` in one batch; offer it to each.
@@ -606,38 +667,9 @@ class CellVectorEnv(VectorEnv):
             envs[i]._offer = (s, c, tuple(st))
 
     # ------------------------------------------------------------------ access
-    def get_attr(self, name: str) -> tuple[Any, ...]:
-        """``getattr(env, name)`` of every sub-environment."""
-        return tuple(getattr(env, name) for env in self.envs)
-
-    def set_attr(self, name: str, values: Any) -> None:
-        """Set ``name`` on every sub-environment (one value, or a list of ``num_envs``)."""
-        if not isinstance(values, list | tuple):
-            values = [values] * self.num_envs
-        if len(values) != self.num_envs:
-            raise ValueError(f"values: need {self.num_envs} values, got {len(values)}")
-        for env, v in zip(self.envs, values, strict=True):
-            setattr(env, name, v)
-
-    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
-        """Call method ``name`` of every sub-environment (attributes are returned as is)."""
-        out = []
-        for env in self.envs:
-            f = getattr(env, name)
-            out.append(f(*args, **kwargs) if callable(f) else f)
-        return tuple(out)
-
     def render(self) -> tuple[np.ndarray | None, ...]:
         """Each sub-environment's frame (``render_mode="rgb_array"``)."""
         return tuple(env.render() for env in self.envs)
-
-    def close_extras(self, **kwargs: Any) -> None:
-        """Close the sub-environments."""
-        for env in self.envs:
-            env.close()
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}(num_envs={self.num_envs}, env={self.envs[0]!r})"
 
 
 class FastChargeVectorEnv(CellVectorEnv):
