@@ -345,3 +345,34 @@ def test_row_states_are_read_only_views_equal_to_cell_states():
             assert m.check_state(s) is s and s.signature is m.signature
             s2, _ = m.step(s, 1.0, 1.0)  # steps as a single State
             assert s2.time == s.time + 1.0
+
+
+def test_concatenate_and_take_move_rows_between_batches():
+    k = [1e-5, 2e-5]
+    small = BatchDFN("paper", 2, cell_params={"k_n": k})
+    big = BatchDFN("paper", 4, cell_params={"k_n": k + k})
+    s1 = small.initial_state(soc=[0.3, 0.6])
+    s2 = small.initial_state(soc=[0.4, 0.8])
+    joined = big.concatenate([(small, s1), (small, s2)])
+    np.testing.assert_array_equal(joined.x, np.concatenate([s1.x, s2.x]))
+    I = np.array([1.0, -2.0, 0.5, -1.0]) * big.one_c
+    stepped, out = big.step(joined, I, 1.0)
+    back = small.take(big, stepped, slice(2, 4))
+    ref, ref_out = small.step(s2, I[2:], 1.0)
+    # the same rows through the same kernel: equal to the bit
+    np.testing.assert_array_equal(back.x, ref.x)
+    np.testing.assert_array_equal(out.matrix[:, 2:], ref_out.matrix)
+    small.step(back, I[2:], 1.0)  # a state of `small` now
+    np.testing.assert_array_equal(small.take(big, stepped, [2, 1]).x, stepped.x[[2, 1]])
+    # rows of another model, wrong counts and foreign states are refused by name
+    swapped = BatchDFN("paper", 2, cell_params={"k_n": k[::-1]})
+    with pytest.raises(ValueError, match=r"parts\[0\]: a row's model is not interchangeable"):
+        big.concatenate([(swapped, swapped.initial_state(soc=0.5)), (small, s2)])
+    with pytest.raises(ValueError, match="parts: 2 cells in all"):
+        big.concatenate([(small, s1)])
+    with pytest.raises(ValueError, match=r"parts\[1\]"):
+        big.concatenate([(small, s1), (small, joined)])
+    with pytest.raises(ValueError, match="rows: 3 rows for 2 cells"):
+        small.take(big, stepped, [0, 1, 2])
+    with pytest.raises(ValueError, match="rows: a row's model is not interchangeable"):
+        small.take(big, stepped, [1, 0])

@@ -37,19 +37,6 @@ from .vector import SubEnvVectorEnv
 
 __all__ = ["PackBatcher", "PackVectorEnv", "clone_pack"]
 
-_FIELDS = (
-    "time",
-    "current",
-    "x",
-    "z",
-    "x_prev",
-    "z_prev",
-    "dt_prev",
-    "current_prev",
-    "sens",
-    "has_sens",
-)
-
 
 def clone_pack(proto: PackEnv) -> PackEnv:
     """A copy of a (not yet reset) pack that shares ``proto.batch`` (its cells' models).
@@ -139,13 +126,12 @@ class PackBatcher:
             active[rows] = True
         first = next(iter(requests.values()))[0]
         states = [first if s is None else s for s in fill]
-        arrays = {f: np.concatenate([getattr(s, f) for s in states]) for f in _FIELDS}
-        bs, out = bm.step(bm._make(arrays), cur, dt, active)
+        bs, out = bm.step(bm.concatenate([(small, s) for s in states]), cur, dt, active)
         self.n_calls += 1
         res = {}
         for k in requests:
             rows = slice(k * m, (k + 1) * m)
-            st = small._make({f: getattr(bs, f)[rows].copy() for f in _FIELDS})
+            st = small.take(bm, bs, rows)
             o = BatchOutputs(out.matrix[:, rows].copy(), out.status[rows].copy(), out.errors[rows])
             res[k] = (st, o)
         return res

@@ -544,6 +544,76 @@ class BatchDFN:
             self._put(arrays, i, s)
         return self._make(arrays)
 
+    def concatenate(self, parts: Sequence[tuple[BatchDFN, BatchState]]) -> BatchState:
+        """A batch state of this batch from the rows of other batches' states, in order.
+
+        Parameters
+        ----------
+        parts : sequence of (BatchDFN, BatchState)
+            Each state with the batch that made it; their cells together must number
+            :attr:`n_cells`, and row ``i`` of the result must be a state of a model with the
+            same :attr:`DFN.signature` as this batch's cell ``i``.
+
+        Raises
+        ------
+        ValueError
+            A state was not made by its batch, the rows do not add up to ``n_cells``, or a
+            row's model is not interchangeable with this batch's cell.
+        """
+        parts = list(parts)
+        for k, (src, st) in enumerate(parts):
+            if not isinstance(src, BatchDFN):
+                raise ArgumentTypeError(f"parts[{k}]: must be (BatchDFN, BatchState) pairs")
+            src.check_state(st, f"parts[{k}]")
+        total = sum(src.n_cells for src, _ in parts)
+        if total != self.n_cells:
+            raise ValueError(f"parts: {total} cells in all, this batch has {self.n_cells}")
+        start = 0
+        for k, (src, _) in enumerate(parts):
+            self._check_rows_fit(src, np.arange(src.n_cells), start, f"parts[{k}]")
+            start += src.n_cells
+        arrays = {f: np.concatenate([getattr(st, f) for _, st in parts]) for f in _STATE_FIELDS}
+        return self._make(arrays)
+
+    def take(self, source: BatchDFN, state: BatchState, rows) -> BatchState:
+        """A batch state of this batch from rows ``rows`` of another batch's state.
+
+        Parameters
+        ----------
+        source : BatchDFN
+            The batch that made ``state``.
+        state : BatchState
+        rows : slice or sequence of int
+            :attr:`n_cells` rows of ``state``; row ``rows[i]`` becomes cell ``i`` (its
+            model must have the same :attr:`DFN.signature` as this batch's cell ``i``).
+        """
+        if not isinstance(source, BatchDFN):
+            raise ArgumentTypeError(f"source: must be a BatchDFN, got {type(source).__name__}")
+        source.check_state(state)
+        idx = np.arange(source.n_cells)[rows] if isinstance(rows, slice) else None
+        if idx is None:
+            idx = source._check_cells(rows, "rows")
+        if idx.size != self.n_cells:
+            raise ValueError(f"rows: {idx.size} rows for {self.n_cells} cells")
+        self._check_rows_fit(source, idx, 0, "rows")
+        return self._make({f: getattr(state, f)[idx] for f in _STATE_FIELDS})
+
+    def _check_rows_fit(self, source: BatchDFN, idx: np.ndarray, start: int, name: str) -> None:
+        """Source cells ``idx`` may become this batch's cells ``start, start + 1, ...``."""
+        mine = self.param_index[start : start + idx.size]
+        theirs = source.param_index[idx]
+        checked: set[tuple[int, int]] = set()
+        for k, (a, b) in enumerate(zip(mine.tolist(), theirs.tolist(), strict=True)):
+            if (a, b) in checked:
+                continue
+            if self.models[a].signature != source.models[b].signature:
+                raise ValueError(
+                    f"{name}: a row's model is not interchangeable with this batch's cell: "
+                    f"source cell {int(idx[k])} and cell {start + k} differ (parameters, mesh "
+                    "or particle model)"
+                )
+            checked.add((a, b))
+
     def cell_state(self, state: BatchState, i: int) -> State:
         """Cell ``i`` of a batch state as a single :class:`State` of its model."""
         state = self.check_state(state)
