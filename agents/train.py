@@ -230,6 +230,7 @@ class GovernedSB3VecEnv(SB3VecEnv):
                 f"governor: governs {governor.n_cells} cells, the env has {self.num_envs}"
             )
         self.governor = governor
+        self._results: list = []  # the governor's results of the current step
         e0 = self.venv.envs[0]
         self._substeps = int(e0.substeps)
         h = e0.dt / e0.substeps
@@ -245,22 +246,14 @@ class GovernedSB3VecEnv(SB3VecEnv):
         self.governor.reset()
         return obs
 
-    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
-        """Govern every cell's reference, step, reset ended episodes (same step)."""
-        if self._actions is None:
-            raise RuntimeError("step_wait: call step_async(actions) first")
-        a = np.asarray(self._actions)
-        self._actions = None
-        n = self.num_envs
-        if a.shape == (n,):
-            a = a.reshape(n, 1)
-        if a.dtype.kind not in "iuf" or a.shape != (n, 1):
-            raise ValueError(f"actions: must be an array of shape ({n}, 1), got {a.shape}")
-        venv = self.venv
-        if not venv._started.all():
+    def _check_started(self) -> None:
+        if not self.venv._started.all():
             raise RuntimeError("step_wait: call reset() before step()")
-        envs = venv.envs
-        cells = list(range(n))
+
+    def _currents(self, a: np.ndarray) -> list[float]:
+        """Govern every cell's reference in one call; the currents the cells then apply."""
+        envs = self.venv.envs
+        cells = list(range(self.num_envs))
         states = [envs[i].state for i in cells]
         results = self.governor(states, [envs[i].action_to_current(a[i]) for i in cells])
         currents = []
@@ -269,24 +262,15 @@ class GovernedSB3VecEnv(SB3VecEnv):
                 envs[i].offer_transition(s, res.current, res.steps[: self._substeps])
             # the action GovernorWrapper would send, and the current it asks for
             currents.append(envs[i].action_to_current(envs[i].current_to_action(res.current)))
-        stepped = venv._advance(cells, currents)
-        rewards = np.zeros(n, dtype=np.float32)
-        dones = np.zeros(n, dtype=np.bool_)
-        infos = []
-        for i, (obs, r, te, tr, info) in enumerate(stepped):
-            info.update(results[i].info())
-            rewards[i] = r
-            done = te or tr
-            dones[i] = done
-            info["TimeLimit.truncated"] = tr and not te
-            if done:
-                _summary_to_info(envs[i], info)
-                info["terminal_observation"] = obs
-                obs, self.reset_infos[i] = venv._reset_env(i)
-                self.governor.reset([i])
-            self._obs[i] = obs
-            infos.append(info)
-        return self._obs.copy(), rewards, dones, infos
+        self._results = results
+        return currents
+
+    def _add_info(self, i: int, info: dict) -> None:
+        info.update(self._results[i].info())
+
+    def _episode_end(self, i: int, info: dict) -> None:
+        _summary_to_info(self.venv.envs[i], info)
+        self.governor.reset([i])
 
 
 def native_vec_env(

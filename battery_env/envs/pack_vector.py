@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from .._checks import ArgumentTypeError, integer
+from .._checks import integer
 from ..model import BatchDFN, BatchOutputs, BatchState
 from .pack import PackEnv, Requests
 from .vector import SubEnvVectorEnv
@@ -212,12 +212,7 @@ class PackVectorEnv(SubEnvVectorEnv):
             ``actions`` is not an array of shape ``(num_envs, 1)``, or an action is not
             finite (nothing is stepped then).
         """
-        a = np.asarray(actions)
-        if a.dtype.kind not in "iuf":
-            raise ArgumentTypeError(f"actions: must be real numbers, got dtype {a.dtype}")
-        if a.shape != (self.num_envs, 1):
-            raise ValueError(f"actions: must have shape ({self.num_envs}, 1), got {a.shape}")
-        self._check_started()
+        a = self._checked_actions(actions)
         envs = self.envs
         gens = {}
         for i in range(self.num_envs):
@@ -237,15 +232,7 @@ class PackVectorEnv(SubEnvVectorEnv):
         ValueError
             ``currents`` is not ``num_envs`` finite numbers (nothing is stepped then).
         """
-        c = np.asarray(currents)
-        if c.dtype.kind not in "iuf":
-            raise ArgumentTypeError(f"currents: must be real numbers, got dtype {c.dtype}")
-        if c.size != self.num_envs:
-            raise ValueError(f"currents: must hold {self.num_envs} numbers")
-        c = c.astype(np.float64).reshape(-1)
-        if not np.isfinite(c).all():
-            raise ValueError("currents: must be finite")
-        self._check_started()
+        c = self._checked_currents(currents)
         gens = {}
         for i in range(self.num_envs):
             if not self._autoreset[i]:

@@ -97,6 +97,31 @@ class SB3VecEnv(VecEnv):
 
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
         """Step every sub-environment; reset those whose episode ended (same step)."""
+        a = self._take_actions()
+        self._check_started()
+        n = self.num_envs
+        venv = self.venv
+        results = venv._advance(list(range(n)), self._currents(a))
+        rewards = np.zeros(n, dtype=np.float32)
+        dones = np.zeros(n, dtype=np.bool_)
+        infos = []
+        for i, (obs, r, te, tr, info) in enumerate(results):
+            self._add_info(i, info)
+            rewards[i] = r
+            done = te or tr
+            dones[i] = done
+            info["TimeLimit.truncated"] = tr and not te
+            if done:
+                self._episode_end(i, info)
+                info["terminal_observation"] = obs
+                obs, self.reset_infos[i] = venv._reset_env(i)
+            self._obs[i] = obs
+            infos.append(info)
+        return self._obs.copy(), rewards, dones, infos
+
+    # hooks of step_wait (a subclass, e.g. a governed one, changes what it needs)
+    def _take_actions(self) -> np.ndarray:
+        """The stored actions as a ``(num_envs, 1)`` array (consumed)."""
         if self._actions is None:
             raise RuntimeError("step_wait: call step_async(actions) first")
         a = np.asarray(self._actions)
@@ -106,26 +131,22 @@ class SB3VecEnv(VecEnv):
             a = a.reshape(n, 1)
         if a.dtype.kind not in "iuf" or a.shape != (n, 1):
             raise ValueError(f"actions: must be an array of shape ({n}, 1), got {a.shape}")
-        venv = self.venv
-        if not venv._started.all():
+        return a
+
+    def _check_started(self) -> None:
+        if not self.venv._started.all():
             raise gym.error.ResetNeeded("call reset() before step()")
-        envs = venv.envs
-        currents = [envs[i].action_to_current(a[i]) for i in range(n)]
-        results = venv._advance(list(range(n)), currents)
-        rewards = np.zeros(n, dtype=np.float32)
-        dones = np.zeros(n, dtype=np.bool_)
-        infos = []
-        for i, (obs, r, te, tr, info) in enumerate(results):
-            rewards[i] = r
-            done = te or tr
-            dones[i] = done
-            info["TimeLimit.truncated"] = tr and not te
-            if done:
-                info["terminal_observation"] = obs
-                obs, self.reset_infos[i] = venv._reset_env(i)
-            self._obs[i] = obs
-            infos.append(info)
-        return self._obs.copy(), rewards, dones, infos
+
+    def _currents(self, a: np.ndarray) -> list[float]:
+        """The current each sub-environment applies for action row ``a[i]``."""
+        envs = self.venv.envs
+        return [envs[i].action_to_current(a[i]) for i in range(self.num_envs)]
+
+    def _add_info(self, i: int, info: dict) -> None:
+        """Add to sub-environment ``i``'s step info (nothing here)."""
+
+    def _episode_end(self, i: int, info: dict) -> None:
+        """Sub-environment ``i``'s episode ended with ``info``, before its reset (nothing here)."""
 
     def close(self) -> None:
         """Close the vector environment."""

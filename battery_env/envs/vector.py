@@ -438,6 +438,31 @@ class SubEnvVectorEnv(VectorEnv):
         if not self._started.all():
             raise gym.error.ResetNeeded("call reset() before step()")
 
+    def _checked_actions(self, actions: Any) -> np.ndarray:
+        """``actions`` as an array of shape ``(num_envs, 1)``, the envs started; else the
+        error, before anything is stepped."""
+        a = np.asarray(actions)
+        if a.dtype.kind not in "iuf":
+            raise ArgumentTypeError(f"actions: must be real numbers, got dtype {a.dtype}")
+        if a.shape != (self.num_envs, 1):
+            raise ValueError(f"actions: must have shape ({self.num_envs}, 1), got {a.shape}")
+        self._check_started()
+        return a
+
+    def _checked_currents(self, currents: Any) -> np.ndarray:
+        """``currents`` as ``num_envs`` finite float64 numbers, the envs started; else the
+        error, before anything is stepped."""
+        c = np.asarray(currents)
+        if c.dtype.kind not in "iuf":
+            raise ArgumentTypeError(f"currents: must be real numbers, got dtype {c.dtype}")
+        if c.size != self.num_envs:
+            raise ValueError(f"currents: must hold {self.num_envs} numbers")
+        c = c.astype(np.float64).reshape(-1)
+        if not np.isfinite(c).all():
+            raise ValueError("currents: must be finite")
+        self._check_started()
+        return c
+
     def _count_step(self, i: int, truncated: bool) -> bool:
         """Count a step of sub-environment ``i``; its ``truncated`` with the episode limit
         applied, as ``gym.make``'s ``TimeLimit`` does."""
@@ -577,12 +602,7 @@ class CellVectorEnv(SubEnvVectorEnv):
             ``actions`` is not an array of shape ``(num_envs, 1)``, or an action is not
             finite (nothing is stepped then).
         """
-        a = np.asarray(actions)
-        if a.dtype.kind not in "iuf":
-            raise ArgumentTypeError(f"actions: must be real numbers, got dtype {a.dtype}")
-        if a.shape != (self.num_envs, 1):
-            raise ValueError(f"actions: must have shape ({self.num_envs}, 1), got {a.shape}")
-        self._check_started()
+        a = self._checked_actions(actions)
         envs = self.envs
         currents = [
             0.0 if self._autoreset[i] else envs[i].action_to_current(a[i])
@@ -603,16 +623,7 @@ class CellVectorEnv(SubEnvVectorEnv):
         ValueError
             ``currents`` is not ``num_envs`` finite numbers (nothing is stepped then).
         """
-        c = np.asarray(currents)
-        if c.dtype.kind not in "iuf":
-            raise ArgumentTypeError(f"currents: must be real numbers, got dtype {c.dtype}")
-        c = c.astype(np.float64).reshape(-1) if c.size == self.num_envs else None
-        if c is None:
-            raise ValueError(f"currents: must hold {self.num_envs} numbers")
-        if not np.isfinite(c).all():
-            raise ValueError("currents: must be finite")
-        self._check_started()
-        return self._step(c.tolist())
+        return self._step(self._checked_currents(currents).tolist())
 
     def _step(self, currents: list[float]):
         run = [i for i in range(self.num_envs) if not self._autoreset[i]]
