@@ -42,6 +42,7 @@ from battery_env import DFN, State
 from battery_env._checks import ArgumentTypeError, integer, real
 from battery_env.envs.pack import PackEnv, PackStepError
 from battery_env.envs.vector import BatchStepper, CellVectorEnv, merge_infos
+from battery_env.estimation import Measurement
 from battery_env.model import SCALAR_OUTPUTS, BatchDFN, BatchState, CellStatus, Outputs
 
 from .base import (
@@ -53,6 +54,7 @@ from .base import (
     check_state,
     margin_scales,
 )
+from .feedback import BatchFeedback, check_backoff
 from .lmrg import LMRG
 from .mrg import MRG
 
@@ -149,6 +151,10 @@ class BatchMRG:
         self.min_batch = integer("min_batch", min_batch, lo=1)
         self._scales = np.array([g._scales for g in self.governors])
         self._floors = np.zeros((self.n_cells, len(self.constraints)))
+        cs = self.constraints
+        # margin rows of BatchOutputs.matrix (ConstraintSet.margins_batch), for per-cell limits
+        self._rows = [_NAMES.index(cs.outputs[k]) for k in cs.index.tolist()]
+        self._limits = np.tile(np.asarray(cs.limits, dtype=float), (self.n_cells, 1))
         self.n_rounds = 0
         self.round_sizes: list[int] = []
 
@@ -254,6 +260,7 @@ class BatchMRG:
         alive = np.zeros(N, dtype=np.bool_)
         alive[cells] = True
         worst = np.full((N, len(cs)), np.inf)
+        cell_lims = self._cell_limits(idx)
         trail: list[tuple[BatchState, np.ndarray]] = []
         done: dict[int, ForwardSim] = {}
         for k in range(self.n_steps):
@@ -271,7 +278,11 @@ class BatchMRG:
                 alive[i] = False
             trail.append((bs, mat))
             a = a[good]
-            m = cs.margins_batch(out)[a] - self._floors[a]
+            if cell_lims is None:
+                m = cs.margins_batch(out)[a] - self._floors[a]
+            else:  # backed-off governors: each cell's own limits, ConstraintSet's formula
+                sel = mat[self._rows][:, a]
+                m = ((sel - cell_lims[a].T) * cs.signs[:, None]).T - self._floors[a]
             m[np.isnan(m)] = -np.inf
             worst[a] = np.minimum(worst[a], m)
             bad = m.min(axis=1) < 0.0
@@ -289,6 +300,22 @@ class BatchMRG:
                 cur[i].item(), True, worst[i].copy(), None, False, len(steps), steps
             )
         return done
+
+    def _cell_limits(self, idx: list[int]) -> np.ndarray | None:
+        """Per-cell constraint limits (N, n_constraints) when a governor of ``idx`` enforces
+        a tightened set (a back-off, :meth:`~governors.base.Governor.tighten`), else None.
+
+        A tightened set's margins are ``sign * (y - limit')`` with its own limits
+        ``limit'``, the numbers the single MRG's trials compare.
+        """
+        gs, nominal = self.governors, self.constraints
+        tight = [i for i in idx if gs[i].constraints is not nominal]
+        if not tight:
+            return None
+        lims = self._limits
+        for i in idx:
+            lims[i] = gs[i].constraints.limits
+        return lims
 
     def __repr__(self) -> str:
         g = self.governors[0]
@@ -397,6 +424,25 @@ class GovernedVectorEnv(gym.vector.VectorWrapper):
         A batched governor over ``env.num_envs`` cells of ``env.unwrapped.model``, or a
         factory ``f(model, n_cells)`` (e.g. the class :class:`BatchMRG`, or
         ``functools.partial(BatchMRG, horizon=10.0)``).
+    estimator : optional
+        Output feedback, as :class:`~governors.GovernorWrapper`'s ``estimator`` for every
+        sub-environment: ``EKF`` or ``functools.partial(EKF, **options)`` (made a
+        :class:`~battery_env.estimation.BatchEKF` over the cells with those options),
+        ``BatchEKF`` or a partial of it, or a ``BatchEKF`` instance (see
+        :func:`~governors.feedback.make_batch_estimator`). The environment needs a sensor
+        (``sensor=``); the filters assume it unless the factory binds its own.
+    backoff : float
+        With an estimator: tighten each cell's constraints by ``backoff`` standard
+        deviations of its estimated outputs (see :mod:`governors.feedback`). Default 0.
+
+    Raises
+    ------
+    TypeError
+        ``env`` is not a native vector env, ``governor`` not a batched governor (or factory
+        of one), ``estimator`` not an EKF-family estimator (the UKF has no batched form).
+    ValueError
+        ``backoff`` negative or without an estimator; an estimator on an env without a
+        sensor; a governor or estimator over another number of cells or another model.
 
     Notes
     -----
@@ -411,10 +457,24 @@ class GovernedVectorEnv(gym.vector.VectorWrapper):
     (autoreset included). Warns at construction when the governor's prediction is not the
     environment's transition (its ``dt`` is not the sub-step, or its horizon is shorter than
     the control period), as :class:`~governors.GovernorWrapper` does.
+
+    **Output feedback** (``estimator=``), as the single wrapper does per environment: a
+    sub-environment's filter starts afresh at its reset (autoreset included) from the reset's
+    sensor reading, and after every step all stepped filters are fed the readings in one
+    batched filter step (:class:`~battery_env.estimation.BatchEKF`: one batched model call
+    for the predictions); the governor acts on the estimated states with each cell's
+    constraints backed off, nothing of the environments' states reaches it and no simulated
+    periods are offered. ``info`` (reset and step) gains ``soc_estimate`` and ``soc_std``.
+    Equal to a ``SyncVectorEnv`` of ``GovernorWrapper(env, MRG, estimator=EKF, backoff=k)``
+    with the same seeds (tested). A filter failure is raised, naming the sub-environment.
     """
 
     def __init__(
-        self, env: CellVectorEnv, governor: BatchGovernor | Callable[[DFN, int], BatchGovernor]
+        self,
+        env: CellVectorEnv,
+        governor: BatchGovernor | Callable[[DFN, int], BatchGovernor],
+        estimator: Any = None,
+        backoff: float = 0.0,
     ) -> None:
         base = getattr(env, "unwrapped", env)
         if not isinstance(base, CellVectorEnv):
@@ -422,6 +482,9 @@ class GovernedVectorEnv(gym.vector.VectorWrapper):
                 f"env: must be a battery_env native vector env, got {type(env).__name__}"
             )
         super().__init__(env)
+        backoff = check_backoff(backoff)
+        if estimator is None and backoff != 0.0:
+            raise ValueError("backoff: only used with an estimator (pass estimator=...)")
         if not isinstance(governor, BatchMRG | BatchLMRG):
             if not callable(governor):
                 raise ArgumentTypeError(
@@ -440,8 +503,21 @@ class GovernedVectorEnv(gym.vector.VectorWrapper):
             )
         self.governor = governor
         e0 = base.envs[0]
+        self.feedback: BatchFeedback | None = None
+        if estimator is not None:
+            if getattr(e0, "sensor", None) is None:
+                raise ValueError(
+                    "estimator: the environment has no sensor, so there is nothing to "
+                    "estimate from; make it with sensor=battery_env.Sensor(...) (e.g. "
+                    "gym.make_vec(id, num_envs=n, sensor=Sensor()))"
+                )
+            self.feedback = BatchFeedback(
+                estimator, governor.model, base.num_envs, e0.sensor, backoff
+            )
+        self.backoff = backoff
         h = e0.dt / e0.substeps
         self._substeps = e0.substeps
+        self._dt = float(e0.dt)
         same = governor.model is base.model
         if not math.isclose(governor.dt, h, rel_tol=1e-9):
             warnings.warn(
@@ -457,17 +533,32 @@ class GovernedVectorEnv(gym.vector.VectorWrapper):
                 stacklevel=2,
             )
             same = False
-        self._reuse = same
+        # offered periods would carry the estimate into the plant: only on the true state
+        self._reuse = same and self.feedback is None
+
+    @property
+    def estimator(self) -> Any:
+        """The batched estimator (``None`` without output feedback)."""
+        return None if self.feedback is None else self.feedback.estimator
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ):
-        """Reset the sub-environments (all, or ``options["reset_mask"]``) and their governors."""
+        """Reset the sub-environments (all, or ``options["reset_mask"]``) and their governors
+        (and start their filters afresh from the reset readings)."""
         mask = None if options is None else options.get("reset_mask")
         cells = None if mask is None else np.flatnonzero(np.asarray(mask)).tolist()
-        out = self.env.reset(seed=seed, options=options)
+        obs, infos = self.env.reset(seed=seed, options=options)
         self.governor.reset(cells)
-        return out
+        if self.feedback is not None:
+            idx = list(range(self.env.unwrapped.num_envs)) if cells is None else cells
+            self._start(idx, infos)
+        return obs, infos
+
+    def _start(self, cells: list[int], infos: dict[str, Any]) -> None:
+        fb = self.feedback
+        fb.start(cells, _measurements(infos, cells), "GovernedVectorEnv.reset")
+        _add_infos(infos, fb.info(cells), self.env.unwrapped.num_envs)
 
     def step(self, actions: Any):
         """Treat each action as its sub-environment's reference; step with the governed ones."""
@@ -478,24 +569,54 @@ class GovernedVectorEnv(gym.vector.VectorWrapper):
         base._check_started()
         envs = base.envs
         auto = base._autoreset
-        run = [i for i in range(base.num_envs) if not auto[i]]
+        n = base.num_envs
+        run = [i for i in range(n) if not auto[i]]
         refs = [envs[i].action_to_current(a[i]) for i in run]
-        states = [envs[i].state for i in run]
-        results = self.governor(states, refs, cells=run) if run else []
-        governed = np.zeros((base.num_envs, 1), dtype=np.float32)  # autoresets ignore theirs
-        for i, s, res in zip(run, states, results, strict=True):
+        fb = self.feedback
+        if fb is None:
+            states = [envs[i].state for i in run]
+            results = self.governor(states, refs, cells=run) if run else []
+        else:
+            results = fb.govern(self.governor, run, refs) if run else []
+        governed = np.zeros((n, 1), dtype=np.float32)  # autoresets ignore theirs
+        for k, (i, res) in enumerate(zip(run, results, strict=True)):
             if self._reuse and res.steps:
-                envs[i].offer_transition(s, res.current, res.steps[: self._substeps])
+                envs[i].offer_transition(states[k], res.current, res.steps[: self._substeps])
             governed[i] = envs[i].current_to_action(res.current)
-        resetting = [i for i in range(base.num_envs) if auto[i]]
+        resetting = [i for i in range(n) if auto[i]]
         if resetting:
             self.governor.reset(resetting)
         obs, rewards, terms, truncs, infos = self.env.step(governed)
-        extra = merge_infos(
-            base.num_envs, [(i, r.info()) for i, r in zip(run, results, strict=True)]
-        )
+        if fb is not None:
+            failed = infos.get("_model_error")
+            fed = [i for i in run if failed is None or not failed[i]]
+            fb.feed(fed, _measurements(infos, fed), self._dt, self._substeps,
+                    "GovernedVectorEnv.step")  # fmt: skip
+            if resetting:
+                fb.start(resetting, _measurements(infos, resetting), "GovernedVectorEnv.step")
+            _add_infos(infos, fb.info(list(range(n))), n)
+        extra = merge_infos(n, [(i, r.info()) for i, r in zip(run, results, strict=True)])
         infos.update(extra)
         return obs, rewards, terms, truncs, infos
+
+
+def _measurements(infos: dict[str, Any], cells: list[int]) -> list[Measurement]:
+    """The sensor readings of sub-environments ``cells`` in a vector ``info``."""
+    try:
+        v, c, t = (infos[k] for k in ("measured_voltage", "measured_current",
+                                       "measured_temperature"))  # fmt: skip
+    except KeyError as err:
+        raise ValueError(
+            f"estimator: the environment's info has no {err.args[0]!r}; make the environment "
+            "with sensor=battery_env.Sensor(...)"
+        ) from None
+    return [Measurement(float(v[i]), float(c[i]), float(t[i])) for i in cells]
+
+
+def _add_infos(infos: dict[str, Any], pairs: list[tuple[int, dict]], n: int) -> None:
+    """Add the per-sub-environment entries ``pairs`` (keys the env does not report) to a
+    vector ``info``, with their masks."""
+    infos.update(merge_infos(n, pairs))
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,9 @@ offline on perturbed plants: :func:`battery_env.estimation.model_error_std`) rep
 
 This module holds what :class:`~governors.GovernorWrapper` and :func:`~governors.simulate`
 share: building an estimator from a factory or an instance, feeding it, and applying the
-back-off.
+back-off; and the same for N cells of a native vector environment
+(:class:`BatchFeedback` on a :class:`~battery_env.estimation.BatchEKF`, used by
+:class:`~governors.batch.GovernedVectorEnv`).
 """
 
 from __future__ import annotations
@@ -36,7 +38,14 @@ from battery_env._checks import ArgumentTypeError, real
 
 from .base import Governor, GovernorResult
 
-__all__ = ["check_backoff", "make_estimator", "estimate_std", "govern_estimate"]
+__all__ = [
+    "BatchFeedback",
+    "check_backoff",
+    "estimate_std",
+    "govern_estimate",
+    "make_batch_estimator",
+    "make_estimator",
+]
 
 
 def check_backoff(backoff: Any) -> float:
@@ -154,3 +163,155 @@ def govern_estimate(
     elif governor.nominal_constraints is not None:
         governor.tighten(None)
     return governor(estimate.state, i_ref)
+
+
+def make_batch_estimator(estimator: Any, model: DFN, n_cells: int, sensor: Any = None) -> Any:
+    """A :class:`~battery_env.estimation.BatchEKF` over ``n_cells`` cells for output feedback
+    on a native vector environment.
+
+    Parameters
+    ----------
+    estimator : BatchEKF, or the class EKF / BatchEKF, or functools.partial of either
+        A ``BatchEKF`` instance (deep-copied; each cell's filter starts afresh with its
+        episode), or a factory: ``EKF`` or ``functools.partial(EKF, **options)`` (what
+        :class:`~governors.GovernorWrapper` takes) gives ``BatchEKF(model, n_cells,
+        **options)``; ``BatchEKF`` or ``functools.partial(BatchEKF, **options)`` is called
+        as ``f(model, n_cells)``. A factory is given ``sensor`` unless it binds its own.
+    model : DFN
+        The governor's model.
+    n_cells : int
+        Number of cells.
+    sensor : Sensor, optional
+        The sensor that reads the cells.
+
+    Raises
+    ------
+    TypeError
+        Another estimator (e.g. the UKF, which has no batched form: use a ``SyncVectorEnv``
+        of :class:`~governors.GovernorWrapper` environments), named ``estimator``.
+    ValueError
+        The estimator's model is not ``model``, or it has another number of cells.
+    """
+    from battery_env.estimation import EKF, BatchEKF
+
+    func = estimator.func if isinstance(estimator, functools.partial) else estimator
+    if isinstance(estimator, BatchEKF):
+        est = copy.deepcopy(estimator)
+    elif func is EKF or func is BatchEKF:
+        kw = dict(estimator.keywords) if isinstance(estimator, functools.partial) else {}
+        if isinstance(estimator, functools.partial) and estimator.args:
+            raise ArgumentTypeError(
+                "estimator: a functools.partial of EKF/BatchEKF must bind keywords only "
+                "(the model and the number of cells are the governor's)"
+            )
+        if sensor is not None and "sensor" not in kw:
+            kw["sensor"] = sensor
+        est = BatchEKF(model, n_cells, **kw)
+    else:
+        name = getattr(func, "__name__", type(func).__name__)
+        raise ArgumentTypeError(
+            f"estimator: the native vector env has a batched EKF only (BatchEKF; pass EKF, "
+            f"BatchEKF, a functools.partial of either, or a BatchEKF), got {name}; for "
+            "another estimator use a SyncVectorEnv of GovernorWrapper environments"
+        )
+    if est.n_cells != n_cells:
+        raise ValueError(f"estimator: it has {est.n_cells} cells, the env has {n_cells}")
+    if est.model is not model and est.model.signature != model.signature:
+        diff = "; ".join(model.signature.differences(est.model.signature))
+        raise ValueError(
+            f"estimator: it estimates with {est.model!r}, the governor predicts with {model!r} "
+            f"({diff}); they must share one model (the governor acts on the estimated state)"
+        )
+    return est
+
+
+class BatchFeedback:
+    """Output feedback of N cells: a batched estimator fed by the cells' sensor readings,
+    and the back-off of a batched governor's per-cell governors (what
+    :class:`~governors.GovernorWrapper` does with an estimator, for N environments at once).
+
+    Parameters
+    ----------
+    estimator : Any
+        See :func:`make_batch_estimator`.
+    model : DFN
+        The governor's model.
+    n_cells : int
+        Number of cells.
+    sensor : Sensor, optional
+        The sensor that reads the cells.
+    backoff : float
+        See :class:`~governors.GovernorWrapper`.
+
+    Notes
+    -----
+    An estimator failure (a cell's filter step raised) is raised, naming the cell, as the
+    single wrapper lets the filter's error propagate rather than leave the governor on a
+    stale estimate.
+    """
+
+    def __init__(
+        self, estimator: Any, model: DFN, n_cells: int, sensor: Any = None, backoff: float = 0.0
+    ) -> None:
+        self.backoff = check_backoff(backoff)
+        self.estimator = make_batch_estimator(estimator, model, n_cells, sensor)
+
+    @property
+    def estimates(self) -> list[Any]:
+        """Every cell's latest estimate."""
+        return self.estimator.estimates
+
+    def _raise(self, cells: list[int], where: str) -> None:
+        errs = self.estimator.errors
+        for i in cells:
+            if errs[i] is not None:
+                err = errs[i]
+                err.add_note(f"{where}: the state estimator of sub-environment {i} failed")
+                raise err
+
+    def start(self, cells: list[int], measurements: list[Any], where: str) -> None:
+        """Fresh filters for ``cells`` (a reset), started from ``measurements``."""
+        est = self.estimator
+        est.reset(cells)
+        est.start(measurements, cells)
+        self._raise(cells, where)
+
+    def feed(
+        self, cells: list[int], measurements: list[Any], dt: float, substeps: int, where: str
+    ) -> None:
+        """:func:`feed_estimator` for ``cells``: predict over ``dt`` at the measured
+        currents (in ``substeps`` steps), update with the measurements."""
+        if not cells:
+            return
+        est = self.estimator
+        if substeps == 1:
+            est.step(measurements, dt, cells)
+        else:
+            h = dt / substeps
+            for _ in range(substeps):
+                est.predict([m.current for m in measurements], h, cells)
+                self._raise(cells, where)
+            est.update(measurements, cells)
+        self._raise(cells, where)
+
+    def govern(self, governor: Any, cells: list[int], refs: list[float]) -> list[GovernorResult]:
+        """The batched ``governor`` on the estimates of ``cells``, each cell's governor
+        backed off by ``backoff`` standard deviations of its estimated outputs
+        (:func:`govern_estimate`, per cell)."""
+        ests = self.estimator.estimates
+        k = self.backoff
+        for i in cells:
+            g = governor.governors[i]
+            if k > 0.0:
+                g.back_off(estimate_std(ests[i]), k)
+            elif g.nominal_constraints is not None:
+                g.tighten(None)
+        return governor([ests[i].state for i in cells], refs, cells=cells)
+
+    def info(self, cells: list[int]) -> list[tuple[int, dict[str, float]]]:
+        """``soc_estimate`` and ``soc_std`` of ``cells``, as the wrapper adds them to ``info``."""
+        ests = self.estimator.estimates
+        return [
+            (i, {"soc_estimate": float(ests[i].soc), "soc_std": float(ests[i].soc_std)})
+            for i in cells
+        ]
