@@ -92,6 +92,9 @@ __all__ = [
 #: VecEnv kinds of ``--vec``.
 VECS = ("dummy", "subproc", "native")
 
+#: ``--estimator`` values that ``--vec native`` batches (the EKF: ``BatchEKF``).
+NATIVE_ESTIMATORS = ("none", "ekf")
+
 _ACTIVATIONS = {"tanh": "Tanh", "relu": "ReLU", "elu": "ELU", "leaky_relu": "LeakyReLU"}
 
 
@@ -215,15 +218,28 @@ class GovernedSB3VecEnv(SB3VecEnv):
     with its episode. The same seeds give the same trajectories as a ``DummyVecEnv`` of
     :func:`agents.envs.make_env` shielded envs (tested).
 
+    With an ``estimator`` (output feedback, as ``GovernorWrapper(env, gov,
+    estimator=EKF, backoff=k)`` per cell): a :class:`battery_env.estimation.BatchEKF`
+    over the cells (:class:`governors.feedback.BatchFeedback`) starts each cell's filter
+    from its reset reading, is fed every step's readings in one batched filter step, and
+    the governor acts on the estimates with each cell's constraints backed off by
+    ``backoff`` estimated standard deviations; ``info`` (and ``reset_infos``) gain
+    ``soc_estimate`` and ``soc_std``; no simulated periods are offered.
+
     Parameters
     ----------
     venv : CellVectorEnv
         ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``.
     governor : BatchMRG or BatchLMRG
         Over ``N`` cells of ``venv``'s model.
+    estimator : optional
+        ``EKF``, ``functools.partial(EKF, ...)``, ``BatchEKF`` or a partial of it (see
+        :func:`governors.feedback.make_batch_estimator`); the env needs a sensor.
+    backoff : float
+        With an estimator, see :class:`governors.GovernorWrapper`.
     """
 
-    def __init__(self, venv: Any, governor: Any) -> None:
+    def __init__(self, venv: Any, governor: Any, estimator: Any = None, backoff: float = 0.0):
         super().__init__(venv)
         if governor.n_cells != self.num_envs:
             raise ValueError(
@@ -233,18 +249,60 @@ class GovernedSB3VecEnv(SB3VecEnv):
         self._results: list = []  # the governor's results of the current step
         e0 = self.venv.envs[0]
         self._substeps = int(e0.substeps)
+        self._dt = float(e0.dt)
         h = e0.dt / e0.substeps
+        self.feedback = None
+        if estimator is not None:
+            from governors.feedback import BatchFeedback
+
+            if getattr(e0, "sensor", None) is None:
+                raise ValueError(
+                    "estimator: the environment has no sensor; make it with a sensor "
+                    "(env_kwargs 'sensor', or observation='sensors')"
+                )
+            self.feedback = BatchFeedback(
+                estimator, governor.model, self.num_envs, e0.sensor, backoff
+            )
+        elif backoff:
+            raise ValueError("backoff: only used with an estimator")
         self._reuse = (
             governor.model is self.venv.model
             and abs(governor.dt - h) <= 1e-9 * h
             and governor.horizon >= e0.dt * (1.0 - 1e-9)
+            and self.feedback is None
         )
 
     def reset(self) -> np.ndarray:
-        """Reset every cell and forget every governor memory."""
+        """Reset every cell and forget every governor memory (and start the filters)."""
         obs = super().reset()
         self.governor.reset()
+        if self.feedback is not None:
+            self._start_filters(list(range(self.num_envs)))
         return obs
+
+    def _start_filters(self, cells: list[int]) -> None:
+        """Fresh filters for ``cells``, started from their reset readings."""
+        fb = self.feedback
+        infos = self.reset_infos
+        fb.start(cells, [_measurement(infos[i]) for i in cells], "GovernedSB3VecEnv.reset")
+        for i, extra in fb.info(cells):
+            infos[i].update(extra)
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        """Step every cell (see :class:`~battery_env.envs.sb3.SB3VecEnv`); with an
+        estimator, feed the filters the step's readings and restart those of ended episodes."""
+        obs, rewards, dones, infos = super().step_wait()
+        fb = self.feedback
+        if fb is not None:
+            fed = [i for i, info in enumerate(infos) if "model_error" not in info]
+            fb.feed(fed, [_measurement(infos[i]) for i in fed], self._dt, self._substeps,
+                    "GovernedSB3VecEnv.step_wait")  # fmt: skip
+            for i, extra in fb.info(list(range(self.num_envs))):
+                infos[i].update(extra)
+            ended = np.flatnonzero(dones).tolist()
+            if ended:
+                self._start_filters(ended)
+        return obs, rewards, dones, infos
 
     def _check_started(self) -> None:
         if not self.venv._started.all():
@@ -254,8 +312,13 @@ class GovernedSB3VecEnv(SB3VecEnv):
         """Govern every cell's reference in one call; the currents the cells then apply."""
         envs = self.venv.envs
         cells = list(range(self.num_envs))
-        states = [envs[i].state for i in cells]
-        results = self.governor(states, [envs[i].action_to_current(a[i]) for i in cells])
+        refs = [envs[i].action_to_current(a[i]) for i in cells]
+        if self.feedback is None:
+            states = [envs[i].state for i in cells]
+            results = self.governor(states, refs)
+        else:  # on the estimates, backed off (no offers: _reuse is False)
+            states = [None] * len(cells)
+            results = self.feedback.govern(self.governor, cells, refs)
         currents = []
         for i, s, res in zip(cells, states, results, strict=True):
             if self._reuse and res.steps:
@@ -273,12 +336,26 @@ class GovernedSB3VecEnv(SB3VecEnv):
         self.governor.reset([i])
 
 
+def _measurement(info: dict) -> Any:
+    """The sensor reading a cell's ``info`` carries (as ``GovernorWrapper`` reads it)."""
+    from battery_env.estimation import Measurement
+
+    return Measurement(
+        voltage=float(info["measured_voltage"]),
+        current=float(info["measured_current"]),
+        temperature=float(info["measured_temperature"]),
+    )
+
+
 def native_vec_env(
     env_id: str,
     n_envs: int,
     env_kwargs: dict[str, Any] | None = None,
     governor: str = "none",
     governor_kwargs: dict[str, Any] | None = None,
+    estimator: str = "none",
+    estimator_kwargs: dict[str, Any] | None = None,
+    backoff: float = 0.0,
 ):
     """An SB3 ``VecEnv`` of ``n_envs`` cells on the native vector env, shielded or not.
 
@@ -297,6 +374,14 @@ def native_vec_env(
     governor_kwargs : dict, optional
         Governor arguments (``horizon`` / ``dt`` of ``None``: the env's control period /
         sub-step, as in :func:`agents.envs.build_governor`).
+    estimator : {"none", "ekf"}
+        Output feedback: ``"ekf"`` puts a :class:`battery_env.estimation.BatchEKF` over
+        the cells in the shield (the env needs a sensor: ``"sensor"`` in ``env_kwargs`` or
+        ``observation="sensors"``); the UKF has no batched form.
+    estimator_kwargs : dict, optional
+        EKF options (as for :class:`battery_env.estimation.EKF`).
+    backoff : float
+        Constraint tightening in estimated standard deviations (with an estimator).
 
     Returns
     -------
@@ -317,6 +402,15 @@ def native_vec_env(
         vectorization_mode="vector_entry_point",
         **gym_kwargs(env_kwargs),
     )
+    if estimator not in NATIVE_ESTIMATORS:
+        raise ValueError(
+            f"estimator: {estimator!r} has no batched form for the native vector env "
+            f"(batched: {NATIVE_ESTIMATORS}); use a DummyVecEnv of agents.envs.make_env"
+        )
+    if estimator != "none" and governor == "none":
+        raise ValueError(f"estimator: {estimator!r} needs a shield (governor 'mrg' or 'lmrg')")
+    if estimator == "none" and backoff:
+        raise ValueError("backoff: only used with an estimator")
     if governor == "none":
         return SB3VecEnv(venv)
     from governors.batch import BatchLMRG, BatchMRG
@@ -329,7 +423,14 @@ def native_vec_env(
     if kw.get("dt") is None:
         kw["dt"] = float(e0.dt) / int(e0.substeps)
     cls = BatchMRG if governor == "mrg" else BatchLMRG
-    return GovernedSB3VecEnv(venv, cls(base.model, base.num_envs, **kw))
+    est = None
+    if estimator == "ekf":
+        from .envs import build_estimator
+
+        est = build_estimator(estimator, **dict(estimator_kwargs or {}))
+    return GovernedSB3VecEnv(
+        venv, cls(base.model, base.num_envs, **kw), estimator=est, backoff=float(backoff)
+    )
 
 
 def _vec_env(cfg: dict[str, Any], n_envs: int, seed: int, monitor: str | bool, vec: str):
@@ -345,6 +446,9 @@ def _vec_env(cfg: dict[str, Any], n_envs: int, seed: int, monitor: str | bool, v
             cfg["env_kwargs"],
             cfg["governor"],
             cfg.get("train_governor_kwargs") or cfg["governor_kwargs"],
+            estimator=cfg.get("estimator", "none"),
+            estimator_kwargs=cfg.get("estimator_kwargs") or {},
+            backoff=cfg.get("backoff", 0.0),
         )
         if monitor is False or monitor is None:
             return venv
@@ -480,8 +584,9 @@ def train(
     vec : {"dummy", "subproc", "native"}
         VecEnv: SB3's ``DummyVecEnv`` / ``SubprocVecEnv`` of :func:`agents.envs.make_env`
         environments, or ``"native"``: the ``n_envs`` cells of one native vector env
-        (``gym.make_vec``) with a batched shield, :func:`native_vec_env` (full-state
-        shields only, no estimator), under SB3's ``VecMonitor``.
+        (``gym.make_vec``) with a batched shield, :func:`native_vec_env` (with
+        ``estimator="ekf"`` a batched EKF in the shield; the UKF is refused), under SB3's
+        ``VecMonitor``.
     tensorboard : bool
         Write TensorBoard logs to ``out/tb``.
     verbose : int
@@ -511,8 +616,12 @@ def train(
         )
     if estimator != "none" and governor == "none":
         raise ValueError(f"estimator: {estimator!r} needs a shield (governor 'mrg' or 'lmrg')")
-    if vec == "native" and estimator != "none":
-        raise ValueError("vec: 'native' has no batched state estimator; use 'dummy' or 'subproc'")
+    if vec == "native" and estimator not in NATIVE_ESTIMATORS:
+        raise ValueError(
+            f"estimator: {estimator!r} has no batched form for vec 'native' (batched: "
+            f"{NATIVE_ESTIMATORS}, the EKF as battery_env.estimation.BatchEKF); use vec "
+            "'dummy' or 'subproc'"
+        )
     if train_governor_kwargs is not None and governor == "none":
         raise ValueError("train_governor_kwargs: given without a governor")
     if backoff is None:
