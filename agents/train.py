@@ -39,7 +39,11 @@ Fast shielded training (issue 13)::
 :class:`GovernedSB3VecEnv`: the shield is a :class:`governors.batch.BatchMRG` (or
 ``BatchLMRG``) over the cells, whose trial horizons are simulated in batched model calls;
 same trajectories as the ``DummyVecEnv`` of shielded envs (tested), SB3's ``VecMonitor``
-logging :data:`agents.envs.MONITOR_KEYS` to ``DIR/monitor/vec.monitor.csv``.
+logging :data:`agents.envs.MONITOR_KEYS` to ``DIR/monitor/vec.monitor.csv``. With
+``--estimator ekf`` the batched shield acts on a :class:`battery_env.estimation.BatchEKF`
+over the cells (output feedback, ``--backoff``; equal to the ``DummyVecEnv`` of
+``GovernorWrapper(..., estimator=EKF)`` envs, tested); ``--estimator ukf`` has no batched
+form and is refused there.
 ``--train-governor-kwargs`` gives the shield other settings during training only (e.g. a
 coarser ``tol``): evaluation (``EvalCallback``, :mod:`agents.evaluate`, the zoo) always uses
 ``--governor-kwargs``. ``--wall-minutes M`` is ``--time-budget-s 60*M``. ``--preset NAME``

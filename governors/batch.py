@@ -23,7 +23,12 @@ environments: the action of every sub-environment is its reference, the batched 
 scales all of them at once, the MRG's simulated periods are handed to the sub-environments
 (not simulated again), and ``info`` gains the governor's entries for every sub-environment
 that stepped. It equals a ``SyncVectorEnv`` of ``GovernorWrapper(gym.make(id), MRG)``
-environments (tested).
+environments (tested). With ``estimator=EKF`` (output feedback) a
+:class:`~battery_env.estimation.BatchEKF` over the cells is fed the sub-environments'
+sensor readings and the governor acts on its estimates, each cell's constraints backed off
+by ``backoff`` estimated standard deviations (the :class:`BatchMRG` trials then compare each
+cell's own tightened limits); equal to a ``SyncVectorEnv`` of ``GovernorWrapper(env, MRG,
+estimator=EKF, backoff=k)`` environments (tests/test_batch_estimation.py).
 """
 
 from __future__ import annotations
