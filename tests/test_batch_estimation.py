@@ -228,6 +228,18 @@ def compare_governed(batch, single, estimator, n: int, steps: int, backoff: floa
             est = nat.estimator.estimates[i]
             assert r1[4]["soc_estimate"][i] == est.soc
     assert ends >= 1  # an autoreset (fresh filter from the reset reading) was compared
+    # a masked reset restarts only those filters; the others go on
+    mask = np.zeros(n, dtype=bool)
+    mask[0] = True
+    o1, i1 = nat.reset(seed=11, options={"reset_mask": mask})
+    o2, i2 = syn.reset(seed=11, options={"reset_mask": mask})
+    np.testing.assert_array_equal(o1, o2)
+    assert_same(i1, i2, "masked reset info")
+    a = np.full((n, 1), 0.9, dtype=np.float32)
+    r1, r2 = nat.step(a), syn.step(a)
+    for x, y in zip(r1[:4], r2[:4], strict=True):
+        np.testing.assert_array_equal(x, y, err_msg="after the masked reset")
+    assert_same(r1[4], r2[4], "after the masked reset")
     return betas
 
 
