@@ -172,8 +172,9 @@ def make_batch_estimator(estimator: Any, model: DFN, n_cells: int, sensor: Any =
     Parameters
     ----------
     estimator : BatchEKF, or the class EKF / BatchEKF, or functools.partial of either
-        A ``BatchEKF`` instance (deep-copied; each cell's filter starts afresh with its
-        episode), or a factory: ``EKF`` or ``functools.partial(EKF, **options)`` (what
+        A ``BatchEKF`` instance (its :meth:`~battery_env.estimation.BatchEKF.fresh_copy`;
+        each cell's filter starts afresh with its episode), or a factory: ``EKF`` or
+        ``functools.partial(EKF, **options)`` (what
         :class:`~governors.GovernorWrapper` takes) gives ``BatchEKF(model, n_cells,
         **options)``; ``BatchEKF`` or ``functools.partial(BatchEKF, **options)`` is called
         as ``f(model, n_cells)``. A factory is given ``sensor`` unless it binds its own.
@@ -196,7 +197,7 @@ def make_batch_estimator(estimator: Any, model: DFN, n_cells: int, sensor: Any =
 
     func = estimator.func if isinstance(estimator, functools.partial) else estimator
     if isinstance(estimator, BatchEKF):
-        est = copy.deepcopy(estimator)
+        est = estimator.fresh_copy()
     elif func is EKF or func is BatchEKF:
         kw = dict(estimator.keywords) if isinstance(estimator, functools.partial) else {}
         if isinstance(estimator, functools.partial) and estimator.args:

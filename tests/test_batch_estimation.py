@@ -304,6 +304,10 @@ def test_governed_vector_env_estimator_arguments():
     other = DFN("paper", mesh=(8, 5, 8))
     with pytest.raises(ValueError, match="model"):
         GovernedVectorEnv(venv, BatchMRG, estimator=BatchEKF(other, 2))
+    tmpl = BatchEKF(DFN("paper"), 2, soc_std0=0.05, sensor=[Sensor(), Sensor(sigma_v=1e-3)])
+    env = GovernedVectorEnv(venv, BatchMRG, estimator=tmpl)
+    assert env.estimator is not tmpl and env.estimator.sensors == tmpl.sensors
+    assert env.estimator.options == tmpl.options and env.estimator.model is tmpl.model
     env = GovernedVectorEnv(venv, BatchMRG, estimator=functools.partial(EKF, soc_std0=0.1))
     assert env.estimator.options["soc_std0"] == 0.1 and not env._reuse
     assert env.estimator.sensors[0] is venv.unwrapped.envs[0].sensor

@@ -162,6 +162,9 @@ class BatchEKF:
                 self._templates[id(s)] = EKF(model, sensor=s, **self.options)
         self.initial_states = self._check_initial(initial_state, N, "initial_state")
         self.filters: list[EKF] = [self._fresh(i, self.initial_states[i]) for i in range(N)]
+        self._batch_kw = dict(
+            batch_backend=batch_backend, batch_threads=batch_threads, min_batch=min_batch
+        )
         self.stepper = BatchStepper(
             model, N, backend=batch_backend, threads=batch_threads, min_batch=min_batch
         )
@@ -214,6 +217,19 @@ class BatchEKF:
             with single_threaded_blas():
                 f._start(initial_state)
         return f
+
+    def fresh_copy(self) -> BatchEKF:
+        """A new BatchEKF with this one's model, settings, sensors and initial guesses, every
+        cell as at construction (what a deep copy of a new one would be, without copying
+        the model)."""
+        return BatchEKF(
+            self.model,
+            self.n_cells,
+            self.initial_states,
+            sensor=list(self.sensors),
+            **self.options,
+            **self._batch_kw,
+        )
 
     def _cells(self, cells: Iterable[int] | None, name: str = "cells") -> list[int]:
         if cells is None:
