@@ -314,8 +314,7 @@ class BatchMRG:
         ``limit'``, the numbers the single MRG's trials compare.
         """
         gs, nominal = self.governors, self.constraints
-        tight = [i for i in idx if gs[i].constraints is not nominal]
-        if not tight:
+        if all(gs[i].constraints is nominal for i in idx):
             return None
         lims = self._limits
         for i in idx:

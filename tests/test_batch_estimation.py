@@ -191,6 +191,34 @@ def test_batch_ekf_bad_input(model):
     assert not b.started.any()  # nothing was started by the refused calls
 
 
+def test_batch_mrg_with_per_cell_backoff_equals_single_mrgs(model):
+    """Each cell's governor backed off by its own standard deviations: the batched trials
+    compare each cell's tightened limits, as the single MRGs do."""
+    states = [model.initial_state(soc=0.5)] * 4  # 10C asked: the plating margin limits it
+    refs = [-670.0] * 4
+    batch = BatchMRG(model, 4, min_batch=1)
+    # a standard deviation per constrained output, in its unit
+    unit = {"ce": 5.0, "temperature": 0.2}
+    std = {o: unit.get(o[:2], unit.get(o, 2e-3)) for o in batch.constraints.outputs}
+    singles = [MRG(model) for _ in range(4)]
+    for call in range(2):
+        for i, k in enumerate([0.0, 1.0, 2.326, 4.0]):  # a different back-off per cell
+            sd = {n: v * (1 + call + i) for n, v in std.items()}
+            for g in (batch.governors[i], singles[i]):
+                if k > 0.0:
+                    g.back_off(sd, k)
+                else:
+                    g.tighten(None)
+        got = batch(states, refs)
+        want = [g(s, r) for g, s, r in zip(singles, states, refs, strict=True)]
+        for a, b in zip(got, want, strict=True):
+            assert (a.beta, a.current, a.limiting, a.n_forward_sims, a.feasible) == (
+                b.beta, b.current, b.limiting, b.n_forward_sims, b.feasible)  # fmt: skip
+        betas = [r.beta for r in got]
+        assert betas == sorted(betas, reverse=True) and len(set(betas)) == 4  # more: less
+        states = [r.steps[0][0] for r in got]
+
+
 # ---------------------------------------------------------------- the governed vector env
 FAST = {"initial_soc": (0.5, 0.52), "target_soc": 0.53, "max_c_rate": 10.0}
 ENV_ID = "battery_env/FastCharge-v0"
