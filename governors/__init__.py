@@ -26,9 +26,14 @@ Every governor has one call signature::
   backoff=k)`` and ``simulate(..., estimator=EKF, sensor=Sensor(), backoff=k)`` govern the
   state estimate of a filter fed by sensor readings, each constraint tightened by ``k``
   standard deviations of its estimated output (``Governor.back_off``).
+- Packs (:mod:`governors.batch_pack`): :class:`BatchPackMRG`, N pack governors (the most
+  limiting cell of each pack decides) whose trials run on one batched model, and
+  :class:`GovernedPackVectorEnv`, the governed native pack vector env
+  (``GovernedPackVectorEnv(gym.make_vec("battery_env/Pack-v0", num_envs=N))``).
 
-Nothing here imports Gymnasium except :mod:`governors.wrapper` (loaded on first use of
-``GovernorWrapper``).
+Nothing here imports Gymnasium except :mod:`governors.wrapper` and
+:mod:`governors.batch_pack` (loaded on first use of ``GovernorWrapper``, ``BatchPackMRG``,
+``GovernedPackVectorEnv``).
 """
 
 from __future__ import annotations
@@ -42,9 +47,11 @@ from .mrg import MRG, VoltageOnly
 from .simulate import Trajectory, reference_from_policy, simulate
 
 __all__ = [
+    "BatchPackMRG",
     "CCCV",
     "Governor",
     "GovernorResult",
+    "GovernedPackVectorEnv",
     "GovernorWrapper",
     "LMRG",
     "MRG",
@@ -61,4 +68,8 @@ def __getattr__(name: str) -> Any:
         from .wrapper import GovernorWrapper
 
         return GovernorWrapper
+    if name in ("BatchPackMRG", "GovernedPackVectorEnv"):  # lazy: they import Gymnasium
+        from . import batch_pack
+
+        return getattr(batch_pack, name)
     raise AttributeError(f"module 'governors' has no attribute {name!r}")

@@ -307,6 +307,8 @@ class PackEnv(gym.Env[np.ndarray, np.ndarray]):
     names the cell), no current split (``"split_failure"``), the mean SOC reaches
     ``target_soc`` (``"target_reached"``), or with ``terminate_on_violation`` a hard
     violation. Truncation: ``time_limit_s`` (``"time_limit"``).
+    ``info["model_error"]`` then gives ``type`` (the reason), ``message`` and ``cell`` (the
+    failing cell, ``-1`` for a split failure).
 
     ## Info
 
@@ -580,7 +582,10 @@ class PackEnv(gym.Env[np.ndarray, np.ndarray]):
         reason = None
         if error is not None:
             terminated, reason = True, error.reason
-            info["model_error"] = {"type": error.reason, "message": str(error), "cell": error.cell}
+            # cell -1: no one cell failed (a split failure); an int always, so that the
+            # infos of packs failing differently in one vector step merge into one array
+            cell = -1 if error.cell is None else error.cell
+            info["model_error"] = {"type": error.reason, "message": str(error), "cell": cell}
             reward = -self.failure_penalty
         else:
             reward = -self.cost_weight * cost_int

@@ -1,0 +1,387 @@
+"""The pack governor over N packs at once, and the governed native pack vector environment.
+
+:class:`BatchPackMRG` is N :class:`~governors.batch.PackMRG` (the most limiting cell of each
+pack decides its ``beta``) whose trial horizons are simulated together: each pack's search is
+a generator of model calls (every pack step of every trial, with its current-split Newton
+iterations, is a ``BatchDFN.step`` of the pack's cells), and the pack vector env's
+:class:`~battery_env.envs.pack_vector.PackBatcher` answers the pending calls of all
+still-searching packs with ONE batched model call per round. Each pack's search is
+``PackMRG``'s (beta = 1 first, then bisection, then rest), so its result equals a single
+``PackMRG``'s on the same state and reference bit for bit (tested).
+
+:class:`GovernedPackVectorEnv` is :class:`~governors.batch.GovernedPackEnv` for the native
+pack vector env ``gym.make_vec("battery_env/Pack-v0", num_envs=N)``: every pack's search and
+then its governed control period run as one generator, all packs' generators driven together
+on the batched model (a pack whose search ends early steps while the others still search).
+It equals a ``SyncVectorEnv`` of ``GovernedPackEnv(gym.make("battery_env/Pack-v0"))`` with
+the same seeds (tested, autoreset and failing packs included).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from battery_env._checks import ArgumentTypeError, integer
+from battery_env.envs.pack import PackStepError, Requests
+from battery_env.envs.pack_vector import PackVectorEnv
+from battery_env.model import BatchState
+
+from .base import MODEL_ERROR, check_reference
+from .batch import PackGovernorResult, PackMRG
+
+__all__ = ["BatchPackMRG", "GovernedPackVectorEnv", "pack_mrg_requests"]
+
+Trial = tuple[bool, str | None, int | None]
+
+
+def _trial_requests(gov: PackMRG, state: BatchState, current: float, guess: Any) -> Requests:
+    """``PackMRG._trial`` as a generator of model calls; returns ``(ok, limiting, cell)``.
+
+    The same pack steps (``env.pack.step_requests`` with the env's sub-step, each step's
+    split the next one's guess) and the same checks as ``PackMRG._trial`` over
+    ``env.simulate``: the first step with a negative (or NaN) margin of any cell ends the
+    trial infeasible, its limiting cell and constraint the smallest normalised margin; a
+    failed pack step (:class:`~battery_env.envs.pack.PackStepError`) is infeasible with
+    ``"model_error"`` and the failing cell.
+    """
+    env = gov.env
+    cs = gov.constraints
+    try:
+        for _ in range(gov.n_steps):
+            state, out, guess = yield from env.pack.step_requests(state, current, env._h, guess)
+            M = cs.margins_batch(out)
+            M = np.where(np.isnan(M), -np.inf, M)
+            if (M < 0.0).any():
+                cell, k = np.unravel_index(np.argmin(M / gov._scales), M.shape)
+                return False, cs.names[int(k)], int(cell)
+    except PackStepError as err:
+        return False, MODEL_ERROR, err.cell
+    return True, None, None
+
+
+def pack_mrg_requests(
+    gov: PackMRG, state: BatchState, i_ref: float, guess: np.ndarray | None = None
+) -> Requests:
+    """``gov(state, i_ref, guess)`` as a generator of model calls.
+
+    Parameters
+    ----------
+    gov : PackMRG
+        The pack's governor.
+    state : BatchState
+        The pack's cells' state.
+    i_ref : float
+        The pack reference current [A/m^2].
+    guess : ndarray, optional
+        The last current split (the env's ``_split``).
+
+    Returns
+    -------
+    Requests
+        A generator that yields the ``(state, cell currents, dt)`` model calls of the
+        search, is sent each call's ``(BatchState, BatchOutputs)``, and returns the
+        :class:`~governors.batch.PackGovernorResult` that ``gov`` returns (same trials in
+        the same order: ``beta = 1``, bisection to ``tol`` within ``max_iter`` trials, then
+        rest when nothing positive was feasible). Drive it with
+        :func:`battery_env.envs.pack.run_requests` (one pack) or a
+        :class:`~battery_env.envs.pack_vector.PackBatcher` (many).
+    """
+    i_ref = check_reference(i_ref)
+    ok, lim, cell = yield from _trial_requests(gov, state, i_ref, guess)
+    n = 1
+    if ok:
+        return PackGovernorResult(1.0, i_ref, i_ref, None, None, n, True)
+    lo, hi, found = 0.0, 1.0, False
+    while hi - lo > gov.tol and n < gov.max_iter:
+        t = 0.5 * (lo + hi)
+        ok, lim_t, cell_t = yield from _trial_requests(gov, state, t * i_ref, guess)
+        n += 1
+        if ok:
+            lo, found = t, True
+        else:
+            hi, lim, cell = t, lim_t, cell_t
+    if found:
+        return PackGovernorResult(lo, lo * i_ref, i_ref, lim, cell, n, True)
+    ok0, _, _ = yield from _trial_requests(gov, state, 0.0 * i_ref, guess)
+    return PackGovernorResult(0.0, 0.0 * i_ref, i_ref, lim, cell, n + 1, ok0)
+
+
+def _pack_env(env: Any, what: str = "env") -> PackVectorEnv:
+    base = getattr(env, "unwrapped", env)
+    if not isinstance(base, PackVectorEnv):
+        raise ArgumentTypeError(
+            f"{what}: must be a battery_env PackVectorEnv (gym.make_vec('battery_env/Pack-v0', "
+            f"num_envs=N)), got {type(env).__name__}"
+        )
+    return base
+
+
+class BatchPackMRG:
+    """N pack governors (:class:`~governors.batch.PackMRG`) whose trials run batched.
+
+    Each pack gets its own ``beta`` by ``PackMRG``'s search: the pack is simulated for the
+    horizon at the constant pack current ``beta * i_ref`` (every cell, the current split at
+    every step), ``beta = 1`` when that keeps every constraint of every cell, else bisection
+    to ``tol``; the most limiting cell decides, and a failed pack step (a cell's model
+    error, no current split) is infeasible for that pack only. The trials of all packs
+    still searching are simulated together: every round, the next model call of each pack
+    (a sub-step or a split iteration of its current trial) goes into one call of the pack
+    vector env's batched model. Results equal N single ``PackMRG`` calls bit for bit.
+
+    Parameters
+    ----------
+    env : PackVectorEnv
+        The native pack vector env (``gym.make_vec("battery_env/Pack-v0", num_envs=N)``)
+        whose packs are governed; its batched model simulates the trials.
+    horizon : float, default 5.0
+        Prediction horizon [s], a whole number of the packs' sub-steps.
+    tol : float, default 0.005
+        Resolution of ``beta``.
+    max_iter : int, default 25
+        Trial horizons per pack and call at most.
+    constraints : ConstraintSet, optional
+        Default: each pack's own.
+
+    Attributes
+    ----------
+    governors : list of PackMRG
+        Pack ``k``'s governor (its settings; ``PackMRG`` keeps no memory between calls).
+    n_packs : int
+        Number of packs N.
+    n_calls : int
+        Batched model calls of the last call (rounds: the most model calls any pack's
+        search made).
+
+    Examples
+    --------
+    >>> import gymnasium as gym
+    >>> import battery_env
+    >>> venv = gym.make_vec("battery_env/Pack-v0", num_envs=2, n_series=1, n_parallel=2)
+    >>> _ = venv.reset(seed=0)
+    >>> gov = BatchPackMRG(venv)
+    >>> states = [e.state for e in venv.envs]
+    >>> res = gov(states, [-3 * e.one_c for e in venv.envs])
+    >>> [r.beta <= 1.0 for r in res]
+    [True, True]
+    """
+
+    def __init__(
+        self,
+        env: Any,
+        horizon: float = 5.0,
+        tol: float = 0.005,
+        max_iter: int = 25,
+        constraints: Any = None,
+    ) -> None:
+        base = _pack_env(env)
+        self.env = base
+        self.governors = [PackMRG(e, horizon, tol, max_iter, constraints) for e in base.envs]
+        g0 = self.governors[0]
+        self.n_packs = base.num_envs
+        self.constraints = g0.constraints
+        self.dt, self.n_steps, self.horizon = g0.dt, g0.n_steps, g0.horizon
+        self.tol, self.max_iter = g0.tol, g0.max_iter
+        self.n_calls = 0
+
+    def requests(
+        self, pack: int, state: BatchState, i_ref: float, guess: np.ndarray | None = None
+    ) -> Requests:
+        """Pack ``pack``'s governor call as a generator of model calls
+        (:func:`pack_mrg_requests` of its :class:`~governors.batch.PackMRG`)."""
+        return pack_mrg_requests(self.governors[pack], state, i_ref, guess)
+
+    def __call__(
+        self,
+        states: Sequence[BatchState],
+        i_refs: Sequence[float],
+        guesses: Sequence[np.ndarray | None] | None = None,
+        packs: Iterable[int] | None = None,
+    ) -> list[PackGovernorResult]:
+        """Govern reference ``i_refs[j]`` from ``states[j]`` for pack ``packs[j]``.
+
+        Parameters
+        ----------
+        states : sequence of BatchState
+            One state of a pack's cells per governed pack (made by the packs' batch, e.g.
+            ``env.envs[k].state``).
+        i_refs : sequence of float
+            Their pack reference currents [A/m^2].
+        guesses : sequence of ndarray or None, optional
+            Their last current splits (``env.envs[k]._split``), as ``PackMRG``'s ``guess``.
+        packs : iterable of int, optional
+            Which packs these are (distinct); default all, in order.
+
+        Returns
+        -------
+        list of PackGovernorResult
+            Per pack, what its ``PackMRG`` returns.
+
+        Raises
+        ------
+        TypeError, ValueError
+            Bad ``packs``, a count that does not match, a non-finite reference or a state
+            the packs' batch did not make (nothing is simulated then).
+        """
+        n = self.n_packs
+        states = list(states)
+        if packs is None:
+            idx = list(range(n))
+        else:
+            idx = [integer("packs", k, lo=0, hi=n - 1) for k in packs]
+            if len(set(idx)) != len(idx):
+                raise ValueError(f"packs: indices must be distinct, got {idx}")
+        refs = [check_reference(r) for r in i_refs]
+        gs = [None] * len(idx) if guesses is None else list(guesses)
+        for name, seq in (("states", states), ("i_refs", refs), ("guesses", gs)):
+            if len(seq) != len(idx):
+                raise ValueError(f"{name}: {len(seq)} given for {len(idx)} packs")
+        small = self.env.batcher.small
+        for s in states:
+            small.check_state(s, "states")
+        gens = {
+            k: self.requests(k, s, r, g) for k, s, r, g in zip(idx, states, refs, gs, strict=True)
+        }
+        batcher = self.env.batcher
+        calls = batcher.n_calls
+        results = batcher.run(gens)
+        self.n_calls = batcher.n_calls - calls
+        return [results[k] for k in idx]
+
+    def __repr__(self) -> str:
+        g = self.governors[0]
+        return (
+            f"BatchPackMRG(n_packs={self.n_packs}, horizon={g.horizon:g}, tol={g.tol:g}, "
+            f"max_iter={g.max_iter})"
+        )
+
+
+class GovernedPackVectorEnv(gym.vector.VectorWrapper):
+    """N governed packs on one batched model: :class:`~governors.batch.GovernedPackEnv`,
+    vectorised.
+
+    The action of each pack is its reference: ``i_ref = envs[k].action_to_current(a_k)``.
+    Each pack's :class:`BatchPackMRG` search and then its control period at the governed
+    pack current (``step_current``: clipped to ``current_range``) run as one generator of
+    model calls; the packs' generators are driven together, one batched model call per
+    round over all packs (a pack whose search ended steps while others still search).
+    ``info`` gains, in Gymnasium's vector convention (an array per key and a ``_key`` mask
+    of the packs that stepped), ``beta``, ``i_ref``, ``i_applied``, ``n_forward_sims``,
+    ``limiting`` (``""`` when ``beta == 1``, ``"model_error"`` when only failed pack steps
+    were seen), ``limiting_cell`` (``-1``: none) and ``governor_feasible``. Everything else
+    is the pack vector env's: ``NEXT_STEP`` autoreset (a pack that autoresets is not
+    governed in that step), packs that fail end their episode alone, ``reset(seed=s)``
+    seeds pack ``k`` with ``s + k``.
+
+    The trajectories (observations, rewards, flags, the info with the governor's entries)
+    equal those of ``SyncVectorEnv`` of ``GovernedPackEnv(gym.make("battery_env/Pack-v0",
+    control="current", ...))`` with the same seeds and actions, bit for bit (tested).
+
+    Parameters
+    ----------
+    env : PackVectorEnv
+        ``gym.make_vec("battery_env/Pack-v0", num_envs=N, control="current", ...)``, not
+        wrapped (the governed step drives its batched model directly; wrap the governed env
+        instead).
+    governor : BatchPackMRG or callable, optional
+        A :class:`BatchPackMRG` of ``env``, or a factory ``f(env) -> BatchPackMRG`` (e.g.
+        ``functools.partial(BatchPackMRG, horizon=10.0)``); default ``BatchPackMRG(env)``
+        (``GovernedPackEnv``'s default ``PackMRG``: horizon 5 s, tol 0.005).
+
+    Attributes
+    ----------
+    governor : BatchPackMRG
+        The governors of the packs.
+
+    Raises
+    ------
+    TypeError
+        ``env`` is not a pack vector env, or ``governor`` not a ``BatchPackMRG`` (factory).
+    ValueError
+        ``env`` is wrapped, its packs use ``control="power"``, or ``governor`` governs
+        another env.
+
+    Examples
+    --------
+    >>> import gymnasium as gym
+    >>> import numpy as np
+    >>> import battery_env
+    >>> venv = gym.make_vec("battery_env/Pack-v0", num_envs=4, n_series=2, n_parallel=2)
+    >>> env = GovernedPackVectorEnv(venv)
+    >>> _ = env.reset(seed=0)
+    >>> obs, reward, term, trunc, info = env.step(np.full((4, 1), -1.0, np.float32))
+    >>> info["beta"].shape, info["limiting_cell"].dtype.kind
+    ((4,), 'i')
+    """
+
+    def __init__(
+        self,
+        env: Any,
+        governor: BatchPackMRG | Callable[[PackVectorEnv], BatchPackMRG] | None = None,
+    ) -> None:
+        base = _pack_env(env)
+        if env is not base:
+            raise ValueError(
+                f"env: must be the PackVectorEnv itself, got it wrapped in {type(env).__name__} "
+                "(the governed step drives its batched model; wrap GovernedPackVectorEnv instead)"
+            )
+        if base.envs[0].control != "current":
+            raise ValueError(
+                f"env: the pack governor needs control='current', got {base.envs[0].control!r}"
+            )
+        super().__init__(env)
+        if governor is None:
+            governor = BatchPackMRG(base)
+        elif not isinstance(governor, BatchPackMRG):
+            if not callable(governor):
+                raise ArgumentTypeError(
+                    f"governor: expected a BatchPackMRG or a factory f(env), got "
+                    f"{type(governor).__name__}"
+                )
+            governor = governor(base)
+            if not isinstance(governor, BatchPackMRG):
+                raise ArgumentTypeError(
+                    f"governor: the factory returned {type(governor).__name__}, not a BatchPackMRG"
+                )
+        if governor.env is not base:
+            raise ValueError("governor: a BatchPackMRG of another env (build it on this env)")
+        self.governor = governor
+
+    def _governed(self, k: int, i_ref: float) -> Requests:
+        """Pack ``k``'s search, then its period at the governed current (one generator)."""
+        env = self.env.unwrapped.envs[k]
+        res = yield from self.governor.requests(k, env.state, i_ref, env._split)
+        lo, hi = env.current_range
+        c = float(res.current)
+        step = yield from env.step_requests(min(max(c, lo), hi), None)
+        return res, step
+
+    def step(self, actions: Any):
+        """Treat each row of ``actions`` as its pack's reference; step with the governed ones.
+
+        Raises
+        ------
+        ValueError
+            ``actions`` is not an array of shape ``(num_envs, 1)``, or an action is not
+            finite (nothing is stepped then).
+        """
+        base: PackVectorEnv = self.env.unwrapped
+        a = base._checked_actions(actions)
+        envs = base.envs
+        run = [k for k in range(base.num_envs) if not base._autoreset[k]]
+        refs = {k: envs[k].action_to_current(a[k]) for k in run}  # all checked first
+        gens = {k: self._governed(k, refs[k]) for k in run}
+        calls = base.batcher.n_calls
+        done = base.batcher.run(gens)
+        self.governor.n_calls = base.batcher.n_calls - calls
+        results = {}
+        for k, (res, (obs, r, te, tr, info)) in done.items():
+            info.update(res.info())
+            results[k] = (obs, r, te, base._count_step(k, tr), info)
+        return base._finish_step(results)
+
+    def __repr__(self) -> str:
+        return f"GovernedPackVectorEnv({self.env!r}, {self.governor!r})"
