@@ -186,7 +186,10 @@ def make_vector_env(
     governor : {"none", "mrg", "lmrg"}
         :class:`governors.batch.BatchMRG` / :class:`~governors.batch.BatchLMRG` in a
         :class:`~governors.batch.GovernedVectorEnv` (the batched twin of
-        :func:`agents.envs.make_env`'s ``GovernorWrapper``; equal to it per sub-environment).
+        :func:`agents.envs.make_env`'s ``GovernorWrapper``; equal to it per sub-environment);
+        for a pack id only ``"mrg"``: :class:`governors.batch_pack.BatchPackMRG` in a
+        :class:`~governors.batch_pack.GovernedPackVectorEnv` (equal to ``GovernedPackEnv``
+        per pack, as :func:`env_from_config` makes it without ``num_envs``).
     governor_kwargs : dict, optional
         Governor arguments (``horizon`` / ``dt`` of None: the env's control period /
         sub-step).
@@ -210,10 +213,17 @@ def make_vector_env(
     if governor == "none":
         return venv
     if _is_pack(env_id):
-        raise ValueError(
-            f"governor: the pack's vector env has no batched governor yet; use governor='none' "
-            f"or vectorize='sync' (PackMRG per pack), got {governor!r}"
-        )
+        if governor != "mrg":
+            raise ValueError(f"governor: a pack has only the 'mrg' (PackMRG), got {governor!r}")
+        from governors.batch_pack import BatchPackMRG, GovernedPackVectorEnv
+
+        kw = dict(governor_kwargs or {})
+        kw.pop("dt", None)  # the packs' sub-step
+        if kw.get("horizon") is None:
+            kw["horizon"] = float(venv.unwrapped.envs[0].dt)
+        if plating_backoff_mV:
+            kw["constraints"] = _backoff_constraints(venv.unwrapped.envs[0], plating_backoff_mV)
+        return GovernedPackVectorEnv(venv, BatchPackMRG(venv, **kw))
     from governors.batch import BatchLMRG, BatchMRG, GovernedVectorEnv
 
     base = venv.unwrapped

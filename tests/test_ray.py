@@ -105,7 +105,7 @@ def test_ppo_config_rejects_bad_arguments():
     with pytest.raises(ValueError, match="plating_backoff_mV"):
         R.ppo_config(plating_backoff_mV=10.0)  # a back-off needs a governor
     with pytest.raises(ValueError, match="governor"):
-        R.make_vector_env("battery_env/Pack-v0", 2, governor="mrg")
+        R.make_vector_env("battery_env/Pack-v0", 2, governor="lmrg")  # packs: the MRG only
 
 
 def _runner_episodes(cfg, steps):
@@ -221,6 +221,22 @@ def test_governor_backoff_is_the_governors_only():
     pack.reset(seed=0)
     _, _, _, _, info = pack.step(np.array([-1.0], np.float32))
     assert 0.0 <= info["beta"] <= 1.0 and info["n_forward_sims"] >= 1
+    # the same on the native pack vector env (num_envs): the batched pack governor
+    venv = R.env_from_config(
+        "battery_env/Pack-v0",
+        {
+            "n_series": 1,
+            "n_parallel": 2,
+            "governor": "mrg",
+            "plating_backoff_mV": 20.0,
+            "num_envs": 2,
+        },
+    )
+    assert venv.governor.constraints["eta_sr_min"].limit == pytest.approx(0.020)
+    assert venv.governor.horizon == 1.0 and venv.governor.n_packs == 2
+    venv.reset(seed=0)
+    _, _, _, _, vinfo = venv.step(np.full((2, 1), -1.0, np.float32))
+    assert vinfo["beta"][0] == info["beta"] and vinfo["i_applied"][0] == info["i_applied"]
     with pytest.raises(ValueError, match="plating_backoff_mV"):
         R.env_from_config("battery_env/FastCharge-v0", {"plating_backoff_mV": 5.0})
 
