@@ -25,10 +25,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from battery_env._checks import ArgumentTypeError, integer
+from battery_env._checks import ArgumentTypeError, boolean, integer
 from battery_env.envs.pack import PackStepError, Requests
 from battery_env.envs.pack_vector import PackVectorEnv
-from battery_env.model import BatchState
+from battery_env.model import BatchOutputs, BatchState
 
 from .base import MODEL_ERROR, check_reference
 from .batch import PackGovernorResult, PackMRG
@@ -38,7 +38,51 @@ __all__ = ["BatchPackMRG", "GovernedPackVectorEnv", "pack_mrg_requests"]
 Trial = tuple[bool, str | None, int | None]
 
 
-def _trial_requests(gov: PackMRG, state: BatchState, current: float, guess: Any) -> Requests:
+Memo = dict[tuple[int, float, bytes], tuple[BatchState, tuple[BatchState, BatchOutputs]]]
+
+
+def _key(req: tuple[BatchState, np.ndarray, float]) -> tuple[int, float, bytes]:
+    state, currents, dt = req
+    return id(state), float(dt), np.asarray(currents, dtype=np.float64).tobytes()
+
+
+def _recording(gen: Requests, memo: Memo) -> Requests:
+    """Drive ``gen``, recording every model call and its answer in ``memo``."""
+    try:
+        req = next(gen)
+        while True:
+            ans = yield req
+            memo[_key(req)] = (req[0], ans)  # the state kept: its id stays unique
+            req = gen.send(ans)
+    except StopIteration as stop:
+        return stop.value
+
+
+def _answering(gen: Requests, memo: Memo, hits: list[int]) -> Requests:
+    """Drive ``gen``, answering the model calls ``memo`` holds (the same state object, the
+    same currents bit for bit, the same step) from it; ``hits[0]`` counts them."""
+    try:
+        req = next(gen)
+        while True:
+            entry = memo.get(_key(req))
+            if entry is not None and entry[0] is req[0]:
+                hits[0] += 1
+                ans = entry[1]
+            else:
+                ans = yield req
+            req = gen.send(ans)
+    except StopIteration as stop:
+        return stop.value
+
+
+def _trial_requests(
+    gov: PackMRG,
+    state: BatchState,
+    current: float,
+    guess: Any,
+    memo: Memo | None = None,
+    record: int = 0,
+) -> Requests:
     """``PackMRG._trial`` as a generator of model calls; returns ``(ok, limiting, cell)``.
 
     The same pack steps (``env.pack.step_requests`` with the env's sub-step, each step's
@@ -46,25 +90,34 @@ def _trial_requests(gov: PackMRG, state: BatchState, current: float, guess: Any)
     ``env.simulate``: the first step with a negative (or NaN) margin of any cell ends the
     trial infeasible, its limiting cell and constraint the smallest normalised margin; a
     failed pack step (:class:`~battery_env.envs.pack.PackStepError`) is infeasible with
-    ``"model_error"`` and the failing cell.
+    ``"model_error"`` and the failing cell. The model calls of the first ``record`` pack
+    steps go into ``memo``.
     """
     env = gov.env
     cs = gov.constraints
     try:
-        for _ in range(gov.n_steps):
-            state, out, guess = yield from env.pack.step_requests(state, current, env._h, guess)
+        for k in range(gov.n_steps):
+            gen = env.pack.step_requests(state, current, env._h, guess)
+            if memo is not None and k < record:
+                gen = _recording(gen, memo)
+            state, out, guess = yield from gen
             M = cs.margins_batch(out)
             M = np.where(np.isnan(M), -np.inf, M)
             if (M < 0.0).any():
-                cell, k = np.unravel_index(np.argmin(M / gov._scales), M.shape)
-                return False, cs.names[int(k)], int(cell)
+                cell, j = np.unravel_index(np.argmin(M / gov._scales), M.shape)
+                return False, cs.names[int(j)], int(cell)
     except PackStepError as err:
         return False, MODEL_ERROR, err.cell
     return True, None, None
 
 
 def pack_mrg_requests(
-    gov: PackMRG, state: BatchState, i_ref: float, guess: np.ndarray | None = None
+    gov: PackMRG,
+    state: BatchState,
+    i_ref: float,
+    guess: np.ndarray | None = None,
+    memo: Memo | None = None,
+    record: int = 0,
 ) -> Requests:
     """``gov(state, i_ref, guess)`` as a generator of model calls.
 
@@ -78,6 +131,12 @@ def pack_mrg_requests(
         The pack reference current [A/m^2].
     guess : ndarray, optional
         The last current split (the env's ``_split``).
+    memo : dict, optional
+        Receives the model calls (and their answers) of the first ``record`` pack steps of
+        every trial: the env's control period at the governed current makes the same calls
+        (see :class:`GovernedPackVectorEnv`'s ``reuse``).
+    record : int, default 0
+        Pack steps per trial recorded in ``memo``.
 
     Returns
     -------
@@ -91,14 +150,14 @@ def pack_mrg_requests(
         :class:`~battery_env.envs.pack_vector.PackBatcher` (many).
     """
     i_ref = check_reference(i_ref)
-    ok, lim, cell = yield from _trial_requests(gov, state, i_ref, guess)
+    ok, lim, cell = yield from _trial_requests(gov, state, i_ref, guess, memo, record)
     n = 1
     if ok:
         return PackGovernorResult(1.0, i_ref, i_ref, None, None, n, True)
     lo, hi, found = 0.0, 1.0, False
     while hi - lo > gov.tol and n < gov.max_iter:
         t = 0.5 * (lo + hi)
-        ok, lim_t, cell_t = yield from _trial_requests(gov, state, t * i_ref, guess)
+        ok, lim_t, cell_t = yield from _trial_requests(gov, state, t * i_ref, guess, memo, record)
         n += 1
         if ok:
             lo, found = t, True
@@ -106,7 +165,7 @@ def pack_mrg_requests(
             hi, lim, cell = t, lim_t, cell_t
     if found:
         return PackGovernorResult(lo, lo * i_ref, i_ref, lim, cell, n, True)
-    ok0, _, _ = yield from _trial_requests(gov, state, 0.0 * i_ref, guess)
+    ok0, _, _ = yield from _trial_requests(gov, state, 0.0 * i_ref, guess, memo, record)
     return PackGovernorResult(0.0, 0.0 * i_ref, i_ref, lim, cell, n + 1, ok0)
 
 
@@ -188,11 +247,17 @@ class BatchPackMRG:
         self.n_calls = 0
 
     def requests(
-        self, pack: int, state: BatchState, i_ref: float, guess: np.ndarray | None = None
+        self,
+        pack: int,
+        state: BatchState,
+        i_ref: float,
+        guess: np.ndarray | None = None,
+        memo: Memo | None = None,
+        record: int = 0,
     ) -> Requests:
         """Pack ``pack``'s governor call as a generator of model calls
         (:func:`pack_mrg_requests` of its :class:`~governors.batch.PackMRG`)."""
-        return pack_mrg_requests(self.governors[pack], state, i_ref, guess)
+        return pack_mrg_requests(self.governors[pack], state, i_ref, guess, memo, record)
 
     def __call__(
         self,
@@ -290,11 +355,21 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
         A :class:`BatchPackMRG` of ``env``, or a factory ``f(env) -> BatchPackMRG`` (e.g.
         ``functools.partial(BatchPackMRG, horizon=10.0)``); default ``BatchPackMRG(env)``
         (``GovernedPackEnv``'s default ``PackMRG``: horizon 5 s, tol 0.005).
+    reuse : bool, default True
+        Answer the model calls of each governed period from the governor's trial at the
+        governed current where they are the same calls (the same state, the same cell
+        currents bit for bit, the same step: the trial's first pack steps, when the
+        governor's horizon covers the period), instead of simulating them again
+        (``GovernedPackEnv`` simulates them again; the results are the same objects, so
+        the trajectories are the same either way).
 
     Attributes
     ----------
     governor : BatchPackMRG
         The governors of the packs.
+    n_reused : ndarray of int
+        Per pack, the model calls of its last period answered from the governor's trials
+        (``reuse``); ``governor.n_calls`` counts the batched calls of the last step.
 
     Raises
     ------
@@ -321,6 +396,8 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
         self,
         env: Any,
         governor: BatchPackMRG | Callable[[PackVectorEnv], BatchPackMRG] | None = None,
+        *,
+        reuse: bool = True,
     ) -> None:
         base = _pack_env(env)
         if env is not base:
@@ -349,15 +426,23 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
         if governor.env is not base:
             raise ValueError("governor: a BatchPackMRG of another env (build it on this env)")
         self.governor = governor
+        self.reuse = boolean("reuse", reuse)
+        self.n_reused = np.zeros(base.num_envs, dtype=np.int64)
 
     def _governed(self, k: int, i_ref: float) -> Requests:
         """Pack ``k``'s search, then its period at the governed current (one generator)."""
         env = self.env.unwrapped.envs[k]
-        res = yield from self.governor.requests(k, env.state, i_ref, env._split)
+        memo: Memo | None = {} if self.reuse else None
+        res = yield from self.governor.requests(k, env.state, i_ref, env._split, memo, env.substeps)
         lo, hi = env.current_range
         c = float(res.current)
-        step = yield from env.step_requests(min(max(c, lo), hi), None)
-        return res, step
+        step = env.step_requests(min(max(c, lo), hi), None)
+        if memo is None:
+            return res, (yield from step)
+        hits = [0]
+        out = yield from _answering(step, memo, hits)
+        self.n_reused[k] = hits[0]
+        return res, out
 
     def step(self, actions: Any):
         """Treat each row of ``actions`` as its pack's reference; step with the governed ones.
@@ -374,6 +459,7 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
         run = [k for k in range(base.num_envs) if not base._autoreset[k]]
         refs = {k: envs[k].action_to_current(a[k]) for k in run}  # all checked first
         gens = {k: self._governed(k, refs[k]) for k in run}
+        self.n_reused[:] = 0
         calls = base.batcher.n_calls
         done = base.batcher.run(gens)
         self.governor.n_calls = base.batcher.n_calls - calls
@@ -384,4 +470,4 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
         return base._finish_step(results)
 
     def __repr__(self) -> str:
-        return f"GovernedPackVectorEnv({self.env!r}, {self.governor!r})"
+        return f"GovernedPackVectorEnv({self.env!r}, {self.governor!r}, reuse={self.reuse})"

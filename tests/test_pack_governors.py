@@ -39,11 +39,11 @@ def _same_result(a, b, what: str) -> None:
             assert np.signbit(x) == np.signbit(y), f"{what} {f}: sign"
 
 
-def make_pair(n: int, governor_kw: dict | None = None, **kwargs):
+def make_pair(n: int, governor_kw: dict | None = None, reuse: bool = True, **kwargs):
     """A governed native pack vector env and a SyncVectorEnv of governed single packs."""
     gkw = dict(governor_kw or {})
     venv = gym.make_vec(ID, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
-    nat = GovernedPackVectorEnv(venv, partial(BatchPackMRG, **gkw))
+    nat = GovernedPackVectorEnv(venv, partial(BatchPackMRG, **gkw), reuse=reuse)
     syn = SyncVectorEnv(
         [lambda: GovernedPackEnv(gym.make(ID, **kwargs), partial(PackMRG, **gkw))] * n,
         autoreset_mode=AutoresetMode.NEXT_STEP,
@@ -51,9 +51,10 @@ def make_pair(n: int, governor_kw: dict | None = None, **kwargs):
     return nat, syn
 
 
-def run_governed(n, actions, seed=0, governor_kw=None, **kwargs):
-    """Step both envs alike, compare every step bit for bit; the native env and its steps."""
-    nat, syn = make_pair(n, governor_kw, **kwargs)
+def run_governed(n, actions, seed=0, governor_kw=None, reuse=True, **kwargs):
+    """Step both envs alike, compare every step bit for bit; the native env, the sync env
+    and per step the native step's return and each pack's model calls."""
+    nat, syn = make_pair(n, governor_kw, reuse, **kwargs)
     o1, i1 = nat.reset(seed=seed)
     o2, i2 = syn.reset(seed=seed)
     np.testing.assert_array_equal(o1, o2)
@@ -66,11 +67,12 @@ def run_governed(n, actions, seed=0, governor_kw=None, **kwargs):
             assert x.dtype == y.dtype, f"step {t} {name}"
             np.testing.assert_array_equal(x, y, err_msg=f"step {t} {name}")
         assert_same(r1[4], r2[4], f"step {t} info")
-        # one batched call per round: as many as the busiest pack's model calls
-        per_pack = [
-            e.pack.n_model_calls - c for e, c in zip(nat.unwrapped.envs, calls0, strict=True)
-        ]
+        # one batched call per round: as many as the busiest pack's model calls (those of
+        # its period answered from its governor's trials are not made)
+        asked = [e.pack.n_model_calls - c for e, c in zip(nat.unwrapped.envs, calls0, strict=True)]
+        per_pack = (np.array(asked) - nat.n_reused).tolist()
         assert nat.governor.n_calls == max(per_pack)
+        assert reuse or not nat.n_reused.any()
         out.append((r1, per_pack))
     return nat, syn, out
 
@@ -169,14 +171,18 @@ def test_governed_pack_vector_env_equals_sync_with_failures_and_autoreset():
         assert ((b >= 0.0) & (b <= 1.0)).all()
 
 
-def test_governed_packs_keep_every_cell_feasible():
+@pytest.mark.parametrize("reuse", [True, False])
+def test_governed_packs_keep_every_cell_feasible(reuse):
     """2s2p packs charged at up to 10C: the governed periods keep every cell's margins
-    >= 0 (horizon = period), the references are cut, bit for bit as the sync env."""
+    >= 0 (horizon = period), the references are cut, bit for bit as the sync env, with and
+    without the period's model calls answered from the governor's trials."""
     n = 2
     kw = {"n_series": 2, "n_parallel": 2, "spread": SPREAD, "c_rate_range": (-10.0, 10.0)}
     kw["initial_soc"] = 0.6
     acts = [np.array([[-1.0], [-0.6]], np.float32)] * 3
-    _, _, out = run_governed(n, acts, seed=2, governor_kw={"horizon": 2.0}, **kw)
+    nat, _, out = run_governed(n, acts, 2, {"horizon": 2.0}, reuse, **kw)
+    if reuse:  # horizon 2 s over 1 s periods: every period's calls were the trial's
+        assert (nat.n_reused >= 2).all()  # at least the split's first call and its slope
     betas = np.array([r[4]["beta"] for r, _ in out])
     assert betas.min() < 1.0  # 10C charging is limited
     for r, _ in out:
