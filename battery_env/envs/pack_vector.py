@@ -68,26 +68,41 @@ class PackBatcher:
     Attributes
     ----------
     batch : BatchDFN
-        ``N * proto.n_cells`` cells; rows ``k * n_cells ... (k + 1) * n_cells - 1`` are pack
-        ``k``'s, with its per-cell parameters.
+        ``N * proto.n_cells`` cells; rows ``k * n_cells ... (k + 1) * n_cells - 1`` hold a
+        pack's cells, with its per-cell parameters.
     n_calls : int
         Batched model calls made.
+
+    Notes
+    -----
+    A round in which only ``r < N`` packs call the model runs on a batch of the next power
+    of two of packs at or above ``r`` (made on first use, the same cells as :attr:`batch`'s
+    first rows), the calling packs in its first rows: a round's cost follows the packs
+    that call, not N (a row's result does not depend on the batch it is in).
     """
 
     def __init__(self, proto: PackEnv, n_packs: int, threads: int | None = None) -> None:
         small = proto.batch
         self.n_packs = n = integer("n_packs", n_packs, lo=1)
-        self.cells = m = small.n_cells
+        self.cells = small.n_cells
+        self.small = small
+        self._threads = threads
+        self.batch = self._make_batch(n)
+        self._batches: dict[int, BatchDFN] = {n: self.batch}
+        self.n_calls = 0
+
+    def _make_batch(self, n: int) -> BatchDFN:
+        """The batched model of the cells of ``n`` packs."""
+        small, m = self.small, self.cells
         m0 = small.models[0]
         values = {
             name: np.tile([getattr(small.model_of(i).params, name) for i in range(m)], n)
             for name in small.cell_param_names
         }
         kw: dict[str, Any] = {"backend": small.backend}
-        if threads is not None:
-            kw["threads"] = threads
-        self.small = small
-        self.batch = BatchDFN(
+        if self._threads is not None:
+            kw["threads"] = self._threads
+        return BatchDFN(
             small.params,
             n * m,
             cell_params=values or None,
@@ -99,9 +114,14 @@ class PackBatcher:
             max_substeps=m0.max_substeps,
             **kw,
         )
-        self.n_calls = 0
-        # per pack: the state its rows last held (rows of packs not called are skipped)
-        self._fill: list[BatchState | None] = [None] * n
+
+    def _batch_for(self, r: int) -> BatchDFN:
+        """The batch of a round of ``r`` calling packs: ``min(N, 2**ceil(log2 r))`` packs."""
+        size = min(self.n_packs, 1 << (r - 1).bit_length())
+        bm = self._batches.get(size)
+        if bm is None:
+            bm = self._batches[size] = self._make_batch(size)
+        return bm
 
     def call(
         self, requests: dict[int, tuple[BatchState, np.ndarray, float]]
@@ -111,26 +131,29 @@ class PackBatcher:
         Returns ``{pack: (BatchState, BatchOutputs)}`` exactly as ``pack.batch.step(state,
         currents, dt)`` of each pack's own batch.
         """
-        n, m = self.n_packs, self.cells
-        bm, small = self.batch, self.small
-        fill = self._fill
-        cur = np.zeros(n * m)
-        dt = np.ones(n * m)
-        active = np.zeros(n * m, dtype=np.bool_)
-        for k, (state, i, h) in requests.items():
+        m, small = self.cells, self.small
+        r = len(requests)
+        bm = self._batch_for(r)
+        size = bm.n_cells // m
+        cur = np.zeros(size * m)
+        dt = np.ones(size * m)
+        parts = []
+        for j, (state, i, h) in enumerate(requests.values()):
             small.check_state(state)
-            fill[k] = state
-            rows = slice(k * m, (k + 1) * m)
+            rows = slice(j * m, (j + 1) * m)
             cur[rows] = i
             dt[rows] = h
-            active[rows] = True
-        first = next(iter(requests.values()))[0]
-        states = [first if s is None else s for s in fill]
-        bs, out = bm.step(bm.concatenate([(small, s) for s in states]), cur, dt, active)
+            parts.append((small, state))
+        active = None
+        if size > r:  # the rows past the calling packs' hold a copy and are not stepped
+            parts += [parts[0]] * (size - r)
+            active = np.zeros(size * m, dtype=np.bool_)
+            active[: r * m] = True
+        bs, out = bm.step(bm.concatenate(parts), cur, dt, active)
         self.n_calls += 1
         res = {}
-        for k in requests:
-            rows = slice(k * m, (k + 1) * m)
+        for j, k in enumerate(requests):
+            rows = slice(j * m, (j + 1) * m)
             st = small.take(bm, bs, rows)
             o = BatchOutputs(out.matrix[:, rows].copy(), out.status[rows].copy(), out.errors[rows])
             res[k] = (st, o)
