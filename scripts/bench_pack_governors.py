@@ -1,0 +1,143 @@
+"""The governed native pack vector env against a SyncVectorEnv of governed single packs.
+
+Usage::
+
+    python scripts/bench_pack_governors.py [--steps 5] [--reps 4] [--threads 2] [--out FILE.md]
+
+For each (number of packs, configuration), side by side in one run:
+``GovernedPackVectorEnv(gym.make_vec("battery_env/Pack-v0", num_envs=N))`` (the batched pack
+governor :class:`~governors.batch_pack.BatchPackMRG`, every round of all packs' trial and
+step model calls in one batched call) and Gymnasium's ``SyncVectorEnv`` of N
+``GovernedPackEnv(gym.make("battery_env/Pack-v0"))`` (one :class:`~governors.batch.PackMRG`
+per pack), both with the governor's defaults (5 s horizon, tol 0.005); the native env also
+with ``batch_threads=--threads`` (threads over the cells of its batched model, which a
+``SyncVectorEnv`` of single packs cannot use across packs). All step the same random
+references in ``[-10C, 10C]`` from the same seeds (parameter spread ``R_f_n`` 10 %,
+``c_max_n`` 3 %, SOC spread 1 %, 1 s periods), one after the other (the order reversed
+every repetition, after one untimed warm-up step each), ``--reps`` times; every step's
+observations, rewards, flags and governor entries (``beta``, ``i_applied``,
+``n_forward_sims``, ``limiting_cell``) are checked identical. Prints (and with ``--out``
+writes) a markdown table of governed pack-steps per second, the ratios to the sync env, the
+share of governor calls that cut the reference (``beta < 1``) and the mean trials per call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import battery_env  # noqa: E402,F401  (registers the ids)
+from governors.batch import GovernedPackEnv  # noqa: E402
+from governors.batch_pack import GovernedPackVectorEnv  # noqa: E402
+
+ID = "battery_env/Pack-v0"
+CASES = ((16, 2, 2), (16, 4, 3))
+KEYS = ("beta", "i_applied", "n_forward_sims", "limiting_cell")
+
+
+def _same(r1, r2) -> None:
+    for x, y in zip(r1[:4], r2[:4], strict=True):
+        np.testing.assert_array_equal(x, y)
+    for key in KEYS:
+        np.testing.assert_array_equal(r1[4][key], r2[4][key])
+        np.testing.assert_array_equal(r1[4]["_" + key], r2[4]["_" + key])
+
+
+def bench(
+    n: int, series: int, parallel: int, steps: int, reps: int, threads: int
+) -> dict[str, float]:
+    """Governed pack-steps per second of the native envs (1 and ``threads`` threads) and
+    the sync env of ``n`` packs."""
+    kw = {
+        "n_series": series,
+        "n_parallel": parallel,
+        "spread": {"R_f_n": 0.1, "c_max_n": 0.03},
+        "soc_spread": 0.01,
+        "c_rate_range": (-10.0, 10.0),
+    }
+    envs = {
+        name: GovernedPackVectorEnv(
+            gym.make_vec(
+                ID, num_envs=n, vectorization_mode="vector_entry_point", batch_threads=t, **kw
+            )
+        )
+        for name, t in (("native", 1), ("threads", threads))
+    }
+    syn = SyncVectorEnv(
+        [lambda: GovernedPackEnv(gym.make(ID, **kw))] * n, autoreset_mode=AutoresetMode.NEXT_STEP
+    )
+    rng = np.random.default_rng(0)
+    acts = [rng.uniform(-1, 1, (n, 1)).astype(np.float32) for _ in range(steps)]
+    envs["sync"] = syn
+    wall = dict.fromkeys(envs, 0.0)
+    for env in envs.values():  # warm-up (first calls, thread pools), not timed
+        env.reset(seed=reps)
+        env.step(acts[0])
+    betas, sims = [], []
+    for rep in range(reps):
+        ref = []
+        order = list(envs) if rep % 2 == 0 else list(envs)[::-1]
+        for name in order:
+            env = envs[name]
+            env.reset(seed=rep)
+            t0 = time.perf_counter()
+            out = [env.step(a) for a in acts]
+            wall[name] += time.perf_counter() - t0
+            if not ref:
+                ref = out
+            else:
+                for r1, r2 in zip(ref, out, strict=True):
+                    _same(r1, r2)
+        for r in ref:
+            m = r[4]["_beta"]
+            betas.extend(r[4]["beta"][m].tolist())
+            sims.extend(r[4]["n_forward_sims"][m].tolist())
+    total = reps * steps * n
+    return {
+        **{name: total / w for name, w in wall.items()},
+        "cut": float(np.mean(np.array(betas) < 1.0)),
+        "trials": float(np.mean(sims)),
+    }
+
+
+def main(argv: list[str] | None = None) -> str:
+    """Run every case; print and optionally write the table."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--steps", type=int, default=5, help="vector steps per repetition")
+    ap.add_argument("--reps", type=int, default=4, help="repetitions (alternating envs)")
+    ap.add_argument("--threads", type=int, default=2, help="batch threads of the 2nd native")
+    ap.add_argument("--out", type=Path, default=None, help="write the markdown table here")
+    args = ap.parse_args(argv)
+    t = args.threads
+    lines = [
+        "| packs | pack | cells | SyncVectorEnv of GovernedPackEnv [pack-steps/s] "
+        f"| GovernedPackVectorEnv [pack-steps/s] | ratio | same, {t} threads | ratio "
+        "| beta < 1 | trials per call | trajectories |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for n, s, p in CASES:
+        r = bench(n, s, p, args.steps, args.reps, t)
+        lines.append(
+            f"| {n} | {s}s{p}p | {n * s * p} | {r['sync']:.1f} | {r['native']:.1f} "
+            f"| {r['native'] / r['sync']:.2f}x | {r['threads']:.1f} "
+            f"| {r['threads'] / r['sync']:.2f}x | {100 * r['cut']:.0f} % | {r['trials']:.1f} "
+            "| identical |"
+        )
+        print(lines[-1], flush=True)
+    text = "\n".join(lines) + "\n"
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+    return text
+
+
+if __name__ == "__main__":
+    main()
