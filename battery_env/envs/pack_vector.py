@@ -6,9 +6,9 @@ are ordinary :class:`~battery_env.envs.PackEnv` packs. Every pack's control peri
 generator of model calls (:meth:`PackEnv.step_requests`: the sub-steps, the Newton
 iterations of the parallel current split, the secant iterations of power control, each a
 ``BatchDFN.step`` of the pack's cells); :class:`PackBatcher` answers the pending calls of all
-packs with ONE call of a :class:`~battery_env.model.BatchDFN` holding every cell of every
-pack (``N * n_series * n_parallel`` rows), round after round, until every pack's period is
-done. Each pack then does everything else exactly as a single pack does (margins, costs,
+packs with ONE call of a :class:`~battery_env.model.BatchDFN` holding the cells of the
+calling packs (``N * n_series * n_parallel`` rows when all call; a round of fewer packs runs
+on a smaller batch), round after round, until every pack's period is done. Each pack then does everything else exactly as a single pack does (margins, costs,
 reward, termination, info, summary), so its trajectory is bit for bit that of
 ``gym.make("battery_env/Pack-v0")`` with the same seed: a cell's row of a batched call equals
 the same cell in a smaller batch. A pack whose cells fail ends its episode with its reason
