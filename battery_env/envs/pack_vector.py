@@ -8,8 +8,9 @@ iterations of the parallel current split, the secant iterations of power control
 ``BatchDFN.step`` of the pack's cells); :class:`PackBatcher` answers the pending calls of all
 packs with ONE call of a :class:`~battery_env.model.BatchDFN` holding the cells of the
 calling packs (``N * n_series * n_parallel`` rows when all call; a round of fewer packs runs
-on a smaller batch), round after round, until every pack's period is done. Each pack then does everything else exactly as a single pack does (margins, costs,
-reward, termination, info, summary), so its trajectory is bit for bit that of
+on a smaller batch), round after round, until every pack's period is done. Each pack then
+does everything else exactly as a single pack does (margins, costs, reward, termination,
+info, summary), so its trajectory is bit for bit that of
 ``gym.make("battery_env/Pack-v0")`` with the same seed: a cell's row of a batched call equals
 the same cell in a smaller batch. A pack whose cells fail ends its episode with its reason
 (``"model_domain"``, ``"solver_failure"``, ``"split_failure"``) while the others go on.
