@@ -12,9 +12,11 @@ still-searching packs with ONE batched model call per round. Each pack's search 
 :class:`GovernedPackVectorEnv` is :class:`~governors.batch.GovernedPackEnv` for the native
 pack vector env ``gym.make_vec("battery_env/Pack-v0", num_envs=N)``: every pack's search and
 then its governed control period run as one generator, all packs' generators driven together
-on the batched model (a pack whose search ends early steps while the others still search).
-It equals a ``SyncVectorEnv`` of ``GovernedPackEnv(gym.make("battery_env/Pack-v0"))`` with
-the same seeds (tested, autoreset and failing packs included).
+on the batched model (a pack whose search ends early steps while the others still search),
+and the model calls of a governed period that the governor's trial at the governed current
+already made are answered from it (``reuse``). It equals a ``SyncVectorEnv`` of
+``GovernedPackEnv(gym.make("battery_env/Pack-v0"))`` with the same seeds (tested, autoreset
+and failing packs included).
 """
 
 from __future__ import annotations
@@ -343,7 +345,10 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
 
     The trajectories (observations, rewards, flags, the info with the governor's entries)
     equal those of ``SyncVectorEnv`` of ``GovernedPackEnv(gym.make("battery_env/Pack-v0",
-    control="current", ...))`` with the same seeds and actions, bit for bit (tested).
+    control="current", ...))`` with the same seeds and actions, bit for bit (tested), up
+    to ``max_episode_steps``: the pack vector env truncates there (``gym.make_vec`` passes
+    the id's 3600), while ``GovernedPackEnv`` steps the bare pack below ``gym.make``'s
+    ``TimeLimit``, which then never counts.
 
     Parameters
     ----------

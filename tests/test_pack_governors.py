@@ -191,6 +191,18 @@ def test_governed_packs_keep_every_cell_feasible(reuse):
         assert not r[2].any()
 
 
+def test_governed_pack_vector_env_truncates_at_max_episode_steps():
+    venv = gym.make_vec(
+        ID, num_envs=2, vectorization_mode="vector_entry_point", n_parallel=1,
+        max_episode_steps=2,
+    )  # fmt: skip
+    env = GovernedPackVectorEnv(venv)
+    env.reset(seed=0)
+    a = np.full((2, 1), 0.1, np.float32)
+    truncs = [env.step(a)[3].tolist() for _ in range(3)]
+    assert truncs == [[False, False], [True, True], [False, False]]  # then autoreset
+
+
 def test_bad_governed_pack_vector_env_arguments():
     venv = gym.make_vec(ID, num_envs=2, vectorization_mode="vector_entry_point", n_parallel=1)
     with pytest.raises(TypeError, match="env"):
