@@ -17,8 +17,10 @@ references in ``[-10C, 10C]`` from the same seeds (parameter spread ``R_f_n`` 10
 every repetition, after one untimed warm-up step each), ``--reps`` times; every step's
 observations, rewards, flags and governor entries (``beta``, ``i_applied``,
 ``n_forward_sims``, ``limiting_cell``) are checked identical. Prints (and with ``--out``
-writes) a markdown table of governed pack-steps per second, the ratios to the sync env, the
-share of governor calls that cut the reference (``beta < 1``) and the mean trials per call.
+writes) a markdown table of governed pack-steps per second (wall time), the ratios to the
+sync env, the ratio of the process CPU times of the sync and the one-thread native env (on
+a shared machine the fairer measure of the work each does), the share of governor calls that
+cut the reference (``beta < 1``) and the mean trials per call.
 """
 
 from __future__ import annotations
@@ -78,6 +80,7 @@ def bench(
     acts = [rng.uniform(-1, 1, (n, 1)).astype(np.float32) for _ in range(steps)]
     envs["sync"] = syn
     wall = dict.fromkeys(envs, 0.0)
+    cpu = dict.fromkeys(envs, 0.0)
     for env in envs.values():  # warm-up (first calls, thread pools), not timed
         env.reset(seed=reps)
         env.step(acts[0])
@@ -88,9 +91,10 @@ def bench(
         for name in order:
             env = envs[name]
             env.reset(seed=rep)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = [env.step(a) for a in acts]
             wall[name] += time.perf_counter() - t0
+            cpu[name] += time.process_time() - c0
             if not ref:
                 ref = out
             else:
@@ -103,6 +107,7 @@ def bench(
     total = reps * steps * n
     return {
         **{name: total / w for name, w in wall.items()},
+        "cpu_ratio": cpu["sync"] / cpu["native"],
         "cut": float(np.mean(np.array(betas) < 1.0)),
         "trials": float(np.mean(sims)),
     }
@@ -119,15 +124,16 @@ def main(argv: list[str] | None = None) -> str:
     t = args.threads
     lines = [
         "| packs | pack | cells | SyncVectorEnv of GovernedPackEnv [pack-steps/s] "
-        f"| GovernedPackVectorEnv [pack-steps/s] | ratio | same, {t} threads | ratio "
-        "| beta < 1 | trials per call | trajectories |",
-        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| GovernedPackVectorEnv [pack-steps/s] | ratio | ratio of CPU times "
+        f"| same, {t} threads [pack-steps/s] | ratio | beta < 1 | trials per call "
+        "| trajectories |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for n, s, p in CASES:
         r = bench(n, s, p, args.steps, args.reps, t)
         lines.append(
             f"| {n} | {s}s{p}p | {n * s * p} | {r['sync']:.1f} | {r['native']:.1f} "
-            f"| {r['native'] / r['sync']:.2f}x | {r['threads']:.1f} "
+            f"| {r['native'] / r['sync']:.2f}x | {r['cpu_ratio']:.2f}x | {r['threads']:.1f} "
             f"| {r['threads'] / r['sync']:.2f}x | {100 * r['cut']:.0f} % | {r['trials']:.1f} "
             "| identical |"
         )
