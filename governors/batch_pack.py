@@ -37,9 +37,7 @@ from .batch import PackGovernorResult, PackMRG
 
 __all__ = ["BatchPackMRG", "GovernedPackVectorEnv", "pack_mrg_requests"]
 
-Trial = tuple[bool, str | None, int | None]
-
-
+#: Model calls of a governor's trials and their answers, by (state id, step, currents).
 Memo = dict[tuple[int, float, bytes], tuple[BatchState, tuple[BatchState, BatchOutputs]]]
 
 
@@ -225,9 +223,9 @@ class BatchPackMRG:
     >>> _ = venv.reset(seed=0)
     >>> gov = BatchPackMRG(venv)
     >>> states = [e.state for e in venv.envs]
-    >>> res = gov(states, [-3 * e.one_c for e in venv.envs])
-    >>> [r.beta <= 1.0 for r in res]
-    [True, True]
+    >>> res = gov(states, [-10 * e.one_c for e in venv.envs])  # 10C charge: cut
+    >>> [(r.beta < 1.0, r.feasible, r.limiting_cell in (0, 1)) for r in res]
+    [(True, True, True), (True, True, True)]
     """
 
     def __init__(
