@@ -753,8 +753,9 @@ class GovernedPackEnv(gym.Wrapper):
     """A pack whose action is the reference of a :class:`PackMRG` (``control="current"``).
 
     ``step(action)``: ``i_ref = env.unwrapped.action_to_current(action)``, the governor's
-    current is applied with ``step_current``; ``info`` gains ``beta``, ``i_ref``,
-    ``i_applied``, ``n_forward_sims``, ``limiting``, ``limiting_cell`` and
+    current is applied by the pack's next ``step`` (``PackEnv.apply_next``), stepped through
+    the wrappers in between, so ``TimeLimit`` and the like see it; ``info`` gains ``beta``,
+    ``i_ref``, ``i_applied``, ``n_forward_sims``, ``limiting``, ``limiting_cell`` and
     ``governor_feasible``. The applied period is simulated again by the env (the governor's
     trials are not reused).
 
@@ -784,6 +785,8 @@ class GovernedPackEnv(gym.Wrapper):
         base = self.env.unwrapped
         i_ref = base.action_to_current(action)
         res = self.governor(base.state, i_ref, base._split)
-        obs, reward, terminated, truncated, info = base.step_current(res.current)
+        # through the wrapper chain (TimeLimit counts), the governed current applied exactly
+        base.apply_next(res.current)
+        obs, reward, terminated, truncated, info = self.env.step(action)
         info.update(res.info())
         return obs, reward, terminated, truncated, info

@@ -201,6 +201,23 @@ def test_governed_pack_vector_env_truncates_at_max_episode_steps():
     a = np.full((2, 1), 0.1, np.float32)
     truncs = [env.step(a)[3].tolist() for _ in range(3)]
     assert truncs == [[False, False], [True, True], [False, False]]  # then autoreset
+    # the single governed pack steps through gym.make's TimeLimit too
+    single = GovernedPackEnv(gym.make(ID, n_parallel=1, max_episode_steps=2))
+    single.reset(seed=0)
+    assert [single.step(a[0])[3] for _ in range(2)] == [False, True]
+
+
+def test_governed_pack_env_applies_the_governed_current_through_wrappers():
+    inner = gym.make(ID, n_parallel=1, c_rate_range=(-10.0, 10.0))
+    env = GovernedPackEnv(gym.wrappers.RecordEpisodeStatistics(inner))
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([-1.0], np.float32))  # 10C charge: cut
+    assert info["beta"] < 1.0
+    assert info["i_applied"] == info["beta"] * info["i_ref"]
+    np.testing.assert_allclose(info["cell_current"], info["i_applied"], rtol=1e-9)  # in series
+    assert env.unwrapped._pending_current is None
+    with pytest.raises(ValueError, match="apply_next"):
+        gym.make(ID, control="power").unwrapped.apply_next(1.0)
 
 
 def test_bad_governed_pack_vector_env_arguments():

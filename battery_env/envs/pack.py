@@ -479,6 +479,7 @@ class PackEnv(gym.Env[np.ndarray, np.ndarray]):
         _, out = self.batch.step(bs, 0.0, 1.0, active=idle)  # the start's outputs (no step)
         self.state, self.last_outputs = bs, out
         self._split = np.zeros(self.n_cells)
+        self._pending_current = None
         self.time = 0.0
         self._charge = 0.0
         self._cell_charge = np.zeros(self.n_cells)
@@ -491,11 +492,28 @@ class PackEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._observation(out, 0.0), info
 
     def step(self, action: Any):
-        """Apply the action's pack current (or power) for one control period."""
+        """Apply the action's pack current (or power) for one control period.
+
+        After :meth:`apply_next`, this step applies that current instead of the action's.
+        """
+        pending, self._pending_current = getattr(self, "_pending_current", None), None
+        if pending is not None:
+            return self.step_current(pending)
         value = self.action_to_current(action)
         if self.control == "power":
             return self._step(None, value)
         return self._step(value, None)
+
+    def apply_next(self, current: float) -> None:
+        """Make the next :meth:`step` apply pack current ``current`` [A/m^2] (clipped as by
+        :meth:`step_current`) whatever its action.
+
+        A pack governor calls this and then steps the wrapper chain, so the wrappers between
+        it and the pack (``TimeLimit``, ``RecordEpisodeStatistics``, ...) see the step.
+        """
+        if self.control != "current":
+            raise ValueError("apply_next: needs control='current'")
+        self._pending_current = real("current", current)
 
     def step_current(self, current: float):
         """Step with a pack current [A/m^2] (clipped to ``current_range``)."""
