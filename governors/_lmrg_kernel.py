@@ -30,8 +30,11 @@ import math
 import sys
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from scipy.linalg import lapack as _lapack
+
+from battery_env.model import kernel as _mk
+from battery_env.model.kernel_batch import _cell_kd, _cell_od, _renamed
 
 __all__ = [
     "eliminate",
@@ -40,6 +43,16 @@ __all__ = [
     "bessel_ive_series",
     "chebyshev_action",
     "announce_compilation",
+    "batch_predict",
+    "batch_predict_serial",
+    "OL_STATIC",
+    "OL_FACE",
+    "OL_CE_X0",
+    "OL_CE_XL",
+    "OL_ETA_SR",
+    "BP_OK",
+    "BP_MODEL_ERROR",
+    "BP_NO_CONVERGENCE",
 ]
 
 
@@ -314,6 +327,302 @@ def _accumulate(Ceff, T, w, Y, CT):  # pragma: no cover - compiled
                 Y[j, r, c] += wj * CT[r, c]
 
 
+# ----------------------------------------------------------------------------- batched
+# Kinds of output row of :func:`batch_predict`'s compiled output linearisation (the
+# state-dependent parts of :meth:`battery_env.DFN.output_linearization`; every other name has
+# only its static row there).
+OL_STATIC, OL_FACE, OL_CE_X0, OL_CE_XL, OL_ETA_SR = 0, 1, 2, 3, 4
+# Status per cell written by :func:`batch_predict`
+BP_OK = 0  # predicted
+BP_MODEL_ERROR = 1  # no linear model: voltage <= 0, singular A22, non-finite bound
+BP_NO_CONVERGENCE = 2  # the Chebyshev series did not converge: the caller's dense path
+BP_SKIPPED = -1  # not asked for
+
+
+@njit(cache=True, error_model="numpy")
+def _face_weights(v0, v1, w, lo, hi):  # pragma: no cover - compiled
+    """``(d face/d v0, d face/d v1)`` of the bounded face (``layout.bounded_face``'s)."""
+    d = w * (v0 - v1)
+    if d >= 0.0:
+        m, dm = hi - v0, -1.0
+    else:
+        m, dm = v0 - lo, 1.0
+    if m == np.inf:
+        return 1.0 + w, -w
+    if m <= 0.0:
+        return 1.0, 0.0
+    r = d / m
+    th = np.tanh(r)
+    sech2 = 1.0 - th * th
+    dF_dm = th - r * sech2
+    return 1.0 + w * sech2 + dF_dm * dm, -w * sech2
+
+
+@njit(cache=True, error_model="numpy")
+def _lu_transposed(A, T, piv):  # pragma: no cover - compiled
+    """LU with partial pivoting of ``T = A^T`` (in ``T``; ``piv[k]``: the row swapped with
+    ``k``). Returns False on an exactly zero pivot (LAPACK's ``info > 0``); zero
+    multipliers skip their row update (``A22`` is sparse)."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            T[i, j] = A[j, i]
+    ok = True
+    for k in range(n):
+        p = k
+        best = abs(T[k, k])
+        for i in range(k + 1, n):
+            a = abs(T[i, k])
+            if a > best:
+                best, p = a, i
+        piv[k] = p
+        if p != k:
+            for j in range(n):
+                t = T[k, j]
+                T[k, j] = T[p, j]
+                T[p, j] = t
+        d = T[k, k]
+        if d == 0.0:
+            ok = False
+            continue
+        for i in range(k + 1, n):
+            f = T[i, k]
+            if f != 0.0:
+                f = f / d
+                T[i, k] = f
+                for j in range(k + 1, n):
+                    T[i, j] -= f * T[k, j]
+    return ok
+
+
+@njit(cache=True, error_model="numpy")
+def _solve_unit(T, piv, q, w):  # pragma: no cover - compiled
+    """``w = (L U)^-1 P e_q`` with the factors of :func:`_lu_transposed` (a column of the
+    inverse of ``A^T``: a row of ``A^-1``)."""
+    n = T.shape[0]
+    w[:] = 0.0
+    w[q] = 1.0
+    for k in range(n):
+        p = piv[k]
+        if p != k:
+            t = w[k]
+            w[k] = w[p]
+            w[p] = t
+    for i in range(n):  # L y = P e (unit lower)
+        acc = w[i]
+        for j in range(i):
+            acc -= T[i, j] * w[j]
+        w[i] = acc
+    for i in range(n - 1, -1, -1):  # U w = y
+        acc = w[i]
+        for j in range(i + 1, n):
+            acc -= T[i, j] * w[j]
+        w[i] = acc / T[i, i]
+
+
+@njit(cache=True, error_model="numpy")
+def _predict_cell(
+    x, z, I0, t0, xs, Is, thermal, drift, dt, tol, times, kd, od, map_rows, map_cols,
+    map_flat, idx, kinds, ypos, fe0, fe1, flo, fhi, Cx0, Cz0, D0, given, CXg, CZg, Dg, Y0g,
+    bal, brho, has_bal, iv, Y,
+):  # fmt: skip  # pragma: no cover - compiled
+    """One cell of :func:`batch_predict`; returns ``(status, e, Deff, v_now)`` and fills
+    ``Y`` (``(nt, r, 2)``) and the balancing memory ``bal``, ``brho``, ``has_bal``."""
+    nx = x.size
+    nz = z.size
+    n = nx + nz
+    nr_out = kinds.size
+    dims = od.dims
+    N, Ne, nn, nrr = dims[0], dims[1], dims[2], dims[3]
+    sc = od.sc
+    e_out = np.zeros(nr_out)
+    D_out = np.zeros(nr_out)
+    # ---- output linearisation at (x, z, I0) (DFN.output_linearization)
+    if given:
+        Cx = CXg.copy()
+        Cz = CZg.copy()
+        D = Dg.copy()
+        y0 = Y0g.copy()
+    else:
+        vals = np.empty(len(_mk.KERNEL_OUTPUTS))
+        _mk.scalar_outputs(x, z, I0, t0, od, vals)
+        if not vals[ypos[iv]] > 0.0:  # DFN._check_faces: the voltage must be positive
+            return BP_MODEL_ERROR, e_out, D_out, np.nan
+        Cx = Cx0.copy()
+        Cz = Cz0.copy()
+        D = D0.copy()
+        y0 = np.empty(nr_out)
+        g = np.empty(5)
+        for r in range(nr_out):
+            y0[r] = vals[ypos[r]]
+            kind = kinds[r]
+            if kind == OL_FACE:
+                e0 = fe0[r]
+                e1 = fe1[r]
+                th0 = 0.0
+                th1 = 0.0
+                for i in range(nrr):
+                    th0 += od.C0_e[e0, i] * x[N + e0 * nrr + i]
+                    th1 += od.C0_e[e1, i] * x[N + e1 * nrr + i]
+                th0 /= od.cmax_e[e0]
+                th1 /= od.cmax_e[e1]
+                g0, g1 = _face_weights(th0, th1, 0.5, flo[r], fhi[r])
+                for side in range(2):
+                    e = e0 if side == 0 else e1
+                    wt = g0 if side == 0 else g1
+                    cm = od.cmax_e[e]
+                    for i in range(nrr):
+                        Cx[r, N + e * nrr + i] += wt * od.C0_e[e, i] / cm
+            elif kind == OL_CE_X0 or kind == OL_CE_XL:
+                a = 0 if kind == OL_CE_X0 else N - 1
+                b = 1 if kind == OL_CE_X0 else N - 2
+                g0, g1 = _face_weights(x[a], x[b], 0.125, 0.0, np.inf)
+                for j in range(nx):
+                    Cx[r, j] = 0.0
+                Cx[r, a] = g0
+                Cx[r, b] = g1
+            elif kind == OL_ETA_SR:
+                k = nn - 1
+                _mk.phi_e_face_grad(x, z, x[nx - 1], k, od, g)
+                Cx[r, k] -= g[0]
+                Cx[r, k + 1] -= g[1]
+                Cz[r, k] -= g[2]
+                Cz[r, k + 1] -= g[3]
+                Cx[r, nx - 1] -= g[4]
+    # ---- Jacobian blocks and df/dI (DFN.linearize, sparse=False)
+    J = np.empty((n, n))
+    R = np.empty(n)
+    _mk.dense_system(x, z, I0, kd, map_rows, map_cols, map_flat, J, R)
+    iT = nx - 1
+    if not thermal:
+        for j in range(n):
+            J[iT, j] = 0.0
+        R[iT] = 0.0
+    A11 = np.ascontiguousarray(J[:nx, :nx])
+    A12 = np.ascontiguousarray(J[:nx, nx:])
+    A21 = J[nx:, :nx]
+    B = np.zeros(n)
+    i_ps0 = idx[0]
+    i_ps1 = idx[1]
+    if thermal:
+        V = z[N + Ne - 1] - z[N] + I0 * sc[_mk.S_DVDI]
+        B[iT] = -(V + I0 * sc[_mk.S_DVDI]) / sc[_mk.S_CTH]
+    B[i_ps0] = -1.0
+    B[i_ps1] = 1.0
+    B1 = B[:nx].copy()
+    f0 = R[:nx].copy()
+    # ---- eliminate z: the rows sel of X = A22^-1 [A21, B2, g0] (governors.eliminate)
+    use = np.zeros(nz, dtype=np.bool_)
+    for i in range(nx):
+        for j in range(nz):
+            if A12[i, j] != 0.0:
+                use[j] = True
+    for r in range(nr_out):
+        for j in range(nz):
+            if Cz[r, j] != 0.0:
+                use[j] = True
+    sel = np.flatnonzero(use)
+    T = np.empty((nz, nz))
+    piv = np.empty(nz, dtype=np.int64)
+    if not _lu_transposed(J[nx:, nx:], T, piv):
+        return BP_MODEL_ERROR, e_out, D_out, np.nan
+    ns = sel.size
+    Xs = np.zeros((ns, nx + 2))
+    w = np.empty(nz)
+    for q in range(ns):
+        _solve_unit(T, piv, sel[q], w)  # row sel[q] of A22^-1
+        for k in range(nz):
+            wk = w[k]
+            if wk != 0.0:
+                for j in range(nx):
+                    a = A21[k, j]
+                    if a != 0.0:
+                        Xs[q, j] += wk * a
+                Xs[q, nx] += wk * B[nx + k]
+                if drift:
+                    Xs[q, nx + 1] += wk * R[nx + k]
+    M, Ceff, Deff, e = _assemble_eliminated(A11, A12, Xs, sel, B1, f0, Cx, Cz, D, y0, drift, dt)
+    # ---- the present state's voltage, the spectral bound, the Chebyshev action
+    acc = 0.0
+    for j in range(nx):
+        acc += Ceff[iv, j] * (xs[j] - x[j])
+    v_now = e[iv] + acc + Deff[iv] * (Is - I0)
+    if has_bal[0]:
+        rho = scaled_norm(M, nx, bal)
+        fresh = not rho <= 1.25 * brho[0]
+    else:
+        fresh = True
+    if fresh:
+        d = balance(M, nx)
+        rho = scaled_norm(M, nx, d)
+        bal[:] = d
+        brho[0] = rho
+        has_bal[0] = True
+    if not math.isfinite(rho):
+        return BP_MODEL_ERROR, e, Deff, v_now
+    Vv = np.zeros((nx + 2, 2))
+    for j in range(nx):
+        Vv[j, 0] = xs[j] - x[j]
+    Vv[nx, 0] = -I0
+    Vv[nx + 1, 0] = 1.0
+    Vv[nx, 1] = 1.0
+    x_max = 0.5 * rho * times[times.size - 1]
+    kmax = int(1.5 * math.sqrt(2.0 * x_max * math.log(1.0 / tol))) + 40
+    Yc, n_terms = chebyshev_action(M, Vv, Ceff, times, -rho, 0.0, tol, kmax)
+    if n_terms < 0:
+        return BP_NO_CONVERGENCE, e, Deff, v_now
+    Y[:, :, :] = Yc
+    return BP_OK, e, Deff, v_now
+
+
+def _batch_predict(
+    XL, ZL, IL, TL, XS, IS, todo, thermal, drift, dt, tol, times, map_rows, map_cols,
+    map_flat, idx, kinds, ypos, fe0, fe1, flo, fhi, Cx0, Cz0, D0, given, CXg, CZg, Dg, Y0g,
+    BAL, BRHO, HASBAL, iv, pidx, Y, E, DEFF, VNOW, status, *data,
+):  # fmt: skip  # pragma: no cover - compiled
+    """The LMRG prediction of every cell ``todo`` at once (threads over cells).
+
+    Cell ``i`` is linearised at ``(XL[i], ZL[i], IL[i])`` (time ``TL[i]``), its present state
+    is ``XS[i]`` at current ``IS[i]``; writes ``Y[i]`` (``(nt, r, 2)``: the Chebyshev action's
+    outputs), ``E[i]``, ``DEFF[i]`` (``e``, ``Deff`` of :func:`eliminate`), ``VNOW[i]`` and
+    ``status[i]`` (``BP_*``), updating the balancing memory ``BAL[i]``, ``BRHO[i]``,
+    ``HASBAL[i]``. ``given``: the output linearisations come in ``CXg``, ``CZg``, ``Dg``,
+    ``Y0g`` (one row per cell) instead of the compiled ``kinds``. ``data``: the stacked
+    kernel and output data of :mod:`battery_env.model.kernel_batch`, model row ``pidx[i]``.
+    Returns the number of cells that are not ``BP_OK``.
+    """
+    N = XL.shape[0]
+    bad = 0
+    for i in prange(N):
+        if not todo[i]:
+            status[i] = BP_SKIPPED
+            continue
+        p = pidx[i]
+        kd = _cell_kd(data, p)
+        od = _cell_od(data, p)
+        gi = i if given else 0
+        st, e, De, vn = _predict_cell(
+            XL[i], ZL[i], IL[i], TL[i], XS[i], IS[i], thermal, drift, dt, tol, times, kd, od,
+            map_rows, map_cols, map_flat, idx, kinds, ypos, fe0, fe1, flo, fhi, Cx0, Cz0, D0,
+            given, CXg[gi], CZg[gi], Dg[gi], Y0g[gi], BAL[i], BRHO[i : i + 1],
+            HASBAL[i : i + 1], iv, Y[i],
+        )  # fmt: skip
+        status[i] = st
+        E[i] = e
+        DEFF[i] = De
+        VNOW[i] = vn
+        if st != BP_OK:
+            bad += 1
+    return bad
+
+
+batch_predict = njit(parallel=True, cache=True, error_model="numpy")(_batch_predict)
+#: the same kernel without threads (one thread, or one cell)
+batch_predict_serial = njit(cache=True, error_model="numpy")(
+    _renamed(_batch_predict, "batch_predict_serial")
+)
+
+
 _KERNELS = (
     _row_times,
     _assemble_eliminated,
@@ -323,6 +632,12 @@ _KERNELS = (
     chebyshev_action,
     _matvecs,
     _accumulate,
+    _face_weights,
+    _lu_transposed,
+    _solve_unit,
+    _predict_cell,
+    batch_predict,
+    batch_predict_serial,
 )
 _announced = False
 

@@ -1,0 +1,423 @@
+"""The linearised modified reference governor over N cells at once.
+
+:class:`BatchLMRG` is N :class:`~governors.LMRG` (each cell its own linearisation point, its
+own ``beta``) whose per-cell work is done together:
+
+* the linearisation (the model's dense Jacobian blocks and ``df/dI``), the output
+  linearisation, the elimination of ``z`` (an LU of ``A22``), the spectral bound and the
+  Chebyshev action of the augmented exponential of every cell run in **one compiled call**
+  (:func:`governors._lmrg_kernel.batch_predict`, ``numba.prange`` over cells, threads as for
+  :class:`~battery_env.model.BatchDFN`; it calls no BLAS);
+* the 1-D linear programs of all cells are solved in one vectorised NumPy pass
+  (:func:`solve_beta_lps`, the array form of :func:`~governors.lmrg.solve_beta_lp`);
+* only the :class:`~governors.GovernorResult` objects are made per cell.
+
+One single LMRG call on the paper cell costs ~1 ms, of which about a quarter is the
+Chebyshev action, a fifth the (Python) output linearisation, a sixth the elimination and the
+rest Python and NumPy call overhead around small arrays (``scripts/bench_batch_governors.py``
+profiles it); the batched call removes the overhead and runs the dense algebra compiled.
+
+Each cell's result equals a single LMRG's on the same state, reference and memory to round-off
+(``beta``, ``current``, ``current_limit``, ``power_capacity`` to ~1e-12 relative; ``limiting``
+and ``feasible`` equal; tested): the compiled LU of ``A22`` and the sparse products differ
+from LAPACK's and BLAS's only in the order of the sums.
+
+Per cell failures stay per cell: a cell whose linear model cannot be formed (voltage <= 0 at
+the point, a singular ``A22``, a non-finite Jacobian or bound) gets the LMRG's fallback
+(``beta = 0``, ``feasible=False``, ``limiting="model_error"``); a cell whose Chebyshev series
+does not converge takes the single LMRG's dense path, as the LMRG does.
+
+Options that are not batched run the per-cell loop of single LMRGs (same results, no
+speed-up): ``expm="dense"``, and models without the compiled engine (``backend="numpy"``).
+Output names whose linearisation has no compiled form here (``power``, ``ocv``, ``ce_min``,
+``ce_max``, face stoichiometries of finite-volume particles) are linearised by the model in
+Python per cell, the rest stays batched.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numba as _numba
+import numpy as np
+
+from battery_env import DFN, ModelError, State
+from battery_env._checks import ArgumentTypeError, integer, single_threaded_blas
+from battery_env.model.batch import _threads_default
+from battery_env.model.compiled import CompiledEngine
+from battery_env.model.kernel import KernelData, OutputData
+from battery_env.model.kernel_batch import _stack
+from battery_env.model.outputs import SCALAR_OUTPUTS
+
+from . import _lmrg_kernel as _kern
+from .base import MODEL_ERROR, GovernorResult, check_reference, check_state
+from .lmrg import LMRG
+
+__all__ = ["BatchLMRG", "solve_beta_lps"]
+
+_SCALARS = tuple(SCALAR_OUTPUTS)
+#: outputs whose state-dependent linearisation the compiled kernel has (besides static rows)
+_COMPILED_KINDS = {"ce_x0": _kern.OL_CE_X0, "ce_xL": _kern.OL_CE_XL, "eta_sr": _kern.OL_ETA_SR}
+#: outputs with a state-dependent linearisation the kernel does not have
+_PYTHON_ONLY = ("power", "ocv", "ce_min", "ce_max")
+
+
+def _cells(n_cells: int, cells: Iterable[int] | None, n_given: int) -> list[int]:
+    """The governor indices ``cells`` (default: all), checked (as ``governors.batch``)."""
+    if cells is None:
+        idx = list(range(n_cells))
+    else:
+        idx = [integer("cells", c, lo=0, hi=n_cells - 1) for c in cells]
+        if len(set(idx)) != len(idx):
+            raise ValueError(f"cells: indices must be distinct, got {idx}")
+    if n_given >= 0 and n_given != len(idx):
+        raise ValueError(f"states: {n_given} states for {len(idx)} cells")
+    return idx
+
+
+def solve_beta_lps(F: np.ndarray, G: np.ndarray):
+    """:func:`~governors.lmrg.solve_beta_lp` for many programs at once, one per row.
+
+    Parameters
+    ----------
+    F, G : ndarray, shape (n, m)
+        Row ``i`` is program ``i``'s ``F beta <= G`` (rows with a NaN are violated).
+
+    Returns
+    -------
+    beta, upper, lower : ndarray, shape (n,)
+    feasible : ndarray of bool, shape (n,)
+    limiting : ndarray of int, shape (n,)
+        The limiting row, ``-1`` for None; the same choices as ``solve_beta_lp``.
+    """
+    F = np.asarray(F, dtype=float)
+    G = np.asarray(G, dtype=float)
+    if F.shape != G.shape or F.ndim != 2:
+        raise ValueError(f"F and G must be 2-D of one shape, got {F.shape} and {G.shape}")
+    n, m = F.shape
+    rows = np.arange(n)
+    nan = np.isnan(F) | np.isnan(G)
+    pos = (F > 0.0) & ~nan
+    neg = (F < 0.0) & ~nan
+    zero_bad = ((F == 0.0) & (G < 0.0)) | nan
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = G / F
+    has_up = pos.any(axis=1)
+    i_up = np.argmin(np.where(pos, ratio, np.inf), axis=1)
+    miss = has_up & ~pos[rows, i_up]  # every bound +inf: the first positive row, as argmin
+    i_up[miss] = np.argmax(pos[miss], axis=1)
+    upper = np.where(has_up, ratio[rows, i_up], np.inf)
+    has_low = neg.any(axis=1)
+    i_low = np.argmax(np.where(neg, ratio, -np.inf), axis=1)
+    miss = has_low & ~neg[rows, i_low]
+    i_low[miss] = np.argmax(neg[miss], axis=1)
+    lower = np.where(has_low, ratio[rows, i_low], -np.inf)
+    i_up = np.where(has_up, i_up, -1)
+    i_low = np.where(has_low, i_low, -1)
+    lo = np.maximum(lower, 0.0)
+    hi = np.minimum(upper, 1.0)
+    conflict = lo > hi
+    bad = zero_bad.any(axis=1)
+    feasible = ~bad & ~conflict
+    beta = np.where(feasible, hi, 0.0)
+    limiting = np.where(upper < 1.0, i_up, -1)
+    limiting = np.where(conflict, np.where(lower > hi, i_low, i_up), limiting)
+    limiting = np.where(bad, np.argmax(zero_bad, axis=1), limiting)
+    return beta, feasible, upper, lower, limiting
+
+
+def _stacked_data(models: Sequence[DFN]) -> tuple:
+    """The kernel and output data of ``models`` stacked one row per model, as
+    :class:`battery_env.model.kernel_batch.BatchKernel` passes them to its prange kernel."""
+    engines = [m._engine for m in models]
+    kds = [e.kd for e in engines]
+    ods = [e.od for e in engines]
+    kf = tuple(_stack([kd[f] for kd in kds], name) for f, name in enumerate(KernelData._fields))
+    of = []
+    for f, name in enumerate(OutputData._fields):
+        vals = [od[f] for od in ods]
+        if name in ("soc0", "soc100"):
+            vals = [np.array(v, dtype=float) for v in vals]
+        of.append(_stack(vals, name))
+    of[-1] = ods[0].out_pos
+    return kf + tuple(of)
+
+
+class BatchLMRG:
+    """N linearised modified reference governors, predicted in one compiled call.
+
+    Parameters
+    ----------
+    model : DFN
+        The cell model of every cell.
+    n_cells : int
+        Number of cells; governor ``i`` keeps cell ``i``'s linearisation point.
+    threads : int, optional
+        Threads over cells of the compiled prediction (``numba.prange``), at most
+        ``numba.config.NUMBA_NUM_THREADS``. Default: the environment variable
+        ``BATTERY_ENV_THREADS``, else 1 (opt-in, as for :class:`~battery_env.model.BatchDFN`).
+    **kwargs
+        :class:`~governors.LMRG` arguments (``constraints``, ``horizon``, ``dt``,
+        ``linearize_at``, ``check``, ``drift``, ``expm``, ``tol``), common to all cells.
+
+    Attributes
+    ----------
+    governors : list of LMRG
+        The per-cell governors (their settings, linearisation points and dense-path counts).
+    batched : bool
+        Whether calls take the compiled batched path (False: ``expm="dense"`` or a model
+        without the compiled engine; then the per-cell loop of single LMRGs runs).
+
+    Notes
+    -----
+    Results equal N single LMRGs (see the module docstring). ``reset`` forgets the
+    linearisation points only, as :meth:`LMRG.reset` does (the spectral balancing kept between
+    calls is a cost saving that holds for any state).
+
+    Examples
+    --------
+    >>> from battery_env import DFN
+    >>> model = DFN("paper")
+    >>> gov = BatchLMRG(model, 2)
+    >>> s = model.initial_state(soc=0.5)
+    >>> [r.feasible for r in gov([s, s], [-67.0, -1000.0])]
+    [True, True]
+    """
+
+    def __init__(
+        self, model: DFN, n_cells: int, *, threads: int | None = None, **kwargs: Any
+    ) -> None:
+        if not isinstance(model, DFN):
+            raise ArgumentTypeError(f"model must be a battery_env DFN, got {type(model).__name__}")
+        self.n_cells = integer("n_cells", n_cells, lo=1)
+        if threads is None:
+            threads = _threads_default()
+        if threads is None:
+            threads = 1
+        self.threads = integer("threads", threads, lo=1, hi=int(_numba.config.NUMBA_NUM_THREADS))
+        self.governors = [LMRG(model, **kwargs) for _ in range(self.n_cells)]
+        g0 = self.governors[0]
+        self.model = model
+        self.constraints = g0.constraints
+        self.dt, self.n_steps, self.horizon = g0.dt, g0.n_steps, g0.horizon
+        self.batched = g0.expm == "action" and isinstance(model._engine, CompiledEngine)
+        if self.batched:
+            self._setup_kernel()
+
+    # ----------------------------------------------------------------- compiled path set-up
+    def _setup_kernel(self) -> None:
+        m, g0 = self.model, self.governors[0]
+        names = g0.output_names
+        faces = m.layout.theta_faces
+        pade = bool(m.pm_n.diagonal)
+        r = len(names)
+        self._given = any(n in _PYTHON_ONLY or (n in faces and not pade) for n in names)
+        kinds = np.zeros(r, dtype=np.int64)
+        fe0 = np.zeros(r, dtype=np.int64)
+        fe1 = np.zeros(r, dtype=np.int64)
+        flo = np.zeros(r)
+        fhi = np.zeros(r)
+        for k, n in enumerate(names):
+            if n in faces:
+                kinds[k] = _kern.OL_FACE
+                fe0[k], fe1[k] = faces[n]
+                flo[k], fhi[k] = m.layout.face_window[n]
+            else:
+                kinds[k] = _COMPILED_KINDS.get(n, _kern.OL_STATIC)
+        Cx0, Cz0, D0 = m._ol_static
+        rows = [m._out_row[n] for n in names]
+        c = np.ascontiguousarray
+        self._ol = (
+            kinds,
+            np.array([_SCALARS.index(n) for n in names], dtype=np.int64),
+            fe0,
+            fe1,
+            flo,
+            fhi,
+            c(Cx0[rows]),
+            c(Cz0[rows]),
+            c(D0[rows]),
+        )
+        rows_map, cols_map, flat_map, _ = m.layout.dense_map
+        self._map = (rows_map, cols_map, flat_map)
+        self._idx = np.array([m.i_ps[0], m.i_ps[-1]], dtype=np.int64)
+        self._data = _stacked_data([m])
+        self._pidx = np.zeros(self.n_cells, dtype=np.int64)
+        ks = np.arange(1, self.n_steps + 1, dtype=float)
+        self._times = ks if g0.check == "all" else ks[-1:]
+        self._bal = np.ones((self.n_cells, m.nx))
+        self._brho = np.full(self.n_cells, np.inf)
+        self._has_bal = np.zeros(self.n_cells, dtype=np.bool_)
+        self._signs = g0._signs
+        self._sel = g0._sel
+
+    def reset(self, cells: Iterable[int] | None = None) -> None:
+        """Forget the linearisation points of ``cells`` (default all)."""
+        for i in _cells(self.n_cells, cells, -1):
+            self.governors[i].reset()
+
+    @property
+    def n_dense_fallbacks(self) -> int:
+        """Predictions, over all cells so far, that took the dense path (no convergence)."""
+        return sum(g.n_dense_fallbacks for g in self.governors)
+
+    def __call__(
+        self,
+        states: Sequence[State],
+        i_refs: Sequence[float],
+        cells: Iterable[int] | None = None,
+    ) -> list[GovernorResult]:
+        """Govern reference ``i_refs[k]`` from ``states[k]`` for cell ``cells[k]``.
+
+        Parameters
+        ----------
+        states : sequence of State
+            One state per governed cell (of :attr:`model`).
+        i_refs : sequence of float
+            Their reference currents [A/m^2].
+        cells : iterable of int, optional
+            Which cells (governors) these are; default all, in order.
+
+        Returns
+        -------
+        list of GovernorResult
+            Per cell, what :class:`~governors.LMRG` returns for it.
+
+        Raises
+        ------
+        TypeError, ValueError
+            A state of another model, a non-finite reference, bad ``cells`` (nothing is
+            governed then, and no memory changes).
+        """
+        states = list(states)
+        idx = _cells(self.n_cells, cells, len(states))
+        refs = list(i_refs)
+        if len(refs) != len(idx):
+            raise ValueError(f"i_refs: {len(refs)} references for {len(idx)} cells")
+        states = [check_state(self.model, s) for s in states]
+        refs = [check_reference(r) for r in refs]
+        if not idx:
+            return []
+        if not self.batched:
+            return [self.governors[i](s, r) for i, s, r in zip(idx, states, refs, strict=True)]
+        return self._call_batched(idx, states, refs)
+
+    # ----------------------------------------------------------------------- batched call
+    def _call_batched(
+        self, idx: list[int], states: list[State], refs: list[float]
+    ) -> list[GovernorResult]:
+        _kern.announce_compilation()
+        m = self.model
+        govs = [self.governors[i] for i in idx]
+        lin = [g._lin_point(s) for g, s in zip(govs, states, strict=True)]
+        for g, s in zip(govs, states, strict=True):
+            g._prev = s
+        n = len(idx)
+        nx, nz = m.nx, m.nz
+        todo = np.ones(n, dtype=np.bool_)
+        r = len(self._ol[0])
+        if self._given:  # outputs without a compiled linearisation: the model's, per cell
+            names = govs[0].output_names
+            CXg, CZg = np.zeros((n, r, nx)), np.zeros((n, r, nz))
+            Dg, Y0g = np.zeros((n, r)), np.zeros((n, r))
+            for k, ls in enumerate(lin):
+                try:
+                    ol = m.output_linearization(ls, names=names)
+                except (ModelError, ValueError, ArithmeticError):
+                    todo[k] = False
+                    continue
+                CXg[k], CZg[k], Dg[k], Y0g[k] = ol.Cx, ol.Cz, ol.D, ol.y0
+        else:
+            CXg, CZg = np.zeros((1, r, nx)), np.zeros((1, r, nz))
+            Dg, Y0g = np.zeros((1, r)), np.zeros((1, r))
+        XL = np.array([s.x for s in lin])
+        ZL = np.array([s.z for s in lin])
+        IL = np.array([s.current for s in lin], dtype=float)
+        TL = np.array([s.time for s in lin], dtype=float)
+        XS = np.array([s.x for s in states])
+        IS = np.array([s.current for s in states], dtype=float)
+        cells = np.asarray(idx, dtype=np.intp)
+        bal, brho, has_bal = self._bal[cells], self._brho[cells], self._has_bal[cells]
+        nt = self._times.size
+        Y = np.zeros((n, nt, r, 2))
+        E = np.zeros((n, r))
+        DEFF = np.zeros((n, r))
+        VNOW = np.zeros(n)
+        status = np.empty(n, dtype=np.int64)
+        g0 = govs[0]
+        parallel = self.threads > 1 and n > 1
+        if parallel and _numba.get_num_threads() != self.threads:
+            _numba.set_num_threads(self.threads)
+        kernel = _kern.batch_predict if parallel else _kern.batch_predict_serial
+        kernel(
+            XL, ZL, IL, TL, XS, IS, todo, m.thermal, bool(g0.drift), float(g0.dt),
+            float(g0.tol), self._times, *self._map, self._idx, *self._ol, self._given, CXg,
+            CZg, Dg, Y0g, bal, brho, has_bal, g0._iv, self._pidx[:n], Y, E, DEFF, VNOW,
+            status, *self._data,
+        )  # fmt: skip
+        self._bal[cells], self._brho[cells], self._has_bal[cells] = bal, brho, has_bal
+        # P, Q of every cell (the LMRG's _predict), the dense path where the series failed
+        P = E[:, None, :] + Y[..., 0] - DEFF[:, None, :] * IL[:, None, None]
+        Q = Y[..., 1] + DEFF[:, None, :]
+        ok = status == _kern.BP_OK
+        for k in np.flatnonzero(status == _kern.BP_NO_CONVERGENCE).tolist():
+            g = govs[k]
+            g.n_dense_fallbacks += 1
+            try:
+                with single_threaded_blas():
+                    P[k], Q[k], VNOW[k] = g._predict_dense(states[k], lin[k])
+                ok[k] = True
+            except (ModelError, np.linalg.LinAlgError, ValueError, ArithmeticError):
+                pass
+        ok &= np.isfinite(P).all(axis=(1, 2)) & np.isfinite(Q).all(axis=(1, 2))
+        ok &= np.isfinite(VNOW)
+        return self._results(refs, P, Q, VNOW, ok)
+
+    def _results(self, refs, P, Q, v_now, ok) -> list[GovernorResult]:
+        """The LMRG's linear programs of all cells, vectorised, and one result per cell."""
+        cs = self.constraints
+        nc = len(cs)
+        i_ref = np.array(refs, dtype=float)
+        i_dir = np.where(i_ref != 0.0, i_ref, self.model.one_c)
+        s, lim, sel = self._signs, cs.limits, self._sel
+        n = i_ref.size
+        F = (-s * Q[:, :, sel] * i_dir[:, None, None]).reshape(n, -1)
+        G = (s * (P[:, :, sel] - lim)).reshape(n, -1)
+        beta, feas, upper, _lower, lrow = solve_beta_lps(F, G)
+        lim_cur = np.where(feas, i_dir * np.maximum(upper, 0.0), 0.0)
+        p_cap = lim_cur * v_now
+        rest = i_ref == 0.0
+        rest_feas = (G >= 0.0).all(axis=1)
+        rest_row = np.argmin(np.nan_to_num(G, nan=-np.inf), axis=1)
+        names = cs.names
+        out = []
+        for k in range(n):
+            ir = float(refs[k])
+            if not ok[k]:
+                out.append(GovernorResult(0.0, 0.0 * ir, ir, MODEL_ERROR, 0, False, 0.0, 0.0))
+                continue
+            if rest[k]:
+                b, f = 1.0, bool(rest_feas[k])
+                limiting = None if f else names[int(rest_row[k]) % nc]
+            else:
+                b, f = float(beta[k]), bool(feas[k])
+                row = int(lrow[k])
+                limiting = None if row < 0 or (f and b >= 1.0) else names[row % nc]
+            out.append(
+                GovernorResult(
+                    beta=b,
+                    current=b * ir,
+                    i_ref=ir,
+                    limiting=limiting,
+                    n_forward_sims=0,
+                    feasible=f,
+                    current_limit=float(lim_cur[k]),
+                    power_capacity=float(p_cap[k]),
+                )
+            )
+        return out
+
+    def __repr__(self) -> str:
+        return f"BatchLMRG(n_cells={self.n_cells}, threads={self.threads}, {self.governors[0]!r})"
