@@ -395,29 +395,40 @@ def _lu_transposed(A, T, piv):  # pragma: no cover - compiled
     return ok
 
 
-@njit(cache=True, error_model="numpy")
-def _solve_unit(T, piv, q, w):  # pragma: no cover - compiled
-    """``w = (L U)^-1 P e_q`` with the factors of :func:`_lu_transposed` (a column of the
-    inverse of ``A^T``: a row of ``A^-1``)."""
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
+def _solve_units(T, piv, sel, W):  # pragma: no cover - compiled
+    """``W[:, q] = (L U)^-1 P e_{sel[q]}`` for every ``q`` with the factors of
+    :func:`_lu_transposed` (columns of the inverse of ``A^T``: rows ``sel`` of ``A^-1``).
+
+    All right-hand sides at once, row by row (``W`` is ``(n, len(sel))``), skipping the
+    zeros of the sparse factors."""
     n = T.shape[0]
-    w[:] = 0.0
-    w[q] = 1.0
+    ns = sel.size
+    W[:, :] = 0.0
+    for q in range(ns):
+        W[sel[q], q] = 1.0
     for k in range(n):
         p = piv[k]
         if p != k:
-            t = w[k]
-            w[k] = w[p]
-            w[p] = t
-    for i in range(n):  # L y = P e (unit lower)
-        acc = w[i]
+            for q in range(ns):
+                t = W[k, q]
+                W[k, q] = W[p, q]
+                W[p, q] = t
+    for i in range(n):  # L Y = P E (unit lower)
         for j in range(i):
-            acc -= T[i, j] * w[j]
-        w[i] = acc
-    for i in range(n - 1, -1, -1):  # U w = y
-        acc = w[i]
+            t = T[i, j]
+            if t != 0.0:
+                for q in range(ns):
+                    W[i, q] -= t * W[j, q]
+    for i in range(n - 1, -1, -1):  # U W = Y
         for j in range(i + 1, n):
-            acc -= T[i, j] * w[j]
-        w[i] = acc / T[i, i]
+            t = T[i, j]
+            if t != 0.0:
+                for q in range(ns):
+                    W[i, q] -= t * W[j, q]
+        d = T[i, i]
+        for q in range(ns):
+            W[i, q] /= d
 
 
 @njit(cache=True, error_model="numpy")
@@ -527,20 +538,24 @@ def _predict_cell(
     if not _lu_transposed(J[nx:, nx:], T, piv):
         return BP_MODEL_ERROR, e_out, D_out, np.nan
     ns = sel.size
-    Xs = np.zeros((ns, nx + 2))
-    w = np.empty(nz)
-    for q in range(ns):
-        _solve_unit(T, piv, sel[q], w)  # row sel[q] of A22^-1
-        for k in range(nz):
-            wk = w[k]
-            if wk != 0.0:
-                for j in range(nx):
-                    a = A21[k, j]
-                    if a != 0.0:
-                        Xs[q, j] += wk * a
-                Xs[q, nx] += wk * B[nx + k]
-                if drift:
-                    Xs[q, nx + 1] += wk * R[nx + k]
+    W = np.empty((nz, ns))
+    _solve_units(T, piv, sel, W)
+    XsT = np.zeros((nx + 2, ns))  # Xs = W^T [A21, B2, g0], by the nonzeros of the right side
+    for k in range(nz):
+        for j in range(nx):
+            a = A21[k, j]
+            if a != 0.0:
+                for q in range(ns):
+                    XsT[j, q] += W[k, q] * a
+        b = B[nx + k]
+        if b != 0.0:
+            for q in range(ns):
+                XsT[nx, q] += W[k, q] * b
+        g = R[nx + k]
+        if drift and g != 0.0:
+            for q in range(ns):
+                XsT[nx + 1, q] += W[k, q] * g
+    Xs = np.ascontiguousarray(XsT.T)
     M, Ceff, Deff, e = _assemble_eliminated(A11, A12, Xs, sel, B1, f0, Cx, Cz, D, y0, drift, dt)
     # ---- the present state's voltage, the spectral bound, the Chebyshev action
     acc = 0.0
@@ -634,7 +649,7 @@ _KERNELS = (
     _accumulate,
     _face_weights,
     _lu_transposed,
-    _solve_unit,
+    _solve_units,
     _predict_cell,
     batch_predict,
     batch_predict_serial,

@@ -36,7 +36,6 @@ Python per cell, the rest stays batched.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Sequence
 from typing import Any
 
