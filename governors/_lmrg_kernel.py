@@ -29,8 +29,11 @@ from __future__ import annotations
 import math
 import sys
 
+import llvmlite.binding as _llvm
 import numpy as np
 from numba import njit, prange
+from numba import types as _nbtypes
+from numba.extending import get_cython_function_address
 from scipy.linalg import lapack as _lapack
 
 from battery_env.model import kernel as _mk
@@ -358,86 +361,82 @@ def _face_weights(v0, v1, w, lo, hi):  # pragma: no cover - compiled
     return 1.0 + w * sech2 + dF_dm * dm, -w * sech2
 
 
+# LAPACK from compiled code: scipy's dgetrf/dgetrs (the very routines scipy.linalg.lapack
+# wraps, so the factors are the single LMRG's bit for bit), registered as named symbols so
+# that the kernels calling them stay cacheable (a ctypes pointer would be a dynamic global).
+for _name in ("dgetrf", "dgetrs"):
+    _llvm.add_symbol(
+        "governors_lmrg_" + _name,
+        get_cython_function_address("scipy.linalg.cython_lapack", _name),
+    )
+_vp = _nbtypes.voidptr
+_dgetrf = _nbtypes.ExternalFunction("governors_lmrg_dgetrf", _nbtypes.void(*[_vp] * 6))
+_dgetrs = _nbtypes.ExternalFunction("governors_lmrg_dgetrs", _nbtypes.void(*[_vp] * 9))
+
+
 @njit(cache=True, error_model="numpy")
-def _lu_transposed(A, T, piv):  # pragma: no cover - compiled
-    """LU with partial pivoting of ``T = A^T`` (in ``T``; ``piv[k]``: the row swapped with
-    ``k``). Returns False on an exactly zero pivot (LAPACK's ``info > 0``); zero
-    multipliers skip their row update (``A22`` is sparse)."""
-    n = A.shape[0]
+def _a22_rows(A22, sel, B):  # pragma: no cover - compiled
+    """Rows ``sel`` of ``A22^-1`` as :func:`eliminate` forms them: LAPACK ``dgetrf`` of
+    ``A22``, then ``dgetrs`` (transposed) on the unit columns ``E_sel``. ``B`` (``(ns, nz)``)
+    receives ``W^T``; returns ``dgetrf``'s ``info`` (> 0: singular)."""
+    n = A22.shape[0]
+    F = np.empty((n, n))  # A22 in column-major order, as f2py hands it to LAPACK
     for i in range(n):
         for j in range(n):
-            T[i, j] = A[j, i]
-    ok = True
-    for k in range(n):
-        p = k
-        best = abs(T[k, k])
-        for i in range(k + 1, n):
-            a = abs(T[i, k])
-            if a > best:
-                best, p = a, i
-        piv[k] = p
-        if p != k:
-            for j in range(n):
-                t = T[k, j]
-                T[k, j] = T[p, j]
-                T[p, j] = t
-        d = T[k, k]
-        if d == 0.0:
-            ok = False
-            continue
-        for i in range(k + 1, n):
-            f = T[i, k]
-            if f != 0.0:
-                f = f / d
-                T[i, k] = f
-                for j in range(k + 1, n):
-                    T[i, j] -= f * T[k, j]
-    return ok
+            F[j, i] = A22[i, j]
+    ipiv = np.empty(n, dtype=np.int32)
+    ints = np.array([n, n, n, 0, sel.size, n], dtype=np.int32)  # m, n, lda, info, nrhs, ldb
+    _dgetrf(ints[0:].ctypes, ints[1:].ctypes, F.ctypes, ints[2:].ctypes, ipiv.ctypes,
+            ints[3:].ctypes)  # fmt: skip
+    info = ints[3]
+    if info != 0:
+        return info
+    B[:, :] = 0.0
+    for q in range(sel.size):
+        B[q, sel[q]] = 1.0
+    trans = np.array([ord("T")], dtype=np.uint8)
+    _dgetrs(trans.ctypes, ints[1:].ctypes, ints[4:].ctypes, F.ctypes, ints[2:].ctypes,
+            ipiv.ctypes, B.ctypes, ints[5:].ctypes, ints[3:].ctypes)  # fmt: skip
+    return ints[3]
 
 
-@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
-def _solve_units(T, piv, sel, W):  # pragma: no cover - compiled
-    """``W[:, q] = (L U)^-1 P e_{sel[q]}`` for every ``q`` with the factors of
-    :func:`_lu_transposed` (columns of the inverse of ``A^T``: rows ``sel`` of ``A^-1``).
-
-    All right-hand sides at once, row by row (``W`` is ``(n, len(sel))``), skipping the
-    zeros of the sparse factors."""
-    n = T.shape[0]
-    ns = sel.size
-    W[:, :] = 0.0
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _rows_times_rhs(B, A21, b2, g0, drift):  # pragma: no cover - compiled
+    """``Xs = W^T [A21, b2, g0]`` (``B = W^T``), each entry one fused multiply-add chain in
+    ascending ``k`` as BLAS's ``dgemm`` sums it (so equal to :func:`eliminate`'s product),
+    skipping the zeros of the right side (``fma(w, 0, acc) = acc``; ``W`` must be finite)."""
+    ns, nz = B.shape
+    nx = A21.shape[1]
+    Xs = np.empty((ns, nx + 2))
     for q in range(ns):
-        W[sel[q], q] = 1.0
-    for k in range(n):
-        p = piv[k]
-        if p != k:
-            for q in range(ns):
-                t = W[k, q]
-                W[k, q] = W[p, q]
-                W[p, q] = t
-    for i in range(n):  # L Y = P E (unit lower)
-        for j in range(i):
-            t = T[i, j]
-            if t != 0.0:
-                for q in range(ns):
-                    W[i, q] -= t * W[j, q]
-    for i in range(n - 1, -1, -1):  # U W = Y
-        for j in range(i + 1, n):
-            t = T[i, j]
-            if t != 0.0:
-                for q in range(ns):
-                    W[i, q] -= t * W[j, q]
-        d = T[i, i]
-        for q in range(ns):
-            W[i, q] /= d
+        for j in range(nx):
+            acc = 0.0
+            for k in range(nz):
+                a = A21[k, j]
+                if a != 0.0:
+                    acc += B[q, k] * a
+            Xs[q, j] = acc
+        acc = 0.0
+        for k in range(nz):
+            if b2[k] != 0.0:
+                acc += B[q, k] * b2[k]
+        Xs[q, nx] = acc
+        acc = 0.0
+        if drift:
+            for k in range(nz):
+                if g0[k] != 0.0:
+                    acc += B[q, k] * g0[k]
+        Xs[q, nx + 1] = acc
+    return Xs
 
 
 @njit(cache=True, error_model="numpy")
 def _predict_cell(
-    x, z, I0, t0, xs, Is, thermal, drift, dt, tol, times, kd, od, map_rows, map_cols,
+    x, z, I0, t0, xs, thermal, drift, dt, tol, times, kd, od, map_rows, map_cols,
     map_flat, idx, kinds, ypos, fe0, fe1, flo, fhi, Cx0, Cz0, D0, given, CXg, CZg, Dg, Y0g,
     bal, brho, has_bal, iv, Y,
 ):  # fmt: skip  # pragma: no cover - compiled
-    """One cell of :func:`batch_predict`; returns ``(status, e, Deff, v_now)`` and fills
+    """One cell of :func:`batch_predict`; returns ``(status, e, Deff, Ceff[iv])`` and fills
     ``Y`` (``(nt, r, 2)``) and the balancing memory ``bal``, ``brho``, ``has_bal``."""
     nx = x.size
     nz = z.size
@@ -448,6 +447,7 @@ def _predict_cell(
     sc = od.sc
     e_out = np.zeros(nr_out)
     D_out = np.zeros(nr_out)
+    Ceff_iv = np.zeros(nx)
     # ---- output linearisation at (x, z, I0) (DFN.output_linearization)
     if given:
         Cx = CXg.copy()
@@ -458,7 +458,7 @@ def _predict_cell(
         vals = np.empty(len(_mk.KERNEL_OUTPUTS))
         _mk.scalar_outputs(x, z, I0, t0, od, vals)
         if not vals[ypos[iv]] > 0.0:  # DFN._check_faces: the voltage must be positive
-            return BP_MODEL_ERROR, e_out, D_out, np.nan
+            return BP_MODEL_ERROR, e_out, D_out, Ceff_iv
         Cx = Cx0.copy()
         Cz = Cz0.copy()
         D = D0.copy()
@@ -533,35 +533,20 @@ def _predict_cell(
             if Cz[r, j] != 0.0:
                 use[j] = True
     sel = np.flatnonzero(use)
-    T = np.empty((nz, nz))
-    piv = np.empty(nz, dtype=np.int64)
-    if not _lu_transposed(J[nx:, nx:], T, piv):
-        return BP_MODEL_ERROR, e_out, D_out, np.nan
     ns = sel.size
-    W = np.empty((nz, ns))
-    _solve_units(T, piv, sel, W)
-    XsT = np.zeros((nx + 2, ns))  # Xs = W^T [A21, B2, g0], by the nonzeros of the right side
-    for k in range(nz):
-        for j in range(nx):
-            a = A21[k, j]
-            if a != 0.0:
-                for q in range(ns):
-                    XsT[j, q] += W[k, q] * a
-        b = B[nx + k]
-        if b != 0.0:
-            for q in range(ns):
-                XsT[nx, q] += W[k, q] * b
-        g = R[nx + k]
-        if drift and g != 0.0:
-            for q in range(ns):
-                XsT[nx + 1, q] += W[k, q] * g
-    Xs = np.ascontiguousarray(XsT.T)
+    Bw = np.empty((ns, nz))
+    if _a22_rows(np.ascontiguousarray(J[nx:, nx:]), sel, Bw) != 0:
+        return BP_MODEL_ERROR, e_out, D_out, Ceff_iv
+    for q in range(ns):
+        for k in range(nz):
+            if not math.isfinite(Bw[q, k]):  # non-finite rows: the single path's NaN ends
+                return BP_MODEL_ERROR, e_out, D_out, Ceff_iv  # in a model error too
+    b2 = B[nx:].copy()
+    g0 = R[nx:].copy()
+    Xs = _rows_times_rhs(Bw, np.ascontiguousarray(A21), b2, g0, drift)
     M, Ceff, Deff, e = _assemble_eliminated(A11, A12, Xs, sel, B1, f0, Cx, Cz, D, y0, drift, dt)
-    # ---- the present state's voltage, the spectral bound, the Chebyshev action
-    acc = 0.0
-    for j in range(nx):
-        acc += Ceff[iv, j] * (xs[j] - x[j])
-    v_now = e[iv] + acc + Deff[iv] * (Is - I0)
+    # ---- the spectral bound (LMRG._spectral_bound), the Chebyshev action
+    Ceff_iv = Ceff[iv].copy()
     if has_bal[0]:
         rho = scaled_norm(M, nx, bal)
         fresh = not rho <= 1.25 * brho[0]
@@ -574,7 +559,7 @@ def _predict_cell(
         brho[0] = rho
         has_bal[0] = True
     if not math.isfinite(rho):
-        return BP_MODEL_ERROR, e, Deff, v_now
+        return BP_MODEL_ERROR, e, Deff, Ceff_iv
     Vv = np.zeros((nx + 2, 2))
     for j in range(nx):
         Vv[j, 0] = xs[j] - x[j]
@@ -585,21 +570,22 @@ def _predict_cell(
     kmax = int(1.5 * math.sqrt(2.0 * x_max * math.log(1.0 / tol))) + 40
     Yc, n_terms = chebyshev_action(M, Vv, Ceff, times, -rho, 0.0, tol, kmax)
     if n_terms < 0:
-        return BP_NO_CONVERGENCE, e, Deff, v_now
+        return BP_NO_CONVERGENCE, e, Deff, Ceff_iv
     Y[:, :, :] = Yc
-    return BP_OK, e, Deff, v_now
+    return BP_OK, e, Deff, Ceff_iv
 
 
 def _batch_predict(
-    XL, ZL, IL, TL, XS, IS, todo, thermal, drift, dt, tol, times, map_rows, map_cols,
+    XL, ZL, IL, TL, XS, todo, thermal, drift, dt, tol, times, map_rows, map_cols,
     map_flat, idx, kinds, ypos, fe0, fe1, flo, fhi, Cx0, Cz0, D0, given, CXg, CZg, Dg, Y0g,
-    BAL, BRHO, HASBAL, iv, pidx, Y, E, DEFF, VNOW, status, *data,
+    BAL, BRHO, HASBAL, iv, pidx, Y, E, DEFF, CIV, status, *data,
 ):  # fmt: skip  # pragma: no cover - compiled
     """The LMRG prediction of every cell ``todo`` at once (threads over cells).
 
     Cell ``i`` is linearised at ``(XL[i], ZL[i], IL[i])`` (time ``TL[i]``), its present state
-    is ``XS[i]`` at current ``IS[i]``; writes ``Y[i]`` (``(nt, r, 2)``: the Chebyshev action's
-    outputs), ``E[i]``, ``DEFF[i]`` (``e``, ``Deff`` of :func:`eliminate`), ``VNOW[i]`` and
+    is ``XS[i]``; writes ``Y[i]`` (``(nt, r, 2)``: the Chebyshev action's
+    outputs), ``E[i]``, ``DEFF[i]``, ``CIV[i]`` (``e``, ``Deff`` and ``Ceff``'s voltage row of
+    :func:`eliminate`) and
     ``status[i]`` (``BP_*``), updating the balancing memory ``BAL[i]``, ``BRHO[i]``,
     ``HASBAL[i]``. ``given``: the output linearisations come in ``CXg``, ``CZg``, ``Dg``,
     ``Y0g`` (one row per cell) instead of the compiled ``kinds``. ``data``: the stacked
@@ -616,8 +602,8 @@ def _batch_predict(
         kd = _cell_kd(data, p)
         od = _cell_od(data, p)
         gi = i if given else 0
-        st, e, De, vn = _predict_cell(
-            XL[i], ZL[i], IL[i], TL[i], XS[i], IS[i], thermal, drift, dt, tol, times, kd, od,
+        st, e, De, civ = _predict_cell(
+            XL[i], ZL[i], IL[i], TL[i], XS[i], thermal, drift, dt, tol, times, kd, od,
             map_rows, map_cols, map_flat, idx, kinds, ypos, fe0, fe1, flo, fhi, Cx0, Cz0, D0,
             given, CXg[gi], CZg[gi], Dg[gi], Y0g[gi], BAL[i], BRHO[i : i + 1],
             HASBAL[i : i + 1], iv, Y[i],
@@ -625,7 +611,7 @@ def _batch_predict(
         status[i] = st
         E[i] = e
         DEFF[i] = De
-        VNOW[i] = vn
+        CIV[i] = civ
         if st != BP_OK:
             bad += 1
     return bad
@@ -648,8 +634,8 @@ _KERNELS = (
     _matvecs,
     _accumulate,
     _face_weights,
-    _lu_transposed,
-    _solve_units,
+    _a22_rows,
+    _rows_times_rhs,
     _predict_cell,
     batch_predict,
     batch_predict_serial,

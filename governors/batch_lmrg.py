@@ -336,31 +336,37 @@ class BatchLMRG:
         IL = np.array([s.current for s in lin], dtype=float)
         TL = np.array([s.time for s in lin], dtype=float)
         XS = np.array([s.x for s in states])
-        IS = np.array([s.current for s in states], dtype=float)
         cells = np.asarray(idx, dtype=np.intp)
         bal, brho, has_bal = self._bal[cells], self._brho[cells], self._has_bal[cells]
         nt = self._times.size
         Y = np.zeros((n, nt, r, 2))
         E = np.zeros((n, r))
         DEFF = np.zeros((n, r))
-        VNOW = np.zeros(n)
+        CIV = np.zeros((n, nx))
         status = np.empty(n, dtype=np.int64)
         g0 = govs[0]
+        iv = g0._iv
         parallel = self.threads > 1 and n > 1
         if parallel and _numba.get_num_threads() != self.threads:
             _numba.set_num_threads(self.threads)
         kernel = _kern.batch_predict if parallel else _kern.batch_predict_serial
-        kernel(
-            XL, ZL, IL, TL, XS, IS, todo, m.thermal, bool(g0.drift), float(g0.dt),
-            float(g0.tol), self._times, *self._map, self._idx, *self._ol, self._given, CXg,
-            CZg, Dg, Y0g, bal, brho, has_bal, g0._iv, self._pidx[:n], Y, E, DEFF, VNOW,
-            status, *self._data,
-        )  # fmt: skip
+        with single_threaded_blas():  # the kernel's LAPACK calls, as the LMRG's
+            kernel(
+                XL, ZL, IL, TL, XS, todo, m.thermal, bool(g0.drift), float(g0.dt),
+                float(g0.tol), self._times, *self._map, self._idx, *self._ol, self._given,
+                CXg, CZg, Dg, Y0g, bal, brho, has_bal, iv, self._pidx[:n], Y, E, DEFF, CIV,
+                status, *self._data,
+            )  # fmt: skip
         self._bal[cells], self._brho[cells], self._has_bal[cells] = bal, brho, has_bal
         # P, Q of every cell (the LMRG's _predict), the dense path where the series failed
         P = E[:, None, :] + Y[..., 0] - DEFF[:, None, :] * IL[:, None, None]
         Q = Y[..., 1] + DEFF[:, None, :]
         ok = status == _kern.BP_OK
+        VNOW = np.full(n, np.nan)
+        for k in np.flatnonzero(ok).tolist():  # as LMRG._predict (a BLAS dot: the same sum)
+            a0 = np.asarray(states[k].x, dtype=float) - lin[k].x
+            v = E[k, iv] + CIV[k] @ a0 + DEFF[k, iv] * (states[k].current - IL[k])
+            VNOW[k] = float(v)
         for k in np.flatnonzero(status == _kern.BP_NO_CONVERGENCE).tolist():
             g = govs[k]
             g.n_dense_fallbacks += 1
