@@ -404,29 +404,40 @@ def _a22_rows(A22, sel, B):  # pragma: no cover - compiled
 def _rows_times_rhs(B, A21, b2, g0, drift):  # pragma: no cover - compiled
     """``Xs = W^T [A21, b2, g0]`` (``B = W^T``), each entry one fused multiply-add chain in
     ascending ``k`` as BLAS's ``dgemm`` sums it (so equal to :func:`eliminate`'s product),
-    skipping the zeros of the right side (``fma(w, 0, acc) = acc``; ``W`` must be finite)."""
+    over the nonzeros of the right side only (``fma(w, 0, acc) = acc``; ``W`` finite)."""
     ns, nz = B.shape
     nx = A21.shape[1]
-    Xs = np.empty((ns, nx + 2))
-    for q in range(ns):
+    w = nx + 2
+    rhs = np.zeros((nz, w))
+    for k in range(nz):
         for j in range(nx):
-            acc = 0.0
-            for k in range(nz):
-                a = A21[k, j]
-                if a != 0.0:
-                    acc += B[q, k] * a
-            Xs[q, j] = acc
-        acc = 0.0
-        for k in range(nz):
-            if b2[k] != 0.0:
-                acc += B[q, k] * b2[k]
-        Xs[q, nx] = acc
-        acc = 0.0
+            rhs[k, j] = A21[k, j]
+        rhs[k, nx] = b2[k]
         if drift:
-            for k in range(nz):
-                if g0[k] != 0.0:
-                    acc += B[q, k] * g0[k]
-        Xs[q, nx + 1] = acc
+            rhs[k, nx + 1] = g0[k]
+    ptr = np.zeros(w + 1, dtype=np.int64)  # the nonzeros by column, rows ascending
+    for j in range(w):
+        c = 0
+        for k in range(nz):
+            if rhs[k, j] != 0.0:
+                c += 1
+        ptr[j + 1] = ptr[j] + c
+    row = np.empty(ptr[w], dtype=np.int64)
+    val = np.empty(ptr[w])
+    for j in range(w):
+        t = ptr[j]
+        for k in range(nz):
+            if rhs[k, j] != 0.0:
+                row[t] = k
+                val[t] = rhs[k, j]
+                t += 1
+    Xs = np.empty((ns, w))
+    for q in range(ns):
+        for j in range(w):
+            acc = 0.0
+            for t in range(ptr[j], ptr[j + 1]):
+                acc += B[q, row[t]] * val[t]
+            Xs[q, j] = acc
     return Xs
 
 
