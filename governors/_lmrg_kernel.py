@@ -48,6 +48,8 @@ __all__ = [
     "announce_compilation",
     "batch_predict",
     "batch_predict_serial",
+    "batch_action",
+    "batch_action_serial",
     "OL_STATIC",
     "OL_FACE",
     "OL_CE_X0",
@@ -342,25 +344,6 @@ BP_NO_CONVERGENCE = 2  # the Chebyshev series did not converge: the caller's den
 BP_SKIPPED = -1  # not asked for
 
 
-@njit(cache=True, error_model="numpy")
-def _face_weights(v0, v1, w, lo, hi):  # pragma: no cover - compiled
-    """``(d face/d v0, d face/d v1)`` of the bounded face (``layout.bounded_face``'s)."""
-    d = w * (v0 - v1)
-    if d >= 0.0:
-        m, dm = hi - v0, -1.0
-    else:
-        m, dm = v0 - lo, 1.0
-    if m == np.inf:
-        return 1.0 + w, -w
-    if m <= 0.0:
-        return 1.0, 0.0
-    r = d / m
-    th = np.tanh(r)
-    sech2 = 1.0 - th * th
-    dF_dm = th - r * sech2
-    return 1.0 + w * sech2 + dF_dm * dm, -w * sech2
-
-
 # LAPACK from compiled code: scipy's dgetrf/dgetrs (the very routines scipy.linalg.lapack
 # wraps, so the factors are the single LMRG's bit for bit), registered as named symbols so
 # that the kernels calling them stay cacheable (a ctypes pointer would be a dynamic global).
@@ -444,11 +427,13 @@ def _rows_times_rhs(B, A21, b2, g0, drift):  # pragma: no cover - compiled
 @njit(cache=True, error_model="numpy")
 def _predict_cell(
     x, z, I0, t0, xs, thermal, drift, dt, tol, times, kd, od, map_rows, map_cols,
-    map_flat, idx, kinds, ypos, fe0, fe1, flo, fhi, Cx0, Cz0, D0, given, CXg, CZg, Dg, Y0g,
-    bal, brho, has_bal, iv, Y,
+    map_flat, idx, kinds, ypos, fe0, fe1, fw, Cx0, Cz0, D0, given, CXg, CZg, Dg, Y0g,
+    bal, brho, has_bal, iv, MM, CE, VV, RK, KM,
 ):  # fmt: skip  # pragma: no cover - compiled
-    """One cell of :func:`batch_predict`; returns ``(status, e, Deff, Ceff[iv])`` and fills
-    ``Y`` (``(nt, r, 2)``) and the balancing memory ``bal``, ``brho``, ``has_bal``."""
+    """One cell of :func:`batch_predict`; returns ``(status, e, Deff, Ceff[iv])``, fills the
+    action's inputs ``MM`` (``M``), ``CE`` (``Ceff``), ``VV`` (``V``), ``RK[0]`` (``rho``)
+    and ``KM[0]`` (``k_max``), and updates the balancing memory ``bal``, ``brho``,
+    ``has_bal``."""
     nx = x.size
     nz = z.size
     n = nx + nz
@@ -481,14 +466,8 @@ def _predict_cell(
             if kind == OL_FACE:
                 e0 = fe0[r]
                 e1 = fe1[r]
-                th0 = 0.0
-                th1 = 0.0
-                for i in range(nrr):
-                    th0 += od.C0_e[e0, i] * x[N + e0 * nrr + i]
-                    th1 += od.C0_e[e1, i] * x[N + e1 * nrr + i]
-                th0 /= od.cmax_e[e0]
-                th1 /= od.cmax_e[e1]
-                g0, g1 = _face_weights(th0, th1, 0.5, flo[r], fhi[r])
+                g0 = fw[r, 0]  # the face's weights (d face / d cell values)
+                g1 = fw[r, 1]
                 for side in range(2):
                     e = e0 if side == 0 else e1
                     wt = g0 if side == 0 else g1
@@ -498,7 +477,8 @@ def _predict_cell(
             elif kind == OL_CE_X0 or kind == OL_CE_XL:
                 a = 0 if kind == OL_CE_X0 else N - 1
                 b = 1 if kind == OL_CE_X0 else N - 2
-                g0, g1 = _face_weights(x[a], x[b], 0.125, 0.0, np.inf)
+                g0 = fw[r, 0]
+                g1 = fw[r, 1]
                 for j in range(nx):
                     Cx[r, j] = 0.0
                 Cx[r, a] = g0
@@ -571,32 +551,37 @@ def _predict_cell(
         has_bal[0] = True
     if not math.isfinite(rho):
         return BP_MODEL_ERROR, e, Deff, Ceff_iv
-    Vv = np.zeros((nx + 2, 2))
+    MM[:, :] = M
+    CE[:, :] = Ceff
+    VV[:, :] = 0.0
     for j in range(nx):
-        Vv[j, 0] = xs[j] - x[j]
-    Vv[nx, 0] = -I0
-    Vv[nx + 1, 0] = 1.0
-    Vv[nx, 1] = 1.0
+        VV[j, 0] = xs[j] - x[j]
+    VV[nx, 0] = -I0  # with the drift column: the part of the response not scaled by I
+    VV[nx + 1, 0] = 1.0
+    VV[nx, 1] = 1.0  # the response per unit current
     x_max = 0.5 * rho * times[times.size - 1]
     kmax = int(1.5 * math.sqrt(2.0 * x_max * math.log(1.0 / tol))) + 40
-    Yc, n_terms = chebyshev_action(M, Vv, Ceff, times, -rho, 0.0, tol, kmax)
-    if n_terms < 0:
-        return BP_NO_CONVERGENCE, e, Deff, Ceff_iv
-    Y[:, :, :] = Yc
+    RK[0] = rho
+    KM[0] = kmax
     return BP_OK, e, Deff, Ceff_iv
 
 
 def _batch_predict(
     XL, ZL, IL, TL, XS, todo, thermal, drift, dt, tol, times, map_rows, map_cols,
-    map_flat, idx, kinds, ypos, fe0, fe1, flo, fhi, Cx0, Cz0, D0, given, CXg, CZg, Dg, Y0g,
-    BAL, BRHO, HASBAL, iv, pidx, Y, E, DEFF, CIV, status, *data,
+    map_flat, idx, kinds, ypos, fe0, fe1, FW, Cx0, Cz0, D0, given, CXg, CZg, Dg, Y0g,
+    BAL, BRHO, HASBAL, iv, pidx, MM, CE, VV, RK, KM, E, DEFF, CIV, status, *data,
 ):  # fmt: skip  # pragma: no cover - compiled
-    """The LMRG prediction of every cell ``todo`` at once (threads over cells).
+    """The LMRG's linear models of every cell ``todo`` at once (threads over cells).
+
+    The output rows are those of ``kinds`` (``OL_*``) with static parts ``Cx0``, ``Cz0``,
+    ``D0``, values at positions ``ypos`` of the scalar outputs, and, for face rows, cells
+    ``fe0``, ``fe1`` and per-cell weights ``FW[i]`` (``(r, 2)``, from NumPy as the model's
+    own linearisation computes them, tanh included).
 
     Cell ``i`` is linearised at ``(XL[i], ZL[i], IL[i])`` (time ``TL[i]``), its present state
-    is ``XS[i]``; writes ``Y[i]`` (``(nt, r, 2)``: the Chebyshev action's
-    outputs), ``E[i]``, ``DEFF[i]``, ``CIV[i]`` (``e``, ``Deff`` and ``Ceff``'s voltage row of
-    :func:`eliminate`) and
+    is ``XS[i]``; writes the inputs of :func:`batch_action` (``MM[i]``, ``CE[i]``, ``VV[i]``,
+    ``RK[i]``, ``KM[i]``), ``E[i]``, ``DEFF[i]``, ``CIV[i]`` (``e``, ``Deff`` and ``Ceff``'s
+    voltage row of :func:`eliminate`) and
     ``status[i]`` (``BP_*``), updating the balancing memory ``BAL[i]``, ``BRHO[i]``,
     ``HASBAL[i]``. ``given``: the output linearisations come in ``CXg``, ``CZg``, ``Dg``,
     ``Y0g`` (one row per cell) instead of the compiled ``kinds``. ``data``: the stacked
@@ -605,6 +590,7 @@ def _batch_predict(
     """
     N = XL.shape[0]
     bad = 0
+    stride = 1 if given else 0  # row of the given output linearisations
     for i in prange(N):
         if not todo[i]:
             status[i] = BP_SKIPPED
@@ -612,12 +598,12 @@ def _batch_predict(
         p = pidx[i]
         kd = _cell_kd(data, p)
         od = _cell_od(data, p)
-        gi = i if given else 0
+        gi = i * stride
         st, e, De, civ = _predict_cell(
             XL[i], ZL[i], IL[i], TL[i], XS[i], thermal, drift, dt, tol, times, kd, od,
-            map_rows, map_cols, map_flat, idx, kinds, ypos, fe0, fe1, flo, fhi, Cx0, Cz0, D0,
+            map_rows, map_cols, map_flat, idx, kinds, ypos, fe0, fe1, FW[i], Cx0, Cz0, D0,
             given, CXg[gi], CZg[gi], Dg[gi], Y0g[gi], BAL[i], BRHO[i : i + 1],
-            HASBAL[i : i + 1], iv, Y[i],
+            HASBAL[i : i + 1], iv, MM[i], CE[i], VV[i], RK[i : i + 1], KM[i : i + 1],
         )  # fmt: skip
         status[i] = st
         E[i] = e
@@ -628,10 +614,31 @@ def _batch_predict(
     return bad
 
 
+def _batch_action(MM, VV, CE, times, RK, KM, tol, status, Y):  # pragma: no cover - compiled
+    """:func:`chebyshev_action` of every cell whose ``status`` is ``BP_OK`` (threads over
+    cells): ``Y[i]`` the outputs; ``status[i] = BP_NO_CONVERGENCE`` where it fails.
+
+    A thin loop of its own, apart from :func:`batch_predict`: each cell's series is the
+    compiled :func:`chebyshev_action` with the argument types of the single LMRG's call.
+    """
+    N = MM.shape[0]
+    for i in prange(N):
+        if status[i] == BP_OK:
+            Yc, n_terms = chebyshev_action(MM[i], VV[i], CE[i], times, -RK[i], 0.0, tol, KM[i])
+            if n_terms < 0:
+                status[i] = BP_NO_CONVERGENCE
+            else:
+                Y[i] = Yc
+
+
 batch_predict = njit(parallel=True, cache=True, error_model="numpy")(_batch_predict)
 #: the same kernel without threads (one thread, or one cell)
 batch_predict_serial = njit(cache=True, error_model="numpy")(
     _renamed(_batch_predict, "batch_predict_serial")
+)
+batch_action = njit(parallel=True, cache=True, error_model="numpy")(_batch_action)
+batch_action_serial = njit(cache=True, error_model="numpy")(
+    _renamed(_batch_action, "batch_action_serial")
 )
 
 
@@ -644,12 +651,13 @@ _KERNELS = (
     chebyshev_action,
     _matvecs,
     _accumulate,
-    _face_weights,
     _a22_rows,
     _rows_times_rhs,
     _predict_cell,
     batch_predict,
     batch_predict_serial,
+    batch_action,
+    batch_action_serial,
 )
 _announced = False
 

@@ -127,6 +127,27 @@ def solve_beta_lps(F: np.ndarray, G: np.ndarray):
     return beta, feasible, upper, lower, limiting
 
 
+def _face_weights(v0, v1, w: float, lo: float, hi: float):
+    """``(d face/d v0, d face/d v1)`` of :func:`battery_env.model.layout.bounded_face` for
+    arrays of cells: the same operations in the same order, so the same numbers."""
+    d = w * (v0 - v1)
+    up = d >= 0.0
+    m = np.where(up, hi - v0, v0 - lo)
+    dm = np.where(up, -1.0, 1.0)
+    with np.errstate(all="ignore"):  # the cases below replace the undefined ones
+        r = d / m
+        th = np.tanh(r)
+        sech2 = 1.0 - th * th
+        dF_dm = th - r * sech2
+        g0 = 1.0 + w * sech2 + dF_dm * dm
+        g1 = -w * sech2
+    inf = m == np.inf
+    flat = ~inf & (m <= 0.0)
+    g0 = np.where(inf, 1.0 + w, np.where(flat, 1.0, g0))
+    g1 = np.where(inf, -w, np.where(flat, 0.0, g1))
+    return g0, g1
+
+
 def _stacked_data(models: Sequence[DFN]) -> tuple:
     """The kernel and output data of ``models`` stacked one row per model, as
     :class:`battery_env.model.kernel_batch.BatchKernel` passes them to its prange kernel."""
@@ -228,17 +249,14 @@ class BatchLMRG:
         Cx0, Cz0, D0 = m._ol_static
         rows = [m._out_row[n] for n in names]
         c = np.ascontiguousarray
-        self._ol = (
+        self._ol_head = (
             kinds,
             np.array([_SCALARS.index(n) for n in names], dtype=np.int64),
             fe0,
             fe1,
-            flo,
-            fhi,
-            c(Cx0[rows]),
-            c(Cz0[rows]),
-            c(D0[rows]),
         )
+        self._ol_tail = (c(Cx0[rows]), c(Cz0[rows]), c(D0[rows]))
+        self._face_window = (flo, fhi)
         rows_map, cols_map, flat_map, _ = m.layout.dense_map
         self._map = (rows_map, cols_map, flat_map)
         self._idx = np.array([m.i_ps[0], m.i_ps[-1]], dtype=np.int64)
@@ -251,6 +269,30 @@ class BatchLMRG:
         self._has_bal = np.zeros(self.n_cells, dtype=np.bool_)
         self._signs = g0._signs
         self._sel = g0._sel
+
+    def _face_weights(self, XL: np.ndarray) -> np.ndarray:
+        """``(n, r, 2)``: the weights of the bounded faces of the face rows at the points
+        ``XL`` (``DFN.output_linearization``'s, in NumPy as there: the same einsum and tanh)."""
+        m = self.model
+        kinds, _, fe0, fe1 = self._ol_head
+        flo, fhi = self._face_window
+        FW = np.zeros((XL.shape[0], kinds.size, 2))
+        N, Ne, nr = m.N, m.Ne, m.nr
+        th = None
+        for r, kind in enumerate(kinds.tolist()):
+            if kind == _kern.OL_FACE:
+                if th is None:  # the surface stoichiometries (Pade: no flux term)
+                    P = XL[:, N : N + Ne * nr].reshape(-1, Ne, nr)
+                    th = np.einsum("ei,nei->ne", m.layout.C0_e, P) / m.layout.cmax_e
+                g = _face_weights(th[:, fe0[r]], th[:, fe1[r]], 0.5, flo[r], fhi[r])
+            elif kind == _kern.OL_CE_X0:
+                g = _face_weights(XL[:, 0], XL[:, 1], 0.125, 0.0, np.inf)
+            elif kind == _kern.OL_CE_XL:
+                g = _face_weights(XL[:, N - 1], XL[:, N - 2], 0.125, 0.0, np.inf)
+            else:
+                continue
+            FW[:, r, 0], FW[:, r, 1] = g
+        return FW
 
     def reset(self, cells: Iterable[int] | None = None) -> None:
         """Forget the linearisation points of ``cells`` (default all)."""
@@ -316,7 +358,7 @@ class BatchLMRG:
         n = len(idx)
         nx, nz = m.nx, m.nz
         todo = np.ones(n, dtype=np.bool_)
-        r = len(self._ol[0])
+        r = len(self._ol_head[0])
         if self._given:  # outputs without a compiled linearisation: the model's, per cell
             names = govs[0].output_names
             CXg, CZg = np.zeros((n, r, nx)), np.zeros((n, r, nz))
@@ -339,6 +381,9 @@ class BatchLMRG:
         cells = np.asarray(idx, dtype=np.intp)
         bal, brho, has_bal = self._bal[cells], self._brho[cells], self._has_bal[cells]
         nt = self._times.size
+        w = nx + 2
+        MM, CE, VV = np.empty((n, w, w)), np.empty((n, r, nx)), np.empty((n, w, 2))
+        RK, KM = np.zeros(n), np.zeros(n, dtype=np.int64)
         Y = np.zeros((n, nt, r, 2))
         E = np.zeros((n, r))
         DEFF = np.zeros((n, r))
@@ -350,13 +395,16 @@ class BatchLMRG:
         if parallel and _numba.get_num_threads() != self.threads:
             _numba.set_num_threads(self.threads)
         kernel = _kern.batch_predict if parallel else _kern.batch_predict_serial
+        action = _kern.batch_action if parallel else _kern.batch_action_serial
         with single_threaded_blas():  # the kernel's LAPACK calls, as the LMRG's
             kernel(
                 XL, ZL, IL, TL, XS, todo, m.thermal, bool(g0.drift), float(g0.dt),
-                float(g0.tol), self._times, *self._map, self._idx, *self._ol, self._given,
-                CXg, CZg, Dg, Y0g, bal, brho, has_bal, iv, self._pidx[:n], Y, E, DEFF, CIV,
-                status, *self._data,
+                float(g0.tol), self._times, *self._map, self._idx, *self._ol_head,
+                self._face_weights(XL), *self._ol_tail, self._given,
+                CXg, CZg, Dg, Y0g, bal, brho, has_bal, iv, self._pidx[:n], MM, CE, VV, RK, KM, E,
+                DEFF, CIV, status, *self._data,
             )  # fmt: skip
+        action(MM, VV, CE, self._times, RK, KM, float(g0.tol), status, Y)
         self._bal[cells], self._brho[cells], self._has_bal[cells] = bal, brho, has_bal
         # P, Q of every cell (the LMRG's _predict), the dense path where the series failed
         P = E[:, None, :] + Y[..., 0] - DEFF[:, None, :] * IL[:, None, None]
