@@ -1,9 +1,10 @@
-"""Benchmark: N single MRGs in a loop vs one BatchMRG over N cells, in one run.
+"""Benchmark: N single MRGs (LMRGs) in a loop vs one BatchMRG (BatchLMRG) over N cells.
 
 Usage::
 
-    python scripts/bench_batch_governors.py                  # N = 16 and 64
+    python scripts/bench_batch_governors.py                  # N = 16 and 64, MRG and LMRG
     python scripts/bench_batch_governors.py --cells 16 --calls 20 --profile
+    python scripts/bench_batch_governors.py --governors lmrg --threads 1 2 --profile
 
 N cells of the paper cell (all 15 constraints of :func:`battery_env.constraints.paper`) at
 spread states of charge, each asked a fast-charge reference (2C-10C, so most governors are
@@ -16,6 +17,15 @@ the absolute times. ``--compare-to REV`` also times the BatchMRG of git revision
 (its ``governors/batch.py`` loaded as a second module in the same process), so old and new
 are measured side by side. ``--profile`` adds a cProfile of the BatchMRG calls. The rounds
 per call and trials per round are the search statistics (``BatchMRG.round_sizes``).
+
+LMRG (``--governors lmrg``): the same cells and references, ``--calls`` control steps; at
+each step the N single :class:`~governors.LMRG` and a
+:class:`~governors.batch_lmrg.BatchLMRG` per ``--threads`` value govern the same states
+(interleaved, results checked bit-identical), then every cell steps with the governed
+current. Only the governor calls are timed (summed over the calls; best of ``--passes``).
+``--profile`` for the LMRG splits one single LMRG call into its parts (linearisation,
+output linearisation, elimination of z, spectral bound, Chebyshev action, linear program,
+the rest: Python around them), per cell.
 """
 
 from __future__ import annotations
@@ -37,8 +47,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from battery_env import DFN  # noqa: E402
-from governors import MRG  # noqa: E402
+from governors import LMRG, MRG  # noqa: E402
+from governors import _lmrg_kernel as _lk  # noqa: E402
 from governors.batch import BatchMRG  # noqa: E402
+from governors.batch_lmrg import BatchLMRG  # noqa: E402
+from governors.lmrg import solve_beta_lp  # noqa: E402
 
 
 def scenario(model: DFN, n: int):
@@ -152,6 +165,108 @@ def best(fns, passes):
     return t_best, outs
 
 
+LMRG_FIELDS = ("beta", "current", "limiting", "feasible", "current_limit", "power_capacity")
+
+
+def bench_lmrg(model: DFN, n: int, calls: int, threads: list[int], passes: int) -> None:
+    """N single LMRGs vs BatchLMRG (one per thread count) on one trajectory, interleaved."""
+    states0, refs = scenario(model, n)
+    names = ["singles"] + [f"batch, {t} thread{'s' * (t > 1)}" for t in threads]
+    best_t = dict.fromkeys(names, np.inf)
+    limited = 0
+    for _ in range(passes):
+        singles = [LMRG(model) for _ in range(n)]
+        batches = [BatchLMRG(model, n, threads=t) for t in threads]
+        for b in batches:
+            assert b.batched
+        tot = dict.fromkeys(names, 0.0)
+        states = states0
+        for _ in range(calls):
+            t0 = time.perf_counter()
+            want = [g(s, r) for g, s, r in zip(singles, states, refs, strict=True)]
+            tot["singles"] += time.perf_counter() - t0
+            for name, b in zip(names[1:], batches, strict=True):
+                t0 = time.perf_counter()
+                got = b(states, refs)
+                tot[name] += time.perf_counter() - t0
+                for x, y in zip(got, want, strict=True):
+                    for f in LMRG_FIELDS:
+                        assert getattr(x, f) == getattr(y, f), (name, f)
+            limited = sum(r.beta < 1.0 for r in want)
+            states = [model.step(s, r.current, 1.0)[0] for s, r in zip(states, want, strict=True)]
+        for k in names:
+            best_t[k] = min(best_t[k], tot[k])
+    print(f"LMRG, N={n}: {calls} calls ({limited} of {n} cells limited at the last call)")
+    t0 = best_t["singles"]
+    print(f"  {'singles':<18} {t0:8.4f} s   {t0 / (n * calls) * 1e6:7.1f} us per cell-call")
+    for k in names[1:]:
+        t = best_t[k]
+        print(
+            f"  {k:<18} {t:8.4f} s   {t / (n * calls) * 1e6:7.1f} us per cell-call   "
+            f"singles/batch = {t0 / t:.2f}"
+        )
+
+
+def profile_lmrg(model: DFN, n: int, reps: int = 3) -> None:
+    """Where one single LMRG call's time goes, per cell (the parts as LMRG._predict runs
+    them), on N cells after one governed second (linearised at the previous state)."""
+    from battery_env._checks import single_threaded_blas
+
+    states, refs = scenario(model, n)
+    prev = states
+    states = [model.step(s, r, 1.0)[0] for s, r in zip(states, refs, strict=True)]
+    g = LMRG(model)
+    names = g.output_names
+    nx = model.nx
+    parts = dict.fromkeys(
+        ["linearize", "output_linearization", "eliminate", "spectral bound (rebalanced)",
+         "chebyshev_action", "lp_rows + solve_beta_lp"], 0.0,
+    )  # fmt: skip
+    full = 0.0
+    c = np.ascontiguousarray
+    with single_threaded_blas():
+        for _ in range(reps):
+            for s, ls, r in zip(states, prev, refs, strict=True):
+                t = [time.perf_counter()]
+                lin = model.linearize(ls, sparse=False)
+                t.append(time.perf_counter())
+                ol = model.output_linearization(ls, names=names)
+                t.append(time.perf_counter())
+                M, Ceff, Deff, e = _lk.eliminate(
+                    c(lin.A11), c(lin.A12), c(lin.A21), c(lin.A22), lin.B1, lin.B2,
+                    c(lin.f0), c(lin.g0), ol.Cx, ol.Cz, ol.D, ol.y0, True, 1.0,
+                )  # fmt: skip
+                t.append(time.perf_counter())
+                d = _lk.balance(M, nx)
+                rho = _lk.scaled_norm(M, nx, d)
+                t.append(time.perf_counter())
+                V = np.zeros((nx + 2, 2))
+                V[:nx, 0] = s.x - lin.x0
+                V[nx, 0], V[nx + 1, 0], V[nx, 1] = -lin.I0, 1.0, 1.0
+                times = np.arange(1.0, g.n_steps + 1.0)
+                kmax = int(1.5 * np.sqrt(2.0 * 0.5 * rho * times[-1] * np.log(1e12))) + 40
+                Y, _ = _lk.chebyshev_action(M, V, Ceff, times, -rho, 0.0, g.tol, kmax)
+                t.append(time.perf_counter())
+                P, Q = e + Y[:, :, 0] - Deff * lin.I0, Y[:, :, 1] + Deff
+                solve_beta_lp(*g.lp_rows(P, Q, r))
+                t.append(time.perf_counter())
+                for k, name in enumerate(parts):
+                    parts[name] += t[k + 1] - t[k]
+    for _ in range(reps):
+        for s, ls, r in zip(states, prev, refs, strict=True):
+            g._prev = ls
+            t0 = time.perf_counter()
+            g(s, r)
+            full += time.perf_counter() - t0
+    k = reps * n
+    print(f"one single LMRG call, mean of {k} (N={n} cells x {reps}):")
+    print(f"  {'whole call':<26} {full / k * 1e6:7.1f} us")
+    for name, v in parts.items():
+        print(f"  {name:<26} {v / k * 1e6:7.1f} us  {100 * v / full:5.1f} %")
+    rest = full - sum(parts.values())
+    print(f"  {'rest (Python, checks)':<26} {rest / k * 1e6:7.1f} us  {100 * rest / full:5.1f} %")
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cells", type=int, nargs="+", default=[16, 64])
@@ -162,8 +277,22 @@ def main(argv=None) -> None:
     p.add_argument(
         "--env-steps", type=int, default=0, help="also time this many governed vector-env steps"
     )
+    p.add_argument("--governors", nargs="+", choices=["mrg", "lmrg"], default=["mrg", "lmrg"])
+    p.add_argument(
+        "--threads", type=int, nargs="+", default=[1, 2], help="BatchLMRG threads to time"
+    )
     a = p.parse_args(argv)
     model = DFN("paper")
+    if "lmrg" in a.governors:
+        for t in a.threads:  # compile (or load) the kernels
+            BatchLMRG(model, 2, threads=t)(*scenario(model, 2))
+        LMRG(model)(*[x[0] for x in scenario(model, 1)])
+        if a.profile:
+            profile_lmrg(model, min(a.cells))
+        for n in a.cells:
+            bench_lmrg(model, n, a.calls, a.threads, a.passes)
+    if "mrg" not in a.governors:
+        return
     kinds = {"batch": BatchMRG}
     if a.compare_to:
         kinds[f"batch@{a.compare_to}"] = load_revision(a.compare_to).BatchMRG
