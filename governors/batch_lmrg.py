@@ -4,23 +4,30 @@
 own ``beta``) whose per-cell work is done together:
 
 * the linearisation (the model's dense Jacobian blocks and ``df/dI``), the output
-  linearisation, the elimination of ``z`` (an LU of ``A22``), the spectral bound and the
-  Chebyshev action of the augmented exponential of every cell run in **one compiled call**
-  (:func:`governors._lmrg_kernel.batch_predict`, ``numba.prange`` over cells, threads as for
-  :class:`~battery_env.model.BatchDFN`; it calls no BLAS);
+  linearisation, the elimination of ``z`` and the spectral bound of every cell run in
+  **one compiled call** (:func:`governors._lmrg_kernel.batch_predict`, ``numba.prange``
+  over cells, threads as for :class:`~battery_env.model.BatchDFN`), the Chebyshev actions
+  of all cells in a second one (:func:`~governors._lmrg_kernel.batch_action`);
 * the 1-D linear programs of all cells are solved in one vectorised NumPy pass
   (:func:`solve_beta_lps`, the array form of :func:`~governors.lmrg.solve_beta_lp`);
-* only the :class:`~governors.GovernorResult` objects are made per cell.
+* only a few small NumPy operations per cell remain (the face weights' tanh for all cells
+  at once, the present voltage's dot product) and the :class:`~governors.GovernorResult`.
 
-One single LMRG call on the paper cell costs ~1 ms, of which about a quarter is the
-Chebyshev action, a fifth the (Python) output linearisation, a sixth the elimination and the
-rest Python and NumPy call overhead around small arrays (``scripts/bench_batch_governors.py``
-profiles it); the batched call removes the overhead and runs the dense algebra compiled.
+Where a single LMRG call's time goes (paper cell, ``scripts/bench_batch_governors.py
+--governors lmrg --profile``): about a quarter the Chebyshev action, a quarter the output
+linearisation (Python), a fifth the elimination (LAPACK calls and NumPy around them), a
+tenth the linear program (NumPy on small arrays), the rest the Jacobian, the spectral bound
+and Python. The batched call keeps the action's arithmetic and removes the rest's overhead.
 
-Each cell's result equals a single LMRG's on the same state, reference and memory to round-off
-(``beta``, ``current``, ``current_limit``, ``power_capacity`` to ~1e-12 relative; ``limiting``
-and ``feasible`` equal; tested): the compiled LU of ``A22`` and the sparse products differ
-from LAPACK's and BLAS's only in the order of the sums.
+Each cell's result is the single LMRG's on the same state, reference and memory **bit for
+bit** (every field; tested over trajectories for every option): the kernel runs the same
+compiled model functions, factorises and solves ``A22`` with the very LAPACK routines
+(scipy's ``dgetrf``/``dgetrs``, called from compiled code) the LMRG calls through
+``scipy.linalg.lapack``, forms ``W^T [A21, B2, g0]`` as the fused multiply-add chains of
+BLAS's ``dgemm`` (in ascending order over the right side's nonzeros), leaves to NumPy what
+NumPy computes in the LMRG with another summation order or ``tanh`` than compiled code
+(the face weights, the voltage's dot product) and calls the same compiled
+:func:`~governors._lmrg_kernel.chebyshev_action`.
 
 Per cell failures stay per cell: a cell whose linear model cannot be formed (voltage <= 0 at
 the point, a singular ``A22``, a non-finite Jacobian or bound) gets the LMRG's fallback
