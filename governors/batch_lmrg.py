@@ -433,27 +433,30 @@ class BatchLMRG:
                 pass
         ok &= np.isfinite(P).all(axis=(1, 2)) & np.isfinite(Q).all(axis=(1, 2))
         ok &= np.isfinite(VNOW)
-        return self._results(refs, P, Q, VNOW, ok)
+        return self._results(govs, refs, P, Q, VNOW, ok)
 
-    def _results(self, refs, P, Q, v_now, ok) -> list[GovernorResult]:
-        """The LMRG's linear programs of all cells, vectorised, and one result per cell."""
-        cs = self.constraints
-        nc = len(cs)
+    def _results(self, govs, refs, P, Q, v_now, ok) -> list[GovernorResult]:
+        """The LMRG's linear programs of all cells, vectorised, and one result per cell.
+
+        Each cell's rows use its own governor's constraint limits (``LMRG.lp_rows``: a
+        back-off tightens them per cell, :meth:`~governors.base.Governor.tighten`)."""
+        nc = len(self.constraints)
         i_ref = np.array(refs, dtype=float)
         i_dir = np.where(i_ref != 0.0, i_ref, self.model.one_c)
-        s, lim, sel = self._signs, cs.limits, self._sel
+        s, sel = self._signs, self._sel
+        lim = np.array([g.constraints.limits for g in govs])  # (n, n_constraints)
         n = i_ref.size
         F = (-s * Q[:, :, sel] * i_dir[:, None, None]).reshape(n, -1)
-        G = (s * (P[:, :, sel] - lim)).reshape(n, -1)
+        G = (s * (P[:, :, sel] - lim[:, None, :])).reshape(n, -1)
         beta, feas, upper, _lower, lrow = solve_beta_lps(F, G)
         lim_cur = np.where(feas, i_dir * np.maximum(upper, 0.0), 0.0)
         p_cap = lim_cur * v_now
         rest = i_ref == 0.0
         rest_feas = (G >= 0.0).all(axis=1)
         rest_row = np.argmin(np.nan_to_num(G, nan=-np.inf), axis=1)
-        names = cs.names
         out = []
         for k in range(n):
+            names = govs[k].constraints.names
             ir = float(refs[k])
             if not ok[k]:
                 out.append(GovernorResult(0.0, 0.0 * ir, ir, MODEL_ERROR, 0, False, 0.0, 0.0))

@@ -109,6 +109,32 @@ def test_batch_lmrg_outputs_linearised_by_the_model_equal_single_lmrgs(model):
     assert "power_min" in {r.limiting for r in seen}
 
 
+def test_batch_lmrg_per_cell_back_off_equals_single_lmrgs_backed_off_alike(model):
+    # output feedback tightens each cell's governor by its own estimate's spread
+    # (Governor.tighten / back_off, as governors.feedback does for the batched governors)
+    rng = np.random.default_rng(9)
+    n = 4
+    states = [model.initial_state(soc=float(s)) for s in (0.3, 0.5, 0.6, 0.75)]
+    batch = BatchLMRG(model, n)
+    singles = [LMRG(model) for _ in range(n)]
+    nc = len(batch.constraints)
+    limited = set()
+    for t in range(4):
+        for i in range(n):
+            offsets = None if i == 0 else rng.uniform(0.0, 0.02, nc) * i
+            batch.governors[i].tighten(offsets)
+            singles[i].tighten(offsets)
+        refs = [-6.0 * model.one_c] * n
+        got = batch(states, refs)
+        want = [g(s, r) for g, s, r in zip(singles, states, refs, strict=True)]
+        assert_same_results(got, want, f"step {t}")
+        limited |= {r.beta for r in got}
+        states = [model.step(s, r.current, 1.0)[0] for s, r in zip(states, got, strict=True)]
+    assert len(limited) > 4  # the cells got different betas
+    nominal = BatchLMRG(model, n)(states, refs)
+    assert any(a.beta != b.beta for a, b in zip(nominal, got, strict=True))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("threads", [1, 2])
 def test_batch_lmrg_fuzz_equals_single_lmrgs(model, threads):
