@@ -46,6 +46,7 @@ __all__ = [
     "bessel_ive_series",
     "chebyshev_action",
     "announce_compilation",
+    "lapack_matches",
     "batch_predict",
     "batch_predict_serial",
     "batch_action",
@@ -381,6 +382,30 @@ def _a22_rows(A22, sel, B):  # pragma: no cover - compiled
     _dgetrs(trans.ctypes, ints[1:].ctypes, ints[4:].ctypes, F.ctypes, ints[2:].ctypes,
             ipiv.ctypes, B.ctypes, ints[5:].ctypes, ints[3:].ctypes)  # fmt: skip
     return ints[3]
+
+
+_lapack_checked: bool | None = None
+
+
+def lapack_matches() -> bool:
+    """Whether :func:`_a22_rows` (LAPACK through the registered symbols, 32-bit integers)
+    gives what ``scipy.linalg.lapack`` gives, on a small test matrix (checked once per
+    process; a SciPy whose Cython LAPACK takes other integers fails it, and the batched
+    LMRG then runs its loop of single LMRGs)."""
+    global _lapack_checked
+    if _lapack_checked is None:
+        A = np.array([[0.5, 2.0, 0.0], [1.0, -1.0, 3.0], [4.0, 0.25, 1.0]])
+        sel = np.array([0, 2])
+        B = np.empty((2, 3))
+        lu, piv, _ = _lapack.dgetrf(A)
+        E = np.zeros((3, 2))
+        E[sel, np.arange(2)] = 1.0
+        W, _ = _lapack.dgetrs(lu, piv, E, trans=1)
+        try:
+            _lapack_checked = bool(_a22_rows(A, sel, B) == 0 and np.array_equal(B, W.T))
+        except Exception:  # noqa: BLE001 - any failure: do not use the compiled LAPACK
+            _lapack_checked = False
+    return _lapack_checked
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})

@@ -194,8 +194,10 @@ class BatchLMRG:
     governors : list of LMRG
         The per-cell governors (their settings, linearisation points and dense-path counts).
     batched : bool
-        Whether calls take the compiled batched path (False: ``expm="dense"`` or a model
-        without the compiled engine; then the per-cell loop of single LMRGs runs).
+        Whether calls take the compiled batched path (False: ``expm="dense"``, a model
+        without the compiled engine, or a SciPy whose LAPACK the kernel cannot call as it
+        expects (:func:`governors._lmrg_kernel.lapack_matches`); then the per-cell loop of
+        single LMRGs runs).
 
     Notes
     -----
@@ -229,7 +231,11 @@ class BatchLMRG:
         self.model = model
         self.constraints = g0.constraints
         self.dt, self.n_steps, self.horizon = g0.dt, g0.n_steps, g0.horizon
-        self.batched = g0.expm == "action" and isinstance(model._engine, CompiledEngine)
+        self.batched = (
+            g0.expm == "action"
+            and isinstance(model._engine, CompiledEngine)
+            and _kern.lapack_matches()
+        )
         if self.batched:
             self._setup_kernel()
 
