@@ -29,9 +29,15 @@ from __future__ import annotations
 import math
 import sys
 
+import llvmlite.binding as _llvm
 import numpy as np
-from numba import njit
+from numba import njit, prange
+from numba import types as _nbtypes
+from numba.extending import get_cython_function_address
 from scipy.linalg import lapack as _lapack
+
+from battery_env.model import kernel as _mk
+from battery_env.model.kernel_batch import _cell_kd, _cell_od, _renamed
 
 __all__ = [
     "eliminate",
@@ -40,6 +46,19 @@ __all__ = [
     "bessel_ive_series",
     "chebyshev_action",
     "announce_compilation",
+    "lapack_matches",
+    "batch_predict",
+    "batch_predict_serial",
+    "batch_action",
+    "batch_action_serial",
+    "OL_STATIC",
+    "OL_FACE",
+    "OL_CE_X0",
+    "OL_CE_XL",
+    "OL_ETA_SR",
+    "BP_OK",
+    "BP_MODEL_ERROR",
+    "BP_NO_CONVERGENCE",
 ]
 
 
@@ -314,6 +333,340 @@ def _accumulate(Ceff, T, w, Y, CT):  # pragma: no cover - compiled
                 Y[j, r, c] += wj * CT[r, c]
 
 
+# ----------------------------------------------------------------------------- batched
+# Kinds of output row of :func:`batch_predict`'s compiled output linearisation (the
+# state-dependent parts of :meth:`battery_env.DFN.output_linearization`; every other name has
+# only its static row there).
+OL_STATIC, OL_FACE, OL_CE_X0, OL_CE_XL, OL_ETA_SR = 0, 1, 2, 3, 4
+# Status per cell written by :func:`batch_predict`
+BP_OK = 0  # predicted
+BP_MODEL_ERROR = 1  # no linear model: voltage <= 0, singular A22, non-finite bound
+BP_NO_CONVERGENCE = 2  # the Chebyshev series did not converge: the caller's dense path
+BP_SKIPPED = -1  # not asked for
+
+
+# LAPACK from compiled code: scipy's dgetrf/dgetrs (the very routines scipy.linalg.lapack
+# wraps, so the factors are the single LMRG's bit for bit), registered as named symbols so
+# that the kernels calling them stay cacheable (a ctypes pointer would be a dynamic global).
+for _name in ("dgetrf", "dgetrs"):
+    _llvm.add_symbol(
+        "governors_lmrg_" + _name,
+        get_cython_function_address("scipy.linalg.cython_lapack", _name),
+    )
+_vp = _nbtypes.voidptr
+_dgetrf = _nbtypes.ExternalFunction("governors_lmrg_dgetrf", _nbtypes.void(*[_vp] * 6))
+_dgetrs = _nbtypes.ExternalFunction("governors_lmrg_dgetrs", _nbtypes.void(*[_vp] * 9))
+
+
+@njit(cache=True, error_model="numpy")
+def _a22_rows(A22, sel, B):  # pragma: no cover - compiled
+    """Rows ``sel`` of ``A22^-1`` as :func:`eliminate` forms them: LAPACK ``dgetrf`` of
+    ``A22``, then ``dgetrs`` (transposed) on the unit columns ``E_sel``. ``B`` (``(ns, nz)``)
+    receives ``W^T``; returns ``dgetrf``'s ``info`` (> 0: singular)."""
+    n = A22.shape[0]
+    F = np.empty((n, n))  # A22 in column-major order, as f2py hands it to LAPACK
+    for i in range(n):
+        for j in range(n):
+            F[j, i] = A22[i, j]
+    ipiv = np.empty(n, dtype=np.int32)
+    ints = np.array([n, n, n, 0, sel.size, n], dtype=np.int32)  # m, n, lda, info, nrhs, ldb
+    _dgetrf(ints[0:].ctypes, ints[1:].ctypes, F.ctypes, ints[2:].ctypes, ipiv.ctypes,
+            ints[3:].ctypes)  # fmt: skip
+    info = ints[3]
+    if info != 0:
+        return info
+    B[:, :] = 0.0
+    for q in range(sel.size):
+        B[q, sel[q]] = 1.0
+    trans = np.array([ord("T")], dtype=np.uint8)
+    _dgetrs(trans.ctypes, ints[1:].ctypes, ints[4:].ctypes, F.ctypes, ints[2:].ctypes,
+            ipiv.ctypes, B.ctypes, ints[5:].ctypes, ints[3:].ctypes)  # fmt: skip
+    return ints[3]
+
+
+_lapack_checked: bool | None = None
+
+
+def lapack_matches() -> bool:
+    """Whether :func:`_a22_rows` (LAPACK through the registered symbols, 32-bit integers)
+    gives what ``scipy.linalg.lapack`` gives, on a small test matrix (checked once per
+    process; a SciPy whose Cython LAPACK takes other integers fails it, and the batched
+    LMRG then runs its loop of single LMRGs)."""
+    global _lapack_checked
+    if _lapack_checked is None:
+        A = np.array([[0.5, 2.0, 0.0], [1.0, -1.0, 3.0], [4.0, 0.25, 1.0]])
+        sel = np.array([0, 2])
+        B = np.empty((2, 3))
+        lu, piv, _ = _lapack.dgetrf(A)
+        E = np.zeros((3, 2))
+        E[sel, np.arange(2)] = 1.0
+        W, _ = _lapack.dgetrs(lu, piv, E, trans=1)
+        try:
+            _lapack_checked = bool(_a22_rows(A, sel, B) == 0 and np.array_equal(B, W.T))
+        except Exception:  # noqa: BLE001 - any failure: do not use the compiled LAPACK
+            _lapack_checked = False
+    return _lapack_checked
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _rows_times_rhs(B, A21, b2, g0, drift):  # pragma: no cover - compiled
+    """``Xs = W^T [A21, b2, g0]`` (``B = W^T``), each entry one fused multiply-add chain in
+    ascending ``k`` as BLAS's ``dgemm`` sums it (so equal to :func:`eliminate`'s product),
+    over the nonzeros of the right side only (``fma(w, 0, acc) = acc``; ``W`` finite)."""
+    ns, nz = B.shape
+    nx = A21.shape[1]
+    w = nx + 2
+    rhs = np.zeros((nz, w))
+    for k in range(nz):
+        for j in range(nx):
+            rhs[k, j] = A21[k, j]
+        rhs[k, nx] = b2[k]
+        if drift:
+            rhs[k, nx + 1] = g0[k]
+    ptr = np.zeros(w + 1, dtype=np.int64)  # the nonzeros by column, rows ascending
+    for j in range(w):
+        c = 0
+        for k in range(nz):
+            if rhs[k, j] != 0.0:
+                c += 1
+        ptr[j + 1] = ptr[j] + c
+    row = np.empty(ptr[w], dtype=np.int64)
+    val = np.empty(ptr[w])
+    for j in range(w):
+        t = ptr[j]
+        for k in range(nz):
+            if rhs[k, j] != 0.0:
+                row[t] = k
+                val[t] = rhs[k, j]
+                t += 1
+    Xs = np.empty((ns, w))
+    for q in range(ns):
+        for j in range(w):
+            acc = 0.0
+            for t in range(ptr[j], ptr[j + 1]):
+                acc += B[q, row[t]] * val[t]
+            Xs[q, j] = acc
+    return Xs
+
+
+@njit(cache=True, error_model="numpy")
+def _predict_cell(
+    x, z, I0, t0, xs, thermal, drift, dt, tol, times, kd, od, map_rows, map_cols,
+    map_flat, idx, kinds, ypos, fe0, fe1, fw, Cx0, Cz0, D0, given, CXg, CZg, Dg, Y0g,
+    bal, brho, has_bal, iv, MM, CE, VV, RK, KM,
+):  # fmt: skip  # pragma: no cover - compiled
+    """One cell of :func:`batch_predict`; returns ``(status, e, Deff, Ceff[iv])``, fills the
+    action's inputs ``MM`` (``M``), ``CE`` (``Ceff``), ``VV`` (``V``), ``RK[0]`` (``rho``)
+    and ``KM[0]`` (``k_max``), and updates the balancing memory ``bal``, ``brho``,
+    ``has_bal``."""
+    nx = x.size
+    nz = z.size
+    n = nx + nz
+    nr_out = kinds.size
+    dims = od.dims
+    N, Ne, nn, nrr = dims[0], dims[1], dims[2], dims[3]
+    sc = od.sc
+    e_out = np.zeros(nr_out)
+    D_out = np.zeros(nr_out)
+    Ceff_iv = np.zeros(nx)
+    # ---- output linearisation at (x, z, I0) (DFN.output_linearization)
+    if given:
+        Cx = CXg.copy()
+        Cz = CZg.copy()
+        D = Dg.copy()
+        y0 = Y0g.copy()
+    else:
+        vals = np.empty(len(_mk.KERNEL_OUTPUTS))
+        _mk.scalar_outputs(x, z, I0, t0, od, vals)
+        if not vals[ypos[iv]] > 0.0:  # DFN._check_faces: the voltage must be positive
+            return BP_MODEL_ERROR, e_out, D_out, Ceff_iv
+        Cx = Cx0.copy()
+        Cz = Cz0.copy()
+        D = D0.copy()
+        y0 = np.empty(nr_out)
+        g = np.empty(5)
+        for r in range(nr_out):
+            y0[r] = vals[ypos[r]]
+            kind = kinds[r]
+            if kind == OL_FACE:
+                e0 = fe0[r]
+                e1 = fe1[r]
+                g0 = fw[r, 0]  # the face's weights (d face / d cell values)
+                g1 = fw[r, 1]
+                for side in range(2):
+                    e = e0 if side == 0 else e1
+                    wt = g0 if side == 0 else g1
+                    cm = od.cmax_e[e]
+                    for i in range(nrr):
+                        Cx[r, N + e * nrr + i] += wt * od.C0_e[e, i] / cm
+            elif kind == OL_CE_X0 or kind == OL_CE_XL:
+                a = 0 if kind == OL_CE_X0 else N - 1
+                b = 1 if kind == OL_CE_X0 else N - 2
+                g0 = fw[r, 0]
+                g1 = fw[r, 1]
+                for j in range(nx):
+                    Cx[r, j] = 0.0
+                Cx[r, a] = g0
+                Cx[r, b] = g1
+            elif kind == OL_ETA_SR:
+                k = nn - 1
+                _mk.phi_e_face_grad(x, z, x[nx - 1], k, od, g)
+                Cx[r, k] -= g[0]
+                Cx[r, k + 1] -= g[1]
+                Cz[r, k] -= g[2]
+                Cz[r, k + 1] -= g[3]
+                Cx[r, nx - 1] -= g[4]
+    # ---- Jacobian blocks and df/dI (DFN.linearize, sparse=False)
+    J = np.empty((n, n))
+    R = np.empty(n)
+    _mk.dense_system(x, z, I0, kd, map_rows, map_cols, map_flat, J, R)
+    iT = nx - 1
+    if not thermal:
+        for j in range(n):
+            J[iT, j] = 0.0
+        R[iT] = 0.0
+    A11 = np.ascontiguousarray(J[:nx, :nx])
+    A12 = np.ascontiguousarray(J[:nx, nx:])
+    A21 = J[nx:, :nx]
+    B = np.zeros(n)
+    i_ps0 = idx[0]
+    i_ps1 = idx[1]
+    if thermal:
+        V = z[N + Ne - 1] - z[N] + I0 * sc[_mk.S_DVDI]
+        B[iT] = -(V + I0 * sc[_mk.S_DVDI]) / sc[_mk.S_CTH]
+    B[i_ps0] = -1.0
+    B[i_ps1] = 1.0
+    B1 = B[:nx].copy()
+    f0 = R[:nx].copy()
+    # ---- eliminate z: the rows sel of X = A22^-1 [A21, B2, g0] (governors.eliminate)
+    use = np.zeros(nz, dtype=np.bool_)
+    for i in range(nx):
+        for j in range(nz):
+            if A12[i, j] != 0.0:
+                use[j] = True
+    for r in range(nr_out):
+        for j in range(nz):
+            if Cz[r, j] != 0.0:
+                use[j] = True
+    sel = np.flatnonzero(use)
+    ns = sel.size
+    Bw = np.empty((ns, nz))
+    if _a22_rows(np.ascontiguousarray(J[nx:, nx:]), sel, Bw) != 0:
+        return BP_MODEL_ERROR, e_out, D_out, Ceff_iv
+    for q in range(ns):
+        for k in range(nz):
+            if not math.isfinite(Bw[q, k]):  # non-finite rows: the single path's NaN ends
+                return BP_MODEL_ERROR, e_out, D_out, Ceff_iv  # in a model error too
+    b2 = B[nx:].copy()
+    g0 = R[nx:].copy()
+    Xs = _rows_times_rhs(Bw, np.ascontiguousarray(A21), b2, g0, drift)
+    M, Ceff, Deff, e = _assemble_eliminated(A11, A12, Xs, sel, B1, f0, Cx, Cz, D, y0, drift, dt)
+    # ---- the spectral bound (LMRG._spectral_bound), the Chebyshev action
+    Ceff_iv = Ceff[iv].copy()
+    if has_bal[0]:
+        rho = scaled_norm(M, nx, bal)
+        fresh = not rho <= 1.25 * brho[0]
+    else:
+        fresh = True
+    if fresh:
+        d = balance(M, nx)
+        rho = scaled_norm(M, nx, d)
+        bal[:] = d
+        brho[0] = rho
+        has_bal[0] = True
+    if not math.isfinite(rho):
+        return BP_MODEL_ERROR, e, Deff, Ceff_iv
+    MM[:, :] = M
+    CE[:, :] = Ceff
+    VV[:, :] = 0.0
+    for j in range(nx):
+        VV[j, 0] = xs[j] - x[j]
+    VV[nx, 0] = -I0  # with the drift column: the part of the response not scaled by I
+    VV[nx + 1, 0] = 1.0
+    VV[nx, 1] = 1.0  # the response per unit current
+    x_max = 0.5 * rho * times[times.size - 1]
+    kmax = int(1.5 * math.sqrt(2.0 * x_max * math.log(1.0 / tol))) + 40
+    RK[0] = rho
+    KM[0] = kmax
+    return BP_OK, e, Deff, Ceff_iv
+
+
+def _batch_predict(
+    XL, ZL, IL, TL, XS, todo, thermal, drift, dt, tol, times, map_rows, map_cols,
+    map_flat, idx, kinds, ypos, fe0, fe1, FW, Cx0, Cz0, D0, given, CXg, CZg, Dg, Y0g,
+    BAL, BRHO, HASBAL, iv, pidx, MM, CE, VV, RK, KM, E, DEFF, CIV, status, *data,
+):  # fmt: skip  # pragma: no cover - compiled
+    """The LMRG's linear models of every cell ``todo`` at once (threads over cells).
+
+    The output rows are those of ``kinds`` (``OL_*``) with static parts ``Cx0``, ``Cz0``,
+    ``D0``, values at positions ``ypos`` of the scalar outputs, and, for face rows, cells
+    ``fe0``, ``fe1`` and per-cell weights ``FW[i]`` (``(r, 2)``, from NumPy as the model's
+    own linearisation computes them, tanh included).
+
+    Cell ``i`` is linearised at ``(XL[i], ZL[i], IL[i])`` (time ``TL[i]``), its present state
+    is ``XS[i]``; writes the inputs of :func:`batch_action` (``MM[i]``, ``CE[i]``, ``VV[i]``,
+    ``RK[i]``, ``KM[i]``), ``E[i]``, ``DEFF[i]``, ``CIV[i]`` (``e``, ``Deff`` and ``Ceff``'s
+    voltage row of :func:`eliminate`) and
+    ``status[i]`` (``BP_*``), updating the balancing memory ``BAL[i]``, ``BRHO[i]``,
+    ``HASBAL[i]``. ``given``: the output linearisations come in ``CXg``, ``CZg``, ``Dg``,
+    ``Y0g`` (one row per cell) instead of the compiled ``kinds``. ``data``: the stacked
+    kernel and output data of :mod:`battery_env.model.kernel_batch`, model row ``pidx[i]``.
+    Returns the number of cells that are not ``BP_OK``.
+    """
+    N = XL.shape[0]
+    bad = 0
+    stride = 1 if given else 0  # row of the given output linearisations
+    for i in prange(N):
+        if not todo[i]:
+            status[i] = BP_SKIPPED
+            continue
+        p = pidx[i]
+        kd = _cell_kd(data, p)
+        od = _cell_od(data, p)
+        gi = i * stride
+        st, e, De, civ = _predict_cell(
+            XL[i], ZL[i], IL[i], TL[i], XS[i], thermal, drift, dt, tol, times, kd, od,
+            map_rows, map_cols, map_flat, idx, kinds, ypos, fe0, fe1, FW[i], Cx0, Cz0, D0,
+            given, CXg[gi], CZg[gi], Dg[gi], Y0g[gi], BAL[i], BRHO[i : i + 1],
+            HASBAL[i : i + 1], iv, MM[i], CE[i], VV[i], RK[i : i + 1], KM[i : i + 1],
+        )  # fmt: skip
+        status[i] = st
+        E[i] = e
+        DEFF[i] = De
+        CIV[i] = civ
+        if st != BP_OK:
+            bad += 1
+    return bad
+
+
+def _batch_action(MM, VV, CE, times, RK, KM, tol, status, Y):  # pragma: no cover - compiled
+    """:func:`chebyshev_action` of every cell whose ``status`` is ``BP_OK`` (threads over
+    cells): ``Y[i]`` the outputs; ``status[i] = BP_NO_CONVERGENCE`` where it fails.
+
+    A thin loop of its own, apart from :func:`batch_predict`: each cell's series is the
+    compiled :func:`chebyshev_action` with the argument types of the single LMRG's call.
+    """
+    N = MM.shape[0]
+    for i in prange(N):
+        if status[i] == BP_OK:
+            Yc, n_terms = chebyshev_action(MM[i], VV[i], CE[i], times, -RK[i], 0.0, tol, KM[i])
+            if n_terms < 0:
+                status[i] = BP_NO_CONVERGENCE
+            else:
+                Y[i] = Yc
+
+
+batch_predict = njit(parallel=True, cache=True, error_model="numpy")(_batch_predict)
+#: the same kernel without threads (one thread, or one cell)
+batch_predict_serial = njit(cache=True, error_model="numpy")(
+    _renamed(_batch_predict, "batch_predict_serial")
+)
+batch_action = njit(parallel=True, cache=True, error_model="numpy")(_batch_action)
+batch_action_serial = njit(cache=True, error_model="numpy")(
+    _renamed(_batch_action, "batch_action_serial")
+)
+
+
 _KERNELS = (
     _row_times,
     _assemble_eliminated,
@@ -323,6 +676,13 @@ _KERNELS = (
     chebyshev_action,
     _matvecs,
     _accumulate,
+    _a22_rows,
+    _rows_times_rhs,
+    _predict_cell,
+    batch_predict,
+    batch_predict_serial,
+    batch_action,
+    batch_action_serial,
 )
 _announced = False
 
