@@ -14,9 +14,8 @@ beta = 1 first, the warm-started bracket, regula falsi and bisection), so its re
 a single MRG's on the same state and reference bit for bit (tested), while the model work
 of N searches is done N cells per call.
 
-:class:`BatchLMRG` is N :class:`~governors.LMRG` over N cells; its linearisation,
-elimination and matrix-exponential action are per-cell dense algebra and run in a loop over
-the cells (``BatchDFN`` has no batched linearisation yet).
+:class:`BatchLMRG` (:mod:`governors.batch_lmrg`, imported here) is N LMRGs predicted in two
+compiled calls over the cells, bit-identical to N single LMRGs.
 
 :class:`GovernedVectorEnv` is :class:`~governors.GovernorWrapper` for the native vector
 environments: the action of every sub-environment is its reference, the batched governor
@@ -59,8 +58,8 @@ from .base import (
     check_state,
     margin_scales,
 )
+from .batch_lmrg import BatchLMRG
 from .feedback import BatchFeedback, check_backoff
-from .lmrg import LMRG
 from .mrg import MRG
 
 __all__ = [
@@ -362,56 +361,6 @@ class _Steps(Sequence):
 
     def __iter__(self):
         return iter(self._steps())
-
-
-class BatchLMRG:
-    """N linearised modified reference governors (a loop over the cells).
-
-    Parameters
-    ----------
-    model : DFN
-        The cell model.
-    n_cells : int
-        Number of cells; governor ``i`` keeps cell ``i``'s linearisation point.
-    **kwargs
-        :class:`~governors.LMRG` arguments (``constraints``, ``horizon``, ``dt``, ...).
-
-    Notes
-    -----
-    The LMRG simulates nothing: each cell's linearisation (the model's Jacobian blocks), the
-    elimination of z and the exponential's action are per-cell dense algebra, done here cell
-    by cell (``BatchDFN`` has no batched ``linearize``). Results equal N single LMRGs.
-    """
-
-    def __init__(self, model: DFN, n_cells: int, **kwargs: Any) -> None:
-        self.n_cells = integer("n_cells", n_cells, lo=1)
-        self.governors = [LMRG(model, **kwargs) for _ in range(self.n_cells)]
-        g0 = self.governors[0]
-        self.model = model
-        self.constraints = g0.constraints
-        self.dt, self.n_steps, self.horizon = g0.dt, g0.n_steps, g0.horizon
-
-    def reset(self, cells: Iterable[int] | None = None) -> None:
-        """Forget the linearisation points of ``cells`` (default all)."""
-        for i in _cells(self.n_cells, cells):
-            self.governors[i].reset()
-
-    def __call__(
-        self,
-        states: Sequence[State],
-        i_refs: Sequence[float],
-        cells: Iterable[int] | None = None,
-    ) -> list[GovernorResult]:
-        """Per cell what :class:`~governors.LMRG` returns (see :meth:`BatchMRG.__call__`)."""
-        states = list(states)
-        idx = _cells(self.n_cells, cells, len(states))
-        refs = list(i_refs)
-        if len(refs) != len(idx):
-            raise ValueError(f"i_refs: {len(refs)} references for {len(idx)} cells")
-        return [self.governors[i](s, r) for i, s, r in zip(idx, states, refs, strict=True)]
-
-    def __repr__(self) -> str:
-        return f"BatchLMRG(n_cells={self.n_cells}, {self.governors[0]!r})"
 
 
 BatchGovernor = BatchMRG | BatchLMRG

@@ -253,10 +253,8 @@ def test_batch_lmrg_numpy_backend_runs_the_loop():
     assert_same_results(got, [LMRG(model)(s, -670.0), LMRG(model)(s, 0.0)])
 
 
-def test_governed_vector_env_with_batch_lmrg_equals_sync_of_governor_wrappers(monkeypatch):
-    # until governors.batch imports this BatchLMRG, its type check must accept it
-    if gov_batch.BatchLMRG is not BatchLMRG:
-        monkeypatch.setattr(gov_batch, "BatchLMRG", BatchLMRG)
+def test_governed_vector_env_with_batch_lmrg_equals_sync_of_governor_wrappers():
+    assert gov_batch.BatchLMRG is BatchLMRG
     n = 3
     # 10C asked from SOC 0.5: the plating margin limits it; short episodes (autoresets)
     kw = {"initial_soc": (0.5, 0.52), "target_soc": 0.53, "max_c_rate": 10.0}
