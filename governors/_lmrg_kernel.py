@@ -676,15 +676,14 @@ _KERNELS = (
     chebyshev_action,
     _matvecs,
     _accumulate,
-    _a22_rows,
-    _rows_times_rhs,
-    _predict_cell,
-    batch_predict,
-    batch_predict_serial,
-    batch_action,
-    batch_action_serial,
 )
+#: What :class:`~governors.batch_lmrg.BatchLMRG` compiles besides, serial and threaded.
+_BATCH_KERNELS = {
+    False: (_a22_rows, _rows_times_rhs, _predict_cell, batch_predict_serial, batch_action_serial),
+    True: (_a22_rows, _rows_times_rhs, _predict_cell, batch_predict, batch_action),
+}
 _announced = False
+_announced_batch = {False: False, True: False}
 
 
 def _will_compile(kernel) -> bool:
@@ -698,17 +697,26 @@ def _will_compile(kernel) -> bool:
         return False
 
 
-def announce_compilation() -> None:
+def announce_compilation(batch: bool | None = None) -> None:
     """Say once per process, on stderr, that the LMRG kernel is about to be compiled.
 
     Called before the first prediction; prints only when numba will compile (not when it
-    loads its on-disk cache, which takes well under a second).
+    loads its on-disk cache, which takes well under a second). ``batch``: ``None`` for a
+    single LMRG, ``False`` / ``True`` for a serial / threaded
+    :class:`~governors.batch_lmrg.BatchLMRG` (its kernels are checked too, once each).
     """
     global _announced
-    if _announced:
-        return
-    _announced = True
-    if any(_will_compile(k) for k in _KERNELS):
+    if batch is None:
+        if _announced:
+            return
+        _announced = True
+        kernels = _KERNELS
+    else:
+        if _announced_batch[batch]:
+            return
+        _announced_batch[batch] = True
+        kernels = _KERNELS + _BATCH_KERNELS[batch]
+    if any(_will_compile(k) for k in kernels):
         print(
             "governors: compiling the LMRG kernel on first use (numba, 5-20 s with the "
             "model's linearisation, once; cached afterwards)",

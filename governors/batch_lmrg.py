@@ -362,7 +362,6 @@ class BatchLMRG:
     def _call_batched(
         self, idx: list[int], states: list[State], refs: list[float]
     ) -> list[GovernorResult]:
-        _kern.announce_compilation()
         m = self.model
         govs = [self.governors[i] for i in idx]
         lin = [g._lin_point(s) for g, s in zip(govs, states, strict=True)]
@@ -405,6 +404,7 @@ class BatchLMRG:
         g0 = govs[0]
         iv = g0._iv
         parallel = self.threads > 1 and n > 1
+        _kern.announce_compilation(batch=parallel)
         if parallel and _numba.get_num_threads() != self.threads:
             _numba.set_num_threads(self.threads)
         kernel = _kern.batch_predict if parallel else _kern.batch_predict_serial

@@ -279,3 +279,23 @@ def test_governed_vector_env_with_batch_lmrg_equals_sync_of_governor_wrappers():
             betas += r1[4]["beta"][r1[4]["_beta"]].tolist()
     assert ends >= n
     assert min(betas) < 1.0  # the governor was active
+
+
+def test_compile_notice_of_the_batch_kernels_is_their_own(monkeypatch, capsys):
+    from types import SimpleNamespace
+
+    from governors import _lmrg_kernel as kern
+
+    cold = SimpleNamespace(
+        signatures=[], _cache=SimpleNamespace(_cache_file=SimpleNamespace(_load_index=dict))
+    )
+    monkeypatch.setattr(kern, "_KERNELS", ())
+    monkeypatch.setattr(kern, "_BATCH_KERNELS", {False: (), True: (cold,)})
+    monkeypatch.setattr(kern, "_announced", False)
+    monkeypatch.setattr(kern, "_announced_batch", {False: False, True: False})
+    kern.announce_compilation()  # a single LMRG: its kernels are ready
+    kern.announce_compilation(batch=False)
+    assert "compiling" not in capsys.readouterr().err
+    kern.announce_compilation(batch=True)
+    kern.announce_compilation(batch=True)  # once per process
+    assert capsys.readouterr().err.count("compiling the LMRG kernel") == 1
