@@ -3,7 +3,7 @@
 Two measurements on the same trajectory (the scale benchmark's: N cells from SOC 0.5, per-cell
 currents uniform in [-1, 1] C, new every 10 steps, 1 s steps; or a long step with ``--long``):
 
-1. *Counts*: the Newton kernel run as Python (``newton_step.py_func``) with counting
+1. *Counts*: the Newton kernel run as Python (``newton_step_ws.py_func``) with counting
    wrappers around its compiled parts, so every call of the residual assembly (with and
    without the Jacobian), the banded LU, the band solve and the flux projection is counted
    per step. The kernel's arithmetic is that of the compiled one (the parts are the
@@ -60,8 +60,11 @@ def count_calls(
 
     def py_newton(y, hist, gam, I, thermal, tol, max_iter, project, sens, *kd):
         counts["newton_step"] += 1
-        r = _k.newton_step.py_func(
-            y, hist, gam, I, thermal, _k.KernelData(*kd), tol, max_iter, project, sens
+        kdt = _k.KernelData(*kd)
+        nf, ni = _k.newton_work_size(kdt)
+        fw, iw = np.empty(nf), np.empty(ni, dtype=np.int64)
+        r = _k.newton_step_ws.py_func(
+            y, hist, gam, I, thermal, kdt, tol, max_iter, project, sens, fw, iw
         )
         counts["iterations"] += r[1]
         return r

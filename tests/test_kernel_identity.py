@@ -58,3 +58,46 @@ def test_residual_only_and_ocp_reuse_are_bit_identical(name, thermal):
         assert np.abs(R0).max() > 0.0
         checked += 1
     assert checked == 6
+
+
+@pytest.mark.parametrize("name,thermal", [("paper", True), ("chen2020", False)])
+def test_skipping_the_final_residual_is_bit_identical(name, thermal, monkeypatch):
+    """A converging full Newton step skips its residual (only the acceptance test reads it):
+    the compiled step equals, bit for bit, the Python-run kernel that assembles it."""
+    model = DFN(name, thermal=thermal)
+    kd, eng = model._engine.kd, model._engine
+    tol, max_iter, project = model.newton_tol, model.max_newton, bool(eng.project)
+    nf, ni = _k.newton_work_size(kd)
+    taken = []
+    real_test = _k._converged_after
+
+    def never(unorm, prev, tol):
+        taken.append(real_test(unorm, prev, tol))
+        return False  # always assemble the final residual and test it (the old kernel)
+
+    s = model.initial_state(soc=0.5)
+    checked = 0
+    for k, h in enumerate((1.0, 1.0, 5.0, 1.0, 30.0, 60.0, 1.0, 2.0)):
+        cur = (1.0 if k % 2 else -2.0) * model.one_c
+        y0 = np.concatenate([s.x, s.z])
+        res = []
+        for compiled in (True, False):
+            y, sens = y0.copy(), np.zeros(model.n)
+            if compiled:
+                r = _k.newton_step(y, s.x.copy(), h, cur, thermal, kd, tol, max_iter, project, sens)
+            else:
+                monkeypatch.setattr(_k, "_converged_after", never)
+                fw, iw = np.empty(nf), np.empty(ni, dtype=np.int64)
+                r = _k.newton_step_ws.py_func(
+                    y, s.x.copy(), h, cur, thermal, kd, tol, max_iter, project, sens, fw, iw
+                )
+                monkeypatch.setattr(_k, "_converged_after", real_test)
+            res.append((r, y, sens))
+        (r1, y1, s1), (r2, y2, s2) = res
+        assert r1 == r2 and r1[0] == 0
+        assert np.array_equal(y1.view(np.int64), y2.view(np.int64))
+        assert np.array_equal(s1.view(np.int64), s2.view(np.int64))
+        s, _ = model.step(s, cur, h)
+        checked += 1
+    assert checked == 8
+    assert sum(taken) >= 8  # the shortcut's test passed in every step (once each, at least)

@@ -203,6 +203,7 @@ def _step_system(
     fT = 0.0
 
     # ---------------- electrolyte diffusion and charge, face by face
+    lcr = np.log(max(x[0], cfl))  # log of the clipped c of the face's right cell, carried on
     for f in range(N - 1):
         cl = x[f]
         cr = x[f + 1]
@@ -237,7 +238,7 @@ def _step_system(
         sl = dx[f] / (2.0 * kap[f] * Bru[f])
         sr = dx[f + 1] / (2.0 * kap[f + 1] * Bru[f + 1])
         sig = sl + sr
-        lcl = np.log(ccl)
+        lcl = lcr  # the previous face's right cell: the same argument, the same bits
         lcr = np.log(ccr)
         pel = z[f]
         per = z[f + 1]
@@ -645,9 +646,10 @@ def _materials_pu(
 
     ``pu[0, e]`` is a stoichiometry where :func:`_project_fluxes` evaluated the OCP of cell
     ``e``, ``pu[1, e]`` its value: with ``jac`` False (the slope not needed), an equal
-    ``th[e]`` takes that value. The heat OCP at ``thb[e]`` equal to ``th[e]`` (heat OCP at the
-    surface) takes the surface OCP and slope. A function's value at the same argument is the
-    same bits, so the results are those of evaluating everything.
+    ``th[e]`` takes that value; with a third row ``pu[2, e]`` (the slope there), so does an
+    assembly with ``jac`` True, value and slope. The heat OCP at ``thb[e]`` equal to
+    ``th[e]`` (heat OCP at the surface) takes the surface OCP and slope. A function's value
+    at the same argument is the same bits, so the results are those of evaluating everything.
     """
     dims, is_n, cmax_e, C0_e, w_e = kd.dims, kd.is_n, kd.cmax_e, kd.C0_e, kd.Hw_e
     d0_e, Hd0_e, mk, mp, cfl = kd.d0_e, kd.Hd0_e, kd.mk, kd.mp, kd.sc[S_CFLOOR]
@@ -669,7 +671,7 @@ def _materials_pu(
         thb[e] = accb / cmax_e[e]
     # (+0 and -0 compare equal but may differ as arguments: never reused)
     hits = 0
-    if not jac and pu.shape[1] == Ne:
+    if pu.shape[1] == Ne and (not jac or pu.shape[0] > 2):
         for e in range(Ne):
             if th[e] == pu[0, e] and th[e] != 0.0:
                 hits += 1
@@ -680,6 +682,8 @@ def _materials_pu(
         for e in range(Ne):
             if th[e] == pu[0, e] and th[e] != 0.0:
                 U[e] = pu[1, e]
+                if jac:
+                    dU[e] = pu[2, e]  # (a slope stored with the value: three rows)
             else:
                 _ocp_at(kd, e, th, U, dU)
     if thermal:
@@ -717,7 +721,7 @@ def _project_fluxes(y, kd, tmp):  # pragma: no cover - compiled
 def _project_fluxes_pu(y, kd, tmp, pu):  # pragma: no cover - compiled
     """:func:`_project_fluxes`; with ``pu`` of shape (2, Ne), the stoichiometry and OCP
     value of its last OCP evaluation per cell go to ``pu[0]`` and ``pu[1]`` (see
-    :func:`_materials_pu`)."""
+    :func:`_materials_pu`); with shape (3, Ne), its slope to ``pu[2]`` too."""
     sc, dims, elec, is_n, cmax_e = kd.sc, kd.dims, kd.elec, kd.is_n, kd.cmax_e
     k_e, Ek_e, Rf_e, C0_e, d0_e = kd.k_e, kd.Ek_e, kd.Rf_e, kd.C0_e, kd.d0_e
     Ds_ref, E_Ds, mk, mp = kd.Ds_ref, kd.E_Ds, kd.mk, kd.mp
@@ -746,6 +750,8 @@ def _project_fluxes_pu(y, kd, tmp, pu):  # pragma: no cover - compiled
             if pu.shape[1] == Ne:
                 pu[0, e] = tmp[0]
                 pu[1, e] = tmp[1]
+                if pu.shape[0] > 2:
+                    pu[2, e] = tmp[2]
             csc = min(max(cs, theps * cmax), (1.0 - theps) * cmax)
             ce = max(y[k], cfl)
             if Ek_e[e] != ek_at:  # once per distinct activation energy
@@ -778,6 +784,22 @@ def _residual_norm(R, res_scale):
     return m
 
 
+#: :func:`newton_step` refactorises while the scaled update exceeds this (full Newton)
+FULL_NEWTON_ABOVE = 1e-3
+
+
+@njit(cache=True, error_model="numpy")
+def _converged_after(unorm, prev, tol):  # pragma: no cover - compiled
+    """Whether :func:`newton_step` stops after a full step with scaled update ``unorm``
+    (previous one ``prev``, -1 after a refactorisation): its stopping test."""
+    if unorm < tol:
+        return True
+    if prev > 0.0:
+        rate = unorm / prev
+        return rate < 1.0 and rate / (1.0 - rate) * unorm < tol
+    return False
+
+
 @njit(cache=True, error_model="numpy")
 def _refactor_after(lam, unorm, prev, tol):  # pragma: no cover - compiled
     """Whether :func:`newton_step` refactorises after accepting a step ``lam`` with scaled
@@ -793,7 +815,18 @@ def _refactor_after(lam, unorm, prev, tol):  # pragma: no cover - compiled
             return False
         if rate > 0.1:
             return True
-    return unorm > 1e-3
+    return unorm > FULL_NEWTON_ABOVE
+
+
+@njit(cache=True, error_model="numpy")
+def newton_work_size(kd):  # pragma: no cover - compiled
+    """Lengths ``(float, int)`` of the work arrays :func:`newton_step_ws` takes."""
+    dims, kl, ku = kd.dims, kd.kl, kd.ku
+    N, Ne, nr = dims[0], dims[1], dims[3]
+    n = 2 * N + Ne * (nr + 2) + 1
+    nb = n - 1
+    size = (2 * kl + ku + 1) * nb + 2 * nb + 1
+    return 3 * size + 4 * n + nb + 14 * max(N, Ne) + 3 + 3 * Ne, nb
 
 
 @njit(cache=True, error_model="numpy")
@@ -814,6 +847,21 @@ def newton_step(
     ``index``.
     On success ``sens`` holds ``dy/dI`` of the step (from the last factorisation), the
     caller's predictor for the next step after a current change.
+    """
+    nf, ni = newton_work_size(kd)
+    return newton_step_ws(
+        y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, np.empty(nf),
+        np.empty(ni, dtype=np.int64),
+    )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def newton_step_ws(
+    y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, fw, iw
+):  # pragma: no cover - compiled
+    """:func:`newton_step` in caller-owned work arrays (no allocation): ``fw`` float64 and
+    ``iw`` int64, at least the lengths :func:`newton_work_size` gives; their contents on
+    entry do not matter (the same bits as with fresh arrays).
     """
     dims, dx, elec, is_n, cmax_e = kd.dims, kd.dx, kd.elec, kd.is_n, kd.cmax_e
     C0_e, d0_e, Ds_ref, E_Ds, sc = kd.C0_e, kd.d0_e, kd.Ds_ref, kd.E_Ds, kd.sc
@@ -840,23 +888,41 @@ def newton_step(
     Rg, Tref = sc[S_RG], sc[S_TREF]
     L = 2 * kl + ku + 1
     size = L * nb + 2 * nb + 1
-    # work arrays: no zeroing needed (assembly zeroes what it fills, the LU works on a copy)
-    R = np.empty(n)  # residual at the current iterate y
-    W = np.empty(size)  # Jacobian at y, when wvalid
-    Rt = np.empty(n)  # residual at a trial point
-    Wt = np.empty(size)  # Jacobian at a trial point
-    Wf = np.empty(size)  # the factorised matrix
+    m = max(N, Ne)
+    if fw.size < 3 * size + 4 * n + nb + 14 * m + 3 + 3 * Ne or iw.size < nb:
+        return 7, 0, -1, 0.0
+    # work arrays, views of fw: no zeroing needed (assembly zeroes what it fills, the LU
+    # works on a copy)
+    o = 0
+    R = fw[o : o + n]  # residual at the current iterate y
+    o += n
+    W = fw[o : o + size]  # Jacobian at y, when wvalid
+    o += size
+    Rt = fw[o : o + n]  # residual at a trial point
+    o += n
+    Wt = fw[o : o + size]  # Jacobian at a trial point
+    o += size
+    Wf = fw[o : o + size]  # the factorised matrix
+    o += size
     abT = Wf[: L * nb].reshape((nb, L))
     uf = Wf[L * nb : L * nb + nb]
     vf = Wf[L * nb + nb : L * nb + 2 * nb]
-    ipiv = np.empty(nb, dtype=np.int64)
-    rb = np.empty(nb)
-    d = np.empty(n)
-    yt = np.empty(n)
-    mw = np.zeros((14, max(N, Ne)))  # material values at an iterate (see assemble)
-    tmp3 = np.empty(3)
-    # OCP values of the last flux projection (see _materials_pu); none yet
-    pu = np.full((2, Ne if project else 0), np.nan)
+    ipiv = iw[:nb]
+    rb = fw[o : o + nb]
+    o += nb
+    d = fw[o : o + n]
+    o += n
+    yt = fw[o : o + n]
+    o += n
+    mw = fw[o : o + 14 * m].reshape((14, m))  # material values at an iterate (see assemble)
+    o += 14 * m
+    mw[:, :] = 0.0
+    tmp3 = fw[o : o + 3]
+    o += 3
+    # OCP values and slopes of the last flux projection (see _materials_pu); none yet
+    npu = Ne if project else 0
+    pu = fw[o : o + 3 * npu].reshape((3, npu))
+    pu[:, :] = np.nan
 
     def assemble_at(yy, RR, WW, jac):
         _assemble(yy[:nx], yy[nx:], I, hist, gam, thermal, kd, mw, RR, WW, jac, pu)
@@ -913,6 +979,7 @@ def newton_step(
         # line search on the scaled residual, fluxes projected on their kinetics
         lam = 1.0
         accepted = False
+        converged = False
         need = True
         for _ls in range(12):
             for k in range(n):
@@ -924,6 +991,12 @@ def newton_step(
                     a = abs(yt[k] - y[k]) * inv_scale[k]
                     if a > unorm:
                         unorm = a
+            if lam == 1.0 and _converged_after(unorm, prev, tol):
+                # the full step ends the iteration (the decisions below): its residual is
+                # not needed, as the step is accepted whenever it is smaller than 1e-9
+                # (always, on every step of scripts/fingerprint_steps.py)
+                converged = True
+                break
             # will the next iteration factorise the Jacobian at yt, if accepted? (the
             # decisions below, which depend on lam, unorm and prev only) If not, the trial
             # needs its residual only.
@@ -935,6 +1008,12 @@ def newton_step(
             if not fresh:
                 break
             lam *= 0.5
+        if converged:
+            for k in range(n):
+                y[k] = yt[k]
+            status = 0
+            its = it + 1
+            break
         if not accepted:
             if fresh:
                 return 3, it + 1, -1, 0.0
@@ -962,7 +1041,7 @@ def newton_step(
                 break
             if rate > 0.1:
                 refactor = True
-        if unorm > 1e-3:
+        if unorm > FULL_NEWTON_ABOVE:
             refactor = True  # far from the solution: keep full Newton
         prev = unorm
     if status != 0:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import types
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
 from . import kernel as _k
 from .kernel import KernelData, OutputData
@@ -26,6 +26,9 @@ from .kernel import KernelData, OutputData
 K_SKIPPED = -1  # inactive cell, copied
 # > 0: the single kernel's Newton status (1-6), or 8: voltage <= 0 after a converged step
 K_VOLTAGE = 8
+
+#: chunks of cells per thread in :func:`batch_step` (load balance against per-chunk setup)
+CHUNKS_PER_THREAD = 4
 
 # _cell_kd / _cell_od below spell out the fields by position
 if len(KernelData._fields) != 30 or len(OutputData._fields) != 16:  # pragma: no cover
@@ -95,7 +98,7 @@ def _cell_od(ods, p):  # pragma: no cover - compiled
 @njit(parallel=True, cache=True, error_model="numpy")
 def batch_step(
     X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS,
-    I, H, ACT, pidx, thermal, tol, max_iter, project, v_pos,
+    I, H, ACT, pidx, thermal, tol, max_iter, project, v_pos, n_chunks,
     Xn, Zn, XPn, ZPn, SENSn, TIMEn, CURn, CURPn, DTPn, HASSn, status, OUT,
     *data,
 ):  # fmt: skip  # pragma: no cover - compiled
@@ -103,89 +106,115 @@ def batch_step(
 
     Rows of cells that are not stepped (inactive or failed) are copied unchanged, their
     outputs are those of the old state. ``OUT`` is ``(n_outputs, N)``; ``v_pos`` the voltage
-    row; ``data`` the stacked :class:`KernelData` fields then the :class:`OutputData` ones
-    (separate arguments: numba's dispatcher types them far faster than nested tuples).
+    row; ``n_chunks`` how many pieces the cells are cut into for the threads; ``data`` the
+    stacked :class:`KernelData` fields then the :class:`OutputData` ones (separate
+    arguments: numba's dispatcher types them far faster than nested tuples).
     """
     N = X.shape[0]
     nx = X.shape[1]
     nz = Z.shape[1]
     n = nx + nz
     n_out = OUT.shape[0]
-    n_other = 0  # cells not stepped here (skipped or failed)
-    for i in prange(N):
-        p = pidx[i]
-        od = _cell_od(data, p)
+    nf, ni = _k.newton_work_size(_cell_kd(data, pidx[0])) if N > 0 else (0, 0)
+    # ``n_chunks`` contiguous chunks of cells (a few per thread: balance), each with its own
+    # work arrays allocated once (no allocation per cell)
+    n_chunks = max(1, min(N, n_chunks))
+    for c in prange(n_chunks):
+        fw = np.empty(nf)
+        iw = np.empty(ni, dtype=np.int64)
         o = np.empty(n_out)
-        stepped = False
-        st = K_SKIPPED
-        if ACT[i]:
-            kd = _cell_kd(data, p)
-            h = H[i]
-            Ii = I[i]
-            omega = h / DTP[i]  # NaN without history: backward Euler below
-            if omega <= 2.4:
-                a1 = (1 + omega) ** 2 / (1 + 2 * omega)
-                a2 = omega**2 / (1 + 2 * omega)
-                gam = h * (1 + omega) / (1 + 2 * omega)
-                xp = XP[i]
-                zp = ZP[i]
-                same = Ii == CUR[i] and CUR[i] == CURP[i]
-            else:
-                a1, a2, omega, gam = 1.0, 0.0, 0.0, h
-                xp = X[i]
-                zp = Z[i]
-                same = False
-            use_sens = HASS[i] and Ii != CUR[i] and DTP[i] == h
-            dI = Ii - CUR[i] if use_sens else 0.0
-            sens_in = SENS[i] if use_sens else np.empty(0)
-            y = np.empty(n)
-            hist = np.empty(nx)
-            _k.bdf_guess(X[i], xp, Z[i], zp, sens_in, a1, a2, omega, same, dI, y, hist)
-            sens = SENSn[i]
-            st, _its, _idx, _val = _k.newton_step(
-                y, hist, gam, Ii, thermal, kd, tol, max_iter, project, sens
-            )
-            if st == 0:
-                t_new = TIME[i] + h
-                _k.scalar_outputs(y[:nx], y[nx:], Ii, t_new, od, o)
-                if not o[v_pos] > 0.0:
-                    st = K_VOLTAGE
-                else:
-                    stepped = True
-                    for k in range(nx):
-                        Xn[i, k] = y[k]
-                        XPn[i, k] = X[i, k]
-                    for k in range(nz):
-                        Zn[i, k] = y[nx + k]
-                        ZPn[i, k] = Z[i, k]
-                    TIMEn[i] = t_new
-                    CURn[i] = Ii
-                    CURPn[i] = CUR[i]
-                    DTPn[i] = h
-                    HASSn[i] = True
-        status[i] = st
-        if st != 0:
+        y = np.empty(n)
+        hist = np.empty(nx)
+        for i in range(c * N // n_chunks, (c + 1) * N // n_chunks):
+            _cell_step(
+                i, X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS, I, H, ACT, pidx, thermal,
+                tol, max_iter, project, v_pos, Xn, Zn, XPn, ZPn, SENSn, TIMEn, CURn, CURPn,
+                DTPn, HASSn, status, OUT, data, fw, iw, o, y, hist,
+            )  # fmt: skip
+    n_other = 0  # cells not stepped here (skipped or failed)
+    for i in range(N):
+        if status[i] != 0:
             n_other += 1
-        if not stepped:
-            for k in range(nx):
-                Xn[i, k] = X[i, k]
-                XPn[i, k] = XP[i, k]
-            for k in range(nz):
-                Zn[i, k] = Z[i, k]
-                ZPn[i, k] = ZP[i, k]
-            for k in range(n):
-                SENSn[i, k] = SENS[i, k]
-            TIMEn[i] = TIME[i]
-            CURn[i] = CUR[i]
-            CURPn[i] = CURP[i]
-            DTPn[i] = DTP[i]
-            HASSn[i] = HASS[i]
-            if st == K_SKIPPED:
-                _k.scalar_outputs(X[i], Z[i], CUR[i], TIME[i], od, o)
-        if st <= 0:
-            for k in range(n_out):
-                OUT[k, i] = o[k]
     return n_other
+
+
+@njit(cache=True, error_model="numpy")
+def _cell_step(
+    i, X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS, I, H, ACT, pidx, thermal, tol, max_iter,
+    project, v_pos, Xn, Zn, XPn, ZPn, SENSn, TIMEn, CURn, CURPn, DTPn, HASSn, status, OUT,
+    data, fw, iw, o, y, hist,
+):  # fmt: skip  # pragma: no cover - compiled
+    """Cell ``i`` of :func:`batch_step`, in the work arrays ``fw, iw, o, y, hist``."""
+    nx = X.shape[1]
+    nz = Z.shape[1]
+    n = nx + nz
+    n_out = OUT.shape[0]
+    p = pidx[i]
+    od = _cell_od(data, p)
+    stepped = False
+    st = K_SKIPPED
+    if ACT[i]:
+        kd = _cell_kd(data, p)
+        h = H[i]
+        Ii = I[i]
+        omega = h / DTP[i]  # NaN without history: backward Euler below
+        if omega <= 2.4:
+            a1 = (1 + omega) ** 2 / (1 + 2 * omega)
+            a2 = omega**2 / (1 + 2 * omega)
+            gam = h * (1 + omega) / (1 + 2 * omega)
+            xp = XP[i]
+            zp = ZP[i]
+            same = Ii == CUR[i] and CUR[i] == CURP[i]
+        else:
+            a1, a2, omega, gam = 1.0, 0.0, 0.0, h
+            xp = X[i]
+            zp = Z[i]
+            same = False
+        use_sens = HASS[i] and Ii != CUR[i] and DTP[i] == h
+        dI = Ii - CUR[i] if use_sens else 0.0  # (SENS[i] unread with dI = 0)
+        _k.bdf_guess(X[i], xp, Z[i], zp, SENS[i], a1, a2, omega, same, dI, y, hist)
+        sens = SENSn[i]
+        st, _its, _idx, _val = _k.newton_step_ws(
+            y, hist, gam, Ii, thermal, kd, tol, max_iter, project, sens, fw, iw
+        )
+        if st == 0:
+            t_new = TIME[i] + h
+            _k.scalar_outputs(y[:nx], y[nx:], Ii, t_new, od, o)
+            if not o[v_pos] > 0.0:
+                st = K_VOLTAGE
+            else:
+                stepped = True
+                for k in range(nx):
+                    Xn[i, k] = y[k]
+                    XPn[i, k] = X[i, k]
+                for k in range(nz):
+                    Zn[i, k] = y[nx + k]
+                    ZPn[i, k] = Z[i, k]
+                TIMEn[i] = t_new
+                CURn[i] = Ii
+                CURPn[i] = CUR[i]
+                DTPn[i] = h
+                HASSn[i] = True
+    status[i] = st
+    if not stepped:
+        for k in range(nx):
+            Xn[i, k] = X[i, k]
+            XPn[i, k] = XP[i, k]
+        for k in range(nz):
+            Zn[i, k] = Z[i, k]
+            ZPn[i, k] = ZP[i, k]
+        for k in range(n):
+            SENSn[i, k] = SENS[i, k]
+        TIMEn[i] = TIME[i]
+        CURn[i] = CUR[i]
+        CURPn[i] = CURP[i]
+        DTPn[i] = DTP[i]
+        HASSn[i] = HASS[i]
+        if st == K_SKIPPED:
+            _k.scalar_outputs(X[i], Z[i], CUR[i], TIME[i], od, o)
+    if st <= 0:
+        for k in range(n_out):
+            OUT[k, i] = o[k]
 
 
 def _renamed(fn, name: str):
@@ -275,11 +304,12 @@ class BatchKernel:
         status = np.empty(N, dtype=np.int64)
         out = np.empty((self.n_out, N))
         kernel = batch_step if parallel else batch_step_serial
+        n_chunks = CHUNKS_PER_THREAD * get_num_threads() if parallel else 1
         n_other = kernel(
             bs.x, bs.z, bs.x_prev, bs.z_prev, bs.sens, bs.time, bs.current, bs.current_prev,
             bs.dt_prev, bs.has_sens,
             I, H, act, self.batch.param_index, self.batch.thermal, self.tol, self.max_iter,
-            self.project, self.v_pos,
+            self.project, self.v_pos, n_chunks,
             new["x"], new["z"], new["x_prev"], new["z_prev"], new["sens"], new["time"],
             new["current"], new["current_prev"], new["dt_prev"], new["has_sens"], status, out,
             *self.data,
