@@ -488,7 +488,8 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
         nt = int(prm[6])
         for i in range(n):
             t = s * xs[i]
-            ex = c1 * np.exp(c2 * t)
+            # exp(0 t) = 1 exactly at a finite t: skipped (NaN or inf t still go through exp)
+            ex = c1 if c2 == 0.0 and abs(t) < np.inf else c1 * np.exp(c2 * t)
             g0 = c0 + ex
             g1 = c2 * ex
             g2 = c2 * c2 * ex
