@@ -376,3 +376,32 @@ def test_concatenate_and_take_move_rows_between_batches():
         small.take(big, stepped, [0, 1, 2])
     with pytest.raises(ValueError, match="rows: a row's model is not interchangeable"):
         small.take(big, stepped, [1, 0])
+
+
+@pytest.mark.parametrize("n_cells", [1, 11])
+def test_threaded_chunks_cover_every_cell_once(n_cells):
+    """The threaded kernel cuts the cells into chunks (a few per thread, uneven here): every
+    cell is stepped once per call, bit for bit as the serial kernel and its single model,
+    and an inactive cell keeps its state."""
+    cp = {"k_n": np.resize([1e-5, 2e-5, 3e-5], n_cells)}  # three distinct models
+    serial = BatchDFN("paper", n_cells, cell_params=cp, threads=1)
+    threaded = BatchDFN("paper", n_cells, cell_params=cp, threads=2)
+    socs = np.linspace(0.3, 0.7, n_cells)
+    a = serial.initial_state(soc=socs)
+    b = threaded.initial_state(soc=socs)
+    singles = [serial.model_of(i).initial_state(soc=float(socs[i])) for i in range(n_cells)]
+    rng = np.random.default_rng(3)
+    act = np.ones(n_cells, dtype=bool)
+    act[n_cells // 2] = n_cells == 1  # one cell held (unless it is the only one)
+    for _ in range(8):
+        I = rng.uniform(-1.5, 1.5, n_cells) * serial.one_c
+        a, oa = serial.step(a, I, 1.0, active=act)
+        b, ob = threaded.step(b, I, 1.0, active=act)
+        np.testing.assert_array_equal(oa.matrix, ob.matrix)
+        np.testing.assert_array_equal(oa.status, ob.status)
+        for f in ("x", "z", "sens", "time"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+        for i in np.flatnonzero(act).tolist():
+            singles[i], out = serial.model_of(i).step(singles[i], float(I[i]), 1.0)
+            _assert_cell_equal(threaded, b, i, singles[i], out.as_dict(), ob)
+    assert (b.time[act] == 8.0).all() and (b.time[~act] == 0.0).all()
