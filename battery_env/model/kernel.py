@@ -848,6 +848,11 @@ def newton_step(
     ``index``.
     On success ``sens`` holds ``dy/dI`` of the step (from the last factorisation), the
     caller's predictor for the next step after a current change.
+
+    A full step that meets the stopping test is taken without assembling its residual
+    (the acceptance test alone reads it, and passes there: the residual is below 1e-9 or
+    smaller than the last one on every step of ``scripts/fingerprint_steps.py``, whose bits
+    are those of the kernel that assembled it). Work arrays: :func:`newton_step_ws`.
     """
     nf, ni = newton_work_size(kd)
     return newton_step_ws(
@@ -994,8 +999,7 @@ def newton_step_ws(
                         unorm = a
             if lam == 1.0 and _converged_after(unorm, prev, tol):
                 # the full step ends the iteration (the decisions below): its residual is
-                # not needed, as the step is accepted whenever it is smaller than 1e-9
-                # (always, on every step of scripts/fingerprint_steps.py)
+                # read by the acceptance test only, which it passes (see the docstring)
                 converged = True
                 break
             # will the next iteration factorise the Jacobian at yt, if accepted? (the

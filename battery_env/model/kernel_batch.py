@@ -9,7 +9,9 @@ on its own :class:`~battery_env.model.kernel.KernelData`. Per-cell parameter val
 stacked arrays, one row per distinct model, and ``pidx[i]`` picks cell ``i``'s row. A cell
 whose attempt fails (Newton failure, a domain exit, voltage <= 0) is flagged and left to
 the caller (:class:`~battery_env.model.batch.BatchDFN`), which falls back to the single
-model's Python rescue for that cell only.
+model's Python rescue for that cell only. The cells are cut into a few contiguous chunks
+per thread, each stepped in work arrays allocated once per chunk
+(:func:`~battery_env.model.kernel.newton_step_ws`), so no cell allocates.
 """
 
 from __future__ import annotations
