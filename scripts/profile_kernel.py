@@ -5,9 +5,10 @@ currents uniform in [-1, 1] C, new every 10 steps, 1 s steps; or a long step wit
 
 1. *Counts*: the Newton kernel run as Python (``newton_step_ws.py_func``) with counting
    wrappers around its compiled parts, so every call of the residual assembly (with and
-   without the Jacobian), the banded LU, the band solve and the flux projection is counted
-   per step. The kernel's arithmetic is that of the compiled one (the parts are the
-   compiled functions), so the counts are those of the compiled step.
+   without the Jacobian), the banded LU, the band solve (one or two right-hand sides) and
+   the flux projection is counted per step. The kernel's arithmetic is that of the
+   compiled one (the parts are the compiled functions), so the counts are those of the
+   compiled step.
 2. *Costs*: CPU microseconds of one call of each part, compiled, at a state of the
    trajectory (best of a few repeats); the product gives the step's budget, next to the
    measured CPU time of one whole compiled ``newton_step``, one ``DFN.step`` (the Python
@@ -34,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 from battery_env import DFN, BatchDFN, constraints  # noqa: E402
 from battery_env.model import kernel as _k  # noqa: E402
 
-_PARTS = ("_assemble", "band_lu", "band_solve", "_project_fluxes_pu")
+_PARTS = ("_assemble", "band_lu", "band_solve", "band_solve_2", "_project_fluxes_pu")
 
 
 def count_calls(
@@ -124,6 +125,7 @@ def part_costs(model: DFN, reps: int = 2000) -> dict[str, float]:
         abT = Wf[: L * nb].reshape((nb, L))
         _k.band_lu(abT, kl, ku, ipiv)
         rb = np.empty(nb)
+        rb2 = np.empty(nb)
         tmp3 = np.empty(3)
         yt = y0.copy()
         sens = np.empty(y0.size)
@@ -141,6 +143,10 @@ def part_costs(model: DFN, reps: int = 2000) -> dict[str, float]:
             elif which == 3:
                 rb[:] = 1.0
                 _k.band_solve(abT, kl, ku, ipiv, rb)
+            elif which == 7:
+                rb[:] = 1.0
+                rb2[:] = 2.0
+                _k.band_solve_2(abT, kl, ku, ipiv, rb, rb2)
             elif which == 4:
                 yt[:] = y0
                 _k._project_fluxes(yt, kd, tmp3)
@@ -159,6 +165,7 @@ def part_costs(model: DFN, reps: int = 2000) -> dict[str, float]:
         "_project_fluxes_pu",
         "scalar_outputs",
         "newton_step (whole)",
+        "band_solve_2",
     )
     best = dict.fromkeys(names, np.inf)
     for which in range(len(names)):
@@ -225,7 +232,7 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---:|---:|---:|")
     total = 0.0
     for name in ("assemble+jac", "assemble (residual only)", "band_lu", "band_solve",
-                 "_project_fluxes_pu"):  # fmt: skip
+                 "band_solve_2", "_project_fluxes_pu"):  # fmt: skip
         c = counts[name] / n
         us = costs[name]
         total += c * us

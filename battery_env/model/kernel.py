@@ -618,6 +618,49 @@ def band_solve(abT, kl, ku, ipiv, b):  # pragma: no cover - compiled
             bs[q] -= cs[q] * bj
 
 
+@njit(cache=True, error_model="numpy")
+def band_solve_2(abT, kl, ku, ipiv, b, c):  # pragma: no cover - compiled
+    """:func:`band_solve` of two right-hand sides in one pass, overwriting ``b`` and ``c``:
+    each sees the same operations in the same order as alone (the same bits), and the
+    factors are read once."""
+    n = abT.shape[0]
+    kv = kl + ku
+    for j in range(n):
+        km = min(kl, n - 1 - j)
+        p = ipiv[j]
+        if p != j:
+            tmp = b[j]
+            b[j] = b[p]
+            b[p] = tmp
+            tmp = c[j]
+            c[j] = c[p]
+            c[p] = tmp
+        bj = b[j]
+        cj = c[j]
+        ls = abT[j, kv + 1 : kv + 1 + km]
+        if bj != 0.0:
+            bs = b[j + 1 : j + 1 + km]
+            for q in range(km):
+                bs[q] -= ls[q] * bj
+        if cj != 0.0:
+            cs = c[j + 1 : j + 1 + km]
+            for q in range(km):
+                cs[q] -= ls[q] * cj
+    for j in range(n - 1, -1, -1):
+        dg = abT[j, kv]
+        b[j] /= dg
+        c[j] /= dg
+        bj = b[j]
+        cj = c[j]
+        i0 = max(0, j - kv)
+        us = abT[j, kv + i0 - j : kv]
+        bs = b[i0:j]
+        cs = c[i0:j]
+        for q in range(j - i0):
+            bs[q] -= us[q] * bj
+            cs[q] -= us[q] * cj
+
+
 # ---------------------------------------------------------------- one whole implicit step
 @njit(cache=True, error_model="numpy")
 def _materials(
@@ -945,6 +988,7 @@ def newton_step_ws(
     its = max_iter
     for it in range(max_iter):
         fresh = refactor
+        solved = False  # rb holds this iteration's solve
         if refactor:
             # the Jacobian at y: assembled now if the step to y skipped it (the same
             # arithmetic as at the trial, so the same matrix), then factorised in place
@@ -959,14 +1003,19 @@ def newton_step_ws(
                 return 1, it, -1, 0.0
             den = Wf[size - 1]
             if thermal:
-                band_solve(abT, kl, ku, ipiv, uf)
+                # the temperature border and this iteration's update in one solve
+                for k in range(nb):
+                    rb[k] = R[border[k]]
+                band_solve_2(abT, kl, ku, ipiv, uf, rb)
+                solved = True
                 for k in range(nb):
                     den -= vf[k] * uf[k]
             refactor = False
             prev = -1.0
-        for k in range(nb):
-            rb[k] = R[border[k]]
-        band_solve(abT, kl, ku, ipiv, rb)
+        if not solved:
+            for k in range(nb):
+                rb[k] = R[border[k]]
+            band_solve(abT, kl, ku, ipiv, rb)
         num = R[iT]
         if thermal:
             for k in range(nb):
