@@ -72,9 +72,10 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     old_pkg = importlib.import_module(args.old)
     one_c = new_pkg.DFN(args.params).one_c
+    print(f"load average at the start: {os.getloadavg()}")
     print("| N | threads | old CPU us/cell-step | new CPU us/cell-step | CPU ratio | wall ratio "
-          "| new cell-steps/s (wall) | bit-identical |")  # fmt: skip
-    print("|---:|---:|---:|---:|---:|---:|---:|---|")
+          "| old cell-steps/s (wall) | new cell-steps/s (wall) | bit-identical |")  # fmt: skip
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---|", flush=True)
     for n in args.n:
         rng = np.random.default_rng(0)
         blocks = rng.uniform(-1.0, 1.0, size=(args.steps // 10 + 1, n)) * one_c
@@ -95,9 +96,10 @@ def main(argv: list[str] | None = None) -> None:
             print(
                 f"| {n} | {t} | {np.median(oc) / cs * 1e6:.1f} | {np.median(nc) / cs * 1e6:.1f} "
                 f"| {np.median(oc / nc):.3f} | {np.median(ow / nw):.3f} "
-                f"| {cs / np.median(nw):,.0f} | {same} |",
+                f"| {cs / np.median(ow):,.0f} | {cs / np.median(nw):,.0f} | {same} |",
                 flush=True,
             )
+    print(f"load average at the end: {os.getloadavg()}")
 
 
 if __name__ == "__main__":
