@@ -99,18 +99,20 @@ def test_short_steps_take_todays_path(models, name, monkeypatch):
     calls = []
     bdf = m._bdf_step
     monkeypatch.setattr(m, "_bdf_step", lambda *a, **k: calls.append(a[2]) or bdf(*a, **k))
-    # the compiled engine's checked internal steps run in one kernel call (h: argument 14)
-    fast = longstep._kr.checked_step_call
-    monkeypatch.setattr(
-        longstep._kr, "checked_step_call", lambda *a: calls.append(a[14]) or fast(*a)
-    )
+    # the compiled engine's internal steps run in one kernel call (the segment loop)
+    run = longstep._seg.run
+    monkeypatch.setattr(longstep._seg, "run", lambda *a: calls.append("loop") or run(*a))
     m.step(s_on, m.one_c, 60.0)
     assert calls == [60.0]
     calls.clear()
     s1, _ = m.step(s_on, m.one_c, 1.0)
     calls.clear()
-    m.step(s1, m.one_c, 61.0)
-    assert len(calls) > 1 and max(calls) < 61.0  # error-controlled internal steps
+    s2, _ = m.step(s1, m.one_c, 61.0)
+    assert calls == ["loop"]
+    seg = m.simulate_until(s1, m.one_c, 61.0)  # the same integration, with its trajectory
+    assert np.array_equal(seg.state.x, s2.x)
+    h = np.diff(seg.trajectory["time"])
+    assert h.size > 1 and h.max() < 61.0  # error-controlled internal steps
 
 
 # (set, start SOC, C-rate): full 1C discharges and charges to the voltage cut-off

@@ -24,6 +24,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from . import condensed as _cd
+from .condensed import Condensation
 from .kernel import (
     S_CTH,
     S_DVDI,
@@ -37,13 +39,13 @@ from .kernel import (
     _assemble,
     _project_fluxes_pu,
     _residual_norm,
-    band_lu,
-    band_solve,
 )
 
 #: positions in ``meta``
 KEEP_VALID, KEEP_GAM, KEEP_DEN, KEEP_NFAC, KEEP_NITER, KEEP_NRES, KEEP_NCALL = range(7)
-KEEP_META = 8
+#: the last contraction rate measured with the kept matrix, and the early-stop switch
+KEEP_RATE, KEEP_EARLY = 7, 8
+KEEP_META = 10
 #: defaults: reuse a matrix while ``|gam / gam_f - 1| <= GAM_TOL``; refactorise when the
 #: simplified iteration contracts slower than ``MAX_RATE`` per iteration
 GAM_TOL = 0.3
@@ -52,12 +54,21 @@ MAX_RATE = 0.3
 FAR = np.inf
 
 
-def keep_arrays(kd: KernelData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Empty ``(keep, ikeep, meta)`` for a model's :class:`KernelData` (no matrix kept yet)."""
-    n = int(kd.bpos.size)
-    nb = n - 1
-    size = (2 * int(kd.kl) + int(kd.ku) + 1) * nb + 2 * nb + 1
-    return np.empty(size), np.zeros(nb, dtype=np.int64), np.zeros(KEEP_META)
+def keep_arrays(
+    kd: KernelData, cond: Condensation | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Empty ``(keep, ikeep, meta)`` for a model's :class:`KernelData` (no matrix kept yet):
+    for the full banded matrix, or its condensed form with ``cond``
+    (:func:`~battery_env.model.condensed.build`)."""
+    nf, ni = _cd.storage(kd, _cd.band_only() if cond is None else cond)
+    return np.empty(nf), np.zeros(ni, dtype=np.int64), np.zeros(KEEP_META)
+
+
+@njit(cache=True, error_model="numpy")
+def _no_condensation():  # pragma: no cover - compiled
+    """:func:`~battery_env.model.condensed.band_only`, compiled."""
+    e = np.zeros(0, dtype=np.int64)
+    return Condensation(np.zeros(5, dtype=np.int64), e, e, e, e, e, e)
 
 
 @njit(cache=True, error_model="numpy")
@@ -77,37 +88,66 @@ def _refactor_after_keep(lam, unorm, prev, tol, max_rate, far):  # pragma: no co
 
 
 @njit(cache=True, error_model="numpy")
-def _attempt(
-    y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, reuse,
-    max_rate, far,
-):  # fmt: skip  # pragma: no cover - compiled
-    """One Newton solve (see the module docstring); ``reuse``: start from the kept matrix."""
+def _domain(y, kd):  # pragma: no cover - compiled
+    """Domain of a converged point, as :func:`~battery_env.model.kernel.newton_step` checks
+    it: ``(status, index, value)``, status 0, 5 (c_e <= 0) or 6 (a surface stoichiometry
+    outside its OCP-fit window)."""
     dims, is_n, cmax_e = kd.dims, kd.is_n, kd.cmax_e
     C0_e, d0_e, Ds_ref, E_Ds, sc = kd.C0_e, kd.d0_e, kd.Ds_ref, kd.E_Ds, kd.sc
-    border, kl, ku = kd.border, kd.kl, kd.ku
-    inv_scale, res_scale = kd.inv_scale, kd.res_scale
-    N, Ne = dims[0], dims[1]
-    nr = dims[3]
+    N, Ne, nr = dims[0], dims[1], dims[3]
+    nx = N + Ne * nr + 1
+    for k in range(N):
+        if y[k] <= 0.0:
+            return 5, k, y[k]
+    Rg, Tref = sc[S_RG], sc[S_TREF]
+    T = y[nx - 1]
+    Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
+    Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
+    for e in range(Ne):
+        Ds = Ds_n if is_n[e] == 1 else Ds_p
+        acc = d0_e[e] / Ds * y[nx + N + Ne + e]
+        for a in range(nr):
+            acc += C0_e[e, a] * y[N + e * nr + a]
+        t = acc / cmax_e[e]
+        neg = is_n[e] == 1
+        if t < (sc[S_WN_LO] if neg else sc[S_WP_LO]) or t > (sc[S_WN_HI] if neg else sc[S_WP_HI]):
+            return 6, e, t
+    return 0, -1, 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def _attempt(
+    y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, reuse,
+    max_rate, far, cond,
+):  # fmt: skip  # pragma: no cover - compiled
+    """One Newton solve (see the module docstring); ``reuse``: start from the kept matrix;
+    ``cond``: the linear algebra (:mod:`~battery_env.model.condensed`)."""
+    dims, sc, res_scale, inv_scale = kd.dims, kd.sc, kd.res_scale, kd.inv_scale
+    N, Ne, nr = dims[0], dims[1], dims[3]
     nx = N + Ne * nr + 1
     n = y.size
     iT = nx - 1
     nb = n - 1
-    Rg, Tref = sc[S_RG], sc[S_TREF]
-    L = 2 * kl + ku + 1
-    size = L * nb + 2 * nb + 1
+    L = 2 * kd.kl + kd.ku + 1
+    size = L * nb + 2 * nb + 1  # the assembled (full banded) matrix
+    condensed = cond.sizes[0] > 0
+    fsize = keep.size  # the factorisation
     R = np.empty(n)
     W = np.empty(size)
     Rt = np.empty(n)
     Wt = np.empty(size)
-    Wf = np.empty(size)
-    ipiv = np.empty(nb, dtype=np.int64)
+    Wf = np.empty(size if not condensed else fsize)
+    ipiv = np.empty(ikeep.size, dtype=np.int64)
     rb = np.empty(nb)
+    tp = np.empty(Ne * nr)
     d = np.empty(n)
     yt = np.empty(n)
     mw = np.zeros((14, max(N, Ne)))
     tmp3 = np.empty(3)
     pu = np.full((2, Ne if project else 0), np.nan)
     meta[KEEP_NCALL] += 1.0
+    early = meta[KEEP_EARLY] > 0.0 and not project
+    rate_now = -1.0
 
     def assemble_at(yy, RR, WW, jac):
         meta[KEEP_NRES] += 1.0
@@ -121,15 +161,12 @@ def _attempt(
     den = 1.0
     refactor = True
     if reuse:
-        for k in range(size):
+        for k in range(fsize):
             Wf[k] = keep[k]
-        for k in range(nb):
+        for k in range(ipiv.size):
             ipiv[k] = ikeep[k]
         den = meta[KEEP_DEN]
         refactor = False
-    abT = Wf[: L * nb].reshape((nb, L))
-    uf = Wf[L * nb : L * nb + nb]
-    vf = Wf[L * nb + nb : L * nb + 2 * nb]
     refreshed = False
     prev = -1.0
     status = 4
@@ -139,33 +176,17 @@ def _attempt(
         if refactor:
             if not wvalid:
                 assemble_at(y, Rt, W, True)
-            W, Wf = Wf, W
-            wvalid = False
-            abT = Wf[: L * nb].reshape((nb, L))
-            uf = Wf[L * nb : L * nb + nb]
-            vf = Wf[L * nb + nb : L * nb + 2 * nb]
+            if not condensed:  # the banded LU works in place
+                W, Wf = Wf, W
+                wvalid = False
             meta[KEEP_NFAC] += 1.0
-            if band_lu(abT, kl, ku, ipiv) != 0:
+            fst, den = _cd.factor(W, Wf, ipiv, kd, cond, thermal)
+            if fst != 0:
                 return 1, it, -1, 0.0
-            den = Wf[size - 1]
-            if thermal:
-                band_solve(abT, kl, ku, ipiv, uf)
-                for k in range(nb):
-                    den -= vf[k] * uf[k]
             refactor = False
             refreshed = True
             prev = -1.0
-        for k in range(nb):
-            rb[k] = R[border[k]]
-        band_solve(abT, kl, ku, ipiv, rb)
-        num = R[iT]
-        if thermal:
-            for k in range(nb):
-                num -= vf[k] * rb[k]
-        dT = num / den
-        d[iT] = dT
-        for k in range(nb):
-            d[border[k]] = rb[k] - uf[k] * dT if thermal else rb[k]
+        _cd.solve(Wf, ipiv, den, kd, cond, thermal, R, d, rb, tp)
         unorm = 0.0
         for k in range(n):
             if not np.isfinite(d[k]):
@@ -173,6 +194,17 @@ def _attempt(
             a = abs(d[k]) * inv_scale[k]
             if a > unorm:
                 unorm = a
+        if early:  # stop on the correction, without the residual at the new point
+            r = unorm / prev if prev > 0.0 else -1.0
+            if it == 0 and reuse:  # the kept matrix: its last measured rate
+                r = meta[KEEP_RATE] if meta[KEEP_RATE] > 0.0 else -1.0
+            if unorm < tol or (r > 0.0 and r < 1.0 and r / (1.0 - r) * unorm < tol):
+                for k in range(n):
+                    y[k] -= d[k]
+                rate_now = r
+                status = 0
+                its = it + 1
+                break
         lam = 1.0
         accepted = False
         need = True
@@ -217,6 +249,7 @@ def _attempt(
         if prev > 0.0:
             rate = unorm / prev
             if rate < 1.0 and rate / (1.0 - rate) * unorm < tol:
+                rate_now = rate
                 status = 0
                 its = it + 1
                 break
@@ -228,21 +261,12 @@ def _attempt(
     meta[KEEP_NITER] += its
     if status != 0:
         return status, its, -1, 0.0
-    for k in range(N):
-        if y[k] <= 0.0:
-            return 5, its, k, y[k]
-    T = y[iT]
-    Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
-    Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
-    for e in range(Ne):
-        Ds = Ds_n if is_n[e] == 1 else Ds_p
-        acc = d0_e[e] / Ds * y[nx + N + Ne + e]
-        for a in range(nr):
-            acc += C0_e[e, a] * y[N + e * nr + a]
-        t = acc / cmax_e[e]
-        neg = is_n[e] == 1
-        if t < (sc[S_WN_LO] if neg else sc[S_WP_LO]) or t > (sc[S_WN_HI] if neg else sc[S_WP_HI]):
-            return 6, its, e, t
+    if rate_now > 0.0:
+        meta[KEEP_RATE] = rate_now
+    dst, idx, val = _domain(y, kd)
+    if dst != 0:
+        return dst, its, idx, val
+    # sensitivity dy/dI = -J^-1 dR/dI, as newton_step computes it
     o_ps = nx + N
     for k in range(n):
         d[k] = 0.0
@@ -251,26 +275,46 @@ def _attempt(
     if thermal:
         V = y[nx + N + Ne - 1] - y[nx + N] + I * sc[S_DVDI]
         d[iT] = gam * (-(V + I * sc[S_DVDI])) / sc[S_CTH]
-    for k in range(nb):
-        rb[k] = d[border[k]]
-    band_solve(abT, kl, ku, ipiv, rb)
-    num = d[iT]
-    if thermal:
-        for k in range(nb):
-            num -= vf[k] * rb[k]
-    dT = num / den
-    sens[iT] = dT
-    for k in range(nb):
-        sens[border[k]] = rb[k] - uf[k] * dT if thermal else rb[k]
+    _cd.solve(Wf, ipiv, den, kd, cond, thermal, d, sens, rb, tp)
     if refreshed:  # keep the newest factorisation for the next call
-        for k in range(size):
+        for k in range(fsize):
             keep[k] = Wf[k]
-        for k in range(nb):
+        for k in range(ipiv.size):
             ikeep[k] = ipiv[k]
         meta[KEEP_GAM] = gam
         meta[KEEP_DEN] = den
         meta[KEEP_VALID] = 1.0
     return 0, its, -1, 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def newton_cond(
+    y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, gam_tol,
+    max_rate, far, cond,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`newton_step_keep` with the linear algebra of ``cond``
+    (:mod:`~battery_env.model.condensed`; the keep arrays from :func:`keep_arrays` with the
+    same ``cond``)."""
+    n = y.size
+    if not _cd.fits(kd, cond, keep, ikeep):
+        return 7, 0, -1, 0.0
+    if meta.size < KEEP_META or sens.size != n or kd.bpos.size != n:
+        return 7, 0, -1, 0.0
+    reuse = meta[KEEP_VALID] > 0.0 and abs(gam / meta[KEEP_GAM] - 1.0) <= gam_tol
+    y0 = y.copy()
+    r = _attempt(
+        y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, reuse,
+        max_rate, far, cond,
+    )  # fmt: skip
+    if r[0] == 0 or not reuse:
+        return r
+    meta[KEEP_VALID] = 0.0  # the kept matrix failed: once more with a fresh one
+    for k in range(n):
+        y[k] = y0[k]
+    return _attempt(
+        y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, False,
+        max_rate, far, cond,
+    )  # fmt: skip
 
 
 @njit(cache=True, error_model="numpy")
@@ -281,32 +325,12 @@ def newton_step_keep(
     """:func:`~battery_env.model.kernel.newton_step` with the factorisation kept in
     ``keep``/``ikeep``/``meta`` across calls (module docstring); same return values.
 
-    Sizes are checked by the caller (:func:`keep_arrays` makes them from the same data).
+    The full banded matrix (keep arrays from :func:`keep_arrays` without ``cond``); sizes are
+    checked.
     """
-    n = y.size
-    if keep.size != (2 * kd.kl + kd.ku + 1) * (n - 1) + 2 * (n - 1) + 1 or ikeep.size != n - 1:
-        return 7, 0, -1, 0.0
-    if meta.size < KEEP_META or sens.size != n or kd.bpos.size != n:
-        return 7, 0, -1, 0.0
-    reuse = meta[KEEP_VALID] > 0.0 and abs(gam / meta[KEEP_GAM] - 1.0) <= gam_tol
-    if not reuse:
-        return _attempt(
-            y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta,
-            False, max_rate, far,
-        )  # fmt: skip
-    y0 = y.copy()
-    r = _attempt(
-        y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, True,
-        max_rate, far,
-    )  # fmt: skip
-    if r[0] == 0:
-        return r
-    meta[KEEP_VALID] = 0.0  # the kept matrix failed: once more with a fresh one
-    for k in range(n):
-        y[k] = y0[k]
-    return _attempt(
-        y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, False,
-        max_rate, far,
+    return newton_cond(
+        y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, gam_tol,
+        max_rate, far, _no_condensation(),
     )  # fmt: skip
 
 
@@ -347,7 +371,7 @@ def _lagrange(t, ts, k, p0, p1, p2, out):  # pragma: no cover - compiled
 def checked_step(
     tx, kx, X0, X1, X2, tz, kz, Z0, Z1, Z2, t_new, xn, xp, dt_prev, h, I, thermal, kd, tol,
     max_iter, project, keep, ikeep, meta, gam_tol, max_rate, far, m_ptr, m_idx, m_val, y,
-    sens, xpred,
+    sens, xpred, cond,
 ):  # fmt: skip  # pragma: no cover - compiled
     """One error-checked internal step of a long step (:mod:`~battery_env.model.longstep`)
     in one call: the predictor, the BDF2 step from it (Newton with the kept factorisation,
@@ -382,9 +406,9 @@ def checked_step(
             y[i] = xpred[i]
         for i in range(nz):
             y[nx + i] = zg[i]
-        st, _its, idx, val = newton_step_keep(
+        st, _its, idx, val = newton_cond(
             y, hist, gam, I, thermal, kd, tol, max_iter, p == 1, sens, keep, ikeep, meta,
-            gam_tol, max_rate, far,
+            gam_tol, max_rate, far, cond,
         )  # fmt: skip
         if st == 0 or st == 5 or st == 6 or st == 7:
             break
@@ -405,11 +429,11 @@ def checked_step(
 def checked_step_call(
     tx, kx, X0, X1, X2, tz, kz, Z0, Z1, Z2, t_new, xn, xp, dt_prev, h, I, thermal, tol,
     max_iter, project, keep, ikeep, meta, gam_tol, max_rate, far, m_ptr, m_idx, m_val, y,
-    sens, xpred, *kd,
+    sens, xpred, cond, *kd,
 ):  # fmt: skip
     """:func:`checked_step` with the :class:`KernelData` fields as trailing arguments."""
     return checked_step(
         tx, kx, X0, X1, X2, tz, kz, Z0, Z1, Z2, t_new, xn, xp, dt_prev, h, I, thermal,
         KernelData(*kd), tol, max_iter, project, keep, ikeep, meta, gam_tol, max_rate, far,
-        m_ptr, m_idx, m_val, y, sens, xpred,
+        m_ptr, m_idx, m_val, y, sens, xpred, cond,
     )  # fmt: skip

@@ -78,9 +78,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from . import condensed as _cd
 from . import kernel as _kernel
 from . import kernel_reuse as _kr
-from .compiled import CompiledEngine
+from . import segment as _seg
+from .compiled import CompiledEngine, KeptFactorisation
 from .errors import ModelError, NewtonFailure, SolverError
 from .outputs import SCALAR_OUTPUTS, Outputs
 from .state import State
@@ -114,6 +116,12 @@ MAX_EVENT_ITERATIONS = 60
 #: :mod:`~battery_env.model.kernel_reuse`); False refactorises in every solve as closed-loop
 #: steps do (the previous behaviour, for comparisons).
 REUSE_FACTORISATION = True
+#: Solve the Newton systems of the kept factorisation with the particle unknowns condensed
+#: out (:mod:`~battery_env.model.condensed`); False: the full banded LU (for comparisons).
+CONDENSE = True
+#: Stop Newton on a correction whose estimated error is below tolerance, without the residual
+#: at the new point (the kept matrix's last contraction rate estimates the first one's).
+EARLY_STOP = True
 
 _NAMES = tuple(SCALAR_OUTPUTS)
 
@@ -267,20 +275,12 @@ def _scalars(model: DFN, s: State) -> np.ndarray:
 def _error_factor(ts: Sequence[float], h: float) -> tuple[float, int]:
     """``(C_c / (C_c + C_p), order)`` of the local error estimate for the next step ``h``.
 
-    ``ts`` are the times of the accepted points at this current, newest last (at least two).
+    ``ts`` are the times of the accepted points at this current, newest last (at least two);
+    :func:`~battery_env.model.segment.error_factor` (the compiled loop's) on the last three.
     """
-    h1 = ts[-1] - ts[-2]
-    if len(ts) >= 3:
-        h2 = ts[-2] - ts[-3]
-        omega = h / h1
-        if omega <= 2.4:  # BDF2 is used (see DFN._bdf_step)
-            a1 = (1 + omega) ** 2 / (1 + 2 * omega)
-            a2 = omega**2 / (1 + 2 * omega)
-            cc = (a2 * (h + h1) ** 3 - a1 * h**3) / 6.0
-            cp = h * (h + h1) * (h + h1 + h2) / 6.0
-            return cc / (cc + cp), 3
-    # backward Euler error over a linear predictor (also a bound for BDF2's smaller error)
-    return h / (2.0 * h + h1), 2
+    k = min(len(ts), 3)
+    f, order = _seg.error_factor(ts[-3] if k == 3 else 0.0, ts[-2], ts[-1], k, h)
+    return float(f), int(order)
 
 
 def _predict(ts: Sequence[float], xs: Sequence[np.ndarray], t: float) -> np.ndarray:
@@ -352,45 +352,35 @@ def integrate(
                 if ev.g(vec) < 0.0:
                     return _locate(model, state, s, current, ev, rows, n_steps, n_rej, event_tol)
                 ev.accept()
-    nx = model.nx
-    guess = np.empty(model.n)
     newton_tol = max(model.newton_tol, NEWTON_TOL_FACTOR * rtol)
     keep = _new_keep(model)
-    fast = None if keep is None else _FastStep(model, norm, keep, newton_tol)
+    if keep is not None:  # compiled: the whole loop in one kernel call
+        fast = _FastStep(model, norm, keep, newton_tol)
+        return _compiled_loop(
+            model, s, current, t_end, rtol, max_step, ev, rows, record, (ts, xs, tz, zs), h,
+            n_steps, n_rej, fast, event_tol,
+        )  # fmt: skip
+    nx = model.nx
+    guess = np.empty(model.n)
     err_prev, rejected = 1.0, False
     while True:
-        rem = t_end - s.time
-        if rem <= 1e-9 * max(1.0, abs(t_end)):
+        h, done = _seg.clamp(h, s.time, t_end)
+        if done:
             break
-        if h >= rem:
-            h = rem
-        elif h > 0.5 * rem:
-            h = 0.5 * rem
         t_new = s.time + h
         factor, order = _error_factor(ts, h)
-        if keep is not None:  # compiled: predictor, step and error norm in one call
-            try:
-                new, enorm = fast.step(s, current, h, t_new, ts, xs, tz, zs)
-            except NewtonFailure as err:
-                n_rej += 1
-                h *= 0.25
-                if h < MIN_STEP:
-                    _give_up(model, s, current, h, err)
-                continue
-            err = max(abs(factor) * enorm / rtol, 1e-10)
-        else:
-            # Newton starts from the predictor (fewer iterations than a linear guess)
-            guess[:nx] = _predict(ts, xs, t_new)
-            guess[nx:] = _predict(tz, zs, t_new) if len(zs) > 1 else zs[-1]
-            try:
-                new = _checked_step(model, s, current, h, guess, newton_tol, keep)
-            except NewtonFailure as err:
-                n_rej += 1
-                h *= 0.25
-                if h < MIN_STEP:
-                    _give_up(model, s, current, h, err)
-                continue
-            err = max(norm(factor * (new.x - guess[:nx])) / rtol, 1e-10)
+        # Newton starts from the predictor (fewer iterations than a linear guess)
+        guess[:nx] = _predict(ts, xs, t_new)
+        guess[nx:] = _predict(tz, zs, t_new) if len(zs) > 1 else zs[-1]
+        try:
+            new = _checked_step(model, s, current, h, guess, newton_tol)
+        except NewtonFailure as err:
+            n_rej += 1
+            h *= 0.25
+            if h < MIN_STEP:
+                _give_up(model, s, current, h, err)
+            continue
+        err = max(norm(factor * (new.x - guess[:nx])) / rtol, 1e-10)
         if err > 1.0:
             n_rej += 1
             rejected = True
@@ -398,9 +388,9 @@ def integrate(
             if h < MIN_STEP:
                 _give_up(model, s, current, h, None)
             continue
-        # PI step-size control (Gustafsson): smoother than err^(-1/k) alone
-        scale = SAFETY * err ** (-KI / order) * err_prev ** (KP / order)
-        scale = min(1.0 if rejected else GROW, max(SHRINK, scale))
+        h_next = _seg.next_step(
+            h, err, err_prev, order, rejected, max_step, SAFETY, GROW, SHRINK, KI, KP
+        )
         err_prev, rejected = err, False
         prev = s
         s = model._trusted(new)
@@ -410,21 +400,116 @@ def integrate(
             v_list.append(v)
             if len(t_list) > 3:
                 del t_list[0], v_list[0]
-        h = min(h * scale, max_step)
+        h = h_next
         if rows:
             vec = _scalars(model, s)
             rows.append(vec)
             if ev is not None:
                 if ev.g(vec) < 0.0:
                     guess_at = _guesser(model, ts, xs, tz, zs)
+
+                    def restep(a, tau, guess_at=guess_at):
+                        g = guess_at(a.time + tau)
+                        return _checked_step(model, a, current, tau, g, newton_tol)
+
                     return _locate(
-                        model, prev, s, current, ev, rows, n_steps, n_rej, event_tol,
-                        guess_at, newton_tol, keep,
-                    )  # fmt: skip
+                        model, prev, s, current, ev, rows, n_steps, n_rej, event_tol, restep
+                    )
                 ev.accept()
     if not (record or ev is not None):
         return s
     return _segment(model, s, rows, n_steps, n_rej, 0)
+
+
+#: rows of scalar outputs the compiled loop records before it returns to Python
+REC_ROWS = 512
+
+
+def _compiled_loop(
+    model: DFN, s: State, current, t_end, rtol, max_step, ev, rows, record, pts, h, n_steps,
+    n_rej, fast: _FastStep, event_tol,
+):  # fmt: skip
+    """The internal steps of :func:`integrate` on the compiled engine: one
+    :func:`~battery_env.model.segment.run` call (more when its output buffer fills), the
+    event located from its last two points, failures raised as the Python loop raises them."""
+    eng, keep = model._engine, fast.keep
+    nx, nz, n = model.nx, model.nz, model.n
+    ts, xs, tz, zs = pts
+    tx, tzz = np.zeros(3), np.zeros(3)
+    X, Z = np.empty((3, nx)), np.empty((3, nz))
+    kx, kz = len(xs), len(zs)
+    tx[:kx], X[:kx] = ts, xs
+    tzz[:kz], Z[:kz] = tz, zs
+    npts = np.array([kx, kz], dtype=np.int64)
+    # state records: 0 the newest accepted point, 1 and 2 the two before (x and z only for 2)
+    SX, SZ, SS, SF = np.empty((3, nx)), np.empty((3, nz)), np.zeros((3, n)), np.zeros((3, 3))
+    SX[0], SZ[0], SX[1] = s.x, s.z, s.x_prev
+    SZ[1] = s.z if s.z_prev is None else s.z_prev
+    if s.sens is not None:
+        SS[0] = s.sens
+    SF[0] = (s.time, s.dt_prev, s.sens is not None)
+    ctl = np.array([h, 1.0, 0.0, 0.0, 0.0])
+    cnt = np.array([n_steps, n_rej, 0, 0, 0], dtype=np.int64)
+    y = np.empty(n)
+    on = ev is not None or record
+    rec = np.empty((REC_ROWS if on else 0, len(_NAMES)))
+    if ev is not None:
+        ev_rows, ev_signs, ev_limits = ev.rows.astype(np.int64), ev.signs, ev.limits
+        watch = np.array(ev._watch, dtype=np.bool_)
+    else:
+        ev_rows, ev_signs, ev_limits = np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+        watch = np.zeros(0, dtype=np.bool_)
+    ctl_c = np.array([SAFETY, GROW, SHRINK, KI, KP, MIN_STEP])
+    n0 = n_steps
+    while True:
+        code = _seg.run(
+            current, t_end, rtol, max_step, eng.thermal, fast.tol, model.max_newton,
+            bool(eng.project), keep.matrix, keep.pivots, keep.meta, keep.gam_tol,
+            keep.max_rate, keep.far, fast.m_ptr, fast.m_idx, fast.m_val, tx, X, tzz, Z, npts,
+            SX, SZ, SS, SF, ctl, cnt, y, rec, record, ev is not None, ev_rows, ev_signs,
+            ev_limits, watch, ctl_c, eng.kd, eng.od, keep.cond,
+        )  # fmt: skip
+        k = int(cnt[_seg.N_REC])
+        rows.extend(rec[:k].copy())
+        cnt[_seg.N_REC] = 0
+        if code != _seg.FULL:
+            break
+    n_steps, n_rej = int(cnt[_seg.N_STEPS]), int(cnt[_seg.N_REJ])
+    if ev is not None:
+        ev._watch = watch.tolist()
+        ev.active = watch.copy()
+
+    def state(r: int) -> State:
+        """Record ``r`` as a State (its own copies)."""
+        arrs = [SX[r].copy(), SZ[r].copy(), SX[r + 1].copy(), SZ[r + 1].copy()]
+        sens = SS[r].copy() if SF[r, _seg.R_SENS] else None
+        for a in arrs + ([sens] if sens is not None else []):
+            a.setflags(write=False)
+        x, z, xp, zp = arrs
+        t, dt = float(SF[r, _seg.R_T]), float(SF[r, _seg.R_DT])
+        return model._trusted(State(t, current, x, z, xp, dt, zp, current, sens, model.signature))
+
+    last = s if n_steps == n0 else state(0)
+    if code == _seg.DONE:
+        return last if not on else _segment(model, last, rows, n_steps, n_rej, 0)
+    if code == _seg.EVENT:
+        prev = s if n_steps == n0 + 1 else state(1)
+        pts = (tx[: npts[0]].tolist(), list(X[: npts[0]].copy()))
+        pts += (tzz[: npts[1]].tolist(), list(Z[: npts[1]].copy()))
+
+        def restep(a, tau, pts=pts):
+            return fast.step(a, current, tau, a.time + tau, *pts)[0]
+
+        return _locate(model, prev, last, current, ev, rows, n_steps, n_rej, event_tol, restep)
+    if code == _seg.INTERNAL:
+        raise SolverError("internal error: kernel arrays do not match the model layout")
+    h = float(ctl[_seg.C_H])
+    if code == _seg.FAILED:
+        try:
+            eng._fail(int(cnt[_seg.F_STATUS]), int(cnt[_seg.F_INDEX]), ctl[3], y, ctl[4])
+        except NewtonFailure as err:
+            _give_up(model, last, current, h, err)
+    _give_up(model, last, current, h, None)
 
 
 class _FastStep:
@@ -466,7 +551,7 @@ class _FastStep:
             float(s.dt_prev), h, current, eng.thermal, self.tol, m.max_newton,
             bool(eng.project), keep.matrix, keep.pivots, keep.meta, keep.gam_tol,
             keep.max_rate, keep.far, self.m_ptr, self.m_idx, self.m_val, y, sens, self.xpred,
-            *eng.kd,
+            keep.cond, *eng.kd,
         )  # fmt: skip
         if st != 0:
             eng._fail(st, idx, val, y, t_new)
@@ -481,36 +566,52 @@ class _FastStep:
 
 def _new_keep(model: DFN):
     """A kept factorisation for the internal steps of one segment (compiled engine), else
-    None (the NumPy engine refactorises as always)."""
+    None (the NumPy engine refactorises as always): a
+    :class:`~battery_env.model.compiled.KeptFactorisation` of the condensed Newton matrix
+    (:mod:`~battery_env.model.condensed`; the full banded one without :data:`CONDENSE`),
+    its maps as ``cond``."""
     eng = model._engine
     if not REUSE_FACTORISATION or not isinstance(eng, CompiledEngine):
         return None
-    return eng.new_keep()
+    cond = model.__dict__.get("_condensation") if CONDENSE else _cd.band_only()
+    if cond is None:  # built once per model
+        cond = model.__dict__["_condensation"] = _cd.build(model.layout)
+    keep = _Kept(cond, *_kr.keep_arrays(eng.kd, cond))
+    keep.meta[_kr.KEEP_EARLY] = 1.0 if EARLY_STOP else 0.0
+    return keep
+
+
+class _Kept(KeptFactorisation):
+    """A :class:`~battery_env.model.compiled.KeptFactorisation` with its linear algebra:
+    ``cond``, the :class:`~battery_env.model.condensed.Condensation` its arrays are sized
+    for."""
+
+    def __init__(self, cond: _cd.Condensation, *arrays: np.ndarray):
+        super().__init__(*arrays)
+        self.cond = cond
 
 
 def _checked_step(
-    model: DFN, s: State, current: float, h: float, guess: np.ndarray, tol: float, keep=None
+    model: DFN, s: State, current: float, h: float, guess: np.ndarray, tol: float
 ) -> State:
     """One internal BDF2 step from the predictor, Newton without the compiled engine's flux
     projection first (the projection globalises Newton for Pade particles at extreme currents
     but stops it converging on steps of minutes: measured on marquis2019 at 1C, no step of
-    200 s or more converged with it, every one up to 600 s without), then with it.
-
-    ``keep``: the segment's kept factorisation (:mod:`~battery_env.model.kernel_reuse`):
-    Newton starts from the matrix of an earlier internal step while its BDF coefficient is
-    close, and refactorises only when the iteration contracts slowly."""
+    200 s or more converged with it, every one up to 600 s without), then with it. A fresh
+    Newton matrix in every solve: the path without a kept factorisation (the NumPy engine,
+    or ``REUSE_FACTORISATION`` off); :class:`_FastStep` is the compiled engine's."""
     eng = model._engine
     project = getattr(eng, "project", False)
     if project:
         eng.project = False
         try:
-            return model._bdf_step(s, current, h, guess, tol, keep)
+            return model._bdf_step(s, current, h, guess, tol)
         except NewtonFailure as err:
             if err.domain is not None:
                 raise
         finally:
             eng.project = project
-    return model._bdf_step(s, current, h, guess, tol, keep)
+    return model._bdf_step(s, current, h, guess, tol)
 
 
 def _give_up(model: DFN, s: State, current: float, h: float, err: Exception | None):
@@ -545,24 +646,12 @@ def _guesser(model: DFN, ts, xs, tz, zs):
     return guess_at
 
 
-def _locate(
-    model: DFN,
-    a: State,
-    b: State,
-    current,
-    ev: _Stop,
-    rows,
-    n_steps,
-    n_rej,
-    tol,
-    guess_at=None,
-    newton_tol=None,
-    keep=None,
-):
+def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n_rej, tol,
+            restep=None):  # fmt: skip
     """Find the first zero of the smallest margin between the accepted states ``a`` and
-    ``b`` (``rows[-2]``, ``rows[-1]`` their outputs) by re-stepping from ``a`` (Newton from
-    ``guess_at(t)``, the interpolant of the accepted points, when given); the segment ends
-    at the feasible end of the final bracket."""
+    ``b`` (``rows[-2]``, ``rows[-1]`` their outputs) by re-stepping from ``a``
+    (``restep(a, tau)``: the checked step from the predictor of the accepted points, when
+    given); the segment ends at the feasible end of the final bracket."""
     va, vb = rows[-2], rows[-1]
     ga, gb = ev.g(va), ev.g(vb)
     lo, hi = 0.0, float(b.time - a.time)
@@ -581,8 +670,8 @@ def _locate(
         n_event += 1
         try:
             # re-step from a: after a current change rescued like a closed-loop step
-            if guess_at is not None:
-                s = _checked_step(model, a, current, tau, guess_at(a.time + tau), newton_tol, keep)
+            if restep is not None:
+                s = restep(a, tau)
             elif a.current == current:
                 s = model._bdf_step(a, current, tau)
             else:
