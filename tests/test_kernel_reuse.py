@@ -116,7 +116,8 @@ def test_condensed_solve_equals_the_dense_solve(name, thermal):
     """The particle unknowns condensed out (battery_env.model.condensed): the factorised
     Schur complement solves the assembled Newton matrix of a 60 s step as closely as the
     full banded LU does (both 1e-9 to 2e-9 of the solution in Newton scales from a dense LU
-    of the same matrix: the conditioning); chen2020's 490 banded unknowns of bandwidth 17/16 become 130 of 5/4."""
+    of the same matrix: the conditioning); chen2020's 490 banded unknowns of bandwidth
+    17/16 become 130 of 5/4."""
     from battery_env.model import condensed as _cd
 
     m = DFN(name, thermal=thermal)

@@ -14,9 +14,19 @@ converged point satisfies the same stopping test, so the solution differs from
 :mod:`~battery_env.model.longstep` use it (their results are held to 1 s stepping by
 tests/test_long_steps.py). Closed-loop steps never do: they stay bit-identical.
 
+:func:`newton_cond` is the same Newton with the linear algebra of a
+:class:`~battery_env.model.condensed.Condensation`: the particle unknowns condensed out of
+the matrix (:mod:`~battery_env.model.condensed`; :func:`newton_step_keep` is it with the full
+banded matrix). With ``meta[KEEP_EARLY]`` set it also stops on a correction whose estimated
+error (``rate / (1 - rate) |d|``, the first correction from a kept matrix with the matrix's
+last measured rate, at least :data:`RATE_FLOOR`) is below tolerance, without the residual at
+the new point (one assembly per solve less; the long steps set it).
+:func:`checked_step` (predictor, step, error norm) and :func:`bdf_step_call` (a step of
+``DFN._bdf_step``) are the long steps' entry points.
+
 ``meta`` holds, at the ``KEEP_*`` positions: whether ``keep`` holds a factorisation, its
-``gam`` and bordered-system denominator, and running counts of factorisations, iterations
-and residual assemblies (for profiles).
+``gam`` and bordered-system denominator, running counts of factorisations, iterations and
+residual assemblies (for profiles), the last contraction rate and the early-stop switch.
 """
 
 from __future__ import annotations
@@ -39,12 +49,17 @@ from .kernel import (
     _assemble,
     _project_fluxes_pu,
     _residual_norm,
+    bdf_guess,
 )
 
 #: positions in ``meta``
 KEEP_VALID, KEEP_GAM, KEEP_DEN, KEEP_NFAC, KEEP_NITER, KEEP_NRES, KEEP_NCALL = range(7)
 #: the last contraction rate measured with the kept matrix, and the early-stop switch
 KEEP_RATE, KEEP_EARLY = 7, 8
+#: the first correction from a kept matrix is taken as converged when its error estimated
+#: with the matrix's last contraction rate, at least this, is below tolerance (a rate
+#: measured near convergence of a full Newton is far below the simplified iteration's)
+RATE_FLOOR = 0.1
 KEEP_META = 10
 #: defaults: reuse a matrix while ``|gam / gam_f - 1| <= GAM_TOL``; refactorise when the
 #: simplified iteration contracts slower than ``MAX_RATE`` per iteration
@@ -196,8 +211,8 @@ def _attempt(
                 unorm = a
         if early:  # stop on the correction, without the residual at the new point
             r = unorm / prev if prev > 0.0 else -1.0
-            if it == 0 and reuse:  # the kept matrix: its last measured rate
-                r = meta[KEEP_RATE] if meta[KEEP_RATE] > 0.0 else -1.0
+            if it == 0 and reuse and meta[KEEP_RATE] > 0.0:  # the kept matrix's last rate
+                r = max(meta[KEEP_RATE], RATE_FLOOR)
             if unorm < tol or (r > 0.0 and r < 1.0 and r / (1.0 - r) * unorm < tol):
                 for k in range(n):
                     y[k] -= d[k]
@@ -368,6 +383,42 @@ def _lagrange(t, ts, k, p0, p1, p2, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
+def bdf_coefficients(h, dt_prev):  # pragma: no cover - compiled
+    """``(a1, a2, omega, gam)`` of a step of length ``h`` after one of ``dt_prev`` (``<= 0``:
+    no history): variable-step BDF2 while ``omega = h / dt_prev <= 2.4``, else backward Euler
+    (``1, 0, 0, h``), as :meth:`DFN._bdf_step <battery_env.model.dfn.DFN._bdf_step>`."""
+    if dt_prev > 0.0:
+        omega = h / dt_prev
+        if omega <= 2.4:
+            a1 = (1 + omega) ** 2 / (1 + 2 * omega)
+            a2 = omega**2 / (1 + 2 * omega)
+            return a1, a2, omega, h * (1 + omega) / (1 + 2 * omega)
+    return 1.0, 0.0, 0.0, h
+
+
+@njit(cache=True, error_model="numpy")
+def bdf_step_call(
+    xn, xp, z, zp, sens_in, dt_prev, same_current, dI, h, I, thermal, tol, max_iter,
+    project, keep, ikeep, meta, gam_tol, max_rate, far, y, sens, cond, *kd,
+):  # fmt: skip
+    """A BDF step of :meth:`DFN._bdf_step <battery_env.model.dfn.DFN._bdf_step>` (its
+    coefficients, history and guess, :func:`~battery_env.model.kernel.bdf_guess`) solved by
+    :func:`newton_cond`; ``y``, ``sens`` get the solution and its current sensitivity.
+    ``xp``/``zp``: the state's history (its ``x``/``z`` without one), ``dt_prev`` 0 then;
+    ``same_current``: z is extrapolated too; ``dI``: the current change the guess adds
+    ``sens_in dI`` for (0: none). Returns :func:`newton_cond`'s values."""
+    a1, a2, omega, gam = bdf_coefficients(h, dt_prev)
+    hist = np.empty(xn.size)
+    if not bdf_guess(xn, xp, z, zp, sens_in, a1, a2, omega, same_current and omega > 0.0,
+                     dI, y, hist):  # fmt: skip
+        return 7, 0, -1, 0.0
+    return newton_cond(
+        y, hist, gam, I, thermal, KernelData(*kd), tol, max_iter, project, sens, keep, ikeep,
+        meta, gam_tol, max_rate, far, cond,
+    )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
 def checked_step(
     tx, kx, X0, X1, X2, tz, kz, Z0, Z1, Z2, t_new, xn, xp, dt_prev, h, I, thermal, kd, tol,
     max_iter, project, keep, ikeep, meta, gam_tol, max_rate, far, m_ptr, m_idx, m_val, y,
@@ -386,13 +437,7 @@ def checked_step(
     """
     nx = xn.size
     nz = y.size - nx
-    omega = h / dt_prev
-    if omega <= 2.4:
-        a1 = (1 + omega) ** 2 / (1 + 2 * omega)
-        a2 = omega**2 / (1 + 2 * omega)
-        gam = h * (1 + omega) / (1 + 2 * omega)
-    else:
-        a1, a2, gam = 1.0, 0.0, h
+    a1, a2, _omega, gam = bdf_coefficients(h, dt_prev)
     hist = np.empty(nx)
     for i in range(nx):
         hist[i] = a1 * xn[i] - a2 * xp[i]

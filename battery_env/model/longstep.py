@@ -9,8 +9,10 @@ so that a whole charge or discharge costs a few dozen internal steps instead of 
 Error control
 -------------
 The first internal step after a change of current (or from a state without a history of at
-least 1 s) is one step of ``min(duration, 1 s)``, taken exactly as ``model.step(state,
-current, 1.0)`` takes it (the closed loop's step, with all its rescues). Every later step of
+least 1 s) is one step of ``min(duration, 1 s)``, the closed loop's ``model.step(state,
+current, 1.0)`` (on the compiled engine the same BDF step, guess and Newton tolerance solved
+first with the condensed matrix below, to the Newton tolerance the same state; the closed
+loop's step with all its rescues when that fails). Every later step of
 length ``h`` is checked: Newton starts from the polynomial extrapolation ``x_pred`` of the
 last accepted points at this current (quadratic through three points, linear through two;
 ``z`` likewise, from points after the current change only), and its BDF2 solution ``x``
@@ -41,13 +43,18 @@ rejection, and capped by ``max_step``; a rejected step is retried shorter by
 1e-4 rtol before: the same voltages to 0.001 mV, a fifth more iterations), first without
 the compiled engine's flux projection (it globalises Newton for Pade particles at extreme
 currents, but stops steps of minutes from converging), then with it. On the compiled engine
-the factorised Newton matrix is kept across the internal steps of a segment and reused while
-the BDF coefficient stays within 30 % (:mod:`~battery_env.model.kernel_reuse`), and the
-predictor, the step and the error norm of a checked step run in one kernel call
-(:func:`~battery_env.model.kernel_reuse.checked_step`): measured on full 1C discharges and
-charges, marquis2019 1.4x and chen2020 (491 unknowns) 1.7-1.8x less CPU than a fresh
-factorisation in every solve, the former Newton tolerance and one kernel call per part
-(``scripts/bench_scale.py --sections trajectory``; the same events and voltages).
+the whole loop of internal steps runs in one kernel call (:mod:`~battery_env.model.segment`;
+Python only locates events), the factorised Newton matrix is kept across the internal steps
+of a segment and reused while the BDF coefficient stays within 30 %
+(:mod:`~battery_env.model.kernel_reuse`), with the particle unknowns condensed out of it
+(:mod:`~battery_env.model.condensed`: chen2020's 490 banded unknowns of bandwidth 17 + 16
+become 130 of 5 + 4 and 30 tridiagonal blocks), and Newton stops on a correction whose
+estimated error is below tolerance without evaluating the residual at the new point (the
+first correction from a kept matrix estimated with its last contraction rate, at least 0.1).
+Measured on full 1C discharges and charges (``scripts/bench_long_steps.py``, this process):
+chen2020 (491 unknowns) 2.9-3.1x and marquis2019 2x less CPU than a fresh factorisation in
+every solve, the former Newton tolerance and a Python loop over the internal steps
+(``REUSE_FACTORISATION = False``), within 0.03 mV of its voltages.
 A step whose Newton iteration still fails is retried 4x shorter,
 down to 1 ms; then the model's usual :class:`~battery_env.model.errors.ModelDomainError` or
 :class:`~battery_env.model.errors.SolverError` is raised (the input state is never modified:
@@ -332,15 +339,17 @@ def integrate(
     # across a current change, z jumps (its points start after the change)
     s = state
     n_steps = n_rej = 0
+    keep = None
     if state.current == current and state.x_prev is not None and state.dt_prev >= FIRST_STEP:
         ts = [t0 - float(state.dt_prev), t0]
         xs = [state.x_prev, state.x]
         same = state.current_prev == current
         tz, zs = (ts[:], [state.z_prev, state.z]) if same else ([t0], [state.z])
         h = min(GROW * float(state.dt_prev), max_step)
-    else:  # the first step: exactly a closed-loop step (fully rescued)
+    else:  # the first step: a closed-loop step (fully rescued)
         h = min(FIRST_STEP, duration, max_step)
-        s = model._trusted(model._advance(s, current, h))
+        keep = _new_keep(model)
+        s = model._trusted(_first_step(model, s, current, h, keep))
         n_steps = 1
         ts, xs = [t0, s.time], [state.x, s.x]
         tz, zs = [s.time], [s.z]
@@ -353,7 +362,8 @@ def integrate(
                     return _locate(model, state, s, current, ev, rows, n_steps, n_rej, event_tol)
                 ev.accept()
     newton_tol = max(model.newton_tol, NEWTON_TOL_FACTOR * rtol)
-    keep = _new_keep(model)
+    if keep is None:
+        keep = _new_keep(model)
     if keep is not None:  # compiled: the whole loop in one kernel call
         fast = _FastStep(model, norm, keep, newton_tol)
         return _compiled_loop(
@@ -562,6 +572,44 @@ class _FastStep:
         sens.setflags(write=False)
         new = State(t_new, current, x_new, z_new, s.x, h, s.z, s.current, sens, m.signature)
         return new, enorm
+
+
+def _first_step(model: DFN, s: State, current: float, h: float, keep) -> State:
+    """The first internal step after a current change: the closed loop's step
+    (:meth:`DFN._advance <battery_env.model.dfn.DFN._advance>`, with every rescue). On the
+    compiled engine (``keep``) the same BDF step (coefficients, guess, flux projection,
+    Newton tolerance and full Newton while the update exceeds 1e-3, as
+    :func:`~battery_env.model.kernel.newton_step`) is tried first with the condensed
+    matrix, kept for the next steps (the result equals the closed loop's to the Newton
+    tolerance; a step from rest with a full LU in every iteration cost as much as a dozen
+    internal steps on chen2020); the closed loop's step when that Newton fails."""
+    if keep is not None:
+        eng = model._engine
+        hist_ok = s.x_prev is not None
+        use_sens = s.sens is not None and current != s.current and s.dt_prev == h
+        y, sens = np.empty(model.n), np.empty(model.n)
+        st, _, _, _ = _kr.bdf_step_call(
+            s.x, s.x_prev if hist_ok else s.x, s.z, s.z_prev if hist_ok else s.z,
+            s.sens if use_sens else model._no_sens, float(s.dt_prev) if hist_ok else 0.0,
+            current == s.current == s.current_prev, current - s.current if use_sens else 0.0,
+            h, current, eng.thermal, model.newton_tol, model.max_newton, bool(eng.project),
+            keep.matrix, keep.pivots, keep.meta, keep.gam_tol, keep.max_rate, FIRST_FAR, y,
+            sens, keep.cond, *eng.kd,
+        )  # fmt: skip
+        if st == 0:
+            nx = model.nx
+            for a in (y, sens):
+                a.setflags(write=False)
+            return State(
+                s.time + h, current, y[:nx], y[nx:], s.x, h, s.z, s.current, sens,
+                model.signature,
+            )  # fmt: skip
+    return model._advance(s, current, h)
+
+
+#: the first step's Newton refactorises while the scaled update exceeds this (as
+#: :func:`~battery_env.model.kernel.newton_step`)
+FIRST_FAR = 1e-3
 
 
 def _new_keep(model: DFN):
