@@ -29,6 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from battery_env import DFN, params  # noqa: E402
 from battery_env.model import longstep as _ls  # noqa: E402
+from battery_env.model.errors import ModelError  # noqa: E402
 
 CASES = (("1C discharge 100 % -> v_min", 1.0, 1.0), ("1C charge 10 % -> v_max", 0.1, -1.0))
 
@@ -72,18 +73,26 @@ def run(sets: list[str], passes: int, thermals: list[bool]) -> list[dict]:
     rows = []
     for name in sets:
         for thermal in thermals:
-            model = DFN(name, thermal=thermal)
+            try:
+                model = DFN(name, thermal=thermal)
+            except ValueError as err:  # a set without thermal parameters
+                print(f"{name:12s} thermal={thermal!s:5s} not run: {err}", flush=True)
+                continue
             for case, soc, c_rate in CASES:
                 s0 = model.initial_state(soc=soc)
                 current = c_rate * model.one_c
                 _timed(model, s0, current, True)  # warm-up (kernel cache)
-                _timed(model, s0, current, False)
+                try:
+                    _timed(model, s0, current, False)
+                    old_err = None
+                except ModelError as err:  # the comparison path fails on its own
+                    old_err = f"{type(err).__name__}: {err}"
                 new, old = [], []
                 for _ in range(passes):
                     seg, c, counts = _timed(model, s0, current, True)
                     new.append(c)
-                    seg_o, c_o, _ = _timed(model, s0, current, False)
-                    old.append(c_o)
+                    if old_err is None:
+                        old.append(_timed(model, s0, current, False)[1])
                 v, t_cross = _one_second(model, s0, current)
                 t = seg.trajectory["time"]
                 v_ref = np.interp(t[1:], np.arange(v.size), v)
@@ -105,8 +114,9 @@ def run(sets: list[str], passes: int, thermals: list[bool]) -> list[dict]:
                     rejected=seg.n_rejected,
                     event_steps=seg.n_event_steps,
                     cpu_ms=min(new) * 1e3,
-                    cpu_ms_old=min(old) * 1e3,
-                    old_new=float(np.median(np.array(old) / np.array(new))),
+                    cpu_ms_old=min(old) * 1e3 if old else None,
+                    old_new=float(np.median(np.array(old) / np.array(new))) if old else None,
+                    old_error=old_err,
                     **counts,
                 )
                 rows.append(row)
@@ -114,8 +124,13 @@ def run(sets: list[str], passes: int, thermals: list[bool]) -> list[dict]:
                     f"{name:12s} thermal={thermal!s:5s} {case:28s} {row['dv_mv']:.3f} mV "
                     f"({row['dv_mv_before_event']:.3f} before the event), "
                     f"event {row['dt_event']:+.3f} s, {seg.n_steps}+{seg.n_rejected}+"
-                    f"{seg.n_event_steps} steps, {row['cpu_ms']:.2f} CPU ms (old "
-                    f"{row['cpu_ms_old']:.2f}, old/new {row['old_new']:.2f}x) {counts}",
+                    f"{seg.n_event_steps} steps, {row['cpu_ms']:.2f} CPU ms "
+                    + (
+                        f"(old {row['cpu_ms_old']:.2f}, old/new {row['old_new']:.2f}x) "
+                        if old
+                        else f"(old failed: {old_err}) "
+                    )
+                    + str(counts),
                     flush=True,
                 )
     return rows
@@ -127,7 +142,16 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--passes", type=int, default=5)
     ap.add_argument("--thermal", nargs="+", choices=["off", "on"], default=["off", "on"])
     ap.add_argument("--out", type=Path, default=None, help="write the rows as JSON here")
+    ap.add_argument(
+        "--newton-tol-factor",
+        type=float,
+        default=_ls.NEWTON_TOL_FACTOR,
+        help="longstep.NEWTON_TOL_FACTOR for the long steps (Newton tolerance / rtol)",
+    )
     args = ap.parse_args(argv)
+    if not 0.0 < args.newton_tol_factor <= 1.0:
+        ap.error("--newton-tol-factor must be in (0, 1]")
+    _ls.NEWTON_TOL_FACTOR = args.newton_tol_factor
     unknown = [s for s in args.sets if s not in params.available()]
     if unknown:
         ap.error(f"--sets: unknown {unknown}; known: {params.available()}")
