@@ -249,17 +249,14 @@ def factor(W, F, ipiv, kd, cond, thermal):  # pragma: no cover - compiled
             F[Lr * nbr + jr] -= s_jt
             F[Lr * nbr + nbr + jr] -= s_tj
             corner -= s_tt
-    abT = F[: Lr * nbr].reshape((nbr, Lr))
-    if band_lu(abT, klr, kur, ipiv) != 0:
+    if _flat_lu(F, nbr, klr, kur, ipiv) != 0:
         return 1, 1.0
     den = corner
     F[Lr * nbr + 2 * nbr] = corner
     if thermal:
-        uf = F[Lr * nbr : Lr * nbr + nbr]
-        vf = F[Lr * nbr + nbr : Lr * nbr + 2 * nbr]
-        band_solve(abT, klr, kur, ipiv, uf)
+        _flat_solve(F, nbr, klr, kur, ipiv, F, Lr * nbr)
         for k in range(nbr):
-            den -= vf[k] * uf[k]
+            den -= F[Lr * nbr + nbr + k] * F[Lr * nbr + k]
     return 0, den
 
 
@@ -316,8 +313,7 @@ def solve(F, ipiv, den, kd, cond, thermal, R, d, rb, tp):  # pragma: no cover - 
         if thermal:
             for a in range(nr):
                 num -= F[o_vp + o + a] * tp[o + a]
-    abT = F[: Lr * nbr].reshape((nbr, Lr))
-    band_solve(abT, klr, kur, ipiv, rb[:nbr])
+    _flat_solve(F, nbr, klr, kur, ipiv, rb, 0)
     dT = 0.0
     if thermal:
         for k in range(nbr):
@@ -378,3 +374,72 @@ def _block_solve(F, ob, nr, kb, x, ox):  # pragma: no cover - compiled
         for b in range(i + 1, min(nr, i + kb + 1)):
             acc -= F[li + b] * x[ox + b]
         x[ox + i] = acc / F[li + i]
+
+
+@njit(cache=True, error_model="numpy")
+def _flat_lu(F, n, kl, ku, ipiv):  # pragma: no cover - compiled
+    """:func:`~battery_env.model.kernel.band_lu` (the same partial pivoting, in the same
+    transposed storage: entry (r, c) at ``F[c (2 kl + ku + 1) + kl + ku + r - c]``) by flat
+    indices: no array views per column, which dominate the cost of a band this narrow.
+    Returns 0, or the 1-based index of a zero pivot."""
+    L = 2 * kl + ku + 1
+    kv = kl + ku
+    ju = 0
+    for j in range(n):
+        km = min(kl, n - 1 - j)
+        cj = j * L + kv  # the diagonal of column j; its sub-diagonal entries follow
+        jp = 0
+        big = abs(F[cj])
+        for q in range(1, km + 1):
+            a = abs(F[cj + q])
+            if a > big:
+                big = a
+                jp = q
+        ipiv[j] = j + jp
+        if big == 0.0:
+            return j + 1
+        ju = max(ju, min(j + ku + jp, n - 1))
+        if jp != 0:
+            for c in range(j, ju + 1):
+                i1 = c * L + kv + j - c
+                i2 = i1 + jp
+                tmp = F[i1]
+                F[i1] = F[i2]
+                F[i2] = tmp
+        piv = F[cj]
+        for q in range(1, km + 1):
+            F[cj + q] /= piv
+        for c in range(j + 1, ju + 1):
+            o = c * L + kv + j - c
+            ajc = F[o]
+            if ajc != 0.0:
+                for q in range(1, km + 1):
+                    F[o + q] -= F[cj + q] * ajc
+    return 0
+
+
+@njit(cache=True, error_model="numpy")
+def _flat_solve(F, n, kl, ku, ipiv, b, ob):  # pragma: no cover - compiled
+    """:func:`~battery_env.model.kernel.band_solve` with the factors of :func:`_flat_lu`, for
+    ``b[ob:ob + n]`` in place."""
+    L = 2 * kl + ku + 1
+    kv = kl + ku
+    for j in range(n):
+        km = min(kl, n - 1 - j)
+        p = ipiv[j]
+        if p != j:
+            tmp = b[ob + j]
+            b[ob + j] = b[ob + p]
+            b[ob + p] = tmp
+        bj = b[ob + j]
+        if bj != 0.0:
+            cj = j * L + kv
+            for q in range(1, km + 1):
+                b[ob + j + q] -= F[cj + q] * bj
+    for j in range(n - 1, -1, -1):
+        cj = j * L + kv
+        b[ob + j] /= F[cj]
+        bj = b[ob + j]
+        i0 = max(0, j - kv)
+        for i in range(i0, j):
+            b[ob + i] -= F[cj + i - j] * bj
