@@ -51,10 +51,13 @@ of a segment and reused while the BDF coefficient stays within 30 %
 become 130 of 5 + 4 and 30 tridiagonal blocks), and Newton stops on a correction whose
 estimated error is below tolerance without evaluating the residual at the new point (the
 first correction from a kept matrix estimated with its last contraction rate, at least 0.1).
-Measured on full 1C discharges and charges (``scripts/bench_long_steps.py``, this process):
-chen2020 (491 unknowns) 2.9-3.1x and marquis2019 2x less CPU than a fresh factorisation in
-every solve, the former Newton tolerance and a Python loop over the internal steps
-(``REUSE_FACTORISATION = False``), within 0.03 mV of its voltages.
+Measured on full 1C discharges and charges (``scripts/bench_long_steps.py``, interleaved in
+one process): chen2020 (491 unknowns) 2.7-3.0x, marquis2019 2.0-2.1x, fastdfn 2.1-2.5x and
+prada2013 2.7-3.2x less CPU than a fresh factorisation in every solve, the former Newton
+tolerance and a Python loop over the internal steps (``REUSE_FACTORISATION = False``), with
+the same voltages against 1 s stepping to 0.005 mV; against the kept (full banded) matrix
+with one kernel call per internal step, chen2020 1.5-1.75x and marquis2019 1.4-1.5x
+(``scripts/bench_scale.py --sections trajectory``, main before and after).
 A step whose Newton iteration still fails is retried 4x shorter,
 down to 1 ms; then the model's usual :class:`~battery_env.model.errors.ModelDomainError` or
 :class:`~battery_env.model.errors.SolverError` is raised (the input state is never modified:
