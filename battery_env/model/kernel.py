@@ -863,6 +863,34 @@ def _refactor_after(lam, unorm, prev, tol):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
+def converged_domain(y, kd):  # pragma: no cover - compiled
+    """Domain of a converged point ``y = [x; z]``: ``(status, index, value)``, status 0,
+    5 (c_e <= 0 in cell ``index``) or 6 (a surface stoichiometry outside its OCP-fit window
+    in electrode cell ``index``), as :func:`newton_step` reports them."""
+    dims, is_n, cmax_e = kd.dims, kd.is_n, kd.cmax_e
+    C0_e, d0_e, Ds_ref, E_Ds, sc = kd.C0_e, kd.d0_e, kd.Ds_ref, kd.E_Ds, kd.sc
+    N, Ne, nr = dims[0], dims[1], dims[3]
+    nx = N + Ne * nr + 1
+    for k in range(N):
+        if y[k] <= 0.0:
+            return 5, k, y[k]
+    Rg, Tref = sc[S_RG], sc[S_TREF]
+    T = y[nx - 1]
+    Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
+    Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
+    for e in range(Ne):
+        Ds = Ds_n if is_n[e] == 1 else Ds_p
+        acc = d0_e[e] / Ds * y[nx + N + Ne + e]
+        for a in range(nr):
+            acc += C0_e[e, a] * y[N + e * nr + a]
+        t = acc / cmax_e[e]
+        neg = is_n[e] == 1
+        if t < (sc[S_WN_LO] if neg else sc[S_WP_LO]) or t > (sc[S_WN_HI] if neg else sc[S_WP_HI]):
+            return 6, e, t
+    return 0, -1, 0.0
+
+
+@njit(cache=True, error_model="numpy")
 def newton_work_size(kd):  # pragma: no cover - compiled
     """Lengths ``(float, int)`` of the work arrays :func:`newton_step_ws` takes."""
     dims, kl, ku = kd.dims, kd.kl, kd.ku
@@ -912,8 +940,7 @@ def newton_step_ws(
     ``iw`` int64, at least the lengths :func:`newton_work_size` gives; their contents on
     entry do not matter (the same bits as with fresh arrays).
     """
-    dims, dx, elec, is_n, cmax_e = kd.dims, kd.dx, kd.elec, kd.is_n, kd.cmax_e
-    C0_e, d0_e, Ds_ref, E_Ds, sc = kd.C0_e, kd.d0_e, kd.Ds_ref, kd.E_Ds, kd.sc
+    dims, dx, elec, sc = kd.dims, kd.dx, kd.elec, kd.sc
     bpos, border, kl, ku = kd.bpos, kd.border, kd.kl, kd.ku
     inv_scale, res_scale = kd.inv_scale, kd.res_scale
     N, Ne = dims[0], dims[1]
@@ -934,7 +961,6 @@ def newton_step_ws(
         return 7, 0, -1, 0.0  # never index out of bounds on mismatched arrays
     iT = nx - 1
     nb = n - 1
-    Rg, Tref = sc[S_RG], sc[S_TREF]
     L = 2 * kl + ku + 1
     size = L * nb + 2 * nb + 1
     m = max(N, Ne)
@@ -1100,22 +1126,9 @@ def newton_step_ws(
         prev = unorm
     if status != 0:
         return status, its, -1, 0.0
-    # domain of the converged point
-    for k in range(N):
-        if y[k] <= 0.0:
-            return 5, its, k, y[k]
-    T = y[iT]
-    Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
-    Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
-    for e in range(Ne):
-        Ds = Ds_n if is_n[e] == 1 else Ds_p
-        acc = d0_e[e] / Ds * y[nx + N + Ne + e]
-        for a in range(nr):
-            acc += C0_e[e, a] * y[N + e * nr + a]
-        t = acc / cmax_e[e]
-        neg = is_n[e] == 1
-        if t < (sc[S_WN_LO] if neg else sc[S_WP_LO]) or t > (sc[S_WN_HI] if neg else sc[S_WP_HI]):
-            return 6, its, e, t
+    dst, idx, val = converged_domain(y, kd)
+    if dst != 0:
+        return dst, its, idx, val
     # sensitivity dy/dI = -J^-1 dR/dI (R depends on I through the collector currents and heat)
     o_ps = nx + N
     for k in range(n):
