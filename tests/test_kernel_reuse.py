@@ -100,13 +100,24 @@ def test_checked_step_equals_its_python_parts(paper):
         ref = m._bdf_step(s2, m.one_c, h, guess, tol, keep_a)
     finally:
         m._engine.project = True
-    fast = longstep._FastStep(m, norm, keep_b, tol)
+    fast = longstep._FastStep(m, norm, keep_b, tol, 0.0)  # no voltage row
     new, enorm = fast.step(s2, m.one_c, h, t_new, ts, xs, tz, zs)
     assert np.max(np.abs(fast.xpred - guess[: m.nx]) / np.abs(guess[: m.nx])) < 1e-14
     y_new, y_ref = np.concatenate([new.x, new.z]), np.concatenate([ref.x, ref.z])
     assert np.max(np.abs(y_new - y_ref) * m._engine.kd.inv_scale) < 1e-8
-    assert enorm == pytest.approx(norm(ref.x - guess[: m.nx]), rel=1e-6)
+    enorm_x = norm(ref.x - guess[: m.nx])
+    assert enorm == pytest.approx(enorm_x, rel=1e-6)
     assert new.dt_prev == h and new.time == t_new and np.array_equal(new.x_prev, s2.x)
+    # the voltage row: the predictor-corrector difference of V = z[iv1] - z[iv0] + I dV/dI
+    v_new = m.outputs(ref).voltage
+    pred = longstep.State(t_new, m.one_c, guess[: m.nx], guess[m.nx :], s2.x, h, s2.z,
+                          m.one_c, None, m.signature)  # fmt: skip
+    dv = abs(v_new - m.outputs(pred).voltage)
+    assert dv == pytest.approx(abs(norm.voltage(ref.z - guess[m.nx :])), rel=1e-9, abs=1e-13)
+    scale = 10.0 * enorm_x / dv  # the voltage row decides
+    fast_v = longstep._FastStep(m, norm, longstep._new_keep(m), tol, scale)
+    _, enorm_v = fast_v.step(s2, m.one_c, h, t_new, ts, xs, tz, zs)
+    assert enorm_v == pytest.approx(scale * dv, rel=1e-5)
 
 
 @pytest.mark.parametrize(

@@ -148,6 +148,11 @@ class DFN:
     long_step_rtol : float
         Local error tolerance of long steps and :meth:`simulate_until` (default 5e-3 of each
         concentration's scale and 5 mK; see :mod:`~battery_env.model.longstep`).
+    long_step_vtol : float
+        Local error tolerance of the terminal voltage in long steps and :meth:`simulate_until`
+        [V] (default 7e-4, 0.7 mV per internal step; ``inf``: concentrations and temperature
+        only, as before). With the default every parameter set's full 1C charge and
+        discharge lands within 1 mV of 1 s stepping (see :mod:`~battery_env.model.longstep`).
 
     Raises
     ------
@@ -174,6 +179,7 @@ class DFN:
         backend: str = "compiled",
         long_step_above: float = _ls.DEFAULT_LONG_STEP_ABOVE,
         long_step_rtol: float = _ls.DEFAULT_RTOL,
+        long_step_vtol: float = _ls.DEFAULT_VTOL,
     ):
         self.params = p = get_params(params)
         if thermal is None:
@@ -197,6 +203,7 @@ class DFN:
             else real("long_step_above", long_step_above, lo=0.0)
         )
         self.long_step_rtol = real("long_step_rtol", long_step_rtol, lo=0.0, lo_open=True, hi=0.1)
+        self.long_step_vtol = _vtol("long_step_vtol", long_step_vtol)
         self.layout = lay = Layout(p, m, self.particle)
         for name in _LAYOUT_NAMES:  # the layout's sizes and maps, read often
             setattr(self, name, getattr(lay, name))
@@ -547,7 +554,9 @@ class DFN:
         state = self.check_state(state)
         if dt > self.long_step_above:
             with self._blas():
-                new = _ls.integrate(self, state, current, dt, rtol=self.long_step_rtol)
+                new = _ls.integrate(
+                    self, state, current, dt, rtol=self.long_step_rtol, vtol=self.long_step_vtol
+                )
         elif not self._engine.needs_blas:
             new = self._advance(state, current, dt)
         else:
@@ -569,6 +578,7 @@ class DFN:
         stop=None,
         *,
         rtol: float | None = None,
+        vtol: float | None = None,
         max_step: float | None = None,
         event_tol: float = _ls.DEFAULT_EVENT_TOL,
     ) -> _ls.Segment:
@@ -592,6 +602,9 @@ class DFN:
             cut-offs ``voltage_only(params.v_min, params.v_max)``. None: run the duration.
         rtol : float, optional
             Local error tolerance (default :attr:`long_step_rtol`, 5e-3; at most 0.1).
+        vtol : float, optional
+            Local error tolerance of the terminal voltage [V] (default
+            :attr:`long_step_vtol`, 7e-4; ``inf``: none).
         max_step : float, optional
             Longest internal step [s] (default unbounded). Margins are checked on internal
             steps only, so this bounds how short an excursion of a constraint can be missed.
@@ -629,6 +642,7 @@ class DFN:
         rtol = self.long_step_rtol if rtol is None else real("rtol", rtol, lo=0.0, lo_open=True)
         if rtol > 0.1:
             raise ValueError(f"rtol must be <= 0.1, got {rtol}")
+        vtol = self.long_step_vtol if vtol is None else _vtol("vtol", vtol)
         max_step = np.inf if max_step is None else real("max_step", max_step, lo=0.0, lo_open=True)
         event_tol = real("event_tol", event_tol, lo=0.0, lo_open=True)
         state = self.check_state(state)
@@ -639,6 +653,7 @@ class DFN:
                 current,
                 duration,
                 rtol=rtol,
+                vtol=vtol,
                 max_step=max_step,
                 stop=stop,
                 event_tol=event_tol,
@@ -991,3 +1006,10 @@ def _signature_of(model: DFN) -> ModelSignature:
         tuple(values),
         bool(model.thermal),
     )
+
+
+def _vtol(name: str, value) -> float:
+    """A voltage tolerance [V]: a positive number, ``inf`` switching the voltage row off."""
+    if isinstance(value, (int, float, np.floating)) and float(value) == np.inf:
+        return np.inf
+    return real(name, value, lo=0.0, lo_open=True)

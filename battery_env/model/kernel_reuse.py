@@ -422,7 +422,7 @@ def bdf_step_call(
 def checked_step(
     tx, kx, X0, X1, X2, tz, kz, Z0, Z1, Z2, t_new, xn, xp, dt_prev, h, I, thermal, kd, tol,
     max_iter, project, keep, ikeep, meta, gam_tol, max_rate, far, m_ptr, m_idx, m_val, y,
-    sens, xpred, cond,
+    sens, xpred, cond, iv0, iv1, v_scale,
 ):  # fmt: skip  # pragma: no cover - compiled
     """One error-checked internal step of a long step (:mod:`~battery_env.model.longstep`)
     in one call: the predictor, the BDF2 step from it (Newton with the kept factorisation,
@@ -433,7 +433,10 @@ def checked_step(
     On return ``y`` holds ``[x; z]``, ``sens`` its current sensitivity and ``xpred`` the
     predicted ``x``. Returns ``(status, index, value, norm)``: the Newton status (0: solved;
     a domain status 5/6 is not retried with the projection) and ``max |M (x - xpred)|``,
-    ``M`` the error-norm rows in CSR form (``m_ptr``, ``m_idx``, ``m_val``).
+    ``M`` the error-norm rows in CSR form (``m_ptr``, ``m_idx``, ``m_val``), and, when ``z``
+    is predicted from at least two points (``kz >= 2``), the terminal voltage's row
+    ``v_scale |(z - z_pred)[iv1] - (z - z_pred)[iv0]|`` (the voltage is ``z[iv1] - z[iv0]``
+    plus a term of the current; ``v_scale = 0``: no voltage row).
     """
     nx = xn.size
     nz = y.size - nx
@@ -467,6 +470,10 @@ def checked_step(
             acc += m_val[q] * (y[c] - xpred[c])
         if abs(acc) > norm:
             norm = abs(acc)
+    if kz >= 2 and v_scale > 0.0:
+        dv = v_scale * abs((y[nx + iv1] - zg[iv1]) - (y[nx + iv0] - zg[iv0]))
+        if dv > norm:
+            norm = dv
     return 0, -1, 0.0, norm
 
 
@@ -474,11 +481,11 @@ def checked_step(
 def checked_step_call(
     tx, kx, X0, X1, X2, tz, kz, Z0, Z1, Z2, t_new, xn, xp, dt_prev, h, I, thermal, tol,
     max_iter, project, keep, ikeep, meta, gam_tol, max_rate, far, m_ptr, m_idx, m_val, y,
-    sens, xpred, cond, *kd,
+    sens, xpred, cond, iv0, iv1, v_scale, *kd,
 ):  # fmt: skip
     """:func:`checked_step` with the :class:`KernelData` fields as trailing arguments."""
     return checked_step(
         tx, kx, X0, X1, X2, tz, kz, Z0, Z1, Z2, t_new, xn, xp, dt_prev, h, I, thermal,
         KernelData(*kd), tol, max_iter, project, keep, ikeep, meta, gam_tol, max_rate, far,
-        m_ptr, m_idx, m_val, y, sens, xpred, cond,
+        m_ptr, m_idx, m_val, y, sens, xpred, cond, iv0, iv1, v_scale,
     )  # fmt: skip

@@ -25,16 +25,30 @@ Euler, a conservative bound). Measured against fine sub-stepping from the same s
 estimate is 0.2 to 5 times the true local error (marquis2019 and chen2020 at 1C, steps of 20
 to 300 s). The step is accepted when
 
-    ``err = max(|e_c| / c_e0, |e_surf| / c_max, |e_mean| / c_max, |e_T| / 1 K) <= rtol``
+    ``err = max(max(|e_c| / c_e0, |e_surf| / c_max, |e_mean| / c_max, |e_T| / 1 K) / rtol,
+    |e_V| / vtol) <= 1``
 
 over all cells: electrolyte concentrations, each particle's surface and mean concentrations
 (the combinations the kinetics and the outputs see; a Pade particle's internal states are
-not concentrations) and the temperature. The default ``rtol = 5e-3`` bounds the local error
-of each step by 0.5 % of c_e0 and of c_max, and 5 mK; the voltage is far less sensitive than
-the worst cell's concentration: measured against 1 s stepping, 1C discharges as one long
-step land within 0.3 mV (paper cell; chen2020 0.05 mV) and 10 mK, and the voltage cut-off
-events of full 1C discharges and charges within 0.4 s (tests/test_long_steps.py; with
-``rtol = 1e-2``: 0.5 mV in a fifth fewer steps). The next step is
+not concentrations), the temperature, and the terminal voltage ``V`` (an algebraic output:
+the difference of the solid potentials at the two collectors plus a term of the current,
+so its local error ``e_V`` is the same combination of ``z - z_pred``, the algebraic
+unknowns' corrector minus their predictor, with the same factor; not on the first checked
+step after a current change, whose ``z`` has one point only, nor on steps of at most 1 s,
+:data:`V_FLOOR`, as accurate as the 1 s stepping they are measured against: where a cell
+runs empty the voltage collapses faster than any step of 1 ms would pass). The default
+``rtol = 5e-3`` bounds the local error of each step by 0.5 % of c_e0 and of c_max, and 5 mK;
+``vtol = 7e-4`` (``DFN(long_step_vtol=...)``, :data:`DEFAULT_VTOL`) by 0.7 mV. The
+concentration test alone does not bound the voltage where the open-circuit potential is
+flat or steep or the temperature feeds back: measured against 1 s stepping
+(``scripts/bench_long_steps.py``, full 1C discharges from 100 % and charges from 10 %),
+it left prada2013's (LFP) discharge at 3.6 mV (one 558 s internal step at the end of its
+flat OCP) and fastdfn's thermal discharge at 2.4 mV, every other set within 0.3 mV; with
+the voltage row every set and case is within 0.7 mV (prada2013 0.45 / 0.23 mV, fastdfn
+thermal 0.67 mV, marquis2019 and chen2020 0.11-0.29 mV), for 5-30 % more internal steps
+and 0-11 % more CPU time on marquis2019 and chen2020 (``vtol = 5e-4``: 0.59 mV at most,
+15-23 % more CPU; ``1e-3``: 0.88 mV). Cut-off events of full 1C discharges and charges land
+within 0.4 s of the 1 s-stepped crossing (tests/test_long_steps.py). The next step is
 ``h * 0.9 err^(-0.7/3) err_prev^(0.4/3)`` (a PI controller), between 0.2 h and 2 h (a growth
 of at most 2 keeps BDF2's step ratio inside its zero-stable range), not growing right after a
 rejection, and capped by ``max_step``; a rejected step is retried shorter by
@@ -102,6 +116,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 #: Default relative local-error tolerance of a long step (see the module docstring).
 DEFAULT_RTOL = 5e-3
+#: Default local-error tolerance of the terminal voltage in a long step [V].
+DEFAULT_VTOL = 7e-4
 #: Steps longer than this [s] are error-controlled by default (``DFN(long_step_above=...)``).
 DEFAULT_LONG_STEP_ABOVE = 60.0
 #: Temperature scale of the error norm [K].
@@ -112,6 +128,10 @@ DEFAULT_EVENT_TOL = 1e-2
 FIRST_STEP = 1.0
 #: Smallest internal step [s] before the segment gives up.
 MIN_STEP = 1e-3
+#: The voltage row of the error test checks internal steps longer than this [s] only: a
+#: step of at most the closed loop's 1 s is as accurate as the 1 s stepping it is measured
+#: against, and where the voltage collapses (a cell run empty) no step of 1 ms would pass.
+V_FLOOR = FIRST_STEP
 #: Step-size controller: safety factor, largest growth and shrink factors, and the PI
 #: exponents (Gustafsson's controller as in Hairer and Wanner: ``err^(-KI/k) err_prev^(KP/k)``).
 SAFETY, GROW, SHRINK = 0.9, 2.0, 0.2
@@ -266,6 +286,13 @@ class _ErrorNorm:
         M[N + Ne + rows, lay.i_P] = lay.w_e / lay.cmax_e[:, None]
         M[-1, lay.i_T] = 1.0 / T_SCALE
         self.M = M
+        #: the terminal voltage is ``z[iv1] - z[iv0]`` (solid potentials at the collectors)
+        #: plus a term of the current
+        self.iv0, self.iv1 = N, N + Ne - 1
+
+    def voltage(self, dz: np.ndarray) -> float:
+        """The terminal voltage's change for a change ``dz`` of ``z`` at the same current."""
+        return float(dz[self.iv1] - dz[self.iv0])
 
     def __call__(self, e: np.ndarray) -> float:
         return float(np.max(np.abs(self.M @ e)))
@@ -313,6 +340,7 @@ def integrate(
     duration: float,
     *,
     rtol: float = DEFAULT_RTOL,
+    vtol: float = DEFAULT_VTOL,
     max_step: float = np.inf,
     stop: Any = None,
     event_tol: float = DEFAULT_EVENT_TOL,
@@ -368,7 +396,7 @@ def integrate(
     if keep is None:
         keep = _new_keep(model)
     if keep is not None:  # compiled: the whole loop in one kernel call
-        fast = _FastStep(model, norm, keep, newton_tol)
+        fast = _FastStep(model, norm, keep, newton_tol, rtol / vtol)
         return _compiled_loop(
             model, s, current, t_end, rtol, max_step, ev, rows, record, (ts, xs, tz, zs), h,
             n_steps, n_rej, fast, event_tol,
@@ -394,6 +422,8 @@ def integrate(
                 _give_up(model, s, current, h, err)
             continue
         err = max(norm(factor * (new.x - guess[:nx])) / rtol, 1e-10)
+        if len(zs) > 1 and h > V_FLOOR:  # the voltage row (z from two points or more)
+            err = max(err, abs(factor * norm.voltage(new.z - guess[nx:])) / vtol)
         if err > 1.0:
             n_rej += 1
             rejected = True
@@ -472,7 +502,7 @@ def _compiled_loop(
     else:
         ev_rows, ev_signs, ev_limits = np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
         watch = np.zeros(0, dtype=np.bool_)
-    ctl_c = np.array([SAFETY, GROW, SHRINK, KI, KP, MIN_STEP])
+    ctl_c = np.array([SAFETY, GROW, SHRINK, KI, KP, MIN_STEP, V_FLOOR])
     n0 = n_steps
     while True:
         code = _seg.run(
@@ -480,7 +510,8 @@ def _compiled_loop(
             bool(eng.project), keep.matrix, keep.pivots, keep.meta, keep.gam_tol,
             keep.max_rate, keep.far, fast.m_ptr, fast.m_idx, fast.m_val, tx, X, tzz, Z, npts,
             SX, SZ, SS, SF, ctl, cnt, y, rec, record, ev is not None, ev_rows, ev_signs,
-            ev_limits, watch, ctl_c, eng.kd, eng.od, keep.cond,
+            ev_limits, watch, ctl_c, eng.kd, eng.od, keep.cond, fast.iv0, fast.iv1,
+            fast.v_scale,
         )  # fmt: skip
         k = int(cnt[_seg.N_REC])
         rows.extend(rec[:k].copy())
@@ -531,8 +562,9 @@ class _FastStep:
     segment's kept factorisation (without, then with the flux projection, as
     :func:`_checked_step`) and the error norm's matrix-vector product."""
 
-    def __init__(self, model: DFN, norm: _ErrorNorm, keep, tol: float):
+    def __init__(self, model: DFN, norm: _ErrorNorm, keep, tol: float, v_scale: float):
         self.model = model
+        self.iv0, self.iv1, self.v_scale = norm.iv0, norm.iv1, float(v_scale)
         self.eng = model._engine
         self.keep = keep
         self.tol = tol
@@ -564,7 +596,7 @@ class _FastStep:
             float(s.dt_prev), h, current, eng.thermal, self.tol, m.max_newton,
             bool(eng.project), keep.matrix, keep.pivots, keep.meta, keep.gam_tol,
             keep.max_rate, keep.far, self.m_ptr, self.m_idx, self.m_val, y, sens, self.xpred,
-            keep.cond, *eng.kd,
+            keep.cond, self.iv0, self.iv1, self.v_scale, *eng.kd,
         )  # fmt: skip
         if st != 0:
             eng._fail(st, idx, val, y, t_new)

@@ -94,7 +94,8 @@ def _push(tt, P, k, t, p):  # pragma: no cover - compiled
 def run(
     I, t_end, rtol, max_step, thermal, tol, max_iter, project, keep, ikeep, meta, gam_tol,
     max_rate, far, m_ptr, m_idx, m_val, tx, X, tz, Z, npts, SX, SZ, SS, SF, ctl, cnt, y,
-    rec, rec_on, ev_on, ev_rows, ev_signs, ev_limits, watch, ctl_c, kd, od, cond,
+    rec, rec_on, ev_on, ev_rows, ev_signs, ev_limits, watch, ctl_c, kd, od, cond, iv0, iv1,
+    v_scale,
 ):  # fmt: skip  # pragma: no cover - compiled
     """Internal steps at current ``I`` from the state record ``SX[0]``, ``SZ[0]``, ``SS[0]``,
     ``SF[0]`` (its BDF history: ``SX[1]``/``SZ[1]``, ``SF[0, R_DT]``) until ``t_end``.
@@ -109,14 +110,17 @@ def run(
     ``ev_signs (out[ev_rows] - ev_limits)`` of the constraints with ``watch`` set are
     checked (NaN: violated) and a constraint is watched from the first accepted point where
     it holds. ``ctl_c``: rtol is in ``rtol``; ``ctl_c`` = (safety, grow, shrink, ki, kp,
-    min_step). Returns a code: DONE, EVENT (the newest point violates a watched margin;
+    min_step, v_floor), the voltage row checked on steps longer than ``v_floor`` only.
+    ``iv0``, ``iv1``, ``v_scale``: the terminal voltage's row of the error norm
+    (:func:`~battery_env.model.kernel_reuse.checked_step`; ``v_scale = rtol / vtol``, 0 for
+    none). Returns a code: DONE, EVENT (the newest point violates a watched margin;
     record 1 is the last feasible point), FULL (``rec`` is full), FAILED (Newton failed at
     a step under ``min_step``: ``cnt[F_STATUS]``, ``cnt[F_INDEX]``, the value in ``ctl[3]``,
     the iterate in ``y``, its time in ``ctl[4]``), TOO_SMALL (the error test rejected a
     step under ``min_step``), INTERNAL (mismatched arrays).
     """
-    safety, grow, shrink, ki, kp, min_step = (
-        ctl_c[0], ctl_c[1], ctl_c[2], ctl_c[3], ctl_c[4], ctl_c[5],
+    safety, grow, shrink, ki, kp, min_step, v_floor = (
+        ctl_c[0], ctl_c[1], ctl_c[2], ctl_c[3], ctl_c[4], ctl_c[5], ctl_c[6],
     )  # fmt: skip
     nx = SX.shape[1]
     sens = np.empty(y.size)
@@ -134,10 +138,11 @@ def run(
         t_new = t + h
         kx, kz = npts[0], npts[1]
         factor, order = error_factor(tx[0], tx[kx - 2], tx[kx - 1], kx, h)
+        vs = v_scale if h > v_floor else 0.0
         st, idx, val, enorm = checked_step(
             tx, kx, X[0], X[1], X[2], tz, kz, Z[0], Z[1], Z[2], t_new, SX[0], SX[1],
             SF[0, R_DT], h, I, thermal, kd, tol, max_iter, project, keep, ikeep, meta,
-            gam_tol, max_rate, far, m_ptr, m_idx, m_val, y, sens, xpred, cond,
+            gam_tol, max_rate, far, m_ptr, m_idx, m_val, y, sens, xpred, cond, iv0, iv1, vs,
         )  # fmt: skip
         if st == 7:
             return INTERNAL
