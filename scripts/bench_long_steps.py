@@ -9,7 +9,16 @@ interpolated 1 s crossing [s], internal steps (accepted + rejected + event re-st
 Newton counts of the kept factorisation, and the CPU time of the long steps (best of
 ``--passes``) next to the same integration without the kept factorisation and with the Python loop
 (``longstep.REUSE_FACTORISATION = False``, the former Newton tolerance), interleaved pass by
-pass in this process (``old/new``: median ratio of the pairs).
+pass in this process (``old/new``: median ratio of the pairs). With ``--compare-vtol``, also
+the same long steps without the voltage row of the error test (``vtol = inf``: the error
+control before ``long_step_vtol``), interleaved likewise (``novolt``: its voltage
+difference, steps and CPU time; ``new/novolt``: median ratio of the pairs).
+
+A case that cannot run is reported and skipped: the paper set's charge from 10 % is below
+its SOC window (it starts at the window's lower end, 15.1 %), and its 1C discharge from
+100 % leaves the model domain before v_min (theta_surf_p reaches 1 at 1765 s, V = 3.04 V
+> 2.8 V; 1 s stepping alike), so it is run to the paper's constraint theta_p_xL <= 0.99
+as well as the voltage cut-off.
 
     PYTHONPATH=. python scripts/bench_long_steps.py [--sets paper chen2020] [--passes 5]
 """
@@ -27,30 +36,45 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from battery_env import DFN, params  # noqa: E402
+from battery_env import DFN, constraints, params  # noqa: E402
 from battery_env.model import longstep as _ls  # noqa: E402
 from battery_env.model.errors import ModelError  # noqa: E402
 
 CASES = (("1C discharge 100 % -> v_min", 1.0, 1.0), ("1C charge 10 % -> v_max", 0.1, -1.0))
 
 
-def _one_second(model: DFN, s0, current: float):
-    """1 s steps to the cut-off: the voltages and the interpolated crossing time."""
+def _stop(model: DFN):
+    """The stop of the full charges and discharges: the voltage cut-offs, and on the paper
+    set (whose 1C discharge leaves the model domain before v_min) its ``theta_p_xL <= 0.99``."""
     p = model.params
-    lim = p.v_min if current > 0 else p.v_max
-    sign = 1.0 if current > 0 else -1.0
-    s, v = s0, [model.outputs(s0).voltage]
+    stop = constraints.voltage_only(p.v_min, p.v_max)
+    if p.name == "paper":
+        stop = constraints.ConstraintSet(
+            list(stop) + [c for c in constraints.paper() if c.name == "theta_p_xL_max"]
+        )
+    return stop
+
+
+def _one_second(model: DFN, s0, current: float, stop):
+    """1 s steps to the event: the voltages and the interpolated crossing time."""
+    s, out = s0, model.outputs(s0)
+    watch = [c.margin(out) >= 0.0 for c in stop]  # watched from where it holds
+    v, g = [out.voltage], [min((c.margin(out) for c in stop if c.margin(out) >= 0), default=0)]
     while True:
         s, out = model.step(s, current, 1.0)
         v.append(out.voltage)
-        if sign * (out.voltage - lim) < 0.0 or len(v) > 30000:
+        m = [c.margin(out) for c in stop]
+        gm = min((mi for mi, w in zip(m, watch, strict=True) if w), default=np.inf)
+        watch = [w or mi >= 0.0 for w, mi in zip(watch, m, strict=True)]
+        g.append(gm)
+        if gm < 0.0 or len(v) > 30000:
             break
     v = np.array(v)
     k = v.size - 1
-    return v, (k - 1) + (v[k - 1] - lim) / (v[k - 1] - v[k])
+    return v, (k - 1) + g[k - 1] / (g[k - 1] - g[k])
 
 
-def _timed(model, s0, current, reuse: bool):
+def _timed(model, s0, current, reuse: bool, stop, vtol=None):
     ntf = _ls.NEWTON_TOL_FACTOR
     _ls.REUSE_FACTORISATION = reuse
     _ls.NEWTON_TOL_FACTOR = ntf if reuse else 1e-4
@@ -59,7 +83,7 @@ def _timed(model, s0, current, reuse: bool):
     _ls._new_keep = lambda m: made.append(new_keep(m)) or made[-1]
     try:
         c0 = time.process_time()
-        seg = model.simulate_until(s0, current, 30000.0, stop="voltage")
+        seg = model.simulate_until(s0, current, 30000.0, stop=stop, vtol=vtol)
         c = time.process_time() - c0
     finally:
         _ls.REUSE_FACTORISATION = True
@@ -69,7 +93,14 @@ def _timed(model, s0, current, reuse: bool):
     return seg, c, counts
 
 
-def run(sets: list[str], passes: int, thermals: list[bool]) -> list[dict]:
+def _dv(seg, v):
+    """Largest |V - V_1s| [mV] over the internal steps, and before the event point."""
+    t = seg.trajectory["time"]
+    dev = np.abs(seg.trajectory["voltage"][1:] - np.interp(t[1:], np.arange(v.size), v))
+    return float(np.max(dev)) * 1e3, (float(np.max(dev[:-1])) * 1e3 if dev.size > 1 else 0.0)
+
+
+def run(sets: list[str], passes: int, thermals: list[bool], compare_vtol: bool) -> list[dict]:
     rows = []
     for name in sets:
         for thermal in thermals:
@@ -78,29 +109,35 @@ def run(sets: list[str], passes: int, thermals: list[bool]) -> list[dict]:
             except ValueError as err:  # a set without thermal parameters
                 print(f"{name:12s} thermal={thermal!s:5s} not run: {err}", flush=True)
                 continue
+            stop = _stop(model)
             for case, soc, c_rate in CASES:
+                lo = model.soc_window[0]
+                if soc < lo:  # start at the lowest SOC the set's OCP fits allow
+                    soc = float(np.ceil(lo * 1e3) / 1e3)
+                    case = case.replace("10 %", f"{100 * soc:.1f} %")
                 s0 = model.initial_state(soc=soc)
                 current = c_rate * model.one_c
-                _timed(model, s0, current, True)  # warm-up (kernel cache)
                 try:
-                    _timed(model, s0, current, False)
+                    _timed(model, s0, current, True, stop)  # warm-up (kernel cache)
+                except ModelError as err:
+                    print(f"{name:12s} thermal={thermal!s:5s} {case:28s} failed: {err}", flush=True)
+                    continue
+                try:
+                    _timed(model, s0, current, False, stop)
                     old_err = None
                 except ModelError as err:  # the comparison path fails on its own
                     old_err = f"{type(err).__name__}: {err}"
-                new, old = [], []
+                new, old, nov = [], [], []
                 for _ in range(passes):
-                    seg, c, counts = _timed(model, s0, current, True)
+                    seg, c, counts = _timed(model, s0, current, True, stop)
                     new.append(c)
                     if old_err is None:
-                        old.append(_timed(model, s0, current, False)[1])
-                v, t_cross = _one_second(model, s0, current)
-                t = seg.trajectory["time"]
-                v_ref = np.interp(t[1:], np.arange(v.size), v)
-                dev = np.abs(seg.trajectory["voltage"][1:] - v_ref)
-                dv = float(np.max(dev))
-                # before the event point (there the difference is the event time's, on the
-                # steep end of the curve, times its slope)
-                dv_before = float(np.max(dev[:-1])) if dev.size > 1 else 0.0
+                        old.append(_timed(model, s0, current, False, stop)[1])
+                    if compare_vtol:
+                        seg_nv, c_nv, _ = _timed(model, s0, current, True, stop, np.inf)
+                        nov.append(c_nv)
+                v, t_cross = _one_second(model, s0, current, stop)
+                dv, dv_before = _dv(seg, v)
                 row = dict(
                     params=name,
                     thermal=thermal,
@@ -108,8 +145,8 @@ def run(sets: list[str], passes: int, thermals: list[bool]) -> list[dict]:
                     event=seg.event,
                     t_end=seg.time,
                     dt_event=seg.time - t_cross,
-                    dv_mv=dv * 1e3,
-                    dv_mv_before_event=dv_before * 1e3,
+                    dv_mv=dv,
+                    dv_mv_before_event=dv_before,
                     steps=seg.n_steps,
                     rejected=seg.n_rejected,
                     event_steps=seg.n_event_steps,
@@ -119,6 +156,15 @@ def run(sets: list[str], passes: int, thermals: list[bool]) -> list[dict]:
                     old_error=old_err,
                     **counts,
                 )
+                if compare_vtol:
+                    row.update(
+                        novolt_dv_mv=_dv(seg_nv, v)[0],
+                        novolt_steps=seg_nv.n_steps,
+                        novolt_rejected=seg_nv.n_rejected,
+                        novolt_event_steps=seg_nv.n_event_steps,
+                        novolt_cpu_ms=min(nov) * 1e3,
+                        new_novolt=float(np.median(np.array(new) / np.array(nov))),
+                    )
                 rows.append(row)
                 print(
                     f"{name:12s} thermal={thermal!s:5s} {case:28s} {row['dv_mv']:.3f} mV "
@@ -129,6 +175,13 @@ def run(sets: list[str], passes: int, thermals: list[bool]) -> list[dict]:
                         f"(old {row['cpu_ms_old']:.2f}, old/new {row['old_new']:.2f}x) "
                         if old
                         else f"(old failed: {old_err}) "
+                    )
+                    + (
+                        f"[novolt {row['novolt_dv_mv']:.3f} mV, {seg_nv.n_steps}+"
+                        f"{seg_nv.n_rejected}+{seg_nv.n_event_steps} steps, "
+                        f"{row['novolt_cpu_ms']:.2f} ms, new/novolt {row['new_novolt']:.3f}] "
+                        if compare_vtol
+                        else ""
                     )
                     + str(counts),
                     flush=True,
@@ -142,6 +195,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--passes", type=int, default=5)
     ap.add_argument("--thermal", nargs="+", choices=["off", "on"], default=["off", "on"])
     ap.add_argument("--out", type=Path, default=None, help="write the rows as JSON here")
+    ap.add_argument(
+        "--compare-vtol",
+        action="store_true",
+        help="also time the long steps without the voltage row (vtol = inf), interleaved",
+    )
     ap.add_argument(
         "--newton-tol-factor",
         type=float,
@@ -157,7 +215,7 @@ def main(argv: list[str] | None = None) -> None:
         ap.error(f"--sets: unknown {unknown}; known: {params.available()}")
     if args.passes < 1:
         ap.error("--passes must be >= 1")
-    rows = run(args.sets, args.passes, [t == "on" for t in args.thermal])
+    rows = run(args.sets, args.passes, [t == "on" for t in args.thermal], args.compare_vtol)
     worst = max(r["dv_mv"] for r in rows)
     before = max(r["dv_mv_before_event"] for r in rows)
     print(
