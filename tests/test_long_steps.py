@@ -216,6 +216,12 @@ def test_bad_arguments_are_named(models):
         DFN("paper", long_step_above=-1.0)
     with pytest.raises(ValueError, match="long_step_rtol"):
         DFN("paper", long_step_rtol=0.0)
+    with pytest.raises(ValueError, match="long_step_vtol"):
+        DFN("paper", long_step_vtol=-1e-3)
+    with pytest.raises(ValueError, match="vtol"):
+        m.simulate_until(s0, 10.0, 10.0, vtol=0.0)
+    with pytest.raises(ValueError, match="vtol"):
+        m.simulate_until(s0, 10.0, 10.0, vtol=float("nan"))
 
 
 def test_error_estimate_constants():
@@ -243,3 +249,82 @@ def test_numpy_engine_takes_the_same_long_steps():
     assert a.n_steps == b.n_steps and a.event is b.event is None
     assert abs(a.outputs.voltage - b.outputs.voltage) < 1e-5
     assert abs(a.outputs.temperature - b.outputs.temperature) < 1e-4
+
+
+def _full(model, soc, c_rate, stop="voltage", **kw):
+    """A full 1C charge or discharge as one ``simulate_until`` and the largest voltage
+    difference [V] from 1 s stepping (interpolated) over its internal steps."""
+    s0 = model.initial_state(soc=soc)
+    current = c_rate * model.one_c
+    seg = model.simulate_until(s0, current, 30000.0, stop=stop, **kw)
+    s, v = s0, [model.outputs(s0).voltage]
+    while len(v) <= int(seg.time) + 1:
+        s, o = model.step(s, current, 1.0)
+        v.append(o.voltage)
+    t = seg.trajectory["time"]
+    dev = np.abs(seg.trajectory["voltage"] - np.interp(t, np.arange(len(v)), v))
+    return seg, float(np.max(dev))
+
+
+def test_voltage_error_control_on_a_flat_ocp():
+    """prada2013 (LFP, flat OCP) 1C discharge from 100 % as one simulate_until: the voltage
+    row of the error test (long_step_vtol, 0.7 mV) keeps it within 1 mV of 1 s stepping
+    (measured 0.45 mV, 78 steps); the concentrations and temperature alone (vtol = inf, the
+    error control before it) leave it 3.6 mV away, one 558 s internal step running off the
+    end of the plateau (30 steps)."""
+    m = DFN("prada2013")
+    seg, dv = _full(m, 1.0, 1.0)  # the default options
+    assert seg.event == "voltage_min"
+    assert dv < 1e-3
+    assert m.long_step_vtol == longstep.DEFAULT_VTOL == 7e-4
+    seg_nv, dv_nv = _full(m, 1.0, 1.0, vtol=np.inf)
+    assert dv_nv > 2e-3 and seg_nv.n_steps < seg.n_steps
+    assert np.max(np.diff(seg_nv.trajectory["time"])) > 500.0
+
+
+def test_paper_1c_discharge_leaves_the_domain_before_v_min():
+    """The paper cell's 1C discharge from 100 % leaves the model domain (theta_surf_p -> 1
+    at 1765 s, V = 3.04 V above v_min = 2.8 V) before its voltage cut-off, in 1 s steps and
+    in a long step alike: the 'domain error at t = 1765 s' of a benchmark run over every
+    set (scripts/bench_long_steps.py now stops it at theta_p_xL <= 0.99 as well)."""
+    m = DFN("paper", thermal=False)
+    s0 = m.initial_state(soc=1.0)
+    with pytest.raises(ModelDomainError, match="theta_surf_p") as long_err:
+        m.simulate_until(s0, m.one_c, 30000.0, stop="voltage")
+    s, t = s0, 0
+    with pytest.raises(ModelDomainError, match="theta_surf_p") as short_err:
+        while t < 2000:
+            s, o = m.step(s, m.one_c, 1.0)
+            t += 1
+            assert o.voltage > m.params.v_min
+    assert abs(long_err.value.time - short_err.value.time) < 2.0
+    assert 1700.0 < short_err.value.time < 1800.0
+    p_max = constraints.paper()["theta_p_xL_max"]
+    seg = m.simulate_until(s0, m.one_c, 30000.0, stop=p_max)
+    assert seg.event == "theta_p_xL_max" and seg.time < short_err.value.time
+
+
+_ALL = [
+    (name, thermal, soc, c_rate)
+    for name in ("chen2020", "fastdfn", "marquis2019", "paper", "prada2013")
+    for thermal in (False, True)
+    for soc, c_rate in ((1.0, 1.0), (0.1, -1.0))
+    if not (thermal and name == "prada2013")  # no thermal parameters
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, thermal, soc, c_rate", _ALL)
+def test_every_set_within_1mv_of_1s_stepping(name, thermal, soc, c_rate):
+    """Full 1C discharges from 100 % and charges from 10 % (paper: from its lowest SOC,
+    15.2 %; its discharge to theta_p_xL <= 0.99, before the domain edge) as one
+    simulate_until, default options: within 1 mV of 1 s stepping on every set, isothermal
+    and thermal (measured 0.11-0.67 mV; before the voltage row up to 3.6 mV)."""
+    m = DFN(name, thermal=thermal)
+    soc = max(soc, float(np.ceil(m.soc_window[0] * 1e3) / 1e3))
+    stop = constraints.voltage_only(m.params.v_min, m.params.v_max)
+    if name == "paper":
+        stop = constraints.ConstraintSet(list(stop) + [constraints.paper()["theta_p_xL_max"]])
+    seg, dv = _full(m, soc, c_rate, stop=stop)
+    assert seg.event is not None
+    assert dv < 1e-3
