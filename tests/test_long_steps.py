@@ -2,10 +2,13 @@
 (issue 13 item 5): error-controlled adaptive internal steps against 1 s stepping, event stops
 at the voltage cut-off and at a constraint, unchanged short steps and failure behaviour.
 
-Measured at the default tolerance (rtol 5e-3), against 1 s stepping of the same model (both
-with the lumped thermal model): the paper cell's 1C discharge as one 1500 s step 0.27 mV,
-6e-14 SOC, 10 mK, in 50 internal steps; chen2020 (default 15/5/15 mesh, 12 finite-volume
-shells) as one 3000 s step 0.01 mV, 9 mK, in 63 (+2 rejected); voltage cut-off events of
+Measured at the default tolerances (rtol 5e-3, vtol 0.7 mV), against 1 s stepping of the
+same model (both with the lumped thermal model): the paper cell's 1C discharge as one 1500 s
+step 0.15 mV, 6e-14 SOC, 6 mK, in 68 internal steps (+2 rejected); chen2020 (default
+15/5/15 mesh, 12 finite-volume shells) as one 3000 s step 0.02 mV, 8 mK, in 66 (+2); full
+1C discharges and charges to the cut-off on every set within 0.67 mV (prada2013's
+discharge 3.6 mV before the voltage row of the error test, 0.45 mV with it); voltage
+cut-off events of
 full 1C discharges and charges within 0.006 s (chen2020 discharge, 76 steps) and 0.38 s
 (chen2020 charge from 10 %, 49 steps; paper charge from 25 %: 0.23 s, 40 steps) of the
 interpolated 1 s crossing: a charge's voltage rises slowly at the cut-off.
@@ -57,8 +60,8 @@ def models():
 @pytest.mark.parametrize("name", sorted(_LONG))
 def test_one_long_step_matches_1s_stepping(models, name):
     """A 1C discharge as one long step: within 1 mV, 1e-4 SOC and 20 mK of 1 s stepping,
-    in at most 80 internal steps (measured: paper 50 steps, 0.27 mV, 10 mK; chen2020 63,
-    0.01 mV, 9 mK)."""
+    in at most 80 internal steps (measured: paper 68 steps, 0.15 mV, 6 mK; chen2020 66,
+    0.02 mV, 8 mK)."""
     m = models[name]
     soc, c_rate, T = _LONG[name]
     s0 = m.initial_state(soc=soc)

@@ -533,11 +533,13 @@ class DFN:
         at most :attr:`long_step_above` seconds (60 s by default: every closed-loop step) is
         one BDF step, sub-stepped only to rescue a failed Newton iteration. A longer step is
         error-controlled: adaptive internal steps with a local error of at most
-        :attr:`long_step_rtol` (see :mod:`~battery_env.model.longstep`), so that one call can
-        run a whole constant-current segment (measured: a 1C discharge as one step lands
-        within 0.25 mV, 1e-12 SOC and 10 mK of 1 s stepping in about 50 internal steps on
-        the paper cell (1500 s) and 0.01 mV in about 60 on chen2020 (3000 s),
-        tests/test_long_steps.py). For a stop at a voltage cut-off or a constraint, see
+        :attr:`long_step_rtol` in the concentrations and temperature and
+        :attr:`long_step_vtol` in the terminal voltage (see :mod:`~battery_env.model.
+        longstep`), so that one call can run a whole constant-current segment (measured: a 1C
+        discharge as one step lands within 0.15 mV, 1e-12 SOC and 6 mK of 1 s stepping in
+        about 70 internal steps on the paper cell (1500 s) and 0.02 mV in about 66 on
+        chen2020 (3000 s); full 1C charges and discharges on every parameter set within
+        0.7 mV; tests/test_long_steps.py). For a stop at a voltage cut-off or a constraint, see
         :meth:`simulate_until`.
 
         Raises

@@ -43,11 +43,14 @@ concentration test alone does not bound the voltage where the open-circuit poten
 flat or steep or the temperature feeds back: measured against 1 s stepping
 (``scripts/bench_long_steps.py``, full 1C discharges from 100 % and charges from 10 %),
 it left prada2013's (LFP) discharge at 3.6 mV (one 558 s internal step at the end of its
-flat OCP) and fastdfn's thermal discharge at 2.4 mV, every other set within 0.3 mV; with
-the voltage row every set and case is within 0.7 mV (prada2013 0.45 / 0.23 mV, fastdfn
-thermal 0.67 mV, marquis2019 and chen2020 0.11-0.29 mV), for 5-30 % more internal steps
-and 0-11 % more CPU time on marquis2019 and chen2020 (``vtol = 5e-4``: 0.59 mV at most,
-15-23 % more CPU; ``1e-3``: 0.88 mV). Cut-off events of full 1C discharges and charges land
+flat OCP) and fastdfn's thermal discharge at 2.4 mV, every other set within 0.65 mV; with
+the voltage row every set and case is within 0.67 mV (prada2013 0.45 / 0.23 mV, fastdfn
+thermal 0.67 / 0.15 mV, paper 0.26-0.52 mV, marquis2019 and chen2020 0.11-0.24 mV), for
+8-32 % more internal steps and 3-13 % more CPU time on marquis2019 and chen2020 (measured
+interleaved with ``vtol = inf`` in one run, ``scripts/bench_long_steps.py --compare-vtol``,
+results/long_steps/bench_long_steps_vtol.txt; on prada2013, fastdfn thermal, marquis2019 and
+chen2020 ``vtol = 5e-4``: 0.59 mV at most, 15-23 %
+more CPU; ``1e-3``: 0.88 mV). Cut-off events of full 1C discharges and charges land
 within 0.4 s of the 1 s-stepped crossing (tests/test_long_steps.py). The next step is
 ``h * 0.9 err^(-0.7/3) err_prev^(0.4/3)`` (a PI controller), between 0.2 h and 2 h (a growth
 of at most 2 keeps BDF2's step ratio inside its zero-stable range), not growing right after a
