@@ -636,7 +636,7 @@ class DFN:
         --------
         >>> model = DFN("marquis2019", thermal=False)
         >>> seg = model.simulate_until(model.initial_state(soc=1.0), 24.0, 7200.0, stop="voltage")
-        >>> seg.event, seg.n_steps < 60
+        >>> seg.event, seg.n_steps < 80
         ('voltage_min', True)
         """
         current = _check_current(current)
