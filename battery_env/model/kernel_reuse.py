@@ -39,17 +39,12 @@ from .condensed import Condensation
 from .kernel import (
     S_CTH,
     S_DVDI,
-    S_RG,
-    S_TREF,
-    S_WN_HI,
-    S_WN_LO,
-    S_WP_HI,
-    S_WP_LO,
     KernelData,
     _assemble,
     _project_fluxes_pu,
     _residual_norm,
     bdf_guess,
+    converged_domain,
 )
 
 #: positions in ``meta``
@@ -100,34 +95,6 @@ def _refactor_after_keep(lam, unorm, prev, tol, max_rate, far):  # pragma: no co
         if rate > max_rate:
             return True
     return unorm > far
-
-
-@njit(cache=True, error_model="numpy")
-def _domain(y, kd):  # pragma: no cover - compiled
-    """Domain of a converged point, as :func:`~battery_env.model.kernel.newton_step` checks
-    it: ``(status, index, value)``, status 0, 5 (c_e <= 0) or 6 (a surface stoichiometry
-    outside its OCP-fit window)."""
-    dims, is_n, cmax_e = kd.dims, kd.is_n, kd.cmax_e
-    C0_e, d0_e, Ds_ref, E_Ds, sc = kd.C0_e, kd.d0_e, kd.Ds_ref, kd.E_Ds, kd.sc
-    N, Ne, nr = dims[0], dims[1], dims[3]
-    nx = N + Ne * nr + 1
-    for k in range(N):
-        if y[k] <= 0.0:
-            return 5, k, y[k]
-    Rg, Tref = sc[S_RG], sc[S_TREF]
-    T = y[nx - 1]
-    Ds_n = Ds_ref[0] * np.exp(E_Ds[0] / Rg * (1.0 / Tref - 1.0 / T))
-    Ds_p = Ds_ref[1] * np.exp(E_Ds[1] / Rg * (1.0 / Tref - 1.0 / T))
-    for e in range(Ne):
-        Ds = Ds_n if is_n[e] == 1 else Ds_p
-        acc = d0_e[e] / Ds * y[nx + N + Ne + e]
-        for a in range(nr):
-            acc += C0_e[e, a] * y[N + e * nr + a]
-        t = acc / cmax_e[e]
-        neg = is_n[e] == 1
-        if t < (sc[S_WN_LO] if neg else sc[S_WP_LO]) or t > (sc[S_WN_HI] if neg else sc[S_WP_HI]):
-            return 6, e, t
-    return 0, -1, 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -278,7 +245,7 @@ def _attempt(
         return status, its, -1, 0.0
     if rate_now > 0.0:
         meta[KEEP_RATE] = rate_now
-    dst, idx, val = _domain(y, kd)
+    dst, idx, val = converged_domain(y, kd)
     if dst != 0:
         return dst, its, idx, val
     # sensitivity dy/dI = -J^-1 dR/dI, as newton_step computes it
