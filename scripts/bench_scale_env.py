@@ -216,16 +216,20 @@ def train_rows(n: int = 16, timesteps: int = 2048, log=print) -> list[dict[str, 
         venv.reset()
         venv.step(np.zeros((n, 1), np.float32))  # warm (first calls, compile on a cold cache)
         model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=2, seed=0, device="cpu")
+        # one rollout and update first: torch's first passes are slow, and would be charged
+        # to whichever env is timed first
+        model.learn(total_timesteps=n * 64)
+        done = model.num_timesteps
         t = time.perf_counter()
-        model.learn(total_timesteps=timesteps)
+        model.learn(total_timesteps=timesteps, reset_num_timesteps=False)
         dt = time.perf_counter() - t
-        fps = model.num_timesteps / dt  # timesteps (cell-steps) per second of learn()
+        fps = (model.num_timesteps - done) / dt  # timesteps (cell-steps) per second of learn()
         row = {
             "section": "train",
             "impl": f"PPO on {name}",
             "n": n,
             "threads": 0,
-            "steps": model.num_timesteps,
+            "steps": model.num_timesteps - done,
             "cell_steps_per_s": fps,
         }
         log(f"  PPO on {name:20s} N={n:4d}: {fps:8.0f} timesteps/s")
