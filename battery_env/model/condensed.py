@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .kernel import _slot, band_lu, band_solve
+from .kernel import _slot, band_lu, band_solve, bordered_solve
 
 # positions in Condensation.sizes
 C_NBR, C_KLR, C_KUR, C_KB, C_NR = range(5)
@@ -275,17 +275,7 @@ def solve(F, ipiv, den, kd, cond, thermal, R, d, rb, tp):  # pragma: no cover - 
         abT = F[: L * nb].reshape((nb, L))
         uf = F[L * nb : L * nb + nb]
         vf = F[L * nb + nb : L * nb + 2 * nb]
-        for k in range(nb):
-            rb[k] = R[border[k]]
-        band_solve(abT, kl, ku, ipiv, rb)
-        num = R[iT]
-        if thermal:
-            for k in range(nb):
-                num -= vf[k] * rb[k]
-        dT = num / den
-        d[iT] = dT
-        for k in range(nb):
-            d[border[k]] = rb[k] - uf[k] * dT if thermal else rb[k]
+        bordered_solve(abT, kl, ku, ipiv, uf, vf, den, border, iT, thermal, R, rb, d)
         return
     klr, kur, kb, nr = cond.sizes[C_KLR], cond.sizes[C_KUR], cond.sizes[C_KB], cond.sizes[C_NR]
     Lr = 2 * klr + kur + 1

@@ -863,6 +863,35 @@ def _refactor_after(lam, unorm, prev, tol):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
+def border_back(R, rb, uf, vf, den, border, iT, thermal, d):  # pragma: no cover - compiled
+    """Finish a bordered solve: ``rb`` holds the banded block's solution for ``R``'s banded
+    rows, ``uf`` its solution for the temperature column, ``vf`` the temperature row and
+    ``den`` its Schur complement; writes the whole correction into ``d`` (``y`` order)."""
+    nb = rb.size
+    num = R[iT]
+    if thermal:
+        for k in range(nb):
+            num -= vf[k] * rb[k]
+    dT = num / den
+    d[iT] = dT
+    for k in range(nb):
+        d[border[k]] = rb[k] - uf[k] * dT if thermal else rb[k]
+
+
+@njit(cache=True, error_model="numpy")
+def bordered_solve(
+    abT, kl, ku, ipiv, uf, vf, den, border, iT, thermal, R, rb, d
+):  # pragma: no cover - compiled
+    """Solve the bordered Newton system (banded block factorised by :func:`band_lu`, the
+    temperature border as in :func:`border_back`) for ``R`` into ``d``; ``rb`` is scratch
+    of the banded size."""
+    for k in range(rb.size):
+        rb[k] = R[border[k]]
+    band_solve(abT, kl, ku, ipiv, rb)
+    border_back(R, rb, uf, vf, den, border, iT, thermal, d)
+
+
+@njit(cache=True, error_model="numpy")
 def converged_domain(y, kd):  # pragma: no cover - compiled
     """Domain of a converged point ``y = [x; z]``: ``(status, index, value)``, status 0,
     5 (c_e <= 0 in cell ``index``) or 6 (a surface stoichiometry outside its OCP-fit window
@@ -1042,14 +1071,7 @@ def newton_step_ws(
             for k in range(nb):
                 rb[k] = R[border[k]]
             band_solve(abT, kl, ku, ipiv, rb)
-        num = R[iT]
-        if thermal:
-            for k in range(nb):
-                num -= vf[k] * rb[k]
-        dT = num / den
-        d[iT] = dT
-        for k in range(nb):
-            d[border[k]] = rb[k] - uf[k] * dT if thermal else rb[k]
+        border_back(R, rb, uf, vf, den, border, iT, thermal, d)
         unorm = 0.0
         for k in range(n):
             if not np.isfinite(d[k]):
@@ -1138,17 +1160,7 @@ def newton_step_ws(
     if thermal:
         V = y[nx + N + Ne - 1] - y[nx + N] + I * sc[S_DVDI]
         d[iT] = gam * (-(V + I * sc[S_DVDI])) / sc[S_CTH]
-    for k in range(nb):
-        rb[k] = d[border[k]]
-    band_solve(abT, kl, ku, ipiv, rb)
-    num = d[iT]
-    if thermal:
-        for k in range(nb):
-            num -= vf[k] * rb[k]
-    dT = num / den
-    sens[iT] = dT
-    for k in range(nb):
-        sens[border[k]] = rb[k] - uf[k] * dT if thermal else rb[k]
+    bordered_solve(abT, kl, ku, ipiv, uf, vf, den, border, iT, thermal, d, rb, sens)
     return 0, its, -1, 0.0
 
 
