@@ -44,13 +44,12 @@ import numpy as np
 
 from battery_env import DFN, State
 from battery_env._checks import ArgumentTypeError, integer, real
-from battery_env.envs.pack import PackEnv, PackStepError
+from battery_env.envs.pack import PackEnv, run_requests
 from battery_env.envs.vector import BatchStepper, CellVectorEnv, merge_infos
 from battery_env.estimation import Measurement
 from battery_env.model import SCALAR_OUTPUTS, BatchDFN, BatchState, CellStatus, Outputs
 
 from .base import (
-    MODEL_ERROR,
     ForwardSim,
     GovernorResult,
     check_dt,
@@ -661,41 +660,20 @@ class PackMRG:
         self._scales = margin_scales(self.constraints)
 
     def _trial(self, state, current, guess) -> tuple[bool, str | None, int | None]:
-        cs = self.constraints
-        try:
-            for _, out, _split in self.env.simulate(state, current, self.n_steps, guess):
-                M = cs.margins_batch(out)
-                M = np.where(np.isnan(M), -np.inf, M)
-                if (M < 0.0).any():
-                    cell, k = np.unravel_index(np.argmin(M / self._scales), M.shape)
-                    return False, cs.names[int(k)], int(cell)
-        except PackStepError as err:
-            return False, MODEL_ERROR, err.cell
-        return True, None, None
+        # the generator form is the one implementation (it batches across packs too);
+        # governors.batch_pack imports this module, hence the import here
+        from .batch_pack import _trial_requests
+
+        return run_requests(_trial_requests(self, state, current, guess), self.env.pack.batch)
 
     def __call__(self, state: Any, i_ref: float, guess: np.ndarray | None = None):
         """Govern pack reference ``i_ref`` [A/m^2] from the cells' ``state`` (BatchState).
 
         ``guess``: the last current split (the env's), to start each step's split solve.
         """
-        i_ref = check_reference(i_ref)
-        ok, lim, cell = self._trial(state, i_ref, guess)
-        n = 1
-        if ok:
-            return PackGovernorResult(1.0, i_ref, i_ref, None, None, n, True)
-        lo, hi, found = 0.0, 1.0, False
-        while hi - lo > self.tol and n < self.max_iter:
-            t = 0.5 * (lo + hi)
-            ok, lim_t, cell_t = self._trial(state, t * i_ref, guess)
-            n += 1
-            if ok:
-                lo, found = t, True
-            else:
-                hi, lim, cell = t, lim_t, cell_t
-        if found:
-            return PackGovernorResult(lo, lo * i_ref, i_ref, lim, cell, n, True)
-        ok0, _, _ = self._trial(state, 0.0 * i_ref, guess)
-        return PackGovernorResult(0.0, 0.0 * i_ref, i_ref, lim, cell, n + 1, ok0)
+        from .batch_pack import pack_mrg_requests
+
+        return run_requests(pack_mrg_requests(self, state, i_ref, guess), self.env.pack.batch)
 
 
 class GovernedPackEnv(gym.Wrapper):

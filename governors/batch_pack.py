@@ -83,11 +83,11 @@ def _trial_requests(
     memo: Memo | None = None,
     record: int = 0,
 ) -> Requests:
-    """``PackMRG._trial`` as a generator of model calls; returns ``(ok, limiting, cell)``.
+    """One trial horizon of ``gov`` as a generator of model calls; returns ``(ok, limiting,
+    cell)`` (``PackMRG._trial`` drives it for one pack).
 
-    The same pack steps (``env.pack.step_requests`` with the env's sub-step, each step's
-    split the next one's guess) and the same checks as ``PackMRG._trial`` over
-    ``env.simulate``: the first step with a negative (or NaN) margin of any cell ends the
+    The pack steps are ``env.pack.step_requests`` with the env's sub-step, each step's
+    split the next one's guess: the first step with a negative (or NaN) margin of any cell ends the
     trial infeasible, its limiting cell and constraint the smallest normalised margin; a
     failed pack step (:class:`~battery_env.envs.pack.PackStepError`) is infeasible with
     ``"model_error"`` and the failing cell. The model calls of the first ``record`` pack
