@@ -598,9 +598,10 @@ def _batch_predict(
 ):  # fmt: skip  # pragma: no cover - compiled
     """The LMRG's linear models of every cell ``todo`` at once (threads over cells).
 
-    The output rows are those of ``kinds`` (``OL_*``) with static parts ``Cx0``, ``Cz0``,
-    ``D0``, values at positions ``ypos`` of the scalar outputs, and, for face rows, cells
-    ``fe0``, ``fe1`` and per-cell weights ``FW[i]`` (``(r, 2)``, from NumPy as the model's
+    The output rows are those of ``kinds`` (``OL_*``) with static parts ``Cx0[p]``,
+    ``Cz0[p]``, ``D0[p]`` (one per model row ``p``: they hold parameters), values at
+    positions ``ypos`` of the scalar outputs, and, for face rows, cells ``fe0``, ``fe1``
+    and per-cell weights ``FW[i]`` (``(r, 2)``, from NumPy as the model's
     own linearisation computes them, tanh included).
 
     Cell ``i`` is linearised at ``(XL[i], ZL[i], IL[i])`` (time ``TL[i]``), its present state
@@ -626,8 +627,8 @@ def _batch_predict(
         gi = i * stride
         st, e, De, civ = _predict_cell(
             XL[i], ZL[i], IL[i], TL[i], XS[i], thermal, drift, dt, tol, times, kd, od,
-            map_rows, map_cols, map_flat, idx, kinds, ypos, fe0, fe1, FW[i], Cx0, Cz0, D0,
-            given, CXg[gi], CZg[gi], Dg[gi], Y0g[gi], BAL[i], BRHO[i : i + 1],
+            map_rows, map_cols, map_flat, idx, kinds, ypos, fe0, fe1, FW[i], Cx0[p], Cz0[p],
+            D0[p], given, CXg[gi], CZg[gi], Dg[gi], Y0g[gi], BAL[i], BRHO[i : i + 1],
             HASBAL[i : i + 1], iv, MM[i], CE[i], VV[i], RK[i : i + 1], KM[i : i + 1],
         )  # fmt: skip
         status[i] = st

@@ -57,7 +57,7 @@ from .base import (
     check_state,
     margin_scales,
 )
-from .batch_lmrg import BatchLMRG
+from .batch_lmrg import BatchLMRG, cell_models
 from .feedback import BatchFeedback, check_backoff
 from .mrg import MRG
 
@@ -93,14 +93,18 @@ class BatchMRG:
 
     Parameters
     ----------
-    model : DFN
-        The cell model of every cell (predictions use it, batched).
-    n_cells : int
-        Number of cells N; governor ``i`` keeps cell ``i``'s warm-start memory.
+    model : DFN or BatchDFN
+        The cell model of every cell (predictions use it, batched), or a batched model whose
+        cells have their own parameters (``cell_params``): governor ``i`` is then the MRG of
+        ``model.model_of(i)`` and the trials run on ``model`` itself.
+    n_cells : int, optional
+        Number of cells N; governor ``i`` keeps cell ``i``'s warm-start memory. Required
+        with a DFN; with a BatchDFN its ``n_cells`` (the default).
     constraints, horizon, dt, tol, max_iter, warm_start, recover
         As for :class:`~governors.MRG` (common to all cells).
     batch_backend : {"compiled", "loop"}, optional
-        Backend of the :class:`~battery_env.model.BatchDFN` of the trials.
+        Backend of the :class:`~battery_env.model.BatchDFN` of the trials (with a DFN
+        model; a given BatchDFN keeps its own).
     min_batch : int, default 2
         A round with fewer trials than this simulates them with the single model
         (:func:`~governors.base.forward_sim`, as :class:`~governors.MRG` does) instead of
@@ -109,7 +113,9 @@ class BatchMRG:
     Attributes
     ----------
     governors : list of MRG
-        The per-cell governors (their settings and memory).
+        The per-cell governors (their settings and memory), each on its cell's model.
+    model : DFN
+        Cell 0's model (with a DFN: that model).
     n_rounds : int
         Batched trial rounds of the last call (the largest number of trials any cell used).
     round_sizes : list of int
@@ -127,8 +133,8 @@ class BatchMRG:
 
     def __init__(
         self,
-        model: DFN,
-        n_cells: int,
+        model: DFN | BatchDFN,
+        n_cells: int | None = None,
         constraints: Any = None,
         horizon: float = 5.0,
         dt: float = 1.0,
@@ -139,18 +145,28 @@ class BatchMRG:
         batch_backend: str | None = None,
         min_batch: int = 2,
     ) -> None:
-        if not isinstance(model, DFN):
-            raise ArgumentTypeError(f"model must be a battery_env DFN, got {type(model).__name__}")
-        self.n_cells = integer("n_cells", n_cells, lo=1)
+        models, pidx = cell_models(model, n_cells)
+        self.n_cells = len(pidx)
         self.governors = [
-            MRG(model, constraints, horizon, dt, tol, max_iter, warm_start, recover)
-            for _ in range(self.n_cells)
+            MRG(models[p], constraints, horizon, dt, tol, max_iter, warm_start, recover)
+            for p in pidx.tolist()
         ]
         g0 = self.governors[0]
-        self.model = model
+        self.model = models[pidx[0]]
         self.constraints = g0.constraints
         self.dt, self.n_steps, self.horizon = g0.dt, g0.n_steps, g0.horizon
-        self.stepper = BatchStepper(model, self.n_cells, backend=batch_backend)
+        if isinstance(model, BatchDFN):  # the cells' own parameters: trials on that batch
+            self.stepper = None
+            self._bm: BatchDFN | None = model
+            # a start state of every row's own model (rows without a trial hold one)
+            rest = model.initial_state(soc=0.5)
+            self._fillers: list[State] | None = [
+                model.cell_state(rest, i) for i in range(self.n_cells)
+            ]
+        else:
+            self.stepper = BatchStepper(model, self.n_cells, backend=batch_backend)
+            self._bm = self.stepper.batch
+            self._fillers = None
         self.min_batch = integer("min_batch", min_batch, lo=1)
         self._scales = np.array([g._scales for g in self.governors])
         self._floors = np.zeros((self.n_cells, len(self.constraints)))
@@ -199,8 +215,8 @@ class BatchMRG:
         refs = [check_reference(r) for r in i_refs]
         if len(refs) != len(idx):
             raise ValueError(f"i_refs: {len(refs)} references for {len(idx)} cells")
-        for s in states:
-            check_state(self.model, s)
+        for i, s in zip(idx, states, strict=True):
+            check_state(self.governors[i].model, s)
         searches: dict[int, Search] = {}
         trial: dict[int, float] = {}
         results: dict[int, GovernorResult] = {}
@@ -215,7 +231,7 @@ class BatchMRG:
             f = self.governors[i]._floor  # set by the search's start (recovery)
             if f is not None:
                 floors[i] = f
-        bs0 = self._start(idx, states) if self.stepper.batch is not None else None
+        bs0 = self._start(idx, states) if self._bm is not None else None
         rounds = 0
         self.round_sizes = []
         while trial:
@@ -239,8 +255,8 @@ class BatchMRG:
     def _start(self, idx: list[int], states: list[State]) -> BatchState:
         """The batch state whose rows ``idx`` hold ``states`` (the others: any start state);
         every round of the call starts its trials from it (batch states are immutable)."""
-        bm = self.stepper.batch
-        full = [states[0]] * bm.n_cells
+        bm = self._bm
+        full = [states[0]] * bm.n_cells if self._fillers is None else list(self._fillers)
         for i, s in zip(idx, states, strict=True):
             full[i] = s
         return bm.stack(full)
@@ -254,7 +270,7 @@ class BatchMRG:
         operations as ``forward_sim``'s, so the same numbers); the trial's steps are kept as
         rows of the batch states and made into single ``(State, Outputs)`` only when read.
         """
-        bm = self.stepper.batch
+        bm = self._bm
         N = bm.n_cells
         cs = self.constraints
         cells = np.asarray(idx, dtype=np.intp)

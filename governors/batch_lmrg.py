@@ -34,6 +34,13 @@ the point, a singular ``A22``, a non-finite Jacobian or bound) gets the LMRG's f
 (``beta = 0``, ``feasible=False``, ``limiting="model_error"``); a cell whose Chebyshev series
 does not converge takes the single LMRG's dense path, as the LMRG does.
 
+**Parameter spread:** built on a :class:`~battery_env.model.BatchDFN` whose cells have
+their own parameter rows (``cell_params``), governor ``i`` is the single LMRG of cell ``i``'s
+own model (``BatchDFN.model_of(i)``): the kernel reads that model's row of the stacked
+kernel data, its own static output rows (``dV/dI``, the SOC row hold parameters) and its
+own face weights, so each cell's result equals ``LMRG(batch.model_of(i))``'s bit for bit
+(tested with a spread of capacity, film resistance and diffusivity).
+
 Options that are not batched run the per-cell loop of single LMRGs (same results, no
 speed-up): ``expm="dense"``, and models without the compiled engine (``backend="numpy"``).
 Output names whose linearisation has no compiled form here (``power``, ``ocv``, ``ce_min``,
@@ -51,7 +58,7 @@ import numpy as np
 
 from battery_env import DFN, ModelError, State
 from battery_env._checks import ArgumentTypeError, integer, single_threaded_blas
-from battery_env.model.batch import _threads_default
+from battery_env.model.batch import BatchDFN, _threads_default
 from battery_env.model.compiled import CompiledEngine
 from battery_env.model.kernel import KernelData, OutputData
 from battery_env.model.kernel_batch import _stack
@@ -61,7 +68,7 @@ from . import _lmrg_kernel as _kern
 from .base import MODEL_ERROR, GovernorResult, check_reference, check_state
 from .lmrg import LMRG
 
-__all__ = ["BatchLMRG", "solve_beta_lps"]
+__all__ = ["BatchLMRG", "cell_models", "solve_beta_lps"]
 
 _SCALARS = tuple(SCALAR_OUTPUTS)
 #: outputs whose state-dependent linearisation the compiled kernel has (besides static rows)
@@ -81,6 +88,29 @@ def _cells(n_cells: int, cells: Iterable[int] | None, n_given: int) -> list[int]
     if n_given >= 0 and n_given != len(idx):
         raise ValueError(f"states: {n_given} states for {len(idx)} cells")
     return idx
+
+
+def cell_models(model: Any, n_cells: Any) -> tuple[tuple[DFN, ...], np.ndarray]:
+    """The distinct models of a batched governor's cells and each cell's row among them.
+
+    ``model`` a :class:`DFN`: ``n_cells`` (required) cells of that one model. ``model`` a
+    :class:`~battery_env.model.BatchDFN`: its cells, each with its own model
+    (``models[param_index[i]]``); ``n_cells`` None or its number of cells.
+    """
+    if isinstance(model, BatchDFN):
+        if n_cells is not None and integer("n_cells", n_cells, lo=1) != model.n_cells:
+            raise ValueError(
+                f"n_cells: {n_cells} given for a BatchDFN of {model.n_cells} cells (omit it)"
+            )
+        return tuple(model.models), np.array(model.param_index, dtype=np.int64)
+    if not isinstance(model, DFN):
+        raise ArgumentTypeError(
+            f"model must be a battery_env DFN or BatchDFN, got {type(model).__name__}"
+        )
+    if n_cells is None:
+        raise ArgumentTypeError("n_cells: required with a DFN model (the number of cells)")
+    n = integer("n_cells", n_cells, lo=1)
+    return (model,), np.zeros(n, dtype=np.int64)
 
 
 def solve_beta_lps(F: np.ndarray, G: np.ndarray):
@@ -177,10 +207,13 @@ class BatchLMRG:
 
     Parameters
     ----------
-    model : DFN
-        The cell model of every cell.
-    n_cells : int
-        Number of cells; governor ``i`` keeps cell ``i``'s linearisation point.
+    model : DFN or BatchDFN
+        The cell model of every cell, or a batched model whose cells have their own
+        parameters (governor ``i`` then predicts with ``model.model_of(i)``).
+    n_cells : int, optional
+        Number of cells; governor ``i`` keeps cell ``i``'s linearisation point. Required
+        with a DFN; with a BatchDFN its ``n_cells`` (the default; another number is an
+        error).
     threads : int, optional
         Threads over cells of the compiled prediction (``numba.prange``), at most
         ``numba.config.NUMBA_NUM_THREADS``. Default: the environment variable
@@ -192,7 +225,12 @@ class BatchLMRG:
     Attributes
     ----------
     governors : list of LMRG
-        The per-cell governors (their settings, linearisation points and dense-path counts).
+        The per-cell governors (their settings, linearisation points and dense-path counts),
+        each on its cell's model.
+    model : DFN
+        Cell 0's model (with a DFN: that model).
+    batch_model : BatchDFN or None
+        The batched model given, if one was.
     batched : bool
         Whether calls take the compiled batched path (False: ``expm="dense"``, a model
         without the compiled engine, or a SciPy whose LAPACK the kernel cannot call as it
@@ -216,24 +254,31 @@ class BatchLMRG:
     """
 
     def __init__(
-        self, model: DFN, n_cells: int, *, threads: int | None = None, **kwargs: Any
+        self,
+        model: DFN | BatchDFN,
+        n_cells: int | None = None,
+        *,
+        threads: int | None = None,
+        **kwargs: Any,
     ) -> None:
-        if not isinstance(model, DFN):
-            raise ArgumentTypeError(f"model must be a battery_env DFN, got {type(model).__name__}")
-        self.n_cells = integer("n_cells", n_cells, lo=1)
+        models, pidx = cell_models(model, n_cells)
+        self.n_cells = len(pidx)
         if threads is None:
             threads = _threads_default()
         if threads is None:
             threads = 1
         self.threads = integer("threads", threads, lo=1, hi=int(_numba.config.NUMBA_NUM_THREADS))
-        self.governors = [LMRG(model, **kwargs) for _ in range(self.n_cells)]
+        self.governors = [LMRG(models[p], **kwargs) for p in pidx.tolist()]
         g0 = self.governors[0]
-        self.model = model
+        self.batch_model = model if isinstance(model, BatchDFN) else None
+        self.model = models[pidx[0]]
+        self._models = models  # the distinct models (rows of the kernel data)
+        self._pidx = pidx  # governor i -> its model's row
         self.constraints = g0.constraints
         self.dt, self.n_steps, self.horizon = g0.dt, g0.n_steps, g0.horizon
         self.batched = (
             g0.expm == "action"
-            and isinstance(model._engine, CompiledEngine)
+            and all(isinstance(m._engine, CompiledEngine) for m in models)
             and _kern.lapack_matches()
         )
         if self.batched:
@@ -259,22 +304,23 @@ class BatchLMRG:
                 flo[k], fhi[k] = m.layout.face_window[n]
             else:
                 kinds[k] = _COMPILED_KINDS.get(n, _kern.OL_STATIC)
-        Cx0, Cz0, D0 = m._ol_static
         rows = [m._out_row[n] for n in names]
-        c = np.ascontiguousarray
         self._ol_head = (
             kinds,
             np.array([_SCALARS.index(n) for n in names], dtype=np.int64),
             fe0,
             fe1,
         )
-        self._ol_tail = (c(Cx0[rows]), c(Cz0[rows]), c(D0[rows]))
+        # the static rows of every model (they hold parameters: dV/dI, the SOC row's c_max)
+        self._ol_tail = tuple(
+            np.ascontiguousarray(np.stack([mm._ol_static[f][rows] for mm in self._models]))
+            for f in range(3)
+        )
         self._face_window = (flo, fhi)
         rows_map, cols_map, flat_map, _ = m.layout.dense_map
         self._map = (rows_map, cols_map, flat_map)
         self._idx = np.array([m.i_ps[0], m.i_ps[-1]], dtype=np.int64)
-        self._data = _stacked_data([m])
-        self._pidx = np.zeros(self.n_cells, dtype=np.int64)
+        self._data = _stacked_data(self._models)
         ks = np.arange(1, self.n_steps + 1, dtype=float)
         self._times = ks if g0.check == "all" else ks[-1:]
         self._bal = np.ones((self.n_cells, m.nx))
@@ -283,9 +329,10 @@ class BatchLMRG:
         self._signs = g0._signs
         self._sel = g0._sel
 
-    def _face_weights(self, XL: np.ndarray) -> np.ndarray:
+    def _face_weights(self, XL: np.ndarray, pidx: np.ndarray) -> np.ndarray:
         """``(n, r, 2)``: the weights of the bounded faces of the face rows at the points
-        ``XL`` (``DFN.output_linearization``'s, in NumPy as there: the same einsum and tanh)."""
+        ``XL`` of cells of models ``pidx`` (``DFN.output_linearization``'s, in NumPy as
+        there: the same einsum and tanh, each cell with its model's ``C0_e``, ``cmax_e``)."""
         m = self.model
         kinds, _, fe0, fe1 = self._ol_head
         flo, fhi = self._face_window
@@ -296,7 +343,11 @@ class BatchLMRG:
             if kind == _kern.OL_FACE:
                 if th is None:  # the surface stoichiometries (Pade: no flux term)
                     P = XL[:, N : N + Ne * nr].reshape(-1, Ne, nr)
-                    th = np.einsum("ei,nei->ne", m.layout.C0_e, P) / m.layout.cmax_e
+                    th = np.empty((XL.shape[0], Ne))
+                    for p in np.unique(pidx).tolist():
+                        lay = self._models[p].layout
+                        on = pidx == p
+                        th[on] = np.einsum("ei,nei->ne", lay.C0_e, P[on]) / lay.cmax_e
                 g = _face_weights(th[:, fe0[r]], th[:, fe1[r]], 0.5, flo[r], fhi[r])
             elif kind == _kern.OL_CE_X0:
                 g = _face_weights(XL[:, 0], XL[:, 1], 0.125, 0.0, np.inf)
@@ -350,18 +401,61 @@ class BatchLMRG:
         refs = list(i_refs)
         if len(refs) != len(idx):
             raise ValueError(f"i_refs: {len(refs)} references for {len(idx)} cells")
-        states = [check_state(self.model, s) for s in states]
+        states = [check_state(self.governors[i].model, s) for i, s in zip(idx, states, strict=True)]
         refs = [check_reference(r) for r in refs]
         if not idx:
             return []
         if not self.batched:
             return [self.governors[i](s, r) for i, s, r in zip(idx, states, refs, strict=True)]
-        return self._call_batched(idx, states, refs)
+        govs = [self.governors[i] for i in idx]
+        P, Q, v_now, ok = self._predict_batched(idx, states)
+        return self._results(govs, refs, P, Q, v_now, ok)
+
+    def predict(
+        self, states: Sequence[State], cells: Iterable[int] | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The affine predictions of ``cells`` (default all) from ``states``, batched.
+
+        Each cell's :meth:`LMRG.predict` at its governor's linearisation point
+        (:meth:`LMRG._lin_point`), which then becomes the cell's previous state, as a call
+        does (a pack governor combines the cells' predictions into its own program).
+
+        Returns
+        -------
+        P, Q : ndarray, shape (n, n_checks, n_outputs)
+            ``y ~ P + Q I`` per cell for the outputs ``governors[i].output_names``.
+        v_now : ndarray, shape (n,)
+            The linearised present voltages.
+        ok : ndarray of bool, shape (n,)
+            False where no linear model could be formed (the LMRG's model-error fallback;
+            that cell's rows are not to be used).
+        """
+        states = list(states)
+        idx = _cells(self.n_cells, cells, len(states))
+        states = [check_state(self.governors[i].model, s) for i, s in zip(idx, states, strict=True)]
+        if self.batched and idx:
+            return self._predict_batched(idx, states)
+        nt = self.n_steps if self.governors[0].check == "all" else 1
+        r = len(self.governors[0].output_names)
+        n = len(idx)
+        P, Q = np.zeros((n, nt, r)), np.zeros((n, nt, r))
+        v_now, ok = np.full(n, np.nan), np.zeros(n, dtype=np.bool_)
+        for k, (i, s) in enumerate(zip(idx, states, strict=True)):
+            g = self.governors[i]
+            lin = g._lin_point(s)
+            g._prev = s
+            try:
+                with single_threaded_blas():
+                    P[k], Q[k], v_now[k] = g._predict(s, lin)
+            except (ModelError, np.linalg.LinAlgError, ValueError, ArithmeticError):
+                continue
+            ok[k] = np.isfinite(P[k]).all() and np.isfinite(Q[k]).all() and np.isfinite(v_now[k])
+        return P, Q, v_now, ok
 
     # ----------------------------------------------------------------------- batched call
-    def _call_batched(
-        self, idx: list[int], states: list[State], refs: list[float]
-    ) -> list[GovernorResult]:
+    def _predict_batched(
+        self, idx: list[int], states: list[State]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         m = self.model
         govs = [self.governors[i] for i in idx]
         lin = [g._lin_point(s) for g, s in zip(govs, states, strict=True)]
@@ -377,7 +471,7 @@ class BatchLMRG:
             Dg, Y0g = np.zeros((n, r)), np.zeros((n, r))
             for k, ls in enumerate(lin):
                 try:
-                    ol = m.output_linearization(ls, names=names)
+                    ol = govs[k].model.output_linearization(ls, names=names)
                 except (ModelError, ValueError, ArithmeticError):
                     todo[k] = False
                     continue
@@ -391,6 +485,7 @@ class BatchLMRG:
         TL = np.array([s.time for s in lin], dtype=float)
         XS = np.array([s.x for s in states])
         cells = np.asarray(idx, dtype=np.intp)
+        pidx = self._pidx[cells]
         bal, brho, has_bal = self._bal[cells], self._brho[cells], self._has_bal[cells]
         nt = self._times.size
         w = nx + 2
@@ -413,8 +508,8 @@ class BatchLMRG:
             kernel(
                 XL, ZL, IL, TL, XS, todo, m.thermal, bool(g0.drift), float(g0.dt),
                 float(g0.tol), self._times, *self._map, self._idx, *self._ol_head,
-                self._face_weights(XL), *self._ol_tail, self._given,
-                CXg, CZg, Dg, Y0g, bal, brho, has_bal, iv, self._pidx[:n], MM, CE, VV, RK, KM, E,
+                self._face_weights(XL, pidx), *self._ol_tail, self._given,
+                CXg, CZg, Dg, Y0g, bal, brho, has_bal, iv, pidx, MM, CE, VV, RK, KM, E,
                 DEFF, CIV, status, *self._data,
             )  # fmt: skip
         action(MM, VV, CE, self._times, RK, KM, float(g0.tol), status, Y)
@@ -439,7 +534,7 @@ class BatchLMRG:
                 pass
         ok &= np.isfinite(P).all(axis=(1, 2)) & np.isfinite(Q).all(axis=(1, 2))
         ok &= np.isfinite(VNOW)
-        return self._results(govs, refs, P, Q, VNOW, ok)
+        return P, Q, VNOW, ok
 
     def _results(self, govs, refs, P, Q, v_now, ok) -> list[GovernorResult]:
         """The LMRG's linear programs of all cells, vectorised, and one result per cell.
@@ -448,7 +543,8 @@ class BatchLMRG:
         back-off tightens them per cell, :meth:`~governors.base.Governor.tighten`)."""
         nc = len(self.constraints)
         i_ref = np.array(refs, dtype=float)
-        i_dir = np.where(i_ref != 0.0, i_ref, self.model.one_c)
+        one_c = np.array([g.model.one_c for g in govs])
+        i_dir = np.where(i_ref != 0.0, i_ref, one_c)
         s, sel = self._signs, self._sel
         lim = np.array([g.constraints.limits for g in govs])  # (n, n_constraints)
         n = i_ref.size

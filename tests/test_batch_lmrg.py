@@ -299,3 +299,65 @@ def test_compile_notice_of_the_batch_kernels_is_their_own(monkeypatch, capsys):
     kern.announce_compilation(batch=True)
     kern.announce_compilation(batch=True)  # once per process
     assert capsys.readouterr().err.count("compiling the LMRG kernel") == 1
+
+
+def spread_batch(n: int, seed: int = 4):
+    """A BatchDFN of ``n`` cells with a spread of capacity, film resistance, contact
+    resistance and solid diffusivity (cells 1 and 3, if any, share their values: one model)."""
+    from battery_env.envs.pack import parameter_spread
+    from battery_env.model import BatchDFN
+
+    spread = {"c_max_n": 0.05, "R_f_n": 0.2, "R_c": 0.2, "D_s_n": 0.2, "D_s_p": 0.1}
+    cp = parameter_spread("paper", n, spread, seed=seed)
+    if n > 3:
+        for v in cp.values():
+            v[3] = v[1]
+    return BatchDFN("paper", n, cell_params=cp)
+
+
+@pytest.mark.parametrize("options", [{}, {"check": "end"}, {"linearize_at": "current"}])
+def test_batch_lmrg_with_per_cell_parameters_equals_single_lmrgs_on_each_cells_model(options):
+    n = 4
+    bm = spread_batch(n)
+    assert len(bm.models) == 3
+    models = [bm.model_of(i) for i in range(n)]
+    batch = BatchLMRG(bm, **options)
+    assert batch.batched and batch.n_cells == n and batch.batch_model is bm
+    singles = [LMRG(m, **options) for m in models]
+    rng = np.random.default_rng(2)
+    states = [m.initial_state(soc=s) for m, s in zip(models, (0.3, 0.5, 0.4, 0.7), strict=True)]
+    seen = []
+    for t in range(8):
+        refs = rng.uniform(-8.0, 3.0, n) * models[0].one_c
+        if t == 2:
+            refs[1] = 0.0
+        got = batch(states, refs)
+        want = [g(s, r) for g, s, r in zip(singles, states, refs, strict=True)]
+        assert_same_results(got, want, f"step {t}")
+        seen += got
+        states = [m.step(s, r.current, 1.0)[0] for m, s, r in zip(models, states, got, strict=True)]
+    betas = np.array([r.beta for r in seen])
+    assert (betas < 1.0).sum() >= 3 and (betas == 1.0).sum() >= 3
+    # the spread matters: the same state and reference give other limits on other models
+    s = models[0].initial_state(soc=0.5)
+    lim = [-LMRG(m)(m.initial_state(soc=0.5), -8 * m.one_c).current_limit for m in models[:3]]
+    assert len(set(lim)) == 3 and max(lim) / min(lim) > 1.05  # 293-315 A/m^2 of charge
+    with pytest.raises(ValueError, match="state"):  # cell 0's model is not cell 2's
+        batch([s, s, s, s], [-67.0] * 4)
+    with pytest.raises(ValueError, match="n_cells"):
+        BatchLMRG(bm, 3)
+    with pytest.raises(TypeError, match="n_cells"):
+        BatchLMRG(models[0])
+
+
+def test_batch_lmrg_predict_equals_single_predictions():
+    bm = spread_batch(3)
+    models = [bm.model_of(i) for i in range(3)]
+    batch = BatchLMRG(bm)
+    states = [m.initial_state(soc=0.5) for m in models]
+    P, Q, v_now, ok = batch.predict(states)
+    assert ok.all() and P.shape == (3, batch.n_steps, len(batch.governors[0].output_names))
+    for k, (m, s) in enumerate(zip(models, states, strict=True)):
+        p, q, v = LMRG(m).predict(s)
+        assert np.array_equal(P[k], p) and np.array_equal(Q[k], q) and v_now[k] == v
+    assert all(g._prev is states[k] for k, g in enumerate(batch.governors))
