@@ -29,11 +29,15 @@ Every governor has one call signature::
 - Packs (:mod:`governors.batch_pack`): :class:`BatchPackMRG`, N pack governors (the most
   limiting cell of each pack decides) whose trials run on one batched model, and
   :class:`GovernedPackVectorEnv`, the governed native pack vector env
-  (``GovernedPackVectorEnv(gym.make_vec("battery_env/Pack-v0", num_envs=N))``).
+  (``GovernedPackVectorEnv(gym.make_vec("battery_env/Pack-v0", num_envs=N))``); the
+  linearised pack governors (:mod:`governors.pack_lmrg`): :class:`PackLMRG` (every cell
+  linearised at its state, the parallel split predicted, one linear program) and
+  :class:`BatchPackLMRG` over the packs of a vector env (``governor="lmrg"``). Packs with
+  ``control="power"`` are governed too (the governor scales the pack power).
 
-Nothing here imports Gymnasium except :mod:`governors.wrapper` and
-:mod:`governors.batch_pack` (loaded on first use of ``GovernorWrapper``, ``BatchPackMRG``,
-``GovernedPackVectorEnv``).
+Nothing here imports Gymnasium except :mod:`governors.wrapper`, :mod:`governors.batch_pack`
+and :mod:`governors.pack_lmrg` (loaded on first use of ``GovernorWrapper``,
+``BatchPackMRG``, ``GovernedPackVectorEnv``, ``PackLMRG``, ``BatchPackLMRG``).
 """
 
 from __future__ import annotations
@@ -47,6 +51,7 @@ from .mrg import MRG, VoltageOnly
 from .simulate import Trajectory, reference_from_policy, simulate
 
 __all__ = [
+    "BatchPackLMRG",
     "BatchPackMRG",
     "CCCV",
     "Governor",
@@ -55,6 +60,7 @@ __all__ = [
     "GovernorWrapper",
     "LMRG",
     "MRG",
+    "PackLMRG",
     "Trajectory",
     "VoltageOnly",
     "reference_from_policy",
@@ -72,4 +78,8 @@ def __getattr__(name: str) -> Any:
         from . import batch_pack
 
         return getattr(batch_pack, name)
+    if name in ("PackLMRG", "BatchPackLMRG"):
+        from . import pack_lmrg
+
+        return getattr(pack_lmrg, name)
     raise AttributeError(f"module 'governors' has no attribute {name!r}")

@@ -594,11 +594,12 @@ class PackGovernorResult:
     Attributes
     ----------
     beta : float
-        Scaling of the pack reference current, in [0, 1].
+        Scaling of the pack reference, in [0, 1].
     current : float
-        The pack current to apply, ``beta * i_ref`` [A/m^2].
+        The pack current to apply, ``beta * i_ref`` [A/m^2]; with ``control="power"`` the
+        pack power to deliver [W/m^2].
     i_ref : float
-        The reference.
+        The reference (a power with ``control="power"``).
     limiting : str or None
         The constraint that limits (None when ``beta == 1``; ``"model_error"`` when only a
         failed pack step was seen).
@@ -607,7 +608,13 @@ class PackGovernorResult:
     n_forward_sims : int
         Trial horizons simulated (each a pack simulation with its current splits).
     feasible : bool
-        The returned current was simulated feasible (every cell, every step).
+        The returned current was simulated feasible (every cell, every step); for the pack
+        LMRG, the linear program had a solution.
+    current_limit, power_capacity : float or None
+        The pack LMRG's largest admissible pack current in the reference's direction and
+        that times the present pack voltage (eq. 38-39; None for the MRG).
+    control : {"current", "power"}
+        What ``i_ref`` and ``current`` are.
     """
 
     beta: float
@@ -617,18 +624,28 @@ class PackGovernorResult:
     limiting_cell: int | None
     n_forward_sims: int
     feasible: bool
+    current_limit: float | None = None
+    power_capacity: float | None = None
+    control: str = "current"
 
     def info(self) -> dict[str, Any]:
-        """The entries a governed pack adds to ``info``."""
-        return {
+        """The entries a governed pack adds to ``info`` (with ``control="power"``,
+        ``p_ref`` and ``p_applied`` instead of ``i_ref`` and ``i_applied``; the LMRG's
+        ``current_limit`` and ``power_capacity`` too)."""
+        ref, applied = ("p_ref", "p_applied") if self.control == "power" else ("i_ref", "i_applied")
+        info = {
             "beta": self.beta,
-            "i_ref": self.i_ref,
-            "i_applied": self.current,
+            ref: self.i_ref,
+            applied: self.current,
             "n_forward_sims": self.n_forward_sims,
             "limiting": self.limiting or "",
             "limiting_cell": -1 if self.limiting_cell is None else self.limiting_cell,
             "governor_feasible": self.feasible,
         }
+        if self.current_limit is not None:
+            info["current_limit"] = self.current_limit
+            info["power_capacity"] = self.power_capacity
+        return info
 
 
 class PackMRG:
@@ -642,10 +659,14 @@ class PackMRG:
     feasible with ``beta + tol`` or less simulated infeasible; ``beta = 0`` when nothing
     positive was feasible (``feasible`` then says whether rest is).
 
+    With ``control="power"`` the reference is a pack power: a trial delivers ``beta`` times
+    it at every step (the env's own power solve, from the previous step's pack voltage),
+    and the result's ``current`` is the governed power.
+
     Parameters
     ----------
     env : PackEnv
-        The pack (``env.unwrapped``): its model, constraints and sub-step.
+        The pack (``env.unwrapped``): its model, constraints, sub-step and control.
     horizon : float
         Prediction horizon [s], a whole number of the pack's sub-steps.
     tol : float
@@ -675,39 +696,87 @@ class PackMRG:
         self.max_iter = integer("max_iter", max_iter, lo=1)
         self._scales = margin_scales(self.constraints)
 
-    def _trial(self, state, current, guess) -> tuple[bool, str | None, int | None]:
+    def _trial(self, state, current, guess, v_now=None) -> tuple[bool, str | None, int | None]:
         # the generator form is the one implementation (it batches across packs too);
         # governors.batch_pack imports this module, hence the import here
         from .batch_pack import _trial_requests
 
-        return run_requests(_trial_requests(self, state, current, guess), self.env.pack.batch)
+        gen = _trial_requests(self, state, current, guess, v_now=v_now)
+        return run_requests(gen, self.env.pack.batch)
 
-    def __call__(self, state: Any, i_ref: float, guess: np.ndarray | None = None):
-        """Govern pack reference ``i_ref`` [A/m^2] from the cells' ``state`` (BatchState).
+    def reset(self) -> None:
+        """Nothing to forget (the MRG keeps no memory between calls); for the wrappers."""
 
-        ``guess``: the last current split (the env's), to start each step's split solve.
+    def __call__(
+        self,
+        state: Any,
+        i_ref: float,
+        guess: np.ndarray | None = None,
+        v_now: float | None = None,
+    ):
+        """Govern pack reference ``i_ref`` [A/m^2] (a power [W/m^2] with
+        ``control="power"``) from the cells' ``state`` (BatchState).
+
+        ``guess``: the last current split (the env's), to start each step's split solve;
+        ``v_now``: the pack voltage at ``state``, needed with ``control="power"``.
         """
         from .batch_pack import pack_mrg_requests
 
-        return run_requests(pack_mrg_requests(self, state, i_ref, guess), self.env.pack.batch)
+        gen = pack_mrg_requests(self, state, i_ref, guess, v_now=v_now)
+        return run_requests(gen, self.env.pack.batch)
+
+
+def _pack_governor(base: PackEnv, governor: Any) -> Any:
+    """``governor`` (``"mrg"``, ``"lmrg"``, a PackMRG / PackLMRG or a factory ``f(env)``)
+    as a pack governor of ``base``."""
+    from .pack_lmrg import PackLMRG
+
+    kinds = (PackMRG, PackLMRG)
+    if governor is None or governor == "mrg":
+        governor = PackMRG(base)
+    elif governor == "lmrg":
+        governor = PackLMRG(base)
+    elif isinstance(governor, str):
+        raise ValueError(
+            f"governor: 'mrg', 'lmrg', a PackMRG/PackLMRG or a factory, got {governor!r}"
+        )
+    elif not isinstance(governor, kinds):
+        if not callable(governor):
+            raise ArgumentTypeError(
+                f"governor: expected a PackMRG/PackLMRG or a factory f(env), got "
+                f"{type(governor).__name__}"
+            )
+        governor = governor(base)
+        if not isinstance(governor, kinds):
+            raise ArgumentTypeError(
+                f"governor: the factory returned {type(governor).__name__}, not a pack governor"
+            )
+    if governor.env is not base:
+        raise ValueError("governor: a pack governor of another env (build it on this env)")
+    return governor
 
 
 class GovernedPackEnv(gym.Wrapper):
-    """A pack whose action is the reference of a :class:`PackMRG` (``control="current"``).
+    """A pack whose action is the reference of a pack governor (:class:`PackMRG` or
+    :class:`~governors.pack_lmrg.PackLMRG`).
 
-    ``step(action)``: ``i_ref = env.unwrapped.action_to_current(action)``, the governor's
-    current is applied by the pack's next ``step`` (``PackEnv.apply_next``), stepped through
-    the wrappers in between, so ``TimeLimit`` and the like see it; ``info`` gains ``beta``,
-    ``i_ref``, ``i_applied``, ``n_forward_sims``, ``limiting``, ``limiting_cell`` and
-    ``governor_feasible``. The applied period is simulated again by the env (the governor's
-    trials are not reused).
+    ``step(action)``: ``ref = env.unwrapped.action_to_current(action)`` (a pack current,
+    or with ``control="power"`` a pack power), the governor's current (power) is applied by
+    the pack's next ``step`` (``PackEnv.apply_next``), stepped through the wrappers in
+    between, so ``TimeLimit`` and the like see it; ``info`` gains ``beta``, ``i_ref``,
+    ``i_applied`` (``p_ref``, ``p_applied`` with power control), ``n_forward_sims``,
+    ``limiting``, ``limiting_cell`` and ``governor_feasible`` (and the LMRG's
+    ``current_limit``, ``power_capacity``). The applied period is simulated again by the
+    env (the MRG's trials are not reused). ``reset`` resets the governor (the LMRG's
+    linearisation points) with the episode.
 
     Parameters
     ----------
     env : gymnasium.Env
-        A ``battery_env/Pack-v0`` environment with ``control="current"``.
-    governor : PackMRG or callable, optional
-        Default ``PackMRG(env)``; a factory ``f(env) -> PackMRG`` also works.
+        A ``battery_env/Pack-v0`` environment (``control="current"`` or ``"power"``).
+    governor : {"mrg", "lmrg"}, PackMRG, PackLMRG or callable, optional
+        Default ``PackMRG(env)``; ``"lmrg"``: ``PackLMRG(env)``; a factory
+        ``f(env) -> PackMRG | PackLMRG`` also works.
     """
 
     def __init__(self, env: gym.Env, governor: Any = None) -> None:
@@ -715,20 +784,21 @@ class GovernedPackEnv(gym.Wrapper):
         base = env.unwrapped
         if not isinstance(base, PackEnv):
             raise ArgumentTypeError(f"env: must be a PackEnv, got {type(base).__name__}")
-        if base.control != "current":
-            raise ValueError("env: the pack governor needs control='current'")
-        if governor is None:
-            governor = PackMRG(base)
-        elif not isinstance(governor, PackMRG):
-            governor = governor(base)
-        self.governor = governor
+        self.governor = _pack_governor(base, governor)
+
+    def reset(self, **kwargs: Any):
+        """Reset the pack and the governor."""
+        out = self.env.reset(**kwargs)
+        self.governor.reset()
+        return out
 
     def step(self, action: Any):
-        """Govern the action's pack current, then step with it."""
+        """Govern the action's pack current (power), then step with it."""
         base = self.env.unwrapped
-        i_ref = base.action_to_current(action)
-        res = self.governor(base.state, i_ref, base._split)
-        # through the wrapper chain (TimeLimit counts), the governed current applied exactly
+        ref = base.action_to_current(action)
+        v_now = base.pack.voltage(base.last_outputs)
+        res = self.governor(base.state, ref, base._split, v_now)
+        # through the wrapper chain (TimeLimit counts), the governed value applied exactly
         base.apply_next(res.current)
         obs, reward, terminated, truncated, info = self.env.step(action)
         info.update(res.info())

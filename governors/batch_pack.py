@@ -16,7 +16,9 @@ on the batched model (a pack whose search ends early steps while the others stil
 and the model calls of a governed period that the governor's trial at the governed current
 already made are answered from it (``reuse``). It equals a ``SyncVectorEnv`` of
 ``GovernedPackEnv(gym.make("battery_env/Pack-v0"))`` with the same seeds (tested, autoreset
-and failing packs included).
+and failing packs included). It also runs the linearised pack governor
+(:class:`~governors.pack_lmrg.BatchPackLMRG`, ``governor="lmrg"``) and packs with
+``control="power"`` (both governors scale the pack power then).
 """
 
 from __future__ import annotations
@@ -82,25 +84,35 @@ def _trial_requests(
     guess: Any,
     memo: Memo | None = None,
     record: int = 0,
+    v_now: float | None = None,
 ) -> Requests:
     """One trial horizon of ``gov`` as a generator of model calls; returns ``(ok, limiting,
     cell)`` (``PackMRG._trial`` drives it for one pack).
 
     The pack steps are ``env.pack.step_requests`` with the env's sub-step, each step's
-    split the next one's guess: the first step with a negative (or NaN) margin of any cell ends the
-    trial infeasible, its limiting cell and constraint the smallest normalised margin; a
-    failed pack step (:class:`~battery_env.envs.pack.PackStepError`) is infeasible with
-    ``"model_error"`` and the failing cell. The model calls of the first ``record`` pack
-    steps go into ``memo``.
+    split the next one's guess; with ``control="power"``, ``current`` is a pack power and
+    each step is ``env.power_requests`` (the current that delivers it, from the previous
+    step's pack voltage, ``v_now`` at ``state``: the env's own steps). The first step with
+    a negative (or NaN) margin of any cell ends the trial infeasible, its limiting cell and
+    constraint the smallest normalised margin; a failed pack step
+    (:class:`~battery_env.envs.pack.PackStepError`) is infeasible with ``"model_error"``
+    and the failing cell. The model calls of the first ``record`` pack steps go into
+    ``memo``.
     """
     env = gov.env
     cs = gov.constraints
+    power = env.control == "power"
     try:
         for k in range(gov.n_steps):
-            gen = env.pack.step_requests(state, current, env._h, guess)
+            if power:
+                gen = _stepped(env.power_requests(state, current, v_now, guess))
+            else:
+                gen = env.pack.step_requests(state, current, env._h, guess)
             if memo is not None and k < record:
                 gen = _recording(gen, memo)
             state, out, guess = yield from gen
+            if power:
+                v_now = env.pack.voltage(out)
             M = cs.margins_batch(out)
             M = np.where(np.isnan(M), -np.inf, M)
             if (M < 0.0).any():
@@ -111,6 +123,12 @@ def _trial_requests(
     return True, None, None
 
 
+def _stepped(gen: Requests) -> Requests:
+    """``PackEnv.power_requests`` returning its step only (as ``step_requests`` does)."""
+    _, step = yield from gen
+    return step
+
+
 def pack_mrg_requests(
     gov: PackMRG,
     state: BatchState,
@@ -118,6 +136,7 @@ def pack_mrg_requests(
     guess: np.ndarray | None = None,
     memo: Memo | None = None,
     record: int = 0,
+    v_now: float | None = None,
 ) -> Requests:
     """``gov(state, i_ref, guess)`` as a generator of model calls.
 
@@ -128,7 +147,8 @@ def pack_mrg_requests(
     state : BatchState
         The pack's cells' state.
     i_ref : float
-        The pack reference current [A/m^2].
+        The pack reference current [A/m^2]; with ``control="power"`` the pack power
+        [W/m^2] (the trials then deliver ``beta`` times it).
     guess : ndarray, optional
         The last current split (the env's ``_split``).
     memo : dict, optional
@@ -137,6 +157,9 @@ def pack_mrg_requests(
         (see :class:`GovernedPackVectorEnv`'s ``reuse``).
     record : int, default 0
         Pack steps per trial recorded in ``memo``.
+    v_now : float, optional
+        The pack voltage at ``state`` (``env.pack.voltage(env.last_outputs)``): needed with
+        ``control="power"`` (the first guess of each trial's current, as the env's step).
 
     Returns
     -------
@@ -150,23 +173,32 @@ def pack_mrg_requests(
         :class:`~battery_env.envs.pack_vector.PackBatcher` (many).
     """
     i_ref = check_reference(i_ref)
-    ok, lim, cell = yield from _trial_requests(gov, state, i_ref, guess, memo, record)
+    ctl = gov.env.control
+    if ctl == "power":
+        if v_now is None or not (isinstance(v_now, int | float) and v_now > 0.0):
+            raise ValueError(
+                f"v_now: the pack voltage at the state (> 0) is needed with control='power', "
+                f"got {v_now!r}"
+            )
+        v_now = float(v_now)
+    args = (guess, memo, record, v_now)
+    ok, lim, cell = yield from _trial_requests(gov, state, i_ref, *args)
     n = 1
     if ok:
-        return PackGovernorResult(1.0, i_ref, i_ref, None, None, n, True)
+        return PackGovernorResult(1.0, i_ref, i_ref, None, None, n, True, control=ctl)
     lo, hi, found = 0.0, 1.0, False
     while hi - lo > gov.tol and n < gov.max_iter:
         t = 0.5 * (lo + hi)
-        ok, lim_t, cell_t = yield from _trial_requests(gov, state, t * i_ref, guess, memo, record)
+        ok, lim_t, cell_t = yield from _trial_requests(gov, state, t * i_ref, *args)
         n += 1
         if ok:
             lo, found = t, True
         else:
             hi, lim, cell = t, lim_t, cell_t
     if found:
-        return PackGovernorResult(lo, lo * i_ref, i_ref, lim, cell, n, True)
-    ok0, _, _ = yield from _trial_requests(gov, state, 0.0 * i_ref, guess, memo, record)
-    return PackGovernorResult(0.0, 0.0 * i_ref, i_ref, lim, cell, n + 1, ok0)
+        return PackGovernorResult(lo, lo * i_ref, i_ref, lim, cell, n, True, control=ctl)
+    ok0, _, _ = yield from _trial_requests(gov, state, 0.0 * i_ref, *args)
+    return PackGovernorResult(0.0, 0.0 * i_ref, i_ref, lim, cell, n + 1, ok0, control=ctl)
 
 
 def _pack_env(env: Any, what: str = "env") -> PackVectorEnv:
@@ -254,10 +286,14 @@ class BatchPackMRG:
         guess: np.ndarray | None = None,
         memo: Memo | None = None,
         record: int = 0,
+        v_now: float | None = None,
     ) -> Requests:
         """Pack ``pack``'s governor call as a generator of model calls
         (:func:`pack_mrg_requests` of its :class:`~governors.batch.PackMRG`)."""
-        return pack_mrg_requests(self.governors[pack], state, i_ref, guess, memo, record)
+        return pack_mrg_requests(self.governors[pack], state, i_ref, guess, memo, record, v_now)
+
+    def reset(self, packs: Iterable[int] | None = None) -> None:
+        """Nothing to forget (the pack MRG keeps no memory); for the wrappers."""
 
     def __call__(
         self,
@@ -265,6 +301,7 @@ class BatchPackMRG:
         i_refs: Sequence[float],
         guesses: Sequence[np.ndarray | None] | None = None,
         packs: Iterable[int] | None = None,
+        v_now: Sequence[float] | None = None,
     ) -> list[PackGovernorResult]:
         """Govern reference ``i_refs[j]`` from ``states[j]`` for pack ``packs[j]``.
 
@@ -279,6 +316,9 @@ class BatchPackMRG:
             Their last current splits (``env.envs[k]._split``), as ``PackMRG``'s ``guess``.
         packs : iterable of int, optional
             Which packs these are (distinct); default all, in order.
+        v_now : sequence of float, optional
+            Their pack voltages (``env.envs[k].pack.voltage(env.envs[k].last_outputs)``),
+            needed with ``control="power"``.
 
         Returns
         -------
@@ -301,14 +341,16 @@ class BatchPackMRG:
                 raise ValueError(f"packs: indices must be distinct, got {idx}")
         refs = [check_reference(r) for r in i_refs]
         gs = [None] * len(idx) if guesses is None else list(guesses)
-        for name, seq in (("states", states), ("i_refs", refs), ("guesses", gs)):
+        vs = [None] * len(idx) if v_now is None else list(v_now)
+        for name, seq in (("states", states), ("i_refs", refs), ("guesses", gs), ("v_now", vs)):
             if len(seq) != len(idx):
                 raise ValueError(f"{name}: {len(seq)} given for {len(idx)} packs")
         small = self.env.batcher.small
         for s in states:
             small.check_state(s, "states")
         gens = {
-            k: self.requests(k, s, r, g) for k, s, r, g in zip(idx, states, refs, gs, strict=True)
+            k: self.requests(k, s, r, g, v_now=v)
+            for k, s, r, g, v in zip(idx, states, refs, gs, vs, strict=True)
         }
         batcher = self.env.batcher
         calls = batcher.n_calls
@@ -328,59 +370,65 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
     """N governed packs on one batched model: :class:`~governors.batch.GovernedPackEnv`,
     vectorised.
 
-    The action of each pack is its reference: ``i_ref = envs[k].action_to_current(a_k)``.
-    Each pack's :class:`BatchPackMRG` search and then its control period at the governed
-    pack current (``step_current``: clipped to ``current_range``) run as one generator of
-    model calls; the packs' generators are driven together, one batched model call per
-    round over all packs (a pack whose search ended steps while others still search).
+    The action of each pack is its reference: ``i_ref = envs[k].action_to_current(a_k)``
+    (a pack power with ``control="power"``). Each pack's :class:`BatchPackMRG` search and
+    then its control period at the governed pack current (clipped to ``current_range``; the
+    governed power, clipped to ``power_range``) run as one generator of model calls; the
+    packs' generators are driven together, one batched model call per round over all packs
+    (a pack whose search ended steps while others still search). With the linearised
+    :class:`~governors.pack_lmrg.BatchPackLMRG` (``governor="lmrg"``) every cell of every
+    governed pack is predicted in one compiled call first (no trials), then the periods run.
     ``info`` gains, in Gymnasium's vector convention (an array per key and a ``_key`` mask
-    of the packs that stepped), ``beta``, ``i_ref``, ``i_applied``, ``n_forward_sims``,
-    ``limiting`` (``""`` when ``beta == 1``, ``"model_error"`` when only failed pack steps
-    were seen), ``limiting_cell`` (``-1``: none) and ``governor_feasible``. Everything else
-    is the pack vector env's: ``NEXT_STEP`` autoreset (a pack that autoresets is not
-    governed in that step), packs that fail end their episode alone, ``reset(seed=s)``
-    seeds pack ``k`` with ``s + k``.
+    of the packs that stepped), ``beta``, ``i_ref``, ``i_applied`` (``p_ref``,
+    ``p_applied`` with power control), ``n_forward_sims``, ``limiting`` (``""`` when
+    ``beta == 1``, ``"model_error"`` when only failed pack steps were seen),
+    ``limiting_cell`` (``-1``: none) and ``governor_feasible`` (and the LMRG's
+    ``current_limit``, ``power_capacity``). Everything else is the pack vector env's:
+    ``NEXT_STEP`` autoreset (a pack that autoresets is not governed in that step, and its
+    governor is reset), packs that fail end their episode alone, ``reset(seed=s)`` seeds
+    pack ``k`` with ``s + k``.
 
     The trajectories (observations, rewards, flags, the info with the governor's entries)
     equal those of ``SyncVectorEnv`` of ``GovernedPackEnv(gym.make("battery_env/Pack-v0",
-    control="current", ...))`` with the same seeds and actions, bit for bit (tested), up
-    to ``max_episode_steps``: the pack vector env truncates there (``gym.make_vec`` passes
-    the id's 3600), while ``GovernedPackEnv`` steps the bare pack below ``gym.make``'s
-    ``TimeLimit``, which then never counts.
+    ...), PackMRG or PackLMRG)`` with the same seeds and actions, bit for bit (tested, both
+    governors, current and power control), up to ``max_episode_steps``: the pack vector
+    env truncates there (``gym.make_vec`` passes the id's 3600), while ``GovernedPackEnv``
+    steps the bare pack below ``gym.make``'s ``TimeLimit``, which then never counts.
 
     Parameters
     ----------
     env : PackVectorEnv
-        ``gym.make_vec("battery_env/Pack-v0", num_envs=N, control="current", ...)``, not
-        wrapped (the governed step drives its batched model directly; wrap the governed env
-        instead).
-    governor : BatchPackMRG or callable, optional
-        A :class:`BatchPackMRG` of ``env``, or a factory ``f(env) -> BatchPackMRG`` (e.g.
+        ``gym.make_vec("battery_env/Pack-v0", num_envs=N, ...)``, not wrapped (the governed
+        step drives its batched model directly; wrap the governed env instead).
+    governor : {"mrg", "lmrg"}, BatchPackMRG, BatchPackLMRG or callable, optional
+        A batched pack governor of ``env``, or a factory ``f(env)`` of one (e.g.
         ``functools.partial(BatchPackMRG, horizon=10.0)``); default ``BatchPackMRG(env)``
-        (``GovernedPackEnv``'s default ``PackMRG``: horizon 5 s, tol 0.005).
+        (``GovernedPackEnv``'s default ``PackMRG``: horizon 5 s, tol 0.005); ``"lmrg"``:
+        ``BatchPackLMRG(env)``.
     reuse : bool, default True
-        Answer the model calls of each governed period from the governor's trial at the
+        Answer the model calls of each governed period from the MRG's trial at the
         governed current where they are the same calls (the same state, the same cell
         currents bit for bit, the same step: the trial's first pack steps, when the
         governor's horizon covers the period), instead of simulating them again
         (``GovernedPackEnv`` simulates them again; the results are the same objects, so
-        the trajectories are the same either way).
+        the trajectories are the same either way). The LMRG has no trials to reuse.
 
     Attributes
     ----------
-    governor : BatchPackMRG
+    governor : BatchPackMRG or BatchPackLMRG
         The governors of the packs.
     n_reused : ndarray of int
         Per pack, the model calls of its last period answered from the governor's trials
-        (``reuse``); ``governor.n_calls`` counts the batched calls of the last step.
+        (``reuse``); ``governor.n_calls`` counts the batched calls of the last step (the
+        LMRG's: its one prediction call).
 
     Raises
     ------
     TypeError
-        ``env`` is not a pack vector env, or ``governor`` not a ``BatchPackMRG`` (factory).
+        ``env`` is not a pack vector env, or ``governor`` not a batched pack governor
+        (factory).
     ValueError
-        ``env`` is wrapped, its packs use ``control="power"``, or ``governor`` governs
-        another env.
+        ``env`` is wrapped, ``governor`` is an unknown name or governs another env.
 
     Examples
     --------
@@ -408,38 +456,62 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
                 f"env: must be the PackVectorEnv itself, got it wrapped in {type(env).__name__} "
                 "(the governed step drives its batched model; wrap GovernedPackVectorEnv instead)"
             )
-        if base.envs[0].control != "current":
-            raise ValueError(
-                f"env: the pack governor needs control='current', got {base.envs[0].control!r}"
-            )
         super().__init__(env)
-        if governor is None:
+        from .pack_lmrg import BatchPackLMRG
+
+        kinds = (BatchPackMRG, BatchPackLMRG)
+        if governor is None or governor == "mrg":
             governor = BatchPackMRG(base)
-        elif not isinstance(governor, BatchPackMRG):
+        elif governor == "lmrg":
+            governor = BatchPackLMRG(base)
+        elif isinstance(governor, str):
+            raise ValueError(f"governor: 'mrg', 'lmrg', a batched pack governor or a factory, "
+                             f"got {governor!r}")  # fmt: skip
+        elif not isinstance(governor, kinds):
             if not callable(governor):
                 raise ArgumentTypeError(
-                    f"governor: expected a BatchPackMRG or a factory f(env), got "
+                    f"governor: expected a BatchPackMRG/BatchPackLMRG or a factory f(env), got "
                     f"{type(governor).__name__}"
                 )
             governor = governor(base)
-            if not isinstance(governor, BatchPackMRG):
+            if not isinstance(governor, kinds):
                 raise ArgumentTypeError(
-                    f"governor: the factory returned {type(governor).__name__}, not a BatchPackMRG"
+                    f"governor: the factory returned {type(governor).__name__}, not a "
+                    "BatchPackMRG/BatchPackLMRG"
                 )
         if governor.env is not base:
-            raise ValueError("governor: a BatchPackMRG of another env (build it on this env)")
+            raise ValueError(
+                "governor: a batched pack governor of another env (build it on this env)"
+            )
         self.governor = governor
+        self._linear = isinstance(governor, BatchPackLMRG)
         self.reuse = boolean("reuse", reuse)
         self.n_reused = np.zeros(base.num_envs, dtype=np.int64)
 
-    def _governed(self, k: int, i_ref: float) -> Requests:
-        """Pack ``k``'s search, then its period at the governed current (one generator)."""
+    def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None):
+        """Reset the packs (all, or ``options["reset_mask"]``) and their governors."""
+        mask = None if options is None else options.get("reset_mask")
+        out = self.env.reset(seed=seed, options=options)
+        self.governor.reset(None if mask is None else np.flatnonzero(np.asarray(mask)).tolist())
+        return out
+
+    def _governed(self, k: int, ref: float, res: PackGovernorResult | None = None) -> Requests:
+        """Pack ``k``'s search (unless its result ``res`` is given), then its period at the
+        governed current or power (one generator)."""
         env = self.env.unwrapped.envs[k]
-        memo: Memo | None = {} if self.reuse else None
-        res = yield from self.governor.requests(k, env.state, i_ref, env._split, memo, env.substeps)
-        lo, hi = env.current_range
+        memo: Memo | None = {} if self.reuse and res is None else None
+        if res is None:
+            v = env.pack.voltage(env.last_outputs) if env.control == "power" else None
+            res = yield from self.governor.requests(
+                k, env.state, ref, env._split, memo, env.substeps, v
+            )
         c = float(res.current)
-        step = env.step_requests(min(max(c, lo), hi), None)
+        if env.control == "power":
+            lo, hi = env.power_range
+            step = env.step_requests(None, min(max(c, lo), hi))
+        else:
+            lo, hi = env.current_range
+            step = env.step_requests(min(max(c, lo), hi), None)
         if memo is None:
             return res, (yield from step)
         hits = [0]
@@ -461,11 +533,20 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
         envs = base.envs
         run = [k for k in range(base.num_envs) if not base._autoreset[k]]
         refs = {k: envs[k].action_to_current(a[k]) for k in run}  # all checked first
-        gens = {k: self._governed(k, refs[k]) for k in run}
+        resetting = [k for k in range(base.num_envs) if base._autoreset[k]]
+        if resetting:  # their episodes start afresh (GovernedPackEnv.reset in a sync env)
+            self.governor.reset(resetting)
+        if self._linear:  # every pack's cells predicted in one compiled call, then the steps
+            states = [envs[k].state for k in run]
+            lin = self.governor(states, [refs[k] for k in run], packs=run) if run else []
+            gens = {k: self._governed(k, refs[k], r) for k, r in zip(run, lin, strict=True)}
+        else:
+            gens = {k: self._governed(k, refs[k]) for k in run}
         self.n_reused[:] = 0
         calls = base.batcher.n_calls
         done = base.batcher.run(gens)
-        self.governor.n_calls = base.batcher.n_calls - calls
+        if not self._linear:
+            self.governor.n_calls = base.batcher.n_calls - calls
         results = {}
         for k, (res, (obs, r, te, tr, info)) in done.items():
             info.update(res.info())

@@ -39,22 +39,31 @@ def _same_result(a, b, what: str) -> None:
             assert np.signbit(x) == np.signbit(y), f"{what} {f}: sign"
 
 
-def make_pair(n: int, governor_kw: dict | None = None, reuse: bool = True, **kwargs):
-    """A governed native pack vector env and a SyncVectorEnv of governed single packs."""
+def make_pair(
+    n: int,
+    governor_kw: dict | None = None,
+    reuse: bool = True,
+    kinds: tuple = (BatchPackMRG, PackMRG),
+    **kwargs,
+):
+    """A governed native pack vector env and a SyncVectorEnv of governed single packs
+    (``kinds``: the batched and the single governor class)."""
     gkw = dict(governor_kw or {})
+    batch, single = kinds
     venv = gym.make_vec(ID, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
-    nat = GovernedPackVectorEnv(venv, partial(BatchPackMRG, **gkw), reuse=reuse)
+    nat = GovernedPackVectorEnv(venv, partial(batch, **gkw), reuse=reuse)
     syn = SyncVectorEnv(
-        [lambda: GovernedPackEnv(gym.make(ID, **kwargs), partial(PackMRG, **gkw))] * n,
+        [lambda: GovernedPackEnv(gym.make(ID, **kwargs), partial(single, **gkw))] * n,
         autoreset_mode=AutoresetMode.NEXT_STEP,
     )
     return nat, syn
 
 
-def run_governed(n, actions, seed=0, governor_kw=None, reuse=True, **kwargs):
+def run_governed(n, actions, seed=0, governor_kw=None, reuse=True, kinds=None, **kwargs):
     """Step both envs alike, compare every step bit for bit; the native env, the sync env
     and per step the native step's return and each pack's model calls."""
-    nat, syn = make_pair(n, governor_kw, reuse, **kwargs)
+    linear = kinds is not None and kinds[0] is not BatchPackMRG
+    nat, syn = make_pair(n, governor_kw, reuse, kinds or (BatchPackMRG, PackMRG), **kwargs)
     o1, i1 = nat.reset(seed=seed)
     o2, i2 = syn.reset(seed=seed)
     np.testing.assert_array_equal(o1, o2)
@@ -71,7 +80,10 @@ def run_governed(n, actions, seed=0, governor_kw=None, reuse=True, **kwargs):
         # its period answered from its governor's trials are not made)
         asked = [e.pack.n_model_calls - c for e, c in zip(nat.unwrapped.envs, calls0, strict=True)]
         per_pack = (np.array(asked) - nat.n_reused).tolist()
-        assert nat.governor.n_calls == max(per_pack)
+        if linear:  # the linear governors simulate nothing: one compiled prediction
+            assert not nat.n_reused.any() and nat.governor.n_calls <= 1
+        else:
+            assert nat.governor.n_calls == max(per_pack)
         assert reuse or not nat.n_reused.any()
         out.append((r1, per_pack))
     return nat, syn, out
@@ -216,8 +228,14 @@ def test_governed_pack_env_applies_the_governed_current_through_wrappers():
     assert info["i_applied"] == info["beta"] * info["i_ref"]
     np.testing.assert_allclose(info["cell_current"], info["i_applied"], rtol=1e-9)  # in series
     assert env.unwrapped._pending_current is None
-    with pytest.raises(ValueError, match="apply_next"):
-        gym.make(ID, control="power").unwrapped.apply_next(1.0)
+    # with power control the next step delivers the given pack power (clipped to the range)
+    pw = gym.make(ID, n_parallel=2, control="power").unwrapped
+    pw.reset(seed=0)
+    pw.apply_next(-2000.0)
+    info = pw.step(np.array([1.0], np.float32))[4]  # the action (full discharge) is ignored
+    assert info["power"] == pytest.approx(-2000.0, rel=1e-9)
+    with pytest.raises(ValueError, match="value"):
+        pw.apply_next(np.nan)
 
 
 def test_bad_governed_pack_vector_env_arguments():
@@ -226,16 +244,15 @@ def test_bad_governed_pack_vector_env_arguments():
         GovernedPackVectorEnv(gym.make_vec("battery_env/Cell-v0", num_envs=2))
     with pytest.raises(TypeError, match="env"):
         BatchPackMRG(gym.make(ID, n_parallel=1))
-    power = gym.make_vec(ID, num_envs=2, vectorization_mode="vector_entry_point", control="power")
-    with pytest.raises(ValueError, match="control='current'"):
-        GovernedPackVectorEnv(power)
     with pytest.raises(ValueError, match="wrapped"):
         GovernedPackVectorEnv(gym.wrappers.vector.RecordEpisodeStatistics(venv))
     other = gym.make_vec(ID, num_envs=2, vectorization_mode="vector_entry_point", n_parallel=1)
     with pytest.raises(ValueError, match="governor"):
         GovernedPackVectorEnv(venv, BatchPackMRG(other))
+    with pytest.raises(ValueError, match="governor"):
+        GovernedPackVectorEnv(venv, "pid")
     with pytest.raises(TypeError, match="governor"):
-        GovernedPackVectorEnv(venv, "mrg")
+        GovernedPackVectorEnv(venv, 3)
     with pytest.raises(TypeError, match="governor"):
         GovernedPackVectorEnv(venv, lambda env: PackMRG(env.envs[0]))
     with pytest.raises(ValueError, match="horizon"):

@@ -498,28 +498,36 @@ class PackEnv(gym.Env[np.ndarray, np.ndarray]):
         """
         pending, self._pending_current = getattr(self, "_pending_current", None), None
         if pending is not None:
+            if self.control == "power":
+                return self.step_power(pending)
             return self.step_current(pending)
         value = self.action_to_current(action)
         if self.control == "power":
             return self._step(None, value)
         return self._step(value, None)
 
-    def apply_next(self, current: float) -> None:
-        """Make the next :meth:`step` apply pack current ``current`` [A/m^2] (clipped as by
-        :meth:`step_current`) whatever its action.
+    def apply_next(self, value: float) -> None:
+        """Make the next :meth:`step` apply pack current ``value`` [A/m^2] (clipped as by
+        :meth:`step_current`) or, with ``control="power"``, pack power ``value`` [W/m^2]
+        (clipped as by :meth:`step_power`), whatever its action.
 
         A pack governor calls this and then steps the wrapper chain, so the wrappers between
         it and the pack (``TimeLimit``, ``RecordEpisodeStatistics``, ...) see the step.
         """
-        if self.control != "current":
-            raise ValueError("apply_next: needs control='current'")
-        self._pending_current = real("current", current)
+        self._pending_current = real("value", value)
 
     def step_current(self, current: float):
         """Step with a pack current [A/m^2] (clipped to ``current_range``)."""
         lo, hi = self.current_range
         c = real("current", current)
         return self._step(min(max(c, lo), hi), None)
+
+    def step_power(self, power: float):
+        """Step with a pack power [W/m^2 of one cell's plate area] (clipped to
+        ``power_range``), whatever ``control`` is."""
+        lo, hi = self.power_range
+        p = real("power", power)
+        return self._step(None, min(max(p, lo), hi))
 
     def simulate(self, state: BatchState, current: float, n_steps: int, guess=None):
         """Pack steps of ``h`` from ``state`` at constant ``current``, without changing the env.
@@ -532,11 +540,25 @@ class PackEnv(gym.Env[np.ndarray, np.ndarray]):
             yield state, out, guess
 
     def _power_current(self, state, power):
-        """The pack current whose pack power over the next sub-step is ``power`` (a
-        generator of model calls, see :meth:`PackModel.step_requests`)."""
-        v_now = self.pack.voltage(self.last_outputs)
+        """:meth:`power_requests` from the env's present state, voltage and split."""
+        return (
+            yield from self.power_requests(
+                state, power, self.pack.voltage(self.last_outputs), self._split
+            )
+        )
+
+    def power_requests(
+        self, state: BatchState, power: float, v_now: float, guess: np.ndarray | None = None
+    ) -> Requests:
+        """The pack current whose pack power over the next sub-step from ``state`` is
+        ``power``, as a generator of model calls (see :meth:`PackModel.step_requests`).
+
+        ``v_now`` is the pack voltage at ``state`` (the first guess is ``power / v_now``),
+        ``guess`` the last split. Returns ``(current, (BatchState, BatchOutputs, split))``
+        of the step that delivers it; raises :class:`PackStepError` when none does.
+        """
         i0 = power / v_now
-        bs, out, split = yield from self.pack.step_requests(state, i0, self._h, self._split)
+        bs, out, split = yield from self.pack.step_requests(state, i0, self._h, guess)
         f0 = self.pack.voltage(out) * i0 - power
         i1 = power / self.pack.voltage(out)
         for _ in range(20):
