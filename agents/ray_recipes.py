@@ -187,9 +187,10 @@ def make_vector_env(
         :class:`governors.batch.BatchMRG` / :class:`~governors.batch.BatchLMRG` in a
         :class:`~governors.batch.GovernedVectorEnv` (the batched twin of
         :func:`agents.envs.make_env`'s ``GovernorWrapper``; equal to it per sub-environment);
-        for a pack id only ``"mrg"``: :class:`governors.batch_pack.BatchPackMRG` in a
+        for a pack id :class:`governors.batch_pack.BatchPackMRG` (``"mrg"``) or
+        :class:`governors.pack_lmrg.BatchPackLMRG` (``"lmrg"``) in a
         :class:`~governors.batch_pack.GovernedPackVectorEnv` (equal to ``GovernedPackEnv``
-        per pack, as :func:`env_from_config` makes it without ``num_envs``).
+        with ``PackMRG`` / ``PackLMRG`` per pack; current or power control).
     governor_kwargs : dict, optional
         Governor arguments (``horizon`` / ``dt`` of None: the env's control period /
         sub-step).
@@ -213,9 +214,8 @@ def make_vector_env(
     if governor == "none":
         return venv
     if _is_pack(env_id):
-        if governor != "mrg":
-            raise ValueError(f"governor: a pack has only the 'mrg' (PackMRG), got {governor!r}")
         from governors.batch_pack import BatchPackMRG, GovernedPackVectorEnv
+        from governors.pack_lmrg import BatchPackLMRG
 
         kw = dict(governor_kwargs or {})
         kw.pop("dt", None)  # the packs' sub-step
@@ -223,7 +223,8 @@ def make_vector_env(
             kw["horizon"] = float(venv.unwrapped.envs[0].dt)
         if plating_backoff_mV:
             kw["constraints"] = _backoff_constraints(venv.unwrapped.envs[0], plating_backoff_mV)
-        return GovernedPackVectorEnv(venv, BatchPackMRG(venv, **kw))
+        cls = BatchPackMRG if governor == "mrg" else BatchPackLMRG
+        return GovernedPackVectorEnv(venv, cls(venv, **kw))
     from governors.batch import BatchLMRG, BatchMRG, GovernedVectorEnv
 
     base = venv.unwrapped

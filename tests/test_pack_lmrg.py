@@ -204,3 +204,16 @@ def test_pack_governor_selection_and_bad_arguments():
     with pytest.raises(ValueError, match="refs"):
         gov(s, [1.0])
     assert isinstance(BatchPackMRG(venv), BatchPackMRG)
+
+
+def test_make_vector_env_governs_packs_with_the_lmrg():
+    from agents.ray_recipes import make_vector_env
+    from governors import GovernedPackVectorEnv
+
+    kw = {"n_series": 1, "n_parallel": 2, "c_rate_range": (-12.0, 3.0)}
+    env = make_vector_env(ID, 2, env_kwargs=kw, governor="lmrg")
+    assert isinstance(env, GovernedPackVectorEnv) and isinstance(env.governor, BatchPackLMRG)
+    assert env.governor.horizon == 1.0  # the packs' control period
+    env.reset(seed=0)
+    info = env.step(np.full((2, 1), -1.0, np.float32))[4]
+    assert (info["beta"] < 1.0).all() and info["_current_limit"].all()
