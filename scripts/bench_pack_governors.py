@@ -1,8 +1,20 @@
-"""The governed native pack vector env against a SyncVectorEnv of governed single packs.
+"""The governed native pack vector env against a SyncVectorEnv of governed single packs;
+the pack LMRG against the pack MRG.
 
 Usage::
 
     python scripts/bench_pack_governors.py [--steps 5] [--reps 4] [--threads 2] [--out FILE.md]
+    python scripts/bench_pack_governors.py --lmrg [--target 0.8] [--out FILE.md]
+
+``--lmrg``: for each pack (2s2p and 4s3p, the spread below), a governed fast charge from
+mean SOC 0.2 to ``--target`` at a 10C pack reference, once under
+``GovernedPackEnv(env, "mrg")`` (:class:`~governors.batch.PackMRG`) and once under
+``GovernedPackEnv(env, "lmrg")`` (:class:`~governors.pack_lmrg.PackLMRG`), both 5 s horizon,
+interleaved in one process after an untimed warm-up: the wall time per governed step (the
+governor's call and the pack's period), their ratio, the simulated charge time to the
+target, the smallest margin of any cell over the charge (a negative one is a violation) and
+the share of periods the governor cut; then the same for ``GovernedPackVectorEnv`` of 16
+packs with ``"mrg"`` and ``"lmrg"`` (``--steps`` steps of random references, pack-steps/s).
 
 For each (number of packs, configuration), side by side in one run:
 ``GovernedPackVectorEnv(gym.make_vec("battery_env/Pack-v0", num_envs=N))`` (the batched pack
@@ -113,6 +125,84 @@ def bench(
     }
 
 
+LMRG_CASES = ((2, 2), (4, 3))
+
+
+def charge(series: int, parallel: int, governor: str, target: float) -> dict[str, float]:
+    """A governed 10C-reference charge of one pack from SOC 0.2 to ``target``."""
+    kw = {
+        "n_series": series,
+        "n_parallel": parallel,
+        "spread": {"R_f_n": 0.1, "c_max_n": 0.03},
+        "soc_spread": 0.01,
+        "c_rate_range": (-10.0, 10.0),
+        "target_soc": target,
+    }
+    env = GovernedPackEnv(gym.make(ID, **kw), governor)
+    env.reset(seed=0, options={"soc": 0.2})
+    a = np.array([-1.0], np.float32)
+    worst, cut, n, wall = np.inf, 0, 0, 0.0
+    done = False
+    while not done:
+        t0 = time.perf_counter()
+        _, _, term, trunc, info = env.step(a)
+        wall += time.perf_counter() - t0
+        n += 1
+        cut += info["beta"] < 1.0
+        worst = min(worst, min(float(v.min()) for v in info["cell_margins"].values()))
+        done = term or trunc
+    return {
+        "ms": 1e3 * wall / n,
+        "t_charge": info["time"] if info["termination_reason"] == "target_reached" else np.nan,
+        "worst": worst,
+        "cut": cut / n,
+        "reason": info["termination_reason"],
+    }
+
+
+def vector_rate(n: int, governor: str, steps: int) -> float:
+    """Governed pack-steps per second of ``GovernedPackVectorEnv`` of ``n`` 2s2p packs."""
+    kw = {"n_series": 2, "n_parallel": 2, "spread": {"R_f_n": 0.1, "c_max_n": 0.03},
+          "c_rate_range": (-10.0, 10.0)}  # fmt: skip
+    venv = gym.make_vec(ID, num_envs=n, vectorization_mode="vector_entry_point", **kw)
+    env = GovernedPackVectorEnv(venv, governor)
+    rng = np.random.default_rng(0)
+    acts = [rng.uniform(-1, 1, (n, 1)).astype(np.float32) for _ in range(steps)]
+    env.reset(seed=0)
+    env.step(acts[0])  # warm-up
+    env.reset(seed=1)
+    t0 = time.perf_counter()
+    for a in acts:
+        env.step(a)
+    return n * steps / (time.perf_counter() - t0)
+
+
+def compare_lmrg(target: float, steps: int) -> list[str]:
+    """The pack LMRG against the pack MRG (see the module docstring); markdown lines."""
+    lines = [
+        "| pack | governor | ms per governed step | MRG / LMRG time | charge 0.2 -> "
+        f"{target:g} [s] | smallest cell margin | periods cut |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for s, p in LMRG_CASES:
+        charge(s, p, "lmrg", 0.21)  # warm-up (compilation, first calls)
+        charge(s, p, "mrg", 0.21)
+        res = {g: charge(s, p, g, target) for g in ("mrg", "lmrg")}
+        for g, r in res.items():
+            ratio = res["mrg"]["ms"] / r["ms"]
+            lines.append(
+                f"| {s}s{p}p | {g} | {r['ms']:.1f} | {ratio:.1f}x | {r['t_charge']:.0f} "
+                f"| {r['worst']:.2e} | {100 * r['cut']:.0f} % |"
+            )
+            print(lines[-1], flush=True)
+    lines += ["", "| packs (2s2p) | governor | pack-steps/s | ratio |", "|---:|---|---:|---:|"]
+    rates = {g: vector_rate(16, g, steps) for g in ("mrg", "lmrg")}
+    for g, r in rates.items():
+        lines.append(f"| 16 | {g} | {r:.1f} | {r / rates['mrg']:.1f}x |")
+        print(lines[-1], flush=True)
+    return lines
+
+
 def main(argv: list[str] | None = None) -> str:
     """Run every case; print and optionally write the table."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -120,7 +210,15 @@ def main(argv: list[str] | None = None) -> str:
     ap.add_argument("--reps", type=int, default=4, help="repetitions (alternating envs)")
     ap.add_argument("--threads", type=int, default=2, help="batch threads of the 2nd native")
     ap.add_argument("--out", type=Path, default=None, help="write the markdown table here")
+    ap.add_argument("--lmrg", action="store_true", help="the pack LMRG against the pack MRG")
+    ap.add_argument("--target", type=float, default=0.8, help="--lmrg: the charge's end SOC")
     args = ap.parse_args(argv)
+    if args.lmrg:
+        text = "\n".join(compare_lmrg(args.target, args.steps)) + "\n"
+        if args.out is not None:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(text)
+        return text
     t = args.threads
     lines = [
         "| packs | pack | cells | SyncVectorEnv of GovernedPackEnv [pack-steps/s] "

@@ -24,11 +24,13 @@ LMRG_FIELDS = ("beta", "current", "i_ref", "limiting", "feasible", "current_limi
                "power_capacity")  # fmt: skip
 
 
-def test_pack_lmrg_of_a_1s1p_pack_is_the_single_lmrg_of_its_cell():
+@pytest.mark.parametrize("options", [{}, {"check": "end"}, {"expm": "dense"}])
+def test_pack_lmrg_of_a_1s1p_pack_is_the_single_lmrg_of_its_cell(options):
     env = gym.make(ID, n_series=1, n_parallel=1, spread={"R_f_n": 0.1}).unwrapped
     env.reset(seed=0, options={"soc": 0.45})
-    gov = PackLMRG(env)
-    single = LMRG(env.batch.model_of(0), constraints=env.constraints)
+    gov = PackLMRG(env, **options)
+    assert gov.cells.batched == ("expm" not in options)  # dense: the loop of single LMRGs
+    single = LMRG(env.batch.model_of(0), constraints=env.constraints, **options)
     one_c = env.one_c
     refs = [-10 * one_c, -10 * one_c, -4 * one_c, 0.0, 3 * one_c, -12 * one_c, -12 * one_c]
     limited = 0
