@@ -141,7 +141,7 @@ def charge(series: int, parallel: int, governor: str, target: float) -> dict[str
     env = GovernedPackEnv(gym.make(ID, **kw), governor)
     env.reset(seed=0, options={"soc": 0.2})
     a = np.array([-1.0], np.float32)
-    worst, cut, n, wall = np.inf, 0, 0, 0.0
+    worst, name, cut, n, wall = np.inf, "", 0, 0, 0.0
     done = False
     while not done:
         t0 = time.perf_counter()
@@ -149,12 +149,15 @@ def charge(series: int, parallel: int, governor: str, target: float) -> dict[str
         wall += time.perf_counter() - t0
         n += 1
         cut += info["beta"] < 1.0
-        worst = min(worst, min(float(v.min()) for v in info["cell_margins"].values()))
+        for c, v in info["cell_margins"].items():
+            if float(v.min()) < worst:
+                worst, name = float(v.min()), c
         done = term or trunc
     return {
         "ms": 1e3 * wall / n,
         "t_charge": info["time"] if info["termination_reason"] == "target_reached" else np.nan,
         "worst": worst,
+        "worst_name": name,
         "cut": cut / n,
         "reason": info["termination_reason"],
     }
@@ -181,8 +184,8 @@ def compare_lmrg(target: float, steps: int) -> list[str]:
     """The pack LMRG against the pack MRG (see the module docstring); markdown lines."""
     lines = [
         "| pack | governor | ms per governed step | MRG / LMRG time | charge 0.2 -> "
-        f"{target:g} [s] | smallest cell margin | periods cut |",
-        "|---|---|---:|---:|---:|---:|---:|",
+        f"{target:g} [s] | smallest cell margin (constraint) | periods cut |",
+        "|---|---|---:|---:|---:|---|---:|",
     ]
     for s, p in LMRG_CASES:
         charge(s, p, "lmrg", 0.21)  # warm-up (compilation, first calls)
@@ -192,7 +195,7 @@ def compare_lmrg(target: float, steps: int) -> list[str]:
             ratio = res["mrg"]["ms"] / r["ms"]
             lines.append(
                 f"| {s}s{p}p | {g} | {r['ms']:.1f} | {ratio:.1f}x | {r['t_charge']:.0f} "
-                f"| {r['worst']:.2e} | {100 * r['cut']:.0f} % |"
+                f"| {r['worst']:.2e} ({r['worst_name']}) | {100 * r['cut']:.0f} % |"
             )
             print(lines[-1], flush=True)
     lines += ["", "| packs (2s2p) | governor | pack-steps/s | ratio |", "|---:|---|---:|---:|"]
