@@ -12,7 +12,10 @@ returns; a round of one trial uses the single model (no batched call over N rows
 cell's search is exactly :class:`~governors.MRG`'s (the same trials in the same order:
 beta = 1 first, the warm-started bracket, regula falsi and bisection), so its result equals
 a single MRG's on the same state and reference bit for bit (tested), while the model work
-of N searches is done N cells per call.
+of N searches is done N cells per call. Built on a
+:class:`~battery_env.model.BatchDFN` with per-cell parameters, governor ``i`` is the MRG of
+cell ``i``'s own model and the trials run on that batch (equal to single MRGs on each
+cell's model, tested).
 
 :class:`BatchLMRG` (:mod:`governors.batch_lmrg`, imported here) is N LMRGs predicted in two
 compiled calls over the cells, bit-identical to N single LMRGs.
