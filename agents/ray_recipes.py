@@ -271,9 +271,12 @@ def env_from_config(env_id: str, env_config: Any = None):
         env = gym.make(env_id, **cfg)
         if governor == "none":
             return env
-        if governor != "mrg":
-            raise ValueError(f"governor: a pack has only the 'mrg' (PackMRG), got {governor!r}")
+        if governor not in ("mrg", "lmrg"):
+            raise ValueError(
+                f"governor: a pack takes 'mrg' (PackMRG) or 'lmrg' (PackLMRG), got {governor!r}"
+            )
         from governors.batch import GovernedPackEnv, PackMRG
+        from governors.pack_lmrg import PackLMRG
 
         kw = dict(governor_kwargs or {})
         kw.pop("dt", None)
@@ -281,7 +284,7 @@ def env_from_config(env_id: str, env_config: Any = None):
             kw["horizon"] = float(env.unwrapped.dt)
         if backoff:
             kw["constraints"] = _backoff_constraints(env, backoff)
-        return GovernedPackEnv(env, PackMRG(env, **kw))
+        return GovernedPackEnv(env, (PackMRG if governor == "mrg" else PackLMRG)(env, **kw))
     if not backoff:
         return make_env(env_id, cfg, governor=governor, governor_kwargs=governor_kwargs)
     # the governor with the back-off, the env with its own constraints: make_env's stack

@@ -105,7 +105,7 @@ def test_ppo_config_rejects_bad_arguments():
     with pytest.raises(ValueError, match="plating_backoff_mV"):
         R.ppo_config(plating_backoff_mV=10.0)  # a back-off needs a governor
     with pytest.raises(ValueError, match="governor"):
-        R.make_vector_env("battery_env/Pack-v0", 2, governor="lmrg")  # packs: the MRG only
+        R.make_vector_env("battery_env/Pack-v0", 2, governor="cccv")
 
 
 def _runner_episodes(cfg, steps):
@@ -237,6 +237,19 @@ def test_governor_backoff_is_the_governors_only():
     venv.reset(seed=0)
     _, _, _, _, vinfo = venv.step(np.full((2, 1), -1.0, np.float32))
     assert vinfo["beta"][0] == info["beta"] and vinfo["i_applied"][0] == info["i_applied"]
+    # the pack LMRG, single and vector, with the same back-off
+    lcfg = {"n_series": 1, "n_parallel": 2, "governor": "lmrg", "plating_backoff_mV": 20.0}
+    lpack = R.env_from_config("battery_env/Pack-v0", lcfg)
+    assert lpack.governor.constraints["eta_sr_min"].limit == pytest.approx(0.020)
+    lpack.reset(seed=0)
+    _, _, _, _, linfo = lpack.step(np.array([-1.0], np.float32))
+    assert 0.0 <= linfo["beta"] <= 1.0
+    lvenv = R.env_from_config("battery_env/Pack-v0", {**lcfg, "num_envs": 2})
+    lvenv.reset(seed=0)
+    _, _, _, _, lvinfo = lvenv.step(np.full((2, 1), -1.0, np.float32))
+    assert lvinfo["beta"][0] == linfo["beta"] and lvinfo["i_applied"][0] == linfo["i_applied"]
+    with pytest.raises(ValueError, match="governor"):
+        R.env_from_config("battery_env/Pack-v0", {**lcfg, "governor": "cccv"})
     with pytest.raises(ValueError, match="plating_backoff_mV"):
         R.env_from_config("battery_env/FastCharge-v0", {"plating_backoff_mV": 5.0})
 
