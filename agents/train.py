@@ -42,8 +42,9 @@ same trajectories as the ``DummyVecEnv`` of shielded envs (tested), SB3's ``VecM
 logging :data:`agents.envs.MONITOR_KEYS` to ``DIR/monitor/vec.monitor.csv``. With
 ``--estimator ekf`` the batched shield acts on a :class:`battery_env.estimation.BatchEKF`
 over the cells (output feedback, ``--backoff``; equal to the ``DummyVecEnv`` of
-``GovernorWrapper(..., estimator=EKF)`` envs, tested); ``--estimator ukf`` has no batched
-form and is refused there.
+``GovernorWrapper(..., estimator=EKF)`` envs, tested), with ``--estimator ukf`` on a
+:class:`battery_env.estimation.BatchUKF` (all the cells' sigma points in one batched model
+call; equal to the ``DummyVecEnv`` of ``GovernorWrapper(..., estimator=UKF)`` envs, tested).
 ``--train-governor-kwargs`` gives the shield other settings during training only (e.g. a
 coarser ``tol``): evaluation (``EvalCallback``, :mod:`agents.evaluate`, the zoo) always uses
 ``--governor-kwargs``. ``--wall-minutes M`` is ``--time-budget-s 60*M``. ``--preset NAME``
@@ -96,8 +97,8 @@ __all__ = [
 #: VecEnv kinds of ``--vec``.
 VECS = ("dummy", "subproc", "native")
 
-#: ``--estimator`` values that ``--vec native`` batches (the EKF: ``BatchEKF``).
-NATIVE_ESTIMATORS = ("none", "ekf")
+#: ``--estimator`` values that ``--vec native`` batches (``BatchEKF``, ``BatchUKF``).
+NATIVE_ESTIMATORS = ("none", "ekf", "ukf")
 
 _ACTIVATIONS = {"tanh": "Tanh", "relu": "ReLU", "elu": "ELU", "leaky_relu": "LeakyReLU"}
 
@@ -378,12 +379,12 @@ def native_vec_env(
     governor_kwargs : dict, optional
         Governor arguments (``horizon`` / ``dt`` of ``None``: the env's control period /
         sub-step, as in :func:`agents.envs.build_governor`).
-    estimator : {"none", "ekf"}
+    estimator : {"none", "ekf", "ukf"}
         Output feedback: ``"ekf"`` puts a :class:`battery_env.estimation.BatchEKF` over
-        the cells in the shield (the env needs a sensor: ``"sensor"`` in ``env_kwargs`` or
-        ``observation="sensors"``); the UKF has no batched form.
+        the cells in the shield, ``"ukf"`` a :class:`battery_env.estimation.BatchUKF` (the
+        env needs a sensor: ``"sensor"`` in ``env_kwargs`` or ``observation="sensors"``).
     estimator_kwargs : dict, optional
-        EKF options (as for :class:`battery_env.estimation.EKF`).
+        Filter options (as for :class:`battery_env.estimation.EKF` / ``UKF``).
     backoff : float
         Constraint tightening in estimated standard deviations (with an estimator).
 
@@ -428,10 +429,14 @@ def native_vec_env(
         kw["dt"] = float(e0.dt) / int(e0.substeps)
     cls = BatchMRG if governor == "mrg" else BatchLMRG
     est = None
-    if estimator == "ekf":
+    if estimator != "none":
+        from battery_env.estimation.batch_ukf import batch_ukf_from
+
         from .envs import build_estimator
 
         est = build_estimator(estimator, **dict(estimator_kwargs or {}))
+        if estimator == "ukf":  # its BatchUKF (BatchFeedback copies an instance)
+            est = batch_ukf_from(est, base.model, base.num_envs, e0.sensor)
     return GovernedSB3VecEnv(
         venv, cls(base.model, base.num_envs, **kw), estimator=est, backoff=float(backoff)
     )
@@ -589,7 +594,7 @@ def train(
         VecEnv: SB3's ``DummyVecEnv`` / ``SubprocVecEnv`` of :func:`agents.envs.make_env`
         environments, or ``"native"``: the ``n_envs`` cells of one native vector env
         (``gym.make_vec``) with a batched shield, :func:`native_vec_env` (with
-        ``estimator="ekf"`` a batched EKF in the shield; the UKF is refused), under SB3's
+        ``estimator="ekf"`` / ``"ukf"`` a batched EKF / UKF in the shield), under SB3's
         ``VecMonitor``.
     tensorboard : bool
         Write TensorBoard logs to ``out/tb``.
@@ -623,7 +628,7 @@ def train(
     if vec == "native" and estimator not in NATIVE_ESTIMATORS:
         raise ValueError(
             f"estimator: {estimator!r} has no batched form for vec 'native' (batched: "
-            f"{NATIVE_ESTIMATORS}, the EKF as battery_env.estimation.BatchEKF); use vec "
+            f"{NATIVE_ESTIMATORS}: battery_env.estimation.BatchEKF / BatchUKF); use vec "
             "'dummy' or 'subproc'"
         )
     if train_governor_kwargs is not None and governor == "none":

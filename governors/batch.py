@@ -381,8 +381,11 @@ class GovernedVectorEnv(gym.vector.VectorWrapper):
         sub-environment: ``EKF`` or ``functools.partial(EKF, **options)`` (made a
         :class:`~battery_env.estimation.BatchEKF` over the cells with those options),
         ``BatchEKF`` or a partial of it, or a ``BatchEKF`` instance (see
-        :func:`~governors.feedback.make_batch_estimator`). The environment needs a sensor
-        (``sensor=``); the filters assume it unless the factory binds its own.
+        :func:`~governors.feedback.make_batch_estimator`); likewise ``UKF``, a partial of
+        it, ``BatchUKF``, a partial of it or a ``BatchUKF`` instance (made a
+        :class:`~battery_env.estimation.BatchUKF`,
+        :func:`~battery_env.estimation.batch_ukf.batch_ukf_from`). The environment needs a
+        sensor (``sensor=``); the filters assume it unless the factory binds its own.
     backoff : float
         With an estimator: tighten each cell's constraints by ``backoff`` standard
         deviations of its estimated outputs (see :mod:`governors.feedback`). Default 0.
@@ -391,7 +394,7 @@ class GovernedVectorEnv(gym.vector.VectorWrapper):
     ------
     TypeError
         ``env`` is not a native vector env, ``governor`` not a batched governor (or factory
-        of one), ``estimator`` not an EKF-family estimator (the UKF has no batched form).
+        of one), ``estimator`` not an EKF- or UKF-family estimator (no batched form).
     ValueError
         ``backoff`` negative or without an estimator; an estimator on an env without a
         sensor; a governor or estimator over another number of cells or another model.
@@ -414,11 +417,13 @@ class GovernedVectorEnv(gym.vector.VectorWrapper):
     sub-environment's filter starts afresh at its reset (autoreset included) from the reset's
     sensor reading, and after every step all stepped filters are fed the readings in one
     batched filter step (:class:`~battery_env.estimation.BatchEKF`: one batched model call
-    for the predictions); the governor acts on the estimated states with each cell's
+    for the predictions; :class:`~battery_env.estimation.BatchUKF`: one for all the cells'
+    sigma points); the governor acts on the estimated states with each cell's
     constraints backed off, nothing of the environments' states reaches it and no simulated
     periods are offered. ``info`` (reset and step) gains ``soc_estimate`` and ``soc_std``.
     Equal to a ``SyncVectorEnv`` of ``GovernorWrapper(env, MRG, estimator=EKF, backoff=k)``
-    with the same seeds (tested). A filter failure is raised, naming the sub-environment.
+    (or ``estimator=UKF``) with the same seeds (tested). A filter failure is raised, naming
+    the sub-environment.
     """
 
     def __init__(
@@ -463,9 +468,14 @@ class GovernedVectorEnv(gym.vector.VectorWrapper):
                     "estimate from; make it with sensor=battery_env.Sensor(...) (e.g. "
                     "gym.make_vec(id, num_envs=n, sensor=Sensor()))"
                 )
+            from battery_env.estimation.batch_ukf import batch_ukf_from
+
+            # the UKF family becomes its BatchUKF here (make_batch_estimator copies it)
+            ukf = batch_ukf_from(estimator, governor.model, base.num_envs, e0.sensor)
             self.feedback = BatchFeedback(
-                estimator, governor.model, base.num_envs, e0.sensor, backoff
-            )
+                estimator if ukf is None else ukf, governor.model, base.num_envs, e0.sensor,
+                backoff,
+            )  # fmt: skip
         self.backoff = backoff
         h = e0.dt / e0.substeps
         self._substeps = e0.substeps

@@ -13,7 +13,7 @@ from test_vector_envs import assert_same
 
 import battery_env  # noqa: F401
 from battery_env import DFN, ModelDomainError, SolverError
-from battery_env.estimation import EKF, UKF, BatchEKF, Measurement, Sensor
+from battery_env.estimation import EKF, BatchEKF, GaussianSum, Measurement, Sensor
 from governors import LMRG, MRG, GovernorWrapper
 from governors.batch import BatchLMRG, BatchMRG, GovernedVectorEnv
 
@@ -320,7 +320,7 @@ def test_governed_vector_env_estimator_arguments():
     kw = {**FAST, "sensor": Sensor()}
     venv = gym.make_vec(ENV_ID, num_envs=2, **kw)
     with pytest.raises(TypeError, match="batched EKF only"):
-        GovernedVectorEnv(venv, BatchMRG, estimator=UKF)
+        GovernedVectorEnv(venv, BatchMRG, estimator=GaussianSum)  # no batched form
     with pytest.raises(ValueError, match="backoff"):
         GovernedVectorEnv(venv, BatchMRG, backoff=1.0)
     with pytest.raises(ValueError, match="backoff"):
@@ -383,7 +383,8 @@ def test_native_sb3_vec_env_with_ekf_equals_dummy_vec_env():
 
 
 def test_training_native_with_ekf(tmp_path):
-    """``--vec native --estimator ekf`` trains (a tiny run); ``--estimator ukf`` is refused."""
+    """``--vec native --estimator ekf`` trains (a tiny run); an unknown estimator is refused
+    (the UKF's run: tests/test_batch_ukf.py)."""
     from agents.train import main as train_main
     from agents.train import train
 
@@ -400,5 +401,5 @@ def test_training_native_with_ekf(tmp_path):
     assert cfg["vec"] == "native" and cfg["estimator"] == "ekf"
     assert cfg["timesteps_done"] >= 16 and (tmp_path / "run" / "model.zip").exists()
     assert "--estimator ekf" in cfg["command"]
-    with pytest.raises(ValueError, match="'ukf' has no batched form"):
-        train("ppo", governor="mrg", estimator="ukf", vec="native", out=tmp_path / "u")
+    with pytest.raises(ValueError, match="estimator: expected one of"):
+        train("ppo", governor="mrg", estimator="pf", vec="native", out=tmp_path / "u")

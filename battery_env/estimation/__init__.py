@@ -1,10 +1,12 @@
 """State estimation from what a battery management system measures (voltage, current,
 temperature): the :class:`Sensor` model, the :class:`EKF` and the sigma-point :class:`UKF`
 on the DFN itself, both returning a :class:`StateEstimate`, a multi-hypothesis start
-for either (:class:`GaussianSum`), and N EKFs stepped together (:class:`BatchEKF`)."""
+for either (:class:`GaussianSum`), and N EKFs or N UKFs stepped together (:class:`BatchEKF`,
+:class:`BatchUKF`)."""
 
 from .base import DFNFilter, StateEstimate
 from .batch import BatchEKF
+from .batch_ukf import BatchUKF
 from .calibration import model_error_std
 from .ekf import EKF, EKFEstimate
 from .mixture import GaussianSum
@@ -18,6 +20,7 @@ __all__ = [
     "EKFEstimate",
     "BatchEKF",
     "UKF",
+    "BatchUKF",
     "GaussianSum",
     "StateEstimate",
     "DFNFilter",

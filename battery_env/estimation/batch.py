@@ -115,6 +115,8 @@ class BatchEKF:
     """
 
     kind = "BatchEKF"
+    #: the single filter of every cell
+    _filter_cls: type = EKF
 
     def __init__(
         self,
@@ -136,6 +138,37 @@ class BatchEKF:
         batch_threads: int | None = None,
         min_batch: int = 2,
     ) -> None:
+        self._setup(
+            model,
+            n_cells,
+            initial_state,
+            sensor,
+            dict(
+                soc_std0=soc_std0,
+                temperature_std0=temperature_std0,
+                ce_rel_std0=ce_rel_std0,
+                particle_rel_std0=particle_rel_std0,
+                process_soc_std=process_soc_std,
+                process_rel_std=process_rel_std,
+                model_error_std=model_error_std,
+                max_iterations=max_iterations,
+                iterate_tol=iterate_tol,
+            ),
+            dict(batch_backend=batch_backend, batch_threads=batch_threads, min_batch=min_batch),
+        )
+
+    def _setup(
+        self,
+        model: DFN,
+        n_cells: int,
+        initial_state: State | Sequence[State | None] | None,
+        sensor: Sensor | Sequence[Sensor] | None,
+        options: dict[str, Any],
+        batch_kw: dict[str, Any],
+        rows_per_cell: int = 1,
+    ) -> None:
+        """What every batched filter builds: the per-cell filters of :attr:`_filter_cls`
+        with ``options``, and a batch stepper of ``rows_per_cell`` rows per cell."""
         from ..envs.vector import BatchStepper  # the envs import this package
 
         if not isinstance(model, DFN):
@@ -143,30 +176,22 @@ class BatchEKF:
         self.model = model
         self.n_cells = N = integer("n_cells", n_cells, lo=1)
         self.sensors = self._check_sensors(sensor, N)
-        self.options: dict[str, Any] = dict(
-            soc_std0=soc_std0,
-            temperature_std0=temperature_std0,
-            ce_rel_std0=ce_rel_std0,
-            particle_rel_std0=particle_rel_std0,
-            process_soc_std=process_soc_std,
-            process_rel_std=process_rel_std,
-            model_error_std=model_error_std,
-            max_iterations=max_iterations,
-            iterate_tol=iterate_tol,
-        )
+        self.options: dict[str, Any] = options
         # one unstarted filter per distinct sensor: the options checked once, the constant
         # arrays (lithium weights, projector, output rows) built once and shared by the cells
-        self._templates: dict[int, EKF] = {}
+        self._templates: dict[int, Any] = {}
         for s in self.sensors:
             if id(s) not in self._templates:
-                self._templates[id(s)] = EKF(model, sensor=s, **self.options)
+                self._templates[id(s)] = self._filter_cls(model, sensor=s, **self.options)
         self.initial_states = self._check_initial(initial_state, N, "initial_state")
-        self.filters: list[EKF] = [self._fresh(i, self.initial_states[i]) for i in range(N)]
-        self._batch_kw = dict(
-            batch_backend=batch_backend, batch_threads=batch_threads, min_batch=min_batch
-        )
+        self.filters: list[Any] = [self._fresh(i, self.initial_states[i]) for i in range(N)]
+        self._batch_kw = batch_kw
         self.stepper = BatchStepper(
-            model, N, backend=batch_backend, threads=batch_threads, min_batch=min_batch
+            model,
+            N * rows_per_cell,
+            backend=batch_kw["batch_backend"],
+            threads=batch_kw["batch_threads"],
+            min_batch=batch_kw["min_batch"],
         )
         self.errors: list[BaseException | None] = [None] * N
 
@@ -208,10 +233,10 @@ class BatchEKF:
             for k, s in enumerate(states)
         ]
 
-    def _fresh(self, i: int, initial_state: State | None) -> EKF:
+    def _fresh(self, i: int, initial_state: State | None) -> Any:
         """Cell ``i``'s new filter: what ``EKF(model, initial_state, sensor=..., **options)``
-        makes (a shallow copy of the unstarted template shares its constant arrays; every
-        array a filter changes it replaces, never writes into)."""
+        (of :attr:`_filter_cls`) makes (a shallow copy of the unstarted template shares its
+        constant arrays; every array a filter changes it replaces, never writes into)."""
         f = copy.copy(self._templates[id(self.sensors[i])])
         if initial_state is not None:
             with single_threaded_blas():
@@ -219,10 +244,10 @@ class BatchEKF:
         return f
 
     def fresh_copy(self) -> BatchEKF:
-        """A new BatchEKF with this one's model, settings, sensors and initial guesses, every
-        cell as at construction (what a deep copy of a new one would be, without copying
-        the model)."""
-        return BatchEKF(
+        """A new batch of this type with this one's model, settings, sensors and initial
+        guesses, every cell as at construction (what a deep copy of a new one would be,
+        without copying the model)."""
+        return type(self)(
             self.model,
             self.n_cells,
             self.initial_states,
@@ -516,6 +541,6 @@ class BatchEKF:
     def __repr__(self) -> str:
         o = self.options
         return (
-            f"BatchEKF(n_cells={self.n_cells}, model={self.model!r}, "
+            f"{type(self).__name__}(n_cells={self.n_cells}, model={self.model!r}, "
             f"max_iterations={o['max_iterations']}, iterate_tol={o['iterate_tol']})"
         )

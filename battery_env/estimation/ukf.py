@@ -79,7 +79,8 @@ battery packs, part 2", J. Power Sources 161 (2006) 1369-1384.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Generator, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -91,6 +92,28 @@ from .base import DFNFilter, StateEstimate, _inv_small
 from .sensors import Sensor
 
 __all__ = ["UKF"]
+
+#: The prediction as a generator of its model steps (:meth:`UKF._predict_steps`): it yields
+#: lists of start States and is sent, per start, ``(State, Outputs)`` or an exception.
+PredictSteps = Generator[list[State], list[Any], None]
+
+
+def run_steps(steps: PredictSteps, model: DFN, current: float, dt: float) -> None:
+    """Drive a :data:`PredictSteps` generator with the single model: every start it yields
+    is stepped by ``model.step(s, current, dt)``; a step's exception is sent back (the
+    generator raises what the filter does not handle)."""
+    try:
+        req = next(steps)
+        while True:
+            res: list[Any] = []
+            for s in req:
+                try:
+                    res.append(model.step(s, current, dt))
+                except Exception as err:  # noqa: BLE001 - handed to the filter, re-raised there
+                    res.append(err)
+            req = steps.send(res)
+    except StopIteration:
+        pass
 
 
 def _quadratic(g0, gp, gm, tp: float, tm: float):
@@ -220,20 +243,34 @@ class UKF(DFNFilter):
                 deflate(Q[:, j] / s)
         return np.column_stack(cols) if cols else np.zeros((P.shape[0], 0))
 
-    def _point_step(self, st: State, dx, dz, current: float, dt: float):
-        """``model.step`` from ``(x + dx, z + dz)`` (history-free): ``(x1, z1, y1)``."""
+    def _point_start(self, st: State, dx: np.ndarray, dz: np.ndarray) -> State:
+        """The history-free start ``(x + dx, z + dz)`` of a sigma point's step (``ValueError``
+        outside the model's domain)."""
         m = self.model
         x = st.x + dx
         z = st.z + dz
         self._check_domain(x, z)
         x.setflags(write=False)
         z.setflags(write=False)
-        s = m._trusted(State(st.time, st.current, x, z, signature=m.signature))
-        s1, out = m.step(s, current, dt)
-        return s1.x, s1.z, np.array([getattr(out, n) for n in self._y_names])
+        return m._trusted(State(st.time, st.current, x, z, signature=m.signature))
 
     # ----------------------------------------------------------------- cycle
     def _predict(self, current: float, dt: float) -> None:
+        run_steps(self._predict_steps(current, dt), self.model, current, dt)
+
+    def _predict_steps(self, current: float, dt: float) -> PredictSteps:
+        """The prediction as a generator of its model steps (so that N filters can have
+        theirs done in one batched call, :class:`~battery_env.estimation.BatchUKF`).
+
+        Yields lists of start States, every one to be stepped by ``model.step(s, current,
+        dt)``; is sent, per start, the ``(State, Outputs)`` of that step or the exception it
+        raised (:func:`run_steps` does this with the single model). The first list is the
+        central point and the first sigma point of every side; later ones are the sigma
+        points whose step failed, at their shrunk intervals. The steps are independent of
+        each other (history-free starts), so their order does not change a result; an error
+        that is not a sigma point's domain or model error (or the central point's, any) is
+        raised as the sequential filter would: the first one in direction and side order.
+        """
         m = self.model
         nx = m.nx
         if self._sig is not None:  # two predictions in a row: make the mean the estimate
@@ -244,36 +281,69 @@ class UKF(DFNFilter):
         E = self._directions(P)
         dZ = self._dz(E) if E.shape[1] else np.zeros((m.nz, 0))  # z guesses (LU at st)
         P_perp = P - E @ E.T
-        s0, out0 = m.step(st, current, dt)
+        r = E.shape[1]
+
+        def first_fit(j: int, side: int, t: float) -> tuple[float, State | None]:
+            # each side's interval shrinks on its own to fit the domain
+            sg = (1.0, -1.0)[side]
+            while t >= 1e-3:
+                try:
+                    return t, self._point_start(st, sg * t * E[:, j], sg * t * dZ[:, j])
+                except (ValueError, ModelError):
+                    t *= 0.6
+            return 0.0, None
+
+        ts = [[0.0, 0.0] for _ in range(r)]
+        pts: list[list[np.ndarray | None]] = [[None, None] for _ in range(r)]
+        pending: dict[tuple[int, int], State] = {}  # (direction, side) -> its start
+        for j in range(r):
+            for side in (0, 1):
+                ts[j][side], s = first_fit(j, side, self.interval)
+                if s is not None:
+                    pending[(j, side)] = s
+        res = yield [st, *pending.values()]
+        if isinstance(res[0], BaseException):
+            raise res[0]
+        s0, out0 = res[0]
+        res = res[1:]
+        fatal: tuple[tuple[int, int], BaseException] | None = None
+        while True:
+            again: dict[tuple[int, int], State] = {}
+            for key, r_k in zip(pending, res, strict=True):
+                j, side = key
+                if not isinstance(r_k, BaseException):
+                    s1, out = r_k
+                    y1 = np.array([getattr(out, n) for n in self._y_names])
+                    pts[j][side] = np.concatenate((s1.x, s1.z, y1))
+                elif isinstance(r_k, ValueError | ModelError):
+                    ts[j][side], s = first_fit(j, side, ts[j][side] * 0.6)
+                    if s is not None:
+                        again[key] = s
+                elif fatal is None or key < fatal[0]:
+                    fatal = (key, r_k)
+            if fatal is not None:  # the sequential filter meets it after the earlier points
+                again = {k: s for k, s in again.items() if k < fatal[0]}
+                if not again:
+                    raise fatal[1]
+            if not again:
+                break
+            pending = again
+            res = yield list(pending.values())
         y0 = np.array([getattr(out0, n) for n in self._y_names])
         zeta0 = np.concatenate([s0.x, s0.z, y0])
         mean = zeta0.copy()
         S = []
         hs = []
-        for j in range(E.shape[1]):
-            pts, ts = [], []
-            for sg in (1.0, -1.0):  # each side's interval shrinks on its own to fit the domain
-                t = self.interval
-                while t >= 1e-3:
-                    try:
-                        pts.append(np.concatenate(self._point_step(
-                            st, sg * t * E[:, j], sg * t * dZ[:, j], current, dt)))  # fmt: skip
-                        ts.append(t)
-                        break
-                    except (ValueError, ModelError):
-                        t *= 0.6
-                else:
-                    pts.append(None)
-                    ts.append(0.0)
-            hs.append(tuple(ts))
-            a, b = _quadratic(zeta0, pts[0], pts[1], ts[0], ts[1])
+        for j in range(r):
+            hs.append(tuple(ts[j]))
+            a, b = _quadratic(zeta0, pts[j][0], pts[j][1], ts[j][0], ts[j][1])
             if a is None:  # no sigma point fits in the domain: this direction is linear
                 P_perp += np.outer(E[:, j], E[:, j])
                 continue
             S.append(a)
             if b is not None:
                 mean += b
-                tp, tm = ts  # the fourth moment of the three-point set, minus one
+                tp, tm = ts[j]  # the fourth moment of the three-point set, minus one
                 S.append(np.sqrt(max(tp * tp - tp * tm + tm * tm - 1.0, 0.0)) * b)
         nz = m.nz
         S = np.column_stack(S) if S else np.zeros((zeta0.size, 0))
