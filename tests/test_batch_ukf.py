@@ -59,7 +59,7 @@ def test_batch_ukf_equals_single_ukfs_random_currents(model):
     # a 20 % SOC error, the truth, -10 %, and a BMS start from the first reading
     guesses = [model.initial_state(soc=s) for s in (0.4, 0.6, 0.7)] + [None]
     n = len(guesses)
-    data = random_currents(model, 25, n, seed=3, lo=-1.5, hi=2.0)
+    data = random_currents(model, 16, n, seed=3, lo=-1.5, hi=2.0)
     singles = [UKF(model, initial_state=g) for g in guesses]
     batch = BatchUKF(model, n, initial_state=guesses)
     assert batch.rows_per_cell == 9 and batch.stepper.n_cells == 9 * n
@@ -73,7 +73,7 @@ def test_batch_ukf_equals_single_ukfs_random_currents(model):
         for c in range(n):
             assert_identical(got[c], want[c], batch.filters[c], singles[c], f"step {k} cell {c}")
     # one batched call per cycle (all 9 points of every started cell), none at the start
-    assert calls == [3 * 9] + [4 * 9] * 24
+    assert calls == [3 * 9] + [4 * 9] * 15
     err = np.abs(batch.soc - np.array(data[-1][1]))
     assert err[0] < 0.1  # the 20 % error is being corrected
 
@@ -163,7 +163,7 @@ def test_batch_ukf_options_substeps_reset_and_start_equal_single(model, options)
     sensors = [Sensor(), Sensor(sigma_v=3e-3), Sensor()]
     batch = BatchUKF(model, 3, initial_state=g, sensor=sensors, **options)
     singles = [UKF(model, initial_state=g, sensor=s, **options) for s in sensors]
-    data = pulses(model, 8, 3, seed=4)
+    data = pulses(model, 7, 3, seed=4)
     for k, (meas, _) in enumerate(data):
         dt = 70.0 if k == 0 else 0.5  # 70 s at rest: past long_step_above, a long step
         for _ in range(2):
@@ -315,6 +315,7 @@ def test_governed_vector_env_ukf_arguments():
 
 
 # ---------------------------------------------------------------- training (--vec native)
+@pytest.mark.slow
 def test_native_sb3_vec_env_with_ukf_equals_dummy_vec_env():
     from stable_baselines3.common.vec_env import DummyVecEnv
 

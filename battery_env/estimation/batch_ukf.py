@@ -177,6 +177,7 @@ class BatchUKF(BatchEKF):
                 self.errors[i] = err
                 continue
             gens[i], cur[i] = g, c
+        first = True  # the first round: every request starts with its central point
         while reqs:
             rows, starts, row_cur = [], [], []
             for i, req in reqs.items():
@@ -190,22 +191,27 @@ class BatchUKF(BatchEKF):
             new: dict[int, list[State]] = {}
             k = 0
             for i, req in reqs.items():
-                out = []
-                for r, s in zip(res[k : k + len(req)], req, strict=True):
-                    if r is None:  # failed (or long): the single model's result or error
-                        try:
-                            r = m.step(s, cur[i], dt)
-                        except Exception as err:  # noqa: BLE001 - the filter decides
-                            r = err
-                    out.append(r)
+                out = res[k : k + len(req)]
                 k += len(req)
                 try:
+                    if first and out[0] is None:  # the central point failed (or is long)
+                        try:
+                            out[0] = m.step(req[0], cur[i], dt)
+                        except Exception as err:  # noqa: BLE001 - raised by the filter
+                            gens[i].throw(err)
+                    for j, s in enumerate(req):
+                        if out[j] is None:  # failed (or long): the single model's answer
+                            try:
+                                out[j] = m.step(s, cur[i], dt)
+                            except Exception as err:  # noqa: BLE001 - the filter decides
+                                out[j] = err
                     new[i] = gens[i].send(out)
                 except StopIteration:
                     pass
                 except _PREDICT_ERRORS as err:
                     self.errors[i] = err
             reqs = new
+            first = False
 
     def __repr__(self) -> str:
         o = self.options

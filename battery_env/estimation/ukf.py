@@ -101,17 +101,24 @@ PredictSteps = Generator[list[State], list[Any], None]
 def run_steps(steps: PredictSteps, model: DFN, current: float, dt: float) -> None:
     """Drive a :data:`PredictSteps` generator with the single model: every start it yields
     is stepped by ``model.step(s, current, dt)``; a step's exception is sent back (the
-    generator raises what the filter does not handle)."""
+    generator raises what the filter does not handle), except the central point's (the
+    first start of the first list), which is thrown into the generator before the other
+    starts are stepped (the filter raises it)."""
     try:
         req = next(steps)
+        try:  # the central point first: the filter raises its error, the rest is not needed
+            res: list[Any] = [model.step(req[0], current, dt)]
+        except Exception as err:  # noqa: BLE001 - raised by the filter
+            steps.throw(err)
+        req = req[1:]
         while True:
-            res: list[Any] = []
             for s in req:
                 try:
                     res.append(model.step(s, current, dt))
                 except Exception as err:  # noqa: BLE001 - handed to the filter, re-raised there
                     res.append(err)
             req = steps.send(res)
+            res = []
     except StopIteration:
         pass
 
@@ -265,8 +272,10 @@ class UKF(DFNFilter):
         Yields lists of start States, every one to be stepped by ``model.step(s, current,
         dt)``; is sent, per start, the ``(State, Outputs)`` of that step or the exception it
         raised (:func:`run_steps` does this with the single model). The first list is the
-        central point and the first sigma point of every side; later ones are the sigma
-        points whose step failed, at their shrunk intervals. The steps are independent of
+        central point and the first sigma point of every side (a failed central step may
+        instead be thrown in, ``generator.throw``: it is raised, the sigma points are not
+        needed); later ones are the sigma points whose step failed, at their shrunk
+        intervals. The steps are independent of
         each other (history-free starts), so their order does not change a result; an error
         that is not a sigma point's domain or model error (or the central point's, any) is
         raised as the sequential filter would: the first one in direction and side order.
