@@ -11,10 +11,11 @@ Usage: ``python scripts/bench_estimation.py [--steps 300] [--sets paper marquis2
 [--filters EKF UKF GaussianSum] [--charge]`` (``GaussianSum`` with EKF members: its median
 is the cost after the bank has become one filter; mean and p90 include the start).
 
-``--batch``: issue 13's batched filter (:func:`batch_benchmark`): N single EKFs against one
-:class:`~battery_env.estimation.BatchEKF` side by side, and the governed native vector env
-with the EKF against a ``SyncVectorEnv`` of wrapped single envs, at N = 16 and 64
-(``--ns``, ``--batch-steps``, ``--env-steps``).
+``--batch``: issue 13's batched filters (:func:`batch_benchmark`): N single EKFs (UKFs)
+against one :class:`~battery_env.estimation.BatchEKF` (:class:`~battery_env.estimation.
+BatchUKF`) side by side, and the governed native vector env with the filter against a
+``SyncVectorEnv`` of wrapped single envs, at N = 16 and 64 (``--ns``, ``--batch-steps``,
+``--env-steps``, ``--batch-filters EKF UKF``).
 
 ``--charges``: the closed-loop benchmark of issue 12, item 4 (:func:`charge_benchmark`): on
 the paper cell and chen2020, seeded randomized charges of the MRG acting on the estimate of a
@@ -712,131 +713,154 @@ def charges_main(args) -> None:
 
 
 def batch_benchmark(
-    ns=(16, 64), steps: int = 40, env_steps: int = 20, seed: int = 0, backoff: float = 1.645
+    ns=(16, 64),
+    steps: int = 40,
+    env_steps: int = 20,
+    seed: int = 0,
+    backoff: float = 1.645,
+    filters=("EKF", "UKF"),
 ) -> dict:
-    """N single EKFs against one :class:`~battery_env.estimation.BatchEKF`, and the governed
-    native vector env with the filter against a ``SyncVectorEnv`` of wrapped envs (issue 13).
+    """N single filters against one batched filter (:class:`~battery_env.estimation.
+    BatchEKF`, :class:`~battery_env.estimation.BatchUKF`), and the governed native vector env
+    with the filter against a ``SyncVectorEnv`` of wrapped envs (issue 13).
 
     Filters: N paper-cell plants (SOC 0.6, 1 s at rest, then 1C/0.3C 30 s pulses of a
-    different amplitude per cell, own sensor noise), N single EKFs and one BatchEKF started
-    at SOC 0.4, stepped side by side on the same readings (each step: the N singles, then
-    the batch, timed with ``time.perf_counter`` and ``time.thread_time``); the estimates
-    are checked equal. Envs: ``GovernedVectorEnv(gym.make_vec("battery_env/FastCharge-v0",
-    N, sensor=Sensor()), BatchMRG, estimator=EKF, backoff=...)`` against
-    ``SyncVectorEnv([GovernorWrapper(gym.make(...), MRG, estimator=EKF, backoff=...)] * N)``,
-    reset with one seed and stepped side by side with the same random actions (their
-    observations checked equal).
+    different amplitude per cell, own sensor noise), N single filters and one batched
+    filter started at SOC 0.4, stepped side by side on the same readings (each step: the N
+    singles, then the batch, timed with ``time.perf_counter`` and ``time.thread_time``); the
+    estimates are checked equal. Envs: ``GovernedVectorEnv(gym.make_vec(
+    "battery_env/FastCharge-v0", N, sensor=Sensor()), BatchMRG, estimator=EKF (or UKF),
+    backoff=...)`` against ``SyncVectorEnv([GovernorWrapper(gym.make(...), MRG,
+    estimator=EKF (or UKF), backoff=...)] * N)``, reset with one seed and stepped side by
+    side with the same random actions (their observations checked equal).
+
+    Parameters
+    ----------
+    filters : sequence of {"EKF", "UKF"}
+        The filters to time (each with its batched form).
 
     Returns
     -------
     dict
-        ``{"filters": {N: {"single_ms", "batch_ms", "single_cpu_ms", "batch_cpu_ms",
-        "ratio", "cpu_ratio", "max_rel_diff"}}, "envs": {N: {"sync_ms", "native_ms",
-        "sync_cpu_ms", "native_cpu_ms", "ratio", "cpu_ratio"}}}``: medians per vector step,
-        ``ratio`` = singles / batch (> 1: the batch is faster).
+        ``{"filters": {kind: {N: {"single_ms", "batch_ms", "single_cpu_ms",
+        "batch_cpu_ms", "ratio", "cpu_ratio", "max_rel_diff"}}}, "envs": {kind: {N:
+        {"sync_ms", "native_ms", "sync_cpu_ms", "native_cpu_ms", "ratio", "cpu_ratio"}}}}``:
+        medians per vector step, ``ratio`` = singles / batch (> 1: the batch is faster).
     """
     import gymnasium as gym
 
     import battery_env  # noqa: F401  (registers the ids)
-    from battery_env.estimation import EKF, BatchEKF, Measurement
+    from battery_env.estimation import EKF, UKF, BatchEKF, BatchUKF, Measurement
     from governors import MRG, GovernorWrapper
     from governors.batch import BatchMRG, GovernedVectorEnv
 
+    kinds = {"EKF": (EKF, BatchEKF), "UKF": (UKF, BatchUKF)}
+    unknown = [f for f in filters if f not in kinds]
+    if unknown:
+        raise ValueError(f"filters: unknown {unknown}; known: {list(kinds)}")
     model = DFN("paper")
     sensor = Sensor()
-    out: dict = {"filters": {}, "envs": {}}
-    for n in ns:
-        rngs = [np.random.default_rng(seed + c) for c in range(n)]
-        truth = [model.initial_state(soc=0.6)] * n
-        guess = model.initial_state(soc=0.4)
-        singles = [EKF(model, initial_state=guess, sensor=sensor) for _ in range(n)]
-        batch = BatchEKF(model, n, initial_state=guess, sensor=sensor)
-        ts, tb, cs, cb = [], [], [], []
-        diff = 0.0
-        for k in range(steps):
-            meas: list[Measurement] = []
-            for c in range(n):
-                amp = 0.0 if k == 0 else (1.0 + c / n if (k // 30) % 2 == 0 else 0.3)
-                truth[c], o = model.step(truth[c], amp * model.one_c, 1.0)
-                meas.append(sensor.measure(o, rngs[c]))
-            t0, c0 = time.perf_counter(), time.thread_time()
-            want = [f.step(m) for f, m in zip(singles, meas, strict=True)]
-            ts.append(time.perf_counter() - t0)
-            cs.append(time.thread_time() - c0)
-            t0, c0 = time.perf_counter(), time.thread_time()
-            got = batch.step(meas)
-            tb.append(time.perf_counter() - t0)
-            cb.append(time.thread_time() - c0)
-            for a, b in zip(got, want, strict=True):
-                d = np.max(np.abs(a.covariance - b.covariance)) / np.max(np.abs(b.covariance))
-                diff = max(diff, float(d), float(np.max(np.abs(a.state.x - b.state.x)
-                                                        / np.abs(b.state.x))))  # fmt: skip
-        w = slice(2, None)  # leave out the first steps (warm-up)
-        f = {
-            "single_ms": 1e3 * float(np.median(ts[w])),
-            "batch_ms": 1e3 * float(np.median(tb[w])),
-            "single_cpu_ms": 1e3 * float(np.median(cs[w])),
-            "batch_cpu_ms": 1e3 * float(np.median(cb[w])),
-            "max_rel_diff": diff,
-        }
-        f["ratio"] = f["single_ms"] / f["batch_ms"]
-        f["cpu_ratio"] = f["single_cpu_ms"] / f["batch_cpu_ms"]
-        out["filters"][n] = f
+    out: dict = {"filters": {f: {} for f in filters}, "envs": {f: {} for f in filters}}
+    w = slice(2, None)  # leave out the first steps (warm-up)
+    for kind in filters:
+        single_cls, batch_cls = kinds[kind]
+        for n in ns:
+            rngs = [np.random.default_rng(seed + c) for c in range(n)]
+            truth = [model.initial_state(soc=0.6)] * n
+            guess = model.initial_state(soc=0.4)
+            singles = [single_cls(model, initial_state=guess, sensor=sensor) for _ in range(n)]
+            batch = batch_cls(model, n, initial_state=guess, sensor=sensor)
+            ts, tb, cs, cb = [], [], [], []
+            diff = 0.0
+            for k in range(steps):
+                meas: list[Measurement] = []
+                for c in range(n):
+                    amp = 0.0 if k == 0 else (1.0 + c / n if (k // 30) % 2 == 0 else 0.3)
+                    truth[c], o = model.step(truth[c], amp * model.one_c, 1.0)
+                    meas.append(sensor.measure(o, rngs[c]))
+                t0, c0 = time.perf_counter(), time.thread_time()
+                want = [f.step(m) for f, m in zip(singles, meas, strict=True)]
+                ts.append(time.perf_counter() - t0)
+                cs.append(time.thread_time() - c0)
+                t0, c0 = time.perf_counter(), time.thread_time()
+                got = batch.step(meas)
+                tb.append(time.perf_counter() - t0)
+                cb.append(time.thread_time() - c0)
+                for a, b in zip(got, want, strict=True):
+                    d = np.max(np.abs(a.covariance - b.covariance)) / np.max(np.abs(b.covariance))
+                    diff = max(diff, float(d), float(np.max(np.abs(a.state.x - b.state.x)
+                                                            / np.abs(b.state.x))))  # fmt: skip
+            f = {
+                "single_ms": 1e3 * float(np.median(ts[w])),
+                "batch_ms": 1e3 * float(np.median(tb[w])),
+                "single_cpu_ms": 1e3 * float(np.median(cs[w])),
+                "batch_cpu_ms": 1e3 * float(np.median(cb[w])),
+                "max_rel_diff": diff,
+            }
+            f["ratio"] = f["single_ms"] / f["batch_ms"]
+            f["cpu_ratio"] = f["single_cpu_ms"] / f["batch_cpu_ms"]
+            out["filters"][kind][n] = f
 
-        kw = {"sensor": sensor, "max_c_rate": 4.0}
-        env_id = "battery_env/FastCharge-v0"
-        nat = GovernedVectorEnv(gym.make_vec(env_id, num_envs=n, **kw), BatchMRG,
-                                estimator=EKF, backoff=backoff)  # fmt: skip
+            kw = {"sensor": sensor, "max_c_rate": 4.0}
+            env_id = "battery_env/FastCharge-v0"
+            nat = GovernedVectorEnv(gym.make_vec(env_id, num_envs=n, **kw), BatchMRG,
+                                    estimator=single_cls, backoff=backoff)  # fmt: skip
 
-        def make(kw=kw, env_id=env_id):
-            return GovernorWrapper(gym.make(env_id, **kw), MRG, estimator=EKF, backoff=backoff)
+            def make(kw=kw, env_id=env_id, est=single_cls):
+                return GovernorWrapper(gym.make(env_id, **kw), MRG, estimator=est,
+                                       backoff=backoff)  # fmt: skip
 
-        syn = gym.vector.SyncVectorEnv([make] * n)
-        o1, _ = nat.reset(seed=seed)
-        o2, _ = syn.reset(seed=seed)
-        np.testing.assert_array_equal(o1, o2)
-        rng = np.random.default_rng(seed)
-        tn, tsy, cn, csy = [], [], [], []
-        for _ in range(env_steps):
-            a = rng.uniform(0.3, 1.0, (n, 1)).astype(np.float32)
-            t0, c0 = time.perf_counter(), time.thread_time()
-            r2 = syn.step(a)
-            tsy.append(time.perf_counter() - t0)
-            csy.append(time.thread_time() - c0)
-            t0, c0 = time.perf_counter(), time.thread_time()
-            r1 = nat.step(a)
-            tn.append(time.perf_counter() - t0)
-            cn.append(time.thread_time() - c0)
-            np.testing.assert_array_equal(r1[0], r2[0])
-        e = {
-            "sync_ms": 1e3 * float(np.median(tsy[w])),
-            "native_ms": 1e3 * float(np.median(tn[w])),
-            "sync_cpu_ms": 1e3 * float(np.median(csy[w])),
-            "native_cpu_ms": 1e3 * float(np.median(cn[w])),
-        }
-        e["ratio"] = e["sync_ms"] / e["native_ms"]
-        e["cpu_ratio"] = e["sync_cpu_ms"] / e["native_cpu_ms"]
-        out["envs"][n] = e
+            syn = gym.vector.SyncVectorEnv([make] * n)
+            o1, _ = nat.reset(seed=seed)
+            o2, _ = syn.reset(seed=seed)
+            np.testing.assert_array_equal(o1, o2)
+            rng = np.random.default_rng(seed)
+            tn, tsy, cn, csy = [], [], [], []
+            for _ in range(env_steps):
+                a = rng.uniform(0.3, 1.0, (n, 1)).astype(np.float32)
+                t0, c0 = time.perf_counter(), time.thread_time()
+                r2 = syn.step(a)
+                tsy.append(time.perf_counter() - t0)
+                csy.append(time.thread_time() - c0)
+                t0, c0 = time.perf_counter(), time.thread_time()
+                r1 = nat.step(a)
+                tn.append(time.perf_counter() - t0)
+                cn.append(time.thread_time() - c0)
+                np.testing.assert_array_equal(r1[0], r2[0])
+            e = {
+                "sync_ms": 1e3 * float(np.median(tsy[w])),
+                "native_ms": 1e3 * float(np.median(tn[w])),
+                "sync_cpu_ms": 1e3 * float(np.median(csy[w])),
+                "native_cpu_ms": 1e3 * float(np.median(cn[w])),
+            }
+            e["ratio"] = e["sync_ms"] / e["native_ms"]
+            e["cpu_ratio"] = e["sync_cpu_ms"] / e["native_cpu_ms"]
+            out["envs"][kind][n] = e
     return out
 
 
 def batch_main(args) -> None:
-    """Print :func:`batch_benchmark`'s table."""
-    r = batch_benchmark(args.ns, args.batch_steps, args.env_steps, args.seed)
-    print("EKF cycle (1 s predict + update) per vector step, median ms (CPU ms), N cells:")
-    print(f"{'N':>4} {'N x EKF':>16} {'BatchEKF':>16} {'ratio':>6} {'cpu ratio':>9} "
-          f"{'max rel diff':>12}")  # fmt: skip
-    for n, f in r["filters"].items():
-        print(f"{n:>4} {f['single_ms']:>8.1f} ({f['single_cpu_ms']:>5.1f}) "
-              f"{f['batch_ms']:>8.1f} ({f['batch_cpu_ms']:>5.1f}) {f['ratio']:>6.2f} "
-              f"{f['cpu_ratio']:>9.2f} {f['max_rel_diff']:>12.1e}")  # fmt: skip
-    print("FastCharge-v0 step, MRG on the EKF estimate (back-off 1.645), median ms (CPU ms):")
-    print(f"{'N':>4} {'Sync of wrapped':>16} {'native governed':>16} {'ratio':>6} "
-          f"{'cpu ratio':>9}")  # fmt: skip
-    for n, e in r["envs"].items():
-        print(f"{n:>4} {e['sync_ms']:>8.1f} ({e['sync_cpu_ms']:>5.1f}) "
-              f"{e['native_ms']:>8.1f} ({e['native_cpu_ms']:>5.1f}) {e['ratio']:>6.2f} "
-              f"{e['cpu_ratio']:>9.2f}")  # fmt: skip
+    """Print :func:`batch_benchmark`'s tables."""
+    r = batch_benchmark(args.ns, args.batch_steps, args.env_steps, args.seed,
+                        filters=args.batch_filters)  # fmt: skip
+    for kind, rows in r["filters"].items():
+        print(f"{kind} cycle (1 s predict + update) per vector step, median ms (CPU ms), "
+              "N cells:")  # fmt: skip
+        print(f"{'N':>4} {'N x ' + kind:>16} {'Batch' + kind:>16} {'ratio':>6} "
+              f"{'cpu ratio':>9} {'max rel diff':>12}")  # fmt: skip
+        for n, f in rows.items():
+            print(f"{n:>4} {f['single_ms']:>8.1f} ({f['single_cpu_ms']:>5.1f}) "
+                  f"{f['batch_ms']:>8.1f} ({f['batch_cpu_ms']:>5.1f}) {f['ratio']:>6.2f} "
+                  f"{f['cpu_ratio']:>9.2f} {f['max_rel_diff']:>12.1e}")  # fmt: skip
+    for kind, rows in r["envs"].items():
+        print(f"FastCharge-v0 step, MRG on the {kind} estimate (back-off 1.645), median ms "
+              "(CPU ms):")  # fmt: skip
+        print(f"{'N':>4} {'Sync of wrapped':>16} {'native governed':>16} {'ratio':>6} "
+              f"{'cpu ratio':>9}")  # fmt: skip
+        for n, e in rows.items():
+            print(f"{n:>4} {e['sync_ms']:>8.1f} ({e['sync_cpu_ms']:>5.1f}) "
+                  f"{e['native_ms']:>8.1f} ({e['native_cpu_ms']:>5.1f}) {e['ratio']:>6.2f} "
+                  f"{e['cpu_ratio']:>9.2f}")  # fmt: skip
 
 
 def main() -> None:
@@ -864,10 +888,12 @@ def main() -> None:
     ap.add_argument("--out", default=str(OUT_DIR))
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--batch", action="store_true",
-                    help="N EKFs vs BatchEKF; governed native env vs Sync")  # fmt: skip
+                    help="N filters vs the batched one; governed native env vs Sync")  # fmt: skip
     ap.add_argument("--ns", nargs="+", type=int, default=[16, 64], help="cells (--batch)")
     ap.add_argument("--batch-steps", type=int, default=40, help="filter steps (--batch)")
     ap.add_argument("--env-steps", type=int, default=20, help="env steps (--batch)")
+    ap.add_argument("--batch-filters", nargs="+", default=["EKF", "UKF"],
+                    choices=["EKF", "UKF"], help="filters (--batch)")  # fmt: skip
     args = ap.parse_args()
     if args.batch:
         batch_main(args)
