@@ -124,6 +124,24 @@ def test_batch_ekf_substeps_reset_and_start_equal_single(model):
                 assert_same_estimate(a, b, "start")
 
 
+def test_batch_ekf_long_prediction_equals_single(model):
+    """A 120 s prediction (past ``long_step_above``: the single model's error-controlled long
+    step, not one batched BDF step) equals the single filters'; it differed by up to 86
+    mol/m^3 in x before."""
+    g = model.initial_state(soc=0.5)
+    batch = BatchEKF(model, 2, initial_state=g)
+    singles = [EKF(model, initial_state=g) for _ in range(2)]
+    assert 120.0 > model.long_step_above
+    batch.predict([20.0, 30.0], 120.0)
+    for f, c in zip(singles, [20.0, 30.0], strict=True):
+        f.predict(c, 120.0)
+    got = batch.update([Measurement(3.8, 20.0, 298.15), Measurement(3.8, 30.0, 298.15)])
+    want = [f.update(Measurement(3.8, c, 298.15)) for f, c in zip(singles, [20.0, 30.0],
+                                                                   strict=True)]  # fmt: skip
+    for c in range(2):
+        assert_same_estimate(got[c], want[c], f"cell {c}")
+
+
 def test_a_failing_cell_fails_as_the_single_filter_and_the_others_go_on(model):
     s = model.initial_state(soc=0.2)
     singles = [EKF(model, initial_state=s) for _ in range(3)]

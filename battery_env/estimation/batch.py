@@ -8,7 +8,9 @@ batched:
 - the **mean prediction**: the backward-Euler steps of all predicted cells from their
   history-free estimates are ONE :meth:`~battery_env.model.BatchDFN.step` call (through
   :class:`~battery_env.envs.vector.BatchStepper`, which keeps the batch state and equals
-  :meth:`DFN.step` row for row, bit for bit).
+  :meth:`DFN.step` row for row, bit for bit). A prediction longer than the model's
+  ``long_step_above`` (60 s by default: an error-controlled long step of :meth:`DFN.step`,
+  which the batched model does not do) is stepped by the single model, cell by cell.
 
 Looped per cell, with the single filter's own methods on per-cell filter objects
 (:attr:`BatchEKF.filters`, one :class:`EKF` each, sharing their constant arrays): the step
@@ -485,7 +487,10 @@ class BatchEKF:
         ``G`` per cell, the covariances stacked. A failed cell is left as it was."""
         m = self.model
         fs = self.filters
-        res = self.stepper.step_cells(idx, [fs[i]._state for i in idx], currents, dt)
+        if dt <= m.long_step_above:
+            res = self.stepper.step_cells(idx, [fs[i]._state for i in idx], currents, dt)
+        else:  # an error-controlled long step, which the batched model (one BDF step) is not
+            res = [None] * len(idx)
         good: list[int] = []
         Fs, Gs, vi, sts, ys = [], [], [], [], []
         sig = m.signature
