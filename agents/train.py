@@ -239,7 +239,8 @@ class GovernedSB3VecEnv(SB3VecEnv):
         Over ``N`` cells of ``venv``'s model.
     estimator : optional
         ``EKF``, ``functools.partial(EKF, ...)``, ``BatchEKF`` or a partial of it (see
-        :func:`governors.feedback.make_batch_estimator`); the env needs a sensor.
+        :func:`governors.feedback.make_batch_estimator`), or a ``BatchEKF`` / ``BatchUKF``
+        instance (copied); the env needs a sensor.
     backoff : float
         With an estimator, see :class:`governors.GovernorWrapper`.
     """
