@@ -866,11 +866,11 @@ def batch_benchmark(
 
 def batch_main(args) -> None:
     """Print :func:`batch_benchmark`'s rows as they come."""
-    heads = set()
+    last = [None]
 
     def row(section: str, kind: str, n: int, r: dict) -> None:
-        if (section, kind) not in heads:
-            heads.add((section, kind))
+        if last[0] != (section, kind):  # the rows of the N come interleaved: a header each
+            last[0] = (section, kind)
             if section == "filters":
                 print(f"{kind} cycle (1 s predict + update) per vector step, median ms "
                       "(CPU ms), N cells:")  # fmt: skip
