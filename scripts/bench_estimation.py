@@ -713,7 +713,7 @@ def charges_main(args) -> None:
 
 
 #: extra env arguments of :func:`batch_benchmark`'s governed envs, per filter
-BATCH_ENV_KW: dict[str, dict] = {"UKF": {"initial_soc": (0.3, 0.5)}}
+BATCH_ENV_KW: dict[str, dict] = {"UKF": {"initial_soc": (0.45, 0.65)}}
 
 
 def batch_benchmark(
@@ -743,9 +743,12 @@ def batch_benchmark(
     ----------
     filters : sequence of {"EKF", "UKF"}
         The filters to time (each with its batched form). The UKF's envs start from SOC
-        in (0.3, 0.5) (:data:`BATCH_ENV_KW`): from the task's default (0.2, 0.5) the single
-        UKF's prediction left the model's domain within 20 steps at seed 0 (it raises, in
-        both envs alike); an env run that fails is timed up to its failure (``"failed"``).
+        in (0.45, 0.65) (:data:`BATCH_ENV_KW`): from the task's default (0.2, 0.5), and
+        from (0.3, 0.5), some cell's single UKF diverged (seed 3 of (0.3, 0.5): estimate
+        0.12 +- 0.022 at a true SOC of 0.33 after 10 s of a 3.6C charge) and its prediction
+        left the model's domain within 20 steps (raised in both envs alike); none of 64
+        seeds did from (0.45, 0.65). An env run that fails is timed up to its failure
+        (``"failed"``).
     on_row : callable, optional
         ``on_row(section, kind, n, row)`` after each row (``section``: "filters", "envs").
 
