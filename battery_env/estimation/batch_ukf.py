@@ -26,9 +26,17 @@ stepped by the single model.
 
 Looped per cell with the single filter's own code, as in
 :class:`~battery_env.estimation.BatchEKF`: the subspace (probes, deflation, one subspace
-iteration), the step sensitivity at the central point (dense Jacobian and two
-factorisations) and the update. Those dominate a cycle once the model steps are batched
-(``python scripts/bench_estimation.py --batch``).
+iteration), the sigma points' domain checks, the step sensitivity at the central point
+(dense Jacobian and two factorisations) and the update.
+
+Cost (``python scripts/bench_estimation.py --batch``, paper cell, 1 s cycles, one process on
+the shared 2-core machine): one BatchUKF cycle of N = 16 / 64 cells took 1.27 / 1.21x less
+time than N single UKFs (CPU 1.25 / 1.21x), bit-identical estimates. The gain is small
+because a batched row costs what a single step costs at the batch's default of one thread
+(0.31 against 0.32 ms on the paper cell): what is saved is the Python around each of the
+nine steps per cell, while the per-cell dense algebra stays. Threads over the rows
+(``batch_threads=2``, opt-in, see :class:`~battery_env.model.BatchDFN`) would divide the
+batched part, about 40 % of a BatchUKF cycle at one thread (profiled, N = 16).
 
 Failures are per cell, as in :class:`~battery_env.estimation.BatchEKF`: a cell whose
 prediction raises what the single filter raises (its central step's
