@@ -36,7 +36,8 @@ because a batched row costs what a single step costs at the batch's default of o
 (0.31 against 0.32 ms on the paper cell): what is saved is the Python around each of the
 nine steps per cell, while the per-cell dense algebra stays. Threads over the rows
 (``batch_threads=2``, opt-in, see :class:`~battery_env.model.BatchDFN`) would divide the
-batched part, about 40 % of a BatchUKF cycle at one thread (profiled, N = 16).
+batched part, more than half of a BatchUKF cycle's CPU time at one thread (N = 16: 144 rows
+of 0.31 ms, 45 of 73 ms).
 
 Failures are per cell, as in :class:`~battery_env.estimation.BatchEKF`: a cell whose
 prediction raises what the single filter raises (its central step's
