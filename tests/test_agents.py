@@ -424,8 +424,9 @@ def test_native_vec_arguments_are_checked(tmp_path):
 
     with pytest.raises(ValueError, match="vec"):
         train("ppo", vec="ray", out=tmp_path)
-    with pytest.raises(ValueError, match="vec"):
-        train("ppo", governor="mrg", estimator="ukf", vec="native", out=tmp_path)
+    # (the UKF has a batched form now: --vec native --estimator ukf, tests/test_batch_ukf.py)
+    with pytest.raises(ValueError, match="needs a shield"):
+        train("ppo", governor="none", estimator="ukf", vec="native", out=tmp_path)
     with pytest.raises(ValueError, match="train_governor_kwargs"):
         train("ppo", train_governor_kwargs={"tol": 0.02}, out=tmp_path)
     with pytest.raises(SystemExit):
