@@ -103,6 +103,37 @@ def test_batch_ukf_rescued_sigma_points_equal_single(model):
     assert shrunk >= 5  # the rescue was exercised
 
 
+def test_failed_sigma_point_steps_are_retried_together_in_one_more_batched_call(model):
+    """Sigma points that start inside the domain but whose step leaves it (8C from SOC 0.3,
+    a 3C charge from 0.95): each shrinks its side and is stepped again, the two cells'
+    points in one second batched call, with the single filters' intervals and results."""
+    cases = [(0.3, 8.0), (0.95, -3.0), (0.6, 1.0)]
+    kw = {"soc_std0": 0.2}
+    batch = BatchUKF(model, 3, initial_state=[model.initial_state(soc=g) for g, _ in cases],
+                     **kw)  # fmt: skip
+    singles = [UKF(model, initial_state=model.initial_state(soc=g), **kw) for g, _ in cases]
+    calls = []
+    step = batch.stepper.step_cells
+    batch.stepper.step_cells = lambda *a: calls.append(len(a[0])) or step(*a)
+    currents = [c * model.one_c for _, c in cases]
+    batch.predict(currents)
+    for f, c in zip(singles, currents, strict=True):
+        f.predict(c)
+    assert calls == [27, 2]
+    for c in range(3):
+        assert batch.filters[c].sigma_intervals == singles[c].sigma_intervals
+        np.testing.assert_array_equal(batch.filters[c]._P, singles[c]._P)
+    h = singles[0].interval
+    assert 0.0 < min(singles[0].sigma_intervals[0]) < 0.6 * h  # shrunk twice or more
+    assert 0.0 < min(singles[1].sigma_intervals[0]) < 0.6 * h
+    meas = [Measurement(float(f._y_pred[0]) + 0.01, c, 298.15)
+            for f, c in zip(singles, currents, strict=True)]  # fmt: skip
+    got = batch.update(meas)
+    want = [f.update(m) for f, m in zip(singles, meas, strict=True)]
+    for c in range(3):
+        assert_identical(got[c], want[c], batch.filters[c], singles[c], f"cell {c}")
+
+
 def test_a_failing_ukf_cell_fails_as_the_single_filter_and_the_others_go_on(model):
     s = model.initial_state(soc=0.2)
     singles = [UKF(model, initial_state=s) for _ in range(3)]
