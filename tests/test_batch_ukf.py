@@ -227,6 +227,26 @@ def test_batch_ukf_options_substeps_reset_and_start_equal_single(model, options)
     assert copy.sensors == batch.sensors and not copy.filters[0]._sig
 
 
+@pytest.mark.slow
+def test_batch_ukf_thermal_equals_single():
+    """With the lumped thermal model the filters also measure the temperature."""
+    m = DFN("paper", thermal=True)
+    sensor = Sensor()
+    rng = np.random.default_rng(0)
+    guesses = [m.initial_state(soc=0.45), m.initial_state(soc=0.6)]
+    batch = BatchUKF(m, 2, initial_state=guesses)
+    singles = [UKF(m, initial_state=g) for g in guesses]
+    truth = m.initial_state(soc=0.55)
+    for k in range(8):
+        truth, o = m.step(truth, 1.5 * m.one_c, 1.0)
+        meas = [sensor.measure(o, rng) for _ in range(2)]
+        got = batch.step(meas)
+        want = [f.step(x) for f, x in zip(singles, meas, strict=True)]
+        for c in range(2):
+            assert_identical(got[c], want[c], batch.filters[c], singles[c], f"step {k} cell {c}")
+    assert singles[0]._y_names == ("voltage", "temperature")
+
+
 def test_batch_ukf_bad_input(model):
     with pytest.raises(ValueError, match="n_directions"):
         BatchUKF(model, 2, n_directions=-1)
