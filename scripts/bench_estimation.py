@@ -724,6 +724,7 @@ def batch_benchmark(
     backoff: float = 1.645,
     filters=("EKF", "UKF"),
     on_row=None,
+    batch_threads: int | None = None,
 ) -> dict:
     """N single filters against one batched filter (:class:`~battery_env.estimation.
     BatchEKF`, :class:`~battery_env.estimation.BatchUKF`), and the governed native vector env
@@ -751,6 +752,9 @@ def batch_benchmark(
         (``"failed"``).
     on_row : callable, optional
         ``on_row(section, kind, n, row)`` after each row (``section``: "filters", "envs").
+    batch_threads : int, optional
+        Threads of the batched filters' :class:`~battery_env.model.BatchDFN` (default its
+        own: one); the envs' batched governor keeps its default.
 
     Returns
     -------
@@ -783,7 +787,8 @@ def batch_benchmark(
             truth = [model.initial_state(soc=0.6)] * n
             guess = model.initial_state(soc=0.4)
             singles = [single_cls(model, initial_state=guess, sensor=sensor) for _ in range(n)]
-            batch = batch_cls(model, n, initial_state=guess, sensor=sensor)
+            batch = batch_cls(model, n, initial_state=guess, sensor=sensor,
+                              batch_threads=batch_threads)  # fmt: skip
             ts, tb, cs, cb = [], [], [], []
             diff = 0.0
             for k in range(steps):
@@ -819,8 +824,10 @@ def batch_benchmark(
 
             kw = {"sensor": sensor, "max_c_rate": 4.0, **BATCH_ENV_KW.get(kind, {})}
             env_id = "battery_env/FastCharge-v0"
+            est = single_cls if batch_threads is None else functools.partial(
+                batch_cls, batch_threads=batch_threads)  # fmt: skip
             nat = GovernedVectorEnv(gym.make_vec(env_id, num_envs=n, **kw), BatchMRG,
-                                    estimator=single_cls, backoff=backoff)  # fmt: skip
+                                    estimator=est, backoff=backoff)  # fmt: skip
 
             def make(kw=kw, env_id=env_id, est=single_cls):
                 return GovernorWrapper(gym.make(env_id, **kw), MRG, estimator=est,
@@ -895,7 +902,8 @@ def batch_main(args) -> None:
                   f"{r['cpu_ratio']:>9.2f} {r['steps']:>5}{tail}", flush=True)  # fmt: skip
 
     batch_benchmark(args.ns, args.batch_steps, args.env_steps, args.seed,
-                    filters=args.batch_filters, on_row=row)  # fmt: skip
+                    filters=args.batch_filters, on_row=row,
+                    batch_threads=args.batch_threads)  # fmt: skip
 
 
 def main() -> None:
@@ -929,6 +937,8 @@ def main() -> None:
     ap.add_argument("--env-steps", type=int, default=20, help="env steps (--batch)")
     ap.add_argument("--batch-filters", nargs="+", default=["EKF", "UKF"],
                     choices=["EKF", "UKF"], help="filters (--batch)")  # fmt: skip
+    ap.add_argument("--batch-threads", type=int, default=None,
+                    help="the batched filters' BatchDFN threads (--batch)")  # fmt: skip
     args = ap.parse_args()
     if args.batch:
         batch_main(args)
