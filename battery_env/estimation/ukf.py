@@ -61,7 +61,9 @@ mode (paper cell, constant 1C charge from SOC 0.2 with the guess 0.4: +0.149 aft
 a strict xfail in tests/test_estimation.py); a bank of filters at spread guesses,
 :class:`~battery_env.estimation.GaussianSum`, does not (-1.5e-3). Cost: 9 model steps and
 one EKF-sized linearisation per update (22 model steps' worth in CPU time,
-scripts/bench_estimation.py).
+scripts/bench_estimation.py). The prediction is written as a generator of its model steps
+(:meth:`UKF._predict_steps`, driven by :func:`run_steps`), so that
+:class:`~battery_env.estimation.BatchUKF` does the steps of N filters in batched calls.
 
 References
 ----------
@@ -275,10 +277,10 @@ class UKF(DFNFilter):
         central point and the first sigma point of every side (a failed central step may
         instead be thrown in, ``generator.throw``: it is raised, the sigma points are not
         needed); later ones are the sigma points whose step failed, at their shrunk
-        intervals. The steps are independent of
-        each other (history-free starts), so their order does not change a result; an error
-        that is not a sigma point's domain or model error (or the central point's, any) is
-        raised as the sequential filter would: the first one in direction and side order.
+        intervals. The steps are independent of each other (history-free starts), so their
+        order does not change a result; an error that is not a sigma point's domain or model
+        error (or the central point's, any) is raised as the sequential filter would: the
+        first one in direction and side order.
         """
         m = self.model
         nx = m.nx
