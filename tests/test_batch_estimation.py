@@ -13,7 +13,7 @@ from test_vector_envs import assert_same
 
 import battery_env  # noqa: F401
 from battery_env import DFN, ModelDomainError, SolverError
-from battery_env.estimation import EKF, UKF, BatchEKF, Measurement, Sensor
+from battery_env.estimation import EKF, BatchEKF, GaussianSum, Measurement, Sensor
 from governors import LMRG, MRG, GovernorWrapper
 from governors.batch import BatchLMRG, BatchMRG, GovernedVectorEnv
 
@@ -122,6 +122,24 @@ def test_batch_ekf_substeps_reset_and_start_equal_single(model):
             want = [singles[1].update(data[k][0][1]), singles[2].update(data[k][0][2])]
             for a, b in zip(got, want, strict=True):
                 assert_same_estimate(a, b, "start")
+
+
+def test_batch_ekf_long_prediction_equals_single(model):
+    """A 120 s prediction (past ``long_step_above``: the single model's error-controlled long
+    step, not one batched BDF step) equals the single filters'; it differed by up to 86
+    mol/m^3 in x before."""
+    g = model.initial_state(soc=0.5)
+    batch = BatchEKF(model, 2, initial_state=g)
+    singles = [EKF(model, initial_state=g) for _ in range(2)]
+    assert 120.0 > model.long_step_above
+    batch.predict([20.0, 30.0], 120.0)
+    for f, c in zip(singles, [20.0, 30.0], strict=True):
+        f.predict(c, 120.0)
+    got = batch.update([Measurement(3.8, 20.0, 298.15), Measurement(3.8, 30.0, 298.15)])
+    want = [f.update(Measurement(3.8, c, 298.15)) for f, c in zip(singles, [20.0, 30.0],
+                                                                   strict=True)]  # fmt: skip
+    for c in range(2):
+        assert_same_estimate(got[c], want[c], f"cell {c}")
 
 
 def test_a_failing_cell_fails_as_the_single_filter_and_the_others_go_on(model):
@@ -320,7 +338,7 @@ def test_governed_vector_env_estimator_arguments():
     kw = {**FAST, "sensor": Sensor()}
     venv = gym.make_vec(ENV_ID, num_envs=2, **kw)
     with pytest.raises(TypeError, match="batched EKF only"):
-        GovernedVectorEnv(venv, BatchMRG, estimator=UKF)
+        GovernedVectorEnv(venv, BatchMRG, estimator=GaussianSum)  # no batched form
     with pytest.raises(ValueError, match="backoff"):
         GovernedVectorEnv(venv, BatchMRG, backoff=1.0)
     with pytest.raises(ValueError, match="backoff"):
@@ -383,7 +401,8 @@ def test_native_sb3_vec_env_with_ekf_equals_dummy_vec_env():
 
 
 def test_training_native_with_ekf(tmp_path):
-    """``--vec native --estimator ekf`` trains (a tiny run); ``--estimator ukf`` is refused."""
+    """``--vec native --estimator ekf`` trains (a tiny run); an unknown estimator is refused
+    (the UKF's run: tests/test_batch_ukf.py)."""
     from agents.train import main as train_main
     from agents.train import train
 
@@ -400,5 +419,5 @@ def test_training_native_with_ekf(tmp_path):
     assert cfg["vec"] == "native" and cfg["estimator"] == "ekf"
     assert cfg["timesteps_done"] >= 16 and (tmp_path / "run" / "model.zip").exists()
     assert "--estimator ekf" in cfg["command"]
-    with pytest.raises(ValueError, match="'ukf' has no batched form"):
-        train("ppo", governor="mrg", estimator="ukf", vec="native", out=tmp_path / "u")
+    with pytest.raises(ValueError, match="estimator: expected one of"):
+        train("ppo", governor="mrg", estimator="pf", vec="native", out=tmp_path / "u")
