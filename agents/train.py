@@ -431,13 +431,10 @@ def native_vec_env(
     cls = BatchMRG if governor == "mrg" else BatchLMRG
     est = None
     if estimator != "none":
-        from battery_env.estimation.batch_ukf import batch_ukf_from
-
         from .envs import build_estimator
 
+        # a factory; GovernedSB3VecEnv's BatchFeedback makes the BatchEKF / BatchUKF of it
         est = build_estimator(estimator, **dict(estimator_kwargs or {}))
-        if estimator == "ukf":  # its BatchUKF (BatchFeedback copies an instance)
-            est = batch_ukf_from(est, base.model, base.num_envs, e0.sensor)
     return GovernedSB3VecEnv(
         venv, cls(base.model, base.num_envs, **kw), estimator=est, backoff=float(backoff)
     )

@@ -487,14 +487,9 @@ class GovernedVectorEnv(gym.vector.VectorWrapper):
                     "estimate from; make it with sensor=battery_env.Sensor(...) (e.g. "
                     "gym.make_vec(id, num_envs=n, sensor=Sensor()))"
                 )
-            from battery_env.estimation.batch_ukf import batch_ukf_from
-
-            # the UKF family becomes its BatchUKF here (make_batch_estimator copies it)
-            ukf = batch_ukf_from(estimator, governor.model, base.num_envs, e0.sensor)
             self.feedback = BatchFeedback(
-                estimator if ukf is None else ukf, governor.model, base.num_envs, e0.sensor,
-                backoff,
-            )  # fmt: skip
+                estimator, governor.model, base.num_envs, e0.sensor, backoff
+            )
         self.backoff = backoff
         h = e0.dt / e0.substeps
         self._substeps = e0.substeps

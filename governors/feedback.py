@@ -166,18 +166,20 @@ def govern_estimate(
 
 
 def make_batch_estimator(estimator: Any, model: DFN, n_cells: int, sensor: Any = None) -> Any:
-    """A :class:`~battery_env.estimation.BatchEKF` over ``n_cells`` cells for output feedback
-    on a native vector environment.
+    """A :class:`~battery_env.estimation.BatchEKF` (or ``BatchUKF``) over ``n_cells`` cells,
+    for output feedback on a native vector environment.
 
     Parameters
     ----------
-    estimator : BatchEKF, or the class EKF / BatchEKF, or functools.partial of either
-        A ``BatchEKF`` instance (its :meth:`~battery_env.estimation.BatchEKF.fresh_copy`;
-        each cell's filter starts afresh with its episode), or a factory: ``EKF`` or
-        ``functools.partial(EKF, **options)`` (what
-        :class:`~governors.GovernorWrapper` takes) gives ``BatchEKF(model, n_cells,
-        **options)``; ``BatchEKF`` or ``functools.partial(BatchEKF, **options)`` is called
-        as ``f(model, n_cells)``. A factory is given ``sensor`` unless it binds its own.
+    estimator : BatchEKF or BatchUKF, a class EKF / UKF / BatchEKF / BatchUKF, or a partial
+        A ``BatchEKF`` / ``BatchUKF`` instance (its
+        :meth:`~battery_env.estimation.BatchEKF.fresh_copy`; each cell's filter starts
+        afresh with its episode), or a factory: ``EKF`` or ``functools.partial(EKF,
+        **options)`` (what :class:`~governors.GovernorWrapper` takes) gives
+        ``BatchEKF(model, n_cells, **options)``, the UKF likewise its ``BatchUKF``
+        (:func:`~battery_env.estimation.batch_ukf.batch_ukf_from`); ``BatchEKF`` or
+        ``functools.partial(BatchEKF, **options)`` is called as ``f(model, n_cells)``. A
+        factory is given ``sensor`` unless it binds its own.
     model : DFN
         The governor's model.
     n_cells : int
@@ -188,16 +190,20 @@ def make_batch_estimator(estimator: Any, model: DFN, n_cells: int, sensor: Any =
     Raises
     ------
     TypeError
-        Another estimator (e.g. the UKF, which has no batched form: use a ``SyncVectorEnv``
-        of :class:`~governors.GovernorWrapper` environments), named ``estimator``.
+        Another estimator (one with no batched form, e.g. the mixture: use a
+        ``SyncVectorEnv`` of :class:`~governors.GovernorWrapper` environments), named
+        ``estimator``.
     ValueError
         The estimator's model is not ``model``, or it has another number of cells.
     """
     from battery_env.estimation import EKF, BatchEKF
+    from battery_env.estimation.batch_ukf import batch_ukf_from
 
     func = estimator.func if isinstance(estimator, functools.partial) else estimator
-    if isinstance(estimator, BatchEKF):
+    if isinstance(estimator, BatchEKF):  # BatchUKF instances included
         est = estimator.fresh_copy()
+    elif (ukf := batch_ukf_from(estimator, model, n_cells, sensor)) is not None:
+        est = ukf
     elif func is EKF or func is BatchEKF:
         kw = dict(estimator.keywords) if isinstance(estimator, functools.partial) else {}
         if isinstance(estimator, functools.partial) and estimator.args:
@@ -211,9 +217,9 @@ def make_batch_estimator(estimator: Any, model: DFN, n_cells: int, sensor: Any =
     else:
         name = getattr(func, "__name__", type(func).__name__)
         raise ArgumentTypeError(
-            f"estimator: the native vector env has a batched EKF only (BatchEKF; pass EKF, "
-            f"BatchEKF, a functools.partial of either, or a BatchEKF), got {name}; for "
-            "another estimator use a SyncVectorEnv of GovernorWrapper environments"
+            f"estimator: the native vector env has batched EKFs and UKFs (pass EKF, UKF, "
+            f"BatchEKF, BatchUKF, a functools.partial of one, or a BatchEKF/BatchUKF), got "
+            f"{name}; for another estimator use a SyncVectorEnv of GovernorWrapper environments"
         )
     if est.n_cells != n_cells:
         raise ValueError(f"estimator: it has {est.n_cells} cells, the env has {n_cells}")

@@ -337,7 +337,7 @@ def test_governed_vector_env_with_ekf_equals_sync_long(batch, single, estimator,
 def test_governed_vector_env_estimator_arguments():
     kw = {**FAST, "sensor": Sensor()}
     venv = gym.make_vec(ENV_ID, num_envs=2, **kw)
-    with pytest.raises(TypeError, match="batched EKF only"):
+    with pytest.raises(TypeError, match="batched EKFs and UKFs"):
         GovernedVectorEnv(venv, BatchMRG, estimator=GaussianSum)  # no batched form
     with pytest.raises(ValueError, match="backoff"):
         GovernedVectorEnv(venv, BatchMRG, backoff=1.0)
