@@ -55,6 +55,7 @@ from .fast_charge import FastChargeEnv
 
 _NAMES = tuple(SCALAR_OUTPUTS)
 _V_ROW = _NAMES.index("voltage")
+_ROW = {name: k for k, name in enumerate(_NAMES)}
 
 __all__ = [
     "CellVectorEnv",
@@ -533,6 +534,176 @@ class SubEnvVectorEnv(VectorEnv):
         return f"{type(self).__name__}(num_envs={self.num_envs}, env={self.envs[0]!r})"
 
 
+class _CellPlan:
+    """The arithmetic of :meth:`CellEnv.step_current` over many cells of one task, as arrays.
+
+    Every operation is the single env's own, in the same order on the same float64 values,
+    so each cell's observation, reward, costs and statistics are bit for bit those of its
+    sub-environment. The plan covers the common periods only: a cell whose period fails or
+    ends its episode (a task end, the time limit, a violation with ``terminate_on_violation``)
+    is stepped by its own environment instead (see :meth:`CellVectorEnv._fast_period`).
+
+    Parameters
+    ----------
+    proto : CellEnv
+        The first sub-environment; :meth:`signature` of the others must equal its own.
+    """
+
+    #: The task environment class the plan reproduces (exactly this type).
+    env_type: type = CellEnv
+
+    def __init__(self, proto: CellEnv) -> None:
+        self.sig = self.signature(proto)
+        terms = proto._tracker._terms  # (k, name, output, sign, limit, cost key, 1/s, hard)
+        self.names = [t[1] for t in terms]
+        self.cost_keys = [t[5] for t in terms]
+        self.rows = np.array([_NAMES.index(t[2]) for t in terms], dtype=np.intp)
+        self.signs = np.array([[t[3]] for t in terms], dtype=np.float64).reshape(-1, 1)
+        self.limits = np.array([[t[4]] for t in terms], dtype=np.float64).reshape(-1, 1)
+        self.inv = [t[6] for t in terms]
+        self.hard = np.array([t[7] for t in terms], dtype=np.bool_)
+        self.n_con = len(terms)
+        e = proto
+        self.lo, self.hi = e.current_range
+        self.i_mid, self.i_half = e._i_mid, e._i_half
+        self.i_plus, self.i_minus = e._i_plus_one, e._i_minus_one
+        self.one_c, self.T_amb = e.one_c, e._T_amb
+        self.obs_lo, self.obs_hi = list(e._obs_lo), list(e._obs_hi)
+        self.full = e.observation_mode == "full"
+        if self.full:
+            self.full_off, self.full_inv = e._full_off, e._full_inv
+            self.full_lo, self.full_hi = e._full_lo, e._full_hi
+        self.time_limit = e.time_limit_s
+        self.term_on_violation = e.terminate_on_violation
+        self.cost_weight = e.cost_weight
+        self.substeps, self.h = e.substeps, e._h
+
+    @classmethod
+    def applies(cls, env: CellEnv) -> bool:
+        """Whether this plan reproduces ``env``'s steps (its type and options)."""
+        return (
+            type(env) is cls.env_type
+            and env.sensor is None
+            and env.render_mode is None
+            and env._reward_fn is None
+            and env.observation_mode in ("measured", "full")
+        )
+
+    def signature(self, env: CellEnv) -> tuple:
+        """The options of ``env`` that the plan's arithmetic depends on."""
+        return (
+            type(env),
+            env.sensor is None,
+            env.render_mode,
+            env._reward_fn,
+            env.observation_mode,
+            env.current_range,
+            env._i_mid,
+            env._i_half,
+            env._i_plus_one,
+            env._i_minus_one,
+            env.one_c,
+            env._T_amb,
+            tuple(env._obs_lo),
+            tuple(env._obs_hi),
+            env.time_limit_s,
+            env.terminate_on_violation,
+            env.cost_weight,
+            env.failure_penalty,
+            env.substeps,
+            env._h,
+            env._tracker._terms,
+            self._task_signature(env),
+        )
+
+    def _task_signature(self, env: CellEnv) -> tuple:
+        return ()
+
+    # -------------------------------------------------------------- per step
+    def currents(self, v: np.ndarray) -> np.ndarray:
+        """:meth:`CellEnv.action_to_current` of finite float64 actions ``v``."""
+        i = self.i_mid + self.i_half * v
+        i = np.where(v >= 1.0, self.i_plus, np.where(v <= -1.0, self.i_minus, i))
+        return self.clip(i)
+
+    def clip(self, i: np.ndarray) -> np.ndarray:
+        """Currents clipped to the range, as ``step_current`` clips them."""
+        lo, hi = self.lo, self.hi
+        return np.where(i < lo, lo, np.where(i > hi, hi, i))
+
+    def reward(
+        self, prev: np.ndarray, mat: np.ndarray, elapsed: float, cost_int: np.ndarray
+    ) -> np.ndarray:
+        """``CellEnv._task_reward`` per cell (``prev``, ``mat``: output matrices)."""
+        return 0.0 - self.cost_weight * cost_int
+
+    def ends(self, mat: np.ndarray) -> np.ndarray:
+        """Cells whose ``_task_end`` ends the episode (they are stepped by their env)."""
+        return np.zeros(mat.shape[1], dtype=np.bool_)
+
+    def task_info(self, info: dict[str, Any], fast: np.ndarray) -> None:
+        """``_task_info`` of a running period's info, as vector entries (``fast`` cells)."""
+
+    def observation(self, mat: np.ndarray, bs: Any) -> np.ndarray:
+        """``CellEnv._observation`` of every cell (``"measured"`` / ``"full"``)."""
+        lo, hi = self.obs_lo, self.obs_hi
+        cols = [
+            mat[_ROW["voltage"]],
+            mat[_ROW["current"]] / self.one_c,
+            mat[_ROW["temperature"]] - self.T_amb,
+            mat[_ROW["soc"]],
+        ]
+        n = mat.shape[1]
+        obs = np.empty((n, len(lo)), dtype=np.float32)
+        for k, v in enumerate(cols):
+            obs[:, k] = np.where(v < lo[k], lo[k], np.where(v > hi[k], hi[k], v))
+        if not self.full:
+            return obs
+        y = np.concatenate([bs.x, bs.z], axis=1)
+        y -= self.full_off
+        y *= self.full_inv
+        np.clip(y, self.full_lo, self.full_hi, out=y)
+        return np.concatenate([obs, y.astype(np.float32)], axis=1)
+
+
+class _FastChargePlan(_CellPlan):
+    """:class:`_CellPlan` of :class:`FastChargeEnv` (its reward, target and info keys)."""
+
+    env_type = FastChargeEnv
+
+    def __init__(self, proto: FastChargeEnv) -> None:
+        super().__init__(proto)
+        self.soc_weight, self.time_weight = proto.soc_weight, proto.time_weight
+        self.target = proto.target_soc
+
+    def _task_signature(self, env: FastChargeEnv) -> tuple:
+        return (env.soc_weight, env.time_weight, env.target_soc)
+
+    def reward(self, prev, mat, elapsed, cost_int):
+        soc = _ROW["soc"]
+        return (
+            self.soc_weight * 100.0 * (mat[soc] - prev[soc])
+            - self.time_weight * elapsed / 60.0
+            - self.cost_weight * cost_int
+        )
+
+    def ends(self, mat):
+        return mat[_ROW["soc"]] >= self.target
+
+    def task_info(self, info, fast):
+        # a running episode: not yet a success (FastChargeEnv._success is set at its end)
+        info["is_success"] = np.zeros(fast.shape[0], dtype=np.bool_)
+        info["target_soc"] = np.where(fast, self.target, 0.0)
+
+
+def _plan_for(proto: CellEnv) -> _CellPlan | None:
+    """The vectorised plan of ``proto``'s task and options, or None (every step per env)."""
+    for cls in (_FastChargePlan, _CellPlan):
+        if cls.applies(proto):
+            return cls(proto)
+    return None
+
+
 class CellVectorEnv(SubEnvVectorEnv):
     """N cells of one battery_env task, stepped together (the ids' ``vector_entry_point``).
 
@@ -561,6 +732,19 @@ class CellVectorEnv(SubEnvVectorEnv):
     -----
     See the module docstring for the semantics. :meth:`step_currents` steps with physical
     currents (the vector form of ``CellEnv.step_current``), for governors and packs.
+
+    Where it can, a step runs as array operations over the cells (the fast path): the
+    cells' states, outputs, constraint statistics and charge counters live in arrays, and
+    :class:`_CellPlan` computes observations, rewards, costs and the vector ``info`` with
+    the single env's arithmetic. The sub-environments then lag behind; reading
+    :attr:`envs` (or ``get_attr``, ``call``, ...) brings every one up to date first, and the
+    next step runs per sub-environment (so that anything done to them, an offered period
+    say, is honoured); the step after that returns to the arrays. A cell whose period fails
+    or ends is always stepped by its own environment, from its state at the period start
+    with the batched sub-steps offered, so reasons, ``model_error`` and ``summary`` are its
+    own. The fast path covers ``CellEnv`` and ``FastChargeEnv`` without sensor, custom
+    reward or rendering, in the ``"measured"`` and ``"full"`` observation modes, on the
+    compiled model; everything else steps per sub-environment as before.
     """
 
     metadata: dict[str, Any] = {
@@ -582,13 +766,122 @@ class CellVectorEnv(SubEnvVectorEnv):
     ) -> None:
         n = integer("num_envs", num_envs, lo=1)
         proto = self.env_class(**kwargs)
+        self._envs: list[CellEnv] = []
         self._setup([proto] + [clone_env(proto) for _ in range(n - 1)], max_episode_steps,
                     proto.render_mode)  # fmt: skip
-        self.envs: list[CellEnv]
         self.model = proto.model
         self._h = proto.dt / proto.substeps
         self.stepper = BatchStepper(self.model, n, backend=batch_backend, threads=batch_threads)
         self._substeps = proto.substeps
+        plan = _plan_for(proto)
+        if self.stepper.batch is None or self.stepper.batch.backend != "compiled":
+            plan = None
+        self._plan = plan
+        # fast-path bookkeeping: which side holds each cell's truth
+        self._valid = False  # the arrays hold every cell (else reload before a fast step)
+        self._touched = False  # the sub-envs were handed out: the next step runs per env
+        self._stale = np.zeros(n, dtype=np.bool_)  # sub-env i lags the arrays
+        self._pending: set[int] = set()  # sub-envs changed by a reset: load into the arrays
+
+    # ------------------------------------------------------------------ sub-envs
+    @property
+    def envs(self) -> list[CellEnv]:
+        """The sub-environments, brought up to date (the next step then runs per env)."""
+        self._flush()
+        self._touched = True
+        return self._envs
+
+    @envs.setter
+    def envs(self, value: list[CellEnv]) -> None:
+        self._envs = value
+
+    def _reset_env(
+        self, i: int, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
+        """Reset sub-environment ``i`` (its step counter too); the arrays follow."""
+        obs, info = self._envs[i].reset(seed=seed, options=options)
+        self._elapsed[i] = 0
+        self._autoreset[i] = False
+        self._started[i] = True
+        self._stale[i] = False
+        self._pending.add(i)
+        return obs, info
+
+    def _flush(self, idx: Sequence[int] | None = None) -> None:
+        """Bring sub-environments ``idx`` (default: every stale one) up to the arrays."""
+        if idx is None:
+            if not self._stale.any():
+                return
+            idx = np.flatnonzero(self._stale).tolist()
+        else:
+            idx = [i for i in idx if self._stale[i]]
+            if not idx:
+                return
+        bm = self.stepper.batch
+        states = bm._row_states(self.stepper._bs, idx)
+        cols = self._mat.T[idx].tolist()
+        rows = self.stepper._rows
+        models, pidx = bm.models, bm.param_index
+        worst, tiv = self._worst.T[idx].tolist(), self._tiv.T[idx].tolist()
+        tvt, chg, eng = self._tvt.tolist(), self._chg.tolist(), self._eng.tolist()
+        for k, i in enumerate(idx):
+            env, st = self._envs[i], states[k]
+            d = dict(zip(_NAMES, cols[k], strict=True))
+            env._state = st
+            env._out = Outputs(d.copy(), profile_fn=partial(models[pidx[i]]._profiles, st))
+            env._prev_dict = d
+            tr = env._tracker
+            tr.worst, tr.time_in_violation = worst[k], tiv[k]
+            tr.total_violation_time = tvt[i]
+            env._charge, env._energy = chg[i], eng[i]
+            rows[i] = st
+            self._stale[i] = False
+
+    def _load(self, idx: Sequence[int]) -> None:
+        """Copy sub-environments ``idx`` (up to date) into the arrays."""
+        if not idx:
+            return
+        envs = self._envs
+        self.stepper._sync(idx, [envs[i]._state for i in idx])
+        for i in idx:
+            env = envs[i]
+            d = env._prev_dict
+            self._mat[:, i] = [d[k] for k in _NAMES]
+            tr = env._tracker
+            self._worst[:, i] = tr.worst
+            self._tiv[:, i] = tr.time_in_violation
+            self._tvt[i] = tr.total_violation_time
+            self._chg[i] = env._charge
+            self._eng[i] = env._energy
+            self._t0[i] = env._t0
+            self._stale[i] = False
+
+    def _fast_ready(self) -> bool:
+        """Whether this step can run on the arrays (loading them if they lag)."""
+        plan = self._plan
+        if plan is None:
+            return False
+        if self._touched:  # the sub-envs were handed out: honour them for one step
+            self._touched = False
+            self._valid = False
+            return False
+        envs = self._envs
+        if not self._valid:
+            if any(e._offer is not None or plan.signature(e) != plan.sig for e in envs):
+                return False
+            n, k = self.num_envs, plan.n_con
+            self._mat = np.empty((len(_NAMES), n))
+            self._worst, self._tiv = np.empty((k, n)), np.empty((k, n))
+            self._tvt, self._chg = np.empty(n), np.empty(n)
+            self._eng, self._t0 = np.empty(n), np.empty(n)
+            self._pending.clear()
+            self._load(list(range(n)))
+            self._valid = True
+        elif self._pending:
+            idx = sorted(self._pending)
+            self._pending.clear()
+            self._load(idx)
+        return True
 
     # ------------------------------------------------------------------ step
     def step(
@@ -603,7 +896,16 @@ class CellVectorEnv(SubEnvVectorEnv):
             finite (nothing is stepped then).
         """
         a = self._checked_actions(actions)
-        envs = self.envs
+        run = ~self._autoreset
+        if self._fast_ready():
+            v = a[:, 0].astype(np.float64)
+            bad = run & ~np.isfinite(v)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise ValueError(f"action: must be finite, got {float(v[i])!r}")
+            cur = np.where(run, self._plan.currents(np.where(run, v, 0.0)), 0.0)
+            return self._fast_step(run, cur)
+        envs = self._envs
         currents = [
             0.0 if self._autoreset[i] else envs[i].action_to_current(a[i])
             for i in range(self.num_envs)
@@ -623,20 +925,206 @@ class CellVectorEnv(SubEnvVectorEnv):
         ValueError
             ``currents`` is not ``num_envs`` finite numbers (nothing is stepped then).
         """
-        return self._step(self._checked_currents(currents).tolist())
+        c = self._checked_currents(currents)
+        if self._fast_ready():
+            run = ~self._autoreset
+            return self._fast_step(run, np.where(run, self._plan.clip(c), 0.0))
+        return self._step(c.tolist())
+
+    def _fast_step(self, run: np.ndarray, cur: np.ndarray):
+        """The vector step on the arrays: cells ``run`` at currents ``cur`` (clipped), the
+        others autoreset."""
+        res = self._fast_period(run, cur)
+        obs, rewards, terms, truncs, fast, info, slow = res
+        pairs = [(i, slow[i][4]) for i in sorted(slow)]
+        if not run.all():
+            for i in np.flatnonzero(~run).tolist():  # NEXT_STEP autoreset: the reset
+                o, inf = self._reset_env(i)
+                obs[i] = o
+                pairs.append((i, inf))
+            pairs.sort(key=lambda p: p[0])
+        self._autoreset = terms | truncs
+        self._obs[:] = obs
+        return obs, rewards, terms, truncs, self._combine(info, fast, pairs)
+
+    def _fast_period(self, run: np.ndarray, cur: np.ndarray):
+        """One control period of the cells ``run`` on the arrays.
+
+        Returns ``(obs, rewards, terminated, truncated, fast, info, slow)``: per-cell arrays
+        (``truncated`` with the episode limit applied), the mask ``fast`` of the cells done
+        here, their vector ``info`` entries (valid at ``fast``), and ``slow``, the step
+        results ``{i: (obs, reward, terminated, truncated, info)}`` of the cells stepped by
+        their own environment (a failure or an episode end). Cells outside ``run`` are left
+        alone (their entries are zeros).
+        """
+        plan = self._plan
+        stepper = self.stepper
+        bm = stepper.batch
+        n, h = self.num_envs, plan.h
+        bs0 = stepper._bs
+        mat0 = self._mat
+        worst, tiv = self._worst.copy(), self._tiv.copy()
+        tvt, chg, eng = self._tvt.copy(), self._chg.copy(), self._eng.copy()
+        K = plan.n_con
+        rows, signs, limits, inv, hard = plan.rows, plan.signs, plan.limits, plan.inv, plan.hard
+        costs = np.zeros((K, n))
+        m = np.zeros((K, n))
+        cost_int = np.zeros(n)
+        viol_any = np.zeros(n, dtype=np.bool_)
+        elapsed = 0.0
+        alive = run.copy()
+        n_good = np.zeros(n, dtype=np.int64)  # sub-steps done
+        n_made = np.zeros(n, dtype=np.int64)  # sub-steps the batch made (offered on)
+        hist: list[tuple[Any, np.ndarray]] = []
+        bs, mat = bs0, mat0
+        p_row = _ROW["power"]
+        with np.errstate(invalid="ignore", over="ignore"):
+            for k in range(plan.substeps):
+                if not alive.any():
+                    break
+                bs, out = bm.step(bs, cur, h, alive)
+                mat = out.matrix
+                # made: what BatchStepper hands an env (a voltage the single model takes);
+                # good: also finite (else the env reports the non-finite output)
+                made = alive & (out.status <= CellStatus.RESCUED) & (mat[_V_ROW] > 0.0)
+                good = made & np.isfinite(mat).all(axis=0)
+                alive = good
+                n_made += made
+                n_good += good
+                hist.append((bs, mat))
+                # MarginTracker.update, per constraint in the set's order
+                m = signs * (mat[rows] - limits)
+                viol = ~(m >= 0.0)
+                c = np.where(viol, -m, 0.0)
+                costs = c if k == 0 else np.maximum(costs, c)
+                ncost = np.zeros(n)
+                for j in range(K):
+                    ncost += np.where(viol[j], c[j] * inv[j], 0.0)
+                np.minimum(worst, m, out=worst, where=good)
+                tiv += np.where(viol & good, h, 0.0)
+                hv = (viol & hard[:, None]).any(axis=0)
+                tvt += np.where(hv & good, h, 0.0)
+                elapsed += h
+                cost_int += ncost * h
+                chg += np.where(good, cur * h, 0.0)
+                eng += np.where(good, mat[p_row] * h, 0.0)
+                viol_any |= hv
+        done = run & (n_good == plan.substeps)  # every sub-step of the period stepped
+        t_env = bs.time - self._t0
+        slow = run & ~done
+        slow |= done & plan.ends(mat)
+        if plan.term_on_violation:
+            slow |= done & viol_any
+        tl = plan.time_limit
+        if tl is not None:
+            slow |= done & (t_env >= tl - 1e-9 * tl)
+        fast = done & ~slow
+        rewards = np.where(fast, plan.reward(mat0, mat, elapsed, cost_int), 0.0)
+        obs = plan.observation(mat, bs)
+        obs[~fast] = 0.0
+        terms = np.zeros(n, dtype=np.bool_)
+        truncs = np.zeros(n, dtype=np.bool_)
+        # the cells that fail or end: their own env steps them from the period start,
+        # with the batched sub-steps that succeeded offered (its step_current takes them)
+        results: dict[int, tuple] = {}
+        slow_idx = np.flatnonzero(slow).tolist()
+        if slow_idx:
+            self._flush(slow_idx)  # still the period start: nothing is committed yet
+            models, pidx = bm.models, bm.param_index
+            for i in slow_idx:
+                env = self._envs[i]
+                c_i = float(cur[i])
+                steps = []
+                for bs_k, mat_k in hist[: int(n_made[i])]:
+                    st = bm._row_states(bs_k, [i])[0]
+                    d = dict(zip(_NAMES, mat_k[:, i].tolist(), strict=True))
+                    prof = partial(models[pidx[i]]._profiles, st)
+                    steps.append((st, Outputs(d, profile_fn=prof)))
+                env._offer = (env._state, c_i, tuple(steps))
+                o, r, te, tr, inf = env.step_current(c_i)
+                obs[i], rewards[i], terms[i], truncs[i] = o, r, te, tr
+                results[i] = (o, r, te, tr, inf)
+        # commit the fast cells' period
+        self._mat = np.where(fast, mat, mat0)
+        np.copyto(self._worst, worst, where=fast)
+        np.copyto(self._tiv, tiv, where=fast)
+        np.copyto(self._tvt, tvt, where=fast)
+        np.copyto(self._chg, chg, where=fast)
+        np.copyto(self._eng, eng, where=fast)
+        stepper._bs = bs
+        self._stale |= fast
+        if slow_idx:
+            self._load(slow_idx)  # the env's own end state (a failed cell's last good one)
+        # the episode limit (TimeLimit), on every stepped cell
+        el = self._elapsed
+        el += run
+        if self.max_episode_steps is not None:
+            truncs |= run & (el >= self.max_episode_steps)
+        for i in slow_idx:
+            o, r, te, tr, inf = results[i]
+            results[i] = (o, r, te, bool(truncs[i]), inf)
+        # the vector info of the fast cells: CellEnv.step_current's keys, in its order
+        info: dict[str, Any] = {}
+        vals = np.where(fast, mat, 0.0)
+        for k, name in enumerate(_NAMES):
+            info[name] = vals[k]
+        mg = np.where(fast, m, 0.0)
+        info["margins"] = {name: mg[k] for k, name in enumerate(plan.names)}
+        cs = np.where(fast, costs, 0.0)
+        total = np.zeros(n)
+        for k in range(K):
+            total = total + cs[k]
+        info["cost"] = total
+        for k, key in enumerate(plan.cost_keys):
+            info[key] = cs[k]
+        info["violation"] = viol_any & fast
+        info["termination_reason"] = np.full(n, None, dtype=object)
+        plan.task_info(info, fast)
+        return obs, rewards, terms, truncs, fast, info, results
+
+    def _combine(
+        self, info: dict[str, Any], fast: np.ndarray, pairs: list[tuple[int, dict]]
+    ) -> dict[str, Any]:
+        """The vector info of the fast cells' entries ``info`` (valid at ``fast``) and the
+        sub-environment infos ``pairs``: what :func:`merge_infos` gives on every cell's info
+        in order (falls back to building every cell's dict when the two disagree)."""
+        n = self.num_envs
+        if not pairs:
+            return _masked(info, fast)
+        try:
+            other = merge_infos(n, pairs)
+            first_fast = int(np.argmax(fast)) if fast.any() else n
+            return _join(info, fast, first_fast, other, pairs)
+        except (_Irregular, _Mismatch):
+            pass
+        # a rare mix (a key with another type in some cell): every cell's dict, merged
+        cells = dict(pairs)
+        for i in np.flatnonzero(fast).tolist():
+            cells[i] = _cell_info(info, i)
+        return self._merge(sorted(cells.items()))
 
     def _step(self, currents: list[float]):
         run = [i for i in range(self.num_envs) if not self._autoreset[i]]
         results = self._advance(run, [currents[i] for i in run])
+        self._stale[:] = False
         return self._finish_step(dict(zip(run, results, strict=True)))
 
+    def _finish_step(self, results: dict[int, tuple]):
+        # the sub-envs are the truth after a step per env: the arrays reload before the next
+        # fast step
+        self._valid = False
+        return super()._finish_step(results)
+
     def _advance(self, idx: list[int], currents: list[float]) -> list[tuple]:
-        """Step the sub-environments ``idx`` (running, not autoresetting) one period.
+        """Step the sub-environments ``idx`` (running, not autoresetting) one period, each
+        by its own ``step_current`` (the per-env path).
 
         Returns their ``(obs, reward, terminated, truncated, info)``, with the episode limit
         applied as ``TimeLimit`` does.
         """
-        envs = self.envs
+        self._flush()
+        self._valid = False
+        envs = self._envs
         applied = []
         for i, c in zip(idx, currents, strict=True):
             lo, hi = envs[i].current_range  # step_current clips to the range
@@ -655,7 +1143,7 @@ class CellVectorEnv(SubEnvVectorEnv):
         the period: same start state, current within the float32 round-off of an action,
         see :meth:`CellEnv.offer_transition`) keeps it and is not simulated here.
         """
-        envs = self.envs
+        envs = self._envs
         todo, todo_cur = [], []
         for i, c in zip(idx, currents, strict=True):
             env = envs[i]
@@ -681,6 +1169,79 @@ class CellVectorEnv(SubEnvVectorEnv):
     def render(self) -> tuple[np.ndarray | None, ...]:
         """Each sub-environment's frame (``render_mode="rgb_array"``)."""
         return tuple(env.render() for env in self.envs)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(num_envs={self.num_envs}, env={self._envs[0]!r})"
+
+
+class _Mismatch(Exception):
+    """A key of the fast cells' info with another dtype or kind in a sub-environment's info."""
+
+
+def _masked(info: dict[str, Any], fast: np.ndarray) -> dict[str, Any]:
+    """The fast cells' entries as a vector info: each key with its own mask ``fast``."""
+    out: dict[str, Any] = {}
+    for k, v in info.items():
+        out[k] = _masked(v, fast) if type(v) is dict else v
+        out[f"_{k}"] = fast.copy()
+    return out
+
+
+def _join(
+    info: dict[str, Any],
+    fast: np.ndarray,
+    first_fast: int,
+    other: dict[str, Any],
+    pairs: list[tuple[int, dict]],
+) -> dict[str, Any]:
+    """Join the fast cells' entries with ``other`` (the merged infos of ``pairs``), keys in
+    order of first appearance over the cells, as :func:`merge_infos` orders them."""
+    order: dict[str, None] = {}
+    put_fast = False
+    for i, d in pairs:
+        if not put_fast and i > first_fast:
+            order.update(dict.fromkeys(info))
+            put_fast = True
+        order.update(dict.fromkeys(d))
+    if not put_fast:
+        order.update(dict.fromkeys(info))
+    out: dict[str, Any] = {}
+    for k in order:
+        a = info.get(k)
+        b = other.get(k)
+        if b is None and k not in other:
+            out[k] = _masked(a, fast) if type(a) is dict else a
+            out[f"_{k}"] = fast.copy()
+            continue
+        if a is None and k not in info:
+            out[k], out[f"_{k}"] = b, other[f"_{k}"]
+            continue
+        if type(a) is dict or type(b) is dict:
+            if not (type(a) is dict and type(b) is dict):
+                raise _Mismatch(k)
+            sub = [(i, d[k]) for i, d in pairs if k in d]
+            out[k] = _join(a, fast, first_fast, b, sub)
+        else:
+            if a.dtype != b.dtype or a.shape != b.shape:
+                raise _Mismatch(k)
+            mb = other[f"_{k}"]
+            arr = a.copy()
+            arr[mb] = b[mb]
+            out[k] = arr
+        out[f"_{k}"] = fast | other[f"_{k}"]
+    return out
+
+
+def _cell_info(info: dict[str, Any], i: int) -> dict[str, Any]:
+    """Cell ``i``'s info dict from the fast cells' vector entries (as its env builds it)."""
+    out: dict[str, Any] = {}
+    for k, v in info.items():
+        if type(v) is dict:
+            out[k] = _cell_info(v, i)
+        else:
+            x = v[i]
+            out[k] = x.item() if isinstance(x, np.generic) else x
+    return out
 
 
 class FastChargeVectorEnv(CellVectorEnv):
