@@ -1,0 +1,136 @@
+"""Where a native vector env step goes: the batched kernel against the Python around it.
+
+Steps ``FastCharge-v0`` cells with random actions (episodes end and autoreset within the
+run), side by side in one process, interleaved round by round:
+
+- ``new``: this package's native vector env (``FastChargeVectorEnv``);
+- ``old``: the same class from another copy of the package (``--old MODULE``, a renamed copy
+  of main; see the README, "How to compare a kernel change with main in one process");
+- ``sync``: Gymnasium's ``SyncVectorEnv`` of ``gym.make`` envs.
+
+For the native envs the compiled kernel calls are timed (``kernel_batch.batch_step`` and
+``batch_step_serial`` wrapped), so each row splits the wall time per cell-step into the
+kernel and everything else (the env's Python, ``BatchDFN.step``'s wrapper, resets, the
+single-model steps of failing cells). Observations and rewards of every implementation are
+checked identical step by step.
+
+    PYTHONPATH=.:/tmp/old python scripts/bench_vector_overhead.py --old battery_env_main \\
+        --n 64 256 --threads 1 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import statistics
+import time
+from typing import Any
+
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
+import battery_env  # noqa: E402, F401  (registers the ids)
+
+ENV_KW: dict[str, Any] = {"initial_soc": (0.3, 0.5), "target_soc": 0.55}
+
+
+class _Timer:
+    """Wraps a module's compiled batch kernels and sums their wall time."""
+
+    def __init__(self, module: Any) -> None:
+        self.total = 0.0
+        for name in ("batch_step", "batch_step_serial"):
+            f = getattr(module, name)
+            setattr(module, name, self._wrap(f))
+
+    def _wrap(self, f):
+        def timed(*args):
+            t = time.perf_counter()
+            r = f(*args)
+            self.total += time.perf_counter() - t
+            return r
+
+        return timed
+
+
+def _native(pkg: str, n: int, threads: int):
+    vec = importlib.import_module(f"{pkg}.envs.vector")
+    return vec.FastChargeVectorEnv(n, max_episode_steps=3600, batch_threads=threads, **ENV_KW)
+
+
+def _ratio(res: dict, a: str, b: str, rest: bool = False) -> float:
+    """Median over rounds of a's time over b's (wall, or wall minus kernel with ``rest``)."""
+    rs = []
+    for (wa, ka), (wb, kb) in zip(res[a], res[b], strict=True):
+        rs.append((wa - ka) / (wb - kb) if rest else wa / wb)
+    return statistics.median(rs)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--old", default=None, help="module name of the old package copy")
+    ap.add_argument("--n", type=int, nargs="+", default=[64, 256])
+    ap.add_argument("--threads", type=int, nargs="+", default=[1])
+    ap.add_argument("--steps", type=int, default=40)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--no-sync", action="store_true", help="skip SyncVectorEnv")
+    args = ap.parse_args(argv)
+    pkgs = ["battery_env"] + ([args.old] if args.old else [])
+    timers = {p: _Timer(importlib.import_module(f"{p}.model.kernel_batch")) for p in pkgs}
+    print("| N | threads | impl | us per cell-step | kernel | rest | vs sync | rest: old / new |")
+    print("|---:|---:|---|---:|---:|---:|---:|---:|")
+    for n in args.n:
+        for th in args.threads:
+            rng = np.random.default_rng(0)
+            acts = [rng.uniform(-1, 1, (n, 1)).astype(np.float32) for _ in range(args.steps)]
+            envs = {("new" if p == "battery_env" else "old"): (p, _native(p, n, th)) for p in pkgs}
+            if not args.no_sync:
+                sync = gym.make_vec(
+                    "battery_env/FastCharge-v0", num_envs=n, vectorization_mode="sync", **ENV_KW
+                )
+                envs["sync"] = (None, sync)
+            res: dict[str, list[tuple[float, float]]] = {k: [] for k in envs}
+            for _ in range(args.rounds):
+                trajs = {}
+                for name, (pkg, env) in envs.items():
+                    env.reset(seed=0)
+                    env.step(acts[0])  # warm-up (first call compiles / loads)
+                    env.reset(seed=0)
+                    k0 = timers[pkg].total if pkg else 0.0
+                    t0 = time.perf_counter()
+                    traj = [env.step(a)[:2] for a in acts]
+                    wall = time.perf_counter() - t0
+                    kern = (timers[pkg].total - k0) if pkg else float("nan")
+                    res[name].append((wall, kern))
+                    trajs[name] = traj
+                ref = trajs["new"]
+                for name, traj in trajs.items():
+                    for (o1, r1), (o2, r2) in zip(ref, traj, strict=True):
+                        if not (np.array_equal(o1, o2) and np.array_equal(r1, r2)):
+                            raise SystemExit(f"N={n}: {name} differs from new")
+            cs = n * args.steps
+            med = {
+                k: (
+                    statistics.median(w for w, _ in v) / cs * 1e6,
+                    statistics.median(kk for _, kk in v) / cs * 1e6,
+                )
+                for k, v in res.items()
+            }
+
+            # ratios within each round, then the median
+            for name, (w, k) in med.items():
+                vs = f"{_ratio(res, 'sync', name):.2f}x" if "sync" in res else ""
+                ro = ""
+                if name == "new" and "old" in res:
+                    ro = f"{_ratio(res, 'old', 'new', rest=True):.1f}x"
+                kern = f"{k:.1f}" if k == k else ""
+                rest = f"{w - k:.1f}" if k == k else ""
+                print(f"| {n} | {th} | {name} | {w:.1f} | {kern} | {rest} | {vs} | {ro} |")
+            print("|  |  | trajectories | identical |  |  |  |  |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
