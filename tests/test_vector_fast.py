@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 from test_vector_envs import assert_same, run_pair
 
 import battery_env  # noqa: F401  (registers the ids)
@@ -152,3 +153,38 @@ def test_drive_cycle_and_cell_ids_equal_sync():
     acts = [rng.uniform(-1, 1, (n, 1)).astype(np.float32) for _ in range(8)]
     run_pair("battery_env/DriveCycle-v0", n, acts, seed=2, cycle="udds", repeats=1)
     run_pair("battery_env/Cell-v0", n, acts, seed=2, cost_weight=2.5, dt=2.0)
+
+
+def test_sb3_adapter_on_the_arrays_equals_dummy_vec_env_with_failures_and_time_limits():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from battery_env.envs.sb3 import make_sb3_vec_env
+
+    n = 3
+    kw = {"c_rate_range": (-10.0, 10.0), "initial_soc": 0.89, "dt": 2.0, "max_episode_steps": 4}
+    ours = make_sb3_vec_env("battery_env/Cell-v0", n, **kw)
+    ref = DummyVecEnv([lambda: gym.make("battery_env/Cell-v0", **kw)] * n)
+    ours.seed(1)
+    ref.seed(1)
+    np.testing.assert_array_equal(ours.reset(), ref.reset())
+    a = np.array([[-1.0], [0.3], [0.0]], dtype=np.float32)
+    failed = limited = fast = 0
+    for t in range(9):
+        o1, r1, d1, i1 = ours.step(a)
+        o2, r2, d2, i2 = ref.step(a)
+        fast += int(ours.venv._stale.any())  # stepped on the arrays
+        np.testing.assert_array_equal(o1, o2, err_msg=f"step {t}")
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(d1, d2)
+        for x, y in zip(i1, i2, strict=True):
+            assert list(x) == list(y)  # same keys, same order
+            for k in x:
+                if isinstance(x[k], np.ndarray):
+                    np.testing.assert_array_equal(x[k], y[k])
+                else:
+                    assert x[k] == y[k] and type(x[k]) is type(y[k]), f"step {t} {k}"
+        failed += sum("model_error" in x for x in i1)
+        limited += sum(x["TimeLimit.truncated"] for x in i1)
+    assert failed >= 1 and limited >= 2 and fast >= 6
+    assert ours.reset_infos == ref.reset_infos

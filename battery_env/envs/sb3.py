@@ -30,7 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 from .._checks import ArgumentTypeError
-from .vector import CellVectorEnv
+from .vector import CellVectorEnv, cell_infos
 
 try:
     from stable_baselines3.common.vec_env.base_vec_env import VecEnv
@@ -101,6 +101,8 @@ class SB3VecEnv(VecEnv):
         self._check_started()
         n = self.num_envs
         venv = self.venv
+        if self._plain and venv._fast_ready():
+            return self._fast_step_wait(a)
         results = venv._advance(list(range(n)), self._currents(a))
         rewards = np.zeros(n, dtype=np.float32)
         dones = np.zeros(n, dtype=np.bool_)
@@ -118,6 +120,45 @@ class SB3VecEnv(VecEnv):
             self._obs[i] = obs
             infos.append(info)
         return self._obs.copy(), rewards, dones, infos
+
+    def _fast_step_wait(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list]:
+        """:meth:`step_wait` on the vector env's arrays (``CellVectorEnv._fast_period``):
+        the same results, with each cell's info dict made from the vector entries."""
+        venv = self.venv
+        n = self.num_envs
+        v = a[:, 0].astype(np.float64)
+        bad = ~np.isfinite(v)
+        if bad.any():
+            raise ValueError(f"action: must be finite, got {float(v[np.argmax(bad)])!r}")
+        run = np.ones(n, dtype=np.bool_)
+        obs, rew, terms, truncs, fast, info, slow = venv._fast_period(run, venv._plan.currents(v))
+        idx = np.flatnonzero(fast).tolist()
+        infos: list[dict] = [None] * n  # type: ignore[list-item]
+        for i, d in zip(idx, cell_infos(info, idx), strict=True):
+            infos[i] = d
+        for i, res in slow.items():
+            infos[i] = res[4]
+        rewards = rew.astype(np.float32)
+        dones = terms | truncs
+        tl = (truncs & ~terms).tolist()
+        for i in range(n):
+            infos[i]["TimeLimit.truncated"] = tl[i]
+        self._obs[:] = obs
+        for i in np.flatnonzero(dones).tolist():
+            infos[i]["terminal_observation"] = obs[i]
+            o, self.reset_infos[i] = venv._reset_env(i)
+            self._obs[i] = o
+        return self._obs.copy(), rewards, dones, infos
+
+    @property
+    def _plain(self) -> bool:
+        """No subclass hook changes a step (the array path applies)."""
+        t = type(self)
+        return (
+            t._currents is SB3VecEnv._currents
+            and t._add_info is SB3VecEnv._add_info
+            and t._episode_end is SB3VecEnv._episode_end
+        )
 
     # hooks of step_wait (a subclass, e.g. a governed one, changes what it needs)
     def _take_actions(self) -> np.ndarray:
@@ -160,8 +201,11 @@ class SB3VecEnv(VecEnv):
         return list(indices)
 
     def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
-        """``getattr`` of the selected sub-environments."""
-        return [getattr(self.venv.envs[i], attr_name) for i in self._indices(indices)]
+        """``getattr`` of the selected sub-environments (brought up to date; reading does
+        not move the next step off the vector env's arrays)."""
+        self.venv._flush()
+        envs = self.venv._envs
+        return [getattr(envs[i], attr_name) for i in self._indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
         """``setattr`` on the selected sub-environments."""

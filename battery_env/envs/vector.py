@@ -63,6 +63,7 @@ __all__ = [
     "DriveCycleVectorEnv",
     "FastChargeVectorEnv",
     "BatchStepper",
+    "cell_infos",
     "clone_env",
     "merge_infos",
 ]
@@ -807,6 +808,12 @@ class CellVectorEnv(SubEnvVectorEnv):
         self._pending.add(i)
         return obs, info
 
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        """``getattr(env, name)`` of every sub-environment (brought up to date; reading does
+        not move the next step off the arrays)."""
+        self._flush()
+        return tuple(getattr(env, name) for env in self._envs)
+
     def _flush(self, idx: Sequence[int] | None = None) -> None:
         """Bring sub-environments ``idx`` (default: every stale one) up to the arrays."""
         if idx is None:
@@ -1099,8 +1106,8 @@ class CellVectorEnv(SubEnvVectorEnv):
             pass
         # a rare mix (a key with another type in some cell): every cell's dict, merged
         cells = dict(pairs)
-        for i in np.flatnonzero(fast).tolist():
-            cells[i] = _cell_info(info, i)
+        idx = np.flatnonzero(fast).tolist()
+        cells.update(zip(idx, cell_infos(info, idx), strict=True))
         return self._merge(sorted(cells.items()))
 
     def _step(self, currents: list[float]):
@@ -1232,16 +1239,16 @@ def _join(
     return out
 
 
-def _cell_info(info: dict[str, Any], i: int) -> dict[str, Any]:
-    """Cell ``i``'s info dict from the fast cells' vector entries (as its env builds it)."""
-    out: dict[str, Any] = {}
-    for k, v in info.items():
-        if type(v) is dict:
-            out[k] = _cell_info(v, i)
-        else:
-            x = v[i]
-            out[k] = x.item() if isinstance(x, np.generic) else x
-    return out
+def cell_infos(info: dict[str, Any], idx: list[int]) -> list[dict[str, Any]]:
+    """Cells ``idx``'s info dicts from vector entries (the inverse of the vector info):
+    Python values as the sub-environment gives them (``float``, ``bool``, ``None``), nested
+    dicts likewise, keys in the entries' order."""
+    keys = list(info)
+    cols = []
+    for k in keys:
+        v = info[k]
+        cols.append(cell_infos(v, idx) if type(v) is dict else v[idx].tolist())
+    return [dict(zip(keys, vals, strict=True)) for vals in zip(*cols, strict=True)]
 
 
 class FastChargeVectorEnv(CellVectorEnv):
