@@ -561,7 +561,7 @@ class _CellPlan:
         self.rows = np.array([_NAMES.index(t[2]) for t in terms], dtype=np.intp)
         self.signs = np.array([[t[3]] for t in terms], dtype=np.float64).reshape(-1, 1)
         self.limits = np.array([[t[4]] for t in terms], dtype=np.float64).reshape(-1, 1)
-        self.inv = [t[6] for t in terms]
+        self.inv = np.array([t[6] for t in terms], dtype=np.float64).reshape(-1, 1)
         self.hard = np.array([t[7] for t in terms], dtype=np.bool_)
         self.n_con = len(terms)
         e = proto
@@ -1004,9 +1004,12 @@ class CellVectorEnv(SubEnvVectorEnv):
                 viol = ~(m >= 0.0)
                 c = np.where(viol, -m, 0.0)
                 costs = c if k == 0 else np.maximum(costs, c)
-                ncost = np.zeros(n)
-                for j in range(K):
-                    ncost += np.where(viol[j], c[j] * inv[j], 0.0)
+                # the normalised cost: the violations over their scales, summed in the
+                # set's order (the satisfied ones add an exact 0.0)
+                cs = c * inv
+                ncost = cs[0].copy() if K else np.zeros(n)
+                for j in range(1, K):
+                    ncost += cs[j]
                 np.minimum(worst, m, out=worst, where=good)
                 tiv += np.where(viol & good, h, 0.0)
                 hv = (viol & hard[:, None]).any(axis=0)
@@ -1096,15 +1099,34 @@ class CellVectorEnv(SubEnvVectorEnv):
         sub-environment infos ``pairs``: what :func:`merge_infos` gives on every cell's info
         in order (falls back to building every cell's dict when the two disagree)."""
         n = self.num_envs
+        vec = _masked(info, fast)
         if not pairs:
-            return _masked(info, fast)
-        try:
-            other = merge_infos(n, pairs)
-            first_fast = int(np.argmax(fast)) if fast.any() else n
-            return _join(info, fast, first_fast, other, pairs)
-        except (_Irregular, _Mismatch):
-            pass
-        # a rare mix (a key with another type in some cell): every cell's dict, merged
+            return vec
+        if fast.any():
+            try:
+                extras = _fill(vec, pairs)
+                more = merge_infos(n, extras) if extras else {}
+            except (_Irregular, _Mismatch):
+                pass
+            else:
+                # keys in order of first appearance over the cells, as merge_infos has them
+                first_fast = int(np.argmax(fast))
+                order: dict[str, None] = {}
+                put_fast = False
+                for i, d in pairs:
+                    if not put_fast and i > first_fast:
+                        order.update(dict.fromkeys(info))
+                        put_fast = True
+                    order.update(dict.fromkeys(d))
+                if not put_fast:
+                    order.update(dict.fromkeys(info))
+                out: dict[str, Any] = {}
+                for k in order:
+                    src = vec if k in vec else more
+                    out[k], out[f"_{k}"] = src[k], src[f"_{k}"]
+                return out
+        # no fast cell, or a rare mix (a key of another type in some cell): every cell's
+        # dict, merged
         cells = dict(pairs)
         idx = np.flatnonzero(fast).tolist()
         cells.update(zip(idx, cell_infos(info, idx), strict=True))
@@ -1185,58 +1207,67 @@ class _Mismatch(Exception):
     """A key of the fast cells' info with another dtype or kind in a sub-environment's info."""
 
 
+def _n_keys(info: dict[str, Any]) -> int:
+    """Number of keys of a (nested) info dict, nested ones included."""
+    return sum(1 + (_n_keys(v) if type(v) is dict else 0) for v in info.values())
+
+
 def _masked(info: dict[str, Any], fast: np.ndarray) -> dict[str, Any]:
-    """The fast cells' entries as a vector info: each key with its own mask ``fast``."""
+    """The fast cells' entries as a vector info: each key with its own mask ``fast`` (rows
+    of one array, made in one call)."""
+    masks = iter(np.repeat(fast[None], _n_keys(info), axis=0))
+    return _masked_from(info, masks)
+
+
+def _masked_from(info: dict[str, Any], masks: Any) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in info.items():
-        out[k] = _masked(v, fast) if type(v) is dict else v
-        out[f"_{k}"] = fast.copy()
+        out[k] = _masked_from(v, masks) if type(v) is dict else v
+        out[f"_{k}"] = next(masks)
     return out
 
 
-def _join(
-    info: dict[str, Any],
-    fast: np.ndarray,
-    first_fast: int,
-    other: dict[str, Any],
-    pairs: list[tuple[int, dict]],
-) -> dict[str, Any]:
-    """Join the fast cells' entries with ``other`` (the merged infos of ``pairs``), keys in
-    order of first appearance over the cells, as :func:`merge_infos` orders them."""
-    order: dict[str, None] = {}
-    put_fast = False
+#: Values that a fast-path info array of dtype object must not take: numbers and arrays
+#: would give the key another dtype in merge_infos, were their cell the first reporter.
+_NOT_OBJECT = (int, float, bool, np.number, np.ndarray, dict)
+
+
+def _fill(vec: dict[str, Any], pairs: list[tuple[int, dict]], nested: bool = False) -> list:
+    """Write the values of the infos ``pairs`` into the fast cells' vector info ``vec`` (in
+    place, masks too), where they make what :func:`merge_infos` would.
+
+    Returns the ``(i, {key: value})`` of the keys ``vec`` lacks (to merge apart); raises
+    :class:`_Mismatch` where a value's type would give its key another dtype.
+    """
+    extras = []
     for i, d in pairs:
-        if not put_fast and i > first_fast:
-            order.update(dict.fromkeys(info))
-            put_fast = True
-        order.update(dict.fromkeys(d))
-    if not put_fast:
-        order.update(dict.fromkeys(info))
-    out: dict[str, Any] = {}
-    for k in order:
-        a = info.get(k)
-        b = other.get(k)
-        if b is None and k not in other:
-            out[k] = _masked(a, fast) if type(a) is dict else a
-            out[f"_{k}"] = fast.copy()
-            continue
-        if a is None and k not in info:
-            out[k], out[f"_{k}"] = b, other[f"_{k}"]
-            continue
-        if type(a) is dict or type(b) is dict:
-            if not (type(a) is dict and type(b) is dict):
-                raise _Mismatch(k)
-            sub = [(i, d[k]) for i, d in pairs if k in d]
-            out[k] = _join(a, fast, first_fast, b, sub)
-        else:
-            if a.dtype != b.dtype or a.shape != b.shape:
-                raise _Mismatch(k)
-            mb = other[f"_{k}"]
-            arr = a.copy()
-            arr[mb] = b[mb]
-            out[k] = arr
-        out[f"_{k}"] = fast | other[f"_{k}"]
-    return out
+        ex: dict[str, Any] = {}
+        for k, v in d.items():
+            arr = vec.get(k)
+            if arr is None:
+                if nested:
+                    raise _Mismatch(k)
+                ex[k] = v
+                continue
+            if type(arr) is dict:
+                if type(v) is not dict:
+                    raise _Mismatch(k)
+                _fill(arr, [(i, v)], nested=True)
+            else:
+                kind = arr.dtype.kind
+                if kind == "f":
+                    ok = type(v) is float
+                elif kind == "b":
+                    ok = type(v) is bool
+                else:
+                    ok = not isinstance(v, _NOT_OBJECT)
+                if not ok:
+                    raise _Mismatch(k)
+                arr[i] = v
+            vec[f"_{k}"][i] = True
+        if ex:
+            extras.append((i, ex))
+    return extras
 
 
 def cell_infos(info: dict[str, Any], idx: list[int]) -> list[dict[str, Any]]:
