@@ -188,3 +188,35 @@ def test_sb3_adapter_on_the_arrays_equals_dummy_vec_env_with_failures_and_time_l
         limited += sum(x["TimeLimit.truncated"] for x in i1)
     assert failed >= 1 and limited >= 2 and fast >= 6
     assert ours.reset_infos == ref.reset_infos
+
+
+def test_drive_cycle_on_the_arrays_through_the_end_of_its_profile():
+    # two short profiles (drawn per episode) in 2 s periods with a reference preview:
+    # every reward, observation and info of the fast path equals SyncVectorEnv's, through
+    # the end of the cycle (truncation) and the autoreset
+    from battery_env.cycles import CurrentProfile
+
+    n = 3
+    one_c = gym.make("battery_env/DriveCycle-v0").unwrapped.one_c
+
+    def prof(name, c_rates):
+        i = np.asarray(c_rates) * one_c
+        t = np.arange(i.size, dtype=float)
+        return CurrentProfile(name, t, i, 0 * t, one_c, name, 1, "none", 1.0, 1.0)
+
+    profs = [prof("a", [0.5, 1.0, -0.5, 2.0, 0.0, 1.5, 1.2]), prof("b", [-1.0, 0.3, 0.8, -0.2])]
+    kw = {"profile": profs, "reference_preview": 2, "dt": 2.0, "loss_weight": 0.3}
+    nat, syn = pair("battery_env/DriveCycle-v0", n, **kw)
+    nat.reset(seed=4)
+    syn.reset(seed=4)
+    rng = np.random.default_rng(1)
+    fast = ends = 0
+    for t in range(12):
+        out = step_both(nat, syn, rng.uniform(-1, 1, (n, 1)).astype(np.float32), t)
+        fast += int(nat._stale.any())
+        ends += int(out[3].sum())
+        if out[3].any():
+            done = out[3]
+            assert (out[4]["termination_reason"][done] == "end_of_cycle").all()
+            assert out[4]["summary"]["completed"][done].all()
+    assert ends >= n and fast >= 8

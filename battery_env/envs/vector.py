@@ -620,6 +620,24 @@ class _CellPlan:
     def _task_signature(self, env: CellEnv) -> tuple:
         return ()
 
+    # -------------------------------------------------------------- per-cell task state
+    def task_arrays(self, n: int) -> dict[str, np.ndarray]:
+        """The task's per-cell episode state as arrays (none here)."""
+        return {}
+
+    def load(self, env: CellEnv, i: int, arrays: dict[str, np.ndarray]) -> None:
+        """Copy ``env``'s task state into row ``i`` of ``arrays``."""
+
+    def flush(self, env: CellEnv, i: int, arrays: dict[str, np.ndarray]) -> None:
+        """Write row ``i`` of ``arrays`` into ``env``'s task state."""
+
+    def begin(self, arrays: dict[str, np.ndarray], run: np.ndarray) -> dict[str, Any]:
+        """``_begin_period`` of cells ``run``: the period's task values (not committed)."""
+        return {}
+
+    def commit(self, arrays: dict[str, np.ndarray], ctx: dict[str, Any], fast: np.ndarray):
+        """Adopt the period's task values ``ctx`` for the cells ``fast``."""
+
     # -------------------------------------------------------------- per step
     def currents(self, v: np.ndarray) -> np.ndarray:
         """:meth:`CellEnv.action_to_current` of finite float64 actions ``v``."""
@@ -633,19 +651,29 @@ class _CellPlan:
         return np.where(i < lo, lo, np.where(i > hi, hi, i))
 
     def reward(
-        self, prev: np.ndarray, mat: np.ndarray, elapsed: float, cost_int: np.ndarray
+        self,
+        prev: np.ndarray,
+        mat: np.ndarray,
+        elapsed: float,
+        cost_int: np.ndarray,
+        ctx: dict[str, Any],
     ) -> np.ndarray:
-        """``CellEnv._task_reward`` per cell (``prev``, ``mat``: output matrices)."""
+        """``CellEnv._task_reward`` per cell (``prev``, ``mat``: output matrices; ``ctx``:
+        the period's task values, ``"e0"``/``"e1"`` the energy counters before/after)."""
         return 0.0 - self.cost_weight * cost_int
 
-    def ends(self, mat: np.ndarray) -> np.ndarray:
+    def ends(self, mat: np.ndarray, ctx: dict[str, Any]) -> np.ndarray:
         """Cells whose ``_task_end`` ends the episode (they are stepped by their env)."""
         return np.zeros(mat.shape[1], dtype=np.bool_)
 
-    def task_info(self, info: dict[str, Any], fast: np.ndarray) -> None:
+    def task_info(self, info: dict[str, Any], fast: np.ndarray, ctx: dict[str, Any]) -> None:
         """``_task_info`` of a running period's info, as vector entries (``fast`` cells)."""
 
-    def observation(self, mat: np.ndarray, bs: Any) -> np.ndarray:
+    def extra_obs(self, ctx: dict[str, Any]) -> list[np.ndarray]:
+        """``_extra_obs`` per cell after the period (none here)."""
+        return []
+
+    def observation(self, mat: np.ndarray, bs: Any, ctx: dict[str, Any]) -> np.ndarray:
         """``CellEnv._observation`` of every cell (``"measured"`` / ``"full"``)."""
         lo, hi = self.obs_lo, self.obs_hi
         cols = [
@@ -653,7 +681,7 @@ class _CellPlan:
             mat[_ROW["current"]] / self.one_c,
             mat[_ROW["temperature"]] - self.T_amb,
             mat[_ROW["soc"]],
-        ]
+        ] + self.extra_obs(ctx)
         n = mat.shape[1]
         obs = np.empty((n, len(lo)), dtype=np.float32)
         for k, v in enumerate(cols):
@@ -680,7 +708,7 @@ class _FastChargePlan(_CellPlan):
     def _task_signature(self, env: FastChargeEnv) -> tuple:
         return (env.soc_weight, env.time_weight, env.target_soc)
 
-    def reward(self, prev, mat, elapsed, cost_int):
+    def reward(self, prev, mat, elapsed, cost_int, ctx):
         soc = _ROW["soc"]
         return (
             self.soc_weight * 100.0 * (mat[soc] - prev[soc])
@@ -688,18 +716,112 @@ class _FastChargePlan(_CellPlan):
             - self.cost_weight * cost_int
         )
 
-    def ends(self, mat):
+    def ends(self, mat, ctx):
         return mat[_ROW["soc"]] >= self.target
 
-    def task_info(self, info, fast):
+    def task_info(self, info, fast, ctx):
         # a running episode: not yet a success (FastChargeEnv._success is set at its end)
         info["is_success"] = np.zeros(fast.shape[0], dtype=np.bool_)
         info["target_soc"] = np.where(fast, self.target, 0.0)
 
 
+class _DriveCyclePlan(_CellPlan):
+    """:class:`_CellPlan` of :class:`DriveCycleEnv`: the reference of each period, the
+    tracking and loss terms of the reward and their episode sums, the reference entries of
+    the observation. Each cell's profile is a row of one zero-padded matrix (a reference
+    past the profile's end reads 0, as the env's does)."""
+
+    env_type = DriveCycleEnv
+    _STATE = ("k", "ref", "track_abs", "track_sq", "loss", "e0")
+
+    def __init__(self, proto: DriveCycleEnv) -> None:
+        super().__init__(proto)
+        self.tracking_weight, self.loss_weight = proto.tracking_weight, proto.loss_weight
+        self.preview = proto.reference_preview
+        refs = proto._refs
+        width = max(r.size for r in refs) + self.preview + 1
+        self.refs = np.zeros((len(refs), width))
+        for j, r in enumerate(refs):
+            self.refs[j, : r.size] = r
+        self.lengths = np.array([r.size for r in refs], dtype=np.int64)
+        self.profile_names = np.array([p.name for p in proto.profiles] + [None], dtype=object)[:-1]
+
+    def _task_signature(self, env: DriveCycleEnv) -> tuple:
+        return (
+            env.tracking_weight,
+            env.loss_weight,
+            env.reference_preview,
+            tuple(p.name for p in env.profiles),
+            tuple(r.tobytes() for r in env._refs),
+        )
+
+    def task_arrays(self, n):
+        out = {k: np.zeros(n) for k in self._STATE}
+        out["k"] = np.zeros(n, dtype=np.int64)
+        out["p"] = np.zeros(n, dtype=np.int64)
+        return out
+
+    def load(self, env, i, arrays):
+        arrays["p"][i] = env._p
+        arrays["k"][i] = env._k
+        arrays["ref"][i] = env._ref_applied
+        arrays["track_abs"][i] = env._track_abs
+        arrays["track_sq"][i] = env._track_sq
+        arrays["loss"][i] = env._loss
+        arrays["e0"][i] = env._e0
+
+    def flush(self, env, i, arrays):
+        env._k = int(arrays["k"][i])
+        env._ref_applied = float(arrays["ref"][i])
+        env._track_abs = float(arrays["track_abs"][i])
+        env._track_sq = float(arrays["track_sq"][i])
+        env._loss = float(arrays["loss"][i])
+        env._e0 = float(arrays["e0"][i])
+
+    def begin(self, arrays, run):
+        p, k = arrays["p"], arrays["k"]
+        return {"ref": self.refs[p, k], "k": k + run, "p": p}
+
+    def commit(self, arrays, ctx, fast):
+        for key in ("k", "ref", "track_abs", "track_sq", "loss"):
+            np.copyto(arrays[key], ctx[key], where=fast)
+        np.copyto(arrays["e0"], ctx["e0"], where=fast)
+
+    def reward(self, prev, mat, elapsed, cost_int, ctx):
+        cur, ocv = mat[_ROW["current"]], _ROW["ocv"]
+        ref = ctx["ref"]
+        err = np.abs(cur - ref) / self.one_c
+        loss = 0.5 * (prev[ocv] + mat[ocv]) * cur * elapsed - (ctx["e1"] - ctx["e0"])
+        arrays = ctx["arrays"]
+        ctx["track_abs"] = arrays["track_abs"] + err * elapsed
+        ctx["track_sq"] = arrays["track_sq"] + err * err * elapsed
+        ctx["loss"] = arrays["loss"] + loss
+        return (
+            -self.tracking_weight * err * elapsed
+            - self.loss_weight * loss / self.one_c
+            - self.cost_weight * cost_int
+        )
+
+    def ends(self, mat, ctx):
+        return ctx["k"] >= self.lengths[ctx["p"]]
+
+    def extra_obs(self, ctx):
+        inv = 1.0 / self.one_c
+        p, k = ctx["p"], ctx["k"]
+        return [self.refs[p, k + j] * inv for j in range(self.preview + 1)]
+
+    def task_info(self, info, fast, ctx):
+        ref = np.where(fast, ctx["ref"], 0.0)
+        info["reference_current"] = ref
+        info["tracking_error"] = np.where(fast, info["current"] - ref, 0.0)
+        names = self.profile_names[ctx["p"]]
+        names[~fast] = None
+        info["profile"] = names
+
+
 def _plan_for(proto: CellEnv) -> _CellPlan | None:
     """The vectorised plan of ``proto``'s task and options, or None (every step per env)."""
-    for cls in (_FastChargePlan, _CellPlan):
+    for cls in (_FastChargePlan, _DriveCyclePlan, _CellPlan):
         if cls.applies(proto):
             return cls(proto)
     return None
@@ -825,6 +947,7 @@ class CellVectorEnv(SubEnvVectorEnv):
             if not idx:
                 return
         bm = self.stepper.batch
+        plan, task = self._plan, self._task
         states = bm._row_states(self.stepper._bs, idx)
         cols = self._mat.T[idx].tolist()
         rows = self.stepper._rows
@@ -841,6 +964,7 @@ class CellVectorEnv(SubEnvVectorEnv):
             tr.worst, tr.time_in_violation = worst[k], tiv[k]
             tr.total_violation_time = tvt[i]
             env._charge, env._energy = chg[i], eng[i]
+            plan.flush(env, i, task)
             rows[i] = st
             self._stale[i] = False
 
@@ -849,6 +973,7 @@ class CellVectorEnv(SubEnvVectorEnv):
         if not idx:
             return
         envs = self._envs
+        plan, task = self._plan, self._task
         self.stepper._sync(idx, [envs[i]._state for i in idx])
         for i in idx:
             env = envs[i]
@@ -861,6 +986,7 @@ class CellVectorEnv(SubEnvVectorEnv):
             self._chg[i] = env._charge
             self._eng[i] = env._energy
             self._t0[i] = env._t0
+            plan.load(env, i, task)
             self._stale[i] = False
 
     def _fast_ready(self) -> bool:
@@ -881,6 +1007,7 @@ class CellVectorEnv(SubEnvVectorEnv):
             self._worst, self._tiv = np.empty((k, n)), np.empty((k, n))
             self._tvt, self._chg = np.empty(n), np.empty(n)
             self._eng, self._t0 = np.empty(n), np.empty(n)
+            self._task = plan.task_arrays(n)
             self._pending.clear()
             self._load(list(range(n)))
             self._valid = True
@@ -985,6 +1112,8 @@ class CellVectorEnv(SubEnvVectorEnv):
         hist: list[tuple[Any, np.ndarray]] = []
         bs, mat = bs0, mat0
         p_row = _ROW["power"]
+        ctx = plan.begin(self._task, run)
+        ctx["arrays"], ctx["e0"] = self._task, self._eng.copy()
         with np.errstate(invalid="ignore", over="ignore"):
             for k in range(plan.substeps):
                 if not alive.any():
@@ -1022,15 +1151,16 @@ class CellVectorEnv(SubEnvVectorEnv):
         done = run & (n_good == plan.substeps)  # every sub-step of the period stepped
         t_env = bs.time - self._t0
         slow = run & ~done
-        slow |= done & plan.ends(mat)
+        ctx["e1"] = eng
+        slow |= done & plan.ends(mat, ctx)
         if plan.term_on_violation:
             slow |= done & viol_any
         tl = plan.time_limit
         if tl is not None:
             slow |= done & (t_env >= tl - 1e-9 * tl)
         fast = done & ~slow
-        rewards = np.where(fast, plan.reward(mat0, mat, elapsed, cost_int), 0.0)
-        obs = plan.observation(mat, bs)
+        rewards = np.where(fast, plan.reward(mat0, mat, elapsed, cost_int, ctx), 0.0)
+        obs = plan.observation(mat, bs, ctx)
         obs[~fast] = 0.0
         terms = np.zeros(n, dtype=np.bool_)
         truncs = np.zeros(n, dtype=np.bool_)
@@ -1061,6 +1191,7 @@ class CellVectorEnv(SubEnvVectorEnv):
         np.copyto(self._tvt, tvt, where=fast)
         np.copyto(self._chg, chg, where=fast)
         np.copyto(self._eng, eng, where=fast)
+        plan.commit(self._task, ctx, fast)
         stepper._bs = bs
         self._stale |= fast
         if slow_idx:
@@ -1089,7 +1220,7 @@ class CellVectorEnv(SubEnvVectorEnv):
             info[key] = cs[k]
         info["violation"] = viol_any & fast
         info["termination_reason"] = np.full(n, None, dtype=object)
-        plan.task_info(info, fast)
+        plan.task_info(info, fast, ctx)
         return obs, rewards, terms, truncs, fast, info, results
 
     def _combine(
