@@ -220,3 +220,17 @@ def test_drive_cycle_on_the_arrays_through_the_end_of_its_profile():
             assert (out[4]["termination_reason"][done] == "end_of_cycle").all()
             assert out[4]["summary"]["completed"][done].all()
     assert ends >= n and fast >= 8
+
+
+def test_row_sums_add_rows_in_order_as_python_sum():
+    from battery_env.envs.vector import row_sums
+
+    rng = np.random.default_rng(0)
+    for k, n in ((17, 64), (16, 256), (3, 1), (40, 1000)):
+        # magnitudes spread over 30 decades: any other order of the additions shows
+        a = rng.standard_normal((k, n)) * 10.0 ** rng.integers(-15, 15, (k, n))
+        got = row_sums(a)
+        want = [sum(a[:, j].tolist()) for j in range(n)]
+        assert got.tolist() == want
+        assert row_sums(a[:, ::2]).tolist() == want[::2]  # a strided view too
+    assert row_sums(np.zeros((0, 5))).tolist() == [0.0] * 5

@@ -570,6 +570,7 @@ class _CellPlan:
         self.i_plus, self.i_minus = e._i_plus_one, e._i_minus_one
         self.one_c, self.T_amb = e.one_c, e._T_amb
         self.obs_lo, self.obs_hi = list(e._obs_lo), list(e._obs_hi)
+        self.obs_lo_a, self.obs_hi_a = np.array(self.obs_lo), np.array(self.obs_hi)
         self.full = e.observation_mode == "full"
         if self.full:
             self.full_off, self.full_inv = e._full_off, e._full_inv
@@ -675,17 +676,16 @@ class _CellPlan:
 
     def observation(self, mat: np.ndarray, bs: Any, ctx: dict[str, Any]) -> np.ndarray:
         """``CellEnv._observation`` of every cell (``"measured"`` / ``"full"``)."""
-        lo, hi = self.obs_lo, self.obs_hi
         cols = [
             mat[_ROW["voltage"]],
             mat[_ROW["current"]] / self.one_c,
             mat[_ROW["temperature"]] - self.T_amb,
             mat[_ROW["soc"]],
         ] + self.extra_obs(ctx)
-        n = mat.shape[1]
-        obs = np.empty((n, len(lo)), dtype=np.float32)
-        for k, v in enumerate(cols):
-            obs[:, k] = np.where(v < lo[k], lo[k], np.where(v > hi[k], hi[k], v))
+        # clipped into the box by the env's own comparisons (a -0.0 stays -0.0), float32
+        v = np.stack(cols, axis=1)
+        lo, hi = self.obs_lo_a, self.obs_hi_a
+        obs = np.where(v < lo, lo, np.where(v > hi, hi, v)).astype(np.float32)
         if not self.full:
             return obs
         y = np.concatenate([bs.x, bs.z], axis=1)
@@ -817,6 +817,20 @@ class _DriveCyclePlan(_CellPlan):
         names = self.profile_names[ctx["p"]]
         names[~fast] = None
         info["profile"] = names
+
+
+def row_sums(a: np.ndarray) -> np.ndarray:
+    """Column sums of a 2-D array, adding its rows in order (``((a[0] + a[1]) + a[2]) ...``).
+
+    That is the order of a Python ``sum`` over each column, the single env's (whose start,
+    the integer 0, differs only on a column of ``-0.0``: the env's sums are of costs >= 0
+    and of outputs tested for finiteness). NumPy
+    reduces the outer axis of a C-contiguous array row by row (pairwise summation applies
+    only along the contiguous axis); ``tests/test_vector_fast.py`` holds it to the loop.
+    """
+    if a.shape[0] == 0:
+        return np.zeros(a.shape[1:])
+    return np.add.reduce(np.ascontiguousarray(a), axis=0)
 
 
 def _plan_for(proto: CellEnv) -> _CellPlan | None:
@@ -1123,30 +1137,28 @@ class CellVectorEnv(SubEnvVectorEnv):
                 # made: what BatchStepper hands an env (a voltage the single model takes);
                 # good: also finite (else the env reports the non-finite output)
                 made = alive & (out.status <= CellStatus.RESCUED) & (mat[_V_ROW] > 0.0)
-                good = made & np.isfinite(mat).all(axis=0)
+                good = made & np.isfinite(row_sums(mat))  # step_current's test, its order
                 alive = good
                 n_made += made
                 n_good += good
                 hist.append((bs, mat))
-                # MarginTracker.update, per constraint in the set's order
+                # MarginTracker.update, per constraint in the set's order. Cells that fail
+                # are stepped by their env below, so nothing here is masked by `good`
                 m = signs * (mat[rows] - limits)
                 viol = ~(m >= 0.0)
                 c = np.where(viol, -m, 0.0)
                 costs = c if k == 0 else np.maximum(costs, c)
                 # the normalised cost: the violations over their scales, summed in the
                 # set's order (the satisfied ones add an exact 0.0)
-                cs = c * inv
-                ncost = cs[0].copy() if K else np.zeros(n)
-                for j in range(1, K):
-                    ncost += cs[j]
-                np.minimum(worst, m, out=worst, where=good)
-                tiv += np.where(viol & good, h, 0.0)
-                hv = (viol & hard[:, None]).any(axis=0)
-                tvt += np.where(hv & good, h, 0.0)
+                ncost = row_sums(c * inv)
+                np.minimum(worst, m, out=worst)
+                tiv += viol * h  # h where violated, an exact 0.0 elsewhere
+                hv = viol[hard].any(axis=0)
+                tvt += hv * h
                 elapsed += h
                 cost_int += ncost * h
-                chg += np.where(good, cur * h, 0.0)
-                eng += np.where(good, mat[p_row] * h, 0.0)
+                chg += cur * h
+                eng += mat[p_row] * h
                 viol_any |= hv
         done = run & (n_good == plan.substeps)  # every sub-step of the period stepped
         t_env = bs.time - self._t0
@@ -1194,8 +1206,9 @@ class CellVectorEnv(SubEnvVectorEnv):
         plan.commit(self._task, ctx, fast)
         stepper._bs = bs
         self._stale |= fast
-        if slow_idx:
-            self._load(slow_idx)  # the env's own end state (a failed cell's last good one)
+        # the env's own end state (a failed cell's last good one) goes into the arrays before
+        # the next fast step, with the autoresets' (one replace_cells call for them all)
+        self._pending.update(slow_idx)
         # the episode limit (TimeLimit), on every stepped cell
         el = self._elapsed
         el += run
@@ -1212,10 +1225,7 @@ class CellVectorEnv(SubEnvVectorEnv):
         mg = np.where(fast, m, 0.0)
         info["margins"] = {name: mg[k] for k, name in enumerate(plan.names)}
         cs = np.where(fast, costs, 0.0)
-        total = np.zeros(n)
-        for k in range(K):
-            total = total + cs[k]
-        info["cost"] = total
+        info["cost"] = row_sums(cs)  # float(sum(costs.values())), in the set's order
         for k, key in enumerate(plan.cost_keys):
             info[key] = cs[k]
         info["violation"] = viol_any & fast
