@@ -29,6 +29,21 @@ the same seeds, bit for bit):
 - ``reset(seed=s)`` seeds sub-environment ``i`` with ``s + i`` (a list gives one seed each),
   ``options`` go to every sub-environment, ``options["reset_mask"]`` resets only those.
 
+Array path: a step of ``CellEnv``, ``FastChargeEnv`` or ``DriveCycleEnv`` cells without
+sensor, custom reward or rendering (``"measured"`` and ``"full"`` observations) runs as array
+operations over the cells (:class:`_CellPlan` and its task subclasses repeat the single
+env's arithmetic in its order, so every value is the same float): the cells' states live in
+the batch state, their outputs, constraint statistics, charge and energy counters and task
+state in arrays, and the vector ``info`` is built key by key. Only cells whose period fails
+or ends their episode, and autoresets, run the sub-environment's own code. The
+sub-environments lag behind meanwhile and are brought up to date whenever they are handed
+out (:attr:`CellVectorEnv.envs`, ``get_attr``, ``set_attr``, ``call``, ``render``); after
+``envs``, ``set_attr`` or ``call`` the next step runs per sub-environment (through
+``step_current``, honouring anything done to them, e.g. a governor's offered period), the
+step after that on the arrays again. Everything else (sensors, custom rewards, rendering,
+the NumPy engine, sub-environments whose options were changed apart) steps per
+sub-environment as before.
+
 Not yet vectorised: the ``sensors`` observation mode of issue 12 (a sub-environment option
 passed through, untested here), rendering beyond a tuple of each sub-environment's frame.
 """
@@ -879,9 +894,9 @@ class CellVectorEnv(SubEnvVectorEnv):
     say, is honoured); the step after that returns to the arrays. A cell whose period fails
     or ends is always stepped by its own environment, from its state at the period start
     with the batched sub-steps offered, so reasons, ``model_error`` and ``summary`` are its
-    own. The fast path covers ``CellEnv`` and ``FastChargeEnv`` without sensor, custom
-    reward or rendering, in the ``"measured"`` and ``"full"`` observation modes, on the
-    compiled model; everything else steps per sub-environment as before.
+    own. The fast path covers ``CellEnv``, ``FastChargeEnv`` and ``DriveCycleEnv`` without
+    sensor, custom reward or rendering, in the ``"measured"`` and ``"full"`` observation
+    modes, on the compiled model; everything else steps per sub-environment as before.
     """
 
     metadata: dict[str, Any] = {
@@ -919,6 +934,7 @@ class CellVectorEnv(SubEnvVectorEnv):
         self._touched = False  # the sub-envs were handed out: the next step runs per env
         self._stale = np.zeros(n, dtype=np.bool_)  # sub-env i lags the arrays
         self._pending: set[int] = set()  # sub-envs changed by a reset: load into the arrays
+        self._differ = False  # a sub-env's options differ from the plan's (or it has an offer)
 
     # ------------------------------------------------------------------ sub-envs
     @property
@@ -1011,10 +1027,14 @@ class CellVectorEnv(SubEnvVectorEnv):
         if self._touched:  # the sub-envs were handed out: honour them for one step
             self._touched = False
             self._valid = False
+            self._differ = False  # they may have changed: check them again
             return False
         envs = self._envs
         if not self._valid:
+            if self._differ:
+                return False  # options changed apart: per env until handed out again
             if any(e._offer is not None or plan.signature(e) != plan.sig for e in envs):
+                self._differ = True
                 return False
             n, k = self.num_envs, plan.n_con
             self._mat = np.empty((len(_NAMES), n))
