@@ -77,7 +77,19 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--no-sync", action="store_true", help="skip SyncVectorEnv")
+    ap.add_argument(
+        "--soc",
+        type=float,
+        nargs=3,
+        default=None,
+        metavar=("LO", "HI", "TARGET"),
+        help="start SOC range and target (default 0.3 0.5 0.55; e.g. 0.53 0.545 0.55 for "
+        "episodes of a few dozen steps, many ends and autoresets per step)",
+    )
     args = ap.parse_args(argv)
+    if args.soc is not None:
+        lo, hi, target = args.soc
+        ENV_KW.update(initial_soc=(lo, hi), target_soc=target)
     pkgs = ["battery_env"] + ([args.old] if args.old else [])
     timers = {p: _Timer(importlib.import_module(f"{p}.model.kernel_batch")) for p in pkgs}
     print("| N | threads | impl | us per cell-step | kernel | rest | vs sync | rest: old / new |")
@@ -101,16 +113,17 @@ def main(argv: list[str] | None = None) -> None:
                     env.reset(seed=0)
                     k0 = timers[pkg].total if pkg else 0.0
                     t0 = time.perf_counter()
-                    traj = [env.step(a)[:2] for a in acts]
+                    traj = [env.step(a)[:4] for a in acts]
                     wall = time.perf_counter() - t0
                     kern = (timers[pkg].total - k0) if pkg else float("nan")
                     res[name].append((wall, kern))
                     trajs[name] = traj
                 ref = trajs["new"]
                 for name, traj in trajs.items():
-                    for (o1, r1), (o2, r2) in zip(ref, traj, strict=True):
-                        if not (np.array_equal(o1, o2) and np.array_equal(r1, r2)):
+                    for x, y in zip(ref, traj, strict=True):
+                        if not all(np.array_equal(a, b) for a, b in zip(x, y, strict=True)):
                             raise SystemExit(f"N={n}: {name} differs from new")
+                ends = sum(int((te | tr).sum()) for _, _, te, tr in ref)
             cs = n * args.steps
             med = {
                 k: (
@@ -129,7 +142,7 @@ def main(argv: list[str] | None = None) -> None:
                 kern = f"{k:.1f}" if k == k else ""
                 rest = f"{w - k:.1f}" if k == k else ""
                 print(f"| {n} | {th} | {name} | {w:.1f} | {kern} | {rest} | {vs} | {ro} |")
-            print("|  |  | trajectories | identical |  |  |  |  |", flush=True)
+            print(f"|  |  | identical, {ends} ends |  |  |  |  |  |", flush=True)
 
 
 if __name__ == "__main__":
