@@ -71,6 +71,7 @@ from .fast_charge import FastChargeEnv
 _NAMES = tuple(SCALAR_OUTPUTS)
 _V_ROW = _NAMES.index("voltage")
 _ROW = {name: k for k, name in enumerate(_NAMES)}
+_RESCUED = int(CellStatus.RESCUED)  # a plain int: NumPy compares it faster than the enum
 
 __all__ = [
     "CellVectorEnv",
@@ -1156,7 +1157,7 @@ class CellVectorEnv(SubEnvVectorEnv):
                 mat = out.matrix
                 # made: what BatchStepper hands an env (a voltage the single model takes);
                 # good: also finite (else the env reports the non-finite output)
-                made = alive & (out.status <= CellStatus.RESCUED) & (mat[_V_ROW] > 0.0)
+                made = alive & (out.status <= _RESCUED) & (mat[_V_ROW] > 0.0)
                 good = made & np.isfinite(row_sums(mat))  # step_current's test, its order
                 alive = good
                 n_made += made
