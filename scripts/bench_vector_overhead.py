@@ -11,7 +11,7 @@ run), side by side in one process, interleaved round by round:
 For the native envs the compiled kernel calls are timed (``kernel_batch.batch_step`` and
 ``batch_step_serial`` wrapped), so each row splits the wall time per cell-step into the
 kernel and everything else (the env's Python, ``BatchDFN.step``'s wrapper, resets, the
-single-model steps of failing cells). Observations and rewards of every implementation are
+single-model steps of failing cells). Observations, rewards and flags of every implementation are
 checked identical step by step.
 
     PYTHONPATH=.:/tmp/old python scripts/bench_vector_overhead.py --old battery_env_main \\
