@@ -214,38 +214,43 @@ def factor(W, F, ipiv, kd, cond, thermal):  # pragma: no cover - compiled
         F[Lr * nbr + cr] = W[o_u + bc]
         F[Lr * nbr + nbr + cr] = W[o_v + bc]
     corner = W[L * nb + 2 * nb]
+    # the particle blocks, all cells at once (cell index fastest: see _blocks_lu)
     for e in range(ne):
-        p0, jb, jr = cond.p0[e], cond.jb[e], cond.jr[e]
-        ob = o_blk + e * nr * Lb  # the block in rows: entry (a, b) at ob + a Lb + kb + b - a
+        p0 = cond.p0[e]
         for a in range(nr):
             for q in range(Lb):
-                F[ob + a * Lb + q] = 0.0
+                F[o_blk + (a * Lb + q) * ne + e] = 0.0
             for b in range(max(0, a - kb), min(nr, a + kb + 1)):
-                F[ob + a * Lb + kb + b - a] = W[(p0 + b) * L + kl + ku + a - b]
-        if _block_lu(F, ob, nr, kb) != 0:
-            return 1, 1.0
-        om, ou, oc, ov = o_mb + e * nr, o_mu + e * nr, o_c + e * nr, o_vp + e * nr
+                F[o_blk + (a * Lb + kb + b - a) * ne + e] = W[(p0 + b) * L + kl + ku + a - b]
+        jb = cond.jb[e]
         for a in range(nr):
             p = p0 + a
             # b: column j in the particle rows; c: the kinetics row's particle entries
-            F[om + a] = W[_slot(p, jb, L, kl, ku, nb)] if p - jb <= kl and jb - p <= ku else 0.0
-            F[oc + a] = W[_slot(jb, p, L, kl, ku, nb)] if jb - p <= kl and p - jb <= ku else 0.0
-            F[ou + a] = W[o_u + p] if thermal else 0.0
-            F[ov + a] = W[o_v + p] if thermal else 0.0
-        _block_solve(F, ob, nr, kb, F, om)
+            i = a * ne + e
+            F[o_mb + i] = W[_slot(p, jb, L, kl, ku, nb)] if p - jb <= kl and jb - p <= ku else 0.0
+            F[o_c + i] = W[_slot(jb, p, L, kl, ku, nb)] if jb - p <= kl and p - jb <= ku else 0.0
+            F[o_mu + i] = W[o_u + p] if thermal else 0.0
+            F[o_vp + i] = W[o_v + p] if thermal else 0.0
+    if _blocks_lu(F, o_blk, ne, nr, kb) != 0:
+        return 1, 1.0
+    _blocks_solve(F, o_blk, ne, nr, kb, F, o_mb)
+    if thermal:
+        _blocks_solve(F, o_blk, ne, nr, kb, F, o_mu)
+    for e in range(ne):
+        jr = cond.jr[e]
         s_jj = 0.0
         for a in range(nr):
-            s_jj += F[oc + a] * F[om + a]
+            s_jj += F[o_c + a * ne + e] * F[o_mb + a * ne + e]
         F[jr * Lr + klr + kur] -= s_jj
         if thermal:
-            _block_solve(F, ob, nr, kb, F, ou)
             s_jt = 0.0
             s_tj = 0.0
             s_tt = 0.0
             for a in range(nr):
-                s_jt += F[oc + a] * F[ou + a]
-                s_tj += F[ov + a] * F[om + a]
-                s_tt += F[ov + a] * F[ou + a]
+                i = a * ne + e
+                s_jt += F[o_c + i] * F[o_mu + i]
+                s_tj += F[o_vp + i] * F[o_mb + i]
+                s_tt += F[o_vp + i] * F[o_mu + i]
             F[Lr * nbr + jr] -= s_jt
             F[Lr * nbr + nbr + jr] -= s_tj
             corner -= s_tt
@@ -290,19 +295,21 @@ def solve(F, ipiv, den, kd, cond, thermal, R, d, rb, tp):  # pragma: no cover - 
     for k in range(nbr):
         rb[k] = R[ry[k]]
     num = R[iT]
-    # t = M^-1 R_P per cell; its contributions to the kinetics and temperature rows
+    # t = M^-1 R_P per cell (all cells at once, tp[a ne + e]); its contributions to the
+    # kinetics and temperature rows
     for e in range(ne):
-        py, o = cond.py[e], e * nr
+        py = cond.py[e]
         for a in range(nr):
-            tp[o + a] = R[py + a]
-        _block_solve(F, o_blk + e * nr * Lb, nr, kb, tp, o)
+            tp[a * ne + e] = R[py + a]
+    _blocks_solve(F, o_blk, ne, nr, kb, tp, 0)
+    for e in range(ne):
         sj = 0.0
         for a in range(nr):
-            sj += F[o_c + o + a] * tp[o + a]
+            sj += F[o_c + a * ne + e] * tp[a * ne + e]
         rb[cond.jr[e]] -= sj
         if thermal:
             for a in range(nr):
-                num -= F[o_vp + o + a] * tp[o + a]
+                num -= F[o_vp + a * ne + e] * tp[a * ne + e]
     _flat_solve(F, nbr, klr, kur, ipiv, rb, 0)
     dT = 0.0
     if thermal:
@@ -321,49 +328,63 @@ def solve(F, ipiv, den, kd, cond, thermal, R, d, rb, tp):  # pragma: no cover - 
         py = cond.py[e]
         dj = d[ry[cond.jr[e]]]
         for a in range(nr):
-            v = tp[e * nr + a] - F[o_mb + e * nr + a] * dj
+            i = a * ne + e
+            v = tp[i] - F[o_mb + i] * dj
             if thermal:
-                v -= F[o_mu + e * nr + a] * dT
+                v -= F[o_mu + i] * dT
             d[py + a] = v
 
 
 @njit(cache=True, error_model="numpy")
-def _block_lu(F, ob, nr, kb):  # pragma: no cover - compiled
-    """LU without pivoting, in place, of the ``nr x nr`` band matrix of half-bandwidth ``kb``
-    stored by rows at ``F[ob:]`` (entry (a, b) at ``ob + a (2 kb + 1) + kb + b - a``). The
+def _blocks_lu(F, ob, ne, nr, kb):  # pragma: no cover - compiled
+    """LU without pivoting, in place, of ``ne`` band matrices of size ``nr x nr`` and
+    half-bandwidth ``kb`` stored together at ``F[ob:]``, the matrix index fastest: entry
+    (a, b) of matrix e at ``ob + (a (2 kb + 1) + kb + b - a) ne + e``. All matrices go
+    through each elimination step together (independent operations side by side, which the
+    compiler vectorises; each matrix sees the operations of its own LU in their order). The
     particle blocks are strictly diagonally dominant (:func:`build` checks it), so no pivots
     are needed. Returns 0, or 1 on a zero pivot."""
     Lb = 2 * kb + 1
     for k in range(nr):
-        piv = F[ob + k * Lb + kb]
-        if piv == 0.0:
-            return 1
+        pk = ob + (k * Lb + kb) * ne
+        for e in range(ne):
+            if F[pk + e] == 0.0:
+                return 1
         for i in range(k + 1, min(nr, k + kb + 1)):
-            li = ob + i * Lb + kb - i  # entry (i, b) at li + b
-            lk = ob + k * Lb + kb - k
-            f = F[li + k] / piv
-            F[li + k] = f
+            li = ob + (i * Lb + kb - i) * ne  # entry (i, b) of matrix e at li + b ne + e
+            lk = ob + (k * Lb + kb - k) * ne
+            fi = li + k * ne
+            for e in range(ne):
+                F[fi + e] = F[fi + e] / F[pk + e]
             for b in range(k + 1, min(nr, k + kb + 1)):
-                F[li + b] -= f * F[lk + b]
+                ib, kk = li + b * ne, lk + b * ne
+                for e in range(ne):
+                    F[ib + e] -= F[fi + e] * F[kk + e]
     return 0
 
 
 @njit(cache=True, error_model="numpy")
-def _block_solve(F, ob, nr, kb, x, ox):  # pragma: no cover - compiled
-    """Solve with the factors of :func:`_block_lu` for ``x[ox:ox + nr]``, in place."""
+def _blocks_solve(F, ob, ne, nr, kb, x, ox):  # pragma: no cover - compiled
+    """Solve with the factors of :func:`_blocks_lu` for all ``ne`` right-hand sides in
+    ``x[ox:ox + nr ne]`` (entry a of system e at ``ox + a ne + e``), in place."""
     Lb = 2 * kb + 1
     for i in range(nr):
-        li = ob + i * Lb + kb - i
-        acc = x[ox + i]
+        li = ob + (i * Lb + kb - i) * ne
+        xi = ox + i * ne
         for b in range(max(0, i - kb), i):
-            acc -= F[li + b] * x[ox + b]
-        x[ox + i] = acc
+            fb, xb = li + b * ne, ox + b * ne
+            for e in range(ne):
+                x[xi + e] -= F[fb + e] * x[xb + e]
     for i in range(nr - 1, -1, -1):
-        li = ob + i * Lb + kb - i
-        acc = x[ox + i]
+        li = ob + (i * Lb + kb - i) * ne
+        xi = ox + i * ne
         for b in range(i + 1, min(nr, i + kb + 1)):
-            acc -= F[li + b] * x[ox + b]
-        x[ox + i] = acc / F[li + i]
+            fb, xb = li + b * ne, ox + b * ne
+            for e in range(ne):
+                x[xi + e] -= F[fb + e] * x[xb + e]
+        fi = li + i * ne
+        for e in range(ne):
+            x[xi + e] = x[xi + e] / F[fi + e]
 
 
 @njit(cache=True, error_model="numpy")
