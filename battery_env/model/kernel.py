@@ -168,6 +168,26 @@ def _step_system(
     The residual takes the same operations in the same order either way (bit-identical);
     every Jacobian-only value is computed inside the ``jac`` branches.
     """
+    _step_band(
+        x, z, I, hist, gam, thermal, kd, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT, R, W,
+        jac, -1,
+    )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def _step_band(
+    x, z, I, hist, gam, thermal, kd, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT, R, W, jac,
+    kb,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`_step_system` knowing the particle matrices' half-bandwidth ``kb``: every entry
+    of ``kd.A0_e`` more than ``kb`` off the diagonal is zero (the caller guarantees it, as
+    :func:`battery_env.model.condensed.build` checks); ``kb < 0``: not known.
+
+    Finite-volume particle matrices are tridiagonal: their products and Jacobian entries
+    take only the nonzero entries (within the band when ``kb >= 0``; tested for zero in any
+    case), in their order. An exact zero adds nothing to a finite sum, so the residual and
+    the matrix have the same bits as the dense loops had.
+    """
     dims, dx, eps, Bru, elec, is_n = kd.dims, kd.dx, kd.eps, kd.Bru, kd.elec, kd.is_n
     aFdx, cmax_e, k_e, Ek_e, Rf_e, src_e = kd.aFdx, kd.cmax_e, kd.k_e, kd.Ek_e, kd.Rf_e, kd.src_e
     A0_e, B0_e, C0_e, w_e, d0_e = kd.A0_e, kd.B0_e, kd.C0_e, kd.Hw_e, kd.d0_e
@@ -318,12 +338,15 @@ def _step_system(
                         mg * Ds * A0_e[e, a, a]
                     )
             else:
-                for b in range(nr):
-                    acc += A0_e[e, a, b] * x[base + b]
-                    if jac and A0_e[e, a, b] != 0.0:
-                        W[_slot(bpos[base + a], bpos[base + b], L, kl, ku, nb)] += (
-                            mg * Ds * A0_e[e, a, b]
-                        )
+                # finite volumes: tridiagonal, so only the nonzero entries (in their order:
+                # an exact zero adds nothing, the sum keeps its bits)
+                b0, b1 = (max(0, a - kb), min(nr, a + kb + 1)) if kb >= 0 else (0, nr)
+                for b in range(b0, b1):
+                    a0 = A0_e[e, a, b]
+                    if a0 != 0.0:
+                        acc += a0 * x[base + b]
+                        if jac:
+                            W[_slot(bpos[base + a], bpos[base + b], L, kl, ku, nb)] += mg * Ds * a0
             R[base + a] += mg * (Ds * acc + B0_e[e, a] * j)
             if jac:
                 W[_slot(bpos[base + a], bpos[o_j + e], L, kl, ku, nb)] += mg * B0_e[e, a]
@@ -1288,6 +1311,13 @@ def assemble(x, z, I, hist, gam, thermal, kd, mw, R, W):  # pragma: no cover - c
 def _assemble(x, z, I, hist, gam, thermal, kd, mw, R, W, jac, pu):  # pragma: no cover - compiled
     """:func:`assemble`; with ``jac`` False the residual only (``W`` untouched). ``pu``: OCP
     values at hand, see :func:`_materials_pu`."""
+    _assemble_band(x, z, I, hist, gam, thermal, kd, mw, R, W, jac, pu, -1)
+
+
+@njit(cache=True, error_model="numpy")
+def _assemble_band(x, z, I, hist, gam, thermal, kd, mw, R, W, jac, pu, kb):  # pragma: no cover
+    """:func:`_assemble` with the particle matrices' half-bandwidth ``kb`` (see
+    :func:`_step_band`; ``kb < 0``: not known). The same bits for every ``kb``."""
     dims, Ds_ref, E_Ds, sc = kd.dims, kd.Ds_ref, kd.E_Ds, kd.sc
     N, Ne = dims[0], dims[1]
     Rg, Tref = sc[S_RG], sc[S_TREF]
@@ -1301,9 +1331,9 @@ def _assemble(x, z, I, hist, gam, thermal, kd, mw, R, W, jac, pu):  # pragma: no
         x, z, thermal, kd, Ds_n, Ds_p, cc, cs, th, thb, De, dDe, kap, dkap, U, dU, Ub, dUb,
         dUdT, ddUdT, pu, jac,
     )  # fmt: skip
-    _step_system(
+    _step_band(
         x, z, I, hist, gam, thermal, kd, De, dDe, kap, dkap, U, dU, Ub, dUb, dUdT, ddUdT, R, W,
-        jac,
+        jac, kb,
     )  # fmt: skip
 
 

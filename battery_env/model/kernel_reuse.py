@@ -40,7 +40,7 @@ from .kernel import (
     S_CTH,
     S_DVDI,
     KernelData,
-    _assemble,
+    _assemble_band,
     _project_fluxes_pu,
     _residual_norm,
     bdf_guess,
@@ -113,6 +113,8 @@ def _attempt(
     L = 2 * kd.kl + kd.ku + 1
     size = L * nb + 2 * nb + 1  # the assembled (full banded) matrix
     condensed = cond.sizes[0] > 0
+    # the particle matrices' bandwidth, checked by condensed.build (the same bits, faster)
+    kb = cond.sizes[_cd.C_KB] if condensed else -1
     fsize = keep.size  # the factorisation
     R = np.empty(n)
     W = np.empty(size)
@@ -133,7 +135,7 @@ def _attempt(
 
     def assemble_at(yy, RR, WW, jac):
         meta[KEEP_NRES] += 1.0
-        _assemble(yy[:nx], yy[nx:], I, hist, gam, thermal, kd, mw, RR, WW, jac, pu)
+        _assemble_band(yy[:nx], yy[nx:], I, hist, gam, thermal, kd, mw, RR, WW, jac, pu, kb)
         return _residual_norm(RR, res_scale)
 
     rnorm = assemble_at(y, R, W, not reuse)
