@@ -56,8 +56,11 @@ within 0.4 s of the 1 s-stepped crossing (tests/test_long_steps.py). The next st
 of at most 2 keeps BDF2's step ratio inside its zero-stable range), not growing right after a
 rejection, and capped by ``max_step``; a rejected step is retried shorter by
 ``0.9 err^(-1/3)`` (0.2x to 0.9x). Newton solves the checked steps to
-``max(newton_tol, 1e-2 rtol)`` (its error at most a hundredth of the local error allowed;
-1e-4 rtol before: the same voltages to 0.001 mV, a fifth more iterations), first without
+``max(newton_tol, 0.1 rtol)`` (its error at most a tenth of the local error allowed, as
+CVODE's default nonlinear-convergence coefficient; 1e-2 rtol before: on chen2020's 1C
+discharge 30 % more iterations, its largest voltage difference from 1 s stepping 0.183 mV
+against 0.181 mV now; every set within 0.69 mV of 1 s stepping either way, the paper set's
+discharge 0.52 -> 0.69 mV the largest change), first without
 the compiled engine's flux projection (it globalises Newton for Pade particles at extreme
 currents, but stops steps of minutes from converging), then with it. On the compiled engine
 the whole loop of internal steps runs in one kernel call (:mod:`~battery_env.model.segment`;
@@ -140,9 +143,9 @@ V_FLOOR = FIRST_STEP
 SAFETY, GROW, SHRINK = 0.9, 2.0, 0.2
 KI, KP = 0.7, 0.4
 #: Newton tolerance of the checked internal steps: this fraction of ``rtol`` (or the model's
-#: ``newton_tol`` if larger), far below the local error the step is allowed (1e-4 before the
-#: kept factorisation; the same voltages to 0.001 mV).
-NEWTON_TOL_FACTOR = 1e-2
+#: ``newton_tol`` if larger), a tenth of the local error the step is allowed (CVODE's
+#: default; 1e-2 before, 1e-4 before the kept factorisation).
+NEWTON_TOL_FACTOR = 1e-1
 #: Event location: most re-steps before giving up on a bracket width.
 MAX_EVENT_ITERATIONS = 60
 #: Keep the factorised Newton matrix across a segment's internal steps (compiled engine,
