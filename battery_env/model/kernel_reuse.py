@@ -250,16 +250,17 @@ def _attempt(
     dst, idx, val = converged_domain(y, kd)
     if dst != 0:
         return dst, its, idx, val
-    # sensitivity dy/dI = -J^-1 dR/dI, as newton_step computes it
-    o_ps = nx + N
-    for k in range(n):
-        d[k] = 0.0
-    d[o_ps] = 1.0
-    d[o_ps + Ne - 1] = -1.0
-    if thermal:
-        V = y[nx + N + Ne - 1] - y[nx + N] + I * sc[S_DVDI]
-        d[iT] = gam * (-(V + I * sc[S_DVDI])) / sc[S_CTH]
-    _cd.solve(Wf, ipiv, den, kd, cond, thermal, d, sens, rb, tp)
+    # sensitivity dy/dI = -J^-1 dR/dI, as newton_step computes it (an empty sens: not wanted)
+    if sens.size == n:
+        o_ps = nx + N
+        for k in range(n):
+            d[k] = 0.0
+        d[o_ps] = 1.0
+        d[o_ps + Ne - 1] = -1.0
+        if thermal:
+            V = y[nx + N + Ne - 1] - y[nx + N] + I * sc[S_DVDI]
+            d[iT] = gam * (-(V + I * sc[S_DVDI])) / sc[S_CTH]
+        _cd.solve(Wf, ipiv, den, kd, cond, thermal, d, sens, rb, tp)
     if refreshed:  # keep the newest factorisation for the next call
         for k in range(fsize):
             keep[k] = Wf[k]
@@ -278,11 +279,11 @@ def newton_cond(
 ):  # fmt: skip  # pragma: no cover - compiled
     """:func:`newton_step_keep` with the linear algebra of ``cond``
     (:mod:`~battery_env.model.condensed`; the keep arrays from :func:`keep_arrays` with the
-    same ``cond``)."""
+    same ``cond``). An empty ``sens`` skips the current sensitivity (one solve less)."""
     n = y.size
     if not _cd.fits(kd, cond, keep, ikeep):
         return 7, 0, -1, 0.0
-    if meta.size < KEEP_META or sens.size != n or kd.bpos.size != n:
+    if meta.size < KEEP_META or (sens.size != n and sens.size != 0) or kd.bpos.size != n:
         return 7, 0, -1, 0.0
     reuse = meta[KEEP_VALID] > 0.0 and abs(gam / meta[KEEP_GAM] - 1.0) <= gam_tol
     y0 = y.copy()

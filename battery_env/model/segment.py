@@ -123,7 +123,10 @@ def run(
         ctl_c[0], ctl_c[1], ctl_c[2], ctl_c[3], ctl_c[4], ctl_c[5], ctl_c[6],
     )  # fmt: skip
     nx = SX.shape[1]
-    sens = np.empty(y.size)
+    # the current sensitivity only on a segment's last step (a state's sens is the guess of
+    # a closed-loop step after a current change; the internal points never need one)
+    sens_all = np.empty(y.size)
+    no_sens = np.empty(0)
     xpred = np.empty(nx)
     out = np.empty(rec.shape[1])
     h = ctl[C_H]
@@ -136,6 +139,8 @@ def run(
             ctl[C_H], ctl[C_ERR_PREV], ctl[C_REJECTED] = h, err_prev, 1.0 if rejected else 0.0
             return DONE
         t_new = t + h
+        last = h >= t_end - t
+        sens = sens_all if last else no_sens
         kx, kz = npts[0], npts[1]
         factor, order = error_factor(tx[0], tx[kx - 2], tx[kx - 1], kx, h)
         vs = v_scale if h > v_floor else 0.0
@@ -176,8 +181,9 @@ def run(
             SF[r, :] = SF[r - 1, :]
         SX[0, :] = y[:nx]
         SZ[0, :] = y[nx:]
-        SS[0, :] = sens
-        SF[0, R_T], SF[0, R_DT], SF[0, R_SENS] = t_new, h, 1.0
+        if last:
+            SS[0, :] = sens
+        SF[0, R_T], SF[0, R_DT], SF[0, R_SENS] = t_new, h, 1.0 if last else 0.0
         cnt[N_STEPS] += 1
         npts[0] = _push(tx, X, kx, t_new, y[:nx])
         npts[1] = _push(tz, Z, kz, t_new, y[nx:])
