@@ -102,6 +102,9 @@ def run(
     Records 1 and 2 are the two accepted points before record 0 (so record 1 is a whole
     state, its history in record 2).
 
+    An accepted point's current sensitivity (``SS``, its ``SF[., R_SENS]`` flag) is
+    computed on the segment's last step only (the step that reaches ``t_end``).
+
     ``tx``/``X`` (``npts[0]`` points) and ``tz``/``Z`` (``npts[1]``) are the predictor's
     accepted points, oldest first; an accepted point becomes record 0 (the former record 0
     record 1) and the newest predictor point. ``ctl``/``cnt`` carry the controller state
