@@ -1,7 +1,8 @@
 """Where the time of a DFN step goes: counts per Newton step and CPU cost per part.
 
 Two measurements on the same trajectory (the scale benchmark's: N cells from SOC 0.5, per-cell
-currents uniform in [-1, 1] C, new every 10 steps, 1 s steps; or a long step with ``--long``):
+currents uniform in [-1, 1] C, new every 10 steps, 1 s steps; ``--every 1`` for a jump every
+step, ``--c-range -3 0`` for the FastCharge env's charging currents):
 
 1. *Counts*: the Newton kernel run as Python (``newton_step_ws.py_func``) with counting
    wrappers around its compiled parts, so every call of the residual assembly (with and
@@ -16,7 +17,7 @@ currents uniform in [-1, 1] C, new every 10 steps, 1 s steps; or a long step wit
 
 Usage::
 
-    PYTHONPATH=. python scripts/profile_kernel.py [--params paper] [--steps 60]
+    PYTHONPATH=. python scripts/profile_kernel.py [--params paper] [--steps 60] [--every 1]
 """
 
 from __future__ import annotations
@@ -35,7 +36,14 @@ sys.path.insert(0, str(ROOT))
 from battery_env import DFN, BatchDFN, constraints  # noqa: E402
 from battery_env.model import kernel as _k  # noqa: E402
 
-_PARTS = ("_assemble", "band_lu", "band_solve", "band_solve_2", "_project_fluxes_pu")
+_PARTS = (
+    "_assemble",
+    "band_lu",
+    "band_solve",
+    "band_solve_2",
+    "_project_fluxes_pu",
+    "shift_levels",
+)
 
 
 def count_calls(
@@ -131,6 +139,7 @@ def part_costs(model: DFN, reps: int = 2000) -> dict[str, float]:
         sens = np.empty(y0.size)
         out = np.empty(32)
         pu = np.empty((2, 0))
+        sw = np.empty(_k.shift_work_size(kd))
         for _ in range(reps):
             if which == 0:
                 _k._assemble(y0[:nx], y0[nx:], I, hist, gam, thermal, kd, mw, R, W, True, pu)
@@ -152,6 +161,9 @@ def part_costs(model: DFN, reps: int = 2000) -> dict[str, float]:
                 _k._project_fluxes(yt, kd, tmp3)
             elif which == 5:
                 _k.scalar_outputs(y0[:nx], y0[nx:], I, 1.0, od, out)
+            elif which == 8:
+                yt[:] = y0
+                _k.shift_levels(yt, kd, sw)
             else:
                 yt[:] = y0
                 _k.newton_step(yt, hist, gam, I, thermal, kd, 1e-9, 12, project, sens)
@@ -166,6 +178,7 @@ def part_costs(model: DFN, reps: int = 2000) -> dict[str, float]:
         "scalar_outputs",
         "newton_step (whole)",
         "band_solve_2",
+        "shift_levels",
     )
     best = dict.fromkeys(names, np.inf)
     for which in range(len(names)):
@@ -178,12 +191,16 @@ def part_costs(model: DFN, reps: int = 2000) -> dict[str, float]:
     return best
 
 
-def layer_costs(params: str, n_cells: int, steps: int) -> dict[str, float]:
-    """CPU us per cell-step: DFN.step (+ margins) in a loop, and BatchDFN.step (+ margins)."""
+def layer_costs(
+    params: str, n_cells: int, steps: int, every: int = 10, c_range=(-1.0, 1.0)
+) -> dict[str, float]:
+    """CPU us per cell-step: DFN.step (+ margins) in a loop, and BatchDFN.step (+ margins),
+    currents uniform in ``c_range`` C, new every ``every`` steps."""
     model = DFN(params)
     cs = constraints.default_for(model.params)
     rng = np.random.default_rng(0)
-    sched = np.repeat(rng.uniform(-1, 1, (steps // 10 + 1, n_cells)), 10, axis=0)[:steps]
+    blocks = rng.uniform(*c_range, (steps // every + 1, n_cells))
+    sched = np.repeat(blocks, every, axis=0)[:steps]
     sched = sched * model.one_c
     res = {}
     s0 = model.initial_state(soc=0.5)
@@ -221,6 +238,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--every", type=int, default=10, help="steps between current changes")
     ap.add_argument("--c-range", nargs=2, type=float, default=[-1.0, 1.0], help="C-rates")
     args = ap.parse_args(argv)
+    if args.every < 1:
+        raise SystemExit("--every must be >= 1")
     model = DFN(args.params)
     costs = part_costs(model)
     counts, n = count_calls(DFN(args.params), args.steps, every=args.every, c_range=args.c_range)
@@ -232,7 +251,7 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---:|---:|---:|")
     total = 0.0
     for name in ("assemble+jac", "assemble (residual only)", "band_lu", "band_solve",
-                 "band_solve_2", "_project_fluxes_pu"):  # fmt: skip
+                 "band_solve_2", "_project_fluxes_pu", "shift_levels"):  # fmt: skip
         c = counts[name] / n
         us = costs[name]
         total += c * us
@@ -244,7 +263,7 @@ def main(argv: list[str] | None = None) -> None:
         f"Newton iterations per step: {counts['iterations'] / n:.2f}, "
         f"newton_step calls per step: {counts['newton_step'] / n:.2f}"
     )
-    for k, v in layer_costs(args.params, args.n, args.steps).items():
+    for k, v in layer_costs(args.params, args.n, args.steps, args.every, args.c_range).items():
         print(f"{k}: {v:.1f} CPU us per cell-step")
 
 

@@ -217,6 +217,10 @@ class DFN:
         self._out_row = {n: i for i, n in enumerate(_SCALAR_NAMES)}
         self._no_sens = np.zeros(0)
         self._no_sens.setflags(write=False)  # one compiled variant of bdf_guess
+        # the jump predictor's level shift (kernel.shift_levels): compiled Pade models
+        eng = self._engine
+        self._shift_kd = eng.kd if self.backend == "compiled" else None
+        self._shift_n = 3 * self.Ne + 3
         self._ol_static = self._static_output_rows()
         self._rest_windows()
 
@@ -752,12 +756,16 @@ class DFN:
             xp, zp, same_current = xn, s.z, False
         use_sens = s.sens is not None and I != s.current and s.dt_prev == h
         dI = I - s.current if use_sens else 0.0  # first-order response to the current change
+        # (then, for the compiled Pade models, kernel.shift_levels: the second-order part)
         y = np.empty(self.n)
         hist = np.empty(self.nx)
         sens_in = s.sens if use_sens else self._no_sens
         _k.bdf_guess(xn, xp, s.z, zp, sens_in, a1, a2, omega, same_current, dI, y, hist)
         if guess is not None:
             y[:] = guess
+        elif use_sens and self._shift_kd is not None and self._engine.project:
+            # the predictor's second-order part: electrode potential levels on the kinetics
+            _k.shift_levels(y, self._shift_kd, np.empty(self._shift_n))
         tol = self.newton_tol if tol is None else tol
         if keep is None:
             y, sens = self._engine.newton(y, hist, gam, I, s.time + h, tol, self.max_newton)

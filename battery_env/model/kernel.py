@@ -418,6 +418,28 @@ MAT_SPLINE = int(MaterialKind.SPLINE)
 MAX_MAT_PARAMS = MAX_MATERIAL_COEFFS
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def fast_tanh(u):  # pragma: no cover - compiled
+    """``tanh(u)`` from one ``exp``: ``sign(u) (1 - e) / (1 + e)``, ``e = exp(-2 |u|)``.
+
+    About 3x cheaper than ``np.tanh`` (libm's goes through ``expm1``); within 2.3e-16 of it
+    absolutely everywhere (tests/test_newton_speed.py), which is all the material fits need
+    (their values are sums of O(1) terms). ``+-inf`` give ``+-1``, NaN gives NaN.
+    """
+    e = np.exp(-2.0 * abs(u))
+    t = (1.0 - e) / (1.0 + e)
+    return t if u >= 0.0 else -t
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def sinh_cosh(w):  # pragma: no cover - compiled
+    """``(sinh(w), cosh(w))`` from one ``exp`` and one division (about 4x cheaper than both
+    libm calls; ``sinh`` within 4.5e-16 absolutely for ``|w| < 1``, else 2 ulp relative)."""
+    e = np.exp(w)
+    ie = 1.0 / e
+    return 0.5 * (e - ie), 0.5 * (e + ie)
+
+
 @njit(cache=True, error_model="numpy")
 def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
     """Value and derivative of a compiled material function at ``xs``.
@@ -460,7 +482,7 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
             for q in range(nt):
                 a = prm[o + q]
                 m = prm[o + nt + q]
-                th = np.tanh(m * (x - prm[o + 2 * nt + q]))
+                th = fast_tanh(m * (x - prm[o + 2 * nt + q]))
                 vv += a * th
                 dd += a * m * (1.0 - th * th)
             out_v[i] = vv
@@ -498,7 +520,7 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
                 a = prm[7 + q]
                 b = prm[7 + nt + q]
                 m = prm[7 + 2 * nt + q]
-                th = np.tanh(b + m * t)
+                th = fast_tanh(b + m * t)
                 se = 1.0 - th * th
                 g0 += a * th
                 g1 += a * m * se
@@ -805,15 +827,128 @@ def _project_fluxes_pu(y, kd, tmp, pu):  # pragma: no cover - compiled
             A = y[nx + N + e] - y[nx + k] - tmp[1]
             K = F * Rf_e[e] * 2.0 * i0 / F  # film drop per unit sinh(w)
             w = A / RTaF
-            for _it in range(30):
-                sh = np.sinh(w)
-                h = RTaF * w + K * sh - A
-                dh = RTaF + K * np.cosh(w)
-                step = h / dh
-                w -= step
-                if abs(step) < 1e-12 * (1.0 + abs(w)):
-                    break
-            y[ij] = 2.0 * i0 / F * np.sinh(w)
+            if K == 0.0:
+                pass  # no film: w = A / RTaF is the root (the loop below would stop there)
+            else:
+                for _it in range(30):
+                    sh, ch = sinh_cosh(w)
+                    h = RTaF * w + K * sh - A
+                    dh = RTaF + K * ch
+                    step = h / dh
+                    w -= step
+                    if abs(step) < 1e-12 * (1.0 + abs(w)):
+                        break
+            y[ij] = 2.0 * i0 / F * sinh_cosh(w)[0]
+
+
+#: :func:`shift_levels` stops its scalar Newton when the shift moves less than this [V] (a
+#: guess this close is far inside Newton's first update, ~1e-3 V after a jump)
+SHIFT_TOL = 1e-6
+#: and gives up (the guess unchanged) on a shift larger than this [V]
+SHIFT_MAX = 0.5
+
+
+@njit(cache=True, error_model="numpy")
+def shift_work_size(kd):  # pragma: no cover - compiled
+    """Length of the float work array :func:`shift_levels` takes."""
+    return 3 * kd.dims[1] + 3
+
+
+@njit(cache=True, error_model="numpy")
+def shift_levels(y, kd, wk):  # pragma: no cover - compiled
+    """Second-order part of the Newton guess after a current change, in place on ``y``.
+
+    The current-sensitivity predictor is linear in the change, and the Butler-Volmer
+    kinetics are not: after a jump of 1-2C its potentials are off by up to 0.2 V (the
+    overpotential grows like ``asinh``, not linearly). This shifts the solid potential of
+    each electrode by one constant ``delta`` so that its fluxes, each put on its own
+    Butler-Volmer curve at the shifted potentials (as :func:`_project_fluxes` does), carry
+    the electrode's current exactly (the sum of the predictor's fluxes, which the linear
+    predictor already gets right): one monotone scalar equation per electrode, solved by
+    Newton from ``delta = 0``. The fluxes are left on their curves. On the paper cell with
+    a jump in [-1, 1] C every step this saves about half a Newton iteration per step (3.53
+    to 3.0, measured with the 1e-3 refactorisation rule) and, with the smaller first
+    update, most second factorisations.
+
+    Only for Pade particles (surface concentrations independent of the flux, the models
+    with the flux projection); otherwise ``y`` is left unchanged, and so is an electrode
+    whose shift is not finite, exceeds :data:`SHIFT_MAX` or does not converge in 12
+    iterations. Returns whether it shifted either. ``wk``: float work array of at least
+    :func:`shift_work_size` entries (contents on entry do not matter).
+    """
+    sc, dims, elec, cmax_e = kd.sc, kd.dims, kd.elec, kd.cmax_e
+    k_e, Ek_e, Rf_e, C0_e, aFdx, mk, mp = kd.k_e, kd.Ek_e, kd.Rf_e, kd.C0_e, kd.aFdx, kd.mk, kd.mp
+    N, Ne, nn, nr = dims[0], dims[1], dims[2], dims[3]
+    nx = N + Ne * nr + 1
+    if not kd.pade or y.size != nx + N + 2 * Ne or wk.size < 3 * Ne + 3 or elec.size != Ne:
+        return False
+    F, Rg, Tref, alpha = sc[S_F], sc[S_RG], sc[S_TREF], sc[S_ALPHA]
+    cfl, theps = sc[S_CFLOOR], sc[S_THEPS]
+    T = y[nx - 1]
+    RTaF = Rg * T / (alpha * F)
+    U = wk[:Ne]
+    i0 = wk[Ne : 2 * Ne]
+    jn = wk[2 * Ne : 3 * Ne]
+    tmp = wk[3 * Ne : 3 * Ne + 3]
+    ek_at = np.nan
+    ek_f = 0.0
+    for e in range(Ne):
+        cs = 0.0
+        for a in range(nr):
+            cs += C0_e[e, a] * y[N + e * nr + a]
+        cmax = cmax_e[e]
+        tmp[0] = cs / cmax
+        mat = M_OCP_N if e < nn else M_OCP_P
+        eval_material(mk[mat], mp[mat], tmp[:1], tmp[1:2], tmp[2:3])
+        U[e] = tmp[1]
+        csc = min(max(cs, theps * cmax), (1.0 - theps) * cmax)
+        ce = max(y[elec[e]], cfl)
+        if Ek_e[e] != ek_at:
+            ek_at = Ek_e[e]
+            ek_f = np.exp(Ek_e[e] / Rg * (1.0 / Tref - 1.0 / T))
+        i0[e] = k_e[e] * ek_f * np.sqrt(ce * csc * (cmax - csc))
+    o_ps = nx + N
+    o_j = nx + N + Ne
+    shifted = False
+    for side in range(2):
+        e0, e1 = (0, nn) if side == 0 else (nn, Ne)
+        target = 0.0
+        for e in range(e0, e1):
+            target += aFdx[e] * y[o_j + e]
+        delta = 0.0
+        done = False
+        for _outer in range(12):
+            S = 0.0
+            dS = 0.0
+            for e in range(e0, e1):
+                A = y[o_ps + e] + delta - y[nx + elec[e]] - U[e]
+                K = 2.0 * Rf_e[e] * i0[e]
+                w = A / RTaF
+                if K != 0.0:
+                    for _it in range(30):
+                        sh, ch = sinh_cosh(w)
+                        step = (RTaF * w + K * sh - A) / (RTaF + K * ch)
+                        w -= step
+                        if abs(step) < 1e-12 * (1.0 + abs(w)):
+                            break
+                sh, ch = sinh_cosh(w)
+                g = 2.0 * i0[e] / F
+                jn[e] = g * sh
+                S += aFdx[e] * jn[e]
+                dS += aFdx[e] * g * ch / (RTaF + K * ch)  # dj/d(delta) on the curve
+            step = (S - target) / dS
+            if not np.isfinite(step) or abs(delta - step) > SHIFT_MAX:
+                break  # this electrode left as it was
+            if abs(step) < SHIFT_TOL:
+                done = True  # the fluxes in jn are those at delta (within SHIFT_TOL)
+                break
+            delta -= step
+        if done:
+            shifted = True
+            for e in range(e0, e1):
+                y[o_ps + e] += delta
+                y[o_j + e] = jn[e]
+    return shifted
 
 
 @njit(cache=True, error_model="numpy")
@@ -828,8 +963,10 @@ def _residual_norm(R, res_scale):
     return m
 
 
-#: :func:`newton_step` refactorises while the scaled update exceeds this (full Newton)
-FULL_NEWTON_ABOVE = 1e-3
+#: :func:`newton_step` refactorises while the scaled update exceeds this (full Newton). 1e-2
+#: since session 7 (1e-3 before): 0.45 fewer factorisations per 1 s step for 0.05 more
+#: iterations; the stopping test, and so the tolerance's meaning, is unchanged.
+FULL_NEWTON_ABOVE = 1e-2
 
 
 @njit(cache=True, error_model="numpy")
@@ -937,8 +1074,8 @@ def newton_step(
     """Damped Newton iterations for one implicit step, in place on ``y = [x; z]``.
 
     The Jacobian is factorised on the first iteration, after any damped step, while the
-    scaled update exceeds 1e-3 and whenever the contraction rate exceeds 0.1 (otherwise it
-    is reused: simplified Newton). A step is
+    scaled update exceeds :data:`FULL_NEWTON_ABOVE` (1e-2) and whenever the contraction rate
+    exceeds 0.1 (otherwise it is reused: simplified Newton). A step is
     accepted when the scaled residual max-norm decreases; a fresh-Jacobian step that does
     not is halved (backtracking), a stale one triggers a refactorisation. Stopping uses the
     estimated error ``rate / (1 - rate) * |delta|`` of the scaled update. Returns

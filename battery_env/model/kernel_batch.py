@@ -2,8 +2,9 @@
 over cells with ``numba.prange``.
 
 Each cell runs exactly the first attempt of :meth:`DFN._bdf_step` (BDF2, or backward Euler
-without history; the Newton predictor with the current-change sensitivity), through the
-same compiled functions (:func:`~battery_env.model.kernel.bdf_guess`,
+without history; the Newton predictor with the current-change sensitivity and its level
+shift), through the same compiled functions (:func:`~battery_env.model.kernel.bdf_guess`,
+:func:`~battery_env.model.kernel.shift_levels`,
 :func:`~battery_env.model.kernel.newton_step`, :func:`~battery_env.model.kernel.scalar_outputs`)
 on its own :class:`~battery_env.model.kernel.KernelData`. Per-cell parameter values travel as
 stacked arrays, one row per distinct model, and ``pidx[i]`` picks cell ``i``'s row. A cell
@@ -118,6 +119,7 @@ def batch_step(
     n = nx + nz
     n_out = OUT.shape[0]
     nf, ni = _k.newton_work_size(_cell_kd(data, pidx[0])) if N > 0 else (0, 0)
+    ns = _k.shift_work_size(_cell_kd(data, pidx[0])) if N > 0 else 0
     # ``n_chunks`` contiguous chunks of cells (a few per thread: balance), each with its own
     # work arrays allocated once (no allocation per cell)
     n_chunks = max(1, min(N, n_chunks))
@@ -127,11 +129,12 @@ def batch_step(
         o = np.empty(n_out)
         y = np.empty(n)
         hist = np.empty(nx)
+        sw = np.empty(ns)
         for i in range(c * N // n_chunks, (c + 1) * N // n_chunks):
             _cell_step(
                 i, X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS, I, H, ACT, pidx, thermal,
                 tol, max_iter, project, v_pos, Xn, Zn, XPn, ZPn, SENSn, TIMEn, CURn, CURPn,
-                DTPn, HASSn, status, OUT, data, fw, iw, o, y, hist,
+                DTPn, HASSn, status, OUT, data, fw, iw, o, y, hist, sw,
             )  # fmt: skip
     n_other = 0  # cells not stepped here (skipped or failed)
     for i in range(N):
@@ -144,9 +147,9 @@ def batch_step(
 def _cell_step(
     i, X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS, I, H, ACT, pidx, thermal, tol, max_iter,
     project, v_pos, Xn, Zn, XPn, ZPn, SENSn, TIMEn, CURn, CURPn, DTPn, HASSn, status, OUT,
-    data, fw, iw, o, y, hist,
+    data, fw, iw, o, y, hist, sw,
 ):  # fmt: skip  # pragma: no cover - compiled
-    """Cell ``i`` of :func:`batch_step`, in the work arrays ``fw, iw, o, y, hist``."""
+    """Cell ``i`` of :func:`batch_step`, in the work arrays ``fw, iw, o, y, hist, sw``."""
     nx = X.shape[1]
     nz = Z.shape[1]
     n = nx + nz
@@ -175,6 +178,8 @@ def _cell_step(
         use_sens = HASS[i] and Ii != CUR[i] and DTP[i] == h
         dI = Ii - CUR[i] if use_sens else 0.0  # (SENS[i] unread with dI = 0)
         _k.bdf_guess(X[i], xp, Z[i], zp, SENS[i], a1, a2, omega, same, dI, y, hist)
+        if use_sens and project:
+            _k.shift_levels(y, kd, sw)  # as DFN._bdf_step (the Pade models project)
         sens = SENSn[i]
         st, _its, _idx, _val = _k.newton_step_ws(
             y, hist, gam, Ii, thermal, kd, tol, max_iter, project, sens, fw, iw

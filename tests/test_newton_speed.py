@@ -1,0 +1,118 @@
+"""The cheaper compiled Newton step keeps its accuracy: the one-``exp`` transcendentals
+agree with libm to round-off, the refactorisation rule factorises less, and a converged
+step still lies within the Newton tolerance (in its scaled units) of a tightly converged one.
+"""
+
+import numpy as np
+import pytest
+
+from battery_env import DFN
+from battery_env.model import kernel as _k
+
+
+def test_fast_tanh_and_sinh_cosh_equal_libm_to_round_off():
+    from numba import njit
+
+    @njit(error_model="numpy")
+    def both(u, th, sh, ch):
+        for i in range(u.size):
+            th[i] = _k.fast_tanh(u[i])
+            sh[i], ch[i] = _k.sinh_cosh(u[i])
+
+    u = np.concatenate(
+        [
+            np.linspace(-30.0, 30.0, 200001),
+            np.geomspace(1e-300, 1.0, 2001),
+            -np.geomspace(1e-300, 1.0, 2001),
+            [0.0, -0.0, 700.0, -700.0, 1e300, -1e300],
+        ]
+    )
+    th, sh, ch = np.empty_like(u), np.empty_like(u), np.empty_like(u)
+    both(u, th, sh, ch)
+    assert np.abs(th - np.tanh(u)).max() <= 2.3e-16
+    with np.errstate(over="ignore", invalid="ignore"):
+        small = np.abs(u) < 1.0
+        assert np.abs(sh - np.sinh(u))[small].max() <= 4.5e-16
+        big = (np.abs(u) >= 1.0) & (np.abs(u) <= 700.0)
+        assert (np.abs(sh / np.sinh(u) - 1.0)[big]).max() <= 4.5e-16
+        assert (np.abs(ch / np.cosh(u) - 1.0)[np.abs(u) <= 700.0]).max() <= 4.5e-16
+    # the ends: saturation, overflow and NaN as libm's
+    special = np.array([np.inf, -np.inf, np.nan, 800.0, -800.0])
+    th2, sh2, ch2 = np.empty(5), np.empty(5), np.empty(5)
+    both(special, th2, sh2, ch2)
+    assert np.array_equal(th2, np.tanh(special), equal_nan=True)
+    with np.errstate(over="ignore"):
+        assert np.array_equal(sh2[3:], np.sinh(special[3:]))
+        assert np.array_equal(ch2[3:], np.cosh(special[3:]))
+    assert np.isnan(sh2[2]) and np.isnan(ch2[2])
+
+
+def _count(model: DFN, every: int, steps: int, c_range=(-1.0, 1.0), seed: int = 0):
+    """Iterations and factorisations per 1 s step (the Python-run kernel, compiled parts)."""
+    import battery_env.model.compiled as _c
+
+    counts = {"its": 0, "lu": 0}
+    lu, call = _k.band_lu, _k.newton_call
+
+    def counted_lu(*a):
+        counts["lu"] += 1
+        return lu(*a)
+
+    def py_newton(y, hist, gam, I, thermal, tol, max_iter, project, sens, *kd):
+        kdt = _k.KernelData(*kd)
+        nf, ni = _k.newton_work_size(kdt)
+        r = _k.newton_step_ws.py_func(
+            y, hist, gam, I, thermal, kdt, tol, max_iter, project, sens, np.empty(nf),
+            np.empty(ni, dtype=np.int64),
+        )  # fmt: skip
+        counts["its"] += r[1]
+        return r
+
+    rng = np.random.default_rng(seed)
+    s = model.initial_state(soc=0.5)
+    try:
+        _k.band_lu, _k.newton_call, _c._k.newton_call = counted_lu, py_newton, py_newton
+        cur = 0.0
+        for k in range(steps):
+            if k % every == 0:
+                cur = float(rng.uniform(*c_range)) * model.one_c
+            s, _ = model.step(s, cur, 1.0)
+    finally:
+        _k.band_lu, _k.newton_call, _c._k.newton_call = lu, call, call
+    return counts["its"] / steps, counts["lu"] / steps
+
+
+def test_refactorisation_rule_counts():
+    """Measured on the paper cell, 60 steps: 2.62 iterations and 1.20 factorisations per step
+    with currents held 10 steps (2.75 and 1.65 with the old 1e-3 rule), 3.62 and 2.05 with
+    a jump every step (3.57 and 2.53 before)."""
+    assert _k.FULL_NEWTON_ABOVE == 1e-2
+    model = DFN("paper")
+    its, lu = _count(model, 10, 60)
+    assert its <= 2.75 and lu <= 1.3
+    its, lu = _count(model, 1, 60)
+    assert its <= 3.75 and lu <= 2.15
+
+
+@pytest.mark.parametrize("name,thermal", [("paper", True), ("chen2020", False)])
+def test_converged_step_within_tolerance_of_a_tight_solve(name, thermal):
+    """The tolerance keeps its meaning: after current jumps, the step's solution is within
+    the Newton tolerance (1e-9 in Newton's scales) of the same step solved to 1e-14."""
+    model = DFN(name, thermal=thermal)
+    eng, kd = model._engine, model._engine.kd
+    rng = np.random.default_rng(3)
+    s = model.initial_state(soc=0.5)
+    worst = 0.0
+    for k in range(12):
+        cur = float(rng.uniform(-2.0, 2.0)) * model.one_c
+        s_new, _ = model.step(s, cur, 1.0)
+        if k >= 2:
+            hist = 4.0 / 3.0 * s.x - 1.0 / 3.0 * s.x_prev
+            y = np.concatenate([2.0 * s.x - s.x_prev, s.z]) + s.sens * (cur - s.current)
+            sens = np.empty(model.n)
+            r = _k.newton_step(y, hist, 2.0 / 3.0, cur, thermal, kd, 1e-14, 40, eng.project, sens)
+            assert r[0] == 0
+            got = np.concatenate([s_new.x, s_new.z])
+            worst = max(worst, float(np.max(np.abs(got - y) * kd.inv_scale)))
+        s = s_new
+    assert worst < model.newton_tol
