@@ -89,8 +89,14 @@ def compare_long(old_pkg, params: str, thermal: bool):
     res = []
     for pkg in (old_pkg, new_pkg):
         m = pkg.DFN(params, thermal=thermal)
-        seg = m.simulate_until(m.initial_state(soc=1.0), m.one_c, 7200.0, stop="voltage")
+        try:
+            seg = m.simulate_until(m.initial_state(soc=1.0), m.one_c, 7200.0, stop="voltage")
+        except Exception as err:  # a domain exit before the cut-off: compared as such
+            res.append((type(err).__name__, str(err)))
+            continue
         res.append((seg.state.time, seg.outputs.voltage, seg.n_steps))
+    if any(isinstance(r[0], str) for r in res):
+        return {"errors": res}
     (t0, v0, n0), (t1, v1, n1) = res
     return {"dt_end": abs(t1 - t0), "dV_end": abs(v1 - v0), "steps": (n0, n1)}
 
@@ -133,6 +139,9 @@ def main(argv: list[str] | None = None) -> None:
               "| internal steps old/new |")  # fmt: skip
         print("|---|---|---:|---:|---|")
         for params, thermal, r in longs:
+            if "errors" in r:
+                print(f"| {params} | {thermal} | old: {r['errors'][0]} | new: {r['errors'][1]} | |")
+                continue
             print(
                 f"| {params} | {thermal} | {r['dt_end']:.1e} | {r['dV_end']:.1e} "
                 f"| {r['steps'][0]}/{r['steps'][1]} |"

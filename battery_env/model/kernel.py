@@ -1089,7 +1089,13 @@ def newton_step(
     A full step that meets the stopping test is taken without assembling its residual
     (the acceptance test alone reads it, and passes there: the residual is below 1e-9 or
     smaller than the last one on every step of ``scripts/fingerprint_steps.py``, whose bits
-    are those of the kernel that assembled it). Work arrays: :func:`newton_step_ws`.
+    are those of the kernel that assembled it). With the flux projection, the converged
+    point is that last Newton iterate itself, not its projection: the projection keeps the
+    iterates on the kinetics, and the Newton iterate satisfies the linear rows (the charge
+    balances ``sum a F j dx = +-I``, so lithium conservation) to round-off, where the
+    projection after a simplified (stale-matrix) step would move them by up to the
+    tolerance. Both lie within the tolerance of the solution. Work arrays:
+    :func:`newton_step_ws`.
     """
     nf, ni = newton_work_size(kd)
     return newton_step_ws(
@@ -1248,8 +1254,9 @@ def newton_step_ws(
                 break
             lam *= 0.5
         if converged:
+            # the Newton iterate, not its flux projection (see the docstring)
             for k in range(n):
-                y[k] = yt[k]
+                y[k] = y[k] - d[k] if project else yt[k]
             status = 0
             its = it + 1
             break
@@ -1258,8 +1265,14 @@ def newton_step_ws(
                 return 3, it + 1, -1, 0.0
             refactor = True  # stale Jacobian: refactorise at the same point
             continue
+        # (a full step meeting the stopping test below ends on the Newton iterate too; the
+        # compiled kernel stops in the line search instead, with the same decision)
+        ends = lam == 1.0 and project and unorm < tol
+        if lam == 1.0 and project and prev > 0.0:
+            rate = unorm / prev
+            ends = ends or (rate < 1.0 and rate / (1.0 - rate) * unorm < tol)
         for k in range(n):
-            y[k] = yt[k]
+            y[k] = y[k] - d[k] if ends else yt[k]
         R, Rt = Rt, R
         if need:
             W, Wt = Wt, W
