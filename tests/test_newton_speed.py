@@ -82,16 +82,58 @@ def _count(model: DFN, every: int, steps: int, c_range=(-1.0, 1.0), seed: int = 
     return counts["its"] / steps, counts["lu"] / steps
 
 
-def test_refactorisation_rule_counts():
-    """Measured on the paper cell, 60 steps: 2.62 iterations and 1.20 factorisations per step
-    with currents held 10 steps (2.75 and 1.65 with the old 1e-3 rule), 3.62 and 2.05 with
-    a jump every step (3.57 and 2.53 before)."""
+def test_refactorisation_rule_and_jump_predictor_counts():
+    """Measured on the paper cell, 60 steps: 2.57 iterations and 1.13 factorisations per
+    step with currents held 10 steps (2.75 and 1.65 with the old 1e-3 rule and linear
+    predictor), 2.95 and 1.23 with a jump every step (3.57 and 2.53 before)."""
     assert _k.FULL_NEWTON_ABOVE == 1e-2
     model = DFN("paper")
     its, lu = _count(model, 10, 60)
-    assert its <= 2.75 and lu <= 1.3
+    assert its <= 2.65 and lu <= 1.2
     its, lu = _count(model, 1, 60)
-    assert its <= 3.75 and lu <= 2.15
+    assert its <= 3.05 and lu <= 1.3
+
+
+def test_shift_levels_makes_the_jump_guess_better():
+    """After a current jump the level shift brings the guess closer to the step's solution
+    (in Newton's scales) than the linear current-sensitivity predictor alone: measured
+    1.2-27x closer (median 12x) on these jumps of up to 1.6C, least on the smallest jumps,
+    whose error is the extrapolation's; it keeps each electrode's current (the linear predictor's
+    charge balance) to within its stopping tolerance, and leaves finite-volume models
+    alone."""
+    model = DFN("paper")
+    kd, eng = model._engine.kd, model._engine
+    rng = np.random.default_rng(0)
+    s = model.initial_state(soc=0.5)
+    wk = np.empty(_k.shift_work_size(kd))
+    gains = []
+    for k in range(10):
+        cur = float(rng.uniform(-1.0, 1.0)) * model.one_c
+        if k >= 2:
+            hist = 4.0 / 3.0 * s.x - 1.0 / 3.0 * s.x_prev
+            lin = np.concatenate([2.0 * s.x - s.x_prev, s.z]) + s.sens * (cur - s.current)
+            shifted = lin.copy()
+            assert _k.shift_levels(shifted, kd, wk)
+            sol, sens = lin.copy(), np.empty(model.n)
+            r = _k.newton_step(sol, hist, 2.0 / 3.0, cur, True, kd, 1e-14, 40, eng.project, sens)
+            assert r[0] == 0
+            e_lin = np.max(np.abs(lin - sol) * kd.inv_scale)
+            e_shift = np.max(np.abs(shifted - sol) * kd.inv_scale)
+            gains.append(e_lin / e_shift)
+            o_j = model.nx + model.N + model.Ne
+            for sl in (slice(0, model.nn), slice(model.nn, model.Ne)):
+                q_lin = (model.aFdx * lin[o_j : o_j + model.Ne])[sl].sum()
+                q_shift = (model.aFdx * shifted[o_j : o_j + model.Ne])[sl].sum()
+                # the electrode's current, to the shift's stopping tolerance (1e-6 V)
+                assert abs(q_shift - q_lin) < 5e-5 * model.one_c
+        s, _ = model.step(s, cur, 1.0)
+    assert min(gains) > 1.0 and np.median(gains) > 5.0
+    fv = DFN("chen2020", thermal=False)
+    y = np.concatenate([fv.initial_state(soc=0.5).x, fv.initial_state(soc=0.5).z])
+    y0 = y.copy()
+    wk = np.empty(_k.shift_work_size(fv._engine.kd))
+    assert not _k.shift_levels(y, fv._engine.kd, wk)
+    assert np.array_equal(y, y0)
 
 
 @pytest.mark.parametrize("name,thermal", [("paper", True), ("chen2020", False)])
