@@ -6,10 +6,11 @@ step, ``--c-range -3 0`` for the FastCharge env's charging currents):
 
 1. *Counts*: the Newton kernel run as Python (``newton_step_ws.py_func``) with counting
    wrappers around its compiled parts, so every call of the residual assembly (with and
-   without the Jacobian), the banded LU, the band solve (one or two right-hand sides) and
-   the flux projection is counted per step. The kernel's arithmetic is that of the
-   compiled one (the parts are the compiled functions), so the counts are those of the
-   compiled step.
+   without the Jacobian), the banded LU, the band solve (one or two right-hand sides), the
+   flux projection and the jump predictor's level shift (``shift_levels``, called by
+   ``DFN._bdf_step`` after a current change) is counted per step. The kernel's arithmetic
+   is that of the compiled one (the parts are the compiled functions), so the counts are
+   those of the compiled step.
 2. *Costs*: CPU microseconds of one call of each part, compiled, at a state of the
    trajectory (best of a few repeats); the product gives the step's budget, next to the
    measured CPU time of one whole compiled ``newton_step``, one ``DFN.step`` (the Python
