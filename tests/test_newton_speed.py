@@ -1,6 +1,7 @@
-"""The cheaper compiled Newton step keeps its accuracy: the one-``exp`` transcendentals
-agree with libm to round-off, the refactorisation rule factorises less, and a converged
-step still lies within the Newton tolerance (in its scaled units) of a tightly converged one.
+"""The cheaper compiled Newton step keeps its accuracy: the projection's one-``exp``
+``sinh``/``cosh`` agree with libm to round-off, the refactorisation rule factorises less, the
+jump predictor's level shift improves the guess, and a converged step still lies within the
+Newton tolerance (in its scaled units) of a tightly converged one.
 """
 
 import numpy as np
@@ -10,13 +11,12 @@ from battery_env import DFN
 from battery_env.model import kernel as _k
 
 
-def test_fast_tanh_and_sinh_cosh_equal_libm_to_round_off():
+def test_sinh_cosh_equal_libm_to_round_off():
     from numba import njit
 
     @njit(error_model="numpy")
-    def both(u, th, sh, ch):
+    def both(u, sh, ch):
         for i in range(u.size):
-            th[i] = _k.fast_tanh(u[i])
             sh[i], ch[i] = _k.sinh_cosh(u[i])
 
     u = np.concatenate(
@@ -24,26 +24,24 @@ def test_fast_tanh_and_sinh_cosh_equal_libm_to_round_off():
             np.linspace(-30.0, 30.0, 200001),
             np.geomspace(1e-300, 1.0, 2001),
             -np.geomspace(1e-300, 1.0, 2001),
-            [0.0, -0.0, 700.0, -700.0, 1e300, -1e300],
+            [0.0, -0.0, 700.0, -700.0],
         ]
     )
-    th, sh, ch = np.empty_like(u), np.empty_like(u), np.empty_like(u)
-    both(u, th, sh, ch)
-    assert np.abs(th - np.tanh(u)).max() <= 2.3e-16
-    with np.errstate(over="ignore", invalid="ignore"):
-        small = np.abs(u) < 1.0
-        assert np.abs(sh - np.sinh(u))[small].max() <= 4.5e-16
-        big = (np.abs(u) >= 1.0) & (np.abs(u) <= 700.0)
-        assert (np.abs(sh / np.sinh(u) - 1.0)[big]).max() <= 4.5e-16
-        assert (np.abs(ch / np.cosh(u) - 1.0)[np.abs(u) <= 700.0]).max() <= 4.5e-16
-    # the ends: saturation, overflow and NaN as libm's
+    sh, ch = np.empty_like(u), np.empty_like(u)
+    both(u, sh, ch)
+    small = np.abs(u) < 1.0
+    assert np.abs(sh - np.sinh(u))[small].max() <= 4.5e-16
+    assert np.all(sh[u == 0.0] == 0.0)  # rest: no flux
+    big = ~small
+    assert (np.abs(sh / np.sinh(u) - 1.0)[big]).max() <= 4.5e-16
+    assert (np.abs(ch / np.cosh(u) - 1.0)).max() <= 4.5e-16
+    # the ends: overflow and NaN as libm's
     special = np.array([np.inf, -np.inf, np.nan, 800.0, -800.0])
-    th2, sh2, ch2 = np.empty(5), np.empty(5), np.empty(5)
-    both(special, th2, sh2, ch2)
-    assert np.array_equal(th2, np.tanh(special), equal_nan=True)
+    sh2, ch2 = np.empty(5), np.empty(5)
+    both(special, sh2, ch2)
     with np.errstate(over="ignore"):
-        assert np.array_equal(sh2[3:], np.sinh(special[3:]))
-        assert np.array_equal(ch2[3:], np.cosh(special[3:]))
+        assert np.array_equal(sh2[[0, 1, 3, 4]], np.sinh(special[[0, 1, 3, 4]]))
+        assert np.array_equal(ch2[[3, 4]], np.cosh(special[[3, 4]]))
     assert np.isnan(sh2[2]) and np.isnan(ch2[2])
 
 

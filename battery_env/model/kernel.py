@@ -419,19 +419,6 @@ MAX_MAT_PARAMS = MAX_MATERIAL_COEFFS
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def fast_tanh(u):  # pragma: no cover - compiled
-    """``tanh(u)`` from one ``exp``: ``sign(u) (1 - e) / (1 + e)``, ``e = exp(-2 |u|)``.
-
-    About 3x cheaper than ``np.tanh`` (libm's goes through ``expm1``); within 2.3e-16 of it
-    absolutely everywhere (tests/test_newton_speed.py), which is all the material fits need
-    (their values are sums of O(1) terms). ``+-inf`` give ``+-1``, NaN gives NaN.
-    """
-    e = np.exp(-2.0 * abs(u))
-    t = (1.0 - e) / (1.0 + e)
-    return t if u >= 0.0 else -t
-
-
-@njit(cache=True, error_model="numpy", inline="always")
 def sinh_cosh(w):  # pragma: no cover - compiled
     """``(sinh(w), cosh(w))`` from one ``exp`` and one division (about 4x cheaper than both
     libm calls; ``sinh`` within 4.5e-16 absolutely for ``|w| < 1``, else 2 ulp relative)."""
@@ -482,7 +469,7 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
             for q in range(nt):
                 a = prm[o + q]
                 m = prm[o + nt + q]
-                th = fast_tanh(m * (x - prm[o + 2 * nt + q]))
+                th = np.tanh(m * (x - prm[o + 2 * nt + q]))
                 vv += a * th
                 dd += a * m * (1.0 - th * th)
             out_v[i] = vv
@@ -520,7 +507,7 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
                 a = prm[7 + q]
                 b = prm[7 + nt + q]
                 m = prm[7 + 2 * nt + q]
-                th = fast_tanh(b + m * t)
+                th = np.tanh(b + m * t)
                 se = 1.0 - th * th
                 g0 += a * th
                 g1 += a * m * se
