@@ -144,7 +144,9 @@ def test_hand_written_sets_save_and_load(name, tmp_path):
     for c in (1.0, -2.0, 0.5):
         s1, o1 = m1.step(s1, current=c * p.one_c, dt=1.0)
         s2, o2 = m2.step(s2, current=c * p.one_c, dt=1.0)
-        assert o1.voltage == o2.voltage
+        # the loaded set's initial state already differs by ~1e-17 (its OCP functions are
+        # compiled, the hand-written set's are Python): round-off, not a different model
+        assert abs(o1.voltage - o2.voltage) < 1e-12
 
 
 def test_load_rejects_other_json(tmp_path):
