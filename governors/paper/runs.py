@@ -466,14 +466,39 @@ _RUNNERS: dict[str, Callable[[RunSpec], dict[str, Any]]] = {
 }
 
 
+_WARM = False
+
+
+def _warm_up() -> None:
+    """Load (or compile) the model's and the governors' kernels once per process, untimed, so
+    that no run's CPU figures (Table I, Remark 2) include numba's first-use compilation."""
+    global _WARM
+    if _WARM:
+        return
+    from governors import LMRG, MRG, solve_beta_lp
+
+    model = _model()
+    cs = constraint_set("paper")
+    s = model.initial_state(ocv=3.8)
+    model.step(s, model.one_c, DT_S)
+    MRG(model, cs, horizon=HORIZON_S, dt=DT_S)(s, -3.0 * model.one_c)
+    LMRG(model, cs, horizon=HORIZON_S, dt=DT_S)(s, -3.0 * model.one_c)
+    lmrg = LMRG(model, cs, horizon=HORIZON_S, dt=DT_S, linearize_at="current")
+    P, Q, _ = lmrg.predict(s)
+    solve_beta_lp(*lmrg.lp_rows(P, Q, model.one_c))
+    _WARM = True
+
+
 def execute(spec: RunSpec) -> dict[str, Any]:
     """Run one spec (in this process) and return its result dictionary.
 
     The result has ``"spec"``, ``"version"`` and ``"wall_s"`` / ``"cpu_s"`` (this run's own
-    wall and process time) besides the kind's arrays.
+    wall and process time, after a once-per-process warm-up of the kernels) besides the
+    kind's arrays.
     """
     if spec.kind not in _RUNNERS:
         raise ValueError(f"spec: unknown kind {spec.kind!r}")
+    _warm_up()
     w0, c0 = time.perf_counter(), time.process_time()
     res = _RUNNERS[spec.kind](spec)
     res["spec"] = spec
