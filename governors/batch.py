@@ -734,34 +734,39 @@ class PackMRG:
         return run_requests(gen, self.env.pack.batch)
 
 
+def pick_pack_governor(base: Any, governor: Any, mrg: type, lmrg: type) -> Any:
+    """``governor`` (``None`` or ``"mrg"``: ``mrg(base)``; ``"lmrg"``: ``lmrg(base)``; an
+    instance of either class; or a factory ``f(base)`` returning one) as a governor of
+    ``base``; errors name ``governor``."""
+    kinds = (mrg, lmrg)
+    names = f"{mrg.__name__}/{lmrg.__name__}"
+    if governor is None or governor == "mrg":
+        governor = mrg(base)
+    elif governor == "lmrg":
+        governor = lmrg(base)
+    elif isinstance(governor, str):
+        raise ValueError(f"governor: 'mrg', 'lmrg', a {names} or a factory, got {governor!r}")
+    elif not isinstance(governor, kinds):
+        if not callable(governor):
+            raise ArgumentTypeError(
+                f"governor: expected a {names} or a factory f(env), got {type(governor).__name__}"
+            )
+        governor = governor(base)
+        if not isinstance(governor, kinds):
+            raise ArgumentTypeError(
+                f"governor: the factory returned {type(governor).__name__}, not a {names}"
+            )
+    if governor.env is not base:
+        raise ValueError(f"governor: a {names} of another env (build it on this env)")
+    return governor
+
+
 def _pack_governor(base: PackEnv, governor: Any) -> Any:
     """``governor`` (``"mrg"``, ``"lmrg"``, a PackMRG / PackLMRG or a factory ``f(env)``)
     as a pack governor of ``base``."""
     from .pack_lmrg import PackLMRG
 
-    kinds = (PackMRG, PackLMRG)
-    if governor is None or governor == "mrg":
-        governor = PackMRG(base)
-    elif governor == "lmrg":
-        governor = PackLMRG(base)
-    elif isinstance(governor, str):
-        raise ValueError(
-            f"governor: 'mrg', 'lmrg', a PackMRG/PackLMRG or a factory, got {governor!r}"
-        )
-    elif not isinstance(governor, kinds):
-        if not callable(governor):
-            raise ArgumentTypeError(
-                f"governor: expected a PackMRG/PackLMRG or a factory f(env), got "
-                f"{type(governor).__name__}"
-            )
-        governor = governor(base)
-        if not isinstance(governor, kinds):
-            raise ArgumentTypeError(
-                f"governor: the factory returned {type(governor).__name__}, not a pack governor"
-            )
-    if governor.env is not base:
-        raise ValueError("governor: a pack governor of another env (build it on this env)")
-    return governor
+    return pick_pack_governor(base, governor, PackMRG, PackLMRG)
 
 
 class GovernedPackEnv(gym.Wrapper):

@@ -35,7 +35,7 @@ from battery_env.envs.pack_vector import PackVectorEnv
 from battery_env.model import BatchOutputs, BatchState
 
 from .base import MODEL_ERROR, check_reference
-from .batch import PackGovernorResult, PackMRG
+from .batch import PackGovernorResult, PackMRG, pick_pack_governor
 
 __all__ = ["BatchPackMRG", "GovernedPackVectorEnv", "pack_mrg_requests"]
 
@@ -459,30 +459,7 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
         super().__init__(env)
         from .pack_lmrg import BatchPackLMRG
 
-        kinds = (BatchPackMRG, BatchPackLMRG)
-        if governor is None or governor == "mrg":
-            governor = BatchPackMRG(base)
-        elif governor == "lmrg":
-            governor = BatchPackLMRG(base)
-        elif isinstance(governor, str):
-            raise ValueError(f"governor: 'mrg', 'lmrg', a batched pack governor or a factory, "
-                             f"got {governor!r}")  # fmt: skip
-        elif not isinstance(governor, kinds):
-            if not callable(governor):
-                raise ArgumentTypeError(
-                    f"governor: expected a BatchPackMRG/BatchPackLMRG or a factory f(env), got "
-                    f"{type(governor).__name__}"
-                )
-            governor = governor(base)
-            if not isinstance(governor, kinds):
-                raise ArgumentTypeError(
-                    f"governor: the factory returned {type(governor).__name__}, not a "
-                    "BatchPackMRG/BatchPackLMRG"
-                )
-        if governor.env is not base:
-            raise ValueError(
-                "governor: a batched pack governor of another env (build it on this env)"
-            )
+        governor = pick_pack_governor(base, governor, BatchPackMRG, BatchPackLMRG)
         self.governor = governor
         self._linear = isinstance(governor, BatchPackLMRG)
         self.reuse = boolean("reuse", reuse)
