@@ -412,13 +412,18 @@ class BatchLMRG:
         return self._results(govs, refs, P, Q, v_now, ok)
 
     def predict(
-        self, states: Sequence[State], cells: Iterable[int] | None = None
+        self,
+        states: Sequence[State],
+        cells: Iterable[int] | None = None,
+        lin_states: Sequence[State] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The affine predictions of ``cells`` (default all) from ``states``, batched.
 
         Each cell's :meth:`LMRG.predict` at its governor's linearisation point
         (:meth:`LMRG._lin_point`), which then becomes the cell's previous state, as a call
         does (a pack governor combines the cells' predictions into its own program).
+        ``lin_states`` (one per state): linearise at these instead, as
+        ``LMRG.predict(state, lin_state)`` does; the memory is left as it is.
 
         Returns
         -------
@@ -433,8 +438,16 @@ class BatchLMRG:
         states = list(states)
         idx = _cells(self.n_cells, cells, len(states))
         states = [check_state(self.governors[i].model, s) for i, s in zip(idx, states, strict=True)]
+        if lin_states is not None:
+            lin_states = list(lin_states)
+            if len(lin_states) != len(idx):
+                raise ValueError(f"lin_states: {len(lin_states)} states for {len(idx)} cells")
+            lin_states = [
+                check_state(self.governors[i].model, s)
+                for i, s in zip(idx, lin_states, strict=True)
+            ]
         if self.batched and idx:
-            return self._predict_batched(idx, states)
+            return self._predict_batched(idx, states, lin_states)
         nt = self.n_steps if self.governors[0].check == "all" else 1
         r = len(self.governors[0].output_names)
         n = len(idx)
@@ -442,8 +455,11 @@ class BatchLMRG:
         v_now, ok = np.full(n, np.nan), np.zeros(n, dtype=np.bool_)
         for k, (i, s) in enumerate(zip(idx, states, strict=True)):
             g = self.governors[i]
-            lin = g._lin_point(s)
-            g._prev = s
+            if lin_states is None:
+                lin = g._lin_point(s)
+                g._prev = s
+            else:
+                lin = lin_states[k]
             try:
                 with single_threaded_blas():
                     P[k], Q[k], v_now[k] = g._predict(s, lin)
@@ -454,13 +470,14 @@ class BatchLMRG:
 
     # ----------------------------------------------------------------------- batched call
     def _predict_batched(
-        self, idx: list[int], states: list[State]
+        self, idx: list[int], states: list[State], lin: list[State] | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         m = self.model
         govs = [self.governors[i] for i in idx]
-        lin = [g._lin_point(s) for g, s in zip(govs, states, strict=True)]
-        for g, s in zip(govs, states, strict=True):
-            g._prev = s
+        if lin is None:  # the governors' points, then their memory moves on (as a call)
+            lin = [g._lin_point(s) for g, s in zip(govs, states, strict=True)]
+            for g, s in zip(govs, states, strict=True):
+                g._prev = s
         n = len(idx)
         nx, nz = m.nx, m.nz
         todo = np.ones(n, dtype=np.bool_)

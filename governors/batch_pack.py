@@ -515,7 +515,7 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
             self.governor.reset(resetting)
         if self._linear:  # every pack's cells predicted in one compiled call, then the steps
             states = [envs[k].state for k in run]
-            lin = self.governor(states, [refs[k] for k in run], packs=run) if run else []
+            lin = self.governor(states, [refs[k] for k in run], packs=run)  # [] if none
             gens = {k: self._governed(k, refs[k], r) for k, r in zip(run, lin, strict=True)}
         else:
             gens = {k: self._governed(k, refs[k]) for k in run}

@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from battery_env._checks import ArgumentTypeError, integer
+from battery_env._checks import ArgumentTypeError, integer, real
 from battery_env.envs.pack import PackEnv
 from battery_env.model import BatchDFN, BatchState
 
@@ -142,6 +142,23 @@ def pack_program(
     PackGovernorResult
         See the module docstring; ``n_forward_sims = 0``.
     """
+    return _pack_program(govs, n_series, n_parallel, P, Q, v_now, ok, ref, one_c, control)[0]
+
+
+def _pack_program(
+    govs: Sequence[LMRG],
+    n_series: int,
+    n_parallel: int,
+    P: np.ndarray,
+    Q: np.ndarray,
+    v_now: np.ndarray,
+    ok: np.ndarray,
+    ref: float,
+    one_c: float,
+    control: str = "current",
+) -> tuple[PackGovernorResult, float]:
+    """:func:`pack_program` and the governed pack current (with power control the current
+    of the governed power on the governor's voltage estimate; NaN without a model)."""
     g0 = govs[0]
     nc = len(g0.constraints)
     iv = g0._iv
@@ -150,13 +167,15 @@ def pack_program(
     fail = 0.0 * ref
     if not ok.all():
         cell = int(np.flatnonzero(~ok)[0])
-        return PackGovernorResult(0.0, fail, ref, MODEL_ERROR, cell, 0, False, 0.0, 0.0, control)
+        res = PackGovernorResult(0.0, fail, ref, MODEL_ERROR, cell, 0, False, 0.0, 0.0, control)
+        return res, math.nan
     if Pn == 1:  # series only: every cell carries the pack current
         Pp, Qp = P, Q
     else:
         a, b, bad = parallel_split(P[:, :, iv], Q[:, :, iv], S, Pn)
         if bad >= 0:
-            return PackGovernorResult(0.0, fail, ref, MODEL_ERROR, bad, 0, False, 0.0, 0.0, control)
+            res = PackGovernorResult(0.0, fail, ref, MODEL_ERROR, bad, 0, False, 0.0, 0.0, control)
+            return res, math.nan
         Pp = P + Q * a[:, :, None]
         Qp = Q * b[:, :, None]
     v_pack = float(v_now.reshape(S, Pn).mean(axis=1).sum())
@@ -167,9 +186,8 @@ def pack_program(
         v_charge = min(A, v_pack)
         i_ref = _power_to_current(ref, A, B, v_charge)
         if not math.isfinite(i_ref):
-            return PackGovernorResult(
-                0.0, fail, ref, MODEL_ERROR, None, 0, False, 0.0, 0.0, control
-            )
+            res = PackGovernorResult(0.0, fail, ref, MODEL_ERROR, None, 0, False, 0.0, 0.0, control)
+            return res, math.nan
     else:
         i_ref = ref
     i_dir = i_ref if i_ref != 0.0 else one_c
@@ -190,11 +208,11 @@ def pack_program(
         row = None if sol.limiting is None or (feasible and beta >= 1.0) else sol.limiting
     limiting = None if row is None else names[row % nc]
     cell = None if row is None else row // (nt * nc)
+    i_gov = beta * i_ref
     if control == "power" and ref != 0.0 and beta < 1.0:
-        i_gov = beta * i_ref
         v_gov = A + B * i_gov if i_ref > 0.0 else v_charge
         beta = min(max(v_gov * i_gov / ref, 0.0), 1.0)
-    return PackGovernorResult(
+    res = PackGovernorResult(
         beta=float(beta),
         current=float(beta) * ref,
         i_ref=ref,
@@ -206,6 +224,7 @@ def pack_program(
         power_capacity=float(p_cap),
         control=control,
     )
+    return res, float(i_gov)
 
 
 def _power_to_current(power: float, A: float, B: float, v_charge: float) -> float:
@@ -225,6 +244,75 @@ def _power_to_current(power: float, A: float, B: float, v_charge: float) -> floa
     return 2.0 * power / (A + math.sqrt(disc))
 
 
+def _cell_governors(
+    batch: BatchDFN,
+    h: float,
+    own_constraints: Any,
+    constraints: Any,
+    horizon: float,
+    threads: int | None,
+    relinearize: float | None,
+    kwargs: dict[str, Any],
+    owner: str,
+) -> tuple[BatchLMRG, float | None]:
+    """The checked options of :class:`PackLMRG` and :class:`BatchPackLMRG` (one place):
+    the cells' :class:`BatchLMRG` on ``batch`` with sub-step ``h`` and the re-linearisation
+    threshold. ``owner`` names who sets ``dt`` and ``n_cells`` in the error."""
+    for bad in ("dt", "n_cells"):
+        if bad in kwargs:
+            raise TypeError(f"{bad}: set by {owner} (the sub-step, the cells)")
+    if relinearize is not None:
+        relinearize = real("relinearize", relinearize, lo=0.0)
+    cs = own_constraints if constraints is None else constraints
+    cells = BatchLMRG(batch, threads=threads, constraints=cs, horizon=horizon, dt=h, **kwargs)
+    return cells, relinearize
+
+
+def _lin_pack_current(govs: Sequence[LMRG], states: Sequence[Any], n_series: int) -> float:
+    """The pack current at the cells' coming linearisation points (before a prediction
+    moves their memory on): each group's cell currents summed, averaged over the groups."""
+    cur = [g._lin_point(s).current for g, s in zip(govs, states, strict=True)]
+    return float(np.asarray(cur, dtype=float).reshape(n_series, -1).sum(axis=1).mean())
+
+
+def _wants_relinearization(
+    res: PackGovernorResult, i_gov: float, i_lin: float, one_c: float, relinearize: float | None
+) -> bool:
+    """Whether the governed pack current ``i_gov`` is more than ``relinearize`` C away from
+    the linearisation point's ``i_lin`` (a usable, feasible, nonzero first answer)."""
+    return (
+        relinearize is not None
+        and res.feasible
+        and res.limiting != MODEL_ERROR
+        and res.i_ref != 0.0
+        and math.isfinite(i_gov)
+        and i_gov != 0.0
+        and abs(i_gov - i_lin) > relinearize * abs(one_c)
+    )
+
+
+def _trial_currents(
+    P: np.ndarray, Q: np.ndarray, iv: int, n_series: int, n_parallel: int, i_pack: float
+) -> np.ndarray:
+    """The cell currents of pack current ``i_pack`` over the first sub-step: the predicted
+    split (:func:`parallel_split` at the first checked time), every cell ``i_pack`` in
+    series."""
+    if n_parallel == 1:
+        return np.full(P.shape[0], i_pack)
+    a, b, _ = parallel_split(P[:, :1, iv], Q[:, :1, iv], n_series, n_parallel)
+    return a[:, 0] + b[:, 0] * i_pack
+
+
+def _trial_usable(out: Any) -> bool:
+    """Every cell of a trial sub-step stepped, with a positive voltage."""
+    return bool(not out.failed.any() and (out.voltage > 0.0).all())
+
+
+def _second_answer(first: PackGovernorResult, second: PackGovernorResult) -> PackGovernorResult:
+    """The re-linearised answer if its program has a solution, else the first one."""
+    return second if second.feasible and second.limiting != MODEL_ERROR else first
+
+
 class PackLMRG:
     """The linearised reference governor of a pack: the most limiting cell decides.
 
@@ -239,6 +327,11 @@ class PackLMRG:
         Default: the pack's.
     threads : int, optional
         Threads of the cells' batched prediction (:class:`BatchLMRG`).
+    relinearize : float or None, default 0.25
+        Re-linearise once when the governed pack current is more than this many C (of the
+        pack's 1C) away from the current of the cells' linearisation points; None: never
+        (the paper's LMRG, and a ``1s1p`` pack then is its cell's :class:`~governors.LMRG`
+        bit for bit). See Notes.
     **kwargs
         :class:`~governors.LMRG` options common to the cells (``linearize_at``, ``check``,
         ``drift``, ``expm``, ``tol``).
@@ -247,6 +340,30 @@ class PackLMRG:
     ----------
     cells : BatchLMRG
         The cells' governors (their linearisation points).
+    n_relinearized : int
+        Calls so far that re-linearised.
+
+    Notes
+    -----
+    **Re-linearisation.** The cells are linearised at their previous (or present) state,
+    i.e. at the current they last carried. After rest, or any large change of the current,
+    that point is far from the current the governor is about to allow, and a linear model
+    of the Butler-Volmer kinetics at zero current over-predicts the overpotentials at high
+    current: the first governed step of a 12C charge of a 2s2p pack from rest got
+    ``beta = 0.37`` where the warm LMRG a few steps later allows 0.68 and the pack MRG
+    0.63. So, when the first program's pack current ``I_1 = beta_1 I_ref`` lies more than
+    ``relinearize`` C from the linearisation point's pack current, the cells are stepped
+    one sub-step at ``I_1`` (one batched model call; the split of the first program's
+    prediction), linearised at those states (each a consistent state of the DAE at its
+    share of ``I_1``; their offset from the present state enters as the affine term, as
+    with the paper's previous-state point) and the program is solved again; its answer is
+    taken when it has a solution (else the first one, also when the trial sub-step fails).
+    The default threshold, 0.25C, also catches the warm LMRG's steps right after such a
+    jump (with 1C, one of them overshot the plating limit by 0.3 mV in that 12C charge).
+    As the tangent of the concave overpotential-current curve at ``I_1 < I`` still lies
+    above the curve at ``I``, the second answer stays on the cautious side of the linear
+    fixed point (the same 12C step: 0.69; iterating further would give 0.745, above the
+    MRG's 0.63). The trial is one sub-step, not a horizon: ``n_forward_sims`` stays 0.
 
     Examples
     --------
@@ -265,19 +382,18 @@ class PackLMRG:
         horizon: float = 5.0,
         constraints: Any = None,
         threads: int | None = None,
+        relinearize: float | None = 0.25,
         **kwargs: Any,
     ) -> None:
         base = _pack_base(env)
         self.env = base
-        cs = base.constraints if constraints is None else constraints
-        for bad in ("dt", "n_cells"):
-            if bad in kwargs:
-                raise TypeError(f"{bad}: set by the pack (its sub-step, its cells)")
-        self.cells = BatchLMRG(
-            base.batch, threads=threads, constraints=cs, horizon=horizon, dt=base._h, **kwargs
-        )
+        self.cells, self.relinearize = _cell_governors(
+            base.batch, base._h, base.constraints, constraints, horizon, threads, relinearize,
+            kwargs, "the pack",
+        )  # fmt: skip
         self.constraints = self.cells.constraints
         self.dt, self.n_steps, self.horizon = self.cells.dt, self.cells.n_steps, self.cells.horizon
+        self.n_relinearized = 0
 
     def reset(self) -> None:
         """Forget the cells' linearisation points (at the start of an episode)."""
@@ -299,15 +415,29 @@ class PackLMRG:
         env = self.env
         state = env.batch.check_state(state, "state")
         ref = check_reference(ref)
+        S, Pn = env.n_series, env.n_parallel
         states = env.batch._row_states(state, range(env.n_cells))
+        govs = self.cells.governors
+        i_lin = _lin_pack_current(govs, states, S)
         P, Q, vn, ok = self.cells.predict(states)
-        return pack_program(
-            self.cells.governors, env.n_series, env.n_parallel, P, Q, vn, ok, ref,
-            env.one_c, env.control,
-        )  # fmt: skip
+        args = (S, Pn)
+        res, i_gov = _pack_program(govs, *args, P, Q, vn, ok, ref, env.one_c, env.control)
+        if not _wants_relinearization(res, i_gov, i_lin, env.one_c, self.relinearize):
+            return res
+        cur = _trial_currents(P, Q, govs[0]._iv, S, Pn, i_gov)
+        bs, out = env.batch.step(state, cur, env._h)
+        if not _trial_usable(out):
+            return res
+        self.n_relinearized += 1
+        lin = env.batch._row_states(bs, range(env.n_cells))
+        P, Q, vn, ok = self.cells.predict(states, lin_states=lin)
+        res2, _ = _pack_program(govs, *args, P, Q, vn, ok, ref, env.one_c, env.control)
+        return _second_answer(res, res2)
 
     def __repr__(self) -> str:
-        return f"PackLMRG({self.env!r}, {self.cells.governors[0]!r})"
+        return (
+            f"PackLMRG({self.env!r}, {self.cells.governors[0]!r}, relinearize={self.relinearize})"
+        )
 
 
 class BatchPackLMRG:
@@ -315,14 +445,24 @@ class BatchPackLMRG:
 
     Every cell of every governed pack is linearised and predicted in one compiled call
     (:class:`BatchLMRG` over the cells of all packs, each with its parameters); each pack's
-    program is then :func:`pack_program`. Results equal N single ``PackLMRG`` bit for bit.
+    program is then :func:`pack_program`. The packs that re-linearise (``relinearize``, see
+    :class:`PackLMRG`) take their trial sub-steps in one batched model call and their second
+    prediction in one more compiled call. Results equal N single ``PackLMRG`` bit for bit.
 
     Parameters
     ----------
     env : PackVectorEnv
         ``gym.make_vec("battery_env/Pack-v0", num_envs=N)``.
-    horizon, constraints, threads, **kwargs
+    horizon, constraints, threads, relinearize, **kwargs
         As for :class:`PackLMRG`.
+
+    Attributes
+    ----------
+    n_calls : int
+        Batched calls of the last call: the prediction, plus the trial step and the second
+        prediction when a pack re-linearised.
+    n_relinearized : ndarray of int
+        Per pack, its calls so far that re-linearised.
     """
 
     def __init__(
@@ -331,6 +471,7 @@ class BatchPackLMRG:
         horizon: float = 5.0,
         constraints: Any = None,
         threads: int | None = None,
+        relinearize: float | None = 0.25,
         **kwargs: Any,
     ) -> None:
         from .batch_pack import _pack_env
@@ -338,18 +479,17 @@ class BatchPackLMRG:
         base = _pack_env(env)
         self.env = base
         e0 = base.envs[0]
-        cs = e0.constraints if constraints is None else constraints
-        for bad in ("dt", "n_cells"):
-            if bad in kwargs:
-                raise TypeError(f"{bad}: set by the packs (their sub-step, their cells)")
         big: BatchDFN = base.batcher.batch
-        self.cells = BatchLMRG(big, threads=threads, constraints=cs, horizon=horizon, dt=e0._h,
-                               **kwargs)  # fmt: skip
+        self.cells, self.relinearize = _cell_governors(
+            big, e0._h, e0.constraints, constraints, horizon, threads, relinearize, kwargs,
+            "the packs",
+        )  # fmt: skip
         self.n_packs = base.num_envs
         self.m = e0.n_cells
         self.constraints = self.cells.constraints
         self.dt, self.n_steps, self.horizon = self.cells.dt, self.cells.n_steps, self.cells.horizon
         self.n_calls = 0
+        self.n_relinearized = np.zeros(self.n_packs, dtype=np.int64)
 
     def reset(self, packs: Iterable[int] | None = None) -> None:
         """Forget the linearisation points of the cells of ``packs`` (default all)."""
@@ -386,27 +526,61 @@ class BatchPackLMRG:
             rows += small._row_states(s, range(m))
             cells += range(k * m, (k + 1) * m)
         self.n_calls = 1 if idx else 0
-        P, Q, vn, ok = self.cells.predict(rows, cells=cells) if idx else (None,) * 4
-        out = []
-        for j, (k, r) in enumerate(zip(idx, refs, strict=True)):
-            env = self.env.envs[k]
-            sl = slice(j * m, (j + 1) * m)
-            govs = self.cells.governors[k * m : (k + 1) * m]
-            out.append(
-                pack_program(
-                    govs,
-                    env.n_series,
-                    env.n_parallel,
-                    P[sl],
-                    Q[sl],
-                    vn[sl],
-                    ok[sl],
-                    r,
-                    env.one_c,
-                    env.control,
-                )  # fmt: skip
+        if not idx:
+            return []
+        govs_all = self.cells.governors
+        envs = self.env.envs
+        i_lin = [
+            _lin_pack_current(
+                [govs_all[c] for c in cells[j * m : (j + 1) * m]], rows[j * m : (j + 1) * m],
+                envs[k].n_series,
             )
+            for j, k in enumerate(idx)
+        ]  # fmt: skip
+        P, Q, vn, ok = self.cells.predict(rows, cells=cells)
+        out, again = [], {}
+        for j, (k, r) in enumerate(zip(idx, refs, strict=True)):
+            env = envs[k]
+            sl = slice(j * m, (j + 1) * m)
+            govs = govs_all[k * m : (k + 1) * m]
+            res, i_gov = _pack_program(
+                govs, env.n_series, env.n_parallel, P[sl], Q[sl], vn[sl], ok[sl], r,
+                env.one_c, env.control,
+            )  # fmt: skip
+            out.append(res)
+            if _wants_relinearization(res, i_gov, i_lin[j], env.one_c, self.relinearize):
+                cur = _trial_currents(
+                    P[sl], Q[sl], govs[0]._iv, env.n_series, env.n_parallel, i_gov
+                )
+                again[j] = (states[j], cur, env._h)
+        if not again:
+            return out
+        trials = self.env.batcher.call({idx[j]: req for j, req in again.items()})
+        self.n_calls += 1
+        redo = [j for j in again if _trial_usable(trials[idx[j]][1])]
+        if not redo:
+            return out
+        cells2, rows2, lin2 = [], [], []
+        for j in redo:
+            k = idx[j]
+            cells2 += range(k * m, (k + 1) * m)
+            rows2 += rows[j * m : (j + 1) * m]
+            lin2 += small._row_states(trials[k][0], range(m))
+        P, Q, vn, ok = self.cells.predict(rows2, cells=cells2, lin_states=lin2)
+        self.n_calls += 1
+        for t, j in enumerate(redo):
+            k, env = idx[j], envs[idx[j]]
+            self.n_relinearized[k] += 1
+            sl = slice(t * m, (t + 1) * m)
+            res2, _ = _pack_program(
+                govs_all[k * m : (k + 1) * m], env.n_series, env.n_parallel, P[sl], Q[sl],
+                vn[sl], ok[sl], refs[j], env.one_c, env.control,
+            )  # fmt: skip
+            out[j] = _second_answer(out[j], res2)
         return out
 
     def __repr__(self) -> str:
-        return f"BatchPackLMRG(n_packs={self.n_packs}, {self.cells.governors[0]!r})"
+        return (
+            f"BatchPackLMRG(n_packs={self.n_packs}, {self.cells.governors[0]!r}, "
+            f"relinearize={self.relinearize})"
+        )

@@ -69,6 +69,7 @@ def run_governed(n, actions, seed=0, governor_kw=None, reuse=True, kinds=None, *
     np.testing.assert_array_equal(o1, o2)
     assert_same(i1, i2, "reset info")
     out = []
+    relin0 = 0
     for t, a in enumerate(actions):
         calls0 = [e.pack.n_model_calls for e in nat.unwrapped.envs]
         r1, r2 = nat.step(a), syn.step(a)
@@ -80,8 +81,12 @@ def run_governed(n, actions, seed=0, governor_kw=None, reuse=True, kinds=None, *
         # its period answered from its governor's trials are not made)
         asked = [e.pack.n_model_calls - c for e, c in zip(nat.unwrapped.envs, calls0, strict=True)]
         per_pack = (np.array(asked) - nat.n_reused).tolist()
-        if linear:  # the linear governors simulate nothing: one compiled prediction
-            assert not nat.n_reused.any() and nat.governor.n_calls <= 1
+        if linear:  # no trial horizons: one compiled prediction, and for the packs that
+            # re-linearise one batched trial sub-step and a second prediction
+            relin = int(nat.governor.n_relinearized.sum())
+            assert not nat.n_reused.any()
+            assert nat.governor.n_calls <= (3 if relin > relin0 else 1)
+            relin0 = relin
         else:
             assert nat.governor.n_calls == max(per_pack)
         assert reuse or not nat.n_reused.any()

@@ -28,7 +28,7 @@ LMRG_FIELDS = ("beta", "current", "i_ref", "limiting", "feasible", "current_limi
 def test_pack_lmrg_of_a_1s1p_pack_is_the_single_lmrg_of_its_cell(options):
     env = gym.make(ID, n_series=1, n_parallel=1, spread={"R_f_n": 0.1}).unwrapped
     env.reset(seed=0, options={"soc": 0.45})
-    gov = PackLMRG(env, **options)
+    gov = PackLMRG(env, relinearize=None, **options)
     assert gov.cells.batched == ("expm" not in options)  # dense: the loop of single LMRGs
     single = LMRG(env.batch.model_of(0), constraints=env.constraints, **options)
     one_c = env.one_c
@@ -73,6 +73,31 @@ def test_predicted_parallel_split_is_the_pack_models_split():
         err = np.abs(pred - split).max() / abs(current / 3)
         assert err <= 0.01, (c, pred, split)
         assert np.ptp(split) > 0.02 * abs(current) / 3, split  # the spread splits unevenly
+
+
+def test_relinearized_first_step_after_rest():
+    """2s2p with a spread at rest (SOC 0.3), a 12C charge reference: linearised at zero
+    current the first step got beta 0.371; re-linearised at the state one sub-step into the
+    first answer's current it gets 0.689 (the warm LMRG two steps later: 0.685; the pack
+    MRG, 5 s of nonlinear trials: 0.631), in the same kind of call, and the governed
+    charge keeps every margin (the 40 s test below)."""
+    kw = {"n_series": 2, "n_parallel": 2, "spread": SPREAD, "soc_spread": 0.01,
+          "c_rate_range": (-12.0, 3.0)}  # fmt: skip
+    env = gym.make(ID, **kw).unwrapped
+    env.reset(seed=1, options={"soc": 0.3})
+    ref = -12.0 * env.one_c
+    cold = PackLMRG(env, relinearize=None)(env.state, ref)
+    gov = PackLMRG(env)
+    warm = gov(env.state, ref)
+    assert gov.n_relinearized == 1 and warm.feasible and warm.n_forward_sims == 0
+    assert cold.beta == pytest.approx(0.371, abs=0.005)
+    assert warm.beta == pytest.approx(0.689, abs=0.005)
+    assert warm.limiting == "eta_sr_min" and warm.current == warm.beta * ref
+    # rest after rest, or a jump below the threshold: the first program's answer
+    rest = PackLMRG(env)
+    assert rest(env.state, 0.0).beta == 1.0 and rest.n_relinearized == 0
+    loose = PackLMRG(env, relinearize=10.0)  # 12C * 0.371 = 4.5C < 10C
+    assert loose(env.state, ref) == cold and loose.n_relinearized == 0
 
 
 def worst_margins(env, steps, action):
