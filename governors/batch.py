@@ -783,6 +783,14 @@ class GovernedPackEnv(gym.Wrapper):
     env (the MRG's trials are not reused). ``reset`` resets the governor (the LMRG's
     linearisation points) with the episode.
 
+    The registered id ``battery_env/GovernedPack-v0`` is this wrapper around the pack,
+    with the governor chosen by name: ``gym.make("battery_env/GovernedPack-v0",
+    governor="lmrg", governor_kwargs={"horizon": 2.0}, n_series=2, n_parallel=2)`` equals
+    ``GovernedPackEnv(gym.make("battery_env/Pack-v0", n_series=2, n_parallel=2),
+    PackLMRG(env, horizon=2.0))`` bit for bit, under ``gym.make``'s ``TimeLimit`` (which
+    then counts the governed steps); its ``vector_entry_point`` is
+    :class:`~governors.batch_pack.GovernedPackVectorEnv` (:mod:`governors.pack_env`).
+
     Parameters
     ----------
     env : gymnasium.Env

@@ -395,6 +395,9 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
     env truncates there (``gym.make_vec`` passes the id's 3600), while ``GovernedPackEnv``
     steps the bare pack below ``gym.make``'s ``TimeLimit``, which then never counts.
 
+    ``gym.make_vec("battery_env/GovernedPack-v0", num_envs=N, governor="lmrg", ...)`` (the
+    registered governed pack, :mod:`governors.pack_env`) builds it on a new pack vector env.
+
     Parameters
     ----------
     env : PackVectorEnv

@@ -7,6 +7,8 @@ id                              class
 ``battery_env/FastCharge-v0``   :class:`FastChargeEnv`: charge to a target SOC, fast and safe
 ``battery_env/DriveCycle-v0``   :class:`DriveCycleEnv`: deliver a drive-cycle current
 ``battery_env/Pack-v0``         :class:`PackEnv`: cells in series and parallel (pack current)
+``battery_env/GovernedPack-v0`` the pack under its governor, ``governor="mrg"`` or
+                                ``"lmrg"`` (:mod:`governors.pack_env`)
 ==============================  ==========================================================
 
 >>> import gymnasium as gym
@@ -17,6 +19,12 @@ Every id also has a native vector environment (``vector_entry_point``,
 :mod:`battery_env.envs.vector`, :mod:`battery_env.envs.pack_vector`):
 ``gym.make_vec("battery_env/FastCharge-v0", num_envs=64)`` steps 64 cells together on the
 batched model, ``gym.make_vec("battery_env/Pack-v0", num_envs=16)`` the cells of 16 packs.
+
+The governed pack is an id of its own, so that ``gym.make`` (and ``gym.make_vec``, the
+batched pack governors) reach it with a governor chosen by name:
+``gym.make("battery_env/GovernedPack-v0", governor="lmrg", governor_kwargs={"horizon":
+2.0}, n_series=2, n_parallel=2)``. Its entry points live in :mod:`governors.pack_env`
+(loaded by Gymnasium on first use: ``battery_env`` itself never imports ``governors``).
 
 Wrappers (governors, baselines) reach the model through ``env.unwrapped``; see
 :mod:`battery_env.envs.cell` for that protocol. Episode limits: :data:`MAX_EPISODE_STEPS`
@@ -38,6 +46,8 @@ __all__ = [
     "ENV_IDS",
     "MAX_EPISODE_STEPS",
     "PACK_ENV_IDS",
+    "GOVERNED_PACK_ENV_IDS",
+    "GOVERNED_PACK_VECTOR_ENTRY_POINTS",
     "PACK_VECTOR_ENTRY_POINTS",
     "VECTOR_ENTRY_POINTS",
     "CellEnv",
@@ -76,6 +86,18 @@ PACK_VECTOR_ENTRY_POINTS: dict[str, str] = {
     "battery_env/Pack-v0": "battery_env.envs.pack_vector:PackVectorEnv",
 }
 
+#: Ids of governed packs: the pack under its pack governor, chosen by name (``governor``,
+#: ``governor_kwargs``; :mod:`governors.pack_env`), ``max_episode_steps=3600`` as the pack.
+#: Not in :data:`PACK_ENV_IDS`: the Ray recipes govern those themselves.
+GOVERNED_PACK_ENV_IDS: dict[str, str] = {
+    "battery_env/GovernedPack-v0": "governors.pack_env:make_governed_pack",
+}
+
+#: The native vector environment of each governed pack id (the batched pack governors on
+#: the native pack vector env).
+GOVERNED_PACK_VECTOR_ENTRY_POINTS: dict[str, str] = {
+    "battery_env/GovernedPack-v0": "governors.pack_env:make_governed_pack_vector",
+}
 
 #: ``max_episode_steps`` of each id: the default ``time_limit_s / dt`` (3600 s / 1 s), so that
 #: ``gym.make``'s TimeLimit and the env's own limit end an episode on the same step.
@@ -104,6 +126,14 @@ def _register() -> None:
                 id=env_id,
                 entry_point=entry_point,
                 vector_entry_point=PACK_VECTOR_ENTRY_POINTS[env_id],
+                max_episode_steps=3600,
+            )
+    for env_id, entry_point in GOVERNED_PACK_ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(
+                id=env_id,
+                entry_point=entry_point,
+                vector_entry_point=GOVERNED_PACK_VECTOR_ENTRY_POINTS[env_id],
                 max_episode_steps=3600,
             )
 
