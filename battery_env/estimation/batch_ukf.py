@@ -89,7 +89,7 @@ class BatchUKF(BatchEKF):
         As for :class:`UKF` (common to all cells).
     process_soc_std, process_rel_std, model_error_std : optional
         As for :class:`UKF` (common to all cells).
-    n_directions, interval, max_iterations, iterate_tol : optional
+    n_directions, interval, max_iterations, iterate_tol, domain : optional
         As for :class:`UKF` (common to all cells).
     batch_backend : {"compiled", "loop"}, optional
         Backend of the :class:`~battery_env.model.BatchDFN` of the predictions.
@@ -143,6 +143,7 @@ class BatchUKF(BatchEKF):
         interval: float = 3.0**0.5,
         max_iterations: int = 5,
         iterate_tol: float = 0.5,
+        domain: str = "shrink",
         batch_backend: str | None = None,
         batch_threads: int | None = None,
         min_batch: int = 2,
@@ -159,6 +160,7 @@ class BatchUKF(BatchEKF):
             interval=interval,
             max_iterations=max_iterations,
             iterate_tol=iterate_tol,
+            domain=domain,
         )
         batch_kw = dict(batch_backend=batch_backend, batch_threads=batch_threads,
                         min_batch=min_batch)  # fmt: skip

@@ -40,6 +40,29 @@ central point, and the current noise ``Q = G G^T sigma_I^2 + h Q_c`` as in the E
 sigma point that would leave the model's domain (or whose step fails) shrinks its side's
 interval (by 0.6, down to 1e-3; a direction with no point left joins the residual).
 
+The domain (``domain="truncate"``). The moments above take ``t ~ N(0, 1)`` on both sides,
+so where one side was shrunk by the domain's edge the fitted parabola is extrapolated past
+the edge, where no state exists. That is what made the UKF diverge from low SOC under fast
+charge (paper cell, seeded in tests/test_ukf_domain.py): started from a rest reading with
+``soc_std0 = 0.2`` near the lower SOC edge (0.151) the minus side shrank to 0.6-0.02 of
+``h`` while the plus side reached SOC ~0.67, where the charge voltage climbs steeply (at
+2.7C: 4.03-4.05 V over SOC 0.15-0.45, 4.15 V at 0.66); the mirrored parabola raised the
+predicted voltage by ~25 mV every cycle, and the update read the persistently negative
+innovations, through the weak regression slope, as a lower SOC: the estimate walked to the
+edge and collapsed there (SOC 0.17 +- 0.003 at a true 0.34 after 20 s; 4 of 12 seeded
+2.8C-3.8C charges from SOC 0.3-0.5 ended 0.19-0.24 off). The covariance stayed positive
+semi-definite to round-off throughout; neither the symmetrised covariance nor keeping the
+points inside the domain was the issue, and narrowing the direction until a symmetric set
+fits (tried) cures it too but fails the 1C wrong-branch case below. With ``"truncate"``
+the direction's bounds are found (to 1 %) and its moments are those of the quadratic over
+``t`` truncated to them: ``mean += a m1 + b m2`` and the 2 x 2 covariance of ``(t, t^2)``
+(``m_k = E[t^k]`` of the truncated normal) factored into two columns, so the state mean
+moves away from the edge with the prior's mass (the 12 charges: all within 0.01). Not
+the default yet: the constant 1C charge from SOC 0.2 with the guess 0.4
+(tests/test_estimation.py) converges (-9.9e-4) only with the extrapolated parabola's pull
+towards the edge, where its truth is; truncated it locks onto the wrong branch (+0.13), the
+bimodal case :class:`~battery_env.estimation.GaussianSum` is for.
+
 Update: ``P_xy = Sx Sy^T + (F P_perp F^T + Q) H^T``, ``P_yy = Sy Sy^T + H (F P_perp F^T +
 Q) H^T + R`` (``H`` at the central point), ``K = Pi P_xy P_yy^{-1}``, ``x = mean + K (y -
 y_mean)``, ``P <- P - K P_yy K^T`` (a correction that has to be shortened to stay in the
@@ -81,12 +104,13 @@ battery packs, part 2", J. Power Sources 161 (2006) 1369-1384.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Generator, Mapping
 from typing import Any
 
 import numpy as np
 
-from .._checks import integer, real
+from .._checks import choice, integer, real
 from ..model.dfn import DFN
 from ..model.errors import ModelError
 from ..model.state import State
@@ -123,6 +147,27 @@ def run_steps(steps: PredictSteps, model: DFN, current: float, dt: float) -> Non
             res = []
     except StopIteration:
         pass
+
+
+def _truncated_moments(lo: float, hi: float) -> tuple[float, float, float, float] | None:
+    """``E[t^k]``, ``k = 1..4``, of a standard normal truncated to ``[-lo, hi]`` (``inf``:
+    no bound), by ``E[t^k] = (k - 1) E[t^(k-2)] + (a^(k-1) phi(a) - b^(k-1) phi(b)) / Z``;
+    None when the interval holds (almost) no mass."""
+    a, b = -lo, hi
+    Z = 0.5 * (math.erf(b / math.sqrt(2.0)) - math.erf(a / math.sqrt(2.0)))
+    if not Z > 1e-9:
+        return None
+
+    def edge(k: int) -> float:
+        ta = a ** (k - 1) * math.exp(-0.5 * a * a) if math.isfinite(a) else 0.0
+        tb = b ** (k - 1) * math.exp(-0.5 * b * b) if math.isfinite(b) else 0.0
+        return (ta - tb) / (Z * math.sqrt(2.0 * math.pi))
+
+    m1 = edge(1)
+    m2 = 1.0 + edge(2)
+    m3 = 2.0 * m1 + edge(3)
+    m4 = 3.0 * m2 + edge(4)
+    return m1, m2, m3, m4
 
 
 def _quadratic(g0, gp, gm, tp: float, tm: float):
@@ -167,6 +212,11 @@ class UKF(DFNFilter):
         direction where a point would leave the model's domain.
     max_iterations, iterate_tol
         Of the iterated EKF update used when :meth:`update` follows no :meth:`predict`.
+    domain : {"shrink", "truncate"}
+        Where a sigma point would leave the model's domain: its side's interval shrinks
+        (``"shrink"``, default) and, with ``"truncate"``, the direction's mean and spread
+        are also those of the prior restricted to the domain (the module docstring, "The
+        domain"; fixes the divergence from low SOC under fast charge).
 
     Raises
     ------
@@ -199,7 +249,9 @@ class UKF(DFNFilter):
         interval: float = 3.0**0.5,
         max_iterations: int = 5,
         iterate_tol: float = 0.5,
+        domain: str = "shrink",
     ) -> None:
+        self.domain = choice("domain", domain, ("shrink", "truncate"))
         self.n_directions = integer("n_directions", n_directions, lo=0, hi=64)
         self.interval = real("interval", interval, lo=0.0, lo_open=True, hi=10.0)
         self.max_iterations = integer("max_iterations", max_iterations, lo=1)
@@ -251,6 +303,28 @@ class UKF(DFNFilter):
             for j in range(k):
                 deflate(Q[:, j] / s)
         return np.column_stack(cols) if cols else np.zeros((P.shape[0], 0))
+
+    def _reach(self, st: State, e: np.ndarray, dz: np.ndarray, sg: float) -> float:
+        """The domain's bound along ``sg e`` in the units of ``t``: the largest ``t <=
+        interval`` (to 1 %) with ``st + sg t e`` inside it (0 below 1e-3)."""
+
+        def fits(t: float) -> bool:
+            try:
+                self._point_start(st, sg * t * e, sg * t * dz)
+                return True
+            except (ValueError, ModelError):
+                return False
+
+        hi, t = self.interval, 0.6 * self.interval
+        while not fits(t):
+            hi, t = t, 0.6 * t
+            if t < 1e-3:
+                return 0.0
+        lo = t
+        while hi - lo > 0.01 * lo:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+        return lo
 
     def _point_start(self, st: State, dx: np.ndarray, dz: np.ndarray) -> State:
         """The history-free start ``(x + dx, z + dz)`` of a sigma point's step (``ValueError``
@@ -307,11 +381,18 @@ class UKF(DFNFilter):
         ts = [[0.0, 0.0] for _ in range(r)]
         pts: list[list[np.ndarray | None]] = [[None, None] for _ in range(r)]
         pending: dict[tuple[int, int], State] = {}  # (direction, side) -> its start
+        h = self.interval
+        edges = [(math.inf, math.inf)] * r  # per direction, the domain's (+, -) bounds in t
         for j in range(r):
             for side in (0, 1):
-                ts[j][side], s = first_fit(j, side, self.interval)
+                ts[j][side], s = first_fit(j, side, h)
                 if s is not None:
                     pending[(j, side)] = s
+            if self.domain == "truncate" and min(ts[j]) < h:
+                edges[j] = tuple(
+                    self._reach(st, E[:, j], dZ[:, j], sg) if ts[j][k] < h else math.inf
+                    for k, sg in enumerate((1.0, -1.0))
+                )
         res = yield [st, *pending.values()]
         if isinstance(res[0], BaseException):
             raise res[0]
@@ -351,6 +432,19 @@ class UKF(DFNFilter):
             if a is None:  # no sigma point fits in the domain: this direction is linear
                 P_perp += np.outer(E[:, j], E[:, j])
                 continue
+            cut = b is not None and edges[j] != (math.inf, math.inf)
+            mom = _truncated_moments(edges[j][1], edges[j][0]) if cut else None
+            if mom is not None:
+                # the quadratic's moments over the prior restricted to the domain
+                m1, m2, m3, m4 = mom
+                c11, c12, c22 = m2 - m1 * m1, m3 - m1 * m2, m4 - m2 * m2
+                if c11 > 0.0:
+                    mean += a * m1 + b * m2
+                    l11 = math.sqrt(c11)
+                    l21 = c12 / l11
+                    S.append(l11 * a + l21 * b)
+                    S.append(math.sqrt(max(c22 - l21 * l21, 0.0)) * b)
+                    continue
             S.append(a)
             if b is not None:
                 mean += b
