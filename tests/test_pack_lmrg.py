@@ -116,9 +116,10 @@ def worst_margins(env, steps, action):
 @pytest.mark.parametrize("control", ["current", "power"])
 def test_governed_pack_lmrg_keeps_every_cell_within_its_limits(control):
     """2s2p with a spread, charged at 12C (or its power) from SOC 0.3 for 40 s: the LMRG
-    cuts every period and no cell's margin of any constraint falls below zero (the smallest,
-    theta_n_xLn_max, is 0.0011 with current and 0.0065 with power control; eta_sr_min's
-    1.2 mV and 9.8 mV)."""
+    (re-linearising after the jumps, 16 and 9 of the 40 calls) cuts every period and no
+    cell's margin of any constraint falls below zero (the smallest, theta_n_xLn_max, is
+    0.0011 with current and 0.0064 with power control; eta_sr_min's 4.8 mV and 15.8 mV;
+    without re-linearisation 0.0011, 0.0065, 1.2 mV, 9.8 mV)."""
     kw = {"n_series": 2, "n_parallel": 2, "spread": SPREAD, "soc_spread": 0.01,
           "c_rate_range": (-12.0, 3.0), "control": control}  # fmt: skip
     env = GovernedPackEnv(gym.make(ID, **kw), "lmrg")
