@@ -713,7 +713,9 @@ def charges_main(args) -> None:
 
 
 #: extra env arguments of :func:`batch_benchmark`'s governed envs, per filter
-BATCH_ENV_KW: dict[str, dict] = {"UKF": {"initial_soc": (0.45, 0.65)}}
+BATCH_ENV_KW: dict[str, dict] = {"UKF": {"initial_soc": (0.3, 0.5)}}
+#: estimator options of :func:`batch_benchmark`'s governed envs, per filter
+BATCH_ESTIMATOR_KW: dict[str, dict] = {"UKF": {"domain": "truncate"}}
 
 
 def batch_benchmark(
@@ -744,12 +746,13 @@ def batch_benchmark(
     ----------
     filters : sequence of {"EKF", "UKF"}
         The filters to time (each with its batched form). The UKF's envs start from SOC
-        in (0.45, 0.65) (:data:`BATCH_ENV_KW`): from the task's default (0.2, 0.5), and
-        from (0.3, 0.5), some cell's single UKF diverged (seed 3 of (0.3, 0.5): estimate
-        0.12 +- 0.022 at a true SOC of 0.33 after 10 s of a 3.6C charge) and its prediction
-        left the model's domain within 20 steps (raised in both envs alike); none of 64
-        seeds did from (0.45, 0.65). An env run that fails is timed up to its failure
-        (``"failed"``).
+        in (0.3, 0.5) (:data:`BATCH_ENV_KW`; the envs' default is (0.2, 0.5)), with
+        ``UKF(domain="truncate")`` (:data:`BATCH_ESTIMATOR_KW`). With the default
+        ``domain="shrink"`` they had to start from (0.45, 0.65): from (0.3, 0.5) some
+        cell's UKF diverged (seed 3: estimate 0.12 +- 0.022 at a true SOC of 0.33 after
+        10 s of a 3.6C charge, then a prediction outside the model's domain; the cause is
+        in :mod:`battery_env.estimation.ukf`, "The domain"). An env run that fails is
+        timed up to its failure (``"failed"``).
     on_row : callable, optional
         ``on_row(section, kind, n, row)`` after each row (``section``: "filters", "envs").
     batch_threads : int, optional
@@ -824,12 +827,14 @@ def batch_benchmark(
 
             kw = {"sensor": sensor, "max_c_rate": 4.0, **BATCH_ENV_KW.get(kind, {})}
             env_id = "battery_env/FastCharge-v0"
-            est = single_cls if batch_threads is None else functools.partial(
-                batch_cls, batch_threads=batch_threads)  # fmt: skip
+            opts = BATCH_ESTIMATOR_KW.get(kind, {})
+            single_est = functools.partial(single_cls, **opts) if opts else single_cls
+            est = single_est if batch_threads is None else functools.partial(
+                batch_cls, batch_threads=batch_threads, **opts)  # fmt: skip
             nat = GovernedVectorEnv(gym.make_vec(env_id, num_envs=n, **kw), BatchMRG,
                                     estimator=est, backoff=backoff)  # fmt: skip
 
-            def make(kw=kw, env_id=env_id, est=single_cls):
+            def make(kw=kw, env_id=env_id, est=single_est):
                 return GovernorWrapper(gym.make(env_id, **kw), MRG, estimator=est,
                                        backoff=backoff)  # fmt: skip
 
