@@ -7,14 +7,18 @@ Usage::
     python scripts/bench_pack_governors.py --lmrg [--target 0.8] [--out FILE.md]
 
 ``--lmrg``: for each pack (2s2p and 4s3p, the spread below), a governed fast charge from
-mean SOC 0.2 to ``--target`` at a 10C pack reference, once under
-``GovernedPackEnv(env, "mrg")`` (:class:`~governors.batch.PackMRG`) and once under
-``GovernedPackEnv(env, "lmrg")`` (:class:`~governors.pack_lmrg.PackLMRG`), both 5 s horizon,
-interleaved in one process after an untimed warm-up: the wall time per governed step (the
-governor's call and the pack's period), their ratio, the simulated charge time to the
-target, the smallest margin of any cell over the charge (a negative one is a violation) and
-the share of periods the governor cut; then the same for ``GovernedPackVectorEnv`` of 16
-packs with ``"mrg"`` and ``"lmrg"`` (``--steps`` steps of random references, pack-steps/s).
+mean SOC 0.2 (at rest) to ``--target`` at a 10C pack reference, under
+``GovernedPackEnv(env, "mrg")`` (:class:`~governors.batch.PackMRG`), under
+``GovernedPackEnv(env, "lmrg")`` (:class:`~governors.pack_lmrg.PackLMRG`, re-linearising
+after large current changes, its default) and under ``PackLMRG(env, relinearize=None)``
+(``lmrg, no re-lin.``: always at the previous state, as the paper's LMRG and as the pack
+LMRG was before), all 5 s horizon, one after the other in one process after an untimed
+warm-up: the wall time per governed step (the governor's call and the pack's period), the
+ratio to the MRG's, the ``beta`` of the first step (from rest), the simulated charge time
+to the target, the smallest margin of any cell over the charge (a negative one is a
+violation) and the share of periods the governor cut; then the same for
+``GovernedPackVectorEnv`` of 16 packs with ``"mrg"`` and ``"lmrg"`` (``--steps`` steps of
+random references, pack-steps/s).
 
 For each (number of packs, configuration), side by side in one run:
 ``GovernedPackVectorEnv(gym.make_vec("battery_env/Pack-v0", num_envs=N))`` (the batched pack
@@ -51,6 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import battery_env  # noqa: E402,F401  (registers the ids)
 from governors.batch import GovernedPackEnv  # noqa: E402
 from governors.batch_pack import GovernedPackVectorEnv  # noqa: E402
+from governors.pack_lmrg import PackLMRG  # noqa: E402
 
 ID = "battery_env/Pack-v0"
 CASES = ((16, 2, 2), (16, 4, 3))
@@ -126,6 +131,12 @@ def bench(
 
 
 LMRG_CASES = ((2, 2), (4, 3))
+#: The governors of ``--lmrg``'s charges (names, or factories of GovernedPackEnv).
+GOVERNORS = {
+    "mrg": "mrg",
+    "lmrg": "lmrg",
+    "lmrg, no re-lin.": lambda env: PackLMRG(env, relinearize=None),
+}
 
 
 def charge(series: int, parallel: int, governor: str, target: float) -> dict[str, float]:
@@ -138,16 +149,19 @@ def charge(series: int, parallel: int, governor: str, target: float) -> dict[str
         "c_rate_range": (-10.0, 10.0),
         "target_soc": target,
     }
-    env = GovernedPackEnv(gym.make(ID, **kw), governor)
+    gov = GOVERNORS[governor]
+    env = GovernedPackEnv(gym.make(ID, **kw), gov)
     env.reset(seed=0, options={"soc": 0.2})
     a = np.array([-1.0], np.float32)
     worst, name, cut, n, wall = np.inf, "", 0, 0, 0.0
     done = False
+    beta0 = None
     while not done:
         t0 = time.perf_counter()
         _, _, term, trunc, info = env.step(a)
         wall += time.perf_counter() - t0
         n += 1
+        beta0 = info["beta"] if beta0 is None else beta0
         cut += info["beta"] < 1.0
         for c, v in info["cell_margins"].items():
             if float(v.min()) < worst:
@@ -160,6 +174,7 @@ def charge(series: int, parallel: int, governor: str, target: float) -> dict[str
         "worst_name": name,
         "cut": cut / n,
         "reason": info["termination_reason"],
+        "beta0": beta0,
     }
 
 
@@ -183,19 +198,20 @@ def vector_rate(n: int, governor: str, steps: int) -> float:
 def compare_lmrg(target: float, steps: int) -> list[str]:
     """The pack LMRG against the pack MRG (see the module docstring); markdown lines."""
     lines = [
-        "| pack | governor | ms per governed step | MRG / LMRG time | charge 0.2 -> "
-        f"{target:g} [s] | smallest cell margin (constraint) | periods cut |",
-        "|---|---|---:|---:|---:|---|---:|",
+        "| pack | governor | ms per governed step | MRG / this time | beta of the first step "
+        f"| charge 0.2 -> {target:g} [s] | smallest cell margin (constraint) | periods cut |",
+        "|---|---|---:|---:|---:|---:|---|---:|",
     ]
     for s, p in LMRG_CASES:
-        charge(s, p, "lmrg", 0.21)  # warm-up (compilation, first calls)
-        charge(s, p, "mrg", 0.21)
-        res = {g: charge(s, p, g, target) for g in ("mrg", "lmrg")}
+        for g in GOVERNORS:  # warm-up (compilation, first calls)
+            charge(s, p, g, 0.21)
+        res = {g: charge(s, p, g, target) for g in GOVERNORS}
         for g, r in res.items():
             ratio = res["mrg"]["ms"] / r["ms"]
             lines.append(
-                f"| {s}s{p}p | {g} | {r['ms']:.1f} | {ratio:.1f}x | {r['t_charge']:.0f} "
-                f"| {r['worst']:.2e} ({r['worst_name']}) | {100 * r['cut']:.0f} % |"
+                f"| {s}s{p}p | {g} | {r['ms']:.1f} | {ratio:.1f}x | {r['beta0']:.3f} "
+                f"| {r['t_charge']:.0f} | {r['worst']:.2e} ({r['worst_name']}) "
+                f"| {100 * r['cut']:.0f} % |"
             )
             print(lines[-1], flush=True)
     lines += ["", "| packs (2s2p) | governor | pack-steps/s | ratio |", "|---:|---|---:|---:|"]
