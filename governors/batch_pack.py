@@ -395,6 +395,9 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
     env truncates there (``gym.make_vec`` passes the id's 3600), while ``GovernedPackEnv``
     steps the bare pack below ``gym.make``'s ``TimeLimit``, which then never counts.
 
+    ``gym.make_vec("battery_env/GovernedPack-v0", num_envs=N, governor="lmrg", ...)`` (the
+    registered governed pack, :mod:`governors.pack_env`) builds it on a new pack vector env.
+
     Parameters
     ----------
     env : PackVectorEnv
@@ -515,7 +518,7 @@ class GovernedPackVectorEnv(gym.vector.VectorWrapper):
             self.governor.reset(resetting)
         if self._linear:  # every pack's cells predicted in one compiled call, then the steps
             states = [envs[k].state for k in run]
-            lin = self.governor(states, [refs[k] for k in run], packs=run) if run else []
+            lin = self.governor(states, [refs[k] for k in run], packs=run)  # [] if none
             gens = {k: self._governed(k, refs[k], r) for k, r in zip(run, lin, strict=True)}
         else:
             gens = {k: self._governed(k, refs[k]) for k in run}
