@@ -20,13 +20,19 @@ the matrix (:mod:`~battery_env.model.condensed`; :func:`newton_step_keep` is it 
 banded matrix). With ``meta[KEEP_EARLY]`` set it also stops on a correction whose estimated
 error (``rate / (1 - rate) |d|``, the first correction from a kept matrix with the matrix's
 last measured rate, at least :data:`RATE_FLOOR`) is below tolerance, without the residual at
-the new point (one assembly per solve less; the long steps set it).
+the new point (one assembly per solve less; the long steps set it). That early stop's test
+takes the pore-wall fluxes (the last ``Ne`` unknowns) to ``meta[KEEP_JTOL]`` times the
+tolerance (the long steps' checked steps: 10, :data:`~battery_env.model.longstep.FLUX_TOL_FACTOR`;
+0 or 1: every unknown to the tolerance): they dominate the scaled corrections (on chen2020's
+1C discharge the largest scaled correction is a flux in 95 % of the iterations) but are
+algebraic unknowns that neither the long steps' error test nor the terminal voltage reads.
 :func:`checked_step` (predictor, step, error norm) and :func:`bdf_step_call` (a step of
 ``DFN._bdf_step``) are the long steps' entry points.
 
 ``meta`` holds, at the ``KEEP_*`` positions: whether ``keep`` holds a factorisation, its
 ``gam`` and bordered-system denominator, running counts of factorisations, iterations and
-residual assemblies (for profiles), the last contraction rate and the early-stop switch.
+residual assemblies (for profiles), the last contraction rate, the early-stop switch and the
+early stop's flux tolerance factor.
 """
 
 from __future__ import annotations
@@ -51,6 +57,10 @@ from .kernel import (
 KEEP_VALID, KEEP_GAM, KEEP_DEN, KEEP_NFAC, KEEP_NITER, KEEP_NRES, KEEP_NCALL = range(7)
 #: the last contraction rate measured with the kept matrix, and the early-stop switch
 KEEP_RATE, KEEP_EARLY = 7, 8
+#: with early stops: the stopping test's tolerance on the pore-wall fluxes is this multiple
+#: of the other unknowns' (0 or 1: the same; ``inf``: fluxes not tested; see
+#: :func:`newton_cond`)
+KEEP_JTOL = 9
 #: the first correction from a kept matrix is taken as converged when its error estimated
 #: with the matrix's last contraction rate, at least this, is below tolerance (a rate
 #: measured near convergence of a full Newton is far below the simplified iteration's)
@@ -131,6 +141,9 @@ def _attempt(
     pu = np.full((2, Ne if project else 0), np.nan)
     meta[KEEP_NCALL] += 1.0
     early = meta[KEEP_EARLY] > 0.0 and not project
+    # the early stop's convergence norm: the flux unknowns (the last Ne) weighted by jw
+    jw = 1.0 / meta[KEEP_JTOL] if meta[KEEP_JTOL] > 1.0 else 1.0
+    j0 = n - Ne
     rate_now = -1.0
 
     def assemble_at(yy, RR, WW, jac):
@@ -153,6 +166,7 @@ def _attempt(
         refactor = False
     refreshed = False
     prev = -1.0
+    prev_c = -1.0
     status = 4
     its = max_iter
     for it in range(max_iter):
@@ -170,19 +184,25 @@ def _attempt(
             refactor = False
             refreshed = True
             prev = -1.0
+            prev_c = -1.0
         _cd.solve(Wf, ipiv, den, kd, cond, thermal, R, d, rb, tp)
         unorm = 0.0
+        cnorm = 0.0
         for k in range(n):
             if not np.isfinite(d[k]):
                 return 2, it, -1, 0.0
             a = abs(d[k]) * inv_scale[k]
             if a > unorm:
                 unorm = a
+            if k >= j0:
+                a *= jw
+            if a > cnorm:
+                cnorm = a
         if early:  # stop on the correction, without the residual at the new point
-            r = unorm / prev if prev > 0.0 else -1.0
+            r = cnorm / prev_c if prev_c > 0.0 else -1.0
             if it == 0 and reuse and meta[KEEP_RATE] > 0.0:  # the kept matrix's last rate
                 r = max(meta[KEEP_RATE], RATE_FLOOR)
-            if unorm < tol or (r > 0.0 and r < 1.0 and r / (1.0 - r) * unorm < tol):
+            if cnorm < tol or (r > 0.0 and r < 1.0 and r / (1.0 - r) * cnorm < tol):
                 for k in range(n):
                     y[k] -= d[k]
                 rate_now = r
@@ -242,6 +262,7 @@ def _attempt(
         if unorm > far:
             refactor = True
         prev = unorm
+        prev_c = cnorm
     meta[KEEP_NITER] += its
     if status != 0:
         return status, its, -1, 0.0

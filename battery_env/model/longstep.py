@@ -55,12 +55,31 @@ within 0.4 s of the 1 s-stepped crossing (tests/test_long_steps.py). The next st
 ``h * 0.9 err^(-0.7/3) err_prev^(0.4/3)`` (a PI controller), between 0.2 h and 2 h (a growth
 of at most 2 keeps BDF2's step ratio inside its zero-stable range), not growing right after a
 rejection, and capped by ``max_step``; a rejected step is retried shorter by
-``0.9 err^(-1/3)`` (0.2x to 0.9x). Newton solves the checked steps to
+``0.9 err^(-1/3)`` (0.2x to 0.9x). The steps of a 1C segment's first minutes are held by
+the error test (mostly its voltage row), not by the growth limit: on chen2020's discharge
+the error stays near the controller's fixed point ``0.9^(3 / 0.3) = 0.35`` and the step grows
+5-20 % per step from 2 s at 8 s to 40 s at 260 s; an integral controller (``KI = 1, KP = 0``)
+or ``KI, KP = 0.8, 0.3`` took 5-14 % fewer accepted steps over chen2020 and marquis2019's
+1C charges and discharges but more rejections and Newton iterations per step (no less CPU)
+and up to 0.64 mV (chen2020's charge, 0.27 mV now). Newton solves the checked steps to
 ``max(newton_tol, 0.1 rtol)`` (its error at most a tenth of the local error allowed, as
 CVODE's default nonlinear-convergence coefficient; 1e-2 rtol before: on chen2020's 1C
 discharge 30 % more iterations, its largest voltage difference from 1 s stepping 0.183 mV
 against 0.181 mV now; every set within 0.69 mV of 1 s stepping either way, the paper set's
-discharge 0.52 -> 0.69 mV the largest change), first without
+discharge 0.52 -> 0.69 mV the largest change); on the compiled engine and isothermal models
+Newton's early stop tests the pore-wall fluxes to 10x that tolerance
+(:data:`FLUX_TOL_FACTOR`: algebraic
+unknowns that neither the error test nor the voltage reads, scaled by the 1C flux, they
+were the largest scaled correction in 95 % of the iterations of chen2020's 1C discharge and
+held most steps to a second or third iteration): there 217 -> 157 Newton iterations, 222 ->
+163 residual assemblies, 38 -> 31 factorisations, 1.26x less CPU (chen2020 charge 1.05x,
+marquis2019 1.13x / 1.09x; interleaved with ``FLUX_TOL_FACTOR = 1`` in one process), every
+isothermal set and case within 0.6 mV of 1 s stepping (paper 0.69 -> 0.60 mV, prada2013's
+discharge 0.32 -> 0.52, chen2020's charge 0.27 -> 0.34, marquis2019's 0.13 -> 0.10); with
+the thermal model too it held every case within 0.68 mV, but the heat source reads the
+fluxes and the paper cell's temperature after 600 s at 1C moved 0.17 mK from the NumPy
+engine's (0.002 mK with the fluxes at the tolerance), so thermal models test them alike.
+Newton runs first without
 the compiled engine's flux projection (it globalises Newton for Pade particles at extreme
 currents, but stops steps of minutes from converging), then with it. On the compiled engine
 the whole loop of internal steps runs in one kernel call (:mod:`~battery_env.model.segment`;
@@ -94,8 +113,11 @@ it holds. When the smallest watched margin turns negative (or NaN) between two a
 points, the crossing is located by re-stepping from the last feasible point (Illinois regula
 falsi on that margin as a function of the step length, bisection when the bracket does not
 halve in three trials) until the bracket is at most ``event_tol`` seconds wide (default
-0.01 s). The segment ends at the bracket's feasible end: every watched margin is ``>= 0``
-there and the crossing lies at most ``event_tol`` later. Margins are only looked at on
+0.01 s), then once more when the secant through the bracket's ends puts the crossing more than
+a tenth of that after its feasible end (:data:`POLISH_FRACTION`: the end voltage then does not
+depend on where the bracket happened to close, up to 0.02 mV on chen2020's cut-off slope). The
+segment ends at the bracket's feasible end: every watched margin is ``>= 0`` there and the
+crossing lies at most ``event_tol`` later. Margins are only looked at on
 accepted points, so an excursion shorter than one internal step can be missed: bound the
 internal step with ``max_step`` when that matters.
 """
@@ -146,6 +168,16 @@ KI, KP = 0.7, 0.4
 #: ``newton_tol`` if larger), a tenth of the local error the step is allowed (CVODE's
 #: default; 1e-2 before, 1e-4 before the kept factorisation).
 NEWTON_TOL_FACTOR = 1e-1
+#: Newton's early stop on the checked internal steps of isothermal models tests the pore-wall
+#: fluxes (algebraic unknowns, scaled by the 1C flux, that neither the error test nor the
+#: voltage reads) to this multiple of its tolerance, every other unknown to the tolerance
+#: (:data:`~battery_env.model.kernel_reuse.KEEP_JTOL`; 1: all alike, the rule before and
+#: that of thermal models).
+FLUX_TOL_FACTOR = 10.0
+#: Event location: once the bracket is at most ``event_tol`` wide, one more re-step when the
+#: secant through its ends puts the crossing more than this fraction of ``event_tol`` after
+#: its feasible end.
+POLISH_FRACTION = 0.1
 #: Event location: most re-steps before giving up on a bracket width.
 MAX_EVENT_ITERATIONS = 60
 #: Keep the factorised Newton matrix across a segment's internal steps (compiled engine,
@@ -402,6 +434,8 @@ def integrate(
     if keep is None:
         keep = _new_keep(model)
     if keep is not None:  # compiled: the whole loop in one kernel call
+        # the checked steps' Newton tests the fluxes looser (isothermal; not the first step)
+        keep.meta[_kr.KEEP_JTOL] = 1.0 if model._engine.thermal else FLUX_TOL_FACTOR
         fast = _FastStep(model, norm, keep, newton_tol, rtol / vtol)
         return _compiled_loop(
             model, s, current, t_end, rtol, max_step, ev, rows, record, (ts, xs, tz, zs), h,
@@ -747,7 +781,19 @@ def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n
     s_lo, vec_lo, vec_hi = a, va, vb
     side = n_event = 0
     width = hi - lo
-    while hi - lo > tol and n_event < MAX_EVENT_ITERATIONS:
+    g_lo, g_hi = ga, gb  # the margins at the ends (ga, gb: Illinois' weights)
+    polish = True  # one more step when the crossing is estimated far from the feasible end
+
+    def far_from_lo() -> bool:
+        if not (np.isfinite(g_hi) and g_lo > 0.0):
+            return False
+        return (hi - lo) * g_lo / (g_lo - g_hi) > POLISH_FRACTION * tol
+
+    while n_event < MAX_EVENT_ITERATIONS:
+        if hi - lo <= tol:
+            if not (polish and far_from_lo()):
+                break
+            polish = False
         stalled = n_event % 3 == 2 and hi - lo > 0.5 * width  # not halved in three
         if n_event % 3 == 2:
             width = hi - lo
@@ -770,12 +816,12 @@ def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n
         except (ModelError, NewtonFailure):  # no step there: treat as past the event
             s, vec, g = None, None, -np.inf
         if g >= 0.0:
-            lo, ga, s_lo, vec_lo = tau, g, model._trusted(s), vec
+            lo, ga, g_lo, s_lo, vec_lo = tau, g, g, model._trusted(s), vec
             if side == 1:
                 gb *= 0.5  # Illinois: halve the retained end
             side = 1
         else:
-            hi, gb = tau, g
+            hi, gb, g_hi = tau, g, g
             if vec is not None:
                 vec_hi = vec
             if side == -1:
