@@ -20,7 +20,7 @@ its SOC window (it starts at the window's lower end, 15.1 %), and its 1C dischar
 > 2.8 V; 1 s stepping alike), so it is run to the paper's constraint theta_p_xL <= 0.99
 as well as the voltage cut-off.
 
-    PYTHONPATH=. python scripts/bench_long_steps.py [--sets paper chen2020] [--passes 5]
+    PYTHONPATH=. python scripts/bench_long_steps.py [--sets paper chen2020] [--passes 5] [--trace]
 """
 
 from __future__ import annotations
@@ -100,7 +100,9 @@ def _dv(seg, v):
     return float(np.max(dev)) * 1e3, (float(np.max(dev[:-1])) * 1e3 if dev.size > 1 else 0.0)
 
 
-def run(sets: list[str], passes: int, thermals: list[bool], compare_vtol: bool) -> list[dict]:
+def run(
+    sets: list[str], passes: int, thermals: list[bool], compare_vtol: bool, trace: bool = False
+) -> list[dict]:
     rows = []
     for name in sets:
         for thermal in thermals:
@@ -186,6 +188,9 @@ def run(sets: list[str], passes: int, thermals: list[bool], compare_vtol: bool) 
                     + str(counts),
                     flush=True,
                 )
+                if trace:  # where the internal steps go
+                    h = np.diff(seg.trajectory["time"])
+                    print("    h [s]: " + " ".join(f"{x:.3g}" for x in h), flush=True)
     return rows
 
 
@@ -201,6 +206,18 @@ def main(argv: list[str] | None = None) -> None:
         help="also time the long steps without the voltage row (vtol = inf), interleaved",
     )
     ap.add_argument(
+        "--flux-tol-factor",
+        type=float,
+        default=_ls.FLUX_TOL_FACTOR,
+        help="longstep.FLUX_TOL_FACTOR (isothermal models: the pore-wall fluxes' Newton "
+        "stopping tolerance / the others'; 1: all alike)",
+    )
+    ap.add_argument(
+        "--trace",
+        action="store_true",
+        help="also print every internal step length [s] of the long steps",
+    )
+    ap.add_argument(
         "--newton-tol-factor",
         type=float,
         default=_ls.NEWTON_TOL_FACTOR,
@@ -210,12 +227,17 @@ def main(argv: list[str] | None = None) -> None:
     if not 0.0 < args.newton_tol_factor <= 1.0:
         ap.error("--newton-tol-factor must be in (0, 1]")
     _ls.NEWTON_TOL_FACTOR = args.newton_tol_factor
+    if not args.flux_tol_factor >= 1.0:
+        ap.error("--flux-tol-factor must be >= 1")
+    _ls.FLUX_TOL_FACTOR = args.flux_tol_factor
     unknown = [s for s in args.sets if s not in params.available()]
     if unknown:
         ap.error(f"--sets: unknown {unknown}; known: {params.available()}")
     if args.passes < 1:
         ap.error("--passes must be >= 1")
-    rows = run(args.sets, args.passes, [t == "on" for t in args.thermal], args.compare_vtol)
+    rows = run(
+        args.sets, args.passes, [t == "on" for t in args.thermal], args.compare_vtol, args.trace
+    )
     worst = max(r["dv_mv"] for r in rows)
     before = max(r["dv_mv_before_event"] for r in rows)
     print(
