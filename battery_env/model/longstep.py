@@ -72,8 +72,9 @@ Newton's early stop tests the pore-wall fluxes to 10x that tolerance
 unknowns that neither the error test nor the voltage reads, scaled by the 1C flux, they
 were the largest scaled correction in 95 % of the iterations of chen2020's 1C discharge and
 held most steps to a second or third iteration): there 217 -> 157 Newton iterations, 222 ->
-163 residual assemblies, 38 -> 31 factorisations, 1.26x less CPU (chen2020 charge 1.05x,
-marquis2019 1.13x / 1.09x; interleaved with ``FLUX_TOL_FACTOR = 1`` in one process), every
+163 residual assemblies, 38 -> 31 factorisations, 1.25x less CPU (chen2020's charge 1.04x,
+marquis2019's discharge and charge 1.04-1.13x; interleaved with ``FLUX_TOL_FACTOR = 1`` in
+one process, two runs of 9 and 11 pairs), every
 isothermal set and case within 0.6 mV of 1 s stepping (paper 0.69 -> 0.60 mV, prada2013's
 discharge 0.32 -> 0.52, chen2020's charge 0.27 -> 0.34, marquis2019's 0.13 -> 0.10); with
 the thermal model too it held every case within 0.68 mV, but the heat source reads the
@@ -114,8 +115,9 @@ points, the crossing is located by re-stepping from the last feasible point (Ill
 falsi on that margin as a function of the step length, bisection when the bracket does not
 halve in three trials) until the bracket is at most ``event_tol`` seconds wide (default
 0.01 s), then once more when the secant through the bracket's ends puts the crossing more than
-a tenth of that after its feasible end (:data:`POLISH_FRACTION`: the end voltage then does not
-depend on where the bracket happened to close, up to 0.02 mV on chen2020's cut-off slope). The
+a tenth of that after its feasible end (:data:`POLISH_FRACTION`; without it the end voltage
+depended on where the bracket happened to close: up to 0.02 mV above the cut-off on
+chen2020's slope, 10 uV at most now on chen2020's and marquis2019's 1C discharges). The
 segment ends at the bracket's feasible end: every watched margin is ``>= 0`` there and the
 crossing lies at most ``event_tol`` later. Margins are only looked at on
 accepted points, so an excursion shorter than one internal step can be missed: bound the
