@@ -18,8 +18,9 @@ tests/test_long_steps.py). Closed-loop steps never do: they stay bit-identical.
 :class:`~battery_env.model.condensed.Condensation`: the particle unknowns condensed out of
 the matrix (:mod:`~battery_env.model.condensed`; :func:`newton_step_keep` is it with the full
 banded matrix). With ``meta[KEEP_EARLY]`` set it also stops on a correction whose estimated
-error (``rate / (1 - rate) |d|``, the first correction from a kept matrix with the matrix's
-last measured rate, at least :data:`RATE_FLOOR`) is below tolerance, without the residual at
+error (``rate / (1 - rate) |d|``, the first correction with the last measured rate, at
+least :data:`RATE_FLOOR`, from a kept matrix or a fresh one, which contracts no slower) is
+below tolerance, without the residual at
 the new point (one assembly per solve less; the long steps set it). That early stop's test
 takes the pore-wall fluxes (the last ``Ne`` unknowns) to ``meta[KEEP_JTOL]`` times the
 tolerance (the long steps' checked steps: 10, :data:`~battery_env.model.longstep.FLUX_TOL_FACTOR`;
@@ -61,9 +62,11 @@ KEEP_RATE, KEEP_EARLY = 7, 8
 #: of the other unknowns' (0 or 1: the same; ``inf``: fluxes not tested; see
 #: :func:`newton_cond`)
 KEEP_JTOL = 9
-#: the first correction from a kept matrix is taken as converged when its error estimated
-#: with the matrix's last contraction rate, at least this, is below tolerance (a rate
-#: measured near convergence of a full Newton is far below the simplified iteration's)
+#: the first correction (from a kept matrix, or a fresh one: before, only a kept one's) is
+#: taken as converged when its error estimated with the last contraction rate measured, at
+#: least this, is below tolerance (a rate measured near convergence of a full Newton is far
+#: below the simplified iteration's; a fresh matrix's first correction is a full Newton
+#: step, measured contracting by 0.001-0.02 on chen2020's 1C discharge)
 RATE_FLOOR = 0.1
 KEEP_META = 10
 #: defaults: reuse a matrix while ``|gam / gam_f - 1| <= GAM_TOL``; refactorise when the
@@ -200,8 +203,8 @@ def _attempt(
                 cnorm = a
         if early:  # stop on the correction, without the residual at the new point
             r = cnorm / prev_c if prev_c > 0.0 else -1.0
-            if it == 0 and reuse and meta[KEEP_RATE] > 0.0:  # the kept matrix's last rate
-                r = max(meta[KEEP_RATE], RATE_FLOOR)
+            if it == 0 and meta[KEEP_RATE] > 0.0:  # the last rate measured (a kept matrix's
+                r = max(meta[KEEP_RATE], RATE_FLOOR)  # or a fresh one, no worse than it)
             if cnorm < tol or (r > 0.0 and r < 1.0 and r / (1.0 - r) * cnorm < tol):
                 for k in range(n):
                     y[k] -= d[k]

@@ -71,12 +71,13 @@ Newton's early stop tests the pore-wall fluxes to 10x that tolerance
 (:data:`FLUX_TOL_FACTOR`: algebraic
 unknowns that neither the error test nor the voltage reads, scaled by the 1C flux, they
 were the largest scaled correction in 95 % of the iterations of chen2020's 1C discharge and
-held most steps to a second or third iteration): there 217 -> 157 Newton iterations, 222 ->
-163 residual assemblies, 38 -> 31 factorisations, 1.25x less CPU (chen2020's charge 1.04x,
+held most steps to a second or third iteration): there 217 -> 158 Newton iterations, 222 ->
+164 residual assemblies, 38 -> 31 factorisations, 1.25x less CPU (chen2020's charge 1.04x,
 marquis2019's discharge and charge 1.04-1.13x; interleaved with ``FLUX_TOL_FACTOR = 1`` in
 one process, two runs of 9 and 11 pairs), every
 isothermal set and case within 0.6 mV of 1 s stepping (paper 0.69 -> 0.60 mV, prada2013's
-discharge 0.32 -> 0.52, chen2020's charge 0.27 -> 0.34, marquis2019's 0.13 -> 0.10); with
+discharge 0.32 -> 0.52, chen2020's charge 0.27 -> 0.34, marquis2019's 0.13 -> 0.10;
+0.61 mV at most with the first-correction rule above); with
 the thermal model too it held every case within 0.68 mV, but the heat source reads the
 fluxes and the paper cell's temperature after 600 s at 1C moved 0.17 mK from the NumPy
 engine's (0.002 mK with the fluxes at the tolerance), so thermal models test them alike.
@@ -90,7 +91,11 @@ of a segment and reused while the BDF coefficient stays within 30 %
 (:mod:`~battery_env.model.condensed`: chen2020's 490 banded unknowns of bandwidth 17 + 16
 become 130 of 5 + 4 and 30 tridiagonal blocks), and Newton stops on a correction whose
 estimated error is below tolerance without evaluating the residual at the new point (the
-first correction from a kept matrix estimated with its last contraction rate, at least 0.1).
+first correction, from the kept matrix or a fresh one, estimated with the last contraction
+rate measured, at least 0.1; before, only from a kept one: on chen2020's 1C discharge, with
+the fluxes' rule above, 158 -> 146 iterations, 164 -> 151 assemblies, 31 -> 30
+factorisations, every set within 0.69 mV of 1 s stepping, prada2013's discharge 0.52 ->
+0.61 mV the largest change).
 Measured on full 1C discharges and charges (``scripts/bench_long_steps.py``, interleaved in
 one process): chen2020 (491 unknowns) 2.7-3.0x, marquis2019 2.0-2.1x, fastdfn 2.1-2.5x and
 prada2013 2.7-3.2x less CPU than a fresh factorisation in every solve, the former Newton
@@ -190,7 +195,7 @@ REUSE_FACTORISATION = True
 #: out (:mod:`~battery_env.model.condensed`); False: the full banded LU (for comparisons).
 CONDENSE = True
 #: Stop Newton on a correction whose estimated error is below tolerance, without the residual
-#: at the new point (the kept matrix's last contraction rate estimates the first one's).
+#: at the new point (the last contraction rate measured estimates the first one's).
 EARLY_STOP = True
 
 _NAMES = tuple(SCALAR_OUTPUTS)
