@@ -70,3 +70,13 @@ def test_event_lands_on_the_cut_off(name):
     seg = m.simulate_until(m.initial_state(soc=1.0), m.one_c, 20000.0, stop="voltage")
     assert seg.event == "voltage_min"
     assert 0.0 <= seg.outputs.voltage - m.params.v_min < 1e-5
+
+
+def test_event_location_first_trial_is_the_quadratic_zero():
+    """The first re-step of the event location aims at the zero of the quadratic through the
+    last three margins: g = 1 - t^2 at t = -1, 0, 2 gives 1 exactly; without a zero in the
+    bracket (or a NaN margin) the regula falsi trial is kept."""
+    root = longstep._quadratic_root(0.0, -1.0)
+    assert abs(root(1.0, -3.0, 2.0, 0.5) - 1.0) < 1e-14
+    assert root(1.0, 0.5, 2.0, 0.7) == 0.7  # zeros at -1 and 2.4, none in (0, 2)
+    assert longstep._quadratic_root(np.nan, -1.0)(1.0, -3.0, 2.0, 0.5) == 0.5
