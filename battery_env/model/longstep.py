@@ -120,14 +120,14 @@ points, the crossing is located by re-stepping from the last feasible point (Ill
 falsi on that margin as a function of the step length, the first trial at the zero of the
 quadratic through the margins at the last three accepted points when there are three: 71
 instead of 80 re-steps over the 18 cases of ``scripts/bench_long_steps.py``; bisection when
-the bracket does not halve in three trials) until the bracket is at most ``event_tol`` seconds wide (default
-0.01 s), then once more when the secant through the bracket's ends puts the crossing more than
-a tenth of that after its feasible end (:data:`POLISH_FRACTION`; without it the end voltage
-depended on where the bracket happened to close: up to 0.02 mV above the cut-off on
-chen2020's slope, 10 uV at most now on chen2020's and marquis2019's 1C discharges). The
-segment ends at the bracket's feasible end: every watched margin is ``>= 0`` there and the
-crossing lies at most ``event_tol`` later. Margins are only looked at on
-accepted points, so an excursion shorter than one internal step can be missed: bound the
+the bracket does not halve in three trials) until the bracket is at most ``event_tol``
+seconds wide (default 0.01 s), then once more when the secant through the bracket's ends
+puts the crossing more than a tenth of that after its feasible end (:data:`POLISH_FRACTION`;
+without it the end voltage depended on where the bracket happened to close: up to 0.02 mV
+above the cut-off on chen2020's slope, 10 uV at most now on chen2020's and marquis2019's 1C
+discharges). The segment ends at the bracket's feasible end: every watched margin is
+``>= 0`` there and the crossing lies at most ``event_tol`` later. Margins are only looked at
+on accepted points, so an excursion shorter than one internal step can be missed: bound the
 internal step with ``max_step`` when that matters.
 """
 
