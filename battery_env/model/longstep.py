@@ -55,12 +55,33 @@ within 0.4 s of the 1 s-stepped crossing (tests/test_long_steps.py). The next st
 ``h * 0.9 err^(-0.7/3) err_prev^(0.4/3)`` (a PI controller), between 0.2 h and 2 h (a growth
 of at most 2 keeps BDF2's step ratio inside its zero-stable range), not growing right after a
 rejection, and capped by ``max_step``; a rejected step is retried shorter by
-``0.9 err^(-1/3)`` (0.2x to 0.9x). Newton solves the checked steps to
+``0.9 err^(-1/3)`` (0.2x to 0.9x). The steps of a 1C segment's first minutes are held by
+the error test (mostly its voltage row), not by the growth limit: on chen2020's discharge
+the error stays near the controller's fixed point ``0.9^(3 / 0.3) = 0.35`` and the step grows
+5-20 % per step from 2 s at 8 s to 40 s at 260 s; an integral controller (``KI = 1, KP = 0``)
+or ``KI, KP = 0.8, 0.3`` took 5-14 % fewer accepted steps over chen2020 and marquis2019's
+1C charges and discharges but more rejections and Newton iterations per step (no less CPU)
+and up to 0.64 mV (chen2020's charge, 0.27 mV now). Newton solves the checked steps to
 ``max(newton_tol, 0.1 rtol)`` (its error at most a tenth of the local error allowed, as
 CVODE's default nonlinear-convergence coefficient; 1e-2 rtol before: on chen2020's 1C
 discharge 30 % more iterations, its largest voltage difference from 1 s stepping 0.183 mV
 against 0.181 mV now; every set within 0.69 mV of 1 s stepping either way, the paper set's
-discharge 0.52 -> 0.69 mV the largest change), first without
+discharge 0.52 -> 0.69 mV the largest change); on the compiled engine and isothermal models
+Newton's early stop tests the pore-wall fluxes to 10x that tolerance
+(:data:`FLUX_TOL_FACTOR`: algebraic
+unknowns that neither the error test nor the voltage reads, scaled by the 1C flux, they
+were the largest scaled correction in 95 % of the iterations of chen2020's 1C discharge and
+held most steps to a second or third iteration): there 217 -> 158 Newton iterations, 222 ->
+164 residual assemblies, 38 -> 31 factorisations, 1.25x less CPU (chen2020's charge 1.04x,
+marquis2019's discharge and charge 1.04-1.13x; interleaved with ``FLUX_TOL_FACTOR = 1`` in
+one process, two runs of 9 and 11 pairs), every
+isothermal set and case within 0.6 mV of 1 s stepping (paper 0.69 -> 0.60 mV, prada2013's
+discharge 0.32 -> 0.52, chen2020's charge 0.27 -> 0.34, marquis2019's 0.13 -> 0.10;
+0.61 mV at most with the first-correction rule above); with
+the thermal model too it held every case within 0.68 mV, but the heat source reads the
+fluxes and the paper cell's temperature after 600 s at 1C moved 0.17 mK from the NumPy
+engine's (0.002 mK with the fluxes at the tolerance), so thermal models test them alike.
+Newton runs first without
 the compiled engine's flux projection (it globalises Newton for Pade particles at extreme
 currents, but stops steps of minutes from converging), then with it. On the compiled engine
 the whole loop of internal steps runs in one kernel call (:mod:`~battery_env.model.segment`;
@@ -70,7 +91,11 @@ of a segment and reused while the BDF coefficient stays within 30 %
 (:mod:`~battery_env.model.condensed`: chen2020's 490 banded unknowns of bandwidth 17 + 16
 become 130 of 5 + 4 and 30 tridiagonal blocks), and Newton stops on a correction whose
 estimated error is below tolerance without evaluating the residual at the new point (the
-first correction from a kept matrix estimated with its last contraction rate, at least 0.1).
+first correction, from the kept matrix or a fresh one, estimated with the last contraction
+rate measured, at least 0.1; before, only from a kept one: on chen2020's 1C discharge, with
+the fluxes' rule above, 158 -> 146 iterations, 164 -> 151 assemblies, 31 -> 30
+factorisations, every set within 0.69 mV of 1 s stepping, prada2013's discharge 0.52 ->
+0.61 mV the largest change).
 Measured on full 1C discharges and charges (``scripts/bench_long_steps.py``, interleaved in
 one process): chen2020 (491 unknowns) 2.7-3.0x, marquis2019 2.0-2.1x, fastdfn 2.1-2.5x and
 prada2013 2.7-3.2x less CPU than a fresh factorisation in every solve, the former Newton
@@ -92,11 +117,17 @@ constraints that hold at the start are watched; one that is violated at the star
 ``voltage_max`` at rest at exactly 100 % SOC) is watched from the first accepted point where
 it holds. When the smallest watched margin turns negative (or NaN) between two accepted
 points, the crossing is located by re-stepping from the last feasible point (Illinois regula
-falsi on that margin as a function of the step length, bisection when the bracket does not
-halve in three trials) until the bracket is at most ``event_tol`` seconds wide (default
-0.01 s). The segment ends at the bracket's feasible end: every watched margin is ``>= 0``
-there and the crossing lies at most ``event_tol`` later. Margins are only looked at on
-accepted points, so an excursion shorter than one internal step can be missed: bound the
+falsi on that margin as a function of the step length, the first trial at the zero of the
+quadratic through the margins at the last three accepted points when there are three: 71
+instead of 80 re-steps over the 18 cases of ``scripts/bench_long_steps.py``; bisection when
+the bracket does not halve in three trials) until the bracket is at most ``event_tol``
+seconds wide (default 0.01 s), then once more when the secant through the bracket's ends
+puts the crossing more than a tenth of that after its feasible end (:data:`POLISH_FRACTION`;
+without it the end voltage depended on where the bracket happened to close: up to 0.02 mV
+above the cut-off on chen2020's slope, 10 uV at most now on chen2020's and marquis2019's 1C
+discharges). The segment ends at the bracket's feasible end: every watched margin is
+``>= 0`` there and the crossing lies at most ``event_tol`` later. Margins are only looked at
+on accepted points, so an excursion shorter than one internal step can be missed: bound the
 internal step with ``max_step`` when that matters.
 """
 
@@ -146,6 +177,16 @@ KI, KP = 0.7, 0.4
 #: ``newton_tol`` if larger), a tenth of the local error the step is allowed (CVODE's
 #: default; 1e-2 before, 1e-4 before the kept factorisation).
 NEWTON_TOL_FACTOR = 1e-1
+#: Newton's early stop on the checked internal steps of isothermal models tests the pore-wall
+#: fluxes (algebraic unknowns, scaled by the 1C flux, that neither the error test nor the
+#: voltage reads) to this multiple of its tolerance, every other unknown to the tolerance
+#: (:data:`~battery_env.model.kernel_reuse.KEEP_JTOL`; 1: all alike, the rule before and
+#: that of thermal models).
+FLUX_TOL_FACTOR = 10.0
+#: Event location: once the bracket is at most ``event_tol`` wide, one more re-step when the
+#: secant through its ends puts the crossing more than this fraction of ``event_tol`` after
+#: its feasible end.
+POLISH_FRACTION = 0.1
 #: Event location: most re-steps before giving up on a bracket width.
 MAX_EVENT_ITERATIONS = 60
 #: Keep the factorised Newton matrix across a segment's internal steps (compiled engine,
@@ -156,7 +197,7 @@ REUSE_FACTORISATION = True
 #: out (:mod:`~battery_env.model.condensed`); False: the full banded LU (for comparisons).
 CONDENSE = True
 #: Stop Newton on a correction whose estimated error is below tolerance, without the residual
-#: at the new point (the kept matrix's last contraction rate estimates the first one's).
+#: at the new point (the last contraction rate measured estimates the first one's).
 EARLY_STOP = True
 
 _NAMES = tuple(SCALAR_OUTPUTS)
@@ -402,6 +443,8 @@ def integrate(
     if keep is None:
         keep = _new_keep(model)
     if keep is not None:  # compiled: the whole loop in one kernel call
+        # the checked steps' Newton tests the fluxes looser (isothermal; not the first step)
+        keep.meta[_kr.KEEP_JTOL] = 1.0 if model._engine.thermal else FLUX_TOL_FACTOR
         fast = _FastStep(model, norm, keep, newton_tol, rtol / vtol)
         return _compiled_loop(
             model, s, current, t_end, rtol, max_step, ev, rows, record, (ts, xs, tz, zs), h,
@@ -735,6 +778,32 @@ def _guesser(model: DFN, ts, xs, tz, zs):
     return guess_at
 
 
+def _quadratic_root(g0: float, t0: float):
+    """``root(ga, gb, hb, fallback)``: the zero in ``(0, hb)`` of the quadratic through
+    ``(t0, g0)``, ``(0, ga)``, ``(hb, gb)`` (``t0 < 0``), or ``fallback`` when it has none
+    there or a margin is not finite."""
+
+    def root(ga: float, gb: float, hb: float, fallback: float) -> float:
+        if not (np.isfinite(g0) and np.isfinite(ga) and np.isfinite(gb) and t0 < 0.0):
+            return fallback
+        # g(t) = ga + b t + c t^2 through the three points
+        d0, db = (g0 - ga) / t0, (gb - ga) / hb
+        c = (db - d0) / (hb - t0)
+        b = db - c * hb
+        if c == 0.0:
+            return fallback
+        disc = b * b - 4.0 * c * ga
+        if disc < 0.0:
+            return fallback
+        q = -0.5 * (b + np.copysign(np.sqrt(disc), b))
+        for r in (q / c, ga / q if q != 0.0 else np.nan):
+            if 0.0 < r < hb:
+                return float(r)
+        return fallback
+
+    return root
+
+
 def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n_rej, tol,
             restep=None):  # fmt: skip
     """Find the first zero of the smallest margin between the accepted states ``a`` and
@@ -742,12 +811,28 @@ def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n
     (``restep(a, tau)``: the checked step from the predictor of the accepted points, when
     given); the segment ends at the feasible end of the final bracket."""
     va, vb = rows[-2], rows[-1]
+    it = _NAMES.index("time")
+    # the first trial: the root of the quadratic through the margins at the last three
+    # accepted points when there are three (their curvature: a cut-off's margin bends)
+    quad = _quadratic_root(ev.g(rows[-3]), rows[-3][it] - a.time) if len(rows) >= 3 else None
     ga, gb = ev.g(va), ev.g(vb)
     lo, hi = 0.0, float(b.time - a.time)
     s_lo, vec_lo, vec_hi = a, va, vb
     side = n_event = 0
     width = hi - lo
-    while hi - lo > tol and n_event < MAX_EVENT_ITERATIONS:
+    g_lo, g_hi = ga, gb  # the margins at the ends (ga, gb: Illinois' weights)
+    polish = True  # one more step when the crossing is estimated far from the feasible end
+
+    def far_from_lo() -> bool:
+        if not (np.isfinite(g_hi) and g_lo > 0.0):
+            return False
+        return (hi - lo) * g_lo / (g_lo - g_hi) > POLISH_FRACTION * tol
+
+    while n_event < MAX_EVENT_ITERATIONS:
+        if hi - lo <= tol:
+            if not (polish and far_from_lo()):
+                break
+            polish = False
         stalled = n_event % 3 == 2 and hi - lo > 0.5 * width  # not halved in three
         if n_event % 3 == 2:
             width = hi - lo
@@ -755,6 +840,8 @@ def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n
             tau = 0.5 * (lo + hi)
         else:  # Illinois regula falsi, strictly inside the bracket
             tau = lo + (hi - lo) * ga / (ga - gb)
+            if n_event == 0 and quad is not None:
+                tau = quad(ga, gb, hi, tau)
             tau = min(max(tau, lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
         n_event += 1
         try:
@@ -770,12 +857,12 @@ def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n
         except (ModelError, NewtonFailure):  # no step there: treat as past the event
             s, vec, g = None, None, -np.inf
         if g >= 0.0:
-            lo, ga, s_lo, vec_lo = tau, g, model._trusted(s), vec
+            lo, ga, g_lo, s_lo, vec_lo = tau, g, g, model._trusted(s), vec
             if side == 1:
                 gb *= 0.5  # Illinois: halve the retained end
             side = 1
         else:
-            hi, gb = tau, g
+            hi, gb, g_hi = tau, g, g
             if vec is not None:
                 vec_hi = vec
             if side == -1:
