@@ -442,6 +442,40 @@ MAX_MAT_PARAMS = MAX_MATERIAL_COEFFS
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def fast_tanh(u):  # pragma: no cover - compiled
+    """``tanh(u)`` as ``1 - 2 / (exp(2 u) + 1)``: one ``exp`` and one division, about 2.5x
+    cheaper than libm's ``tanh``, within 3.4e-16 absolutely (the OCP fits add the terms, so
+    absolute error is what counts); exactly +-1 in the tails, NaN stays NaN. The Python twins
+    (:mod:`battery_env.params._fits_jit`, :mod:`battery_env.params.pybamm_materials`) use the
+    same formula."""
+    return 1.0 - 2.0 / (np.exp(2.0 * u) + 1.0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def power(y, p):  # pragma: no cover - compiled
+    """``y ** p`` by multiplications for integer ``0 <= p <= 8`` and times ``sqrt(y)`` for the
+    half-integers up to 8.5 (about 10x cheaper than libm's ``pow``, within a few ulp); any
+    other ``p`` by ``pow``. :func:`battery_env.params.pybamm_materials.power` is the twin
+    (the same operations in the same order, so the same bits)."""
+    k = int(p)
+    if p < 0.0 or p > 8.5:
+        return y**p
+    if p == k:
+        if k == 0:
+            return 1.0
+        r = y
+        for _ in range(k - 1):
+            r *= y
+        return r
+    if p - k == 0.5:
+        r = np.sqrt(y)
+        for _ in range(k):
+            r *= y
+        return r
+    return y**p
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def sinh_cosh(w):  # pragma: no cover - compiled
     """``(sinh(w), cosh(w))`` from one ``exp`` and one division (about 4x cheaper than both
     libm calls; ``sinh`` within 4.5e-16 absolutely for ``|w| < 1``, else 2 ulp relative)."""
@@ -492,7 +526,7 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
             for q in range(nt):
                 a = prm[o + q]
                 m = prm[o + nt + q]
-                th = np.tanh(m * (x - prm[o + 2 * nt + q]))
+                th = fast_tanh(m * (x - prm[o + 2 * nt + q]))
                 vv += a * th
                 dd += a * m * (1.0 - th * th)
             out_v[i] = vv
@@ -507,9 +541,9 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
             for q in range(npw):
                 a = prm[2 + q]
                 pw = prm[2 + npw + q]
-                vv += a * y**pw
+                vv += a * power(y, pw)
                 if pw != 0.0:
-                    dd += a * pw * sx * y ** (pw - 1.0)
+                    dd += a * pw * sx * power(y, pw - 1.0)
             out_v[i] = vv
             out_d[i] = dd
     elif kind == MAT_SPLINE:
@@ -530,7 +564,7 @@ def eval_material(kind, prm, xs, out_v, out_d):  # pragma: no cover - compiled
                 a = prm[7 + q]
                 b = prm[7 + nt + q]
                 m = prm[7 + 2 * nt + q]
-                th = np.tanh(b + m * t)
+                th = fast_tanh(b + m * t)
                 se = 1.0 - th * th
                 g0 += a * th
                 g1 += a * m * se
@@ -600,25 +634,28 @@ def band_lu(abT, kl, ku, ipiv):  # pragma: no cover - compiled
             return j + 1
         ju = max(ju, min(j + ku + jp, n - 1))
         if jp != 0:
-            for c in range(j, ju + 1):
-                r1 = kv + j - c
-                r2 = kv + j + jp - c
-                tmp = abT[c, r1]
-                abT[c, r1] = abT[c, r2]
-                abT[c, r2] = tmp
+            tmp = abT[j, kv]
+            abT[j, kv] = abT[j, kv + jp]
+            abT[j, kv + jp] = tmp
         piv = abT[j, kv]
         # contiguous slices: the inner loops index from 0 (no negative-index wraparound),
         # which LLVM vectorises; each entry sees the same operations in the same order
         lj = abT[j, kv + 1 : kv + 1 + km]
         for q in range(km):
             lj[q] /= piv
+        # the row swap and the update in one pass over the columns (each column's entries
+        # are contiguous, the rows' are not: one strided sweep instead of two)
         for c in range(j + 1, ju + 1):
             o = kv + j - c
-            ajc = abT[c, o]
+            tc = abT[c, o : o + 1 + km]
+            if jp != 0:
+                tmp = tc[0]
+                tc[0] = tc[jp]
+                tc[jp] = tmp
+            ajc = tc[0]
             if ajc != 0.0:
-                tc = abT[c, o + 1 : o + 1 + km]
                 for q in range(km):
-                    tc[q] -= lj[q] * ajc
+                    tc[q + 1] -= lj[q] * ajc
     return 0
 
 

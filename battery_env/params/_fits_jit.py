@@ -14,7 +14,8 @@ def tanh_sum3(t, a, b, m, out_v, out_d1, out_d2):  # pragma: no cover - compiled
         s1 = 0.0
         s2 = 0.0
         for i in range(a.size):
-            th = np.tanh(b[i] + m[i] * t[k])
+            # tanh as the compiled engine takes it (battery_env.model.kernel.fast_tanh)
+            th = 1.0 - 2.0 / (np.exp(2.0 * (b[i] + m[i] * t[k])) + 1.0)
             se = 1.0 - th * th
             s0 += a[i] * th
             s1 += a[i] * m[i] * se

@@ -33,6 +33,34 @@ FARADAY = 1.602176634e-19 * 6.02214076e23
 R_GAS = 1.380649e-23 * 6.02214076e23
 
 
+def fast_tanh(u):
+    """``tanh(u)`` as ``1 - 2 / (exp(2 u) + 1)``, the formula of the compiled engine
+    (:func:`battery_env.model.kernel.fast_tanh`), so that the two keep agreeing to round-off."""
+    with np.errstate(over="ignore"):  # exp(2 u) = inf in the tails: tanh = 1 exactly
+        return 1.0 - 2.0 / (np.exp(2.0 * u) + 1.0)
+
+
+def power(y, p: float):
+    """``y ** p`` as the compiled engine takes it (:func:`battery_env.model.kernel.power`):
+    integer ``0 <= p <= 8`` by multiplications, half-integers up to 8.5 times ``sqrt(y)``, in
+    the same order (the same bits); other powers by ``**``."""
+    y = np.asarray(y, dtype=float)
+    k = int(p)
+    if p < 0.0 or p > 8.5 or (p != k and p - k != 0.5):
+        return y**p
+    if p == k:
+        if k == 0:
+            return np.ones(y.shape)
+        r = y
+    else:
+        with np.errstate(invalid="ignore"):  # sqrt of a negative y: NaN, as y ** 0.5 gives
+            r = np.sqrt(y)
+        k += 1
+    for _ in range(k - 1):
+        r = r * y
+    return r
+
+
 def _exp_tanh_vd(c0, c1, exps, tanhs, x):
     """Value and derivative of ``c0 + c1 x + sum e exp(f (x - g)) + sum a tanh(m (x - b))``."""
     x = np.asarray(x, dtype=float)
@@ -43,7 +71,7 @@ def _exp_tanh_vd(c0, c1, exps, tanhs, x):
         v = v + ex
         d = d + f * ex
     for a, m, b in tanhs:
-        th = np.tanh(m * (x - b))
+        th = fast_tanh(m * (x - b))
         v = v + a * th
         d = d + a * m * (1.0 - th * th)
     return v, d
@@ -101,9 +129,9 @@ def _power_sum_vd(s, terms, x):
     v = np.zeros(y.shape)
     d = np.zeros(y.shape)
     for a, p in terms:
-        v = v + a * y**p
+        v = v + a * power(y, p)
         if p != 0.0:
-            d = d + (a * p * s) * y ** (p - 1.0)
+            d = d + (a * p * s) * power(y, p - 1.0)
     return v, d
 
 
