@@ -107,3 +107,13 @@ def test_dualfoil_fits_within_round_off_of_libm_tanh():
     for a, b, w in zip(dualfoil._UN_A, dualfoil._UN_B, dualfoil._UN_W, strict=True):
         ref = ref + a * np.tanh((t - b) / w)
     np.testing.assert_allclose(dualfoil.ocp_graphite(t), ref, rtol=0, atol=2e-15)
+
+
+@pytest.mark.parametrize("p", [np.inf, np.nan, -1.0, 12.0])
+def test_power_outside_the_fast_range_is_pow(p):
+    y = np.array([0.5, 1.0, 2.0])
+    out = np.empty_like(y)
+    _power_array(y, p, out)
+    with np.errstate(over="ignore"):
+        np.testing.assert_array_equal(out, y**p)
+        np.testing.assert_array_equal(power(y, p), y**p)

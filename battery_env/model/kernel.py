@@ -457,9 +457,9 @@ def power(y, p):  # pragma: no cover - compiled
     half-integers up to 8.5 (about 10x cheaper than libm's ``pow``, within a few ulp); any
     other ``p`` by ``pow``. :func:`battery_env.params.pybamm_materials.power` is the twin
     (the same operations in the same order, so the same bits)."""
-    k = int(p)
-    if p < 0.0 or p > 8.5:
+    if not (p >= 0.0 and p <= 8.5):  # (NaN included)
         return y**p
+    k = int(p)
     if p == k:
         if k == 0:
             return 1.0

@@ -45,9 +45,9 @@ def power(y, p: float):
     integer ``0 <= p <= 8`` by multiplications, half-integers up to 8.5 times ``sqrt(y)``, in
     the same order (the same bits); other powers by ``**``."""
     y = np.asarray(y, dtype=float)
-    k = int(p)
-    if p < 0.0 or p > 8.5 or (p != k and p - k != 0.5):
+    if not (p >= 0.0 and p <= 8.5) or (p != int(p) and p - int(p) != 0.5):  # (NaN included)
         return y**p
+    k = int(p)
     if p == k:
         if k == 0:
             return np.ones(y.shape)
