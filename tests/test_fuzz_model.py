@@ -166,12 +166,17 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
     from battery_env import DFN, ModelDomainError, SolverError
 
     rng = np.random.default_rng(seed)
-    t0 = time.perf_counter()
     models = {
         (name, k): DFN(name, **_options(name, cfg))
         for name in SETS
         for k, cfg in enumerate(CONFIGS)
     }
+    for m in models.values():  # compile (or load) the kernels before the clock starts
+        s0 = m.initial_state(soc=0.5)
+        m.step(m.step(s0, m.one_c, 1.0)[0], m.one_c, 30.0)
+        m.linearize(s0, sparse=False)
+        m.output_linearization(s0)
+    t0 = time.perf_counter()
     counts = dict(
         steps=0,
         ok=0,
