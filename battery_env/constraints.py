@@ -307,6 +307,7 @@ class ConstraintSet(Sequence):
         "_limits",
         "_hard",
         "_terms",
+        "_batch_plan",
     )
 
     def __init__(self, constraints: Iterable[Constraint] = ()) -> None:
@@ -338,6 +339,13 @@ class ConstraintSet(Sequence):
         # (name, output, sign, limit) per constraint, margin = sign * (value - limit).
         terms = tuple((c.name, c.output, c.sign, c.limit) for c in items)
         object.__setattr__(self, "_terms", terms)
+        # margins_batch's plan, made once: the BatchOutputs.matrix row of every constraint's
+        # output, limits and signs as columns (None when an output is not a scalar one)
+        plan = None
+        if all(o in _SCALAR_ROW for o in outputs):
+            rows = np.array([_SCALAR_ROW[outputs[k]] for k in index.tolist()], dtype=np.intp)
+            plan = (rows, limits[:, None], signs[:, None])
+        object.__setattr__(self, "_batch_plan", plan)
 
     # -- immutability, pickling, equality ------------------------------------------------------
     def __setattr__(self, name: str, value: Any) -> None:
@@ -725,9 +733,15 @@ class ConstraintSet(Sequence):
         """
         mat = getattr(outputs, "matrix", None)
         if isinstance(mat, np.ndarray) and mat.ndim == 2 and mat.shape[0] == len(SCALAR_OUTPUTS):
-            outs = self._outputs
-            rows = [_SCALAR_ROW[outs[k]] for k in self._index.tolist()]
-            m = ((mat[rows] - self._limits[:, None]) * self._signs[:, None]).T
+            plan = self._batch_plan
+            if plan is None:  # an output that BatchOutputs lacks: its KeyError
+                rows = [_SCALAR_ROW[self._outputs[k]] for k in self._index.tolist()]
+                plan = (rows, self._limits[:, None], self._signs[:, None])
+            rows, limits, signs = plan
+            m = mat.take(rows, axis=0)
+            m -= limits
+            m *= signs
+            m = m.T
         elif isinstance(outputs, Mapping):
             m = self.margins_array(outputs).T
         else:

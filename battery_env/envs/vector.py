@@ -214,15 +214,33 @@ class BatchStepper:
         return steps
 
     def step_cells(
-        self, idx: Sequence[int], states: Sequence[State], currents: Sequence[float], h: float
-    ) -> list[tuple[State, Outputs] | None]:
+        self,
+        idx: Sequence[int],
+        states: Sequence[State],
+        currents: Sequence[float],
+        h: float,
+        errors: bool = False,
+    ) -> list[tuple[State, Outputs] | Exception | None]:
         """One model step of length ``h`` for cells ``idx`` in one batched call.
 
-        Returns, per cell of ``idx``, ``(State, Outputs)`` exactly as ``model.step`` would,
-        or None where the step failed (a model error; the single model raises it).
+        Parameters
+        ----------
+        idx, states, currents, h
+            The cells, their present states, their currents [A/m^2] and the step [s].
+        errors : bool, default False
+            Where a step failed, give the error ``model.step`` raises for it (the
+            :class:`~battery_env.model.ModelError` of the batched model's per-cell report,
+            which ran the single model's rescue) instead of None, so that a caller need not
+            step the cell again to learn it.
+
+        Returns
+        -------
+        list
+            Per cell of ``idx``, ``(State, Outputs)`` exactly as ``model.step`` would, or
+            where the step failed None (``errors`` False) or its error.
         """
         if self.batch is None or len(idx) < self.min_batch:
-            return self._step_loop(states, currents, h)  # rows resync at the next batch
+            return self._step_loop(states, currents, h, errors)  # rows resync at next batch
         bm = self.batch
         N = self.n_cells
         self._sync(idx, states)
@@ -239,10 +257,13 @@ class BatchStepper:
         made = dict(zip(good, bm._row_states(bs, good), strict=True))
         res: list[tuple[State, Outputs] | None] = []
         models, pidx = bm.models, bm.param_index
+        report = out.errors if errors else None
         for i in idx:
             st = made.get(i)
             if st is None:
-                res.append(None)
+                # the batch's own error (None for a cell the kernel stepped to a voltage
+                # the single model refuses: not in practice, its rescue raises first)
+                res.append(report[i] if report is not None else None)
                 continue
             prof = partial(models[pidx[i]]._profiles, st)
             res.append((st, Outputs(dict(zip(_NAMES, cols[i], strict=True)), profile_fn=prof)))
@@ -251,14 +272,14 @@ class BatchStepper:
         self._bs = bs
         return res
 
-    def _step_loop(self, states, currents, h):
+    def _step_loop(self, states, currents, h, errors: bool = False):
         step = self.model.step
-        res: list[tuple[State, Outputs] | None] = []
+        res: list[tuple[State, Outputs] | Exception | None] = []
         for s, c in zip(states, currents, strict=True):
             try:
                 res.append(step(s, c, h))
-            except (ModelError, ArithmeticError, np.linalg.LinAlgError):
-                res.append(None)
+            except (ModelError, ArithmeticError, np.linalg.LinAlgError) as err:
+                res.append(err if errors else None)
         return res
 
 

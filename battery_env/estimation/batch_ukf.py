@@ -194,7 +194,9 @@ class BatchUKF(BatchEKF):
                 starts.extend(req)
                 row_cur.extend([cur[i]] * len(req))
             if batched:
-                res = self.stepper.step_cells(rows, starts, row_cur, dt)
+                # a failed row comes with its error (the one m.step raises for it): no
+                # single re-run to learn it
+                res = self.stepper.step_cells(rows, starts, row_cur, dt, True)
             else:
                 res = [None] * len(starts)
             new: dict[int, list[State]] = {}
@@ -203,13 +205,15 @@ class BatchUKF(BatchEKF):
                 out = res[k : k + len(req)]
                 k += len(req)
                 try:
-                    if first and out[0] is None:  # the central point failed (or is long)
+                    if first and out[0] is None:  # the central point is long (or unreported)
                         try:
                             out[0] = m.step(req[0], cur[i], dt)
                         except Exception as err:  # noqa: BLE001 - raised by the filter
                             gens[i].throw(err)
+                    if first and isinstance(out[0], Exception):  # the central point failed
+                        gens[i].throw(out[0])
                     for j, s in enumerate(req):
-                        if out[j] is None:  # failed (or long): the single model's answer
+                        if out[j] is None:  # long (or unreported): the single model's answer
                             try:
                                 out[j] = m.step(s, cur[i], dt)
                             except Exception as err:  # noqa: BLE001 - the filter decides

@@ -10,9 +10,17 @@ on its own :class:`~battery_env.model.kernel.KernelData`. Per-cell parameter val
 stacked arrays, one row per distinct model, and ``pidx[i]`` picks cell ``i``'s row. A cell
 whose attempt fails (Newton failure, a domain exit, voltage <= 0) is flagged and left to
 the caller (:class:`~battery_env.model.batch.BatchDFN`), which falls back to the single
-model's Python rescue for that cell only. The cells are cut into a few contiguous chunks
-per thread, each stepped in work arrays allocated once per chunk
-(:func:`~battery_env.model.kernel.newton_step_ws`), so no cell allocates.
+model's Python rescue for that cell only.
+
+Threads: the cells are cut into small contiguous chunks, and each of ``n_workers`` workers
+(one per thread) claims the next unclaimed chunk with an atomic counter until none is left,
+stepping its cells in work arrays it allocated once
+(:func:`~battery_env.model.kernel.newton_step_ws`), so no cell allocates. numba's own
+``prange`` schedule is static (the OpenMP layer gives each thread one contiguous block of
+the iterations whatever their number), so a thread that the operating system preempts, or
+that drew the slow cells, would hold the whole call up; claimed chunks let the other thread
+take over its share. Which thread steps a cell does not change its arithmetic: the results
+are the same bits for any number of threads.
 """
 
 from __future__ import annotations
@@ -20,7 +28,9 @@ from __future__ import annotations
 import types
 
 import numpy as np
-from numba import get_num_threads, njit, prange
+from numba import njit, prange
+from numba.core import types as nbt
+from numba.extending import intrinsic
 
 from . import kernel as _k
 from .kernel import KernelData, OutputData
@@ -30,8 +40,32 @@ K_SKIPPED = -1  # inactive cell, copied
 # > 0: the single kernel's Newton status (1-6), or 8: voltage <= 0 after a converged step
 K_VOLTAGE = 8
 
-#: chunks of cells per thread in :func:`batch_step` (load balance against per-chunk setup)
-CHUNKS_PER_THREAD = 4
+#: cells per chunk claimed by a thread of :func:`batch_step` (the claim is one atomic add,
+#: nothing next to a cell's ~80 us step; small chunks balance the threads' loads finely)
+CHUNK_CELLS = 4
+
+
+@intrinsic
+def claim(typingctx, counter):  # pragma: no cover - compiled
+    """``counter[0] += 1`` as one atomic operation; returns the old value (the claimed
+    chunk). ``counter``: a 1-D int64 array shared by the threads."""
+    if not (isinstance(counter, nbt.Array) and counter.dtype == nbt.int64):
+        return None
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        one = context.get_constant(nbt.int64, 1)
+        return builder.atomic_rmw("add", ary.data, one, "seq_cst")
+
+    return nbt.int64(counter), codegen
+
+
+def n_chunks_for(n_cells: int, n_workers: int) -> int:
+    """Chunks of :func:`batch_step` for ``n_cells`` cells and ``n_workers`` threads: one
+    with one worker, else about :data:`CHUNK_CELLS` cells each (at least one per worker)."""
+    if n_workers <= 1 or n_cells <= 1:
+        return 1
+    return min(n_cells, max(n_workers, -(-n_cells // CHUNK_CELLS)))
 
 # _cell_kd / _cell_od below spell out the fields by position
 if len(KernelData._fields) != 30 or len(OutputData._fields) != 16:  # pragma: no cover
@@ -101,7 +135,7 @@ def _cell_od(ods, p):  # pragma: no cover - compiled
 @njit(parallel=True, cache=True, error_model="numpy")
 def batch_step(
     X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS,
-    I, H, ACT, pidx, thermal, tol, max_iter, project, v_pos, n_chunks,
+    I, H, ACT, pidx, thermal, tol, max_iter, project, v_pos, n_chunks, n_workers,
     Xn, Zn, XPn, ZPn, SENSn, TIMEn, CURn, CURPn, DTPn, HASSn, status, OUT,
     *data,
 ):  # fmt: skip  # pragma: no cover - compiled
@@ -109,9 +143,10 @@ def batch_step(
 
     Rows of cells that are not stepped (inactive or failed) are copied unchanged, their
     outputs are those of the old state. ``OUT`` is ``(n_outputs, N)``; ``v_pos`` the voltage
-    row; ``n_chunks`` how many pieces the cells are cut into for the threads; ``data`` the
-    stacked :class:`KernelData` fields then the :class:`OutputData` ones (separate
-    arguments: numba's dispatcher types them far faster than nested tuples).
+    row; ``n_chunks`` how many contiguous pieces the cells are cut into and ``n_workers``
+    how many workers claim them (:func:`n_chunks_for`; the threads); ``data`` the stacked
+    :class:`KernelData` fields then the :class:`OutputData` ones (separate arguments:
+    numba's dispatcher types them far faster than nested tuples).
     """
     N = X.shape[0]
     nx = X.shape[1]
@@ -120,22 +155,28 @@ def batch_step(
     n_out = OUT.shape[0]
     nf, ni = _k.newton_work_size(_cell_kd(data, pidx[0])) if N > 0 else (0, 0)
     ns = _k.shift_work_size(_cell_kd(data, pidx[0])) if N > 0 else 0
-    # ``n_chunks`` contiguous chunks of cells (a few per thread: balance), each with its own
-    # work arrays allocated once (no allocation per cell)
+    # ``n_chunks`` contiguous chunks of cells, claimed one at a time by ``n_workers`` workers
+    # (the first free worker takes the next chunk), each with its own work arrays allocated
+    # once (no allocation per cell)
     n_chunks = max(1, min(N, n_chunks))
-    for c in prange(n_chunks):
+    n_workers = max(1, min(n_chunks, n_workers))
+    counter = np.zeros(1, dtype=np.int64)
+    for _w in prange(n_workers):
         fw = np.empty(nf)
         iw = np.empty(ni, dtype=np.int64)
         o = np.empty(n_out)
         y = np.empty(n)
         hist = np.empty(nx)
         sw = np.empty(ns)
-        for i in range(c * N // n_chunks, (c + 1) * N // n_chunks):
-            _cell_step(
-                i, X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS, I, H, ACT, pidx, thermal,
-                tol, max_iter, project, v_pos, Xn, Zn, XPn, ZPn, SENSn, TIMEn, CURn, CURPn,
-                DTPn, HASSn, status, OUT, data, fw, iw, o, y, hist, sw,
-            )  # fmt: skip
+        c = claim(counter)
+        while c < n_chunks:
+            for i in range(c * N // n_chunks, (c + 1) * N // n_chunks):
+                _cell_step(
+                    i, X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS, I, H, ACT, pidx,
+                    thermal, tol, max_iter, project, v_pos, Xn, Zn, XPn, ZPn, SENSn, TIMEn,
+                    CURn, CURPn, DTPn, HASSn, status, OUT, data, fw, iw, o, y, hist, sw,
+                )  # fmt: skip
+            c = claim(counter)
     n_other = 0  # cells not stepped here (skipped or failed)
     for i in range(N):
         if status[i] != 0:
@@ -311,12 +352,13 @@ class BatchKernel:
         status = np.empty(N, dtype=np.int64)
         out = np.empty((self.n_out, N))
         kernel = batch_step if parallel else batch_step_serial
-        n_chunks = CHUNKS_PER_THREAD * get_num_threads() if parallel else 1
+        n_workers = self.batch.threads if parallel else 1
+        n_chunks = n_chunks_for(N, n_workers)
         n_other = kernel(
             bs.x, bs.z, bs.x_prev, bs.z_prev, bs.sens, bs.time, bs.current, bs.current_prev,
             bs.dt_prev, bs.has_sens,
             I, H, act, self.batch.param_index, self.batch.thermal, self.tol, self.max_iter,
-            self.project, self.v_pos, n_chunks,
+            self.project, self.v_pos, n_chunks, n_workers,
             new["x"], new["z"], new["x_prev"], new["z_prev"], new["sens"], new["time"],
             new["current"], new["current_prev"], new["dt_prev"], new["has_sens"], status, out,
             *self.data,
