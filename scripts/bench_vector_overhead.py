@@ -11,8 +11,10 @@ run), side by side in one process, interleaved round by round:
 For the native envs the compiled kernel calls are timed (``kernel_batch.batch_step`` and
 ``batch_step_serial`` wrapped), so each row splits the wall time per cell-step into the
 kernel and everything else (the env's Python, ``BatchDFN.step``'s wrapper, resets, the
-single-model steps of failing cells). Observations, rewards and flags of every implementation are
-checked identical step by step.
+single-model steps of failing cells), and the same in CPU time of the process (``CPU``,
+``CPU kernel``, ``CPU rest``: the work, whatever share of a shared machine the run got;
+the rest is what runs outside the threads, its share of the CPU the serial fraction).
+Observations, rewards and flags of every implementation are checked identical step by step.
 
     PYTHONPATH=.:/tmp/old python scripts/bench_vector_overhead.py --old battery_env_main \\
         --n 64 256 --threads 1 2
@@ -42,15 +44,17 @@ class _Timer:
 
     def __init__(self, module: Any) -> None:
         self.total = 0.0
+        self.cpu = 0.0
         for name in ("batch_step", "batch_step_serial"):
             f = getattr(module, name)
             setattr(module, name, self._wrap(f))
 
     def _wrap(self, f):
         def timed(*args):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             r = f(*args)
             self.total += time.perf_counter() - t
+            self.cpu += time.process_time() - c
             return r
 
         return timed
@@ -92,8 +96,9 @@ def main(argv: list[str] | None = None) -> None:
         ENV_KW.update(initial_soc=(lo, hi), target_soc=target)
     pkgs = ["battery_env"] + ([args.old] if args.old else [])
     timers = {p: _Timer(importlib.import_module(f"{p}.model.kernel_batch")) for p in pkgs}
-    print("| N | threads | impl | us per cell-step | kernel | rest | vs sync | rest: old / new |")
-    print("|---:|---:|---|---:|---:|---:|---:|---:|")
+    print("| N | threads | impl | us per cell-step | kernel | rest | vs sync | rest: old / new "
+          "| CPU us | CPU kernel | CPU rest |")  # fmt: skip
+    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in args.n:
         for th in args.threads:
             rng = np.random.default_rng(0)
@@ -105,6 +110,7 @@ def main(argv: list[str] | None = None) -> None:
                 )
                 envs["sync"] = (None, sync)
             res: dict[str, list[tuple[float, float]]] = {k: [] for k in envs}
+            cpu: dict[str, list[tuple[float, float]]] = {k: [] for k in envs}
             for _ in range(args.rounds):
                 trajs = {}
                 for name, (pkg, env) in envs.items():
@@ -112,11 +118,14 @@ def main(argv: list[str] | None = None) -> None:
                     env.step(acts[0])  # warm-up (first call compiles / loads)
                     env.reset(seed=0)
                     k0 = timers[pkg].total if pkg else 0.0
-                    t0 = time.perf_counter()
+                    kc0 = timers[pkg].cpu if pkg else 0.0
+                    t0, c0 = time.perf_counter(), time.process_time()
                     traj = [env.step(a)[:4] for a in acts]
                     wall = time.perf_counter() - t0
+                    used = time.process_time() - c0
                     kern = (timers[pkg].total - k0) if pkg else float("nan")
                     res[name].append((wall, kern))
+                    cpu[name].append((used, (timers[pkg].cpu - kc0) if pkg else float("nan")))
                     trajs[name] = traj
                 ref = trajs["new"]
                 for name, traj in trajs.items():
@@ -141,8 +150,14 @@ def main(argv: list[str] | None = None) -> None:
                     ro = f"{_ratio(res, 'old', 'new', rest=True):.1f}x"
                 kern = f"{k:.1f}" if k == k else ""
                 rest = f"{w - k:.1f}" if k == k else ""
-                print(f"| {n} | {th} | {name} | {w:.1f} | {kern} | {rest} | {vs} | {ro} |")
-            print(f"|  |  | identical, {ends} ends |  |  |  |  |  |", flush=True)
+                cu = statistics.median(c for c, _ in cpu[name]) / cs * 1e6
+                ck = statistics.median(c for _, c in cpu[name]) / cs * 1e6
+                cr = statistics.median(c - kk for c, kk in cpu[name]) / cs * 1e6
+                ck_s = f"{ck:.1f}" if ck == ck else ""
+                cr_s = f"{cr:.1f} ({100 * cr / cu:.1f} %)" if cr == cr else ""
+                print(f"| {n} | {th} | {name} | {w:.1f} | {kern} | {rest} | {vs} | {ro} "
+                      f"| {cu:.1f} | {ck_s} | {cr_s} |")  # fmt: skip
+            print(f"|  |  | identical, {ends} ends |  |  |  |  |  |  |  |  |", flush=True)
 
 
 if __name__ == "__main__":

@@ -67,6 +67,7 @@ def n_chunks_for(n_cells: int, n_workers: int) -> int:
         return 1
     return min(n_cells, max(n_workers, -(-n_cells // CHUNK_CELLS)))
 
+
 # _cell_kd / _cell_od below spell out the fields by position
 if len(KernelData._fields) != 30 or len(OutputData._fields) != 16:  # pragma: no cover
     raise RuntimeError("kernel_batch: KernelData/OutputData changed; update _cell_kd/_cell_od")
