@@ -1104,6 +1104,25 @@ def converged_domain(y, kd):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
+def current_rhs(y, I, gam, thermal, kd, d):  # pragma: no cover - compiled
+    """``-dR/dI`` of the step system at the converged ``y`` into ``d`` (``y`` order): the
+    right-hand side whose solve with the Newton matrix is the current sensitivity
+    ``dy/dI``. ``R`` depends on ``I`` through the two collector-current rows and, when
+    ``thermal``, the Joule heat in the temperature row (step factor ``gam``)."""
+    dims, sc = kd.dims, kd.sc
+    N, Ne, nr = dims[0], dims[1], dims[3]
+    nx = N + Ne * nr + 1
+    o_ps = nx + N
+    for k in range(d.size):
+        d[k] = 0.0
+    d[o_ps] = 1.0
+    d[o_ps + Ne - 1] = -1.0
+    if thermal:
+        V = y[nx + N + Ne - 1] - y[nx + N] + I * sc[S_DVDI]
+        d[nx - 1] = gam * (-(V + I * sc[S_DVDI])) / sc[S_CTH]
+
+
+@njit(cache=True, error_model="numpy")
 def newton_work_size(kd):  # pragma: no cover - compiled
     """Lengths ``(float, int)`` of the work arrays :func:`newton_step_ws` takes."""
     dims, kl, ku = kd.dims, kd.kl, kd.ku
@@ -1159,7 +1178,7 @@ def newton_step_ws(
     ``iw`` int64, at least the lengths :func:`newton_work_size` gives; their contents on
     entry do not matter (the same bits as with fresh arrays).
     """
-    dims, dx, elec, sc = kd.dims, kd.dx, kd.elec, kd.sc
+    dims, dx, elec = kd.dims, kd.dx, kd.elec
     bpos, border, kl, ku = kd.bpos, kd.border, kd.kl, kd.ku
     inv_scale, res_scale = kd.inv_scale, kd.res_scale
     N, Ne = dims[0], dims[1]
@@ -1348,15 +1367,8 @@ def newton_step_ws(
     dst, idx, val = converged_domain(y, kd)
     if dst != 0:
         return dst, its, idx, val
-    # sensitivity dy/dI = -J^-1 dR/dI (R depends on I through the collector currents and heat)
-    o_ps = nx + N
-    for k in range(n):
-        d[k] = 0.0
-    d[o_ps] = 1.0
-    d[o_ps + Ne - 1] = -1.0
-    if thermal:
-        V = y[nx + N + Ne - 1] - y[nx + N] + I * sc[S_DVDI]
-        d[iT] = gam * (-(V + I * sc[S_DVDI])) / sc[S_CTH]
+    # sensitivity dy/dI = -J^-1 dR/dI
+    current_rhs(y, I, gam, thermal, kd, d)
     bordered_solve(abT, kl, ku, ipiv, uf, vf, den, border, iT, thermal, d, rb, sens)
     return 0, its, -1, 0.0
 

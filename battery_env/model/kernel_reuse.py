@@ -44,14 +44,13 @@ from numba import njit
 from . import condensed as _cd
 from .condensed import Condensation
 from .kernel import (
-    S_CTH,
-    S_DVDI,
     KernelData,
     _assemble_band,
     _project_fluxes_pu,
     _residual_norm,
     bdf_guess,
     converged_domain,
+    current_rhs,
 )
 
 #: positions in ``meta``
@@ -117,11 +116,10 @@ def _attempt(
 ):  # fmt: skip  # pragma: no cover - compiled
     """One Newton solve (see the module docstring); ``reuse``: start from the kept matrix;
     ``cond``: the linear algebra (:mod:`~battery_env.model.condensed`)."""
-    dims, sc, res_scale, inv_scale = kd.dims, kd.sc, kd.res_scale, kd.inv_scale
+    dims, res_scale, inv_scale = kd.dims, kd.res_scale, kd.inv_scale
     N, Ne, nr = dims[0], dims[1], dims[3]
     nx = N + Ne * nr + 1
     n = y.size
-    iT = nx - 1
     nb = n - 1
     L = 2 * kd.kl + kd.ku + 1
     size = L * nb + 2 * nb + 1  # the assembled (full banded) matrix
@@ -276,14 +274,7 @@ def _attempt(
         return dst, its, idx, val
     # sensitivity dy/dI = -J^-1 dR/dI, as newton_step computes it (an empty sens: not wanted)
     if sens.size == n:
-        o_ps = nx + N
-        for k in range(n):
-            d[k] = 0.0
-        d[o_ps] = 1.0
-        d[o_ps + Ne - 1] = -1.0
-        if thermal:
-            V = y[nx + N + Ne - 1] - y[nx + N] + I * sc[S_DVDI]
-            d[iT] = gam * (-(V + I * sc[S_DVDI])) / sc[S_CTH]
+        current_rhs(y, I, gam, thermal, kd, d)
         _cd.solve(Wf, ipiv, den, kd, cond, thermal, d, sens, rb, tp)
     if refreshed:  # keep the newest factorisation for the next call
         for k in range(fsize):
