@@ -225,77 +225,24 @@ def bench_kernel(args: argparse.Namespace) -> list[dict]:
     residual + Jacobian assembly, one banded LU (with the copy it factorises), one band
     solve, one flux projection, and the whole ``newton_step``. Best of 5 runs of 2000 calls.
     """
-    from numba import njit
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from kernel_parts import make_parts, part_costs, probe
 
     from battery_env.model import kernel as _k
 
-    model = DFN(args.params)
-    kd = model._engine.kd
-    s = model.initial_state(soc=0.5)
-    for _ in range(20):
-        s, _ = model.step(s, model.one_c, 1.0)
-    y = np.empty(model.n)
-    hist = np.empty(model.nx)
-    omega = 1.0
-    a1, a2, gam = (1 + omega) ** 2 / (1 + 2 * omega), omega**2 / (1 + 2 * omega), 2.0 / 3.0
-    _k.bdf_guess(s.x, s.x_prev, s.z, s.z_prev, np.zeros(0), a1, a2, omega, True, 0.0, y, hist)
-    project = bool(model._engine.project)
-    thermal = bool(model.thermal)
-
-    @njit
-    def parts(y0, hist, gam, I, kd, reps, which):  # pragma: no cover - compiled
-        nx = hist.size
-        N, Ne = kd.dims[0], kd.dims[1]
-        kl, ku = kd.kl, kd.ku
-        nb = y0.size - 1
-        L = 2 * kl + ku + 1
-        size = L * nb + 2 * nb + 1
-        W = np.zeros(size)
-        R = np.empty(y0.size)
-        mw = np.zeros((14, max(N, Ne)))
-        _k.assemble(y0[:nx], y0[nx:], I, hist, gam, thermal, kd, mw, R, W)
-        Wf = W.copy()
-        ipiv = np.zeros(nb, dtype=np.int64)
-        abT = Wf[: L * nb].reshape((nb, L))
-        _k.band_lu(abT, kl, ku, ipiv)
-        rb = np.empty(nb)
-        tmp3 = np.empty(3)
-        yt = y0.copy()
-        sens = np.empty(y0.size)
-        its = 0
-        for _ in range(reps):
-            if which == 0:
-                _k.assemble(y0[:nx], y0[nx:], I, hist, gam, thermal, kd, mw, R, W)
-            elif which == 1:
-                for k in range(size):
-                    Wf[k] = W[k]
-                _k.band_lu(abT, kl, ku, ipiv)
-            elif which == 2:
-                rb[:] = 1.0
-                _k.band_solve(abT, kl, ku, ipiv, rb)
-            elif which == 3:
-                yt[:] = y0
-                _k._project_fluxes(yt, kd, tmp3)
-            else:
-                yt[:] = y0
-                its = _k.newton_step(yt, hist, gam, I, thermal, kd, 1e-9, 12, project, sens)[1]
-        return its
-
-    names = ("assembly (residual + Jacobian)", "banded LU (+ copy)", "band solve",
-             "flux projection", "newton_step (whole)")  # fmt: skip
-    best = [np.inf] * len(names)
-    its = 0
-    for which in range(len(names)):
-        parts(y, hist, gam, model.one_c, kd, 1, which)  # compile
-    for _ in range(5):
-        for which in range(len(names)):
-            c0 = time.process_time()
-            r = parts(y, hist, gam, model.one_c, kd, 2000, which)
-            best[which] = min(best[which], (time.process_time() - c0) / 2000 * 1e6)
-            its = r if which == 4 else its
+    names = {
+        "assemble+jac": "assembly (residual + Jacobian)",
+        "band_lu": "banded LU (+ copy)",
+        "band_solve": "band solve",
+        "_project_fluxes": "flux projection",
+        "newton_step (whole)": "newton_step (whole)",
+    }
+    best, its = part_costs(
+        make_parts(_k), probe("battery_env", args.params), which=[0, 2, 3, 5, 8], reps=2000
+    )
     rows = [
-        {"section": "kernel", "part": name, "cpu_us": float(us), "params": args.params}
-        for name, us in zip(names, best, strict=True)
+        {"section": "kernel", "part": names[k], "cpu_us": float(us), "params": args.params}
+        for k, us in best.items()
     ]
     rows[-1]["newton_iterations"] = int(its)
     for r in rows:

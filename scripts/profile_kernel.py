@@ -101,94 +101,15 @@ def count_calls(
     return counts, n_steps
 
 
-def part_costs(model: DFN, reps: int = 2000) -> dict[str, float]:
-    """CPU us of one call of each compiled part at a state 20 s into a 1C discharge."""
-    from numba import njit
+def part_costs(params: str, reps: int = 2000) -> dict[str, float]:
+    """CPU us of one call of each compiled part at a state 20 s into a 1C discharge
+    (``scripts/kernel_parts.py``; the flux projection under its counted name)."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from kernel_parts import make_parts, probe
+    from kernel_parts import part_costs as _costs
 
-    kd = model._engine.kd
-    s = model.initial_state(soc=0.5)
-    for _ in range(20):
-        s, _ = model.step(s, model.one_c, 1.0)
-    y = np.empty(model.n)
-    hist = np.empty(model.nx)
-    a1, a2, gam = 4.0 / 3.0, 1.0 / 3.0, 2.0 / 3.0
-    _k.bdf_guess(s.x, s.x_prev, s.z, s.z_prev, np.zeros(0), a1, a2, 1.0, True, 0.0, y, hist)
-    project = bool(model._engine.project)
-    thermal = bool(model.thermal)
-    od = model._engine.od
-
-    @njit
-    def parts(y0, hist, gam, I, kd, od, reps, which):  # pragma: no cover - compiled
-        nx = hist.size
-        N, Ne = kd.dims[0], kd.dims[1]
-        kl, ku = kd.kl, kd.ku
-        nb = y0.size - 1
-        L = 2 * kl + ku + 1
-        size = L * nb + 2 * nb + 1
-        W = np.zeros(size)
-        R = np.empty(y0.size)
-        mw = np.zeros((14, max(N, Ne)))
-        _k.assemble(y0[:nx], y0[nx:], I, hist, gam, thermal, kd, mw, R, W)
-        Wf = W.copy()
-        ipiv = np.zeros(nb, dtype=np.int64)
-        abT = Wf[: L * nb].reshape((nb, L))
-        _k.band_lu(abT, kl, ku, ipiv)
-        rb = np.empty(nb)
-        rb2 = np.empty(nb)
-        tmp3 = np.empty(3)
-        yt = y0.copy()
-        sens = np.empty(y0.size)
-        out = np.empty(32)
-        pu = np.empty((2, 0))
-        sw = np.empty(_k.shift_work_size(kd))
-        for _ in range(reps):
-            if which == 0:
-                _k._assemble(y0[:nx], y0[nx:], I, hist, gam, thermal, kd, mw, R, W, True, pu)
-            elif which == 1:
-                _k._assemble(y0[:nx], y0[nx:], I, hist, gam, thermal, kd, mw, R, W, False, pu)
-            elif which == 2:
-                for k in range(size):
-                    Wf[k] = W[k]
-                _k.band_lu(abT, kl, ku, ipiv)
-            elif which == 3:
-                rb[:] = 1.0
-                _k.band_solve(abT, kl, ku, ipiv, rb)
-            elif which == 7:
-                rb[:] = 1.0
-                rb2[:] = 2.0
-                _k.band_solve_2(abT, kl, ku, ipiv, rb, rb2)
-            elif which == 4:
-                yt[:] = y0
-                _k._project_fluxes(yt, kd, tmp3)
-            elif which == 5:
-                _k.scalar_outputs(y0[:nx], y0[nx:], I, 1.0, od, out)
-            elif which == 8:
-                yt[:] = y0
-                _k.shift_levels(yt, kd, sw)
-            else:
-                yt[:] = y0
-                _k.newton_step(yt, hist, gam, I, thermal, kd, 1e-9, 12, project, sens)
-        return 0
-
-    names = (
-        "assemble+jac",
-        "assemble (residual only)",
-        "band_lu",
-        "band_solve",
-        "_project_fluxes_pu",
-        "scalar_outputs",
-        "newton_step (whole)",
-        "band_solve_2",
-        "shift_levels",
-    )
-    best = dict.fromkeys(names, np.inf)
-    for which in range(len(names)):
-        parts(y, hist, gam, model.one_c, kd, od, 1, which)
-    for _ in range(5):
-        for which, name in enumerate(names):
-            c0 = time.process_time()
-            parts(y, hist, gam, model.one_c, kd, od, reps, which)
-            best[name] = min(best[name], (time.process_time() - c0) / reps * 1e6)
+    best, _ = _costs(make_parts(_k), probe("battery_env", params), reps=reps)
+    best["_project_fluxes_pu"] = best.pop("_project_fluxes")
     return best
 
 
@@ -242,7 +163,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.every < 1:
         raise SystemExit("--every must be >= 1")
     model = DFN(args.params)
-    costs = part_costs(model)
+    costs = part_costs(args.params)
     counts, n = count_calls(DFN(args.params), args.steps, every=args.every, c_range=args.c_range)
     print(
         f"{args.params}: n = {model.n} unknowns, kl = {model._engine.kd.kl}, "
