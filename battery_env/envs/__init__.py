@@ -108,34 +108,26 @@ MAX_EPISODE_STEPS: dict[str, int | None] = {
     "battery_env/Cell-v0": 3600,
     "battery_env/FastCharge-v0": 3600,
     "battery_env/DriveCycle-v0": None,
+    **dict.fromkeys(PACK_ENV_IDS, 3600),
+    **dict.fromkeys(GOVERNED_PACK_ENV_IDS, 3600),
 }
 
 
 def _register() -> None:
-    for env_id, entry_point in ENV_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(
-                id=env_id,
-                entry_point=entry_point,
-                vector_entry_point=VECTOR_ENTRY_POINTS[env_id],
-                max_episode_steps=MAX_EPISODE_STEPS[env_id],
-            )
-    for env_id, entry_point in PACK_ENV_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(
-                id=env_id,
-                entry_point=entry_point,
-                vector_entry_point=PACK_VECTOR_ENTRY_POINTS[env_id],
-                max_episode_steps=3600,
-            )
-    for env_id, entry_point in GOVERNED_PACK_ENV_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(
-                id=env_id,
-                entry_point=entry_point,
-                vector_entry_point=GOVERNED_PACK_VECTOR_ENTRY_POINTS[env_id],
-                max_episode_steps=3600,
-            )
+    tables = (
+        (ENV_IDS, VECTOR_ENTRY_POINTS),
+        (PACK_ENV_IDS, PACK_VECTOR_ENTRY_POINTS),
+        (GOVERNED_PACK_ENV_IDS, GOVERNED_PACK_VECTOR_ENTRY_POINTS),
+    )
+    for ids, vector_entry_points in tables:
+        for env_id, entry_point in ids.items():
+            if env_id not in gym.registry:
+                gym.register(
+                    id=env_id,
+                    entry_point=entry_point,
+                    vector_entry_point=vector_entry_points[env_id],
+                    max_episode_steps=MAX_EPISODE_STEPS[env_id],
+                )
 
 
 _register()
