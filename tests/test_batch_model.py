@@ -47,6 +47,7 @@ CASES = [
     ("paper", False, 200),
     ("chen2020", True, 100),
     ("chen2020", False, 80),
+    ("prada2013", False, 80),  # finite-volume particles: the condensed Newton in both
 ]
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import condensed as _cd
 from . import kernel as _k
 from . import kernel_reuse as _kr
 from .errors import NEWTON_STATUS, ModelDomainError, NewtonFailure, SolverError
@@ -16,6 +17,12 @@ from .layout import C_FLOOR, THETA_EPS, Layout
 from .outputs import SCALAR_OUTPUTS
 
 _MATERIAL_FIELDS = _k.MATERIALS  # ParameterSet fields in KernelData.mk/.mp order
+
+#: Closed-loop steps of models without the flux projection (finite-volume particles) solve
+#: their Newton systems with the particle unknowns condensed out
+#: (:func:`~battery_env.model.kernel_reuse.newton_step_cond`); False: the full banded
+#: Newton everywhere (for comparisons; read when an engine is built).
+CLOSED_LOOP_CONDENSE = True
 
 
 class CompiledEngine:
@@ -127,14 +134,41 @@ class CompiledEngine:
         self._names = tuple(SCALAR_OUTPUTS)
         if set(_k.KERNEL_OUTPUTS) != set(self._names):
             raise RuntimeError("kernel outputs and SCALAR_OUTPUTS differ")  # pragma: no cover
+        # The condensed Newton matrix for closed-loop steps, where it pays: with
+        # finite-volume particles (no flux projection) the banded matrix is wide (chen2020:
+        # 490 unknowns, bandwidth 17 + 16; 130 of 5 + 4 and 30 particle blocks condensed) and
+        # the condensed solve is 1.4-1.6x cheaper per step; with the Pade particle (3 states
+        # per cell, the projection on) it was 0.91-0.96x, so those keep the banded Newton.
+        self.cond: _cd.Condensation | None = None
+        if CLOSED_LOOP_CONDENSE and not self.project:
+            try:
+                self.cond = _cd.build(lay)
+            except ValueError:  # a layout the condensation does not cover: banded Newton
+                self.cond = None
+        self.keep_sizes = _cd.storage(self.kd, self.cond) if self.cond is not None else (0, 0)
 
     def newton(self, y, hist, gam, I, t, tol: float, max_iter: int):
-        """Solve one implicit step in place on ``y``; returns ``(y, dy/dI)``.
+        """Solve one implicit step in place on ``y``; returns ``(y, dy/dI)``: on the condensed
+        matrix where the engine has one (``cond``; the banded Newton from the same guess if
+        that Newton fails), else the banded one (:func:`~battery_env.model.kernel.newton_step`).
 
         Raises :class:`NewtonFailure` (with the domain error when the converged point, or the
         last iterate, is outside the domain).
         """
         sens = np.empty(self.lay.n)
+        if self.cond is not None:
+            guess = y.copy()
+            nf, ni = self.keep_sizes
+            status, _, idx, val = _kr.newton_cond_call(
+                y, hist, gam, I, self.thermal, tol, max_iter, self.project, sens,
+                np.empty(nf), np.zeros(ni, dtype=np.int64), np.zeros(_kr.KEEP_META),
+                *self.cond, *self.kd,
+            )  # fmt: skip
+            if status == 0:
+                return y, sens
+            if not 1 <= status <= 4:  # converged out of the domain, or refused arrays
+                self._fail(status, idx, val, y, t)
+            y[:] = guess  # a solver failure: the banded Newton from the same guess
         status, _, idx, val = _k.newton_call(
             y, hist, gam, I, self.thermal, tol, max_iter, self.project, sens, *self.kd
         )

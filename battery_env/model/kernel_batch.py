@@ -32,7 +32,10 @@ from numba import njit, prange
 from numba.core import types as nbt
 from numba.extending import intrinsic
 
+from . import condensed as _cd
 from . import kernel as _k
+from . import kernel_reuse as _kr
+from .condensed import Condensation
 from .kernel import KernelData, OutputData
 
 #: status codes written by :func:`batch_step` (besides 0: stepped)
@@ -137,6 +140,7 @@ def _cell_od(ods, p):  # pragma: no cover - compiled
 def batch_step(
     X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS,
     I, H, ACT, pidx, thermal, tol, max_iter, project, v_pos, n_chunks, n_workers,
+    use_cond, nfk, nik, c_sizes, c_rfull, c_ry, c_p0, c_py, c_jb, c_jr,
     Xn, Zn, XPn, ZPn, SENSn, TIMEn, CURn, CURPn, DTPn, HASSn, status, OUT,
     *data,
 ):  # fmt: skip  # pragma: no cover - compiled
@@ -145,7 +149,11 @@ def batch_step(
     Rows of cells that are not stepped (inactive or failed) are copied unchanged, their
     outputs are those of the old state. ``OUT`` is ``(n_outputs, N)``; ``v_pos`` the voltage
     row; ``n_chunks`` how many contiguous pieces the cells are cut into and ``n_workers``
-    how many workers claim them (:func:`n_chunks_for`; the threads); ``data`` the stacked
+    how many workers claim them (:func:`n_chunks_for`; the threads); ``use_cond``: solve
+    with the particle unknowns condensed out (``c_*``, the fields of the models'
+    :class:`~battery_env.model.condensed.Condensation`, ``nfk``/``nik`` its factorisation's
+    sizes), as :meth:`CompiledEngine.newton <battery_env.model.compiled.CompiledEngine.newton>`
+    does for models without the flux projection; ``data`` the stacked
     :class:`KernelData` fields then the :class:`OutputData` ones (separate arguments:
     numba's dispatcher types them far faster than nested tuples).
     """
@@ -169,6 +177,11 @@ def batch_step(
         y = np.empty(n)
         hist = np.empty(nx)
         sw = np.empty(ns)
+        keep = np.empty(nfk)
+        ikeep = np.zeros(nik, dtype=np.int64)
+        meta = np.zeros(_kr.KEEP_META)
+        guess = np.empty(n)
+        cond = Condensation(c_sizes, c_rfull, c_ry, c_p0, c_py, c_jb, c_jr)
         c = claim(counter)
         while c < n_chunks:
             for i in range(c * N // n_chunks, (c + 1) * N // n_chunks):
@@ -176,6 +189,7 @@ def batch_step(
                     i, X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS, I, H, ACT, pidx,
                     thermal, tol, max_iter, project, v_pos, Xn, Zn, XPn, ZPn, SENSn, TIMEn,
                     CURn, CURPn, DTPn, HASSn, status, OUT, data, fw, iw, o, y, hist, sw,
+                    use_cond, cond, keep, ikeep, meta, guess,
                 )  # fmt: skip
             c = claim(counter)
     n_other = 0  # cells not stepped here (skipped or failed)
@@ -189,9 +203,10 @@ def batch_step(
 def _cell_step(
     i, X, Z, XP, ZP, SENS, TIME, CUR, CURP, DTP, HASS, I, H, ACT, pidx, thermal, tol, max_iter,
     project, v_pos, Xn, Zn, XPn, ZPn, SENSn, TIMEn, CURn, CURPn, DTPn, HASSn, status, OUT,
-    data, fw, iw, o, y, hist, sw,
+    data, fw, iw, o, y, hist, sw, use_cond, cond, keep, ikeep, meta, guess,
 ):  # fmt: skip  # pragma: no cover - compiled
-    """Cell ``i`` of :func:`batch_step`, in the work arrays ``fw, iw, o, y, hist, sw``."""
+    """Cell ``i`` of :func:`batch_step`, in the work arrays ``fw, iw, o, y, hist, sw`` (and
+    ``keep, ikeep, meta, guess`` for the condensed Newton)."""
     nx = X.shape[1]
     nz = Z.shape[1]
     n = nx + nz
@@ -223,9 +238,21 @@ def _cell_step(
         if use_sens and project:
             _k.shift_levels(y, kd, sw)  # as DFN._bdf_step (the Pade models project)
         sens = SENSn[i]
-        st, _its, _idx, _val = _k.newton_step_ws(
-            y, hist, gam, Ii, thermal, kd, tol, max_iter, project, sens, fw, iw
-        )
+        st = 1
+        if use_cond:  # as CompiledEngine.newton: condensed, then banded after a failure
+            for k in range(n):
+                guess[k] = y[k]
+            st, _its, _idx, _val = _kr.newton_step_cond(
+                y, hist, gam, Ii, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta,
+                cond,
+            )  # fmt: skip
+            if 1 <= st <= 4:
+                for k in range(n):
+                    y[k] = guess[k]
+        if not use_cond or 1 <= st <= 4:
+            st, _its, _idx, _val = _k.newton_step_ws(
+                y, hist, gam, Ii, thermal, kd, tol, max_iter, project, sens, fw, iw
+            )
         if st == 0:
             t_new = TIME[i] + h
             _k.scalar_outputs(y[:nx], y[nx:], Ii, t_new, od, o)
@@ -327,6 +354,12 @@ class BatchKernel:
         self.ods = tuple(od_fields)
         self.data = self.kds + self.ods
         self.project = bool(engines[0].project)
+        # the condensed Newton of the single models (one layout, so one map for all cells)
+        e0 = engines[0]
+        if e0.cond is not None:
+            self.cond = (True, *e0.keep_sizes, e0.cond)
+        else:
+            self.cond = (False, 0, 0, _cd.band_only())
         m0 = batch.models[0]
         self.tol, self.max_iter = float(m0.newton_tol), int(m0.max_newton)
         from .outputs import SCALAR_OUTPUTS
@@ -355,11 +388,12 @@ class BatchKernel:
         kernel = batch_step if parallel else batch_step_serial
         n_workers = self.batch.threads if parallel else 1
         n_chunks = n_chunks_for(N, n_workers)
+        use_cond, nfk, nik, cond = self.cond
         n_other = kernel(
             bs.x, bs.z, bs.x_prev, bs.z_prev, bs.sens, bs.time, bs.current, bs.current_prev,
             bs.dt_prev, bs.has_sens,
             I, H, act, self.batch.param_index, self.batch.thermal, self.tol, self.max_iter,
-            self.project, self.v_pos, n_chunks, n_workers,
+            self.project, self.v_pos, n_chunks, n_workers, use_cond, nfk, nik, *cond,
             new["x"], new["z"], new["x_prev"], new["z_prev"], new["sens"], new["time"],
             new["current"], new["current_prev"], new["dt_prev"], new["has_sens"], status, out,
             *self.data,

@@ -44,6 +44,7 @@ from numba import njit
 from . import condensed as _cd
 from .condensed import Condensation
 from .kernel import (
+    FULL_NEWTON_ABOVE,
     KernelData,
     _assemble_band,
     _project_fluxes_pu,
@@ -343,6 +344,51 @@ def newton_keep_call(
     return newton_step_keep(
         y, hist, gam, I, thermal, KernelData(*kd), tol, max_iter, project, sens, keep, ikeep,
         meta, gam_tol, max_rate, far,
+    )  # fmt: skip
+
+
+#: the closed-loop condensed Newton refactorises when the simplified iteration contracts
+#: slower than this (as :func:`~battery_env.model.kernel.newton_step`)
+CLOSED_LOOP_MAX_RATE = 0.1
+
+
+@njit(cache=True, error_model="numpy")
+def newton_step_cond(
+    y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, cond
+):  # pragma: no cover - compiled
+    """A closed-loop step's Newton on the condensed matrix: :func:`newton_cond` from a fresh
+    factorisation with :func:`~battery_env.model.kernel.newton_step`'s policy (refactorise
+    while the scaled update exceeds ``FULL_NEWTON_ABOVE`` or the contraction rate exceeds
+    :data:`CLOSED_LOOP_MAX_RATE`) and the early stop on the correction, every unknown to the
+    tolerance. ``keep``/``ikeep``/``meta`` are scratch (:func:`keep_arrays` with ``cond``):
+    ``meta`` is cleared first, so nothing of an earlier call is read and the result depends
+    on the arguments alone. Same return values as ``newton_step``; the solution differs from
+    its by no more than the Newton tolerance (``DFN.step`` uses it on models without the flux
+    projection, see :class:`~battery_env.model.compiled.CompiledEngine`).
+    """
+    for k in range(meta.size):
+        meta[k] = 0.0
+    if meta.size < KEEP_META:
+        return 7, 0, -1, 0.0
+    meta[KEEP_EARLY] = 1.0
+    meta[KEEP_JTOL] = 1.0
+    return newton_cond(
+        y, hist, gam, I, thermal, kd, tol, max_iter, project, sens, keep, ikeep, meta, 0.0,
+        CLOSED_LOOP_MAX_RATE, FULL_NEWTON_ABOVE, cond,
+    )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def newton_cond_call(
+    y, hist, gam, I, thermal, tol, max_iter, project, sens, keep, ikeep, meta, c_sizes,
+    c_rfull, c_ry, c_p0, c_py, c_jb, c_jr, *kd,
+):  # fmt: skip
+    """:func:`newton_step_cond` with the :class:`~battery_env.model.condensed.Condensation`
+    and :class:`KernelData` fields as separate arguments (typed far faster than tuples)."""
+    cond = Condensation(c_sizes, c_rfull, c_ry, c_p0, c_py, c_jb, c_jr)
+    return newton_step_cond(
+        y, hist, gam, I, thermal, KernelData(*kd), tol, max_iter, project, sens, keep, ikeep,
+        meta, cond,
     )  # fmt: skip
 
 
