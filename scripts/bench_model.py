@@ -17,10 +17,11 @@ runs in-process when importable, else in the interpreter ``--pybamm-python`` nam
 PyBaMM virtualenv without battery_env's dependencies), one subprocess per mesh, right after
 ours: the ratio is PyBaMM's wall ms per ``solver.step`` over ours per ``model.step``. Each
 row also gives its voltage RMSE over the profile against the stored 50-point PyBaMM
-reference, so that the ratio can be read at equal accuracy. Measured (2 shared cores, 2026-12,
-``--pybamm-mesh 20 50 --passes 2``): chen2020 default 0.264 ms (2.35 mV) against PyBaMM 20 pts
-4.37 ms (7.41 mV), 16.5x, and 50 pts 19.4 ms, 74x; prada2013 default 0.227 ms wall / 0.155 ms
-CPU (0.95 mV) against PyBaMM 20 pts 4.09 ms (1.98 mV), 18x, and 50 pts 17.1 ms, 75x.
+reference, so that the ratio can be read at equal accuracy. Measured (2 idle cores,
+2026-12-22, default meshes 20 and 40): chen2020 default 0.147 ms (2.04 mV) against PyBaMM
+20 pts 5.85 ms (8.76 mV), 40x, and 40 pts 15.0 ms, 102x; prada2013 default 0.087 ms
+(0.57 mV) against PyBaMM 20 pts 5.48 ms (2.35 mV), 63x, and 40 pts 13.95 ms, 160x (the
+closed-loop condensed Newton, ``scripts/bench_condensed.py``).
 
 ``--trajectory`` (``--set marquis2019`` or ``chen2020``) times whole trajectories instead
 (:func:`whole_trajectory`, importable by ``scripts/bench_scale.py``): a full 1C discharge
