@@ -429,7 +429,7 @@ def write(out: Path, results: list[dict], cmd: str, wall: float, plots: bool) ->
     page = markdown(results, cmd, wall)
     readme = out / "README.md"
     if readme.is_file() and NOTES_MARK in readme.read_text():  # keep the hand-written notes
-        page += "\n" + NOTES_MARK + readme.read_text().split(NOTES_MARK, 1)[1]
+        page = page.rstrip("\n") + "\n\n" + NOTES_MARK + readme.read_text().split(NOTES_MARK, 1)[1]
     readme.write_text(page)
 
 
