@@ -188,6 +188,13 @@ class LMRG(HorizonGovernor):
         stepped over the horizon (the readable reference; the two agree to ~1e-12).
     tol : float
         Relative tolerance of the ``"action"`` series.
+    relinearize : float or None, default None
+        Re-linearise once when the governed current is more than this many C away from the
+        linearisation point's current: the model is stepped one control step at the governed
+        current, the prediction is linearised at that state, and its program's answer is
+        taken when it has a solution (:class:`~governors.pack_lmrg.PackLMRG`'s rule; the
+        first step after rest is where a linearisation at the old current is conservative).
+        None: never (the paper's LMRG).
 
     Notes
     -----
@@ -206,8 +213,11 @@ class LMRG(HorizonGovernor):
         drift: bool = True,
         expm: Literal["action", "dense"] = "action",
         tol: float = 1e-12,
+        relinearize: float | None = None,
     ):
         super().__init__(model, constraints, horizon, dt)
+        self.relinearize = None if relinearize is None else real("relinearize", relinearize, lo=0.0)
+        self.n_relinearized = 0
         self.expm = choice("expm", expm, ("action", "dense"))
         self.tol = real("tol", tol, lo=0.0, hi=1e-3, lo_open=True, hi_open=True)
         self.linearize_at = choice("linearize_at", linearize_at, ("previous", "current"))
@@ -392,7 +402,8 @@ class LMRG(HorizonGovernor):
     def __call__(self, state: State, i_ref: float) -> GovernorResult:
         """Govern ``i_ref`` [A/m^2] from ``state`` (explicitly: ``n_forward_sims = 0``).
 
-        Nothing is simulated: the result's ``steps`` are empty.
+        Nothing is simulated but, with ``relinearize``, the one control step to the second
+        linearisation point; the result's ``steps`` are empty.
 
         Raises
         ------
@@ -412,6 +423,38 @@ class LMRG(HorizonGovernor):
             # no usable linear model here (singular A22, non-finite Jacobian, the model
             # outside its domain): the safe fallback
             return GovernorResult(0.0, 0.0 * i_ref, i_ref, MODEL_ERROR, 0, False, 0.0, 0.0)
+        res = self._answer(P, Q, v_now, i_ref)
+        if not self._wants_relinearization(res, lin_state.current):
+            return res
+        try:  # one control step at the governed current: the new linearisation point
+            lin2, out = self.model.step(state, res.current, self.dt)
+            if not out.voltage > 0.0:
+                return res
+            with single_threaded_blas():
+                P, Q, v_now = self._predict(state, lin2)
+            if not (np.isfinite(P).all() and np.isfinite(Q).all() and math.isfinite(v_now)):
+                return res
+        except (ModelError, np.linalg.LinAlgError, ValueError, ArithmeticError):
+            return res
+        self.n_relinearized += 1
+        second = self._answer(P, Q, v_now, i_ref)
+        return second if second.feasible and second.limiting != MODEL_ERROR else res
+
+    def _wants_relinearization(self, res: GovernorResult, i_lin: float) -> bool:
+        """Whether ``res`` (a usable, feasible, nonzero answer) is more than ``relinearize``
+        C from the linearisation point's current ``i_lin``."""
+        return (
+            self.relinearize is not None
+            and res.feasible
+            and res.limiting != MODEL_ERROR
+            and res.i_ref != 0.0
+            and math.isfinite(res.current)
+            and res.current != 0.0
+            and abs(res.current - i_lin) > self.relinearize * abs(self.model.one_c)
+        )
+
+    def _answer(self, P: np.ndarray, Q: np.ndarray, v_now: float, i_ref: float) -> GovernorResult:
+        """The governed answer of the prediction ``P + Q i`` (the 1-D linear program)."""
         i_dir = i_ref if i_ref != 0.0 else self.model.one_c
         F, G = self.lp_rows(P, Q, i_dir)
         sol = solve_beta_lp(F, G)
@@ -449,5 +492,5 @@ class LMRG(HorizonGovernor):
         return (
             f"LMRG({len(self.constraints)} constraints, horizon={self.horizon:g} s, "
             f"dt={self.dt:g} s, linearize_at={self.linearize_at!r}, check={self.check!r}, "
-            f"drift={self.drift}, expm={self.expm!r})"
+            f"drift={self.drift}, expm={self.expm!r}, relinearize={self.relinearize})"
         )

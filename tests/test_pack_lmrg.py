@@ -45,6 +45,53 @@ def test_pack_lmrg_of_a_1s1p_pack_is_the_single_lmrg_of_its_cell(options):
     assert limited >= 3
 
 
+def test_relinearizing_pack_lmrg_of_a_1s1p_pack_is_the_relinearizing_single_lmrg():
+    """With ``relinearize=0.25`` on both, a 1s1p pack's governor and its cell's LMRG take the
+    same second linearisation point and give the same answers bit for bit, and they do
+    re-linearise (steps from rest to -10C and -12C)."""
+    env = gym.make(ID, n_series=1, n_parallel=1, spread={"R_f_n": 0.1}).unwrapped
+    env.reset(seed=0, options={"soc": 0.45})
+    gov = PackLMRG(env, relinearize=0.25)
+    single = LMRG(env.batch.model_of(0), constraints=env.constraints, relinearize=0.25)
+    one_c = env.one_c
+    for t, ref in enumerate([-10 * one_c, -10 * one_c, 0.0, -12 * one_c, 3 * one_c]):
+        a = gov(env.state, ref)
+        b = single(env.batch.cell_state(env.state, 0), ref)
+        for f in LMRG_FIELDS:
+            assert getattr(a, f) == getattr(b, f), f"step {t} {f}"
+        env.step_current(a.current)
+    assert single.n_relinearized == gov.n_relinearized >= 2
+
+
+@pytest.mark.parametrize("soc", [0.3, 0.45])
+def test_single_lmrg_relinearization_after_rest_is_less_conservative(soc):
+    """From rest, asked for -12C on the paper cell, governed in closed loop for 30 s: the
+    re-linearised LMRG's first answer is at least 0.1 above the paper LMRG's (linearised at
+    rest: 0.46 / 0.45 against 0.80 / 0.60; the MRG's 0.70 / 0.61), and neither violates a
+    constraint (every margin >= 0 at every step)."""
+    from battery_env import DFN, constraints
+
+    m = DFN("paper")
+    cs = constraints.paper()
+    first, worst = {}, {}
+    for relin in (None, 0.25):
+        g = LMRG(m, cs, relinearize=relin)
+        s = m.initial_state(soc=soc)
+        for _ in range(3):
+            s, _ = m.step(s, 0.0, 1.0)
+        worst[relin] = np.inf
+        for _ in range(30):
+            r = g(s, -12 * m.one_c)
+            first.setdefault(relin, r.beta)
+            s, out = m.step(s, r.current, 1.0)
+            worst[relin] = min(worst[relin], min(cs.margins(out).values()))
+        assert (g.n_relinearized > 0) == (relin is not None)
+    assert first[0.25] >= first[None] + 0.1
+    assert worst[None] >= 0.0 and worst[0.25] >= 0.0
+    with pytest.raises(ValueError, match="relinearize"):
+        LMRG(m, cs, relinearize=-1.0)
+
+
 def test_predicted_parallel_split_is_the_pack_models_split():
     """1s3p with a spread of 30 % in film resistance, 10 % in capacity, 40 % in the
     negative rate constant, linearised under current (after 2 s at the pack current): the
