@@ -331,3 +331,36 @@ def test_every_set_within_1mv_of_1s_stepping(name, thermal, soc, c_rate):
     seg, dv = _full(m, soc, c_rate, stop=stop)
     assert seg.event is not None
     assert dv < 1e-3
+
+
+@pytest.mark.parametrize("name", ["paper", "chen2020"])
+def test_rest_sensitivity_is_the_step_derivative(name, monkeypatch):
+    """The first internal step's predictor from a state without history,
+    ``kernel_reuse.step_sensitivity`` (dy/dI of a backward-Euler step at the state's own
+    current), equals the central difference of ``model.step`` in the current (measured
+    relative error 2.4e-5 paper, 1.7e-5 chen2020, the difference's own Newton noise;
+    h = 1 s), and the first step it guesses lands on the closed loop's solution to the
+    Newton tolerance."""
+
+    from battery_env.model import kernel_reuse
+
+    m = DFN(name, thermal=False)
+    s = m.initial_state(soc=0.5)
+    keep = longstep._new_keep(m)
+    sens = np.empty(m.n)
+    eng = m._engine
+    st = kernel_reuse.step_sensitivity_call(
+        s.x, s.z, 0.0, 1.0, eng.thermal, sens, *keep.cond, *eng.kd
+    )
+    assert st == 0
+    dI = 1e-3 * m.one_c
+    up, _ = m.step(s, dI, 1.0)
+    dn, _ = m.step(s, -dI, 1.0)
+    fd = (np.concatenate([up.x, up.z]) - np.concatenate([dn.x, dn.z])) / (2 * dI)
+    scale = np.maximum(np.abs(fd), 1e-6 * np.max(np.abs(fd)))
+    assert np.max(np.abs(sens - fd) / scale) < 1e-4
+    for flag in (False, True):
+        monkeypatch.setattr(longstep, "REST_SENSITIVITY", flag)
+        a = longstep._first_step(m, s, m.one_c, 1.0, longstep._new_keep(m))
+        b, _ = m.step(s, m.one_c, 1.0)
+        assert np.max(np.abs(a.x - b.x) / np.maximum(np.abs(b.x), 1.0)) < 1e-8

@@ -393,6 +393,58 @@ def newton_cond_call(
 
 
 @njit(cache=True, error_model="numpy")
+def step_sensitivity(x, z, I, h, thermal, kd, cond, sens):  # pragma: no cover - compiled
+    """``sens = dy/dI = -J^-1 dR/dI`` of a backward-Euler step of length ``h`` from the
+    state ``[x; z]`` at its own current ``I`` (the Jacobian at the state itself, with the
+    linear algebra of ``cond``): the predictor a state without history or sensitivity
+    lacks, for a first step after a current change (a state at rest is that step's solution
+    at ``I``). Returns 0, or a nonzero status when the matrix is singular or the result is
+    not finite."""
+    nx, nz = x.size, z.size
+    n = nx + nz
+    dims = kd.dims
+    N, Ne, nr = dims[0], dims[1], dims[3]
+    if n != kd.bpos.size or sens.size != n or nx != N + Ne * nr + 1:
+        return 7
+    nb = n - 1
+    L = 2 * kd.kl + kd.ku + 1
+    size = L * nb + 2 * nb + 1
+    condensed = cond.sizes[0] > 0
+    kb = cond.sizes[_cd.C_KB] if condensed else -1
+    nf, ni = _cd._storage(kd.kl, kd.ku, n, cond.sizes, cond.p0.size)
+    y = np.empty(n)
+    for k in range(nx):
+        y[k] = x[k]
+    for k in range(nz):
+        y[nx + k] = z[k]
+    W = np.empty(size)
+    R = np.empty(n)
+    mw = np.zeros((14, max(N, Ne)))
+    _assemble_band(x, z, I, x, h, thermal, kd, mw, R, W, True, np.empty((2, 0)), kb)
+    F = np.empty(nf) if condensed else W  # the banded LU works in place
+    ipiv = np.empty(ni, dtype=np.int64)
+    st, den = _cd.factor(W, F, ipiv, kd, cond, thermal)
+    if st != 0:
+        return 1
+    d = np.empty(n)
+    current_rhs(y, I, h, thermal, kd, d)
+    _cd.solve(F, ipiv, den, kd, cond, thermal, d, sens, np.empty(nb), np.empty(Ne * nr))
+    for k in range(n):
+        if not np.isfinite(sens[k]):
+            return 2
+    return 0
+
+
+@njit(cache=True, error_model="numpy")
+def step_sensitivity_call(
+    x, z, I, h, thermal, sens, c_sizes, c_rfull, c_ry, c_p0, c_py, c_jb, c_jr, *kd
+):  # pragma: no cover - compiled
+    """:func:`step_sensitivity` with the condensation and kernel data as separate arguments."""
+    cond = Condensation(c_sizes, c_rfull, c_ry, c_p0, c_py, c_jb, c_jr)
+    return step_sensitivity(x, z, I, h, thermal, KernelData(*kd), cond, sens)
+
+
+@njit(cache=True, error_model="numpy")
 def _lagrange(t, ts, k, p0, p1, p2, out):  # pragma: no cover - compiled
     """Extrapolation of the last ``k`` (1 to 3) points ``(ts[i], p_i)`` to ``t`` into ``out``
     (the formula of :func:`~battery_env.model.longstep._predict`; ``k = 1``: ``p0``)."""
