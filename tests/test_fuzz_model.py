@@ -1,12 +1,13 @@
 """Seeded fuzzing of the model API: random operation and every kind of bad input.
 
 Random episodes on every parameter set (thermal and isothermal, both particle models): start
-SOC anywhere in the model's SOC window, currents up to +-20C, steps of 0.1-30 s. Every step
-either succeeds with finite, plausible outputs inside their physical bounds, or raises a
-documented model error (:class:`ModelDomainError`, :class:`SolverError`). Bad inputs (states
-of other models, NaN states, malformed arrays, bad arguments) must raise ``ValueError`` or
-``TypeError``. The campaign runs in a subprocess so that a crash of compiled code is counted
-instead of killing the test run.
+SOC anywhere in the model's SOC window, currents up to +-20C, steps of 0.1-30 s and a few of
+1 min to 1 h (long steps, :data:`LONG_STEP_SHARE`). Every step either succeeds with finite,
+plausible outputs inside their physical bounds, or raises a documented model error
+(:class:`ModelDomainError`, :class:`SolverError`). Bad inputs (states of other models, NaN
+states, malformed arrays, bad arguments) must raise ``ValueError`` or ``TypeError``. The
+campaign runs in a subprocess so that a crash of compiled code is counted instead of
+killing the test run.
 
 The CI test is short (a few seconds); the long campaign of issue 10 (>= 40k steps) is::
 
@@ -43,6 +44,9 @@ CONFIGS = [
 #: linearly with c_e, so the ohmic drop grows without bound before c_e <= 0 ends the run)
 V_RANGE = (0.0, 10.0)
 T_RANGE = (150.0, 700.0)
+#: share of steps with dt of 60 s to 1 h (the model's error-controlled long steps, a first
+#: one from a fresh state included)
+LONG_STEP_SHARE = 0.04
 
 
 def _options(name: str, cfg: dict) -> dict:
@@ -189,6 +193,7 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
         bad_inputs_wrong=0,
         episodes=0,
         linearized=0,
+        long_steps=0,
     )
     per_set = dict.fromkeys(SETS, 0)
     examples: list[str] = []
@@ -208,7 +213,11 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
                 current = float(rng.uniform(-20.0, 20.0)) * m.one_c
             elif r < 0.7:
                 current = 0.0
-            dt = float(np.exp(rng.uniform(math.log(0.1), math.log(30.0))))
+            if rng.random() < LONG_STEP_SHARE:  # error-controlled long steps
+                dt = float(np.exp(rng.uniform(math.log(60.0), math.log(3600.0))))
+                counts["long_steps"] += 1
+            else:
+                dt = float(np.exp(rng.uniform(math.log(0.1), math.log(30.0))))
             counts["steps"] += 1
             per_set[key[0]] += 1
             try:
@@ -275,6 +284,7 @@ def test_fuzz_model_short():
     c = _run_in_subprocess(seed=0, steps=600, wall=30.0)
     _assert_clean(c)
     assert c["steps"] >= 300 and all(n > 0 for n in c["per_set"].values())
+    assert c["long_steps"] > 0
 
 
 @pytest.mark.slow
