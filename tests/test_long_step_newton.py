@@ -65,18 +65,24 @@ def test_thermal_models_test_the_fluxes_alike(monkeypatch):
 @pytest.mark.parametrize("name", ["chen2020", "marquis2019"])
 def test_event_lands_on_the_cut_off(name):
     """The located cut-off of a full 1C discharge ends within 10 uV above v_min (the bracket
-    of 0.01 s alone allows up to 0.02 mV on chen2020's slope at the cut-off)."""
+    of 0.01 s alone allows up to 0.02 mV on chen2020's slope at the cut-off), found in three
+    re-steps (four with the former regula falsi)."""
     m = DFN(name, thermal=False)
     seg = m.simulate_until(m.initial_state(soc=1.0), m.one_c, 20000.0, stop="voltage")
     assert seg.event == "voltage_min"
     assert 0.0 <= seg.outputs.voltage - m.params.v_min < 1e-5
+    assert seg.n_event_steps <= 3  # the first trial, one just before, one just past
 
 
-def test_event_location_first_trial_is_the_quadratic_zero():
-    """The first re-step of the event location aims at the zero of the quadratic through the
-    last three margins: g = 1 - t^2 at t = -1, 0, 2 gives 1 exactly; without a zero in the
-    bracket (or a NaN margin) the regula falsi trial is kept."""
-    root = longstep._quadratic_root(0.0, -1.0)
-    assert abs(root(1.0, -3.0, 2.0, 0.5) - 1.0) < 1e-14
-    assert root(1.0, 0.5, 2.0, 0.7) == 0.7  # zeros at -1 and 2.4, none in (0, 2)
-    assert longstep._quadratic_root(np.nan, -1.0)(1.0, -3.0, 2.0, 0.5) == 0.5
+def test_event_location_estimate():
+    """The event location's estimate of the zero: the quadratic through three evenly spread
+    margins (g = 1 - t^2 at t = -1, 0, 2 gives 1 exactly), the line through the closest two
+    when they are spread unevenly, the secant of the bracket when the third point is
+    missing."""
+    root = longstep._bracket_root
+    assert abs(root(1.0, -3.0, 2.0, -1.0, 0.0) - 1.0) < 1e-14
+    # g = 1 - t near 0 (the points at -0.01 and 0), bent far away: the local line
+    assert abs(root(1.0, -50.0, 20.0, -0.01, 1.01) - 1.0) < 1e-12
+    assert root(1.0, -3.0, 2.0, np.nan, 0.0) == 2.0 * 1.0 / 4.0
+    # through (0, 1), (2, -1), (-1, 0): 1 + t/3 - 2 t^2/3, zeros -1 and 1.5
+    assert abs(root(1.0, -1.0, 2.0, -1.0, 0.0) - 1.5) < 1e-14

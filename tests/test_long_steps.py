@@ -364,3 +364,54 @@ def test_rest_sensitivity_is_the_step_derivative(name, monkeypatch):
         a = longstep._first_step(m, s, m.one_c, 1.0, longstep._new_keep(m))
         b, _ = m.step(s, m.one_c, 1.0)
         assert np.max(np.abs(a.x - b.x) / np.maximum(np.abs(b.x), 1.0)) < 1e-8
+
+
+def _random_events(seed: int, n: int) -> tuple[int, int, int]:
+    """``n`` seeded random ``simulate_until`` runs with a stop (every set, any SOC,
+    0.1-5C either way, the voltage or the default constraints): each located event ends
+    with the named margin >= 0 within the iteration limit. Returns (events, re-steps, most
+    re-steps of one event)."""
+    rng = np.random.default_rng(seed)
+    models: dict = {}
+    events = total = worst = 0
+    for _ in range(n):
+        name = ("paper", "marquis2019", "chen2020", "prada2013", "fastdfn")[rng.integers(5)]
+        thermal = bool(rng.integers(2)) and name != "prada2013"
+        m = models.setdefault((name, thermal), DFN(name, thermal=thermal))
+        soc = float(rng.uniform(*m.soc_window))
+        c = float(rng.choice([-1, 1]) * np.exp(rng.uniform(np.log(0.1), np.log(5.0))))
+        cs = constraints.default_for(m) if rng.integers(2) else None
+        try:
+            seg = m.simulate_until(
+                m.initial_state(soc=soc), c * m.one_c, 20000.0, stop=cs or "voltage"
+            )
+        except (ModelDomainError, SolverError):
+            continue
+        if seg.event is None:
+            continue
+        o = seg.outputs
+        if cs is not None:
+            g = cs.margins(o)[seg.event]
+        else:
+            g = min(o.voltage - m.params.v_min, m.params.v_max - o.voltage)
+        assert g >= 0.0, (name, thermal, soc, c, seg.event, g)
+        assert seg.n_event_steps < longstep.MAX_EVENT_ITERATIONS
+        events += 1
+        total += seg.n_event_steps
+        worst = max(worst, seg.n_event_steps)
+    return events, total, worst
+
+
+def test_event_location_random_events_short():
+    """40 random events: feasible ends, 4.5 re-steps per event at most on average
+    (measured 3.9 over 223 events, seed 5; 5.1 with the former regula falsi)."""
+    events, total, worst = _random_events(seed=11, n=40)
+    assert events >= 25
+    assert total <= 4.5 * events and worst <= 30
+
+
+@pytest.mark.slow
+def test_event_location_random_events_long():
+    events, total, worst = _random_events(seed=5, n=300)
+    assert events >= 200
+    assert total <= 4.2 * events and worst <= 30

@@ -116,12 +116,21 @@ With ``stop`` (a :class:`~battery_env.constraints.Constraint` or
 constraints that hold at the start are watched; one that is violated at the start (such as
 ``voltage_max`` at rest at exactly 100 % SOC) is watched from the first accepted point where
 it holds. When the smallest watched margin turns negative (or NaN) between two accepted
-points, the crossing is located by re-stepping from the last feasible point (Illinois regula
-falsi on that margin as a function of the step length, the first trial at the zero of the
-quadratic through the margins at the last three accepted points when there are three: 71
-instead of 80 re-steps over the 18 cases of ``scripts/bench_long_steps.py``; bisection when
-the bracket does not halve in three trials) until the bracket is at most ``event_tol``
-seconds wide (default 0.01 s), then once more when the secant through the bracket's ends
+points, the crossing is located by re-stepping from the last feasible point. Each trial
+estimates the zero of that margin as a function of the step length (the quadratic through
+the bracket's ends and one more point, at first the accepted point before the bracket, or,
+when the three are spread unevenly, the line through the closest two) and aims just before
+it (:data:`AIM_BEFORE`), or just past it once the feasible end lies within the polish band
+(:data:`AIM_PAST`), so that two trials after the first usually close the bracket. It
+bisects after a failed or NaN re-step, after a trial aimed past the zero that is still
+feasible or two trials on one side (a margin that jumps or sits on a plateau), and from the
+sixth trial on when the bracket does not halve in three. Over the 18 cases of
+``scripts/bench_long_steps.py`` this takes 59 re-steps (71 with the Illinois regula falsi
+before, 80 with its plain secant first trial); over 223 seeded random events (every set,
+any SOC, 0.1-5C either way, the voltage or the default constraints as the stop) 3.9 per
+event instead of 5.1, at most 21 instead of 60 (the iteration limit). The location
+stops once the bracket is at most ``event_tol`` seconds wide (default 0.01 s), or once more
+when the secant through the bracket's ends
 puts the crossing more than a tenth of that after its feasible end (:data:`POLISH_FRACTION`;
 without it the end voltage depended on where the bracket happened to close: up to 0.02 mV
 above the cut-off on chen2020's slope, 10 uV at most now on chen2020's and marquis2019's 1C
@@ -187,6 +196,15 @@ FLUX_TOL_FACTOR = 10.0
 #: secant through its ends puts the crossing more than this fraction of ``event_tol`` after
 #: its feasible end.
 POLISH_FRACTION = 0.1
+#: Event location: a trial aims this fraction of ``event_tol`` before the estimated zero
+#: (to land feasible within the polish band) ...
+AIM_BEFORE = 0.05
+#: ... and, once the feasible end is within the polish band, this fraction past it (to
+#: close the bracket; at most 0.9 ``event_tol`` past the feasible end).
+AIM_PAST = 0.5
+#: Event location: the zero is estimated from the quadratic through three margins when the
+#: smallest distance between two of them is at least this fraction of the largest.
+QUADRATIC_SPREAD = 0.1
 #: Event location: most re-steps before giving up on a bracket width.
 MAX_EVENT_ITERATIONS = 60
 #: Keep the factorised Newton matrix across a segment's internal steps (compiled engine,
@@ -793,30 +811,33 @@ def _guesser(model: DFN, ts, xs, tz, zs):
     return guess_at
 
 
-def _quadratic_root(g0: float, t0: float):
-    """``root(ga, gb, hb, fallback)``: the zero in ``(0, hb)`` of the quadratic through
-    ``(t0, g0)``, ``(0, ga)``, ``(hb, gb)`` (``t0 < 0``), or ``fallback`` when it has none
-    there or a margin is not finite."""
-
-    def root(ga: float, gb: float, hb: float, fallback: float) -> float:
-        if not (np.isfinite(g0) and np.isfinite(ga) and np.isfinite(gb) and t0 < 0.0):
-            return fallback
-        # g(t) = ga + b t + c t^2 through the three points
-        d0, db = (g0 - ga) / t0, (gb - ga) / hb
-        c = (db - d0) / (hb - t0)
-        b = db - c * hb
-        if c == 0.0:
-            return fallback
-        disc = b * b - 4.0 * c * ga
-        if disc < 0.0:
-            return fallback
-        q = -0.5 * (b + np.copysign(np.sqrt(disc), b))
-        for r in (q / c, ga / q if q != 0.0 else np.nan):
-            if 0.0 < r < hb:
-                return float(r)
-        return fallback
-
-    return root
+def _bracket_root(g0: float, g1: float, w: float, t2: float, g2: float) -> float:
+    """An estimate of the zero in ``(0, w)`` of a margin known at ``(0, g0)``, ``(w, g1)``
+    (``g0 > 0 > g1``) and ``(t2, g2)``: the quadratic through the three when they are spread
+    evenly (the smallest distance between two of them at least :data:`QUADRATIC_SPREAD` of
+    the largest), else the line through the closest two (the local slope: a margin of
+    re-steps is not a polynomial over a whole internal step), else the secant."""
+    sec = w * g0 / (g0 - g1)
+    if not (np.isfinite(t2) and np.isfinite(g2)) or t2 == 0.0 or t2 == w:
+        return sec
+    spans = (w, abs(t2), abs(t2 - w))
+    if min(spans) < QUADRATIC_SPREAD * max(spans):
+        ta, ga, tb, gb = (0.0, g0, t2, g2) if spans[1] <= spans[2] else (w, g1, t2, g2)
+        if spans[0] <= min(spans[1], spans[2]) or ga == gb:
+            return sec
+        r = ta - ga * (tb - ta) / (gb - ga)
+        return float(r) if 0.0 < r < w else sec
+    d1 = (g1 - g0) / w
+    c = ((g2 - g0) / t2 - d1) / (t2 - w)
+    B = d1 - c * w  # c s^2 + B s + g0 = 0
+    disc = B * B - 4.0 * c * g0
+    if c == 0.0 or not np.isfinite(c) or disc < 0.0:
+        return sec
+    q = -0.5 * (B + np.copysign(np.sqrt(disc), B))
+    for r in (q / c, g0 / q if q != 0.0 else np.nan):
+        if 0.0 < r < w:
+            return float(r)
+    return sec
 
 
 def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n_rej, tol,
@@ -827,16 +848,17 @@ def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n
     given); the segment ends at the feasible end of the final bracket."""
     va, vb = rows[-2], rows[-1]
     it = _NAMES.index("time")
-    # the first trial: the root of the quadratic through the margins at the last three
-    # accepted points when there are three (their curvature: a cut-off's margin bends)
-    quad = _quadratic_root(ev.g(rows[-3]), rows[-3][it] - a.time) if len(rows) >= 3 else None
-    ga, gb = ev.g(va), ev.g(vb)
     lo, hi = 0.0, float(b.time - a.time)
+    g_lo, g_hi = ev.g(va), ev.g(vb)  # the margins at the bracket's ends
     s_lo, vec_lo, vec_hi = a, va, vb
-    side = n_event = 0
+    n_event = 0
+    side = [0, 0]  # the sides the trials landed on: 1 feasible, -1 not
+    aimed_past = False  # the last trial aimed past the estimated zero
     width = hi - lo
-    g_lo, g_hi = ga, gb  # the margins at the ends (ga, gb: Illinois' weights)
     polish = True  # one more step when the crossing is estimated far from the feasible end
+    # the third point of the estimate: the accepted point before a (a cut-off's margin
+    # bends), then the bracket end last replaced
+    third = (rows[-3][it] - a.time, ev.g(rows[-3])) if len(rows) >= 3 else (np.nan, np.nan)
 
     def far_from_lo() -> bool:
         if not (np.isfinite(g_hi) and g_lo > 0.0):
@@ -848,17 +870,28 @@ def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n
             if not (polish and far_from_lo()):
                 break
             polish = False
-        stalled = n_event % 3 == 2 and hi - lo > 0.5 * width  # not halved in three
+        # bisection when a failed or NaN step ends the bracket, or from the sixth trial on
+        # when the bracket did not halve in three
+        stalled = n_event >= 5 and n_event % 3 == 2 and hi - lo > 0.5 * width
         if n_event % 3 == 2:
             width = hi - lo
-        if stalled or not np.isfinite(gb):
-            tau = 0.5 * (lo + hi)
-        else:  # Illinois regula falsi, strictly inside the bracket
-            tau = lo + (hi - lo) * ga / (ga - gb)
-            if n_event == 0 and quad is not None:
-                tau = quad(ga, gb, hi, tau)
-            tau = min(max(tau, lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
+        if stalled or not np.isfinite(g_hi):
+            tau, past = 0.5 * (lo + hi), False
+        else:  # aim just before the estimated zero, or just past it once lo is close
+            est = lo + _bracket_root(g_lo, g_hi, hi - lo, third[0] - lo, third[1])
+            past = False
+            if (aimed_past and side[-1] == 1) or (
+                est - lo > POLISH_FRACTION * tol and side[-1] == side[-2] != 0
+            ):  # aimed past the zero and still feasible, or two trials on one side: the
+                tau = 0.5 * (lo + hi)  # estimate does not hold there (a jump, a plateau)
+            elif est - lo <= POLISH_FRACTION * tol:
+                tau, past = min(est + AIM_PAST * tol, lo + 0.9 * tol), True
+            else:
+                tau = est - AIM_BEFORE * tol
+            eps = 1e-3 * min(hi - lo, tol)  # strictly inside the bracket
+            tau = min(max(tau, lo + eps), hi - eps)
         n_event += 1
+        aimed_past = past
         try:
             # re-step from a: after a current change rescued like a closed-loop step
             if restep is not None:
@@ -871,18 +904,15 @@ def _locate(model: DFN, a: State, b: State, current, ev: _Stop, rows, n_steps, n
             g = ev.g(vec)
         except (ModelError, NewtonFailure):  # no step there: treat as past the event
             s, vec, g = None, None, -np.inf
+        side.append(1 if g >= 0.0 else -1)
+        if np.isfinite(g):
+            third = (lo, g_lo) if g >= 0.0 else (hi, g_hi)
         if g >= 0.0:
-            lo, ga, g_lo, s_lo, vec_lo = tau, g, g, model._trusted(s), vec
-            if side == 1:
-                gb *= 0.5  # Illinois: halve the retained end
-            side = 1
+            lo, g_lo, s_lo, vec_lo = tau, g, model._trusted(s), vec
         else:
-            hi, gb, g_hi = tau, g, g
+            hi, g_hi = tau, g
             if vec is not None:
                 vec_hi = vec
-            if side == -1:
-                ga *= 0.5
-            side = -1
     name = ev.first(vec_hi)
     if s_lo is a:  # the crossing is within tol of a: end there
         rows.pop()
