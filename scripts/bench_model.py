@@ -376,51 +376,70 @@ import json, sys, time
 sys.path.insert(0, {scripts!r})
 import pybamm
 from pybamm_common import build_dfn
-a = json.loads(sys.stdin.read())
+a = json.loads(sys.stdin.readline())
 cell = build_dfn(a["x_n"], a["y_p"], mesh_pts=a["pts"], param_set=a["name"], keep_events=True,
                  rtol=a["rtol"], atol=a["atol"])
 inputs = {{"Current function [A]": a["current"] * cell.plate_area_m2}}
-walls, cpus = [], []
-for k in range(a["passes"] + 1):  # the first solve is a warm-up
+sol = cell.solver.solve(cell.model, t_eval=[0.0, a["t_max"]], inputs=inputs)  # warm-up
+print("ready", flush=True)
+for line in sys.stdin:  # "go": one timed solve; anything else: the result, and stop
+    if line.strip() != "go":
+        break
     w0, c0 = time.perf_counter(), time.process_time()
     sol = cell.solver.solve(cell.model, t_eval=[0.0, a["t_max"]], inputs=inputs)
-    if k:
-        walls.append(time.perf_counter() - w0)
-        cpus.append(time.process_time() - c0)
+    print(json.dumps([time.perf_counter() - w0, time.process_time() - c0]), flush=True)
 v = float(sol["Voltage [V]"].entries[-1])
-print(json.dumps([pybamm.__version__, min(walls), min(cpus), float(sol.t[-1]), v,
-                  str(sol.termination), int(len(sol.t))]))
+print(json.dumps([pybamm.__version__, float(sol.t[-1]), v, str(sol.termination),
+                  int(len(sol.t))]), flush=True)
 """
 
 
-def _pybamm_trajectory(payload: dict, python: Path | None) -> list:
-    """PyBaMM's solve of one experiment: in-process when importable, else in ``python``."""
-    code = _PYBAMM_TRAJ_CODE.format(scripts=str(ROOT / "scripts"))
-    try:
-        import pybamm  # noqa: F401
-    except ImportError:
-        if python is None:
-            raise
-        run = subprocess.run(
-            [str(python), "-c", code],
-            input=json.dumps(payload),
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        return json.loads(run.stdout.strip().splitlines()[-1])
-    import contextlib
-    import io
+class _PybammWorker:
+    """PyBaMM's solve of one experiment in a process of its own (this interpreter when
+    PyBaMM is importable, else ``python``), built and warmed up once; :meth:`solve` times
+    one more solve there (wall, CPU of that process), so that its passes interleave with
+    ours."""
 
-    buf = io.StringIO()
-    stdin = sys.stdin
-    try:
-        sys.stdin = io.StringIO(json.dumps(payload))
-        with contextlib.redirect_stdout(buf):
-            exec(code, {"__name__": "bench_pybamm_trajectory"})  # noqa: S102 - our code
-    finally:
-        sys.stdin = stdin
-    return json.loads(buf.getvalue().strip().splitlines()[-1])
+    def __init__(self, payload: dict, python: Path | None):
+        try:
+            import pybamm  # noqa: F401
+
+            python = Path(sys.executable)
+        except ImportError:
+            if python is None:
+                raise
+        code = _PYBAMM_TRAJ_CODE.format(scripts=str(ROOT / "scripts"))
+        self.proc = subprocess.Popen(
+            [str(python), "-c", code],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.proc.stdin.write(json.dumps(payload) + "\n")
+        self.proc.stdin.flush()
+        self._read()  # "ready"
+
+    def _read(self) -> str:
+        line = self.proc.stdout.readline()
+        if not line:
+            err = self.proc.stderr.read()
+            self.proc.wait()
+            raise subprocess.CalledProcessError(self.proc.returncode, "pybamm worker", err)
+        return line
+
+    def solve(self) -> tuple[float, float]:
+        self.proc.stdin.write("go\n")
+        self.proc.stdin.flush()
+        return tuple(json.loads(self._read()))
+
+    def finish(self) -> list:
+        """``[version, t_end, final voltage, termination, number of time points]``."""
+        self.proc.stdin.write("end\n")
+        self.proc.stdin.flush()
+        out = json.loads(self._read())
+        self.proc.wait()
+        return out
 
 
 def whole_trajectory(
@@ -441,8 +460,11 @@ def whole_trajectory(
     same cut-off (one pass), and PyBaMM's ``IDAKLUSolver.solve`` of the same experiment
     (same initial stoichiometries and cut-offs, its voltage events on, ``pybamm_tol`` =
     (rtol, atol), PyBaMM's defaults; best of ``passes`` after a warm-up solve) at each
-    ``pybamm_mesh`` (points per region and particle). PyBaMM runs in-process when importable,
-    else in the interpreter ``pybamm_python``; skipped when neither works. ``rtol``: our
+    ``pybamm_mesh`` (points per region and particle). PyBaMM runs in a process of its own
+    (this interpreter when PyBaMM is importable, else ``pybamm_python``; skipped when
+    neither works), one pass right after each of ours, so that a busy spell of a shared host
+    falls on both (row key ``ratio_pass_cpu``: the median over passes of PyBaMM's CPU time
+    over ours in the same pass). ``rtol``: our
     long steps' tolerance (default the model's ``long_step_rtol``). ``compare_reuse``: also
     time the long steps without the kept factorisation
     (``longstep.REUSE_FACTORISATION = False``, the code before it), interleaved pass by pass
@@ -466,6 +488,23 @@ def whole_trajectory(
         s0 = model.initial_state(soc=soc)
         current = c_rate * model.one_c
         model.simulate_until(s0, current, 20000.0, stop="voltage")  # warm-up (kernel cache)
+        th_n = float(p.soc_theta_n_0 + soc * (p.soc_theta_n_100 - p.soc_theta_n_0))
+        payload = dict(
+            name=name,
+            x_n=th_n,
+            y_p=float(p.theta_p_from_theta_n(th_n)),
+            current=current,
+            t_max=20000.0,
+            rtol=pybamm_tol[0],
+            atol=pybamm_tol[1],
+        )
+        workers = {}
+        for pts in pybamm_mesh:
+            try:
+                workers[pts] = _PybammWorker(dict(payload, pts=int(pts)), pybamm_python)
+            except (ImportError, subprocess.CalledProcessError) as err:
+                print(f"(PyBaMM at {pts} pts not run: {type(err).__name__})")
+        pyb = {pts: ([], []) for pts in workers}  # per pass: walls, CPUs
         # the kept factorisation (now) and a fresh one in every solve (before), interleaved
         variants = {True: ([], [], None), False: ([], [], None)} if compare_reuse else None
         walls, cpus = [], []
@@ -491,6 +530,10 @@ def whole_trajectory(
                     variants[reuse][0].append(w)
                     variants[reuse][1].append(c)
                     variants[reuse] = (*variants[reuse][:2], seg_r)
+            for pts, wk in workers.items():  # PyBaMM's pass right after ours
+                w, c = wk.solve()
+                pyb[pts][0].append(w)
+                pyb[pts][1].append(c)
         # 1 s steps to the same cut-off, timed, with the interpolated crossing
         lim = p.v_min if current > 0 else p.v_max
         sign = 1.0 if current > 0 else -1.0
@@ -547,34 +590,19 @@ def whole_trajectory(
                 steps=k,
             )
         )
-        th_n = float(p.soc_theta_n_0 + soc * (p.soc_theta_n_100 - p.soc_theta_n_0))
-        payload = dict(
-            name=name,
-            x_n=th_n,
-            y_p=float(p.theta_p_from_theta_n(th_n)),
-            current=current,
-            t_max=20000.0,
-            rtol=pybamm_tol[0],
-            atol=pybamm_tol[1],
-            passes=passes,
-        )
-        for pts in pybamm_mesh:
-            try:
-                version, wall, cpu, t_end, _v, term, n_t = _pybamm_trajectory(
-                    dict(payload, pts=int(pts)), pybamm_python
-                )
-            except (ImportError, subprocess.CalledProcessError) as err:
-                print(f"(PyBaMM at {pts} pts not run: {type(err).__name__})")
-                continue
+        for pts, wk in workers.items():
+            version, t_end, _v, term, n_t = wk.finish()
+            walls_p, cpus_p = pyb[pts]
             rows.append(
                 dict(
                     case=case,
                     method=f"PyBaMM {version} IDAKLU solve, {pts} pts, rtol/atol "
                     f"{pybamm_tol[0]:g}/{pybamm_tol[1]:g} ({term})",
-                    wall_ms=wall * 1e3,
-                    cpu_ms=cpu * 1e3,
+                    wall_ms=min(walls_p) * 1e3,
+                    cpu_ms=min(cpus_p) * 1e3,
                     t_end=t_end,
                     steps=n_t,
+                    ratio_pass_cpu=float(np.median(np.array(cpus_p) / np.array(cpus))),
                 )
             )
     return rows
@@ -585,9 +613,10 @@ def print_trajectory_table(rows: list[dict]) -> None:
     steps of the same case (wall)."""
     print(
         "| case | method | wall ms | CPU ms | cut-off at [s] | (internal) steps "
-        "| vs 1 s: max dV [mV], event dt [s] | wall / long steps | CPU / long steps |"
+        "| vs 1 s: max dV [mV], event dt [s] | wall / long steps | CPU / long steps "
+        "| CPU / long steps, median of passes |"
     )
-    print("|---|---|---:|---:|---:|---:|---|---:|---:|")
+    print("|---|---|---:|---:|---:|---:|---|---:|---:|---:|")
     base = {}
     for r in rows:
         if r["method"].startswith("battery_env long steps (simulate_until"):
@@ -598,8 +627,17 @@ def print_trajectory_table(rows: list[dict]) -> None:
         cratio = r["cpu_ms"] / base[r["case"]][1]
         print(
             f"| {r['case']} | {r['method']} | {r['wall_ms']:.1f} | {r['cpu_ms']:.1f} "
-            f"| {r['t_end']:.1f} | {r['steps']} | {acc} | {ratio:.1f}x | {cratio:.1f}x |"
+            f"| {r['t_end']:.1f} | {r['steps']} | {acc} | {ratio:.1f}x | {cratio:.1f}x "
+            f"| {pass_ratio(r)} |"
         )
+
+
+def pass_ratio(row: dict) -> str:
+    """The per-pass median CPU ratio of a row that has one (PyBaMM's, the old variant)."""
+    for key in ("ratio_pass_cpu", "ratio_old_new_cpu"):
+        if key in row:
+            return f"{row[key]:.1f}x"
+    return ""
 
 
 if __name__ == "__main__":

@@ -257,10 +257,14 @@ def write_results(rows: list[dict], out: Path, meta: dict) -> None:
     traj = [r for r in rows if r.get("section") == "trajectory"]
     rows = [r for r in rows if "cell_steps_per_s" in r]
     if traj:
+        sys.path.insert(0, str(ROOT / "scripts"))
+        from bench_model import pass_ratio
+
         lines = [
             "| set | case | method | wall ms | CPU ms | (internal) steps "
-            "| vs 1 s: max dV [mV], event dt [s] | wall / long steps | CPU / long steps |",
-            "|---|---|---|---:|---:|---:|---|---:|---:|",
+            "| vs 1 s: max dV [mV], event dt [s] | wall / long steps | CPU / long steps "
+            "| CPU / long steps, median of passes |",
+            "|---|---|---|---:|---:|---:|---|---:|---:|---:|",
         ]
         base = {
             (r["params"], r["case"]): r
@@ -273,7 +277,8 @@ def write_results(rows: list[dict], out: Path, meta: dict) -> None:
             lines.append(
                 f"| {r['params']} | {r['case']} | {r['method']} | {r['wall_ms']:.1f} "
                 f"| {r['cpu_ms']:.1f} | {r['steps']} | {acc} "
-                f"| {r['wall_ms'] / b['wall_ms']:.1f}x | {r['cpu_ms'] / b['cpu_ms']:.1f}x |"
+                f"| {r['wall_ms'] / b['wall_ms']:.1f}x | {r['cpu_ms'] / b['cpu_ms']:.1f}x "
+                f"| {pass_ratio(r)} |"
             )
         (out / "trajectory.md").write_text("\n".join(lines) + "\n")
         (out / "trajectory.json").write_text(json.dumps({"meta": meta, "rows": traj}, indent=1))
