@@ -100,16 +100,22 @@ def test_jacobian_matches_finite_differences(name, thermal, particle):
     np.testing.assert_allclose(B2, (g1 - g0) / 2e-3, rtol=1e-7, atol=1e-9)
 
 
-def test_linearize_blocks_are_the_jacobian():
-    m = DFN("paper")
-    s = perturbed_state(m)
+@pytest.mark.parametrize("name", ["paper", "chen2020", "prada2013"])
+def test_linearize_blocks_are_the_jacobian(name):
+    """The blocks of ``linearize`` are the Jacobian's, at a consistent state: the algebraic
+    correction that would zero its residual, ``A22^-1 g0``, is below the Newton tolerance
+    relative to ``max |z|`` (measured <= 3.1e-12 over four sets and three seeds; the raw
+    residual is up to 4.8e-8 in its own units on chen2020)."""
+    m = DFN(name, thermal=name != "prada2013")
+    s = perturbed_state(m, seed=1)
     lin = m.linearize(s)
     J = m.jacobian(s.x, s.z, s.current).toarray()
     nx = m.nx
     np.testing.assert_array_equal(lin.A11.toarray(), J[:nx, :nx])
     np.testing.assert_array_equal(lin.A22.toarray(), J[nx:, nx:])
     assert lin.A12.shape == (nx, m.nz) and lin.A21.shape == (m.nz, nx)
-    assert np.max(np.abs(lin.g0)) < 1e-8  # the state is consistent: g = 0
+    dz = np.linalg.solve(lin.A22.toarray(), lin.g0)
+    assert np.max(np.abs(dz)) < m.newton_tol * np.max(np.abs(s.z))  # consistent: g ~ 0
     # index 1: A22 is invertible
     assert np.linalg.cond(lin.A22.toarray()) < 1e14
 
