@@ -61,7 +61,12 @@ the error stays near the controller's fixed point ``0.9^(3 / 0.3) = 0.35`` and t
 5-20 % per step from 2 s at 8 s to 40 s at 260 s; an integral controller (``KI = 1, KP = 0``)
 or ``KI, KP = 0.8, 0.3`` took 5-14 % fewer accepted steps over chen2020 and marquis2019's
 1C charges and discharges but more rejections and Newton iterations per step (no less CPU)
-and up to 0.64 mV (chen2020's charge, 0.27 mV now). Newton solves the checked steps to
+and up to 0.64 mV (chen2020's charge, 0.27 mV now). Variable-step BDF3 (on steps at most
+1.5x the last, from four accepted points at this current, with the cubic predictor and its
+error constant) took as many internal steps or more at these tolerances (chen2020's 1C
+discharge 78 -> 75, charge 49 -> 72) and 3-16 % more CPU on chen2020 and marquis2019's 1C
+charges and discharges (isothermal, interleaved, median of 25 pairs); only at ``rtol =
+1e-3`` was it 5 % faster (chen2020), so the steps stay BDF2. Newton solves the checked steps to
 ``max(newton_tol, 0.1 rtol)`` (its error at most a tenth of the local error allowed, as
 CVODE's default nonlinear-convergence coefficient; 1e-2 rtol before: on chen2020's 1C
 discharge 30 % more iterations, its largest voltage difference from 1 s stepping 0.183 mV
