@@ -186,6 +186,34 @@ def test_per_cell_reset_active_mask_and_per_cell_dt():
     assert r.time.tolist() == [10.0, 0.0, 10.0, 0.0]
 
 
+@pytest.mark.parametrize("name", ["paper", "chen2020"])
+def test_long_steps_per_cell_equal_the_single_models_long_steps(name):
+    """A cell's ``dt`` above ``long_step_above`` is its model's error-controlled long step,
+    as :meth:`DFN.step` (the kernel alone takes one BDF step: on chen2020 a 600 s 1C step
+    from SOC 0.8 landed 15 mV off), next to closed-loop cells in the same call, in both
+    backends, with per-cell parameters, and with ``long_step_above`` passed through."""
+    N = 4
+    k_n = get_params(name).k_n * np.array([1.0, 1.3, 0.8, 1.1])
+    dt = np.array([1.0, 600.0, 60.0, 900.0])  # 60 s is still one BDF step
+    refs = _single_models(name, True, {"k_n": k_n}, N)
+    for backend in ("compiled", "loop"):
+        bm = BatchDFN(name, N, cell_params={"k_n": k_n}, backend=backend)
+        bs = bm.initial_state(soc=0.8)
+        bs, out = bm.step(bs, bm.one_c, dt)
+        assert out.status.tolist() == [CellStatus.OK] * N
+        for i, m in enumerate(refs):
+            s_ref, o_ref = m.step(m.initial_state(soc=0.8), m.one_c, float(dt[i]))
+            _assert_cell_equal(bm, bs, i, s_ref, o_ref.as_dict(), out)
+    # the switch is the models' own: with long steps off every cell is one BDF step
+    bm = BatchDFN(name, N, cell_params={"k_n": k_n}, long_step_above=np.inf)
+    assert bm.long_step_above == np.inf and all(m.long_step_above == np.inf for m in bm.models)
+    bs, out = bm.step(bm.initial_state(soc=0.8), bm.one_c, dt)
+    for i, m in enumerate(_single_models(name, True, {"k_n": k_n}, N)):
+        m.long_step_above = np.inf
+        s_ref, o_ref = m.step(m.initial_state(soc=0.8), m.one_c, float(dt[i]))
+        _assert_cell_equal(bm, bs, i, s_ref, o_ref.as_dict(), out)
+
+
 def test_stack_unstack_loop_backend_and_threads_agree():
     bm = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 3e-5]})
     loop = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 3e-5]}, backend="loop")

@@ -29,6 +29,7 @@ from ..params import ParameterSet
 from ..params import get as get_params
 from .dfn import DFN
 from .errors import ModelDomainError, SolverError
+from .longstep import DEFAULT_LONG_STEP_ABOVE, DEFAULT_RTOL, DEFAULT_VTOL
 from .outputs import SCALAR_OUTPUTS
 from .state import State
 
@@ -60,7 +61,8 @@ THREADS_ENV = "BATTERY_ENV_THREADS"
 class CellStatus(enum.IntEnum):
     """Per-cell result of :meth:`BatchDFN.step` (``BatchOutputs.status``)."""
 
-    #: stepped by the batched kernel in one attempt
+    #: stepped: by the batched kernel in one attempt, or (``dt`` above
+    #: ``long_step_above``) by the cell's model's error-controlled long step
     OK = 0
     #: stepped, after the single model's rescue (current ramp, sub-steps, mid-point)
     RESCUED = 1
@@ -245,6 +247,10 @@ class BatchDFN:
         entry). Cells with equal values share one model.
     thermal, mesh, particle, newton_tol, max_newton, max_substeps
         As for :class:`DFN`, common to all cells.
+    long_step_above, long_step_rtol, long_step_vtol
+        As for :class:`DFN`, common to all cells: a cell's step longer than
+        ``long_step_above`` (60 s) is its model's error-controlled long step (run per cell
+        by the single model, outside the threaded kernel, which takes one BDF step).
     threads : int, optional
         Threads over cells of the compiled step (``numba.prange``; set per call with
         ``numba.set_num_threads``), at most ``numba.config.NUMBA_NUM_THREADS``. Default:
@@ -286,6 +292,9 @@ class BatchDFN:
         newton_tol: float = 1e-9,
         max_newton: int = 12,
         max_substeps: int = 32,
+        long_step_above: float = DEFAULT_LONG_STEP_ABOVE,
+        long_step_rtol: float = DEFAULT_RTOL,
+        long_step_vtol: float = DEFAULT_VTOL,
         threads: int | None = None,
         backend: str = "compiled",
     ):
@@ -318,6 +327,9 @@ class BatchDFN:
             newton_tol=newton_tol,
             max_newton=max_newton,
             max_substeps=max_substeps,
+            long_step_above=long_step_above,
+            long_step_rtol=long_step_rtol,
+            long_step_vtol=long_step_vtol,
         )
         models = []
         for key in distinct:
@@ -336,6 +348,8 @@ class BatchDFN:
         self.params = base
         self.thermal = m0.thermal
         self.nx, self.nz, self.n = m0.nx, m0.nz, m0.n
+        #: steps longer than this [s] are error-controlled long steps (as :meth:`DFN.step`)
+        self.long_step_above = m0.long_step_above
         self.one_c = np.array([models[k].one_c for k in self.param_index])
         _freeze(self.one_c)
         self._token = object()  # identifies this batch's states
@@ -766,13 +780,18 @@ class BatchDFN:
         parallel = threads > 1 and self.n_cells > 1  # else the kernel without threads
         if parallel and _numba.get_num_threads() != threads:
             _numba.set_num_threads(threads)
-        arrays, mat, kst, n_other = self._fast.step(state, I, h, act, parallel)
+        # steps longer than long_step_above are the single models' error-controlled long
+        # steps (the kernel takes one BDF step): those cells skip the kernel
+        long = act & (h > self.long_step_above)
+        kact = act & ~long if long.any() else act
+        arrays, mat, kst, n_other = self._fast.step(state, I, h, kact, parallel)
         errors: list = [None] * self.n_cells
         if n_other == 0:  # the common case: every cell stepped by the kernel
             status = np.zeros(self.n_cells, dtype=np.int8)
             return self._make(arrays), BatchOutputs(mat, status, tuple(errors))
         status = (kst == -1).astype(np.int8) * np.int8(_SKIPPED)  # OK = 0 elsewhere
-        for i in np.flatnonzero(kst > 0).tolist():  # the kernel's attempt failed: single path
+        # the kernel's attempt failed (single path with its rescue), or a long step
+        for i in np.flatnonzero((kst > 0) | long).tolist():
             m = self.models[self.param_index[i]]
             s = self._cell_state(state, i)
             try:
@@ -782,7 +801,7 @@ class BatchDFN:
             except SolverError as err:
                 status[i], errors[i] = CellStatus.SOLVER_ERROR, err
             else:
-                status[i] = CellStatus.RESCUED
+                status[i] = CellStatus.OK if long[i] else CellStatus.RESCUED
                 s = s_new
                 self._put(arrays, i, s)
             mat[:, i] = list(m._engine.scalars(s.x, s.z, s.current, s.time).values())
