@@ -326,6 +326,48 @@ def test_bad_inputs_are_named():
     assert bs.time.tolist() == [0.0, 0.0, 0.0]
 
 
+def test_malformed_batch_states_are_refused_and_named():
+    """A batch state not made by the batch (``dataclasses.replace`` keeps the owner token) is
+    checked like a foreign single State: dtype, shape and layout of every field, then each
+    cell's State against its model (finite, ``dt_prev > 0``, inside the domain). Before,
+    NaN rows stepped into NaN outputs, and too few rows were read out of bounds."""
+    bm = BatchDFN("paper", 3)
+    bs, _ = bm.step(bm.initial_state(soc=0.5), bm.one_c, 1.0)
+    row1 = np.arange(3)[:, None] == 1
+    x_out = bs.x.copy()
+    x_out[1, 0] = -1.0  # c_e <= 0 in the first electrolyte cell
+    cases = [
+        (dict(x=np.where(row1, np.nan, bs.x)), r"state \(cell 1\)\.x has a non-finite"),
+        (dict(x=x_out), r"state \(cell 1\): c_e = -1 <= 0"),
+        (dict(x=bs.x[:, :-1].copy()), r"state\.x must have shape \(3, 86\), got \(3, 85\)"),
+        (dict(x=bs.x[:2].copy()), r"state\.x must have shape \(3, 86\), got \(2, 86\)"),
+        (dict(time=[0.0, 0.0, 0.0]), "state.time must be a float64 array, got list"),
+        (dict(x=bs.x.astype(np.float32)), "state.x must be a float64 array, got dtype float32"),
+        (dict(z=np.where(row1, np.inf, bs.z)), r"state \(cell 1\)\.z has a non-finite"),
+        (dict(dt_prev=np.array([1.0, -1.0, 1.0])), r"state \(cell 1\)\.dt_prev must be > 0"),
+        (dict(sens=np.full_like(bs.sens, np.nan)), r"state \(cell 0\)\.sens has a non-finite"),
+        (dict(has_sens=np.ones(3, dtype=np.int64)), "state.has_sens must be a bool array"),
+        (dict(x=np.asfortranarray(bs.x)), "state.x must be a contiguous array"),
+        (dict(time=np.array([1.0, np.nan, 1.0])), r"state \(cell 1\)\.time is non-finite"),
+    ]
+    for change, match in cases:
+        bad = dataclasses.replace(bs, **change)
+        with pytest.raises(ValueError, match=match):
+            bm.step(bad, bm.one_c, 1.0)
+        with pytest.raises(ValueError, match=match):
+            bm.reset(bad, [0], soc=0.5)
+        with pytest.raises(ValueError, match=match):
+            bm.cell_state(bad, 0)
+    # a well-formed copy passes (and steps exactly as the original); NaN marks a cell
+    # without history (dt_prev) or an unknown previous current
+    same = dataclasses.replace(bs, x=bs.x.copy(), dt_prev=np.array([np.nan, 1.0, 1.0]))
+    a, out_a = bm.step(same, bm.one_c, 1.0)
+    assert out_a.ok.all()
+    b, _ = bm.step(dataclasses.replace(bs), bm.one_c, 1.0)
+    c, _ = bm.step(bs, bm.one_c, 1.0)
+    np.testing.assert_array_equal(b.x, c.x)
+
+
 def test_threads_from_the_environment(monkeypatch):
     monkeypatch.delenv("BATTERY_ENV_THREADS", raising=False)
     assert BatchDFN("paper", 2, backend="loop").threads == 1  # threads are opt-in

@@ -440,7 +440,9 @@ class BatchDFN:
 
     def _make(self, arrays: dict[str, np.ndarray]) -> BatchState:
         _freeze(*arrays.values())
-        return BatchState(**arrays, owner=self._token)
+        bs = BatchState(**arrays, owner=self._token)
+        bs.__dict__["_verified"] = self._token  # made here (frozen dataclass: not setattr)
+        return bs
 
     def _copy(self, bs: BatchState) -> dict[str, np.ndarray]:
         return {f: getattr(bs, f).copy() for f in _STATE_FIELDS}
@@ -469,7 +471,12 @@ class BatchDFN:
             arrays["has_sens"][i] = True
 
     def check_state(self, state, name: str = "state") -> BatchState:
-        """``state`` if this batch made it, else a ``ValueError`` naming ``name``."""
+        """``state`` if this batch can advance it, else a ``ValueError`` naming ``name``.
+
+        States this batch made pass by two identity compares; any other with this batch's
+        owner token (``dataclasses.replace`` of one) is checked field by field and cell by
+        cell (:meth:`_verify_state`), as :meth:`DFN.check_state` checks a single State.
+        """
         if not isinstance(state, BatchState):
             what = type(state).__name__
             hint = " (use stack() for single States)" if isinstance(state, State) else ""
@@ -479,7 +486,34 @@ class BatchDFN:
                 f"{name} was made by another BatchDFN (use this batch's initial_state, stack "
                 "or step)"
             )
+        if state.__dict__.get("_verified") is not self._token:
+            self._verify_state(state, name)
+            state.__dict__["_verified"] = self._token
         return state
+
+    def _verify_state(self, bs: BatchState, name: str) -> None:
+        """The array checks behind :meth:`check_state` for a batch state not made here (such
+        as ``dataclasses.replace`` of one): every field a C-contiguous array of its dtype and
+        shape, and every cell's :class:`State` passing its model's checks (finite values,
+        ``dt_prev > 0`` where it has a history, inside the domain)."""
+        N, nx, nz = self.n_cells, self.nx, self.nz
+        shapes = dict(
+            time=(N,), current=(N,), x=(N, nx), z=(N, nz), x_prev=(N, nx), z_prev=(N, nz),
+            dt_prev=(N,), current_prev=(N,), sens=(N, self.n), has_sens=(N,),
+        )  # fmt: skip
+        for fld, shape in shapes.items():
+            a = getattr(bs, fld)
+            dtype = np.dtype(bool) if fld == "has_sens" else np.dtype(np.float64)
+            if not isinstance(a, np.ndarray) or a.dtype != dtype:
+                what = type(a).__name__ if not isinstance(a, np.ndarray) else f"dtype {a.dtype}"
+                raise ValueError(f"{name}.{fld} must be a {dtype} array, got {what}")
+            if a.shape != shape:
+                raise ValueError(f"{name}.{fld} must have shape {shape}, got {a.shape}")
+            if not a.flags.c_contiguous:
+                raise ValueError(f"{name}.{fld} must be a contiguous array")
+        for i in range(N):
+            m = self.models[self.param_index[i]]
+            m._verify_state(self._cell_state(bs, i, trust=False), f"{name} (cell {i})")
 
     def initial_state(self, soc=None, **kwargs) -> BatchState:
         """Every cell at rest, as :meth:`DFN.initial_state` of its model.
@@ -634,7 +668,7 @@ class BatchDFN:
         i = integer("i", i, lo=0, hi=self.n_cells - 1)
         return self._cell_state(state, i)
 
-    def _cell_state(self, bs: BatchState, i: int) -> State:
+    def _cell_state(self, bs: BatchState, i: int, trust: bool = True) -> State:
         m = self.models[self.param_index[i]]
 
         def ro(a):
@@ -656,7 +690,7 @@ class BatchDFN:
             ro(bs.sens[i]) if bs.has_sens[i] else None,
             m.signature,
         )
-        return m._trusted(s)
+        return m._trusted(s) if trust else s
 
     def _row_states(self, bs: BatchState, idx) -> list[State]:
         """Trusted single States of the rows ``idx`` of ``bs`` as read-only row views (no
