@@ -129,6 +129,16 @@ def test_full_observation_and_drive_cycle_bit_identical():
     assert set(out[-1][4]["profile"]) <= {"UDDS", "US06", "udds", "us06"}
 
 
+def test_long_env_steps_bit_identical():
+    """Model steps above ``long_step_above`` (60 s; here ``substeps`` of 150 s) are
+    error-controlled long steps in the single envs; the native env's batch runs them the
+    same way (the batched kernel took one BDF step of each before)."""
+    n = 3
+    rng = np.random.default_rng(2)
+    acts = [rng.uniform(-1, 1, (n, 1)).astype(np.float32) for _ in range(4)]
+    run_pair("battery_env/Cell-v0", n, acts, seed=5, dt=300.0, substeps=2)
+
+
 def test_per_env_failure_terminates_only_that_env_with_reason():
     # env 0 charges at 10C from SOC 0.9: its negative surface saturates (model_domain) within
     # a few steps; env 1 rests and goes on.
