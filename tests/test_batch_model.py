@@ -214,6 +214,20 @@ def test_long_steps_per_cell_equal_the_single_models_long_steps(name):
         _assert_cell_equal(bm, bs, i, s_ref, o_ref.as_dict(), out)
 
 
+def test_from_model_takes_every_option_of_the_model():
+    opts = dict(long_step_above=120.0, long_step_rtol=1e-3, long_step_vtol=2e-4)
+    m = DFN("paper", thermal=False, mesh=(8, 5, 8), newton_tol=1e-10, max_newton=9,
+            max_substeps=7, **opts)  # fmt: skip
+    bm = BatchDFN.from_model(m, 2, cell_params={"k_n": [1e-5, 2e-5]}, backend="loop")
+    opts = ("thermal", "mesh", "particle", "newton_tol", "max_newton", "max_substeps",
+            "long_step_above", "long_step_rtol", "long_step_vtol")  # fmt: skip
+    for cell in bm.models:
+        assert all(getattr(cell, o) == getattr(m, o) for o in opts)
+    assert bm.backend == "loop" and bm.params is m.params
+    with pytest.raises(TypeError, match="model: must be a DFN"):
+        BatchDFN.from_model("paper", 2)
+
+
 def test_stack_unstack_loop_backend_and_threads_agree():
     bm = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 3e-5]})
     loop = BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 2e-5, 3e-5]}, backend="loop")

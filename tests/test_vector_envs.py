@@ -137,6 +137,9 @@ def test_long_env_steps_bit_identical():
     rng = np.random.default_rng(2)
     acts = [rng.uniform(-1, 1, (n, 1)).astype(np.float32) for _ in range(4)]
     run_pair("battery_env/Cell-v0", n, acts, seed=5, dt=300.0, substeps=2)
+    # the batch takes every option of the env's model (BatchDFN.from_model)
+    opts = {"long_step_rtol": 1e-3, "long_step_vtol": 3e-4}
+    run_pair("battery_env/Cell-v0", n, acts, seed=5, dt=300.0, substeps=2, model_options=opts)
 
 
 def test_per_env_failure_terminates_only_that_env_with_reason():

@@ -103,18 +103,7 @@ class PackBatcher:
         kw: dict[str, Any] = {"backend": small.backend}
         if self._threads is not None:
             kw["threads"] = self._threads
-        return BatchDFN(
-            small.params,
-            n * m,
-            cell_params=values or None,
-            thermal=m0.thermal,
-            mesh=m0.mesh,
-            particle=m0.particle,
-            newton_tol=m0.newton_tol,
-            max_newton=m0.max_newton,
-            max_substeps=m0.max_substeps,
-            **kw,
-        )
+        return BatchDFN.from_model(m0, n * m, params=small.params, cell_params=values or None, **kw)
 
     def _batch_for(self, r: int) -> BatchDFN:
         """The batch of a round of ``r`` calling packs: ``min(N, 2**ceil(log2 r))`` packs."""

@@ -129,17 +129,7 @@ class BatchStepper:
             kw: dict[str, Any] = {} if backend is None else {"backend": backend}
             if threads is not None:
                 kw["threads"] = threads
-            self.batch = BatchDFN(
-                model.params,
-                n_cells,
-                thermal=model.thermal,
-                mesh=model.mesh,
-                particle=model.particle,
-                newton_tol=model.newton_tol,
-                max_newton=model.max_newton,
-                max_substeps=model.max_substeps,
-                **kw,
-            )
+            self.batch = BatchDFN.from_model(model, n_cells, **kw)
         self.min_batch = integer("min_batch", min_batch, lo=1)
         self._bs = None
         self._rows: list[State | None] = [None] * n_cells

@@ -362,6 +362,30 @@ class BatchDFN:
         self._all_active = np.ones(N, dtype=bool)
         _freeze(self._all_active)
 
+    @classmethod
+    def from_model(
+        cls, model: DFN, n_cells: int, params: ParameterSet | None = None, **kwargs: Any
+    ) -> BatchDFN:
+        """N cells of ``model``: its parameter set (or ``params``) and every option of the
+        model (thermal, mesh, particle, Newton and long-step settings), so that each row
+        steps as ``model.step``; ``kwargs``: ``cell_params``, ``threads``, ``backend``."""
+        if not isinstance(model, DFN):
+            raise ArgumentTypeError(f"model: must be a DFN, got {type(model).__name__}")
+        return cls(
+            model.params if params is None else params,
+            n_cells,
+            thermal=model.thermal,
+            mesh=model.mesh,
+            particle=model.particle,
+            newton_tol=model.newton_tol,
+            max_newton=model.max_newton,
+            max_substeps=model.max_substeps,
+            long_step_above=model.long_step_above,
+            long_step_rtol=model.long_step_rtol,
+            long_step_vtol=model.long_step_vtol,
+            **kwargs,
+        )
+
     # ------------------------------------------------------------------ construction helpers
     @staticmethod
     def _cell_values(cell_params, N: int) -> dict[str, np.ndarray]:
