@@ -250,11 +250,81 @@ def bench_kernel(args: argparse.Namespace) -> list[dict]:
     return rows
 
 
+#: the long-step section: chen2020 1C discharges of LONG_DT s as one step per cell
+LONG_SET, LONG_DT = "chen2020", 3000.0
+
+
+@section("long")
+def bench_long(args: argparse.Namespace) -> list[dict]:
+    """Long steps of many cells: one ``BatchDFN.step`` of ``LONG_DT`` s (each cell's
+    error-controlled long step; its compiled loops release the GIL, so ``threads`` run them
+    in Python threads) against a loop of single ``DFN.step`` calls, 1C from SOC 1, per-cell
+    rate constants spread 0.8-1.2x, isothermal; N from ``--n`` up to 64. Interleaved round
+    by round; medians of ``--repeats`` rounds."""
+    from battery_env.params import get
+
+    base = get(LONG_SET)
+    rows = []
+    for n in [n for n in args.n if n <= 64]:
+        k_n = base.k_n * np.linspace(0.8, 1.2, n)
+        bms = {t: BatchDFN(LONG_SET, n, cell_params={"k_n": k_n}, thermal=False, threads=t)
+               for t in args.threads}  # fmt: skip
+        models = list(bms[args.threads[0]].models)
+        bs0 = {t: bm.initial_state(soc=1.0) for t, bm in bms.items()}
+        s0 = [m.initial_state(soc=1.0) for m in models]
+
+        def loop(models=models, s0=s0):
+            return [m.step(s, m.one_c, LONG_DT)[0] for m, s in zip(models, s0, strict=True)]
+
+        impls = {"loop": (loop, 1)}
+        for t, bm in bms.items():
+            impls[f"batch t{t}"] = (lambda bm=bm, b=bs0[t]: bm.step(b, bm.one_c, LONG_DT), t)
+        for fn, _ in impls.values():
+            fn()  # warm-up
+        times: dict[str, list[tuple[float, float]]] = {k: [] for k in impls}
+        for r in range(args.repeats):
+            for name, (fn, _) in impls.items():
+                times[name].append(_timed(lambda _steps, fn=fn: fn(), 0))
+            _progress(f"long N={n} round {r + 1}/{args.repeats}")
+        loop_w = np.array([w for w, _ in times["loop"]])
+        for name, (_, t) in impls.items():
+            w = np.array([x for x, _ in times[name]])
+            c = np.array([x for _, x in times[name]])
+            rows.append(
+                {
+                    "section": "long",
+                    "impl": name if name == "loop" else "BatchDFN",
+                    "n": n,
+                    "threads": t,
+                    "wall_ms": float(np.median(w) * 1e3),
+                    "cpu_ms": float(np.median(c) * 1e3),
+                    "cells_per_s": float(n / np.median(w)),
+                    "speedup_vs_loop": float(np.median(loop_w / w)),
+                }
+            )
+    return rows
+
+
 def write_results(rows: list[dict], out: Path, meta: dict) -> None:
     """CSV, JSON, the markdown table and the scaling plot."""
     out.mkdir(parents=True, exist_ok=True)
     parts = [r for r in rows if "cpu_us" in r]
     traj = [r for r in rows if r.get("section") == "trajectory"]
+    long = [r for r in rows if r.get("section") == "long"]
+    if long:
+        lines = [
+            f"| N | implementation | threads | wall ms ({LONG_DT:g} s step of every cell) "
+            "| CPU ms | cells per s | speed-up vs loop |",
+            "|---:|---|---:|---:|---:|---:|---:|",
+        ]
+        lines += [
+            f"| {r['n']} | {r['impl']} | {r['threads']} | {r['wall_ms']:.1f} | "
+            f"{r['cpu_ms']:.1f} | {r['cells_per_s']:.0f} | {r['speedup_vs_loop']:.2f}x |"
+            for r in long
+        ]
+        (out / "long_steps.md").write_text("\n".join(lines) + "\n")
+        (out / "long_steps.json").write_text(json.dumps({"meta": meta, "rows": long}, indent=1))
+        print("\n".join(lines))
     rows = [r for r in rows if "cell_steps_per_s" in r]
     if traj:
         sys.path.insert(0, str(ROOT / "scripts"))

@@ -196,8 +196,12 @@ def test_long_steps_per_cell_equal_the_single_models_long_steps(name):
     k_n = get_params(name).k_n * np.array([1.0, 1.3, 0.8, 1.1])
     dt = np.array([1.0, 600.0, 60.0, 900.0])  # 60 s is still one BDF step
     refs = _single_models(name, True, {"k_n": k_n}, N)
-    for backend in ("compiled", "loop"):
-        bm = BatchDFN(name, N, cell_params={"k_n": k_n}, backend=backend)
+    two = ["threads"] if numba.config.NUMBA_NUM_THREADS >= 2 else []
+    for backend in ["compiled", "loop", *two]:
+        if backend == "threads":  # long steps of two cells or more run in threads
+            bm = BatchDFN(name, N, cell_params={"k_n": k_n}, threads=2)
+        else:
+            bm = BatchDFN(name, N, cell_params={"k_n": k_n}, backend=backend)
         bs = bm.initial_state(soc=0.8)
         bs, out = bm.step(bs, bm.one_c, dt)
         assert out.status.tolist() == [CellStatus.OK] * N

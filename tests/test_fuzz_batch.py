@@ -216,6 +216,7 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
     for name in SETS:  # compile (or load) the kernels before the clock starts
         w = BatchDFN(name, 2)
         w.step(w.step(w.initial_state(soc=0.5), w.one_c, 1.0)[0], w.one_c, 1.0)
+        w.step(w.initial_state(soc=0.5), w.one_c, np.array([1.0, 120.0]))  # a long step
     other = BatchDFN("marquis2019", 3)
     other = (other, other.initial_state(soc=0.5))
     t0 = time.perf_counter()

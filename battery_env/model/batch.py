@@ -18,6 +18,7 @@ import dataclasses
 import enum
 import os
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -848,20 +849,33 @@ class BatchDFN:
             status = np.zeros(self.n_cells, dtype=np.int8)
             return self._make(arrays), BatchOutputs(mat, status, tuple(errors))
         status = (kst == -1).astype(np.int8) * np.int8(_SKIPPED)  # OK = 0 elsewhere
-        # the kernel's attempt failed (single path with its rescue), or a long step
-        for i in np.flatnonzero((kst > 0) | long).tolist():
+
+        def single(i: int):
+            """Cell ``i`` by its single model: ``(i, status, error, state)``."""
             m = self.models[self.param_index[i]]
             s = self._cell_state(state, i)
             try:
                 s_new, _ = m.step(s, float(I[i]), float(h[i]))
             except ModelDomainError as err:
-                status[i], errors[i] = CellStatus.DOMAIN_ERROR, err
+                return i, CellStatus.DOMAIN_ERROR, err, s
             except SolverError as err:
-                status[i], errors[i] = CellStatus.SOLVER_ERROR, err
-            else:
-                status[i] = CellStatus.OK if long[i] else CellStatus.RESCUED
-                s = s_new
+                return i, CellStatus.SOLVER_ERROR, err, s
+            return i, CellStatus.OK if long[i] else CellStatus.RESCUED, None, s_new
+
+        # the kernel's attempt failed (single path with its rescue), or a long step; long
+        # steps run in threads (their compiled loops release the GIL)
+        todo = np.flatnonzero((kst > 0) | long).tolist()
+        n_long = int(np.count_nonzero(long))
+        if threads > 1 and n_long > 1:
+            with ThreadPoolExecutor(min(threads, n_long)) as pool:
+                done = list(pool.map(single, todo))
+        else:
+            done = [single(i) for i in todo]
+        for i, st, err, s in done:
+            status[i], errors[i] = st, err
+            if err is None:
                 self._put(arrays, i, s)
+            m = self.models[self.param_index[i]]
             mat[:, i] = list(m._engine.scalars(s.x, s.z, s.current, s.time).values())
         return self._make(arrays), BatchOutputs(mat, status, tuple(errors))
 

@@ -435,7 +435,7 @@ def step_sensitivity(x, z, I, h, thermal, kd, cond, sens):  # pragma: no cover -
     return 0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def step_sensitivity_call(
     x, z, I, h, thermal, sens, c_sizes, c_rfull, c_ry, c_p0, c_py, c_jb, c_jr, *kd
 ):  # pragma: no cover - compiled
@@ -479,7 +479,7 @@ def bdf_coefficients(h, dt_prev):  # pragma: no cover - compiled
     return 1.0, 0.0, 0.0, h
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def bdf_step_call(
     xn, xp, z, zp, sens_in, dt_prev, same_current, dI, h, I, thermal, tol, max_iter,
     project, keep, ikeep, meta, gam_tol, max_rate, far, y, sens, cond, *kd,
@@ -560,7 +560,7 @@ def checked_step(
     return 0, -1, 0.0, norm
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def checked_step_call(
     tx, kx, X0, X1, X2, tz, kz, Z0, Z1, Z2, t_new, xn, xp, dt_prev, h, I, thermal, tol,
     max_iter, project, keep, ikeep, meta, gam_tol, max_rate, far, m_ptr, m_idx, m_val, y,

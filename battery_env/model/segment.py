@@ -90,7 +90,7 @@ def _push(tt, P, k, t, p):  # pragma: no cover - compiled
     return k + 1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def run(
     I, t_end, rtol, max_step, thermal, tol, max_iter, project, keep, ikeep, meta, gam_tol,
     max_rate, far, m_ptr, m_idx, m_val, tx, X, tz, Z, npts, SX, SZ, SS, SF, ctl, cnt, y,
