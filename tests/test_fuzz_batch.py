@@ -28,13 +28,11 @@ import argparse
 import dataclasses
 import json
 import math
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from fuzz_common import plausibility_problems, run_worker
 
 SETS = ("paper", "marquis2019", "fastdfn", "chen2020", "prada2013")
 #: per-cell parameters the campaign spreads (each present with probability 1/2)
@@ -49,9 +47,6 @@ TOL = 1e-12
 #: solve with the stiff Jacobian, which magnifies the round-off by which the two compiled
 #: paths differ (1e-15 in ``z``) to 1.1e-11 (paper cell, -20C, seed 0)
 SENS_TOL = 1e-9
-#: plausibility of outputs without a hard bound (as tests/test_fuzz_model.py)
-V_RANGE = (0.0, 10.0)
-T_RANGE = (150.0, 700.0)
 
 
 def _state_fields(bm, bs, i: int) -> dict[str, np.ndarray]:
@@ -85,26 +80,6 @@ def _cell_problems(bm, new_bs, i, s_ref, out_ref, out) -> list[str]:
     for k, v in ref.items():
         if not abs(got[k] - v) <= TOL * max(abs(v), 1.0):
             problems.append(f"output {k} {got[k]} vs {v}")
-    return problems
-
-
-def _plausible(bm, i, out) -> list[str]:
-    d = out.cell(i)
-    bad = [k for k, v in d.items() if not math.isfinite(v)]
-    if bad:
-        return [f"non-finite {bad}"]
-    p = bm.model_of(i).params
-    problems = []
-    if not V_RANGE[0] < d["voltage"] < V_RANGE[1]:
-        problems.append(f"voltage {d['voltage']}")
-    if not T_RANGE[0] < d["temperature"] < T_RANGE[1]:
-        problems.append(f"temperature {d['temperature']}")
-    for name in ("theta_n_x0", "theta_n_xLn"):
-        if not p.theta_n_window[0] <= d[name] <= p.theta_n_window[1]:
-            problems.append(f"{name} {d[name]}")
-    for name in ("theta_p_xLnLs", "theta_p_xL"):
-        if not p.theta_p_window[0] <= d[name] <= p.theta_p_window[1]:
-            problems.append(f"{name} {d[name]}")
     return problems
 
 
@@ -328,7 +303,7 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
                         f"{label} cell {i} status {st} I={current[i]:.4g} dt={dt[i]:.4g}: "
                         f"{problems[:3]}"[:300]
                     )
-                problems = _plausible(bm, i, out)
+                problems = plausibility_problems(bm.model_of(i).params, out.cell(i))
                 if problems:
                     c["absurd"] += 1
                     examples.append(f"{label} cell {i}: {problems}"[:300])
@@ -357,11 +332,8 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
 
 
 def _run_in_subprocess(seed: int, steps: int, wall: float) -> dict:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--seed", str(seed)]
-    cmd += ["--steps", str(steps), "--wall", str(wall)]
-    run = subprocess.run(cmd, capture_output=True, text=True, timeout=wall + 600)
-    assert run.returncode == 0, f"fuzz worker crashed (rc {run.returncode}): {run.stderr[-2000:]}"
-    return json.loads(run.stdout.strip().splitlines()[-1])
+    args = ["--seed", str(seed), "--steps", str(steps), "--wall", str(wall)]
+    return run_worker(__file__, args, wall)
 
 
 def _assert_clean(c: dict) -> None:

@@ -24,13 +24,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from fuzz_common import run_worker
 
 SETS = ("paper", "marquis2019", "fastdfn", "chen2020")
 SPREAD = ("k_n", "D_s_n", "R_c", "sigma_p")
@@ -220,11 +218,8 @@ def campaign(seeds, n_calls: int, wall_s: float) -> dict:
 
 
 def _run_in_subprocess(first: int, n: int, calls: int, wall: float) -> dict:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--first", str(first), "--n", str(n)]
-    cmd += ["--calls", str(calls), "--wall", str(wall)]
-    run = subprocess.run(cmd, capture_output=True, text=True, timeout=wall + 900)
-    assert run.returncode == 0, f"fuzz worker crashed (rc {run.returncode}): {run.stderr[-2000:]}"
-    return json.loads(run.stdout.strip().splitlines()[-1])
+    args = ["--first", str(first), "--n", str(n), "--calls", str(calls), "--wall", str(wall)]
+    return run_worker(__file__, args, wall + 300)
 
 
 def _assert_clean(c: dict) -> None:

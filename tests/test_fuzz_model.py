@@ -22,13 +22,11 @@ import argparse
 import dataclasses
 import json
 import math
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from fuzz_common import plausibility_problems, run_worker
 
 SETS = ("paper", "marquis2019", "fastdfn", "chen2020", "prada2013")
 #: model options per episode (a set without thermal parameters, prada2013, runs the thermal
@@ -39,11 +37,6 @@ CONFIGS = [
     dict(thermal=True, particle=("fv", 6)),
     dict(thermal=True, mesh=(5, 3, 5)),
 ]
-#: plausibility window of outputs that have no hard physical bound (an 18C charge of chen2020
-#: with the electrolyte at x ~ L_n starving reaches 6.4 V: its Nyman conductivity vanishes
-#: linearly with c_e, so the ohmic drop grows without bound before c_e <= 0 ends the run)
-V_RANGE = (0.0, 10.0)
-T_RANGE = (150.0, 700.0)
 #: share of steps with dt of 60 s to 1 h (the model's error-controlled long steps, a first
 #: one from a fresh state included)
 LONG_STEP_SHARE = 0.04
@@ -54,34 +47,6 @@ def _options(name: str, cfg: dict) -> dict:
     from battery_env.params import get
 
     return cfg if get(name).has_thermal else {**cfg, "thermal": False}
-
-
-def _plausibility_problems(model, out) -> list[str]:
-    """Why ``out`` is not a physically meaningful output record (empty if it is)."""
-    d = out.as_dict()
-    bad = [k for k, v in d.items() if not math.isfinite(v)]
-    if bad:
-        return [f"non-finite {bad}"]
-    p = model.params
-    problems = []
-    if not V_RANGE[0] < d["voltage"] < V_RANGE[1]:
-        problems.append(f"voltage {d['voltage']}")
-    if not T_RANGE[0] < d["temperature"] < T_RANGE[1]:
-        problems.append(f"temperature {d['temperature']}")
-    for name in ("theta_n_x0", "theta_n_xLn"):
-        if not p.theta_n_window[0] <= d[name] <= p.theta_n_window[1]:
-            problems.append(f"{name} {d[name]}")
-    for name in ("theta_p_xLnLs", "theta_p_xL"):
-        if not p.theta_p_window[0] <= d[name] <= p.theta_p_window[1]:
-            problems.append(f"{name} {d[name]}")
-    for name in ("ce_x0", "ce_xL", "ce_min"):  # 0 where the electrolyte is exhausted
-        if not d[name] >= 0.0:
-            problems.append(f"{name} {d[name]}")
-    if not d["ce_max"] > 0.0:
-        problems.append(f"ce_max {d['ce_max']}")
-    if not -1.0 < d["soc"] < 2.0:
-        problems.append(f"soc {d['soc']}")
-    return problems
 
 
 def _bad_inputs(models, rng):
@@ -232,7 +197,7 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
                 counts["other_errors"] += 1
                 examples.append(f"{key} soc={soc} I={current} dt={dt}: {err!r}"[:300])
                 break
-            problems = _plausibility_problems(m, out)
+            problems = plausibility_problems(m.params, out.as_dict())
             if problems:
                 counts["absurd"] += 1
                 examples.append(f"{key} I={current} dt={dt}: {problems}"[:300])
@@ -265,11 +230,8 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
 
 
 def _run_in_subprocess(seed: int, steps: int, wall: float) -> dict:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--seed", str(seed)]
-    cmd += ["--steps", str(steps), "--wall", str(wall)]
-    run = subprocess.run(cmd, capture_output=True, text=True, timeout=wall + 600)
-    assert run.returncode == 0, f"fuzz worker crashed (rc {run.returncode}): {run.stderr[-2000:]}"
-    return json.loads(run.stdout.strip().splitlines()[-1])
+    args = ["--seed", str(seed), "--steps", str(steps), "--wall", str(wall)]
+    return run_worker(__file__, args, wall)
 
 
 def _assert_clean(c: dict) -> None:
