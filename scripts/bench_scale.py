@@ -22,6 +22,10 @@ Section ``kernel`` (``--sections kernel``) gives the CPU cost of the parts of on
 Newton step of a single cell (assembly, banded LU, band solve, flux projection), written to
 ``<out>/kernel_parts.md`` and ``.json``.
 
+Section ``long`` (``--sections long``): one ``BatchDFN.step`` of 3000 s for every cell (each
+cell's error-controlled long step, in threads with ``threads=2``) against a loop of
+``DFN.step``, chen2020 1C from SOC 1, N from ``--n`` up to 64; ``<out>/long_steps.md``.
+
 More sections (the native vector env, SB3 vector envs, ...) register themselves in
 :data:`SECTIONS` as ``name -> function(args) -> list of row dicts``; every row has at least
 ``section, impl, n, threads, cell_steps_per_s, ratio_vs_loop``.
