@@ -218,6 +218,52 @@ def test_long_steps_per_cell_equal_the_single_models_long_steps(name):
         _assert_cell_equal(bm, bs, i, s_ref, o_ref.as_dict(), out)
 
 
+def test_simulate_until_per_cell_equals_the_single_models():
+    """Each cell's segment is exactly its model's ``simulate_until`` (event, step counts,
+    trajectory, end state), in one thread or two; a cell's domain error is its status while
+    the others run; skipped cells keep their state; bad arguments are named."""
+    N = 3
+    k_n = get_params("chen2020").k_n * np.array([0.8, 1.0, 1.25])
+    refs = _single_models("chen2020", False, {"k_n": k_n}, N)
+    current = np.array([1.0, -1.0, 2.0]) * refs[0].one_c
+    soc = np.array([1.0, 0.1, 0.9])
+    two = [2] if numba.config.NUMBA_NUM_THREADS >= 2 else []
+    for threads in [1, *two]:
+        bm = BatchDFN("chen2020", N, cell_params={"k_n": k_n}, thermal=False, threads=threads)
+        res = bm.simulate_until(bm.initial_state(soc=soc), current, 20000.0, stop="voltage")
+        assert res.ok.all() and res.events == ["voltage_min", "voltage_max", "voltage_min"]
+        for i, m in enumerate(refs):
+            seg = m.simulate_until(m.initial_state(soc=soc[i]), current[i], 20000.0, "voltage")
+            got = res.segments[i]
+            assert (got.event, got.n_steps, got.n_rejected) == (
+                seg.event,
+                seg.n_steps,
+                seg.n_rejected,
+            )
+            np.testing.assert_array_equal(got.trajectory["voltage"], seg.trajectory["voltage"])
+            np.testing.assert_array_equal(got.state.x, seg.state.x)
+            np.testing.assert_array_equal(res.state.x[i], seg.state.x)
+            assert res.state.time[i] == seg.state.time
+    # the paper cell's 1C discharge from 100 % leaves the domain before v_min
+    bm = BatchDFN("paper", 3)
+    bs = bm.initial_state(soc=np.array([1.0, 0.5, 0.5]))
+    res = bm.simulate_until(bs, bm.one_c, np.array([4000.0, 300.0, 4000.0]), stop="voltage",
+                            active=np.array([True, True, False]))  # fmt: skip
+    assert res.status.tolist() == [CellStatus.DOMAIN_ERROR, CellStatus.OK, CellStatus.SKIPPED]
+    assert isinstance(res.errors[0], ModelDomainError) and res.segments[0] is None
+    assert res.events == [None, None, None] and res.segments[1].time == pytest.approx(300.0)
+    np.testing.assert_array_equal(res.state.x[0], bs.x[0])
+    np.testing.assert_array_equal(res.state.x[2], bs.x[2])
+    with pytest.raises(ValueError, match="duration must be > 0"):
+        bm.simulate_until(bs, bm.one_c, np.array([1.0, 0.0, 1.0]))
+    with pytest.raises(ValueError, match="current must be a scalar or have shape"):
+        bm.simulate_until(bs, np.ones(2), 10.0)
+    with pytest.raises(ValueError, match="rtol"):
+        bm.simulate_until(bs, bm.one_c, 10.0, rtol=1.0)
+    with pytest.raises((TypeError, ValueError), match="stop"):
+        bm.simulate_until(bs, bm.one_c, 10.0, stop=3.0)
+
+
 def test_from_model_takes_every_option_of_the_model():
     opts = dict(long_step_above=120.0, long_step_rtol=1e-3, long_step_vtol=2e-4)
     m = DFN("paper", thermal=False, mesh=(8, 5, 8), newton_tol=1e-10, max_newton=9,

@@ -8,7 +8,7 @@ maps, banded order, sparsity pattern), the two engines behind one interface, ``r
 ``mesh``, ``particle`` and ``errors``.
 """
 
-from .batch import CELL_PARAMS, BatchDFN, BatchOutputs, BatchState, CellStatus
+from .batch import CELL_PARAMS, BatchDFN, BatchOutputs, BatchSegments, BatchState, CellStatus
 from .dfn import DFN, Linearization, OutputLinearization, State
 from .errors import ModelDomainError, ModelError, SolverError
 from .mesh import Mesh
@@ -19,6 +19,7 @@ from .state import ModelSignature
 __all__ = [
     "BatchDFN",
     "BatchOutputs",
+    "BatchSegments",
     "BatchState",
     "CELL_PARAMS",
     "CellStatus",

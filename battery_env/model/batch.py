@@ -30,11 +30,17 @@ from ..params import ParameterSet
 from ..params import get as get_params
 from .dfn import DFN
 from .errors import ModelDomainError, SolverError
-from .longstep import DEFAULT_LONG_STEP_ABOVE, DEFAULT_RTOL, DEFAULT_VTOL
+from .longstep import (
+    DEFAULT_EVENT_TOL,
+    DEFAULT_LONG_STEP_ABOVE,
+    DEFAULT_RTOL,
+    DEFAULT_VTOL,
+    Segment,
+)
 from .outputs import SCALAR_OUTPUTS
 from .state import State
 
-__all__ = ["BatchDFN", "BatchOutputs", "BatchState", "CELL_PARAMS", "CellStatus"]
+__all__ = ["BatchDFN", "BatchOutputs", "BatchSegments", "BatchState", "CELL_PARAMS", "CellStatus"]
 
 _NAMES = tuple(SCALAR_OUTPUTS)
 _ROW = {n: i for i, n in enumerate(_NAMES)}
@@ -220,6 +226,40 @@ class BatchOutputs(Mapping):
     def __repr__(self) -> str:
         n_fail = int(self.failed.sum())
         return f"BatchOutputs(n_cells={self.n_cells}, failed={n_fail})"
+
+
+@dataclass(frozen=True, eq=False)
+class BatchSegments:
+    """The result of :meth:`BatchDFN.simulate_until`: one segment per cell.
+
+    Attributes
+    ----------
+    state : BatchState
+        Every cell's state at the end of its segment (failed and skipped cells: unchanged).
+    segments : tuple of Segment or None
+        Cell ``i``'s :class:`~battery_env.model.longstep.Segment` (its event, trajectory and
+        step counts), None where the cell failed or was skipped.
+    status : ndarray of int8, shape (N,)
+        :class:`CellStatus` per cell: OK, SKIPPED, DOMAIN_ERROR or SOLVER_ERROR.
+    errors : tuple
+        The model error of each failed cell, else None.
+    """
+
+    state: BatchState
+    segments: tuple
+    status: np.ndarray
+    errors: tuple
+
+    @property
+    def events(self) -> list[str | None]:
+        """Each cell's event (the constraint that stopped it; None: duration, failed or
+        skipped)."""
+        return [None if g is None else g.event for g in self.segments]
+
+    @property
+    def ok(self) -> np.ndarray:
+        """True where the cell ran its segment."""
+        return self.status == CellStatus.OK
 
 
 def _threads_default() -> int | None:
@@ -817,21 +857,106 @@ class BatchDFN:
         state = self.check_state(state)
         I = self._check_per_cell("current", current)
         h = self._check_per_cell("dt", dt, positive=True)
-        if active is None:
-            act = self._all_active
-        else:
-            act = np.asarray(active)
-            if act.dtype != bool or act.shape != (self.n_cells,):
-                raise ValueError(
-                    f"active must be a boolean array of shape ({self.n_cells},), got "
-                    f"{act.dtype} {act.shape}"
-                )
+        act = self._check_active(active)
         if self._fast is not None:
             return self._step_fast(state, I, h, act)
         if self._needs_blas:  # pragma: no cover - compiled engines use no BLAS
             with single_threaded_blas():
                 return self._step_loop(state, I, h, act)
         return self._step_loop(state, I, h, act)
+
+    def _check_active(self, active) -> np.ndarray:
+        """``active`` as a boolean (N,) array (None: every cell), else an error naming it."""
+        if active is None:
+            return self._all_active
+        act = np.asarray(active)
+        if act.dtype != bool or act.shape != (self.n_cells,):
+            raise ValueError(
+                f"active must be a boolean array of shape ({self.n_cells},), got "
+                f"{act.dtype} {act.shape}"
+            )
+        return act
+
+    def _map_cells(self, fn, cells: list[int], threaded: bool) -> list:
+        """``[fn(i) for i in cells]``, in :attr:`threads` Python threads when ``threaded``
+        (for work whose compiled loops release the GIL: long steps, segments)."""
+        if threaded and self.threads > 1 and len(cells) > 1:
+            with ThreadPoolExecutor(min(self.threads, len(cells))) as pool:
+                return list(pool.map(fn, cells))
+        return [fn(i) for i in cells]
+
+    def simulate_until(
+        self,
+        state: BatchState,
+        current,
+        duration,
+        stop=None,
+        *,
+        rtol: float | None = None,
+        vtol: float | None = None,
+        max_step: float | None = None,
+        event_tol: float = DEFAULT_EVENT_TOL,
+        active=None,
+    ) -> BatchSegments:
+        """:meth:`DFN.simulate_until` for every (active) cell: a constant-current segment
+        per cell, each stopping at its own event.
+
+        Parameters
+        ----------
+        state : BatchState
+        current, duration : float or array_like, shape (N,)
+            Per-cell current [A/m^2, + = discharge] and longest duration [s] (> 0).
+        stop, rtol, vtol, max_step, event_tol
+            As for :meth:`DFN.simulate_until`, common to all cells.
+        active : array_like of bool, shape (N,), optional
+            Cells to run (default all); the others keep their state and report SKIPPED.
+
+        Returns
+        -------
+        BatchSegments
+            Each cell's :class:`~battery_env.model.longstep.Segment`, exactly its model's
+            ``simulate_until``; a cell's model error is its status (the others run on).
+            With ``threads`` > 1 the cells run in that many Python threads (the segments'
+            compiled loops release the GIL), with the same results.
+
+        Raises
+        ------
+        ValueError, TypeError
+            Bad arguments (named), a foreign or malformed state.
+        """
+        state = self.check_state(state)
+        I = self._check_per_cell("current", current)
+        D = self._check_per_cell("duration", duration, positive=True)
+        act = self._check_active(active)
+        kw = dict(rtol=rtol, vtol=vtol, max_step=max_step, event_tol=event_tol)
+        try:  # the arguments common to all cells, checked once (a 1 ms rest segment)
+            self.models[0].simulate_until(self._cell_state(state, 0), 0.0, 1e-3, stop, **kw)
+        except (ModelDomainError, SolverError):
+            pass  # that cell's own segment reports it
+
+        def one(i: int):
+            m = self.models[self.param_index[i]]
+            try:
+                seg = m.simulate_until(self._cell_state(state, i), float(I[i]), float(D[i]),
+                                       stop, **kw)  # fmt: skip
+            except ModelDomainError as err:
+                return CellStatus.DOMAIN_ERROR, err, None
+            except SolverError as err:
+                return CellStatus.SOLVER_ERROR, err, None
+            return CellStatus.OK, None, seg
+
+        cells = np.flatnonzero(act).tolist()
+        done = self._map_cells(one, cells, threaded=True)
+        N = self.n_cells
+        arrays = self._copy(state)
+        status = np.full(N, CellStatus.SKIPPED, dtype=np.int8)
+        errors: list = [None] * N
+        segments: list[Segment | None] = [None] * N
+        for i, (st, err, seg) in zip(cells, done, strict=True):
+            status[i], errors[i], segments[i] = st, err, seg
+            if seg is not None:
+                self._put(arrays, i, seg.state)
+        return BatchSegments(self._make(arrays), tuple(segments), status, tuple(errors))
 
     def _step_fast(self, state: BatchState, I, h, act) -> tuple[BatchState, BatchOutputs]:
         """Compiled path: one threaded kernel call, then the single model's rescue per failure."""
@@ -865,12 +990,7 @@ class BatchDFN:
         # the kernel's attempt failed (single path with its rescue), or a long step; long
         # steps run in threads (their compiled loops release the GIL)
         todo = np.flatnonzero((kst > 0) | long).tolist()
-        n_long = int(np.count_nonzero(long))
-        if threads > 1 and n_long > 1:
-            with ThreadPoolExecutor(min(threads, n_long)) as pool:
-                done = list(pool.map(single, todo))
-        else:
-            done = [single(i) for i in todo]
+        done = self._map_cells(single, todo, threaded=int(np.count_nonzero(long)) > 1)
         for i, st, err, s in done:
             status[i], errors[i] = st, err
             if err is None:
