@@ -36,6 +36,7 @@ from .longstep import (
     DEFAULT_RTOL,
     DEFAULT_VTOL,
     Segment,
+    _Stop,
 )
 from .outputs import SCALAR_OUTPUTS
 from .state import State
@@ -260,6 +261,17 @@ class BatchSegments:
     def ok(self) -> np.ndarray:
         """True where the cell ran its segment."""
         return self.status == CellStatus.OK
+
+
+def _run_cell(fn, *args, **kwargs) -> tuple[CellStatus, Any, ModelDomainError | SolverError | None]:
+    """``fn(*args, **kwargs)`` for one cell: ``(OK, result, None)``, or a model failure as the
+    cell's status, ``(DOMAIN_ERROR | SOLVER_ERROR, None, error)``; other errors propagate."""
+    try:
+        return CellStatus.OK, fn(*args, **kwargs), None
+    except ModelDomainError as err:
+        return CellStatus.DOMAIN_ERROR, None, err
+    except SolverError as err:
+        return CellStatus.SOLVER_ERROR, None, err
 
 
 def _threads_default() -> int | None:
@@ -928,22 +940,16 @@ class BatchDFN:
         I = self._check_per_cell("current", current)
         D = self._check_per_cell("duration", duration, positive=True)
         act = self._check_active(active)
-        kw = dict(rtol=rtol, vtol=vtol, max_step=max_step, event_tol=event_tol)
-        try:  # the arguments common to all cells, checked once (a 1 ms rest segment)
-            self.models[0].simulate_until(self._cell_state(state, 0), 0.0, 1e-3, stop, **kw)
-        except (ModelDomainError, SolverError):
-            pass  # that cell's own segment reports it
+        # the options common to all cells, checked once (a bad one raises before any cell runs)
+        m0 = self.models[0]
+        kw = m0._segment_options(rtol, vtol, max_step, event_tol)
+        if stop is not None:
+            _Stop(stop, m0)
 
         def one(i: int):
             m = self.models[self.param_index[i]]
-            try:
-                seg = m.simulate_until(self._cell_state(state, i), float(I[i]), float(D[i]),
-                                       stop, **kw)  # fmt: skip
-            except ModelDomainError as err:
-                return CellStatus.DOMAIN_ERROR, err, None
-            except SolverError as err:
-                return CellStatus.SOLVER_ERROR, err, None
-            return CellStatus.OK, None, seg
+            s = self._cell_state(state, i)
+            return _run_cell(m._segment, s, float(I[i]), float(D[i]), stop, kw)
 
         cells = np.flatnonzero(act).tolist()
         done = self._map_cells(one, cells, threaded=True)
@@ -952,7 +958,7 @@ class BatchDFN:
         status = np.full(N, CellStatus.SKIPPED, dtype=np.int8)
         errors: list = [None] * N
         segments: list[Segment | None] = [None] * N
-        for i, (st, err, seg) in zip(cells, done, strict=True):
+        for i, (st, seg, err) in zip(cells, done, strict=True):
             status[i], errors[i], segments[i] = st, err, seg
             if seg is not None:
                 self._put(arrays, i, seg.state)
@@ -976,25 +982,24 @@ class BatchDFN:
         status = (kst == -1).astype(np.int8) * np.int8(_SKIPPED)  # OK = 0 elsewhere
 
         def single(i: int):
-            """Cell ``i`` by its single model: ``(i, status, error, state)``."""
+            """Cell ``i`` by its single model: ``(i, status, result, error)``."""
             m = self.models[self.param_index[i]]
-            s = self._cell_state(state, i)
-            try:
-                s_new, _ = m.step(s, float(I[i]), float(h[i]))
-            except ModelDomainError as err:
-                return i, CellStatus.DOMAIN_ERROR, err, s
-            except SolverError as err:
-                return i, CellStatus.SOLVER_ERROR, err, s
-            return i, CellStatus.OK if long[i] else CellStatus.RESCUED, None, s_new
+            st, out, err = _run_cell(m.step, self._cell_state(state, i), float(I[i]), float(h[i]))
+            if st == CellStatus.OK and not long[i]:
+                st = CellStatus.RESCUED
+            return i, st, out, err
 
         # the kernel's attempt failed (single path with its rescue), or a long step; long
         # steps run in threads (their compiled loops release the GIL)
         todo = np.flatnonzero((kst > 0) | long).tolist()
         done = self._map_cells(single, todo, threaded=int(np.count_nonzero(long)) > 1)
-        for i, st, err, s in done:
+        for i, st, out, err in done:
             status[i], errors[i] = st, err
             if err is None:
+                s = out[0]
                 self._put(arrays, i, s)
+            else:
+                s = self._cell_state(state, i)
             m = self.models[self.param_index[i]]
             mat[:, i] = list(m._engine.scalars(s.x, s.z, s.current, s.time).values())
         return self._make(arrays), BatchOutputs(mat, status, tuple(errors))
@@ -1012,14 +1017,9 @@ class BatchDFN:
             if not act[i]:
                 status[i] = CellStatus.SKIPPED
             else:
-                try:
-                    s_new, _ = m.step(s, float(I[i]), float(h[i]))
-                except ModelDomainError as err:
-                    status[i], errors[i] = CellStatus.DOMAIN_ERROR, err
-                except SolverError as err:
-                    status[i], errors[i] = CellStatus.SOLVER_ERROR, err
-                else:
-                    s = s_new
+                status[i], out, errors[i] = _run_cell(m.step, s, float(I[i]), float(h[i]))
+                if out is not None:
+                    s = out[0]
                     self._put(arrays, i, s)
             mat[:, i] = list(m._engine.scalars(s.x, s.z, s.current, s.time).values())
         return self._make(arrays), BatchOutputs(mat, status, tuple(errors))

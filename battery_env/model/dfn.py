@@ -645,26 +645,24 @@ class DFN:
         """
         current = _check_current(current)
         duration = real("duration", duration, lo=0.0, lo_open=True)
+        kw = self._segment_options(rtol, vtol, max_step, event_tol)
+        return self._segment(self.check_state(state), current, duration, stop, kw)
+
+    def _segment(self, state: State, current: float, duration: float, stop, kw: dict):
+        """:meth:`simulate_until` on checked arguments (``kw`` from :meth:`_segment_options`)."""
+        with self._blas():
+            return _ls.integrate(self, state, current, duration, stop=stop, record=True, **kw)
+
+    def _segment_options(self, rtol, vtol, max_step, event_tol) -> dict:
+        """The checked options of :meth:`simulate_until` (defaults filled in), else an error
+        naming the bad one (``stop`` is checked where its margins are built)."""
         rtol = self.long_step_rtol if rtol is None else real("rtol", rtol, lo=0.0, lo_open=True)
         if rtol > 0.1:
             raise ValueError(f"rtol must be <= 0.1, got {rtol}")
         vtol = self.long_step_vtol if vtol is None else _vtol("vtol", vtol)
         max_step = np.inf if max_step is None else real("max_step", max_step, lo=0.0, lo_open=True)
         event_tol = real("event_tol", event_tol, lo=0.0, lo_open=True)
-        state = self.check_state(state)
-        with self._blas():
-            return _ls.integrate(
-                self,
-                state,
-                current,
-                duration,
-                rtol=rtol,
-                vtol=vtol,
-                max_step=max_step,
-                stop=stop,
-                event_tol=event_tol,
-                record=True,
-            )
+        return dict(rtol=rtol, vtol=vtol, max_step=max_step, event_tol=event_tol)
 
     def _advance(self, state: State, current: float, dt: float) -> State:
         """One step with every rescue the model has; ``step`` with ``dt <= long_step_above`` is
