@@ -24,7 +24,9 @@ Newton step of a single cell (assembly, banded LU, band solve, flux projection),
 
 Section ``long`` (``--sections long``): one ``BatchDFN.step`` of 3000 s for every cell (each
 cell's error-controlled long step, in threads with ``threads=2``) against a loop of
-``DFN.step``, chen2020 1C from SOC 1, N from ``--n`` up to 64; ``<out>/long_steps.md``.
+``DFN.step``, and likewise ``BatchDFN.simulate_until`` (every cell's full discharge to its
+voltage cut-off) against a loop of ``DFN.simulate_until``; chen2020 1C from SOC 1, N from
+``--n`` up to 64; ``<out>/long_steps.md``.
 
 More sections (the native vector env, SB3 vector envs, ...) register themselves in
 :data:`SECTIONS` as ``name -> function(args) -> list of row dicts``; every row has at least
@@ -262,7 +264,9 @@ LONG_SET, LONG_DT = "chen2020", 3000.0
 def bench_long(args: argparse.Namespace) -> list[dict]:
     """Long steps of many cells: one ``BatchDFN.step`` of ``LONG_DT`` s (each cell's
     error-controlled long step; its compiled loops release the GIL, so ``threads`` run them
-    in Python threads) against a loop of single ``DFN.step`` calls, 1C from SOC 1, per-cell
+    in Python threads) against a loop of single ``DFN.step`` calls, and one
+    ``BatchDFN.simulate_until`` (each cell's discharge to its cut-off) against a loop of
+    ``DFN.simulate_until``, 1C from SOC 1, per-cell
     rate constants spread 0.8-1.2x, isothermal; N from ``--n`` up to 64. Interleaved round
     by round; medians of ``--repeats`` rounds."""
     from battery_env.params import get
@@ -277,26 +281,39 @@ def bench_long(args: argparse.Namespace) -> list[dict]:
         bs0 = {t: bm.initial_state(soc=1.0) for t, bm in bms.items()}
         s0 = [m.initial_state(soc=1.0) for m in models]
 
-        def loop(models=models, s0=s0):
-            return [m.step(s, m.one_c, LONG_DT)[0] for m, s in zip(models, s0, strict=True)]
-
-        impls = {"loop": (loop, 1)}
-        for t, bm in bms.items():
-            impls[f"batch t{t}"] = (lambda bm=bm, b=bs0[t]: bm.step(b, bm.one_c, LONG_DT), t)
+        calls = {
+            "step": (
+                lambda m, s: m.step(s, m.one_c, LONG_DT),
+                lambda bm, b: bm.step(b, bm.one_c, LONG_DT),
+            ),
+            "simulate_until": (
+                lambda m, s: m.simulate_until(s, m.one_c, 4 * LONG_DT, "voltage"),
+                lambda bm, b: bm.simulate_until(b, bm.one_c, 4 * LONG_DT, "voltage"),
+            ),
+        }
+        impls = {}
+        for call, (single, batch) in calls.items():
+            impls[(call, "loop")] = (
+                lambda f=single, ms=models, ss=s0: [f(m, s) for m, s in zip(ms, ss, strict=True)],
+                1,
+            )
+            for t, bm in bms.items():
+                impls[(call, f"batch t{t}")] = (lambda bm=bm, b=bs0[t], f=batch: f(bm, b), t)
         for fn, _ in impls.values():
             fn()  # warm-up
-        times: dict[str, list[tuple[float, float]]] = {k: [] for k in impls}
+        times: dict[tuple, list[tuple[float, float]]] = {k: [] for k in impls}
         for r in range(args.repeats):
-            for name, (fn, _) in impls.items():
-                times[name].append(_timed(lambda _steps, fn=fn: fn(), 0))
+            for key, (fn, _) in impls.items():
+                times[key].append(_timed(lambda _steps, fn=fn: fn(), 0))
             _progress(f"long N={n} round {r + 1}/{args.repeats}")
-        loop_w = np.array([w for w, _ in times["loop"]])
-        for name, (_, t) in impls.items():
-            w = np.array([x for x, _ in times[name]])
-            c = np.array([x for _, x in times[name]])
+        for (call, name), (_, t) in impls.items():
+            loop_w = np.array([w for w, _ in times[(call, "loop")]])
+            w = np.array([x for x, _ in times[(call, name)]])
+            c = np.array([x for _, x in times[(call, name)]])
             rows.append(
                 {
                     "section": "long",
+                    "call": call,
                     "impl": name if name == "loop" else "BatchDFN",
                     "n": n,
                     "threads": t,
@@ -316,15 +333,20 @@ def write_results(rows: list[dict], out: Path, meta: dict) -> None:
     traj = [r for r in rows if r.get("section") == "trajectory"]
     long = [r for r in rows if r.get("section") == "long"]
     if long:
+        what = {
+            "step": f"`step`, {LONG_DT:g} s",
+            "simulate_until": "`simulate_until`, to `v_min`",
+        }
         lines = [
-            f"| N | implementation | threads | wall ms ({LONG_DT:g} s step of every cell) "
+            "| call (1C from SOC 1, every cell) | N | implementation | threads | wall ms "
             "| CPU ms | cells per s | speed-up vs loop |",
-            "|---:|---|---:|---:|---:|---:|---:|",
+            "|---|---:|---|---:|---:|---:|---:|---:|",
         ]
         lines += [
-            f"| {r['n']} | {r['impl']} | {r['threads']} | {r['wall_ms']:.1f} | "
-            f"{r['cpu_ms']:.1f} | {r['cells_per_s']:.0f} | {r['speedup_vs_loop']:.2f}x |"
-            for r in long
+            f"| {what[r['call']]} | {r['n']} | {r['impl']} | {r['threads']} | "
+            f"{r['wall_ms']:.1f} | {r['cpu_ms']:.1f} | {r['cells_per_s']:.0f} | "
+            f"{r['speedup_vs_loop']:.2f}x |"
+            for r in sorted(long, key=lambda r: (r["call"] != "step", r["n"]))
         ]
         (out / "long_steps.md").write_text("\n".join(lines) + "\n")
         (out / "long_steps.json").write_text(json.dumps({"meta": meta, "rows": long}, indent=1))
