@@ -10,7 +10,11 @@ cell's own :class:`DFN` stepped from the same state (the batch's transition is e
 ``DFN.step``): a cell the single model steps must have status OK or RESCUED and equal the
 single result to :data:`TOL`; a cell the single model cannot step must report the same
 error class (``DOMAIN_ERROR``/``SOLVER_ERROR``) and keep its state bit for bit; a skipped
-cell keeps its state. Outputs of stepped cells must be finite and plausible. Bad inputs
+cell keeps its state. Outputs of stepped cells must be finite and plausible. Episodes end
+with a ``BatchDFN.simulate_until`` half the time (:data:`SEGMENT_SHARE`: per-cell currents
+up to +-5C and durations of 1 min to 3 h, stopping at nothing, the cut-offs or the set's
+constraints), each cell checked likewise against its model's ``simulate_until``: the same
+event, step counts and trajectory, the end state to :data:`TOL`, or the same error. Bad inputs
 (foreign and malformed batch states, bad currents, steps, masks, cells, SOCs and per-cell
 parameters) must raise ``ValueError`` or ``TypeError`` and leave the state as it was. The
 campaign runs in a subprocess so that a crash of compiled code is counted.
@@ -41,6 +45,8 @@ SPREAD = ("k_n", "k_p", "D_s_n", "D_s_p", "R_c", "R_f_n", "sigma_p", "E_k_n")
 SPREAD_MAX = 1.6
 #: share of cell-steps of 1 min to 1 h (the single models' error-controlled long steps)
 LONG_STEP_SHARE = 0.03
+#: share of episodes that end with a ``simulate_until`` of every cell
+SEGMENT_SHARE = 0.5
 #: batch against single, relative to max(|value|, 1)
 TOL = 1e-12
 #: the same for the current sensitivity ``sens`` (the next step's Newton predictor): a
@@ -81,6 +87,60 @@ def _cell_problems(bm, new_bs, i, s_ref, out_ref, out) -> list[str]:
         if not abs(got[k] - v) <= TOL * max(abs(v), 1.0):
             problems.append(f"output {k} {got[k]} vs {v}")
     return problems
+
+
+def _segment_problems(seg, ref) -> list[str]:
+    """Why a batch cell's ``Segment`` differs from its single model's (empty if not)."""
+    problems = []
+    for f in ("event", "n_steps", "n_rejected", "n_event_steps"):
+        if getattr(seg, f) != getattr(ref, f):
+            problems.append(f"{f} {getattr(seg, f)!r} vs {getattr(ref, f)!r}")
+    if problems:
+        return problems
+    for k, v in ref.trajectory.items():
+        d = float(np.max(np.abs(seg.trajectory[k] - v) / np.maximum(np.abs(v), 1.0)))
+        if not d <= TOL:
+            problems.append(f"trajectory {k} differs by {d:.3g}")
+    for fld in ("x", "z", "x_prev", "z_prev"):
+        a, b = getattr(seg.state, fld), getattr(ref.state, fld)
+        d = float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1.0)))
+        if not d <= TOL:
+            problems.append(f"state {fld} differs by {d:.3g}")
+    if seg.state.time != ref.state.time:
+        problems.append(f"end time {seg.state.time} vs {ref.state.time}")
+    return problems
+
+
+def _segment_bad_inputs(bm, bs, other, rng):
+    """``(label, callable)`` pairs of ``simulate_until`` that must raise ValueError or
+    TypeError."""
+    N = bm.n_cells
+    I = bm.one_c.copy()
+    k = int(rng.integers(N))
+    seg = bm.simulate_until
+    return [
+        ("segment: foreign state", lambda: seg(other[1], I, 60.0)),
+        ("segment: current nan", lambda: seg(bs, np.where(np.arange(N) == k, np.nan, I), 60.0)),
+        ("segment: current shape", lambda: seg(bs, np.ones(N + 1), 60.0)),
+        ("segment: duration 0", lambda: seg(bs, I, np.where(np.arange(N) == k, 0.0, 60.0))),
+        ("segment: duration inf", lambda: seg(bs, I, np.inf)),
+        ("segment: duration str", lambda: seg(bs, I, "60")),
+        ("segment: stop str", lambda: seg(bs, I, 60.0, "volts")),
+        ("segment: stop float", lambda: seg(bs, I, 60.0, 3.0)),
+        ("segment: stop empty", lambda: seg(bs, I, 60.0, _empty_stop())),
+        ("segment: rtol 1", lambda: seg(bs, I, 60.0, rtol=1.0)),
+        ("segment: rtol 0", lambda: seg(bs, I, 60.0, rtol=0.0)),
+        ("segment: vtol -1", lambda: seg(bs, I, 60.0, vtol=-1.0)),
+        ("segment: max_step 0", lambda: seg(bs, I, 60.0, max_step=0.0)),
+        ("segment: event_tol nan", lambda: seg(bs, I, 60.0, event_tol=np.nan)),
+        ("segment: active int", lambda: seg(bs, I, 60.0, active=np.ones(N, dtype=np.int64))),
+    ]
+
+
+def _empty_stop():
+    from battery_env import constraints
+
+    return constraints.ConstraintSet([])
 
 
 def _bad_inputs(bm, bs, other, rng):
@@ -186,13 +246,17 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
     """The campaign: counts of what happened (see the module docstring)."""
     from battery_env import BatchDFN, ModelDomainError, SolverError
     from battery_env.model import CellStatus
+    from battery_env.params import get
 
     rng = np.random.default_rng(seed)
     for name in SETS:  # compile (or load) the kernels before the clock starts
         w = BatchDFN(name, 2)
         w.step(w.step(w.initial_state(soc=0.5), w.one_c, 1.0)[0], w.one_c, 1.0)
         w.step(w.initial_state(soc=0.5), w.one_c, np.array([1.0, 120.0]))  # a long step
-    other = BatchDFN("marquis2019", 3)
+    # foreign to every fuzzed batch: no batch draws these exact rate constants (a state of
+    # an identical model is not foreign, and is accepted)
+    k_n = get("marquis2019").k_n * np.array([1.01, 1.02, 1.03])
+    other = BatchDFN("marquis2019", 3, cell_params={"k_n": k_n})
     other = (other, other.initial_state(soc=0.5))
     t0 = time.perf_counter()
     c = dict(
@@ -213,6 +277,10 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
         bad_inputs_refused=0,
         bad_inputs_wrong=0,
         threaded_episodes=0,
+        segments=0,
+        segment_cells=0,
+        segment_events=0,
+        segment_errors=0,
     )
     per_set = dict.fromkeys(SETS, 0)
     examples: list[str] = []
@@ -325,10 +393,105 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
                 if not all(_rows_equal(snap[i], _state_fields(bm, bs, i)) for i in range(N)):
                     c["bad_inputs_wrong"] += 1
                     examples.append("a refused call changed the state")
+        if rng.random() < SEGMENT_SHARE:
+            _fuzz_segment(bm, bs, other, rng, c, examples, label)
     c["per_set"] = per_set
     c["wall_s"] = round(time.perf_counter() - t0, 1)
     c["examples"] = examples[:20]
     return c
+
+
+def _fuzz_segment(bm, bs, other, rng, c: dict, examples: list, label: str) -> None:
+    """One ``simulate_until`` of every (active) cell from ``bs``, each cell checked against
+    its model's own, then its bad inputs (counted in ``c``)."""
+    from battery_env import ModelDomainError, SolverError, constraints
+    from battery_env.model import CellStatus
+
+    N = bm.n_cells
+    current = rng.uniform(-5.0, 5.0, N) * bm.one_c
+    duration = np.exp(rng.uniform(math.log(60.0), math.log(10800.0), N))
+    u = rng.random()
+    stop = None if u < 0.2 else "voltage" if u < 0.7 else constraints.default_for(bm.params)
+    kw = {}
+    if rng.random() < 0.3:
+        kw["rtol"] = float(np.exp(rng.uniform(math.log(1e-4), math.log(0.05))))
+    if rng.random() < 0.2:
+        kw["max_step"] = float(rng.uniform(10.0, 600.0))
+    active = rng.random(N) < 0.8 if rng.random() < 0.3 else None
+    before = [_state_fields(bm, bs, i) for i in range(N)]
+    c["segments"] += 1
+    try:
+        res = bm.simulate_until(bs, current, duration, stop, active=active, **kw)
+    except Exception as err:  # noqa: BLE001 - counted, the point of the fuzz
+        c["other_errors"] += 1
+        examples.append(f"{label}: simulate_until raised {err!r}"[:300])
+        return
+    if not all(_rows_equal(before[i], _state_fields(bm, bs, i)) for i in range(N)):
+        c["mismatches"] += 1
+        examples.append(f"{label}: simulate_until changed its input state")
+    for i in range(N):
+        st = int(res.status[i])
+        where = f"{label} segment cell {i} I={current[i]:.4g} T={duration[i]:.4g} {kw}"
+        if active is not None and not active[i]:
+            if (
+                st != CellStatus.SKIPPED
+                or res.segments[i] is not None
+                or not _rows_equal(before[i], _state_fields(bm, res.state, i))
+            ):
+                c["mismatches"] += 1
+                examples.append(f"{where}: skipped cell has status {st} or changed")
+            continue
+        c["segment_cells"] += 1
+        m = bm.model_of(i)
+        try:
+            ref = m.simulate_until(
+                bm.cell_state(bs, i), float(current[i]), float(duration[i]), stop, **kw
+            )
+        except (ModelDomainError, SolverError) as err:
+            c["segment_errors"] += 1
+            want = (
+                CellStatus.DOMAIN_ERROR
+                if isinstance(err, ModelDomainError)
+                else CellStatus.SOLVER_ERROR
+            )
+            ok = st == want and type(res.errors[i]) is type(err) and res.segments[i] is None
+            if not ok or not _rows_equal(before[i], _state_fields(bm, res.state, i)):
+                c["mismatches"] += 1
+                examples.append(f"{where}: single raised {type(err).__name__}, batch {st}"[:300])
+            continue
+        if st != CellStatus.OK:
+            c["mismatches"] += 1
+            examples.append(f"{where}: single ran, batch status {st}: {res.errors[i]!r}"[:300])
+            continue
+        c["segment_events"] += ref.event is not None
+        problems = _segment_problems(res.segments[i], ref)
+        row = bm.cell_state(res.state, i)
+        for fld in ("time", "current", "x", "z", "x_prev", "z_prev", "dt_prev"):
+            if not np.array_equal(getattr(row, fld), getattr(res.segments[i].state, fld)):
+                problems.append(f"the batch state's {fld} is not the segment's end state")
+        if problems:
+            c["mismatches"] += 1
+            examples.append(f"{where}: {problems[:3]}"[:300])
+        problems = plausibility_problems(m.params, ref.outputs.as_dict())
+        if problems:
+            c["absurd"] += 1
+            examples.append(f"{where}: {problems}"[:300])
+    snap = [_state_fields(bm, bs, i) for i in range(N)]
+    for what, call in _segment_bad_inputs(bm, bs, other, rng):
+        c["bad_inputs"] += 1
+        try:
+            call()
+        except (ValueError, TypeError):
+            c["bad_inputs_refused"] += 1
+        except Exception as err:  # noqa: BLE001
+            c["bad_inputs_wrong"] += 1
+            examples.append(f"bad input {what}: {err!r}"[:300])
+        else:
+            c["bad_inputs_wrong"] += 1
+            examples.append(f"bad input {what}: accepted")
+    if not all(_rows_equal(snap[i], _state_fields(bm, bs, i)) for i in range(N)):
+        c["bad_inputs_wrong"] += 1
+        examples.append("a refused simulate_until changed the state")
 
 
 def _run_in_subprocess(seed: int, steps: int, wall: float) -> dict:
@@ -350,6 +513,7 @@ def test_fuzz_batch_short():
     c = _run_in_subprocess(seed=0, steps=250, wall=40.0)
     _assert_clean(c)
     assert c["batch_steps"] >= 100 and c["long_steps"] > 0 and c["skipped"] > 0
+    assert c["segment_cells"] > 0 and c["segment_events"] > 0
 
 
 @pytest.mark.slow
