@@ -1,5 +1,6 @@
 """Shared parts of the fuzz campaigns (``tests/test_fuzz_*.py``): the plausibility window of
-outputs and the worker subprocess (a crash of compiled code is counted, not fatal)."""
+outputs, the bad-input counter and the worker subprocess (a crash of compiled code is
+counted, not fatal)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import json
 import math
 import subprocess
 import sys
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 #: plausibility window of outputs that have no hard physical bound (an 18C charge of chen2020
@@ -14,6 +16,30 @@ from pathlib import Path
 #: linearly with c_e, so the ohmic drop grows without bound before c_e <= 0 ends the run)
 V_RANGE = (0.0, 10.0)
 T_RANGE = (150.0, 700.0)
+
+
+def try_bad_inputs(
+    cases: Iterable[tuple[str, Callable[[], object]]],
+    counts: dict,
+    examples: list[str],
+    prefix: str = "",
+) -> None:
+    """Call every ``(label, call)`` of ``cases``, each of which must raise ``ValueError`` or
+    ``TypeError``: counted in ``counts`` (``bad_inputs``, ``bad_inputs_refused``,
+    ``bad_inputs_wrong``), with an example for every call that is accepted or raises
+    anything else."""
+    for label, call in cases:
+        counts["bad_inputs"] += 1
+        try:
+            call()
+        except (ValueError, TypeError):
+            counts["bad_inputs_refused"] += 1
+            continue
+        except Exception as err:  # noqa: BLE001 - counted, the point of the fuzz
+            examples.append(f"{prefix}bad input {label}: {err!r}"[:300])
+        else:
+            examples.append(f"{prefix}bad input {label}: accepted")
+        counts["bad_inputs_wrong"] = counts.get("bad_inputs_wrong", 0) + 1
 
 
 def plausibility_problems(params, d: dict[str, float]) -> list[str]:

@@ -36,7 +36,7 @@ import time
 
 import numpy as np
 import pytest
-from fuzz_common import plausibility_problems, run_worker
+from fuzz_common import plausibility_problems, run_worker, try_bad_inputs
 
 SETS = ("paper", "marquis2019", "fastdfn", "chen2020", "prada2013")
 #: per-cell parameters the campaign spreads (each present with probability 1/2)
@@ -378,18 +378,7 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
             bs = new
             if c["batch_steps"] % 40 == 1:
                 snap = [_state_fields(bm, bs, i) for i in range(N)]
-                for what, call in _bad_inputs(bm, bs, other, rng):
-                    c["bad_inputs"] += 1
-                    try:
-                        call()
-                    except (ValueError, TypeError):
-                        c["bad_inputs_refused"] += 1
-                    except Exception as err:  # noqa: BLE001
-                        c["bad_inputs_wrong"] += 1
-                        examples.append(f"bad input {what}: {err!r}"[:300])
-                    else:
-                        c["bad_inputs_wrong"] += 1
-                        examples.append(f"bad input {what}: accepted")
+                try_bad_inputs(_bad_inputs(bm, bs, other, rng), c, examples)
                 if not all(_rows_equal(snap[i], _state_fields(bm, bs, i)) for i in range(N)):
                     c["bad_inputs_wrong"] += 1
                     examples.append("a refused call changed the state")
@@ -477,18 +466,7 @@ def _fuzz_segment(bm, bs, other, rng, c: dict, examples: list, label: str) -> No
             c["absurd"] += 1
             examples.append(f"{where}: {problems}"[:300])
     snap = [_state_fields(bm, bs, i) for i in range(N)]
-    for what, call in _segment_bad_inputs(bm, bs, other, rng):
-        c["bad_inputs"] += 1
-        try:
-            call()
-        except (ValueError, TypeError):
-            c["bad_inputs_refused"] += 1
-        except Exception as err:  # noqa: BLE001
-            c["bad_inputs_wrong"] += 1
-            examples.append(f"bad input {what}: {err!r}"[:300])
-        else:
-            c["bad_inputs_wrong"] += 1
-            examples.append(f"bad input {what}: accepted")
+    try_bad_inputs(_segment_bad_inputs(bm, bs, other, rng), c, examples)
     if not all(_rows_equal(snap[i], _state_fields(bm, bs, i)) for i in range(N)):
         c["bad_inputs_wrong"] += 1
         examples.append("a refused simulate_until changed the state")

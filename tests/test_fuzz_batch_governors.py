@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 import pytest
-from fuzz_common import run_worker
+from fuzz_common import run_worker, try_bad_inputs
 
 SETS = ("paper", "marquis2019", "fastdfn", "chen2020")
 SPREAD = ("k_n", "D_s_n", "R_c", "sigma_p")
@@ -186,16 +186,7 @@ def run_scenario(seed: int, n_calls: int, counts: dict, examples: list) -> None:
                 gov.reset([i])
                 singles[i].reset()
         if call == 0:
-            for what, f in _bad_inputs(gov, models, states, other):
-                counts["bad_inputs"] += 1
-                try:
-                    f()
-                except (ValueError, TypeError):
-                    counts["bad_inputs_refused"] += 1
-                except Exception as err:  # noqa: BLE001
-                    examples.append(f"{label} bad input {what}: {err!r}"[:300])
-                else:
-                    examples.append(f"{label} bad input {what}: accepted")
+            try_bad_inputs(_bad_inputs(gov, models, states, other), counts, examples, f"{label} ")
 
 
 def campaign(seeds, n_calls: int, wall_s: float) -> dict:
@@ -203,6 +194,7 @@ def campaign(seeds, n_calls: int, wall_s: float) -> dict:
         (
             "scenarios", "mrg", "lmrg", "calls", "cells", "mismatches", "insane", "crashes",
             "limited", "infeasible", "plant_restarts", "bad_inputs", "bad_inputs_refused",
+            "bad_inputs_wrong",
         ),
         0,
     )  # fmt: skip

@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 import pytest
-from fuzz_common import plausibility_problems, run_worker
+from fuzz_common import plausibility_problems, run_worker, try_bad_inputs
 
 SETS = ("paper", "marquis2019", "fastdfn", "chen2020", "prada2013")
 #: model options per episode (a set without thermal parameters, prada2013, runs the thermal
@@ -211,18 +211,7 @@ def run_fuzz(seed: int, n_steps: int, wall_s: float) -> dict:
                     examples.append(f"{key}: non-finite linearisation")
                 counts["linearized"] += 1
         if counts["episodes"] % 25 == 1:
-            for label, call in _bad_inputs(models, rng):
-                counts["bad_inputs"] += 1
-                try:
-                    call()
-                except (ValueError, TypeError):
-                    counts["bad_inputs_refused"] += 1
-                except Exception as err:  # noqa: BLE001
-                    counts["bad_inputs_wrong"] += 1
-                    examples.append(f"bad input {label}: {err!r}"[:300])
-                else:
-                    counts["bad_inputs_wrong"] += 1
-                    examples.append(f"bad input {label}: accepted")
+            try_bad_inputs(_bad_inputs(models, rng), counts, examples)
     counts["per_set"] = per_set
     counts["wall_s"] = round(time.perf_counter() - t0, 1)
     counts["examples"] = examples[:20]
