@@ -3,27 +3,17 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import pytest
+from scripts_common import load_script
 
 from battery_env import DFN
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location(
-        "bench_chemistries", ROOT / "scripts" / "bench_chemistries.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # its dataclass needs its module registered
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("bench_chemistries")
 
 
 def test_mrg_charge_is_plating_free_in_the_dfn(bench):

@@ -3,24 +3,13 @@ trajectory`` runs): its rows without PyBaMM, and with it when PyBaMM is importab
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from scripts_common import load_script
 
 
 @pytest.fixture(scope="module")
 def bench():
-    sys.path.insert(0, str(ROOT / "scripts"))
-    path = ROOT / "scripts" / "bench_model.py"
-    spec = importlib.util.spec_from_file_location("bench_model", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("bench_model")
 
 
 def test_trajectory_rows_without_pybamm(bench, monkeypatch):
