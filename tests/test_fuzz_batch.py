@@ -51,8 +51,10 @@ SEGMENT_SHARE = 0.5
 TOL = 1e-12
 #: the same for the current sensitivity ``sens`` (the next step's Newton predictor): a
 #: solve with the stiff Jacobian, which magnifies the round-off by which the two compiled
-#: paths differ (1e-15 in ``z``) to 1.1e-11 (paper cell, -20C, seed 0)
-SENS_TOL = 1e-9
+#: paths differ (1e-15 in ``x`` and ``z``) to 1.1e-11 (paper cell, -20C, seed 0) and 1.1e-9
+#: (prada2013, 6.3C charge, seed 1); there one ulp of noise in the input state moves the
+#: single model's own ``sens`` by up to 1.9e-9
+SENS_TOL = 1e-8
 
 
 def _state_fields(bm, bs, i: int) -> dict[str, np.ndarray]:
