@@ -1,7 +1,13 @@
-"""Threads of the batched kernel (chunks claimed by workers) and per-row errors of
-BatchStepper.step_cells (what BatchUKF uses instead of stepping a failed point again)."""
+"""Threads of the batched kernel (chunks claimed by workers, concurrent callers) and per-row
+errors of BatchStepper.step_cells (what BatchUKF uses instead of stepping a failed point
+again)."""
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
 
 import numpy as np
 import pytest
@@ -82,6 +88,49 @@ def test_threads_one_and_two_give_the_same_bits_over_a_trajectory():
         np.testing.assert_array_equal(cs.margins_batch(oa), cs.margins_batch(ob))
         for f in ("x", "z", "x_prev", "z_prev", "sens", "time", "current"):
             np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+_CONCURRENT = textwrap.dedent(
+    """
+    import threading
+    import numba
+    import numpy as np
+    from battery_env import BatchDFN
+
+    bms = [BatchDFN("paper", 8, threads=2) for _ in range(2)]
+    currents = [bm.one_c * np.linspace(0.5, 1.5 + k, 8) for k, bm in enumerate(bms)]
+
+    def run(k, out):
+        s = bms[k].initial_state(soc=0.5)
+        for _ in range(60):
+            s, o = bms[k].step(s, currents[k])
+        out[k] = s
+
+    seq, par = {}, {}
+    for k in range(2):
+        run(k, seq)
+    ts = [threading.Thread(target=run, args=(k, par)) for k in range(2)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    same = all(np.array_equal(seq[k].x, par[k].x) and np.array_equal(seq[k].z, par[k].z)
+               for k in range(2))
+    print(numba.threading_layer(), same)
+    """
+)
+
+
+def test_threaded_batches_stepped_from_two_python_threads_at_once():
+    """Two threaded batches stepped in two Python threads at once, on numba's workqueue
+    layer (which aborts the process on concurrent parallel launches): the calls take turns
+    and give the bits of stepping one batch after the other."""
+    env = dict(os.environ, NUMBA_THREADING_LAYER="workqueue", NUMBA_NUM_THREADS="2")
+    run = subprocess.run(
+        [sys.executable, "-c", _CONCURRENT], env=env, capture_output=True, text=True, timeout=600
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.split() == ["workqueue", "True"], run.stdout
 
 
 def test_margins_batch_equals_margins_from_a_mapping():

@@ -21,10 +21,18 @@ the iterations whatever their number), so a thread that the operating system pre
 that drew the slow cells, would hold the whole call up; claimed chunks let the other thread
 take over its share. Which thread steps a cell does not change its arithmetic: the results
 are the same bits for any number of threads.
+
+Threaded calls from several Python threads at once (two envs stepped in two threads) take
+turns: numba's ``workqueue`` layer, the fallback where neither TBB nor OpenMP is installed
+and the layer the :class:`~battery_env.model.batch.BatchDFN` docs suggest on shared
+machines, aborts the process on concurrent parallel launches, and the other layers would
+only oversubscribe the cores.
 """
 
 from __future__ import annotations
 
+import contextlib
+import threading
 import types
 
 import numpy as np
@@ -42,6 +50,9 @@ from .kernel import KernelData, OutputData
 K_SKIPPED = -1  # inactive cell, copied
 # > 0: the single kernel's Newton status (1-6), or 8: voltage <= 0 after a converged step
 K_VOLTAGE = 8
+
+#: held around every threaded :func:`batch_step` call (see the module docstring)
+PARALLEL_LOCK = threading.Lock()
 
 #: cells per chunk claimed by a thread of :func:`batch_step` (the claim is one atomic add,
 #: nothing next to a cell's ~80 us step; small chunks balance the threads' loads finely)
@@ -389,13 +400,15 @@ class BatchKernel:
         n_workers = self.batch.threads if parallel else 1
         n_chunks = n_chunks_for(N, n_workers)
         use_cond, nfk, nik, cond = self.cond
-        n_other = kernel(
-            bs.x, bs.z, bs.x_prev, bs.z_prev, bs.sens, bs.time, bs.current, bs.current_prev,
-            bs.dt_prev, bs.has_sens,
-            I, H, act, self.batch.param_index, self.batch.thermal, self.tol, self.max_iter,
-            self.project, self.v_pos, n_chunks, n_workers, use_cond, nfk, nik, *cond,
-            new["x"], new["z"], new["x_prev"], new["z_prev"], new["sens"], new["time"],
-            new["current"], new["current_prev"], new["dt_prev"], new["has_sens"], status, out,
-            *self.data,
-        )  # fmt: skip
+        with PARALLEL_LOCK if parallel else contextlib.nullcontext():
+            n_other = kernel(
+                bs.x, bs.z, bs.x_prev, bs.z_prev, bs.sens, bs.time, bs.current,
+                bs.current_prev, bs.dt_prev, bs.has_sens,
+                I, H, act, self.batch.param_index, self.batch.thermal, self.tol,
+                self.max_iter, self.project, self.v_pos, n_chunks, n_workers, use_cond, nfk,
+                nik, *cond,
+                new["x"], new["z"], new["x_prev"], new["z_prev"], new["sens"], new["time"],
+                new["current"], new["current_prev"], new["dt_prev"], new["has_sens"], status,
+                out, *self.data,
+            )  # fmt: skip
         return new, out, status, int(n_other)
