@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import pickle
 
 import numba
 import numpy as np
@@ -355,9 +357,15 @@ def test_bad_inputs_are_named():
         bm.step(bs, 1.0, -1.0)
     with pytest.raises(ValueError, match="active"):
         bm.step(bs, 1.0, active=np.array([1, 0, 1]))
-    other = BatchDFN("paper", 3)
-    with pytest.raises(ValueError, match="another BatchDFN"):
-        other.step(bs, 1.0)
+    for other, why in (
+        (BatchDFN("paper", 4), "3 cells instead of 4"),
+        (BatchDFN("paper", 3, thermal=False), "cell 0: thermal=True instead of thermal=False"),
+        (BatchDFN("paper", 3, cell_params={"k_n": [1e-5, 1e-5, 2e-5]}), "cell 2: .*'k_n'"),
+    ):
+        with pytest.raises(ValueError, match=f"made by another BatchDFN: {why}"):
+            other.step(bs, 1.0)
+    with pytest.raises(ValueError, match="no batch signature"):
+        bm.step(dataclasses.replace(bs, owner=None), 1.0)
     with pytest.raises(ValueError, match="must be a BatchState.*stack"):
         bm.step(bm.models[0].initial_state(soc=0.5), 1.0)
     with pytest.raises(ValueError, match=r"states\[1\] was made by another model"):
@@ -540,3 +548,29 @@ def test_threaded_chunks_cover_every_cell_once(n_cells):
             singles[i], out = serial.model_of(i).step(singles[i], float(I[i]), 1.0)
             _assert_cell_equal(threaded, b, i, singles[i], out.as_dict(), ob)
     assert (b.time[act] == 8.0).all() and (b.time[~act] == 0.0).all()
+
+
+def test_pickled_and_identical_batches_share_states():
+    """A batch state survives pickling and deep copies (read-only, checked again on first
+    use) and is advanced, to the same bits, by its batch, an unpickled copy of the batch and
+    an identical batch built anew, as a single State is by an identical DFN; a corrupted
+    copy of an unpickled state is refused by cell."""
+    k_n = [1e-5, 2e-5, 3e-5]
+    bm = BatchDFN("paper", 3, cell_params={"k_n": k_n})
+    bs, _ = bm.step(bm.initial_state(soc=0.5), bm.one_c)
+    ref, _ = bm.step(bs, 2.0 * bm.one_c)
+    bs2 = pickle.loads(pickle.dumps(bs))
+    assert not bs2.x.flags.writeable and not copy.deepcopy(bs).x.flags.writeable
+    for batch, state in (
+        (bm, bs2),
+        (bm, copy.deepcopy(bs)),
+        (pickle.loads(pickle.dumps(bm)), bs),
+        (BatchDFN("paper", 3, cell_params={"k_n": k_n}), bs2),
+    ):
+        new, _ = batch.step(state, 2.0 * batch.one_c)
+        for f in ("x", "z", "x_prev", "z_prev", "sens", "time"):
+            np.testing.assert_array_equal(getattr(new, f), getattr(ref, f))
+    x = np.array(bs2.x)
+    x[1, 0] = np.nan
+    with pytest.raises(ValueError, match=r"cell 1"):
+        bm.step(dataclasses.replace(bs2, x=x), bm.one_c)

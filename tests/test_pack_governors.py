@@ -20,6 +20,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from test_vector_envs import assert_same
 
 import battery_env  # noqa: F401  (registers the ids)
+from battery_env import BatchDFN
 from battery_env import constraints as C
 from battery_env.envs.pack import PackEnv, run_requests
 from governors import BatchPackMRG, GovernedPackVectorEnv
@@ -278,8 +279,10 @@ def test_bad_governed_pack_vector_env_arguments():
         gov(s, [1.0])
     with pytest.raises(ValueError, match="i_ref"):
         gov(s, [1.0, np.inf])
+    # a state of another pack's batch (an identical pack's states are interchangeable)
+    foreign = BatchDFN("marquis2019", s[0].n_cells).initial_state(soc=0.5)
     with pytest.raises(ValueError, match="states"):
-        gov([s[0], other.unwrapped.envs[0].batch.initial_state(soc=0.5)], [1.0, 1.0])
+        gov([s[0], foreign], [1.0, 1.0])
 
 
 @pytest.mark.slow

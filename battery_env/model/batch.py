@@ -39,7 +39,7 @@ from .longstep import (
     _Stop,
 )
 from .outputs import SCALAR_OUTPUTS
-from .state import State
+from .state import ModelSignature, State
 
 __all__ = ["BatchDFN", "BatchOutputs", "BatchSegments", "BatchState", "CELL_PARAMS", "CellStatus"]
 
@@ -103,8 +103,10 @@ class BatchState:
     sens : ndarray, shape (N, nx + nz)
         ``d[x; z]/dI`` of the last step; rows with ``has_sens`` False are zeros.
     has_sens : ndarray of bool, shape (N,)
-    owner : object
-        The :class:`BatchDFN` token that made it (a foreign batch state is refused).
+    owner : tuple of ModelSignature
+        The signature of the :class:`BatchDFN` that made it: each cell's model signature.
+        A batch with an equal signature (the same cells' models in the same order, as a
+        copy or an unpickled batch has) advances it; any other refuses it.
 
     Use :meth:`BatchDFN.cell_state` for one cell as a :class:`State` and
     :meth:`BatchDFN.stack` for the reverse.
@@ -134,6 +136,19 @@ class BatchState:
 
     def __len__(self) -> int:
         return self.n_cells
+
+    def __reduce__(self):
+        # pickles and copies come back read-only and unverified (checked on first use)
+        return (
+            _restore_batch_state,
+            tuple(getattr(self, f.name) for f in dataclasses.fields(self)),
+        )
+
+
+def _restore_batch_state(*values) -> BatchState:
+    """Unpickling / deep-copy hook: batch states come back with read-only arrays."""
+    _freeze(*(v for v in values if isinstance(v, np.ndarray)))
+    return BatchState(*values)
 
 
 _STATE_FIELDS = tuple(f.name for f in dataclasses.fields(BatchState) if f.name != "owner")
@@ -405,7 +420,8 @@ class BatchDFN:
         self.long_step_above = m0.long_step_above
         self.one_c = np.array([models[k].one_c for k in self.param_index])
         _freeze(self.one_c)
-        self._token = object()  # identifies this batch's states
+        #: what this batch's states carry as ``owner``: each cell's model signature
+        self._signature = tuple(models[k].signature for k in self.param_index)
         self._fast = None
         if backend == "compiled":
             from .kernel_batch import BatchKernel
@@ -517,8 +533,8 @@ class BatchDFN:
 
     def _make(self, arrays: dict[str, np.ndarray]) -> BatchState:
         _freeze(*arrays.values())
-        bs = BatchState(**arrays, owner=self._token)
-        bs.__dict__["_verified"] = self._token  # made here (frozen dataclass: not setattr)
+        bs = BatchState(**arrays, owner=self._signature)
+        bs.__dict__["_verified"] = self._signature  # made here (frozen: not setattr)
         return bs
 
     def _copy(self, bs: BatchState) -> dict[str, np.ndarray]:
@@ -550,23 +566,38 @@ class BatchDFN:
     def check_state(self, state, name: str = "state") -> BatchState:
         """``state`` if this batch can advance it, else a ``ValueError`` naming ``name``.
 
-        States this batch made pass by two identity compares; any other with this batch's
-        owner token (``dataclasses.replace`` of one) is checked field by field and cell by
-        cell (:meth:`_verify_state`), as :meth:`DFN.check_state` checks a single State.
+        Refused: anything but a :class:`BatchState`; one made by another batch (other cell
+        count, or a cell whose model differs: parameter values, mesh, particle model,
+        thermal flag); malformed fields (:meth:`_verify_state`). States this batch made pass
+        by two identity compares; any other with an equal signature (``dataclasses.replace``
+        of one, an unpickled one, one made by an identical batch) is checked field by field
+        and cell by cell, as :meth:`DFN.check_state` checks a single State.
         """
         if not isinstance(state, BatchState):
             what = type(state).__name__
             hint = " (use stack() for single States)" if isinstance(state, State) else ""
             raise ValueError(f"{name} must be a BatchState, got {what}{hint}")
-        if state.owner is not self._token:
+        owner = state.owner
+        if owner is not self._signature and owner != self._signature:
             raise ValueError(
-                f"{name} was made by another BatchDFN (use this batch's initial_state, stack "
-                "or step)"
+                f"{name} was made by another BatchDFN: {self._owner_difference(owner)} (use "
+                "this batch's initial_state, stack or step)"
             )
-        if state.__dict__.get("_verified") is not self._token:
+        if state.__dict__.get("_verified") is not self._signature:
             self._verify_state(state, name)
-            state.__dict__["_verified"] = self._token
+            state.__dict__["_verified"] = self._signature
         return state
+
+    def _owner_difference(self, owner) -> str:
+        """What differs between this batch's signature and a state's ``owner``."""
+        if not isinstance(owner, tuple) or not all(isinstance(o, ModelSignature) for o in owner):
+            return "it carries no batch signature"
+        if len(owner) != self.n_cells:
+            return f"{len(owner)} cells instead of {self.n_cells}"
+        for i, (mine, theirs) in enumerate(zip(self._signature, owner, strict=True)):
+            if mine != theirs:
+                return f"cell {i}: " + ("; ".join(mine.differences(theirs)) or "another model")
+        return "another signature"  # pragma: no cover - equal signatures pass
 
     def _verify_state(self, bs: BatchState, name: str) -> None:
         """The array checks behind :meth:`check_state` for a batch state not made here (such
