@@ -450,8 +450,13 @@ def test_threads_from_the_environment(monkeypatch):
     with pytest.raises(ValueError, match="BATTERY_ENV_THREADS must be an integer"):
         BatchDFN("paper", 2, backend="loop")
     monkeypatch.setenv("BATTERY_ENV_THREADS", "0")
-    with pytest.raises(ValueError, match="threads must be >= 1"):
+    with pytest.raises(ValueError, match=r"^BATTERY_ENV_THREADS \(the default of threads\) must"):
         BatchDFN("paper", 2, backend="loop")
+    monkeypatch.setenv("BATTERY_ENV_THREADS", "9999")
+    with pytest.raises(ValueError, match=r"^BATTERY_ENV_THREADS .* must be <= "):
+        BatchDFN("paper", 2, backend="loop")
+    with pytest.raises(ValueError, match=r"^threads must be <= "):
+        BatchDFN("paper", 2, threads=9999, backend="loop")
 
 
 def test_threaded_and_serial_kernels_have_their_own_cache_entries():

@@ -371,11 +371,12 @@ class BatchDFN:
         if backend not in ("compiled", "loop"):
             raise ValueError(f"backend must be one of ['compiled', 'loop'], got {backend!r}")
         self.backend = backend
+        name = "threads"
         if threads is None:
-            threads = _threads_default()
+            threads, name = _threads_default(), f"{THREADS_ENV} (the default of threads)"
         if threads is None:
             threads = 1  # threads are opt-in: on a shared machine they cost (see docstring)
-        threads = integer("threads", threads, lo=1, hi=int(_numba.config.NUMBA_NUM_THREADS))
+        threads = integer(name, threads, lo=1, hi=int(_numba.config.NUMBA_NUM_THREADS))
         self.threads = threads
         values = self._cell_values(cell_params, N)
         # one model per distinct set of per-cell values
