@@ -579,3 +579,16 @@ def test_pickled_and_identical_batches_share_states():
     x[1, 0] = np.nan
     with pytest.raises(ValueError, match=r"cell 1"):
         bm.step(dataclasses.replace(bs2, x=x), bm.one_c)
+
+
+def test_batch_outputs_pickle_and_copy():
+    """Outputs (with a cell's model error) survive pickling and copies, read-only."""
+    bm = BatchDFN("paper", 2)
+    bs = bm.initial_state(soc=np.array([0.5, 0.999]))
+    _, out = bm.step(bs, np.array([1.0, -5.0]) * bm.one_c, 30.0)
+    assert out.status.tolist() == [CellStatus.OK, CellStatus.DOMAIN_ERROR]
+    for back in (pickle.loads(pickle.dumps(out)), copy.deepcopy(out), copy.copy(out)):
+        np.testing.assert_array_equal(back.matrix, out.matrix)
+        np.testing.assert_array_equal(back.status, out.status)
+        assert isinstance(back.errors[1], ModelDomainError) and back.errors[0] is None
+        assert not back.voltage.flags.writeable

@@ -186,6 +186,10 @@ class BatchOutputs(Mapping):
     def __setattr__(self, name, value):
         raise AttributeError("BatchOutputs is read-only")
 
+    def __reduce__(self):
+        # pickles and copies (the read-only __setattr__ defeats the default protocol)
+        return (BatchOutputs, (np.array(self.matrix), np.array(self.status), self.errors))
+
     def __getattr__(self, name: str) -> np.ndarray:
         row = _ROW.get(name)
         if row is None:
