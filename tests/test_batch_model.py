@@ -364,8 +364,9 @@ def test_bad_inputs_are_named():
     ):
         with pytest.raises(ValueError, match=f"made by another BatchDFN: {why}"):
             other.step(bs, 1.0)
-    with pytest.raises(ValueError, match="no batch signature"):
-        bm.step(dataclasses.replace(bs, owner=None), 1.0)
+    for owner in (None, np.zeros(3), (np.zeros(3),) * 3, ("sig",) * 3):
+        with pytest.raises(ValueError, match="no batch signature"):
+            bm.step(dataclasses.replace(bs, owner=owner), 1.0)
     with pytest.raises(ValueError, match="must be a BatchState.*stack"):
         bm.step(bm.models[0].initial_state(soc=0.5), 1.0)
     with pytest.raises(ValueError, match=r"states\[1\] was made by another model"):

@@ -583,7 +583,7 @@ class BatchDFN:
             hint = " (use stack() for single States)" if isinstance(state, State) else ""
             raise ValueError(f"{name} must be a BatchState, got {what}{hint}")
         owner = state.owner
-        if owner is not self._signature and owner != self._signature:
+        if owner is not self._signature and not self._same_signature(owner):
             raise ValueError(
                 f"{name} was made by another BatchDFN: {self._owner_difference(owner)} (use "
                 "this batch's initial_state, stack or step)"
@@ -593,9 +593,17 @@ class BatchDFN:
             state.__dict__["_verified"] = self._signature
         return state
 
+    def _same_signature(self, owner) -> bool:
+        """``owner`` (any object) is a batch signature equal to this batch's."""
+        return (
+            isinstance(owner, tuple)
+            and all(type(o) is ModelSignature for o in owner)
+            and owner == self._signature
+        )
+
     def _owner_difference(self, owner) -> str:
         """What differs between this batch's signature and a state's ``owner``."""
-        if not isinstance(owner, tuple) or not all(isinstance(o, ModelSignature) for o in owner):
+        if not isinstance(owner, tuple) or not all(type(o) is ModelSignature for o in owner):
             return "it carries no batch signature"
         if len(owner) != self.n_cells:
             return f"{len(owner)} cells instead of {self.n_cells}"
