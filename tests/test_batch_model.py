@@ -593,3 +593,29 @@ def test_batch_outputs_pickle_and_copy():
         np.testing.assert_array_equal(back.status, out.status)
         assert isinstance(back.errors[1], ModelDomainError) and back.errors[0] is None
         assert not back.voltage.flags.writeable
+
+
+def test_outputs_inventory_windows_and_signature_per_cell():
+    """``outputs`` without a step equals each cell's ``DFN.outputs`` and the outputs a step
+    of no active cell reports; ``lithium_inventory``, ``soc_window`` and ``signature`` are
+    each cell's model's."""
+    k_n = np.array([1e-5, 3e-5, 1e-5])
+    bm = BatchDFN("paper", 3, cell_params={"k_n": k_n, "eps_s_n": [0.5, 0.6, 0.7]})
+    bs = bm.initial_state(soc=np.array([0.3, 0.6, 0.9]))
+    bs, _ = bm.step(bs, np.array([1.0, -2.0, 0.5]) * bm.one_c, 5.0)
+    out = bm.outputs(bs)
+    _, held = bm.step(bs, 0.0, active=np.zeros(3, dtype=bool))
+    np.testing.assert_array_equal(out.matrix, held.matrix)
+    assert out.status.tolist() == [0, 0, 0] and out.errors == (None,) * 3
+    inv = bm.lithium_inventory(bs)
+    for i in range(3):
+        m = bm.model_of(i)
+        s = bm.cell_state(bs, i)
+        assert out.cell(i) == m.outputs(s).as_dict()
+        assert {k: float(v[i]) for k, v in inv.items()} == m.lithium_inventory(s)
+        assert tuple(bm.soc_window[i]) == m.soc_window
+        assert bm.signature[i] is m.signature
+    assert len({tuple(w) for w in bm.soc_window}) == 3  # eps_s_n moves the window
+    assert not bm.soc_window.flags.writeable and bs.owner is bm.signature
+    with pytest.raises(ValueError, match="BatchState"):
+        bm.outputs(bm.cell_state(bs, 0))

@@ -496,6 +496,53 @@ class BatchDFN:
         i = integer("i", i, lo=0, hi=self.n_cells - 1)
         return self.models[self.param_index[i]]
 
+    @property
+    def signature(self) -> tuple[ModelSignature, ...]:
+        """Each cell's :attr:`DFN.signature`: what this batch's states carry as ``owner``
+        (a batch with an equal signature advances them; see :meth:`check_state`)."""
+        return self._signature
+
+    @property
+    def soc_window(self) -> np.ndarray:
+        """Read-only (N, 2): each cell's :attr:`DFN.soc_window`, the SOC range
+        :meth:`initial_state` accepts for it (cells' windows differ with their parameters)."""
+        w = self.__dict__.get("_soc_window")
+        if w is None:
+            w = np.array([self.models[k].soc_window for k in self.param_index])
+            _freeze(w)
+            self.__dict__["_soc_window"] = w
+        return w
+
+    def outputs(self, state: BatchState) -> BatchOutputs:
+        """The scalar outputs of every cell of ``state``, without a step.
+
+        Each cell's values are its model's :meth:`DFN.outputs` scalars; status ``OK``, or
+        ``DOMAIN_ERROR`` with the error for a cell whose terminal voltage is not above 0
+        (which :meth:`DFN.outputs` raises).
+        """
+        state = self.check_state(state)
+        N = self.n_cells
+        mat = np.empty((len(_NAMES), N))
+        status = np.zeros(N, dtype=np.int8)
+        errors: list = [None] * N
+        for i in range(N):
+            m = self.models[self.param_index[i]]
+            s = self._cell_state(state, i)
+            sc = m._engine.scalars(s.x, s.z, s.current, s.time)
+            mat[:, i] = list(sc.values())
+            status[i], _, errors[i] = _run_cell(m._check_faces, sc)
+        return BatchOutputs(mat, status, tuple(errors))
+
+    def lithium_inventory(self, state: BatchState) -> dict[str, np.ndarray]:
+        """Moles of lithium per m^2 in every cell (:meth:`DFN.lithium_inventory`):
+        ``solid``, ``electrolyte`` and ``total``, each an (N,) array."""
+        state = self.check_state(state)
+        rows = [
+            self.models[self.param_index[i]].lithium_inventory(self._cell_state(state, i))
+            for i in range(self.n_cells)
+        ]
+        return {k: np.array([r[k] for r in rows]) for k in ("solid", "electrolyte", "total")}
+
     # ------------------------------------------------------------------ states
     def _check_cells(self, cells, name: str = "cells") -> np.ndarray:
         """Cell indices from ``None`` (all), an int, a sequence of ints or a boolean (N,) mask."""
