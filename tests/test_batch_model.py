@@ -625,7 +625,8 @@ def test_outputs_inventory_windows_and_signature_per_cell():
 def test_lithium_is_conserved_in_every_cell(name):
     """Eight cells with spread kinetics and solid diffusion, 200 1 s steps of currents
     changing every 10 s (+-1.5C, two threads) and one 600 s long step: every cell's total
-    lithium (solid + electrolyte) stays within 1e-12 of its start (measured: 2e-14)."""
+    lithium (solid + electrolyte) stays within 1e-12 of its start (measured: 1.1e-14 to
+    7.7e-14)."""
     rng = np.random.default_rng(0)
     base = get_params(name)
     spread = {
