@@ -293,6 +293,19 @@ def _run_cell(fn, *args, **kwargs) -> tuple[CellStatus, Any, ModelDomainError | 
         return CellStatus.SOLVER_ERROR, None, err
 
 
+def _scalars_into(mat: np.ndarray, i: int, m: DFN, s: State) -> dict[str, float]:
+    """Cell ``i``'s scalar outputs (``m``'s engine at state ``s``) into column ``i`` of
+    ``mat``; returns them as a dict."""
+    sc = m._engine.scalars(s.x, s.z, s.current, s.time)
+    mat[:, i] = list(sc.values())
+    return sc
+
+
+def _is_batch_signature(owner) -> bool:
+    """``owner`` is a tuple of model signatures (what batch states carry)."""
+    return isinstance(owner, tuple) and all(type(o) is ModelSignature for o in owner)
+
+
 def _threads_default() -> int | None:
     v = os.environ.get(THREADS_ENV)
     if v is None or v == "":
@@ -425,6 +438,8 @@ class BatchDFN:
         self.long_step_above = m0.long_step_above
         self.one_c = np.array([models[k].one_c for k in self.param_index])
         _freeze(self.one_c)
+        self._soc_window = np.array([m.soc_window for m in models])[self.param_index]
+        _freeze(self._soc_window)
         #: what this batch's states carry as ``owner``: each cell's model signature
         self._signature = tuple(models[k].signature for k in self.param_index)
         self._fast = None
@@ -506,12 +521,7 @@ class BatchDFN:
     def soc_window(self) -> np.ndarray:
         """Read-only (N, 2): each cell's :attr:`DFN.soc_window`, the SOC range
         :meth:`initial_state` accepts for it (cells' windows differ with their parameters)."""
-        w = self.__dict__.get("_soc_window")
-        if w is None:
-            w = np.array([self.models[k].soc_window for k in self.param_index])
-            _freeze(w)
-            self.__dict__["_soc_window"] = w
-        return w
+        return self._soc_window
 
     def outputs(self, state: BatchState) -> BatchOutputs:
         """The scalar outputs of every cell of ``state``, without a step.
@@ -527,9 +537,7 @@ class BatchDFN:
         errors: list = [None] * N
         for i in range(N):
             m = self.models[self.param_index[i]]
-            s = self._cell_state(state, i)
-            sc = m._engine.scalars(s.x, s.z, s.current, s.time)
-            mat[:, i] = list(sc.values())
+            sc = _scalars_into(mat, i, m, self._cell_state(state, i))
             status[i], _, errors[i] = _run_cell(m._check_faces, sc)
         return BatchOutputs(mat, status, tuple(errors))
 
@@ -642,15 +650,11 @@ class BatchDFN:
 
     def _same_signature(self, owner) -> bool:
         """``owner`` (any object) is a batch signature equal to this batch's."""
-        return (
-            isinstance(owner, tuple)
-            and all(type(o) is ModelSignature for o in owner)
-            and owner == self._signature
-        )
+        return _is_batch_signature(owner) and owner == self._signature
 
     def _owner_difference(self, owner) -> str:
         """What differs between this batch's signature and a state's ``owner``."""
-        if not isinstance(owner, tuple) or not all(type(o) is ModelSignature for o in owner):
+        if not _is_batch_signature(owner):
             return "it carries no batch signature"
         if len(owner) != self.n_cells:
             return f"{len(owner)} cells instead of {self.n_cells}"
@@ -1091,8 +1095,7 @@ class BatchDFN:
                 self._put(arrays, i, s)
             else:
                 s = self._cell_state(state, i)
-            m = self.models[self.param_index[i]]
-            mat[:, i] = list(m._engine.scalars(s.x, s.z, s.current, s.time).values())
+            _scalars_into(mat, i, self.models[self.param_index[i]], s)
         return self._make(arrays), BatchOutputs(mat, status, tuple(errors))
 
     def _step_loop(self, state: BatchState, I, h, act) -> tuple[BatchState, BatchOutputs]:
@@ -1112,7 +1115,7 @@ class BatchDFN:
                 if out is not None:
                     s = out[0]
                     self._put(arrays, i, s)
-            mat[:, i] = list(m._engine.scalars(s.x, s.z, s.current, s.time).values())
+            _scalars_into(mat, i, m, s)
         return self._make(arrays), BatchOutputs(mat, status, tuple(errors))
 
     def __repr__(self) -> str:
